@@ -1,0 +1,258 @@
+"""Kinematics of the amtec r7 (seed ch. 5.1): DH model, forward kinematics, Euler
+angles, Jacobians.
+
+Pure numpy, no Drake. SI units throughout (m, rad).
+
+Conventions
+-----------
+* Standard DH, eq. 5.1-5.2: ``T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
+* The DH joint variable of Table 5.1 is ``theta_i = sign_i * q_i + offset_i``: axes 1, 2,
+  3, 6 and 7 turn the other way round, axes 5 and 7 are offset by +90 deg and -90 deg.
+* A pose 6-vector is ``P = (x, y, z, alpha, beta, gamma)`` with
+  ``R = Rz(gamma) Ry(beta) Rx(alpha)`` (eq. 5.7-5.9), which is Drake's
+  ``RollPitchYaw(alpha, beta, gamma)``. Extraction follows eq. 5.21-5.25, so
+  beta lies in [-pi/2, pi/2] (the seed's "1. Art").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from optiguide import _kernels
+from optiguide._kernels import NUM_JOINTS
+
+
+@dataclass(frozen=True)
+class DHParameters:
+    """Denavit-Hartenberg parameters of a 7-axis arm (Table 5.1), in SI units.
+
+    The joint variable enters as ``theta_i = joint_sign[i] * q[i] + theta_offset[i]``.
+    All quantities are configuration, so a controller can carry a wrong d5 while the
+    plant keeps the true value (seed §7.1): ``dataclasses.replace(params, d=...)`` or
+    :meth:`with_d`.
+    """
+
+    # Offsets along z_{i-1} [m].
+    d: tuple[float, ...] = (0.335, 0.0, 0.300, 0.0, 0.305, 0.0, 0.200)
+    # Offsets along x_i [m].
+    a: tuple[float, ...] = (0.0,) * NUM_JOINTS
+    # Twist about x_i [rad].
+    alpha: tuple[float, ...] = (
+        math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2,
+        math.pi / 2, -math.pi / 2, 0.0,
+    )
+    # Direction of each axis relative to its DH z axis (+1 or -1).
+    joint_sign: tuple[float, ...] = (-1.0, -1.0, -1.0, 1.0, 1.0, -1.0, -1.0)
+    # Constant added to the DH angle theta_i [rad].
+    theta_offset: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, math.pi / 2, 0.0, -math.pi / 2)
+    # Symmetric joint limits |q_i| <= joint_limit[i] [rad] (Table 5.3).
+    joint_limit: tuple[float, ...] = tuple(
+        math.radians(v) for v in (160.0, 95.0, 160.0, 109.0, 160.0, 95.0, 360.0)
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("d", "a", "alpha", "joint_sign", "theta_offset", "joint_limit"):
+            values = getattr(self, name)
+            if len(values) != NUM_JOINTS:
+                raise ValueError(
+                    f"DHParameters.{name} must have {NUM_JOINTS} entries, got {len(values)}"
+                )
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"DHParameters.{name} must be finite, got {values}")
+            # Store plain floats so that equal parameters compare and hash equal.
+            object.__setattr__(self, name, tuple(float(v) for v in values))
+        if any(s not in (-1.0, 1.0) for s in self.joint_sign):
+            raise ValueError(f"DHParameters.joint_sign must be +1 or -1, got {self.joint_sign}")
+        if any(limit <= 0.0 for limit in self.joint_limit):
+            raise ValueError(
+                f"DHParameters.joint_limit must be positive, got {self.joint_limit}"
+            )
+        # Contiguous arrays for the compiled kernels, built once per parameter set.
+        arrays = tuple(
+            np.array(getattr(self, name), dtype=float)
+            for name in ("joint_sign", "theta_offset", "d", "a", "alpha")
+        )
+        for array in arrays:
+            array.setflags(write=False)
+        object.__setattr__(self, "_kernel_arrays", arrays)
+
+    def with_d(self, index: int, value: float) -> "DHParameters":
+        """A copy with d_{index+1} replaced (0-based index): the seed's d5 is index 4."""
+        d = list(self.d)
+        d[index] = value
+        return dataclasses.replace(self, d=tuple(d))
+
+    @property
+    def joint_limits_array(self) -> np.ndarray:
+        return np.array(self.joint_limit)
+
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """(joint_sign, theta_offset, d, a, alpha) as read-only float arrays."""
+        return self._kernel_arrays
+
+
+AMTEC_R7 = DHParameters()
+
+
+def validate_joint_vector(q, name: str = "q") -> np.ndarray:
+    """Returns q as a float array of shape (7,), or raises ValueError saying why not."""
+    array = np.asarray(q, dtype=float)
+    if array.shape != (NUM_JOINTS,):
+        raise ValueError(f"{name} must have shape ({NUM_JOINTS},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array}")
+    return array
+
+
+def validate_pose_vector(P, name: str = "pose") -> np.ndarray:
+    """Returns P as a float array of shape (6,), or raises ValueError saying why not."""
+    array = np.asarray(P, dtype=float)
+    if array.shape != (6,):
+        raise ValueError(
+            f"{name} must have shape (6,) = (x, y, z, alpha, beta, gamma), got {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array}")
+    return array
+
+
+def joint_frames(q, params: DHParameters | None = None) -> np.ndarray:
+    """Poses of DH frames 0..7 in the base frame B, shape (8, 4, 4) [m].
+
+    Frame 0 is the base (identity); frame i is attached to link i; frame 7 is the end
+    effector E (eq. 5.4-5.5), built by eq. 5.2 with the joint variables of Table 5.1.
+    """
+    params = AMTEC_R7 if params is None else params
+    q = validate_joint_vector(q)
+    frames = np.empty((NUM_JOINTS + 1, 4, 4))
+    _kernels.joint_frames_into(q, *params.kernel_arrays, frames)
+    return frames
+
+
+def forward_kinematics(q, params: DHParameters | None = None) -> np.ndarray:
+    """X_BE: the 4x4 homogeneous transform of the end effector in the base [m]."""
+    return joint_frames(q, params)[-1]
+
+
+def rotation_from_euler(alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """R = Rz(gamma) Ry(beta) Rx(alpha), eq. 5.9."""
+    R = np.empty((3, 3))
+    _kernels.rotation_from_euler_into(float(alpha), float(beta), float(gamma), R)
+    return R
+
+
+def euler_from_rotation(R) -> np.ndarray:
+    """(alpha, beta, gamma) of R per eq. 5.21, 5.24, 5.25 [rad], each in (-pi, pi].
+
+    gamma := 0 where n_x = n_y = 0 (beta = +-90 deg), as in the seed.
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
+    euler = np.empty(3)
+    _kernels.euler_into(np.ascontiguousarray(R), euler)
+    return euler
+
+
+def pose_vector(X) -> np.ndarray:
+    """P = (x, y, z, alpha, beta, gamma) of a 4x4 transform [m, rad]."""
+    X = np.asarray(X, dtype=float)
+    if X.shape != (4, 4):
+        raise ValueError(f"X must be a 4x4 homogeneous transform, got shape {X.shape}")
+    return np.concatenate([X[:3, 3], euler_from_rotation(X[:3, :3])])
+
+
+def pose_from_vector(P) -> np.ndarray:
+    """The 4x4 transform of a pose vector (the inverse of :func:`pose_vector`)."""
+    P = validate_pose_vector(P)
+    X = np.eye(4)
+    X[:3, :3] = rotation_from_euler(P[3], P[4], P[5])
+    X[:3, 3] = P[:3]
+    return X
+
+
+def wrap_angle(angle):
+    """Wraps angles to (-pi, pi]; works on scalars and arrays (same rule as the kernels)."""
+    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2.0 * math.pi)
+
+
+def pose_difference(P_a, P_b) -> np.ndarray:
+    """P_a (-) P_b: component-wise difference with the three angles wrapped to (-pi, pi].
+
+    This is the seed's 6-vector difference (Delta P_o); the wrap matters at the reference
+    pose, where alpha is about 179.4 deg and a naive difference jumps by 360 deg.
+    """
+    difference = np.asarray(P_a, dtype=float) - np.asarray(P_b, dtype=float)
+    difference[3:] = wrap_angle(difference[3:])
+    return difference
+
+
+def geometric_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
+    """J_0(q) of eq. 5.69, 6x7: rows (v, omega) of the EE in the base frame.
+
+    Column i is (z_{i-1} x (p_E - p_{i-1}), z_{i-1}) times the joint's sign, because
+    d(theta_i)/d(q_i) = joint_sign[i].
+    """
+    params = AMTEC_R7 if params is None else params
+    frames = joint_frames(q, params)
+    J = np.empty((6, NUM_JOINTS))
+    _kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
+    return J
+
+
+def euler_rate_matrix_inverse(euler, min_cos_beta: float | None = None) -> np.ndarray:
+    """S^{-1}(Phi) of eq. 5.66: maps the angular velocity to (alpha, beta, gamma) rates.
+
+    Singular at beta = +-90 deg. By default it raises ValueError there rather than
+    return inf; with ``min_cos_beta`` it bounds |cos(beta)| from below instead (for a
+    solver that must not stop, and whose damping absorbs the poor step).
+    """
+    _, beta, gamma = (float(v) for v in euler)
+    if min_cos_beta is None:
+        if abs(math.cos(beta)) < 1e-9:
+            raise ValueError(
+                f"Euler-rate Jacobian is singular at beta = {math.degrees(beta):.6f} deg"
+            )
+        min_cos_beta = 0.0
+    S_inv = np.empty((3, 3))
+    _kernels.euler_rate_inverse_into(beta, gamma, min_cos_beta, S_inv)
+    return S_inv
+
+
+def euler_rate_matrix(euler) -> np.ndarray:
+    """S(Phi) of eq. 5.65: omega = S(Phi) (alpha_dot, beta_dot, gamma_dot)."""
+    _, beta, gamma = euler
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    return np.array([[cg * cb, -sg, 0.0], [sg * cb, cg, 0.0], [-sb, 0.0, 1.0]])
+
+
+def euler_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
+    """J(q) of eq. 5.68, 6x7: d(x, y, z, alpha, beta, gamma)/dq."""
+    params = AMTEC_R7 if params is None else params
+    frames = joint_frames(q, params)
+    J = np.empty((6, NUM_JOINTS))
+    _kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
+    euler = euler_from_rotation(frames[-1, :3, :3])
+    J[3:] = euler_rate_matrix_inverse(euler) @ J[3:]
+    return J
+
+
+def rotation_vector(R) -> np.ndarray:
+    """The rotation vector (axis times angle, |.| in [0, pi]) of a rotation matrix."""
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
+    out = np.empty(3)
+    _kernels.rotation_vector_into(np.ascontiguousarray(R), out)
+    return out
+
+
+def orientation_distance(R_a, R_b) -> float:
+    """The angle of the rotation that takes R_b to R_a [rad], in [0, pi]."""
+    return float(np.linalg.norm(rotation_vector(np.asarray(R_a) @ np.asarray(R_b).T)))

@@ -1,0 +1,150 @@
+"""Quintic trajectory segments (seed ch. 4, eq. 4.4-4.9).
+
+Pure numpy, no Drake. A segment runs from t = 0 to t = duration. Evaluated outside
+that interval, the time is clamped to it: the segment reports its boundary state, which
+for the seed's straight moves (eq. 4.5) is at rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from optiguide.kinematics import pose_difference, validate_pose_vector
+
+
+def _finite_array(value, name: str) -> np.ndarray:
+    array = np.atleast_1d(np.asarray(value, dtype=float))
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return array
+
+
+def _validate_duration(te: float) -> float:
+    te = float(te)
+    if not math.isfinite(te) or te <= 0.0:
+        raise ValueError(f"segment duration te must be positive and finite, got {te}")
+    return te
+
+
+def quintic_coefficients(p0, pe, te, v0=0.0, ve=0.0, a0=0.0, ae=0.0) -> np.ndarray:
+    """Coefficients a_0..a_5 of eq. 4.7, shape (6,) for scalars or (6, n) for n-vectors.
+
+    p(t) = sum_k a_k t^k meets p(0) = p0, p(te) = pe, p'(0) = v0, p'(te) = ve,
+    p''(0) = a0 and p''(te) = ae.
+    """
+    te = _validate_duration(te)
+    all_scalar = all(np.ndim(value) == 0 for value in (p0, pe, v0, ve, a0, ae))
+    p0, pe, v0, ve, a0, ae = np.broadcast_arrays(
+        *(
+            _finite_array(value, name)
+            for value, name in zip((p0, pe, v0, ve, a0, ae), ("p0", "pe", "v0", "ve", "a0", "ae"))
+        )
+    )
+    coefficients = np.array(
+        [
+            p0,
+            v0,
+            a0 / 2.0,
+            (20 * pe - 20 * p0 - (8 * ve + 12 * v0) * te - (3 * a0 - ae) * te**2) / (2 * te**3),
+            (30 * p0 - 30 * pe + (14 * ve + 16 * v0) * te + (3 * a0 - 2 * ae) * te**2) / (2 * te**4),
+            (12 * pe - 12 * p0 - (6 * ve + 6 * v0) * te - (a0 - ae) * te**2) / (2 * te**5),
+        ]
+    )
+    return coefficients[:, 0] if all_scalar else coefficients
+
+
+@dataclass(frozen=True)
+class QuinticState:
+    """Position, velocity, acceleration and jerk at one time."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+class QuinticSegment:
+    """A quintic polynomial per coordinate (eq. 4.4, 4.9) on [0, duration].
+
+    Evaluated outside that interval, the time is clamped to it.
+    """
+
+    def __init__(self, p0, pe, duration, v0=0.0, ve=0.0, a0=0.0, ae=0.0):
+        self.duration = _validate_duration(duration)
+        p0 = _finite_array(p0, "p0")
+        self.dimension = np.broadcast(p0, _finite_array(pe, "pe")).shape[0]
+        coefficients = np.array(
+            quintic_coefficients(p0, pe, self.duration, v0, ve, a0, ae), dtype=float
+        ).reshape(6, -1)
+        self.coefficients = np.broadcast_to(coefficients, (6, self.dimension)).copy()
+
+    def evaluate(self, t: float) -> QuinticState:
+        t = float(t)
+        if math.isnan(t):
+            raise ValueError("t must not be NaN")
+        t = min(max(t, 0.0), self.duration)
+        a = self.coefficients
+        t2, t3, t4, t5 = t * t, t**3, t**4, t**5
+        return QuinticState(
+            position=a[0] + a[1] * t + a[2] * t2 + a[3] * t3 + a[4] * t4 + a[5] * t5,
+            velocity=a[1] + 2 * a[2] * t + 3 * a[3] * t2 + 4 * a[4] * t3 + 5 * a[5] * t4,
+            acceleration=2 * a[2] + 6 * a[3] * t + 12 * a[4] * t2 + 20 * a[5] * t3,
+            jerk=6 * a[3] + 24 * a[4] * t + 60 * a[5] * t2,
+        )
+
+    def position(self, t: float) -> np.ndarray:
+        return self.evaluate(t).position
+
+
+class PoseSegment(QuinticSegment):
+    """A straight quintic move between two pose 6-vectors (eq. 4.8-4.9).
+
+    The angles move along the *wrapped* difference, so going from alpha = 179 deg to
+    alpha = -179 deg turns by 2 deg, not by 358 deg; positions returned are re-wrapped
+    to (-pi, pi].
+    """
+
+    def __init__(self, P0, Pe, duration, V0=None, Ve=None, A0=None, Ae=None):
+        P0 = validate_pose_vector(P0, "P0")
+        Pe = validate_pose_vector(Pe, "Pe")
+        zeros = np.zeros(6)
+        # Unwrap the goal next to the start so that the polynomial takes the short way.
+        Pe_unwrapped = P0 + pose_difference(Pe, P0)
+        super().__init__(
+            P0,
+            Pe_unwrapped,
+            duration,
+            zeros if V0 is None else V0,
+            zeros if Ve is None else Ve,
+            zeros if A0 is None else A0,
+            zeros if Ae is None else Ae,
+        )
+
+    def evaluate(self, t: float) -> QuinticState:
+        state = super().evaluate(t)
+        position = state.position.copy()
+        position[3:] = pose_difference(position, np.zeros(6))[3:]
+        return QuinticState(position, state.velocity, state.acceleration, state.jerk)
+
+
+def duration_for_limits(distance: float, max_velocity: float, max_acceleration: float) -> float:
+    """Shortest duration of a rest-to-rest quintic over ``distance`` that keeps
+    |velocity| <= max_velocity and |acceleration| <= max_acceleration.
+
+    For the rest-to-rest quintic the peaks are v_max = 15/8 d/te and
+    a_max = 10/sqrt(3) d/te^2 (at t = te/2 and t = te (1/2 -+ sqrt(3)/6)).
+    """
+    distance = abs(float(distance))
+    if not (max_velocity > 0.0 and max_acceleration > 0.0):
+        raise ValueError(
+            f"limits must be positive, got velocity {max_velocity}, acceleration {max_acceleration}"
+        )
+    if not math.isfinite(distance):
+        raise ValueError(f"distance must be finite, got {distance}")
+    return max(
+        15.0 / 8.0 * distance / max_velocity,
+        math.sqrt(10.0 / math.sqrt(3.0) * distance / max_acceleration),
+    )
