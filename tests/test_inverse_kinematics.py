@@ -1,0 +1,205 @@
+"""Levenberg-Marquardt inverse kinematics (seed ch. 5.2.3-5.2.4)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.reference import Q_REF, triangle_trajectory
+
+LIMITS = AMTEC_R7.joint_limits_array
+
+
+def _assert_within_limits(q, what):
+    assert np.all(np.abs(q) <= LIMITS), f"{what}: q = {np.degrees(q)} deg is outside the limits"
+
+
+def test_round_trip_from_nearby_start():
+    """IK -> FK: a target made by FK from q_true is reached from a start 3 deg away."""
+    rng = np.random.default_rng(10)
+    ik = LevenbergMarquardtIK()
+    converged = 0
+    trials = 200
+    for _ in range(trials):
+        q_true = rng.uniform(-0.8 * LIMITS, 0.8 * LIMITS)
+        q_start = q_true + np.radians(rng.uniform(-3.0, 3.0, 7))
+        target = pose_vector(forward_kinematics(q_true))
+        result = ik.solve(target, q_start)
+        _assert_within_limits(result.q, "round trip")
+        if result.converged:
+            converged += 1
+            reached = pose_vector(forward_kinematics(result.q))
+            assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
+    # Random configurations include singular and near-limit ones; nearly all converge.
+    assert converged >= 0.95 * trials, f"only {converged}/{trials} round trips converged"
+
+
+def test_triangle_trajectory_fig_5_13():
+    """The planar triangle of Fig. 5.13 (quintic legs, 10 ms steps): every step reaches
+    its target within the seed's 10 iterations."""
+    targets = triangle_trajectory(step=0.01)
+    ik = LevenbergMarquardtIK(max_iterations=10)
+    q = Q_REF.copy()
+    worst_position = worst_orientation = 0.0
+    for k, target in enumerate(targets):
+        result = ik.solve(target, q)
+        assert result.converged, (
+            f"step {k}: not reached in {result.iterations} iterations "
+            f"({result.position_error * 1e3:.4f} mm, {math.degrees(result.orientation_error):.5f} deg)"
+        )
+        assert result.iterations <= 10
+        _assert_within_limits(result.q, f"triangle step {k}")
+        # FK of the returned joints, independently of what the solver reports.
+        reached = pose_vector(forward_kinematics(result.q))
+        worst_position = max(worst_position, float(np.linalg.norm(reached[:3] - target[:3])))
+        worst_orientation = max(worst_orientation, result.orientation_error)
+        q = result.q
+    assert worst_position <= 1e-5 and worst_orientation <= 1e-4
+    assert len(targets) > 500, "the triangle is a real trajectory, not a handful of points"
+
+
+def test_sinusoids_through_the_singular_zero_configuration_fig_5_15():
+    """Fig. 5.15: sinusoidal joint paths through q = 0 (the stretched-up arm, where axes
+    1, 3, 5, 7 line up) turned into EE poses and back through the IK: no jumps."""
+    amplitude = np.radians([40.0, 30.0, 40.0, 35.0, 40.0, 30.0, 40.0])
+    period = 4.0
+    times = np.arange(0.0, period / 2 + 1e-9, 0.01) - period / 4  # crosses 0 at t = 0
+    q_desired = amplitude * np.sin(2 * math.pi * times[:, None] / period)
+    assert np.abs(q_desired).min(axis=1).min() == pytest.approx(0.0, abs=1e-12)
+    ik = LevenbergMarquardtIK()
+    q = q_desired[0].copy()
+    q_ik = []
+    position_errors = []
+    for q_target in q_desired:
+        result = ik.solve(pose_vector(forward_kinematics(q_target)), q)
+        q = result.q
+        q_ik.append(q)
+        position_errors.append(result.position_error)
+    q_ik = np.array(q_ik)
+    largest_step = np.abs(np.diff(q_ik, axis=0)).max()
+    largest_desired_step = np.abs(np.diff(q_desired, axis=0)).max()
+    assert largest_step <= 3.0 * largest_desired_step, (
+        f"IK joint path jumps by {math.degrees(largest_step):.3f} deg in one 10 ms step; "
+        f"the desired path moves at most {math.degrees(largest_desired_step):.3f} deg"
+    )
+    assert max(position_errors) <= 1e-4, "the EE still follows its path through the singularity"
+
+
+def test_joint_limit_cost_turns_theta1_back_fig_5_17():
+    """Fig. 5.17: a Cartesian path whose natural solution drives theta_1 from 110 deg to
+    190 deg (a rotation of the whole arm about the base axis). Without the cost the
+    solver runs into the 160 deg stop; with it, theta_1 turns back inside the limit
+    while the EE stays on the path, using the arm's redundancy."""
+    q_start = np.radians([110.0, 45.0, 0.0, 60.0, 0.0, 30.0, 0.0])
+    s = np.linspace(0.0, 1.0, 801)
+    s = 10 * s**3 - 15 * s**4 + 6 * s**5
+    natural = np.repeat(q_start[None], len(s), axis=0)
+    natural[:, 0] += np.radians(80.0) * s
+    assert math.degrees(natural[:, 0].max()) == pytest.approx(190.0)
+    targets = [pose_vector(forward_kinematics(q)) for q in natural]
+
+    def track(ik):
+        q = q_start.copy()
+        theta1, converged = [], 0
+        for target in targets:
+            result = ik.solve(target, q)
+            q = result.q
+            _assert_within_limits(q, "theta_1 path")
+            theta1.append(q[0])
+            converged += result.converged
+        return np.degrees(theta1), converged
+
+    theta1_without, _ = track(LevenbergMarquardtIK(joint_limit_cost=False))
+    theta1_with, converged_with = track(LevenbergMarquardtIK(joint_limit_cost=True))
+    assert theta1_without.max() == pytest.approx(160.0), "without E_u theta_1 hits the stop"
+    assert theta1_with.max() < 150.0, f"with E_u theta_1 peaks at {theta1_with.max():.2f} deg"
+    assert theta1_with[-1] < theta1_with.max() - 2.0, "theta_1 turns back, it does not park"
+    assert converged_with == len(targets), "the EE reaches every target of the path"
+
+
+def test_unreachable_target_is_flagged_best_effort():
+    ik = LevenbergMarquardtIK()
+    target = np.array([2.0, 0.0, 0.3, 0.0, 0.0, 0.0])  # 2 m away: out of reach
+    result = ik.solve(target, Q_REF)
+    assert not result.converged
+    assert result.iterations == ik.max_iterations
+    _assert_within_limits(result.q, "unreachable target")
+    start_error = np.linalg.norm(forward_kinematics(Q_REF)[:3, 3] - target[:3])
+    assert result.position_error < start_error, "best effort moves toward the target"
+
+
+def test_never_outside_joint_limits():
+    rng = np.random.default_rng(11)
+    ik = LevenbergMarquardtIK()
+    for _ in range(200):
+        target = np.concatenate([rng.uniform(-1.2, 1.2, 3), rng.uniform(-math.pi, math.pi, 3)])
+        q_start = rng.uniform(-1.3 * LIMITS, 1.3 * LIMITS)  # starts outside are clamped
+        result = ik.solve(target, q_start)
+        _assert_within_limits(result.q, f"target {target}")
+
+
+def test_rotation_vector_error_works_at_beta_90():
+    """Where the Euler form is singular (beta = 90 deg, eq. 5.66 divides by cos(beta)),
+    the rotation-vector error still converges within the 10-iteration budget."""
+    q_near = np.radians([62.4, 31.5, 3.9, -42.6, 17.5, -44.3, 21.3])  # beta ~ 88.7 deg
+    target = pose_vector(forward_kinematics(q_near))
+    target[4] = math.pi / 2
+    polish = LevenbergMarquardtIK(orientation_error="rotation_vector", max_iterations=100)
+    solution = polish.solve(target, q_near)
+    assert solution.converged, "a beta = 90 deg pose next to q_near is reachable"
+    q_start = solution.q + np.radians([2.0, -2.0, 2.0, -2.0, 2.0, -2.0, 2.0])
+    by_rotation_vector = LevenbergMarquardtIK(orientation_error="rotation_vector").solve(
+        target, q_start
+    )
+    by_euler = LevenbergMarquardtIK(orientation_error="euler").solve(target, q_start)
+    assert by_rotation_vector.converged and by_rotation_vector.iterations <= 10
+    assert by_rotation_vector.orientation_error <= by_euler.orientation_error
+
+
+def test_iteration_budget_is_respected():
+    target = pose_vector(forward_kinematics(np.radians([10, 40, 10, 60, 10, 30, 10])))
+    for budget in (1, 3):
+        result = LevenbergMarquardtIK(max_iterations=budget).solve(target, Q_REF)
+        assert result.iterations <= budget
+
+
+def test_warm_start_at_the_solution_needs_no_iteration():
+    target = pose_vector(forward_kinematics(Q_REF))
+    result = LevenbergMarquardtIK().solve(target, Q_REF)
+    assert result.iterations == 0 and result.converged
+    np.testing.assert_array_equal(result.q, Q_REF)
+
+
+@pytest.mark.parametrize(
+    "target, q_start, message",
+    [
+        (np.zeros(5), Q_REF, r"target_pose_vector must have shape \(6,\)"),
+        (np.array([0.4, 0, 0.3, 0, np.nan, 0]), Q_REF, "target_pose_vector must be finite"),
+        (np.array([0.4, 0, np.inf, 0, 0, 0]), Q_REF, "target_pose_vector must be finite"),
+        (np.array([0.4, 0, 0.3, 0, 0, 0]), np.zeros(6), r"q_start must have shape \(7,\)"),
+        (np.array([0.4, 0, 0.3, 0, 0, 0]), np.full(7, np.nan), "q_start must be finite"),
+    ],
+)
+def test_bad_input_raises_value_error(target, q_start, message):
+    with pytest.raises(ValueError, match=message):
+        LevenbergMarquardtIK().solve(target, q_start)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(max_iterations=0), "max_iterations"),
+        (dict(max_iterations=2.5), "max_iterations"),
+        (dict(orientation_error="quaternion"), "orientation_error"),
+        (dict(joint_limit_exponent=5), "joint_limit_exponent"),
+        (dict(lambda_initial=-1.0), "lambda_initial"),
+        (dict(lambda_factor=1.0), "lambda_factor"),
+        (dict(position_tolerance=math.nan), "position_tolerance"),
+        (dict(params="amtec"), "params"),
+    ],
+)
+def test_bad_settings_raise_value_error(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        LevenbergMarquardtIK(**kwargs)
