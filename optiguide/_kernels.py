@@ -7,8 +7,11 @@ over scalars so that numba compiles them to machine code; the IK must fit many c
 into one 10 ms cycle, and the HIL loop shares the CPU with a 1 ms CAN tick.
 
 Set ``NUMBA_DISABLE_JIT=1`` to run them as ordinary Python (slow, but steppable in a
-debugger). Compiled code is cached on disk next to this file (``cache=True``), so the
-compile cost is paid once per machine, not once per process.
+debugger). Compiled code is cached on disk next to this file (``cache=True``): the
+compile (about 4 s on the 2-core CI machine) is paid once per machine, and a new process
+then loads it in about 0.3 s on its first call (``scripts/benchmark_ik.py`` measures both).
+Callers pass fresh, writable, contiguous float64 arrays: numba compiles a separate variant
+for read-only or strided arrays, which would stall a control loop for seconds.
 """
 
 from __future__ import annotations
@@ -74,7 +77,9 @@ def geometric_jacobian_into(frames, sign, J):
 @_jit
 def wrap(angle):
     """angle wrapped to (-pi, pi]."""
-    return math.pi - (math.pi - angle) % (2.0 * math.pi)
+    wrapped = math.pi - (math.pi - angle) % (2.0 * math.pi)
+    # Rounding can land exactly on -pi (e.g. pi + 4e-16); the interval is open there.
+    return wrapped + 2.0 * math.pi if wrapped <= -math.pi else wrapped
 
 
 @_jit
@@ -290,8 +295,8 @@ def _ik_evaluate(
     SETTING_LAMBDA_FACTOR,
     SETTING_POSITION_WEIGHT,
     SETTING_ORIENTATION_WEIGHT,
-    SETTING_POSITION_TOLERANCE,
-    SETTING_ORIENTATION_TOLERANCE,
+    SETTING_STOP_POSITION_TOLERANCE,
+    SETTING_STOP_ORIENTATION_TOLERANCE,
 ) = range(11)
 NUM_SETTINGS = 11
 # Layout of the ``info`` array written by :func:`lm_solve`.
@@ -309,6 +314,9 @@ def _all_finite(x):
 @_jit
 def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_out, info):
     """Levenberg-Marquardt on eq. 5.71 (eq. 5.51-5.53), warm-started at q_start.
+
+    Iterates until the pose error is within the stop tolerances or the budget of
+    linear solves is spent.
 
     Writes the solution into q_out and (position error [m], orientation error [rad],
     |weighted pose residual| without E_u, sum of E_u) into info; returns the number of
@@ -328,8 +336,8 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     lambda_factor = settings[SETTING_LAMBDA_FACTOR]
     w_pos = settings[SETTING_POSITION_WEIGHT]
     w_ori = settings[SETTING_ORIENTATION_WEIGHT]
-    tol_pos = settings[SETTING_POSITION_TOLERANCE]
-    tol_ori = settings[SETTING_ORIENTATION_TOLERANCE]
+    tol_pos = settings[SETTING_STOP_POSITION_TOLERANCE]
+    tol_ori = settings[SETTING_STOP_ORIENTATION_TOLERANCE]
 
     R_target = np.empty((3, 3))
     rotation_from_euler_into(P_target[3], P_target[4], P_target[5], R_target)

@@ -1,6 +1,7 @@
 """Inverse kinematics by Levenberg-Marquardt (seed ch. 5.2.2-5.2.3).
 
-Pure numpy, no Drake.
+No Drake: numpy, with the iteration itself in a numba-compiled kernel
+(:mod:`optiguide._kernels`).
 
 The solver minimises eq. 5.71, the squared pose error plus the joint-limit cost of
 Table 5.3, ``E_u(q_i) = 0.1 (q_i / q_i,max)^20``, by the LM iteration of eq. 5.51-5.53:
@@ -23,6 +24,18 @@ Decisions the seed leaves open (SPEC §4):
 * The default orientation error is the wrapped Euler 6-vector of the seed; the
   rotation-vector (SO(3) log) error is the option ``orientation_error="rotation_vector"``.
   The Euler form is singular at beta = +-90 deg, where its Jacobian has 1/cos(beta).
+* lambda_0 = 10 (in the mm/deg units): about 1e-4 of the position and 1e-2 of the
+  orientation curvature of 2 J^T J at the reference pose, so steps are nearly
+  Gauss-Newton, while it damps the null-space motion that E_u drives to a few tenths
+  of a degree per cycle (with lambda_0 = 1 it reaches several degrees per cycle).
+* Tolerances. Because E_u is *added* to the pose error (eq. 5.71), the minimum of the
+  seed's cost is not at zero pose error wherever a joint sits near a limit: the pose
+  error there balances the gradient of E_u. Measured along the reference experiment
+  (Exp. 1, the object resting at C with q3 near -140 deg) this bias reaches 1.02e-4 rad
+  (0.006 deg) and 1e-6 m. ``converged`` therefore means "within 1e-5 m and 2e-4 rad"
+  (0.01 mm, 0.011 deg: above that bias and 4-10 times below the 0.1 mm / 0.05 deg the
+  closed loop has to hold), while the iteration goes on to the far tighter stop
+  tolerances (1e-7 m, 1e-6 rad) or the budget, whichever comes first.
 """
 
 from __future__ import annotations
@@ -75,7 +88,11 @@ class LevenbergMarquardtIK:
         joint_limit_weight, joint_limit_exponent: E_u = weight (q/q_max)^exponent.
         lambda_initial, lambda_factor: lambda_0 and alpha of eq. 5.51-5.52.
         position_weight [1/m], orientation_weight [1/rad]: residual scaling, see module.
-        position_tolerance [m], orientation_tolerance [rad]: convergence test.
+        position_tolerance [m], orientation_tolerance [rad]: a result within both is
+            ``converged`` (the target is reached).
+        stop_position_tolerance [m], stop_orientation_tolerance [rad]: iterate until the
+            error is within these (or the budget is spent); far tighter, so that a slowly
+            moving target is followed smoothly rather than in tolerance-sized steps.
     """
 
     def __init__(
@@ -92,7 +109,9 @@ class LevenbergMarquardtIK:
         position_weight: float = 1000.0,
         orientation_weight: float = 180.0 / math.pi,
         position_tolerance: float = 1e-5,
-        orientation_tolerance: float = 1e-4,
+        orientation_tolerance: float = 2e-4,
+        stop_position_tolerance: float = 1e-7,
+        stop_orientation_tolerance: float = 1e-6,
     ):
         self.params = AMTEC_R7 if params is None else params
         if not isinstance(self.params, DHParameters):
@@ -114,10 +133,16 @@ class LevenbergMarquardtIK:
             orientation_weight=orientation_weight,
             position_tolerance=position_tolerance,
             orientation_tolerance=orientation_tolerance,
+            stop_position_tolerance=stop_position_tolerance,
+            stop_orientation_tolerance=stop_orientation_tolerance,
         )
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {value}")
+        if stop_position_tolerance > position_tolerance or (
+            stop_orientation_tolerance > orientation_tolerance
+        ):
+            raise ValueError("stop tolerances must not be looser than the convergence tolerances")
         if not (math.isfinite(lambda_factor) and lambda_factor > 1.0):
             raise ValueError(f"lambda_factor must be > 1, got {lambda_factor}")
 
@@ -144,11 +169,10 @@ class LevenbergMarquardtIK:
             (_kernels.SETTING_LAMBDA_FACTOR, lambda_factor),
             (_kernels.SETTING_POSITION_WEIGHT, position_weight),
             (_kernels.SETTING_ORIENTATION_WEIGHT, orientation_weight),
-            (_kernels.SETTING_POSITION_TOLERANCE, position_tolerance),
-            (_kernels.SETTING_ORIENTATION_TOLERANCE, orientation_tolerance),
+            (_kernels.SETTING_STOP_POSITION_TOLERANCE, stop_position_tolerance),
+            (_kernels.SETTING_STOP_ORIENTATION_TOLERANCE, stop_orientation_tolerance),
         ):
             self._settings[index] = float(value)
-        self._settings.setflags(write=False)
 
     def joint_limit_costs(self, q) -> np.ndarray:
         """E_u(q_i) of Table 5.3, one per joint."""
@@ -163,8 +187,9 @@ class LevenbergMarquardtIK:
         target is not an error: it returns the best configuration found with
         ``converged=False``.
         """
-        P_target = np.asarray(target_pose_vector, dtype=float)
-        q_start = np.asarray(q_start, dtype=float)
+        # Fresh writable copies: the kernel must never see read-only or strided arrays.
+        P_target = np.array(target_pose_vector, dtype=float)
+        q_start = np.array(q_start, dtype=float)
         if P_target.shape != (6,):
             validate_pose_vector(P_target, "target_pose_vector")
         if q_start.shape != (NUM_JOINTS,):

@@ -76,8 +76,6 @@ class DHParameters:
             np.array(getattr(self, name), dtype=float)
             for name in ("joint_sign", "theta_offset", "d", "a", "alpha")
         )
-        for array in arrays:
-            array.setflags(write=False)
         object.__setattr__(self, "_kernel_arrays", arrays)
 
     def with_d(self, index: int, value: float) -> "DHParameters":
@@ -92,7 +90,10 @@ class DHParameters:
 
     @property
     def kernel_arrays(self) -> tuple[np.ndarray, ...]:
-        """(joint_sign, theta_offset, d, a, alpha) as read-only float arrays."""
+        """(joint_sign, theta_offset, d, a, alpha) as float arrays for the kernels.
+
+        Do not modify them; they are writable only because numba compiles a separate
+        kernel variant for read-only arrays."""
         return self._kernel_arrays
 
 
@@ -100,8 +101,12 @@ AMTEC_R7 = DHParameters()
 
 
 def validate_joint_vector(q, name: str = "q") -> np.ndarray:
-    """Returns q as a float array of shape (7,), or raises ValueError saying why not."""
-    array = np.asarray(q, dtype=float)
+    """Returns q as a new float array of shape (7,), or raises ValueError saying why not.
+
+    Always a fresh, writable, contiguous copy: the compiled kernels would otherwise
+    compile a second variant (seconds) the first time they see a read-only array.
+    """
+    array = np.array(q, dtype=float)
     if array.shape != (NUM_JOINTS,):
         raise ValueError(f"{name} must have shape ({NUM_JOINTS},), got {array.shape}")
     if not np.all(np.isfinite(array)):
@@ -110,8 +115,9 @@ def validate_joint_vector(q, name: str = "q") -> np.ndarray:
 
 
 def validate_pose_vector(P, name: str = "pose") -> np.ndarray:
-    """Returns P as a float array of shape (6,), or raises ValueError saying why not."""
-    array = np.asarray(P, dtype=float)
+    """Returns P as a new float array of shape (6,), or raises ValueError saying why not
+    (a fresh copy, as in :func:`validate_joint_vector`)."""
+    array = np.array(P, dtype=float)
     if array.shape != (6,):
         raise ValueError(
             f"{name} must have shape (6,) = (x, y, z, alpha, beta, gamma), got {array.shape}"
@@ -155,7 +161,7 @@ def euler_from_rotation(R) -> np.ndarray:
     if R.shape != (3, 3):
         raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
     euler = np.empty(3)
-    _kernels.euler_into(np.ascontiguousarray(R), euler)
+    _kernels.euler_into(np.array(R), euler)
     return euler
 
 
@@ -178,7 +184,9 @@ def pose_from_vector(P) -> np.ndarray:
 
 def wrap_angle(angle):
     """Wraps angles to (-pi, pi]; works on scalars and arrays (same rule as the kernels)."""
-    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2.0 * math.pi)
+    wrapped = math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2.0 * math.pi)
+    # Rounding can land exactly on -pi (e.g. pi + 4e-16); the interval is open there.
+    return np.where(wrapped <= -math.pi, wrapped + 2.0 * math.pi, wrapped)
 
 
 def pose_difference(P_a, P_b) -> np.ndarray:
@@ -249,7 +257,7 @@ def rotation_vector(R) -> np.ndarray:
     if R.shape != (3, 3):
         raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
     out = np.empty(3)
-    _kernels.rotation_vector_into(np.ascontiguousarray(R), out)
+    _kernels.rotation_vector_into(np.array(R), out)
     return out
 
 

@@ -135,6 +135,8 @@ def test_pose_difference_wraps_angles():
     )
     assert wrap_angle(math.pi) == pytest.approx(math.pi)
     assert wrap_angle(-math.pi) == pytest.approx(math.pi), "(-pi, pi]: -pi maps to pi"
+    just_above_pi = np.nextafter(math.pi, 4.0)  # np.mod rounds this to exactly -pi
+    assert -math.pi < wrap_angle(just_above_pi) <= math.pi
 
 
 def test_geometric_jacobian_matches_finite_differences():

@@ -1,0 +1,3 @@
+from optiguide.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The seed's experiments and the runs users start from the command line."""

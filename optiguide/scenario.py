@@ -1,0 +1,179 @@
+"""Scenario configuration: a dataclass tree loaded from ``diagrams/*.yaml``.
+
+Follows Drake's ``hardware_sim`` pattern: ``pydrake.common.yaml.yaml_load_typed`` reads
+the file into the dataclasses (unknown keys are errors), then ``--set FIELD=VALUE``
+overrides from the command line are applied the same way, then :meth:`Scenario.validate`
+checks ranges and names the offending key. SI units throughout.
+"""
+
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+
+from optiguide.inverse_kinematics import ORIENTATION_ERRORS
+from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is malformed or out of range."""
+
+
+@dataclass
+class SlideConfig:
+    # Positions C, B, A along the slide axis relative to the slide origin [m] (SPEC §9).
+    position_c: float = -0.270
+    position_b: float = 0.0
+    position_a: float = 0.230
+    # Cruise speeds of the moves C->B, B->A, A->B [m/s] (Table 7.2).
+    speed_c_to_b: float = 0.050
+    speed_b_to_a: float = 0.075
+    speed_a_to_b: float = 0.100
+    # Rest after each move [s] (an assumption: Fig. 7.5 shows dwells, not their length).
+    dwell: float = 3.0
+    # The slide's own acceleration limit [m/s^2] (an assumption: the seed gives none).
+    acceleration: float = 0.5
+    # Unit direction of the slide axis in the robot base frame B.
+    direction: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
+
+
+@dataclass
+class InverseKinematicsConfig:
+    # Linear solves per 10 ms cycle (seed: 10).
+    max_iterations: int = 10
+    # "euler" (the seed's wrapped 6-vector) or "rotation_vector".
+    orientation_error: str = "euler"
+    # Include the joint-limit cost of Table 5.3 (eq. 5.71).
+    joint_limit_cost: bool = True
+
+
+@dataclass
+class ControllerConfig:
+    # DH offsets d_1..d_7 the controller believes [m] (Table 5.1); the plant keeps the
+    # true values. The seed's robustness runs use d5 = 0.303 and 0.300.
+    d: list[float] = field(default_factory=lambda: list(AMTEC_R7.d))
+    # The controller's cycle (TG1, TG2, IK, FK) [s] (SPEC §1).
+    period: float = 0.01
+    # TG1's Cartesian limits for the approach move [m/s, m/s^2] and [rad/s, rad/s^2].
+    approach_max_velocity: float = 0.05
+    approach_max_acceleration: float = 0.1
+    approach_max_angular_velocity: float = 0.2
+    approach_max_angular_acceleration: float = 0.4
+    inverse_kinematics: InverseKinematicsConfig = field(default_factory=InverseKinematicsConfig)
+
+
+@dataclass
+class Scenario:
+    # Short name, used in file names and reports.
+    name: str = "unnamed"
+    # One line on what this scenario reproduces.
+    description: str = ""
+    # Joint configuration the robot starts in [deg] (SPEC §9: q_ref).
+    q_start_deg: list[float] = field(
+        default_factory=lambda: [-29.6, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5]
+    )
+    # Rest before the slide starts, after TG1 has placed the EE [s].
+    settle_time: float = 1.0
+    # Simulated time [s]; 0 runs to the end of the slide program plus one dwell.
+    duration: float = 0.0
+    slide: SlideConfig = field(default_factory=SlideConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    @property
+    def q_start(self) -> np.ndarray:
+        return np.radians(self.q_start_deg)
+
+    def validate(self) -> "Scenario":
+        """Raises ScenarioError naming the first out-of-range key; returns self."""
+        _require(len(self.q_start_deg) == NUM_JOINTS, "q_start_deg", "must have 7 entries")
+        limits_deg = np.degrees(AMTEC_R7.joint_limits_array)
+        for i, (value, limit) in enumerate(zip(self.q_start_deg, limits_deg)):
+            _require(
+                math.isfinite(value) and abs(value) <= limit,
+                f"q_start_deg[{i}]",
+                f"must lie within the joint limit +-{limit:g} deg, got {value}",
+            )
+        _require(self.settle_time >= 0.0, "settle_time", f"must be >= 0, got {self.settle_time}")
+        _require(self.duration >= 0.0, "duration", f"must be >= 0, got {self.duration}")
+        slide = self.slide
+        for key in ("speed_c_to_b", "speed_b_to_a", "speed_a_to_b", "acceleration"):
+            value = getattr(slide, key)
+            _require(value > 0.0 and math.isfinite(value), f"slide.{key}", f"must be > 0, got {value}")
+        _require(slide.dwell >= 0.0, "slide.dwell", f"must be >= 0, got {slide.dwell}")
+        _require(len(slide.direction) == 3, "slide.direction", "must have 3 entries")
+        norm = float(np.linalg.norm(slide.direction))
+        _require(
+            abs(norm - 1.0) < 1e-6, "slide.direction", f"must be a unit vector, |.| = {norm}"
+        )
+        controller = self.controller
+        _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
+        _require(controller.period > 0.0, "controller.period", f"must be > 0, got {controller.period}")
+        for key in (
+            "approach_max_velocity",
+            "approach_max_acceleration",
+            "approach_max_angular_velocity",
+            "approach_max_angular_acceleration",
+        ):
+            value = getattr(controller, key)
+            _require(value > 0.0, f"controller.{key}", f"must be > 0, got {value}")
+        ik = controller.inverse_kinematics
+        _require(
+            ik.max_iterations >= 1,
+            "controller.inverse_kinematics.max_iterations",
+            f"must be >= 1, got {ik.max_iterations}",
+        )
+        _require(
+            ik.orientation_error in ORIENTATION_ERRORS,
+            "controller.inverse_kinematics.orientation_error",
+            f"must be one of {ORIENTATION_ERRORS}, got {ik.orientation_error!r}",
+        )
+        return self
+
+    def controller_parameters(self):
+        """The DH parameters the controller computes with (true a, alpha, limits)."""
+        return dataclasses.replace(AMTEC_R7, d=tuple(self.controller.d))
+
+
+def _require(condition: bool, key: str, message: str) -> None:
+    if not condition:
+        raise ScenarioError(f"scenario key '{key}' {message}")
+
+
+def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Reads a scenario file, applies ``FIELD=VALUE`` overrides (dotted field paths,
+    VALUE in YAML syntax, e.g. ``slide.dwell=1.5`` or ``controller.d=[...]``), and
+    validates the result."""
+    path = Path(filename)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    try:
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path))
+    except (RuntimeError, ValueError) as error:
+        raise ScenarioError(f"{path}: {error}") from error
+    for override in overrides:
+        scenario = apply_override(scenario, override)
+    return scenario.validate()
+
+
+def apply_override(scenario: Scenario, override: str) -> Scenario:
+    """``scenario`` with one ``dotted.field=VALUE`` override applied."""
+    key, separator, text = override.partition("=")
+    key = key.strip()
+    if not separator or not key:
+        raise ScenarioError(f"override {override!r} must look like FIELD=VALUE")
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ScenarioError(f"override {override!r}: VALUE is not valid YAML: {error}") from error
+    nested: object = value
+    for part in reversed(key.split(".")):
+        nested = {part: nested}
+    try:
+        return yaml_load_typed(schema=Scenario, data=yaml.safe_dump(nested), defaults=scenario)
+    except (RuntimeError, ValueError) as error:
+        raise ScenarioError(f"override {override!r}: {error}") from error

@@ -1,0 +1,76 @@
+"""Scenario loading, overrides and the ``optiguide simulate`` command."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from optiguide.cli import main
+from optiguide.scenario import ScenarioError, load_scenario
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+EXPERIMENT_1 = REPOSITORY / "diagrams" / "experiment1.yaml"
+
+
+def test_experiment1_loads():
+    scenario = load_scenario(EXPERIMENT_1)
+    assert scenario.name == "experiment1"
+    assert scenario.slide.speed_b_to_a == pytest.approx(0.075), "Table 7.2, Exp. 1"
+    np.testing.assert_allclose(scenario.controller.d[4], 0.305)
+
+
+def test_overrides_change_only_the_named_field():
+    scenario = load_scenario(EXPERIMENT_1, ["slide.dwell=1.5", "controller.d=[0.335, 0, 0.3, 0, 0.303, 0, 0.2]"])
+    assert scenario.slide.dwell == 1.5
+    assert scenario.controller_parameters().d[4] == pytest.approx(0.303)
+    assert scenario.slide.speed_c_to_b == pytest.approx(0.050), "other fields keep their values"
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("slide.colour=red", "unknown"),
+        ("slide.dwell=-1", "slide.dwell"),
+        ("slide.direction=[1, 1, 0]", "unit vector"),
+        ("q_start_deg=[0, 0, 0, 200, 0, 0, 0]", r"q_start_deg\[3\]"),
+        ("controller.inverse_kinematics.orientation_error=quaternion", "orientation_error"),
+        ("nonsense", "FIELD=VALUE"),
+    ],
+)
+def test_bad_overrides_name_the_key(override, message):
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(EXPERIMENT_1, [override])
+
+
+def test_unknown_key_in_file_is_an_error(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(EXPERIMENT_1.read_text() + "\nspeed_of_light: 3.0e8\n")
+    with pytest.raises(ScenarioError, match="speed_of_light"):
+        load_scenario(bad)
+    with pytest.raises(ScenarioError, match="does not exist"):
+        load_scenario(tmp_path / "missing.yaml")
+
+
+def test_simulate_writes_summary_signals_and_plot(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main([
+        "simulate", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet",
+        "--set", "slide.dwell=0.5", "--set", "duration=12.0",
+    ])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["closed_loop"] is False, "the preview must say it is not the closed loop"
+    assert summary["simulated_time_s"] == pytest.approx(12.0)
+    assert summary["ik_converged_fraction"] == 1.0
+    assert summary["errors"]["all"]["max_position_mm"] < 0.01
+    signals = np.load(out / "signals.npz")
+    assert signals["joint_angles"].shape == (summary["steps"], 7)
+    assert (out / "preview.png").stat().st_size > 10_000
+    assert "kinematic preview" in capsys.readouterr().out
+
+
+def test_simulate_reports_bad_scenario_without_traceback(tmp_path, capsys):
+    code = main(["simulate", "--scenario", str(EXPERIMENT_1), "--out", str(tmp_path), "--set", "slide.dwell=-2"])
+    assert code == 2
+    assert "slide.dwell" in capsys.readouterr().err
