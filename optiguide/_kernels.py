@@ -297,8 +297,10 @@ def _ik_evaluate(
     SETTING_ORIENTATION_WEIGHT,
     SETTING_STOP_POSITION_TOLERANCE,
     SETTING_STOP_ORIENTATION_TOLERANCE,
-) = range(11)
-NUM_SETTINGS = 11
+    SETTING_POSITION_TOLERANCE,
+    SETTING_ORIENTATION_TOLERANCE,
+) = range(13)
+NUM_SETTINGS = 13
 # Layout of the ``info`` array written by :func:`lm_solve`.
 INFO_POSITION_ERROR, INFO_ORIENTATION_ERROR, INFO_RESIDUAL, INFO_LIMIT_COST = range(4)
 
@@ -315,7 +317,8 @@ def _all_finite(x):
 def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_out, info):
     """Levenberg-Marquardt on eq. 5.71 (eq. 5.51-5.53), warm-started at q_start.
 
-    Iterates until the pose error is within the stop tolerances or the budget of
+    Iterates until the pose error is within the stop tolerances, or it is within the
+    (looser) convergence tolerances and has stopped halving per step, or the budget of
     linear solves is spent.
 
     Writes the solution into q_out and (position error [m], orientation error [rad],
@@ -336,8 +339,10 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     lambda_factor = settings[SETTING_LAMBDA_FACTOR]
     w_pos = settings[SETTING_POSITION_WEIGHT]
     w_ori = settings[SETTING_ORIENTATION_WEIGHT]
-    tol_pos = settings[SETTING_STOP_POSITION_TOLERANCE]
-    tol_ori = settings[SETTING_STOP_ORIENTATION_TOLERANCE]
+    stop_pos = settings[SETTING_STOP_POSITION_TOLERANCE]
+    stop_ori = settings[SETTING_STOP_ORIENTATION_TOLERANCE]
+    tol_pos = settings[SETTING_POSITION_TOLERANCE]
+    tol_ori = settings[SETTING_ORIENTATION_TOLERANCE]
 
     R_target = np.empty((3, 3))
     rotation_from_euler_into(P_target[3], P_target[4], P_target[5], R_target)
@@ -364,7 +369,7 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     )
     lam = lambda_initial
     iterations = 0
-    while iterations < max_iterations and not (e_pos <= tol_pos and e_ori <= tol_ori):
+    while iterations < max_iterations and not (e_pos <= stop_pos and e_ori <= stop_ori):
         iterations += 1
         # eq. 5.51: (2 J^T J + lambda I) h = -2 J^T y
         for r in range(NUM_JOINTS):
@@ -395,8 +400,15 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
                 q[i] = q_trial[i]
             y, y_trial = y_trial, y
             J, J_trial = J_trial, J
+            previous_error = max(e_pos / tol_pos, e_ori / tol_ori)
             cost, e_pos, e_ori = cost_trial, e_pos_trial, e_ori_trial
             lam = lambda_initial
+            # Reached, and the pose error no longer halves per step: the minimum of
+            # eq. 5.71 is not at zero pose error near a joint limit (the E_u gradient
+            # holds it off), so further steps only trade pose error against E_u.
+            error = max(e_pos / tol_pos, e_ori / tol_ori)
+            if error <= 1.0 and error > 0.5 * previous_error:
+                break
         else:
             lam *= lambda_factor
     pose_residual = 0.0

@@ -34,8 +34,10 @@ Decisions the seed leaves open (SPEC §4):
   (Exp. 1, the object resting at C with q3 near -140 deg) this bias reaches 1.02e-4 rad
   (0.006 deg) and 1e-6 m. ``converged`` therefore means "within 1e-5 m and 2e-4 rad"
   (0.01 mm, 0.011 deg: above that bias and 4-10 times below the 0.1 mm / 0.05 deg the
-  closed loop has to hold), while the iteration goes on to the far tighter stop
-  tolerances (1e-7 m, 1e-6 rad) or the budget, whichever comes first.
+  closed loop has to hold). The iteration goes on to the far tighter stop tolerances
+  (1e-7 m, 1e-6 rad), so that a slowly moving target is followed smoothly, not in
+  1e-5 m steps; it stops earlier once the target is reached and the pose error no
+  longer halves per step (the bias above), and in any case after the budget.
 """
 
 from __future__ import annotations
@@ -91,8 +93,8 @@ class LevenbergMarquardtIK:
         position_tolerance [m], orientation_tolerance [rad]: a result within both is
             ``converged`` (the target is reached).
         stop_position_tolerance [m], stop_orientation_tolerance [rad]: iterate until the
-            error is within these (or the budget is spent); far tighter, so that a slowly
-            moving target is followed smoothly rather than in tolerance-sized steps.
+            error is within these, or it is within the convergence tolerances and no
+            longer halves per step, or the budget is spent.
     """
 
     def __init__(
@@ -171,6 +173,8 @@ class LevenbergMarquardtIK:
             (_kernels.SETTING_ORIENTATION_WEIGHT, orientation_weight),
             (_kernels.SETTING_STOP_POSITION_TOLERANCE, stop_position_tolerance),
             (_kernels.SETTING_STOP_ORIENTATION_TOLERANCE, stop_orientation_tolerance),
+            (_kernels.SETTING_POSITION_TOLERANCE, position_tolerance),
+            (_kernels.SETTING_ORIENTATION_TOLERANCE, orientation_tolerance),
         ):
             self._settings[index] = float(value)
 
