@@ -32,3 +32,7 @@ controller:
     max_iterations: 10
     orientation_error: euler
     joint_limit_cost: true
+robot:
+  # Vel% and Acc% of the PowerCube modules: a quarter of the maximum (seed ch. 7).
+  velocity_percent: 25.0
+  acceleration_percent: 25.0

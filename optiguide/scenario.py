@@ -43,6 +43,14 @@ class SlideConfig:
 
 
 @dataclass
+class RobotConfig:
+    # The PowerCube modules' Vel% and Acc%: their ramp limits as a percentage of the
+    # modules' maxima (seed ch. 7: a quarter of the maximum for the experiments).
+    velocity_percent: float = 25.0
+    acceleration_percent: float = 25.0
+
+
+@dataclass
 class InverseKinematicsConfig:
     # Linear solves per 10 ms cycle (seed: 10).
     max_iterations: int = 10
@@ -82,6 +90,7 @@ class Scenario:
     # Simulated time [s]; 0 runs to the end of the slide program plus one dwell.
     duration: float = 0.0
     slide: SlideConfig = field(default_factory=SlideConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 
     @property
@@ -110,6 +119,9 @@ class Scenario:
         _require(
             abs(norm - 1.0) < 1e-6, "slide.direction", f"must be a unit vector, |.| = {norm}"
         )
+        for key in ("velocity_percent", "acceleration_percent"):
+            value = getattr(self.robot, key)
+            _require(0.0 < value <= 100.0, f"robot.{key}", f"must lie in (0, 100], got {value}")
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
         _require(controller.period > 0.0, "controller.period", f"must be > 0, got {controller.period}")

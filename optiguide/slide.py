@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class SlideMove:
@@ -106,9 +108,35 @@ class SlideTrajectory:
     def position(self, t: float) -> float:
         return self.state(t)[0]
 
+    def knots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, positions, velocities) at every corner of the profile (ramp starts
+        and ends, dwells). Between knots the position is at most quadratic in time, so a
+        cubic Hermite spline through them reproduces the profile exactly."""
+        times = [0.0]
+        for move in self.moves:
+            ramp = move.ramp_time
+            times += [move.t_begin, move.t_begin + ramp, move.t_end - ramp, move.t_end]
+        times.append(max(self.end_time, times[-1]) + 1.0)
+        times = np.unique(np.array(times))
+        states = np.array([self.state(t) for t in times])
+        return times, states[:, 0], states[:, 1]
+
     def segment_label(self, t: float) -> str:
         """The move under way at t, or "rest" before, between and after moves."""
         for move in self.moves:
             if move.t_begin <= t < move.t_end:
                 return move.label
         return "rest"
+
+
+def experiment_program(config, start_time: float) -> SlideTrajectory:
+    """The program C -> B -> A -> B of SPEC §9 from a scenario's ``slide`` section
+    (positions, speeds, dwell, acceleration), starting at ``start_time`` [s]."""
+    return SlideTrajectory(
+        waypoints=[config.position_c, config.position_b, config.position_a, config.position_b],
+        speeds=[config.speed_c_to_b, config.speed_b_to_a, config.speed_a_to_b],
+        labels=["C->B", "B->A", "A->B"],
+        acceleration=config.acceleration,
+        dwell=config.dwell,
+        start_time=start_time,
+    )

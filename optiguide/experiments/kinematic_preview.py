@@ -25,20 +25,8 @@ from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, orientation_distance, pose_vector
 from optiguide.kinematics import pose_difference, rotation_from_euler
 from optiguide.scenario import Scenario
-from optiguide.slide import SlideTrajectory
+from optiguide.slide import experiment_program
 from optiguide.trajectory import PoseSegment, duration_for_limits
-
-
-def slide_trajectory(scenario: Scenario, start_time: float) -> SlideTrajectory:
-    slide = scenario.slide
-    return SlideTrajectory(
-        waypoints=[slide.position_c, slide.position_b, slide.position_a, slide.position_b],
-        speeds=[slide.speed_c_to_b, slide.speed_b_to_a, slide.speed_a_to_b],
-        labels=["C->B", "B->A", "A->B"],
-        acceleration=slide.acceleration,
-        dwell=slide.dwell,
-        start_time=start_time,
-    )
 
 
 def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = True) -> dict:
@@ -84,7 +72,7 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
         period,
     )
     tg1 = PoseSegment(P_home, P_at_c, tg1_duration)
-    slide = slide_trajectory(scenario, start_time=tg1_duration + scenario.settle_time)
+    slide = experiment_program(scenario.slide, start_time=tg1_duration + scenario.settle_time)
     end_time = scenario.duration if scenario.duration > 0.0 else slide.end_time
     steps = int(math.floor(end_time / period + 1e-9)) + 1
 

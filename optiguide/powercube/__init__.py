@@ -1,0 +1,1 @@
+"""PowerCube modules: their motion model, and (later) the M5 CAN protocol."""

@@ -1,0 +1,65 @@
+"""The PowerCube module's FRAMP motion (seed ch. 3; SPEC §7.1): pure numpy.
+
+A module given a new target position moves there on a trapezoidal velocity profile
+limited by its maximum velocity and acceleration (each scaled by the Vel% / Acc%
+settings), re-planning from its current state whenever the target changes. This is the
+discrete-time form used at the module's tick ``dt``: per tick the velocity changes by at
+most ``a_max dt`` and never exceeds ``v_max``; the position advances by ``v dt``.
+
+The braking rule is exact in discrete time: from speed ``n a dt`` a module stops after
+``a dt^2 n (n + 1) / 2``, so it keeps its speed no higher than the largest ``n a dt``
+that still stops within the remaining distance, and it lands on the target exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def ramp_step(q, v, target, v_max, a_max, dt):
+    """One tick of the FRAMP profile for every module at once.
+
+    Args:
+        q, v: current position [rad] and velocity [rad/s], arrays of equal shape.
+        target: target positions [rad].
+        v_max, a_max: limits [rad/s], [rad/s^2] (already scaled by Vel%, Acc%), > 0.
+        dt: tick [s], > 0.
+    Returns:
+        (q_next, v_next), new arrays.
+    """
+    q_next = np.array(q, dtype=float)
+    v_next = np.array(v, dtype=float)
+    shape = q_next.shape
+    target, v_max, a_max = (
+        np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape)).ravel()
+        for x in (target, v_max, a_max)
+    )
+    ramp_step_into(q_next.ravel(), v_next.ravel(), target, v_max, a_max, float(dt))
+    return q_next, v_next
+
+
+@njit(cache=True, nogil=True)
+def ramp_step_into(q, v, target, v_max, a_max, dt):
+    """:func:`ramp_step` in place on contiguous, writable float64 arrays (compiled: the
+    emulator runs it at 0.25 ms for seven modules, the station at 1 ms)."""
+    for i in range(q.shape[0]):
+        error = target[i] - q[i]
+        distance = abs(error)
+        step = a_max[i] * dt
+        tiny = 1e-12 * step * dt
+        if distance <= step * dt + tiny and abs(v[i]) <= step + tiny:
+            # Land exactly: the rest of the way fits into this tick at no more than one
+            # tick's speed change, and the module is slow enough to stop now.
+            q[i] = target[i]
+            v[i] = 0.0
+            continue
+        # Fastest speed that can still stop within `distance` in whole ticks.
+        braking_speed = step * (math.sqrt(0.25 + 2.0 * distance / (step * dt)) - 0.5)
+        desired = min(v_max[i], braking_speed)
+        if error < 0.0:
+            desired = -desired
+        v[i] += min(max(desired - v[i], -step), step)
+        q[i] += v[i] * dt

@@ -1,0 +1,57 @@
+"""PowerCube module state words (ACT_STATE, parameter 0x27; SPEC §7.2) and the layout
+of the robot block's ``status`` output, shared by the simulated and the CAN robot."""
+
+from __future__ import annotations
+
+from enum import IntFlag
+
+
+class ModuleState(IntFlag):
+    """Bits of the full 32-bit module state (libm5api's STATEID_MOD_*)."""
+
+    ERROR = 0x1
+    HOME_OK = 0x2
+    HALTED = 0x4
+    POWERFAULT = 0x8
+    TOW_ERROR = 0x10
+    COMM_ERROR = 0x20
+    BRAKEACTIVE = 0x200
+    CURLIMIT = 0x400
+    MOTION = 0x800
+    RAMP_ACC = 0x1000
+    RAMP_STEADY = 0x2000
+    RAMP_DEC = 0x4000
+    RAMP_END = 0x8000
+    BEYOND_HARD = 0x2000000
+    BEYOND_SOFT = 0x4000000
+
+
+def module_state_word(moving: bool, ramp_end: bool, homed: bool = True, error: bool = False,
+                      halted: bool = False) -> float:
+    """A state word as the float the ``status`` port carries (exact below 2^24)."""
+    word = ModuleState(0)
+    if homed:
+        word |= ModuleState.HOME_OK
+    if moving:
+        word |= ModuleState.MOTION
+    if ramp_end:
+        word |= ModuleState.RAMP_END
+    if error:
+        word |= ModuleState.ERROR
+    if halted:
+        word |= ModuleState.HALTED
+    return float(int(word))
+
+
+# The ``status`` output of a robot block with n modules: n state words, then the
+# block's fault flag and its halted flag (0.0 or 1.0).
+def status_size(num_modules: int) -> int:
+    return num_modules + 2
+
+
+def status_fault_index(num_modules: int) -> int:
+    return num_modules
+
+
+def status_halted_index(num_modules: int) -> int:
+    return num_modules + 1

@@ -1,0 +1,255 @@
+"""The simulated cell (SPEC §7.1, §9): the amtec r7 on a MultibodyPlant with the
+PowerCube modules' own motion control, the slide carrying the object and its cameras,
+and (optionally) Drake's Meshcat.
+
+``build_station`` returns a built Diagram named ``station`` with the robot port contract
+of SPEC §7 plus the cell's signals:
+
+    input  robot.position_commanded   (7) [rad]
+    output robot.position_measured    (7) [rad]
+    output robot.velocity_estimated   (7) [rad/s]
+    output robot.status               (9) module state words, fault, halted
+    output robot.end_effector_pose    RigidTransform X_BE (true, from the plant)
+    output slide.position             (1) [m] along the slide axis (measured)
+    output slide.object_pose          RigidTransform X_BO (measured)
+
+The CAN hardware station exports the same names, so the control diagram cannot tell
+them apart.
+
+Inside: a discrete MultibodyPlant (1 ms, SAP, the only solver with joint-level PD), the
+robot's joint PD controllers tracking the ramp of :class:`PowerCubeRampModel` (the
+PowerCube position loop), gravity compensation from a robot-only controller plant
+(``InverseDynamics``), and the slide's prismatic joint tracking the slide program under
+a stiff PD (the stepper drive). PD gains are modelling choices, not seed values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role, Sphere
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Demultiplexer, PassThrough
+from pydrake.visualization import AddFrameTriadIllustration
+
+from optiguide.cell import CellGeometry, diode_lit_index, reference_cell
+from optiguide.kinematics import AMTEC_R7, forward_kinematics
+from optiguide.model_files import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.scenario import Scenario
+from optiguide.slide import SlideTrajectory, experiment_program
+from optiguide.systems.powercube_model import PowerCubeRampModel
+from optiguide.systems.slide_program import slide_program_source
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+NUM_JOINTS = 7
+# Joint PD gains of the modules' position loop [N m/rad, N m s/rad] (modelling choice:
+# stiff enough to settle within 0.1 mm, see tests/test_station.py).
+JOINT_STIFFNESS = (4000.0, 4000.0, 2000.0, 2000.0, 600.0, 600.0, 200.0)
+JOINT_DAMPING = (120.0, 120.0, 50.0, 50.0, 12.0, 12.0, 4.0)
+# Slide drive PD [N/m, N s/m].
+SLIDE_STIFFNESS = 2.0e5
+SLIDE_DAMPING = 4.0e3
+
+
+@dataclass
+class Station:
+    """The built station and handles into it."""
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    powercube: PowerCubeRampModel
+    slide_trajectory: SlideTrajectory
+    cell: CellGeometry
+    visualizer: MeshcatVisualizer | None
+    meshcat: Meshcat | None
+    # InverseDynamics refers to this plant without owning it: keep it alive here.
+    controller_plant: MultibodyPlant
+
+    def initialize(self, context, q=None) -> None:
+        """Puts robot (plant and ramp) at rest at q and the slide at its program start."""
+        plant_context = self.plant.GetMyMutableContextFromRoot(context)
+        robot = self.plant.GetModelInstanceByName("amtec_r7")
+        slide = self.plant.GetModelInstanceByName("slide")
+        q = np.asarray(q, dtype=float)
+        self.plant.SetPositions(plant_context, robot, q)
+        self.plant.SetVelocities(plant_context, robot, np.zeros(NUM_JOINTS))
+        self.plant.SetPositions(plant_context, slide, [self.slide_trajectory.position(0.0)])
+        self.powercube.set_initial_position(
+            self.powercube.GetMyMutableContextFromRoot(context), q
+        )
+
+
+def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
+                  publish_period: float = 0.01) -> Station:
+    """Builds the simulated cell of ``scenario``; see the module docstring."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap"), builder
+    )
+    plant.set_name("plant")
+    parser = Parser(plant)
+    robot = parser.AddModels(str(MODELS / "amtec_r7.urdf"))[0]
+    slide = parser.AddModels(str(MODELS / "slide.urdf"))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
+
+    # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
+    X_BE_home = forward_kinematics(scenario.q_start, AMTEC_R7)
+    cell = reference_cell(X_BE_home, scenario.slide.direction)
+    plant.WeldFrames(
+        plant.world_frame(), plant.GetFrameByName("slide_base", slide), RigidTransform(cell.X_BO_at_origin)
+    )
+    for i in range(NUM_JOINTS):
+        actuator = plant.GetJointActuatorByName(f"actuator_{i + 1}", robot)
+        actuator.set_controller_gains(PdControllerGains(p=JOINT_STIFFNESS[i], d=JOINT_DAMPING[i]))
+    plant.GetJointActuatorByName("slide_drive", slide).set_controller_gains(
+        PdControllerGains(p=SLIDE_STIFFNESS, d=SLIDE_DAMPING)
+    )
+    plant.Finalize()
+
+    # The PowerCube modules' ramp, feeding the joint PD set points.
+    robot_config = scenario.robot
+    powercube = builder.AddNamedSystem(
+        "powercube_modules",
+        PowerCubeRampModel(
+            MAX_VELOCITY, MAX_ACCELERATION, AMTEC_R7.joint_limit, period=0.001,
+            velocity_percent=robot_config.velocity_percent,
+            acceleration_percent=robot_config.acceleration_percent,
+        ),
+    )
+    builder.Connect(powercube.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot))
+
+    # Gravity compensation from a robot-only copy of the model (the modules' current
+    # loop compensates gravity; here it is the feed-forward of the PD).
+    controller_plant = MultibodyPlant(0.001)
+    controller_robot = Parser(controller_plant).AddModels(str(MODELS / "amtec_r7.urdf"))[0]
+    controller_plant.WeldFrames(
+        controller_plant.world_frame(), controller_plant.GetFrameByName("base", controller_robot)
+    )
+    controller_plant.Finalize()
+    gravity = builder.AddNamedSystem(
+        "gravity_compensation",
+        InverseDynamics(controller_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
+    )
+    builder.Connect(plant.get_state_output_port(robot), gravity.get_input_port_estimated_state())
+    builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(robot))
+
+    slide_trajectory = experiment_program(scenario.slide, slide_start_time)
+    slide_program = builder.AddNamedSystem("slide_program", slide_program_source(slide_trajectory))
+    builder.Connect(slide_program.get_output_port(), plant.get_desired_state_input_port(slide))
+
+    # Exported ports (SPEC §7 contract plus the cell's signals).
+    command = builder.AddNamedSystem("position_commanded", PassThrough(NUM_JOINTS))
+    builder.Connect(command.get_output_port(), powercube.GetInputPort("position_commanded"))
+    builder.ExportInput(command.get_input_port(), "robot.position_commanded")
+    robot_state = builder.AddNamedSystem("robot_state", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
+    builder.Connect(plant.get_state_output_port(robot), robot_state.get_input_port())
+    builder.ExportOutput(robot_state.get_output_port(0), "robot.position_measured")
+    builder.ExportOutput(robot_state.get_output_port(1), "robot.velocity_estimated")
+    builder.ExportOutput(powercube.GetOutputPort("status"), "robot.status")
+    poses = builder.AddNamedSystem(
+        "cell_poses",
+        _CellPoses(plant, plant.GetBodyByName("ee", robot), plant.GetBodyByName("carriage", slide)),
+    )
+    builder.Connect(plant.get_body_poses_output_port(), poses.GetInputPort("body_poses"))
+    builder.ExportOutput(poses.GetOutputPort("end_effector_pose"), "robot.end_effector_pose")
+    builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
+    slide_state = builder.AddNamedSystem("slide_state", Demultiplexer([1, 1]))
+    builder.Connect(plant.get_state_output_port(slide), slide_state.get_input_port())
+    builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
+
+    visualizer = None
+    if meshcat is not None:
+        visualizer = _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
+                                        poses, publish_period)
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return Station(diagram, plant, powercube, slide_trajectory, cell, visualizer, meshcat,
+                   controller_plant)
+
+
+class _CellPoses(LeafSystem):
+    """X_BE and X_BO from the plant's body poses (frames E = body ``ee``, O = ``carriage``).
+
+    Input  body_poses (list of RigidTransform)
+    Output end_effector_pose, object_pose (RigidTransform)
+    """
+
+    def __init__(self, plant, ee_body, object_body):
+        super().__init__()
+        self._ee_index = int(ee_body.index())
+        self._object_index = int(object_body.index())
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
+        self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee)
+        self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object)
+
+    def _calc_ee(self, context, output):
+        output.set_value(self._poses.Eval(context)[self._ee_index])
+
+    def _calc_object(self, context, output):
+        output.set_value(self._poses.Eval(context)[self._object_index])
+
+
+def _abstract_transform():
+    return AbstractValue.Make(RigidTransform())
+
+
+class _DiodeGlow(LeafSystem):
+    """Shows the lit diode in Meshcat (and in the recording): a bright sphere at the
+    diode that is on in the current 20 ms slot of the 100 ms cycle (seed §6.4)."""
+
+    def __init__(self, meshcat: Meshcat, p_EL: np.ndarray, period: float):
+        super().__init__()
+        self._meshcat = meshcat
+        self._p_EL = np.asarray(p_EL)
+        self._pose = self.DeclareAbstractInputPort("end_effector_pose", _abstract_transform())
+        for i in range(len(self._p_EL)):
+            meshcat.SetObject(f"/diodes/lit_{i + 1}", Sphere(0.007), Rgba(1.0, 0.15, 0.1, 0.9))
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+
+    def _publish(self, context):
+        X_BE = self._pose.Eval(context)
+        lit = diode_lit_index(context.get_time())
+        t = context.get_time()
+        for i, p_EL in enumerate(self._p_EL):
+            path = f"/diodes/lit_{i + 1}"
+            self._meshcat.SetTransform(path, RigidTransform(X_BE.multiply(p_EL)), t)
+            self._meshcat.SetProperty(path, "visible", i == lit, t)
+
+
+def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide, poses,
+                       publish_period):
+    params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=publish_period)
+    visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    AddFrameTriadIllustration(
+        scene_graph=scene_graph, plant=plant, frame=plant.GetFrameByName("ee", robot),
+        length=0.06, radius=0.002, name="E",
+    )
+    AddFrameTriadIllustration(
+        scene_graph=scene_graph, plant=plant, frame=plant.GetFrameByName("carriage", slide),
+        length=0.06, radius=0.002, name="O",
+    )
+    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, publish_period))
+    builder.Connect(poses.GetOutputPort("end_effector_pose"), glow.GetInputPort("end_effector_pose"))
+    return visualizer
+
+
+def save_replay(station: Station, path: str | Path) -> Path:
+    """Publishes the recording and writes Meshcat's self-contained HTML to ``path``."""
+    if station.visualizer is None:
+        raise ValueError("the station was built without Meshcat; there is nothing to replay")
+    station.visualizer.StopRecording()
+    station.visualizer.PublishRecording()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(station.meshcat.StaticHtml())
+    return path

@@ -1,0 +1,1 @@
+"""One Drake LeafSystem per block of Fig. 2.3: thin wrappers over the pure code."""

@@ -1,0 +1,83 @@
+"""The simulated PowerCube modules' own motion control, as one LeafSystem (SPEC §7.1)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from optiguide.powercube.ramp import ramp_step_into
+from optiguide.powercube.state import (
+    module_state_word,
+    status_fault_index,
+    status_halted_index,
+    status_size,
+)
+
+
+class PowerCubeRampModel(LeafSystem):
+    """Each module's FRAMP ramp to the latest commanded position, at the module tick.
+
+    The ramp's state (position, velocity) is the set point of the module's position
+    loop; in the station that loop is the plant's joint PD controller (SAP) plus gravity
+    compensation.
+
+    Input  position_commanded (n) [rad]: latest targets; clamped to the joint limits as
+           the modules' FMINPOS/FMAXPOS do.
+    Output desired_state (2n): ramp position [rad] and velocity [rad/s].
+    Output status (n + 2): per-module state word (ACT_STATE bits, as floats), then
+           fault (0/1) and halted (0/1). SPEC §7 port contract.
+    """
+
+    def __init__(self, max_velocity, max_acceleration, joint_limit, period=0.001,
+                 velocity_percent=100.0, acceleration_percent=100.0):
+        super().__init__()
+        self._v_max = np.asarray(max_velocity, dtype=float) * velocity_percent / 100.0
+        self._a_max = np.asarray(max_acceleration, dtype=float) * acceleration_percent / 100.0
+        self._limit = np.asarray(joint_limit, dtype=float)
+        n = len(self._v_max)
+        if not (len(self._a_max) == n == len(self._limit)):
+            raise ValueError("max_velocity, max_acceleration and joint_limit must have equal length")
+        if not (0.0 < velocity_percent <= 100.0 and 0.0 < acceleration_percent <= 100.0):
+            raise ValueError(
+                f"Vel% and Acc% must lie in (0, 100], got {velocity_percent}, {acceleration_percent}"
+            )
+        self._n = n
+        self._period = period
+        self._command = self.DeclareVectorInputPort("position_commanded", n)
+        self._state_index = self.DeclareDiscreteState(2 * n)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("desired_state", self._state_index)
+        self.DeclareVectorOutputPort("status", status_size(n), self._calc_status)
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    def set_initial_position(self, context, q) -> None:
+        """Puts the ramp at rest at q (the modules' position at power-up)."""
+        q = np.asarray(q, dtype=float)
+        context.SetDiscreteState(self._state_index, np.concatenate([q, np.zeros(self._n)]))
+
+    def _target(self, context) -> np.ndarray:
+        target = np.minimum(self._command.Eval(context), self._limit)
+        return np.maximum(target, -self._limit, out=target)
+
+    def _update(self, context, discrete_state):
+        # Few calls across the Python/C++ boundary: this runs every millisecond.
+        state = discrete_state.get_mutable_value(self._state_index)
+        state[:] = context.get_discrete_state(self._state_index).get_value()
+        ramp_step_into(
+            state[: self._n], state[self._n:], self._target(context), self._v_max, self._a_max,
+            self._period,
+        )
+
+    def _calc_status(self, context, output: BasicVector):
+        state = context.get_discrete_state(self._state_index).get_value()
+        q, v = state[: self._n], state[self._n:]
+        target = self._target(context)
+        status = np.zeros(status_size(self._n))
+        for i in range(self._n):
+            status[i] = module_state_word(moving=v[i] != 0.0, ramp_end=q[i] == target[i])
+        status[status_fault_index(self._n)] = 0.0
+        status[status_halted_index(self._n)] = 0.0
+        output.SetFromVector(status)
