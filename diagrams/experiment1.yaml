@@ -2,7 +2,7 @@
 # C -> B -> A -> B at 50, 75 and 100 mm/s; the robot keeps the EE at its pose relative
 # to the object. Units: SI (m, s, rad) except q_start_deg.
 name: experiment1
-description: "Exp. 1: slide C->B->A->B at 50/75/100 mm/s (Table 7.2), deadband 1 mm / 1.5 deg, k = 1"
+description: "Exp. 1: slide C->B->A->B at 50/75/100 mm/s (Table 7.2), robot Vel/Acc at 1/4 of max"
 q_start_deg: [-29.6, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5]
 settle_time: 1.0
 duration: 0.0

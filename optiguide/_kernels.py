@@ -1,8 +1,9 @@
 """Compiled kernels behind :mod:`optiguide.kinematics` and
 :mod:`optiguide.inverse_kinematics`.
 
-These are the only implementations of the maths (there is no second, slow copy): the
-public modules validate their input and call in here. They are written as plain loops
+The kinematics and the IK iteration live here once; the public modules validate their
+input and call in here (only one-line formulas such as the angle wrap and the
+joint-limit cost also have a numpy form there, for arrays). They are written as plain loops
 over scalars so that numba compiles them to machine code; the IK must fit many calls
 into one 10 ms cycle, and the HIL loop shares the CPU with a 1 ms CAN tick.
 
@@ -223,11 +224,12 @@ def cholesky_solve_into(A, b, x):
 
 @_jit
 def _ik_evaluate(
-    q, P_target, R_target, sign, offset, d, a, alpha, q_max, use_euler, use_limit_cost,
-    limit_scale, limit_half_exponent, w_pos, w_ori, frames, J0, S_inv, euler, rotvec, y, J,
+    q, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max, use_euler,
+    use_limit_cost, limit_scale, limit_half_exponent, w_pos, w_ori, frames, J0, S_inv, euler,
+    rotvec, y, J,
 ):
     """Residual y (13) and its Jacobian J (13x7) of eq. 5.71 at q; returns
-    (cost, position error [m], orientation error [rad])."""
+    (cost, position error [m], orientation error [rad], rows of y in use)."""
     joint_frames_into(q, sign, offset, d, a, alpha, frames)
     geometric_jacobian_into(frames, sign, J0)
     ex = frames[NUM_JOINTS, 0, 3] - P_target[0]
@@ -243,7 +245,7 @@ def _ik_evaluate(
         # Seed eq. 5.54: wrapped Euler-angle error, Jacobian by eq. 5.68.
         euler_into(R, euler)
         for k in range(3):
-            y[3 + k] = w_ori * wrap(euler[k] - P_target[3 + k])
+            y[3 + k] = w_ori * wrap(euler[k] - target_euler[k])
         euler_rate_inverse_into(euler[1], euler[2], 1e-6, S_inv)
         for c in range(NUM_JOINTS):
             for k in range(3):
@@ -346,6 +348,10 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
 
     R_target = np.empty((3, 3))
     rotation_from_euler_into(P_target[3], P_target[4], P_target[5], R_target)
+    # The target's angles as eq. 5.21-5.25 would extract them (beta in [-90, 90] deg):
+    # the same rotation written with beta beyond +-90 deg must not leave a residual.
+    target_euler = np.empty(3)
+    euler_into(R_target, target_euler)
     frames = np.empty((NUM_JOINTS + 1, 4, 4))
     J0 = np.empty((6, NUM_JOINTS))
     S_inv = np.empty((3, 3))
@@ -364,8 +370,9 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
         q[i] = min(max(q_start[i], -q_max[i]), q_max[i])
 
     cost, e_pos, e_ori, n_rows = _ik_evaluate(
-        q, P_target, R_target, sign, offset, d, a, alpha, q_max, use_euler, use_limit_cost,
-        limit_scale, limit_half_exponent, w_pos, w_ori, frames, J0, S_inv, euler, rotvec, y, J,
+        q, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max, use_euler,
+        use_limit_cost, limit_scale, limit_half_exponent, w_pos, w_ori, frames, J0, S_inv, euler,
+        rotvec, y, J,
     )
     lam = lambda_initial
     iterations = 0
@@ -390,7 +397,7 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
         for i in range(NUM_JOINTS):
             q_trial[i] = min(max(q[i] + h[i], -q_max[i]), q_max[i])
         cost_trial, e_pos_trial, e_ori_trial, _ = _ik_evaluate(
-            q_trial, P_target, R_target, sign, offset, d, a, alpha, q_max, use_euler,
+            q_trial, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max, use_euler,
             use_limit_cost, limit_scale, limit_half_exponent, w_pos, w_ori, frames, J0,
             S_inv, euler, rotvec, y_trial, J_trial,
         )

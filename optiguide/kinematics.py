@@ -127,13 +127,21 @@ def validate_pose_vector(P, name: str = "pose") -> np.ndarray:
     return array
 
 
+def _parameters(params) -> DHParameters:
+    if params is None:
+        return AMTEC_R7
+    if not isinstance(params, DHParameters):
+        raise ValueError(f"params must be DHParameters, got {type(params).__name__}")
+    return params
+
+
 def joint_frames(q, params: DHParameters | None = None) -> np.ndarray:
     """Poses of DH frames 0..7 in the base frame B, shape (8, 4, 4) [m].
 
     Frame 0 is the base (identity); frame i is attached to link i; frame 7 is the end
     effector E (eq. 5.4-5.5), built by eq. 5.2 with the joint variables of Table 5.1.
     """
-    params = AMTEC_R7 if params is None else params
+    params = _parameters(params)
     q = validate_joint_vector(q)
     frames = np.empty((NUM_JOINTS + 1, 4, 4))
     _kernels.joint_frames_into(q, *params.kernel_arrays, frames)
@@ -193,10 +201,16 @@ def pose_difference(P_a, P_b) -> np.ndarray:
     """P_a (-) P_b: component-wise difference with the three angles wrapped to (-pi, pi].
 
     This is the seed's 6-vector difference (Delta P_o); the wrap matters at the reference
-    pose, where alpha is about 179.4 deg and a naive difference jumps by 360 deg.
+    pose, where alpha is about 179.4 deg and a naive difference jumps by 360 deg. Works
+    on stacks of poses (shape (..., 6)).
     """
-    difference = np.asarray(P_a, dtype=float) - np.asarray(P_b, dtype=float)
-    difference[3:] = wrap_angle(difference[3:])
+    P_a, P_b = np.asarray(P_a, dtype=float), np.asarray(P_b, dtype=float)
+    if P_a.shape[-1:] != (6,) or P_b.shape[-1:] != (6,):
+        raise ValueError(
+            f"pose_difference needs pose 6-vectors (last axis 6), got {P_a.shape} and {P_b.shape}"
+        )
+    difference = P_a - P_b
+    difference[..., 3:] = wrap_angle(difference[..., 3:])
     return difference
 
 
@@ -206,7 +220,7 @@ def geometric_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
     Column i is (z_{i-1} x (p_E - p_{i-1}), z_{i-1}) times the joint's sign, because
     d(theta_i)/d(q_i) = joint_sign[i].
     """
-    params = AMTEC_R7 if params is None else params
+    params = _parameters(params)
     frames = joint_frames(q, params)
     J = np.empty((6, NUM_JOINTS))
     _kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
@@ -242,7 +256,7 @@ def euler_rate_matrix(euler) -> np.ndarray:
 
 def euler_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
     """J(q) of eq. 5.68, 6x7: d(x, y, z, alpha, beta, gamma)/dq."""
-    params = AMTEC_R7 if params is None else params
+    params = _parameters(params)
     frames = joint_frames(q, params)
     J = np.empty((6, NUM_JOINTS))
     _kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)

@@ -18,6 +18,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
+from optiguide.reference import Q_REF
 
 
 class ScenarioError(ValueError):
@@ -82,9 +83,7 @@ class Scenario:
     # One line on what this scenario reproduces.
     description: str = ""
     # Joint configuration the robot starts in [deg] (SPEC §9: q_ref).
-    q_start_deg: list[float] = field(
-        default_factory=lambda: [-29.6, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5]
-    )
+    q_start_deg: list[float] = field(default_factory=lambda: list(np.degrees(Q_REF)))
     # Rest before the slide starts, after TG1 has placed the EE [s].
     settle_time: float = 1.0
     # Simulated time [s]; 0 runs to the end of the slide program plus one dwell.
@@ -107,13 +106,25 @@ class Scenario:
                 f"q_start_deg[{i}]",
                 f"must lie within the joint limit +-{limit:g} deg, got {value}",
             )
-        _require(self.settle_time >= 0.0, "settle_time", f"must be >= 0, got {self.settle_time}")
-        _require(self.duration >= 0.0, "duration", f"must be >= 0, got {self.duration}")
+        _require(
+            math.isfinite(self.settle_time) and self.settle_time >= 0.0,
+            "settle_time", f"must be finite and >= 0, got {self.settle_time}",
+        )
+        _require(
+            math.isfinite(self.duration) and self.duration >= 0.0,
+            "duration", f"must be finite and >= 0, got {self.duration}",
+        )
         slide = self.slide
         for key in ("speed_c_to_b", "speed_b_to_a", "speed_a_to_b", "acceleration"):
             value = getattr(slide, key)
             _require(value > 0.0 and math.isfinite(value), f"slide.{key}", f"must be > 0, got {value}")
-        _require(slide.dwell >= 0.0, "slide.dwell", f"must be >= 0, got {slide.dwell}")
+        _require(
+            math.isfinite(slide.dwell) and slide.dwell >= 0.0, "slide.dwell",
+            f"must be finite and >= 0, got {slide.dwell}",
+        )
+        for key in ("position_c", "position_b", "position_a"):
+            value = getattr(slide, key)
+            _require(math.isfinite(value), f"slide.{key}", f"must be finite, got {value}")
         _require(len(slide.direction) == 3, "slide.direction", "must have 3 entries")
         norm = float(np.linalg.norm(slide.direction))
         _require(
@@ -124,7 +135,14 @@ class Scenario:
             _require(0.0 < value <= 100.0, f"robot.{key}", f"must lie in (0, 100], got {value}")
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
-        _require(controller.period > 0.0, "controller.period", f"must be > 0, got {controller.period}")
+        _require(
+            all(math.isfinite(v) for v in controller.d), "controller.d",
+            f"must be finite, got {controller.d}",
+        )
+        _require(
+            math.isfinite(controller.period) and controller.period > 0.0, "controller.period",
+            f"must be finite and > 0, got {controller.period}",
+        )
         for key in (
             "approach_max_velocity",
             "approach_max_acceleration",
@@ -132,7 +150,10 @@ class Scenario:
             "approach_max_angular_acceleration",
         ):
             value = getattr(controller, key)
-            _require(value > 0.0, f"controller.{key}", f"must be > 0, got {value}")
+            _require(
+                math.isfinite(value) and value > 0.0, f"controller.{key}",
+                f"must be finite and > 0, got {value}",
+            )
         ik = controller.inverse_kinematics
         _require(
             ik.max_iterations >= 1,

@@ -1,8 +1,9 @@
 """Quintic trajectory segments (seed ch. 4, eq. 4.4-4.9).
 
 Pure numpy, no Drake. A segment runs from t = 0 to t = duration. Evaluated outside
-that interval, the time is clamped to it: the segment reports its boundary state, which
-for the seed's straight moves (eq. 4.5) is at rest.
+that interval it reports the state at the nearer end (position, velocity and
+acceleration as one-sided limits) and zero jerk; for the seed's straight moves (eq. 4.5)
+that is the segment at rest at its start or goal.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ class QuinticState:
 class QuinticSegment:
     """A quintic polynomial per coordinate (eq. 4.4, 4.9) on [0, duration].
 
-    Evaluated outside that interval, the time is clamped to it.
+    Evaluated outside that interval: the state at the nearer end, with zero jerk.
     """
 
     def __init__(self, p0, pe, duration, v0=0.0, ve=0.0, a0=0.0, ae=0.0):
@@ -85,6 +86,7 @@ class QuinticSegment:
         t = float(t)
         if math.isnan(t):
             raise ValueError("t must not be NaN")
+        outside = t < 0.0 or t > self.duration
         t = min(max(t, 0.0), self.duration)
         a = self.coefficients
         t2, t3, t4, t5 = t * t, t**3, t**4, t**5
@@ -92,7 +94,7 @@ class QuinticSegment:
             position=a[0] + a[1] * t + a[2] * t2 + a[3] * t3 + a[4] * t4 + a[5] * t5,
             velocity=a[1] + 2 * a[2] * t + 3 * a[3] * t2 + 4 * a[4] * t3 + 5 * a[5] * t4,
             acceleration=2 * a[2] + 6 * a[3] * t + 12 * a[4] * t2 + 20 * a[5] * t3,
-            jerk=6 * a[3] + 24 * a[4] * t + 60 * a[5] * t2,
+            jerk=np.zeros(self.dimension) if outside else 6 * a[3] + 24 * a[4] * t + 60 * a[5] * t2,
         )
 
     def position(self, t: float) -> np.ndarray:

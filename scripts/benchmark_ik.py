@@ -3,7 +3,8 @@
 
 Scenario (seed: visual object tracking at 10 ms cycles)
 -------------------------------------------------------
-The arm starts at ``q_ref = radians(-29.6, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5)``
+The arm starts at ``optiguide.reference.Q_REF = radians(-29.6, 58.8, -111.6, 69.1, -36.3,
+-83.4, 30.5)``
 with end-effector pose ``P0 = pose_vector(forward_kinematics(q_ref))`` (x, y, z [m],
 alpha, beta, gamma [rad], Euler convention of :mod:`optiguide.kinematics`). An object
 moves back and forth along the base y axis, and the EE target pose of cycle k is the
@@ -103,6 +104,7 @@ from optiguide.kinematics import (  # noqa: E402
     pose_from_vector,
     pose_vector,
 )
+from optiguide.reference import Q_REF  # noqa: E402
 from optiguide.trajectory import QuinticSegment  # noqa: E402
 
 try:
@@ -115,7 +117,6 @@ except ImportError as error:  # no silent fallback: the comparison is the point
     ) from error
 
 # --- scenario -----------------------------------------------------------------------
-Q_REF_DEG = (-29.6, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5)
 CYCLE = 0.010  # s
 SPEED = 0.200  # m/s, object speed on the straight parts
 AMPLITUDE = 0.150  # m, the object turns at y0 +- AMPLITUDE
@@ -211,7 +212,7 @@ def object_offset(pieces, t: float) -> tuple[float, float]:
 
 def build_targets(duration: float):
     """Target pose vectors (N, 6), transforms (N, 4, 4), times, q_ref, P0, description."""
-    q_ref = np.radians(Q_REF_DEG)
+    q_ref = np.array(Q_REF)
     P0 = pose_vector(forward_kinematics(q_ref))
     n_cycles = int(round(duration / CYCLE))
     if n_cycles < 1:
@@ -256,7 +257,7 @@ def build_targets(duration: float):
         "start_blend_s": START_BLEND,
         "turn_blend_s": TURN_BLEND,
         "period_s": 2.0 * (2.0 * (AMPLITUDE - 5.0 / 16.0 * SPEED * TURN_BLEND) / SPEED + TURN_BLEND),
-        "q_ref_deg": list(Q_REF_DEG),
+        "q_ref_deg": [float(v) for v in np.degrees(Q_REF)],
         "P0": P0.tolist(),
         "P0_readable": {
             "xyz_mm": (P0[:3] * 1e3).tolist(),
@@ -322,8 +323,8 @@ def make_solvers(robot, ets, seed: int):
     ours_euler = LevenbergMarquardtIK()
     ours_rotvec = LevenbergMarquardtIK(orientation_error="rotation_vector")
     for ik in (ours_euler, ours_rotvec):
-        # The success test below is the benchmark's own, the same for every solver; ours
-        # must not claim convergence on anything looser than it.
+        # The success test below is the benchmark's own, the same for every solver (our
+        # solver's own `converged` allows 2e-4 rad; the benchmark asks 1e-4 rad of all).
         if (
             ik.max_iterations != MAX_ITERATIONS
             or ik.position_tolerance > POSITION_TOLERANCE

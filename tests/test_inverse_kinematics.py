@@ -62,7 +62,15 @@ def test_triangle_trajectory_fig_5_13():
 
 def test_sinusoids_through_the_singular_zero_configuration_fig_5_15():
     """Fig. 5.15: sinusoidal joint paths through q = 0 (the stretched-up arm, where axes
-    1, 3, 5, 7 line up) turned into EE poses and back through the IK: no jumps."""
+    1, 3, 5, 7 line up) turned into EE poses and back through the IK: no jumps, and the
+    EE stays on its path.
+
+    Measured (and not asserted): the IK's joints 1, 3, 5 and 7 depart from the sinusoids
+    as the arm straightens (up to 86 deg on q5), because at q = 0 only a combination of
+    those axes is observable; the seed reports the same effect ("the singular point was
+    bypassed"), though its figure suggests a smaller one. Only 3 cycles right after the
+    singular point miss the 1e-5 m tolerance, by at most 0.5e-5 m.
+    """
     amplitude = np.radians([40.0, 30.0, 40.0, 35.0, 40.0, 30.0, 40.0])
     period = 4.0
     times = np.arange(0.0, period / 2 + 1e-9, 0.01) - period / 4  # crosses 0 at t = 0
@@ -70,21 +78,25 @@ def test_sinusoids_through_the_singular_zero_configuration_fig_5_15():
     assert np.abs(q_desired).min(axis=1).min() == pytest.approx(0.0, abs=1e-12)
     ik = LevenbergMarquardtIK()
     q = q_desired[0].copy()
-    q_ik = []
-    position_errors = []
-    for q_target in q_desired:
+    q_ik, position_errors, missed = [], [], []
+    for t, q_target in zip(times, q_desired):
         result = ik.solve(pose_vector(forward_kinematics(q_target)), q)
         q = result.q
         q_ik.append(q)
         position_errors.append(result.position_error)
+        if not result.converged:
+            missed.append(t)
     q_ik = np.array(q_ik)
     largest_step = np.abs(np.diff(q_ik, axis=0)).max()
     largest_desired_step = np.abs(np.diff(q_desired, axis=0)).max()
-    assert largest_step <= 3.0 * largest_desired_step, (
+    assert largest_step <= 2.5 * largest_desired_step, (
         f"IK joint path jumps by {math.degrees(largest_step):.3f} deg in one 10 ms step; "
         f"the desired path moves at most {math.degrees(largest_desired_step):.3f} deg"
     )
-    assert max(position_errors) <= 1e-4, "the EE still follows its path through the singularity"
+    assert len(missed) <= 3 and all(abs(t) <= 0.1 for t in missed), (
+        f"cycles that missed the tolerance: t = {missed} s (singular point at t = 0)"
+    )
+    assert max(position_errors) <= 2e-5, "the EE follows its path through the singularity"
 
 
 def test_joint_limit_cost_turns_theta1_back_fig_5_17():
@@ -156,6 +168,39 @@ def test_rotation_vector_error_works_at_beta_90():
     by_euler = LevenbergMarquardtIK(orientation_error="euler").solve(target, q_start)
     assert by_rotation_vector.converged and by_rotation_vector.iterations <= 10
     assert by_rotation_vector.orientation_error <= by_euler.orientation_error
+
+
+def test_euler_target_written_with_beta_beyond_90_degrees():
+    """(alpha + pi, pi - beta, gamma + pi) is the same rotation as (alpha, beta, gamma);
+    the Euler residual must not depend on how the target was written."""
+    q_true = np.radians([10.0, 40.0, 10.0, 60.0, 10.0, 30.0, 10.0])
+    target = pose_vector(forward_kinematics(q_true))
+    alpha, beta, gamma = target[3:]
+    rewritten = np.concatenate([target[:3], [alpha + math.pi, math.pi - beta, gamma + math.pi]])
+    q_start = q_true + np.radians(2.0)
+    for P in (target, rewritten):
+        result = LevenbergMarquardtIK().solve(P, q_start)
+        assert result.converged, f"target written as {np.degrees(P[3:])} deg not reached"
+
+
+def test_reported_joint_limit_cost_is_table_5_3():
+    result = LevenbergMarquardtIK().solve(pose_vector(forward_kinematics(Q_REF)), Q_REF)
+    expected = np.sum(0.1 * (Q_REF / LIMITS) ** 20)
+    assert result.joint_limit_cost == pytest.approx(expected, rel=1e-12)
+
+
+def test_stops_early_where_the_joint_limit_cost_holds_the_pose_error_off():
+    """Near a limit the minimum of eq. 5.71 is not at zero pose error; once the target is
+    reached (converged) and the error stops halving, the solver stops instead of spending
+    its whole budget; far from the limits it iterates down to the stop tolerance."""
+    near_limit = np.radians([-29.6, 58.8, -111.6, 69.1, -36.3, -92.0, 30.5])  # q6 near -95
+    target = pose_vector(forward_kinematics(near_limit))
+    target[1] += 0.002
+    result = LevenbergMarquardtIK(max_iterations=50).solve(target, near_limit)
+    assert result.converged and result.iterations < 10, result
+    assert result.orientation_error > 1e-6, "the bias exists (else this test shows nothing)"
+    free = LevenbergMarquardtIK(max_iterations=50, joint_limit_cost=False).solve(target, near_limit)
+    assert free.position_error <= 1e-7 and free.orientation_error <= 1e-6
 
 
 def test_iteration_budget_is_respected():

@@ -55,7 +55,7 @@ def _random_configurations(rng, count):
 
 
 def test_forward_kinematics_matches_robotics_toolbox():
-    rtb = pytest.importorskip("roboticstoolbox")
+    import roboticstoolbox as rtb  # test-only dependency ([test] extra): a missing one fails
     p = AMTEC_R7
     robot = rtb.DHRobot(
         [
@@ -122,6 +122,25 @@ def test_gimbal_lock_sets_gamma_to_zero():
     euler = euler_from_rotation(R)
     assert euler[2] == 0.0, "gamma := 0 when n_x = n_y = 0 (seed after eq. 5.21)"
     np.testing.assert_allclose(rotation_from_euler(*euler), R, atol=1e-12)
+
+
+def test_pose_difference_works_on_stacks_and_refuses_other_shapes():
+    a = np.array([[10.0, 0, 0, math.radians(179.0), 0, 0], [0, 0, 0, 0, 0, 0]])
+    b = np.array([[0.0, 0, 0, math.radians(-179.0), 0, 0], [0, 0, 0, 0, 0, 0]])
+    difference = pose_difference(a, b)
+    assert difference[0, 0] == 10.0, "positions are never wrapped"
+    assert math.degrees(difference[0, 3]) == pytest.approx(-2.0)
+    with pytest.raises(ValueError, match="6-vectors"):
+        pose_difference(np.zeros(3), np.zeros(3))
+
+
+def test_q_ref_reproduces_table_7_1():
+    """SPEC §9: q_ref (rounded to 0.1 deg) is consistent with the Table 7.1 home pose."""
+    from optiguide.reference import P_HOME_TABLE_7_1, Q_REF
+
+    P = pose_vector(forward_kinematics(Q_REF))
+    assert np.linalg.norm(P[:3] - P_HOME_TABLE_7_1[:3]) < 0.5e-3, "within 0.5 mm"
+    assert np.abs(np.degrees(pose_difference(P, P_HOME_TABLE_7_1)[3:])).max() < 0.1
 
 
 def test_pose_difference_wraps_angles():
@@ -198,8 +217,9 @@ def test_rotation_vector_at_zero_and_pi():
 def test_wrong_d5_moves_the_end_effector():
     params_303 = AMTEC_R7.with_d(4, 0.303)
     assert AMTEC_R7.d[4] == 0.305 and params_303.d[4] == 0.303, "with_d copies, never mutates"
-    q_ref = np.radians([-29.6, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5])
-    shift = forward_kinematics(q_ref)[:3, 3] - forward_kinematics(q_ref, params_303)[:3, 3]
+    from optiguide.reference import Q_REF
+
+    shift = forward_kinematics(Q_REF)[:3, 3] - forward_kinematics(Q_REF, params_303)[:3, 3]
     assert 1.9e-3 < np.linalg.norm(shift) < 2.0001e-3, "2 mm shorter forearm moves the EE by <= 2 mm"
 
 
@@ -228,3 +248,5 @@ def test_dh_parameters_are_validated():
         dataclasses.replace(AMTEC_R7, joint_limit=(1.0,) * 6 + (0.0,))
     with pytest.raises(ValueError, match="4x4"):
         pose_vector(np.eye(3))
+    with pytest.raises(ValueError, match="DHParameters"):
+        forward_kinematics(np.zeros(7), params="amtec")

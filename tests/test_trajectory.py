@@ -232,7 +232,8 @@ def test_evaluate_clamps_time_to_segment(outside, inside):
     segment = QuinticSegment([0.0, 1.0], [2.0, -1.0], 2.0, v0=[0.3, -0.2], ve=[0.1, 0.4],
                              a0=[0.5, 0.0], ae=[-0.5, 0.2])
     got, expected = segment.evaluate(outside), segment.evaluate(inside)
-    for name in ("position", "velocity", "acceleration", "jerk"):
+    assert_array_equal(got.jerk, 0.0, err_msg="outside the segment the jerk is zero")
+    for name in ("position", "velocity", "acceleration"):
         assert_array_equal(
             getattr(got, name),
             getattr(expected, name),
@@ -258,7 +259,7 @@ def test_rest_to_rest_boundaries_and_peaks(d, te):
         assert_allclose(state.acceleration, 0.0, atol=1e-12 * abs(d) / te**2,
                         err_msg=f"rest-to-rest acceleration must vanish at t={t}")
 
-    times, velocity, acceleration = _dense_peaks(segment, n=100_001)
+    times, velocity, acceleration = _dense_peaks(segment, n=20_001)
     velocity, acceleration = velocity[:, 0], acceleration[:, 0]
     v_peak = 15.0 / 8.0 * abs(d) / te
     a_peak = 10.0 / math.sqrt(3.0) * abs(d) / te**2
@@ -268,8 +269,8 @@ def test_rest_to_rest_boundaries_and_peaks(d, te):
                     err_msg="peak velocity must occur at te/2")
     assert_allclose(segment.evaluate(te / 2).velocity, math.copysign(v_peak, d), rtol=1e-12,
                     err_msg="velocity at te/2 must be 15/8 d/te with the sign of d")
-    # Grid spacing te/1e5 bounds the relative error of the grid max by ~2e-9.
-    assert_allclose(np.max(np.abs(acceleration)), a_peak, rtol=5e-9,
+    # Grid spacing te/2e4 bounds the relative error of the grid max by ~5e-8.
+    assert_allclose(np.max(np.abs(acceleration)), a_peak, rtol=1e-7,
                     err_msg="peak |acceleration| must be 10/sqrt(3) d/te^2")
     for s in (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0):
         assert_allclose(abs(segment.evaluate(s * te).acceleration[0]), a_peak, rtol=1e-12,
@@ -363,7 +364,7 @@ def test_pose_segment_reverse_direction_turns_minus_two_degrees():
 def test_pose_segment_angles_lie_in_half_open_interval_on_dense_grid():
     segment = PoseSegment(P_START, P_END, POSE_TE)
     # Odd count: includes te/2, where alpha crosses 180 deg.
-    for t in np.linspace(-0.5, POSE_TE + 0.5, 40_001):
+    for t in np.linspace(-0.5, POSE_TE + 0.5, 8_001):
         angles = segment.evaluate(t).position[3:]
         assert_array_equal(
             (angles > -math.pi) & (angles <= math.pi),

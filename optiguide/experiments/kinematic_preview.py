@@ -91,6 +91,7 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
     segment = []
     solve_time = np.empty(steps)
 
+    ik.solve(P_home, q_start)  # untimed: loads (or compiles) the kernel before the clock runs
     bar = _progress_bar(steps, progress, f"preview {scenario.name}")
     q = q_start.copy()
     wall_start = time.perf_counter()
