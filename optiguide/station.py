@@ -51,9 +51,10 @@ from optiguide.systems.slide_program import slide_program_source
 MODELS = Path(__file__).resolve().parents[1] / "models"
 NUM_JOINTS = 7
 # Joint PD gains of the modules' position loop [N m/rad, N m s/rad] (modelling choice:
-# stiff enough to settle within 0.1 mm, see tests/test_station.py).
-JOINT_STIFFNESS = (4000.0, 4000.0, 2000.0, 2000.0, 600.0, 600.0, 200.0)
-JOINT_DAMPING = (120.0, 120.0, 50.0, 50.0, 12.0, 12.0, 4.0)
+# stiff enough that the joints follow the ramp within 1 % of its speed and settle far
+# inside 0.1 mm, see tests/test_station.py; SAP integrates them implicitly).
+JOINT_STIFFNESS = (40000.0, 40000.0, 20000.0, 20000.0, 6000.0, 6000.0, 2000.0)
+JOINT_DAMPING = (600.0, 600.0, 250.0, 250.0, 60.0, 60.0, 20.0)
 # Slide drive PD [N/m, N s/m].
 SLIDE_STIFFNESS = 2.0e5
 SLIDE_DAMPING = 4.0e3
@@ -230,6 +231,9 @@ def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
                        publish_period):
     params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=publish_period)
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    # Look at the cell from the front right, slightly above the EE's working height.
+    target = cell.X_BO_at_origin[:3, 3] * np.array([0.6, 0.6, 1.0])
+    meshcat.SetCameraPose(target + np.array([1.1, -1.0, 0.7]), target)
     AddFrameTriadIllustration(
         scene_graph=scene_graph, plant=plant, frame=plant.GetFrameByName("ee", robot),
         length=0.06, radius=0.002, name="E",

@@ -1,0 +1,100 @@
+#!/usr/bin/env python
+"""Real-time factor of the simulated cell alone: a 20 s Experiment-1 slide program with
+the robot holding its start pose (no Meshcat). The baseline the closed loop is compared
+with. Writes JSON (default results/benchmark_sim.json) and prints a summary."""
+
+import argparse
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+import pydrake
+
+from optiguide.experiments.station_run import run_station
+from optiguide.scenario import load_scenario
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def bare_plant_step_us(duration: float = 2.0) -> float:
+    """Microseconds per step of the plant alone (arm + slide, SAP, PD, fixed inputs):
+    the floor under the station's cost."""
+    import time
+
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+    from pydrake.multibody.tree import PdControllerGains
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap"), builder
+    )
+    parser = Parser(plant)
+    robot = parser.AddModels(str(REPOSITORY / "models" / "amtec_r7.urdf"))[0]
+    slide = parser.AddModels(str(REPOSITORY / "models" / "slide.urdf"))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("slide_base", slide))
+    for actuator_index in plant.GetJointActuatorIndices():
+        plant.get_joint_actuator(actuator_index).set_controller_gains(PdControllerGains(p=1e4, d=1e2))
+    plant.Finalize()
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    plant_context = plant.GetMyContextFromRoot(simulator.get_mutable_context())
+    for instance, n in ((robot, 7), (slide, 1)):
+        plant.get_desired_state_input_port(instance).FixValue(plant_context, np.zeros(2 * n))
+        plant.get_actuation_input_port(instance).FixValue(plant_context, np.zeros(n))
+    simulator.AdvanceTo(0.1)
+    start = time.perf_counter()
+    simulator.AdvanceTo(0.1 + duration)
+    return 1e6 * (time.perf_counter() - start) / (duration / 0.001)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated time [s]")
+    parser.add_argument("--repeats", type=int, default=3, help="runs; all are reported")
+    parser.add_argument("--out", default="results/benchmark_sim.json")
+    arguments = parser.parse_args()
+    if arguments.duration <= 0 or arguments.repeats < 1:
+        raise SystemExit("benchmark_sim: --duration must be > 0 and --repeats >= 1")
+    scenario = load_scenario(arguments.scenario, ["slide.dwell=1.0"])
+    factors = []
+    for repeat in range(arguments.repeats):
+        run = run_station(scenario, arguments.duration)
+        factors.append(run.real_time_factor)
+        print(f"run {repeat + 1}: {run.simulated_time:.1f} s simulated in {run.wall_time:.2f} s "
+              f"-> real-time factor {run.real_time_factor:.2f}")
+    steps = arguments.duration / 0.001
+    bare = bare_plant_step_us()
+    print(f"bare plant (arm + slide, SAP with PD, fixed inputs): {bare:.0f} us per 1 ms step")
+    result = {
+        "what": "station alone: MultibodyPlant (1 ms, SAP, joint PD + gravity compensation), "
+                "PowerCube ramp (1 ms, Python LeafSystem over a numba kernel), slide program; "
+                "robot holding q_start, slide running Exp. 1 (dwell 1 s); no Meshcat",
+        "scenario": scenario.name,
+        "simulated_time_s": arguments.duration,
+        "real_time_factors": factors,
+        "real_time_factor_median": float(np.median(factors)),
+        "microseconds_per_1ms_step_median": float(1e6 * arguments.duration / np.median(factors) / steps),
+        "bare_plant_microseconds_per_step": bare,
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpu_count": os.cpu_count(),
+            "drake": pydrake.__version__ if hasattr(pydrake, "__version__") else "unknown",
+        },
+    }
+    out = Path(arguments.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"median real-time factor {result['real_time_factor_median']:.2f} "
+          f"({result['microseconds_per_1ms_step_median']:.0f} us per 1 ms step); wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""The simulated cell: models, the PowerCube ramp, the plant, the slide, Meshcat."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from optiguide.kinematics import AMTEC_R7, forward_kinematics
+from optiguide.model_files import MAX_ACCELERATION, MAX_VELOCITY, model_file_texts
+from optiguide.powercube.ramp import ramp_step
+from optiguide.scenario import load_scenario
+from optiguide.station import build_station, save_replay
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+EXPERIMENT_1 = REPOSITORY / "diagrams" / "experiment1.yaml"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(EXPERIMENT_1)
+
+
+def test_committed_models_are_generated_from_the_kinematics():
+    for name, text in model_file_texts().items():
+        committed = (REPOSITORY / "models" / name).read_text()
+        assert committed == text, f"models/{name} is stale: run scripts/generate_models.py"
+
+
+def test_plant_end_effector_equals_forward_kinematics(scenario):
+    station = build_station(scenario, slide_start_time=0.0)
+    plant = station.plant
+    context = plant.CreateDefaultContext()
+    robot = plant.GetModelInstanceByName("amtec_r7")
+    ee = plant.GetFrameByName("ee", robot)
+    rng = np.random.default_rng(20)
+    limits = AMTEC_R7.joint_limits_array
+    worst_position = worst_rotation = 0.0
+    for q in rng.uniform(-limits, limits, size=(1000, 7)):
+        plant.SetPositions(context, robot, q)
+        X_plant = plant.CalcRelativeTransform(context, plant.world_frame(), ee).GetAsMatrix4()
+        X_ours = forward_kinematics(q)
+        worst_position = max(worst_position, np.abs(X_plant[:3, 3] - X_ours[:3, 3]).max())
+        worst_rotation = max(worst_rotation, np.abs(X_plant[:3, :3] - X_ours[:3, :3]).max())
+    assert worst_position <= 1e-9, f"plant EE position differs from FK by {worst_position} m"
+    assert worst_rotation <= 1e-9, f"plant EE rotation differs from FK by {worst_rotation}"
+
+
+def test_ramp_respects_limits_and_lands_on_the_target():
+    rng = np.random.default_rng(21)
+    dt = 1e-3
+    for _ in range(50):
+        q, v = rng.uniform(-1, 1, 3), np.zeros(3)
+        v_max, a_max = rng.uniform(0.2, 2.0, 3), rng.uniform(0.5, 5.0, 3)
+        target = rng.uniform(-1, 1, 3)
+        velocities = [v]
+        for k in range(12000):
+            if k == 300:
+                target = rng.uniform(-1, 1, 3)  # re-planning mid-motion
+            q, v = ramp_step(q, v, target, v_max, a_max, dt)
+            velocities.append(v)
+        velocities = np.array(velocities)
+        assert np.all(np.abs(velocities) <= v_max * (1 + 1e-12)), "velocity limit"
+        acceleration = np.abs(np.diff(velocities, axis=0)) / dt
+        assert np.all(acceleration <= a_max * (1 + 1e-9)), "acceleration limit"
+        np.testing.assert_array_equal(q, target, err_msg="lands exactly on the target")
+        np.testing.assert_array_equal(v, 0.0)
+
+
+def _simulate_step_response(scenario, q_target, duration):
+    station = build_station(scenario, slide_start_time=100.0)
+    diagram = station.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    diagram.GetInputPort("robot.position_commanded").FixValue(context, q_target)
+    ramp_context = station.powercube.GetMyContextFromRoot(context)
+    measured = diagram.GetOutputPort("robot.velocity_estimated")
+    desired, plant_velocity, times = [], [], []
+    for k in range(int(round(duration / 0.001))):
+        # Sample between ticks, so that each sample sees exactly one more ramp update.
+        simulator.AdvanceTo((k + 0.5) * 0.001)
+        desired.append(ramp_context.get_discrete_state(0).CopyToVector())
+        plant_velocity.append(measured.Eval(context).copy())
+        times.append(context.get_time())
+    return station, diagram, context, np.array(times), np.array(desired), np.array(plant_velocity)
+
+
+def test_joint_step_within_module_limits_and_settles_within_a_tenth_of_a_millimetre(scenario):
+    q_target = scenario.q_start + np.radians([8.0, -6.0, 10.0, 7.0, -12.0, 9.0, 15.0])
+    station, diagram, context, times, desired, plant_velocity = _simulate_step_response(
+        scenario, q_target, duration=2.5
+    )
+    scale_v = scenario.robot.velocity_percent / 100.0
+    scale_a = scenario.robot.acceleration_percent / 100.0
+    v_max = np.array(MAX_VELOCITY) * scale_v
+    a_max = np.array(MAX_ACCELERATION) * scale_a
+    ramp_velocity = desired[:, 7:]
+    assert np.all(np.abs(ramp_velocity) <= v_max * (1 + 1e-12)), "ramp exceeds Vel% x max"
+    ramp_acceleration = np.abs(np.diff(ramp_velocity, axis=0)) / 0.001
+    assert np.all(ramp_acceleration <= a_max * (1 + 1e-9)), "ramp exceeds Acc% x max"
+    # The joints themselves (the plant) follow the ramp; allow the position loop 1 %.
+    assert np.all(np.abs(plant_velocity) <= v_max * 1.01), (
+        f"plant joint speed {np.abs(plant_velocity).max(axis=0)} vs limit {v_max}"
+    )
+    q = diagram.GetOutputPort("robot.position_measured").Eval(context)
+    X_BE = diagram.GetOutputPort("robot.end_effector_pose").Eval(context).GetAsMatrix4()
+    error = np.linalg.norm(X_BE[:3, 3] - forward_kinematics(q_target)[:3, 3])
+    assert error <= 1e-4, f"EE settles {error * 1e3:.4f} mm from the commanded pose"
+    np.testing.assert_allclose(q, q_target, atol=1e-4)
+    status = diagram.GetOutputPort("robot.status").Eval(context)
+    assert np.all(status[:7].astype(int) & 0x8000), "RAMP_END set once the ramp has arrived"
+    assert np.all((status[:7].astype(int) & 0x800) == 0), "no MOTION flag at rest"
+
+
+def test_slide_follows_its_program(scenario):
+    from optiguide.scenario import apply_override
+
+    short = apply_override(scenario, "slide.dwell=0.8")
+    station = build_station(short, slide_start_time=0.2)
+    diagram = station.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, short.q_start)
+    diagram.GetInputPort("robot.position_commanded").FixValue(context, short.q_start)
+    program = station.slide_trajectory
+    output = diagram.GetOutputPort("slide.position")
+    times, positions = [], []
+    dt = 0.002
+    for k in range(int(program.end_time / dt)):
+        # Between plant steps, so that every sample interval holds exactly two steps.
+        simulator.AdvanceTo(k * dt + 0.0005)
+        times.append(context.get_time())
+        positions.append(output.Eval(context)[0])
+    times, positions = np.array(times), np.array(positions)
+    speed = np.gradient(positions, times)
+    for move, expected in zip(program.moves, [0.050, 0.075, 0.100]):
+        cruise = (times > move.t_begin + move.ramp_time + 0.1) & (times < move.t_end - move.ramp_time - 0.1)
+        assert cruise.sum() > 50, f"{move.label} has a cruise phase to measure"
+        np.testing.assert_allclose(
+            np.abs(speed[cruise]), expected, rtol=0.01, err_msg=f"{move.label} cruise speed"
+        )
+        at_end = (times > move.t_end + 0.2) & (times < move.t_end + 0.8 - 0.05)
+        np.testing.assert_allclose(
+            positions[at_end], move.end, atol=2e-5, err_msg=f"{move.label} end position and dwell"
+        )
+    X_BO = diagram.GetOutputPort("slide.object_pose").Eval(context).GetAsMatrix4()
+    np.testing.assert_allclose(
+        X_BO, station.cell.X_BO(positions[-1]), atol=1e-9,
+        err_msg="object pose is the carriage pose along the slide axis",
+    )
+
+
+def test_replay_html_contains_the_scene(scenario, tmp_path):
+    from pydrake.geometry import Meshcat
+
+    meshcat = Meshcat()
+    station = build_station(scenario, slide_start_time=0.0, meshcat=meshcat)
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    station.diagram.GetInputPort("robot.position_commanded").FixValue(context, scenario.q_start)
+    station.visualizer.StartRecording()
+    simulator.AdvanceTo(0.3)
+    path = save_replay(station, tmp_path / "replay.html")
+    commands = _replay_commands(path.read_text())
+    for name in (b"amtec_r7/link_7", b"amtec_r7/ee", b"slide/carriage", b"slide/slide_base",
+                 b"/diodes/lit_1", b"set_animation"):
+        assert name in commands, f"the replay lacks {name!r}"
+    # The cameras are visuals of the carriage: two lens cylinders among its geometries.
+    assert commands.count(b"Cylinder") >= 2 + 7, "tubes of the arm and the two camera lenses"
+
+
+def _replay_commands(html: str) -> bytes:
+    """The Meshcat commands a static replay carries (base64 msgpack blobs), joined."""
+    import base64
+    import re
+
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    assert blobs, "no embedded Meshcat commands"
+    return b"".join(base64.b64decode(blob) for blob in blobs)
