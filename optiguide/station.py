@@ -13,8 +13,9 @@ of SPEC §7 plus the cell's signals:
     output slide.position             (1) [m] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
 
-The CAN hardware station exports the same names, so the control diagram cannot tell
-them apart.
+With Meshcat, it also has the optional input ``visualization.end_effector_target``
+(RigidTransform), drawn as a triad. The CAN hardware station exports the same names, so
+the control diagram cannot tell them apart.
 
 Inside: a discrete MultibodyPlant (1 ms, SAP, the only solver with joint-level PD), the
 robot's joint PD controllers tracking the ramp of :class:`PowerCubeRampModel` (the
@@ -30,8 +31,16 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role, Sphere
-from pydrake.math import RigidTransform
+from pydrake.geometry import (
+    Cylinder,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Rgba,
+    Role,
+    Sphere,
+)
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains
@@ -204,6 +213,42 @@ def _abstract_transform():
     return AbstractValue.Make(RigidTransform())
 
 
+class _TargetTriad(LeafSystem):
+    """Draws the EE target frame in Meshcat (and in the recording) when its input is
+    connected: a triad at X_BE_target, published every ``period``.
+
+    Input end_effector_target (RigidTransform), optional.
+    """
+
+    PATH = "/targets/end_effector"
+
+    def __init__(self, meshcat: Meshcat, period: float):
+        super().__init__()
+        self._meshcat = meshcat
+        self._target = self.DeclareAbstractInputPort("end_effector_target", _abstract_transform())
+        length, radius = 0.08, 0.0015
+        axes = {
+            "x": (RotationMatrix.MakeYRotation(np.pi / 2), Rgba(1, 0, 0, 0.6)),
+            "y": (RotationMatrix.MakeXRotation(-np.pi / 2), Rgba(0, 1, 0, 0.6)),
+            "z": (RotationMatrix(), Rgba(0, 0, 1, 0.6)),
+        }
+        for name, (R, colour) in axes.items():
+            meshcat.SetObject(f"{self.PATH}/{name}", Cylinder(radius, length), colour)
+            # The cylinder's axis is its z; turn it onto the triad axis, from the origin out.
+            meshcat.SetTransform(
+                f"{self.PATH}/{name}", RigidTransform(R, R.col(2) * length / 2)
+            )
+        meshcat.SetProperty(self.PATH, "visible", False)
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+
+    def _publish(self, context):
+        t = context.get_time()
+        if not self._target.HasValue(context):
+            return
+        self._meshcat.SetTransform(self.PATH, self._target.Eval(context), t)
+        self._meshcat.SetProperty(self.PATH, "visible", True, t)
+
+
 class _DiodeGlow(LeafSystem):
     """Shows the lit diode in Meshcat (and in the recording): a bright sphere at the
     diode that is on in the current 20 ms slot of the 100 ms cycle (seed §6.4)."""
@@ -233,7 +278,7 @@ def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
     # Look at the cell from the front right, slightly above the EE's working height.
     target = cell.X_BO_at_origin[:3, 3] * np.array([0.6, 0.6, 1.0])
-    meshcat.SetCameraPose(target + np.array([1.1, -1.0, 0.7]), target)
+    meshcat.SetCameraPose(target + np.array([0.8, -0.75, 0.5]), target)
     AddFrameTriadIllustration(
         scene_graph=scene_graph, plant=plant, frame=plant.GetFrameByName("ee", robot),
         length=0.06, radius=0.002, name="E",
@@ -244,6 +289,8 @@ def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
     )
     glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, publish_period))
     builder.Connect(poses.GetOutputPort("end_effector_pose"), glow.GetInputPort("end_effector_pose"))
+    target = builder.AddNamedSystem("target_triad", _TargetTriad(meshcat, publish_period))
+    builder.ExportInput(target.GetInputPort("end_effector_target"), "visualization.end_effector_target")
     return visualizer
 
 

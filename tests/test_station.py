@@ -165,7 +165,7 @@ def test_replay_html_contains_the_scene(scenario, tmp_path):
     path = save_replay(station, tmp_path / "replay.html")
     commands = _replay_commands(path.read_text())
     for name in (b"amtec_r7/link_7", b"amtec_r7/ee", b"slide/carriage", b"slide/slide_base",
-                 b"/diodes/lit_1", b"set_animation"):
+                 b"/diodes/lit_1", b"/targets/end_effector", b"set_animation"):
         assert name in commands, f"the replay lacks {name!r}"
     # The cameras are visuals of the carriage: two lens cylinders among its geometries.
     assert commands.count(b"Cylinder") >= 2 + 7, "tubes of the arm and the two camera lenses"

@@ -7,8 +7,10 @@ import time
 from dataclasses import dataclass
 
 from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
+from optiguide.kinematics import forward_kinematics
 from optiguide.scenario import Scenario
 from optiguide.station import Station, build_station
 
@@ -34,6 +36,12 @@ def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0
     context = simulator.get_mutable_context()
     station.initialize(context, scenario.q_start)
     station.diagram.GetInputPort("robot.position_commanded").FixValue(context, scenario.q_start)
+    if meshcat is not None:
+        # The commanded pose, drawn as the target frame.
+        X_BE_target = RigidTransform(forward_kinematics(scenario.q_start))
+        station.diagram.GetInputPort("visualization.end_effector_target").FixValue(
+            context, X_BE_target
+        )
     simulator.Initialize()
     if record:
         if station.visualizer is None:
