@@ -1,0 +1,89 @@
+"""Diode positions and the EE pose from two PSD cameras (seed §6.4, eq. 6.59-6.74).
+
+All poses are 4x4 homogeneous transforms in metres; X_OK is camera K's pose in the
+object frame O (Table 6.2), p_EL the diodes' positions in the EE frame E.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from optiguide.camera.optics import Intrinsics, ray_direction
+
+# Below this smallest singular value of [p_EL 1] (4x4, in m) the diodes count as
+# coplanar: eq. 6.73 would be singular (SPEC §5.2).
+COPLANAR_TOLERANCE = 1e-6
+
+
+def triangulate(sensor_1, sensor_2, intrinsics: tuple[Intrinsics, Intrinsics],
+                X_OK: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, float]:
+    """Position p_OL [m] of one diode seen at sensor points (x_s, y_s) by cameras 1, 2.
+
+    Eq. 6.22-6.23 give each camera's ray; eq. 6.63 solves the depths z_1, z_2 along the
+    two rays in the least-squares sense; eq. 6.60 and 6.64 turn them into the diode's
+    position in O as seen from either camera, and eq. 6.65 averages the two. Also returns
+    the distance between the two estimates (how far the rays miss each other) [m].
+    """
+    d_1 = X_OK[0][:3, :3] @ ray_direction(*sensor_1, intrinsics[0])
+    d_2 = X_OK[1][:3, :3] @ ray_direction(*sensor_2, intrinsics[1])
+    A = np.column_stack([d_1, -d_2])  # eq. 6.63
+    b = X_OK[1][:3, 3] - X_OK[0][:3, 3]
+    (z_1, z_2), *_ = np.linalg.lstsq(A, b, rcond=None)
+    p_1 = X_OK[0][:3, 3] + z_1 * d_1  # eq. 6.64
+    p_2 = X_OK[1][:3, 3] + z_2 * d_2
+    return 0.5 * (p_1 + p_2), float(np.linalg.norm(p_1 - p_2))  # eq. 6.65
+
+
+def check_diode_layout(p_EL) -> np.ndarray:
+    """p_EL as a (4, 3) array, or ValueError if eq. 6.73 cannot be solved with it."""
+    p_EL = np.asarray(p_EL, dtype=float)
+    if p_EL.shape != (4, 3) or not np.all(np.isfinite(p_EL)):
+        raise ValueError(f"the diode positions p_EL must be 4 finite 3-vectors, got {p_EL.shape}")
+    smallest = np.linalg.svd(np.column_stack([p_EL, np.ones(4)]), compute_uv=False)[-1]
+    if smallest < COPLANAR_TOLERANCE:
+        raise ValueError(
+            "the four diodes are (nearly) coplanar: eq. 6.73's 4x4 system [p_EL 1] is "
+            f"singular (smallest singular value {smallest:.2e} < {COPLANAR_TOLERANCE:g}); "
+            "move one diode out of the plane of the others"
+        )
+    return p_EL
+
+
+def project_to_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation matrix nearest to M in the Frobenius norm (SVD, det = +1)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def pose_linear(p_EL, p_OL) -> np.ndarray:
+    """X_OE from four diodes by the seed's linear systems (eq. 6.73), projected onto
+    SO(3) (**decision**, SPEC §5.4: the linear solve does not give an orthonormal R; the
+    translation is re-fitted for the projected R)."""
+    p_EL = check_diode_layout(p_EL)
+    p_OL = np.asarray(p_OL, dtype=float)
+    A = np.column_stack([p_EL, np.ones(4)])
+    solution = np.linalg.solve(A, p_OL)  # columns: (r1 r2 r3 tx), (r4 r5 r6 ty), ...
+    R = project_to_rotation(solution[:3].T)
+    t = np.mean(p_OL - p_EL @ R.T, axis=0)
+    return _transform(R, t)
+
+
+def pose_svd(p_EL, p_OL) -> np.ndarray:
+    """X_OE by the least-squares rigid fit (Kabsch/Umeyama without scale); works with
+    three or more non-collinear diodes."""
+    p_EL = np.asarray(p_EL, dtype=float)
+    p_OL = np.asarray(p_OL, dtype=float)
+    if len(p_EL) < 3 or p_EL.shape != p_OL.shape:
+        raise ValueError(f"need >= 3 matching diode positions, got {p_EL.shape}, {p_OL.shape}")
+    c_E, c_O = p_EL.mean(axis=0), p_OL.mean(axis=0)
+    H = (p_EL - c_E).T @ (p_OL - c_O)
+    R = project_to_rotation(H.T)
+    return _transform(R, c_O - R @ c_E)
+
+
+def _transform(R, t) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = t
+    return X
