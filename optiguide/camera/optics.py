@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,10 @@ class Intrinsics:
                 f"{self.half_size}"
             )
 
+    def as_tuple(self) -> tuple[float, ...]:
+        """(f, c_x, c_y, k1, k2, half_size), the order the compiled kernels take."""
+        return (self.focal_length, self.c_x, self.c_y, self.k1, self.k2, self.half_size)
+
 
 # Table 6.1, cameras 1 and 2, converted from cm to m (see the module docstring).
 TABLE_6_1 = (
@@ -65,22 +70,47 @@ def undistort(x_d, y_d, intrinsics: Intrinsics):
     return x_d * factor, y_d * factor
 
 
-def distort(x_f, y_f, intrinsics: Intrinsics, iterations: int = 8):
-    """Inverse of eq. 6.22: the chip point (x_d, y_d) whose ideal point is (x_f, y_f).
-
-    The distortion is radial, so only the radius is unknown: solve
-    rho = r (1 + k1 r^2 + k2 r^4) for r by Newton from r = rho (quadratic convergence;
-    8 steps reach machine precision on the whole chip for Table 6.1's k).
-    """
-    x_f, y_f = np.asarray(x_f, dtype=float), np.asarray(y_f, dtype=float)
-    rho = np.hypot(x_f, y_f)
-    r = rho.copy()
-    k1, k2 = intrinsics.k1, intrinsics.k2
-    for _ in range(iterations):
+@njit(cache=True, nogil=True)
+def distorted_radius(rho, k1, k2):
+    """Inverse of eq. 6.22 along a radius: r with r (1 + k1 r^2 + k2 r^4) = rho, by Newton
+    from r = rho (quadratic convergence; 8 steps reach machine precision on the whole
+    chip for Table 6.1's k)."""
+    r = rho
+    for _ in range(8):
         r2 = r * r
         residual = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rho
-        slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
-        r = r - residual / slope
+        r -= residual / (1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2)
+    return r
+
+
+@njit(cache=True, nogil=True)
+def project_point(x_k, y_k, z_k, f, c_x, c_y, k1, k2, half_size):
+    """Sensor point (x_s, y_s) [m] of p_K = (x_k, y_k, z_k), and whether it lands on the
+    active area in front of the lens (eq. 6.21, inverse 6.22, 6.23). NaN behind the lens."""
+    if not z_k > 1e-9:
+        return math.nan, math.nan, False
+    x_f = f * x_k / z_k  # eq. 6.21
+    y_f = f * y_k / z_k
+    rho = math.sqrt(x_f * x_f + y_f * y_f)
+    scale = distorted_radius(rho, k1, k2) / rho if rho > 0.0 else 1.0
+    x_s = x_f * scale + c_x  # eq. 6.23
+    y_s = y_f * scale + c_y
+    return x_s, y_s, abs(x_s) <= half_size and abs(y_s) <= half_size
+
+
+@njit(cache=True, nogil=True)
+def _project_many(p_K, f, c_x, c_y, k1, k2, half_size, x_s, y_s, on_chip):
+    for i in range(p_K.shape[0]):
+        x_s[i], y_s[i], on_chip[i] = project_point(
+            p_K[i, 0], p_K[i, 1], p_K[i, 2], f, c_x, c_y, k1, k2, half_size
+        )
+
+
+def distort(x_f, y_f, intrinsics: Intrinsics):
+    """Inverse of eq. 6.22: the chip point (x_d, y_d) whose ideal point is (x_f, y_f)."""
+    x_f, y_f = np.asarray(x_f, dtype=float), np.asarray(y_f, dtype=float)
+    rho = np.hypot(x_f, y_f)
+    r = np.vectorize(distorted_radius, otypes=[float])(rho, intrinsics.k1, intrinsics.k2)
     scale = np.divide(r, rho, out=np.ones_like(rho), where=rho > 0.0)
     return x_f * scale, y_f * scale
 
@@ -92,17 +122,12 @@ def project(p_K, intrinsics: Intrinsics):
     Points at or behind the lens plane (z_k <= 0) are not seen; their coordinates are NaN.
     """
     p_K = np.asarray(p_K, dtype=float)
-    z = p_K[..., 2]
-    in_front = z > 1e-9
-    safe_z = np.where(in_front, z, 1.0)
-    x_f = intrinsics.focal_length * p_K[..., 0] / safe_z  # eq. 6.21
-    y_f = intrinsics.focal_length * p_K[..., 1] / safe_z
-    x_d, y_d = distort(x_f, y_f, intrinsics)
-    x_s, y_s = x_d + intrinsics.c_x, y_d + intrinsics.c_y  # eq. 6.23
-    on_chip = in_front & (np.abs(x_s) <= intrinsics.half_size) & (np.abs(y_s) <= intrinsics.half_size)
-    x_s = np.where(in_front, x_s, np.nan)
-    y_s = np.where(in_front, y_s, np.nan)
-    return x_s, y_s, on_chip
+    flat = np.ascontiguousarray(p_K.reshape(-1, 3))
+    x_s, y_s = np.empty(len(flat)), np.empty(len(flat))
+    on_chip = np.empty(len(flat), dtype=np.bool_)
+    _project_many(flat, *intrinsics.as_tuple(), x_s, y_s, on_chip)
+    shape = p_K.shape[:-1]
+    return x_s.reshape(shape), y_s.reshape(shape), on_chip.reshape(shape)
 
 
 def ray_direction(x_s, y_s, intrinsics: Intrinsics) -> np.ndarray:

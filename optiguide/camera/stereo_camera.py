@@ -26,17 +26,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
-from optiguide.camera.optics import Intrinsics, project
+from optiguide.camera.optics import Intrinsics, project_point
 from optiguide.camera.pose_estimation import check_diode_layout, pose_linear, pose_svd, triangulate
-from optiguide.camera.psd import (
-    PsdConfig,
-    amplifier_outputs,
-    background_compensation,
-    centroid_and_sum,
-    quantise,
-    volts_to_chip,
-)
+from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
 
 NUM_CAMERAS = 2
 NUM_DIODES = 4
@@ -99,6 +93,7 @@ class StereoCameraConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "p_EL", check_diode_layout(self.p_EL))
+        object.__setattr__(self, "packed", _packed(self))
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         samples = self.slot_duration / self.sample_period
@@ -132,71 +127,106 @@ def is_settled(within_slot: int, config: StereoCameraConfig) -> bool:
     return within_slot * config.sample_period >= config.settling_time - 1e-12
 
 
-def _diode_spots(X_OE: np.ndarray, config: StereoCameraConfig, points_E: np.ndarray):
-    """Chip points and powers of points in E (n x 3) as seen by each camera:
-    arrays (2, n) of x_s, y_s and power (0 where the spot misses the chip)."""
-    p_O = points_E @ X_OE[:3, :3].T + X_OE[:3, 3]
-    emission_axis_O = X_OE[:3, 2]
-    xs = np.zeros((NUM_CAMERAS, len(points_E)))
-    ys = np.zeros_like(xs)
-    powers = np.zeros_like(xs)
-    for k in range(NUM_CAMERAS):
-        X_OK = config.X_OK[k]
-        p_K = (p_O - X_OK[:3, 3]) @ X_OK[:3, :3]  # R^T (p - t), row-wise
-        x_s, y_s, on_chip = project(p_K, config.intrinsics[k])
-        distance = np.linalg.norm(p_K, axis=1)
-        cos_K = p_K[:, 2] / distance
-        to_camera_O = (X_OK[:3, 3] - p_O) / distance[:, None]
-        cos_E = to_camera_O @ emission_axis_O
-        power = (config.nominal_distance / distance) ** 2 * np.clip(cos_K, 0, None) * np.clip(cos_E, 0, None)
-        powers[k] = np.where(on_chip, power, 0.0)
-        xs[k] = np.where(on_chip, x_s, 0.0)
-        ys[k] = np.where(on_chip, y_s, 0.0)
-    return xs, ys, powers
+def _packed(config: "StereoCameraConfig"):
+    """The configuration as the flat arrays the compiled sample kernel takes."""
+    d = config.disturbances
+    X_OK = np.ascontiguousarray(np.stack(config.X_OK))
+    intrinsics = np.array([c.as_tuple() for c in config.intrinsics])
+    background = np.array(
+        [[d.background_power, *d.background_centroid[k]] for k in range(NUM_CAMERAS)]
+    )
+    parameters = np.array([
+        d.noise_xy, d.noise_sum, d.background_power_drift, *d.background_centroid_drift,
+        d.reflection_power, d.afterglow_power, d.afterglow_time_constant,
+        config.nominal_distance, config.sample_period, config.psd.active_length,
+        config.psd.sum_gain, float(config.psd.adc_bits), FULL_SCALE_VOLTS,
+    ])
+    return X_OK, intrinsics, np.ascontiguousarray(config.p_EL), background, parameters
 
 
-def sample(t: float, sample_index: int, X_OE: np.ndarray, config: StereoCameraConfig,
+def sample(t: float, sample_index: int, X_OE: np.ndarray, config: "StereoCameraConfig",
            noise: np.ndarray) -> np.ndarray:
     """The A/D values (X, Y, S) [V] of both cameras at sample ``sample_index`` (time t),
     with the EE at X_OE (the true pose of E in O at that instant); ``noise`` (2, 3) are
     standard-normal draws. Returns (2, 3)."""
-    disturbances = config.disturbances
     slot, within = slot_of_sample(sample_index, config)
-    p_EL = config.p_EL
-    mirrored = p_EL * np.array([1.0, 1.0, -1.0])  # image in the flange plane z_E = 0
-    points = [p_EL, mirrored]
-    xs, ys, powers = _diode_spots(X_OE, config, np.vstack(points))
-    out = np.zeros((NUM_CAMERAS, 3))
-    for k in range(NUM_CAMERAS):
-        spot_power, spot_x, spot_y = [], [], []
-        if disturbances.background_power > 0.0:
-            drift = 1.0 + disturbances.background_power_drift * t
-            bx, by = disturbances.background_centroid[k]
-            spot_power.append(max(disturbances.background_power * drift, 0.0))
-            spot_x.append(bx + disturbances.background_centroid_drift[0] * t)
-            spot_y.append(by + disturbances.background_centroid_drift[1] * t)
-        if slot != PAUSE_SLOT:
-            spot_power.append(powers[k, slot])
-            spot_x.append(xs[k, slot])
-            spot_y.append(ys[k, slot])
-            if disturbances.reflection_power > 0.0:
-                spot_power.append(disturbances.reflection_power * powers[k, NUM_DIODES + slot])
-                spot_x.append(xs[k, NUM_DIODES + slot])
-                spot_y.append(ys[k, NUM_DIODES + slot])
-        previous = slot - 1
-        if 0 <= previous < NUM_DIODES and disturbances.afterglow_power > 0.0:
-            since_off = within * config.sample_period
-            glow = disturbances.afterglow_power * math.exp(-since_off / disturbances.afterglow_time_constant)
-            spot_power.append(glow * powers[k, previous])
-            spot_x.append(xs[k, previous])
-            spot_y.append(ys[k, previous])
-        x, y, total = centroid_and_sum(spot_power, spot_x, spot_y)
-        X, Y, S = amplifier_outputs(x, y, total, config.psd)
-        X += disturbances.noise_xy * noise[k, 0]
-        Y += disturbances.noise_xy * noise[k, 1]
-        S += disturbances.noise_sum * noise[k, 2]
-        out[k] = quantise([X, Y, S], config.psd.adc_bits)
+    out = np.empty((NUM_CAMERAS, 3))
+    _sample_into(float(t), slot, within, np.ascontiguousarray(X_OE, dtype=float),
+                 *config.packed, np.ascontiguousarray(noise, dtype=float), out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _spot(p_E, X_OE, X_OK, intrinsics, nominal_distance):
+    """Chip point and power of a point light at p_E (in E) in one camera (see the module
+    docstring); power 0 when it misses the chip."""
+    p_O = X_OE[:3, :3] @ p_E + X_OE[:3, 3]
+    offset = p_O - X_OK[:3, 3]
+    p_K = X_OK[:3, :3].T @ offset
+    f, c_x, c_y, k1, k2, half = intrinsics
+    x_s, y_s, on_chip = project_point(p_K[0], p_K[1], p_K[2], f, c_x, c_y, k1, k2, half)
+    if not on_chip:
+        return 0.0, 0.0, 0.0
+    distance = math.sqrt(p_K @ p_K)
+    cos_K = p_K[2] / distance
+    cos_E = -(offset @ X_OE[:3, 2]) / distance  # E's z axis is the diode's axis
+    if cos_K <= 0.0 or cos_E <= 0.0:
+        return 0.0, 0.0, 0.0
+    return x_s, y_s, (nominal_distance / distance) ** 2 * cos_K * cos_E
+
+
+@njit(cache=True, nogil=True)
+def _sample_into(t, slot, within, X_OE, X_OK, intrinsics, p_EL, background, parameters,
+                 noise, out):
+    noise_xy, noise_sum, power_drift = parameters[0], parameters[1], parameters[2]
+    drift_x, drift_y, reflection = parameters[3], parameters[4], parameters[5]
+    afterglow, tau, nominal_distance = parameters[6], parameters[7], parameters[8]
+    sample_period, active_length, sum_gain = parameters[9], parameters[10], parameters[11]
+    adc_bits, full_scale = parameters[12], parameters[13]
+    mirror = np.array([1.0, 1.0, -1.0])  # image of a diode in the flange plane z_E = 0
+    half = active_length / 2.0
+    values = np.empty(3)
+    for k in range(NUM_CAMERAS):
+        total = 0.0
+        moment_x = 0.0
+        moment_y = 0.0
+        power = background[k, 0] * (1.0 + power_drift * t)
+        if power > 0.0:
+            total += power
+            moment_x += power * (background[k, 1] + drift_x * t)
+            moment_y += power * (background[k, 2] + drift_y * t)
+        if slot < NUM_DIODES:
+            x, y, power = _spot(p_EL[slot], X_OE, X_OK[k], intrinsics[k], nominal_distance)
+            total += power
+            moment_x += power * x
+            moment_y += power * y
+            if reflection > 0.0:
+                x, y, power = _spot(p_EL[slot] * mirror, X_OE, X_OK[k], intrinsics[k],
+                                    nominal_distance)
+                total += reflection * power
+                moment_x += reflection * power * x
+                moment_y += reflection * power * y
+        previous = slot - 1
+        if previous >= 0 and previous < NUM_DIODES and afterglow > 0.0:
+            glow = afterglow * math.exp(-within * sample_period / tau)
+            x, y, power = _spot(p_EL[previous], X_OE, X_OK[k], intrinsics[k], nominal_distance)
+            total += glow * power
+            moment_x += glow * power * x
+            moment_y += glow * power * y
+        # PSD centroid and sum, OT-301 outputs (saturating at +-10 V), noise, A/D.
+        if total > 0.0:
+            values[0] = full_scale * min(max(moment_x / total / half, -1.0), 1.0)
+            values[1] = full_scale * min(max(moment_y / total / half, -1.0), 1.0)
+            values[2] = min(full_scale, sum_gain * total)
+        else:
+            values[:] = 0.0
+        values[0] += noise_xy * noise[k, 0]
+        values[1] += noise_xy * noise[k, 1]
+        values[2] += noise_sum * noise[k, 2]
+        step = 2.0 * full_scale / 2.0**adc_bits
+        for c in range(3):
+            v = min(max(values[c], -full_scale), full_scale)
+            out[k, c] = round(v / step) * step if adc_bits > 0 else v
 
 
 @dataclass
