@@ -14,8 +14,7 @@ fixed part of row 7: the end-effector frame E (DH frame 7) is the link ``ee``.
 
 Geometry. PowerCube-like: one cube module per joint (edge 110, 90, 70 mm from the
 shoulder to the wrist, after the PR-110/090/070 sizes), tubes along the links, a flange
-disc at E. **Masses and inertias are estimates** (solid boxes and cylinders of the
-stated masses, module masses after the PowerCube catalogue's order of magnitude); no
+disc at E. **Masses and inertias are estimates** (solid boxes of the stated masses, module masses after the PowerCube catalogue's order of magnitude); no
 measured values exist in the seed.
 """
 
@@ -26,18 +25,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.cell import CellGeometry, tetrahedron_diodes
+from optiguide.cell import camera_poses_in_object, tetrahedron_diodes
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, DHParameters
+from optiguide.powercube.limits import MAX_VELOCITY
 
 # Per joint: module cube edge [m], link mass [kg] (estimates, see module docstring).
 MODULE_EDGE = (0.110, 0.110, 0.090, 0.090, 0.070, 0.070, 0.070)
 LINK_MASS = (4.0, 3.5, 3.0, 2.5, 2.0, 1.5, 1.0)
 TUBE_RADIUS = 0.035
 DIODE_RADIUS = 0.004
-# PowerCube module limits: max velocity [rad/s], max acceleration [rad/s^2].
-# **Assumptions** (the seed gives none): the order of the PR-110/090/070 data sheets.
-MAX_VELOCITY = (1.0, 1.0, 1.5, 1.5, 2.0, 2.0, 2.0)
-MAX_ACCELERATION = (2.0, 2.0, 3.0, 3.0, 4.0, 4.0, 4.0)
 # Peak torque per module [N m] (estimate; the URDF's effort limit).
 MAX_TORQUE = (150.0, 150.0, 80.0, 80.0, 25.0, 25.0, 10.0)
 
@@ -101,9 +97,10 @@ def _material(name) -> str:
     return f'<material name="{name}"><color rgba="{colours[name]}"/></material>'
 
 
-def _visual(shape: str, xyz, rpy=(0, 0, 0), material="module") -> str:
+def _visual(shape: str, xyz, rpy=(0, 0, 0), material="module", name=None) -> str:
+    name_attribute = f' name="{name}"' if name else ""
     return (
-        f'<visual><origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>'
+        f'<visual{name_attribute}><origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>'
         f"<geometry>{shape}</geometry>{_material(material)}</visual>"
     )
 
@@ -203,10 +200,11 @@ CARRIAGE_MASS = 8.0
 SLIDE_FORCE = 400.0
 
 
-def slide_urdf(cell: CellGeometry) -> str:
+def slide_urdf(X_OK) -> str:
     """The URDF text of the slide: ``slide_base`` (the rail; its frame is the object
     frame O at slide position 0), the prismatic joint ``slide`` along x, and the
-    ``carriage`` (frame O) with the strut and the two cameras at ``cell.X_OK``."""
+    ``carriage`` (frame O) with the strut and the two cameras at ``X_OK`` (4x4 each;
+    their visuals are named ``camera_<k>_body`` and ``camera_<k>_lens``)."""
     lower, upper = SLIDE_TRAVEL
     rail_length = upper - lower
     lines = [
@@ -225,8 +223,8 @@ def slide_urdf(cell: CellGeometry) -> str:
         '<inertia ixx="0.02" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.03"/></inertial>',
         "    " + _visual('<box size="0.16 0.20 0.04"/>', (0, 0, -0.06), material="carriage"),
     ]
-    for X_OK in cell.X_OK:
-        p, rpy = X_OK[:3, 3], _rpy_of(X_OK[:3, :3])
+    for k, X_OK_k in enumerate(X_OK, start=1):
+        p, rpy = X_OK_k[:3, 3], _rpy_of(X_OK_k[:3, :3])
         # Strut from the carriage up to the camera, then the camera body and its lens
         # (the optical axis is the camera's z axis).
         strut = p[2] + 0.04
@@ -236,12 +234,13 @@ def slide_urdf(cell: CellGeometry) -> str:
         )
         camera_body = np.array([0.0, 0.0, -0.02, 1.0])
         lines.append(
-            "    " + _visual('<box size="0.05 0.05 0.04"/>', (X_OK @ camera_body)[:3], rpy, material="camera")
+            "    " + _visual('<box size="0.05 0.05 0.04"/>', (X_OK_k @ camera_body)[:3], rpy,
+                             material="camera", name=f"camera_{k}_body")
         )
         lens = np.array([0.0, 0.0, 0.008, 1.0])
         lines.append(
-            "    " + _visual('<cylinder radius="0.012" length="0.016"/>', (X_OK @ lens)[:3], rpy,
-                             material="lens")
+            "    " + _visual('<cylinder radius="0.012" length="0.016"/>', (X_OK_k @ lens)[:3], rpy,
+                             material="lens", name=f"camera_{k}_lens")
         )
     lines += [
         "  </link>",
@@ -260,15 +259,9 @@ def slide_urdf(cell: CellGeometry) -> str:
 
 def model_file_texts() -> dict[str, str]:
     """File name -> text of every generated model in ``models/``: the arm with the true
-    DH parameters, and the slide of the reference cell (the slide's frame is the object
-    frame; its placement in the world is the station's business, so the file does not
-    depend on the scenario)."""
-    from optiguide.cell import camera_poses_in_object
-
-    cell = CellGeometry(
-        X_OK=camera_poses_in_object(),
-        p_EL=tetrahedron_diodes(),
-        X_OE_desired=np.eye(4),
-        X_BO_at_origin=np.eye(4),
-    )
-    return {"amtec_r7.urdf": amtec_r7_urdf(AMTEC_R7), "slide.urdf": slide_urdf(cell)}
+    DH parameters, and the slide with the cameras of Table 6.2 (the slide's frame is the
+    object frame; its placement in the world is the station's business)."""
+    return {
+        "amtec_r7.urdf": amtec_r7_urdf(AMTEC_R7),
+        "slide.urdf": slide_urdf(camera_poses_in_object()),
+    }

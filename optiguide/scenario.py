@@ -39,7 +39,8 @@ class SlideConfig:
     dwell: float = 3.0
     # The slide's own acceleration limit [m/s^2] (an assumption: the seed gives none).
     acceleration: float = 0.5
-    # Unit direction of the slide axis in the robot base frame B.
+    # Unit direction of the slide axis in the robot base frame B (horizontal). Base y,
+    # not x as SPEC §9 says: see diagrams/experiment1.yaml (reach of the arm).
     direction: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
 
 
@@ -122,13 +123,22 @@ class Scenario:
             math.isfinite(slide.dwell) and slide.dwell >= 0.0, "slide.dwell",
             f"must be finite and >= 0, got {slide.dwell}",
         )
+        from optiguide.model_files import SLIDE_TRAVEL
+
         for key in ("position_c", "position_b", "position_a"):
             value = getattr(slide, key)
-            _require(math.isfinite(value), f"slide.{key}", f"must be finite, got {value}")
+            _require(
+                math.isfinite(value) and SLIDE_TRAVEL[0] <= value <= SLIDE_TRAVEL[1],
+                f"slide.{key}", f"must lie within the rail's travel {SLIDE_TRAVEL} m, got {value}",
+            )
         _require(len(slide.direction) == 3, "slide.direction", "must have 3 entries")
         norm = float(np.linalg.norm(slide.direction))
         _require(
             abs(norm - 1.0) < 1e-6, "slide.direction", f"must be a unit vector, |.| = {norm}"
+        )
+        _require(
+            abs(slide.direction[2]) < 1e-9, "slide.direction",
+            "must be horizontal (the slide drive carries no gravity load)",
         )
         for key in ("velocity_percent", "acceleration_percent"):
             value = getattr(self.robot, key)

@@ -19,8 +19,8 @@ the control diagram cannot tell them apart.
 
 Inside: a discrete MultibodyPlant (1 ms, SAP, the only solver with joint-level PD), the
 robot's joint PD controllers tracking the ramp of :class:`PowerCubeRampModel` (the
-PowerCube position loop), gravity compensation from a robot-only controller plant
-(``InverseDynamics``), and the slide's prismatic joint tracking the slide program under
+PowerCube position loop), gravity compensation
+(``InverseDynamics`` on the plant itself), and the slide's prismatic joint tracking the slide program under
 a stiff PD (the stepper drive). PD gains are modelling choices, not seed values.
 """
 
@@ -46,12 +46,12 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, Multibody
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer, PassThrough
+from pydrake.systems.primitives import Demultiplexer, MatrixGain
 from pydrake.visualization import AddFrameTriadIllustration
 
-from optiguide.cell import CellGeometry, diode_lit_index, reference_cell
+from optiguide.cell import DIODE_SLOT, CellGeometry, diode_lit_index, reference_cell
 from optiguide.kinematics import AMTEC_R7, forward_kinematics
-from optiguide.model_files import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 from optiguide.slide import SlideTrajectory, experiment_program
 from optiguide.systems.powercube_model import PowerCubeRampModel
@@ -80,10 +80,8 @@ class Station:
     cell: CellGeometry
     visualizer: MeshcatVisualizer | None
     meshcat: Meshcat | None
-    # InverseDynamics refers to this plant without owning it: keep it alive here.
-    controller_plant: MultibodyPlant
 
-    def initialize(self, context, q=None) -> None:
+    def initialize(self, context, q) -> None:
         """Puts robot (plant and ramp) at rest at q and the slide at its program start."""
         plant_context = self.plant.GetMyMutableContextFromRoot(context)
         robot = self.plant.GetModelInstanceByName("amtec_r7")
@@ -136,29 +134,29 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     )
     builder.Connect(powercube.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot))
 
-    # Gravity compensation from a robot-only copy of the model (the modules' current
-    # loop compensates gravity; here it is the feed-forward of the PD).
-    controller_plant = MultibodyPlant(0.001)
-    controller_robot = Parser(controller_plant).AddModels(str(MODELS / "amtec_r7.urdf"))[0]
-    controller_plant.WeldFrames(
-        controller_plant.world_frame(), controller_plant.GetFrameByName("base", controller_robot)
-    )
-    controller_plant.Finalize()
+    # Gravity compensation (the modules' current loops hold the arm against gravity; here
+    # it is the feed-forward of the PD), from the plant itself: generalized forces for
+    # all 8 velocities, of which the arm's 7 go to its actuators (the slide is
+    # horizontal, its entry is zero).
     gravity = builder.AddNamedSystem(
         "gravity_compensation",
-        InverseDynamics(controller_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
+        InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
     )
-    builder.Connect(plant.get_state_output_port(robot), gravity.get_input_port_estimated_state())
-    builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(robot))
+    builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
+    select_arm = np.zeros((NUM_JOINTS, plant.num_velocities()))
+    for i in range(NUM_JOINTS):
+        joint = plant.GetJointActuatorByName(f"actuator_{i + 1}", robot).joint()
+        select_arm[i, joint.velocity_start()] = 1.0
+    arm_forces = builder.AddNamedSystem("arm_gravity_forces", MatrixGain(select_arm))
+    builder.Connect(gravity.get_output_port_generalized_force(), arm_forces.get_input_port())
+    builder.Connect(arm_forces.get_output_port(), plant.get_actuation_input_port(robot))
 
     slide_trajectory = experiment_program(scenario.slide, slide_start_time)
     slide_program = builder.AddNamedSystem("slide_program", slide_program_source(slide_trajectory))
     builder.Connect(slide_program.get_output_port(), plant.get_desired_state_input_port(slide))
 
     # Exported ports (SPEC §7 contract plus the cell's signals).
-    command = builder.AddNamedSystem("position_commanded", PassThrough(NUM_JOINTS))
-    builder.Connect(command.get_output_port(), powercube.GetInputPort("position_commanded"))
-    builder.ExportInput(command.get_input_port(), "robot.position_commanded")
+    builder.ExportInput(powercube.GetInputPort("position_commanded"), "robot.position_commanded")
     robot_state = builder.AddNamedSystem("robot_state", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(robot), robot_state.get_input_port())
     builder.ExportOutput(robot_state.get_output_port(0), "robot.position_measured")
@@ -181,8 +179,7 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
                                         poses, publish_period)
     diagram = builder.Build()
     diagram.set_name("station")
-    return Station(diagram, plant, powercube, slide_trajectory, cell, visualizer, meshcat,
-                   controller_plant)
+    return Station(diagram, plant, powercube, slide_trajectory, cell, visualizer, meshcat)
 
 
 class _CellPoses(LeafSystem):
@@ -251,7 +248,8 @@ class _TargetTriad(LeafSystem):
 
 class _DiodeGlow(LeafSystem):
     """Shows the lit diode in Meshcat (and in the recording): a bright sphere at the
-    diode that is on in the current 20 ms slot of the 100 ms cycle (seed §6.4)."""
+    diode that is on in the current 20 ms slot of the 100 ms cycle (seed §6.4), updated
+    at every slot start (``period`` = the slot)."""
 
     def __init__(self, meshcat: Meshcat, p_EL: np.ndarray, period: float):
         super().__init__()
@@ -287,7 +285,7 @@ def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
         scene_graph=scene_graph, plant=plant, frame=plant.GetFrameByName("carriage", slide),
         length=0.06, radius=0.002, name="O",
     )
-    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, publish_period))
+    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, DIODE_SLOT))
     builder.Connect(poses.GetOutputPort("end_effector_pose"), glow.GetInputPort("end_effector_pose"))
     target = builder.AddNamedSystem("target_triad", _TargetTriad(meshcat, publish_period))
     builder.ExportInput(target.GetInputPort("end_effector_target"), "visualization.end_effector_target")

@@ -4,13 +4,13 @@ the robot holding its start pose (no Meshcat). The baseline the closed loop is c
 with. Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
 import argparse
+import importlib.metadata
 import json
 import os
 import platform
 from pathlib import Path
 
 import numpy as np
-import pydrake
 
 from optiguide.experiments.station_run import run_station
 from optiguide.scenario import load_scenario
@@ -63,6 +63,7 @@ def main() -> None:
     if arguments.duration <= 0 or arguments.repeats < 1:
         raise SystemExit("benchmark_sim: --duration must be > 0 and --repeats >= 1")
     scenario = load_scenario(arguments.scenario, ["slide.dwell=1.0"])
+    run_station(scenario, 0.2)  # untimed: compiles or loads the numba kernels
     factors = []
     for repeat in range(arguments.repeats):
         run = run_station(scenario, arguments.duration)
@@ -86,7 +87,7 @@ def main() -> None:
             "platform": platform.platform(),
             "python": platform.python_version(),
             "cpu_count": os.cpu_count(),
-            "drake": pydrake.__version__ if hasattr(pydrake, "__version__") else "unknown",
+            "drake": importlib.metadata.version("drake"),
         },
     }
     out = Path(arguments.out)

@@ -37,7 +37,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("html", type=Path, help="the replay, e.g. results/station/replay.html")
     parser.add_argument("--out", type=Path, default=None, help="PNG (default: next to the HTML)")
-    parser.add_argument("--wait-ms", type=int, default=6000, help="virtual time before the shot")
+    parser.add_argument("--wait-ms", type=int, default=6000,
+                        help="upper limit on the page load before the shot [ms] (Chromium's --timeout)")
     arguments = parser.parse_args()
     png = arguments.out or arguments.html.with_suffix(".png")
     print(f"wrote {screenshot(arguments.html, png, wait_ms=arguments.wait_ms)}")

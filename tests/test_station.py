@@ -7,7 +7,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from optiguide.kinematics import AMTEC_R7, forward_kinematics
-from optiguide.model_files import MAX_ACCELERATION, MAX_VELOCITY, model_file_texts
+from optiguide.cell import diode_lit_index
+from optiguide.model_files import model_file_texts
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.ramp import ramp_step
 from optiguide.scenario import load_scenario
 from optiguide.station import build_station, save_replay
@@ -46,25 +48,58 @@ def test_plant_end_effector_equals_forward_kinematics(scenario):
     assert worst_rotation <= 1e-9, f"plant EE rotation differs from FK by {worst_rotation}"
 
 
-def test_ramp_respects_limits_and_lands_on_the_target():
+def _trapezoid_time(distance, v_max, a_max):
+    """Duration of the continuous-time trapezoidal (or triangular) rest-to-rest move."""
+    if distance * a_max <= v_max**2:
+        return 2.0 * np.sqrt(distance / a_max)
+    return distance / v_max + v_max / a_max
+
+
+def test_ramp_respects_limits_is_time_optimal_and_lands_on_the_target():
     rng = np.random.default_rng(21)
     dt = 1e-3
-    for _ in range(50):
+    for trial in range(50):
         q, v = rng.uniform(-1, 1, 3), np.zeros(3)
         v_max, a_max = rng.uniform(0.2, 2.0, 3), rng.uniform(0.5, 5.0, 3)
-        target = rng.uniform(-1, 1, 3)
-        velocities = [v]
-        for k in range(12000):
-            if k == 300:
-                target = rng.uniform(-1, 1, 3)  # re-planning mid-motion
+        start, target = q.copy(), rng.uniform(-1, 1, 3)
+        positions, velocities = [q], [v]
+        for _ in range(12000):
             q, v = ramp_step(q, v, target, v_max, a_max, dt)
+            positions.append(q)
             velocities.append(v)
-        velocities = np.array(velocities)
+        positions, velocities = np.array(positions), np.array(velocities)
         assert np.all(np.abs(velocities) <= v_max * (1 + 1e-12)), "velocity limit"
         acceleration = np.abs(np.diff(velocities, axis=0)) / dt
         assert np.all(acceleration <= a_max * (1 + 1e-9)), "acceleration limit"
         np.testing.assert_array_equal(q, target, err_msg="lands exactly on the target")
         np.testing.assert_array_equal(v, 0.0)
+        direction = np.sign(target - start)
+        assert np.all((positions - target) * direction <= 1e-12), "never overshoots"
+        for i in range(3):
+            first = np.argmax(positions[:, i] == target[i]) * dt
+            optimal = _trapezoid_time(abs(target[i] - start[i]), v_max[i], a_max[i])
+            # Whole ticks, and q += v dt after the speed update: within a few ticks.
+            assert optimal - dt <= first <= optimal + 3 * dt, (
+                f"trial {trial} joint {i}: arrives after {first:.3f} s, the trapezoid takes "
+                f"{optimal:.3f} s"
+            )
+    # Re-planning mid-motion: a new target while moving is reached within the limits.
+    q, v = np.zeros(1), np.zeros(1)
+    for _ in range(300):
+        q, v = ramp_step(q, v, [1.0], 1.0, 2.0, dt)
+    velocities = [v]
+    for _ in range(5000):
+        q, v = ramp_step(q, v, [-0.5], 1.0, 2.0, dt)
+        velocities.append(v)
+    assert q[0] == -0.5 and v[0] == 0.0
+    assert np.abs(np.diff(np.array(velocities)[:, 0])).max() <= 2.0 * dt * (1 + 1e-9)
+
+
+def test_diode_schedule_is_four_slots_of_20_ms_then_a_pause():
+    times = np.arange(0.0, 0.2, 0.001) + 0.0005
+    lit = np.array([diode_lit_index(t) for t in times])
+    expected = np.tile(np.repeat([0, 1, 2, 3, -1], 20), 2)
+    np.testing.assert_array_equal(lit, expected)
 
 
 def _simulate_step_response(scenario, q_target, duration):
@@ -75,12 +110,13 @@ def _simulate_step_response(scenario, q_target, duration):
     station.initialize(context, scenario.q_start)
     diagram.GetInputPort("robot.position_commanded").FixValue(context, q_target)
     ramp_context = station.powercube.GetMyContextFromRoot(context)
+    ramp_output = station.powercube.GetOutputPort("desired_state")
     measured = diagram.GetOutputPort("robot.velocity_estimated")
     desired, plant_velocity, times = [], [], []
     for k in range(int(round(duration / 0.001))):
         # Sample between ticks, so that each sample sees exactly one more ramp update.
         simulator.AdvanceTo((k + 0.5) * 0.001)
-        desired.append(ramp_context.get_discrete_state(0).CopyToVector())
+        desired.append(ramp_output.Eval(ramp_context).copy())
         plant_velocity.append(measured.Eval(context).copy())
         times.append(context.get_time())
     return station, diagram, context, np.array(times), np.array(desired), np.array(plant_velocity)
@@ -99,6 +135,12 @@ def test_joint_step_within_module_limits_and_settles_within_a_tenth_of_a_millime
     assert np.all(np.abs(ramp_velocity) <= v_max * (1 + 1e-12)), "ramp exceeds Vel% x max"
     ramp_acceleration = np.abs(np.diff(ramp_velocity, axis=0)) / 0.001
     assert np.all(ramp_acceleration <= a_max * (1 + 1e-9)), "ramp exceeds Acc% x max"
+    # Each joint's peak speed is the scaled limit, or sqrt(d a) on a move too short to
+    # reach it: Vel% and Acc% are applied once, not twice or not at all.
+    distance = np.abs(q_target - scenario.q_start)
+    peak = np.minimum(v_max, np.sqrt(distance * a_max))
+    np.testing.assert_allclose(np.abs(ramp_velocity).max(axis=0), peak, rtol=0.01)
+    np.testing.assert_allclose(ramp_acceleration.max(axis=0), a_max, rtol=1e-6)
     # The joints themselves (the plant) follow the ramp; allow the position loop 1 %.
     assert np.all(np.abs(plant_velocity) <= v_max * 1.01), (
         f"plant joint speed {np.abs(plant_velocity).max(axis=0)} vs limit {v_max}"
@@ -134,6 +176,8 @@ def test_slide_follows_its_program(scenario):
         positions.append(output.Eval(context)[0])
     times, positions = np.array(times), np.array(positions)
     speed = np.gradient(positions, times)
+    programmed = np.array([program.position(t) for t in times])
+    assert np.abs(positions - programmed).max() < 2e-4, "the carriage follows the program"
     for move, expected in zip(program.moves, [0.050, 0.075, 0.100]):
         cruise = (times > move.t_begin + move.ramp_time + 0.1) & (times < move.t_end - move.ramp_time - 0.1)
         assert cruise.sum() > 50, f"{move.label} has a cruise phase to measure"
@@ -141,6 +185,7 @@ def test_slide_follows_its_program(scenario):
             np.abs(speed[cruise]), expected, rtol=0.01, err_msg=f"{move.label} cruise speed"
         )
         at_end = (times > move.t_end + 0.2) & (times < move.t_end + 0.8 - 0.05)
+        assert at_end.sum() > 100, f"{move.label}: the dwell is sampled"
         np.testing.assert_allclose(
             positions[at_end], move.end, atol=2e-5, err_msg=f"{move.label} end position and dwell"
         )
@@ -167,8 +212,9 @@ def test_replay_html_contains_the_scene(scenario, tmp_path):
     for name in (b"amtec_r7/link_7", b"amtec_r7/ee", b"slide/carriage", b"slide/slide_base",
                  b"/diodes/lit_1", b"/targets/end_effector", b"set_animation"):
         assert name in commands, f"the replay lacks {name!r}"
-    # The cameras are visuals of the carriage: two lens cylinders among its geometries.
-    assert commands.count(b"Cylinder") >= 2 + 7, "tubes of the arm and the two camera lenses"
+    for k in (1, 2):
+        for part in (b"body", b"lens"):
+            assert b"slide/carriage/slide/camera_%d_%s" % (k, part) in commands, f"camera {k} {part}"
 
 
 def _replay_commands(html: str) -> bytes:

@@ -7,8 +7,9 @@ discrete-time form used at the module's tick ``dt``: per tick the velocity chang
 most ``a_max dt`` and never exceeds ``v_max``; the position advances by ``v dt``.
 
 The braking rule is exact in discrete time: from speed ``n a dt`` a module stops after
-``a dt^2 n (n + 1) / 2``, so it keeps its speed no higher than the largest ``n a dt``
-that still stops within the remaining distance, and it lands on the target exactly.
+``a dt^2 n (n + 1) / 2``, so it keeps its speed no higher than the one from which whole
+braking ticks (plus the remainder spread over them) end exactly on the target: it never
+overshoots and it lands on the target exactly.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def ramp_step(q, v, target, v_max, a_max, dt):
 @njit(cache=True, nogil=True)
 def ramp_step_into(q, v, target, v_max, a_max, dt):
     """:func:`ramp_step` in place on contiguous, writable float64 arrays (compiled: the
-    emulator runs it at 0.25 ms for seven modules, the station at 1 ms)."""
+    station runs it every millisecond)."""
     for i in range(q.shape[0]):
         error = target[i] - q[i]
         distance = abs(error)
@@ -56,8 +57,11 @@ def ramp_step_into(q, v, target, v_max, a_max, dt):
             q[i] = target[i]
             v[i] = 0.0
             continue
-        # Fastest speed that can still stop within `distance` in whole ticks.
-        braking_speed = step * (math.sqrt(0.25 + 2.0 * distance / (step * dt)) - 0.5)
+        # Fastest speed that still stops exactly at the target: n whole braking ticks
+        # cover a dt^2 n (n + 1) / 2; the rest of the way is spread evenly over the n + 1
+        # ticks, so the module never overshoots.
+        n = math.floor(math.sqrt(0.25 + 2.0 * distance / (step * dt)) - 0.5)
+        braking_speed = step * n + (distance - step * dt * n * (n + 1) / 2.0) / ((n + 1) * dt)
         desired = min(v_max[i], braking_speed)
         if error < 0.0:
             desired = -desired

@@ -49,10 +49,6 @@ class PowerCubeRampModel(LeafSystem):
         self.DeclareStateOutputPort("desired_state", self._state_index)
         self.DeclareVectorOutputPort("status", status_size(n), self._calc_status)
 
-    @property
-    def period(self) -> float:
-        return self._period
-
     def set_initial_position(self, context, q) -> None:
         """Puts the ramp at rest at q (the modules' position at power-up)."""
         q = np.asarray(q, dtype=float)
