@@ -43,9 +43,13 @@ ESTIMATORS = ("linear", "svd")
 class Disturbances:
     """SPEC §5.3. Powers are relative to a nominal diode spot; volts are at the A/D."""
 
-    # Gaussian noise of one A/D sample on X and Y, and on S [V].
-    noise_xy: float = 0.006
-    noise_sum: float = 0.004
+    # Gaussian noise of one A/D sample on X and Y, and on S [V]. **Decision** (SPEC
+    # §5.3): chosen so that, object and robot still and the loop open, the visual EE pose
+    # error stays within the seed's band (1 mm, 1.5 deg; Fig. 7.1-7.2) and reaches at
+    # least half of it: measured over 60 s for seeds 0-3, max 0.79-0.86 mm and
+    # 0.84-1.07 deg per component (tests/test_stereo_camera.py checks seed 0).
+    noise_xy: float = 0.045
+    noise_sum: float = 0.03
     # Background: power, chip centroid [m] (per camera), drift of power [1/s] and of the
     # centroid [m/s].
     background_power: float = 0.05
@@ -160,16 +164,21 @@ def sample(t: float, sample_index: int, X_OE: np.ndarray, config: "StereoCameraC
 def _spot(p_E, X_OE, X_OK, intrinsics, nominal_distance):
     """Chip point and power of a point light at p_E (in E) in one camera (see the module
     docstring); power 0 when it misses the chip."""
-    p_O = X_OE[:3, :3] @ p_E + X_OE[:3, 3]
-    offset = p_O - X_OK[:3, 3]
-    p_K = X_OK[:3, :3].T @ offset
+    offset = np.empty(3)  # p_O - p_OK, with p_O = X_OE p_E
+    for r in range(3):
+        offset[r] = (X_OE[r, 0] * p_E[0] + X_OE[r, 1] * p_E[1] + X_OE[r, 2] * p_E[2]
+                     + X_OE[r, 3] - X_OK[r, 3])
+    p_K = np.empty(3)  # R_OK^T offset
+    for c in range(3):
+        p_K[c] = X_OK[0, c] * offset[0] + X_OK[1, c] * offset[1] + X_OK[2, c] * offset[2]
     f, c_x, c_y, k1, k2, half = intrinsics
     x_s, y_s, on_chip = project_point(p_K[0], p_K[1], p_K[2], f, c_x, c_y, k1, k2, half)
     if not on_chip:
         return 0.0, 0.0, 0.0
-    distance = math.sqrt(p_K @ p_K)
+    distance = math.sqrt(p_K[0] ** 2 + p_K[1] ** 2 + p_K[2] ** 2)
     cos_K = p_K[2] / distance
-    cos_E = -(offset @ X_OE[:3, 2]) / distance  # E's z axis is the diode's axis
+    # E's z axis is the diode's axis; the light leaves towards the camera (-offset).
+    cos_E = -(offset[0] * X_OE[0, 2] + offset[1] * X_OE[1, 2] + offset[2] * X_OE[2, 2]) / distance
     if cos_K <= 0.0 or cos_E <= 0.0:
         return 0.0, 0.0, 0.0
     return x_s, y_s, (nominal_distance / distance) ** 2 * cos_K * cos_E

@@ -1,0 +1,69 @@
+"""The camera alone, object and robot still, loop open (seed Fig. 7.1-7.2): the visual EE
+pose error P_e - P_e* over time. Used by scripts/camera_stationary.py and the tests."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from optiguide.camera.optics import TABLE_6_1
+from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
+from optiguide.cell import reference_cell
+from optiguide.kinematics import forward_kinematics, pose_difference, pose_vector
+from optiguide.reference import Q_REF
+from optiguide.systems.stereo_camera import StereoCameraSystem
+
+
+@dataclass
+class StationaryRun:
+    # Cycle end times [s], and the error P_e - P_e* per cycle: x, y, z [mm], angles [deg].
+    times: np.ndarray
+    errors: np.ndarray
+    valid: np.ndarray
+    wall_time: float
+
+
+def reference_camera_config(disturbances: Disturbances | None = None, **overrides
+                            ) -> tuple[StereoCameraConfig, np.ndarray, np.ndarray]:
+    """The camera of the reference cell (Tables 6.1, 6.2), with the EE at its home pose:
+    (config, X_BE_home, X_BO at the slide origin)."""
+    X_BE = forward_kinematics(Q_REF)
+    cell = reference_cell(X_BE, [0.0, 1.0, 0.0])
+    config = StereoCameraConfig(
+        TABLE_6_1, cell.X_OK, cell.p_EL,
+        disturbances=Disturbances() if disturbances is None else disturbances, **overrides,
+    )
+    return config, X_BE, cell.X_BO(0.0)
+
+
+def run_stationary(duration: float, config: StereoCameraConfig, X_BE: np.ndarray,
+                   X_BO: np.ndarray, seed: int = 0) -> StationaryRun:
+    builder = DiagramBuilder()
+    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(config, seed))
+    builder.ExportInput(camera.GetInputPort("end_effector_pose"), "end_effector_pose")
+    builder.ExportInput(camera.GetInputPort("object_pose"), "object_pose")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.GetInputPort("end_effector_pose").FixValue(context, RigidTransform(X_BE))
+    diagram.GetInputPort("object_pose").FixValue(context, RigidTransform(X_BO))
+    camera_context = camera.GetMyContextFromRoot(context)
+    P_e = pose_vector(X_BE)
+    times, errors, valid = [], [], []
+    cycle = config.cycle_duration
+    wall_start = time.perf_counter()
+    for n in range(1, int(round(duration / cycle)) + 1):
+        simulator.AdvanceTo(n * cycle + 0.5 * config.sample_period)
+        X_OE = camera.GetOutputPort("object_to_end_effector").Eval(camera_context).GetAsMatrix4()
+        # Loop open, object still: X_BO,est is the true X_BO, so P_e* = X_BO X_OE (eq. 6.74).
+        difference = pose_difference(P_e, pose_vector(X_BO @ X_OE))
+        times.append(n * cycle)
+        errors.append(np.concatenate([difference[:3] * 1e3, np.degrees(difference[3:])]))
+        valid.append(camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0)
+    return StationaryRun(np.array(times), np.array(errors), np.array(valid),
+                         time.perf_counter() - wall_start)

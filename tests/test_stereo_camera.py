@@ -1,0 +1,133 @@
+"""The stereo camera LeafSystem and its light model (SPEC §5)."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from optiguide.camera.psd import PsdConfig, background_compensation
+from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig, process_cycle, sample
+from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
+from optiguide.kinematics import rotation_vector
+from optiguide.systems.stereo_camera import StereoCameraSystem
+
+IDEAL = Disturbances.none()
+
+
+def _camera_context(config, X_BE, X_BO, seed=0):
+    camera = StereoCameraSystem(config, seed)
+    simulator = Simulator(camera)
+    context = simulator.get_mutable_context()
+    camera.GetInputPort("end_effector_pose").FixValue(context, RigidTransform(X_BE))
+    camera.GetInputPort("object_pose").FixValue(context, RigidTransform(X_BO))
+    return camera, simulator, context
+
+
+@pytest.mark.parametrize("estimator", ["linear", "svd"])
+def test_noise_off_pose_equals_the_truth(estimator):
+    config, X_BE, X_BO = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0), estimator=estimator)
+    camera, simulator, context = _camera_context(config, X_BE, X_BO)
+    simulator.AdvanceTo(0.1005)
+    X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
+    X_OE_true = np.linalg.inv(X_BO) @ X_BE
+    np.testing.assert_allclose(X_OE[:3, 3], X_OE_true[:3, 3], atol=1e-9)
+    assert np.linalg.norm(rotation_vector(X_OE[:3, :3] @ X_OE_true[:3, :3].T)) < 1e-9
+    assert camera.GetOutputPort("pose_valid").Eval(context)[0] == 1.0
+
+
+def test_outputs_change_only_at_cycle_ends_and_slots_are_time_stamped():
+    config, X_BE, X_BO = reference_camera_config()
+    camera, simulator, context = _camera_context(config, X_BE, X_BO)
+    timing = camera.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (timing.period_sec(), timing.offset_sec()) == (0.001, 0.0), "the A/D samples every 1 ms"
+    history = []
+    for k in range(1, 301):
+        simulator.AdvanceTo(k * 0.001 + 0.0005)
+        history.append(camera.GetOutputPort("object_to_end_effector").Eval(context).translation().copy())
+    history = np.array(history)
+    changes = np.flatnonzero(np.any(np.diff(history, axis=0) != 0.0, axis=1)) + 1
+    np.testing.assert_array_equal(changes + 1, [100, 200, 300], err_msg="new pose only every 100 ms")
+    slot_times = camera.GetOutputPort("slot_times").Eval(context)
+    # The third cycle (0.2, 0.3] s: each slot's settled samples, 4 ms after its start.
+    np.testing.assert_allclose(slot_times, 0.2 + np.arange(5) * 0.02 + (0.004 + 0.019) / 2, atol=1e-12)
+    assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == [3.0, 0.0]
+
+
+def test_constant_background_is_removed_exactly_and_drift_is_reported():
+    # Only background light (constant), no noise, no quantisation: eq. 6.15 is exact.
+    with_background = Disturbances(noise_xy=0, noise_sum=0, reflection_power=0, afterglow_power=0,
+                                   background_power=0.2)
+    config, X_BE, X_BO = reference_camera_config(with_background, psd=PsdConfig(adc_bits=0))
+    ideal_config, _, _ = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0))
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+
+    def cycle_means(configuration, cycle=0):
+        sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
+        for m in range(100):
+            index = cycle * 100 + m
+            slot, within = divmod(m, 20)
+            if within * 0.001 >= 0.004 - 1e-12:
+                sums[:, slot] += sample(index * 0.001, index, X_OE, configuration, np.zeros((2, 3)))
+                counts[slot] += 1
+        return sums / counts[None, :, None]
+
+    raw = cycle_means(config)
+    assert not np.allclose(raw[:, :4, :2], cycle_means(ideal_config)[:, :4, :2], atol=1e-6), (
+        "the background must move the raw centroids (else this test shows nothing)"
+    )
+    corrected = process_cycle(raw, config).corrected
+    np.testing.assert_allclose(corrected, process_cycle(cycle_means(ideal_config), ideal_config).corrected,
+                               atol=1e-12, err_msg="eq. 6.15 removes a constant background exactly")
+    # A drifting background is not removed: the error is there and reported, not hidden.
+    drifting = Disturbances(noise_xy=0, noise_sum=0, reflection_power=0, afterglow_power=0,
+                            background_power=0.2, background_power_drift=2.0)
+    drift_config, _, _ = reference_camera_config(drifting, psd=PsdConfig(adc_bits=0))
+    result = process_cycle(cycle_means(drift_config, cycle=5), drift_config)
+    assert result.valid
+    error = np.abs(result.X_OE[:3, 3] - X_OE[:3, 3]).max()
+    assert error > 1e-5, f"a drifting background leaves an error ({error:.2e} m)"
+
+
+def test_background_compensation_flags_a_diode_that_is_not_seen():
+    x, y, ok = background_compensation(0.001, 0.002, 0.3, 0.0, 0.0, 0.2, minimum_signal=0.5)
+    assert not ok and np.isnan(x) and np.isnan(y)
+
+
+def test_coplanar_diodes_are_refused_at_configuration():
+    config, _, _ = reference_camera_config()
+    flat = config.p_EL.copy()
+    flat[:, 2] = 0.01
+    with pytest.raises(ValueError, match="coplanar"):
+        StereoCameraConfig(config.intrinsics, config.X_OK, flat)
+
+
+def test_diode_out_of_view_makes_the_cycle_invalid():
+    config, X_BE, X_BO = reference_camera_config()
+    moved = X_BE.copy()
+    moved[:3, 3] += X_BO[:3, :3] @ np.array([0.0, 0.0, 0.5])  # 0.5 m higher: off the chips
+    camera, simulator, context = _camera_context(config, moved, X_BO)
+    simulator.AdvanceTo(0.2005)
+    assert camera.GetOutputPort("pose_valid").Eval(context)[0] == 0.0
+    assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == [2.0, 2.0]
+    X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
+    np.testing.assert_array_equal(X_OE, np.eye(4), err_msg="no valid cycle yet: not a made-up pose")
+
+
+def test_stationary_visual_error_lies_in_the_seeds_band():
+    """Default noise, object and robot still, loop open, 60 s: within 1 mm and 1.5 deg
+    (Fig. 7.1-7.2), and reaching at least half of that (not unrealistically clean)."""
+    config, X_BE, X_BO = reference_camera_config()
+    run = run_stationary(60.0, config, X_BE, X_BO, seed=0)
+    assert run.valid.all() and len(run.times) == 600
+    position, orientation = np.abs(run.errors[:, :3]).max(), np.abs(run.errors[:, 3:]).max()
+    assert 0.5 <= position <= 1.0, f"max position error {position:.3f} mm"
+    assert 0.75 <= orientation <= 1.5, f"max orientation error {orientation:.3f} deg"
+
+
+def test_same_seed_same_run_other_seed_other_run():
+    config, X_BE, X_BO = reference_camera_config()
+    a = run_stationary(1.0, config, X_BE, X_BO, seed=3).errors
+    b = run_stationary(1.0, config, X_BE, X_BO, seed=3).errors
+    c = run_stationary(1.0, config, X_BE, X_BO, seed=4).errors
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
