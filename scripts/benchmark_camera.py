@@ -1,0 +1,59 @@
+#!/usr/bin/env python
+"""Cost of the stereo camera model per simulated second (the LeafSystem alone, default
+disturbances, fixed poses), so the closed loop's real-time factor can be budgeted.
+Writes JSON (default results/benchmark_camera.json)."""
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from optiguide.camera.stereo_camera import process_cycle, sample
+from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated time [s]")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default="results/benchmark_camera.json")
+    arguments = parser.parse_args()
+    config, X_BE, X_BO = reference_camera_config()
+    run_stationary(0.2, config, X_BE, X_BO)  # untimed: compiles or loads the kernels
+    seconds = [run_stationary(arguments.duration, config, X_BE, X_BO).wall_time / arguments.duration
+               for _ in range(arguments.repeats)]
+    # The pieces: one A/D sample (compiled) and one cycle's processing (numpy).
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    noise = np.zeros((2, 3))
+    n = 20000
+    start = time.perf_counter()
+    for k in range(n):
+        sample(k * 0.001, k, X_OE, config, noise)
+    sample_us = (time.perf_counter() - start) / n * 1e6
+    means = np.array([[sample(0.010 + 0.02 * slot, 10 + 20 * slot, X_OE, config, noise)[c]
+                       for slot in range(5)] for c in range(2)])
+    start = time.perf_counter()
+    for _ in range(2000):
+        process_cycle(means, config)
+    cycle_us = (time.perf_counter() - start) / 2000 * 1e6
+    result = {
+        "what": "StereoCameraSystem alone (1 ms A/D sampling, 100 ms cycles), default noise",
+        "wall_seconds_per_simulated_second": seconds,
+        "median_wall_seconds_per_simulated_second": float(np.median(seconds)),
+        "microseconds_per_1ms_tick": float(np.median(seconds) * 1e3),
+        "sample_function_us": sample_us,
+        "process_cycle_us": cycle_us,
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
+    }
+    out = Path(arguments.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
