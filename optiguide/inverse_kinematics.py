@@ -178,11 +178,6 @@ class LevenbergMarquardtIK:
         ):
             self._settings[index] = float(value)
 
-    def joint_limit_costs(self, q) -> np.ndarray:
-        """E_u(q_i) of Table 5.3, one per joint."""
-        ratio = np.asarray(q, dtype=float) / self._q_max
-        return self.joint_limit_weight * ratio**self.joint_limit_exponent
-
     def solve(self, target_pose_vector, q_start) -> IKResult:
         """Joint angles that put the EE at ``target_pose_vector`` (x, y, z [m], alpha,
         beta, gamma [rad]), starting from ``q_start`` (the previous cycle's solution).

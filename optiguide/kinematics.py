@@ -160,16 +160,21 @@ def rotation_from_euler(alpha: float, beta: float, gamma: float) -> np.ndarray:
     return R
 
 
+def _rotation_copy(R) -> np.ndarray:
+    """R as a fresh (writable, contiguous: see validate_joint_vector) 3x3 float array."""
+    R = np.array(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
+    return R
+
+
 def euler_from_rotation(R) -> np.ndarray:
     """(alpha, beta, gamma) of R per eq. 5.21, 5.24, 5.25 [rad], each in (-pi, pi].
 
     gamma := 0 where n_x = n_y = 0 (beta = +-90 deg), as in the seed.
     """
-    R = np.asarray(R, dtype=float)
-    if R.shape != (3, 3):
-        raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
     euler = np.empty(3)
-    _kernels.euler_into(np.array(R), euler)
+    _kernels.euler_into(_rotation_copy(R), euler)
     return euler
 
 
@@ -267,11 +272,8 @@ def euler_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
 
 def rotation_vector(R) -> np.ndarray:
     """The rotation vector (axis times angle, |.| in [0, pi]) of a rotation matrix."""
-    R = np.asarray(R, dtype=float)
-    if R.shape != (3, 3):
-        raise ValueError(f"R must be a 3x3 rotation matrix, got shape {R.shape}")
     out = np.empty(3)
-    _kernels.rotation_vector_into(np.array(R), out)
+    _kernels.rotation_vector_into(_rotation_copy(R), out)
     return out
 
 

@@ -22,8 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import AMTEC_R7, forward_kinematics, orientation_distance, pose_vector
-from optiguide.kinematics import pose_difference, rotation_from_euler
+from optiguide.kinematics import (
+    AMTEC_R7,
+    forward_kinematics,
+    orientation_distance,
+    pose_difference,
+    pose_vector,
+    rotation_from_euler,
+)
 from optiguide.scenario import Scenario
 from optiguide.slide import experiment_program
 from optiguide.trajectory import PoseSegment, duration_for_limits
