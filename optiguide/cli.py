@@ -14,7 +14,8 @@ def _simulate(arguments) -> int:
     scenario = load_scenario(arguments.scenario, arguments.set)
     print(
         "Note: the closed-loop diagram is not built yet; this runs the kinematic preview "
-        "(TG -> IK -> FK, Fig. 5.12) of the scenario's EE path."
+        "(TG -> IK -> FK, Fig. 5.12) of the scenario's EE path, and the IK's joint commands "
+        "through the simulated cell, open loop."
     )
     summary = run_kinematic_preview(scenario, Path(arguments.out), progress=not arguments.quiet)
     errors = summary["errors"]
@@ -28,6 +29,11 @@ def _simulate(arguments) -> int:
     for label, stats in errors.items():
         print(f"  {label:8s} {stats['max_position_mm']:10.4f} {stats['rms_position_mm']:10.4f} "
               f"{stats['max_orientation_deg']:10.5f} {stats['rms_orientation_deg']:10.5f}")
+    if "plant" in summary:
+        plant = summary["plant"]
+        print(f"  simulated cell (open loop, real-time factor {plant['real_time_factor']:.1f}): "
+              f"true EE max error {plant['errors']['all']['max_position_mm']:.2f} mm, "
+              f"{plant['errors']['all']['max_orientation_deg']:.3f} deg")
     print(f"  wrote {', '.join(summary['files'])} to {arguments.out}")
     return 0
 

@@ -82,7 +82,8 @@ class Station:
     meshcat: Meshcat | None
 
     def initialize(self, context, q) -> None:
-        """Puts robot (plant and ramp) at rest at q and the slide at its program start."""
+        """Puts robot (plant and ramp) at rest at q and the slide at its program start;
+        ``context`` is the root context (of the station or of a diagram holding it)."""
         plant_context = self.plant.GetMyMutableContextFromRoot(context)
         robot = self.plant.GetModelInstanceByName("amtec_r7")
         slide = self.plant.GetModelInstanceByName("slide")

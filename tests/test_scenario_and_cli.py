@@ -67,6 +67,11 @@ def test_simulate_writes_summary_signals_and_plot(tmp_path, capsys):
     signals = np.load(out / "signals.npz")
     assert signals["joint_angles"].shape == (summary["steps"], 7)
     assert (out / "preview.png").stat().st_size > 10_000
+    assert (out / "replay.html").stat().st_size > 100_000, "the Meshcat replay is written"
+    plant = summary["plant"]["errors"]["all"]
+    assert 0.0 < plant["max_position_mm"] < 50.0, "the simulated arm follows its commands"
+    plant_signals = np.load(out / "plant_signals.npz")
+    assert plant_signals["end_effector_position"].shape == (summary["steps"], 3)
     assert "kinematic preview" in capsys.readouterr().out
 
 

@@ -35,9 +35,13 @@ from optiguide.slide import experiment_program
 from optiguide.trajectory import PoseSegment, duration_for_limits
 
 
-def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = True) -> dict:
+def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = True,
+                          plant: bool = True) -> dict:
     """Runs the preview, writes ``summary.json``, ``signals.npz`` and ``preview.png`` into
-    ``out_dir`` and returns the summary."""
+    ``out_dir`` and returns the summary. With ``plant``, the IK's joint commands also
+    drive the simulated cell (MultibodyPlant and PowerCube ramps, the slide running its
+    program), open loop, recorded as ``replay.html`` (Meshcat) and ``plant_signals.npz``.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     controller_params = scenario.controller_parameters()
@@ -182,11 +186,87 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
         slide_position=slide_position,
         segment=segment,
     )
-    _plot(out_dir / "preview.png", scenario, times, targets, reached, joints, iterations,
-          residual, converged, direction)
     summary["files"] = ["summary.json", "signals.npz", "preview.png"]
+    plant_ee = None
+    if plant:
+        plant_ee, summary["plant"] = _run_plant(scenario, times, joints, targets, segment,
+                                                tg1_duration + scenario.settle_time, out_dir,
+                                                progress)
+        summary["files"] += ["replay.html", "plant_signals.npz"]
+    _plot(out_dir / "preview.png", scenario, times, targets, reached, joints, iterations,
+          residual, converged, direction, plant_ee)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_dir, progress):
+    """The IK's joint commands (held for each control period) into the simulated cell;
+    returns the true EE positions (N x 3) and a summary of its tracking errors."""
+    from pydrake.geometry import Meshcat
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from optiguide.kinematics import pose_from_vector
+    from optiguide.station import build_station, save_replay
+
+    meshcat = Meshcat()
+    station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat)
+    builder = DiagramBuilder()
+    cell = builder.AddNamedSystem("station", station.diagram)
+    period = scenario.controller.period
+    commands = builder.AddNamedSystem(
+        "joint_commands",
+        TrajectorySource(PiecewisePolynomial.ZeroOrderHold(np.append(times, times[-1] + period),
+                                                          np.vstack([joints, joints[-1]]).T)),
+    )
+    builder.Connect(commands.get_output_port(), cell.GetInputPort("robot.position_commanded"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station_context = cell.GetMyMutableContextFromRoot(context)
+    station.initialize(context, scenario.q_start)
+    target_port = cell.GetInputPort("visualization.end_effector_target")
+    station.visualizer.StartRecording()
+    ee_port = cell.GetOutputPort("robot.end_effector_pose")
+    position_error = np.empty(len(times))
+    orientation_error = np.empty(len(times))
+    ee = np.empty((len(times), 3))
+    bar = _progress_bar(len(times), progress, f"plant {scenario.name}")
+    wall_start = time.perf_counter()
+    for k, t in enumerate(times):
+        target_port.FixValue(station_context, RigidTransform(pose_from_vector(targets[k])))
+        simulator.AdvanceTo(t + 0.5 * period)
+        X_BE = ee_port.Eval(station_context).GetAsMatrix4()
+        ee[k] = X_BE[:3, 3]
+        position_error[k] = float(np.linalg.norm(X_BE[:3, 3] - targets[k, :3]))
+        orientation_error[k] = orientation_distance(X_BE[:3, :3], rotation_from_euler(*targets[k, 3:]))
+        if bar is not None and k % 100 == 0:
+            bar.update(min(100, len(times) - k))
+    wall_time = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    save_replay(station, out_dir / "replay.html")
+    np.savez_compressed(out_dir / "plant_signals.npz", time=times + 0.5 * period,
+                        end_effector_position=ee, position_error=position_error,
+                        orientation_error=orientation_error)
+    return ee, {
+        "what": "the IK's joint commands into the simulated cell (PowerCube ramps at "
+                f"Vel% {scenario.robot.velocity_percent:g}, Acc% {scenario.robot.acceleration_percent:g}), "
+                "open loop; errors of the true EE against the targets, sampled mid-period",
+        "errors": {
+            label: _error_stats(
+                segment == label if label != "all" else np.ones(len(times), dtype=bool),
+                position_error, orientation_error,
+            )
+            for label in ["all", "TG1", "C->B", "B->A", "A->B", "rest"]
+            if label == "all" or np.any(segment == label)
+        },
+        "wall_time_s": wall_time,
+        "real_time_factor": float(times[-1] / wall_time),
+    }
 
 
 def _error_stats(mask, position_error, orientation_error) -> dict:
@@ -207,7 +287,7 @@ def _progress_bar(total: int, enabled: bool, description: str):
 
 
 def _plot(path, scenario, times, targets, reached, joints, iterations, residual, converged,
-          direction):
+          direction, plant_ee=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -222,13 +302,19 @@ def _plot(path, scenario, times, targets, reached, joints, iterations, residual,
 
     figure, axes = plt.subplots(4, 1, figsize=(10, 12), sharex=True)
     axes[0].plot(times, targets[:, :3] @ direction * 1e3, label="target")
-    axes[0].plot(times, reached[:, :3] @ direction * 1e3, "--", label="reached (true arm)")
+    axes[0].plot(times, reached[:, :3] @ direction * 1e3, "--", label="IK -> FK (true arm)")
+    if plant_ee is not None:
+        axes[0].plot(times, plant_ee @ direction * 1e3, ":", label="simulated plant")
     axes[0].set_ylabel("along slide [mm]")
     axes[0].legend(loc="best")
     axes[0].set_title(f"{scenario.name}: kinematic preview (TG -> IK -> FK, open loop)")
     axes[1].plot(times, error @ direction * 1e3, label="along slide")
     axes[1].plot(times, error @ across * 1e3, label="across slide")
     axes[1].plot(times, error @ up * 1e3, label="normal")
+    if plant_ee is not None:
+        plant_error = plant_ee - targets[:, :3]
+        axes[1].plot(times, plant_error @ direction * 1e3, ":", label="plant, along slide")
+        axes[1].plot(times, np.linalg.norm(plant_error, axis=1) * 1e3, ":", label="plant, |error|")
     axes[1].set_ylabel("EE position error [mm]")
     axes[1].legend(loc="best")
     axes[2].plot(times, np.degrees(joints))
