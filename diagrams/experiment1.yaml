@@ -36,3 +36,12 @@ robot:
   # Vel% and Acc% of the PowerCube modules: a quarter of the maximum (seed ch. 7).
   velocity_percent: 25.0
   acceleration_percent: 25.0
+visual:
+  # k = 1, deadband 1 mm / 1.5 deg (seed ch. 7, Exp. 1).
+  gain: 1.0
+  deadband_position: 0.001
+  deadband_angle: 0.026179938779914945
+camera:
+  disturbances: default
+  seed: 0
+  estimator: linear

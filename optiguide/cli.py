@@ -8,15 +8,42 @@ from pathlib import Path
 
 
 def _simulate(arguments) -> int:
+    from optiguide.experiments.closed_loop import run_closed_loop
+    from optiguide.scenario import load_scenario
+
+    scenario = load_scenario(arguments.scenario, arguments.set)
+    meshcat = None
+    if not arguments.no_replay:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        print(f"Meshcat (live while the run lasts): {meshcat.web_url()}")
+    summary = run_closed_loop(scenario, Path(arguments.out), meshcat=meshcat,
+                              progress=not arguments.quiet)
+    error = summary["tracking_error"]
+    print(f"\n{summary['scenario']}: closed loop, {'stable' if summary['stable'] else 'UNSTABLE'} "
+          f"({summary['stability_rule']})")
+    print(f"  simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "
+          f"(real-time factor {summary['real_time_factor']:.2f})")
+    print(f"  camera cycles {summary['camera_cycles']} (invalid {summary['invalid_camera_cycles']}), "
+          f"corrections applied {summary['corrections_applied']}, IK max iterations "
+          f"{summary['ik_max_iterations']}, not converged {summary['ik_not_converged_cycles']}")
+    print(f"  {'tracking error':14s} {'max mm':>9s} {'rms mm':>9s} {'max deg':>9s} {'rms deg':>9s}")
+    rows = {"loop on": error["loop_on"], **error["per_segment"], "last second": error["final_second"]}
+    for label, stats in rows.items():
+        if stats is None:
+            continue
+        print(f"  {label:14s} {stats['max_position_mm']:9.3f} {stats['rms_position_mm']:9.3f} "
+              f"{stats['max_angle_deg']:9.3f} {stats['rms_angle_deg']:9.3f}")
+    print(f"  wrote {', '.join(summary['files'])} to {arguments.out}")
+    return 0
+
+
+def _preview(arguments) -> int:
     from optiguide.experiments.kinematic_preview import run_kinematic_preview
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(arguments.scenario, arguments.set)
-    print(
-        "Note: the closed-loop diagram is not built yet; this runs the kinematic preview "
-        "(TG -> IK -> FK, Fig. 5.12) of the scenario's EE path, and the IK's joint commands "
-        "through the simulated cell, open loop."
-    )
     summary = run_kinematic_preview(scenario, Path(arguments.out), progress=not arguments.quiet)
     errors = summary["errors"]
     print(f"\n{summary['scenario']}: {summary['mode']}")
@@ -51,7 +78,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)",
     )
     simulate.add_argument("--quiet", action="store_true", help="no progress bar")
+    simulate.add_argument("--no-replay", action="store_true", help="no Meshcat, no replay.html")
     simulate.set_defaults(handler=_simulate)
+    preview = commands.add_parser(
+        "preview", help="open loop: the scenario's EE path through IK -> FK and the simulated cell"
+    )
+    preview.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    preview.add_argument("--out", required=True, help="output directory")
+    preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    preview.add_argument("--quiet", action="store_true", help="no progress bar")
+    preview.set_defaults(handler=_preview)
     return parser
 
 

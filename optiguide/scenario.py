@@ -78,6 +78,26 @@ class ControllerConfig:
 
 
 @dataclass
+class VisualConfig:
+    # P-controller gain k (seed ch. 7: 1, and 1.2 for the wider range).
+    gain: float = 1.0
+    # Deadband ("Schranke") on the position components [m] and the angles [rad]
+    # (seed: 1 mm / 1.5 deg for Exp. 1; 2 mm / 2 deg at rest; 0.5 mm; 0).
+    deadband_position: float = 0.001
+    deadband_angle: float = 0.026179938779914945
+
+
+@dataclass
+class CameraConfig:
+    # Disturbances of SPEC §5.3: "default" (the seed's stationary band) or "none".
+    disturbances: str = "default"
+    # Seed of the camera noise (the same seed gives the same run).
+    seed: int = 0
+    # Pose from the diodes: "linear" (eq. 6.73) or "svd".
+    estimator: str = "linear"
+
+
+@dataclass
 class Scenario:
     # Short name, used in file names and reports.
     name: str = "unnamed"
@@ -92,6 +112,8 @@ class Scenario:
     slide: SlideConfig = field(default_factory=SlideConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    visual: VisualConfig = field(default_factory=VisualConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     @property
     def q_start(self) -> np.ndarray:
@@ -164,6 +186,17 @@ class Scenario:
                 math.isfinite(value) and value > 0.0, f"controller.{key}",
                 f"must be finite and > 0, got {value}",
             )
+        visual = self.visual
+        _require(math.isfinite(visual.gain) and visual.gain > 0.0, "visual.gain",
+                 f"must be > 0, got {visual.gain}")
+        for key in ("deadband_position", "deadband_angle"):
+            value = getattr(visual, key)
+            _require(math.isfinite(value) and value >= 0.0, f"visual.{key}",
+                     f"must be finite and >= 0, got {value}")
+        _require(self.camera.disturbances in ("default", "none"), "camera.disturbances",
+                 f"must be 'default' or 'none', got {self.camera.disturbances!r}")
+        _require(self.camera.estimator in ("linear", "svd"), "camera.estimator",
+                 f"must be 'linear' or 'svd', got {self.camera.estimator!r}")
         ik = controller.inverse_kinematics
         _require(
             ik.max_iterations >= 1,

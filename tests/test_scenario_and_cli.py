@@ -52,10 +52,29 @@ def test_unknown_key_in_file_is_an_error(tmp_path):
         load_scenario(tmp_path / "missing.yaml")
 
 
-def test_simulate_writes_summary_signals_and_plot(tmp_path, capsys):
-    out = tmp_path / "run"
+def test_simulate_runs_the_closed_loop_smoke(tmp_path, capsys):
+    """CI-sized smoke test of the full diagram: TG1's approach, the loop switched on, the
+    slide starting its first move; summary, signals, plot and replay written."""
+    out = tmp_path / "closed"
     code = main([
         "simulate", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet",
+        "--set", "duration=13.0",
+    ])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["closed_loop"] is True
+    assert summary["simulated_time_s"] == pytest.approx(13.0)
+    assert summary["corrections_applied"] > 10, "the visual loop ran after TG1"
+    assert summary["tracking_error"]["loop_on"]["max_position_mm"] < 50.0
+    for name in ("signals.npz", "tracking.png", "replay.html"):
+        assert (out / name).stat().st_size > 10_000, name
+    assert "closed loop" in capsys.readouterr().out
+
+
+def test_preview_writes_summary_signals_and_plot(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main([
+        "preview", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet",
         "--set", "slide.dwell=0.5", "--set", "duration=12.0",
     ])
     assert code == 0

@@ -1,0 +1,156 @@
+"""The optically guided control of Fig. 2.3 as one Drake diagram (SPEC §1, §8).
+
+    TG1 --P_soll--> (+) --P*_soll--> IK --theta_soll--> robot (station) --theta_ist--> FK
+                     ^                                      |                         |
+                   P_kor <-- TG2 <-- C(n) <-- accumulator <-- k <-- deadband <-- Delta P_o
+                                                                                 ^
+                                     stereo camera (sees the diodes on the EE) --+
+
+Periods: robot and camera A/D 1 ms; TG1, TG2, IK, FK 10 ms; camera cycle and correction
+100 ms. The robot block is the station (simulated cell); the CAN interface will be
+swapped in behind the same ``robot.*`` ports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from optiguide.camera.optics import TABLE_6_1
+from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.cell import reference_cell
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.scenario import Scenario
+from optiguide.station import Station, build_station
+from optiguide.systems.control import (
+    CorrectionAccumulator,
+    Deadband,
+    ForwardKinematicsSystem,
+    InverseKinematicsSystem,
+    PoseSum,
+    ProportionalController,
+    TrajectoryGenerator1,
+    TrajectoryGenerator2,
+    VisualPoseDifference,
+)
+from optiguide.systems.stereo_camera import StereoCameraSystem
+from optiguide.trajectory import duration_for_limits
+
+
+@dataclass
+class ControlDiagram:
+    diagram: Diagram
+    station: Station
+    systems: dict
+    # TG1's move time and the time the visual loop is switched on [s].
+    tg1_duration: float
+    enable_time: float
+    q_start: np.ndarray
+
+    def initialize(self, context) -> None:
+        """Robot, ramps and IK at rest at the scenario's start configuration."""
+        self.station.initialize(context, self.q_start)
+        ik = self.systems["inverse_kinematics"]
+        ik.set_initial_position(ik.GetMyMutableContextFromRoot(context), self.q_start)
+
+
+def _approach_duration(scenario: Scenario, P_start, P_goal) -> float:
+    controller = scenario.controller
+    difference = P_goal - P_start
+    difference[3:] = (difference[3:] + np.pi) % (2 * np.pi) - np.pi
+    return max(
+        duration_for_limits(float(np.linalg.norm(difference[:3])), controller.approach_max_velocity,
+                            controller.approach_max_acceleration),
+        duration_for_limits(float(np.linalg.norm(difference[3:])),
+                            controller.approach_max_angular_velocity,
+                            controller.approach_max_angular_acceleration),
+        controller.period,
+    )
+
+
+def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
+                          publish_period: float = 0.01) -> ControlDiagram:
+    """Wires the blocks of Fig. 2.3 around the simulated cell of ``scenario``."""
+    period = scenario.controller.period
+    controller_params = scenario.controller_parameters()
+    q_start = scenario.q_start
+
+    # TG1's goal: the set pose relative to the object, which rests at C at the start
+    # (X_BO* is known, seed §2.3: roughly, from the primary process).
+    P_start = pose_vector(forward_kinematics(q_start, controller_params))
+    # The cell is built around the true home pose (as the station builds it); it gives
+    # X_OE,desired.
+    cell_geometry = reference_cell(forward_kinematics(q_start, AMTEC_R7), scenario.slide.direction)
+    X_BO_initial = cell_geometry.X_BO(scenario.slide.position_c)
+    P_goal = pose_vector(X_BO_initial @ cell_geometry.X_OE_desired)
+    tg1_duration = _approach_duration(scenario, P_start, P_goal)
+    enable_time = tg1_duration + scenario.settle_time
+
+    builder = DiagramBuilder()
+    station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
+                            publish_period=publish_period)
+    cell = builder.AddNamedSystem("station", station.diagram)
+
+    camera_config = StereoCameraConfig(
+        TABLE_6_1, station.cell.X_OK, station.cell.p_EL,
+        disturbances=Disturbances() if scenario.camera.disturbances == "default" else Disturbances.none(),
+        estimator=scenario.camera.estimator,
+    )
+    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(camera_config, scenario.camera.seed))
+    builder.Connect(cell.GetOutputPort("robot.end_effector_pose"), camera.GetInputPort("end_effector_pose"))
+    builder.Connect(cell.GetOutputPort("slide.object_pose"), camera.GetInputPort("object_pose"))
+
+    ik_config = scenario.controller.inverse_kinematics
+    ik = LevenbergMarquardtIK(
+        controller_params, max_iterations=ik_config.max_iterations,
+        orientation_error=ik_config.orientation_error, joint_limit_cost=ik_config.joint_limit_cost,
+    )
+    systems = {
+        "trajectory_generator_1": TrajectoryGenerator1(P_start, P_goal, tg1_duration,
+                                                       scenario.settle_time, period),
+        "trajectory_generator_2": TrajectoryGenerator2(camera_config.cycle_duration, period),
+        "pose_sum": PoseSum(),
+        "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
+        "forward_kinematics": ForwardKinematicsSystem(controller_params, q_start, period),
+        "visual_pose_difference": VisualPoseDifference(),
+        "deadband": Deadband(scenario.visual.deadband_position, scenario.visual.deadband_angle),
+        "p_controller": ProportionalController(scenario.visual.gain),
+        "correction": CorrectionAccumulator(pose_vector(X_BO_initial), camera_config.cycle_duration,
+                                            offset=camera_config.sample_period),
+    }
+    for name, system in systems.items():
+        builder.AddNamedSystem(name, system)
+    s = systems
+    connect = builder.Connect
+    connect(s["trajectory_generator_1"].GetOutputPort("pose_desired"), s["pose_sum"].GetInputPort("pose_desired"))
+    connect(s["trajectory_generator_2"].GetOutputPort("correction"), s["pose_sum"].GetInputPort("correction"))
+    connect(s["pose_sum"].GetOutputPort("pose_commanded"), s["inverse_kinematics"].GetInputPort("pose_commanded"))
+    connect(s["inverse_kinematics"].GetOutputPort("position_commanded"), cell.GetInputPort("robot.position_commanded"))
+    connect(cell.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
+    connect(s["forward_kinematics"].GetOutputPort("pose"), s["visual_pose_difference"].GetInputPort("pose"))
+    connect(camera.GetOutputPort("object_to_end_effector"),
+            s["visual_pose_difference"].GetInputPort("object_to_end_effector"))
+    connect(s["correction"].GetOutputPort("object_pose_estimate"),
+            s["visual_pose_difference"].GetInputPort("object_pose_estimate"))
+    connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["deadband"].GetInputPort("delta_pose"))
+    connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
+    connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
+    connect(camera.GetOutputPort("pose_valid"), s["correction"].GetInputPort("pose_valid"))
+    connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
+            s["correction"].GetInputPort("visual_loop_enabled"))
+    connect(s["correction"].GetOutputPort("correction_target"),
+            s["trajectory_generator_2"].GetInputPort("correction_target"))
+    if meshcat is not None:
+        from optiguide.systems.visualization import PoseVectorToTransform
+
+        to_transform = builder.AddNamedSystem("target_pose", PoseVectorToTransform())
+        connect(s["pose_sum"].GetOutputPort("pose_commanded"), to_transform.get_input_port())
+        connect(to_transform.get_output_port(), cell.GetInputPort("visualization.end_effector_target"))
+    systems["stereo_camera"] = camera
+    diagram = builder.Build()
+    diagram.set_name("optically_guided_control")
+    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start)

@@ -1,0 +1,213 @@
+"""A closed-loop run of a scenario: the diagram of Fig. 2.3 on the simulated cell, logged
+every control period, summarised and plotted in the style of the seed's Fig. 7.6.
+
+Tracking error: the true EE pose relative to the true object, against the set relative
+pose X_OE,desired (what the whole loop exists to hold), in mm and degrees.
+
+Stability (**documented rule**): a run is *stable* when (a) the tracking error never
+exceeds 100 mm / 20 deg, and (b) in the last second of the run (the object at rest
+after its program) the tracking error's RMS is below 3 mm and 3 deg. The seed calls a
+run unstable when the robot oscillates with growing or undamped amplitude; (a) catches
+divergence, (b) undamped oscillation at rest.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from optiguide.cell import inverse
+from optiguide.control_diagram import build_control_diagram
+from optiguide.kinematics import pose_difference, pose_from_vector, pose_vector
+from optiguide.scenario import Scenario
+
+STABLE_MAX_POSITION_MM = 100.0
+STABLE_MAX_ANGLE_DEG = 20.0
+STABLE_FINAL_RMS_MM = 3.0
+STABLE_FINAL_RMS_DEG = 3.0
+SEGMENTS = ("C->B", "B->A", "A->B")
+
+
+def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
+                    progress: bool = True, end_time: float | None = None) -> dict:
+    """Simulates the scenario; writes summary.json, signals.npz, plots (and replay.html
+    with ``meshcat``) into ``out_dir`` when given; returns the summary."""
+    control = build_control_diagram(scenario, meshcat=meshcat)
+    diagram, station = control.diagram, control.station
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    control.initialize(context)
+    if meshcat is not None:
+        station.visualizer.StartRecording()
+    program = station.slide_trajectory
+    if end_time is None:
+        end_time = scenario.duration if scenario.duration > 0.0 else program.end_time
+    period = scenario.controller.period
+    steps = int(math.floor(end_time / period + 1e-9))
+
+    ports = {
+        "ee": diagram.GetSubsystemByName("station").GetOutputPort("robot.end_effector_pose"),
+        "object": diagram.GetSubsystemByName("station").GetOutputPort("slide.object_pose"),
+        "slide": diagram.GetSubsystemByName("station").GetOutputPort("slide.position"),
+        "q": diagram.GetSubsystemByName("station").GetOutputPort("robot.position_measured"),
+    }
+    station_context = diagram.GetSubsystemByName("station").GetMyContextFromRoot(context)
+    systems = control.systems
+
+    def read(name, port, as_vector=True):
+        system = systems[name]
+        value = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
+        return np.array(value, copy=True) if as_vector else value
+
+    X_OE_desired = station.cell.X_OE_desired
+    log = {key: [] for key in ("time", "slide", "object_estimate_along", "error", "joints",
+                               "ik_iterations", "ik_residual", "ik_converged", "correction",
+                               "delta_pose", "camera_valid")}
+    direction = station.cell.X_BO_at_origin[:3, 0]
+    origin = station.cell.X_BO_at_origin[:3, 3]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, desc=f"closed loop {scenario.name}", unit="cycle", mininterval=0.5)
+    wall_start = time.perf_counter()
+    for k in range(1, steps + 1):
+        simulator.AdvanceTo(k * period)
+        X_BE = ports["ee"].Eval(station_context).GetAsMatrix4()
+        X_BO = ports["object"].Eval(station_context).GetAsMatrix4()
+        X_OE = inverse(X_BO) @ X_BE
+        error = pose_difference(pose_vector(X_OE), pose_vector(X_OE_desired))
+        estimate = pose_from_vector(read("correction", "object_pose_estimate"))
+        status = read("inverse_kinematics", "ik_status")
+        log["time"].append(k * period)
+        log["slide"].append(ports["slide"].Eval(station_context)[0])
+        log["object_estimate_along"].append(float((estimate[:3, 3] - origin) @ direction))
+        log["error"].append(np.concatenate([error[:3] * 1e3, np.degrees(error[3:])]))
+        log["joints"].append(np.array(ports["q"].Eval(station_context), copy=True))
+        log["ik_iterations"].append(status[0])
+        log["ik_residual"].append(status[1])
+        log["ik_converged"].append(status[2])
+        log["correction"].append(read("correction", "correction_target"))
+        log["delta_pose"].append(read("visual_pose_difference", "delta_pose"))
+        log["camera_valid"].append(read("stereo_camera", "pose_valid")[0])
+        if bar is not None and k % 100 == 0:
+            bar.update(100)
+    wall_time = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    signals = {key: np.array(value) for key, value in log.items()}
+    signals["segment"] = np.array([program.segment_label(t) for t in signals["time"]])
+    counts = read("correction", "cycle_counts")
+    camera_counts = read("stereo_camera", "cycle_counts")
+    summary = _summarise(scenario, signals, counts, camera_counts, control, wall_time)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out_dir / "signals.npz", **signals)
+        _plot(out_dir / "tracking.png", scenario, signals, control)
+        summary["files"] = ["summary.json", "signals.npz", "tracking.png"]
+        if meshcat is not None:
+            from optiguide.station import save_replay
+
+            save_replay(station, out_dir / "replay.html")
+            summary["files"].append("replay.html")
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _stats(errors: np.ndarray) -> dict:
+    position = np.linalg.norm(errors[:, :3], axis=1)
+    angle = np.abs(errors[:, 3:]).max(axis=1)
+    return {
+        "max_position_mm": float(position.max()),
+        "rms_position_mm": float(np.sqrt(np.mean(position**2))),
+        "max_angle_deg": float(angle.max()),
+        "rms_angle_deg": float(np.sqrt(np.mean(angle**2))),
+        "max_abs_component": dict(zip(["x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"],
+                                      np.abs(errors).max(axis=0).round(4).tolist())),
+    }
+
+
+def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> dict:
+    times, errors = signals["time"], signals["error"]
+    on = times >= control.enable_time
+    final = times >= times[-1] - 1.0
+    overall = _stats(errors[on]) if on.any() else None
+    final_stats = _stats(errors[final])
+    stable = bool(
+        overall is not None
+        and overall["max_position_mm"] <= STABLE_MAX_POSITION_MM
+        and overall["max_angle_deg"] <= STABLE_MAX_ANGLE_DEG
+        and final_stats["rms_position_mm"] <= STABLE_FINAL_RMS_MM
+        and final_stats["rms_angle_deg"] <= STABLE_FINAL_RMS_DEG
+    )
+    per_segment = {
+        label: _stats(errors[signals["segment"] == label])
+        for label in SEGMENTS if np.any(signals["segment"] == label)
+    }
+    return {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "closed_loop": True,
+        "stable": stable,
+        "stability_rule": (
+            f"stable iff the tracking error (true EE relative to the true object vs the set "
+            f"relative pose) stays within {STABLE_MAX_POSITION_MM:g} mm / {STABLE_MAX_ANGLE_DEG:g} "
+            f"deg after the loop is on, and its RMS over the last second is below "
+            f"{STABLE_FINAL_RMS_MM:g} mm / {STABLE_FINAL_RMS_DEG:g} deg"
+        ),
+        "tracking_error": {"loop_on": overall, "final_second": final_stats, "per_segment": per_segment},
+        "camera_cycles": int(camera_counts[0]),
+        "invalid_camera_cycles": int(camera_counts[1]),
+        "corrections_applied": int(counts[0]),
+        "corrections_skipped_invalid": int(counts[1]),
+        "ik_max_iterations": int(signals["ik_iterations"].max()),
+        "ik_max_residual": float(signals["ik_residual"].max()),
+        "ik_not_converged_cycles": int((signals["ik_converged"] < 0.5).sum()),
+        "tg1_duration_s": control.tg1_duration,
+        "visual_loop_on_at_s": control.enable_time,
+        "simulated_time_s": float(times[-1]),
+        "wall_time_s": wall_time,
+        "real_time_factor": float(times[-1] / wall_time),
+    }
+
+
+def _plot(path, scenario, signals, control):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = signals["time"]
+    figure, axes = plt.subplots(4, 1, figsize=(10, 12), sharex=True)
+    axes[0].plot(t, signals["slide"] * 1e3, label="object, programmed (true slide)")
+    axes[0].plot(t, signals["object_estimate_along"] * 1e3, "--", label="object, visually determined")
+    axes[0].axvline(control.enable_time, color="k", linestyle=":", linewidth=1, label="visual loop on")
+    axes[0].set_ylabel("object along slide [mm]")
+    axes[0].legend(loc="best")
+    axes[0].set_title(f"{scenario.name}: closed loop (cf. seed Fig. 7.6)")
+    errors = signals["error"]
+    for i, label in enumerate(["x", "y", "z"]):
+        axes[1].plot(t, errors[:, i], label=f"E rel. O, {label}")
+    axes[1].set_ylabel("tracking error [mm]")
+    axes[1].legend(loc="best")
+    for i, label in enumerate(["α", "β", "γ"]):
+        axes[2].plot(t, errors[:, 3 + i], label=label)
+    axes[2].set_ylabel("tracking error [deg]")
+    axes[2].legend(loc="best")
+    axes[3].plot(t, signals["ik_iterations"], label="IK iterations")
+    axes[3].set_ylabel("IK iterations")
+    twin = axes[3].twinx()
+    twin.semilogy(t, np.maximum(signals["ik_residual"], 1e-9), color="tab:red", label="residual")
+    twin.set_ylabel("IK residual [mm or deg]")
+    axes[3].set_xlabel("time [s]")
+    for axis in axes:
+        axis.grid(alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)

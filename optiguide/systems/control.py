@@ -1,0 +1,249 @@
+"""The controller blocks of Fig. 2.3 as thin LeafSystems over the pure code (SPEC §1, §8).
+
+Periods: TG1, TG2, IK, FK at the control period (10 ms); the visual correction at the
+camera cycle (100 ms), one A/D sample after the camera finishes its cycle so that it
+reads that cycle's pose. Pose 6-vectors are (x, y, z [m], alpha, beta, gamma [rad]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from optiguide.control_law import add_to_pose, deadband, object_pose_estimate, visual_pose_error
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import DHParameters, forward_kinematics, pose_vector
+from optiguide.trajectory import PoseSegment, QuinticSegment
+
+
+class TrajectoryGenerator1(LeafSystem):
+    """TG1 (seed ch. 4): the quintic move of the EE from its start pose to the goal
+    X_BO* X_OE,desired, then holding the goal.
+
+    Output pose_desired (6): P_soll, updated every ``period``
+    Output visual_loop_enabled (1): 1 from ``duration + settle_time`` on (seed §7.1: the
+           optical feedback is switched on after TG1 has placed the EE)
+    """
+
+    def __init__(self, P_start, P_goal, duration: float, settle_time: float, period: float):
+        super().__init__()
+        self._segment = PoseSegment(P_start, P_goal, duration)
+        self._enable_time = duration + settle_time
+        self._pose = self.DeclareDiscreteState(np.asarray(P_start, dtype=float))
+        self._enabled = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("pose_desired", self._pose)
+        self.DeclareStateOutputPort("visual_loop_enabled", self._enabled)
+
+    @property
+    def enable_time(self) -> float:
+        return self._enable_time
+
+    def _update(self, context, discrete_state):
+        t = context.get_time()
+        discrete_state.get_mutable_vector(self._pose).SetFromVector(self._segment.position(t))
+        discrete_state.get_mutable_vector(self._enabled).SetAtIndex(
+            0, 1.0 if t >= self._enable_time - 1e-9 else 0.0
+        )
+
+
+class TrajectoryGenerator2(LeafSystem):
+    """TG2 (seed §6.4, Fig. 4.8-4.9): within each camera cycle, a quintic from the
+    current correction to the newest correction target, so that the jump of the 100 ms
+    signal becomes a smooth 10 ms one.
+
+    Input  correction_target (6): C(n)
+    Output correction (6): P_kor
+    """
+
+    def __init__(self, move_duration: float, period: float):
+        super().__init__()
+        self._move_duration = move_duration
+        self._target = self.DeclareVectorInputPort("correction_target", 6)
+        # Segment start value (6), its target (6), its start time (1), and P_kor (6).
+        self._state = self.DeclareDiscreteState(19)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareVectorOutputPort("correction", 6, self._calc)
+
+    def _update(self, context, discrete_state):
+        state = context.get_discrete_state(self._state).CopyToVector()
+        start, target, t_start, current = state[:6], state[6:12], state[12], state[13:]
+        t = context.get_time()
+        new_target = self._target.Eval(context)
+        if not np.array_equal(new_target, target):
+            start, target, t_start = current.copy(), new_target.copy(), t
+        segment = QuinticSegment(start, target, self._move_duration)
+        current = segment.position(t - t_start)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate([start, target, [t_start], current])
+        )
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[13:])
+
+
+class PoseSum(LeafSystem):
+    """P*_soll = P_soll (+) P_kor (angles wrapped).
+
+    Input pose_desired (6), correction (6); Output pose_commanded (6)
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._desired = self.DeclareVectorInputPort("pose_desired", 6)
+        self._correction = self.DeclareVectorInputPort("correction", 6)
+        self.DeclareVectorOutputPort("pose_commanded", 6, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(add_to_pose(self._desired.Eval(context), self._correction.Eval(context)))
+
+
+class InverseKinematicsSystem(LeafSystem):
+    """The LM inverse kinematics (seed §5.2.3), warm-started from its last solution.
+
+    Input  pose_commanded (6): P*_soll
+    Output position_commanded (7): theta_soll [rad]
+    Output ik_status (3): iterations, residual (mm or deg), converged (0/1) of the last call
+    """
+
+    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float):
+        super().__init__()
+        self._ik = ik
+        self._target = self.DeclareVectorInputPort("pose_commanded", 6)
+        self._q = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
+        self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("position_commanded", self._q)
+        self.DeclareStateOutputPort("ik_status", self._status)
+
+    def set_initial_position(self, context, q) -> None:
+        context.SetDiscreteState(self._q, np.asarray(q, dtype=float))
+
+    def _update(self, context, discrete_state):
+        q_previous = context.get_discrete_state(self._q).get_value()
+        result = self._ik.solve(self._target.Eval(context), q_previous)
+        discrete_state.get_mutable_vector(self._q).SetFromVector(result.q)
+        discrete_state.get_mutable_vector(self._status).SetFromVector(
+            [result.iterations, result.residual, 1.0 if result.converged else 0.0]
+        )
+
+
+class ForwardKinematicsSystem(LeafSystem):
+    """P_e = FK(theta_ist) with the controller's kinematic model, sampled every period.
+
+    Input position_measured (7); Output pose (6)
+    """
+
+    def __init__(self, params: DHParameters, q_start, period: float):
+        super().__init__()
+        self._params = params
+        self._q = self.DeclareVectorInputPort("position_measured", 7)
+        self._pose = self.DeclareDiscreteState(pose_vector(forward_kinematics(q_start, params)))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("pose", self._pose)
+
+    def _update(self, context, discrete_state):
+        X_BE = forward_kinematics(self._q.Eval(context), self._params)
+        discrete_state.get_mutable_vector(self._pose).SetFromVector(pose_vector(X_BE))
+
+
+class VisualPoseDifference(LeafSystem):
+    """Delta P_o = P_e (-) X_BO,est X_OE (SPEC §8 steps 2-4).
+
+    Input pose (6): P_e; object_to_end_effector (RigidTransform): X_OE from the camera;
+          object_pose_estimate (6): X_BO,est as a 6-vector
+    Output delta_pose (6)
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._pose = self.DeclareVectorInputPort("pose", 6)
+        self._X_OE = self.DeclareAbstractInputPort(
+            "object_to_end_effector", AbstractValue.Make(RigidTransform())
+        )
+        self._estimate = self.DeclareVectorInputPort("object_pose_estimate", 6)
+        self.DeclareVectorOutputPort("delta_pose", 6, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(visual_pose_error(
+            self._pose.Eval(context), object_pose_estimate(self._estimate.Eval(context)),
+            self._X_OE.Eval(context).GetAsMatrix4(),
+        ))
+
+
+class Deadband(LeafSystem):
+    """Zeroes pose-difference components below a threshold (the seed's "Schranke").
+
+    Input delta_pose (6): x, y, z [m], alpha, beta, gamma [rad]
+    Output delta_pose_filtered (6)
+    """
+
+    def __init__(self, position_threshold: float, angle_threshold: float):
+        super().__init__()
+        deadband(np.zeros(6), position_threshold, angle_threshold)  # validates
+        self._thresholds = (position_threshold, angle_threshold)
+        self._input = self.DeclareVectorInputPort("delta_pose", 6)
+        self.DeclareVectorOutputPort("delta_pose_filtered", 6, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(deadband(self._input.Eval(context), *self._thresholds))
+
+
+class ProportionalController(LeafSystem):
+    """u = k Delta P_o (the seed's P-controller).
+
+    Input delta_pose_filtered (6); Output correction_step (6)
+    """
+
+    def __init__(self, gain: float):
+        super().__init__()
+        if not gain > 0.0:
+            raise ValueError(f"the P gain k must be > 0, got {gain}")
+        self._gain = gain
+        self._input = self.DeclareVectorInputPort("delta_pose_filtered", 6)
+        self.DeclareVectorOutputPort("correction_step", 6, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(self._gain * self._input.Eval(context))
+
+
+class CorrectionAccumulator(LeafSystem):
+    """The accumulating correction of SPEC §8 step 6, once per camera cycle:
+    C(n) = C(n-1) + u(n) and X_BO,est(n) = X_BO,est(n-1) (+) u(n); an invalid camera
+    cycle, or the loop not yet enabled, leaves both unchanged (and is counted).
+
+    Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1)
+    Output correction_target (6): C(n)
+    Output object_pose_estimate (6): X_BO,est(n) as a 6-vector
+    Output cycle_counts (3): applied cycles, invalid cycles, cycles before the loop was on
+    """
+
+    def __init__(self, P_BO_initial, period: float, offset: float):
+        super().__init__()
+        self._step = self.DeclareVectorInputPort("correction_step", 6)
+        self._valid = self.DeclareVectorInputPort("pose_valid", 1)
+        self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
+        self._correction = self.DeclareDiscreteState(6)
+        self._estimate = self.DeclareDiscreteState(np.asarray(P_BO_initial, dtype=float))
+        self._counts = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._update)
+        self.DeclareStateOutputPort("correction_target", self._correction)
+        self.DeclareStateOutputPort("object_pose_estimate", self._estimate)
+        self.DeclareStateOutputPort("cycle_counts", self._counts)
+
+    def _update(self, context, discrete_state):
+        counts = context.get_discrete_state(self._counts).CopyToVector()
+        if self._enabled.Eval(context)[0] < 0.5:
+            counts[2] += 1
+        elif self._valid.Eval(context)[0] < 0.5:
+            counts[1] += 1
+        else:
+            u = self._step.Eval(context)
+            correction = context.get_discrete_state(self._correction).get_value() + u
+            estimate = add_to_pose(context.get_discrete_state(self._estimate).get_value(), u)
+            discrete_state.get_mutable_vector(self._correction).SetFromVector(correction)
+            discrete_state.get_mutable_vector(self._estimate).SetFromVector(estimate)
+            counts[0] += 1
+        discrete_state.get_mutable_vector(self._counts).SetFromVector(counts)
