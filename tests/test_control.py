@@ -1,0 +1,114 @@
+"""The controller blocks (SPEC §8) alone, and the closed loop on the simulated cell."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from optiguide.control_law import add_to_pose, deadband
+from optiguide.experiments.closed_loop import run_closed_loop
+from optiguide.scenario import load_scenario
+from optiguide.systems.control import CorrectionAccumulator, Deadband, TrajectoryGenerator2
+
+EXPERIMENT_1 = Path(__file__).resolve().parents[1] / "diagrams" / "experiment1.yaml"
+STILL = ["slide.position_c=0.0", "slide.position_a=0.0"]
+
+
+def test_deadband_zeroes_small_components_only():
+    delta = np.array([0.0009, -0.0011, 0.0, np.radians(1.4), np.radians(-1.6), 0.0])
+    filtered = deadband(delta, 0.001, np.radians(1.5))
+    np.testing.assert_array_equal(filtered, [0.0, -0.0011, 0.0, 0.0, np.radians(-1.6), 0.0])
+    system = Deadband(0.001, np.radians(1.5))
+    context = system.CreateDefaultContext()
+    system.get_input_port().FixValue(context, delta)
+    np.testing.assert_array_equal(system.get_output_port().Eval(context), filtered)
+    with pytest.raises(ValueError, match="thresholds"):
+        deadband(delta, -1.0, 0.0)
+
+
+def test_pose_addition_wraps_angles():
+    P = np.array([0.0, 0.0, 0.0, np.radians(179.4), 0.0, 0.0])
+    summed = add_to_pose(P, [0, 0, 0, np.radians(1.0), 0, 0])
+    assert np.degrees(summed[3]) == pytest.approx(-179.6)
+
+
+def test_accumulator_skips_invalid_cycles_and_counts_them():
+    accumulator = CorrectionAccumulator(np.zeros(6), period=0.1, offset=0.001)
+    timing = accumulator.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (timing.period_sec(), timing.offset_sec()) == (0.1, 0.001)
+    simulator = Simulator(accumulator)
+    context = simulator.get_mutable_context()
+    accumulator.GetInputPort("correction_step").FixValue(context, [0.001, 0, 0, 0, 0, 0])
+    accumulator.GetInputPort("visual_loop_enabled").FixValue(context, [1.0])
+    valid = accumulator.GetInputPort("pose_valid")
+    valid.FixValue(context, [1.0])
+    simulator.AdvanceTo(0.25)  # updates at 0.001, 0.101, 0.201
+    valid.FixValue(context, [0.0])
+    simulator.AdvanceTo(0.35)  # 0.301: invalid
+    correction = accumulator.GetOutputPort("correction_target").Eval(context)
+    np.testing.assert_allclose(correction[0], 0.003, err_msg="three valid cycles accumulate")
+    np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [3, 1, 0])
+
+
+def test_trajectory_generator_2_moves_smoothly_to_each_new_target():
+    tg2 = TrajectoryGenerator2(move_duration=0.1, period=0.01)
+    assert tg2.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.01
+    simulator = Simulator(tg2)
+    context = simulator.get_mutable_context()
+    tg2.get_input_port().FixValue(context, [0.01, 0, 0, 0, 0, 0])
+    values = []
+    for k in range(1, 16):
+        simulator.AdvanceTo(k * 0.01 + 0.005)
+        values.append(tg2.get_output_port().Eval(context)[0])
+    values = np.array(values)
+    assert np.all(np.diff(values) >= -1e-15), "monotonic"
+    assert values[-1] == pytest.approx(0.01), "arrives within one camera cycle"
+    assert values[1] < 0.002, "starts gently (quintic), no jump"
+
+
+def test_noise_off_object_still_the_loop_holds_the_set_pose():
+    scenario = load_scenario(EXPERIMENT_1, STILL + ["duration=6.0", "camera.disturbances=none"])
+    summary = run_closed_loop(scenario, progress=False)
+    loop_on = summary["tracking_error"]["loop_on"]
+    assert loop_on["max_position_mm"] <= 0.1 and loop_on["max_angle_deg"] <= 0.05, loop_on
+
+
+def test_noise_off_object_stepped_10_mm_ee_follows_and_settles():
+    """Deadband 1 mm / 1.5 deg (Exp. 1). Measured, not asserted here: with the deadband
+    at 0 even the noise-free loop keeps moving by a few mm (see the closing note: the
+    IK's null-space steps, executed by seven independent FRAMP ramps, move the EE)."""
+    scenario = load_scenario(EXPERIMENT_1, [
+        "slide.position_c=0.0", "slide.position_a=0.010", "slide.dwell=2.0",
+        "camera.disturbances=none",
+    ])
+    summary = run_closed_loop(scenario, progress=False)
+    final = summary["tracking_error"]["final_second"]
+    assert summary["stable"]
+    assert final["max_position_mm"] <= 1.0 and final["max_angle_deg"] <= 1.5, final
+    moved = summary["tracking_error"]["per_segment"]["B->A"]
+    assert moved["max_position_mm"] > 2.0, "the step did disturb the EE (else this shows nothing)"
+
+
+def test_wrong_d5_is_absorbed_by_the_accumulating_correction():
+    """Controller d5 = 303 mm (true 305), deadband 1 mm, object still: the EE's true pose
+    relative to the object stays within the deadband plus noise of the set pose."""
+    scenario = load_scenario(EXPERIMENT_1, STILL + [
+        "duration=12.0", "controller.d=[0.335, 0, 0.3, 0, 0.303, 0, 0.2]",
+    ])
+    summary = run_closed_loop(scenario, progress=False)
+    assert summary["stable"]
+    assert summary["tracking_error"]["loop_on"]["max_position_mm"] > 1.5, (
+        "the wrong model puts the EE ~2 mm off at first (else this shows nothing)"
+    )
+    assert summary["tracking_error"]["final_second"]["max_position_mm"] <= 1.0 + 1.0
+    assert summary["corrections_applied"] > 100
+
+
+def test_reference_pose_with_noise_never_corrects_by_a_full_turn():
+    scenario = load_scenario(EXPERIMENT_1, STILL + ["duration=8.0", "visual.deadband_position=0.0",
+                                                    "visual.deadband_angle=0.0"])
+    summary = run_closed_loop(scenario, progress=False)
+    assert summary["tracking_error"]["loop_on"]["max_angle_deg"] < 5.0, (
+        "alpha ~ 179.4 deg: a naive angle difference would correct by ~360 deg"
+    )
