@@ -65,6 +65,40 @@ def _preview(arguments) -> int:
     return 0
 
 
+def _experiments(arguments) -> int:
+    from optiguide.experiments.seed_experiments import run_seed_experiments
+
+    results = run_seed_experiments(Path(arguments.out), arguments.only or None,
+                                   progress=not arguments.quiet)
+    print((Path(arguments.out) / "report.md").read_text())
+    return 0 if results else 1
+
+
+def _render_diagrams(arguments) -> int:
+    import shutil
+    import subprocess
+
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.scenario import load_scenario
+
+    scenario = load_scenario(arguments.scenario)
+    control = build_control_diagram(scenario)
+    out = Path(arguments.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, diagram, depth in (("control_diagram", control.diagram, 1),
+                                 ("station", control.station.diagram, 1)):
+        dot = out / f"{name}.dot"
+        dot.write_text(diagram.GetGraphvizString(max_depth=depth))
+        written = [dot.name]
+        if shutil.which("dot"):
+            subprocess.run(["dot", "-Tpng", str(dot), "-o", str(out / f"{name}.png")], check=True)
+            written.append(f"{name}.png")
+        else:
+            print("optiguide: Graphviz 'dot' not found (apt-get install graphviz): wrote .dot only")
+        print(f"wrote {', '.join(written)} to {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -88,6 +122,18 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     preview.add_argument("--quiet", action="store_true", help="no progress bar")
     preview.set_defaults(handler=_preview)
+    experiments = commands.add_parser(
+        "experiments", help="run the seed's chapter-7 scenarios and write one report beside the seed"
+    )
+    experiments.add_argument("--out", required=True, help="output directory")
+    experiments.add_argument("--only", action="append", default=[], metavar="NAME",
+                             help="run only this scenario (repeatable)")
+    experiments.add_argument("--quiet", action="store_true")
+    experiments.set_defaults(handler=_experiments)
+    render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
+    render.add_argument("--scenario", default="diagrams/experiment1.yaml")
+    render.add_argument("--out", default="diagrams")
+    render.set_defaults(handler=_render_diagrams)
     return parser
 
 
