@@ -1,7 +1,8 @@
 #!/usr/bin/env python
-"""Real-time factor of the simulated cell alone: a 20 s Experiment-1 slide program with
-the robot holding its start pose (no Meshcat). The baseline the closed loop is compared
-with. Writes JSON (default results/benchmark_sim.json) and prints a summary."""
+"""Real-time factors, measured in one run: the simulated cell alone (a 20 s Experiment-1
+slide program with the robot holding its start pose), and the whole closed-loop diagram
+(Exp. 1 for the same 20 s), both without Meshcat. Writes JSON (default
+results/benchmark_sim.json) and prints a summary."""
 
 import argparse
 import importlib.metadata
@@ -70,6 +71,14 @@ def main() -> None:
         factors.append(run.real_time_factor)
         print(f"run {repeat + 1}: {run.simulated_time:.1f} s simulated in {run.wall_time:.2f} s "
               f"-> real-time factor {run.real_time_factor:.2f}")
+    from optiguide.experiments.closed_loop import run_closed_loop
+
+    closed = []
+    for repeat in range(arguments.repeats):
+        summary = run_closed_loop(scenario, progress=False,
+                                  end_time=arguments.duration)
+        closed.append(summary["real_time_factor"])
+        print(f"closed loop run {repeat + 1}: real-time factor {closed[-1]:.2f}")
     steps = arguments.duration / 0.001
     bare = bare_plant_step_us()
     print(f"bare plant (arm + slide, SAP with PD, fixed inputs): {bare:.0f} us per 1 ms step")
@@ -83,6 +92,9 @@ def main() -> None:
         "real_time_factor_median": float(np.median(factors)),
         "microseconds_per_1ms_step_median": float(1e6 * arguments.duration / np.median(factors) / steps),
         "bare_plant_microseconds_per_step": bare,
+        "closed_loop_real_time_factors": closed,
+        "closed_loop_real_time_factor_median": float(np.median(closed)),
+        "closed_loop_over_cell_alone": float(np.median(closed) / np.median(factors)),
         "machine": {
             "platform": platform.platform(),
             "python": platform.python_version(),
@@ -93,8 +105,10 @@ def main() -> None:
     out = Path(arguments.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"median real-time factor {result['real_time_factor_median']:.2f} "
-          f"({result['microseconds_per_1ms_step_median']:.0f} us per 1 ms step); wrote {out}")
+    print(f"cell alone: median real-time factor {result['real_time_factor_median']:.2f} "
+          f"({result['microseconds_per_1ms_step_median']:.0f} us per 1 ms step); closed loop: "
+          f"{result['closed_loop_real_time_factor_median']:.2f} "
+          f"(ratio {result['closed_loop_over_cell_alone']:.2f}); wrote {out}")
 
 
 if __name__ == "__main__":
