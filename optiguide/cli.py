@@ -36,6 +36,8 @@ def _simulate(arguments) -> int:
         print(f"  {label:14s} {stats['max_position_mm']:9.3f} {stats['rms_position_mm']:9.3f} "
               f"{stats['max_angle_deg']:9.3f} {stats['rms_angle_deg']:9.3f}")
     print(f"  wrote {', '.join(summary['files'])} to {arguments.out}")
+    if arguments.meshcat and meshcat is not None:
+        input(f"Meshcat is live at {meshcat.web_url()} (the replay is loaded); press Enter to quit. ")
     return 0
 
 
@@ -113,6 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--quiet", action="store_true", help="no progress bar")
     simulate.add_argument("--no-replay", action="store_true", help="no Meshcat, no replay.html")
+    simulate.add_argument("--meshcat", action="store_true",
+                          help="keep the live Meshcat server up after the run (until Enter)")
     simulate.set_defaults(handler=_simulate)
     preview = commands.add_parser(
         "preview", help="open loop: the scenario's EE path through IK -> FK and the simulated cell"

@@ -112,3 +112,43 @@ def test_reference_pose_with_noise_never_corrects_by_a_full_turn():
     assert summary["tracking_error"]["loop_on"]["max_angle_deg"] < 5.0, (
         "alpha ~ 179.4 deg: a naive angle difference would correct by ~360 deg"
     )
+
+
+def test_block_periods_follow_spec_section_1():
+    """IK, FK, TG1, TG2 every 10 ms; the correction every 100 ms (one A/D sample after
+    the camera's cycle ends); the camera and the robot block every 1 ms."""
+    from optiguide.control_diagram import build_control_diagram
+
+    scenario = load_scenario(EXPERIMENT_1)
+    control = build_control_diagram(scenario)
+    expected = {
+        "inverse_kinematics": (0.01, 0.0), "forward_kinematics": (0.01, 0.0),
+        "trajectory_generator_1": (0.01, 0.0), "trajectory_generator_2": (0.01, 0.0),
+        "correction": (0.1, 0.001), "stereo_camera": (0.001, 0.0),
+    }
+    for name, timing in expected.items():
+        attribute = control.systems[name].GetUniquePeriodicDiscreteUpdateAttribute()
+        assert (attribute.period_sec(), attribute.offset_sec()) == pytest.approx(timing), name
+    ramp = control.station.powercube.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert ramp.period_sec() == 0.001, "the robot block ticks every 1 ms"
+    assert control.station.plant.time_step() == 0.001
+
+
+def test_ik_block_updates_exactly_every_10_ms():
+    from optiguide.control_diagram import build_control_diagram
+
+    control = build_control_diagram(load_scenario(EXPERIMENT_1))
+    simulator = Simulator(control.diagram)
+    context = simulator.get_mutable_context()
+    control.initialize(context)
+    ik = control.systems["inverse_kinematics"]
+    ik_context = ik.GetMyContextFromRoot(context)
+    previous = ik.GetOutputPort("position_commanded").Eval(ik_context).copy()
+    changes = []
+    for k in range(1, 61):
+        simulator.AdvanceTo(k * 0.001 + 0.0005)
+        q = ik.GetOutputPort("position_commanded").Eval(ik_context).copy()
+        if not np.array_equal(q, previous):
+            changes.append(k)
+        previous = q
+    assert changes and all(k % 10 == 0 for k in changes), f"IK output changed at ms {changes}"

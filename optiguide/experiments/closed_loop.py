@@ -184,7 +184,7 @@ def _plot(path, scenario, signals, control):
     import matplotlib.pyplot as plt
 
     t = signals["time"]
-    figure, axes = plt.subplots(4, 1, figsize=(10, 12), sharex=True)
+    figure, axes = plt.subplots(5, 1, figsize=(10, 15), sharex=True)
     axes[0].plot(t, signals["slide"] * 1e3, label="object, programmed (true slide)")
     axes[0].plot(t, signals["object_estimate_along"] * 1e3, "--", label="object, visually determined")
     axes[0].axvline(control.enable_time, color="k", linestyle=":", linewidth=1, label="visual loop on")
@@ -200,12 +200,15 @@ def _plot(path, scenario, signals, control):
         axes[2].plot(t, errors[:, 3 + i], label=label)
     axes[2].set_ylabel("tracking error [deg]")
     axes[2].legend(loc="best")
-    axes[3].plot(t, signals["ik_iterations"], label="IK iterations")
-    axes[3].set_ylabel("IK iterations")
-    twin = axes[3].twinx()
+    axes[3].plot(t, np.degrees(signals["joints"]))
+    axes[3].set_ylabel("joint angles [deg]")
+    axes[3].legend([f"q{i + 1}" for i in range(7)], loc="best", ncol=7, fontsize=8)
+    axes[4].plot(t, signals["ik_iterations"], label="IK iterations")
+    axes[4].set_ylabel("IK iterations")
+    twin = axes[4].twinx()
     twin.semilogy(t, np.maximum(signals["ik_residual"], 1e-9), color="tab:red", label="residual")
     twin.set_ylabel("IK residual [mm or deg]")
-    axes[3].set_xlabel("time [s]")
+    axes[4].set_xlabel("time [s]")
     for axis in axes:
         axis.grid(alpha=0.3)
     figure.tight_layout()
