@@ -38,7 +38,7 @@ from optiguide.systems.control import (
     VisualPoseDifference,
 )
 from optiguide.systems.stereo_camera import StereoCameraSystem
-from optiguide.trajectory import duration_for_limits
+from optiguide.trajectory import pose_move_duration
 
 
 @dataclass
@@ -60,15 +60,10 @@ class ControlDiagram:
 
 def _approach_duration(scenario: Scenario, P_start, P_goal) -> float:
     controller = scenario.controller
-    difference = P_goal - P_start
-    difference[3:] = (difference[3:] + np.pi) % (2 * np.pi) - np.pi
-    return max(
-        duration_for_limits(float(np.linalg.norm(difference[:3])), controller.approach_max_velocity,
-                            controller.approach_max_acceleration),
-        duration_for_limits(float(np.linalg.norm(difference[3:])),
-                            controller.approach_max_angular_velocity,
-                            controller.approach_max_angular_acceleration),
-        controller.period,
+    return pose_move_duration(
+        P_start, P_goal, controller.approach_max_velocity, controller.approach_max_acceleration,
+        controller.approach_max_angular_velocity, controller.approach_max_angular_acceleration,
+        minimum=controller.period,
     )
 
 

@@ -150,3 +150,19 @@ def duration_for_limits(distance: float, max_velocity: float, max_acceleration: 
         15.0 / 8.0 * distance / max_velocity,
         math.sqrt(10.0 / math.sqrt(3.0) * distance / max_acceleration),
     )
+
+
+def pose_move_duration(P_start, P_goal, max_velocity: float, max_acceleration: float,
+                       max_angular_velocity: float, max_angular_acceleration: float,
+                       minimum: float = 0.0) -> float:
+    """Shortest duration of a rest-to-rest :class:`PoseSegment` from P_start to P_goal
+    that keeps the Cartesian speed and acceleration, and the angle-vector rates, within
+    the given limits (TG1's Cartesian limits, seed ch. 4); at least ``minimum``."""
+    difference = pose_difference(validate_pose_vector(P_goal, "P_goal"),
+                                 validate_pose_vector(P_start, "P_start"))
+    return max(
+        duration_for_limits(float(np.linalg.norm(difference[:3])), max_velocity, max_acceleration),
+        duration_for_limits(float(np.linalg.norm(difference[3:])), max_angular_velocity,
+                            max_angular_acceleration),
+        minimum,
+    )

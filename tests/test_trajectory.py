@@ -490,3 +490,19 @@ def test_duration_for_limits_non_positive_limits_raise(v_max, a_max):
 def test_duration_for_limits_non_finite_distance_raises(distance):
     with pytest.raises(ValueError, match="distance must be finite"):
         duration_for_limits(distance, 1.0, 1.0)
+
+
+def test_pose_move_duration_respects_both_limits():
+    from optiguide.trajectory import pose_move_duration
+
+    P0 = np.zeros(6)
+    P1 = np.array([0.3, 0.0, 0.0, 0.0, 0.0, math.radians(90.0)])
+    te = pose_move_duration(P0, P1, 0.05, 0.1, 0.2, 0.4)
+    segment = PoseSegment(P0, P1, te)
+    times = np.linspace(0.0, te, 2001)
+    speed = max(np.linalg.norm(segment.evaluate(t).velocity[:3]) for t in times)
+    angular = max(np.linalg.norm(segment.evaluate(t).velocity[3:]) for t in times)
+    assert speed <= 0.05 * (1 + 1e-9) and angular <= 0.2 * (1 + 1e-9)
+    assert max(speed / 0.05, angular / 0.2) > 0.99 or te == pytest.approx(
+        math.sqrt(10 / math.sqrt(3) * 0.3 / 0.1)), "one limit binds"
+    assert pose_move_duration(P0, P0, 0.05, 0.1, 0.2, 0.4, minimum=0.01) == 0.01

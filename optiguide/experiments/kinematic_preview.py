@@ -26,13 +26,12 @@ from optiguide.kinematics import (
     AMTEC_R7,
     forward_kinematics,
     orientation_distance,
-    pose_difference,
     pose_vector,
     rotation_from_euler,
 )
 from optiguide.scenario import Scenario
 from optiguide.slide import experiment_program
-from optiguide.trajectory import PoseSegment, duration_for_limits
+from optiguide.trajectory import PoseSegment, pose_move_duration
 
 
 def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = True,
@@ -67,19 +66,11 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
 
     # TG1: from the start pose to the pose relative to the object resting at C.
     P_at_c = pose_at_slide(scenario.slide.position_c)
-    approach = pose_difference(P_at_c, P_home)
-    tg1_duration = max(
-        duration_for_limits(
-            float(np.linalg.norm(approach[:3])),
-            scenario.controller.approach_max_velocity,
-            scenario.controller.approach_max_acceleration,
-        ),
-        duration_for_limits(
-            float(np.linalg.norm(approach[3:])),
-            scenario.controller.approach_max_angular_velocity,
-            scenario.controller.approach_max_angular_acceleration,
-        ),
-        period,
+    controller = scenario.controller
+    tg1_duration = pose_move_duration(
+        P_home, P_at_c, controller.approach_max_velocity, controller.approach_max_acceleration,
+        controller.approach_max_angular_velocity, controller.approach_max_angular_acceleration,
+        minimum=period,
     )
     tg1 = PoseSegment(P_home, P_at_c, tg1_duration)
     slide = experiment_program(scenario.slide, start_time=tg1_duration + scenario.settle_time)
