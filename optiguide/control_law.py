@@ -4,6 +4,12 @@ Per camera cycle n: ``Delta P_o(n) = P_e(n) (-) P_e*(n)`` with
 ``P_e*(n) = X_BO,est(n-1) X_OE(n)``, then ``u(n) = k deadband(Delta P_o(n))`` and the
 accumulating correction ``C(n) = C(n-1) + u(n)``, ``X_BO,est(n) = X_BO,est(n-1) (+) u(n)``
 (**decision**, SPEC §8: Delta P_o is the object's motion within one cycle).
+
+"(+) u" on the object estimate is taken as a motion of the *seen EE pose* by u: the new
+estimate is the object pose under which P_e* would have been P_e* + u, i.e.
+``X_BO,est(n) = X(P_e*(n) + u(n)) X_OE(n)^-1``. Adding u to the object's own 6-vector
+instead would turn the estimate about O's origin, ~16 cm from the EE, and turn every
+angle correction into a false position correction one cycle later.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ def add_to_pose(P, u) -> np.ndarray:
     return result
 
 
-def object_pose_estimate(P_BO_estimate) -> np.ndarray:
-    """X_BO,est as a 4x4 transform from its 6-vector."""
-    return pose_from_vector(P_BO_estimate)
+def update_object_estimate(X_BO_estimate: np.ndarray, X_OE_measured: np.ndarray, u) -> np.ndarray:
+    """X_BO,est(n) = X(P_e*(n) (+) u(n)) X_OE(n)^-1 (see the module docstring)."""
+    P_e_star = pose_vector(X_BO_estimate @ X_OE_measured)
+    return pose_from_vector(add_to_pose(P_e_star, u)) @ np.linalg.inv(X_OE_measured)

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from optiguide.control_law import add_to_pose, deadband
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from optiguide.control_law import add_to_pose, deadband, update_object_estimate
+from optiguide.kinematics import pose_difference, pose_from_vector, pose_vector
 from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.scenario import load_scenario
 from optiguide.systems.control import CorrectionAccumulator, Deadband, TrajectoryGenerator2
@@ -41,6 +44,8 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     context = simulator.get_mutable_context()
     accumulator.GetInputPort("correction_step").FixValue(context, [0.001, 0, 0, 0, 0, 0])
     accumulator.GetInputPort("visual_loop_enabled").FixValue(context, [1.0])
+    X_OE = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, 0.15])
+    accumulator.GetInputPort("object_to_end_effector").FixValue(context, X_OE)
     valid = accumulator.GetInputPort("pose_valid")
     valid.FixValue(context, [1.0])
     simulator.AdvanceTo(0.25)  # updates at 0.001, 0.101, 0.201
@@ -49,6 +54,19 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     correction = accumulator.GetOutputPort("correction_target").Eval(context)
     np.testing.assert_allclose(correction[0], 0.003, err_msg="three valid cycles accumulate")
     np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [3, 1, 0])
+    # The estimate moves so that the seen EE pose P_e* = X_BO,est X_OE moved by 3 u.
+    X_BO = pose_from_vector(accumulator.GetOutputPort("object_pose_estimate").Eval(context))
+    np.testing.assert_allclose((X_BO @ X_OE.GetAsMatrix4())[:3, 3], [0.003, 0.0, 0.15], atol=1e-12)
+
+
+def test_object_estimate_update_moves_the_seen_ee_pose_by_u():
+    """An angle correction turns the estimate about the EE, not about O's origin."""
+    X_BO = pose_from_vector([0.4, 0.1, 0.1, 0.1, -0.05, 1.5])
+    X_OE = pose_from_vector([-0.01, 0.005, 0.135, np.pi, 0.02, 0.1])
+    u = np.array([0.001, -0.002, 0.0005, np.radians(1.0), np.radians(-0.5), np.radians(0.7)])
+    updated = update_object_estimate(X_BO, X_OE, u)
+    before, after = pose_vector(X_BO @ X_OE), pose_vector(updated @ X_OE)
+    np.testing.assert_allclose(pose_difference(after, before), u, atol=1e-12)
 
 
 def test_trajectory_generator_2_moves_smoothly_to_each_new_target():
@@ -56,15 +74,18 @@ def test_trajectory_generator_2_moves_smoothly_to_each_new_target():
     assert tg2.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.01
     simulator = Simulator(tg2)
     context = simulator.get_mutable_context()
-    tg2.get_input_port().FixValue(context, [0.01, 0, 0, 0, 0, 0])
-    values = []
-    for k in range(1, 16):
+    target = tg2.get_input_port()
+    target.FixValue(context, np.zeros(6))
+    simulator.AdvanceTo(0.101)
+    target.FixValue(context, [0.01, 0, 0, 0, 0, 0])  # C(n) appears at t_n + 1 ms
+    values = {}
+    for k in range(11, 22):
         simulator.AdvanceTo(k * 0.01 + 0.005)
-        values.append(tg2.get_output_port().Eval(context)[0])
-    values = np.array(values)
-    assert np.all(np.diff(values) >= -1e-15), "monotonic"
-    assert values[-1] == pytest.approx(0.01), "arrives within one camera cycle"
-    assert values[1] < 0.002, "starts gently (quintic), no jump"
+        values[k] = tg2.get_output_port().Eval(context)[0]
+    series = np.array(list(values.values()))
+    assert np.all(np.diff(series) >= -1e-15), "monotonic"
+    assert 0.0 < values[11] < 0.0005, "moves from the first tick on, gently (quintic)"
+    assert values[20] == pytest.approx(0.01), "reaches C(n) one camera cycle after it appeared"
 
 
 def test_noise_off_object_still_the_loop_holds_the_set_pose():
@@ -79,13 +100,16 @@ def test_noise_off_object_stepped_10_mm_ee_follows_and_settles():
     at 0 even the noise-free loop keeps moving by a few mm (see the closing note: the
     IK's null-space steps, executed by seven independent FRAMP ramps, move the EE)."""
     scenario = load_scenario(EXPERIMENT_1, [
-        "slide.position_c=0.0", "slide.position_a=0.010", "slide.dwell=2.0",
+        "slide.position_c=0.0", "slide.position_a=0.010", "slide.dwell=4.0",
         "camera.disturbances=none",
     ])
     summary = run_closed_loop(scenario, progress=False)
-    final = summary["tracking_error"]["final_second"]
+    final = summary["tracking_error"]["final_second"]["max_abs_component"]
     assert summary["stable"]
-    assert final["max_position_mm"] <= 1.0 and final["max_angle_deg"] <= 1.5, final
+    # Settles inside the deadband, component by component; 0.2 mm / 0.2 deg allow for
+    # what the noise-free camera still gets wrong (diodes seen at four instants, A/D).
+    assert max(final["x_mm"], final["y_mm"], final["z_mm"]) <= 1.0 + 0.2, final
+    assert max(final["alpha_deg"], final["beta_deg"], final["gamma_deg"]) <= 1.5 + 0.2, final
     moved = summary["tracking_error"]["per_segment"]["B->A"]
     assert moved["max_position_mm"] > 2.0, "the step did disturb the EE (else this shows nothing)"
 

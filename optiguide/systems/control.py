@@ -12,10 +12,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from optiguide.control_law import add_to_pose, deadband, object_pose_estimate, visual_pose_error
+from optiguide.control_law import add_to_pose, deadband, update_object_estimate, visual_pose_error
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import DHParameters, forward_kinematics, pose_vector
-from optiguide.trajectory import PoseSegment, QuinticSegment
+from optiguide.kinematics import DHParameters, forward_kinematics, pose_from_vector, pose_vector
+from optiguide.trajectory import PoseSegment
 
 
 class TrajectoryGenerator1(LeafSystem):
@@ -37,10 +37,6 @@ class TrajectoryGenerator1(LeafSystem):
         self.DeclareStateOutputPort("pose_desired", self._pose)
         self.DeclareStateOutputPort("visual_loop_enabled", self._enabled)
 
-    @property
-    def enable_time(self) -> float:
-        return self._enable_time
-
     def _update(self, context, discrete_state):
         t = context.get_time()
         discrete_state.get_mutable_vector(self._pose).SetFromVector(self._segment.position(t))
@@ -61,6 +57,7 @@ class TrajectoryGenerator2(LeafSystem):
     def __init__(self, move_duration: float, period: float):
         super().__init__()
         self._move_duration = move_duration
+        self._period = period
         self._target = self.DeclareVectorInputPort("correction_target", 6)
         # Segment start value (6), its target (6), its start time (1), and P_kor (6).
         self._state = self.DeclareDiscreteState(19)
@@ -73,9 +70,12 @@ class TrajectoryGenerator2(LeafSystem):
         t = context.get_time()
         new_target = self._target.Eval(context)
         if not np.array_equal(new_target, target):
-            start, target, t_start = current.copy(), new_target.copy(), t
-        segment = QuinticSegment(start, target, self._move_duration)
-        current = segment.position(t - t_start)
+            # The new target came within the last tick: this tick is the segment's first
+            # step, so C(n) is reached one camera cycle after it appeared (SPEC §8 step 7).
+            start, target, t_start = current.copy(), new_target.copy(), t - self._period
+        # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
+        s = min(max((t - t_start) / self._move_duration, 0.0), 1.0)
+        current = start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.concatenate([start, target, [t_start], current])
         )
@@ -168,7 +168,7 @@ class VisualPoseDifference(LeafSystem):
 
     def _calc(self, context, output: BasicVector):
         output.SetFromVector(visual_pose_error(
-            self._pose.Eval(context), object_pose_estimate(self._estimate.Eval(context)),
+            self._pose.Eval(context), pose_from_vector(self._estimate.Eval(context)),
             self._X_OE.Eval(context).GetAsMatrix4(),
         ))
 
@@ -214,7 +214,8 @@ class CorrectionAccumulator(LeafSystem):
     C(n) = C(n-1) + u(n) and X_BO,est(n) = X_BO,est(n-1) (+) u(n); an invalid camera
     cycle, or the loop not yet enabled, leaves both unchanged (and is counted).
 
-    Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1)
+    Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1);
+           object_to_end_effector (RigidTransform): the cycle's X_OE
     Output correction_target (6): C(n)
     Output object_pose_estimate (6): X_BO,est(n) as a 6-vector
     Output cycle_counts (3): applied cycles, invalid cycles, cycles before the loop was on
@@ -225,6 +226,9 @@ class CorrectionAccumulator(LeafSystem):
         self._step = self.DeclareVectorInputPort("correction_step", 6)
         self._valid = self.DeclareVectorInputPort("pose_valid", 1)
         self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
+        self._X_OE = self.DeclareAbstractInputPort(
+            "object_to_end_effector", AbstractValue.Make(RigidTransform())
+        )
         self._correction = self.DeclareDiscreteState(6)
         self._estimate = self.DeclareDiscreteState(np.asarray(P_BO_initial, dtype=float))
         self._counts = self.DeclareDiscreteState(3)
@@ -242,8 +246,11 @@ class CorrectionAccumulator(LeafSystem):
         else:
             u = self._step.Eval(context)
             correction = context.get_discrete_state(self._correction).get_value() + u
-            estimate = add_to_pose(context.get_discrete_state(self._estimate).get_value(), u)
+            X_BO_estimate = update_object_estimate(
+                pose_from_vector(context.get_discrete_state(self._estimate).get_value()),
+                self._X_OE.Eval(context).GetAsMatrix4(), u,
+            )
             discrete_state.get_mutable_vector(self._correction).SetFromVector(correction)
-            discrete_state.get_mutable_vector(self._estimate).SetFromVector(estimate)
+            discrete_state.get_mutable_vector(self._estimate).SetFromVector(pose_vector(X_BO_estimate))
             counts[0] += 1
         discrete_state.get_mutable_vector(self._counts).SetFromVector(counts)
