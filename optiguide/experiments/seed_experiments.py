@@ -54,7 +54,7 @@ def _report(results: dict) -> str:
         "relative pose. Agreement compares stable/unstable with the seed; the error",
         "numbers have no counterpart in the seed's text beyond the bands quoted.",
         "",
-        "| scenario | seed saw | seed stable | sim stable | agrees | max mm | RMS mm | max deg | last-second RMS mm | invalid cycles | RTF |",
+        "| scenario | seed saw | seed stable | sim stable | agrees | max mm | RMS mm | max deg | last-second RMS mm | invalid cycles (loop on) | RTF |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, summary in results.items():
@@ -66,7 +66,7 @@ def _report(results: dict) -> str:
             f"{'yes' if summary['stable'] else 'no'} | "
             f"{'**yes**' if summary['stable'] == seed_stable else '**no**'} | "
             f"{on['max_position_mm']:.2f} | {on['rms_position_mm']:.2f} | {on['max_angle_deg']:.2f} | "
-            f"{final['rms_position_mm']:.2f} | {summary['invalid_camera_cycles']} | "
+            f"{final['rms_position_mm']:.2f} | {summary['corrections_skipped_invalid']} | "
             f"{summary['real_time_factor']:.1f} |"
         )
     lines += ["", "Per slide segment (max / RMS position error, mm):", ""]
@@ -77,5 +77,12 @@ def _report(results: dict) -> str:
                      for label, s in segments.items()]
             lines.append(f"- {name}: " + "; ".join(parts))
     agree = sum(summary["stable"] == SEED[name][1] for name, summary in results.items())
-    lines += ["", f"Agreement on stability: {agree} of {len(results)} scenarios.", ""]
+    lines += [
+        "", f"Agreement on stability: {agree} of {len(results)} scenarios.", "",
+        "Caveats: the stability rule is one statistic (last-second RMS) and is noisy near its",
+        "threshold; the accumulating correction of SPEC §8 absorbs any constant kinematic",
+        "model error, so a wrong d5 cannot by itself destabilise this loop; without a",
+        "deadband the loop jitters by millimetres even noise-free (the IK's null-space steps,",
+        "driven by the joint-limit cost, executed by seven independent FRAMP ramps).", "",
+    ]
     return "\n".join(lines)
