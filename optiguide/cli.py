@@ -101,6 +101,15 @@ def _render_diagrams(arguments) -> int:
     return 0
 
 
+def _calibrate(arguments) -> int:
+    from optiguide.experiments.calibration_run import run_calibration
+
+    run_calibration(arguments.scenario, arguments.out, noise=arguments.noise, seed=arguments.seed,
+                    repeats=arguments.repeats, progress=not arguments.quiet)
+    print(f"wrote calibration.json and calibration_report.md to {arguments.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -134,6 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
                              help="run only this scenario (repeatable)")
     experiments.add_argument("--quiet", action="store_true")
     experiments.set_defaults(handler=_experiments)
+    calibrate = commands.add_parser(
+        "calibrate", help="camera calibration IKP (intrinsics) and OKP (extrinsics), seed §6.3"
+    )
+    calibrate.add_argument("--scenario", default=None, help="scenario YAML (the cell); default: reference cell")
+    calibrate.add_argument("--out", required=True, help="output directory")
+    calibrate.add_argument("--noise", choices=["default", "off", "quantised"], default="default")
+    calibrate.add_argument("--seed", type=int, default=0)
+    calibrate.add_argument("--repeats", type=int, default=5, help="runs with seeds seed..seed+N-1")
+    calibrate.add_argument("--quiet", action="store_true")
+    calibrate.set_defaults(handler=_calibrate)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
     render.add_argument("--scenario", default="diagrams/experiment1.yaml")
     render.add_argument("--out", default="diagrams")

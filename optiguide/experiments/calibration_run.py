@@ -1,0 +1,488 @@
+"""The seed's camera calibration (§6.3, SPEC §5.5) in the simulated cell: the IKP of both
+cameras, the OKP, the 3-D reconstruction check, and the repeatability over seeds.
+Writes ``calibration.json`` and ``calibration_report.md`` (tables in the layout of
+Tables 6.1 and 6.2, in the seed's units). Used by ``optiguide calibrate``.
+
+The truth the calibration is compared with: Table 6.1's intrinsics (the camera model
+projects with them), Table 6.2's camera poses (the reference cell, ``cell.X_OK``), and
+for the IKP rig the offset t between the rig frame and the camera, taken from Table
+6.1's t rows (**decision**: the seed's rig numbers serve as the simulated rig's truth;
+the procedure aims with a drawing that is off by up to 2.3 mm).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from optiguide.camera.calibration import (
+    INTRINSIC_NAMES,
+    CameraCycles,
+    ExtrinsicDesign,
+    ExtrinsicResult,
+    IntrinsicDesign,
+    IntrinsicResult,
+    reconstruction_errors,
+    reconstruction_positions,
+    run_extrinsic_calibration,
+    run_intrinsic_calibration,
+)
+from optiguide.camera.optics import TABLE_6_1
+from optiguide.camera.psd import PsdConfig
+from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
+from optiguide.cell import reference_cell
+from optiguide.kinematics import euler_from_rotation, forward_kinematics, orientation_distance
+from optiguide.reference import Q_REF
+
+NOISE_MODES = ("default", "off", "quantised")
+NOISE_DESCRIPTIONS = {
+    "default": "the default light model (SPEC §5.3: noise, background, reflection, afterglow, "
+               "16-bit A/D)",
+    "off": "an ideal camera (no disturbances, no A/D quantisation)",
+    "quantised": "an ideal camera but for the 16-bit A/D (0.3 µm steps on the chip)",
+}
+# Table 6.1's t rows [m]: the true offset between each camera's IKP rig and the camera.
+IKP_RIG_OFFSETS = ((0.405, 0.0445, 0.0702), (0.405, 0.0467, 0.0697))
+# The seed's 3-D reconstruction errors, max |error| in X, Y, Z [mm] (end of §6.3.1).
+SEED_RECONSTRUCTION_MM = (0.11, 0.13, 0.21)
+# The seed's repeatability of the intrinsics [%] (§6.3.1).
+SEED_REPEATABILITY_PERCENT = 1.2
+# The 3-D check: points, half edges of the test box around the diode's set position
+# (x, y, z in O) [m], and its seed (fixed, so all noise seeds test the same points).
+CHECK_POINTS = 20
+CHECK_HALF_EXTENT = (0.020, 0.020, 0.015)
+CHECK_POSITIONS_SEED = 12345
+# Display units of Table 6.1 (cm for chip quantities, mm for the offsets).
+_TABLE_6_1_UNITS = {
+    "focal_length": ("Brennweite f", "cm", 1e2),
+    "c_x": ("Hauptpunkt c_x", "cm", 1e2),
+    "c_y": ("Hauptpunkt c_y", "cm", 1e2),
+    "k1": ("Linsenverzerrung k1", "cm^-2", 1e-4),
+    "k2": ("Linsenverzerrung k2", "cm^-4", 1e-8),
+    "t_x": ("Verschiebung t_x", "mm", 1e3),
+    "t_y": ("Verschiebung t_y", "mm", 1e3),
+    "t_z": ("Verschiebung t_z", "mm", 1e3),
+}
+
+
+def camera_model(scenario=None, noise: str = "default") -> tuple[StereoCameraConfig, np.ndarray]:
+    """The camera of the cell and the EE's set pose X_OE (4x4).
+
+    ``scenario``: None for the reference cell (q_ref, slide along base y), a Scenario,
+    or the path of a scenario file; the cell follows its start joints and slide axis.
+    ``noise``: "default" (the light model of SPEC §5.3), "off" (ideal: no disturbances,
+    no A/D quantisation), "quantised" (ideal but for the 16-bit A/D).
+    """
+    if noise not in NOISE_MODES:
+        raise ValueError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+    if scenario is None:
+        q_start, direction = Q_REF, (0.0, 1.0, 0.0)
+    else:
+        if not hasattr(scenario, "q_start"):
+            from optiguide.scenario import load_scenario
+
+            scenario = load_scenario(scenario)
+        q_start, direction = scenario.q_start, scenario.slide.direction
+    cell = reference_cell(forward_kinematics(q_start), direction)
+    disturbances = Disturbances() if noise == "default" else Disturbances.none()
+    psd = PsdConfig(adc_bits=0) if noise == "off" else PsdConfig()
+    config = StereoCameraConfig(TABLE_6_1, cell.X_OK, cell.p_EL, psd=psd,
+                                disturbances=disturbances)
+    return config, cell.X_OE_desired
+
+
+def default_designs(noise: str) -> tuple[IntrinsicDesign, ExtrinsicDesign, int]:
+    """The IKP and OKP designs and the cycles per point of the 3-D check. Without noise
+    one cycle per orientation says all there is to say."""
+    if noise == "default":
+        return IntrinsicDesign(), ExtrinsicDesign(), 20
+    return (IntrinsicDesign(cycles_per_point=1, trajectory_cycles_per_point=1),
+            ExtrinsicDesign(cycles_per_point=1, coarse_cycles_per_point=1), 1)
+
+
+def calibrate(config: StereoCameraConfig, X_OE_set: np.ndarray, seed: int,
+              intrinsic_design: IntrinsicDesign, extrinsic_design: ExtrinsicDesign,
+              say=None) -> tuple[list[IntrinsicResult], ExtrinsicResult, CameraCycles]:
+    """IKP of both cameras, then the OKP with the recovered intrinsics, all from one
+    noise generator seeded with ``seed``."""
+    cycles = CameraCycles(config, np.random.default_rng(seed))
+    intrinsic = [run_intrinsic_calibration(cycles, k, IKP_RIG_OFFSETS[k], intrinsic_design, say)
+                 for k in range(2)]
+    extrinsic = run_extrinsic_calibration(
+        cycles, X_OE_set, tuple(r.intrinsics for r in intrinsic), extrinsic_design, say)
+    return intrinsic, extrinsic, cycles
+
+
+def _true_ikp_vector(camera: int) -> np.ndarray:
+    i = TABLE_6_1[camera]
+    return np.array([i.focal_length, i.c_x, i.c_y, i.k1, i.k2, *IKP_RIG_OFFSETS[camera]])
+
+
+def _pose_summary(X: np.ndarray) -> dict:
+    return {"position_mm": (X[:3, 3] * 1e3).tolist(),
+            "euler_deg": np.degrees(euler_from_rotation(X[:3, :3])).tolist()}
+
+
+def _wrap_degrees(angles):
+    return (np.asarray(angles) + 180.0) % 360.0 - 180.0
+
+
+def _max_relative_spread(values: np.ndarray) -> list:
+    """Per column: max |value - mean| / |mean| over the rows [%]; None where the mean is 0
+    (k2 fixed at 0 in every repeat)."""
+    mean = values.mean(axis=0)
+    spread = np.max(np.abs(values - mean), axis=0)
+    return [float(d / abs(m) * 100) if m != 0.0 else None for d, m in zip(spread, mean)]
+
+
+def _reconstruction_summary(errors: np.ndarray) -> dict:
+    return {"max_abs_mm": (np.abs(errors).max(axis=0) * 1e3).tolist(),
+            "rms_mm": (np.sqrt(np.mean(errors**2, axis=0)) * 1e3).tolist()}
+
+
+def run_calibration(scenario=None, out_dir="calibration", noise: str = "default", seed: int = 0,
+                    repeats: int = 5, *, intrinsic_design: IntrinsicDesign | None = None,
+                    extrinsic_design: ExtrinsicDesign | None = None,
+                    check_cycles_per_point: int | None = None, progress: bool = True) -> dict:
+    """Runs IKP + OKP (seed ``seed``), the 3-D reconstruction check, and IKP + OKP again
+    for seeds seed+1 .. seed+repeats-1 (the repeatability); writes
+    ``out_dir/calibration.json`` and ``out_dir/calibration_report.md`` and returns the
+    JSON's content. ``scenario``: see :func:`camera_model` (None: the reference cell).
+    """
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    say = print if progress else (lambda message: None)
+    config, X_OE_set = camera_model(scenario, noise)
+    designs = default_designs(noise)
+    intrinsic_design = intrinsic_design or designs[0]
+    extrinsic_design = extrinsic_design or designs[1]
+    check_cycles = designs[2] if check_cycles_per_point is None else check_cycles_per_point
+    wall_start = time.perf_counter()
+
+    runs = []
+    for r in range(repeats):
+        say(f"calibration run {r + 1}/{repeats} (noise {noise!r}, seed {seed + r})")
+        run_start = time.perf_counter()
+        intrinsic, extrinsic, cycles = calibrate(config, X_OE_set, seed + r, intrinsic_design,
+                                                 extrinsic_design, say if r == 0 else None)
+        runs.append((intrinsic, extrinsic, cycles, time.perf_counter() - run_start))
+        for k in range(2):
+            truth = _true_ikp_vector(k)
+            errors = (intrinsic[k].parameter_vector() - truth) / np.abs(truth) * 100
+            X_true, X_rec = config.X_OK[k], extrinsic.X_OK[k]
+            rotation = math.degrees(orientation_distance(X_rec[:3, :3], X_true[:3, :3]))
+            say(f"  camera {k + 1}: f {errors[0]:+.3f} %, c_x {errors[1]:+.3f} %, "
+                f"c_y {errors[2]:+.3f} %, k1 {errors[3]:+.2f} %, "
+                f"k2 {'fitted' if intrinsic[k].k2_fitted else 'fixed at 0'}, t_z {errors[7]:+.3f} %; "
+                f"X_OK {np.linalg.norm(X_rec[:3, 3] - X_true[:3, 3]) * 1e3:.3f} mm, {rotation:.4f} deg")
+
+    intrinsic, extrinsic, cycles, _ = runs[0]
+    recovered = tuple(r.intrinsics for r in intrinsic)
+    say(f"3-D reconstruction check: {CHECK_POINTS} diode positions, {check_cycles} cycles each")
+    p_centre = X_OE_set[:3, :3] @ config.p_EL[intrinsic_design.diode] + X_OE_set[:3, 3]
+    points = reconstruction_positions(
+        p_centre, CHECK_POINTS, np.asarray(CHECK_HALF_EXTENT),
+        np.random.default_rng(CHECK_POSITIONS_SEED), [X[:3, 3] for X in extrinsic.X_OK])
+    parameter_sets = {"recovered": (recovered, extrinsic.X_OK),
+                      "true": (config.intrinsics, config.X_OK)}
+    check_start = cycles.cycles_run
+    aimed = reconstruction_errors(cycles, points, X_OE_set[:3, :3], parameter_sets, check_cycles,
+                                  True, [X[:3, 3] for X in extrinsic.X_OK],
+                                  intrinsic_design.diode)
+    held = reconstruction_errors(cycles, points, X_OE_set[:3, :3], parameter_sets, check_cycles,
+                                 False, None, intrinsic_design.diode)
+    check_cycles_run = cycles.cycles_run - check_start
+    for label, errors in (("calibration protocol", aimed), ("flange at its set orientation", held)):
+        for name in parameter_sets:
+            say(f"  {label}, {name} parameters: max |error| X/Y/Z = "
+                + " / ".join(f"{v:.3f}" for v in np.abs(errors[name]).max(axis=0) * 1e3) + " mm")
+
+    wall_time = time.perf_counter() - wall_start
+    total_cycles = sum(run[2].cycles_run for run in runs)
+    summary = _summary(config, runs, aimed, held, noise, seed, repeats, intrinsic_design,
+                       extrinsic_design, check_cycles, check_cycles_run, wall_time, total_cycles)
+    (out_dir / "calibration.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+    (out_dir / "calibration_report.md").write_text(_report(summary))
+    say(f"wrote calibration.json and calibration_report.md to {out_dir} "
+        f"({wall_time:.1f} s, {total_cycles} camera cycles)")
+    return summary
+
+
+def _summary(config, runs, aimed, held, noise, seed, repeats, intrinsic_design,
+             extrinsic_design, check_cycles, check_cycles_run, wall_time, total_cycles) -> dict:
+    intrinsic, extrinsic, _, _ = runs[0]
+    cameras = []
+    for k in range(2):
+        truth = _true_ikp_vector(k)
+        result = intrinsic[k]
+        values = result.parameter_vector()
+        repeated = np.array([run[0][k].parameter_vector() for run in runs])
+        spread = _max_relative_spread(repeated)
+        parameters = {}
+        for i, name in enumerate((*INTRINSIC_NAMES, "t_x", "t_y", "t_z")):
+            parameters[name] = {
+                "true": float(truth[i]), "recovered": float(values[i]),
+                "error": float(values[i] - truth[i]),
+                "relative_error_percent": float((values[i] - truth[i]) / abs(truth[i]) * 100),
+                "standard_error": float(result.standard_errors[i]),
+                "repeats_recovered": repeated[:, i].tolist(),
+                "repeatability_percent": spread[i],
+                "max_relative_error_over_repeats_percent": float(
+                    np.max(np.abs(repeated[:, i] - truth[i])) / abs(truth[i]) * 100),
+                "unit": {"focal_length": "m", "c_x": "m", "c_y": "m", "k1": "m^-2",
+                         "k2": "m^-4"}.get(name, "m"),
+            }
+        X_true, X_rec = config.X_OK[k], extrinsic.X_OK[k]
+        positions = np.array([run[1].X_OK[k][:3, 3] for run in runs])
+        rotations = [run[1].X_OK[k][:3, :3] for run in runs]
+        mean_position = positions.mean(axis=0)
+        extrinsics = {
+            "true": _pose_summary(X_true), "recovered": _pose_summary(X_rec),
+            "position_error_mm": ((X_rec[:3, 3] - X_true[:3, 3]) * 1e3).tolist(),
+            "position_error_norm_mm": float(np.linalg.norm(X_rec[:3, 3] - X_true[:3, 3]) * 1e3),
+            "rotation_error_deg": math.degrees(orientation_distance(X_rec[:3, :3], X_true[:3, :3])),
+            "euler_error_deg": _wrap_degrees(
+                np.degrees(euler_from_rotation(X_rec[:3, :3]) - euler_from_rotation(X_true[:3, :3]))
+            ).tolist(),
+            "okp_chip_rms_um": extrinsic.chip_rms(k) * 1e6,
+            "standard_errors": {"rotation_deg": np.degrees(extrinsic.standard_errors[k][:3]).tolist(),
+                                "position_mm": (extrinsic.standard_errors[k][3:] * 1e3).tolist()},
+            "repeats_position_error_mm": [float(np.linalg.norm(p - X_true[:3, 3]) * 1e3) for p in positions],
+            "repeats_rotation_error_deg": [math.degrees(orientation_distance(R, X_true[:3, :3]))
+                                           for R in rotations],
+            "repeatability_position_mm": float(np.max(np.linalg.norm(positions - mean_position, axis=1)) * 1e3),
+            "repeatability_rotation_deg": float(max(
+                math.degrees(orientation_distance(R, rotations[0])) for R in rotations)),
+        }
+        radius = _largest_trajectory_radius(result, intrinsic_design)
+        cameras.append({
+            "camera": k + 1,
+            "intrinsics": parameters,
+            "k2_fitted": bool(result.k2_fitted),
+            "k2_fitted_in_repeats": [bool(run[0][k].k2_fitted) for run in runs],
+            "k2_all_eight": result.steps["k2_all_eight"],
+            "k2_all_eight_standard_error": result.steps["k2_all_eight_standard_error"],
+            "distortion_at_largest_radius_um": {
+                "radius_mm": radius * 1e3,
+                "k1_term": abs(TABLE_6_1[k].k1) * radius**3 * 1e6,
+                "k2_term": abs(TABLE_6_1[k].k2) * radius**5 * 1e6,
+            },
+            "ikp_steps": result.steps,
+            "ikp_points": result.points, "ikp_cycles": result.cycles,
+            "ikp_chip_rms_um": result.chip_rms * 1e6,
+            "ikp_chip_max_um": float(np.abs(result.chip_residuals).max() * 1e6),
+            "extrinsics": extrinsics,
+        })
+    reconstruction = {
+        "points": int(len(aimed["recovered"])),
+        "cycles_per_point": check_cycles,
+        "seed_max_abs_mm": list(SEED_RECONSTRUCTION_MM),
+        "calibration_protocol": {name: _reconstruction_summary(e) for name, e in aimed.items()},
+        "flange_at_set_orientation": {name: _reconstruction_summary(e) for name, e in held.items()},
+    }
+    within = {}
+    for cam in cameras:
+        for name, p in cam["intrinsics"].items():
+            within[f"camera{cam['camera']}.{name}"] = (
+                abs(p["relative_error_percent"]) <= SEED_REPEATABILITY_PERCENT)
+    recovered_check = reconstruction["calibration_protocol"]["recovered"]["max_abs_mm"]
+    return {
+        "noise": noise, "noise_description": NOISE_DESCRIPTIONS[noise],
+        "seed": seed, "repeats": repeats,
+        "wall_time_s": wall_time, "camera_cycles": total_cycles,
+        "camera_cycles_3d_check": check_cycles_run,
+        "run_times_s": [run[3] for run in runs],
+        "design": {
+            "intrinsic": _design_dict(intrinsic_design),
+            "extrinsic": _design_dict(extrinsic_design),
+        },
+        "cameras": cameras,
+        "reconstruction": reconstruction,
+        "targets": {
+            "relative_error_within_1.2_percent": within,
+            "reconstruction_within_seed": [bool(v <= s) for v, s in zip(recovered_check, SEED_RECONSTRUCTION_MM)],
+        },
+    }
+
+
+def _design_dict(design) -> dict:
+    return {f.name: getattr(design, f.name) for f in dataclasses.fields(design)}
+
+
+def _largest_trajectory_radius(result, design: IntrinsicDesign) -> float:
+    """Largest distance from the principal point of a trajectory target on the chip [m]."""
+    half = result.intrinsics.half_size
+    i = result.intrinsics
+    return max(math.hypot(u * half - i.c_x, v * half - i.c_y) for u, v in design.trajectory_chip_points)
+
+
+# --- the report ---------------------------------------------------------------------
+
+def _percent(value: float, sign: bool = True) -> str:
+    """Percentages: 3 decimals, or 2 significant digits when that would print 0.000."""
+    if value != 0.0 and abs(value) < 5e-4:
+        return f"{value:+.1e}" if sign else f"{value:.1e}"
+    return f"{value:+.3f}" if sign else f"{value:.3f}"
+
+
+def _fmt(value: float, unit_scale: float, name: str) -> str:
+    v = value * unit_scale
+    if name in ("k1", "k2"):
+        return f"{v:.3e}"
+    if name in ("t_x", "t_y", "t_z"):
+        return f"{v:.3f}"
+    return f"{v:.5f}"
+
+
+def _report(s: dict) -> str:
+    cams = s["cameras"]
+    lines = [
+        "# Camera calibration (seed §6.3): IKP and OKP in the simulated cell",
+        "",
+        f"Noise: **{s['noise']}**, {s['noise_description']}; seed {s['seed']}, "
+        f"{s['repeats']} repeat(s) (seeds "
+        f"{s['seed']}..{s['seed'] + s['repeats'] - 1}); {s['camera_cycles']} camera cycles "
+        f"(100 ms each) simulated in {s['wall_time_s']:.1f} s. Relative errors are against "
+        "the truth the camera model projects with (Table 6.1, Table 6.2, and the IKP rig's "
+        "offset t, taken from Table 6.1's t rows). Repeatability: the largest deviation "
+        "of a run from the mean over the repeats, relative to the mean (the seed: within "
+        f"{SEED_REPEATABILITY_PERCENT} %). Cycles per position: IKP "
+        f"{s['design']['intrinsic']['cycles_per_point']} (steps a, b) and "
+        f"{s['design']['intrinsic']['trajectory_cycles_per_point']} (trajectory), OKP "
+        f"{s['design']['extrinsic']['cycles_per_point']} per camera; each position measured "
+        "with the flange's axis aimed at the lens and in two orientations 180 deg apart "
+        "(see optiguide/camera/calibration.py).",
+        "",
+        "## Inner parameters (layout of Table 6.1)",
+        "",
+        "| Parameter | Unit | K1 true | K1 recovered | K1 error % | K1 repeat. % "
+        "| K2 true | K2 recovered | K2 error % | K2 repeat. % |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, (label, unit, scale) in _TABLE_6_1_UNITS.items():
+        row = [label, unit]
+        for cam in cams:
+            p = cam["intrinsics"][name]
+            fixed = name == "k2" and not cam["k2_fitted"]
+            row += [_fmt(p["true"], scale, name),
+                    "0 (fixed: not determinable)" if fixed else _fmt(p["recovered"], scale, name),
+                    _percent(p["relative_error_percent"]),
+                    "-" if p["repeatability_percent"] is None
+                    else _percent(p["repeatability_percent"], sign=False)]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += [""]
+    for cam in cams:
+        steps = cam["ikp_steps"]
+        lines.append(
+            f"Camera {cam['camera']}: {cam['ikp_points']} IKP points, {cam['ikp_cycles']} cycles; "
+            f"chip residual rms {cam['ikp_chip_rms_um']:.2f} µm (max {cam['ikp_chip_max_um']:.2f} µm). "
+            f"Linear steps before the joint refinement: f = {steps['a_focal_length'] * 1e2:.5f} cm, "
+            f"t_z = {steps['a_t_z'] * 1e3:.2f} mm (eq. 6.36); c = ({steps['b_c_x'] * 1e2:.5f}, "
+            f"{steps['b_c_y'] * 1e2:.5f}) cm, t_x, t_y = {steps['b_t_x'] * 1e3:.2f}, "
+            f"{steps['b_t_y'] * 1e3:.2f} mm (eq. 6.40-6.41); k1 = {steps['c_k1'] * 1e-4:.3e} cm^-2 "
+            f"(eq. 6.44).")
+    lines += ["", "## Camera poses in the object frame (layout of Table 6.2)", "",
+              "| Parameter | Unit | K1 true | K1 recovered | K1 error | K2 true | K2 recovered | K2 error |",
+              "|---|---|---|---|---|---|---|---|"]
+    labels = [("Verschiebung t_x", "mm"), ("Verschiebung t_y", "mm"), ("Verschiebung t_z", "mm"),
+              ("Orientierung α", "deg"), ("Orientierung β", "deg"), ("Orientierung γ", "deg")]
+    for i, (label, unit) in enumerate(labels):
+        row = [label, unit]
+        for cam in cams:
+            e = cam["extrinsics"]
+            key = "position_mm" if i < 3 else "euler_deg"
+            j = i % 3
+            error = e["position_error_mm"][j] if i < 3 else e["euler_error_deg"][j]
+            row += [f"{e['true'][key][j]:.3f}", f"{e['recovered'][key][j]:.3f}", f"{error:+.4f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += [""]
+    for cam in cams:
+        e = cam["extrinsics"]
+        lines.append(
+            f"Camera {cam['camera']}: position error {e['position_error_norm_mm']:.3f} mm, rotation "
+            f"error {e['rotation_error_deg']:.4f} deg; OKP chip residual rms {e['okp_chip_rms_um']:.2f} µm; "
+            f"over the repeats the position stays within {e['repeatability_position_mm']:.3f} mm of its "
+            f"mean and the rotation within {e['repeatability_rotation_deg']:.4f} deg of the first run's.")
+    rec = s["reconstruction"]
+    lines += ["", "## 3-D reconstruction check (end of §6.3.1)", "",
+              f"The diode at {rec['points']} positions in a box of ±{CHECK_HALF_EXTENT[0] * 1e3:.0f} x "
+              f"±{CHECK_HALF_EXTENT[1] * 1e3:.0f} x ±{CHECK_HALF_EXTENT[2] * 1e3:.0f} mm (O's x, y, z) "
+              f"around its set position, {rec['cycles_per_point']} cycles each, triangulated "
+              "(eq. 6.63-6.65) and compared with the true position.", "",
+              "| Measured as | Parameters | max X mm | max Y mm | max Z mm | rms X mm | rms Y mm | rms Z mm |",
+              "|---|---|---|---|---|---|---|---|"]
+    for key, label in (("calibration_protocol", "calibration protocol (flange aimed at each lens, flipped)"),
+                       ("flange_at_set_orientation", "flange at its set orientation (as in the loop)")):
+        for name in ("recovered", "true"):
+            r = rec[key][name]
+            lines.append(f"| {label} | {name} | " + " | ".join(f"{v:.3f}" for v in r["max_abs_mm"])
+                         + " | " + " | ".join(f"{v:.3f}" for v in r["rms_mm"]) + " |")
+    lines.append(f"| seed | - | {SEED_RECONSTRUCTION_MM[0]} | {SEED_RECONSTRUCTION_MM[1]} | "
+                 f"{SEED_RECONSTRUCTION_MM[2]} | | | |")
+    lines += ["", "## Verdict", ""]
+    lines += _verdict(s)
+    return "\n".join(lines) + "\n"
+
+
+def _verdict(s: dict) -> list[str]:
+    out = []
+    for cam in s["cameras"]:
+        k = cam["camera"]
+        good, bad = [], []
+        for name, p in cam["intrinsics"].items():
+            worst = p["max_relative_error_over_repeats_percent"]
+            text = (f"{name} {_percent(p['relative_error_percent'])} % (worst of the repeats "
+                    f"{_percent(worst, sign=False)} %)")
+            (good if worst <= SEED_REPEATABILITY_PERCENT else bad).append(text)
+        out.append(f"- Camera {k}: within {SEED_REPEATABILITY_PERCENT} % of the truth in every "
+                   f"repeat: {', '.join(good) if good else 'none'}.")
+        if bad:
+            out.append(f"- Camera {k}: **not** within {SEED_REPEATABILITY_PERCENT} %: {', '.join(bad)}.")
+        d = cam["distortion_at_largest_radius_um"]
+        if not cam["k2_fitted"]:
+            out.append(
+                f"  - k2 is not determinable here: its whole effect at the trajectory's largest "
+                f"radius ({d['radius_mm']:.1f} mm) is {d['k2_term']:.2f} µm, against a chip residual "
+                f"rms of {cam['ikp_chip_rms_um']:.2f} µm; fitted freely it came out "
+                f"{cam['k2_all_eight']:.0f} ± {cam['k2_all_eight_standard_error']:.0f} m^-4 "
+                f"(truth {cam['intrinsics']['k2']['true']:.0f}), so it was fixed at 0 (the seed: "
+                "'in den meisten Fällen wird nur k1 ermittelt').")
+        k1 = cam["intrinsics"]["k1"]
+        if abs(k1["max_relative_error_over_repeats_percent"]) > SEED_REPEATABILITY_PERCENT:
+            repeats = ", ".join(f"{(v - k1['true']) / k1['true'] * 100:+.1f}"
+                                for v in k1["repeats_recovered"])
+            out.append(
+                f"  - k1's whole effect at that radius is {d['k1_term']:.1f} µm, against ~13 µm "
+                "of chip noise per cycle and 1-3 µm of systematic error left by the light "
+                "model (afterglow and background in eq. 6.15, A/D steps): this design knows k1 "
+                f"to ±{k1['standard_error'] / abs(k1['true']) * 100:.1f} % (1 sigma), not to "
+                f"1.2 %; the repeats came out {repeats} %.")
+        cy = cam["intrinsics"]["c_y"]
+        if abs(cy["max_relative_error_over_repeats_percent"]) > SEED_REPEATABILITY_PERCENT:
+            out.append(
+                f"  - c_y is only {abs(cy['true']) * 1e6:.0f} µm: its error "
+                f"{cy['error'] * 1e6:+.2f} µm is small in absolute terms (c_x: "
+                f"{cam['intrinsics']['c_x']['error'] * 1e6:+.2f} µm) but large relative to so small a value.")
+    rec = s["reconstruction"]["calibration_protocol"]["recovered"]["max_abs_mm"]
+    held_true = s["reconstruction"]["flange_at_set_orientation"]["true"]["max_abs_mm"]
+    ok = all(s["targets"]["reconstruction_within_seed"])
+    out.append(
+        f"- 3-D reconstruction with the recovered parameters: max |error| "
+        f"{rec[0]:.3f} / {rec[1]:.3f} / {rec[2]:.3f} mm in X / Y / Z, "
+        f"{'within' if ok else '**outside**'} the seed's 0.11 / 0.13 / 0.21 mm.")
+    aimed_true = s["reconstruction"]["calibration_protocol"]["true"]["max_abs_mm"]
+    if max(held_true) > max(aimed_true) + 0.02:
+        out.append(
+            f"- With the flange at its set orientation (as the loop holds it) the light model's "
+            f"reflection and afterglow add systematic errors that no calibration removes: even "
+            f"with the true parameters the max |error| is {held_true[0]:.3f} / {held_true[1]:.3f}"
+            f" / {held_true[2]:.3f} mm (calibration protocol: {aimed_true[0]:.3f} / "
+            f"{aimed_true[1]:.3f} / {aimed_true[2]:.3f} mm).")
+    return out
