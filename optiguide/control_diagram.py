@@ -135,8 +135,6 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
     connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
     connect(camera.GetOutputPort("pose_valid"), s["correction"].GetInputPort("pose_valid"))
-    connect(camera.GetOutputPort("object_to_end_effector"),
-            s["correction"].GetInputPort("object_to_end_effector"))
     connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
             s["correction"].GetInputPort("visual_loop_enabled"))
     connect(s["correction"].GetOutputPort("correction_target"),

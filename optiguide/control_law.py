@@ -5,18 +5,19 @@ Per camera cycle n: ``Delta P_o(n) = P_e(n) (-) P_e*(n)`` with
 accumulating correction ``C(n) = C(n-1) + u(n)``, ``X_BO,est(n) = X_BO,est(n-1) (+) u(n)``
 (**decision**, SPEC §8: Delta P_o is the object's motion within one cycle).
 
-"(+) u" on the object estimate is taken as a motion of the *seen EE pose* by u: the new
-estimate is the object pose under which P_e* would have been P_e* + u, i.e.
-``X_BO,est(n) = X(P_e*(n) + u(n)) X_OE(n)^-1``. Adding u to the object's own 6-vector
-instead would turn the estimate about O's origin, ~16 cm from the EE, and turn every
-angle correction into a false position correction one cycle later.
+"(+)" is the 6-vector addition of SPEC §2 (angles wrapped), applied to the object
+estimate's own 6-vector, as SPEC §8 writes it. Known consequence (review, left to the
+SPEC): an angle correction turns the estimate about O's origin, ~16 cm from the EE, so
+it also moves the seen EE position one cycle later; moving the *seen EE pose* by u
+instead (X_BO,est(n) = X(P_e*(n) + u(n)) X_OE(n)^-1) was tried and made the
+reference experiment settle worse (last-second RMS 0.8 -> 7.5 mm), see the closing note.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from optiguide.kinematics import pose_difference, pose_from_vector, pose_vector, wrap_angle
+from optiguide.kinematics import pose_difference, pose_vector, wrap_angle
 
 
 def deadband(delta_pose, position_threshold: float, angle_threshold: float) -> np.ndarray:
@@ -45,7 +46,3 @@ def add_to_pose(P, u) -> np.ndarray:
     return result
 
 
-def update_object_estimate(X_BO_estimate: np.ndarray, X_OE_measured: np.ndarray, u) -> np.ndarray:
-    """X_BO,est(n) = X(P_e*(n) (+) u(n)) X_OE(n)^-1 (see the module docstring)."""
-    P_e_star = pose_vector(X_BO_estimate @ X_OE_measured)
-    return pose_from_vector(add_to_pose(P_e_star, u)) @ np.linalg.inv(X_OE_measured)

@@ -6,10 +6,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from pydrake.math import RigidTransform, RollPitchYaw
-
-from optiguide.control_law import add_to_pose, deadband, update_object_estimate
-from optiguide.kinematics import pose_difference, pose_from_vector, pose_vector
+from optiguide.control_law import add_to_pose, deadband
 from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.scenario import load_scenario
 from optiguide.systems.control import CorrectionAccumulator, Deadband, TrajectoryGenerator2
@@ -44,8 +41,6 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     context = simulator.get_mutable_context()
     accumulator.GetInputPort("correction_step").FixValue(context, [0.001, 0, 0, 0, 0, 0])
     accumulator.GetInputPort("visual_loop_enabled").FixValue(context, [1.0])
-    X_OE = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, 0.15])
-    accumulator.GetInputPort("object_to_end_effector").FixValue(context, X_OE)
     valid = accumulator.GetInputPort("pose_valid")
     valid.FixValue(context, [1.0])
     simulator.AdvanceTo(0.25)  # updates at 0.001, 0.101, 0.201
@@ -54,19 +49,11 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     correction = accumulator.GetOutputPort("correction_target").Eval(context)
     np.testing.assert_allclose(correction[0], 0.003, err_msg="three valid cycles accumulate")
     np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [3, 1, 0])
-    # The estimate moves so that the seen EE pose P_e* = X_BO,est X_OE moved by 3 u.
-    X_BO = pose_from_vector(accumulator.GetOutputPort("object_pose_estimate").Eval(context))
-    np.testing.assert_allclose((X_BO @ X_OE.GetAsMatrix4())[:3, 3], [0.003, 0.0, 0.15], atol=1e-12)
-
-
-def test_object_estimate_update_moves_the_seen_ee_pose_by_u():
-    """An angle correction turns the estimate about the EE, not about O's origin."""
-    X_BO = pose_from_vector([0.4, 0.1, 0.1, 0.1, -0.05, 1.5])
-    X_OE = pose_from_vector([-0.01, 0.005, 0.135, np.pi, 0.02, 0.1])
-    u = np.array([0.001, -0.002, 0.0005, np.radians(1.0), np.radians(-0.5), np.radians(0.7)])
-    updated = update_object_estimate(X_BO, X_OE, u)
-    before, after = pose_vector(X_BO @ X_OE), pose_vector(updated @ X_OE)
-    np.testing.assert_allclose(pose_difference(after, before), u, atol=1e-12)
+    # X_BO,est(n) = X_BO,est(n-1) (+) u(n) (SPEC §8), three times.
+    np.testing.assert_allclose(
+        accumulator.GetOutputPort("object_pose_estimate").Eval(context), [0.003, 0, 0, 0, 0, 0],
+        atol=1e-15,
+    )
 
 
 def test_trajectory_generator_2_moves_smoothly_to_each_new_target():

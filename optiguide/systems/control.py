@@ -12,7 +12,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from optiguide.control_law import add_to_pose, deadband, update_object_estimate, visual_pose_error
+from optiguide.control_law import add_to_pose, deadband, visual_pose_error
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import DHParameters, forward_kinematics, pose_from_vector, pose_vector
 from optiguide.trajectory import PoseSegment
@@ -214,8 +214,7 @@ class CorrectionAccumulator(LeafSystem):
     C(n) = C(n-1) + u(n) and X_BO,est(n) = X_BO,est(n-1) (+) u(n); an invalid camera
     cycle, or the loop not yet enabled, leaves both unchanged (and is counted).
 
-    Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1);
-           object_to_end_effector (RigidTransform): the cycle's X_OE
+    Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1)
     Output correction_target (6): C(n)
     Output object_pose_estimate (6): X_BO,est(n) as a 6-vector
     Output cycle_counts (3): applied cycles, invalid cycles, cycles before the loop was on
@@ -226,9 +225,6 @@ class CorrectionAccumulator(LeafSystem):
         self._step = self.DeclareVectorInputPort("correction_step", 6)
         self._valid = self.DeclareVectorInputPort("pose_valid", 1)
         self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
-        self._X_OE = self.DeclareAbstractInputPort(
-            "object_to_end_effector", AbstractValue.Make(RigidTransform())
-        )
         self._correction = self.DeclareDiscreteState(6)
         self._estimate = self.DeclareDiscreteState(np.asarray(P_BO_initial, dtype=float))
         self._counts = self.DeclareDiscreteState(3)
@@ -246,11 +242,8 @@ class CorrectionAccumulator(LeafSystem):
         else:
             u = self._step.Eval(context)
             correction = context.get_discrete_state(self._correction).get_value() + u
-            X_BO_estimate = update_object_estimate(
-                pose_from_vector(context.get_discrete_state(self._estimate).get_value()),
-                self._X_OE.Eval(context).GetAsMatrix4(), u,
-            )
+            estimate = add_to_pose(context.get_discrete_state(self._estimate).get_value(), u)
             discrete_state.get_mutable_vector(self._correction).SetFromVector(correction)
-            discrete_state.get_mutable_vector(self._estimate).SetFromVector(pose_vector(X_BO_estimate))
+            discrete_state.get_mutable_vector(self._estimate).SetFromVector(estimate)
             counts[0] += 1
         discrete_state.get_mutable_vector(self._counts).SetFromVector(counts)
