@@ -94,7 +94,6 @@ if str(REPO_ROOT) not in sys.path:
 
 import numba  # noqa: E402
 
-from optiguide import _kernels  # noqa: E402
 from optiguide.inverse_kinematics import LevenbergMarquardtIK  # noqa: E402
 from optiguide.kinematics import (  # noqa: E402
     AMTEC_R7,
