@@ -98,6 +98,9 @@ class StereoCameraConfig:
     def __post_init__(self):
         object.__setattr__(self, "p_EL", check_diode_layout(self.p_EL))
         object.__setattr__(self, "packed", _packed(self))
+        # Derived counts, computed once: the 1 ms A/D update asks for them every sample.
+        object.__setattr__(self, "samples_per_slot", int(round(self.slot_duration / self.sample_period)))
+        object.__setattr__(self, "samples_per_cycle", NUM_SLOTS * self.samples_per_slot)
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         samples = self.slot_duration / self.sample_period
@@ -112,13 +115,6 @@ class StereoCameraConfig:
     def cycle_duration(self) -> float:
         return NUM_SLOTS * self.slot_duration
 
-    @property
-    def samples_per_slot(self) -> int:
-        return int(round(self.slot_duration / self.sample_period))
-
-    @property
-    def samples_per_cycle(self) -> int:
-        return NUM_SLOTS * self.samples_per_slot
 
 
 def slot_of_sample(sample_index: int, config: StereoCameraConfig) -> tuple[int, int]:
