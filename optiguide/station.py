@@ -163,16 +163,14 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     builder.ExportOutput(robot_state.get_output_port(0), "robot.position_measured")
     builder.ExportOutput(robot_state.get_output_port(1), "robot.velocity_estimated")
     builder.ExportOutput(powercube.GetOutputPort("status"), "robot.status")
-    poses = builder.AddNamedSystem(
-        "cell_poses",
-        _CellPoses(plant, plant.GetBodyByName("ee", robot), plant.GetBodyByName("carriage", slide)),
-    )
-    builder.Connect(plant.get_body_poses_output_port(), poses.GetInputPort("body_poses"))
+    poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell))
+    builder.Connect(robot_state.get_output_port(0), poses.GetInputPort("position_measured"))
     builder.ExportOutput(poses.GetOutputPort("end_effector_pose"), "robot.end_effector_pose")
     builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
     slide_state = builder.AddNamedSystem("slide_state", Demultiplexer([1, 1]))
     builder.Connect(plant.get_state_output_port(slide), slide_state.get_input_port())
     builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
+    builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
 
     visualizer = None
     if meshcat is not None:
@@ -184,27 +182,31 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
 
 
 class _CellPoses(LeafSystem):
-    """X_BE and X_BO from the plant's body poses (frames E = body ``ee``, O = ``carriage``).
+    """X_BE and X_BO from the joint and slide positions (frames E = body ``ee``, O =
+    ``carriage``): the arm's forward kinematics with the plant's own (true) DH
+    parameters, and the slide's pose along its axis.
 
-    Input  body_poses (list of RigidTransform)
+    Computed from the state vectors rather than from the plant's body-poses list: the
+    camera asks for both every millisecond, and turning that list into Python objects
+    cost ~30 us a time. ``tests/test_station.py`` checks that this is the plant's EE pose.
+
+    Input  position_measured (7) [rad]; slide_position (1) [m]
     Output end_effector_pose, object_pose (RigidTransform)
     """
 
-    def __init__(self, plant, ee_body, object_body):
+    def __init__(self, cell: CellGeometry):
         super().__init__()
-        self._ee_index = int(ee_body.index())
-        self._object_index = int(object_body.index())
-        self._poses = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate()
-        )
+        self._cell = cell
+        self._q = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
+        self._slide = self.DeclareVectorInputPort("slide_position", 1)
         self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee)
         self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object)
 
     def _calc_ee(self, context, output):
-        output.set_value(self._poses.Eval(context)[self._ee_index])
+        output.set_value(RigidTransform(forward_kinematics(self._q.Eval(context), AMTEC_R7)))
 
     def _calc_object(self, context, output):
-        output.set_value(self._poses.Eval(context)[self._object_index])
+        output.set_value(RigidTransform(self._cell.X_BO(self._slide.Eval(context)[0])))
 
 
 def _abstract_transform():

@@ -127,6 +127,13 @@ def test_joint_step_within_module_limits_and_settles_within_a_tenth_of_a_millime
     station, diagram, context, times, desired, plant_velocity = _simulate_step_response(
         scenario, q_target, duration=2.5
     )
+    ee_body = station.plant.EvalBodyPoseInWorld(
+        station.plant.GetMyContextFromRoot(context), station.plant.GetBodyByName("ee")
+    )
+    np.testing.assert_allclose(
+        diagram.GetOutputPort("robot.end_effector_pose").Eval(context).GetAsMatrix4(),
+        ee_body.GetAsMatrix4(), atol=1e-12, err_msg="the EE output is the plant's ee body",
+    )
     scale_v = scenario.robot.velocity_percent / 100.0
     scale_a = scenario.robot.acceleration_percent / 100.0
     v_max = np.array(MAX_VELOCITY) * scale_v
@@ -189,10 +196,19 @@ def test_slide_follows_its_program(scenario):
         np.testing.assert_allclose(
             positions[at_end], move.end, atol=2e-5, err_msg=f"{move.label} end position and dwell"
         )
-    X_BO = diagram.GetOutputPort("slide.object_pose").Eval(context).GetAsMatrix4()
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    carriage = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("carriage"))
     np.testing.assert_allclose(
-        X_BO, station.cell.X_BO(positions[-1]), atol=1e-9,
-        err_msg="object pose is the carriage pose along the slide axis",
+        diagram.GetOutputPort("slide.object_pose").Eval(context).GetAsMatrix4(),
+        carriage.GetAsMatrix4(), atol=1e-12,
+        err_msg="slide.object_pose is the plant's carriage (frame O) pose",
+    )
+    ee = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("ee"))
+    np.testing.assert_allclose(
+        diagram.GetOutputPort("robot.end_effector_pose").Eval(context).GetAsMatrix4(),
+        ee.GetAsMatrix4(), atol=1e-12,
+        err_msg="robot.end_effector_pose is the plant's ee body pose",
     )
 
 
