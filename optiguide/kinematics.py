@@ -279,4 +279,4 @@ def rotation_vector(R) -> np.ndarray:
 
 def orientation_distance(R_a, R_b) -> float:
     """The angle of the rotation that takes R_b to R_a [rad], in [0, pi]."""
-    return float(np.linalg.norm(rotation_vector(np.asarray(R_a) @ np.asarray(R_b).T)))
+    return float(_kernels.relative_rotation_angle(_rotation_copy(R_a), _rotation_copy(R_b)))

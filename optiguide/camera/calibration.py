@@ -85,6 +85,7 @@ from optiguide.camera.stereo_camera import (
     sample,
     slot_of_sample,
 )
+from optiguide.cell import transform
 
 # The diode on E's z axis (the tetrahedron's apex, L4) that the calibration moves.
 CALIBRATION_DIODE = 3
@@ -202,17 +203,10 @@ def rotation_from_vector(w) -> np.ndarray:
             + (1.0 - math.cos(angle)) / angle**2 * W @ W)
 
 
-def _transform(R, p) -> np.ndarray:
-    X = np.eye(4)
-    X[:3, :3] = R
-    X[:3, 3] = p
-    return X
-
-
 def flip_about_diode(X_OE: np.ndarray, p_E: np.ndarray) -> np.ndarray:
     """X_OE turned by 180 deg about the line through the diode at p_E parallel to E's z:
     the diode stays where it is, the others swap sides (see the module docstring)."""
-    X_flip = _transform(np.diag([-1.0, -1.0, 1.0]), [2.0 * p_E[0], 2.0 * p_E[1], 0.0])
+    X_flip = transform(np.diag([-1.0, -1.0, 1.0]), [2.0 * p_E[0], 2.0 * p_E[1], 0.0])
     return X_OE @ X_flip
 
 
@@ -565,12 +559,12 @@ def ikp_rig_pose(X_OK: np.ndarray, offset: np.ndarray, p_W: np.ndarray, p_E: np.
     """X_OE that puts the diode at p_E (in E) at p_W in the IKP rig of a camera at X_OK
     whose true offset is ``offset`` (p_K = p_W + offset). E's z points at ``aim_W`` (the
     lens as the rig drawing has it), or along -K's z when None."""
-    X_OW = X_OK @ _transform(np.eye(3), offset)
+    X_OW = X_OK @ transform(np.eye(3), offset)
     if aim_W is None:
         R_WE = np.diag([1.0, -1.0, -1.0])
     else:
         R_WE = aimed_rotation(np.asarray(aim_W) - p_W)
-    return X_OW @ _transform(R_WE, p_W - R_WE @ p_E)
+    return X_OW @ transform(R_WE, p_W - R_WE @ p_E)
 
 
 def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, design:
@@ -744,14 +738,14 @@ def measure_diode_at(cycles: CameraCycles, p_O, R_OE: np.ndarray, diode: int,
     p_O = np.asarray(p_O, dtype=float)
     per_orientation = cycles_per_orientation(cycles_per_point, flip)
     if aim_points is None:
-        X_OE = _transform(R_OE, p_O - R_OE @ p_E)
+        X_OE = transform(R_OE, p_O - R_OE @ p_E)
         m = cycles.measure(diode_poses(X_OE, p_E, flip), per_orientation)
         return Measurement(m.chip[:, diode], m.valid[:, diode], m.covariance[:, diode])
     out = Measurement(np.empty((NUM_CAMERAS, 2)), np.empty(NUM_CAMERAS, dtype=bool),
                       np.empty((NUM_CAMERAS, 2, 2)))
     for k in range(NUM_CAMERAS):
         R = aimed_rotation(np.asarray(aim_points[k], dtype=float) - p_O, R_OE[:, 0])
-        X_OE = _transform(R, p_O - R @ p_E)
+        X_OE = transform(R, p_O - R @ p_E)
         m = cycles.measure(diode_poses(X_OE, p_E, flip), per_orientation)
         out.chip[k], out.valid[k] = m.chip[k, diode], m.valid[k, diode]
         out.covariance[k] = m.covariance[k, diode]
@@ -798,7 +792,7 @@ def _linear_camera_pose(p_O: np.ndarray, rays: np.ndarray) -> np.ndarray:
         R_KO = R_plane @ np.vstack([plane, normal])
     # X_KO maps p_O to p_K = R_KO (p_O - centroid) + t_KO; X_OK is its inverse.
     p_OK = centroid - R_KO.T @ t_KO
-    return _transform(R_KO.T, p_OK)
+    return transform(R_KO.T, p_OK)
 
 
 def okp_residuals(parameters, X_OK_start, p_O, ideal, focal_length) -> np.ndarray:
@@ -830,7 +824,7 @@ def solve_camera_pose(p_O, chip, intrinsics: Intrinsics, covariance=None
 
     fit = levenberg_marquardt(residual, x0, step=np.full(6, 1e-7))
     R_OK = X_start[:3, :3] @ rotation_from_vector(fit.x[:3])
-    return _transform(R_OK, fit.x[3:]), fit
+    return transform(R_OK, fit.x[3:]), fit
 
 
 @dataclass

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from optiguide.camera.optics import Intrinsics, ray_direction
+from optiguide.cell import transform
 
 # Below this smallest singular value of [p_EL 1] (4x4, in m) the diodes count as
 # coplanar: eq. 6.73 would be singular (SPEC §5.2).
@@ -66,7 +67,7 @@ def pose_linear(p_EL, p_OL) -> np.ndarray:
     solution = np.linalg.solve(A, p_OL)  # columns: (r1 r2 r3 tx), (r4 r5 r6 ty), ...
     R = project_to_rotation(solution[:3].T)
     t = np.mean(p_OL - p_EL @ R.T, axis=0)
-    return _transform(R, t)
+    return transform(R, t)
 
 
 def pose_svd(p_EL, p_OL) -> np.ndarray:
@@ -79,11 +80,4 @@ def pose_svd(p_EL, p_OL) -> np.ndarray:
     c_E, c_O = p_EL.mean(axis=0), p_OL.mean(axis=0)
     H = (p_EL - c_E).T @ (p_OL - c_O)
     R = project_to_rotation(H.T)
-    return _transform(R, c_O - R @ c_E)
-
-
-def _transform(R, t) -> np.ndarray:
-    X = np.eye(4)
-    X[:3, :3] = R
-    X[:3, 3] = t
-    return X
+    return transform(R, c_O - R @ c_E)

@@ -9,8 +9,11 @@ into X, Y = 10 V (I_1 - I_2)/(I_1 + I_2) and the sum into S [V] (Table 1.1: +-10
 the A/D converter samples them. What is on the chip besides the lit diode: background
 light (a broad, possibly drifting distribution, seen through its centroid and power),
 the diode's reflection on robot surfaces (a weak second spot), and the afterglow of the
-diode before. Background compensation (eq. 6.13-6.15) subtracts the pause slot's
-(S_0, x_0) and is exact for a constant background.
+diode before. The centroid, the amplifier, the noise and the A/D of one sample are
+computed in the compiled kernel ``optiguide.camera.stereo_camera._sample_into`` (the only
+implementation); this module holds the configuration, the voltage-to-chip conversion and
+the background compensation (eq. 6.13-6.15), which subtracts the pause slot's (S_0, x_0)
+and is exact for a constant background.
 """
 
 from __future__ import annotations
@@ -33,39 +36,6 @@ class PsdConfig:
     sum_gain: float = 5.0
     # A/D converter resolution [bits] over +-10 V; 0 switches quantisation off.
     adc_bits: int = 16
-
-
-def centroid_and_sum(powers, x, y):
-    """Power-weighted centroid (x, y) [m] and total power of spots on one chip.
-
-    Spots with zero power (off the chip, or switched off) do not count. With no light at
-    all the centroid is undefined: (nan, nan, 0).
-    """
-    powers = np.asarray(powers, dtype=float)
-    total = float(powers.sum())
-    if total <= 0.0:
-        return math.nan, math.nan, 0.0
-    return float(powers @ np.asarray(x)) / total, float(powers @ np.asarray(y)) / total, total
-
-
-def amplifier_outputs(x, y, total_power, config: PsdConfig):
-    """OT-301 outputs (X, Y, S) [V] of a spot centroid and total power, saturated at +-10 V."""
-    if total_power <= 0.0:
-        return 0.0, 0.0, 0.0
-    half = config.active_length / 2.0
-    X = FULL_SCALE_VOLTS * np.clip(x / half, -1.0, 1.0)
-    Y = FULL_SCALE_VOLTS * np.clip(y / half, -1.0, 1.0)
-    S = min(FULL_SCALE_VOLTS, config.sum_gain * total_power)
-    return float(X), float(Y), float(S)
-
-
-def quantise(volts, bits: int):
-    """A/D conversion of +-10 V signals to ``bits`` bits (0: no quantisation)."""
-    volts = np.clip(np.asarray(volts, dtype=float), -FULL_SCALE_VOLTS, FULL_SCALE_VOLTS)
-    if bits <= 0:
-        return volts
-    step = 2.0 * FULL_SCALE_VOLTS / 2**bits
-    return np.round(volts / step) * step
 
 
 def volts_to_chip(X, Y, config: PsdConfig):

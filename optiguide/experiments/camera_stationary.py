@@ -14,7 +14,8 @@ from pydrake.systems.framework import DiagramBuilder
 from optiguide.camera.optics import TABLE_6_1
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.cell import reference_cell
-from optiguide.kinematics import forward_kinematics, pose_difference, pose_vector
+from optiguide.control_law import visual_pose_error
+from optiguide.kinematics import forward_kinematics, pose_vector
 from optiguide.reference import Q_REF
 from optiguide.systems.stereo_camera import StereoCameraSystem
 
@@ -61,7 +62,7 @@ def run_stationary(duration: float, config: StereoCameraConfig, X_BE: np.ndarray
         simulator.AdvanceTo(n * cycle + 0.5 * config.sample_period)
         X_OE = camera.GetOutputPort("object_to_end_effector").Eval(camera_context).GetAsMatrix4()
         # Loop open, object still: X_BO,est is the true X_BO, so P_e* = X_BO X_OE (eq. 6.74).
-        difference = pose_difference(P_e, pose_vector(X_BO @ X_OE))
+        difference = visual_pose_error(P_e, X_BO, X_OE)
         times.append(n * cycle)
         errors.append(np.concatenate([difference[:3] * 1e3, np.degrees(difference[3:])]))
         valid.append(camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0)
