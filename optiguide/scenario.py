@@ -18,6 +18,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
+from optiguide.model_files import SLIDE_TRAVEL
 from optiguide.reference import Q_REF
 
 
@@ -145,8 +146,6 @@ class Scenario:
             math.isfinite(slide.dwell) and slide.dwell >= 0.0, "slide.dwell",
             f"must be finite and >= 0, got {slide.dwell}",
         )
-        from optiguide.model_files import SLIDE_TRAVEL
-
         for key in ("position_c", "position_b", "position_a"):
             value = getattr(slide, key)
             _require(
