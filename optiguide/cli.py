@@ -110,6 +110,43 @@ def _calibrate(arguments) -> int:
     return 0
 
 
+def _sweep(arguments) -> int:
+    from optiguide.experiments.sweep import (
+        SweepError, make_grid, parse_range, records_for, run_sweep, write_maps, write_report,
+    )
+    from optiguide.scenario import load_scenario
+
+    scenario = load_scenario(arguments.scenario, arguments.set)
+    try:
+        gains = parse_range(arguments.gain, "gain") if arguments.gain else [scenario.visual.gain]
+        positions = (parse_range(arguments.deadband_position, "deadband-position")
+                     if arguments.deadband_position else [scenario.visual.deadband_position])
+        angles = (parse_range(arguments.deadband_angle, "deadband-angle")
+                  if arguments.deadband_angle else [scenario.visual.deadband_angle])
+        if arguments.seeds < 1:
+            raise SweepError(f"--seeds must be >= 1, got {arguments.seeds}")
+        seeds = [scenario.camera.seed + i for i in range(arguments.seeds)]
+        points = make_grid(gains, positions, angles, seeds)
+        out = Path(arguments.out)
+        summary = run_sweep(scenario, points, out, workers=arguments.workers,
+                            scheduler=arguments.scheduler, progress=not arguments.quiet,
+                            scenario_source=str(arguments.scenario), overrides=tuple(arguments.set))
+    except SweepError as error:
+        print(f"optiguide: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    rows = records_for(points, summary["records"])
+    maps = write_maps(rows, out)
+    report = write_report(rows, out, summary, maps, f"{scenario.name} ({arguments.scenario})")
+    ok = [row for row in rows if row["status"] == "ok"]
+    print(f"sweep: {len(rows)} runs ({summary['ran']} run now, {summary['skipped']} recorded before): "
+          f"{sum(row['stable'] for row in ok)} stable, {sum(not row['stable'] for row in ok)} unstable, "
+          f"{len(rows) - len(ok)} failed; {summary['wall_time_s']:.1f} s")
+    print(f"  wrote results.csv, {', '.join(maps)} and {report.name} to {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -153,6 +190,25 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--repeats", type=int, default=5, help="runs with seeds seed..seed+N-1")
     calibrate.add_argument("--quiet", action="store_true")
     calibrate.set_defaults(handler=_calibrate)
+    sweep = commands.add_parser(
+        "sweep", help="stability sweep over gain and deadband: parallel, resumable, with maps"
+    )
+    sweep.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    sweep.add_argument("--out", required=True,
+                       help="output directory; re-running into it skips the runs already recorded")
+    sweep.add_argument("--gain", metavar="START:STOP:N", help="gains k (default: the scenario's)")
+    sweep.add_argument("--deadband-position", metavar="START:STOP:N",
+                       help="deadband on positions, m or with a unit: 0:2mm:5 (default: the scenario's)")
+    sweep.add_argument("--deadband-angle", metavar="START:STOP:N",
+                       help="deadband on angles, rad or with a unit: 0:2deg:5 (default: the scenario's)")
+    sweep.add_argument("--seeds", type=int, default=1, help="camera noise seeds per grid point")
+    sweep.add_argument("--workers", type=int, default=1, help="parallel runs (local processes or Dask workers)")
+    sweep.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="a Dask scheduler address, or 'local' for a Dask LocalCluster")
+    sweep.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                       help="override a scenario field for every run (repeatable)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(handler=_sweep)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
     render.add_argument("--scenario", default="diagrams/experiment1.yaml")
     render.add_argument("--out", default="diagrams")

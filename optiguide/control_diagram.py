@@ -24,7 +24,7 @@ from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import reference_cell
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
-from optiguide.scenario import Scenario
+from optiguide.scenario import Scenario, UnreachablePoseError
 from optiguide.station import Station, build_station
 from optiguide.systems.control import (
     CorrectionAccumulator,
@@ -67,6 +67,26 @@ def _approach_duration(scenario: Scenario, P_start, P_goal) -> float:
     )
 
 
+def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500) -> None:
+    """Refuses a scenario whose set pose relative to the object cannot be reached with
+    the object at C, B or A (the rests of the slide program): the IK of the controller's
+    kinematics, given ample iterations and warm-started along C -> B -> A from q_start,
+    must converge at each. Raises UnreachablePoseError naming the position and the miss."""
+    ik = LevenbergMarquardtIK(scenario.controller_parameters(), max_iterations=max_iterations,
+                              orientation_error=scenario.controller.inverse_kinematics.orientation_error,
+                              joint_limit_cost=scenario.controller.inverse_kinematics.joint_limit_cost)
+    q = scenario.q_start
+    for label, position in (("C", scenario.slide.position_c), ("B", scenario.slide.position_b),
+                            ("A", scenario.slide.position_a)):
+        result = ik.solve(pose_vector(cell_geometry.X_BO(position) @ cell_geometry.X_OE_desired), q)
+        if not result.converged:
+            raise UnreachablePoseError(
+                f"the set EE pose with the object at {label} (slide {position * 1e3:.1f} mm) is "
+                f"unreachable: the IK misses it by {result.position_error * 1e3:.3f} mm / "
+                f"{np.degrees(result.orientation_error):.4f} deg after {result.iterations} iterations")
+        q = result.q
+
+
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                           publish_period: float = 0.01) -> ControlDiagram:
     """Wires the blocks of Fig. 2.3 around the simulated cell of ``scenario``."""
@@ -82,6 +102,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     cell_geometry = reference_cell(forward_kinematics(q_start, AMTEC_R7), scenario.slide.direction)
     X_BO_initial = cell_geometry.X_BO(scenario.slide.position_c)
     P_goal = pose_vector(X_BO_initial @ cell_geometry.X_OE_desired)
+    check_reachable(scenario, cell_geometry)
     tg1_duration = _approach_duration(scenario, P_start, P_goal)
     enable_time = tg1_duration + scenario.settle_time
 

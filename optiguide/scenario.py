@@ -26,6 +26,11 @@ class ScenarioError(ValueError):
     """A scenario file or override is malformed or out of range."""
 
 
+class UnreachablePoseError(ScenarioError):
+    """A pose the scenario asks the EE to take lies outside the controller's reach
+    (raised when the control diagram is built)."""
+
+
 @dataclass
 class SlideConfig:
     # Positions C, B, A along the slide axis relative to the slide origin [m] (SPEC §9).

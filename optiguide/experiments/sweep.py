@@ -1,0 +1,500 @@
+"""Stability sweeps over the P-controller's gain k and the deadband (seed ch. 7, SPEC §8–§9).
+
+The seed found its stable settings by trying k and the deadband by hand; a sweep runs the
+closed loop of :mod:`optiguide.experiments.closed_loop` on every point of a grid
+(k × deadband position × deadband angle × camera seed) and keeps one record per run.
+
+- Execution goes through any ``concurrent.futures.Executor``: local processes by default,
+  or a Dask distributed cluster (``Client.get_executor()``). Only the driver writes files.
+- Every finished run is appended to ``results.csv`` at once as one complete line (flushed
+  and fsync'ed), keyed by its parameters, so a killed sweep loses only the runs in flight
+  and re-running the same command skips the finished ones. A failed run (bad parameters,
+  an exception in the simulation, a lost worker) is a finished run: it is recorded with
+  ``status=failed`` and its error message, and the sweep goes on.
+- The same camera seed gives the same record whatever the executor: the simulation is
+  deterministic (noise is a function of seed and cycle), the record excludes nothing but
+  wall-clock fields.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import re
+import socket
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from optiguide.scenario import Scenario, ScenarioError, apply_override
+
+RESULTS_FILE = "results.csv"
+SWEEP_FILE = "sweep.json"
+
+# The record of one run, in the CSV's column order. Wall-clock columns (the last four)
+# differ between runs of the same point; everything before them must not.
+COLUMNS = (
+    "key", "gain", "deadband_position_m", "deadband_angle_rad", "seed", "status", "error",
+    "stable", "max_position_mm", "rms_position_mm", "max_angle_deg", "rms_angle_deg",
+    "final_rms_position_mm", "final_rms_angle_deg", "camera_cycles", "invalid_camera_cycles",
+    "ik_max_iterations", "ik_not_converged_cycles", "simulated_time_s",
+    "wall_time_s", "real_time_factor", "worker", "finished_at",
+)
+WALL_CLOCK_COLUMNS = ("wall_time_s", "real_time_factor", "worker", "finished_at")
+
+# The settings the seed tried (ch. 7), marked on the maps: (k, deadband [m], what it saw).
+SEED_SETTINGS = (
+    (1.0, 0.001, "Exp. 1: tracks"),
+    (1.0, 0.0005, "Exp. 1, 0.5 mm: unstable"),
+    (1.0, 0.002, "at rest: still"),
+    (1.0, 0.0, "no deadband: jitters"),
+    (1.2, 0.001, "k = 1.2: wider range"),
+)
+
+_UNITS = {"m": 1.0, "mm": 1e-3, "rad": 1.0, "deg": math.pi / 180.0, "": 1.0}
+
+
+class SweepError(ValueError):
+    """A sweep's grid, options or output directory are unusable; the message says why."""
+
+
+def parse_range(text: str, name: str) -> list[float]:
+    """``START:STOP:N`` -> N evenly spaced values (both ends included; N = 1 gives START),
+    or a single ``VALUE``. Each bound may carry a unit, ``mm`` / ``m`` / ``deg`` / ``rad``
+    (converted to SI); without one it is SI."""
+    parts = text.split(":")
+    if len(parts) not in (1, 3):
+        raise SweepError(f"--{name} {text!r}: expected START:STOP:N or a single VALUE")
+
+    def number(part: str) -> float:
+        match = re.fullmatch(r"\s*([-+0-9.eE]+)\s*(mm|m|deg|rad)?\s*", part)
+        if match is None:
+            raise SweepError(f"--{name} {text!r}: {part!r} is not a number (units: mm, m, deg, rad)")
+        try:
+            value = float(match.group(1)) * _UNITS[match.group(2) or ""]
+        except ValueError:
+            raise SweepError(f"--{name} {text!r}: {part!r} is not a number") from None
+        if not math.isfinite(value):
+            raise SweepError(f"--{name} {text!r}: {part!r} is not finite")
+        return value
+
+    if len(parts) == 1:
+        return [number(parts[0])]
+    start, stop = number(parts[0]), number(parts[1])
+    try:
+        count = int(parts[2])
+    except ValueError:
+        raise SweepError(f"--{name} {text!r}: N = {parts[2]!r} is not an integer") from None
+    if count < 1:
+        raise SweepError(f"--{name} {text!r}: N must be >= 1, got {count}")
+    if count == 1:
+        return [start]
+    return [float(v) for v in np.linspace(start, stop, count)]
+
+
+def _canonical(value: float) -> float:
+    # linspace's last bits differ between start/stop spellings; 12 significant digits
+    # make the key (and the value the run uses) the same for the same grid point.
+    return float(f"{value:.12g}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepPoint:
+    gain: float
+    deadband_position: float  # [m]
+    deadband_angle: float  # [rad]
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return (f"k={self.gain!r};dbp={self.deadband_position!r};"
+                f"dba={self.deadband_angle!r};seed={self.seed}")
+
+    def overrides(self) -> list[str]:
+        return [f"visual.gain={self.gain!r}",
+                f"visual.deadband_position={self.deadband_position!r}",
+                f"visual.deadband_angle={self.deadband_angle!r}",
+                f"camera.seed={self.seed}"]
+
+
+def make_grid(gains, deadband_positions, deadband_angles, seeds) -> list[SweepPoint]:
+    """The grid in a fixed order (gain slowest, seed fastest), duplicates removed."""
+    points, seen = [], set()
+    for gain in gains:
+        for position in deadband_positions:
+            for angle in deadband_angles:
+                for seed in seeds:
+                    point = SweepPoint(_canonical(gain), _canonical(position),
+                                       _canonical(angle), int(seed))
+                    if point.key not in seen:
+                        seen.add(point.key)
+                        points.append(point)
+    return points
+
+
+def run_sweep_point(scenario: Scenario, point: SweepPoint) -> dict:
+    """One run of the grid: the closed loop with the point's gain, deadband and seed.
+    Never raises: an error becomes a record with ``status=failed`` and the message.
+    A top-level function so that process pools and Dask workers can pickle it."""
+    from optiguide.experiments.closed_loop import run_closed_loop
+
+    record = {column: "" for column in COLUMNS}
+    record.update(key=point.key, gain=point.gain, deadband_position_m=point.deadband_position,
+                  deadband_angle_rad=point.deadband_angle, seed=point.seed,
+                  worker=f"{socket.gethostname()}:{os.getpid()}")
+    start = time.perf_counter()
+    try:
+        configured = scenario
+        for override in point.overrides():
+            configured = apply_override(configured, override)
+        configured.validate()
+        summary = run_closed_loop(configured, out_dir=None, progress=False)
+    except ScenarioError as error:
+        record.update(status="failed", error=f"scenario: {error}")
+    except Exception as error:  # noqa: BLE001 -- any failure of one run is recorded, the sweep goes on
+        last = traceback.extract_tb(error.__traceback__)[-1]
+        record.update(status="failed",
+                      error=f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})")
+    else:
+        on = summary["tracking_error"]["loop_on"] or {}
+        final = summary["tracking_error"]["final_second"]
+        record.update(
+            status="ok", stable=summary["stable"],
+            max_position_mm=on.get("max_position_mm", ""), rms_position_mm=on.get("rms_position_mm", ""),
+            max_angle_deg=on.get("max_angle_deg", ""), rms_angle_deg=on.get("rms_angle_deg", ""),
+            final_rms_position_mm=final["rms_position_mm"], final_rms_angle_deg=final["rms_angle_deg"],
+            camera_cycles=summary["camera_cycles"], invalid_camera_cycles=summary["invalid_camera_cycles"],
+            ik_max_iterations=summary["ik_max_iterations"],
+            ik_not_converged_cycles=summary["ik_not_converged_cycles"],
+            simulated_time_s=summary["simulated_time_s"],
+            real_time_factor=summary["real_time_factor"],
+        )
+    record["wall_time_s"] = time.perf_counter() - start
+    record["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    return record
+
+
+class ResultsFile:
+    """``results.csv``: one complete line per finished run, appended as it finishes.
+
+    A process killed mid-write can leave a last line without its newline; opening the
+    file drops that fragment (it was a run in flight) before anything is appended.
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.records: dict[str, dict] = {}
+        if self.path.exists():
+            self._load()
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._write_line(COLUMNS)
+
+    def _load(self) -> None:
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            cut = data.rfind(b"\n") + 1
+            with open(self.path, "r+b") as handle:
+                handle.truncate(cut)
+            data = data[:cut]
+        lines = data.decode().splitlines(keepends=True)
+        if not lines:
+            self._write_line(COLUMNS)
+            return
+        reader = csv.DictReader(lines)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            raise SweepError(f"{self.path}: its columns are not those of this version's sweep "
+                             f"records; use a new --out directory")
+        for row in reader:
+            self.records.setdefault(row["key"], row)
+
+    def _write_line(self, values) -> None:
+        from io import StringIO
+
+        buffer = StringIO()
+        csv.writer(buffer, lineterminator="\n").writerow(values)
+        with open(self.path, "a", encoding="utf-8") as handle:
+            handle.write(buffer.getvalue())
+            handle.flush()
+            os.fsync(handle.fileno())
+
+    def append(self, record: dict) -> None:
+        self._write_line([_format(record[column]) for column in COLUMNS])
+        self.records[record["key"]] = {column: _format(record[column]) for column in COLUMNS}
+
+
+def _format(value) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+@contextlib.contextmanager
+def open_executor(workers: int = 1, scheduler: str | None = None):
+    """An Executor: ``workers`` local processes (spawned, so each has its own Drake and
+    numba), or with ``scheduler`` a Dask cluster: ``"local"`` starts a LocalCluster of
+    ``workers`` single-threaded worker processes, anything else is a scheduler address."""
+    if workers < 1:
+        raise SweepError(f"--workers must be >= 1, got {workers}")
+    if scheduler is None:
+        executor = concurrent.futures.ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            yield executor
+        finally:
+            executor.shutdown(wait=True, cancel_futures=True)
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise SweepError("--scheduler needs Dask: pip install -e '.[distributed]'") from None
+    with contextlib.ExitStack() as stack:
+        if scheduler == "local":
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=None, silence_logs=40))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout=30))
+            except OSError as error:
+                raise SweepError(f"--scheduler {scheduler}: cannot connect: {error}") from None
+        executor = client.get_executor()
+        try:
+            yield executor
+        finally:
+            executor.shutdown(wait=False)
+
+
+def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, workers: int = 1,
+              scheduler: str | None = None, progress: bool = True, scenario_source: str = "",
+              overrides: tuple[str, ...] = ()) -> dict:
+    """Runs the grid points not yet in ``out_dir/results.csv``; returns
+    ``{"records": {key: row}, "ran": n, "skipped": n, "failed": n, "wall_time_s": s}``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _check_same_sweep(out_dir, scenario, scenario_source, overrides)
+    results = ResultsFile(out_dir / RESULTS_FILE)
+    todo = [point for point in points if point.key not in results.records]
+    skipped = len(points) - len(todo)
+    if progress:
+        print(f"sweep: {len(points)} runs in the grid, {skipped} already in {results.path}, "
+              f"running {len(todo)} on {_describe(workers, scheduler)}")
+    failed = 0
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="sweep", unit="run", dynamic_ncols=True)
+    start = time.perf_counter()
+    with open_executor(workers, scheduler) as executor:
+        futures = {executor.submit(run_sweep_point, scenario, point): point for point in todo}
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                point = futures[future]
+                try:
+                    record = future.result()
+                except Exception as error:  # noqa: BLE001 -- a lost worker fails its run, not the sweep
+                    record = {column: "" for column in COLUMNS}
+                    record.update(key=point.key, gain=point.gain,
+                                  deadband_position_m=point.deadband_position,
+                                  deadband_angle_rad=point.deadband_angle, seed=point.seed,
+                                  status="failed", error=f"worker: {type(error).__name__}: {error}",
+                                  finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                results.append(record)
+                failed += record["status"] != "ok"
+                if bar is not None:
+                    bar.set_postfix(done=bar.n + 1, failed=failed, refresh=False)
+                    bar.update(1)
+        except KeyboardInterrupt:
+            for future in futures:
+                future.cancel()
+            if bar is not None:
+                bar.close()
+            print(f"\nsweep interrupted: {len(results.records)} runs are in {results.path}; "
+                  f"run the same command again to complete the rest")
+            raise
+    if bar is not None:
+        bar.close()
+    return {"records": results.records, "ran": len(todo), "skipped": skipped, "failed": failed,
+            "wall_time_s": time.perf_counter() - start}
+
+
+def _describe(workers: int, scheduler: str | None) -> str:
+    if scheduler is None:
+        return f"{workers} local worker process{'es' if workers > 1 else ''}"
+    if scheduler == "local":
+        return f"a Dask LocalCluster of {workers} worker{'s' if workers > 1 else ''}"
+    return f"the Dask scheduler at {scheduler}"
+
+
+def _check_same_sweep(out_dir: Path, scenario: Scenario, source: str, overrides) -> None:
+    """Refuses to mix runs of different scenarios in one results file."""
+    described = json.dumps(dataclasses.asdict(scenario), sort_keys=True, default=str)
+    fingerprint = hashlib.sha256(described.encode()).hexdigest()[:16]
+    path = out_dir / SWEEP_FILE
+    if path.exists():
+        previous = json.loads(path.read_text())
+        if previous.get("scenario_fingerprint") != fingerprint:
+            raise SweepError(
+                f"{out_dir} holds a sweep of another scenario ({previous.get('scenario_source')}, "
+                f"overrides {previous.get('overrides')}); use a new --out directory")
+        return
+    path.write_text(json.dumps({
+        "scenario": scenario.name, "scenario_source": source, "overrides": list(overrides),
+        "scenario_fingerprint": fingerprint,
+    }, indent=2) + "\n")
+
+
+def records_for(points: list[SweepPoint], records: dict) -> list[dict]:
+    """The records of ``points`` (in grid order) with numbers parsed back from the CSV."""
+    rows = []
+    for point in points:
+        row = dict(records[point.key])
+        for column in COLUMNS:
+            if column in ("key", "status", "error", "worker", "finished_at", "stable"):
+                continue
+            row[column] = float(row[column]) if row[column] != "" else math.nan
+        row["seed"] = int(row["seed"])
+        row["stable"] = row["stable"] == "True"
+        rows.append(row)
+    return rows
+
+
+def _cell_edges(values: list[float], scale: float) -> np.ndarray:
+    """Cell boundaries around sorted grid values (midway between neighbours)."""
+    v = np.asarray(values, dtype=float) * scale
+    if v.size == 1:
+        half = 0.5 * abs(v[0]) if v[0] != 0.0 else 0.5
+        return np.array([v[0] - half, v[0] + half])
+    middle = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[v[0] - (middle[0] - v[0])], middle, [v[-1] + (v[-1] - middle[-1])]])
+
+
+def write_maps(rows: list[dict], out_dir: Path) -> list[str]:
+    """Stability maps over (deadband position, k), one PNG per deadband angle: the
+    fraction of seeds that ran stable, the max and the RMS position error and the max
+    angle error (means over seeds); failed runs hatched; the seed's settings marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.patheffects as effects
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm, Normalize
+
+    out_dir = Path(out_dir)
+    gains = sorted({row["gain"] for row in rows})
+    positions = sorted({row["deadband_position_m"] for row in rows})
+    angles = sorted({row["deadband_angle_rad"] for row in rows})
+    x_edges, y_edges = _cell_edges(positions, 1e3), _cell_edges(gains, 1.0)
+    written = []
+    for angle in angles:
+        shape = (len(gains), len(positions))
+        panels = {name: np.full(shape, np.nan)
+                  for name in ("stable", "max_position_mm", "rms_position_mm", "max_angle_deg")}
+        failed = np.zeros(shape, dtype=int)
+        for i, gain in enumerate(gains):
+            for j, position in enumerate(positions):
+                cell = [row for row in rows if row["gain"] == gain
+                        and row["deadband_position_m"] == position and row["deadband_angle_rad"] == angle]
+                ok = [row for row in cell if row["status"] == "ok"]
+                failed[i, j] = len(cell) - len(ok)
+                for name in panels:
+                    if ok:
+                        panels[name][i, j] = np.mean([float(row[name]) for row in ok])
+        figure, axes = plt.subplots(2, 2, figsize=(11, 8.5))
+        titles = {"stable": "fraction of seeds stable", "max_position_mm": "max position error [mm]",
+                  "rms_position_mm": "RMS position error [mm]", "max_angle_deg": "max angle error [deg]"}
+        for axis, (name, values) in zip(axes.flat, panels.items()):
+            finite = values[np.isfinite(values)]
+            if name == "stable":
+                cmap, norm = "RdYlGn", Normalize(0.0, 1.0)
+            else:
+                # Errors span decades between a still and a shaking robot: log colours,
+                # floored at 1 um / 0.001 deg (a perfectly still run shows as the floor).
+                cmap = "viridis"
+                top = max(float(finite.max()) if finite.size else 1.0, 2e-3)
+                norm = LogNorm(vmin=1e-3, vmax=top)
+                values = np.where(np.isfinite(values), np.maximum(values, 1e-3), np.nan)
+            mesh = axis.pcolormesh(x_edges, y_edges, values, cmap=cmap, norm=norm)
+            figure.colorbar(mesh, ax=axis, label=titles[name])
+            for i, gain in enumerate(gains):
+                for j, position in enumerate(positions):
+                    x0, x1, y0, y1 = x_edges[j], x_edges[j + 1], y_edges[i], y_edges[i + 1]
+                    if failed[i, j]:
+                        axis.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False,
+                                                     hatch="xx", edgecolor="grey", linewidth=0))
+                    if np.isfinite(panels[name][i, j]):
+                        text = axis.text(position * 1e3, gain, f"{panels[name][i, j]:.2g}",
+                                         ha="center", va="center", fontsize=7, color="black")
+                        text.set_path_effects([effects.withStroke(linewidth=2, foreground="white")])
+            axis.set_xticks([p * 1e3 for p in positions], [f"{p * 1e3:.3g}" for p in positions], fontsize=8)
+            axis.set_yticks(gains, [f"{g:.3g}" for g in gains], fontsize=8)
+            axis.set_xlabel("deadband position [mm]")
+            axis.set_ylabel("gain k")
+            axis.set_title(titles[name])
+            for gain, position, label in SEED_SETTINGS:
+                if (x_edges[0] <= position * 1e3 <= x_edges[-1]) and (y_edges[0] <= gain <= y_edges[-1]):
+                    axis.plot(position * 1e3, gain, marker="*", markersize=13, markeredgecolor="black",
+                              linestyle="none", label=f"k={gain:g}, {position * 1e3:g} mm: {label}")
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        if handles:
+            figure.legend(handles, labels, loc="lower center", ncol=3, fontsize=8,
+                          title="the seed's settings (ch. 7), where inside the grid")
+        figure.suptitle(f"stability map, deadband angle {math.degrees(angle):.3g} deg "
+                        f"(hatched: a run failed; numbers: mean over seeds)")
+        figure.tight_layout(rect=(0, 0.08 if handles else 0, 1, 0.96))
+        name = f"stability_map_angle_{math.degrees(angle):.3g}deg.png"
+        figure.savefig(out_dir / name, dpi=110)
+        plt.close(figure)
+        written.append(name)
+    return written
+
+
+def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str], title: str) -> Path:
+    """``report.md``: the grid's verdicts, the failed runs with their messages, the maps."""
+    ok = [row for row in rows if row["status"] == "ok"]
+    lines = [
+        f"# Stability sweep: {title}", "",
+        f"{len(rows)} runs: {sum(row['stable'] for row in ok)} stable, "
+        f"{sum(not row['stable'] for row in ok)} unstable, {len(rows) - len(ok)} failed. "
+        f"This invocation ran {summary['ran']} (skipped {summary['skipped']} already recorded) in "
+        f"{summary['wall_time_s']:.1f} s.", "",
+        "Stable: the rule of `optiguide.experiments.closed_loop` (tracking error within",
+        "100 mm / 20 deg once the loop is on, RMS over the last second below 3 mm / 3 deg).", "",
+        "| k | deadband mm | deadband deg | seed | status | stable | max mm | RMS mm | max deg | last-second RMS mm | RTF |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        if row["status"] == "ok":
+            lines.append(
+                f"| {row['gain']:.3g} | {row['deadband_position_m'] * 1e3:.3g} | "
+                f"{math.degrees(row['deadband_angle_rad']):.3g} | {row['seed']} | ok | "
+                f"{'yes' if row['stable'] else '**no**'} | {row['max_position_mm']:.2f} | "
+                f"{row['rms_position_mm']:.2f} | {row['max_angle_deg']:.2f} | "
+                f"{row['final_rms_position_mm']:.2f} | {row['real_time_factor']:.2f} |")
+        else:
+            lines.append(
+                f"| {row['gain']:.3g} | {row['deadband_position_m'] * 1e3:.3g} | "
+                f"{math.degrees(row['deadband_angle_rad']):.3g} | {row['seed']} | **failed** | "
+                f"| | | | | |")
+    failures = [row for row in rows if row["status"] != "ok"]
+    if failures:
+        lines += ["", "Failed runs:", ""]
+        lines += [f"- k={row['gain']:.3g}, {row['deadband_position_m'] * 1e3:.3g} mm, seed {row['seed']}: "
+                  f"{row['error']}" for row in failures]
+    lines += ["", "The seed's settings (ch. 7), marked with stars on the maps where inside the grid:", ""]
+    lines += [f"- k = {gain:g}, deadband {position * 1e3:g} mm: {label}" for gain, position, label in SEED_SETTINGS]
+    lines += ["", "Maps:", ""] + [f"![{name}]({name})" for name in maps] + [""]
+    path = Path(out_dir) / "report.md"
+    path.write_text("\n".join(lines))
+    return path

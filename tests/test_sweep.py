@@ -1,0 +1,146 @@
+"""Stability sweeps: grid parsing, the resumable results file, executors agreeing,
+failures recorded, and an interrupted sweep completed without repeating a run."""
+
+import csv
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from optiguide.cli import main
+from optiguide.experiments.sweep import (
+    COLUMNS, WALL_CLOCK_COLUMNS, ResultsFile, SweepError, make_grid, parse_range,
+    run_sweep, run_sweep_point,
+)
+from optiguide.scenario import load_scenario
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
+# A short scenario: the object at rest, the loop on at 1.01 s, 3 s in all; without a
+# deadband the loop moves the robot, so the runs of the grid differ.
+SHORT = ["duration=3.0"]
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _deterministic(row: dict) -> dict:
+    return {key: value for key, value in row.items() if key not in WALL_CLOCK_COLUMNS}
+
+
+def test_parse_range_values_units_and_errors():
+    assert parse_range("0.5:1.5:3", "gain") == [0.5, 1.0, 1.5]
+    assert parse_range("1.2", "gain") == [1.2]
+    assert parse_range("0:2mm:3", "deadband-position") == pytest.approx([0.0, 0.001, 0.002])
+    assert parse_range("1.5deg", "deadband-angle") == pytest.approx([math.radians(1.5)])
+    assert parse_range("0.3:0.9:1", "gain") == [0.3], "N = 1 gives START"
+    for bad, message in (("1:2", "START:STOP:N"), ("a:2:3", "not a number"),
+                         ("1:2:0", "N must be >= 1"), ("1:2:x", "not an integer"),
+                         ("1:1e999:2", "not finite"), ("1 furlong", "not a number")):
+        with pytest.raises(SweepError, match=message):
+            parse_range(bad, "gain")
+
+
+def test_grid_keys_are_canonical_and_unique():
+    # 0.1 + 0.2 and 0.3 are the same grid point: one key, one run.
+    grid = make_grid([0.1 + 0.2, 0.3], [0.001], [0.02], [0, 1])
+    assert len(grid) == 2 and {p.seed for p in grid} == {0, 1}
+    assert grid[0].gain == 0.3
+
+
+def test_results_file_drops_a_torn_last_line_and_reloads(tmp_path):
+    path = tmp_path / "results.csv"
+    results = ResultsFile(path)
+    record = {column: "" for column in COLUMNS}
+    record.update(key="k=1.0;dbp=0.0;dba=0.0;seed=0", gain=1.0, status="ok")
+    results.append(record)
+    with open(path, "a") as handle:
+        handle.write("k=2.0;dbp=0.0;dba=0.0;seed=0,2.0,0.0,0.0,0,o")  # killed mid-write
+    reloaded = ResultsFile(path)
+    assert list(reloaded.records) == [record["key"]], "the fragment of a run in flight is dropped"
+    assert path.read_text().endswith("\n") and len(_rows(path)) == 1
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(SweepError, match="columns"):
+        ResultsFile(tmp_path / "other.csv")
+
+
+def test_a_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
+    scenario = load_scenario(STATIONARY, SHORT)
+    # gain 0 is refused by the scenario's validation; gain 1 runs.
+    points = make_grid([0.0, 1.0], [0.002], [scenario.visual.deadband_angle], [0])
+    summary = run_sweep(scenario, points, tmp_path, workers=1, progress=False)
+    assert summary["ran"] == 2 and summary["failed"] == 1
+    rows = {row["gain"]: row for row in _rows(tmp_path / "results.csv")}
+    assert rows["0.0"]["status"] == "failed" and "visual.gain" in rows["0.0"]["error"]
+    assert rows["1.0"]["status"] == "ok" and rows["1.0"]["stable"] == "True"
+    # An unreachable pose fails its run with the reason, never a traceback out of the sweep.
+    unreachable = load_scenario(STATIONARY, SHORT + ["slide.position_c=-0.32"])
+    record = run_sweep_point(unreachable, points[1])
+    assert record["status"] == "failed" and "unreachable" in record["error"], record["error"]
+
+
+def test_local_processes_and_dask_give_the_same_numbers(tmp_path):
+    """A 2 x 2 grid with 2 local worker processes and with a Dask LocalCluster of 2."""
+    pytest.importorskip("distributed")
+    common = ["--scenario", str(STATIONARY), "--set", SHORT[0], "--gain", "0.8:1.2:2",
+              "--deadband-position", "0:2mm:2", "--workers", "2", "--quiet"]
+    assert main(["sweep", *common, "--out", str(tmp_path / "local")]) == 0
+    assert main(["sweep", *common, "--scheduler", "local", "--out", str(tmp_path / "dask")]) == 0
+    local = {row["key"]: row for row in _rows(tmp_path / "local" / "results.csv")}
+    dask = {row["key"]: row for row in _rows(tmp_path / "dask" / "results.csv")}
+    assert len(local) == 4 and set(local) == set(dask)
+    for key in local:
+        assert local[key]["status"] == "ok", local[key]["error"]
+        assert _deterministic(local[key]) == _deterministic(dask[key]), f"{key} differs between executors"
+    # The grid is not degenerate: without a deadband the loop moves the robot.
+    errors = {float(row["deadband_position_m"]): float(row["max_position_mm"]) for row in local.values()}
+    assert errors[0.0] > 1e-3 > errors[0.002]
+    assert (tmp_path / "local" / "report.md").exists()
+    assert list((tmp_path / "local").glob("stability_map_*.png"))
+
+
+def test_an_interrupted_sweep_completes_without_repeating_a_run(tmp_path):
+    out = tmp_path / "sweep"
+    command = [sys.executable, "-m", "optiguide", "sweep", "--scenario", str(STATIONARY),
+               "--set", SHORT[0], "--gain", "0.8:1.2:2", "--deadband-position", "0:2mm:3",
+               "--workers", "1", "--quiet", "--out", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               start_new_session=True)
+    results = out / "results.csv"
+    deadline = time.monotonic() + 120.0
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            if results.exists() and len(results.read_text().splitlines()) >= 3:  # header + 2 runs
+                break
+            time.sleep(0.05)
+        assert process.poll() is None, "the sweep finished before it could be interrupted"
+        os.killpg(process.pid, signal.SIGKILL)  # the driver and its worker, no clean-up
+    finally:
+        process.wait(timeout=30)
+    before = {row["key"]: row for row in _rows(results)}
+    assert 2 <= len(before) < 6, f"{len(before)} runs recorded before the kill"
+    finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stdout + finished.stderr
+    assert f"({6 - len(before)} run now, {len(before)} recorded before)" in finished.stdout, finished.stdout
+    rows = _rows(results)
+    keys = [row["key"] for row in rows]
+    assert len(keys) == 6 and len(set(keys)) == 6, "every grid point exactly once"
+    after = {row["key"]: row for row in rows}
+    for key, row in before.items():
+        assert after[key] == row, f"{key} was run again"
+
+
+def test_sweep_refuses_another_scenario_in_the_same_directory(tmp_path, capsys):
+    common = ["--gain", "1.0", "--deadband-position", "2mm", "--quiet", "--out", str(tmp_path)]
+    assert main(["sweep", "--scenario", str(STATIONARY), "--set", SHORT[0], *common]) == 0
+    assert main(["sweep", "--scenario", str(STATIONARY), "--set", "duration=2.0", *common]) == 2
+    assert "another scenario" in capsys.readouterr().err
+    assert main(["sweep", "--scenario", str(STATIONARY), "--gain", "1:2:0", "--out", str(tmp_path / "b")]) == 2
