@@ -147,6 +147,36 @@ def _sweep(arguments) -> int:
     return 0
 
 
+def _hil(arguments) -> int:
+    from optiguide.experiments.hil_run import print_report, run_hil
+    from optiguide.powercube.emulator import Fault
+    from optiguide.scenario import load_scenario
+
+    overrides = list(arguments.set)
+    overrides.append(f"robot.can.interface={arguments.interface}")
+    if arguments.channel is not None:
+        overrides.append(f"robot.can.channel={arguments.channel}")
+    if arguments.bitrate is not None:
+        overrides.append(f"robot.can.bit_rate={arguments.bitrate}")
+    scenario = load_scenario(arguments.scenario, overrides)
+    try:
+        faults = [Fault.parse(text) for text in arguments.fault]
+    except ValueError as error:
+        print(f"optiguide: error: {error}", file=sys.stderr)
+        return 2
+    try:
+        report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
+                         log_frames=arguments.log_frames, progress=not arguments.quiet,
+                         end_time=arguments.duration)
+    except ValueError as error:
+        print(f"optiguide: error: {error}", file=sys.stderr)
+        return 2
+    print_report(report)
+    print(f"  wrote hil_report.json{' and the frame log ' + str(arguments.log_frames) if arguments.log_frames else ''}"
+          f" to {arguments.out}")
+    return {"completed": 0, "halted": 3, "refused": 4, "interrupted": 130}.get(report["outcome"], 1)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -209,6 +239,27 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override a scenario field for every run (repeatable)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(handler=_sweep)
+    hil = commands.add_parser(
+        "hil", help="hardware in the loop: the control diagram driving PowerCube modules over CAN"
+    )
+    hil.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    hil.add_argument("--out", required=True, help="output directory (hil_report.json, summary, plots)")
+    hil.add_argument("--interface", default="virtual",
+                     help="python-can interface: virtual (the module emulator), socketcan, pcan, kvaser, ...")
+    hil.add_argument("--channel", default=None, help="CAN channel, e.g. can0 (default: the scenario's)")
+    hil.add_argument("--bitrate", type=int, default=None, help="bit rate [bit/s] (default: the scenario's)")
+    hil.add_argument("--stepped", action="store_true",
+                     help="run on the simulation's clock instead of real time (emulator only; deterministic)")
+    hil.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the scenario's)")
+    hil.add_argument("--fault", action="append", default=[], metavar="KIND[:MODULE][@TIME][+DELAY]",
+                     help="inject a fault (emulator): drop_replies, late_replies, error, halt (each naming a "
+                          "module), send_raises; e.g. error:4@3.0 (repeatable)")
+    hil.add_argument("--log-frames", default=None, metavar="FILE",
+                     help="write every frame in a python-can log format chosen by the extension "
+                          "(.asc, .blf, .csv, .log, .trc), readable by can.LogReader")
+    hil.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    hil.add_argument("--quiet", action="store_true", help="no progress bar")
+    hil.set_defaults(handler=_hil)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
     render.add_argument("--scenario", default="diagrams/experiment1.yaml")
     render.add_argument("--out", default="diagrams")

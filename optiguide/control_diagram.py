@@ -7,8 +7,8 @@
                                      stereo camera (sees the diodes on the EE) --+
 
 Periods: robot and camera A/D 1 ms; TG1, TG2, IK, FK 10 ms; camera cycle and correction
-100 ms. The robot block is the station (simulated cell); the CAN interface will be
-swapped in behind the same ``robot.*`` ports.
+100 ms. The robot block is the station: the simulated cell, or the CAN station with the
+PowerCube modules behind the same ``robot.*`` ports.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import reference_cell
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
-from optiguide.scenario import Scenario, UnreachablePoseError
-from optiguide.station import Station, build_station
+from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
+from optiguide.station import Station, build_can_station, build_station
 from optiguide.systems.control import (
     CorrectionAccumulator,
     Deadband,
@@ -88,8 +88,11 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
 
 
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
-                          publish_period: float = 0.01) -> ControlDiagram:
-    """Wires the blocks of Fig. 2.3 around the simulated cell of ``scenario``."""
+                          publish_period: float = 0.01, robot_driver=None) -> ControlDiagram:
+    """Wires the blocks of Fig. 2.3 around the robot block ``scenario.robot.block`` names:
+    the simulated cell, or (``powercube_can``) the PowerCube modules through
+    ``robot_driver``, a :class:`~optiguide.powercube.driver.PowerCubeBusDriver` on an
+    open bus (``optiguide hil`` makes one). Nothing else in the wiring differs."""
     period = scenario.controller.period
     controller_params = scenario.controller_parameters()
     q_start = scenario.q_start
@@ -107,8 +110,16 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     enable_time = tg1_duration + scenario.settle_time
 
     builder = DiagramBuilder()
-    station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
-                            publish_period=publish_period)
+    if scenario.robot.block == "powercube_can":
+        if robot_driver is None:
+            raise ScenarioError("robot.block 'powercube_can' needs a PowerCube driver on an open bus "
+                                "(run it with optiguide hil)")
+        if meshcat is not None:
+            raise ValueError("Meshcat drawing needs the simulated cell's plant; the CAN station has none")
+        station = build_can_station(scenario, robot_driver, slide_start_time=enable_time)
+    else:
+        station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
+                                publish_period=publish_period)
     cell = builder.AddNamedSystem("station", station.diagram)
 
     camera_config = StereoCameraConfig(

@@ -51,11 +51,33 @@ class SlideConfig:
 
 
 @dataclass
+class CanConfig:
+    # python-can interface and channel of the CAN robot block (e.g. socketcan / can0,
+    # pcan / PCAN_USBBUS1, virtual / any name: the module emulator).
+    interface: str = "virtual"
+    channel: str = "optiguide"
+    # Bit rate [bit/s]: 125000, 250000, 500000 or 1000000.
+    bit_rate: int = 1000000
+    # The modules' CAN ids, shoulder to wrist.
+    module_ids: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6, 7])
+    # Ceiling of the computed bus load (SPEC §7.2).
+    load_ceiling: float = 0.70
+    # A request unanswered this long HALTs all modules [s].
+    reply_timeout: float = 0.005
+    # In real time, a 1 ms tick later than this HALTs all modules [s].
+    deadline_margin: float = 0.0005
+
+
+@dataclass
 class RobotConfig:
+    # The robot block: "simulated" (the MultibodyPlant cell) or "powercube_can" (the
+    # modules over CAN; optiguide hil sets it).
+    block: str = "simulated"
     # The PowerCube modules' Vel% and Acc%: their ramp limits as a percentage of the
     # modules' maxima (seed ch. 7: a quarter of the maximum for the experiments).
     velocity_percent: float = 25.0
     acceleration_percent: float = 25.0
+    can: CanConfig = field(default_factory=CanConfig)
 
 
 @dataclass
@@ -169,6 +191,22 @@ class Scenario:
         for key in ("velocity_percent", "acceleration_percent"):
             value = getattr(self.robot, key)
             _require(0.0 < value <= 100.0, f"robot.{key}", f"must lie in (0, 100], got {value}")
+        _require(self.robot.block in ("simulated", "powercube_can"), "robot.block",
+                 f"must be 'simulated' or 'powercube_can', got {self.robot.block!r}")
+        can_config = self.robot.can
+        _require(can_config.bit_rate in (125000, 250000, 500000, 1000000), "robot.can.bit_rate",
+                 f"must be 125000, 250000, 500000 or 1000000, got {can_config.bit_rate}")
+        _require(len(can_config.module_ids) == NUM_JOINTS
+                 and len(set(can_config.module_ids)) == NUM_JOINTS
+                 and all(1 <= i <= 31 for i in can_config.module_ids),
+                 "robot.can.module_ids", f"must be 7 distinct ids in 1..31, got {can_config.module_ids}")
+        _require(0.0 < can_config.load_ceiling <= 1.0, "robot.can.load_ceiling",
+                 f"must lie in (0, 1], got {can_config.load_ceiling}")
+        for key in ("reply_timeout", "deadline_margin"):
+            value = getattr(can_config, key)
+            _require(math.isfinite(value) and value > 0.0, f"robot.can.{key}", f"must be > 0, got {value}")
+        _require(can_config.reply_timeout >= 0.001, "robot.can.reply_timeout",
+                 f"must be at least one 1 ms tick, got {can_config.reply_timeout}")
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
         _require(

@@ -51,6 +51,7 @@ from pydrake.visualization import AddFrameTriadIllustration
 
 from optiguide.cell import DIODE_SLOT, CellGeometry, diode_lit_index, reference_cell
 from optiguide.kinematics import AMTEC_R7, forward_kinematics
+from optiguide.powercube.driver import StartupRefused
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 from optiguide.slide import SlideTrajectory, experiment_program
@@ -64,6 +65,9 @@ NUM_JOINTS = 7
 # inside 0.1 mm, see tests/test_station.py; SAP integrates them implicitly).
 JOINT_STIFFNESS = (40000.0, 40000.0, 20000.0, 20000.0, 6000.0, 6000.0, 2000.0)
 JOINT_DAMPING = (600.0, 600.0, 250.0, 250.0, 60.0, 60.0, 20.0)
+# The CAN station refuses to start when a module is farther than this from the
+# scenario's start configuration [rad] (the control diagram plans TG1 from q_start).
+START_POSITION_TOLERANCE = np.radians(0.5)
 # Slide drive PD [N/m, N s/m].
 SLIDE_STIFFNESS = 2.0e5
 SLIDE_DAMPING = 4.0e3
@@ -71,19 +75,38 @@ SLIDE_DAMPING = 4.0e3
 
 @dataclass
 class Station:
-    """The built station and handles into it."""
+    """The built station and handles into it. The simulated cell has ``plant`` and
+    ``powercube``; the CAN station has ``robot_interface`` instead."""
 
     diagram: Diagram
-    plant: MultibodyPlant
-    powercube: PowerCubeRampModel
+    plant: MultibodyPlant | None
+    powercube: PowerCubeRampModel | None
     slide_trajectory: SlideTrajectory
     cell: CellGeometry
     visualizer: MeshcatVisualizer | None
     meshcat: Meshcat | None
+    robot_interface: "PowerCubeCanInterface | None" = None
 
     def initialize(self, context, q) -> None:
         """Puts robot (plant and ramp) at rest at q and the slide at its program start;
-        ``context`` is the root context (of the station or of a diagram holding it)."""
+        ``context`` is the root context (of the station or of a diagram holding it).
+        On the CAN station the robot is where its modules are: the interface starts
+        from the positions its start-up measured, and ``q`` must be close to them."""
+        if self.robot_interface is not None:
+            driver = self.robot_interface.driver
+            if not driver.started:
+                raise RuntimeError("the CAN station's driver must be started before initialize")
+            measured = driver.position.copy()
+            miss = np.abs(measured - np.asarray(q, dtype=float))
+            if miss.max() > START_POSITION_TOLERANCE:
+                k = int(miss.argmax())
+                raise StartupRefused(
+                    f"module {driver.config.module_ids[k]} is at {np.degrees(measured[k]):.2f} deg, "
+                    f"{np.degrees(miss[k]):.2f} deg from the scenario's start q_start_deg[{k}] = "
+                    f"{np.degrees(q[k]):.2f}: move the robot to the start configuration first")
+            self.robot_interface.set_initial_position(
+                self.robot_interface.GetMyMutableContextFromRoot(context), measured)
+            return
         plant_context = self.plant.GetMyMutableContextFromRoot(context)
         robot = self.plant.GetModelInstanceByName("amtec_r7")
         slide = self.plant.GetModelInstanceByName("slide")
@@ -179,6 +202,36 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     diagram = builder.Build()
     diagram.set_name("station")
     return Station(diagram, plant, powercube, slide_trajectory, cell, visualizer, meshcat)
+
+
+def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> Station:
+    """The station of the hardware-in-the-loop run: the robot is the PowerCube modules
+    behind :class:`PowerCubeCanInterface` (``driver`` opened on a bus, not yet or already
+    started), the slide is its program (simulated; the real slide's PLC runs open loop),
+    and the EE pose the camera model sees is the forward kinematics of the *measured*
+    joint angles. Exports the same ports as :func:`build_station` (no visualization)."""
+    from optiguide.systems.powercube_can import PowerCubeCanInterface
+
+    builder = DiagramBuilder()
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    interface = builder.AddNamedSystem("powercube_can", PowerCubeCanInterface(driver, period=0.001))
+    builder.ExportInput(interface.GetInputPort("position_commanded"), "robot.position_commanded")
+    builder.ExportOutput(interface.GetOutputPort("position_measured"), "robot.position_measured")
+    builder.ExportOutput(interface.GetOutputPort("velocity_estimated"), "robot.velocity_estimated")
+    builder.ExportOutput(interface.GetOutputPort("status"), "robot.status")
+    slide_trajectory = experiment_program(scenario.slide, slide_start_time)
+    slide_program = builder.AddNamedSystem("slide_program", slide_program_source(slide_trajectory))
+    slide_state = builder.AddNamedSystem("slide_state", Demultiplexer([1, 1]))
+    builder.Connect(slide_program.get_output_port(), slide_state.get_input_port())
+    builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
+    poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell))
+    builder.Connect(interface.GetOutputPort("position_measured"), poses.GetInputPort("position_measured"))
+    builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
+    builder.ExportOutput(poses.GetOutputPort("end_effector_pose"), "robot.end_effector_pose")
+    builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return Station(diagram, None, None, slide_trajectory, cell, None, None, robot_interface=interface)
 
 
 class _CellPoses(LeafSystem):

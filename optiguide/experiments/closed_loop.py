@@ -34,14 +34,27 @@ SEGMENTS = ("C->B", "B->A", "A->B")
 
 
 def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
-                    progress: bool = True, end_time: float | None = None) -> dict:
+                    progress: bool = True, end_time: float | None = None, control=None,
+                    advance=None, should_stop=None) -> dict:
     """Simulates the scenario; writes summary.json, signals.npz, plots (and replay.html
-    with ``meshcat``) into ``out_dir`` when given; returns the summary."""
-    control = build_control_diagram(scenario, meshcat=meshcat)
+    with ``meshcat``) into ``out_dir`` when given; returns the summary.
+
+    For the hardware-in-the-loop run: ``control`` is a control diagram built already
+    (with the CAN station), ``advance(simulator, t)`` replaces ``simulator.AdvanceTo(t)``
+    (real-time pacing, or stepping the emulator), and ``should_stop()``, asked every
+    control period, ends the run early (after a HALT); the summary then says when.
+    """
+    if control is None:
+        control = build_control_diagram(scenario, meshcat=meshcat)
+    if advance is None:
+        def advance(simulator, t):
+            simulator.AdvanceTo(t)
     diagram, station = control.diagram, control.station
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     control.initialize(context)
+    # Initialization events and first output evaluations now, before any timed tick.
+    simulator.Initialize()
     if meshcat is not None:
         station.visualizer.StartRecording()
     program = station.slide_trajectory
@@ -76,8 +89,9 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
 
         bar = tqdm(total=steps, desc=f"closed loop {scenario.name}", unit="cycle", mininterval=0.5)
     wall_start = time.perf_counter()
+    stopped_at = None
     for k in range(1, steps + 1):
-        simulator.AdvanceTo(k * period)
+        advance(simulator, k * period)
         X_BE = ports["ee"].Eval(station_context).GetAsMatrix4()
         X_BO = ports["object"].Eval(station_context).GetAsMatrix4()
         X_OE = inverse(X_BO) @ X_BE
@@ -97,6 +111,9 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
         log["camera_valid"].append(read("stereo_camera", "pose_valid")[0])
         if bar is not None and k % 100 == 0:
             bar.update(100)
+        if should_stop is not None and should_stop():
+            stopped_at = k * period
+            break
     wall_time = time.perf_counter() - wall_start
     if bar is not None:
         bar.close()
@@ -105,6 +122,7 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     counts = read("correction", "cycle_counts")
     camera_counts = read("stereo_camera", "cycle_counts")
     summary = _summarise(scenario, signals, counts, camera_counts, control, wall_time)
+    summary["stopped_early_at_s"] = stopped_at
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,260 @@
+"""The hardware-in-the-loop run (issue: CAN interface): the control diagram of Fig. 2.3
+with the PowerCube modules over CAN as the robot block, the camera model fed from the
+measured joint angles and the simulated slide.
+
+- ``interface="virtual"`` starts a :class:`PowerCubeEmulator` on a python-can virtual
+  bus: in real time on a thread (``realtime=True``), or stepped with the simulation's
+  clock (``realtime=False``; deterministic, for tests).
+- Any other python-can interface (``socketcan``, ``pcan``, ``kvaser``, ...) talks to
+  real modules; then the run is always in real time.
+
+Times: the start-up (scan, checks, limits) runs at negative times, the run starts at 0.
+In real time each 1 ms tick waits for its wall-clock time, then advances the diagram to
+it; the driver measures each tick's lateness and period. Whatever ends the run (its end,
+a HALT, Ctrl-C, SIGTERM, an exception), every module is HALTed, the frame log closed and
+``hil_report.json`` written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import itertools
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from optiguide.control_diagram import build_control_diagram
+from optiguide.kinematics import AMTEC_R7
+from optiguide.powercube.driver import (
+    DriverConfig,
+    PowerCubeBusDriver,
+    StartupRefused,
+    SteppedClock,
+    WallClock,
+)
+from optiguide.powercube.emulator import Fault, FaultyBus, PowerCubeEmulator
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.scenario import Scenario
+
+STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
+TICK = 0.001
+_channels = itertools.count()
+
+
+def driver_config(scenario: Scenario) -> DriverConfig:
+    can_config, robot = scenario.robot.can, scenario.robot
+    return DriverConfig(
+        module_ids=tuple(can_config.module_ids), bit_rate=can_config.bit_rate,
+        load_ceiling=can_config.load_ceiling, tick=TICK, reply_timeout=can_config.reply_timeout,
+        deadline_margin=can_config.deadline_margin, velocity_percent=robot.velocity_percent,
+        acceleration_percent=robot.acceleration_percent,
+    )
+
+
+def _with_can_block(scenario: Scenario) -> Scenario:
+    robot = dataclasses.replace(scenario.robot, block="powercube_can")
+    return dataclasses.replace(scenario, robot=robot)
+
+
+class _Terminated(Exception):
+    """SIGTERM, turned into an exception so that the modules are halted."""
+
+
+def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=(),
+            log_frames: str | Path | None = None, progress: bool = True,
+            end_time: float | None = None, _warm: bool = True) -> dict:
+    """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
+    the ``virtual`` interface). Returns the report (also written to
+    ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
+    the report's ``outcome`` says what ended the run and ``halt_reason`` why."""
+    scenario = _with_can_block(scenario).validate()
+    can_config = scenario.robot.can
+    faults = tuple(faults)
+    if can_config.interface != "virtual" and not realtime:
+        raise ValueError("real modules run in real time only (stepped runs need the emulator)")
+    if can_config.interface != "virtual" and any(f.kind != "send_raises" for f in faults):
+        raise ValueError("faults other than send_raises need the emulator (--interface virtual)")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = driver_config(scenario)
+    if realtime and _warm:
+        warm_up(scenario)
+    clock = (WallClock if realtime else SteppedClock)(start=-STARTUP_WINDOW)
+    report: dict = {"scenario": scenario.name, "interface": can_config.interface,
+                    "bit_rate": can_config.bit_rate, "realtime": realtime,
+                    "faults": [fault.describe() for fault in faults]}
+    outcome, summary, emulator, driver = "error", None, None, None
+    previous_sigterm = None
+    with contextlib.ExitStack() as stack:
+        try:
+            if threading_main():
+                previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
+            channel = can_config.channel
+            if can_config.interface == "virtual":
+                # A channel of its own per run: two runs in one process never share a bus.
+                channel = f"{can_config.channel}-{os.getpid()}-{next(_channels)}"
+                emulator_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+                emulator = PowerCubeEmulator(
+                    emulator_bus, config.module_ids, scenario.q_start, AMTEC_R7.joint_limit,
+                    MAX_VELOCITY, MAX_ACCELERATION, bit_rate=can_config.bit_rate, faults=faults)
+                emulator.time = clock.now()
+                stack.callback(emulator.close)
+                bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+            else:
+                bus = can.Bus(interface=can_config.interface, channel=channel, bitrate=can_config.bit_rate)
+            stack.callback(bus.shutdown)
+            for fault in faults:
+                if fault.kind == "send_raises":
+                    bus = FaultyBus(bus, fault.at, clock.now)
+                    stack.callback(bus.shutdown)
+            logger = None
+            if log_frames is not None:
+                logger = can.Logger(str(log_frames))
+                stack.callback(logger.stop)
+            driver = PowerCubeBusDriver(bus, config, clock, frame_log=logger)
+            control = build_control_diagram(scenario, robot_driver=driver)
+            if emulator is not None:
+                if realtime:
+                    emulator.start(t0=clock.t0)
+                else:
+                    clock.hardware = emulator.advance_to
+            stack.callback(driver.shutdown)  # HALT, whatever ends the run
+            if realtime:
+                # Drake's and the emulator's threads hand the GIL over every 0.1 ms
+                # instead of every 5 ms.
+                previous_interval = sys.getswitchinterval()
+                sys.setswitchinterval(1e-4)
+                stack.callback(sys.setswitchinterval, previous_interval)
+            driver.start()
+            if not realtime:
+                clock.wait_until(0.0)  # the emulator idles to the start of the run
+            summary = run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime,
+                                         progress, end_time, driver)
+            outcome = "halted" if driver.halted else "completed"
+        except StartupRefused as error:
+            outcome = "refused"
+            report["message"] = f"start-up refused: {error}"
+        except KeyboardInterrupt:
+            outcome = "interrupted"
+            report["message"] = "interrupted (Ctrl-C): all modules halted"
+        except _Terminated:
+            outcome = "interrupted"
+            report["message"] = "terminated (SIGTERM): all modules halted"
+        except (can.CanError, OSError, ValueError) as error:
+            outcome = "error"
+            report["message"] = f"{type(error).__name__}: {error}"
+        finally:
+            if previous_sigterm is not None:
+                signal.signal(signal.SIGTERM, previous_sigterm)
+    # The ExitStack has halted the modules and closed log, emulator and bus.
+    report["outcome"] = outcome
+    if driver is not None:
+        report.update(driver.report())
+        if outcome == "halted":
+            report["message"] = f"HALT: {driver.halt_reason}"
+    if emulator is not None:
+        report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted()}
+    if log_frames is not None:
+        report["frame_log"] = str(log_frames)
+    if summary is not None:
+        report["closed_loop"] = {key: summary[key] for key in (
+            "stable", "tracking_error", "camera_cycles", "invalid_camera_cycles", "simulated_time_s",
+            "wall_time_s", "real_time_factor", "stopped_early_at_s")}
+    (out_dir / "hil_report.json").write_text(json.dumps(report, indent=2, default=_json) + "\n")
+    return report
+
+
+def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
+    """A stepped run of the same diagram against a private emulator for ``duration``:
+    the first call of each compiled kernel (IK, FK, camera) loads it from numba's cache
+    and the first frames through python-can set up its objects, costs (~5 ms each) that
+    the first real-time ticks could not afford."""
+    import tempfile
+
+    can_config = dataclasses.replace(scenario.robot.can, interface="virtual", channel="optiguide-warm-up")
+    quiet = dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, can=can_config))
+    with tempfile.TemporaryDirectory() as directory:
+        run_hil(quiet, Path(directory), realtime=False, progress=False, end_time=duration, _warm=False)
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
+def _json(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
+
+
+def run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime, progress, end_time, driver):
+    """The closed loop of :func:`run_closed_loop`, ticking at 1 ms. Drake handles the
+    discrete updates at time t at the start of the step that leaves t, so the tick at t
+    runs in ``AdvanceTo(t + 1 ms)``: in real time that call waits until the wall clock
+    reaches t; stepped, the emulator is then advanced through [t, t + 1 ms]."""
+    from optiguide.experiments.closed_loop import run_closed_loop
+
+    def advance(simulator, t_target):
+        k = round(simulator.get_context().get_time() / TICK)
+        while k * TICK < t_target - 1e-9 and not driver.halted:
+            if realtime:
+                clock.wait_until(k * TICK)
+            started = time.perf_counter()
+            simulator.AdvanceTo((k + 1) * TICK)
+            compute.append(time.perf_counter() - started)
+            if emulator is not None and not realtime:
+                emulator.advance_to((k + 1) * TICK)
+            k += 1
+
+    compute = driver.tick_compute_times
+    return run_closed_loop(scenario, out_dir, progress=progress, end_time=end_time, control=control,
+                           advance=advance, should_stop=lambda: driver.halted)
+
+
+def print_report(report: dict) -> None:
+    """The timing report on the terminal."""
+    print(f"\nhil {report['scenario']}: {report['outcome']} on {report['interface']} at "
+          f"{report['bit_rate']} bit/s ({'real time' if report['realtime'] else 'stepped'})")
+    if report.get("message"):
+        print(f"  {report['message']}")
+    if "counters" in report:
+        c = report["counters"]
+        print(f"  bus load: computed {report['bus_load_computed'] * 100:.1f} %"
+              + (f", measured {report['bus_load_measured'] * 100:.1f} %" if report.get("bus_load_measured") else "")
+              + f" ({report['modules_per_tick']} modules per tick, each every {report['ticks_per_round']} ms)")
+        print(f"  ticks {c['ticks']}, frames sent {c['frames_sent']}, received {c['frames_received']}, "
+              f"replies missed {c['replies_missed']}, ignored {c['ignored_frames']}, malformed "
+              f"{c['malformed_frames']}, unexpected replies {c['unexpected_replies']}, "
+              f"missed deadlines {c['missed_deadlines']}")
+    timing = report.get("timing")
+    if timing:
+        period, jitter, late = timing["tick_period_ms"], timing["tick_jitter_ms"], timing["tick_lateness_ms"]
+        print(f"  tick period ms: p50 {period['p50']:.3f}, p99 {period['p99']:.3f}, max {period['max']:.3f}; "
+              f"jitter p99 {jitter['p99']:.3f} ms; lateness p99 {late['p99']:.3f} ms, max {late['max']:.3f} ms")
+    if report.get("halted"):
+        acknowledged = report.get("halt_acknowledged_by", [])
+        print(f"  HALT acknowledged by modules {acknowledged or 'none'}"
+              + (f"; module states {report['module_state_after_halt']}" if report.get("module_state_after_halt") else ""))
+    loop = report.get("closed_loop")
+    if loop:
+        error = loop["tracking_error"]["loop_on"]
+        if error:
+            print(f"  tracking error (loop on): max {error['max_position_mm']:.2f} mm, RMS "
+                  f"{error['rms_position_mm']:.2f} mm, max {error['max_angle_deg']:.2f} deg; "
+                  f"simulated {loop['simulated_time_s']:.2f} s in {loop['wall_time_s']:.2f} s")
+
+
+__all__ = ["driver_config", "print_report", "run_hil"]

@@ -1,0 +1,547 @@
+"""The host side of the PowerCube CAN link (SPEC §7.2): start-up checks, the 1 ms
+exchange with the modules, and the safety rules. No Drake here; the LeafSystem
+:class:`optiguide.systems.powercube_can.PowerCubeCanInterface` calls :meth:`tick`.
+
+Per tick: read every frame that has arrived (replies are matched to the request they
+answer; frames with unexpected identifiers, malformed payloads or unasked-for replies are
+ignored and counted), check reply timeouts and (in real time) the tick's deadline, then
+send FRAMP_EXT targets to the modules the :class:`BusSchedule` serves in this tick, and
+every ``watchdog_period`` a WATCHDOG broadcast.
+
+Safety (SPEC §7.2): :meth:`start` refuses unless every module answers, is homed and free
+of errors, and sets the ramp limits (Vel%, Acc%) before anything moves; a target outside
+the joint limits is never sent; all modules are HALTed on a module error (NOT_OK in a
+reply), a reply timeout, a missed deadline beyond the margin, a failing bus, and on
+:meth:`shutdown`. Once halted the driver sends no more motion; the reason names the module
+and the fault. If the bus itself fails, the HALT cannot be sent: the modules' watchdog
+(they stop when the WATCHDOG broadcasts stop) halts them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from optiguide.kinematics import AMTEC_R7
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.protocol import (
+    REPLY_BASE,
+    Command,
+    CommandReply,
+    Frame,
+    GetParameter,
+    Halt,
+    MalformedFrame,
+    Motion,
+    MotionReply,
+    Parameter,
+    ParameterReply,
+    Reset,
+    SetMotion,
+    SetParameter,
+    ShortState,
+    Watchdog,
+    decode,
+    encode,
+    frame_bits,
+    frame_time,
+    state_flags,
+)
+from optiguide.powercube.scheduler import BusSchedule
+from optiguide.powercube.state import (
+    ModuleState,
+    status_fault_index,
+    status_halted_index,
+    status_size,
+)
+
+
+class StartupRefused(RuntimeError):
+    """The modules are not fit to move; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    module_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7)
+    bit_rate: int = 1_000_000
+    # Ceiling of the computed bus load (SPEC §7.2 decision).
+    load_ceiling: float = 0.70
+    tick: float = 0.001
+    # A request unanswered this long HALTs everything [s].
+    reply_timeout: float = 0.005
+    # Start-up: how long to wait for the answers to one round of requests [s].
+    startup_timeout: float = 0.05
+    # Shutdown: how long to wait for the HALT acknowledgements (longer than the modules'
+    # watchdog, so that a failed bus still ends with halted modules) [s].
+    shutdown_timeout: float = 0.1
+    # Real time: a tick later than this HALTs everything [s].
+    deadline_margin: float = 0.0005
+    watchdog_period: float = 0.01
+    velocity_percent: float = 25.0
+    acceleration_percent: float = 25.0
+    joint_limit: tuple[float, ...] = AMTEC_R7.joint_limit
+    max_velocity: tuple[float, ...] = MAX_VELOCITY
+    max_acceleration: tuple[float, ...] = MAX_ACCELERATION
+
+    def __post_init__(self):
+        n = len(self.module_ids)
+        if len(set(self.module_ids)) != n or not all(1 <= i <= 31 for i in self.module_ids):
+            raise ValueError(f"module ids must be distinct, 1..31, got {self.module_ids}")
+        for name in ("joint_limit", "max_velocity", "max_acceleration"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} needs {n} entries (one per module)")
+        for name in ("tick", "reply_timeout", "startup_timeout", "shutdown_timeout", "deadline_margin",
+                     "watchdog_period"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if self.reply_timeout < self.tick:
+            raise ValueError("reply_timeout must be at least one tick")
+        for name in ("velocity_percent", "acceleration_percent"):
+            if not 0.0 < getattr(self, name) <= 100.0:
+                raise ValueError(f"{name} must lie in (0, 100]")
+
+
+class SteppedClock:
+    """Simulated time. ``wait`` lets the hardware (an emulator's ``advance_to``) run."""
+
+    realtime = False
+
+    def __init__(self, start: float = 0.0, hardware=None):
+        self.time = float(start)
+        self.hardware = hardware
+
+    def now(self) -> float:
+        return self.time
+
+    def wait_until(self, t: float) -> None:
+        self.time = max(self.time, t)
+        if self.hardware is not None:
+            self.hardware(self.time)
+
+    def wait(self, duration: float) -> None:
+        self.wait_until(self.time + duration)
+
+
+class WallClock:
+    """``time.perf_counter()`` with its zero at ``-start`` seconds from now, so that a
+    start-up can run at negative times and the run begin at 0."""
+
+    realtime = True
+
+    def __init__(self, start: float = 0.0):
+        self.t0 = time.perf_counter() - float(start)
+
+    def now(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def wait_until(self, t: float) -> None:
+        # Sleep to 0.3 ms before, then spin: time.sleep overshoots by up to ~0.1 ms.
+        while True:
+            remaining = t - self.now()
+            if remaining <= 0.0:
+                return
+            if remaining > 0.0003:
+                time.sleep(remaining - 0.0003)
+
+    def wait(self, duration: float) -> None:
+        self.wait_until(self.now() + duration)
+
+
+@dataclass
+class TickResult:
+    position: np.ndarray
+    velocity: np.ndarray
+    status: np.ndarray
+
+
+@dataclass
+class _Pending:
+    sent_at: float
+    target: float
+
+
+@dataclass
+class Counters:
+    ticks: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    bits_sent: int = 0
+    bits_received: int = 0
+    replies_missed: int = 0
+    ignored_frames: int = 0
+    malformed_frames: int = 0
+    unexpected_replies: int = 0
+    replies_after_halt: int = 0
+    missed_deadlines: int = 0
+    refused_targets: int = 0
+    send_errors: int = 0
+
+
+class PowerCubeBusDriver:
+    """Talks to the modules of ``config`` over ``bus`` (any ``can.BusABC``). Does not own
+    the bus: whoever opened it shuts it down, after :meth:`shutdown`.
+
+    ``frame_log``: a ``can.Listener`` (e.g. ``can.Logger("run.asc")``) that receives
+    every frame sent and received.
+    """
+
+    def __init__(self, bus: can.BusABC, config: DriverConfig = DriverConfig(),
+                 clock: SteppedClock | WallClock | None = None, frame_log: can.Listener | None = None):
+        self.bus = bus
+        self.config = config
+        self.clock = clock if clock is not None else SteppedClock()
+        self.frame_log = frame_log
+        n = len(config.module_ids)
+        self.n = n
+        self.schedule = BusSchedule(n, config.bit_rate, config.tick, config.load_ceiling)
+        self._reply_id = {REPLY_BASE + module_id: k for k, module_id in enumerate(config.module_ids)}
+        self.limit = np.array(config.joint_limit, dtype=float)
+        self.position = np.zeros(n)
+        self.velocity = np.zeros(n)
+        self._sample_time = np.full(n, np.nan)
+        self.state_words = np.zeros(n, dtype=np.int64)
+        self._pending: dict[int, _Pending] = {}
+        self._abandoned: set[int] = set()  # requests in flight when the HALT went out
+        self.counters = Counters()
+        self.started = False
+        self.halted = False
+        self.halt_reason = ""
+        self.halt_time: float | None = None
+        self.halt_acknowledged: set[int] = set()
+        self.module_diagnosis: dict[int, str] = {}
+        self._diagnosis_pending: set[int] = set()
+        self.fault = False
+        self._tick_index = 0
+        self._last_watchdog = -math.inf
+        self.tick_wall_times: list[float] = []
+        self.tick_lateness: list[float] = []
+        # Wall time of each whole diagram step, filled by the runner (where time goes).
+        self.tick_compute_times: list[float] = []
+        self._first_tick: float | None = None
+        self._last_tick: float | None = None
+        self._startup_replies: dict[int, object] = {}
+
+    # -- start-up -------------------------------------------------------------------------
+
+    def start(self) -> np.ndarray:
+        """Scans the modules, checks them, sets the ramp limits and returns the measured
+        positions [rad]. Raises StartupRefused (after halting what answered) if any
+        module is missing, not homed, in error, or reports a position beyond its limits."""
+        config = self.config
+        states = self._ask_all(lambda k: GetParameter(Parameter.ACT_STATE), "state (ACT_STATE)")
+        halted = []
+        for k, word in states.items():
+            flags = state_flags(int(word))
+            self.state_words[k] = int(word)
+            module_id = config.module_ids[k]
+            if flags & ModuleState.ERROR:
+                self._refuse(f"module {module_id} reports ERROR (state {_flag_names(flags)}): "
+                             f"clear the fault, then RESET it")
+            if not flags & ModuleState.HOME_OK:
+                self._refuse(f"module {module_id} is not homed (state {_flag_names(flags)}): "
+                             f"run Init (HOME) first")
+            if flags & ModuleState.HALTED:
+                halted.append(k)
+        if halted:
+            # A halted module without error (e.g. halted at the end of the last run) is
+            # released with RESET, then checked again.
+            self._ask_all(lambda k: Reset(), "RESET", only=halted)
+            for k, word in self._ask_all(lambda k: GetParameter(Parameter.ACT_STATE),
+                                         "state after RESET", only=halted).items():
+                self.state_words[k] = int(word)
+                if state_flags(int(word)) & (ModuleState.HALTED | ModuleState.ERROR):
+                    self._refuse(f"module {config.module_ids[k]} stays halted after RESET "
+                                 f"(state {_flag_names(state_flags(int(word)))})")
+        velocity = np.array(config.max_velocity) * config.velocity_percent / 100.0
+        acceleration = np.array(config.max_acceleration) * config.acceleration_percent / 100.0
+        for parameter, values in ((Parameter.FRAMP_VEL, velocity), (Parameter.FRAMP_ACC, acceleration)):
+            echoes = self._ask_all(lambda k: SetParameter(parameter, float(values[k])), parameter.name)
+            for k, echo in echoes.items():
+                if not math.isclose(float(echo), float(values[k]), rel_tol=1e-6):
+                    self._refuse(f"module {config.module_ids[k]} set {parameter.name} to {echo:g}, "
+                                 f"not the requested {values[k]:g}")
+        positions = self._ask_all(lambda k: GetParameter(Parameter.FPOS), "position (FPOS)")
+        for k, q in positions.items():
+            self.position[k] = float(q)
+            if abs(q) > self.limit[k] + 1e-6:
+                self._refuse(f"module {config.module_ids[k]} is at {math.degrees(q):.2f} deg, beyond its "
+                             f"limit +-{math.degrees(self.limit[k]):.1f} deg")
+        self.started = True
+        return self.position.copy()
+
+    def _refuse(self, message: str):
+        self.halt_all(f"start-up refused: {message}")
+        self._wait_for_halt_acks()
+        raise StartupRefused(message)
+
+    def _ask_all(self, make, what: str, only=None) -> dict[int, object]:
+        """Sends ``make(k)`` to each module (or those in ``only``) and collects the replies'
+        values within ``startup_timeout``; refuses the start if any module stays silent."""
+        modules = list(range(self.n)) if only is None else list(only)
+        self._startup_replies = {}
+        for k in modules:
+            self._send(encode(make(k), self.config.module_ids[k]))
+        deadline = self.clock.now() + self.config.startup_timeout
+        while True:
+            self._drain()
+            if all(k in self._startup_replies for k in modules) or self.clock.now() >= deadline:
+                break
+            self.clock.wait(min(0.0005, max(deadline - self.clock.now(), 0.0)))
+        missing = [self.config.module_ids[k] for k in modules if k not in self._startup_replies]
+        if missing:
+            names = ", ".join(str(m) for m in missing)
+            message = (f"module{'s' if len(missing) > 1 else ''} {names} did not answer the {what} "
+                       f"request within {self.config.startup_timeout * 1e3:g} ms: check power, "
+                       f"module ids and the bit rate ({self.config.bit_rate} bit/s)")
+            self.halt_all(f"start-up refused: {message}")
+            raise StartupRefused(message)
+        return {k: self._startup_replies[k] for k in modules}
+
+    # -- the 1 ms exchange ----------------------------------------------------------------
+
+    def tick(self, t: float, position_commanded) -> TickResult:
+        """One tick at time ``t`` [s] with the latest targets [rad]."""
+        if not self.started:
+            raise RuntimeError("PowerCubeBusDriver.tick before start()")
+        if not self.clock.realtime:
+            self.clock.time = t
+        else:
+            now = self.clock.now()
+            self.tick_wall_times.append(now)
+            lateness = now - t
+            self.tick_lateness.append(lateness)
+            if lateness > self.config.deadline_margin:
+                self.counters.missed_deadlines += 1
+                self.halt_all(f"the control loop missed its deadline: tick at t = {t:.3f} s ran "
+                              f"{lateness * 1e3:.2f} ms late (margin {self.config.deadline_margin * 1e3:g} ms)")
+        self.counters.ticks += 1
+        if self._first_tick is None:
+            self._first_tick = t
+        self._last_tick = t
+        self._drain()
+        for k, pending in list(self._pending.items()):
+            if t - pending.sent_at >= self.config.reply_timeout - 1e-9:
+                self.counters.replies_missed += 1
+                del self._pending[k]
+                self.fault = True
+                self.halt_all(f"module {self.config.module_ids[k]}: no reply to FRAMP_EXT sent at "
+                              f"t = {pending.sent_at:.3f} s within {self.config.reply_timeout * 1e3:g} ms")
+        if not self.halted:
+            self._send_targets(t, np.asarray(position_commanded, dtype=float))
+        self._tick_index += 1
+        return TickResult(self.position.copy(), self.velocity.copy(), self.status())
+
+    def _send_targets(self, t: float, targets: np.ndarray) -> None:
+        for k in self.schedule.modules_in_tick(self._tick_index):
+            if k in self._pending:
+                continue  # still waiting for this module's last reply
+            target = float(targets[k])
+            if not (math.isfinite(target) and abs(target) <= self.limit[k] + 1e-9):
+                self.counters.refused_targets += 1
+                self.fault = True
+                self.halt_all(f"module {self.config.module_ids[k]}: target {math.degrees(target):.3f} deg "
+                              f"refused, outside the joint limit +-{math.degrees(self.limit[k]):.1f} deg")
+                return
+            if self._send(encode(SetMotion(Motion.FRAMP_EXT, target), self.config.module_ids[k])):
+                self._pending[k] = _Pending(t, target)
+            if self.halted:
+                return
+        if t - self._last_watchdog >= self.config.watchdog_period - 1e-9:
+            if self._send(encode(Watchdog())):
+                self._last_watchdog = t
+
+    def _send(self, frame: Frame) -> bool:
+        message = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
+                              timestamp=self.clock.now() if not self.clock.realtime else time.time())
+        try:
+            self.bus.send(message)
+        except can.CanError as error:
+            self.counters.send_errors += 1
+            self.fault = True
+            if not self.halted:
+                self.halt_all(f"the CAN bus failed on send ({type(error).__name__}: {error})")
+            return False
+        self.counters.frames_sent += 1
+        self.counters.bits_sent += frame_bits(len(frame.data))
+        if self.frame_log is not None:
+            self.frame_log.on_message_received(message)
+        return True
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                message = self.bus.recv(timeout=0.0)
+            except can.CanError as error:
+                self.fault = True
+                self.halt_all(f"the CAN bus failed on receive ({type(error).__name__}: {error})")
+                return
+            if message is None:
+                return
+            self.counters.frames_received += 1
+            self.counters.bits_received += frame_bits(min(len(message.data), 8))
+            if self.frame_log is not None:
+                self.frame_log.on_message_received(message)
+            self._handle(message)
+
+    def _handle(self, message: can.Message) -> None:
+        k = self._reply_id.get(message.arbitration_id)
+        if k is None or message.is_extended_id or message.is_remote_frame or message.is_error_frame:
+            self.counters.ignored_frames += 1
+            return
+        try:
+            _, reply = decode(Frame(message.arbitration_id, bytes(message.data)))
+        except (MalformedFrame, ValueError):
+            self.counters.malformed_frames += 1
+            return
+        if isinstance(reply, MotionReply):
+            pending = self._pending.pop(k, None)
+            if pending is None and k in self._abandoned:
+                self._abandoned.discard(k)
+                self.counters.replies_after_halt += 1
+                return
+            if pending is None or not self.started:
+                self.counters.unexpected_replies += 1
+                return
+            previous, previous_time = self.position[k], self._sample_time[k]
+            self.position[k] = reply.position
+            if math.isfinite(previous_time) and pending.sent_at > previous_time:
+                self.velocity[k] = (reply.position - previous) / (pending.sent_at - previous_time)
+            self._sample_time[k] = pending.sent_at
+            word = int(self.state_words[k]) & ~int(ModuleState.MOTION | ModuleState.RAMP_END)
+            if reply.short_state & ShortState.MOTION:
+                word |= int(ModuleState.MOTION)
+            if reply.short_state & ShortState.RAMP_END:
+                word |= int(ModuleState.RAMP_END)
+            self.state_words[k] = word
+            if reply.short_state & ShortState.NOT_OK and not self.halted:
+                self.fault = True
+                self.halt_all(f"module {self.config.module_ids[k]} reports NOT_OK (an error, a halt or "
+                              f"lost homing) in its reply at t = {self._last_tick:.3f} s")
+                if self._send(encode(GetParameter(Parameter.ACT_STATE), self.config.module_ids[k])):
+                    self._diagnosis_pending.add(self.config.module_ids[k])
+        elif isinstance(reply, ParameterReply):
+            if not self.started or self.halted:
+                self._startup_replies[k] = reply.value
+                if reply.parameter == Parameter.ACT_STATE and self.halted:
+                    self.state_words[k] = int(reply.value)
+                    self.module_diagnosis[self.config.module_ids[k]] = _flag_names(state_flags(int(reply.value)))
+                    self._diagnosis_pending.discard(self.config.module_ids[k])
+            else:
+                self.counters.unexpected_replies += 1
+        elif isinstance(reply, CommandReply):
+            if reply.command == Command.HALT:
+                self.halt_acknowledged.add(self.config.module_ids[k])
+            self._startup_replies[k] = reply.command
+        else:
+            self.counters.ignored_frames += 1
+
+    # -- halt and shutdown ----------------------------------------------------------------
+
+    def halt_all(self, reason: str) -> None:
+        """Sends HALT to every module (once); the first reason is kept."""
+        if self.halted:
+            return
+        self.halted = True
+        self.halt_reason = reason
+        self.halt_time = self.clock.now()
+        self._abandoned.update(self._pending)
+        self._pending.clear()
+        for module_id in self.config.module_ids:
+            if not self._send(encode(Halt(), module_id)):
+                self.halt_reason += ("; HALT could not be sent (the bus fails): the modules' "
+                                     "watchdog halts them once the WATCHDOG broadcasts stop")
+                break
+
+    def _wait_for_halt_acks(self, timeout: float | None = None) -> None:
+        deadline = self.clock.now() + (self.config.startup_timeout if timeout is None else timeout)
+        while ((len(self.halt_acknowledged) < self.n or self._diagnosis_pending)
+               and self.clock.now() < deadline):
+            self.clock.wait(0.0005)
+            self._drain()
+
+    def shutdown(self, reason: str = "shutdown") -> None:
+        """HALTs every module (if not yet) and waits briefly for their acknowledgements."""
+        self.halt_all(reason)
+        self._wait_for_halt_acks(self.config.shutdown_timeout)
+
+    def status(self) -> np.ndarray:
+        """The robot block's status vector (SPEC §7): n state words, fault, halted."""
+        status = np.zeros(status_size(self.n))
+        words = self.state_words.copy()
+        if self.halted:
+            words |= int(ModuleState.HALTED)
+        status[: self.n] = words
+        status[status_fault_index(self.n)] = float(self.fault)
+        status[status_halted_index(self.n)] = float(self.halted)
+        return status
+
+    # -- reports --------------------------------------------------------------------------
+
+    def bus_load_computed(self) -> float:
+        """The schedule's load plus the watchdog broadcast, per tick."""
+        watchdog = frame_time(1, self.config.bit_rate) * self.config.tick / self.config.watchdog_period
+        return self.schedule.bus_load + watchdog / self.config.tick
+
+    def report(self) -> dict:
+        counters = self.counters
+        elapsed = None
+        if self._first_tick is not None and self._last_tick is not None:
+            elapsed = self._last_tick - self._first_tick + self.config.tick
+        report = {
+            "bit_rate": self.config.bit_rate,
+            "modules": list(self.config.module_ids),
+            "modules_per_tick": self.schedule.modules_per_tick,
+            "ticks_per_round": self.schedule.ticks_per_round,
+            "bus_load_computed": self.bus_load_computed(),
+            "bus_load_measured": (None if not elapsed else
+                                  (counters.bits_sent + counters.bits_received) / self.config.bit_rate / elapsed),
+            "counters": dict(counters.__dict__),
+            "halted": self.halted,
+            "halt_reason": self.halt_reason,
+            "halt_time_s": self.halt_time,
+            "halt_acknowledged_by": sorted(self.halt_acknowledged),
+            "module_state_after_halt": {str(k): v for k, v in self.module_diagnosis.items()},
+        }
+        if self.clock.realtime and len(self.tick_wall_times) > 1:
+            periods = np.diff(np.array(self.tick_wall_times))
+            lateness = np.array(self.tick_lateness)
+            jitter = np.abs(periods - self.config.tick)
+            report["timing"] = {
+                "tick_period_ms": _percentiles(periods * 1e3),
+                "tick_jitter_ms": _percentiles(jitter * 1e3),
+                "tick_lateness_ms": _percentiles(lateness * 1e3),
+                "diagram_step_ms": (_percentiles(np.array(self.tick_compute_times) * 1e3)
+                                    if self.tick_compute_times else None),
+                "worst_ticks": _worst(self.tick_wall_times, self.tick_compute_times, self.config.tick),
+                "deadline_margin_ms": self.config.deadline_margin * 1e3,
+                "missed_deadlines": counters.missed_deadlines,
+            }
+        return report
+
+
+def _percentiles(values: np.ndarray) -> dict:
+    return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
+            "max": float(values.max()), "mean": float(values.mean()), "count": int(values.size)}
+
+
+def _worst(wall_times, compute_times, tick, count: int = 10) -> list:
+    """The slowest diagram steps: (tick time [s], step duration [ms], tick index mod 100)."""
+    if not compute_times:
+        return []
+    durations = np.array(compute_times)
+    order = np.argsort(durations)[::-1][:count]
+    return [{"t_s": round(i * tick, 4), "step_ms": round(float(durations[i]) * 1e3, 3),
+             "index_mod_100": int(i % 100)} for i in order]
+
+
+def _flag_names(flags: ModuleState) -> str:
+    names = [flag.name for flag in ModuleState if flag & flags]
+    return "|".join(names) if names else "0"
+
+
+__all__ = ["DriverConfig", "PowerCubeBusDriver", "StartupRefused", "SteppedClock", "TickResult", "WallClock"]

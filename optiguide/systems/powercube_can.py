@@ -1,0 +1,53 @@
+"""The robot block over CAN: PowerCube modules behind the robot port contract (SPEC §7)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from optiguide.powercube.driver import PowerCubeBusDriver
+from optiguide.powercube.state import status_size
+
+
+class PowerCubeCanInterface(LeafSystem):
+    """Every ``period`` (1 ms) one exchange with the modules through ``driver``.
+
+    Input  position_commanded (n) [rad]: the latest targets.
+    Output position_measured (n) [rad]: the positions of the modules' last replies.
+    Output velocity_estimated (n) [rad/s]: from successive replies of each module.
+    Output status (n + 2): module state words (ACT_STATE bits, as floats), fault, halted.
+
+    The outputs are discrete state, updated at each tick; the driver's bus and its
+    book-keeping of requests in flight are the hardware's state, outside the Context
+    (a Context cannot rewind real modules).
+    """
+
+    def __init__(self, driver: PowerCubeBusDriver, period: float = 0.001):
+        super().__init__()
+        self._driver = driver
+        n = driver.n
+        self._n = n
+        self._command = self.DeclareVectorInputPort("position_commanded", n)
+        self._position = self.DeclareDiscreteState(n)
+        self._velocity = self.DeclareDiscreteState(n)
+        self._status = self.DeclareDiscreteState(status_size(n))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("position_measured", self._position)
+        self.DeclareStateOutputPort("velocity_estimated", self._velocity)
+        self.DeclareStateOutputPort("status", self._status)
+
+    @property
+    def driver(self) -> PowerCubeBusDriver:
+        return self._driver
+
+    def set_initial_position(self, context, q) -> None:
+        """The modules' positions as the start-up read them."""
+        context.SetDiscreteState(self._position, np.asarray(q, dtype=float))
+        context.SetDiscreteState(self._velocity, np.zeros(self._n))
+        context.SetDiscreteState(self._status, self._driver.status())
+
+    def _update(self, context, discrete_state):
+        result = self._driver.tick(context.get_time(), self._command.Eval(context))
+        discrete_state.set_value(self._position, result.position)
+        discrete_state.set_value(self._velocity, result.velocity)
+        discrete_state.set_value(self._status, result.status)

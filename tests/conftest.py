@@ -1,0 +1,35 @@
+"""Shared fixtures. Every python-can bus a test opens must be shut down by the end of the
+test (SPEC §7.2: the CAN interface and the emulator own their buses' lifetimes)."""
+
+import weakref
+
+import can
+import pytest
+from can.interfaces import virtual
+
+_buses: "weakref.WeakSet[can.BusABC]" = weakref.WeakSet()
+_original_init = can.BusABC.__init__
+
+
+def _tracking_init(self, *args, **kwargs):
+    _original_init(self, *args, **kwargs)
+    _buses.add(self)
+
+
+can.BusABC.__init__ = _tracking_init
+
+
+def open_buses() -> list:
+    """The python-can buses created so far and not shut down."""
+    return [bus for bus in list(_buses) if not getattr(bus, "_is_shutdown", True)]
+
+
+@pytest.fixture(autouse=True)
+def no_can_bus_left_open():
+    yield
+    leaked = open_buses()
+    names = [str(bus.channel_info) for bus in leaked]
+    for bus in leaked:
+        bus.shutdown()
+    assert not leaked, f"python-can buses left open by this test: {names}"
+    assert not virtual.channels, f"virtual CAN channels still in use: {list(virtual.channels)}"
