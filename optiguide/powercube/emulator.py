@@ -11,7 +11,8 @@ host has started sending them.
 Bus timing: one shared medium at the configured bit rate. A request arrives when its
 frame (worst-case bit stuffing) has crossed the bus after the bus was last free; the
 reply goes on the bus as soon as the bus is free again and is delivered when it has
-crossed it. Replies are stamped with that delivery time.
+crossed it (the module answers at once, and its reply id 0x0A0 + n wins arbitration over
+the host's next queued request 0x0E0 + m). Replies are stamped with that delivery time.
 
 Two clocks:
 - **stepped** (tests, deterministic): the host calls :meth:`advance_to` after each of its

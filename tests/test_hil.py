@@ -1,0 +1,165 @@
+"""The hardware-in-the-loop run: the same control diagram with the CAN robot block, over
+python-can's virtual bus against the module emulator, stepped (deterministic)."""
+
+import json
+import os
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from optiguide.cli import main
+from optiguide.control_diagram import build_control_diagram
+from optiguide.experiments.closed_loop import run_closed_loop
+from optiguide.experiments.hil_run import driver_config, run_hil
+from optiguide.powercube import driver as driver_module
+from optiguide.powercube.driver import PowerCubeBusDriver, SteppedClock
+from optiguide.powercube.emulator import PowerCubeEmulator
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.kinematics import AMTEC_R7
+from optiguide.scenario import ScenarioError, load_scenario
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+EXPERIMENT_1 = REPOSITORY / "diagrams" / "experiment1.yaml"
+
+
+@pytest.fixture
+def stepped_driver():
+    """A started driver and its emulator on a private virtual channel."""
+    scenario = load_scenario(EXPERIMENT_1, ["robot.block=powercube_can"])
+    emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel="hil-fixture", preserve_timestamps=True),
+                                 range(1, 8), scenario.q_start, AMTEC_R7.joint_limit, MAX_VELOCITY,
+                                 MAX_ACCELERATION)
+    emulator.time = -0.5
+    clock = SteppedClock(-0.5, emulator.advance_to)
+    bus = can.Bus(interface="virtual", channel="hil-fixture", preserve_timestamps=True)
+    driver = PowerCubeBusDriver(bus, driver_config(scenario), clock)
+    yield scenario, driver, emulator, clock
+    driver.shutdown()
+    emulator.close()
+    bus.shutdown()
+
+
+def test_one_function_builds_the_diagram_with_either_robot_block(stepped_driver):
+    scenario, driver, _, _ = stepped_driver
+    simulated = build_control_diagram(load_scenario(EXPERIMENT_1))
+    hardware = build_control_diagram(scenario, robot_driver=driver)
+    names = lambda d: sorted(s.get_name() for s in d.diagram.GetSystems())
+    assert names(simulated) == names(hardware), "only the station's inside differs"
+    ports = lambda d: sorted(d.station.diagram.get_output_port(i).get_name()
+                             for i in range(d.station.diagram.num_output_ports()))
+    assert set(ports(simulated)) == set(ports(hardware))
+    assert "powercube_can" in [s.get_name() for s in hardware.station.diagram.GetSystems()]
+    with pytest.raises(ScenarioError, match="needs a PowerCube driver"):
+        build_control_diagram(scenario)
+
+
+def test_the_interface_ticks_every_millisecond(stepped_driver):
+    scenario, driver, emulator, clock = stepped_driver
+    from optiguide.systems.powercube_can import PowerCubeCanInterface
+
+    interface = PowerCubeCanInterface(driver)
+    driver.start()
+    clock.wait_until(0.0)
+    context = interface.CreateDefaultContext()
+    interface.set_initial_position(context, driver.position)
+    target = scenario.q_start + np.radians(1.0)
+    interface.GetInputPort("position_commanded").FixValue(context, target)
+    simulator = Simulator(interface, context)
+    times = []
+    original = driver.tick
+
+    def tick(t, q):
+        times.append(t)
+        return original(t, q)
+
+    driver.tick = tick
+    for k in range(1, 501):
+        simulator.AdvanceTo(k * 0.001)
+        emulator.advance_to(k * 0.001)
+    np.testing.assert_allclose(times, np.arange(500) * 0.001, atol=1e-12, err_msg="one tick per ms")
+    np.testing.assert_allclose(interface.GetOutputPort("position_measured").Eval(context), target, atol=1e-6)
+    status = interface.GetOutputPort("status").Eval(context)
+    assert status[7] == 0.0 and status[8] == 0.0, "no fault, not halted"
+
+
+def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path):
+    """SPEC: over the virtual bus with the emulator, Exp. 1 tracks within 10 % of the
+    simulated-plant run's errors (same noise seed)."""
+    scenario = load_scenario(EXPERIMENT_1)
+    simulated = run_closed_loop(scenario, progress=False)
+    report = run_hil(scenario, tmp_path, realtime=False, progress=False)
+    assert report["outcome"] == "completed", report.get("message")
+    hil = report["closed_loop"]["tracking_error"]["loop_on"]
+    sim = simulated["tracking_error"]["loop_on"]
+    for key in ("max_position_mm", "rms_position_mm", "max_angle_deg", "rms_angle_deg"):
+        assert abs(hil[key] - sim[key]) <= 0.10 * sim[key], f"{key}: HIL {hil[key]:.3f}, plant {sim[key]:.3f}"
+    assert report["closed_loop"]["stable"] == simulated["stable"]
+    assert report["counters"]["replies_missed"] == 0 and report["counters"]["ignored_frames"] == 0
+    assert report["bus_load_measured"] < 0.70, "under the ceiling"
+    assert report["emulator"]["all_modules_halted"], "halted at the end of the run"
+
+
+def test_an_injected_fault_halts_names_the_module_and_writes_the_logs(tmp_path, capsys):
+    out, log = tmp_path / "hil", tmp_path / "frames.asc"
+    code = main(["hil", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--stepped", "--quiet",
+                 "--duration", "2.5", "--fault", "error:4@2.0", "--log-frames", str(log)])
+    printed = capsys.readouterr()
+    assert code == 3, printed.out + printed.err
+    assert "HALT: module 4 reports NOT_OK" in printed.out
+    assert "Traceback" not in printed.out + printed.err
+    report = json.loads((out / "hil_report.json").read_text())
+    assert report["outcome"] == "halted" and report["emulator"]["all_modules_halted"]
+    assert report["halt_time_s"] == pytest.approx(2.0, abs=0.005)
+    assert "ERROR" in report["module_state_after_halt"]["4"]
+    assert report["closed_loop"]["stopped_early_at_s"] == pytest.approx(2.01)
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) == report["counters"]["frames_sent"] + report["counters"]["frames_received"]
+
+
+def test_ctrl_c_halts_every_module(tmp_path, monkeypatch):
+    original = driver_module.PowerCubeBusDriver.tick
+
+    def tick(self, t, q):
+        if t >= 0.3:
+            raise KeyboardInterrupt
+        return original(self, t, q)
+
+    monkeypatch.setattr(driver_module.PowerCubeBusDriver, "tick", tick)
+    report = run_hil(load_scenario(EXPERIMENT_1), tmp_path, realtime=False, progress=False, end_time=1.0)
+    assert report["outcome"] == "interrupted"
+    assert report["emulator"]["all_modules_halted"]
+    assert (tmp_path / "hil_report.json").exists()
+
+
+def test_a_robot_away_from_the_start_pose_is_refused(tmp_path, monkeypatch):
+    import optiguide.experiments.hil_run as hil_run
+
+    reference = load_scenario(EXPERIMENT_1)
+    # The emulated modules power up at the reference start; the scenario asks for q1 0.6 deg off.
+    moved = load_scenario(EXPERIMENT_1, ["q_start_deg=[-29.0, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5]"])
+    original = hil_run.PowerCubeEmulator
+    monkeypatch.setattr(hil_run, "PowerCubeEmulator",
+                        lambda bus, ids, q, *args, **kwargs: original(bus, ids, reference.q_start, *args, **kwargs))
+    report = run_hil(moved, tmp_path, realtime=False, progress=False, end_time=0.1)
+    assert report["outcome"] == "refused" and "module 1 is at -29.60 deg" in report["message"], report["message"]
+    assert report["emulator"]["all_modules_halted"]
+
+
+@pytest.mark.skipif("OPTIGUIDE_CAN_INTERFACE" not in os.environ,
+                    reason="real PowerCube modules: set OPTIGUIDE_CAN_INTERFACE (and OPTIGUIDE_CAN_CHANNEL)")
+def test_real_modules_answer_the_startup():
+    bus = can.Bus(interface=os.environ["OPTIGUIDE_CAN_INTERFACE"],
+                  channel=os.environ.get("OPTIGUIDE_CAN_CHANNEL", "can0"),
+                  bitrate=int(os.environ.get("OPTIGUIDE_CAN_BITRATE", "1000000")))
+    try:
+        scenario = load_scenario(EXPERIMENT_1)
+        driver = PowerCubeBusDriver(bus, driver_config(scenario), driver_module.WallClock())
+        q = driver.start()
+        assert np.all(np.abs(q) <= np.array(AMTEC_R7.joint_limit))
+        driver.shutdown()
+        assert driver.halted
+    finally:
+        bus.shutdown()

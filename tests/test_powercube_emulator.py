@@ -1,0 +1,247 @@
+"""The PowerCube host driver against the module emulator on python-can's virtual bus,
+stepped on a simulated clock (deterministic): start-up checks, the 1 ms exchange, bus
+timing, ignored frames, the frame log, and every injected fault ending in a HALT."""
+
+import itertools
+import math
+
+import can
+import numpy as np
+import pytest
+
+from conftest import open_buses
+from optiguide.kinematics import AMTEC_R7
+from optiguide.powercube.driver import DriverConfig, PowerCubeBusDriver, StartupRefused, SteppedClock
+from optiguide.powercube.emulator import SUBSTEP, Fault, FaultyBus, PowerCubeEmulator
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.protocol import frame_time
+from optiguide.reference import Q_REF
+
+TICK = 0.001
+_names = itertools.count()
+
+
+class Rig:
+    """Emulator and driver on a private virtual channel, stepped together."""
+
+    def __init__(self, faults=(), module_ids=range(1, 8), homed=True, config=DriverConfig(), wrap=None,
+                 frame_log=None):
+        self.channel = f"test-{next(_names)}"
+        self.emulator_bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
+        ids = list(module_ids)
+        self.emulator = PowerCubeEmulator(
+            self.emulator_bus, ids, Q_REF[: len(ids)], AMTEC_R7.joint_limit[: len(ids)],
+            MAX_VELOCITY[: len(ids)], MAX_ACCELERATION[: len(ids)], faults=faults, homed=homed)
+        self.emulator.time = -0.5
+        self.clock = SteppedClock(start=-0.5, hardware=self.emulator.advance_to)
+        self.bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
+        self.host_bus = wrap(self.bus, self.clock) if wrap else self.bus
+        self.driver = PowerCubeBusDriver(self.host_bus, config, self.clock, frame_log=frame_log)
+
+    def run(self, targets, duration, start=0.0):
+        """Ticks from ``start`` for ``duration`` with fixed targets (or a function of t)."""
+        self.clock.wait_until(start)
+        result = None
+        for k in range(int(round(duration / TICK))):
+            t = start + k * TICK
+            result = self.driver.tick(t, targets(t) if callable(targets) else targets)
+            self.emulator.advance_to(t + TICK)
+        return result
+
+    def close(self):
+        self.driver.shutdown()
+        self.emulator.close()
+        self.host_bus.shutdown()
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def rig_factory():
+    rigs = []
+
+    def make(**kwargs):
+        rig = Rig(**kwargs)
+        rigs.append(rig)
+        return rig
+
+    yield make
+    for rig in rigs:
+        rig.close()
+
+
+def test_startup_reads_positions_and_sets_the_ramp_limits(rig_factory):
+    rig = rig_factory()
+    q = rig.driver.start()
+    np.testing.assert_allclose(q, Q_REF, atol=1e-6, err_msg="positions as float32 from FPOS")
+    config = rig.driver.config
+    np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * config.velocity_percent / 100, rtol=1e-6)
+    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * config.acceleration_percent / 100,
+                               rtol=1e-6)
+    assert not rig.driver.halted
+
+
+@pytest.mark.parametrize("case, message", [
+    ("missing", "module 7 did not answer"),
+    ("not_homed", "is not homed"),
+    ("error", "module 3 reports ERROR"),
+])
+def test_startup_refuses_unfit_modules(rig_factory, case, message):
+    rig = rig_factory(module_ids=range(1, 7) if case == "missing" else range(1, 8),
+                      homed=case != "not_homed")
+    if case == "error":
+        rig.emulator.modules[2].error = True
+    if case == "missing":
+        # The driver expects seven modules; the bus carries six.
+        rig.driver.config = DriverConfig()
+    with pytest.raises(StartupRefused, match=message):
+        rig.driver.start()
+    assert rig.driver.halted, "what answered is halted"
+    assert not rig.driver.started
+
+
+def test_a_halted_module_without_error_is_reset_at_startup(rig_factory):
+    rig = rig_factory()
+    rig.emulator.modules[4].halted = True
+    rig.driver.start()
+    assert not rig.emulator.modules[4].halted
+
+
+def test_the_exchange_moves_the_modules_and_measures_them(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    target = Q_REF + np.radians([5, -5, 5, -5, 10, -10, 10])
+    rig.run(target, 3.0)
+    np.testing.assert_allclose(rig.emulator.positions(), target, atol=1e-12,
+                               err_msg="FRAMP lands exactly on the target")
+    result = rig.run(target, 0.01, start=3.0)
+    np.testing.assert_allclose(result.position, target, atol=1e-6, err_msg="measured = replied (float32)")
+    np.testing.assert_allclose(result.velocity, 0.0, atol=1e-6)
+    counters = rig.driver.counters
+    assert counters.replies_missed == 0 and counters.ignored_frames == 0
+    # 2 modules per 1 ms tick at 1 Mbit/s (SPEC decision: under the 70 % ceiling).
+    assert rig.driver.schedule.modules_per_tick == 2
+    report = rig.driver.report()
+    assert report["bus_load_computed"] == pytest.approx(0.506, abs=0.001)
+    assert report["bus_load_measured"] == pytest.approx(report["bus_load_computed"], abs=0.01)
+
+
+def test_velocity_estimate_while_moving(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    target = Q_REF - np.sign(Q_REF) * np.radians(35.0)  # towards the middle of each range
+    result = rig.run(target, 1.0)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    # After 1 s at 25 % Acc/Vel every module cruises at a quarter of its max velocity.
+    cruise = np.array(MAX_VELOCITY) * 0.25
+    np.testing.assert_allclose(result.velocity, -np.sign(Q_REF) * cruise, rtol=1e-3)
+
+
+def test_reply_timing_follows_the_bit_rate(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    rig.clock.wait_until(0.0)
+    listener = can.Bus(interface="virtual", channel=rig.channel, preserve_timestamps=True)
+    try:
+        rig.driver.tick(0.0, Q_REF)
+        rig.emulator.advance_to(TICK)
+        replies = []
+        while (message := listener.recv(timeout=0.0)) is not None:
+            if message.arbitration_id & ~0x1F == 0x0A0:
+                replies.append(message)
+    finally:
+        listener.shutdown()
+    request, reply = frame_time(6, 1_000_000), frame_time(8, 1_000_000)
+    # One bus (worst-case stuffing): request 1, then reply 1 (id 0x0A1 wins arbitration over
+    # the queued request 0x0E2), then request 2 and reply 2.
+    assert [m.timestamp for m in replies] == pytest.approx([request + reply, 2 * request + 2 * reply])
+
+
+def test_out_of_limit_target_is_refused_and_halts(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    target = Q_REF.copy()
+    target[0] = AMTEC_R7.joint_limit[0] + 0.01
+    rig.run(target, 0.005)
+    assert rig.driver.halted and "module 1" in rig.driver.halt_reason and "refused" in rig.driver.halt_reason
+    assert rig.driver.counters.refused_targets == 1
+    assert rig.emulator.target[0] == pytest.approx(Q_REF[0]), "the target never reached the module"
+    assert rig.emulator.all_halted()
+
+
+def test_foreign_and_malformed_frames_are_ignored_and_counted(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    other = can.Bus(interface="virtual", channel=rig.channel)
+    try:
+        rig.clock.wait_until(0.0)
+        rig.driver.tick(0.0, Q_REF)
+        other.send(can.Message(arbitration_id=0x123, data=[1, 2, 3], is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x0A1, data=[0x0B, 0x0E, 0, 0], is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x0A9, data=[0x0A, 0x27, 0, 0, 0, 0], is_extended_id=False))
+        rig.emulator.advance_to(TICK)
+        rig.driver.tick(TICK, Q_REF)
+    finally:
+        other.shutdown()
+    counters = rig.driver.counters
+    assert counters.ignored_frames == 2, "0x123 and a reply from module 9, which is not ours"
+    assert counters.malformed_frames == 1, "a motion reply with 4 bytes"
+    assert not rig.driver.halted
+
+
+FAULTS = [
+    (Fault("drop_replies", 3, at=0.05), "module 3: no reply"),
+    (Fault("late_replies", 2, at=0.05, delay=0.02), "module 2: no reply"),
+    (Fault("error", 4, at=0.05), "module 4 reports NOT_OK"),
+    (Fault("halt", 5, at=0.05), "module 5 reports NOT_OK"),
+    (Fault("send_raises", None, at=0.05), "bus failed on send"),
+]
+
+
+@pytest.mark.parametrize("fault, message", FAULTS, ids=[f.kind for f, _ in FAULTS])
+def test_every_injected_fault_ends_in_a_halt_of_all_modules(rig_factory, fault, message):
+    wrap = (lambda bus, clock: FaultyBus(bus, fault.at, clock.now)) if fault.kind == "send_raises" else None
+    rig = rig_factory(faults=[fault], wrap=wrap)
+    rig.driver.start()
+    rig.run(Q_REF + 0.1, 0.2)
+    assert rig.driver.halted, f"{fault.describe()} did not halt"
+    assert message in rig.driver.halt_reason, rig.driver.halt_reason
+    assert rig.driver.halt_time == pytest.approx(fault.at, abs=rig.driver.config.reply_timeout + 0.004)
+    rig.driver.shutdown()
+    assert rig.emulator.all_halted(), "every module halted (by HALT or, on a dead bus, by its watchdog)"
+    if fault.kind in ("error", "halt"):
+        state = rig.driver.report()["module_state_after_halt"][str(fault.module)]
+        assert ("ERROR" if fault.kind == "error" else "HALTED") in state
+
+
+def test_the_frame_log_holds_every_frame(rig_factory, tmp_path):
+    path = tmp_path / "frames.asc"
+    logger = can.Logger(str(path))
+    rig = rig_factory(frame_log=logger)
+    rig.driver.start()
+    rig.run(Q_REF, 0.05)
+    rig.driver.shutdown()
+    logger.stop()
+    frames = list(can.LogReader(str(path)))
+    counters = rig.driver.counters
+    assert len(frames) == counters.frames_sent + counters.frames_received
+    assert {f.arbitration_id for f in frames} >= {0x0E1, 0x0C1, 0x0A1, 0x100}
+
+
+def test_the_bus_leak_check_sees_an_open_bus():
+    bus = can.Bus(interface="virtual", channel="leak-check")
+    try:
+        assert bus in open_buses()
+    finally:
+        bus.shutdown()
+    assert bus not in open_buses()
+
+
+def test_fault_parsing():
+    assert Fault.parse("error:4@3.0") == Fault("error", 4, 3.0)
+    assert Fault.parse("late_replies:2@1+0.05") == Fault("late_replies", 2, 1.0, 0.05)
+    assert Fault.parse("send_raises@2.5") == Fault("send_raises", None, 2.5)
+    for bad, message in (("explode:1", "unknown fault"), ("error", "needs a module"),
+                         ("error:x@1", "form KIND"), ("send_raises:3", "names no module")):
+        with pytest.raises(ValueError, match=message):
+            Fault.parse(bad)
+    assert math.isclose(SUBSTEP, 0.00025)
