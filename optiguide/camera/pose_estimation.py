@@ -6,6 +6,8 @@ object frame O (Table 6.2), p_EL the diodes' positions in the EE frame E.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from optiguide.camera.optics import Intrinsics, ray_direction
@@ -17,22 +19,37 @@ COPLANAR_TOLERANCE = 1e-6
 
 
 def triangulate(sensor_1, sensor_2, intrinsics: tuple[Intrinsics, Intrinsics],
-                X_OK: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, float]:
-    """Position p_OL [m] of one diode seen at sensor points (x_s, y_s) by cameras 1, 2.
+                X_OK: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray | float]:
+    """Position p_OL [m] of a diode seen at sensor points (x_s, y_s) by cameras 1, 2;
+    ``sensor_1``, ``sensor_2`` of shape (2,) or (n, 2) for n diodes at once.
 
     Eq. 6.22-6.23 give each camera's ray; eq. 6.63 solves the depths z_1, z_2 along the
-    two rays in the least-squares sense; eq. 6.60 and 6.64 turn them into the diode's
-    position in O as seen from either camera, and eq. 6.65 averages the two. Also returns
-    the distance between the two estimates (how far the rays miss each other) [m].
+    two rays in the least-squares sense (its 2x2 normal equations, solved in closed
+    form); eq. 6.60 and 6.64 turn them into the diode's position in O as seen from either
+    camera, and eq. 6.65 averages the two. Also returns the distance between the two
+    estimates (how far the rays miss each other) [m]. Parallel rays give nan.
     """
-    d_1 = X_OK[0][:3, :3] @ ray_direction(*sensor_1, intrinsics[0])
-    d_2 = X_OK[1][:3, :3] @ ray_direction(*sensor_2, intrinsics[1])
-    A = np.column_stack([d_1, -d_2])  # eq. 6.63
+    sensor_1, sensor_2 = np.asarray(sensor_1, dtype=float), np.asarray(sensor_2, dtype=float)
+    d_1 = ray_direction(sensor_1[..., 0], sensor_1[..., 1], intrinsics[0]) @ X_OK[0][:3, :3].T
+    d_2 = ray_direction(sensor_2[..., 0], sensor_2[..., 1], intrinsics[1]) @ X_OK[1][:3, :3].T
     b = X_OK[1][:3, 3] - X_OK[0][:3, 3]
-    (z_1, z_2), *_ = np.linalg.lstsq(A, b, rcond=None)
-    p_1 = X_OK[0][:3, 3] + z_1 * d_1  # eq. 6.64
-    p_2 = X_OK[1][:3, 3] + z_2 * d_2
-    return 0.5 * (p_1 + p_2), float(np.linalg.norm(p_1 - p_2))  # eq. 6.65
+    # Eq. 6.63, A = [d_1, -d_2], A z = b: (A^T A) z = A^T b.
+    a11 = np.sum(d_1 * d_1, axis=-1)
+    a12 = -np.sum(d_1 * d_2, axis=-1)
+    a22 = np.sum(d_2 * d_2, axis=-1)
+    r1 = d_1 @ b
+    r2 = -(d_2 @ b)
+    determinant = a11 * a22 - a12 * a12
+    parallel = np.abs(determinant) <= 1e-12 * a11 * a22
+    determinant = np.where(parallel, np.nan, determinant)
+    z_1 = (a22 * r1 - a12 * r2) / determinant
+    z_2 = (a11 * r2 - a12 * r1) / determinant
+    p_1 = X_OK[0][:3, 3] + z_1[..., None] * d_1  # eq. 6.64
+    p_2 = X_OK[1][:3, 3] + z_2[..., None] * d_2
+    miss = np.linalg.norm(p_1 - p_2, axis=-1)
+    if miss.ndim == 0:
+        miss = float(miss)
+    return 0.5 * (p_1 + p_2), miss  # eq. 6.65
 
 
 def check_diode_layout(p_EL) -> np.ndarray:
@@ -40,6 +57,14 @@ def check_diode_layout(p_EL) -> np.ndarray:
     p_EL = np.asarray(p_EL, dtype=float)
     if p_EL.shape != (4, 3) or not np.all(np.isfinite(p_EL)):
         raise ValueError(f"the diode positions p_EL must be 4 finite 3-vectors, got {p_EL.shape}")
+    _check_not_coplanar(p_EL.tobytes())
+    return p_EL
+
+
+@functools.lru_cache(maxsize=64)
+def _check_not_coplanar(layout: bytes) -> None:
+    # Cached: every camera cycle checks the same layout (the SVD cost ~50 us a time).
+    p_EL = np.frombuffer(layout).reshape(4, 3)
     smallest = np.linalg.svd(np.column_stack([p_EL, np.ones(4)]), compute_uv=False)[-1]
     if smallest < COPLANAR_TOLERANCE:
         raise ValueError(
@@ -47,7 +72,6 @@ def check_diode_layout(p_EL) -> np.ndarray:
             f"singular (smallest singular value {smallest:.2e} < {COPLANAR_TOLERANCE:g}); "
             "move one diode out of the plane of the others"
         )
-    return p_EL
 
 
 def project_to_rotation(M: np.ndarray) -> np.ndarray:

@@ -18,7 +18,6 @@ and is exact for a constant background.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,8 +46,14 @@ def volts_to_chip(X, Y, config: PsdConfig):
 def background_compensation(x_i, y_i, S_i, x_0, y_0, S_0, minimum_signal: float):
     """Eq. 6.15: the diode's own centroid from the lit slot (x_i, y_i, S_i) and the pause
     slot (x_0, y_0, S_0). Returns (x, y, valid); invalid (nan) when S_i - S_0 is below
-    ``minimum_signal`` [V], i.e. the diode is not (or hardly) seen."""
+    ``minimum_signal`` [V], i.e. the diode is not (or hardly) seen. Scalars or arrays
+    (element-wise, broadcast)."""
+    S_i, S_0 = np.asarray(S_i, dtype=float), np.asarray(S_0, dtype=float)
     difference = S_i - S_0
-    if not (difference >= minimum_signal):
-        return math.nan, math.nan, False
-    return (S_i * x_i - S_0 * x_0) / difference, (S_i * y_i - S_0 * y_0) / difference, True
+    valid = difference >= minimum_signal  # False for nan too
+    safe = np.where(valid, difference, 1.0)
+    x = np.where(valid, (S_i * x_i - S_0 * x_0) / safe, np.nan)
+    y = np.where(valid, (S_i * y_i - S_0 * y_0) / safe, np.nan)
+    if valid.ndim == 0:
+        return float(x), float(y), bool(valid)
+    return x, y, valid

@@ -256,21 +256,17 @@ class CycleResult:
 def process_cycle(slot_means: np.ndarray, config: StereoCameraConfig) -> CycleResult:
     """Background compensation (eq. 6.15), stereo triangulation (eq. 6.63-6.65) and the
     pose from the diodes (eq. 6.73 or the SVD fit) for one cycle's slot means (2, 5, 3)."""
-    corrected = np.full((NUM_CAMERAS, NUM_DIODES, 2), np.nan)
-    diode_valid = np.zeros((NUM_CAMERAS, NUM_DIODES), dtype=bool)
-    for k in range(NUM_CAMERAS):
-        X0, Y0, S0 = slot_means[k, PAUSE_SLOT]
-        x0, y0 = volts_to_chip(X0, Y0, config.psd)
-        for i in range(NUM_DIODES):
-            Xi, Yi, Si = slot_means[k, i]
-            xi, yi = volts_to_chip(Xi, Yi, config.psd)
-            x, y, ok = background_compensation(xi, yi, Si, x0, y0, S0, config.minimum_signal)
-            corrected[k, i] = (x, y)
-            diode_valid[k, i] = ok
+    # Both cameras' four diode slots at once against their pause slot.
+    lit, pause = slot_means[:, :NUM_DIODES], slot_means[:, PAUSE_SLOT, None]
+    x_i, y_i = volts_to_chip(lit[..., 0], lit[..., 1], config.psd)
+    x_0, y_0 = volts_to_chip(pause[..., 0], pause[..., 1], config.psd)
+    x, y, diode_valid = background_compensation(x_i, y_i, lit[..., 2], x_0, y_0, pause[..., 2],
+                                                config.minimum_signal)
+    corrected = np.stack([x, y], axis=-1)
     seen = diode_valid.all(axis=0)
     p_OL = np.full((NUM_DIODES, 3), np.nan)
-    for i in np.flatnonzero(seen):
-        p_OL[i], _ = triangulate(corrected[0, i], corrected[1, i], config.intrinsics, config.X_OK)
+    if seen.any():
+        p_OL[seen], _ = triangulate(corrected[0, seen], corrected[1, seen], config.intrinsics, config.X_OK)
     needed = NUM_DIODES if config.estimator == "linear" else 3
     if seen.sum() < needed:
         missing = [i + 1 for i in range(NUM_DIODES) if not seen[i]]

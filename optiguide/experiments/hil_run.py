@@ -5,6 +5,9 @@ measured joint angles and the simulated slide.
 - ``interface="virtual"`` starts a :class:`PowerCubeEmulator` on a python-can virtual
   bus: in real time on a thread (``realtime=True``), or stepped with the simulation's
   clock (``realtime=False``; deterministic, for tests).
+- ``interface="udp_multicast"`` runs the emulator in a process of its own, on the wall
+  clock, over python-can's UDP multicast bus on loopback: the emulator then takes
+  neither the host's GIL nor its core (real time only).
 - Any other python-can interface (``socketcan``, ``pcan``, ``kvaser``, ...) talks to
   real modules; then the run is always in real time.
 
@@ -39,11 +42,13 @@ from optiguide.powercube.driver import (
     SteppedClock,
     WallClock,
 )
-from optiguide.powercube.emulator import Fault, FaultyBus, PowerCubeEmulator
+from optiguide.powercube.emulator import EmulatorProcess, Fault, FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 
 STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
+EMULATED_INTERFACES = ("virtual", "udp_multicast")
+UDP_MULTICAST_GROUP = "239.74.163.2"  # python-can's IPv4 default group
 TICK = 0.001
 _channels = itertools.count()
 
@@ -77,10 +82,11 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
+    emulated = can_config.interface in EMULATED_INTERFACES
     if can_config.interface != "virtual" and not realtime:
-        raise ValueError("real modules run in real time only (stepped runs need the emulator)")
-    if can_config.interface != "virtual" and any(f.kind != "send_raises" for f in faults):
-        raise ValueError("faults other than send_raises need the emulator (--interface virtual)")
+        raise ValueError("stepped runs need the in-process emulator (--interface virtual)")
+    if not emulated and any(f.kind != "send_raises" for f in faults):
+        raise ValueError("faults other than send_raises need the emulator (--interface virtual or udp_multicast)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     config = driver_config(scenario)
@@ -107,6 +113,19 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 emulator.time = clock.now()
                 stack.callback(emulator.close)
                 bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+            elif can_config.interface == "udp_multicast":
+                group = channel if _is_ip_address(channel) else UDP_MULTICAST_GROUP
+                # A port of its own per process: concurrent runs never hear each other.
+                bus_arguments = dict(interface="udp_multicast", channel=group, fd=False,
+                                     port=43113 + os.getpid() % 2000)
+                emulator = EmulatorProcess(bus_arguments, dict(
+                    module_ids=config.module_ids, q_initial=list(scenario.q_start),
+                    joint_limit=list(AMTEC_R7.joint_limit), max_velocity=list(MAX_VELOCITY),
+                    max_acceleration=list(MAX_ACCELERATION), bit_rate=can_config.bit_rate, faults=faults))
+                stack.callback(emulator.close)
+                emulator.launch()
+                bus = can.Bus(**bus_arguments)
+                clock = WallClock(start=-STARTUP_WINDOW)  # after the process's slow start
             else:
                 bus = can.Bus(interface=can_config.interface, channel=channel, bitrate=can_config.bit_rate)
             stack.callback(bus.shutdown)
@@ -118,13 +137,16 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             if log_frames is not None:
                 logger = can.Logger(str(log_frames))
                 stack.callback(logger.stop)
-            driver = PowerCubeBusDriver(bus, config, clock, frame_log=logger)
+            driver = PowerCubeBusDriver(bus, config, clock, frame_log=logger,
+                                        bus_echoes_own_frames=can_config.interface == "udp_multicast")
             control = build_control_diagram(scenario, robot_driver=driver)
             if emulator is not None:
                 if realtime:
                     emulator.start(t0=clock.t0)
                 else:
                     clock.hardware = emulator.advance_to
+                if isinstance(emulator, EmulatorProcess):
+                    clock.wait(0.05)  # the emulator's loop is running
             stack.callback(driver.shutdown)  # HALT, whatever ends the run
             if realtime:
                 # Drake's and the emulator's threads hand the GIL over every 0.1 ms
@@ -147,9 +169,14 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         except _Terminated:
             outcome = "interrupted"
             report["message"] = "terminated (SIGTERM): all modules halted"
-        except (can.CanError, OSError, ValueError) as error:
+        except Exception as error:  # noqa: BLE001 -- halt, log and report whatever went wrong
+            import traceback
+
             outcome = "error"
-            report["message"] = f"{type(error).__name__}: {error}"
+            last = traceback.extract_tb(error.__traceback__)[-1]
+            report["message"] = (f"{type(error).__name__}: {error} (at {Path(last.filename).name}:"
+                                 f"{last.lineno}); all modules halted")
+            report["traceback"] = traceback.format_exc()
         finally:
             if previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, previous_sigterm)
@@ -160,7 +187,8 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         if outcome == "halted":
             report["message"] = f"HALT: {driver.halt_reason}"
     if emulator is not None:
-        report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted()}
+        report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
+                              "process": "own" if isinstance(emulator, EmulatorProcess) else "this"}
     if log_frames is not None:
         report["frame_log"] = str(log_frames)
     if summary is not None:
@@ -182,6 +210,16 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     quiet = dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, can=can_config))
     with tempfile.TemporaryDirectory() as directory:
         run_hil(quiet, Path(directory), realtime=False, progress=False, end_time=duration, _warm=False)
+
+
+def _is_ip_address(text: str) -> bool:
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        return False
+    return True
 
 
 def threading_main() -> bool:

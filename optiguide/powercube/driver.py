@@ -29,7 +29,10 @@ import numpy as np
 from optiguide.kinematics import AMTEC_R7
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.protocol import (
+    BROADCAST_ID,
+    GET_BASE,
     REPLY_BASE,
+    SET_BASE,
     Command,
     CommandReply,
     Frame,
@@ -78,8 +81,12 @@ class DriverConfig:
     # Shutdown: how long to wait for the HALT acknowledgements (longer than the modules'
     # watchdog, so that a failed bus still ends with halted modules) [s].
     shutdown_timeout: float = 0.1
-    # Real time: a tick later than this HALTs everything [s].
+    # Real time: a tick later than this HALTs everything [s] ...
     deadline_margin: float = 0.0005
+    # ... once the loop has run this long [s]: the first camera cycle's ticks are the
+    # loop's warm-up (first evaluations of every block); their lateness is measured and
+    # reported, as ``late_during_warm_up``, but does not halt.
+    deadline_warm_up: float = 0.1
     watchdog_period: float = 0.01
     velocity_percent: float = 25.0
     acceleration_percent: float = 25.0
@@ -99,6 +106,8 @@ class DriverConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be > 0, got {value}")
+        if not (math.isfinite(self.deadline_warm_up) and self.deadline_warm_up >= 0.0):
+            raise ValueError(f"deadline_warm_up must be >= 0, got {self.deadline_warm_up}")
         if self.reply_timeout < self.tick:
             raise ValueError("reply_timeout must be at least one tick")
         for name in ("velocity_percent", "acceleration_percent"):
@@ -177,7 +186,11 @@ class Counters:
     malformed_frames: int = 0
     unexpected_replies: int = 0
     replies_after_halt: int = 0
+    # Host -> module frames seen on the bus (another host's, or our own where the bus
+    # echoes them, as udp_multicast does): expected on a shared bus, not errors.
+    host_frames_seen: int = 0
     missed_deadlines: int = 0
+    late_during_warm_up: int = 0
     refused_targets: int = 0
     send_errors: int = 0
 
@@ -187,12 +200,16 @@ class PowerCubeBusDriver:
     the bus: whoever opened it shuts it down, after :meth:`shutdown`.
 
     ``frame_log``: a ``can.Listener`` (e.g. ``can.Logger("run.asc")``) that receives
-    every frame sent and received.
+    every frame sent and received. ``bus_echoes_own_frames``: the bus hands our own
+    frames back (python-can's udp_multicast does); they are then logged once, as they
+    come back, and not counted twice in the bus load.
     """
 
     def __init__(self, bus: can.BusABC, config: DriverConfig = DriverConfig(),
-                 clock: SteppedClock | WallClock | None = None, frame_log: can.Listener | None = None):
+                 clock: SteppedClock | WallClock | None = None, frame_log: can.Listener | None = None,
+                 bus_echoes_own_frames: bool = False):
         self.bus = bus
+        self._echo = bus_echoes_own_frames
         self.config = config
         self.clock = clock if clock is not None else SteppedClock()
         self.frame_log = frame_log
@@ -315,7 +332,9 @@ class PowerCubeBusDriver:
             self.tick_wall_times.append(now)
             lateness = now - t
             self.tick_lateness.append(lateness)
-            if lateness > self.config.deadline_margin:
+            if lateness > self.config.deadline_margin and t < self.config.deadline_warm_up:
+                self.counters.late_during_warm_up += 1
+            elif lateness > self.config.deadline_margin:
                 self.counters.missed_deadlines += 1
                 self.halt_all(f"the control loop missed its deadline: tick at t = {t:.3f} s ran "
                               f"{lateness * 1e3:.2f} ms late (margin {self.config.deadline_margin * 1e3:g} ms)")
@@ -324,13 +343,16 @@ class PowerCubeBusDriver:
             self._first_tick = t
         self._last_tick = t
         self._drain()
-        for k, pending in list(self._pending.items()):
-            if t - pending.sent_at >= self.config.reply_timeout - 1e-9:
-                self.counters.replies_missed += 1
-                del self._pending[k]
-                self.fault = True
-                self.halt_all(f"module {self.config.module_ids[k]}: no reply to FRAMP_EXT sent at "
-                              f"t = {pending.sent_at:.3f} s within {self.config.reply_timeout * 1e3:g} ms")
+        overdue = [(k, pending) for k, pending in self._pending.items()
+                   if t - pending.sent_at >= self.config.reply_timeout - 1e-9]
+        for k, _ in overdue:
+            self.counters.replies_missed += 1
+            del self._pending[k]
+        if overdue:
+            self.fault = True
+            k, pending = overdue[0]
+            self.halt_all(f"module {self.config.module_ids[k]}: no reply to FRAMP_EXT sent at "
+                          f"t = {pending.sent_at:.3f} s within {self.config.reply_timeout * 1e3:g} ms")
         if not self.halted:
             self._send_targets(t, np.asarray(position_commanded, dtype=float))
         self._tick_index += 1
@@ -368,7 +390,7 @@ class PowerCubeBusDriver:
             return False
         self.counters.frames_sent += 1
         self.counters.bits_sent += frame_bits(len(frame.data))
-        if self.frame_log is not None:
+        if self.frame_log is not None and not self._echo:
             self.frame_log.on_message_received(message)
         return True
 
@@ -382,13 +404,22 @@ class PowerCubeBusDriver:
                 return
             if message is None:
                 return
-            self.counters.frames_received += 1
-            self.counters.bits_received += frame_bits(min(len(message.data), 8))
             if self.frame_log is not None:
                 self.frame_log.on_message_received(message)
-            self._handle(message)
+            if self._handle(message):
+                self.counters.frames_received += 1
+                self.counters.bits_received += frame_bits(min(len(message.data), 8))
 
-    def _handle(self, message: can.Message) -> None:
+    def _handle(self, message: can.Message) -> bool:
+        """Acts on one received frame; False for an echo of our own (not counted)."""
+        if not message.is_extended_id and (message.arbitration_id == BROADCAST_ID
+                                           or message.arbitration_id & ~0x1F in (SET_BASE, GET_BASE)):
+            self.counters.host_frames_seen += 1
+            return not self._echo
+        self._act(message)
+        return True
+
+    def _act(self, message: can.Message) -> None:
         k = self._reply_id.get(message.arbitration_id)
         if k is None or message.is_extended_id or message.is_remote_frame or message.is_error_frame:
             self.counters.ignored_frames += 1
@@ -520,6 +551,8 @@ class PowerCubeBusDriver:
                 "worst_ticks": _worst(self.tick_wall_times, self.tick_compute_times, self.config.tick),
                 "deadline_margin_ms": self.config.deadline_margin * 1e3,
                 "missed_deadlines": counters.missed_deadlines,
+                "late_during_warm_up": counters.late_during_warm_up,
+                "deadline_warm_up_s": self.config.deadline_warm_up,
             }
         return report
 
