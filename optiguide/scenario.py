@@ -64,8 +64,11 @@ class CanConfig:
     load_ceiling: float = 0.70
     # A request unanswered this long HALTs all modules [s].
     reply_timeout: float = 0.005
-    # In real time, a 1 ms tick later than this HALTs all modules [s].
+    # In real time, a 1 ms bus tick later than this HALTs all modules [s].
     deadline_margin: float = 0.0005
+    # In real time, the control diagram lagging the wall clock by more than this HALTs
+    # all modules [s].
+    diagram_deadline_margin: float = 0.005
 
 
 @dataclass
@@ -202,7 +205,7 @@ class Scenario:
                  "robot.can.module_ids", f"must be 7 distinct ids in 1..31, got {can_config.module_ids}")
         _require(0.0 < can_config.load_ceiling <= 1.0, "robot.can.load_ceiling",
                  f"must lie in (0, 1], got {can_config.load_ceiling}")
-        for key in ("reply_timeout", "deadline_margin"):
+        for key in ("reply_timeout", "deadline_margin", "diagram_deadline_margin"):
             value = getattr(can_config, key)
             _require(math.isfinite(value) and value > 0.0, f"robot.can.{key}", f"must be > 0, got {value}")
         _require(can_config.reply_timeout >= 0.001, "robot.can.reply_timeout",

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import itertools
 import json
 import os
@@ -36,6 +37,7 @@ import numpy as np
 from optiguide.control_diagram import build_control_diagram
 from optiguide.kinematics import AMTEC_R7
 from optiguide.powercube.driver import (
+    BusThread,
     DriverConfig,
     PowerCubeBusDriver,
     StartupRefused,
@@ -58,7 +60,8 @@ def driver_config(scenario: Scenario) -> DriverConfig:
     return DriverConfig(
         module_ids=tuple(can_config.module_ids), bit_rate=can_config.bit_rate,
         load_ceiling=can_config.load_ceiling, tick=TICK, reply_timeout=can_config.reply_timeout,
-        deadline_margin=can_config.deadline_margin, velocity_percent=robot.velocity_percent,
+        deadline_margin=can_config.deadline_margin,
+        diagram_deadline_margin=can_config.diagram_deadline_margin, velocity_percent=robot.velocity_percent,
         acceleration_percent=robot.acceleration_percent,
     )
 
@@ -96,7 +99,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     report: dict = {"scenario": scenario.name, "interface": can_config.interface,
                     "bit_rate": can_config.bit_rate, "realtime": realtime,
                     "faults": [fault.describe() for fault in faults]}
-    outcome, summary, emulator, driver = "error", None, None, None
+    outcome, summary, emulator, driver, bus_thread = "error", None, None, None, None
     previous_sigterm = None
     with contextlib.ExitStack() as stack:
         try:
@@ -154,9 +157,20 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 previous_interval = sys.getswitchinterval()
                 sys.setswitchinterval(1e-4)
                 stack.callback(sys.setswitchinterval, previous_interval)
+                # No cyclic garbage collection during the run: a full collection holds
+                # the GIL for milliseconds. What the run leaves is collected after it.
+                gc.collect()
+                gc.freeze()
+                gc.disable()
+                stack.callback(gc.enable)
+                stack.callback(gc.unfreeze)
             driver.start()
             if not realtime:
                 clock.wait_until(0.0)  # the emulator idles to the start of the run
+            else:
+                bus_thread = BusThread(driver)
+                bus_thread.start()
+                stack.callback(bus_thread.stop)  # before the HALT of driver.shutdown
             summary = run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime,
                                          progress, end_time, driver)
             outcome = "halted" if driver.halted else "completed"
@@ -189,6 +203,8 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     if emulator is not None:
         report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
                               "process": "own" if isinstance(emulator, EmulatorProcess) else "this"}
+    if bus_thread is not None and bus_thread.error is not None:
+        report["bus_thread_error"] = f"{type(bus_thread.error).__name__}: {bus_thread.error}"
     if log_frames is not None:
         report["frame_log"] = str(log_frames)
     if summary is not None:

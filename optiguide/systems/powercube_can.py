@@ -19,7 +19,9 @@ class PowerCubeCanInterface(LeafSystem):
 
     The outputs are discrete state, updated at each tick; the driver's bus and its
     book-keeping of requests in flight are the hardware's state, outside the Context
-    (a Context cannot rewind real modules).
+    (a Context cannot rewind real modules). Stepped, each update is the driver's bus
+    tick; in real time the ticks run on the driver's own thread and the update swaps
+    targets and measurements with it (``PowerCubeBusDriver.exchange``).
     """
 
     def __init__(self, driver: PowerCubeBusDriver, period: float = 0.001):
@@ -47,7 +49,7 @@ class PowerCubeCanInterface(LeafSystem):
         context.SetDiscreteState(self._status, self._driver.status())
 
     def _update(self, context, discrete_state):
-        result = self._driver.tick(context.get_time(), self._command.Eval(context))
+        result = self._driver.exchange(context.get_time(), self._command.Eval(context))
         discrete_state.set_value(self._position, result.position)
         discrete_state.set_value(self._velocity, result.velocity)
         discrete_state.set_value(self._status, result.status)
