@@ -67,8 +67,8 @@ class CanConfig:
     # In real time, a 1 ms bus tick later than this HALTs all modules [s].
     deadline_margin: float = 0.0005
     # In real time, the control diagram lagging the wall clock by more than this HALTs
-    # all modules [s].
-    diagram_deadline_margin: float = 0.005
+    # all modules [s]: one control period (a sleeping process here can wake ms late).
+    diagram_deadline_margin: float = 0.010
 
 
 @dataclass

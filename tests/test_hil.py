@@ -16,7 +16,7 @@ from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.experiments.hil_run import driver_config, run_hil
 from optiguide.powercube import driver as driver_module
 from optiguide.powercube.driver import PowerCubeBusDriver, SteppedClock
-from optiguide.powercube.emulator import PowerCubeEmulator
+from optiguide.powercube.emulator import Fault, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.kinematics import AMTEC_R7
 from optiguide.scenario import ScenarioError, load_scenario
@@ -142,7 +142,7 @@ def test_a_robot_away_from_the_start_pose_is_refused(tmp_path, monkeypatch):
     moved = load_scenario(EXPERIMENT_1, ["q_start_deg=[-29.0, 58.8, -111.6, 69.1, -36.3, -83.4, 30.5]"])
     original = hil_run.PowerCubeEmulator
     monkeypatch.setattr(hil_run, "PowerCubeEmulator",
-                        lambda bus, ids, q, *args, **kwargs: original(bus, ids, reference.q_start, *args, **kwargs))
+                        lambda bus, **kwargs: original(bus, **{**kwargs, "q_initial": list(reference.q_start)}))
     report = run_hil(moved, tmp_path, realtime=False, progress=False, end_time=0.1)
     assert report["outcome"] == "refused" and "module 1 is at -29.60 deg" in report["message"], report["message"]
     assert report["emulator"]["all_modules_halted"]
@@ -163,3 +163,32 @@ def test_real_modules_answer_the_startup():
         assert driver.halted
     finally:
         bus.shutdown()
+
+
+def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
+    """A short real-time run: the driver and the emulator in their own process, the
+    diagram here. Margins are wide (this test checks the plumbing, not the machine's
+    timing; scripts/benchmark_hil.py measures that)."""
+    scenario = load_scenario(EXPERIMENT_1, ["robot.can.deadline_margin=0.05",
+                                            "robot.can.diagram_deadline_margin=0.05"])
+    affinity = os.sched_getaffinity(0)
+    report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=1.0)
+    assert os.sched_getaffinity(0) == affinity, "this process's CPUs are given back after the run"
+    assert report["outcome"] == "completed", report.get("message")
+    assert report["emulator"]["all_modules_halted"], "halted at the end, in the driver's process"
+    assert report["counters"]["replies_missed"] == 0
+    timing = report["timing"]
+    assert timing["bus_ticks_in_own_process"] and timing["tick_period_ms"]["count"] >= 900
+    assert timing["tick_period_ms"]["p50"] == pytest.approx(1.0, abs=0.05)
+    assert report["closed_loop"]["simulated_time_s"] == pytest.approx(1.0)
+
+
+def test_real_time_fault_halts_from_the_driver_process(tmp_path):
+    scenario = load_scenario(EXPERIMENT_1, ["robot.can.deadline_margin=0.05",
+                                            "robot.can.diagram_deadline_margin=0.05"])
+    report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=2.0,
+                     faults=[Fault("drop_replies", 6, at=0.5)])
+    assert report["outcome"] == "halted"
+    assert "module 6: no reply" in report["message"]
+    assert report["halt_time_s"] == pytest.approx(0.5, abs=0.02)
+    assert report["emulator"]["all_modules_halted"]

@@ -2,19 +2,22 @@
 with the PowerCube modules over CAN as the robot block, the camera model fed from the
 measured joint angles and the simulated slide.
 
-- ``interface="virtual"`` starts a :class:`PowerCubeEmulator` on a python-can virtual
-  bus: in real time on a thread (``realtime=True``), or stepped with the simulation's
-  clock (``realtime=False``; deterministic, for tests).
-- ``interface="udp_multicast"`` runs the emulator in a process of its own, on the wall
-  clock, over python-can's UDP multicast bus on loopback: the emulator then takes
-  neither the host's GIL nor its core (real time only).
-- Any other python-can interface (``socketcan``, ``pcan``, ``kvaser``, ...) talks to
-  real modules; then the run is always in real time.
+Stepped (``realtime=False``; deterministic, for tests): driver and
+:class:`PowerCubeEmulator` in this process on a private python-can ``virtual`` channel;
+after each 1 ms tick of the diagram the emulator is advanced through the next interval.
+
+Real time: the driver runs in a process of its own (:class:`DriverProcess`), pinned to
+the last CPU and spinning between its 1 ms ticks, and meets the diagram in shared memory;
+the diagram here paces its 1 ms steps by the wall clock.
+- ``interface="virtual"``: the emulator beside the driver in the driver's process,
+  polled while the driver spins.
+- ``interface="udp_multicast"``: the emulator in a third process, over python-can's UDP
+  multicast bus on loopback (three busy processes on two cores: for machines with more).
+- Any other python-can interface (``socketcan``, ``pcan``, ``kvaser``, ...): real modules.
 
 Times: the start-up (scan, checks, limits) runs at negative times, the run starts at 0.
-In real time each 1 ms tick waits for its wall-clock time, then advances the diagram to
-it; the driver measures each tick's lateness and period. Whatever ends the run (its end,
-a HALT, Ctrl-C, SIGTERM, an exception), every module is HALTed, the frame log closed and
+The driver measures each tick's lateness and period. Whatever ends the run (its end, a
+HALT, Ctrl-C, SIGTERM, an exception), every module is HALTed, the frame log closed and
 ``hil_report.json`` written.
 """
 
@@ -27,7 +30,7 @@ import itertools
 import json
 import os
 import signal
-import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,13 +40,12 @@ import numpy as np
 from optiguide.control_diagram import build_control_diagram
 from optiguide.kinematics import AMTEC_R7
 from optiguide.powercube.driver import (
-    BusThread,
     DriverConfig,
     PowerCubeBusDriver,
     StartupRefused,
     SteppedClock,
-    WallClock,
 )
+from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import EmulatorProcess, Fault, FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
@@ -79,99 +81,49 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             log_frames: str | Path | None = None, progress: bool = True,
             end_time: float | None = None, _warm: bool = True) -> dict:
     """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
-    the ``virtual`` interface). Returns the report (also written to
-    ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
-    the report's ``outcome`` says what ended the run and ``halt_reason`` why."""
+    the ``virtual`` and ``udp_multicast`` interfaces). Returns the report (also written
+    to ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
+    the report's ``outcome`` says what ended the run and ``message`` why."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
-    emulated = can_config.interface in EMULATED_INTERFACES
     if can_config.interface != "virtual" and not realtime:
         raise ValueError("stepped runs need the in-process emulator (--interface virtual)")
-    if not emulated and any(f.kind != "send_raises" for f in faults):
+    if can_config.interface not in EMULATED_INTERFACES and any(f.kind != "send_raises" for f in faults):
         raise ValueError("faults other than send_raises need the emulator (--interface virtual or udp_multicast)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    config = driver_config(scenario)
     if realtime and _warm:
         warm_up(scenario)
-    clock = (WallClock if realtime else SteppedClock)(start=-STARTUP_WINDOW)
     report: dict = {"scenario": scenario.name, "interface": can_config.interface,
                     "bit_rate": can_config.bit_rate, "realtime": realtime,
                     "faults": [fault.describe() for fault in faults]}
-    outcome, summary, emulator, driver, bus_thread = "error", None, None, None, None
+    outcome, summary, emulator, driver = "error", None, None, None
     previous_sigterm = None
     with contextlib.ExitStack() as stack:
         try:
-            if threading_main():
+            if threading.current_thread() is threading.main_thread():
                 previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
-            channel = can_config.channel
-            if can_config.interface == "virtual":
-                # A channel of its own per run: two runs in one process never share a bus.
-                channel = f"{can_config.channel}-{os.getpid()}-{next(_channels)}"
-                emulator_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-                emulator = PowerCubeEmulator(
-                    emulator_bus, config.module_ids, scenario.q_start, AMTEC_R7.joint_limit,
-                    MAX_VELOCITY, MAX_ACCELERATION, bit_rate=can_config.bit_rate, faults=faults)
-                emulator.time = clock.now()
-                stack.callback(emulator.close)
-                bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-            elif can_config.interface == "udp_multicast":
-                group = channel if _is_ip_address(channel) else UDP_MULTICAST_GROUP
-                # A port of its own per process: concurrent runs never hear each other.
-                bus_arguments = dict(interface="udp_multicast", channel=group, fd=False,
-                                     port=43113 + os.getpid() % 2000)
-                emulator = EmulatorProcess(bus_arguments, dict(
-                    module_ids=config.module_ids, q_initial=list(scenario.q_start),
-                    joint_limit=list(AMTEC_R7.joint_limit), max_velocity=list(MAX_VELOCITY),
-                    max_acceleration=list(MAX_ACCELERATION), bit_rate=can_config.bit_rate, faults=faults))
-                stack.callback(emulator.close)
-                emulator.launch()
-                bus = can.Bus(**bus_arguments)
-                clock = WallClock(start=-STARTUP_WINDOW)  # after the process's slow start
+            if realtime:
+                driver, emulator = _real_time_side(scenario, faults, log_frames, stack)
             else:
-                bus = can.Bus(interface=can_config.interface, channel=channel, bitrate=can_config.bit_rate)
-            stack.callback(bus.shutdown)
-            for fault in faults:
-                if fault.kind == "send_raises":
-                    bus = FaultyBus(bus, fault.at, clock.now)
-                    stack.callback(bus.shutdown)
-            logger = None
-            if log_frames is not None:
-                logger = can.Logger(str(log_frames))
-                stack.callback(logger.stop)
-            driver = PowerCubeBusDriver(bus, config, clock, frame_log=logger,
-                                        bus_echoes_own_frames=can_config.interface == "udp_multicast")
+                driver, emulator, clock = _stepped_side(scenario, faults, log_frames, stack)
             control = build_control_diagram(scenario, robot_driver=driver)
-            if emulator is not None:
-                if realtime:
-                    emulator.start(t0=clock.t0)
-                else:
-                    clock.hardware = emulator.advance_to
-                if isinstance(emulator, EmulatorProcess):
-                    clock.wait(0.05)  # the emulator's loop is running
             stack.callback(driver.shutdown)  # HALT, whatever ends the run
             if realtime:
-                # Drake's and the emulator's threads hand the GIL over every 0.1 ms
-                # instead of every 5 ms.
-                previous_interval = sys.getswitchinterval()
-                sys.setswitchinterval(1e-4)
-                stack.callback(sys.setswitchinterval, previous_interval)
                 # No cyclic garbage collection during the run: a full collection holds
                 # the GIL for milliseconds. What the run leaves is collected after it.
                 gc.collect()
-                gc.freeze()
                 gc.disable()
                 stack.callback(gc.enable)
-                stack.callback(gc.unfreeze)
-            driver.start()
-            if not realtime:
-                clock.wait_until(0.0)  # the emulator idles to the start of the run
+                t0 = time.perf_counter() + STARTUP_WINDOW  # time 0 of the run, all processes
+                if isinstance(emulator, EmulatorProcess):
+                    emulator.start(t0=t0)
+                driver.start(t0)
             else:
-                bus_thread = BusThread(driver)
-                bus_thread.start()
-                stack.callback(bus_thread.stop)  # before the HALT of driver.shutdown
-            summary = run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime,
+                driver.start()
+                clock.wait_until(0.0)  # the emulator idles to the start of the run
+            summary = run_closed_loop_on(control, scenario, out_dir, driver.clock, emulator, realtime,
                                          progress, end_time, driver)
             outcome = "halted" if driver.halted else "completed"
         except StartupRefused as error:
@@ -194,7 +146,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         finally:
             if previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, previous_sigterm)
-    # The ExitStack has halted the modules and closed log, emulator and bus.
+    # The ExitStack has halted the modules and closed log, emulator, driver and bus.
     report["outcome"] = outcome
     if driver is not None:
         report.update(driver.report())
@@ -203,8 +155,6 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     if emulator is not None:
         report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
                               "process": "own" if isinstance(emulator, EmulatorProcess) else "this"}
-    if bus_thread is not None and bus_thread.error is not None:
-        report["bus_thread_error"] = f"{type(bus_thread.error).__name__}: {bus_thread.error}"
     if log_frames is not None:
         report["frame_log"] = str(log_frames)
     if summary is not None:
@@ -213,6 +163,62 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             "wall_time_s", "real_time_factor", "stopped_early_at_s")}
     (out_dir / "hil_report.json").write_text(json.dumps(report, indent=2, default=_json) + "\n")
     return report
+
+
+def _emulator_arguments(scenario: Scenario, faults) -> dict:
+    return dict(module_ids=tuple(scenario.robot.can.module_ids), q_initial=list(scenario.q_start),
+                joint_limit=list(AMTEC_R7.joint_limit), max_velocity=list(MAX_VELOCITY),
+                max_acceleration=list(MAX_ACCELERATION), bit_rate=scenario.robot.can.bit_rate,
+                faults=tuple(faults))
+
+
+def _stepped_side(scenario, faults, log_frames, stack):
+    """Driver and emulator in this process on a private virtual channel, one clock."""
+    can_config = scenario.robot.can
+    clock = SteppedClock(start=-STARTUP_WINDOW)
+    # A channel of its own per run: two runs in one process never share a bus.
+    channel = f"{can_config.channel}-{os.getpid()}-{next(_channels)}"
+    emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel=channel, preserve_timestamps=True),
+                                 **_emulator_arguments(scenario, faults))
+    emulator.time = clock.now()
+    stack.callback(emulator.close)
+    clock.hardware = emulator.advance_to
+    bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    stack.callback(bus.shutdown)
+    for fault in faults:
+        if fault.kind == "send_raises":
+            bus = FaultyBus(bus, fault.at, clock.now)
+            stack.callback(bus.shutdown)
+    logger = None
+    if log_frames is not None:
+        logger = can.Logger(str(log_frames))
+        stack.callback(logger.stop)
+    return PowerCubeBusDriver(bus, driver_config(scenario), clock, frame_log=logger), emulator, clock
+
+
+def _real_time_side(scenario, faults, log_frames, stack):
+    """The driver in a process of its own; on ``virtual`` the emulator beside it there,
+    on ``udp_multicast`` in a third process, else real modules."""
+    can_config = scenario.robot.can
+    emulator, emulator_arguments, echo = None, None, False
+    if can_config.interface == "virtual":
+        bus_arguments = dict(interface="virtual", channel=f"{can_config.channel}-{os.getpid()}",
+                             preserve_timestamps=True)
+        emulator_arguments = _emulator_arguments(scenario, faults)
+    elif can_config.interface == "udp_multicast":
+        group = can_config.channel if _is_ip_address(can_config.channel) else UDP_MULTICAST_GROUP
+        # A port of its own per process: concurrent runs never hear each other.
+        bus_arguments = dict(interface="udp_multicast", channel=group, fd=False, port=43113 + os.getpid() % 2000)
+        emulator = EmulatorProcess(bus_arguments, _emulator_arguments(scenario, faults))
+        stack.callback(emulator.close)
+        emulator.launch()
+        echo = True
+    else:
+        bus_arguments = dict(interface=can_config.interface, channel=can_config.channel,
+                             bitrate=can_config.bit_rate)
+    driver = DriverProcess(bus_arguments, driver_config(scenario), emulator_arguments, faults,
+                           log_frames, bus_echoes_own_frames=echo)
+    return driver, emulator
 
 
 def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
@@ -236,12 +242,6 @@ def _is_ip_address(text: str) -> bool:
     except ValueError:
         return False
     return True
-
-
-def threading_main() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
 
 
 def _raise_terminated(signum, frame):

@@ -88,9 +88,10 @@ class DriverConfig:
     # reported, as ``late_during_warm_up``, but does not halt.
     deadline_warm_up: float = 0.1
     # Real time: the control diagram's 1 ms step may lag the wall clock by this much
-    # before everything is HALTed [s] (half a 10 ms control period; the 100 ms ticks,
-    # where the camera cycle and the 10 ms blocks meet, take 1-2 ms of Python).
-    diagram_deadline_margin: float = 0.005
+    # before everything is HALTed [s]: one 10 ms control period (the 100 ms ticks, where
+    # the camera cycle and the 10 ms blocks meet, take 1-2 ms of Python, and a sleeping
+    # process on this kind of machine can wake several ms late).
+    diagram_deadline_margin: float = 0.010
     watchdog_period: float = 0.01
     velocity_percent: float = 25.0
     acceleration_percent: float = 25.0
@@ -163,6 +164,26 @@ class WallClock:
 
     def wait(self, duration: float) -> None:
         self.wait_until(self.now() + duration)
+
+
+class SpinClock(WallClock):
+    """A WallClock that waits by spinning, never sleeping: on this kind of machine (a VM)
+    a sleeping thread wakes up to several ms late (measured: >0.5 ms in 0.5-1 % of 1 ms
+    sleeps, max 7 ms; spinning: max 0.09 ms). It costs the waiting thread's core. While it
+    waits it calls ``hardware(now)`` (an emulator polled beside the driver)."""
+
+    def __init__(self, start: float = 0.0, hardware=None):
+        super().__init__(start)
+        self.hardware = hardware
+
+    def wait_until(self, t: float) -> None:
+        hardware = self.hardware
+        while True:
+            now = self.now()
+            if hardware is not None:
+                hardware(now)
+            if now >= t:
+                return
 
 
 @dataclass
@@ -239,7 +260,8 @@ class PowerCubeBusDriver:
         self.fault = False
         self._tick_index = 0
         self._last_watchdog = -math.inf
-        self.bus_thread: BusThread | None = None
+        # Ticks that used the previous targets because the diagram was mid-write.
+        self.stale_targets = 0
         self.tick_wall_times: list[float] = []
         self.tick_lateness: list[float] = []
         # Wall time of each whole diagram step, filled by the runner (where time goes).
@@ -327,10 +349,9 @@ class PowerCubeBusDriver:
     # -- the 1 ms exchange ----------------------------------------------------------------
 
     def exchange(self, t: float, position_commanded) -> TickResult:
-        """What the robot block calls every 1 ms of simulated time: stepped, the tick
-        itself; in real time (a :class:`BusThread` runs the ticks), the mailbox swap."""
-        if self.bus_thread is not None:
-            return self.bus_thread.exchange(t, position_commanded)
+        """What the robot block calls every 1 ms of simulated time: here (stepped runs)
+        the tick itself. In real time the ticks run in a process of their own and the
+        robot block calls :meth:`DriverProcess.exchange` instead (the same method)."""
         return self.tick(t, position_commanded)
 
     def tick(self, t: float, position_commanded) -> TickResult:
@@ -543,7 +564,7 @@ class PowerCubeBusDriver:
             "bus_load_computed": self.bus_load_computed(),
             "bus_load_measured": (None if not elapsed else
                                   (counters.bits_sent + counters.bits_received) / self.config.bit_rate / elapsed),
-            "counters": dict(counters.__dict__),
+            "counters": dict(counters.__dict__, stale_targets=self.stale_targets),
             "halted": self.halted,
             "halt_reason": self.halt_reason,
             "halt_time_s": self.halt_time,
@@ -555,10 +576,11 @@ class PowerCubeBusDriver:
             lateness = np.array(self.tick_lateness)
             jitter = np.abs(periods - self.config.tick)
             report["timing"] = {
-                "bus_ticks_on_own_thread": self.bus_thread is not None,
                 "tick_period_ms": _percentiles(periods * 1e3),
                 "tick_jitter_ms": _percentiles(jitter * 1e3),
                 "tick_lateness_ms": _percentiles(lateness * 1e3),
+                "ticks_later_than": {f"{limit:g} ms": int((lateness * 1e3 > limit).sum())
+                                     for limit in (0.1, 0.2, 0.5, 1.0)},
                 "diagram_step_ms": (_percentiles(np.array(self.tick_compute_times) * 1e3)
                                     if self.tick_compute_times else None),
                 "worst_ticks": _worst(self.tick_wall_times, self.tick_compute_times, self.config.tick),
@@ -567,88 +589,7 @@ class PowerCubeBusDriver:
                 "late_during_warm_up": counters.late_during_warm_up,
                 "deadline_warm_up_s": self.config.deadline_warm_up,
             }
-            if self.bus_thread is not None and self.bus_thread.diagram_lateness:
-                report["timing"]["diagram_lateness_ms"] = _percentiles(np.array(self.bus_thread.diagram_lateness) * 1e3)
-                report["timing"]["diagram_deadline_margin_ms"] = self.config.diagram_deadline_margin * 1e3
         return report
-
-
-class BusThread:
-    """The driver's 1 ms ticks on a thread of their own, on the wall clock, so that the
-    bus exchange keeps its period while the diagram's step varies (Drake's hardware
-    drivers run as processes of their own for the same reason). The diagram meets the
-    thread in a mailbox: it leaves its latest targets and takes the latest measurement.
-
-    Only this thread calls ``driver.tick`` while it runs. The diagram's lateness is
-    checked in :meth:`exchange`; beyond ``diagram_deadline_margin`` the thread HALTs at
-    its next tick. Its sleeps use a 1 us timer slack (``prctl``, Linux), and it spins
-    the last 50 us, so that it wakes on time.
-    """
-
-    SPIN = 5e-5
-
-    def __init__(self, driver: PowerCubeBusDriver):
-        import threading
-
-        if not driver.clock.realtime:
-            raise ValueError("a BusThread runs on the wall clock; stepped runs call driver.tick")
-        self.driver = driver
-        self._lock = threading.Lock()
-        self._targets = driver.position.copy()
-        self._latest = TickResult(driver.position.copy(), driver.velocity.copy(), driver.status())
-        self._halt_request: str | None = None
-        self._running = False
-        self._thread = threading.Thread(target=self._run, name="powercube-bus", daemon=True)
-        self.diagram_lateness: list[float] = []
-        self.error: BaseException | None = None
-
-    def start(self) -> None:
-        self.driver.bus_thread = self
-        self._running = True
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._running = False
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        self.driver.bus_thread = None
-
-    def exchange(self, t: float, position_commanded) -> TickResult:
-        lateness = self.driver.clock.now() - t
-        self.diagram_lateness.append(lateness)
-        targets = np.array(position_commanded, dtype=float)
-        with self._lock:
-            self._targets = targets
-            if (lateness > self.driver.config.diagram_deadline_margin and self._halt_request is None
-                    and t >= self.driver.config.deadline_warm_up):
-                self._halt_request = (f"the control diagram fell {lateness * 1e3:.2f} ms behind real time at "
-                                      f"t = {t:.3f} s (margin {self.driver.config.diagram_deadline_margin * 1e3:g} ms)")
-            return self._latest
-
-    def _run(self) -> None:
-        _fine_timer_slack()
-        clock, tick = self.driver.clock, self.driver.config.tick
-        k = max(0, math.ceil(clock.now() / tick - 1e-9))
-        try:
-            while self._running:
-                t = k * tick
-                remaining = t - clock.now()
-                if remaining > self.SPIN:
-                    time.sleep(remaining - self.SPIN)
-                while clock.now() < t:
-                    pass
-                with self._lock:
-                    targets, request = self._targets, self._halt_request
-                if request is not None and not self.driver.halted:
-                    self.driver.halt_all(request)
-                result = self.driver.tick(t, targets)
-                with self._lock:
-                    self._latest = result
-                k += 1
-        except BaseException as error:  # noqa: BLE001 -- reported by the runner, modules halted
-            self.error = error
-            if not self.driver.halted:
-                self.driver.halt_all(f"the bus thread failed: {type(error).__name__}: {error}")
 
 
 def _fine_timer_slack() -> None:
@@ -682,4 +623,4 @@ def _flag_names(flags: ModuleState) -> str:
     return "|".join(names) if names else "0"
 
 
-__all__ = ["BusThread", "DriverConfig", "PowerCubeBusDriver", "StartupRefused", "SteppedClock", "TickResult", "WallClock"]
+__all__ = ["DriverConfig", "SpinClock", "PowerCubeBusDriver", "StartupRefused", "SteppedClock", "TickResult", "WallClock"]

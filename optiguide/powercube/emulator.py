@@ -223,6 +223,17 @@ class PowerCubeEmulator:
             self._receive(message, start)
         self._integrate_to(t)
 
+    def poll(self, now: float) -> None:
+        """Wall clock, polled (no thread): takes the frames that have arrived as arriving
+        now, integrates the modules to ``now`` and delivers the replies due. For a host
+        that spins between its ticks and polls the emulator meanwhile."""
+        while True:
+            message = self.bus.recv(timeout=0.0)
+            if message is None:
+                break
+            self._receive(message, now)
+        self._integrate_to(now)
+
     def start(self, t0: float | None = None) -> None:
         """Runs the emulator on the wall clock (``perf_counter() - t0``) on a thread."""
         if self._thread is not None:

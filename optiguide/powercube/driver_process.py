@@ -1,0 +1,363 @@
+"""The CAN side of a real-time run in a process of its own: the driver's 1 ms ticks (and,
+on the ``virtual`` interface, the module emulator beside them), out of the diagram's
+process, as Drake's own hardware drivers run beside the diagram.
+
+Why a process: in one Python process the bus ticks wait for the diagram's Python blocks
+to hand over the GIL. Measured on this 2-core machine with the ticks on a thread of the
+diagram's process: lateness up to 1 ms at the 10 and 100 ms ticks (IK, camera cycle),
+jitter p99 0.5-0.7 ms. In their own process the ticks have a GIL of their own.
+
+The diagram meets the driver in shared memory, without a lock: the robot block leaves
+its latest targets and takes the latest measurement every 1 ms of simulated time; the
+driver process ticks every 1 ms of wall-clock time. Each direction is a seqlock (the
+writer makes the sequence odd, writes, makes it even; a reader retries while it is odd
+or has changed), so a descheduled diagram can never hold the driver's tick (with a lock
+it did: a 4.8 ms tick when the diagram stalled inside the lock). Commands (start-up,
+HALT requests, shutdown with the report) travel over a pipe.
+
+:class:`DriverProcess` offers what :class:`PowerCubeCanInterface` and the CAN station use
+of a :class:`PowerCubeBusDriver`: ``n``, ``config``, ``clock``, ``started``,
+``position``, ``halted``, ``status()``, ``exchange(t, q)``, ``shutdown()``, ``report()``.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import multiprocessing
+import os
+import time
+
+import can
+import numpy as np
+
+from optiguide.powercube.driver import (
+    DriverConfig,
+    PowerCubeBusDriver,
+    SpinClock,
+    StartupRefused,
+    TickResult,
+    WallClock,
+    _fine_timer_slack,
+    _percentiles,
+)
+from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
+from optiguide.powercube.ramp import ramp_step_into
+from optiguide.powercube.state import status_size
+
+
+
+
+class _Layout:
+    """Offsets into the shared array of doubles: the diagram's targets with their
+    sequence, then the driver's measurement (position, velocity, status, halted) with
+    its sequence."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.targets_sequence = 0
+        self.targets = slice(1, 1 + n)
+        start = 1 + n
+        self.measurement_sequence = start
+        self.position = slice(start + 1, start + 1 + n)
+        self.velocity = slice(start + 1 + n, start + 1 + 2 * n)
+        self.status = slice(start + 1 + 2 * n, start + 1 + 2 * n + status_size(n))
+        self.halted = start + 1 + 2 * n + status_size(n)
+        self.measurement = slice(start + 1, self.halted + 1)
+        self.size = self.halted + 1
+
+
+def _write(memory, sequence: int, region: slice, values) -> None:
+    memory[sequence] += 1.0  # odd: being written
+    memory[region] = values
+    memory[sequence] += 1.0  # even: consistent
+
+
+def _read(memory, sequence: int, region: slice, attempts: int = 100):
+    """A consistent copy of ``region``, or None if the writer stayed in the middle of a
+    write for all ``attempts`` (a writer descheduled there)."""
+    for _ in range(attempts):
+        before = memory[sequence]
+        if before % 2.0 == 0.0:
+            values = memory[region].copy()
+            if memory[sequence] == before:
+                return values
+    return None
+
+
+def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arguments, faults,
+           log_frames, bus_echoes_own_frames: bool, cores) -> None:
+    """The driver process: set up, then serve commands until ``shutdown``."""
+    layout = _Layout(len(config.module_ids))
+    memory = np.frombuffer(shared, dtype=float)
+    closers = []
+    try:
+        bus = can.Bus(**bus_arguments)
+        closers.append(bus.shutdown)
+        emulator = None
+        if emulator_arguments is not None:
+            emulator_bus = can.Bus(interface="virtual", channel=bus_arguments["channel"], preserve_timestamps=True)
+            emulator = PowerCubeEmulator(emulator_bus, **emulator_arguments)
+            closers.append(emulator.close)
+            # Load the compiled ramp now, not on the first request.
+            ramp_step_into(emulator.q.copy(), emulator.v.copy(), emulator.target.copy(),
+                           emulator._v_ramp.copy(), emulator._a_ramp.copy(), 0.00025)
+        # Spin, never sleep, between ticks, polling the emulator beside the driver.
+        clock = SpinClock(hardware=emulator.poll if emulator is not None else None)
+        host_bus = bus
+        for fault in faults:
+            if fault.kind == "send_raises":
+                host_bus = FaultyBus(host_bus, fault.at, clock.now)
+                closers.append(host_bus.shutdown)
+        logger = can.Logger(str(log_frames)) if log_frames is not None else None
+        if logger is not None:
+            closers.append(logger.stop)
+        driver = PowerCubeBusDriver(host_bus, config, clock, frame_log=logger,
+                                    bus_echoes_own_frames=bus_echoes_own_frames)
+    except Exception as error:  # noqa: BLE001 -- the parent reports it
+        conn.send(("failed", f"{type(error).__name__}: {error}"))
+        for close in reversed(closers):
+            close()
+        return
+    conn.send(("ready", None))
+    cores = _pin_to(cores)
+    priority = _real_time_priority()
+    try:
+        pending = None
+        while True:
+            command, argument = pending if pending is not None else conn.recv()
+            pending = None
+            if command == "start":
+                clock.t0 = argument
+                if emulator is not None:
+                    emulator.time = clock.now()
+                try:
+                    conn.send(("started", driver.start().tolist()))
+                except StartupRefused as error:
+                    conn.send(("refused", str(error)))
+            elif command == "run":
+                gc.collect()
+                gc.disable()
+                pending = _tick_loop(conn, driver, memory, layout)
+                gc.enable()
+            elif command == "halt":
+                driver.halt_all(argument)
+            elif command == "shutdown":
+                driver.shutdown(argument)
+                report = driver.report()
+                report["driver_process_scheduling"] = f"{priority}; {cores}; spins between ticks"
+                if emulator is not None:
+                    report["emulator"] = {"counters": dict(emulator.counters),
+                                          "all_modules_halted": emulator.all_halted(),
+                                          "process": "the driver's"}
+                conn.send(("report", report))
+                return
+    finally:
+        for close in reversed(closers):
+            close()
+
+
+REAL_TIME_PRIORITY = 20  # SCHED_FIFO priority of the driver process (1..99)
+RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
+
+
+def _real_time_priority() -> str:
+    """SCHED_FIFO for the spinning driver process, but only where the kernel's RT
+    throttling is off (``sched_rt_runtime_us = -1``, a control-PC setting): with it on, a
+    task that never sleeps is stopped for 50 ms every second. Measured here, a pinned
+    spinner alone: normal priority, ticks up to 3.8 ms late (7 in 30 s > 0.5 ms);
+    SCHED_FIFO, max 0.28 ms."""
+    try:
+        with open(RT_RUNTIME) as handle:
+            runtime = int(handle.read())
+    except (OSError, ValueError):
+        return "normal (no RT throttling setting to read)"
+    if runtime != -1:
+        return (f"normal: SCHED_FIFO not asked for, RT throttling is on ({RT_RUNTIME} = {runtime}); "
+                f"set it to -1 for real-time priority")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REAL_TIME_PRIORITY))
+    except (AttributeError, PermissionError, OSError) as error:
+        return f"normal (SCHED_FIFO refused: {error})"
+    return f"SCHED_FIFO priority {REAL_TIME_PRIORITY}"
+
+
+def _pin_to(cores) -> str:
+    """This (the driver's) process on the last of ``cores``; the diagram's process keeps
+    the others (:class:`DriverProcess` moves itself off that core): the spinning ticks
+    then never share a core with the diagram. Linux only; elsewhere unpinned."""
+    if cores is None or len(cores) < 2:
+        return "not pinned (fewer than two CPUs)"
+    try:
+        os.sched_setaffinity(0, {cores[-1]})
+    except (AttributeError, OSError) as error:
+        return f"not pinned ({error})"
+    return f"pinned to CPU {cores[-1]}, the diagram's process to CPUs {list(cores[:-1])}"
+
+
+def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
+    """Ticks every ``config.tick`` of the wall clock until a command other than ``halt``
+    arrives (a ``halt`` is carried out at once and the ticks go on); returns it."""
+    clock, tick = driver.clock, driver.config.tick
+    k = max(0, math.ceil(clock.now() / tick - 1e-9))
+    targets = driver.position.copy()
+    while True:
+        if conn.poll():
+            command, argument = conn.recv()
+            if command != "halt":
+                return command, argument
+            driver.halt_all(argument)
+        t = k * tick
+        clock.wait_until(t)
+        latest = _read(memory, layout.targets_sequence, layout.targets)
+        if latest is not None:
+            targets = latest
+        else:
+            driver.stale_targets += 1  # the diagram was descheduled mid-write: last targets
+        result = driver.tick(t, targets)
+        _write(memory, layout.measurement_sequence, layout.measurement,
+               np.concatenate([result.position, result.velocity, result.status, [float(driver.halted)]]))
+        k += 1
+
+
+class DriverProcess:
+    """A :class:`PowerCubeBusDriver` in its own process (see the module docstring).
+
+    Args:
+        bus_arguments: ``can.Bus`` keyword arguments of the driver's bus.
+        config: the driver's configuration.
+        emulator_arguments: with a ``virtual`` bus, the :class:`PowerCubeEmulator`
+            arguments (without the bus) of an emulator beside the driver; None for real
+            modules or an emulator elsewhere.
+        faults: injected faults (``send_raises`` acts on the driver's bus here).
+        log_frames: a python-can log file for every frame the driver sees.
+    """
+
+    def __init__(self, bus_arguments: dict, config: DriverConfig, emulator_arguments=None, faults=(),
+                 log_frames=None, bus_echoes_own_frames: bool = False, timeout: float = 60.0):
+        self.config = config
+        self.n = len(config.module_ids)
+        self._layout = _Layout(self.n)
+        context = multiprocessing.get_context("spawn")
+        try:
+            self._affinity = sorted(os.sched_getaffinity(0))
+        except AttributeError:
+            self._affinity = None
+        self._shared = context.RawArray("d", self._layout.size)
+        self._memory = np.frombuffer(self._shared, dtype=float)
+        self._conn, child = context.Pipe()
+        self._process = context.Process(
+            target=_serve, name="powercube-driver", daemon=True,
+            args=(child, self._shared, bus_arguments, config, emulator_arguments, tuple(faults),
+                  None if log_frames is None else str(log_frames), bus_echoes_own_frames, self._affinity))
+        self._process.start()
+        if self._affinity is not None and len(self._affinity) >= 2:
+            os.sched_setaffinity(0, set(self._affinity[:-1]))  # undone in shutdown
+        kind, detail = self._receive(timeout, "come up")
+        if kind != "ready":
+            self._process.join(timeout=5.0)
+            self._restore_affinity()
+            raise RuntimeError(f"the driver process failed to start: {detail}")
+        self.clock = WallClock()
+        self.started = False
+        self.position = np.zeros(self.n)
+        self._report: dict | None = None
+        self._halt_requested = False
+        self.diagram_lateness: list[float] = []
+        self.tick_compute_times: list[float] = []
+        self.halt_reason = ""
+
+    def _receive(self, timeout: float, what: str):
+        if not self._conn.poll(timeout):
+            self._process.terminate()
+            self._restore_affinity()
+            raise RuntimeError(f"the driver process did not {what} within {timeout:g} s")
+        return self._conn.recv()
+
+    def start(self, t0: float) -> np.ndarray:
+        """Start-up now, then the ticks from ``t0`` (a ``time.perf_counter()`` value, the
+        run's time 0, some tenths of a second ahead); returns the measured positions."""
+        # The diagram paces its steps by sleeping: two spinning processes on two cores
+        # preempt each other (measured: ticks > 0.5 ms late 20-50 times in 20 s). A sleep
+        # may wake ms late; the diagram's margin (diagram_deadline_margin) allows for it.
+        _fine_timer_slack()
+        self.clock = WallClock()
+        self.clock.t0 = t0
+        self._conn.send(("start", t0))
+        kind, detail = self._receive(max(t0 - time.perf_counter(), 0.0) + 10.0, "finish its start-up")
+        if kind == "refused":
+            self.halt_reason = f"start-up refused: {detail}"
+            raise StartupRefused(detail)
+        self.position = np.array(detail)
+        layout = self._layout
+        _write(self._memory, layout.targets_sequence, layout.targets, self.position)
+        measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
+        measurement[: self.n] = self.position
+        _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
+        self.started = True
+        self._conn.send(("run", None))
+        return self.position.copy()
+
+    @property
+    def halted(self) -> bool:
+        return bool(self._memory[self._layout.halted]) or self._report is not None and self._report["halted"]
+
+    def status(self) -> np.ndarray:
+        return self._measurement()[2 * self.n: 3 * self.n + 2]
+
+    def _measurement(self) -> np.ndarray:
+        layout = self._layout
+        while True:  # the driver process never stays in a write: it has a core to itself
+            values = _read(self._memory, layout.measurement_sequence, layout.measurement)
+            if values is not None:
+                return values
+
+    def exchange(self, t: float, position_commanded) -> TickResult:
+        lateness = self.clock.now() - t
+        self.diagram_lateness.append(lateness)
+        if (lateness > self.config.diagram_deadline_margin and not self._halt_requested
+                and t >= self.config.deadline_warm_up):
+            self._halt_requested = True
+            self._conn.send(("halt", f"the control diagram fell {lateness * 1e3:.2f} ms behind real time at "
+                                     f"t = {t:.3f} s (margin {self.config.diagram_deadline_margin * 1e3:g} ms)"))
+        layout, n = self._layout, self.n
+        _write(self._memory, layout.targets_sequence, layout.targets, np.asarray(position_commanded, dtype=float))
+        values = self._measurement()
+        return TickResult(values[:n], values[n: 2 * n], values[2 * n: 3 * n + 2])
+
+    def shutdown(self, reason: str = "shutdown") -> None:
+        """HALT every module and collect the driver's report; ends the process."""
+        if self._report is not None or not self._process.is_alive():
+            self._restore_affinity()
+            return
+        try:
+            self._conn.send(("shutdown", reason))
+            while True:
+                kind, detail = self._receive(10.0, "shut down")
+                if kind == "report":
+                    self._report = detail
+                    break
+        finally:
+            self._process.join(timeout=5.0)
+            if self._process.is_alive():
+                self._process.terminate()
+            self._restore_affinity()
+        self.halt_reason = self._report.get("halt_reason", "")
+
+    def _restore_affinity(self) -> None:
+        if self._affinity is not None:
+            os.sched_setaffinity(0, set(self._affinity))
+
+    def report(self) -> dict:
+        report = dict(self._report or {"halted": None, "halt_reason": self.halt_reason})
+        timing = report.setdefault("timing", {})
+        timing["bus_ticks_in_own_process"] = True
+        if self.diagram_lateness:
+            timing["diagram_lateness_ms"] = _percentiles(np.array(self.diagram_lateness) * 1e3)
+            timing["diagram_deadline_margin_ms"] = self.config.diagram_deadline_margin * 1e3
+        if self.tick_compute_times:
+            timing["diagram_step_ms"] = _percentiles(np.array(self.tick_compute_times) * 1e3)
+        return report
+
+
+__all__ = ["DriverProcess"]

@@ -1,0 +1,103 @@
+#!/usr/bin/env python
+"""The real-time hardware-in-the-loop run measured: a 60 s Exp. 1 run on the virtual bus
+(driver and module emulator in their own process, spinning between 1 ms ticks), beside
+the floor of this machine: a bare loop that does nothing but wait for each 1 ms tick the
+same way (pinned, spinning; SCHED_FIFO where the kernel allows it).
+
+The deadline HALT is widened for the measurement (--margin, default 20 ms) so that the
+whole 60 s is measured; the ticks later than 0.5 ms (the HALT margin of a normal run)
+are counted. Writes JSON (default results/benchmark_hil.json).
+"""
+
+import argparse
+import gc
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
+
+
+def bare_loop(duration: float, fifo: bool) -> dict:
+    """In a child process: a pinned loop spinning to each 1 ms tick, recording lateness."""
+    code = f"""
+import gc, json, os, time
+import numpy as np
+gc.disable()
+cores = sorted(os.sched_getaffinity(0))
+os.sched_setaffinity(0, {{cores[-1]}})
+scheduling = "normal"
+if {fifo!r}:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20)); scheduling = "SCHED_FIFO"
+    except OSError as error:
+        scheduling = f"normal (SCHED_FIFO refused: {{error}})"
+n = int({duration!r} / 0.001); late = np.zeros(n); t0 = time.perf_counter() + 0.01
+for k in range(n):
+    t = t0 + k * 0.001
+    while time.perf_counter() < t:
+        pass
+    late[k] = time.perf_counter() - t
+late *= 1e3
+print(json.dumps({{"scheduling": scheduling, "ticks": n,
+    "lateness_ms": {{"p50": float(np.percentile(late, 50)), "p99": float(np.percentile(late, 99)),
+                    "p99.9": float(np.percentile(late, 99.9)), "max": float(late.max())}},
+    "ticks_later_than": {{f"{{x:g}} ms": int((late > x).sum()) for x in (0.1, 0.2, 0.5, 1.0)}}}}))
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(result.stdout)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--margin", type=float, default=0.020, help="deadline margin for the measurement [s]")
+    parser.add_argument("--out", default=str(REPOSITORY / "results" / "benchmark_hil"))
+    parser.add_argument("--json", default=str(REPOSITORY / "results" / "benchmark_hil.json"))
+    arguments = parser.parse_args()
+
+    from optiguide.experiments.hil_run import run_hil
+    from optiguide.scenario import load_scenario
+
+    try:
+        rt_runtime = Path(RT_RUNTIME).read_text().strip()
+    except OSError:
+        rt_runtime = "unknown"
+    result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                          "python": platform.python_version(), "sched_rt_runtime_us": rt_runtime}}
+    print(f"bare 1 ms loop, {arguments.duration:g} s, normal priority ...", flush=True)
+    result["bare_loop_normal"] = bare_loop(arguments.duration, fifo=False)
+    print(f"bare 1 ms loop, {arguments.duration:g} s, SCHED_FIFO where allowed ...", flush=True)
+    result["bare_loop_fifo"] = bare_loop(arguments.duration, fifo=rt_runtime == "-1")
+    scenario = load_scenario(arguments.scenario, [
+        f"duration={arguments.duration}", f"robot.can.deadline_margin={arguments.margin}",
+        f"robot.can.diagram_deadline_margin={arguments.margin}"])
+    print(f"HIL run, {arguments.duration:g} s of Exp. 1 in real time on the virtual bus ...", flush=True)
+    gc.collect()
+    report = run_hil(scenario, Path(arguments.out), realtime=True, progress=True)
+    result["hil"] = {key: report.get(key) for key in (
+        "outcome", "message", "bus_load_computed", "bus_load_measured", "modules_per_tick",
+        "ticks_per_round", "counters", "timing", "driver_process_scheduling")}
+    result["hil"]["closed_loop"] = report.get("closed_loop")
+    Path(arguments.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(arguments.json).write_text(json.dumps(result, indent=2) + "\n")
+    timing = report.get("timing", {})
+    print(json.dumps({"bare_normal": result["bare_loop_normal"], "bare_fifo": result["bare_loop_fifo"],
+                      "hil_tick_jitter_ms": timing.get("tick_jitter_ms"),
+                      "hil_tick_lateness_ms": timing.get("tick_lateness_ms"),
+                      "hil_ticks_later_than": timing.get("ticks_later_than"),
+                      "bus_load_computed": report.get("bus_load_computed")}, indent=2))
+    print(f"wrote {arguments.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
