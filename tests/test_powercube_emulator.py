@@ -245,3 +245,25 @@ def test_fault_parsing():
         with pytest.raises(ValueError, match=message):
             Fault.parse(bad)
     assert math.isclose(SUBSTEP, 0.00025)
+
+
+def test_a_bus_that_echoes_our_frames_is_not_counted_twice(rig_factory):
+    rig = rig_factory()
+    echoing = can.Bus(interface="virtual", channel=rig.channel, preserve_timestamps=True,
+                      receive_own_messages=True)
+    try:
+        driver = PowerCubeBusDriver(echoing, DriverConfig(), rig.clock, bus_echoes_own_frames=True)
+        driver.start()
+        rig.clock.wait_until(0.0)
+        for k in range(20):
+            driver.tick(k * TICK, Q_REF)
+            rig.emulator.advance_to((k + 1) * TICK)
+        driver._drain()  # what the next tick would read first: the last tick's echoes
+        counters = driver.counters
+        assert counters.host_frames_seen == counters.frames_sent, "every own frame came back once"
+        assert counters.ignored_frames == 0 and counters.replies_missed == 0 and not driver.halted
+        # Only the modules' replies count as received: never more than the requests.
+        assert 0 < counters.frames_received <= counters.frames_sent
+        driver.shutdown()
+    finally:
+        echoing.shutdown()

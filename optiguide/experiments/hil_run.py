@@ -11,8 +11,6 @@ the last CPU and spinning between its 1 ms ticks, and meets the diagram in share
 the diagram here paces its 1 ms steps by the wall clock.
 - ``interface="virtual"``: the emulator beside the driver in the driver's process,
   polled while the driver spins.
-- ``interface="udp_multicast"``: the emulator in a third process, over python-can's UDP
-  multicast bus on loopback (three busy processes on two cores: for machines with more).
 - Any other python-can interface (``socketcan``, ``pcan``, ``kvaser``, ...): real modules.
 
 Times: the start-up (scan, checks, limits) runs at negative times, the run starts at 0.
@@ -46,13 +44,12 @@ from optiguide.powercube.driver import (
     SteppedClock,
 )
 from optiguide.powercube.driver_process import DriverProcess
-from optiguide.powercube.emulator import EmulatorProcess, Fault, FaultyBus, PowerCubeEmulator
+from optiguide.powercube.emulator import Fault, FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 
 STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
-EMULATED_INTERFACES = ("virtual", "udp_multicast")
-UDP_MULTICAST_GROUP = "239.74.163.2"  # python-can's IPv4 default group
+EMULATED_INTERFACES = ("virtual",)
 TICK = 0.001
 _channels = itertools.count()
 
@@ -81,7 +78,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             log_frames: str | Path | None = None, progress: bool = True,
             end_time: float | None = None, _warm: bool = True) -> dict:
     """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
-    the ``virtual`` and ``udp_multicast`` interfaces). Returns the report (also written
+    the ``virtual`` interface). Returns the report (also written
     to ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
     the report's ``outcome`` says what ended the run and ``message`` why."""
     scenario = _with_can_block(scenario).validate()
@@ -90,7 +87,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     if can_config.interface != "virtual" and not realtime:
         raise ValueError("stepped runs need the in-process emulator (--interface virtual)")
     if can_config.interface not in EMULATED_INTERFACES and any(f.kind != "send_raises" for f in faults):
-        raise ValueError("faults other than send_raises need the emulator (--interface virtual or udp_multicast)")
+        raise ValueError("faults other than send_raises need the emulator (--interface virtual)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if realtime and _warm:
@@ -116,10 +113,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 gc.collect()
                 gc.disable()
                 stack.callback(gc.enable)
-                t0 = time.perf_counter() + STARTUP_WINDOW  # time 0 of the run, all processes
-                if isinstance(emulator, EmulatorProcess):
-                    emulator.start(t0=t0)
-                driver.start(t0)
+                driver.start(time.perf_counter() + STARTUP_WINDOW)  # time 0 of the run
             else:
                 driver.start()
                 clock.wait_until(0.0)  # the emulator idles to the start of the run
@@ -154,7 +148,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             report["message"] = f"HALT: {driver.halt_reason}"
     if emulator is not None:
         report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
-                              "process": "own" if isinstance(emulator, EmulatorProcess) else "this"}
+                              "process": "this"}
     if log_frames is not None:
         report["frame_log"] = str(log_frames)
     if summary is not None:
@@ -198,27 +192,17 @@ def _stepped_side(scenario, faults, log_frames, stack):
 
 def _real_time_side(scenario, faults, log_frames, stack):
     """The driver in a process of its own; on ``virtual`` the emulator beside it there,
-    on ``udp_multicast`` in a third process, else real modules."""
+    else real modules."""
     can_config = scenario.robot.can
-    emulator, emulator_arguments, echo = None, None, False
+    emulator_arguments = None
     if can_config.interface == "virtual":
         bus_arguments = dict(interface="virtual", channel=f"{can_config.channel}-{os.getpid()}",
                              preserve_timestamps=True)
         emulator_arguments = _emulator_arguments(scenario, faults)
-    elif can_config.interface == "udp_multicast":
-        group = can_config.channel if _is_ip_address(can_config.channel) else UDP_MULTICAST_GROUP
-        # A port of its own per process: concurrent runs never hear each other.
-        bus_arguments = dict(interface="udp_multicast", channel=group, fd=False, port=43113 + os.getpid() % 2000)
-        emulator = EmulatorProcess(bus_arguments, _emulator_arguments(scenario, faults))
-        stack.callback(emulator.close)
-        emulator.launch()
-        echo = True
     else:
         bus_arguments = dict(interface=can_config.interface, channel=can_config.channel,
                              bitrate=can_config.bit_rate)
-    driver = DriverProcess(bus_arguments, driver_config(scenario), emulator_arguments, faults,
-                           log_frames, bus_echoes_own_frames=echo)
-    return driver, emulator
+    return DriverProcess(bus_arguments, driver_config(scenario), emulator_arguments, faults, log_frames), None
 
 
 def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
@@ -232,16 +216,6 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     quiet = dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, can=can_config))
     with tempfile.TemporaryDirectory() as directory:
         run_hil(quiet, Path(directory), realtime=False, progress=False, end_time=duration, _warm=False)
-
-
-def _is_ip_address(text: str) -> bool:
-    import ipaddress
-
-    try:
-        ipaddress.ip_address(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _raise_terminated(signum, frame):

@@ -14,12 +14,14 @@ reply goes on the bus as soon as the bus is free again and is delivered when it 
 crossed it (the module answers at once, and its reply id 0x0A0 + n wins arbitration over
 the host's next queued request 0x0E0 + m). Replies are stamped with that delivery time.
 
-Two clocks:
+Three ways to run it:
 - **stepped** (tests, deterministic): the host calls :meth:`advance_to` after each of its
   ticks; every frame received since the last call counts as sent at the start of the
   interval, and the modules are integrated through it.
-- **wall clock** (real-time runs): :meth:`start` runs the same processing on a thread,
-  with ``time.perf_counter()`` as the clock.
+- **polled** on the wall clock: the host calls :meth:`poll` while it waits between its
+  ticks (the real-time driver process does, see ``driver_process.py``).
+- **a thread** on the wall clock: :meth:`start` runs the same processing on a thread of
+  its own, with ``time.perf_counter()`` as the clock.
 
 Fault injection (:class:`Fault`), each from a time on: dropped replies, late replies, a
 module going to ERROR, a module HALTED by itself, and (host side) a bus whose ``send``
@@ -244,8 +246,8 @@ class PowerCubeEmulator:
         self._thread = threading.Thread(target=self._run, name="powercube-emulator", daemon=True)
         self._thread.start()
 
-    def _run(self, stop=None) -> None:
-        while self._running and (stop is None or not stop.is_set()):
+    def _run(self) -> None:
+        while self._running:
             now = time.perf_counter() - self._wall_t0
             next_event = self.time + SUBSTEP
             if self._replies:
@@ -439,79 +441,4 @@ class PowerCubeEmulator:
             return self.q.copy()
 
 
-def _serve(bus_arguments: dict, emulator_arguments: dict, ready, start_times, stop, results) -> None:
-    """Entry point of the emulator's own process: the wall-clock loop of
-    :meth:`PowerCubeEmulator.start` in this process's main thread until ``stop``."""
-    bus = can.Bus(**bus_arguments)
-    emulator = PowerCubeEmulator(bus, **emulator_arguments)
-    try:
-        # Load the compiled ramp now (~0.2 s from numba's cache), not on the first request.
-        ramp_step_into(emulator.q.copy(), emulator.v.copy(), emulator.target.copy(),
-                       emulator._v_ramp.copy(), emulator._a_ramp.copy(), SUBSTEP)
-        ready.set()
-        t0 = start_times.get()
-        emulator._wall_t0 = t0
-        emulator.time = time.perf_counter() - t0
-        emulator._running = True
-        emulator._run(stop)
-    finally:
-        results.put({"counters": dict(emulator.counters), "all_modules_halted": emulator.all_halted(),
-                     "positions": emulator.positions().tolist()})
-        emulator.close()
-
-
-class EmulatorProcess:
-    """A :class:`PowerCubeEmulator` in a process of its own, on the wall clock, on a bus
-    that crosses processes (python-can's ``udp_multicast`` on loopback). Out of the
-    host's process it neither competes for the host's GIL nor shares its core.
-
-    ``bus_arguments``: keyword arguments of ``can.Bus`` for the emulator's side;
-    ``emulator_arguments``: those of :class:`PowerCubeEmulator` without the bus.
-    :meth:`launch` starts the process (a few seconds: imports), :meth:`start` gives it
-    the ``time.perf_counter()`` value of time 0 (one clock for all processes on Linux).
-    """
-
-    def __init__(self, bus_arguments: dict, emulator_arguments: dict):
-        import multiprocessing
-
-        context = multiprocessing.get_context("spawn")
-        self._ready, self._stop = context.Event(), context.Event()
-        self._start_times, self._results = context.Queue(), context.Queue()
-        self._process = context.Process(
-            target=_serve, args=(bus_arguments, emulator_arguments, self._ready, self._start_times,
-                                 self._stop, self._results),
-            name="powercube-emulator", daemon=True)
-        self.result: dict | None = None
-
-    def launch(self, timeout: float = 60.0) -> None:
-        self._process.start()
-        if not self._ready.wait(timeout):
-            self.close()
-            raise RuntimeError(f"the emulator process did not come up within {timeout:g} s")
-
-    def start(self, t0: float) -> None:
-        self._start_times.put(t0)
-
-    def close(self) -> None:
-        if self.result is not None or self._process.pid is None:
-            return
-        self._stop.set()
-        self._start_times.put(time.perf_counter())  # in case it never got its start
-        try:
-            self.result = self._results.get(timeout=10.0)
-        except Exception:  # noqa: BLE001 -- a dead emulator leaves no result, reported as such
-            self.result = {"counters": {}, "all_modules_halted": None, "error": "no result from the emulator process"}
-        self._process.join(timeout=5.0)
-        if self._process.is_alive():
-            self._process.terminate()
-
-    @property
-    def counters(self) -> dict:
-        return (self.result or {}).get("counters", {})
-
-    def all_halted(self):
-        return (self.result or {}).get("all_modules_halted")
-
-
-__all__ = ["FAULT_KINDS", "EmulatorProcess", "Fault", "FaultyBus", "PowerCubeEmulator", "SUBSTEP",
-           "WATCHDOG_TIMEOUT"]
+__all__ = ["FAULT_KINDS", "Fault", "FaultyBus", "PowerCubeEmulator", "SUBSTEP", "WATCHDOG_TIMEOUT"]
