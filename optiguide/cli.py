@@ -177,6 +177,19 @@ def _hil(arguments) -> int:
     return {"completed": 0, "halted": 3, "refused": 4, "interrupted": 130}.get(report["outcome"], 1)
 
 
+def _console(arguments) -> int:
+    from optiguide.experiments.console_run import run_console
+    from optiguide.scenario import load_scenario
+
+    if arguments.interface != "simulated":
+        print("optiguide: error: the console drives the simulated cell only so far; the CAN robot "
+              "block has no Reset after a HALT yet (run optiguide hil for the CAN interface)", file=sys.stderr)
+        return 2
+    scenario = load_scenario(arguments.scenario, arguments.set)
+    return run_console(scenario, Path(arguments.out), duration=arguments.duration,
+                       realtime_rate=arguments.realtime_rate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -260,6 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     hil.add_argument("--quiet", action="store_true", help="no progress bar")
     hil.set_defaults(handler=_hil)
+    console = commands.add_parser(
+        "console", help="the operator's control desk in Meshcat: modes, Halt/Reset/Init, Vel%%/Acc%%, diode views"
+    )
+    console.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    console.add_argument("--out", default="results/console", help="where IKP/OKP results go")
+    console.add_argument("--interface", default="simulated", help="robot block: simulated (CAN: not yet)")
+    console.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: until Ctrl-C)")
+    console.add_argument("--realtime-rate", type=float, default=1.0)
+    console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    console.set_defaults(handler=_console)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
     render.add_argument("--scenario", default="diagrams/experiment1.yaml")
     render.add_argument("--out", default="diagrams")

@@ -58,6 +58,32 @@ class ControlDiagram:
         ik.set_initial_position(ik.GetMyMutableContextFromRoot(context), self.q_start)
 
 
+def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
+                 station) -> None:
+    from optiguide.systems.console import CONSOLE_PERIOD, DiodeScreens, MeshcatOperatorPanel, Supervisor
+
+    supervisor = builder.AddNamedSystem("supervisor", Supervisor(
+        LevenbergMarquardtIK(controller_params, max_iterations=20), q_start))
+    panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
+        meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))
+    screens = builder.AddNamedSystem("diode_screens", DiodeScreens(
+        meshcat, station.cell, camera_config.psd, camera_config.cycle_duration,
+        offset=camera_config.sample_period))
+    connect = builder.Connect
+    connect(panel.GetOutputPort("operator"), supervisor.GetInputPort("operator"))
+    connect(s["inverse_kinematics"].GetOutputPort("position_commanded"),
+            supervisor.GetInputPort("visual_position_commanded"))
+    connect(cell.GetOutputPort("robot.position_measured"), supervisor.GetInputPort("position_measured"))
+    connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"), supervisor.GetInputPort("approach_done"))
+    connect(supervisor.GetOutputPort("visual_loop_enabled"), s["correction"].GetInputPort("visual_loop_enabled"))
+    connect(supervisor.GetOutputPort("position_commanded"), cell.GetInputPort("robot.position_commanded"))
+    connect(supervisor.GetOutputPort("halt"), cell.GetInputPort("robot.halt"))
+    connect(supervisor.GetOutputPort("ramp_percent"), cell.GetInputPort("robot.ramp_percent"))
+    connect(cell.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
+    connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
+    s["supervisor"], s["operator_panel"] = supervisor, panel
+
+
 def _approach_duration(scenario: Scenario, P_start, P_goal) -> float:
     controller = scenario.controller
     return pose_move_duration(
@@ -88,11 +114,16 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
 
 
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
-                          publish_period: float = 0.01, robot_driver=None) -> ControlDiagram:
+                          publish_period: float = 0.01, robot_driver=None,
+                          console: bool = False) -> ControlDiagram:
     """Wires the blocks of Fig. 2.3 around the robot block ``scenario.robot.block`` names:
     the simulated cell, or (``powercube_can``) the PowerCube modules through
     ``robot_driver``, a :class:`~optiguide.powercube.driver.PowerCubeBusDriver` on an
-    open bus (``optiguide hil`` makes one). Nothing else in the wiring differs."""
+    open bus (``optiguide hil`` makes one). Nothing else in the wiring differs.
+
+    ``console`` (needs ``meshcat`` and the simulated cell) puts the operator's supervisor
+    between the IK and the robot (modes Hand, Online, IKP, OKP, VB; Halt, Reset, Init;
+    Vel%, Acc%), its Meshcat panel before it, and the diode screens in the scene."""
     period = scenario.controller.period
     controller_params = scenario.controller_parameters()
     q_start = scenario.q_start
@@ -156,7 +187,9 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     connect(s["trajectory_generator_1"].GetOutputPort("pose_desired"), s["pose_sum"].GetInputPort("pose_desired"))
     connect(s["trajectory_generator_2"].GetOutputPort("correction"), s["pose_sum"].GetInputPort("correction"))
     connect(s["pose_sum"].GetOutputPort("pose_commanded"), s["inverse_kinematics"].GetInputPort("pose_commanded"))
-    connect(s["inverse_kinematics"].GetOutputPort("position_commanded"), cell.GetInputPort("robot.position_commanded"))
+    if not console:
+        connect(s["inverse_kinematics"].GetOutputPort("position_commanded"),
+                cell.GetInputPort("robot.position_commanded"))
     connect(cell.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
     connect(s["forward_kinematics"].GetOutputPort("pose"), s["visual_pose_difference"].GetInputPort("pose"))
     connect(camera.GetOutputPort("object_to_end_effector"),
@@ -167,8 +200,14 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
     connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
     connect(camera.GetOutputPort("pose_valid"), s["correction"].GetInputPort("pose_valid"))
-    connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
-            s["correction"].GetInputPort("visual_loop_enabled"))
+    if not console:
+        connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
+                s["correction"].GetInputPort("visual_loop_enabled"))
+    else:
+        if meshcat is None or scenario.robot.block != "simulated":
+            raise ValueError("the console needs Meshcat and the simulated cell")
+        _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
+                     station)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))
     if meshcat is not None:

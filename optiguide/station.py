@@ -6,6 +6,7 @@ and (optionally) Drake's Meshcat.
 of SPEC §7 plus the cell's signals:
 
     input  robot.position_commanded   (7) [rad]
+    input  robot.halt (1), robot.ramp_percent (2)   optional (the operator console)
     output robot.position_measured    (7) [rad]
     output robot.velocity_estimated   (7) [rad/s]
     output robot.status               (9) module state words, fault, halted
@@ -181,6 +182,9 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
 
     # Exported ports (SPEC §7 contract plus the cell's signals).
     builder.ExportInput(powercube.GetInputPort("position_commanded"), "robot.position_commanded")
+    # Optional (the operator console): the modules' HALT and the Vel%/Acc% sliders.
+    builder.ExportInput(powercube.GetInputPort("halt"), "robot.halt")
+    builder.ExportInput(powercube.GetInputPort("ramp_percent"), "robot.ramp_percent")
     robot_state = builder.AddNamedSystem("robot_state", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(robot), robot_state.get_input_port())
     builder.ExportOutput(robot_state.get_output_port(0), "robot.position_measured")

@@ -26,6 +26,10 @@ class PowerCubeRampModel(LeafSystem):
     Output desired_state (2n): ramp position [rad] and velocity [rad/s].
     Output status (n + 2): per-module state word (ACT_STATE bits, as floats), then
            fault (0/1) and halted (0/1). SPEC §7 port contract.
+    Input  halt (1), optional: 1 = the modules' HALT: the ramp stops at once (velocity
+           zero, the position held) and ignores the targets while it is 1.
+    Input  ramp_percent (2), optional: Vel% and Acc% now (the operator's sliders);
+           unconnected, the constructor's percentages hold.
     """
 
     def __init__(self, max_velocity, max_acceleration, joint_limit, period=0.001,
@@ -44,6 +48,10 @@ class PowerCubeRampModel(LeafSystem):
         self._n = n
         self._period = period
         self._command = self.DeclareVectorInputPort("position_commanded", n)
+        self._halt = self.DeclareVectorInputPort("halt", 1)
+        self._percent = self.DeclareVectorInputPort("ramp_percent", 2)
+        self._v_full = np.asarray(max_velocity, dtype=float)
+        self._a_full = np.asarray(max_acceleration, dtype=float)
         self._state_index = self.DeclareDiscreteState(2 * n)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("desired_state", self._state_index)
@@ -62,10 +70,18 @@ class PowerCubeRampModel(LeafSystem):
         # Few calls across the Python/C++ boundary: this runs every millisecond.
         state = discrete_state.get_mutable_value(self._state_index)
         state[:] = context.get_discrete_state(self._state_index).get_value()
-        ramp_step_into(
-            state[: self._n], state[self._n:], self._target(context), self._v_max, self._a_max,
-            self._period,
-        )
+        if self._halted(context):
+            state[self._n:] = 0.0
+            return
+        v_max, a_max = self._v_max, self._a_max
+        if self._percent.HasValue(context):
+            velocity_percent, acceleration_percent = np.clip(self._percent.Eval(context), 1.0, 100.0)
+            v_max = self._v_full * (velocity_percent / 100.0)
+            a_max = self._a_full * (acceleration_percent / 100.0)
+        ramp_step_into(state[: self._n], state[self._n:], self._target(context), v_max, a_max, self._period)
+
+    def _halted(self, context) -> bool:
+        return self._halt.HasValue(context) and self._halt.Eval(context)[0] > 0.5
 
     def _calc_status(self, context, output: BasicVector):
         state = context.get_discrete_state(self._state_index).get_value()
@@ -73,7 +89,8 @@ class PowerCubeRampModel(LeafSystem):
         target = self._target(context)
         status = np.zeros(status_size(self._n))
         for i in range(self._n):
-            status[i] = module_state_word(moving=v[i] != 0.0, ramp_end=q[i] == target[i])
+            status[i] = module_state_word(moving=v[i] != 0.0, ramp_end=q[i] == target[i],
+                                          halted=self._halted(context))
         status[status_fault_index(self._n)] = 0.0
-        status[status_halted_index(self._n)] = 0.0
+        status[status_halted_index(self._n)] = float(self._halted(context))
         output.SetFromVector(status)

@@ -1,0 +1,168 @@
+"""The operator's control desk of the seed (appendix A, SPEC §10) as pure logic: modes
+Hand, Online, IKP, OKP, VB; commands Reset, Init, Halt, VB on/off; Vel% and Acc%.
+
+The supervisor decides, every 10 ms, what the robot is commanded:
+- **Halt** (in every mode) latches: the modules halt at once (their HALT), the command
+  is the position where the robot was, and it stays so until **Reset**.
+- **Hand**: joint jogs; the sliders are offsets [deg] from the joint angles at the moment
+  Hand was entered, clamped to the joint limits less a margin, so a jog never passes one.
+- **Online**: Cartesian jogs through the IK; the sliders are offsets (x, y, z [mm],
+  alpha, beta, gamma [deg]) from the EE pose at the moment Online was entered.
+- **VB**: visual tracking, the control diagram's own IK command; VB on/off switches the
+  visual correction (the loop also waits for TG1 as in every run).
+- **IKP**, **OKP**: the calibration runs; the robot is held where it is meanwhile (the
+  console runs them beside the real-time loop and shows their results).
+- **Init**: back to the start configuration (the PowerCube's homing position here), in
+  Hand mode with zero offsets.
+
+The operator's input arrives as one vector (:data:`OPERATOR_SIZE`), its layout below.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import AMTEC_R7, DHParameters, NUM_JOINTS, forward_kinematics, pose_vector
+
+MODES = ("hand", "online", "ikp", "okp", "vb")
+HAND, ONLINE, IKP, OKP, VB = range(len(MODES))
+# How far inside a joint limit a Hand jog may go [rad].
+JOINT_LIMIT_MARGIN = math.radians(2.0)
+
+# Operator input vector: events of this cycle (1 = pressed), the requested mode (-1: none),
+# Vel% and Acc%, the seven Hand offsets [deg], the six Online offsets [mm, deg].
+HALT, RESET, INIT, VB_TOGGLE, MODE_REQUEST, VELOCITY_PERCENT, ACCELERATION_PERCENT = range(7)
+HAND_OFFSETS = slice(7, 7 + NUM_JOINTS)
+ONLINE_OFFSETS = slice(7 + NUM_JOINTS, 13 + NUM_JOINTS)
+OPERATOR_SIZE = 13 + NUM_JOINTS
+
+
+def operator_input(halt=False, reset=False, init=False, vb_toggle=False, mode: str | None = None,
+                   velocity_percent=25.0, acceleration_percent=25.0, hand_offsets_deg=None,
+                   online_offsets=None) -> np.ndarray:
+    """An operator input vector (for tests and scripts; the Meshcat panel builds its own)."""
+    u = np.zeros(OPERATOR_SIZE)
+    u[HALT], u[RESET], u[INIT], u[VB_TOGGLE] = halt, reset, init, vb_toggle
+    u[MODE_REQUEST] = -1 if mode is None else MODES.index(mode)
+    u[VELOCITY_PERCENT], u[ACCELERATION_PERCENT] = velocity_percent, acceleration_percent
+    if hand_offsets_deg is not None:
+        u[HAND_OFFSETS] = hand_offsets_deg
+    if online_offsets is not None:
+        u[ONLINE_OFFSETS] = online_offsets
+    return u
+
+
+@dataclass
+class SupervisorState:
+    """What the supervisor remembers between cycles (kept in the Context as a vector)."""
+
+    mode: int = VB
+    halted: bool = False
+    visual_on: bool = True
+    # The position held while halted or in IKP/OKP [rad].
+    q_hold: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+    # Hand's reference joint angles and Online's reference EE pose (6-vector).
+    q_reference: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+    P_reference: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    # The last command (Online warm-starts its IK from it) [rad].
+    q_command: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+
+    SIZE = 3 + 4 * NUM_JOINTS + 6
+
+    def to_vector(self) -> np.ndarray:
+        return np.concatenate([[self.mode, float(self.halted), float(self.visual_on)], self.q_hold,
+                               self.q_reference, self.P_reference, self.q_command])
+
+    @classmethod
+    def from_vector(cls, v) -> "SupervisorState":
+        v = np.asarray(v, dtype=float)
+        n = NUM_JOINTS
+        return cls(int(round(v[0])), v[1] > 0.5, v[2] > 0.5, v[3:3 + n].copy(), v[3 + n:3 + 2 * n].copy(),
+                   v[3 + 2 * n:9 + 2 * n].copy(), v[9 + 2 * n:9 + 3 * n].copy())
+
+    @classmethod
+    def at_start(cls, q_start, params: DHParameters = AMTEC_R7, mode: int = VB) -> "SupervisorState":
+        q = np.asarray(q_start, dtype=float)
+        return cls(mode, False, True, q.copy(), q.copy(), pose_vector(forward_kinematics(q, params)), q.copy())
+
+
+@dataclass(frozen=True)
+class SupervisorOutput:
+    position_commanded: np.ndarray
+    halt: bool
+    visual_loop_enabled: bool
+    ramp_percent: tuple[float, float]
+    message: str = ""
+
+
+def hand_command(q_reference, offsets_deg, params: DHParameters = AMTEC_R7) -> np.ndarray:
+    """Hand mode: reference + offsets, never beyond a joint limit less the margin."""
+    limit = params.joint_limits_array - JOINT_LIMIT_MARGIN
+    return np.clip(np.asarray(q_reference) + np.radians(offsets_deg), -limit, limit)
+
+
+def online_target(P_reference, offsets) -> np.ndarray:
+    """Online mode: the EE target pose from the reference pose and offsets (mm, deg)."""
+    offsets = np.asarray(offsets, dtype=float)
+    return np.asarray(P_reference, dtype=float) + np.concatenate([offsets[:3] * 1e-3, np.radians(offsets[3:])])
+
+
+def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
+              ik: LevenbergMarquardtIK) -> tuple[SupervisorState, SupervisorOutput]:
+    """One 10 ms supervisor cycle: the new state and what the robot is commanded."""
+    u = np.asarray(operator, dtype=float)
+    q_measured = np.asarray(q_measured, dtype=float)
+    s = SupervisorState.from_vector(state.to_vector())  # a copy
+    message = ""
+    if u[HALT] > 0.5 and not s.halted:
+        s.halted, s.q_hold = True, q_measured.copy()
+        message = "HALT: all modules stopped; Reset releases them"
+    elif u[RESET] > 0.5 and s.halted:
+        s.halted = False
+        s.q_hold = q_measured.copy()
+        _enter(s, s.mode, q_measured, ik.params)  # jogs continue from where the robot is
+        message = "Reset: modules released"
+    if not s.halted:
+        if u[INIT] > 0.5:
+            s.mode = HAND
+            s.q_reference = np.asarray(q_start, dtype=float).copy()
+            message = "Init: to the start configuration (Hand mode)"
+        requested = int(round(u[MODE_REQUEST]))
+        if 0 <= requested < len(MODES) and requested != s.mode:
+            _enter(s, requested, q_measured, ik.params)
+            message = f"mode {MODES[requested]}"
+        if u[VB_TOGGLE] > 0.5:
+            s.visual_on = not s.visual_on
+            message = f"visual correction {'on' if s.visual_on else 'off'}"
+    if s.halted:
+        command = s.q_hold
+    elif s.mode == HAND:
+        command = hand_command(s.q_reference, u[HAND_OFFSETS], ik.params)
+    elif s.mode == ONLINE:
+        result = ik.solve(online_target(s.P_reference, u[ONLINE_OFFSETS]), s.q_command)
+        command = result.q
+    elif s.mode == VB:
+        command = np.asarray(q_visual, dtype=float)
+    else:  # IKP, OKP: held while the calibration runs beside the loop
+        command = s.q_hold
+    s.q_command = np.array(command, dtype=float)
+    velocity = float(np.clip(u[VELOCITY_PERCENT], 1.0, 100.0))
+    acceleration = float(np.clip(u[ACCELERATION_PERCENT], 1.0, 100.0))
+    return s, SupervisorOutput(s.q_command.copy(), s.halted, s.visual_on and s.mode == VB and not s.halted,
+                               (velocity, acceleration), message)
+
+
+def _enter(s: SupervisorState, mode: int, q_measured, params: DHParameters) -> None:
+    s.mode = mode
+    s.q_reference = q_measured.copy()
+    s.P_reference = pose_vector(forward_kinematics(q_measured, params))
+    s.q_command = q_measured.copy()
+    s.q_hold = q_measured.copy()
+
+
+__all__ = ["MODES", "OPERATOR_SIZE", "SupervisorOutput", "SupervisorState", "hand_command",
+           "online_target", "operator_input", "supervise"]

@@ -1,0 +1,103 @@
+"""The operator console (``optiguide console``): the cell and the control diagram in
+real time with the supervisor, its Meshcat panel and the diode screens (SPEC §10).
+
+IKP and OKP run the calibration procedures (``optiguide.experiments.calibration_run``)
+on a thread beside the real-time loop while the supervisor holds the robot; their
+results go to ``out_dir/calibration/`` and onto the panel as a button that names them.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+
+from optiguide.console import IKP, MODES, OKP
+from optiguide.control_diagram import build_control_diagram
+from optiguide.scenario import Scenario
+
+
+class Console:
+    """The console's diagram and simulator, advanced by :meth:`advance`; tests drive it
+    through the Meshcat API (``meshcat._InjectWebsocketMessage``) without a browser."""
+
+    def __init__(self, scenario: Scenario, out_dir: Path, meshcat: Meshcat | None = None,
+                 realtime_rate: float = 1.0, say=print):
+        self.scenario = scenario
+        self.out_dir = Path(out_dir)
+        self.meshcat = meshcat if meshcat is not None else Meshcat()
+        self.control = build_control_diagram(scenario, meshcat=self.meshcat, console=True)
+        self.simulator = Simulator(self.control.diagram)
+        self.context = self.simulator.get_mutable_context()
+        self.control.initialize(self.context)
+        self.simulator.set_target_realtime_rate(realtime_rate)
+        self.simulator.Initialize()
+        self.supervisor = self.control.systems["supervisor"]
+        self.say = say
+        self._messages_shown = 0
+        self._calibration: threading.Thread | None = None
+        self.calibration_result: dict | None = None
+        self._station = self.control.diagram.GetSubsystemByName("station")
+
+    def port(self, name: str):
+        """The station output ``name`` now (e.g. ``robot.position_measured``)."""
+        return self._station.GetOutputPort(name).Eval(self._station.GetMyContextFromRoot(self.context))
+
+    @property
+    def mode(self) -> str:
+        system = self.supervisor
+        return MODES[int(system.GetOutputPort("mode").Eval(system.GetMyContextFromRoot(self.context))[0])]
+
+    @property
+    def halted(self) -> bool:
+        system = self.supervisor
+        return system.GetOutputPort("halt").Eval(system.GetMyContextFromRoot(self.context))[0] > 0.5
+
+    def advance(self, duration: float) -> None:
+        self.simulator.AdvanceTo(self.context.get_time() + duration)
+        for t, message in self.supervisor.messages[self._messages_shown:]:
+            self.say(f"[{t:7.2f} s] {message}")
+        self._messages_shown = len(self.supervisor.messages)
+        if MODES.index(self.mode) in (IKP, OKP) and self._calibration is None:
+            self._start_calibration()
+
+    def _start_calibration(self) -> None:
+        from optiguide.experiments.calibration_run import run_calibration
+
+        directory = self.out_dir / "calibration"
+
+        def work():
+            self.calibration_result = run_calibration(self.scenario, directory, repeats=1, progress=False)
+            label = f"IKP/OKP done: {directory / 'calibration_report.md'}"
+            self.meshcat.AddButton(label)
+            self.say(f"calibration finished: {directory / 'calibration_report.md'}")
+
+        self.say("IKP/OKP: calibration runs started beside the loop (the robot is held)")
+        self._calibration = threading.Thread(target=work, name="calibration", daemon=True)
+        self._calibration.start()
+
+    def wait_for_calibration(self, timeout: float | None = None) -> None:
+        if self._calibration is not None:
+            self._calibration.join(timeout)
+
+
+def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None,
+                realtime_rate: float = 1.0) -> int:
+    """Runs the console until ``duration`` of simulated time or Ctrl-C."""
+    console = Console(scenario, out_dir, realtime_rate=realtime_rate)
+    print(f"OptiGuide console: open {console.meshcat.web_url()} (Ctrl-C ends)")
+    print("  buttons: Halt, Reset, Init, VB on/off, Mode: Hand/Online/IKP/OKP/VB; sliders: Vel%, Acc%, jogs")
+    start = time.perf_counter()
+    try:
+        while duration is None or console.context.get_time() < duration - 1e-9:
+            console.advance(0.1)
+    except KeyboardInterrupt:
+        print("\nconsole: Ctrl-C")
+    finally:
+        console.wait_for_calibration(timeout=0.0)
+    print(f"console: {console.context.get_time():.1f} s simulated in {time.perf_counter() - start:.1f} s, "
+          f"mode {console.mode}, {'halted' if console.halted else 'running'}")
+    return 0

@@ -1,0 +1,209 @@
+"""The operator console's LeafSystems (SPEC §10, seed appendix A): the supervisor that
+holds mode and commands, the Meshcat panel that reads the operator's buttons and
+sliders, and the diode screens of the seed's Fig. A.5 drawn beside the cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import Box, Meshcat, Rgba, Sphere
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from optiguide.camera.psd import PsdConfig, volts_to_chip
+from optiguide.cell import CellGeometry
+from optiguide.console import (
+    ACCELERATION_PERCENT,
+    HALT,
+    HAND_OFFSETS,
+    INIT,
+    MODE_REQUEST,
+    MODES,
+    ONLINE_OFFSETS,
+    OPERATOR_SIZE,
+    RESET,
+    VB_TOGGLE,
+    VELOCITY_PERCENT,
+    SupervisorState,
+    operator_input,
+    supervise,
+)
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import NUM_JOINTS
+
+CONSOLE_PERIOD = 0.01
+
+
+class Supervisor(LeafSystem):
+    """Mode and commands as state; every 10 ms :func:`optiguide.console.supervise`.
+
+    Input  operator (OPERATOR_SIZE): this cycle's buttons and sliders (see console.py)
+    Input  position_measured (7) [rad]
+    Input  visual_position_commanded (7) [rad]: the control diagram's IK (VB mode)
+    Input  approach_done (1): TG1 has placed the EE (the visual loop may start)
+    Output position_commanded (7) [rad]; halt (1); visual_loop_enabled (1);
+           ramp_percent (2): Vel%, Acc%; mode (1): index into console.MODES
+    """
+
+    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float = CONSOLE_PERIOD):
+        super().__init__()
+        self._ik = ik
+        self._q_start = np.asarray(q_start, dtype=float)
+        self._operator = self.DeclareVectorInputPort("operator", OPERATOR_SIZE)
+        self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
+        self._visual = self.DeclareVectorInputPort("visual_position_commanded", NUM_JOINTS)
+        self._approach = self.DeclareVectorInputPort("approach_done", 1)
+        initial = SupervisorState.at_start(self._q_start, ik.params)
+        self._state = self.DeclareDiscreteState(initial.to_vector())
+        self._command = self.DeclareDiscreteState(self._q_start.copy())
+        # halt, visual loop enabled, Vel%, Acc%, mode
+        self._flags = self.DeclareDiscreteState(np.array([0.0, 0.0, 25.0, 25.0, initial.mode]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("position_commanded", self._command)
+        self.DeclareVectorOutputPort("halt", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 0)),
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
+        self.DeclareVectorOutputPort("visual_loop_enabled", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 1)),
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
+        self.DeclareVectorOutputPort(
+            "ramp_percent", 2, lambda c, o: o.SetFromVector(c.get_discrete_state(self._flags).get_value()[2:4]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
+        self.DeclareVectorOutputPort("mode", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 4)),
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
+        self.messages: list[tuple[float, str]] = []  # for the terminal; not state
+
+    def set_initial_position(self, context, q) -> None:
+        state = SupervisorState.at_start(q, self._ik.params)
+        context.SetDiscreteState(self._state, state.to_vector())
+        context.SetDiscreteState(self._command, np.asarray(q, dtype=float))
+
+    def _flag(self, context, index: int) -> float:
+        return context.get_discrete_state(self._flags).get_value()[index]
+
+    def _update(self, context, discrete_state):
+        state = SupervisorState.from_vector(context.get_discrete_state(self._state).get_value())
+        operator = self._operator.Eval(context) if self._operator.HasValue(context) else operator_input()
+        state, output = supervise(state, operator, self._measured.Eval(context), self._visual.Eval(context),
+                                  self._q_start, self._ik)
+        approach = self._approach.Eval(context)[0] > 0.5 if self._approach.HasValue(context) else True
+        discrete_state.set_value(self._state, state.to_vector())
+        discrete_state.set_value(self._command, output.position_commanded)
+        discrete_state.set_value(self._flags, np.array([
+            float(output.halt), float(output.visual_loop_enabled and approach), *output.ramp_percent, state.mode]))
+        if output.message:
+            self.messages.append((context.get_time(), output.message))
+
+
+class MeshcatOperatorPanel(LeafSystem):
+    """The control desk in Meshcat's control panel, read every 10 ms (offset 5 ms, so
+    the supervisor acts on a click within one cycle): buttons Halt, Reset, Init, VB on/off
+    and one per mode; sliders Vel% and Acc%, seven Hand sliders [deg] and six Online
+    sliders (x, y, z [mm], alpha, beta, gamma [deg]). The jog sliders return to zero when
+    the mode changes (the supervisor then re-references them).
+
+    Output operator (OPERATOR_SIZE): the events since the last read and the slider values.
+    """
+
+    BUTTONS = ("Halt", "Reset", "Init", "VB on/off")
+    HAND_RANGE_DEG = 45.0
+    ONLINE_RANGE = (100.0, 100.0, 100.0, 20.0, 20.0, 20.0)  # mm, mm, mm, deg, deg, deg
+
+    def __init__(self, meshcat: Meshcat, velocity_percent: float = 25.0, acceleration_percent: float = 25.0,
+                 period: float = CONSOLE_PERIOD):
+        super().__init__()
+        self._meshcat = meshcat
+        self._mode_buttons = tuple(f"Mode: {mode.upper() if mode in ('ikp', 'okp', 'vb') else mode.capitalize()}"
+                                   for mode in MODES)
+        for name in self.BUTTONS + self._mode_buttons:
+            meshcat.AddButton(name)
+        meshcat.AddSlider("Vel%", 1.0, 100.0, 1.0, velocity_percent)
+        meshcat.AddSlider("Acc%", 1.0, 100.0, 1.0, acceleration_percent)
+        self._hand = tuple(f"Hand q{i + 1} [deg]" for i in range(NUM_JOINTS))
+        for name in self._hand:
+            meshcat.AddSlider(name, -self.HAND_RANGE_DEG, self.HAND_RANGE_DEG, 0.5, 0.0)
+        self._online = ("Online x [mm]", "Online y [mm]", "Online z [mm]",
+                        "Online alpha [deg]", "Online beta [deg]", "Online gamma [deg]")
+        for name, bound in zip(self._online, self.ONLINE_RANGE):
+            meshcat.AddSlider(name, -bound, bound, 0.5, 0.0)
+        self._clicks = self.DeclareDiscreteState(len(self.BUTTONS) + len(self._mode_buttons))
+        self._operator = self.DeclareDiscreteState(operator_input(
+            velocity_percent=velocity_percent, acceleration_percent=acceleration_percent))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, period / 2.0, self._update)
+        self.DeclareStateOutputPort("operator", self._operator)
+
+    def _update(self, context, discrete_state):
+        names = self.BUTTONS + self._mode_buttons
+        clicks = np.array([self._meshcat.GetButtonClicks(name) for name in names], dtype=float)
+        previous = context.get_discrete_state(self._clicks).get_value()
+        pressed = clicks > previous
+        u = np.zeros(OPERATOR_SIZE)
+        u[HALT], u[RESET], u[INIT], u[VB_TOGGLE] = pressed[:4]
+        modes = np.flatnonzero(pressed[4:])
+        u[MODE_REQUEST] = modes[-1] if modes.size else -1
+        if modes.size or pressed[INIT] or pressed[RESET]:
+            for name in self._hand + self._online:  # new reference: jogs start at zero
+                self._meshcat.SetSliderValue(name, 0.0)
+        u[VELOCITY_PERCENT] = self._meshcat.GetSliderValue("Vel%")
+        u[ACCELERATION_PERCENT] = self._meshcat.GetSliderValue("Acc%")
+        u[HAND_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._hand]
+        u[ONLINE_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._online]
+        discrete_state.set_value(self._clicks, clicks)
+        discrete_state.set_value(self._operator, u)
+
+
+class DiodeScreens(LeafSystem):
+    """The seed's diode views (Fig. A.5) in the Meshcat scene: beside each camera a small
+    screen showing its chip, with the four diode spots raw (red: the lit slots' centroid,
+    background included) and background-corrected (green, eq. 6.15), and the pause slot's
+    background centroid (grey); updated every camera cycle.
+
+    Input object_pose (RigidTransform X_BO); diode_signals (46) of the camera block
+    """
+
+    PATH = "/diode_screens"
+    SCREEN = 0.08  # [m] edge of a screen (the 20 mm chip, magnified 4x)
+
+    def __init__(self, meshcat: Meshcat, cell: CellGeometry, psd: PsdConfig, period: float, offset: float):
+        super().__init__()
+        self._meshcat = meshcat
+        self._cell = cell
+        self._psd = psd
+        self._scale = self.SCREEN / psd.active_length
+        self._object = self.DeclareAbstractInputPort("object_pose", AbstractValue.Make(RigidTransform()))
+        self._signals = self.DeclareVectorInputPort("diode_signals", 46)
+        for k in range(2):
+            base = f"{self.PATH}/camera_{k + 1}"
+            meshcat.SetObject(f"{base}/screen", Box(self.SCREEN, self.SCREEN, 0.001), Rgba(0.1, 0.1, 0.15, 0.85))
+            for i in range(4):
+                meshcat.SetObject(f"{base}/raw_{i + 1}", Sphere(0.0025), Rgba(1.0, 0.2, 0.1, 1.0))
+                meshcat.SetObject(f"{base}/corrected_{i + 1}", Sphere(0.0025), Rgba(0.2, 1.0, 0.3, 1.0))
+            meshcat.SetObject(f"{base}/background", Sphere(0.002), Rgba(0.7, 0.7, 0.7, 1.0))
+        self.DeclarePeriodicPublishEvent(period, offset, self._publish)
+
+    def screen_pose(self, X_BO: np.ndarray, camera: int) -> np.ndarray:
+        """The screen of camera ``camera`` (0, 1): 0.1 m beside the camera along its x
+        axis (outwards, away from the other camera), facing the same way."""
+        X_BK = X_BO @ self._cell.X_OK[camera]
+        side = 1.0 if camera == 1 else -1.0
+        X_KS = np.eye(4)
+        X_KS[0, 3] = side * 0.1
+        return X_BK @ X_KS
+
+    def _publish(self, context):
+        X_BO = self._object.Eval(context).GetAsMatrix4()
+        signals = self._signals.Eval(context)
+        raw = signals[:30].reshape(2, 5, 3)
+        corrected = signals[30:].reshape(2, 4, 2)
+        t = context.get_time()
+        for k in range(2):
+            base = f"{self.PATH}/camera_{k + 1}"
+            X_BS = self.screen_pose(X_BO, k)
+            self._meshcat.SetTransform(f"{base}/screen", RigidTransform(X_BS), t)
+            x, y = volts_to_chip(raw[k, :, 0], raw[k, :, 1], self._psd)
+            points = {f"raw_{i + 1}": (x[i], y[i]) for i in range(4)}
+            points["background"] = (x[4], y[4])
+            points.update({f"corrected_{i + 1}": tuple(corrected[k, i]) for i in range(4)})
+            for name, (u, v) in points.items():
+                visible = bool(np.isfinite(u) and np.isfinite(v))
+                p_S = np.array([u, v, -0.002]) * np.array([self._scale, self._scale, 1.0]) if visible else np.zeros(3)
+                self._meshcat.SetTransform(f"{base}/{name}", RigidTransform(X_BS[:3, :3] @ p_S + X_BS[:3, 3]), t)
+                self._meshcat.SetProperty(f"{base}/{name}", "visible", visible, t)

@@ -1,0 +1,148 @@
+"""The operator console: the supervisor's logic alone, and the whole console driven
+through the Meshcat API (the websocket messages a browser would send), no browser."""
+
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from optiguide.console import (
+    HAND,
+    JOINT_LIMIT_MARGIN,
+    ONLINE,
+    VB,
+    SupervisorState,
+    hand_command,
+    operator_input,
+    supervise,
+)
+from optiguide.experiments.console_run import Console
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.reference import Q_REF
+from optiguide.scenario import load_scenario
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
+
+
+def test_halt_latches_in_every_mode_until_reset():
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    for mode in (HAND, ONLINE, VB):
+        state = SupervisorState.at_start(Q_REF, mode=mode)
+        moved = Q_REF + 0.1
+        state, out = supervise(state, operator_input(halt=True), moved, Q_REF + 0.3, Q_REF, ik)
+        assert out.halt and np.allclose(out.position_commanded, moved), "held where it was"
+        for _ in range(3):  # jogs, mode changes and Init are ignored while halted
+            state, out = supervise(state, operator_input(mode="online", init=True, hand_offsets_deg=[10] * 7),
+                                   Q_REF, Q_REF + 0.3, Q_REF, ik)
+            assert out.halt and np.allclose(out.position_commanded, moved)
+        state, out = supervise(state, operator_input(reset=True), moved, moved, Q_REF, ik)
+        assert not out.halt and state.mode == mode
+
+
+def test_hand_jog_is_clamped_inside_the_joint_limits():
+    limit = AMTEC_R7.joint_limits_array
+    q = hand_command(Q_REF, [400.0, -400.0, 400.0, -400.0, 400.0, -400.0, 400.0])
+    np.testing.assert_allclose(np.abs(q), limit - JOINT_LIMIT_MARGIN)
+
+
+def _click(meshcat, name):
+    meshcat._InjectWebsocketMessage(msgpack.packb({"type": "button", "name": name}))
+
+
+def _slide(meshcat, name, value):
+    meshcat._InjectWebsocketMessage(msgpack.packb({"type": "slider", "name": name, "value": float(value)}))
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory):
+    scenario = load_scenario(STATIONARY, ["duration=0"])
+    console = Console(scenario, tmp_path_factory.mktemp("console"), realtime_rate=0.0, say=lambda m: None)
+    console.advance(1.5)  # TG1 has nothing to do: the object rests at the start pose
+    return console
+
+
+def test_hand_jog_moves_halt_holds_reset_releases(console):
+    meshcat = console.meshcat
+    _click(meshcat, "Mode: Hand")
+    console.advance(0.05)
+    assert console.mode == "hand"
+    q0 = np.array(console.port("robot.position_measured"))
+    _slide(meshcat, "Hand q1 [deg]", 10.0)
+    console.advance(0.4)
+    moving = np.array(console.port("robot.velocity_estimated"))
+    assert abs(moving[0]) > 0.05, "joint 1 jogs"
+    _click(meshcat, "Halt")
+    clicked = console.context.get_time()
+    while not console.halted:
+        console.advance(0.001)
+    # The panel reads every 10 ms (offset 5 ms) and the supervisor acts at its next 10 ms.
+    assert console.context.get_time() - clicked <= 0.0151
+    q_at_halt = np.array(console.port("robot.position_measured"))
+    console.advance(0.010)  # one 10 ms cycle: the modules' HALT has stopped the arm
+    stopped = np.array(console.port("robot.velocity_estimated"))
+    assert abs(stopped[0]) < 0.05 * abs(moving[0]), f"joint 1 still at {stopped[0]:.4f} rad/s after Halt"
+    # What is left is the position loop settling on the held set point: within 0.05 deg.
+    assert abs(console.port("robot.position_measured")[0] - q_at_halt[0]) < math.radians(0.05)
+    q_halt = np.array(console.port("robot.position_measured"))
+    _slide(meshcat, "Hand q1 [deg]", 30.0)  # jogging while halted does nothing
+    console.advance(0.5)
+    np.testing.assert_allclose(console.port("robot.position_measured"), q_halt, atol=math.radians(0.05),
+                               err_msg="Halt holds the robot until Reset")
+    _click(meshcat, "Reset")
+    console.advance(0.05)
+    assert not console.halted
+    _slide(meshcat, "Hand q1 [deg]", 5.0)
+    console.advance(1.0)
+    q = np.array(console.port("robot.position_measured"))
+    assert q[0] - q_halt[0] == pytest.approx(math.radians(5.0), abs=math.radians(0.05)), "Reset releases it"
+    assert q[0] > q0[0]
+
+
+def test_online_jog_moves_the_end_effector_by_the_commanded_amount(console):
+    meshcat = console.meshcat
+    _click(meshcat, "Mode: Online")
+    console.advance(0.05)
+    assert console.mode == "online"
+    P0 = pose_vector(forward_kinematics(np.array(console.port("robot.position_measured"))))
+    _slide(meshcat, "Online x [mm]", 20.0)
+    _slide(meshcat, "Online z [mm]", -10.0)
+    console.advance(3.0)
+    P = pose_vector(forward_kinematics(np.array(console.port("robot.position_measured"))))
+    np.testing.assert_allclose((P[:3] - P0[:3]) * 1e3, [20.0, 0.0, -10.0], atol=0.2,
+                               err_msg="EE moved by the commanded x, z (mm)")
+    np.testing.assert_allclose(P[3:], P0[3:], atol=math.radians(0.05), err_msg="orientation kept")
+
+
+def test_hand_jog_never_passes_a_joint_limit(console):
+    meshcat = console.meshcat
+    _click(meshcat, "Init")  # back to the start configuration, Hand mode
+    console.advance(2.0)
+    assert console.mode == "hand"
+    _slide(meshcat, "Hand q4 [deg]", 45.0)  # 69.1 + 45 deg would pass the 109 deg limit
+    console.advance(2.5)
+    q4 = math.degrees(console.port("robot.position_measured")[3])
+    assert q4 == pytest.approx(109.0 - math.degrees(JOINT_LIMIT_MARGIN), abs=0.05)
+
+
+def test_vel_percent_slider_sets_the_ramp_speed(console):
+    meshcat = console.meshcat
+    _click(meshcat, "Init")
+    console.advance(2.5)
+    _slide(meshcat, "Vel%", 50.0)
+    _slide(meshcat, "Acc%", 100.0)  # 2 rad/s^2: at cruise speed after 0.25 s
+    _slide(meshcat, "Hand q1 [deg]", 30.0)
+    console.advance(0.6)
+    speed = abs(console.port("robot.velocity_estimated")[0])
+    assert speed == pytest.approx(1.0 * 0.5, rel=0.02), "module 1 cruises at 50 % of its 1 rad/s"
+
+
+def test_diode_screens_show_the_spots(console):
+    # Published every camera cycle: raw and corrected spots of camera 1 are in the scene.
+    for name in ("raw_1", "corrected_4", "background"):
+        assert console.meshcat.HasPath(f"/diode_screens/camera_1/{name}")
