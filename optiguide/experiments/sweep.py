@@ -419,12 +419,17 @@ def write_maps(rows: list[dict], out_dir: Path) -> list[str]:
             if name == "stable":
                 cmap, norm = "RdYlGn", Normalize(0.0, 1.0)
             else:
-                # Errors span decades between a still and a shaking robot: log colours,
-                # floored at 1 um / 0.001 deg (a perfectly still run shows as the floor).
                 cmap = "viridis"
-                top = max(float(finite.max()) if finite.size else 1.0, 2e-3)
-                norm = LogNorm(vmin=1e-3, vmax=top)
-                values = np.where(np.isfinite(values), np.maximum(values, 1e-3), np.nan)
+                floored = np.maximum(finite, 1e-3)
+                if floored.size and floored.max() / floored.min() > 20.0:
+                    # Errors that span decades (a still and a shaking robot): log colours,
+                    # floored at 1 um / 0.001 deg (a perfectly still run shows as the floor).
+                    norm = LogNorm(vmin=floored.min(), vmax=max(floored.max(), 2e-3))
+                    values = np.where(np.isfinite(values), np.maximum(values, 1e-3), np.nan)
+                else:
+                    low = float(floored.min()) if floored.size else 0.0
+                    high = float(floored.max()) if floored.size else 1.0
+                    norm = Normalize(low, high if high > low else low + 1.0)
             mesh = axis.pcolormesh(x_edges, y_edges, values, cmap=cmap, norm=norm)
             figure.colorbar(mesh, ax=axis, label=titles[name])
             for i, gain in enumerate(gains):
