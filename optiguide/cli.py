@@ -181,13 +181,12 @@ def _console(arguments) -> int:
     from optiguide.experiments.console_run import run_console
     from optiguide.scenario import load_scenario
 
-    if arguments.interface != "simulated":
-        print("optiguide: error: the console drives the simulated cell only so far; the CAN robot "
-              "block has no Reset after a HALT yet (run optiguide hil for the CAN interface)", file=sys.stderr)
-        return 2
-    scenario = load_scenario(arguments.scenario, arguments.set)
+    overrides = list(arguments.set)
+    if arguments.channel is not None:
+        overrides.append(f"robot.can.channel={arguments.channel}")
+    scenario = load_scenario(arguments.scenario, overrides)
     return run_console(scenario, Path(arguments.out), duration=arguments.duration,
-                       realtime_rate=arguments.realtime_rate)
+                       realtime_rate=arguments.realtime_rate, interface=arguments.interface)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -278,7 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     console.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
     console.add_argument("--out", default="results/console", help="where IKP/OKP results go")
-    console.add_argument("--interface", default="simulated", help="robot block: simulated (CAN: not yet)")
+    console.add_argument("--interface", default="simulated",
+                         help="simulated (the cell), or a python-can interface for the CAN robot block: "
+                              "virtual (the module emulator), socketcan, pcan, ...")
+    console.add_argument("--channel", default=None, help="CAN channel (with --interface)")
     console.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: until Ctrl-C)")
     console.add_argument("--realtime-rate", type=float, default=1.0)
     console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")

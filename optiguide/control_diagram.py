@@ -78,7 +78,9 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
     connect(supervisor.GetOutputPort("visual_loop_enabled"), s["correction"].GetInputPort("visual_loop_enabled"))
     connect(supervisor.GetOutputPort("position_commanded"), cell.GetInputPort("robot.position_commanded"))
     connect(supervisor.GetOutputPort("halt"), cell.GetInputPort("robot.halt"))
-    connect(supervisor.GetOutputPort("ramp_percent"), cell.GetInputPort("robot.ramp_percent"))
+    connect(cell.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
+    if station.plant is not None:  # the CAN modules' limits are set at their start-up
+        connect(supervisor.GetOutputPort("ramp_percent"), cell.GetInputPort("robot.ramp_percent"))
     connect(cell.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel
@@ -145,7 +147,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         if robot_driver is None:
             raise ScenarioError("robot.block 'powercube_can' needs a PowerCube driver on an open bus "
                                 "(run it with optiguide hil)")
-        if meshcat is not None:
+        if meshcat is not None and not console:
             raise ValueError("Meshcat drawing needs the simulated cell's plant; the CAN station has none")
         station = build_can_station(scenario, robot_driver, slide_start_time=enable_time)
     else:
@@ -204,13 +206,13 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
                 s["correction"].GetInputPort("visual_loop_enabled"))
     else:
-        if meshcat is None or scenario.robot.block != "simulated":
-            raise ValueError("the console needs Meshcat and the simulated cell")
+        if meshcat is None:
+            raise ValueError("the console needs Meshcat")
         _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
                      station)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))
-    if meshcat is not None:
+    if meshcat is not None and station.plant is not None:
         from optiguide.systems.visualization import PoseVectorToTransform
 
         to_transform = builder.AddNamedSystem("target_pose", PoseVectorToTransform())

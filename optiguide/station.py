@@ -220,6 +220,7 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> St
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
     interface = builder.AddNamedSystem("powercube_can", PowerCubeCanInterface(driver, period=0.001))
     builder.ExportInput(interface.GetInputPort("position_commanded"), "robot.position_commanded")
+    builder.ExportInput(interface.GetInputPort("halt"), "robot.halt")  # optional (the console)
     builder.ExportOutput(interface.GetOutputPort("position_measured"), "robot.position_measured")
     builder.ExportOutput(interface.GetOutputPort("velocity_estimated"), "robot.velocity_estimated")
     builder.ExportOutput(interface.GetOutputPort("status"), "robot.status")

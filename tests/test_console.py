@@ -146,3 +146,52 @@ def test_diode_screens_show_the_spots(console):
     # Published every camera cycle: raw and corrected spots of camera 1 are in the scene.
     for name in ("raw_1", "corrected_4", "background"):
         assert console.meshcat.HasPath(f"/diode_screens/camera_1/{name}")
+
+
+def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path):
+    """The same console over CAN (stepped, the emulator on a virtual bus): Halt HALTs
+    every module, Reset RESETs them and the jogs move them again."""
+    import can
+
+    from optiguide.experiments.hil_run import STARTUP_WINDOW, driver_config
+    from optiguide.powercube.driver import PowerCubeBusDriver, SteppedClock
+    from optiguide.powercube.emulator import PowerCubeEmulator
+    from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+
+    scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
+    emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel="console-can", preserve_timestamps=True),
+                                 range(1, 8), scenario.q_start, AMTEC_R7.joint_limit, MAX_VELOCITY,
+                                 MAX_ACCELERATION)
+    emulator.time = -STARTUP_WINDOW
+    clock = SteppedClock(-STARTUP_WINDOW, emulator.advance_to)
+    bus = can.Bus(interface="virtual", channel="console-can", preserve_timestamps=True)
+    driver = PowerCubeBusDriver(bus, driver_config(scenario), clock)
+    try:
+        def start():
+            driver.start()
+            clock.wait_until(0.0)
+
+        console = Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None, robot_driver=driver,
+                          hardware_step=emulator.advance_to, before_start=start)
+        console.advance(0.5)
+        meshcat = console.meshcat
+        _click(meshcat, "Mode: Hand")
+        console.advance(0.05)
+        _slide(meshcat, "Hand q2 [deg]", 5.0)
+        console.advance(0.3)
+        _click(meshcat, "Halt")
+        console.advance(0.03)
+        assert console.halted and driver.halted and emulator.all_halted(), "every module got its HALT"
+        q_halt = emulator.positions()
+        console.advance(0.3)
+        np.testing.assert_array_equal(emulator.positions(), q_halt, err_msg="halted modules do not move")
+        _click(meshcat, "Reset")
+        console.advance(0.05)
+        assert not driver.halted and not any(m.halted for m in emulator.modules), "RESET released them"
+        _slide(meshcat, "Hand q2 [deg]", 2.0)
+        console.advance(1.0)
+        assert emulator.positions()[1] - q_halt[1] == pytest.approx(math.radians(2.0), abs=1e-6)
+    finally:
+        driver.shutdown()
+        emulator.close()
+        bus.shutdown()

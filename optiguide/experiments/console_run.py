@@ -8,6 +8,8 @@ results go to ``out_dir/calibration/`` and onto the panel as a button that names
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -25,13 +27,22 @@ class Console:
     through the Meshcat API (``meshcat._InjectWebsocketMessage``) without a browser."""
 
     def __init__(self, scenario: Scenario, out_dir: Path, meshcat: Meshcat | None = None,
-                 realtime_rate: float = 1.0, say=print):
+                 realtime_rate: float = 1.0, say=print, robot_driver=None, hardware_step=None,
+                 before_start=None):
+        """``robot_driver``: the CAN robot block's driver (``scenario.robot.block`` must be
+        ``powercube_can``); ``before_start()`` is called between building the diagram and
+        its first step (the driver's start-up); ``hardware_step(t)``, for stepped runs,
+        advances the emulated modules after each 1 ms step."""
         self.scenario = scenario
         self.out_dir = Path(out_dir)
         self.meshcat = meshcat if meshcat is not None else Meshcat()
-        self.control = build_control_diagram(scenario, meshcat=self.meshcat, console=True)
+        self.control = build_control_diagram(scenario, meshcat=self.meshcat, console=True,
+                                             robot_driver=robot_driver)
         self.simulator = Simulator(self.control.diagram)
         self.context = self.simulator.get_mutable_context()
+        self._hardware_step = hardware_step
+        if before_start is not None:
+            before_start()
         self.control.initialize(self.context)
         self.simulator.set_target_realtime_rate(realtime_rate)
         self.simulator.Initialize()
@@ -57,7 +68,15 @@ class Console:
         return system.GetOutputPort("halt").Eval(system.GetMyContextFromRoot(self.context))[0] > 0.5
 
     def advance(self, duration: float) -> None:
-        self.simulator.AdvanceTo(self.context.get_time() + duration)
+        end = self.context.get_time() + duration
+        if self._hardware_step is None:
+            self.simulator.AdvanceTo(end)
+        else:  # stepped CAN modules: the emulator runs through each 1 ms after its tick
+            k = round(self.context.get_time() / 0.001)
+            while k * 0.001 < end - 1e-9:
+                self.simulator.AdvanceTo((k + 1) * 0.001)
+                self._hardware_step((k + 1) * 0.001)
+                k += 1
         for t, message in self.supervisor.messages[self._messages_shown:]:
             self.say(f"[{t:7.2f} s] {message}")
         self._messages_shown = len(self.supervisor.messages)
@@ -85,9 +104,36 @@ class Console:
 
 
 def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None,
-                realtime_rate: float = 1.0) -> int:
-    """Runs the console until ``duration`` of simulated time or Ctrl-C."""
-    console = Console(scenario, out_dir, realtime_rate=realtime_rate)
+                realtime_rate: float = 1.0, interface: str = "simulated") -> int:
+    """Runs the console until ``duration`` of simulated time or Ctrl-C: on the simulated
+    cell, or (``interface`` a python-can interface; ``virtual``: the module emulator)
+    with the CAN robot block, its driver in a real-time process of its own."""
+    if interface == "simulated":
+        console = Console(scenario, out_dir, realtime_rate=realtime_rate)
+        return _run(console, duration)
+    from optiguide.experiments.hil_run import STARTUP_WINDOW, _real_time_side
+    from optiguide.powercube.driver import StartupRefused
+
+    robot = dataclasses.replace(scenario.robot, block="powercube_can",
+                                can=dataclasses.replace(scenario.robot.can, interface=interface))
+    scenario = dataclasses.replace(scenario, robot=robot).validate()
+    with contextlib.ExitStack() as stack:
+        driver, _ = _real_time_side(scenario, (), None, stack)
+        stack.callback(driver.shutdown)
+
+        def start():
+            driver.start(time.perf_counter() + STARTUP_WINDOW)
+            driver.clock.wait_until(0.0)  # the diagram's time 0 is the driver's
+
+        try:
+            console = Console(scenario, out_dir, realtime_rate=1.0, robot_driver=driver, before_start=start)
+        except StartupRefused as error:
+            print(f"optiguide: start-up refused: {error}")
+            return 4
+        return _run(console, duration)
+
+
+def _run(console: Console, duration: float | None) -> int:
     print(f"OptiGuide console: open {console.meshcat.web_url()} (Ctrl-C ends)")
     print("  buttons: Halt, Reset, Init, VB on/off, Mode: Hand/Online/IKP/OKP/VB; sliders: Vel%, Acc%, jogs")
     start = time.perf_counter()

@@ -257,6 +257,9 @@ class PowerCubeBusDriver:
         self.halt_acknowledged: set[int] = set()
         self.module_diagnosis: dict[int, str] = {}
         self._diagnosis_pending: set[int] = set()
+        self._operator_halt = False
+        self._resetting: set[int] = set()
+        self._bus_failed = False
         self.fault = False
         self._tick_index = 0
         self._last_watchdog = -math.inf
@@ -348,11 +351,34 @@ class PowerCubeBusDriver:
 
     # -- the 1 ms exchange ----------------------------------------------------------------
 
-    def exchange(self, t: float, position_commanded) -> TickResult:
+    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None) -> TickResult:
         """What the robot block calls every 1 ms of simulated time: here (stepped runs)
         the tick itself. In real time the ticks run in a process of their own and the
-        robot block calls :meth:`DriverProcess.exchange` instead (the same method)."""
+        robot block calls :meth:`DriverProcess.exchange` instead (the same method).
+
+        ``operator_halt`` (the console's Halt, when connected): rising, all modules are
+        HALTed; falling (the operator's Reset), they are RESET and move again once every
+        module has acknowledged. A HALT for a fault is released the same way: the
+        console latches it as a Halt, the operator resets."""
+        self.operator(operator_halt)
         return self.tick(t, position_commanded)
+
+    def operator(self, operator_halt: bool | None) -> None:
+        """The edges of the operator's Halt signal (see :meth:`exchange`)."""
+        if operator_halt is None:
+            return
+        if operator_halt and not self._operator_halt:
+            self.halt_all("operator: Halt")
+        elif not operator_halt and self._operator_halt and self.halted:
+            self.reset()
+        self._operator_halt = bool(operator_halt)
+
+    def reset(self) -> None:
+        """RESET every module after a HALT; targets flow again when all have answered."""
+        self._resetting = set(self.config.module_ids)
+        for module_id in self.config.module_ids:
+            if not self._send(encode(Reset(), module_id)):
+                return
 
     def tick(self, t: float, position_commanded) -> TickResult:
         """One tick at time ``t`` [s] with the latest targets [rad]."""
@@ -388,6 +414,17 @@ class PowerCubeBusDriver:
                           f"t = {pending.sent_at:.3f} s within {self.config.reply_timeout * 1e3:g} ms")
         if not self.halted:
             self._send_targets(t, np.asarray(position_commanded, dtype=float))
+        elif self.started and not self._bus_failed:
+            # Halted: keep the measured positions true (FPOS), for the display and for
+            # jogs that start from here after a Reset.
+            self.velocity[:] = 0.0
+            for k in self.schedule.modules_in_tick(self._tick_index):
+                self._send(encode(GetParameter(Parameter.FPOS), self.config.module_ids[k]))
+        # The WATCHDOG says the host is alive, halted or not: without it the modules halt
+        # themselves (and would halt again right after an operator's Reset).
+        if t - self._last_watchdog >= self.config.watchdog_period - 1e-9 and not self._bus_failed:
+            if self._send(encode(Watchdog())):
+                self._last_watchdog = t
         self._tick_index += 1
         return TickResult(self.position.copy(), self.velocity.copy(), self.status())
 
@@ -406,9 +443,6 @@ class PowerCubeBusDriver:
                 self._pending[k] = _Pending(t, target)
             if self.halted:
                 return
-        if t - self._last_watchdog >= self.config.watchdog_period - 1e-9:
-            if self._send(encode(Watchdog())):
-                self._last_watchdog = t
 
     def _send(self, frame: Frame) -> bool:
         message = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
@@ -418,6 +452,7 @@ class PowerCubeBusDriver:
         except can.CanError as error:
             self.counters.send_errors += 1
             self.fault = True
+            self._bus_failed = True
             if not self.halted:
                 self.halt_all(f"the CAN bus failed on send ({type(error).__name__}: {error})")
             return False
@@ -489,6 +524,8 @@ class PowerCubeBusDriver:
                 if self._send(encode(GetParameter(Parameter.ACT_STATE), self.config.module_ids[k])):
                     self._diagnosis_pending.add(self.config.module_ids[k])
         elif isinstance(reply, ParameterReply):
+            if reply.parameter == Parameter.FPOS and self.started and self.halted:
+                self.position[k] = reply.value
             if not self.started or self.halted:
                 self._startup_replies[k] = reply.value
                 if reply.parameter == Parameter.ACT_STATE and self.halted:
@@ -500,6 +537,10 @@ class PowerCubeBusDriver:
         elif isinstance(reply, CommandReply):
             if reply.command == Command.HALT:
                 self.halt_acknowledged.add(self.config.module_ids[k])
+            elif reply.command == Command.RESET and self._resetting:
+                self._resetting.discard(self.config.module_ids[k])
+                if not self._resetting and self.started:
+                    self._released()
             self._startup_replies[k] = reply.command
         else:
             self.counters.ignored_frames += 1
@@ -520,6 +561,17 @@ class PowerCubeBusDriver:
                 self.halt_reason += ("; HALT could not be sent (the bus fails): the modules' "
                                      "watchdog halts them once the WATCHDOG broadcasts stop")
                 break
+
+    def _released(self) -> None:
+        """Every module acknowledged the operator's RESET: move again."""
+        self.halted = self.fault = False
+        self.halt_reason = ""
+        self.halt_time = None
+        self.halt_acknowledged.clear()
+        self._abandoned.clear()
+        self._pending.clear()
+        for k in range(self.n):
+            self.state_words[k] &= ~int(ModuleState.HALTED | ModuleState.ERROR)
 
     def _wait_for_halt_acks(self, timeout: float | None = None) -> None:
         deadline = self.clock.now() + (self.config.startup_timeout if timeout is None else timeout)

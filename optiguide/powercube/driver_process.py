@@ -57,7 +57,10 @@ class _Layout:
         self.n = n
         self.targets_sequence = 0
         self.targets = slice(1, 1 + n)
-        start = 1 + n
+        # The operator's Halt (-1: not connected, 0, 1), written with the targets.
+        self.operator_halt = 1 + n
+        self.command = slice(1, 2 + n)
+        start = 2 + n
         self.measurement_sequence = start
         self.position = slice(start + 1, start + 1 + n)
         self.velocity = slice(start + 1 + n, start + 1 + 2 * n)
@@ -209,9 +212,11 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
             driver.halt_all(argument)
         t = k * tick
         clock.wait_until(t)
-        latest = _read(memory, layout.targets_sequence, layout.targets)
+        latest = _read(memory, layout.targets_sequence, layout.command)
         if latest is not None:
-            targets = latest
+            targets = latest[: layout.n]
+            if latest[layout.n] >= 0.0:
+                driver.operator(bool(latest[layout.n] > 0.5))
         else:
             driver.stale_targets += 1  # the diagram was descheduled mid-write: last targets
         result = driver.tick(t, targets)
@@ -290,7 +295,7 @@ class DriverProcess:
             raise StartupRefused(detail)
         self.position = np.array(detail)
         layout = self._layout
-        _write(self._memory, layout.targets_sequence, layout.targets, self.position)
+        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, -1.0))
         measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
         measurement[: self.n] = self.position
         _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
@@ -312,7 +317,7 @@ class DriverProcess:
             if values is not None:
                 return values
 
-    def exchange(self, t: float, position_commanded) -> TickResult:
+    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None) -> TickResult:
         lateness = self.clock.now() - t
         self.diagram_lateness.append(lateness)
         if (lateness > self.config.diagram_deadline_margin and not self._halt_requested
@@ -321,7 +326,9 @@ class DriverProcess:
             self._conn.send(("halt", f"the control diagram fell {lateness * 1e3:.2f} ms behind real time at "
                                      f"t = {t:.3f} s (margin {self.config.diagram_deadline_margin * 1e3:g} ms)"))
         layout, n = self._layout, self.n
-        _write(self._memory, layout.targets_sequence, layout.targets, np.asarray(position_commanded, dtype=float))
+        halt = -1.0 if operator_halt is None else float(operator_halt)
+        _write(self._memory, layout.targets_sequence, layout.command,
+               np.append(np.asarray(position_commanded, dtype=float), halt))
         values = self._measurement()
         return TickResult(values[:n], values[n: 2 * n], values[2 * n: 3 * n + 2])
 

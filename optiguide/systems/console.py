@@ -30,6 +30,7 @@ from optiguide.console import (
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import NUM_JOINTS
+from optiguide.powercube.state import status_halted_index, status_size
 
 CONSOLE_PERIOD = 0.01
 
@@ -41,6 +42,7 @@ class Supervisor(LeafSystem):
     Input  position_measured (7) [rad]
     Input  visual_position_commanded (7) [rad]: the control diagram's IK (VB mode)
     Input  approach_done (1): TG1 has placed the EE (the visual loop may start)
+    Input  robot_status (9): the robot block's status (its halted flag latches a Halt)
     Output position_commanded (7) [rad]; halt (1); visual_loop_enabled (1);
            ramp_percent (2): Vel%, Acc%; mode (1): index into console.MODES
     """
@@ -53,6 +55,7 @@ class Supervisor(LeafSystem):
         self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._visual = self.DeclareVectorInputPort("visual_position_commanded", NUM_JOINTS)
         self._approach = self.DeclareVectorInputPort("approach_done", 1)
+        self._robot_status = self.DeclareVectorInputPort("robot_status", status_size(NUM_JOINTS))
         initial = SupervisorState.at_start(self._q_start, ik.params)
         self._state = self.DeclareDiscreteState(initial.to_vector())
         self._command = self.DeclareDiscreteState(self._q_start.copy())
@@ -82,8 +85,10 @@ class Supervisor(LeafSystem):
     def _update(self, context, discrete_state):
         state = SupervisorState.from_vector(context.get_discrete_state(self._state).get_value())
         operator = self._operator.Eval(context) if self._operator.HasValue(context) else operator_input()
+        robot_halted = (self._robot_status.HasValue(context)
+                        and self._robot_status.Eval(context)[status_halted_index(NUM_JOINTS)] > 0.5)
         state, output = supervise(state, operator, self._measured.Eval(context), self._visual.Eval(context),
-                                  self._q_start, self._ik)
+                                  self._q_start, self._ik, robot_halted)
         approach = self._approach.Eval(context)[0] > 0.5 if self._approach.HasValue(context) else True
         discrete_state.set_value(self._state, state.to_vector())
         discrete_state.set_value(self._command, output.position_commanded)

@@ -16,6 +16,8 @@ class PowerCubeCanInterface(LeafSystem):
     Output position_measured (n) [rad]: the positions of the modules' last replies.
     Output velocity_estimated (n) [rad/s]: from successive replies of each module.
     Output status (n + 2): module state words (ACT_STATE bits, as floats), fault, halted.
+    Input  halt (1), optional: the operator's Halt (rising: HALT all modules; falling,
+           the operator's Reset: RESET them).
 
     The outputs are discrete state, updated at each tick; the driver's bus and its
     book-keeping of requests in flight are the hardware's state, outside the Context
@@ -30,6 +32,7 @@ class PowerCubeCanInterface(LeafSystem):
         n = driver.n
         self._n = n
         self._command = self.DeclareVectorInputPort("position_commanded", n)
+        self._halt = self.DeclareVectorInputPort("halt", 1)
         self._position = self.DeclareDiscreteState(n)
         self._velocity = self.DeclareDiscreteState(n)
         self._status = self.DeclareDiscreteState(status_size(n))
@@ -49,7 +52,8 @@ class PowerCubeCanInterface(LeafSystem):
         context.SetDiscreteState(self._status, self._driver.status())
 
     def _update(self, context, discrete_state):
-        result = self._driver.exchange(context.get_time(), self._command.Eval(context))
+        halt = self._halt.Eval(context)[0] > 0.5 if self._halt.HasValue(context) else None
+        result = self._driver.exchange(context.get_time(), self._command.Eval(context), halt)
         discrete_state.set_value(self._position, result.position)
         discrete_state.set_value(self._velocity, result.velocity)
         discrete_state.set_value(self._status, result.status)
