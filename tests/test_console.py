@@ -195,3 +195,19 @@ def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path)
         driver.shutdown()
         emulator.close()
         bus.shutdown()
+
+
+def test_ikp_mode_runs_the_calibration_and_shows_its_result(console):
+    meshcat = console.meshcat
+    _click(meshcat, "Mode: IKP")
+    console.advance(1.5)  # a jog still running brakes to where the mode was entered
+    assert console.mode == "ikp"
+    q = np.array(console.port("robot.position_measured"))
+    console.wait_for_calibration(timeout=120)
+    console.advance(0.2)
+    assert console.calibration_result is not None, "IKP/OKP ran"
+    report = console.out_dir / "calibration" / "calibration_report.md"
+    assert report.exists()
+    assert any(name.startswith("IKP/OKP done") for name in meshcat.GetButtonNames()), "the result is on the panel"
+    np.testing.assert_allclose(console.port("robot.position_measured"), q, atol=np.radians(0.05),
+                               err_msg="the robot is held while the calibration runs")

@@ -51,6 +51,7 @@ class Console:
         self._messages_shown = 0
         self._calibration: threading.Thread | None = None
         self.calibration_result: dict | None = None
+        self._calibration_shown = False
         self._station = self.control.diagram.GetSubsystemByName("station")
 
     def port(self, name: str):
@@ -82,17 +83,19 @@ class Console:
         self._messages_shown = len(self.supervisor.messages)
         if MODES.index(self.mode) in (IKP, OKP) and self._calibration is None:
             self._start_calibration()
+        if self.calibration_result is not None and not self._calibration_shown:
+            report = self.out_dir / "calibration" / "calibration_report.md"
+            self.meshcat.AddButton(f"IKP/OKP done: {report}")
+            self.say(f"calibration finished: {report}")
+            self._calibration_shown = True
 
     def _start_calibration(self) -> None:
         from optiguide.experiments.calibration_run import run_calibration
 
         directory = self.out_dir / "calibration"
 
-        def work():
+        def work():  # Meshcat is the main thread's: advance() shows the result
             self.calibration_result = run_calibration(self.scenario, directory, repeats=1, progress=False)
-            label = f"IKP/OKP done: {directory / 'calibration_report.md'}"
-            self.meshcat.AddButton(label)
-            self.say(f"calibration finished: {directory / 'calibration_report.md'}")
 
         self.say("IKP/OKP: calibration runs started beside the loop (the robot is held)")
         self._calibration = threading.Thread(target=work, name="calibration", daemon=True)
