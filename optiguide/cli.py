@@ -144,7 +144,7 @@ def _sweep(arguments) -> int:
           f"{sum(row['stable'] for row in ok)} stable, {sum(not row['stable'] for row in ok)} unstable, "
           f"{len(rows) - len(ok)} failed; {summary['wall_time_s']:.1f} s")
     print(f"  wrote results.csv, {', '.join(maps)} and {report.name} to {out}")
-    return 0
+    return 1 if summary["lost"] else 0
 
 
 def _hil(arguments) -> int:
@@ -153,7 +153,8 @@ def _hil(arguments) -> int:
     from optiguide.scenario import load_scenario
 
     overrides = list(arguments.set)
-    overrides.append(f"robot.can.interface={arguments.interface}")
+    if arguments.interface is not None:
+        overrides.append(f"robot.can.interface={arguments.interface}")
     if arguments.channel is not None:
         overrides.append(f"robot.can.channel={arguments.channel}")
     if arguments.bitrate is not None:
@@ -256,8 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     hil.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
     hil.add_argument("--out", required=True, help="output directory (hil_report.json, summary, plots)")
-    hil.add_argument("--interface", default="virtual",
-                     help="python-can interface: virtual (the module emulator), socketcan, pcan, kvaser, ...")
+    hil.add_argument("--interface", default=None,
+                     help="python-can interface: virtual (the module emulator), socketcan, pcan, kvaser, ... "
+                          "(default: the scenario's robot.can.interface, which defaults to virtual)")
     hil.add_argument("--channel", default=None, help="CAN channel, e.g. can0 (default: the scenario's)")
     hil.add_argument("--bitrate", type=int, default=None, help="bit rate [bit/s] (default: the scenario's)")
     hil.add_argument("--stepped", action="store_true",

@@ -152,7 +152,10 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
         command = hand_command(s.q_reference, u[HAND_OFFSETS], ik.params)
     elif s.mode == ONLINE:
         result = ik.solve(online_target(s.P_reference, u[ONLINE_OFFSETS]), s.q_command)
-        command = result.q
+        # An unreachable jog target leaves the robot where it was commanded last.
+        command = hand_command(result.q, np.zeros(NUM_JOINTS), ik.params) if result.converged else s.q_command
+        if not result.converged:
+            message = message or "Online: jog target out of reach; holding"
     elif s.mode == VB:
         command = np.asarray(q_visual, dtype=float)
     else:  # IKP, OKP: held while the calibration runs beside the loop

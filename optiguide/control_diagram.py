@@ -60,10 +60,11 @@ class ControlDiagram:
 
 def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
                  station) -> None:
-    from optiguide.systems.console import CONSOLE_PERIOD, DiodeScreens, MeshcatOperatorPanel, Supervisor
+    from optiguide.systems.console import DiodeScreens, MeshcatOperatorPanel, Supervisor
 
     supervisor = builder.AddNamedSystem("supervisor", Supervisor(
-        LevenbergMarquardtIK(controller_params, max_iterations=20), q_start))
+        LevenbergMarquardtIK(controller_params, max_iterations=20), q_start,
+        velocity_percent=scenario.robot.velocity_percent, acceleration_percent=scenario.robot.acceleration_percent))
     panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
         meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))
     screens = builder.AddNamedSystem("diode_screens", DiodeScreens(

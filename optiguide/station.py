@@ -86,7 +86,7 @@ class Station:
     cell: CellGeometry
     visualizer: MeshcatVisualizer | None
     meshcat: Meshcat | None
-    robot_interface: "PowerCubeCanInterface | None" = None
+    robot_interface: object | None = None  # systems.powercube_can.PowerCubeCanInterface
 
     def initialize(self, context, q) -> None:
         """Puts robot (plant and ramp) at rest at q and the slide at its program start;
@@ -213,7 +213,9 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> St
     behind :class:`PowerCubeCanInterface` (``driver`` opened on a bus, not yet or already
     started), the slide is its program (simulated; the real slide's PLC runs open loop),
     and the EE pose the camera model sees is the forward kinematics of the *measured*
-    joint angles. Exports the same ports as :func:`build_station` (no visualization)."""
+    joint angles. Exports the same ports as :func:`build_station` but the visualization
+    and the simulated modules' ``robot.ramp_percent`` (over CAN the ramp limits are set
+    at the modules' start-up)."""
     from optiguide.systems.powercube_can import PowerCubeCanInterface
 
     builder = DiagramBuilder()

@@ -16,10 +16,7 @@ import os
 import platform
 import subprocess
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"

@@ -2,8 +2,6 @@
 through the Meshcat API (the websocket messages a browser would send), no browser."""
 
 import math
-import shutil
-import subprocess
 from pathlib import Path
 
 import msgpack

@@ -85,13 +85,20 @@ def _launch(url: str, profile: Path) -> tuple[subprocess.Popen, DevTools]:
             process.kill()
             pytest.fail("Chromium did not open its DevTools port")
         time.sleep(0.1)
-    port = int(port_file.read_text().split()[0])
-    while True:
-        targets = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=5).read())
-        pages = [t for t in targets if t.get("type") == "page"]
-        if pages:
-            return process, DevTools(pages[0]["webSocketDebuggerUrl"])
-        time.sleep(0.1)
+    try:
+        port = int(port_file.read_text().split()[0])
+        while True:
+            targets = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=5).read())
+            pages = [t for t in targets if t.get("type") == "page"]
+            if pages:
+                return process, DevTools(pages[0]["webSocketDebuggerUrl"])
+            if time.monotonic() > deadline:
+                pytest.fail("Chromium opened no page")
+            time.sleep(0.1)
+    except BaseException:
+        process.kill()
+        process.wait(timeout=10)
+        raise
 
 
 def test_clicking_halt_in_the_browser_stops_the_robot(tmp_path):

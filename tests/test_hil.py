@@ -112,6 +112,7 @@ def test_an_injected_fault_halts_names_the_module_and_writes_the_logs(tmp_path, 
     assert "Traceback" not in printed.out + printed.err
     report = json.loads((out / "hil_report.json").read_text())
     assert report["outcome"] == "halted" and report["emulator"]["all_modules_halted"]
+    assert report["halt_acknowledged_by"] == list(range(1, 8))
     assert report["halt_time_s"] == pytest.approx(2.0, abs=0.005)
     assert "ERROR" in report["module_state_after_halt"]["4"]
     assert report["closed_loop"]["stopped_early_at_s"] == pytest.approx(2.01)
@@ -131,6 +132,7 @@ def test_ctrl_c_halts_every_module(tmp_path, monkeypatch):
     report = run_hil(load_scenario(EXPERIMENT_1), tmp_path, realtime=False, progress=False, end_time=1.0)
     assert report["outcome"] == "interrupted"
     assert report["emulator"]["all_modules_halted"]
+    assert report["halt_acknowledged_by"] == list(range(1, 8)), "halted by the HALT, not by the watchdog"
     assert (tmp_path / "hil_report.json").exists()
 
 
@@ -192,3 +194,4 @@ def test_real_time_fault_halts_from_the_driver_process(tmp_path):
     assert "module 6: no reply" in report["message"]
     assert report["halt_time_s"] == pytest.approx(0.5, abs=0.02)
     assert report["emulator"]["all_modules_halted"]
+    assert report["halt_acknowledged_by"] == [1, 2, 3, 4, 5, 7], "all but the silent module 6"

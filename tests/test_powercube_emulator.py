@@ -90,9 +90,7 @@ def test_startup_refuses_unfit_modules(rig_factory, case, message):
                       homed=case != "not_homed")
     if case == "error":
         rig.emulator.modules[2].error = True
-    if case == "missing":
-        # The driver expects seven modules; the bus carries six.
-        rig.driver.config = DriverConfig()
+    # ("missing": the driver expects seven modules, the bus carries six.)
     with pytest.raises(StartupRefused, match=message):
         rig.driver.start()
     assert rig.driver.halted, "what answered is halted"
@@ -208,6 +206,14 @@ def test_every_injected_fault_ends_in_a_halt_of_all_modules(rig_factory, fault, 
     assert rig.driver.halt_time == pytest.approx(fault.at, abs=rig.driver.config.reply_timeout + 0.004)
     rig.driver.shutdown()
     assert rig.emulator.all_halted(), "every module halted (by HALT or, on a dead bus, by its watchdog)"
+    comm_errors = [m.module_id for m in rig.emulator.modules if m.comm_error]
+    if fault.kind == "send_raises":
+        assert comm_errors == list(range(1, 8)), "no HALT got through: each module's watchdog stopped it"
+    else:
+        # The HALT itself stopped them (the watchdog never had to).
+        assert comm_errors == []
+        silent = {fault.module} if fault.kind == "drop_replies" else set()
+        assert rig.driver.halt_acknowledged == set(range(1, 8)) - silent
     if fault.kind in ("error", "halt"):
         state = rig.driver.report()["module_state_after_halt"][str(fault.module)]
         assert ("ERROR" if fault.kind == "error" else "HALTED") in state

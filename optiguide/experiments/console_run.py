@@ -51,6 +51,7 @@ class Console:
         self._messages_shown = 0
         self._calibration: threading.Thread | None = None
         self.calibration_result: dict | None = None
+        self.calibration_error: str | None = None
         self._calibration_shown = False
         self._station = self.control.diagram.GetSubsystemByName("station")
 
@@ -81,13 +82,18 @@ class Console:
         for t, message in self.supervisor.messages[self._messages_shown:]:
             self.say(f"[{t:7.2f} s] {message}")
         self._messages_shown = len(self.supervisor.messages)
-        if MODES.index(self.mode) in (IKP, OKP) and self._calibration is None:
+        calibrating = MODES.index(self.mode) in (IKP, OKP)
+        if calibrating and self._calibration is None:
             self._start_calibration()
-        if self.calibration_result is not None and not self._calibration_shown:
+        if self._calibration is not None and not self._calibration.is_alive() and not self._calibration_shown:
             report = self.out_dir / "calibration" / "calibration_report.md"
-            self.meshcat.AddButton(f"IKP/OKP done: {report}")
-            self.say(f"calibration finished: {report}")
+            label = (f"IKP/OKP done: {report}" if self.calibration_error is None
+                     else f"IKP/OKP failed: {self.calibration_error}")
+            self.meshcat.AddButton(label)
+            self.say(label)
             self._calibration_shown = True
+        if not calibrating and self._calibration_shown:
+            self._calibration, self._calibration_shown = None, False  # the next entry runs again
 
     def _start_calibration(self) -> None:
         from optiguide.experiments.calibration_run import run_calibration
@@ -95,9 +101,13 @@ class Console:
         directory = self.out_dir / "calibration"
 
         def work():  # Meshcat is the main thread's: advance() shows the result
-            self.calibration_result = run_calibration(self.scenario, directory, repeats=1, progress=False)
+            try:
+                self.calibration_result = run_calibration(self.scenario, directory, repeats=1, progress=False)
+            except Exception as error:  # noqa: BLE001 -- shown on the panel, the console goes on
+                self.calibration_error = f"{type(error).__name__}: {error}"
 
         self.say("IKP/OKP: calibration runs started beside the loop (the robot is held)")
+        self.calibration_result = self.calibration_error = None
         self._calibration = threading.Thread(target=work, name="calibration", daemon=True)
         self._calibration.start()
 
@@ -145,8 +155,6 @@ def _run(console: Console, duration: float | None) -> int:
             console.advance(0.1)
     except KeyboardInterrupt:
         print("\nconsole: Ctrl-C")
-    finally:
-        console.wait_for_calibration(timeout=0.0)
     print(f"console: {console.context.get_time():.1f} s simulated in {time.perf_counter() - start:.1f} s, "
           f"mode {console.mode}, {'halted' if console.halted else 'running'}")
     return 0

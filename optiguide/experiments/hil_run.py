@@ -44,7 +44,7 @@ from optiguide.powercube.driver import (
     SteppedClock,
 )
 from optiguide.powercube.driver_process import DriverProcess
-from optiguide.powercube.emulator import Fault, FaultyBus, PowerCubeEmulator
+from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 
@@ -105,8 +105,8 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 driver, emulator = _real_time_side(scenario, faults, log_frames, stack)
             else:
                 driver, emulator, clock = _stepped_side(scenario, faults, log_frames, stack)
+            stack.callback(driver.shutdown)  # HALT, whatever ends the run, from here on
             control = build_control_diagram(scenario, robot_driver=driver)
-            stack.callback(driver.shutdown)  # HALT, whatever ends the run
             if realtime:
                 # No cyclic garbage collection during the run: a full collection holds
                 # the GIL for milliseconds. What the run leaves is collected after it.

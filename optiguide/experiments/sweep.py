@@ -9,8 +9,9 @@ closed loop of :mod:`optiguide.experiments.closed_loop` on every point of a grid
 - Every finished run is appended to ``results.csv`` at once as one complete line (flushed
   and fsync'ed), keyed by its parameters, so a killed sweep loses only the runs in flight
   and re-running the same command skips the finished ones. A failed run (bad parameters,
-  an exception in the simulation, a lost worker) is a finished run: it is recorded with
-  ``status=failed`` and its error message, and the sweep goes on.
+  an exception in the simulation) is a finished run: it is recorded with
+  ``status=failed`` and its error message, and the sweep goes on. A run lost with its
+  worker (the executor's failure, not the run's) is not recorded: the next run retries it.
 - The same camera seed gives the same record whatever the executor: the simulation is
   deterministic (noise is a function of seed and cycle), the record excludes nothing but
   wall-clock fields.
@@ -104,7 +105,7 @@ def parse_range(text: str, name: str) -> list[float]:
 def _canonical(value: float) -> float:
     # linspace's last bits differ between start/stop spellings; 12 significant digits
     # make the key (and the value the run uses) the same for the same grid point.
-    return float(f"{value:.12g}")
+    return float(f"{value:.12g}") + 0.0  # + 0.0: -0.0 is the point 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,7 +290,8 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
     if progress:
         print(f"sweep: {len(points)} runs in the grid, {skipped} already in {results.path}, "
               f"running {len(todo)} on {_describe(workers, scheduler)}")
-    failed = 0
+    failed = lost = 0
+    last_loss = ""
     bar = None
     if progress and todo:
         from tqdm import tqdm
@@ -300,16 +302,17 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
         futures = {executor.submit(run_sweep_point, scenario, point): point for point in todo}
         try:
             for future in concurrent.futures.as_completed(futures):
-                point = futures[future]
                 try:
                     record = future.result()
-                except Exception as error:  # noqa: BLE001 -- a lost worker fails its run, not the sweep
-                    record = {column: "" for column in COLUMNS}
-                    record.update(key=point.key, gain=point.gain,
-                                  deadband_position_m=point.deadband_position,
-                                  deadband_angle_rad=point.deadband_angle, seed=point.seed,
-                                  status="failed", error=f"worker: {type(error).__name__}: {error}",
-                                  finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                except Exception as error:  # noqa: BLE001 -- a lost worker loses its runs, not the sweep
+                    # Not the run's failure (run_sweep_point records those) but the executor's,
+                    # e.g. a worker killed: not recorded, so that the next invocation retries it.
+                    lost += 1
+                    last_loss = f"{type(error).__name__}: {error}"
+                    if bar is not None:
+                        bar.set_postfix(done=bar.n + 1, failed=failed, lost=lost, refresh=False)
+                        bar.update(1)
+                    continue
                 results.append(record)
                 failed += record["status"] != "ok"
                 if bar is not None:
@@ -325,8 +328,11 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
             raise
     if bar is not None:
         bar.close()
-    return {"records": results.records, "ran": len(todo), "skipped": skipped, "failed": failed,
-            "wall_time_s": time.perf_counter() - start}
+    if lost:
+        print(f"sweep: {lost} runs lost to the executor ({last_loss}); they are not in {results.path}: "
+              f"run the same command again to complete them")
+    return {"records": results.records, "ran": len(todo) - lost, "skipped": skipped, "failed": failed,
+            "lost": lost, "wall_time_s": time.perf_counter() - start}
 
 
 def _describe(workers: int, scheduler: str | None) -> str:
@@ -356,9 +362,12 @@ def _check_same_sweep(out_dir: Path, scenario: Scenario, source: str, overrides)
 
 
 def records_for(points: list[SweepPoint], records: dict) -> list[dict]:
-    """The records of ``points`` (in grid order) with numbers parsed back from the CSV."""
+    """The records of ``points`` (in grid order) with numbers parsed back from the CSV;
+    points without a record (lost with a worker) are left out."""
     rows = []
     for point in points:
+        if point.key not in records:
+            continue
         row = dict(records[point.key])
         for column in COLUMNS:
             if column in ("key", "status", "error", "worker", "finished_at", "stable"):

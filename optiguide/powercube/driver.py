@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 import numpy as np
@@ -61,6 +61,9 @@ from optiguide.powercube.state import (
     status_halted_index,
     status_size,
 )
+
+
+_COMMAND_OF = {Reset: Command.RESET, Halt: Command.HALT}
 
 
 class StartupRefused(RuntimeError):
@@ -154,8 +157,8 @@ class WallClock:
         return time.perf_counter() - self.t0
 
     def wait_until(self, t: float) -> None:
-        # Sleeps only (no spin: a spinning thread would hold the GIL the bus thread needs);
-        # wakes up to the timer slack (50 us by default on Linux) late.
+        # Sleeps only (the diagram's pacing; the driver process spins, see SpinClock): a
+        # sleep may wake late, by the timer slack and, on a VM, by milliseconds.
         while True:
             remaining = t - self.now()
             if remaining <= 0.0:
@@ -212,7 +215,8 @@ class Counters:
     unexpected_replies: int = 0
     replies_after_halt: int = 0
     # Host -> module frames seen on the bus (another host's, or our own where the bus
-    # echoes them, as udp_multicast does): expected on a shared bus, not errors.
+    # echoes them, as python-can's udp_multicast or a bus opened with
+    # receive_own_messages does): expected on a shared bus, not errors.
     host_frames_seen: int = 0
     missed_deadlines: int = 0
     late_during_warm_up: int = 0
@@ -226,8 +230,8 @@ class PowerCubeBusDriver:
 
     ``frame_log``: a ``can.Listener`` (e.g. ``can.Logger("run.asc")``) that receives
     every frame sent and received. ``bus_echoes_own_frames``: the bus hands our own
-    frames back (python-can's udp_multicast does); they are then logged once, as they
-    come back, and not counted twice in the bus load.
+    frames back (python-can's udp_multicast, or a bus with receive_own_messages); they
+    are then logged once, as they come back, and not counted twice in the bus load.
     """
 
     def __init__(self, bus: can.BusABC, config: DriverConfig = DriverConfig(),
@@ -270,8 +274,11 @@ class PowerCubeBusDriver:
         # Wall time of each whole diagram step, filled by the runner (where time goes).
         self.tick_compute_times: list[float] = []
         self._first_tick: float | None = None
+        self._bits_before_ticks = 0
+        self._bits_in_ticks = 0
         self._last_tick: float | None = None
         self._startup_replies: dict[int, object] = {}
+        self._expected: tuple | None = None
 
     # -- start-up -------------------------------------------------------------------------
 
@@ -331,6 +338,11 @@ class PowerCubeBusDriver:
         values within ``startup_timeout``; refuses the start if any module stays silent."""
         modules = list(range(self.n)) if only is None else list(only)
         self._startup_replies = {}
+        request = make(0)
+        # Only the answer to this request counts (not a HALT echo or another host's reply).
+        self._expected = ((Command.GET_PARAM, request.parameter) if isinstance(request, GetParameter)
+                          else (Command.SET_PARAM, request.parameter) if isinstance(request, SetParameter)
+                          else (_COMMAND_OF[type(request)], None))
         for k in modules:
             self._send(encode(make(k), self.config.module_ids[k]))
         deadline = self.clock.now() + self.config.startup_timeout
@@ -400,6 +412,7 @@ class PowerCubeBusDriver:
         self.counters.ticks += 1
         if self._first_tick is None:
             self._first_tick = t
+            self._bits_before_ticks = self.counters.bits_sent + self.counters.bits_received
         self._last_tick = t
         self._drain()
         overdue = [(k, pending) for k, pending in self._pending.items()
@@ -426,6 +439,8 @@ class PowerCubeBusDriver:
             if self._send(encode(Watchdog())):
                 self._last_watchdog = t
         self._tick_index += 1
+        # Bits on the bus up to the end of this tick (start-up and shutdown left out).
+        self._bits_in_ticks = self.counters.bits_sent + self.counters.bits_received - self._bits_before_ticks
         return TickResult(self.position.copy(), self.velocity.copy(), self.status())
 
     def _send_targets(self, t: float, targets: np.ndarray) -> None:
@@ -445,8 +460,10 @@ class PowerCubeBusDriver:
                 return
 
     def _send(self, frame: Frame) -> bool:
+        # Stamped with the run's clock (0 = the run's start), in real time too: the log reads
+        # in run time, and an emulator on the same clock knows when the frame was sent.
         message = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
-                              timestamp=self.clock.now() if not self.clock.realtime else time.time())
+                              timestamp=self.clock.now())
         try:
             self.bus.send(message)
         except can.CanError as error:
@@ -524,15 +541,15 @@ class PowerCubeBusDriver:
                 if self._send(encode(GetParameter(Parameter.ACT_STATE), self.config.module_ids[k])):
                     self._diagnosis_pending.add(self.config.module_ids[k])
         elif isinstance(reply, ParameterReply):
-            if reply.parameter == Parameter.FPOS and self.started and self.halted:
-                self.position[k] = reply.value
-            if not self.started or self.halted:
+            if not self.started and self._expected == (reply.command, reply.parameter):
                 self._startup_replies[k] = reply.value
-                if reply.parameter == Parameter.ACT_STATE and self.halted:
-                    self.state_words[k] = int(reply.value)
-                    self.module_diagnosis[self.config.module_ids[k]] = _flag_names(state_flags(int(reply.value)))
-                    self._diagnosis_pending.discard(self.config.module_ids[k])
-            else:
+            if self.halted and reply.parameter == Parameter.ACT_STATE:
+                self.state_words[k] = int(reply.value)
+                self.module_diagnosis[self.config.module_ids[k]] = _flag_names(state_flags(int(reply.value)))
+                self._diagnosis_pending.discard(self.config.module_ids[k])
+            elif self.halted and self.started and reply.parameter == Parameter.FPOS:
+                self.position[k] = reply.value
+            elif self.started and not self.halted:
                 self.counters.unexpected_replies += 1
         elif isinstance(reply, CommandReply):
             if reply.command == Command.HALT:
@@ -541,7 +558,8 @@ class PowerCubeBusDriver:
                 self._resetting.discard(self.config.module_ids[k])
                 if not self._resetting and self.started:
                     self._released()
-            self._startup_replies[k] = reply.command
+            if not self.started and self._expected == (reply.command, None):
+                self._startup_replies[k] = reply.command
         else:
             self.counters.ignored_frames += 1
 
@@ -556,11 +574,12 @@ class PowerCubeBusDriver:
         self.halt_time = self.clock.now()
         self._abandoned.update(self._pending)
         self._pending.clear()
-        for module_id in self.config.module_ids:
-            if not self._send(encode(Halt(), module_id)):
-                self.halt_reason += ("; HALT could not be sent (the bus fails): the modules' "
-                                     "watchdog halts them once the WATCHDOG broadcasts stop")
-                break
+        failed = [module_id for module_id in self.config.module_ids
+                  if not self._send(encode(Halt(), module_id))]
+        if failed:
+            self.halt_reason += (f"; HALT could not be sent to module(s) {failed} (the bus fails): "
+                                 f"it is sent again while the driver waits, and the modules' "
+                                 f"watchdog halts them once the WATCHDOG broadcasts stop")
 
     def _released(self) -> None:
         """Every module acknowledged the operator's RESET: move again."""
@@ -575,10 +594,16 @@ class PowerCubeBusDriver:
 
     def _wait_for_halt_acks(self, timeout: float | None = None) -> None:
         deadline = self.clock.now() + (self.config.startup_timeout if timeout is None else timeout)
+        last_sent = self.clock.now()
         while ((len(self.halt_acknowledged) < self.n or self._diagnosis_pending)
                and self.clock.now() < deadline):
             self.clock.wait(0.0005)
             self._drain()
+            if self.clock.now() - last_sent >= 0.005:  # HALT again to who has not answered
+                last_sent = self.clock.now()
+                for module_id in self.config.module_ids:
+                    if module_id not in self.halt_acknowledged:
+                        self._send(encode(Halt(), module_id))
 
     def shutdown(self, reason: str = "shutdown") -> None:
         """HALTs every module (if not yet) and waits briefly for their acknowledgements."""
@@ -615,7 +640,7 @@ class PowerCubeBusDriver:
             "ticks_per_round": self.schedule.ticks_per_round,
             "bus_load_computed": self.bus_load_computed(),
             "bus_load_measured": (None if not elapsed else
-                                  (counters.bits_sent + counters.bits_received) / self.config.bit_rate / elapsed),
+                                  self._bits_in_ticks / self.config.bit_rate / elapsed),
             "counters": dict(counters.__dict__, stale_targets=self.stale_targets),
             "halted": self.halted,
             "halt_reason": self.halt_reason,
@@ -633,9 +658,7 @@ class PowerCubeBusDriver:
                 "tick_lateness_ms": _percentiles(lateness * 1e3),
                 "ticks_later_than": {f"{limit:g} ms": int((lateness * 1e3 > limit).sum())
                                      for limit in (0.1, 0.2, 0.5, 1.0)},
-                "diagram_step_ms": (_percentiles(np.array(self.tick_compute_times) * 1e3)
-                                    if self.tick_compute_times else None),
-                "worst_ticks": _worst(self.tick_wall_times, self.tick_compute_times, self.config.tick),
+
                 "deadline_margin_ms": self.config.deadline_margin * 1e3,
                 "missed_deadlines": counters.missed_deadlines,
                 "late_during_warm_up": counters.late_during_warm_up,
@@ -658,16 +681,6 @@ def _fine_timer_slack() -> None:
 def _percentiles(values: np.ndarray) -> dict:
     return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
             "max": float(values.max()), "mean": float(values.mean()), "count": int(values.size)}
-
-
-def _worst(wall_times, compute_times, tick, count: int = 10) -> list:
-    """The slowest diagram steps: (tick time [s], step duration [ms], tick index mod 100)."""
-    if not compute_times:
-        return []
-    durations = np.array(compute_times)
-    order = np.argsort(durations)[::-1][:count]
-    return [{"t_s": round(i * tick, 4), "step_ms": round(float(durations[i]) * 1e3, 3),
-             "index_mod_100": int(i % 100)} for i in order]
 
 
 def _flag_names(flags: ModuleState) -> str:

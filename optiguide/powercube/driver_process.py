@@ -26,6 +26,7 @@ import gc
 import math
 import multiprocessing
 import os
+import signal
 import time
 
 import can
@@ -44,8 +45,6 @@ from optiguide.powercube.driver import (
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.ramp import ramp_step_into
 from optiguide.powercube.state import status_size
-
-
 
 
 class _Layout:
@@ -70,6 +69,9 @@ class _Layout:
         self.size = self.halted + 1
 
 
+# The seqlock relies on stores becoming visible in program order (x86-64's TSO; on
+# weaker memory models it would need barriers) and on 8-byte aligned double stores
+# being atomic.
 def _write(memory, sequence: int, region: slice, values) -> None:
     memory[sequence] += 1.0  # odd: being written
     memory[region] = values
@@ -90,7 +92,10 @@ def _read(memory, sequence: int, region: slice, attempts: int = 100):
 
 def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arguments, faults,
            log_frames, bus_echoes_own_frames: bool, cores) -> None:
-    """The driver process: set up, then serve commands until ``shutdown``."""
+    """The driver process: set up, then serve commands until ``shutdown``. Ctrl-C in the
+    terminal reaches this process too: it is ignored here (the parent asks for the
+    shutdown, with its HALT), and whatever else ends the loop HALTs every module first."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     layout = _Layout(len(config.module_ids))
     memory = np.frombuffer(shared, dtype=float)
     closers = []
@@ -155,6 +160,9 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
                                           "process": "the driver's"}
                 conn.send(("report", report))
                 return
+    except BaseException as error:  # noqa: BLE001 -- the parent died or a tick failed: HALT
+        driver.shutdown(f"the driver process stopped: {type(error).__name__}: {error}")
+        raise
     finally:
         for close in reversed(closers):
             close()
@@ -270,6 +278,7 @@ class DriverProcess:
         self._halt_requested = False
         self.diagram_lateness: list[float] = []
         self.tick_compute_times: list[float] = []
+        self._exchanges = 0
         self.halt_reason = ""
 
     def _receive(self, timeout: float, what: str):
@@ -312,12 +321,22 @@ class DriverProcess:
 
     def _measurement(self) -> np.ndarray:
         layout = self._layout
-        while True:  # the driver process never stays in a write: it has a core to itself
+        for _ in range(1000):  # the driver process does not stay in a write: it has a core
             values = _read(self._memory, layout.measurement_sequence, layout.measurement)
             if values is not None:
                 return values
+            self._check_alive()
+        raise RuntimeError("the driver process stayed in the middle of writing its measurement")
+
+    def _check_alive(self) -> None:
+        if not self._process.is_alive():
+            raise RuntimeError(f"the driver process died (exit code {self._process.exitcode}); "
+                               f"the modules' watchdog halts them")
 
     def exchange(self, t: float, position_commanded, operator_halt: bool | None = None) -> TickResult:
+        self._exchanges += 1
+        if self._exchanges % 100 == 0:  # every 0.1 s: is the driver still there?
+            self._check_alive()
         lateness = self.clock.now() - t
         self.diagram_lateness.append(lateness)
         if (lateness > self.config.diagram_deadline_margin and not self._halt_requested
@@ -356,14 +375,20 @@ class DriverProcess:
             os.sched_setaffinity(0, set(self._affinity))
 
     def report(self) -> dict:
-        report = dict(self._report or {"halted": None, "halt_reason": self.halt_reason})
+        report = dict(self._report or {
+            "halted": None, "halt_reason": self.halt_reason or "HALT not confirmed: the driver process "
+            "ended without its report (the modules' watchdog halts them)"})
         timing = report.setdefault("timing", {})
         timing["bus_ticks_in_own_process"] = True
         if self.diagram_lateness:
             timing["diagram_lateness_ms"] = _percentiles(np.array(self.diagram_lateness) * 1e3)
             timing["diagram_deadline_margin_ms"] = self.config.diagram_deadline_margin * 1e3
         if self.tick_compute_times:
-            timing["diagram_step_ms"] = _percentiles(np.array(self.tick_compute_times) * 1e3)
+            steps = np.array(self.tick_compute_times)
+            timing["diagram_step_ms"] = _percentiles(steps * 1e3)
+            slowest = np.argsort(steps)[::-1][:10]
+            timing["slowest_diagram_steps"] = [{"t_s": round(float(i) * self.config.tick, 4),
+                                               "step_ms": round(float(steps[i]) * 1e3, 3)} for i in slowest]
         return report
 
 

@@ -14,14 +14,12 @@ reply goes on the bus as soon as the bus is free again and is delivered when it 
 crossed it (the module answers at once, and its reply id 0x0A0 + n wins arbitration over
 the host's next queued request 0x0E0 + m). Replies are stamped with that delivery time.
 
-Three ways to run it:
+Two ways to run it:
 - **stepped** (tests, deterministic): the host calls :meth:`advance_to` after each of its
   ticks; every frame received since the last call counts as sent at the start of the
   interval, and the modules are integrated through it.
 - **polled** on the wall clock: the host calls :meth:`poll` while it waits between its
   ticks (the real-time driver process does, see ``driver_process.py``).
-- **a thread** on the wall clock: :meth:`start` runs the same processing on a thread of
-  its own, with ``time.perf_counter()`` as the clock.
 
 Fault injection (:class:`Fault`), each from a time on: dropped replies, late replies, a
 module going to ERROR, a module HALTED by itself, and (host side) a bus whose ``send``
@@ -32,15 +30,12 @@ from __future__ import annotations
 
 import heapq
 import math
-import threading
-import time
 from dataclasses import dataclass
 
 import can
 import numpy as np
 
 from optiguide.powercube.protocol import (
-    BROADCAST_ID,
     GET_BASE,
     SET_BASE,
     Command,
@@ -202,10 +197,6 @@ class PowerCubeEmulator:
         self._bus_free = -math.inf
         self._replies: list = []  # heap of (due, sequence, Frame)
         self._sequence = 0
-        self._lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._running = False
-        self._wall_t0 = 0.0
         self.counters = {"frames_received": 0, "replies_sent": 0, "malformed_frames": 0,
                          "frames_for_other_ids": 0, "replies_dropped": 0}
         self.closed = False
@@ -215,8 +206,6 @@ class PowerCubeEmulator:
     def advance_to(self, t: float) -> None:
         """Stepped clock: the frames received since the last call were sent at its time;
         integrates the modules to ``t`` and delivers the replies due by then."""
-        if self._thread is not None:
-            raise RuntimeError("the emulator runs on the wall clock; advance_to is for stepped runs")
         start = self.time
         while True:
             message = self.bus.recv(timeout=0.0)
@@ -226,43 +215,20 @@ class PowerCubeEmulator:
         self._integrate_to(t)
 
     def poll(self, now: float) -> None:
-        """Wall clock, polled (no thread): takes the frames that have arrived as arriving
-        now, integrates the modules to ``now`` and delivers the replies due. For a host
-        that spins between its ticks and polls the emulator meanwhile."""
+        """Wall clock, polled (no thread): takes the frames that have arrived, integrates
+        the modules to ``now`` and delivers the replies due. For a host that spins between
+        its ticks and polls the emulator meanwhile, on the same clock: a frame stamped
+        with that clock (the driver stamps its frames so) counts as sent at its stamp, so
+        a host stalled between sending and polling does not make the modules answer late."""
         while True:
             message = self.bus.recv(timeout=0.0)
             if message is None:
                 break
-            self._receive(message, now)
+            stamp = message.timestamp
+            self._receive(message, stamp if now - 1.0 <= stamp <= now else now)
         self._integrate_to(now)
 
-    def start(self, t0: float | None = None) -> None:
-        """Runs the emulator on the wall clock (``perf_counter() - t0``) on a thread."""
-        if self._thread is not None:
-            return
-        self._wall_t0 = time.perf_counter() if t0 is None else t0
-        self.time = time.perf_counter() - self._wall_t0
-        self._running = True
-        self._thread = threading.Thread(target=self._run, name="powercube-emulator", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while self._running:
-            now = time.perf_counter() - self._wall_t0
-            next_event = self.time + SUBSTEP
-            if self._replies:
-                next_event = min(next_event, self._replies[0][0])
-            message = self.bus.recv(timeout=max(0.0, next_event - now))
-            now = time.perf_counter() - self._wall_t0
-            if message is not None:
-                self._receive(message, now)
-            self._integrate_to(now)
-
     def close(self) -> None:
-        if self._thread is not None:
-            self._running = False
-            self._thread.join(timeout=2.0)
-            self._thread = None
         if not self.closed:
             self.bus.shutdown()
             self.closed = True
@@ -276,13 +242,13 @@ class PowerCubeEmulator:
     # -- the modules ----------------------------------------------------------------------
 
     def _integrate_to(self, t: float) -> None:
-        with self._lock:
-            while self.time + SUBSTEP <= t + 1e-12:
-                self._deliver_due(self.time)
-                self._apply_faults(self.time)
-                ramp_step_into(self.q, self.v, self.target, self._v_ramp, self._a_ramp, SUBSTEP)
-                self.time += SUBSTEP
-            self._deliver_due(t)
+        while self.time + SUBSTEP <= t + 1e-9:
+            self._deliver_due(self.time)
+            self._apply_faults(self.time)
+            ramp_step_into(self.q, self.v, self.target, self._v_ramp, self._a_ramp, SUBSTEP)
+            # On the grid of whole substeps: no drift from adding 0.25 ms 240000 times.
+            self.time = round((self.time + SUBSTEP) / SUBSTEP) * SUBSTEP
+        self._deliver_due(t)
 
     def _apply_faults(self, t: float) -> None:
         for fault in self.faults:
@@ -352,15 +318,14 @@ class PowerCubeEmulator:
         except MalformedFrame:
             self.counters["malformed_frames"] += 1
             return
-        with self._lock:
-            if module_id is None:
-                if isinstance(request, Watchdog):
-                    self._watchdog_seen = arrival
-                return  # broadcasts get no reply; StartMove: FRAMP moves start at once here
-            if module_id not in self._index or frame.arbitration_id & ~0x1F not in (SET_BASE, GET_BASE):
-                self.counters["frames_for_other_ids"] += 1
-                return
-            reply = self._handle(self._index[module_id], request)
+        if module_id is None:
+            if isinstance(request, Watchdog):
+                self._watchdog_seen = arrival
+            return  # broadcasts get no reply; StartMove: FRAMP moves start at once here
+        if module_id not in self._index or frame.arbitration_id & ~0x1F not in (SET_BASE, GET_BASE):
+            self.counters["frames_for_other_ids"] += 1
+            return
+        reply = self._handle(self._index[module_id], request)
         if reply is None:
             return
         if self._fault("drop_replies", module_id, arrival):
@@ -384,6 +349,8 @@ class PowerCubeEmulator:
             return encode(CommandReply(Command.HALT), module_id)
         if isinstance(request, Reset):
             module.error = module.halted = module.comm_error = False
+            if self._watchdog_seen is not None:
+                self._watchdog_seen = self.time  # the host is there: it sent the RESET
             return encode(CommandReply(Command.RESET), module_id)
         if isinstance(request, Home):
             module.homed = True
@@ -437,8 +404,7 @@ class PowerCubeEmulator:
         return all(module.halted or module.error for module in self.modules)
 
     def positions(self) -> np.ndarray:
-        with self._lock:
-            return self.q.copy()
+        return self.q.copy()
 
 
 __all__ = ["FAULT_KINDS", "Fault", "FaultyBus", "PowerCubeEmulator", "SUBSTEP", "WATCHDOG_TIMEOUT"]

@@ -47,7 +47,8 @@ class Supervisor(LeafSystem):
            ramp_percent (2): Vel%, Acc%; mode (1): index into console.MODES
     """
 
-    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float = CONSOLE_PERIOD):
+    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float = CONSOLE_PERIOD,
+                 velocity_percent: float = 25.0, acceleration_percent: float = 25.0):
         super().__init__()
         self._ik = ik
         self._q_start = np.asarray(q_start, dtype=float)
@@ -60,7 +61,8 @@ class Supervisor(LeafSystem):
         self._state = self.DeclareDiscreteState(initial.to_vector())
         self._command = self.DeclareDiscreteState(self._q_start.copy())
         # halt, visual loop enabled, Vel%, Acc%, mode
-        self._flags = self.DeclareDiscreteState(np.array([0.0, 0.0, 25.0, 25.0, initial.mode]))
+        self._flags = self.DeclareDiscreteState(
+            np.array([0.0, 0.0, velocity_percent, acceleration_percent, initial.mode]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("position_commanded", self._command)
         self.DeclareVectorOutputPort("halt", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 0)),

@@ -22,7 +22,7 @@ class PowerCubeCanInterface(LeafSystem):
     The outputs are discrete state, updated at each tick; the driver's bus and its
     book-keeping of requests in flight are the hardware's state, outside the Context
     (a Context cannot rewind real modules). Stepped, each update is the driver's bus
-    tick; in real time the ticks run on the driver's own thread and the update swaps
+    tick; in real time the ticks run in the driver's own process and the update swaps
     targets and measurements with it (``PowerCubeBusDriver.exchange``).
     """
 
