@@ -4,9 +4,9 @@
 the floor of this machine: a bare loop that does nothing but wait for each 1 ms tick the
 same way (pinned, spinning; SCHED_FIFO where the kernel allows it).
 
-The deadline HALT is widened for the measurement (--margin, default 20 ms) so that the
-whole 60 s is measured; the ticks later than 0.5 ms (the HALT margin of a normal run)
-are counted. Writes JSON (default results/benchmark_hil.json).
+The deadline HALTs and the reply timeout are widened for the measurement (--margin,
+default 20 ms) so that the whole 60 s is measured; the ticks later than 0.5 ms (the HALT
+margin of a normal run) are counted. Writes JSON (default results/benchmark_hil.json).
 """
 
 import argparse
@@ -76,7 +76,7 @@ def main() -> int:
     result["bare_loop_fifo"] = bare_loop(arguments.duration, fifo=rt_runtime == "-1")
     scenario = load_scenario(arguments.scenario, [
         f"duration={arguments.duration}", f"robot.can.deadline_margin={arguments.margin}",
-        f"robot.can.diagram_deadline_margin={arguments.margin}"])
+        f"robot.can.diagram_deadline_margin={arguments.margin}", f"robot.can.reply_timeout={arguments.margin}"])
     print(f"HIL run, {arguments.duration:g} s of Exp. 1 in real time on the virtual bus ...", flush=True)
     gc.collect()
     report = run_hil(scenario, Path(arguments.out), realtime=True, progress=True)
