@@ -70,21 +70,19 @@ class SupervisorState:
     P_reference: np.ndarray = field(default_factory=lambda: np.zeros(6))
     # The last command (Online warm-starts its IK from it) [rad].
     q_command: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
-    # The robot block's own halted flag last cycle (its rising edge latches a Halt).
-    robot_halted: bool = False
 
-    SIZE = 4 + 4 * NUM_JOINTS + 6
+    SIZE = 3 + 4 * NUM_JOINTS + 6
 
     def to_vector(self) -> np.ndarray:
         return np.concatenate([[self.mode, float(self.halted), float(self.visual_on)], self.q_hold,
-                               self.q_reference, self.P_reference, self.q_command, [float(self.robot_halted)]])
+                               self.q_reference, self.P_reference, self.q_command])
 
     @classmethod
     def from_vector(cls, v) -> "SupervisorState":
         v = np.asarray(v, dtype=float)
         n = NUM_JOINTS
         return cls(int(round(v[0])), v[1] > 0.5, v[2] > 0.5, v[3:3 + n].copy(), v[3 + n:3 + 2 * n].copy(),
-                   v[3 + 2 * n:9 + 2 * n].copy(), v[9 + 2 * n:9 + 3 * n].copy(), v[9 + 3 * n] > 0.5)
+                   v[3 + 2 * n:9 + 2 * n].copy(), v[9 + 2 * n:9 + 3 * n].copy())
 
     @classmethod
     def at_start(cls, q_start, params: DHParameters = AMTEC_R7, mode: int = VB) -> "SupervisorState":
@@ -116,16 +114,18 @@ def online_target(P_reference, offsets) -> np.ndarray:
 def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
               ik: LevenbergMarquardtIK, robot_halted: bool = False) -> tuple[SupervisorState, SupervisorOutput]:
     """One 10 ms supervisor cycle: the new state and what the robot is commanded.
-    ``robot_halted``: the robot block's own halted flag (a fault HALT over CAN); when it
-    comes up the supervisor latches a Halt, so that the operator's Reset releases it."""
+    ``robot_halted``: the robot block's own halted flag (a fault HALT over CAN). Whenever
+    it is up while the supervisor is not halted, the supervisor latches a Halt, so that the
+    operator sees it and his Reset releases it. (In the cycle of a Reset the supervisor is
+    still halted when it looks; by its next cycle, 10 ms on, the modules have answered
+    the RESET, or they are halted indeed.)"""
     u = np.asarray(operator, dtype=float)
     q_measured = np.asarray(q_measured, dtype=float)
     s = SupervisorState.from_vector(state.to_vector())  # a copy
     message = ""
-    if robot_halted and not s.robot_halted and not s.halted:
+    if robot_halted and not s.halted:
         s.halted, s.q_hold = True, q_measured.copy()
         message = "the robot halted itself (a fault, see its status); Reset releases it"
-    s.robot_halted = bool(robot_halted)
     if u[HALT] > 0.5 and not s.halted:
         s.halted, s.q_hold = True, q_measured.copy()
         message = "HALT: all modules stopped; Reset releases them"

@@ -66,7 +66,8 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
         LevenbergMarquardtIK(controller_params, max_iterations=20), q_start,
         velocity_percent=scenario.robot.velocity_percent, acceleration_percent=scenario.robot.acceleration_percent))
     panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
-        meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))
+        meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent,
+        ramp_sliders=station.plant is not None))
     screens = builder.AddNamedSystem("diode_screens", DiodeScreens(
         meshcat, station.cell, camera_config.psd, camera_config.cycle_duration,
         offset=camera_config.sample_period))

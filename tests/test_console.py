@@ -209,3 +209,14 @@ def test_ikp_mode_runs_the_calibration_and_shows_its_result(console):
     assert any(name.startswith("IKP/OKP done") for name in meshcat.GetButtonNames()), "the result is on the panel"
     np.testing.assert_allclose(console.port("robot.position_measured"), q, atol=np.radians(0.05),
                                err_msg="the robot is held while the calibration runs")
+
+
+def test_a_robot_that_halts_again_after_reset_is_latched():
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    state = SupervisorState.at_start(Q_REF, mode=HAND)
+    state, out = supervise(state, operator_input(), Q_REF, Q_REF, Q_REF, ik, robot_halted=True)
+    assert out.halt, "a fault HALT of the robot block is latched"
+    state, out = supervise(state, operator_input(reset=True), Q_REF, Q_REF, Q_REF, ik, robot_halted=True)
+    assert not out.halt, "Reset releases (the modules get the RESET)"
+    state, out = supervise(state, operator_input(), Q_REF, Q_REF, Q_REF, ik, robot_halted=True)
+    assert out.halt, "still (or again) halted after the grace: latched again"

@@ -273,3 +273,49 @@ def test_a_bus_that_echoes_our_frames_is_not_counted_twice(rig_factory):
         driver.shutdown()
     finally:
         echoing.shutdown()
+
+
+def _tick_for(rig, start, duration, operator_halt=None):
+    for k in range(int(round(duration / TICK))):
+        t = start + k * TICK
+        rig.driver.exchange(t, Q_REF, operator_halt)
+        rig.emulator.advance_to(t + TICK)
+
+
+def test_halt_pressed_while_a_reset_is_unacknowledged_halts_again(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    rig.clock.wait_until(0.0)
+    _tick_for(rig, 0.0, 0.01, operator_halt=True)
+    assert rig.driver.halted and rig.emulator.all_halted()
+    rig.driver.operator(False)  # Reset: RESET frames out, no acknowledgement read yet
+    assert rig.driver._resetting, "a reset in progress"
+    rig.driver.operator(True)  # Halt again before the modules answered
+    _tick_for(rig, 0.01, 0.05, operator_halt=True)
+    assert rig.driver.halted, "not released under a held Halt"
+    assert rig.emulator.all_halted() and not any(m.comm_error for m in rig.emulator.modules), \
+        "the RESET reached the modules, and so did the HALT sent after it"
+    assert rig.driver.halt_acknowledged == set(range(1, 8))
+
+
+def test_shutdown_during_an_unacknowledged_reset_sends_the_halt(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    rig.clock.wait_until(0.0)
+    _tick_for(rig, 0.0, 0.01, operator_halt=True)
+    rig.driver.operator(False)
+    rig.driver.shutdown()
+    assert rig.emulator.all_halted() and not any(m.comm_error for m in rig.emulator.modules), \
+        "halted by the HALT, not by their watchdog"
+    assert rig.driver.halt_acknowledged == set(range(1, 8))
+
+
+def test_reset_releases_and_the_watchdog_keeps_them_released(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    rig.clock.wait_until(0.0)
+    _tick_for(rig, 0.0, 0.2, operator_halt=True)  # halted longer than the watchdog timeout
+    _tick_for(rig, 0.2, 0.2, operator_halt=False)
+    assert not rig.driver.halted and not any(m.halted for m in rig.emulator.modules), \
+        "released, and not re-halted by a watchdog starved while halted"
+    assert rig.driver.report()["earlier_halts_released"][0]["reason"] == "operator: Halt"

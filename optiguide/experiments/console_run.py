@@ -124,12 +124,16 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
     if interface == "simulated":
         console = Console(scenario, out_dir, realtime_rate=realtime_rate)
         return _run(console, duration)
-    from optiguide.experiments.hil_run import STARTUP_WINDOW, _real_time_side
+    from optiguide.experiments.hil_run import STARTUP_WINDOW, _real_time_side, warm_up
     from optiguide.powercube.driver import StartupRefused
+
+    if realtime_rate != 1.0:
+        print("optiguide console: the CAN robot block runs in real time; --realtime-rate is ignored")
 
     robot = dataclasses.replace(scenario.robot, block="powercube_can",
                                 can=dataclasses.replace(scenario.robot.can, interface=interface))
     scenario = dataclasses.replace(scenario, robot=robot).validate()
+    warm_up(scenario)  # the compiled kernels loaded before the first timed step
     with contextlib.ExitStack() as stack:
         driver, _ = _real_time_side(scenario, (), None, stack)
         stack.callback(driver.shutdown)

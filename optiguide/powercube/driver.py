@@ -264,6 +264,8 @@ class PowerCubeBusDriver:
         self._operator_halt = False
         self._resetting: set[int] = set()
         self._bus_failed = False
+        self.earlier_halts: list[dict] = []
+        self._released_at = -math.inf
         self.fault = False
         self._tick_index = 0
         self._last_watchdog = -math.inf
@@ -398,14 +400,16 @@ class PowerCubeBusDriver:
             raise RuntimeError("PowerCubeBusDriver.tick before start()")
         if not self.clock.realtime:
             self.clock.time = t
-        elif not self.halted:
+        else:
             now = self.clock.now()
             self.tick_wall_times.append(now)
             lateness = now - t
             self.tick_lateness.append(lateness)
-            if lateness > self.config.deadline_margin and t < self.config.deadline_warm_up:
+            if self.halted or lateness <= self.config.deadline_margin:
+                pass  # on time (or halted already: no deadline to keep)
+            elif t < self.config.deadline_warm_up:
                 self.counters.late_during_warm_up += 1
-            elif lateness > self.config.deadline_margin:
+            else:
                 self.counters.missed_deadlines += 1
                 self.halt_all(f"the control loop missed its deadline: tick at t = {t:.3f} s ran "
                               f"{lateness * 1e3:.2f} ms late (margin {self.config.deadline_margin * 1e3:g} ms)")
@@ -473,6 +477,7 @@ class PowerCubeBusDriver:
             if not self.halted:
                 self.halt_all(f"the CAN bus failed on send ({type(error).__name__}: {error})")
             return False
+        self._bus_failed = False
         self.counters.frames_sent += 1
         self.counters.bits_sent += frame_bits(len(frame.data))
         if self.frame_log is not None and not self._echo:
@@ -490,6 +495,11 @@ class PowerCubeBusDriver:
             if message is None:
                 return
             if self.frame_log is not None:
+                now = self.clock.now()
+                if not now - 1.0 <= message.timestamp <= now + 1e-3:
+                    # A real interface stamps in its own time (epoch): re-stamped with the
+                    # run's clock, as the sent frames are, so that the log reads in one time.
+                    message.timestamp = now
                 self.frame_log.on_message_received(message)
             if self._handle(message):
                 self.counters.frames_received += 1
@@ -549,6 +559,9 @@ class PowerCubeBusDriver:
                 self._diagnosis_pending.discard(self.config.module_ids[k])
             elif self.halted and self.started and reply.parameter == Parameter.FPOS:
                 self.position[k] = reply.value
+            elif self.started and not self.halted and reply.parameter == Parameter.FPOS \
+                    and self.clock.now() - self._released_at < self.config.reply_timeout:
+                self.counters.replies_after_halt += 1  # asked while halted, answered after
             elif self.started and not self.halted:
                 self.counters.unexpected_replies += 1
         elif isinstance(reply, CommandReply):
@@ -556,7 +569,7 @@ class PowerCubeBusDriver:
                 self.halt_acknowledged.add(self.config.module_ids[k])
             elif reply.command == Command.RESET and self._resetting:
                 self._resetting.discard(self.config.module_ids[k])
-                if not self._resetting and self.started:
+                if not self._resetting and self.started and not self._operator_halt:
                     self._released()
             if not self.started and self._expected == (reply.command, None):
                 self._startup_replies[k] = reply.command
@@ -566,9 +579,14 @@ class PowerCubeBusDriver:
     # -- halt and shutdown ----------------------------------------------------------------
 
     def halt_all(self, reason: str) -> None:
-        """Sends HALT to every module (once); the first reason is kept."""
-        if self.halted:
+        """Sends HALT to every module (once per halt); the first reason is kept. During a
+        RESET that not every module has acknowledged yet, the modules may already be
+        moving again: the reset is abandoned and the HALT goes out again."""
+        if self.halted and not self._resetting:
             return
+        if self._resetting:
+            self._resetting.clear()
+            self.halt_acknowledged.clear()
         self.halted = True
         self.halt_reason = reason
         self.halt_time = self.clock.now()
@@ -583,12 +601,17 @@ class PowerCubeBusDriver:
 
     def _released(self) -> None:
         """Every module acknowledged the operator's RESET: move again."""
+        self.earlier_halts.append({"reason": self.halt_reason, "time_s": self.halt_time,
+                                   "released_s": self.clock.now()})
         self.halted = self.fault = False
         self.halt_reason = ""
         self.halt_time = None
         self.halt_acknowledged.clear()
         self._abandoned.clear()
         self._pending.clear()
+        self._sample_time[:] = np.nan  # no velocity across the halt
+        self._diagnosis_pending.clear()
+        self._released_at = self.clock.now()
         for k in range(self.n):
             self.state_words[k] &= ~int(ModuleState.HALTED | ModuleState.ERROR)
 
@@ -647,6 +670,7 @@ class PowerCubeBusDriver:
             "halt_time_s": self.halt_time,
             "halt_acknowledged_by": sorted(self.halt_acknowledged),
             "module_state_after_halt": {str(k): v for k, v in self.module_diagnosis.items()},
+            "earlier_halts_released": self.earlier_halts,
         }
         if self.clock.realtime and len(self.tick_wall_times) > 1:
             periods = np.diff(np.array(self.tick_wall_times))

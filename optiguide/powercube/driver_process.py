@@ -349,6 +349,8 @@ class DriverProcess:
         _write(self._memory, layout.targets_sequence, layout.command,
                np.append(np.asarray(position_commanded, dtype=float), halt))
         values = self._measurement()
+        if self._halt_requested and values[-1] < 0.5:
+            self._halt_requested = False  # released (an operator's Reset): the guard is armed again
         return TickResult(values[:n], values[n: 2 * n], values[2 * n: 3 * n + 2])
 
     def shutdown(self, reason: str = "shutdown") -> None:

@@ -349,8 +349,6 @@ class PowerCubeEmulator:
             return encode(CommandReply(Command.HALT), module_id)
         if isinstance(request, Reset):
             module.error = module.halted = module.comm_error = False
-            if self._watchdog_seen is not None:
-                self._watchdog_seen = self.time  # the host is there: it sent the RESET
             return encode(CommandReply(Command.RESET), module_id)
         if isinstance(request, Home):
             module.homed = True
