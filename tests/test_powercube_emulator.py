@@ -314,8 +314,9 @@ def test_reset_releases_and_the_watchdog_keeps_them_released(rig_factory):
     rig = rig_factory()
     rig.driver.start()
     rig.clock.wait_until(0.0)
-    _tick_for(rig, 0.0, 0.2, operator_halt=True)  # halted longer than the watchdog timeout
-    _tick_for(rig, 0.2, 0.2, operator_halt=False)
+    _tick_for(rig, 0.0, 0.05, operator_halt=False)  # running: the modules' watchdog is armed
+    _tick_for(rig, 0.05, 0.2, operator_halt=True)  # halted longer than the watchdog timeout
+    _tick_for(rig, 0.25, 0.2, operator_halt=False)
     assert not rig.driver.halted and not any(m.halted for m in rig.emulator.modules), \
         "released, and not re-halted by a watchdog starved while halted"
     assert rig.driver.report()["earlier_halts_released"][0]["reason"] == "operator: Halt"
