@@ -264,6 +264,7 @@ class DriverProcess:
             args=(child, self._shared, bus_arguments, config, emulator_arguments, tuple(faults),
                   None if log_frames is None else str(log_frames), bus_echoes_own_frames, self._affinity))
         self._process.start()
+        child.close()  # the child's end lives in the child: its death is then an EOF here
         if self._affinity is not None and len(self._affinity) >= 2:
             os.sched_setaffinity(0, set(self._affinity[:-1]))  # undone in shutdown
         kind, detail = self._receive(timeout, "come up")
@@ -282,11 +283,15 @@ class DriverProcess:
         self.halt_reason = ""
 
     def _receive(self, timeout: float, what: str):
-        if not self._conn.poll(timeout):
-            self._process.terminate()
-            self._restore_affinity()
-            raise RuntimeError(f"the driver process did not {what} within {timeout:g} s")
-        return self._conn.recv()
+        try:
+            if self._conn.poll(timeout):
+                return self._conn.recv()
+            problem = f"did not {what} within {timeout:g} s"
+        except (EOFError, OSError):
+            problem = f"died before it could {what} (exit code {self._process.exitcode})"
+        self._process.terminate()
+        self._restore_affinity()
+        raise RuntimeError(f"the driver process {problem}")
 
     def start(self, t0: float) -> np.ndarray:
         """Start-up now, then the ticks from ``t0`` (a ``time.perf_counter()`` value, the
