@@ -1,6 +1,7 @@
 """The operator console: the supervisor's logic alone, and the whole console driven
 through the Meshcat API (the websocket messages a browser would send), no browser."""
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -149,22 +150,13 @@ def test_diode_screens_show_the_spots(console):
 def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path):
     """The same console over CAN (stepped, the emulator on a virtual bus): Halt HALTs
     every module, Reset RESETs them and the jogs move them again."""
-    import can
-
-    from optiguide.experiments.hil_run import STARTUP_WINDOW, driver_config
-    from optiguide.powercube.driver import PowerCubeBusDriver, SteppedClock
-    from optiguide.powercube.emulator import PowerCubeEmulator
-    from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+    from optiguide.experiments.hil_run import stepped_can_side
 
     scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
-    emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel="console-can", preserve_timestamps=True),
-                                 range(1, 8), scenario.q_start, AMTEC_R7.joint_limit, MAX_VELOCITY,
-                                 MAX_ACCELERATION)
-    emulator.time = -STARTUP_WINDOW
-    clock = SteppedClock(-STARTUP_WINDOW, emulator.advance_to)
-    bus = can.Bus(interface="virtual", channel="console-can", preserve_timestamps=True)
-    driver = PowerCubeBusDriver(bus, driver_config(scenario), clock)
-    try:
+    with contextlib.ExitStack() as stack:
+        driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
+        stack.callback(driver.shutdown)
+
         def start():
             driver.start()
             clock.wait_until(0.0)
@@ -189,10 +181,6 @@ def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path)
         _slide(meshcat, "Hand q2 [deg]", 2.0)
         console.advance(1.0)
         assert emulator.positions()[1] - q_halt[1] == pytest.approx(math.radians(2.0), abs=1e-6)
-    finally:
-        driver.shutdown()
-        emulator.close()
-        bus.shutdown()
 
 
 def test_ikp_mode_runs_the_calibration_and_shows_its_result(console):

@@ -1,6 +1,7 @@
 """The hardware-in-the-loop run: the same control diagram with the CAN robot block, over
 python-can's virtual bus against the module emulator, stepped (deterministic)."""
 
+import contextlib
 import json
 import os
 from pathlib import Path
@@ -13,11 +14,10 @@ from pydrake.systems.analysis import Simulator
 from optiguide.cli import main
 from optiguide.control_diagram import build_control_diagram
 from optiguide.experiments.closed_loop import run_closed_loop
-from optiguide.experiments.hil_run import driver_config, run_hil
+from optiguide.experiments.hil_run import driver_config, run_hil, stepped_can_side
 from optiguide.powercube import driver as driver_module
-from optiguide.powercube.driver import PowerCubeBusDriver, SteppedClock
-from optiguide.powercube.emulator import Fault, PowerCubeEmulator
-from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.driver import PowerCubeBusDriver
+from optiguide.powercube.emulator import Fault
 from optiguide.kinematics import AMTEC_R7
 from optiguide.scenario import ScenarioError, load_scenario
 
@@ -27,19 +27,13 @@ EXPERIMENT_1 = REPOSITORY / "diagrams" / "experiment1.yaml"
 
 @pytest.fixture
 def stepped_driver():
-    """A started driver and its emulator on a private virtual channel."""
+    """A driver and its emulator on a private virtual channel, stepped together (the
+    HIL run's own set-up), not yet started."""
     scenario = load_scenario(EXPERIMENT_1, ["robot.block=powercube_can"])
-    emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel="hil-fixture", preserve_timestamps=True),
-                                 range(1, 8), scenario.q_start, AMTEC_R7.joint_limit, MAX_VELOCITY,
-                                 MAX_ACCELERATION)
-    emulator.time = -0.5
-    clock = SteppedClock(-0.5, emulator.advance_to)
-    bus = can.Bus(interface="virtual", channel="hil-fixture", preserve_timestamps=True)
-    driver = PowerCubeBusDriver(bus, driver_config(scenario), clock)
-    yield scenario, driver, emulator, clock
-    driver.shutdown()
-    emulator.close()
-    bus.shutdown()
+    with contextlib.ExitStack() as stack:
+        driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
+        yield scenario, driver, emulator, clock
+        driver.shutdown()
 
 
 def test_one_function_builds_the_diagram_with_either_robot_block(stepped_driver):

@@ -19,6 +19,7 @@ from pydrake.systems.analysis import Simulator
 
 from optiguide.console import IKP, MODES, OKP
 from optiguide.control_diagram import build_control_diagram
+from optiguide.experiments.hil_run import step_ticks
 from optiguide.scenario import Scenario
 
 
@@ -74,11 +75,7 @@ class Console:
         if self._hardware_step is None:
             self.simulator.AdvanceTo(end)
         else:  # stepped CAN modules: the emulator runs through each 1 ms after its tick
-            k = round(self.context.get_time() / 0.001)
-            while k * 0.001 < end - 1e-9:
-                self.simulator.AdvanceTo((k + 1) * 0.001)
-                self._hardware_step((k + 1) * 0.001)
-                k += 1
+            step_ticks(self.simulator, end, hardware=self._hardware_step)
         for t, message in self.supervisor.messages[self._messages_shown:]:
             self.say(f"[{t:7.2f} s] {message}")
         self._messages_shown = len(self.supervisor.messages)
@@ -124,7 +121,7 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
     if interface == "simulated":
         console = Console(scenario, out_dir, realtime_rate=realtime_rate)
         return _run(console, duration)
-    from optiguide.experiments.hil_run import STARTUP_WINDOW, _real_time_side, warm_up
+    from optiguide.experiments.hil_run import STARTUP_WINDOW, real_time_can_side, warm_up
     from optiguide.powercube.driver import StartupRefused
 
     if realtime_rate != 1.0:
@@ -135,7 +132,7 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
     scenario = dataclasses.replace(scenario, robot=robot).validate()
     warm_up(scenario)  # the compiled kernels loaded before the first timed step
     with contextlib.ExitStack() as stack:
-        driver, _ = _real_time_side(scenario, (), None, stack)
+        driver, _ = real_time_can_side(scenario, (), None, stack)
         stack.callback(driver.shutdown)
 
         def start():

@@ -102,9 +102,9 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             if threading.current_thread() is threading.main_thread():
                 previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
             if realtime:
-                driver, emulator = _real_time_side(scenario, faults, log_frames, stack)
+                driver, emulator = real_time_can_side(scenario, faults, log_frames, stack)
             else:
-                driver, emulator, clock = _stepped_side(scenario, faults, log_frames, stack)
+                driver, emulator, clock = stepped_can_side(scenario, faults, log_frames, stack)
             stack.callback(driver.shutdown)  # HALT, whatever ends the run, from here on
             control = build_control_diagram(scenario, robot_driver=driver)
             if realtime:
@@ -166,7 +166,7 @@ def _emulator_arguments(scenario: Scenario, faults) -> dict:
                 faults=tuple(faults))
 
 
-def _stepped_side(scenario, faults, log_frames, stack):
+def stepped_can_side(scenario, faults, log_frames, stack):
     """Driver and emulator in this process on a private virtual channel, one clock."""
     can_config = scenario.robot.can
     clock = SteppedClock(start=-STARTUP_WINDOW)
@@ -190,7 +190,7 @@ def _stepped_side(scenario, faults, log_frames, stack):
     return PowerCubeBusDriver(bus, driver_config(scenario), clock, frame_log=logger), emulator, clock
 
 
-def _real_time_side(scenario, faults, log_frames, stack):
+def real_time_can_side(scenario, faults, log_frames, stack):
     """The driver in a process of its own; on ``virtual`` the emulator beside it there,
     else real modules."""
     can_config = scenario.robot.can
@@ -228,26 +228,39 @@ def _json(value):
     return str(value)
 
 
-def run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime, progress, end_time, driver):
-    """The closed loop of :func:`run_closed_loop`, ticking at 1 ms. Drake handles the
+def step_ticks(simulator, t_target: float, hardware=None, wait_until=None, step_times=None,
+               stop=lambda: False) -> None:
+    """Advances ``simulator`` to ``t_target`` one 1 ms tick at a time. Drake handles the
     discrete updates at time t at the start of the step that leaves t, so the tick at t
-    runs in ``AdvanceTo(t + 1 ms)``: in real time that call waits until the wall clock
-    reaches t; stepped, the emulator is then advanced through [t, t + 1 ms]."""
+    runs in ``AdvanceTo(t + 1 ms)``: in real time ``wait_until(t)`` comes first; stepped,
+    ``hardware(t + 1 ms)`` (the emulator) runs the modules through [t, t + 1 ms] after it.
+    ``step_times`` collects each step's wall time; ``stop()`` ends early."""
+    k = round(simulator.get_context().get_time() / TICK)
+    while k * TICK < t_target - 1e-9 and not stop():
+        if wait_until is not None:
+            wait_until(k * TICK)
+        started = time.perf_counter()
+        simulator.AdvanceTo((k + 1) * TICK)
+        if step_times is not None:
+            step_times.append(time.perf_counter() - started)
+        if hardware is not None:
+            hardware((k + 1) * TICK)
+        k += 1
+
+
+def run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime, progress, end_time, driver):
+    """The closed loop of :func:`run_closed_loop`, ticking at 1 ms (:func:`step_ticks`):
+    in real time paced by the wall clock, with each diagram step's time recorded;
+    stepped, with the emulator advanced after each tick."""
     from optiguide.experiments.closed_loop import run_closed_loop
 
     def advance(simulator, t_target):
-        k = round(simulator.get_context().get_time() / TICK)
-        while k * TICK < t_target - 1e-9 and not driver.halted:
-            if realtime:
-                clock.wait_until(k * TICK)
-            started = time.perf_counter()
-            simulator.AdvanceTo((k + 1) * TICK)
-            compute.append(time.perf_counter() - started)
-            if emulator is not None and not realtime:
-                emulator.advance_to((k + 1) * TICK)
-            k += 1
+        if realtime:
+            step_ticks(simulator, t_target, wait_until=clock.wait_until, step_times=driver.tick_compute_times,
+                       stop=lambda: driver.halted)
+        else:
+            step_ticks(simulator, t_target, hardware=emulator.advance_to, stop=lambda: driver.halted)
 
-    compute = driver.tick_compute_times
     return run_closed_loop(scenario, out_dir, progress=progress, end_time=end_time, control=control,
                            advance=advance, should_stop=lambda: driver.halted)
 

@@ -218,6 +218,8 @@ class Counters:
     # echoes them, as python-can's udp_multicast or a bus opened with
     # receive_own_messages does): expected on a shared bus, not errors.
     host_frames_seen: int = 0
+    # Real time: ticks that used the previous targets because the diagram was mid-write.
+    stale_targets: int = 0
     missed_deadlines: int = 0
     late_during_warm_up: int = 0
     refused_targets: int = 0
@@ -269,12 +271,8 @@ class PowerCubeBusDriver:
         self.fault = False
         self._tick_index = 0
         self._last_watchdog = -math.inf
-        # Ticks that used the previous targets because the diagram was mid-write.
-        self.stale_targets = 0
         self.tick_wall_times: list[float] = []
         self.tick_lateness: list[float] = []
-        # Wall time of each whole diagram step, filled by the runner (where time goes).
-        self.tick_compute_times: list[float] = []
         self._first_tick: float | None = None
         self._bits_before_ticks = 0
         self._bits_in_ticks = 0
@@ -664,7 +662,7 @@ class PowerCubeBusDriver:
             "bus_load_computed": self.bus_load_computed(),
             "bus_load_measured": (None if not elapsed else
                                   self._bits_in_ticks / self.config.bit_rate / elapsed),
-            "counters": dict(counters.__dict__, stale_targets=self.stale_targets),
+            "counters": dict(counters.__dict__),
             "halted": self.halted,
             "halt_reason": self.halt_reason,
             "halt_time_s": self.halt_time,

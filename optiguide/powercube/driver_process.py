@@ -226,7 +226,7 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
             if latest[layout.n] >= 0.0:
                 driver.operator(bool(latest[layout.n] > 0.5))
         else:
-            driver.stale_targets += 1  # the diagram was descheduled mid-write: last targets
+            driver.counters.stale_targets += 1  # the diagram was descheduled mid-write: last targets
         result = driver.tick(t, targets)
         _write(memory, layout.measurement_sequence, layout.measurement,
                np.concatenate([result.position, result.velocity, result.status, [float(driver.halted)]]))
