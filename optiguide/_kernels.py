@@ -59,6 +59,19 @@ def joint_frames_into(q, sign, offset, d, a, alpha, frames):
 
 
 @_jit
+def end_effector_poses_into(Q, sign, offset, d, a, alpha, X_AB, out):
+    """out[m] = X_AB X_BE(Q[m]): the EE pose of each joint vector (Q (n, 7)) in a frame
+    A given per sample (X_AB (n, 4, 4); the identity for the base frame); out (n, 4, 4)."""
+    frames = np.empty((NUM_JOINTS + 1, 4, 4))
+    for m in range(Q.shape[0]):
+        joint_frames_into(Q[m], sign, offset, d, a, alpha, frames)
+        for r in range(4):
+            for c in range(4):
+                out[m, r, c] = (X_AB[m, r, 0] * frames[NUM_JOINTS, 0, c] + X_AB[m, r, 1] * frames[NUM_JOINTS, 1, c]
+                                + X_AB[m, r, 2] * frames[NUM_JOINTS, 2, c] + X_AB[m, r, 3] * frames[NUM_JOINTS, 3, c])
+
+
+@_jit
 def geometric_jacobian_into(frames, sign, J):
     """J_0 of eq. 5.69 (6x7): column i = sign_i (z_{i-1} x (p_E - p_{i-1}), z_{i-1})."""
     for i in range(NUM_JOINTS):

@@ -13,11 +13,12 @@ PowerCube modules behind the same ``robot.*`` ports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
 from optiguide.camera.optics import TABLE_6_1
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
@@ -50,6 +51,9 @@ class ControlDiagram:
     tg1_duration: float
     enable_time: float
     q_start: np.ndarray
+    # The signals logged in the diagram (compiled VectorLogSinks; see _add_loggers), by
+    # name; empty when built without logging.
+    loggers: dict = field(default_factory=dict)
 
     def initialize(self, context) -> None:
         """Robot, ramps and IK at rest at the scenario's start configuration."""
@@ -117,9 +121,36 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
         q = result.q
 
 
+def _add_loggers(builder, cell, systems, camera, control_period: float, cycle_period: float) -> dict:
+    """Compiled log sinks for the closed-loop run's signals: every control period the
+    cell's joints and slide, the IK's status and output, the correction C and the
+    estimate X_BO,est;
+    once per camera cycle (at its end, when the correction uses it) Delta P_o and the
+    camera's valid flag. A sink publishes at t what a discrete update at t would read."""
+    s = systems
+    every_period = {
+        "joints": cell.GetOutputPort("robot.position_measured"),
+        "slide": cell.GetOutputPort("slide.position"),
+        "ik_status": s["inverse_kinematics"].GetOutputPort("ik_status"),
+        "position_commanded": s["inverse_kinematics"].GetOutputPort("position_commanded"),
+        "correction": s["correction"].GetOutputPort("correction_target"),
+        "object_pose_estimate": s["correction"].GetOutputPort("object_pose_estimate"),
+    }
+    every_cycle = {
+        "delta_pose": s["visual_pose_difference"].GetOutputPort("delta_pose"),
+        "camera_valid": camera.GetOutputPort("pose_valid"),
+    }
+    loggers = {}
+    for signals, period in ((every_period, control_period), (every_cycle, cycle_period)):
+        for name, port in signals.items():
+            loggers[name] = LogVectorOutput(port, builder, period)
+            loggers[name].set_name(f"log_{name}")
+    return loggers
+
+
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                           publish_period: float = 0.01, robot_driver=None,
-                          console: bool = False) -> ControlDiagram:
+                          console: bool = False, logging: bool = True) -> ControlDiagram:
     """Wires the blocks of Fig. 2.3 around the robot block ``scenario.robot.block`` names:
     the simulated cell, or (``powercube_can``) the PowerCube modules through
     ``robot_driver``, a :class:`~optiguide.powercube.driver.PowerCubeBusDriver` on an
@@ -127,7 +158,10 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
 
     ``console`` (needs ``meshcat`` and the simulated cell) puts the operator's supervisor
     between the IK and the robot (modes Hand, Online, IKP, OKP, VB; Halt, Reset, Init;
-    Vel%, Acc%), its Meshcat panel before it, and the diode screens in the scene."""
+    Vel%, Acc%), its Meshcat panel before it, and the diode screens in the scene.
+
+    ``logging`` adds the log sinks of the closed-loop run (``ControlDiagram.loggers``);
+    a console, which may run for hours, goes without."""
     period = scenario.controller.period
     controller_params = scenario.controller_parameters()
     q_start = scenario.q_start
@@ -163,8 +197,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         estimator=scenario.camera.estimator,
     )
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(camera_config, scenario.camera.seed))
-    builder.Connect(cell.GetOutputPort("robot.end_effector_pose"), camera.GetInputPort("end_effector_pose"))
-    builder.Connect(cell.GetOutputPort("slide.object_pose"), camera.GetInputPort("object_pose"))
+    builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
+                    camera.GetInputPort("object_to_end_effector_samples"))
 
     ik_config = scenario.controller.inverse_kinematics
     ik = LevenbergMarquardtIK(
@@ -220,7 +254,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         to_transform = builder.AddNamedSystem("target_pose", PoseVectorToTransform())
         connect(s["pose_sum"].GetOutputPort("pose_commanded"), to_transform.get_input_port())
         connect(to_transform.get_output_port(), cell.GetInputPort("visualization.end_effector_target"))
+    loggers = _add_loggers(builder, cell, s, camera, period, camera_config.cycle_duration) if logging else {}
     systems["stereo_camera"] = camera
     diagram = builder.Build()
     diagram.set_name("optically_guided_control")
-    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start)
+    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start, loggers)

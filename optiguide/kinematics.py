@@ -153,6 +153,22 @@ def forward_kinematics(q, params: DHParameters | None = None) -> np.ndarray:
     return joint_frames(q, params)[-1]
 
 
+
+def forward_kinematics_batch(Q, params: DHParameters | None = None, X_AB=None) -> np.ndarray:
+    """X_BE for each row of Q (n, 7): shape (n, 4, 4), in one compiled call; with X_AB
+    (n, 4, 4), the EE poses in frame A instead, X_AE = X_AB X_BE."""
+    params = _parameters(params)
+    Q = np.array(Q, dtype=float)
+    if Q.ndim != 2 or Q.shape[1] != NUM_JOINTS or not np.all(np.isfinite(Q)):
+        raise ValueError(f"Q must be a finite (n, {NUM_JOINTS}) array, got shape {Q.shape}")
+    X_AB = np.broadcast_to(np.eye(4), (len(Q), 4, 4)) if X_AB is None else X_AB
+    X_AB = np.array(X_AB, dtype=float)
+    if X_AB.shape != (len(Q), 4, 4):
+        raise ValueError(f"X_AB must have shape ({len(Q)}, 4, 4), got {X_AB.shape}")
+    out = np.empty((len(Q), 4, 4))
+    _kernels.end_effector_poses_into(Q, *params.kernel_arrays, X_AB, out)
+    return out
+
 def rotation_from_euler(alpha: float, beta: float, gamma: float) -> np.ndarray:
     """R = Rz(gamma) Ry(beta) Rx(alpha), eq. 5.9."""
     R = np.empty((3, 3))

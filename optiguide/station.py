@@ -13,6 +13,8 @@ of SPEC §7 plus the cell's signals:
     output robot.end_effector_pose    RigidTransform X_BE (true, from the plant)
     output slide.position             (1) [m] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
+    output cell.object_to_end_effector_samples (20 * 12) the true X_OE at the last 20
+           A/D instants (1 ms apart), the stereo camera's input
 
 With Meshcat, it also has the optional input ``visualization.end_effector_target``
 (RigidTransform), drawn as a triad. The CAN hardware station exports the same names, so
@@ -47,16 +49,18 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, Multibody
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer, MatrixGain
+from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 from pydrake.visualization import AddFrameTriadIllustration
 
 from optiguide.cell import DIODE_SLOT, CellGeometry, diode_lit_index, reference_cell
-from optiguide.kinematics import AMTEC_R7, forward_kinematics
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, forward_kinematics_batch
 from optiguide.powercube.driver import StartupRefused
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 from optiguide.slide import SlideTrajectory, experiment_program
 from optiguide.systems.powercube_model import PowerCubeRampModel
+from optiguide.systems.sample_record import sample_record
+from optiguide.systems.stereo_camera import pose_samples_vector
 from optiguide.systems.slide_program import slide_program_source
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -69,6 +73,10 @@ JOINT_DAMPING = (600.0, 600.0, 250.0, 250.0, 60.0, 60.0, 20.0)
 # The CAN station refuses to start when a module is farther than this from the
 # scenario's start configuration [rad] (the control diagram plans TG1 from q_start).
 START_POSITION_TOLERANCE = np.radians(0.5)
+# The camera's A/D: one sample every millisecond, one diode slot of them at a time
+# (SPEC §5.2): the station records the cell's positions for it.
+CAMERA_SAMPLE_PERIOD = 0.001
+CAMERA_SAMPLES_PER_SLOT = int(round(DIODE_SLOT / CAMERA_SAMPLE_PERIOD))
 # Slide drive PD [N/m, N s/m].
 SLIDE_STIFFNESS = 2.0e5
 SLIDE_DAMPING = 4.0e3
@@ -198,6 +206,7 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     builder.Connect(plant.get_state_output_port(slide), slide_state.get_input_port())
     builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
+    _add_camera_samples(builder, robot_state.get_output_port(0), slide_state.get_output_port(0), poses)
 
     visualizer = None
     if meshcat is not None:
@@ -236,9 +245,25 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> St
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
     builder.ExportOutput(poses.GetOutputPort("end_effector_pose"), "robot.end_effector_pose")
     builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
+    _add_camera_samples(builder, interface.GetOutputPort("position_measured"),
+                        slide_state.get_output_port(0), poses)
     diagram = builder.Build()
     diagram.set_name("station")
     return Station(diagram, None, None, slide_trajectory, cell, None, None, robot_interface=interface)
+
+
+def _add_camera_samples(builder, position_port, slide_port, poses) -> None:
+    """Records joint and slide positions every millisecond (compiled) and exports the
+    poses of E in O at those instants, ``cell.object_to_end_effector_samples``."""
+    positions = builder.AddNamedSystem("cell_positions", Multiplexer([NUM_JOINTS, 1]))
+    builder.Connect(position_port, positions.get_input_port(0))
+    builder.Connect(slide_port, positions.get_input_port(1))
+    record = builder.AddNamedSystem(
+        "camera_sample_record", sample_record(CAMERA_SAMPLE_PERIOD, NUM_JOINTS + 1, CAMERA_SAMPLES_PER_SLOT))
+    builder.Connect(positions.get_output_port(), record.GetInputPort("signal"))
+    builder.Connect(record.GetOutputPort("record"), poses.GetInputPort("recent_positions"))
+    builder.ExportOutput(poses.GetOutputPort("object_to_end_effector_samples"),
+                         "cell.object_to_end_effector_samples")
 
 
 class _CellPoses(LeafSystem):
@@ -251,7 +276,11 @@ class _CellPoses(LeafSystem):
     cost ~30 us a time. ``tests/test_station.py`` checks that this is the plant's EE pose.
 
     Input  position_measured (7) [rad]; slide_position (1) [m]
+    Input  recent_positions (20 * 8): joint [rad] and slide [m] positions at the last 20
+           A/D instants, oldest first (the camera's sample record)
     Output end_effector_pose, object_pose (RigidTransform)
+    Output object_to_end_effector_samples (20 * 12): X_OE at those instants, for the
+           stereo camera (``systems.stereo_camera.pose_samples_vector``)
     """
 
     def __init__(self, cell: CellGeometry):
@@ -259,14 +288,35 @@ class _CellPoses(LeafSystem):
         self._cell = cell
         self._q = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._slide = self.DeclareVectorInputPort("slide_position", 1)
+        self._recent = self.DeclareVectorInputPort("recent_positions",
+                                                   CAMERA_SAMPLES_PER_SLOT * (NUM_JOINTS + 1))
         self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee)
         self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object)
+        self.DeclareVectorOutputPort("object_to_end_effector_samples",
+                                     CAMERA_SAMPLES_PER_SLOT * 12, self._calc_samples)
 
     def _calc_ee(self, context, output):
         output.set_value(RigidTransform(forward_kinematics(self._q.Eval(context), AMTEC_R7)))
 
     def _calc_object(self, context, output):
         output.set_value(RigidTransform(self._cell.X_BO(self._slide.Eval(context)[0])))
+
+    def _calc_samples(self, context, output):
+        recent = self._recent.Eval(context).reshape(CAMERA_SAMPLES_PER_SLOT, NUM_JOINTS + 1)
+        output.SetFromVector(pose_samples_vector(
+            object_to_end_effector(self._cell, recent[:, :NUM_JOINTS], recent[:, NUM_JOINTS])))
+
+
+def object_to_end_effector(cell: CellGeometry, Q: np.ndarray, slide_positions: np.ndarray) -> np.ndarray:
+    """X_OE (n, 4, 4) of the true arm at joint vectors Q (n, 7) with the slide at
+    ``slide_positions`` (n) [m]: X_BO(s)^-1 X_BE(q)."""
+    R_BO = cell.X_BO_at_origin[:3, :3]
+    p_BO = cell.X_BO_at_origin[:3, 3][None, :] + np.asarray(slide_positions, dtype=float)[:, None] * R_BO[:, 0]
+    X_OB = np.zeros((len(p_BO), 4, 4))
+    X_OB[:, :3, :3] = R_BO.T
+    X_OB[:, :3, 3] = -p_BO @ R_BO
+    X_OB[:, 3, 3] = 1.0
+    return forward_kinematics_batch(Q, AMTEC_R7, X_OB)
 
 
 def _abstract_transform():

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.kinematics import pose_difference, validate_pose_vector
+from optiguide.kinematics import pose_difference, validate_pose_vector, wrap_angle
 
 
 def _finite_array(value, name: str) -> np.ndarray:
@@ -98,7 +98,14 @@ class QuinticSegment:
         )
 
     def position(self, t: float) -> np.ndarray:
-        return self.evaluate(t).position
+        """The position alone (what a trajectory generator outputs every cycle): the
+        same sum as :meth:`evaluate`, without the three derivatives."""
+        t = float(t)
+        if math.isnan(t):
+            raise ValueError("t must not be NaN")
+        t = min(max(t, 0.0), self.duration)
+        a = self.coefficients
+        return a[0] + a[1] * t + a[2] * (t * t) + a[3] * t**3 + a[4] * t**4 + a[5] * t**5
 
 
 class PoseSegment(QuinticSegment):
@@ -127,9 +134,17 @@ class PoseSegment(QuinticSegment):
 
     def evaluate(self, t: float) -> QuinticState:
         state = super().evaluate(t)
-        position = state.position.copy()
-        position[3:] = pose_difference(position, np.zeros(6))[3:]
-        return QuinticState(position, state.velocity, state.acceleration, state.jerk)
+        return QuinticState(self._wrapped(state.position), state.velocity, state.acceleration,
+                            state.jerk)
+
+    def position(self, t: float) -> np.ndarray:
+        return self._wrapped(super().position(t))
+
+    @staticmethod
+    def _wrapped(position: np.ndarray) -> np.ndarray:
+        position = position.copy()
+        position[3:] = wrap_angle(position[3:])
+        return position
 
 
 def duration_for_limits(distance: float, max_velocity: float, max_acceleration: float) -> float:

@@ -127,7 +127,8 @@ def test_reference_pose_with_noise_never_corrects_by_a_full_turn():
 
 def test_block_periods_follow_spec_section_1():
     """IK, FK, TG1, TG2 every 10 ms; the correction every 100 ms (one A/D sample after
-    the camera's cycle ends); the camera and the robot block every 1 ms."""
+    the camera's cycle ends); the robot block and the camera's A/D record every 1 ms, the
+    camera's evaluation once per 20 ms diode slot."""
     from optiguide.control_diagram import build_control_diagram
 
     scenario = load_scenario(EXPERIMENT_1)
@@ -135,11 +136,13 @@ def test_block_periods_follow_spec_section_1():
     expected = {
         "inverse_kinematics": (0.01, 0.0), "forward_kinematics": (0.01, 0.0),
         "trajectory_generator_1": (0.01, 0.0), "trajectory_generator_2": (0.01, 0.0),
-        "correction": (0.1, 0.001), "stereo_camera": (0.001, 0.0),
+        "correction": (0.1, 0.001), "stereo_camera": (0.02, 0.0),
     }
     for name, timing in expected.items():
         attribute = control.systems[name].GetUniquePeriodicDiscreteUpdateAttribute()
         assert (attribute.period_sec(), attribute.offset_sec()) == pytest.approx(timing), name
+    record = control.station.diagram.GetSubsystemByName("camera_sample_record").GetSubsystemByName("hold")
+    assert record.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.001, "the A/D samples every 1 ms"
     ramp = control.station.powercube.GetUniquePeriodicDiscreteUpdateAttribute()
     assert ramp.period_sec() == 0.001, "the robot block ticks every 1 ms"
     assert control.station.plant.time_step() == 0.001

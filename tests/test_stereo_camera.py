@@ -2,14 +2,16 @@
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from optiguide.camera.psd import PsdConfig, background_compensation
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig, process_cycle, sample
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 from optiguide.kinematics import rotation_vector
-from optiguide.systems.stereo_camera import StereoCameraSystem
+from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
 
 IDEAL = Disturbances.none()
 
@@ -18,8 +20,8 @@ def _camera_context(config, X_BE, X_BO, seed=0):
     camera = StereoCameraSystem(config, seed)
     simulator = Simulator(camera)
     context = simulator.get_mutable_context()
-    camera.GetInputPort("end_effector_pose").FixValue(context, RigidTransform(X_BE))
-    camera.GetInputPort("object_pose").FixValue(context, RigidTransform(X_BO))
+    camera.GetInputPort("object_to_end_effector_samples").FixValue(
+        context, still_pose_samples(np.linalg.inv(X_BO) @ X_BE, config))
     return camera, simulator, context
 
 
@@ -39,7 +41,8 @@ def test_outputs_change_only_at_cycle_ends_and_slots_are_time_stamped():
     config, X_BE, X_BO = reference_camera_config()
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
     timing = camera.GetUniquePeriodicDiscreteUpdateAttribute()
-    assert (timing.period_sec(), timing.offset_sec()) == (0.001, 0.0), "the A/D samples every 1 ms"
+    assert (timing.period_sec(), timing.offset_sec()) == (0.02, 0.0), "one update per diode slot"
+    assert config.samples_per_slot == 20, "the A/D samples every 1 ms"
     history = []
     for k in range(1, 301):
         simulator.AdvanceTo(k * 0.001 + 0.0005)
@@ -131,3 +134,68 @@ def test_same_seed_same_run_other_seed_other_run():
     c = run_stationary(1.0, config, X_BE, X_BO, seed=4).errors
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+class _PoseProbe(LeafSystem):
+    """Test-only: what a discrete update every millisecond sees of the cell (the true
+    X_OE), kept in a list: the A/D of a camera that samples the cell each millisecond."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = {}
+        self._ee = self.DeclareAbstractInputPort("end_effector_pose", AbstractValue.Make(RigidTransform()))
+        self._object = self.DeclareAbstractInputPort("object_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclarePeriodicDiscreteUpdateEvent(0.001, 0.0, self._update)
+
+    def _update(self, context, discrete_state):
+        X_OE = self._object.Eval(context).InvertAndCompose(self._ee.Eval(context)).GetAsMatrix4()
+        self.seen[int(round(context.get_time() / 0.001))] = X_OE
+
+
+def test_slot_batches_equal_sampling_the_moving_cell_every_millisecond():
+    """The camera evaluates a slot's A/D samples at the slot's end from the station's
+    1 ms record: the result must be what sampling the cell at each millisecond gives.
+    Reference: a 1 ms probe's view of the cell, fed sample by sample to the light model
+    with the camera's noise, for the cycle in which the object passes B at 50 mm/s (the
+    robot at its home pose, so the diodes are in view)."""
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.scenario import load_scenario
+    from optiguide.station import build_station
+
+    scenario = load_scenario("diagrams/experiment1.yaml")
+    camera_config = build_control_diagram(scenario, logging=False).systems["stereo_camera"].config
+    builder = DiagramBuilder()
+    station = build_station(scenario, slide_start_time=0.0)
+    cell = builder.AddNamedSystem("station", station.diagram)
+    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(camera_config, seed=3))
+    probe = builder.AddNamedSystem("probe", _PoseProbe())
+    builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
+                    camera.GetInputPort("object_to_end_effector_samples"))
+    builder.Connect(cell.GetOutputPort("robot.end_effector_pose"), probe.GetInputPort("end_effector_pose"))
+    builder.Connect(cell.GetOutputPort("slide.object_pose"), probe.GetInputPort("object_pose"))
+    builder.ExportInput(cell.GetInputPort("robot.position_commanded"), "position_commanded")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    diagram.GetInputPort("position_commanded").FixValue(context, scenario.q_start)
+    # The cycle in which the object, on its way C -> B at 50 mm/s, is 5 mm short of B.
+    program = station.slide_trajectory
+    cycle = next(n for n in range(400) if program.position(n * 0.1) >= -0.005)
+    simulator.AdvanceTo((cycle + 1) * 0.1 + 0.0005)
+    camera_context = camera.GetMyContextFromRoot(context)
+    assert camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0, "the diodes must be in view"
+    first, last = probe.seen[100 * cycle], probe.seen[100 * cycle + 99]
+    moved = np.linalg.norm(last[:3, 3] - first[:3, 3])
+    assert moved > 1e-3, f"E must move relative to O during the cycle (moved {moved * 1e3:.3f} mm)"
+    sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
+    noise = np.random.default_rng([3, cycle]).standard_normal((100, 2, 3))
+    for m in range(100):
+        index = 100 * cycle + m
+        slot, within = divmod(m, 20)
+        if within >= camera_config.first_settled_sample:
+            sums[:, slot] += sample(index * 0.001, index, probe.seen[index], camera_config, noise[m])
+            counts[slot] += 1
+    signals = camera.GetOutputPort("diode_signals").Eval(camera_context)
+    np.testing.assert_allclose(signals[:30].reshape(2, 5, 3), sums / counts[None, :, None], rtol=0, atol=1e-9,
+                               err_msg="one moving cycle's raw slot means (V)")

@@ -101,6 +101,10 @@ class StereoCameraConfig:
         # Derived counts, computed once: the 1 ms A/D update asks for them every sample.
         object.__setattr__(self, "samples_per_slot", int(round(self.slot_duration / self.sample_period)))
         object.__setattr__(self, "samples_per_cycle", NUM_SLOTS * self.samples_per_slot)
+        # The first settled sample within a slot (the same rule as is_settled).
+        object.__setattr__(self, "first_settled_sample", next(
+            (w for w in range(self.samples_per_slot)
+             if w * self.sample_period >= self.settling_time - 1e-12), self.samples_per_slot))
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         samples = self.slot_duration / self.sample_period
@@ -154,6 +158,44 @@ def sample(t: float, sample_index: int, X_OE: np.ndarray, config: "StereoCameraC
     _sample_into(float(t), slot, within, np.ascontiguousarray(X_OE, dtype=float),
                  *config.packed, np.ascontiguousarray(noise, dtype=float), out)
     return out
+
+
+def accumulate_samples(first_index: int, X_OE: np.ndarray, noise: np.ndarray,
+                       config: "StereoCameraConfig", sums: np.ndarray, counts: np.ndarray,
+                       time_sums: np.ndarray) -> None:
+    """Adds the settled A/D samples ``first_index`` .. ``first_index + n - 1`` to the
+    running sums of their slots: ``sums`` (2, 5, 3) of (X, Y, S) per camera and slot,
+    ``counts`` (5) samples and ``time_sums`` (5) their times [s]. ``X_OE`` (n, 4, 4) is
+    the true pose of E in O at each sample's instant and ``noise`` (n, 2, 3) its
+    standard-normal draws. Exactly :func:`sample` per sample, in sample order, in one
+    compiled call (a whole slot or cycle at a time)."""
+    n = len(X_OE)
+    if X_OE.shape != (n, 4, 4) or noise.shape != (n, NUM_CAMERAS, 3):
+        raise ValueError(f"X_OE must be (n, 4, 4) and noise (n, 2, 3), got {X_OE.shape}, {noise.shape}")
+    _accumulate_into(int(first_index), np.ascontiguousarray(X_OE, dtype=float),
+                     np.ascontiguousarray(noise, dtype=float), config.samples_per_slot,
+                     config.first_settled_sample, *config.packed, sums, counts, time_sums)
+
+
+@njit(cache=True, nogil=True)
+def _accumulate_into(first_index, X_OE, noise, samples_per_slot, first_settled, X_OK,
+                     intrinsics, p_EL, background, parameters, sums, counts, time_sums):
+    sample_period = parameters[9]
+    values = np.empty((NUM_CAMERAS, 3))
+    for m in range(X_OE.shape[0]):
+        index = first_index + m
+        within_cycle = index % (NUM_SLOTS * samples_per_slot)
+        slot, within = within_cycle // samples_per_slot, within_cycle % samples_per_slot
+        if within < first_settled:
+            continue
+        t = index * sample_period
+        _sample_into(t, slot, within, X_OE[m], X_OK, intrinsics, p_EL, background, parameters,
+                     noise[m], values)
+        for k in range(NUM_CAMERAS):
+            for c in range(3):
+                sums[k, slot, c] += values[k, c]
+        counts[slot] += 1.0
+        time_sums[slot] += t
 
 
 @njit(cache=True, nogil=True)

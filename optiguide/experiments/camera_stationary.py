@@ -7,7 +7,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -17,7 +16,7 @@ from optiguide.cell import reference_cell
 from optiguide.control_law import visual_pose_error
 from optiguide.kinematics import forward_kinematics, pose_vector
 from optiguide.reference import Q_REF
-from optiguide.systems.stereo_camera import StereoCameraSystem
+from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
 
 
 @dataclass
@@ -46,13 +45,13 @@ def run_stationary(duration: float, config: StereoCameraConfig, X_BE: np.ndarray
                    X_BO: np.ndarray, seed: int = 0) -> StationaryRun:
     builder = DiagramBuilder()
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(config, seed))
-    builder.ExportInput(camera.GetInputPort("end_effector_pose"), "end_effector_pose")
-    builder.ExportInput(camera.GetInputPort("object_pose"), "object_pose")
+    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"),
+                        "object_to_end_effector_samples")
     diagram = builder.Build()
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    diagram.GetInputPort("end_effector_pose").FixValue(context, RigidTransform(X_BE))
-    diagram.GetInputPort("object_pose").FixValue(context, RigidTransform(X_BO))
+    diagram.GetInputPort("object_to_end_effector_samples").FixValue(
+        context, still_pose_samples(np.linalg.inv(X_BO) @ X_BE, config))
     camera_context = camera.GetMyContextFromRoot(context)
     P_e = pose_vector(X_BE)
     times, errors, valid = [], [], []

@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from optiguide.cell import inverse
 from optiguide.control_diagram import build_control_diagram
-from optiguide.kinematics import pose_difference, pose_from_vector, pose_vector
+from optiguide.kinematics import pose_difference, pose_vector
 from optiguide.scenario import Scenario
+from optiguide.station import object_to_end_effector
 
 STABLE_MAX_POSITION_MM = 100.0
 STABLE_MAX_ANGLE_DEG = 20.0
@@ -63,26 +63,10 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     period = scenario.controller.period
     steps = int(math.floor(end_time / period + 1e-9))
 
-    ports = {
-        "ee": diagram.GetSubsystemByName("station").GetOutputPort("robot.end_effector_pose"),
-        "object": diagram.GetSubsystemByName("station").GetOutputPort("slide.object_pose"),
-        "slide": diagram.GetSubsystemByName("station").GetOutputPort("slide.position"),
-        "q": diagram.GetSubsystemByName("station").GetOutputPort("robot.position_measured"),
-    }
-    station_context = diagram.GetSubsystemByName("station").GetMyContextFromRoot(context)
-    systems = control.systems
-
-    def read(name, port, as_vector=True):
-        system = systems[name]
-        value = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
-        return np.array(value, copy=True) if as_vector else value
-
-    X_OE_desired = station.cell.X_OE_desired
-    log = {key: [] for key in ("time", "slide", "object_estimate_along", "error", "joints",
-                               "ik_iterations", "ik_residual", "ik_converged", "correction",
-                               "delta_pose", "camera_valid")}
-    direction = station.cell.X_BO_at_origin[:3, 0]
-    origin = station.cell.X_BO_at_origin[:3, 3]
+    if not control.loggers:
+        raise ValueError("run_closed_loop needs a control diagram built with logging")
+    # The loop only advances (and paces, and asks whether to stop): the signals are logged
+    # inside the diagram by compiled sinks, so the run pays no Python per logged sample.
     bar = None
     if progress:
         from tqdm import tqdm
@@ -92,23 +76,6 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     stopped_at = None
     for k in range(1, steps + 1):
         advance(simulator, k * period)
-        X_BE = ports["ee"].Eval(station_context).GetAsMatrix4()
-        X_BO = ports["object"].Eval(station_context).GetAsMatrix4()
-        X_OE = inverse(X_BO) @ X_BE
-        error = pose_difference(pose_vector(X_OE), pose_vector(X_OE_desired))
-        estimate = pose_from_vector(read("correction", "object_pose_estimate"))
-        status = read("inverse_kinematics", "ik_status")
-        log["time"].append(k * period)
-        log["slide"].append(ports["slide"].Eval(station_context)[0])
-        log["object_estimate_along"].append(float((estimate[:3, 3] - origin) @ direction))
-        log["error"].append(np.concatenate([error[:3] * 1e3, np.degrees(error[3:])]))
-        log["joints"].append(np.array(ports["q"].Eval(station_context), copy=True))
-        log["ik_iterations"].append(status[0])
-        log["ik_residual"].append(status[1])
-        log["ik_converged"].append(status[2])
-        log["correction"].append(read("correction", "correction_target"))
-        log["delta_pose"].append(read("visual_pose_difference", "delta_pose"))
-        log["camera_valid"].append(read("stereo_camera", "pose_valid")[0])
         if bar is not None and k % 100 == 0:
             bar.update(100)
         if should_stop is not None and should_stop():
@@ -117,8 +84,15 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     wall_time = time.perf_counter() - wall_start
     if bar is not None:
         bar.close()
-    signals = {key: np.array(value) for key, value in log.items()}
+    signals = _logged_signals(control, context, stopped_at if stopped_at is not None else steps * period,
+                              period)
     signals["segment"] = np.array([program.segment_label(t) for t in signals["time"]])
+    systems = control.systems
+
+    def read(name, port):
+        system = systems[name]
+        return np.array(system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context)), copy=True)
+
     counts = read("correction", "cycle_counts")
     camera_counts = read("stereo_camera", "cycle_counts")
     summary = _summarise(scenario, signals, counts, camera_counts, control, wall_time)
@@ -136,6 +110,49 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
             summary["files"].append("replay.html")
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _logged_signals(control, context, end_time: float, period: float) -> dict:
+    """The sinks' logs from the first control period to ``end_time``, and what follows
+    from them: the tracking error (the true EE relative to the true object against the
+    set pose, from the logged joints and slide) and the object estimate along the slide.
+    Per control period: time, slide, joints, IK output (position_commanded) and
+    iterations/residual/converged,
+    correction, estimate, error; per camera cycle: cycle_time, delta_pose, camera_valid."""
+    logs = {name: logger.FindLog(context) for name, logger in control.loggers.items()}
+
+    def window(log, step):
+        times = log.sample_times()
+        keep = (times > 0.5 * step) & (times < end_time + 0.5 * step)
+        return times[keep], log.data()[:, keep].T.copy()
+
+    times, joints = window(logs["joints"], period)
+    cell = control.station.cell
+    slide = window(logs["slide"], period)[1][:, 0]
+    X_OE = object_to_end_effector(cell, joints, slide)
+    P_desired = pose_vector(cell.X_OE_desired)
+    error = np.array([pose_difference(pose_vector(X), P_desired) for X in X_OE]).reshape(-1, 6)
+    estimate = window(logs["object_pose_estimate"], period)[1]
+    direction = cell.X_BO_at_origin[:3, 0]
+    origin = cell.X_BO_at_origin[:3, 3]
+    status = window(logs["ik_status"], period)[1]
+    cycle = control.systems["stereo_camera"].config.cycle_duration
+    cycle_times, delta_pose = window(logs["delta_pose"], cycle)
+    return {
+        "time": times,
+        "slide": slide,
+        "object_estimate_along": (estimate[:, :3] - origin) @ direction,
+        "error": np.concatenate([error[:, :3] * 1e3, np.degrees(error[:, 3:])], axis=1),
+        "joints": joints,
+        "position_commanded": window(logs["position_commanded"], period)[1],
+        "ik_iterations": status[:, 0],
+        "ik_residual": status[:, 1],
+        "ik_converged": status[:, 2],
+        "correction": window(logs["correction"], period)[1],
+        "cycle_time": cycle_times,
+        "delta_pose": delta_pose,
+        "camera_valid": window(logs["camera_valid"], cycle)[1][:, 0],
+    }
 
 
 def _stats(errors: np.ndarray) -> dict:

@@ -38,7 +38,7 @@ class Console:
         self.out_dir = Path(out_dir)
         self.meshcat = meshcat if meshcat is not None else Meshcat()
         self.control = build_control_diagram(scenario, meshcat=self.meshcat, console=True,
-                                             robot_driver=robot_driver)
+                                             robot_driver=robot_driver, logging=False)
         self.simulator = Simulator(self.control.diagram)
         self.context = self.simulator.get_mutable_context()
         self._hardware_step = hardware_step

@@ -1,14 +1,21 @@
 """The simulated cell on its own: the robot holds its start pose while the slide runs
-its program. Used by ``scripts/station_replay.py`` and ``scripts/benchmark_sim.py``."""
+its program, or replays joint commands recorded elsewhere (a closed-loop run's IK
+output: the same motion without the controller). Used by ``scripts/station_replay.py``
+and ``scripts/benchmark_sim.py``."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from optiguide.kinematics import forward_kinematics
 from optiguide.scenario import Scenario
@@ -63,3 +70,43 @@ def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0
     if bar is not None:
         bar.close()
     return StationRun(station, context.get_time(), wall_time)
+
+
+def run_station_replay(scenario: Scenario, times, position_commanded, slide_start_time: float,
+                       duration: float, log_period: float = 0.01) -> "ReplayRun":
+    """The station alone, its robot commanded by a recording: ``position_commanded[k]``
+    (n, 7) [rad] held from ``times[k]`` (n) [s] on, ``scenario.q_start`` before the first,
+    from a compiled TrajectorySource. With a closed-loop run's IK output and its
+    ``slide_start_time``, the cell makes the same motions as in that run, without a
+    controller block: the cost of the cell itself. The joints are logged every
+    ``log_period`` (a compiled sink) so that the motion can be compared."""
+    times = np.asarray(times, dtype=float)
+    commands = np.asarray(position_commanded, dtype=float)
+    if commands.shape != (len(times), 7) or len(times) == 0 or np.any(np.diff(times) <= 0.0):
+        raise ValueError("run_station_replay needs increasing times (n) and commands (n, 7)")
+    builder = DiagramBuilder()
+    station = build_station(scenario, slide_start_time=slide_start_time)
+    cell = builder.AddNamedSystem("station", station.diagram)
+    breaks = np.concatenate([[0.0], times]) if times[0] > 0.0 else times
+    samples = np.vstack([scenario.q_start, commands]) if times[0] > 0.0 else commands
+    source = builder.AddNamedSystem(
+        "recorded_commands", TrajectorySource(PiecewisePolynomial.ZeroOrderHold(breaks, samples.T)))
+    builder.Connect(source.get_output_port(), cell.GetInputPort("robot.position_commanded"))
+    joints = LogVectorOutput(cell.GetOutputPort("robot.position_measured"), builder, log_period)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    simulator.Initialize()
+    wall_start = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    wall_time = time.perf_counter() - wall_start
+    log = joints.FindLog(context)
+    return ReplayRun(station, context.get_time(), wall_time, log.sample_times().copy(), log.data().T.copy())
+
+
+@dataclass
+class ReplayRun(StationRun):
+    # The joints measured every log period: times (n) [s], joints (n, 7) [rad].
+    times: np.ndarray
+    joints: np.ndarray

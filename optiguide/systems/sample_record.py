@@ -1,0 +1,40 @@
+"""A compiled record of a signal's last samples, for blocks that need a millisecond
+history but need not run every millisecond in Python (the camera's A/D, SPEC §5.2)."""
+
+from __future__ import annotations
+
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer, Multiplexer, ZeroOrderHold
+
+
+def sample_record(period: float, size: int, window: int) -> Diagram:
+    """The last ``window`` samples of a ``size``-vector signal, one every ``period``.
+
+    A delay line of Drake's own (C++) blocks: a ZeroOrderHold of the whole record, fed
+    its own output shifted by one sample with the new sample appended. Costs a few
+    microseconds per period, where a Python update would cost tens.
+
+    Input  signal (size)
+    Output record (window * size): the samples taken at t - window * period .. t - period,
+           oldest first, as a discrete update at t sees them (before the hold latches
+           the sample at t). Before ``window`` samples have been taken the oldest entries
+           are zero.
+    """
+    if window < 1 or size < 1 or period <= 0.0:
+        raise ValueError(f"sample_record needs window >= 1, size >= 1, period > 0; got "
+                         f"{window}, {size}, {period}")
+    builder = DiagramBuilder()
+    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, window * size))
+    if window == 1:
+        builder.ExportInput(hold.get_input_port(), "signal")
+    else:
+        drop_oldest = builder.AddNamedSystem("drop_oldest", Demultiplexer([size, (window - 1) * size]))
+        append = builder.AddNamedSystem("append", Multiplexer([(window - 1) * size, size]))
+        builder.Connect(hold.get_output_port(), drop_oldest.get_input_port())
+        builder.Connect(drop_oldest.get_output_port(1), append.get_input_port(0))
+        builder.ExportInput(append.get_input_port(1), "signal")
+        builder.Connect(append.get_output_port(), hold.get_input_port())
+    builder.ExportOutput(hold.get_output_port(), "record")
+    diagram = builder.Build()
+    diagram.set_name("sample_record")
+    return diagram
