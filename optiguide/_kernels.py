@@ -59,16 +59,31 @@ def joint_frames_into(q, sign, offset, d, a, alpha, frames):
 
 
 @_jit
-def end_effector_poses_into(Q, sign, offset, d, a, alpha, X_AB, out):
-    """out[m] = X_AB X_BE(Q[m]): the EE pose of each joint vector (Q (n, 7)) in a frame
-    A given per sample (X_AB (n, 4, 4); the identity for the base frame); out (n, 4, 4)."""
+def end_effector_on_slide_samples_into(samples, sign, offset, d, a, alpha, R_BO, p_BO_origin, out):
+    """The EE relative to an object on a straight slide, for a record of samples.
+
+    samples: flat (n * 8): per sample the 7 joint angles and the slide position s;
+    the object's frame is X_BO(s) = (R_BO, p_BO_origin + s * R_BO[:, 0]). Writes flat
+    (n * 12) out: per sample R_OE row-major (9), then p_OE (3)."""
     frames = np.empty((NUM_JOINTS + 1, 4, 4))
-    for m in range(Q.shape[0]):
-        joint_frames_into(Q[m], sign, offset, d, a, alpha, frames)
-        for r in range(4):
-            for c in range(4):
-                out[m, r, c] = (X_AB[m, r, 0] * frames[NUM_JOINTS, 0, c] + X_AB[m, r, 1] * frames[NUM_JOINTS, 1, c]
-                                + X_AB[m, r, 2] * frames[NUM_JOINTS, 2, c] + X_AB[m, r, 3] * frames[NUM_JOINTS, 3, c])
+    q = np.empty(NUM_JOINTS)
+    n = samples.shape[0] // (NUM_JOINTS + 1)
+    for m in range(n):
+        base = m * (NUM_JOINTS + 1)
+        for i in range(NUM_JOINTS):
+            q[i] = samples[base + i]
+        s = samples[base + NUM_JOINTS]
+        joint_frames_into(q, sign, offset, d, a, alpha, frames)
+        E = frames[NUM_JOINTS]
+        o = m * 12
+        for r in range(3):
+            for c in range(3):
+                out[o + 3 * r + c] = R_BO[0, r] * E[0, c] + R_BO[1, r] * E[1, c] + R_BO[2, r] * E[2, c]
+        dx = E[0, 3] - (p_BO_origin[0] + s * R_BO[0, 0])
+        dy = E[1, 3] - (p_BO_origin[1] + s * R_BO[1, 0])
+        dz = E[2, 3] - (p_BO_origin[2] + s * R_BO[2, 0])
+        for r in range(3):
+            out[o + 9 + r] = R_BO[0, r] * dx + R_BO[1, r] * dy + R_BO[2, r] * dz
 
 
 @_jit
@@ -113,6 +128,19 @@ def euler_into(R, out):
     out[0] = wrap(alpha)
     out[1] = wrap(beta)
     out[2] = wrap(gamma)
+
+
+@_jit
+def end_effector_pose_vector_into(q, sign, offset, d, a, alpha, frames, out):
+    """out = P(X_BE(q)) = (x, y, z, alpha, beta, gamma); frames (8, 4, 4) is scratch."""
+    joint_frames_into(q, sign, offset, d, a, alpha, frames)
+    for r in range(3):
+        out[r] = frames[NUM_JOINTS, r, 3]
+    euler = np.empty(3)
+    euler_into(frames[NUM_JOINTS, :3, :3], euler)
+    out[3] = euler[0]
+    out[4] = euler[1]
+    out[5] = euler[2]
 
 
 @_jit

@@ -105,6 +105,11 @@ class CellGeometry:
     # Pose of O when the slide is at its origin (position 0).
     X_BO_at_origin: np.ndarray
 
+    def __post_init__(self):
+        # Contiguous copies for the compiled kernels (the camera's sample record).
+        object.__setattr__(self, "R_BO", np.ascontiguousarray(self.X_BO_at_origin[:3, :3], dtype=float))
+        object.__setattr__(self, "p_BO_at_origin", np.ascontiguousarray(self.X_BO_at_origin[:3, 3], dtype=float))
+
     def X_BO(self, slide_position: float) -> np.ndarray:
         """Object pose with the slide at ``slide_position`` [m] along O's x axis."""
         X = self.X_BO_at_origin.copy()

@@ -13,12 +13,12 @@ PowerCube modules behind the same ``robot.*`` ports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
 from optiguide.camera.optics import TABLE_6_1
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
@@ -51,9 +51,9 @@ class ControlDiagram:
     tg1_duration: float
     enable_time: float
     q_start: np.ndarray
-    # The signals logged in the diagram (compiled VectorLogSinks; see _add_loggers), by
-    # name; empty when built without logging.
-    loggers: dict = field(default_factory=dict)
+    # The log sink of the closed-loop run (see _add_logger); None when built without
+    # logging.
+    logger: object = None
 
     def initialize(self, context) -> None:
         """Robot, ramps and IK at rest at the scenario's start configuration."""
@@ -121,14 +121,20 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
         q = result.q
 
 
-def _add_loggers(builder, cell, systems, camera, control_period: float, cycle_period: float) -> dict:
-    """Compiled log sinks for the closed-loop run's signals: every control period the
-    cell's joints and slide, the IK's status and output, the correction C and the
-    estimate X_BO,est;
-    once per camera cycle (at its end, when the correction uses it) Delta P_o and the
-    camera's valid flag. A sink publishes at t what a discrete update at t would read."""
+# The closed-loop run's logged signals and their sizes, every control period (see
+# _add_logger).
+LOGGED_SIGNALS = (("joints", 7), ("slide", 1), ("ik_status", 3), ("position_commanded", 7),
+                  ("correction", 6), ("object_pose_estimate", 6))
+
+
+def _add_logger(builder, cell, systems, control_period: float):
+    """The compiled log sink of the closed-loop run: every control period the cell's
+    joints and slide, the IK's status and output, the correction C and the estimate
+    X_BO,est (a sink publishes at t what a discrete update at t would read), one
+    multiplexed vector (a sink's publish costs more than copying a longer vector).
+    The rows of its log follow LOGGED_SIGNALS."""
     s = systems
-    every_period = {
+    ports = {
         "joints": cell.GetOutputPort("robot.position_measured"),
         "slide": cell.GetOutputPort("slide.position"),
         "ik_status": s["inverse_kinematics"].GetOutputPort("ik_status"),
@@ -136,16 +142,12 @@ def _add_loggers(builder, cell, systems, camera, control_period: float, cycle_pe
         "correction": s["correction"].GetOutputPort("correction_target"),
         "object_pose_estimate": s["correction"].GetOutputPort("object_pose_estimate"),
     }
-    every_cycle = {
-        "delta_pose": s["visual_pose_difference"].GetOutputPort("delta_pose"),
-        "camera_valid": camera.GetOutputPort("pose_valid"),
-    }
-    loggers = {}
-    for signals, period in ((every_period, control_period), (every_cycle, cycle_period)):
-        for name, port in signals.items():
-            loggers[name] = LogVectorOutput(port, builder, period)
-            loggers[name].set_name(f"log_{name}")
-    return loggers
+    mux = builder.AddNamedSystem("logged_signals", Multiplexer([size for _, size in LOGGED_SIGNALS]))
+    for i, (signal, _) in enumerate(LOGGED_SIGNALS):
+        builder.Connect(ports[signal], mux.get_input_port(i))
+    logger = LogVectorOutput(mux.get_output_port(), builder, control_period)
+    logger.set_name("log")
+    return logger
 
 
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
@@ -160,7 +162,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     between the IK and the robot (modes Hand, Online, IKP, OKP, VB; Halt, Reset, Init;
     Vel%, Acc%), its Meshcat panel before it, and the diode screens in the scene.
 
-    ``logging`` adds the log sinks of the closed-loop run (``ControlDiagram.loggers``);
+    ``logging`` adds the log sink of the closed-loop run (``ControlDiagram.logger``);
     a console, which may run for hours, goes without."""
     period = scenario.controller.period
     controller_params = scenario.controller_parameters()
@@ -254,8 +256,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         to_transform = builder.AddNamedSystem("target_pose", PoseVectorToTransform())
         connect(s["pose_sum"].GetOutputPort("pose_commanded"), to_transform.get_input_port())
         connect(to_transform.get_output_port(), cell.GetInputPort("visualization.end_effector_target"))
-    loggers = _add_loggers(builder, cell, s, camera, period, camera_config.cycle_duration) if logging else {}
+    logger = _add_logger(builder, cell, s, period) if logging else None
     systems["stereo_camera"] = camera
     diagram = builder.Build()
     diagram.set_name("optically_guided_control")
-    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start, loggers)
+    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start, logger)

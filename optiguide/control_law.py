@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from optiguide.kinematics import pose_difference, pose_vector, wrap_angle
+from optiguide.kinematics import pose_difference, pose_vector, wrap_pose_angles
 
 
 def deadband(delta_pose, position_threshold: float, angle_threshold: float) -> np.ndarray:
@@ -42,7 +42,8 @@ def visual_pose_error(P_e, X_BO_estimate: np.ndarray, X_OE_measured: np.ndarray)
 def add_to_pose(P, u) -> np.ndarray:
     """P (+) u on pose 6-vectors: component-wise, angles wrapped to (-pi, pi]."""
     result = np.asarray(P, dtype=float) + np.asarray(u, dtype=float)
-    result[3:] = wrap_angle(result[3:])
-    return result
+    if result.shape != (6,):
+        raise ValueError(f"add_to_pose needs pose 6-vectors, got shape {result.shape}")
+    return wrap_pose_angles(result)
 
 

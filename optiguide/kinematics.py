@@ -109,7 +109,7 @@ def validate_joint_vector(q, name: str = "q") -> np.ndarray:
     array = np.array(q, dtype=float)
     if array.shape != (NUM_JOINTS,):
         raise ValueError(f"{name} must have shape ({NUM_JOINTS},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got {array}")
     return array
 
@@ -122,7 +122,7 @@ def validate_pose_vector(P, name: str = "pose") -> np.ndarray:
         raise ValueError(
             f"{name} must have shape (6,) = (x, y, z, alpha, beta, gamma), got {array.shape}"
         )
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got {array}")
     return array
 
@@ -154,19 +154,14 @@ def forward_kinematics(q, params: DHParameters | None = None) -> np.ndarray:
 
 
 
-def forward_kinematics_batch(Q, params: DHParameters | None = None, X_AB=None) -> np.ndarray:
-    """X_BE for each row of Q (n, 7): shape (n, 4, 4), in one compiled call; with X_AB
-    (n, 4, 4), the EE poses in frame A instead, X_AE = X_AB X_BE."""
+
+def end_effector_pose_vector(q, params: DHParameters | None = None) -> np.ndarray:
+    """P = pose_vector(forward_kinematics(q)) in one compiled call (the FK block's work
+    every control period)."""
     params = _parameters(params)
-    Q = np.array(Q, dtype=float)
-    if Q.ndim != 2 or Q.shape[1] != NUM_JOINTS or not np.all(np.isfinite(Q)):
-        raise ValueError(f"Q must be a finite (n, {NUM_JOINTS}) array, got shape {Q.shape}")
-    X_AB = np.broadcast_to(np.eye(4), (len(Q), 4, 4)) if X_AB is None else X_AB
-    X_AB = np.array(X_AB, dtype=float)
-    if X_AB.shape != (len(Q), 4, 4):
-        raise ValueError(f"X_AB must have shape ({len(Q)}, 4, 4), got {X_AB.shape}")
-    out = np.empty((len(Q), 4, 4))
-    _kernels.end_effector_poses_into(Q, *params.kernel_arrays, X_AB, out)
+    q = validate_joint_vector(q)
+    out = np.empty(6)
+    _kernels.end_effector_pose_vector_into(q, *params.kernel_arrays, np.empty((NUM_JOINTS + 1, 4, 4)), out)
     return out
 
 def rotation_from_euler(alpha: float, beta: float, gamma: float) -> np.ndarray:
@@ -216,6 +211,15 @@ def wrap_angle(angle):
     wrapped = math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2.0 * math.pi)
     # Rounding can land exactly on -pi (e.g. pi + 4e-16); the interval is open there.
     return np.where(wrapped <= -math.pi, wrapped + 2.0 * math.pi, wrapped)
+
+
+def wrap_pose_angles(P: np.ndarray) -> np.ndarray:
+    """Wraps the three angles of the pose 6-vector P in place (the rule of
+    :func:`wrap_angle`, on scalars: cheaper for one pose in a 10 ms loop); returns P."""
+    for i in (3, 4, 5):
+        wrapped = math.pi - (math.pi - P[i]) % (2.0 * math.pi)
+        P[i] = wrapped + 2.0 * math.pi if wrapped <= -math.pi else wrapped
+    return P
 
 
 def pose_difference(P_a, P_b) -> np.ndarray:

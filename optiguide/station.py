@@ -13,8 +13,8 @@ of SPEC §7 plus the cell's signals:
     output robot.end_effector_pose    RigidTransform X_BE (true, from the plant)
     output slide.position             (1) [m] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
-    output cell.object_to_end_effector_samples (20 * 12) the true X_OE at the last 20
-           A/D instants (1 ms apart), the stereo camera's input
+    output cell.object_to_end_effector_samples (101 * 12) the true X_OE at the last 101
+           A/D instants (1 ms apart: a camera cycle and one more), the camera's input
 
 With Meshcat, it also has the optional input ``visualization.end_effector_target``
 (RigidTransform), drawn as a triad. The CAN hardware station exports the same names, so
@@ -52,15 +52,16 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 from pydrake.visualization import AddFrameTriadIllustration
 
-from optiguide.cell import DIODE_SLOT, CellGeometry, diode_lit_index, reference_cell
-from optiguide.kinematics import AMTEC_R7, forward_kinematics, forward_kinematics_batch
+from optiguide.cell import DIODE_SLOT, NUM_DIODES, CellGeometry, diode_lit_index, reference_cell
+from optiguide import _kernels
+from optiguide.kinematics import AMTEC_R7, forward_kinematics
 from optiguide.powercube.driver import StartupRefused
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.scenario import Scenario
 from optiguide.slide import SlideTrajectory, experiment_program
 from optiguide.systems.powercube_model import PowerCubeRampModel
 from optiguide.systems.sample_record import sample_record
-from optiguide.systems.stereo_camera import pose_samples_vector
+from optiguide.systems.stereo_camera import POSE_SAMPLE_SIZE, pose_samples_from_vector
 from optiguide.systems.slide_program import slide_program_source
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -73,10 +74,12 @@ JOINT_DAMPING = (600.0, 600.0, 250.0, 250.0, 60.0, 60.0, 20.0)
 # The CAN station refuses to start when a module is farther than this from the
 # scenario's start configuration [rad] (the control diagram plans TG1 from q_start).
 START_POSITION_TOLERANCE = np.radians(0.5)
-# The camera's A/D: one sample every millisecond, one diode slot of them at a time
-# (SPEC §5.2): the station records the cell's positions for it.
+# The camera's A/D: one sample every millisecond, one camera cycle of them at a time
+# (4 diode slots and the pause, SPEC §5.2): the station records the cell's positions for it.
 CAMERA_SAMPLE_PERIOD = 0.001
-CAMERA_SAMPLES_PER_SLOT = int(round(DIODE_SLOT / CAMERA_SAMPLE_PERIOD))
+CAMERA_SAMPLES_PER_CYCLE = int(round((NUM_DIODES + 1) * DIODE_SLOT / CAMERA_SAMPLE_PERIOD))
+# The record holds one more: the camera reads it just after the next cycle's first sample.
+CAMERA_RECORD_SAMPLES = CAMERA_SAMPLES_PER_CYCLE + 1
 # Slide drive PD [N/m, N s/m].
 SLIDE_STIFFNESS = 2.0e5
 SLIDE_DAMPING = 4.0e3
@@ -259,7 +262,7 @@ def _add_camera_samples(builder, position_port, slide_port, poses) -> None:
     builder.Connect(position_port, positions.get_input_port(0))
     builder.Connect(slide_port, positions.get_input_port(1))
     record = builder.AddNamedSystem(
-        "camera_sample_record", sample_record(CAMERA_SAMPLE_PERIOD, NUM_JOINTS + 1, CAMERA_SAMPLES_PER_SLOT))
+        "camera_sample_record", sample_record(CAMERA_SAMPLE_PERIOD, NUM_JOINTS + 1, CAMERA_RECORD_SAMPLES))
     builder.Connect(positions.get_output_port(), record.GetInputPort("signal"))
     builder.Connect(record.GetOutputPort("record"), poses.GetInputPort("recent_positions"))
     builder.ExportOutput(poses.GetOutputPort("object_to_end_effector_samples"),
@@ -276,10 +279,10 @@ class _CellPoses(LeafSystem):
     cost ~30 us a time. ``tests/test_station.py`` checks that this is the plant's EE pose.
 
     Input  position_measured (7) [rad]; slide_position (1) [m]
-    Input  recent_positions (20 * 8): joint [rad] and slide [m] positions at the last 20
-           A/D instants, oldest first (the camera's sample record)
+    Input  recent_positions (101 * 8): joint [rad] and slide [m] positions at the last
+           101 A/D instants, oldest first (the camera's sample record)
     Output end_effector_pose, object_pose (RigidTransform)
-    Output object_to_end_effector_samples (20 * 12): X_OE at those instants, for the
+    Output object_to_end_effector_samples (101 * 12): X_OE at those instants, for the
            stereo camera (``systems.stereo_camera.pose_samples_vector``)
     """
 
@@ -289,11 +292,11 @@ class _CellPoses(LeafSystem):
         self._q = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._slide = self.DeclareVectorInputPort("slide_position", 1)
         self._recent = self.DeclareVectorInputPort("recent_positions",
-                                                   CAMERA_SAMPLES_PER_SLOT * (NUM_JOINTS + 1))
+                                                   CAMERA_RECORD_SAMPLES * (NUM_JOINTS + 1))
         self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee)
         self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object)
         self.DeclareVectorOutputPort("object_to_end_effector_samples",
-                                     CAMERA_SAMPLES_PER_SLOT * 12, self._calc_samples)
+                                     CAMERA_RECORD_SAMPLES * 12, self._calc_samples)
 
     def _calc_ee(self, context, output):
         output.set_value(RigidTransform(forward_kinematics(self._q.Eval(context), AMTEC_R7)))
@@ -302,21 +305,28 @@ class _CellPoses(LeafSystem):
         output.set_value(RigidTransform(self._cell.X_BO(self._slide.Eval(context)[0])))
 
     def _calc_samples(self, context, output):
-        recent = self._recent.Eval(context).reshape(CAMERA_SAMPLES_PER_SLOT, NUM_JOINTS + 1)
-        output.SetFromVector(pose_samples_vector(
-            object_to_end_effector(self._cell, recent[:, :NUM_JOINTS], recent[:, NUM_JOINTS])))
+        output.SetFromVector(_object_to_end_effector_samples(self._cell, self._recent.Eval(context)))
 
 
-def object_to_end_effector(cell: CellGeometry, Q: np.ndarray, slide_positions: np.ndarray) -> np.ndarray:
+def _object_to_end_effector_samples(cell: CellGeometry, samples: np.ndarray) -> np.ndarray:
+    """Flat (n * 8) joint and slide positions -> flat (n * 12) X_OE of the true arm, in
+    the camera's pose-sample layout; one compiled call."""
+    out = np.empty(len(samples) // (NUM_JOINTS + 1) * POSE_SAMPLE_SIZE)
+    _kernels.end_effector_on_slide_samples_into(
+        np.array(samples, dtype=float), *AMTEC_R7.kernel_arrays, cell.R_BO, cell.p_BO_at_origin, out)
+    return out
+
+
+def object_to_end_effector(cell: CellGeometry, Q, slide_positions) -> np.ndarray:
     """X_OE (n, 4, 4) of the true arm at joint vectors Q (n, 7) with the slide at
-    ``slide_positions`` (n) [m]: X_BO(s)^-1 X_BE(q)."""
-    R_BO = cell.X_BO_at_origin[:3, :3]
-    p_BO = cell.X_BO_at_origin[:3, 3][None, :] + np.asarray(slide_positions, dtype=float)[:, None] * R_BO[:, 0]
-    X_OB = np.zeros((len(p_BO), 4, 4))
-    X_OB[:, :3, :3] = R_BO.T
-    X_OB[:, :3, 3] = -p_BO @ R_BO
-    X_OB[:, 3, 3] = 1.0
-    return forward_kinematics_batch(Q, AMTEC_R7, X_OB)
+    ``slide_positions`` (n) [m]: X_BO(s)^-1 X_BE(q), as the camera's samples see it."""
+    Q = np.asarray(Q, dtype=float)
+    slide_positions = np.asarray(slide_positions, dtype=float)
+    if Q.ndim != 2 or Q.shape[1] != NUM_JOINTS or slide_positions.shape != (len(Q),):
+        raise ValueError(f"Q must be (n, {NUM_JOINTS}) and the slide positions (n), got {Q.shape} "
+                         f"and {slide_positions.shape}")
+    samples = np.concatenate([Q, slide_positions[:, None]], axis=1).ravel()
+    return pose_samples_from_vector(_object_to_end_effector_samples(cell, samples))
 
 
 def _abstract_transform():

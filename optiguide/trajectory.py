@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.kinematics import pose_difference, validate_pose_vector, wrap_angle
+from optiguide.kinematics import pose_difference, validate_pose_vector, wrap_pose_angles
 
 
 def _finite_array(value, name: str) -> np.ndarray:
     array = np.atleast_1d(np.asarray(value, dtype=float))
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got {value}")
     return array
 
@@ -81,6 +81,9 @@ class QuinticSegment:
             quintic_coefficients(p0, pe, self.duration, v0, ve, a0, ae), dtype=float
         ).reshape(6, -1)
         self.coefficients = np.broadcast_to(coefficients, (6, self.dimension)).copy()
+        # The held end (most of a trajectory generator's calls), by the same sum.
+        a, te = self.coefficients, self.duration
+        self._end_position = a[0] + a[1] * te + a[2] * (te * te) + a[3] * te**3 + a[4] * te**4 + a[5] * te**5
 
     def evaluate(self, t: float) -> QuinticState:
         t = float(t)
@@ -103,7 +106,9 @@ class QuinticSegment:
         t = float(t)
         if math.isnan(t):
             raise ValueError("t must not be NaN")
-        t = min(max(t, 0.0), self.duration)
+        if t >= self.duration:
+            return self._end_position.copy()
+        t = max(t, 0.0)
         a = self.coefficients
         return a[0] + a[1] * t + a[2] * (t * t) + a[3] * t**3 + a[4] * t**4 + a[5] * t**5
 
@@ -138,13 +143,11 @@ class PoseSegment(QuinticSegment):
                             state.jerk)
 
     def position(self, t: float) -> np.ndarray:
-        return self._wrapped(super().position(t))
+        return wrap_pose_angles(super().position(t))
 
     @staticmethod
     def _wrapped(position: np.ndarray) -> np.ndarray:
-        position = position.copy()
-        position[3:] = wrap_angle(position[3:])
-        return position
+        return wrap_pose_angles(position.copy())
 
 
 def duration_for_limits(distance: float, max_velocity: float, max_acceleration: float) -> float:

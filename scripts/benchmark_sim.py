@@ -1,13 +1,19 @@
 #!/usr/bin/env python
-"""Real-time factors, measured in one run, without Meshcat, repeats interleaved:
+"""Real-time factors, measured in one run, without Meshcat:
 
-* the closed-loop diagram (Exp. 1 for 20 s);
-* the simulated cell alone making the *same motions*: the station replaying that run's
-  IK output (a compiled trajectory source instead of the controller), the slide on the
-  same program. The closed loop over this is what the controller's blocks cost, the
-  issue's measure (all Python blocks at most a quarter of the plant: ratio >= 0.8);
+* the closed-loop diagram (Exp. 1, 20 s by default);
+* the simulated cell alone making the *same motions*: the station replaying the IK
+  output of an earlier run of the same (deterministic) scenario from a compiled
+  trajectory source, the slide on the same program. The closed loop over this is what
+  the controller's blocks cost: the issue's measure (all Python blocks at most a quarter
+  of the plant: ratio >= 0.8);
 * the simulated cell alone with the robot holding its start pose (less work for the
   plant than a moving arm: the lower bound of the cell's cost).
+
+The three simulators advance in turns, ``--chunk`` simulated seconds at a time, each
+turn timed on its own. This VM's speed drifts by +-15 % from one 10 s run to the next;
+turns of 0.1 s expose all three to the same drift, so their ratios are stable where
+ratios of separate runs are not. Each repeat builds all three afresh.
 
 Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
@@ -17,11 +23,12 @@ import json
 import os
 import platform
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-from optiguide.experiments.station_run import run_station, run_station_replay
+from optiguide.experiments.station_run import replay_simulator, run_station
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -30,7 +37,6 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 def bare_plant_step_us(duration: float = 2.0) -> float:
     """Microseconds per step of the plant alone (arm + slide, SAP, PD, fixed inputs):
     the floor under the station's cost."""
-    import time
 
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
@@ -62,59 +68,103 @@ def bare_plant_step_us(duration: float = 2.0) -> float:
     return 1e6 * (time.perf_counter() - start) / (duration / 0.001)
 
 
+def _closed_loop_simulator(scenario):
+    from pydrake.systems.analysis import Simulator
+
+    from optiguide.control_diagram import build_control_diagram
+
+    control = build_control_diagram(scenario)
+    simulator = Simulator(control.diagram)
+    control.initialize(simulator.get_mutable_context())
+    simulator.Initialize()
+    return simulator, control
+
+
+def _rest_simulator(scenario, slide_start_time):
+    from pydrake.systems.analysis import Simulator
+
+    from optiguide.station import build_station
+
+    station = build_station(scenario, slide_start_time=slide_start_time)
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    station.diagram.GetInputPort("robot.position_commanded").FixValue(context, scenario.q_start)
+    simulator.Initialize()
+    return simulator
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time [s]")
-    parser.add_argument("--repeats", type=int, default=3, help="runs of each; all are reported")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats; all are reported")
+    parser.add_argument("--chunk", type=float, default=0.1, help="simulated seconds per turn")
     parser.add_argument("--out", default="results/benchmark_sim.json")
     arguments = parser.parse_args()
-    if arguments.duration <= 0 or arguments.repeats < 1:
-        raise SystemExit("benchmark_sim: --duration must be > 0 and --repeats >= 1")
+    if arguments.duration <= 0 or arguments.repeats < 1 or not 0 < arguments.chunk <= arguments.duration:
+        raise SystemExit("benchmark_sim: --duration must be > 0, --repeats >= 1, 0 < --chunk <= --duration")
     from optiguide.experiments.closed_loop import run_closed_loop
 
     scenario = load_scenario(arguments.scenario, ["slide.dwell=1.0"])
     period = scenario.controller.period
     run_station(scenario, 0.2)  # untimed: compiles or loads the numba kernels
-    run_closed_loop(scenario, progress=False, end_time=0.2)
-    closed, replay, rest, replay_deviation = [], [], [], []
+    # The motion to replay: an untimed closed-loop run of the same scenario.
     with tempfile.TemporaryDirectory() as scratch:
-        for repeat in range(arguments.repeats):
-            summary = run_closed_loop(scenario, out_dir=Path(scratch), progress=False,
-                                      end_time=arguments.duration)
-            closed.append(summary["real_time_factor"])
-            signals = np.load(Path(scratch) / "signals.npz")
-            # The IK output logged at t_k was commanded from t_k - period on.
-            run = run_station_replay(scenario, signals["time"] - period, signals["position_commanded"],
-                                     summary["visual_loop_on_at_s"], arguments.duration)
-            replay.append(run.real_time_factor)
-            replay_deviation.append(_replay_deviation(run, signals))
-            rest.append(run_station(scenario, arguments.duration).real_time_factor)
-            print(f"repeat {repeat + 1}: closed loop {closed[-1]:.2f}, cell replaying its motion "
-                  f"{replay[-1]:.2f}, cell at rest {rest[-1]:.2f} (real-time factors)")
+        summary = run_closed_loop(scenario, out_dir=Path(scratch), progress=False, end_time=arguments.duration)
+        signals = dict(np.load(Path(scratch) / "signals.npz"))
+    slide_start = summary["visual_loop_on_at_s"]
+    turns = int(round(arguments.duration / arguments.chunk))
+    repeats = []
+    for repeat in range(arguments.repeats):
+        closed, control = _closed_loop_simulator(scenario)
+        # The IK output logged at t_k was commanded from t_k - period on.
+        replay, _, replay_joints = replay_simulator(scenario, signals["time"] - period,
+                                                    signals["position_commanded"], slide_start)
+        rest = _rest_simulator(scenario, slide_start)
+        wall = {"closed": 0.0, "replay": 0.0, "rest": 0.0}
+        for turn in range(1, turns + 1):
+            t = turn * arguments.chunk
+            for name, simulator in (("closed", closed), ("replay", replay), ("rest", rest)):
+                start = time.perf_counter()
+                simulator.AdvanceTo(t)
+                wall[name] += time.perf_counter() - start
+        simulated = turns * arguments.chunk
+        factors = {name: simulated / seconds for name, seconds in wall.items()}
+        log = replay_joints.FindLog(replay.get_context())
+        deviation = _replay_deviation(log.sample_times(), log.data().T, signals)
+        repeats.append({**{f"{name}_real_time_factor": f for name, f in factors.items()},
+                        "closed_over_replay": factors["closed"] / factors["replay"],
+                        "closed_over_rest": factors["closed"] / factors["rest"],
+                        "replay_max_joint_deviation_deg": deviation})
+        print(f"repeat {repeat + 1}: real-time factors closed loop {factors['closed']:.2f}, cell replaying "
+              f"its motion {factors['replay']:.2f}, cell at rest {factors['rest']:.2f}; closed/replay "
+              f"{repeats[-1]['closed_over_replay']:.3f} (replay within {deviation:.3f} deg of the closed loop)")
+        del closed, control, replay, rest
     bare = bare_plant_step_us()
     print(f"bare plant (arm + slide, SAP with PD, fixed inputs): {bare:.0f} us per 1 ms step")
-    median = {name: float(np.median(values)) for name, values in
-              (("closed", closed), ("replay", replay), ("rest", rest))}
-    steps = arguments.duration / 0.001
+
+    def median(key):
+        return float(np.median([r[key] for r in repeats]))
+
+    steps = simulated / 0.001
     result = {
         "what": "real-time factors of the closed-loop diagram and of the simulated cell alone "
                 "(MultibodyPlant 1 ms SAP with joint PD and gravity compensation, PowerCube ramp "
                 "as a 1 ms Python LeafSystem over a numba kernel, slide program, the camera's "
-                "compiled sample record), repeats interleaved; no Meshcat",
+                "compiled sample record), advancing in turns; no Meshcat",
         "scenario": scenario.name,
-        "simulated_time_s": arguments.duration,
-        "closed_loop_real_time_factors": closed,
-        "cell_replaying_closed_loop_real_time_factors": replay,
-        "cell_replay_max_joint_deviation_deg": max(replay_deviation),
-        "cell_at_rest_real_time_factors": rest,
-        "closed_loop_real_time_factor_median": median["closed"],
-        "cell_replaying_real_time_factor_median": median["replay"],
-        "cell_at_rest_real_time_factor_median": median["rest"],
-        "closed_loop_over_cell_replaying": median["closed"] / median["replay"],
-        "closed_loop_over_cell_at_rest": median["closed"] / median["rest"],
+        "simulated_time_s": simulated,
+        "turn_s": arguments.chunk,
+        "repeats": repeats,
+        "closed_loop_real_time_factor_median": median("closed_real_time_factor"),
+        "cell_replaying_real_time_factor_median": median("replay_real_time_factor"),
+        "cell_at_rest_real_time_factor_median": median("rest_real_time_factor"),
+        "closed_loop_over_cell_replaying": median("closed_over_replay"),
+        "closed_loop_over_cell_at_rest": median("closed_over_rest"),
         "microseconds_per_1ms_step_median": {
-            name: 1e6 * arguments.duration / value / steps for name, value in median.items()},
+            name: 1e6 * simulated / median(f"{name}_real_time_factor") / steps
+            for name in ("closed", "replay", "rest")},
         "bare_plant_microseconds_per_step": bare,
         "machine": {
             "platform": platform.platform(),
@@ -127,16 +177,17 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     us = result["microseconds_per_1ms_step_median"]
-    print(f"medians: closed loop {median['closed']:.2f} ({us['closed']:.0f} us per 1 ms step); cell "
-          f"replaying the same motion {median['replay']:.2f} ({us['replay']:.0f} us), ratio "
-          f"{result['closed_loop_over_cell_replaying']:.2f}; cell at rest {median['rest']:.2f} "
-          f"({us['rest']:.0f} us), ratio {result['closed_loop_over_cell_at_rest']:.2f}; wrote {out}")
+    print(f"medians: closed loop {result['closed_loop_real_time_factor_median']:.2f} ({us['closed']:.0f} us "
+          f"per 1 ms step); cell replaying the same motion {result['cell_replaying_real_time_factor_median']:.2f} "
+          f"({us['replay']:.0f} us), closed/replay {result['closed_loop_over_cell_replaying']:.3f}; cell at rest "
+          f"{result['cell_at_rest_real_time_factor_median']:.2f} ({us['rest']:.0f} us), closed/rest "
+          f"{result['closed_loop_over_cell_at_rest']:.3f}; wrote {out}")
 
 
-def _replay_deviation(run, signals) -> float:
+def _replay_deviation(times, joints, signals) -> float:
     """Largest joint difference [deg] between the replay and the closed loop at the
     closed loop's logged times: how closely the cell alone made the same motion."""
-    replayed = np.array([np.interp(signals["time"], run.times, run.joints[:, i]) for i in range(7)]).T
+    replayed = np.array([np.interp(signals["time"], times, joints[:, i]) for i in range(7)]).T
     return float(np.degrees(np.abs(replayed - signals["joints"]).max()))
 
 

@@ -128,7 +128,7 @@ def test_reference_pose_with_noise_never_corrects_by_a_full_turn():
 def test_block_periods_follow_spec_section_1():
     """IK, FK, TG1, TG2 every 10 ms; the correction every 100 ms (one A/D sample after
     the camera's cycle ends); the robot block and the camera's A/D record every 1 ms, the
-    camera's evaluation once per 20 ms diode slot."""
+    camera's evaluation of the record once per 100 ms cycle."""
     from optiguide.control_diagram import build_control_diagram
 
     scenario = load_scenario(EXPERIMENT_1)
@@ -136,7 +136,7 @@ def test_block_periods_follow_spec_section_1():
     expected = {
         "inverse_kinematics": (0.01, 0.0), "forward_kinematics": (0.01, 0.0),
         "trajectory_generator_1": (0.01, 0.0), "trajectory_generator_2": (0.01, 0.0),
-        "correction": (0.1, 0.001), "stereo_camera": (0.02, 0.0),
+        "correction": (0.1, 0.001), "stereo_camera": (0.1, 0.0005),
     }
     for name, timing in expected.items():
         attribute = control.systems[name].GetUniquePeriodicDiscreteUpdateAttribute()

@@ -29,7 +29,7 @@ def _camera_context(config, X_BE, X_BO, seed=0):
 def test_noise_off_pose_equals_the_truth(estimator):
     config, X_BE, X_BO = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0), estimator=estimator)
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
-    simulator.AdvanceTo(0.1005)
+    simulator.AdvanceTo(0.1008)  # the cycle is evaluated 0.5 ms after its end
     X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
     X_OE_true = np.linalg.inv(X_BO) @ X_BE
     np.testing.assert_allclose(X_OE[:3, 3], X_OE_true[:3, 3], atol=1e-9)
@@ -41,11 +41,11 @@ def test_outputs_change_only_at_cycle_ends_and_slots_are_time_stamped():
     config, X_BE, X_BO = reference_camera_config()
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
     timing = camera.GetUniquePeriodicDiscreteUpdateAttribute()
-    assert (timing.period_sec(), timing.offset_sec()) == (0.02, 0.0), "one update per diode slot"
-    assert config.samples_per_slot == 20, "the A/D samples every 1 ms"
+    assert (timing.period_sec(), timing.offset_sec()) == (0.1, 0.0005), "once per camera cycle, 0.5 ms after its end"
+    assert config.samples_per_cycle == 100, "the A/D samples every 1 ms"
     history = []
     for k in range(1, 301):
-        simulator.AdvanceTo(k * 0.001 + 0.0005)
+        simulator.AdvanceTo(k * 0.001 + 0.0008)
         history.append(camera.GetOutputPort("object_to_end_effector").Eval(context).translation().copy())
     history = np.array(history)
     changes = np.flatnonzero(np.any(np.diff(history, axis=0) != 0.0, axis=1)) + 1
@@ -109,7 +109,7 @@ def test_diode_out_of_view_makes_the_cycle_invalid():
     moved = X_BE.copy()
     moved[:3, 3] += X_BO[:3, :3] @ np.array([0.0, 0.0, 0.5])  # 0.5 m higher: off the chips
     camera, simulator, context = _camera_context(config, moved, X_BO)
-    simulator.AdvanceTo(0.2005)
+    simulator.AdvanceTo(0.2008)
     assert camera.GetOutputPort("pose_valid").Eval(context)[0] == 0.0
     assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == [2.0, 2.0]
     X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
@@ -153,7 +153,7 @@ class _PoseProbe(LeafSystem):
 
 
 def test_slot_batches_equal_sampling_the_moving_cell_every_millisecond():
-    """The camera evaluates a slot's A/D samples at the slot's end from the station's
+    """The camera evaluates a cycle's A/D samples at the cycle's end from the station's
     1 ms record: the result must be what sampling the cell at each millisecond gives.
     Reference: a 1 ms probe's view of the cell, fed sample by sample to the light model
     with the camera's noise, for the cycle in which the object passes B at 50 mm/s (the
@@ -182,7 +182,7 @@ def test_slot_batches_equal_sampling_the_moving_cell_every_millisecond():
     # The cycle in which the object, on its way C -> B at 50 mm/s, is 5 mm short of B.
     program = station.slide_trajectory
     cycle = next(n for n in range(400) if program.position(n * 0.1) >= -0.005)
-    simulator.AdvanceTo((cycle + 1) * 0.1 + 0.0005)
+    simulator.AdvanceTo((cycle + 1) * 0.1 + 0.0008)
     camera_context = camera.GetMyContextFromRoot(context)
     assert camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0, "the diodes must be in view"
     first, last = probe.seen[100 * cycle], probe.seen[100 * cycle + 99]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from optiguide.control_diagram import build_control_diagram
+from optiguide.control_diagram import LOGGED_SIGNALS, build_control_diagram
 from optiguide.kinematics import pose_difference, pose_vector
 from optiguide.scenario import Scenario
 from optiguide.station import object_to_end_effector
@@ -63,7 +63,7 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     period = scenario.controller.period
     steps = int(math.floor(end_time / period + 1e-9))
 
-    if not control.loggers:
+    if control.logger is None:
         raise ValueError("run_closed_loop needs a control diagram built with logging")
     # The loop only advances (and paces, and asks whether to stop): the signals are logged
     # inside the diagram by compiled sinks, so the run pays no Python per logged sample.
@@ -113,45 +113,38 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
 
 
 def _logged_signals(control, context, end_time: float, period: float) -> dict:
-    """The sinks' logs from the first control period to ``end_time``, and what follows
-    from them: the tracking error (the true EE relative to the true object against the
-    set pose, from the logged joints and slide) and the object estimate along the slide.
+    """The sink's log from the first control period to ``end_time``, and what follows
+    from it: the tracking error (the true EE relative to the true object against the set
+    pose, from the logged joints and slide) and the object estimate along the slide.
     Per control period: time, slide, joints, IK output (position_commanded) and
-    iterations/residual/converged,
-    correction, estimate, error; per camera cycle: cycle_time, delta_pose, camera_valid."""
-    logs = {name: logger.FindLog(context) for name, logger in control.loggers.items()}
-
-    def window(log, step):
-        times = log.sample_times()
-        keep = (times > 0.5 * step) & (times < end_time + 0.5 * step)
-        return times[keep], log.data()[:, keep].T.copy()
-
-    times, joints = window(logs["joints"], period)
+    iterations/residual/converged, correction, estimate, error."""
+    log = control.logger.FindLog(context)
+    times = log.sample_times()
+    keep = (times > 0.5 * period) & (times < end_time + 0.5 * period)
+    logged, start = {}, 0
+    for signal, size in LOGGED_SIGNALS:
+        logged[signal] = log.data()[start:start + size, keep].T.copy()
+        start += size
     cell = control.station.cell
-    slide = window(logs["slide"], period)[1][:, 0]
+    joints, slide = logged["joints"], logged["slide"][:, 0]
     X_OE = object_to_end_effector(cell, joints, slide)
     P_desired = pose_vector(cell.X_OE_desired)
     error = np.array([pose_difference(pose_vector(X), P_desired) for X in X_OE]).reshape(-1, 6)
-    estimate = window(logs["object_pose_estimate"], period)[1]
+    estimate = logged["object_pose_estimate"]
     direction = cell.X_BO_at_origin[:3, 0]
     origin = cell.X_BO_at_origin[:3, 3]
-    status = window(logs["ik_status"], period)[1]
-    cycle = control.systems["stereo_camera"].config.cycle_duration
-    cycle_times, delta_pose = window(logs["delta_pose"], cycle)
+    status = logged["ik_status"]
     return {
-        "time": times,
+        "time": times[keep],
         "slide": slide,
         "object_estimate_along": (estimate[:, :3] - origin) @ direction,
         "error": np.concatenate([error[:, :3] * 1e3, np.degrees(error[:, 3:])], axis=1),
         "joints": joints,
-        "position_commanded": window(logs["position_commanded"], period)[1],
+        "position_commanded": logged["position_commanded"],
         "ik_iterations": status[:, 0],
         "ik_residual": status[:, 1],
         "ik_converged": status[:, 2],
-        "correction": window(logs["correction"], period)[1],
-        "cycle_time": cycle_times,
-        "delta_pose": delta_pose,
-        "camera_valid": window(logs["camera_valid"], cycle)[1][:, 0],
+        "correction": logged["correction"],
     }
 
 

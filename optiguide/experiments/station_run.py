@@ -72,18 +72,20 @@ def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0
     return StationRun(station, context.get_time(), wall_time)
 
 
-def run_station_replay(scenario: Scenario, times, position_commanded, slide_start_time: float,
-                       duration: float, log_period: float = 0.01) -> "ReplayRun":
+def replay_simulator(scenario: Scenario, times, position_commanded, slide_start_time: float,
+                     log_period: float = 0.01):
     """The station alone, its robot commanded by a recording: ``position_commanded[k]``
     (n, 7) [rad] held from ``times[k]`` (n) [s] on, ``scenario.q_start`` before the first,
     from a compiled TrajectorySource. With a closed-loop run's IK output and its
     ``slide_start_time``, the cell makes the same motions as in that run, without a
     controller block: the cost of the cell itself. The joints are logged every
-    ``log_period`` (a compiled sink) so that the motion can be compared."""
+    ``log_period`` (a compiled sink) so that the motion can be compared.
+
+    Returns (simulator, initialised at rest at q_start; station; the joints' sink)."""
     times = np.asarray(times, dtype=float)
     commands = np.asarray(position_commanded, dtype=float)
     if commands.shape != (len(times), 7) or len(times) == 0 or np.any(np.diff(times) <= 0.0):
-        raise ValueError("run_station_replay needs increasing times (n) and commands (n, 7)")
+        raise ValueError("replay_simulator needs increasing times (n) and commands (n, 7)")
     builder = DiagramBuilder()
     station = build_station(scenario, slide_start_time=slide_start_time)
     cell = builder.AddNamedSystem("station", station.diagram)
@@ -95,9 +97,18 @@ def run_station_replay(scenario: Scenario, times, position_commanded, slide_star
     joints = LogVectorOutput(cell.GetOutputPort("robot.position_measured"), builder, log_period)
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    station.initialize(context, scenario.q_start)
+    station.initialize(simulator.get_mutable_context(), scenario.q_start)
     simulator.Initialize()
+    return simulator, station, joints
+
+
+def run_station_replay(scenario: Scenario, times, position_commanded, slide_start_time: float,
+                       duration: float, log_period: float = 0.01) -> "ReplayRun":
+    """Runs :func:`replay_simulator` for ``duration`` seconds; returns the timing and the
+    logged joints."""
+    simulator, station, joints = replay_simulator(scenario, times, position_commanded, slide_start_time,
+                                                  log_period)
+    context = simulator.get_mutable_context()
     wall_start = time.perf_counter()
     simulator.AdvanceTo(duration)
     wall_time = time.perf_counter() - wall_start

@@ -14,7 +14,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from optiguide.control_law import add_to_pose, deadband, visual_pose_error
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import DHParameters, forward_kinematics, pose_from_vector, pose_vector
+from optiguide.kinematics import DHParameters, end_effector_pose_vector, pose_from_vector
 from optiguide.trajectory import PoseSegment
 
 
@@ -39,10 +39,8 @@ class TrajectoryGenerator1(LeafSystem):
 
     def _update(self, context, discrete_state):
         t = context.get_time()
-        discrete_state.get_mutable_vector(self._pose).SetFromVector(self._segment.position(t))
-        discrete_state.get_mutable_vector(self._enabled).SetAtIndex(
-            0, 1.0 if t >= self._enable_time - 1e-9 else 0.0
-        )
+        discrete_state.get_mutable_value(self._pose)[:] = self._segment.position(t)
+        discrete_state.get_mutable_value(self._enabled)[0] = 1.0 if t >= self._enable_time - 1e-9 else 0.0
 
 
 class TrajectoryGenerator2(LeafSystem):
@@ -59,29 +57,28 @@ class TrajectoryGenerator2(LeafSystem):
         self._move_duration = move_duration
         self._period = period
         self._target = self.DeclareVectorInputPort("correction_target", 6)
-        # Segment start value (6), its target (6), its start time (1), and P_kor (6).
-        self._state = self.DeclareDiscreteState(19)
+        # The running segment: its start value (6), its target (6), its start time (1).
+        self._segment = self.DeclareDiscreteState(13)
+        self._correction = self.DeclareDiscreteState(6)  # P_kor
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareVectorOutputPort("correction", 6, self._calc)
+        self.DeclareStateOutputPort("correction", self._correction)
 
     def _update(self, context, discrete_state):
-        state = context.get_discrete_state(self._state).CopyToVector()
-        start, target, t_start, current = state[:6], state[6:12], state[12], state[13:]
+        # discrete_state holds the current values on entry (Drake copies them in).
+        segment = discrete_state.get_mutable_value(self._segment)
+        start, target = segment[:6], segment[6:12]
         t = context.get_time()
         new_target = self._target.Eval(context)
         if not np.array_equal(new_target, target):
             # The new target came within the last tick: this tick is the segment's first
             # step, so C(n) is reached one camera cycle after it appeared (SPEC §8 step 7).
-            start, target, t_start = current.copy(), new_target.copy(), t - self._period
+            start[:] = discrete_state.get_value(self._correction)
+            target[:] = new_target
+            segment[12] = t - self._period
         # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
-        s = min(max((t - t_start) / self._move_duration, 0.0), 1.0)
-        current = start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([start, target, [t_start], current])
-        )
-
-    def _calc(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[13:])
+        s = min(max((t - segment[12]) / self._move_duration, 0.0), 1.0)
+        discrete_state.get_mutable_value(self._correction)[:] = (
+            start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s)))
 
 
 class PoseSum(LeafSystem):
@@ -122,12 +119,11 @@ class InverseKinematicsSystem(LeafSystem):
         context.SetDiscreteState(self._q, np.asarray(q, dtype=float))
 
     def _update(self, context, discrete_state):
-        q_previous = context.get_discrete_state(self._q).get_value()
-        result = self._ik.solve(self._target.Eval(context), q_previous)
-        discrete_state.get_mutable_vector(self._q).SetFromVector(result.q)
-        discrete_state.get_mutable_vector(self._status).SetFromVector(
-            [result.iterations, result.residual, 1.0 if result.converged else 0.0]
-        )
+        q = discrete_state.get_mutable_value(self._q)  # holds the previous solution
+        result = self._ik.solve(self._target.Eval(context), q)
+        q[:] = result.q
+        status = discrete_state.get_mutable_value(self._status)
+        status[0], status[1], status[2] = result.iterations, result.residual, float(result.converged)
 
 
 class ForwardKinematicsSystem(LeafSystem):
@@ -140,13 +136,13 @@ class ForwardKinematicsSystem(LeafSystem):
         super().__init__()
         self._params = params
         self._q = self.DeclareVectorInputPort("position_measured", 7)
-        self._pose = self.DeclareDiscreteState(pose_vector(forward_kinematics(q_start, params)))
+        self._pose = self.DeclareDiscreteState(end_effector_pose_vector(q_start, params))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("pose", self._pose)
 
     def _update(self, context, discrete_state):
-        X_BE = forward_kinematics(self._q.Eval(context), self._params)
-        discrete_state.get_mutable_vector(self._pose).SetFromVector(pose_vector(X_BE))
+        discrete_state.get_mutable_vector(self._pose).SetFromVector(
+            end_effector_pose_vector(self._q.Eval(context), self._params))
 
 
 class VisualPoseDifference(LeafSystem):

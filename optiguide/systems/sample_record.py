@@ -15,10 +15,12 @@ def sample_record(period: float, size: int, window: int) -> Diagram:
     microseconds per period, where a Python update would cost tens.
 
     Input  signal (size)
-    Output record (window * size): the samples taken at t - window * period .. t - period,
-           oldest first, as a discrete update at t sees them (before the hold latches
-           the sample at t). Before ``window`` samples have been taken the oldest entries
-           are zero.
+    Output record (window * size): the last ``window`` samples latched, oldest first.
+           Read between two latches this is unambiguous; at a latch's own instant, what
+           another block's update sees depends on which event Drake runs first, and
+           events of different periods that should coincide may be an ulp apart (k *
+           0.1 s is not always m * 0.001 s): read it in between. Before ``window``
+           samples have been taken the oldest entries are zero.
     """
     if window < 1 or size < 1 or period <= 0.0:
         raise ValueError(f"sample_record needs window >= 1, size >= 1, period > 0; got "

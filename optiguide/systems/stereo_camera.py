@@ -11,7 +11,6 @@ from optiguide.camera.stereo_camera import (
     NUM_CAMERAS,
     NUM_DIODES,
     NUM_SLOTS,
-    PAUSE_SLOT,
     StereoCameraConfig,
     accumulate_samples,
     process_cycle,
@@ -20,14 +19,9 @@ from optiguide.camera.stereo_camera import (
 # One pose sample on a vector port: the rotation row-major (9), then the translation (3).
 POSE_SAMPLE_SIZE = 12
 
-# Discrete state layout. Accumulators of the running cycle: per camera and slot the sums
-# of X, Y, S over its settled samples; per slot the sample count and the sum of the
-# sample times.
-_SUMS = NUM_CAMERAS * NUM_SLOTS * 3
-_ACCUMULATOR_SIZE = _SUMS + 2 * NUM_SLOTS
-# The last finished cycle: X_OE (12: rotation row-major, then translation), valid flag,
-# the five slot time stamps, raw slot means (2 x 5 x 3), corrected diode points
-# (2 x 4 x 2), cycles, invalid cycles.
+# Discrete state: the last finished cycle: X_OE (12: rotation row-major, then
+# translation), valid flag, the five slot time stamps, raw slot means (2 x 5 x 3),
+# corrected diode points (2 x 4 x 2), cycles, invalid cycles.
 _SIGNALS = NUM_CAMERAS * NUM_SLOTS * 3 + NUM_CAMERAS * NUM_DIODES * 2
 _RESULT_SIZE = 12 + 1 + NUM_SLOTS + _SIGNALS + 2
 
@@ -51,7 +45,7 @@ def pose_samples_from_vector(vector: np.ndarray) -> np.ndarray:
 
 def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig) -> np.ndarray:
     """The ``object_to_end_effector_samples`` input of an EE standing still at X_OE."""
-    return pose_samples_vector(np.repeat(np.asarray(X_OE, dtype=float)[None], config.samples_per_slot, 0))
+    return pose_samples_vector(np.repeat(np.asarray(X_OE, dtype=float)[None], config.samples_per_cycle + 1, 0))
 
 
 class StereoCameraSystem(LeafSystem):
@@ -59,20 +53,25 @@ class StereoCameraSystem(LeafSystem):
 
     The A/D samples both cameras every ``sample_period`` (1 ms) with the EE where it is
     at that instant. A sample depends on nothing but the pose at its instant, so the
-    samples of one diode slot (20 ms) are evaluated together when the slot ends, from
-    the cell's 1 ms record of the true pose (the input; in the station a compiled delay
-    line): the same numbers as one update per millisecond at a fraction of the cost.
-    Every 100 ms (4 diode slots + the pause) the finished cycle gives X_OE from the
+    samples of one camera cycle (4 diode slots + the pause, 100 ms) are evaluated
+    together when the cycle ends, from the cell's 1 ms record of the true pose (the
+    input; in the station a compiled delay line): the same numbers as an update every
+    millisecond, at a fraction of the cost. The evaluation runs half a sample period
+    after the cycle's end (``evaluation_delay``): at the end itself it would share its
+    instant with the record's latch, and which of the two Drake runs first depends on
+    the last bit of k * 0.1 s against m * 0.001 s. The finished cycle gives X_OE from the
     diodes (background compensation eq. 6.15, stereo eq. 6.63-6.65, pose eq. 6.73 or
-    the SVD fit). Noise is a pure function of ``seed`` and the sample index, so runs
-    are reproducible. Samples before the simulation's start count for nothing (the
-    first cycle is then partial, hence invalid).
+    the SVD fit). Noise is a pure function of ``seed`` and the sample index, so runs are
+    reproducible. Samples before the simulation's start count for nothing (the first
+    cycle is then partial, hence invalid).
 
-    Input  object_to_end_effector_samples (W * 12): the true X_OE at the last W A/D
-           instants t - W * sample_period .. t - sample_period, oldest first (W = samples
-           per slot; each pose as :func:`pose_samples_vector` packs it)
+    Input  object_to_end_effector_samples ((W + 1) * 12): the true X_OE at the last W + 1
+           A/D instants, oldest first, up to the latest one (W = samples per cycle; each
+           pose as :func:`pose_samples_vector` packs it). Read half a sample period after
+           a cycle's end, its first W are that cycle's samples (the last is the next's).
     Output object_to_end_effector  RigidTransform X_OE, the last *valid* cycle's
-           estimate (check ``pose_valid``: an invalid cycle never overwrites it)
+           estimate (check ``pose_valid``: an invalid cycle never overwrites it); it
+           changes ``evaluation_delay`` after each cycle's end
     Output pose_valid (1): 1 if the last cycle gave a pose, else 0
     Output slot_times (5) [s]: mean time stamp of each slot's settled samples
     Output diode_signals (46): raw slot means (X, Y, S) [V] per camera and slot (30),
@@ -84,17 +83,15 @@ class StereoCameraSystem(LeafSystem):
         super().__init__()
         self._config = config
         self._seed = int(seed)
-        self._noise_cache: tuple[int, np.ndarray] | None = None
         self._samples = self.DeclareVectorInputPort(
-            "object_to_end_effector_samples", config.samples_per_slot * POSE_SAMPLE_SIZE)
-        self._accumulator = self.DeclareDiscreteState(_ACCUMULATOR_SIZE)
+            "object_to_end_effector_samples", (config.samples_per_cycle + 1) * POSE_SAMPLE_SIZE)
         initial = np.zeros(_RESULT_SIZE)
         initial[[0, 4, 8]] = 1.0  # identity rotation until the first valid cycle
         self._result = self.DeclareDiscreteState(initial)
         # The index of the first A/D sample of this run, set when the simulation starts.
         self._first_sample = self.DeclareDiscreteState(1)
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
-        self.DeclarePeriodicDiscreteUpdateEvent(config.slot_duration, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.cycle_duration, self.evaluation_delay, self._update)
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()),
             self._calc_pose,
@@ -108,17 +105,16 @@ class StereoCameraSystem(LeafSystem):
     def config(self) -> StereoCameraConfig:
         return self._config
 
-    def _noise(self, first_index: int, count: int) -> np.ndarray:
-        """Standard-normal draws (count, 2, 3) for samples first_index.. of one cycle: one
-        generator per camera cycle, keyed by (seed, cycle). A cache of a pure function,
-        not state."""
-        per_cycle = self._config.samples_per_cycle
-        cycle = first_index // per_cycle
-        if self._noise_cache is None or self._noise_cache[0] != cycle:
-            generator = np.random.default_rng([self._seed, cycle])
-            self._noise_cache = (cycle, generator.standard_normal((per_cycle, NUM_CAMERAS, 3)))
-        start = first_index % per_cycle
-        return self._noise_cache[1][start:start + count]
+    @property
+    def evaluation_delay(self) -> float:
+        """How long after a cycle's end its result appears [s]: half a sample period."""
+        return 0.5 * self._config.sample_period
+
+    def _noise(self, cycle: int) -> np.ndarray:
+        """Standard-normal draws (samples per cycle, 2, 3) for one cycle's samples, from a
+        generator keyed by (seed, cycle)."""
+        generator = np.random.default_rng([self._seed, cycle])
+        return generator.standard_normal((self._config.samples_per_cycle, NUM_CAMERAS, 3))
 
     def _start(self, context, discrete_state):
         first = int(np.ceil(context.get_time() / self._config.sample_period - 1e-9))
@@ -126,48 +122,38 @@ class StereoCameraSystem(LeafSystem):
 
     def _update(self, context, discrete_state):
         config = self._config
-        per_slot = config.samples_per_slot
-        slot_end = int(round(context.get_time() / config.slot_duration))
-        if slot_end == 0:
-            return  # no slot has ended yet
-        first_index = (slot_end - 1) * per_slot
-        accumulator = discrete_state.get_mutable_value(self._accumulator)
-        accumulator[:] = context.get_discrete_state(self._accumulator).get_value()
-        # Samples from before the start were never taken.
-        skip = max(0, int(context.get_discrete_state(self._first_sample).get_value()[0]) - first_index)
-        if skip < per_slot:
-            X_OE = pose_samples_from_vector(self._samples.Eval(context))
-            sums = accumulator[:_SUMS].reshape(NUM_CAMERAS, NUM_SLOTS, 3)
-            counts = accumulator[_SUMS:_SUMS + NUM_SLOTS]
-            time_sums = accumulator[_SUMS + NUM_SLOTS:]
-            accumulate_samples(first_index + skip, X_OE[skip:],
-                               self._noise(first_index + skip, per_slot - skip), config, sums,
-                               counts, time_sums)
-        if (slot_end - 1) % NUM_SLOTS == PAUSE_SLOT:
-            self._finish_cycle(context, discrete_state, accumulator)
-            accumulator[:] = 0.0
-
-    def _finish_cycle(self, context, discrete_state, accumulator):
-        counts = accumulator[_SUMS:_SUMS + NUM_SLOTS]
+        per_cycle = config.samples_per_cycle
+        cycle_end = int(round((context.get_time() - self.evaluation_delay) / config.cycle_duration))
+        if cycle_end <= 0:
+            return  # no cycle has ended yet
+        cycle = cycle_end - 1
+        first_index = cycle * per_cycle
+        # (discrete_state holds the current values on entry: Drake copies them in.)
         result = discrete_state.get_mutable_value(self._result)
-        result[:] = context.get_discrete_state(self._result).get_value()
+        # Samples from before the start were never taken.
+        skip = min(per_cycle, max(0, int(discrete_state.get_value(self._first_sample)[0]) - first_index))
+        sums, counts, time_sums = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
+        if skip < per_cycle:
+            X_OE = pose_samples_from_vector(self._samples.Eval(context))[:per_cycle]
+            accumulate_samples(first_index + skip, X_OE[skip:], self._noise(cycle)[skip:], config, sums,
+                               counts, time_sums)
         cycles, invalid = result[-2], result[-1]
         if np.any(counts == 0):
             # A partial cycle (the simulation started mid-cycle): nothing to estimate.
             result[12] = 0.0
             result[-2:] = (cycles + 1, invalid + 1)
             return
-        means = accumulator[:_SUMS].reshape(NUM_CAMERAS, NUM_SLOTS, 3) / counts[None, :, None]
-        cycle = process_cycle(means, self._config)
-        if cycle.valid:
-            result[:9] = cycle.X_OE[:3, :3].ravel()
-            result[9:12] = cycle.X_OE[:3, 3]
-        result[12] = 1.0 if cycle.valid else 0.0
-        result[13:13 + NUM_SLOTS] = accumulator[_SUMS + NUM_SLOTS:] / counts
+        means = sums / counts[None, :, None]
+        estimate = process_cycle(means, config)
+        if estimate.valid:
+            result[:9] = estimate.X_OE[:3, :3].ravel()
+            result[9:12] = estimate.X_OE[:3, 3]
+        result[12] = 1.0 if estimate.valid else 0.0
+        result[13:13 + NUM_SLOTS] = time_sums / counts
         signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
         signals[:NUM_CAMERAS * NUM_SLOTS * 3] = means.ravel()
-        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = cycle.corrected.ravel()
-        result[-2:] = (cycles + 1, invalid + (0 if cycle.valid else 1))
+        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = estimate.corrected.ravel()
+        result[-2:] = (cycles + 1, invalid + (0 if estimate.valid else 1))
 
     def _result_values(self, context) -> np.ndarray:
         return context.get_discrete_state(self._result).get_value()
