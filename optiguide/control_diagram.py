@@ -32,11 +32,12 @@ from optiguide.systems.control import (
     Deadband,
     ForwardKinematicsSystem,
     InverseKinematicsSystem,
-    PoseSum,
     ProportionalController,
-    TrajectoryGenerator1,
     TrajectoryGenerator2,
     VisualPoseDifference,
+    initialize_trajectory_generator_1,
+    pose_sum,
+    trajectory_generator_1,
 )
 from optiguide.systems.stereo_camera import StereoCameraSystem
 from optiguide.trajectory import pose_move_duration
@@ -51,15 +52,19 @@ class ControlDiagram:
     tg1_duration: float
     enable_time: float
     q_start: np.ndarray
+    # TG1's start pose P_soll(0) (the controller's FK of q_start).
+    P_start: np.ndarray
     # The log sink of the closed-loop run (see _add_logger); None when built without
     # logging.
     logger: object = None
 
     def initialize(self, context) -> None:
-        """Robot, ramps and IK at rest at the scenario's start configuration."""
+        """Robot, ramps and IK at rest at the scenario's start configuration, TG1 at its
+        start pose."""
         self.station.initialize(context, self.q_start)
         ik = self.systems["inverse_kinematics"]
         ik.set_initial_position(ik.GetMyMutableContextFromRoot(context), self.q_start)
+        initialize_trajectory_generator_1(self.systems["trajectory_generator_1"], context, self.P_start)
 
 
 def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
@@ -208,10 +213,10 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         orientation_error=ik_config.orientation_error, joint_limit_cost=ik_config.joint_limit_cost,
     )
     systems = {
-        "trajectory_generator_1": TrajectoryGenerator1(P_start, P_goal, tg1_duration,
+        "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration,
                                                        scenario.settle_time, period),
         "trajectory_generator_2": TrajectoryGenerator2(camera_config.cycle_duration, period),
-        "pose_sum": PoseSum(),
+        "pose_sum": pose_sum(),
         "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
         "forward_kinematics": ForwardKinematicsSystem(controller_params, q_start, period),
         "visual_pose_difference": VisualPoseDifference(),
@@ -260,4 +265,4 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     systems["stereo_camera"] = camera
     diagram = builder.Build()
     diagram.set_name("optically_guided_control")
-    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start, logger)
+    return ControlDiagram(diagram, station, systems, tg1_duration, enable_time, q_start, P_start, logger)

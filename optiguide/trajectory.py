@@ -81,9 +81,10 @@ class QuinticSegment:
             quintic_coefficients(p0, pe, self.duration, v0, ve, a0, ae), dtype=float
         ).reshape(6, -1)
         self.coefficients = np.broadcast_to(coefficients, (6, self.dimension)).copy()
-        # The held end (most of a trajectory generator's calls), by the same sum.
+        # The held end (most of a trajectory generator's calls), by the same sum; for a
+        # PoseSegment the angles unwrapped (the polynomial's own end).
         a, te = self.coefficients, self.duration
-        self._end_position = a[0] + a[1] * te + a[2] * (te * te) + a[3] * te**3 + a[4] * te**4 + a[5] * te**5
+        self.end_position = a[0] + a[1] * te + a[2] * (te * te) + a[3] * te**3 + a[4] * te**4 + a[5] * te**5
 
     def evaluate(self, t: float) -> QuinticState:
         t = float(t)
@@ -107,7 +108,7 @@ class QuinticSegment:
         if math.isnan(t):
             raise ValueError("t must not be NaN")
         if t >= self.duration:
-            return self._end_position.copy()
+            return self.end_position.copy()
         t = max(t, 0.0)
         a = self.coefficients
         return a[0] + a[1] * t + a[2] * (t * t) + a[3] * t**3 + a[4] * t**4 + a[5] * t**5

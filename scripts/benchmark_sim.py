@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Real-time factors, measured in one run, without Meshcat:
 
-* the closed-loop diagram (Exp. 1, 20 s by default);
+* the closed-loop diagram (Exp. 1, its whole slide program by default: TG1's approach,
+  the visual loop switched on, C -> B -> A -> B);
 * the simulated cell alone making the *same motions*: the station replaying the IK
   output of an earlier run of the same (deterministic) scenario from a compiled
   trajectory source, the slide on the same program. The closed loop over this is what
@@ -97,24 +98,27 @@ def _rest_simulator(scenario, slide_start_time):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated time [s]")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated time [s] (default: the scenario's whole program)")
     parser.add_argument("--repeats", type=int, default=3, help="repeats; all are reported")
     parser.add_argument("--chunk", type=float, default=0.1, help="simulated seconds per turn")
     parser.add_argument("--out", default="results/benchmark_sim.json")
     arguments = parser.parse_args()
-    if arguments.duration <= 0 or arguments.repeats < 1 or not 0 < arguments.chunk <= arguments.duration:
-        raise SystemExit("benchmark_sim: --duration must be > 0, --repeats >= 1, 0 < --chunk <= --duration")
+    if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
+            or not arguments.chunk > 0:
+        raise SystemExit("benchmark_sim: --duration must be > 0, --repeats >= 1, --chunk > 0")
     from optiguide.experiments.closed_loop import run_closed_loop
 
-    scenario = load_scenario(arguments.scenario, ["slide.dwell=1.0"])
+    scenario = load_scenario(arguments.scenario)
     period = scenario.controller.period
     run_station(scenario, 0.2)  # untimed: compiles or loads the numba kernels
     # The motion to replay: an untimed closed-loop run of the same scenario.
     with tempfile.TemporaryDirectory() as scratch:
         summary = run_closed_loop(scenario, out_dir=Path(scratch), progress=False, end_time=arguments.duration)
         signals = dict(np.load(Path(scratch) / "signals.npz"))
+    duration = summary["simulated_time_s"]
     slide_start = summary["visual_loop_on_at_s"]
-    turns = int(round(arguments.duration / arguments.chunk))
+    turns = int(round(duration / arguments.chunk))
     repeats = []
     for repeat in range(arguments.repeats):
         closed, control = _closed_loop_simulator(scenario)

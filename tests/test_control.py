@@ -4,12 +4,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
 from optiguide.control_law import add_to_pose, deadband
 from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.scenario import load_scenario
-from optiguide.systems.control import CorrectionAccumulator, Deadband, TrajectoryGenerator2
+from optiguide.control_law import visual_pose_error
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_from_vector, pose_vector
+from optiguide.reference import Q_REF
+from optiguide.systems.control import (
+    CorrectionAccumulator,
+    Deadband,
+    ForwardKinematicsSystem,
+    InverseKinematicsSystem,
+    ProportionalController,
+    TrajectoryGenerator2,
+    VisualPoseDifference,
+    initialize_trajectory_generator_1,
+    pose_sum,
+    trajectory_generator_1,
+)
+from optiguide.trajectory import PoseSegment
 
 EXPERIMENT_1 = Path(__file__).resolve().parents[1] / "diagrams" / "experiment1.yaml"
 STILL = ["slide.position_c=0.0", "slide.position_a=0.0"]
@@ -33,6 +50,70 @@ def test_pose_addition_wraps_angles():
     assert np.degrees(summed[3]) == pytest.approx(-179.6)
 
 
+def test_pose_sum_block_adds_the_correction():
+    block = pose_sum()
+    context = block.CreateDefaultContext()
+    P = np.array([0.4, -0.03, 0.26, np.radians(179.4), 0.01, 1.5])
+    u = np.array([0.001, 0.0, -0.002, np.radians(1.0), 0.0, -0.01])
+    block.GetInputPort("pose_desired").FixValue(context, P)
+    block.GetInputPort("correction").FixValue(context, u)
+    P_commanded = block.GetOutputPort("pose_commanded").Eval(context)
+    np.testing.assert_array_equal(P_commanded, P + u)
+    # Unwrapped (alpha 180.4 deg), the same pose as the wrapped sum.
+    np.testing.assert_allclose(pose_from_vector(P_commanded), pose_from_vector(add_to_pose(P, u)), atol=1e-15)
+
+
+def test_proportional_controller_and_visual_pose_difference_blocks():
+    controller = ProportionalController(1.2)
+    context = controller.CreateDefaultContext()
+    controller.get_input_port().FixValue(context, [0.001, 0, 0, 0, 0, -0.02])
+    np.testing.assert_allclose(controller.get_output_port().Eval(context), [0.0012, 0, 0, 0, 0, -0.024])
+    with pytest.raises(ValueError, match="gain"):
+        ProportionalController(0.0)
+    difference = VisualPoseDifference()
+    context = difference.CreateDefaultContext()
+    X_OE = forward_kinematics(Q_REF)
+    X_OE[:3, 3] = (0.01, -0.02, 0.15)
+    P_BO = np.array([0.45, -0.05, 0.1, np.radians(179.0), 0.0, np.radians(90.0)])
+    P_e = pose_vector(pose_from_vector(P_BO) @ X_OE) + np.array([0.002, 0, 0, np.radians(0.5), 0, 0])
+    difference.GetInputPort("pose").FixValue(context, P_e)
+    difference.GetInputPort("object_to_end_effector").FixValue(context, RigidTransform(X_OE))
+    difference.GetInputPort("object_pose_estimate").FixValue(context, P_BO)
+    delta = difference.GetOutputPort("delta_pose").Eval(context)
+    np.testing.assert_allclose(delta, visual_pose_error(P_e, pose_from_vector(P_BO), X_OE), atol=1e-15)
+    np.testing.assert_allclose(delta, [0.002, 0, 0, np.radians(0.5), 0, 0], atol=1e-12)
+
+
+def test_inverse_and_forward_kinematics_blocks_update_every_10_ms():
+    params = AMTEC_R7.with_d(4, 0.303)  # the controller's model need not be the plant's
+    q_target = np.asarray(Q_REF) + np.radians([1.0, -0.5, 0.5, 1.0, -1.0, 0.5, 2.0])
+    P_target = pose_vector(forward_kinematics(q_target, params))
+    solver = LevenbergMarquardtIK(params, max_iterations=10)
+    ik = InverseKinematicsSystem(solver, Q_REF, period=0.01)
+    fk = ForwardKinematicsSystem(params, Q_REF, period=0.01)
+    for block in (ik, fk):
+        timing = block.GetUniquePeriodicDiscreteUpdateAttribute()
+        assert (timing.period_sec(), timing.offset_sec()) == (0.01, 0.0)
+    simulator = Simulator(ik)
+    context = simulator.get_mutable_context()
+    ik.GetInputPort("pose_commanded").FixValue(context, P_target)
+    simulator.AdvanceTo(0.0005)  # the tick at 0
+    q = ik.GetOutputPort("position_commanded").Eval(context).copy()
+    iterations, residual, converged = ik.GetOutputPort("ik_status").Eval(context)
+    assert converged == 1.0 and 1 <= iterations <= 10
+    error = pose_difference(pose_vector(forward_kinematics(q, params)), P_target)
+    assert np.linalg.norm(error[:3]) <= solver.position_tolerance, "IK -> FK round trip (position)"
+    assert np.abs(error[3:]).max() <= solver.orientation_tolerance, "IK -> FK round trip (angles)"
+    simulator.AdvanceTo(0.0095)
+    np.testing.assert_array_equal(ik.GetOutputPort("position_commanded").Eval(context), q, "nothing between ticks")
+    simulator = Simulator(fk)
+    context = simulator.get_mutable_context()
+    np.testing.assert_allclose(fk.GetOutputPort("pose").Eval(context), pose_vector(forward_kinematics(Q_REF, params)))
+    fk.GetInputPort("position_measured").FixValue(context, q_target)
+    simulator.AdvanceTo(0.0095)
+    np.testing.assert_allclose(fk.GetOutputPort("pose").Eval(context), P_target, atol=1e-15)
+
+
 def test_accumulator_skips_invalid_cycles_and_counts_them():
     accumulator = CorrectionAccumulator(np.zeros(6), period=0.1, offset=0.001)
     timing = accumulator.GetUniquePeriodicDiscreteUpdateAttribute()
@@ -54,6 +135,31 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
         accumulator.GetOutputPort("object_pose_estimate").Eval(context), [0.003, 0, 0, 0, 0, 0],
         atol=1e-15,
     )
+
+
+def test_trajectory_generator_1_samples_the_quintic_every_10_ms_and_switches_the_loop_on():
+    # Across alpha = 180 deg (the reference pose's neighbourhood): the short way.
+    P_start = np.array([0.48, -0.03, 0.26, np.radians(179.4), np.radians(-0.3), np.radians(89.2)])
+    P_goal = np.array([0.50, 0.01, 0.25, np.radians(-179.0), np.radians(0.5), np.radians(88.0)])
+    tg1 = trajectory_generator_1(P_start, P_goal, duration=0.5, settle_time=0.2, period=0.01)
+    simulator = Simulator(tg1)
+    context = simulator.get_mutable_context()
+    initialize_trajectory_generator_1(tg1, context, P_start)
+    np.testing.assert_array_equal(tg1.GetOutputPort("pose_desired").Eval(context), P_start,
+                                  err_msg="the start pose before the first tick")
+    segment = PoseSegment(P_start, P_goal, 0.5)
+    for k in range(1, 100):
+        simulator.AdvanceTo(k * 0.01 - 0.0005)  # between the ticks at (k-1) and k
+        P = tg1.GetOutputPort("pose_desired").Eval(context)
+        error = pose_difference(P, segment.position((k - 1) * 0.01))
+        assert np.abs(error).max() < 1e-12, f"tick {k - 1}: TG1 is the quintic sampled there ({error})"
+        enabled = tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0]
+        assert enabled == (1.0 if (k - 1) * 0.01 >= 0.7 - 1e-9 else 0.0), f"loop switch at tick {k - 1}"
+    held = pose_difference(tg1.GetOutputPort("pose_desired").Eval(context), P_goal)
+    assert np.abs(held).max() < 1e-12, "holds the goal after the move (alpha the short way, +1.6 deg)"
+    for name in ("pose_desired_sample", "visual_loop_enabled_sample"):
+        timing = tg1.GetSubsystemByName(name).GetUniquePeriodicDiscreteUpdateAttribute()
+        assert (timing.period_sec(), timing.offset_sec()) == (0.01, 0.0), name
 
 
 def test_trajectory_generator_2_moves_smoothly_to_each_new_target():
@@ -135,12 +241,16 @@ def test_block_periods_follow_spec_section_1():
     control = build_control_diagram(scenario)
     expected = {
         "inverse_kinematics": (0.01, 0.0), "forward_kinematics": (0.01, 0.0),
-        "trajectory_generator_1": (0.01, 0.0), "trajectory_generator_2": (0.01, 0.0),
+        "trajectory_generator_2": (0.01, 0.0),
         "correction": (0.1, 0.001), "stereo_camera": (0.1, 0.0005),
     }
     for name, timing in expected.items():
         attribute = control.systems[name].GetUniquePeriodicDiscreteUpdateAttribute()
         assert (attribute.period_sec(), attribute.offset_sec()) == pytest.approx(timing), name
+    for name in ("pose_desired_sample", "visual_loop_enabled_sample"):
+        attribute = control.systems["trajectory_generator_1"].GetSubsystemByName(name) \
+            .GetUniquePeriodicDiscreteUpdateAttribute()
+        assert (attribute.period_sec(), attribute.offset_sec()) == (0.01, 0.0), f"TG1 {name}"
     record = control.station.diagram.GetSubsystemByName("camera_sample_record").GetSubsystemByName("hold")
     assert record.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.001, "the A/D samples every 1 ms"
     ramp = control.station.powercube.GetUniquePeriodicDiscreteUpdateAttribute()

@@ -199,24 +199,26 @@ def _accumulate_into(first_index, X_OE, noise, samples_per_slot, first_settled, 
 
 
 @njit(cache=True, nogil=True)
-def _spot(p_E, X_OE, X_OK, intrinsics, nominal_distance):
-    """Chip point and power of a point light at p_E (in E) in one camera (see the module
-    docstring); power 0 when it misses the chip."""
-    offset = np.empty(3)  # p_O - p_OK, with p_O = X_OE p_E
-    for r in range(3):
-        offset[r] = (X_OE[r, 0] * p_E[0] + X_OE[r, 1] * p_E[1] + X_OE[r, 2] * p_E[2]
-                     + X_OE[r, 3] - X_OK[r, 3])
-    p_K = np.empty(3)  # R_OK^T offset
-    for c in range(3):
-        p_K[c] = X_OK[0, c] * offset[0] + X_OK[1, c] * offset[1] + X_OK[2, c] * offset[2]
+def _spot(x_E, y_E, z_E, X_OE, X_OK, intrinsics, nominal_distance):
+    """Chip point and power of a point light at p_E = (x_E, y_E, z_E) (in E) in one camera
+    (see the module docstring); power 0 when it misses the chip. Scalars only: this runs
+    ~500 times per camera cycle."""
+    # offset = p_O - p_OK, with p_O = X_OE p_E.
+    o0 = X_OE[0, 0] * x_E + X_OE[0, 1] * y_E + X_OE[0, 2] * z_E + X_OE[0, 3] - X_OK[0, 3]
+    o1 = X_OE[1, 0] * x_E + X_OE[1, 1] * y_E + X_OE[1, 2] * z_E + X_OE[1, 3] - X_OK[1, 3]
+    o2 = X_OE[2, 0] * x_E + X_OE[2, 1] * y_E + X_OE[2, 2] * z_E + X_OE[2, 3] - X_OK[2, 3]
+    # p_K = R_OK^T offset.
+    k0 = X_OK[0, 0] * o0 + X_OK[1, 0] * o1 + X_OK[2, 0] * o2
+    k1_ = X_OK[0, 1] * o0 + X_OK[1, 1] * o1 + X_OK[2, 1] * o2
+    k2_ = X_OK[0, 2] * o0 + X_OK[1, 2] * o1 + X_OK[2, 2] * o2
     f, c_x, c_y, k1, k2, half = intrinsics
-    x_s, y_s, on_chip = project_point(p_K[0], p_K[1], p_K[2], f, c_x, c_y, k1, k2, half)
+    x_s, y_s, on_chip = project_point(k0, k1_, k2_, f, c_x, c_y, k1, k2, half)
     if not on_chip:
         return 0.0, 0.0, 0.0
-    distance = math.sqrt(p_K[0] ** 2 + p_K[1] ** 2 + p_K[2] ** 2)
-    cos_K = p_K[2] / distance
+    distance = math.sqrt(k0 ** 2 + k1_ ** 2 + k2_ ** 2)
+    cos_K = k2_ / distance
     # E's z axis is the diode's axis; the light leaves towards the camera (-offset).
-    cos_E = -(offset[0] * X_OE[0, 2] + offset[1] * X_OE[1, 2] + offset[2] * X_OE[2, 2]) / distance
+    cos_E = -(o0 * X_OE[0, 2] + o1 * X_OE[1, 2] + o2 * X_OE[2, 2]) / distance
     if cos_K <= 0.0 or cos_E <= 0.0:
         return 0.0, 0.0, 0.0
     return x_s, y_s, (nominal_distance / distance) ** 2 * cos_K * cos_E
@@ -230,7 +232,6 @@ def _sample_into(t, slot, within, X_OE, X_OK, intrinsics, p_EL, background, para
     afterglow, tau, nominal_distance = parameters[6], parameters[7], parameters[8]
     sample_period, active_length, sum_gain = parameters[9], parameters[10], parameters[11]
     adc_bits, full_scale = parameters[12], parameters[13]
-    mirror = np.array([1.0, 1.0, -1.0])  # image of a diode in the flange plane z_E = 0
     half = active_length / 2.0
     values = np.empty(3)
     for k in range(NUM_CAMERAS):
@@ -243,20 +244,23 @@ def _sample_into(t, slot, within, X_OE, X_OK, intrinsics, p_EL, background, para
             moment_x += power * (background[k, 1] + drift_x * t)
             moment_y += power * (background[k, 2] + drift_y * t)
         if slot < NUM_DIODES:
-            x, y, power = _spot(p_EL[slot], X_OE, X_OK[k], intrinsics[k], nominal_distance)
+            x, y, power = _spot(p_EL[slot, 0], p_EL[slot, 1], p_EL[slot, 2], X_OE, X_OK[k], intrinsics[k],
+                                nominal_distance)
             total += power
             moment_x += power * x
             moment_y += power * y
             if reflection > 0.0:
-                x, y, power = _spot(p_EL[slot] * mirror, X_OE, X_OK[k], intrinsics[k],
-                                    nominal_distance)
+                # The diode's mirror image in the flange plane z_E = 0.
+                x, y, power = _spot(p_EL[slot, 0], p_EL[slot, 1], -p_EL[slot, 2], X_OE, X_OK[k],
+                                    intrinsics[k], nominal_distance)
                 total += reflection * power
                 moment_x += reflection * power * x
                 moment_y += reflection * power * y
         previous = slot - 1
         if previous >= 0 and previous < NUM_DIODES and afterglow > 0.0:
             glow = afterglow * math.exp(-within * sample_period / tau)
-            x, y, power = _spot(p_EL[previous], X_OE, X_OK[k], intrinsics[k], nominal_distance)
+            x, y, power = _spot(p_EL[previous, 0], p_EL[previous, 1], p_EL[previous, 2], X_OE, X_OK[k],
+                                intrinsics[k], nominal_distance)
             total += glow * power
             moment_x += glow * power * x
             moment_y += glow * power * y

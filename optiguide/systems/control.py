@@ -10,7 +10,10 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.polynomial import Polynomial
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Adder, TrajectorySource, ZeroOrderHold
+from pydrake.trajectories import PiecewisePolynomial
 
 from optiguide.control_law import add_to_pose, deadband, visual_pose_error
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
@@ -18,29 +21,47 @@ from optiguide.kinematics import DHParameters, end_effector_pose_vector, pose_fr
 from optiguide.trajectory import PoseSegment
 
 
-class TrajectoryGenerator1(LeafSystem):
+def trajectory_generator_1(P_start, P_goal, duration: float, settle_time: float, period: float) -> Diagram:
     """TG1 (seed ch. 4): the quintic move of the EE from its start pose to the goal
-    X_BO* X_OE,desired, then holding the goal.
+    X_BO* X_OE,desired (eq. 4.7-4.9, :class:`~optiguide.trajectory.PoseSegment`), then
+    holding the goal, sampled every ``period``.
+
+    The move is fixed when the diagram is built, so TG1 is Drake's compiled blocks: the
+    segment's polynomial coefficients in a PiecewisePolynomial (a TrajectorySource),
+    sampled by a ZeroOrderHold at the control period, as a Python LeafSystem would
+    update its state. The angles follow the segment's unwrapped path (the short way,
+    SPEC §2); the pose sum wraps them.
 
     Output pose_desired (6): P_soll, updated every ``period``
     Output visual_loop_enabled (1): 1 from ``duration + settle_time`` on (seed §7.1: the
-           optical feedback is switched on after TG1 has placed the EE)
+           optical feedback is switched on after TG1 has placed the EE), updated every
+           ``period``
     """
+    segment = PoseSegment(P_start, P_goal, duration)
+    move = np.array([[Polynomial(segment.coefficients[:, i])] for i in range(6)])
+    hold = np.array([[Polynomial(np.array([value]))] for value in segment.end_position])
+    far = duration + 1e9  # the hold lasts for any run
+    enable_time = duration + settle_time
+    builder = DiagramBuilder()
+    for name, trajectory, size in (
+        ("pose_desired", PiecewisePolynomial([move, hold], [0.0, duration, far]), 6),
+        # 1e-9: a tick at the switch-on time counts as on, whatever its last bit.
+        ("visual_loop_enabled", PiecewisePolynomial.ZeroOrderHold(
+            [0.0, enable_time - 1e-9, far], np.array([[0.0, 1.0, 1.0]])), 1),
+    ):
+        source = builder.AddNamedSystem(f"{name}_trajectory", TrajectorySource(trajectory))
+        sample = builder.AddNamedSystem(f"{name}_sample", ZeroOrderHold(period, size))
+        builder.Connect(source.get_output_port(), sample.get_input_port())
+        builder.ExportOutput(sample.get_output_port(), name)
+    diagram = builder.Build()
+    diagram.set_name("trajectory_generator_1")
+    return diagram
 
-    def __init__(self, P_start, P_goal, duration: float, settle_time: float, period: float):
-        super().__init__()
-        self._segment = PoseSegment(P_start, P_goal, duration)
-        self._enable_time = duration + settle_time
-        self._pose = self.DeclareDiscreteState(np.asarray(P_start, dtype=float))
-        self._enabled = self.DeclareDiscreteState(1)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareStateOutputPort("pose_desired", self._pose)
-        self.DeclareStateOutputPort("visual_loop_enabled", self._enabled)
 
-    def _update(self, context, discrete_state):
-        t = context.get_time()
-        discrete_state.get_mutable_value(self._pose)[:] = self._segment.position(t)
-        discrete_state.get_mutable_value(self._enabled)[0] = 1.0 if t >= self._enable_time - 1e-9 else 0.0
+def initialize_trajectory_generator_1(tg1: Diagram, root_context, P_start) -> None:
+    """TG1's samples before its first tick: the start pose (the loop off, the default)."""
+    sample = tg1.GetSubsystemByName("pose_desired_sample")
+    sample.SetVectorState(sample.GetMyMutableContextFromRoot(root_context), np.asarray(P_start, dtype=float))
 
 
 class TrajectoryGenerator2(LeafSystem):
@@ -81,20 +102,22 @@ class TrajectoryGenerator2(LeafSystem):
             start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s)))
 
 
-class PoseSum(LeafSystem):
-    """P*_soll = P_soll (+) P_kor (angles wrapped).
+def pose_sum() -> Diagram:
+    """P*_soll = P_soll + P_kor (SPEC §8 step 7): Drake's compiled Adder, its ports named.
+
+    The angles are not wrapped: the sum of two pose vectors is a pose whatever the
+    turns, and the IK takes the *wrapped* difference to it (SPEC §2).
 
     Input pose_desired (6), correction (6); Output pose_commanded (6)
     """
-
-    def __init__(self):
-        super().__init__()
-        self._desired = self.DeclareVectorInputPort("pose_desired", 6)
-        self._correction = self.DeclareVectorInputPort("correction", 6)
-        self.DeclareVectorOutputPort("pose_commanded", 6, self._calc)
-
-    def _calc(self, context, output: BasicVector):
-        output.SetFromVector(add_to_pose(self._desired.Eval(context), self._correction.Eval(context)))
+    builder = DiagramBuilder()
+    adder = builder.AddNamedSystem("adder", Adder(2, 6))
+    builder.ExportInput(adder.get_input_port(0), "pose_desired")
+    builder.ExportInput(adder.get_input_port(1), "correction")
+    builder.ExportOutput(adder.get_output_port(), "pose_commanded")
+    diagram = builder.Build()
+    diagram.set_name("pose_sum")
+    return diagram
 
 
 class InverseKinematicsSystem(LeafSystem):
