@@ -7,10 +7,12 @@ object frame O (Table 6.2), p_EL the diodes' positions in the EE frame E.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
+from numba import njit
 
-from optiguide.camera.optics import Intrinsics, ray_direction
+from optiguide.camera.optics import Intrinsics
 from optiguide.cell import transform
 
 # Below this smallest singular value of [p_EL 1] (4x4, in m) the diodes count as
@@ -27,29 +29,57 @@ def triangulate(sensor_1, sensor_2, intrinsics: tuple[Intrinsics, Intrinsics],
     two rays in the least-squares sense (its 2x2 normal equations, solved in closed
     form); eq. 6.60 and 6.64 turn them into the diode's position in O as seen from either
     camera, and eq. 6.65 averages the two. Also returns the distance between the two
-    estimates (how far the rays miss each other) [m]. Parallel rays give nan.
+    estimates (how far the rays miss each other) [m]. Parallel rays give nan. One
+    compiled call (every camera cycle of the loop triangulates).
     """
     sensor_1, sensor_2 = np.asarray(sensor_1, dtype=float), np.asarray(sensor_2, dtype=float)
-    d_1 = ray_direction(sensor_1[..., 0], sensor_1[..., 1], intrinsics[0]) @ X_OK[0][:3, :3].T
-    d_2 = ray_direction(sensor_2[..., 0], sensor_2[..., 1], intrinsics[1]) @ X_OK[1][:3, :3].T
-    b = X_OK[1][:3, 3] - X_OK[0][:3, 3]
-    # Eq. 6.63, A = [d_1, -d_2], A z = b: (A^T A) z = A^T b.
-    a11 = np.sum(d_1 * d_1, axis=-1)
-    a12 = -np.sum(d_1 * d_2, axis=-1)
-    a22 = np.sum(d_2 * d_2, axis=-1)
-    r1 = d_1 @ b
-    r2 = -(d_2 @ b)
-    determinant = a11 * a22 - a12 * a12
-    parallel = np.abs(determinant) <= 1e-12 * a11 * a22
-    determinant = np.where(parallel, np.nan, determinant)
-    z_1 = (a22 * r1 - a12 * r2) / determinant
-    z_2 = (a11 * r2 - a12 * r1) / determinant
-    p_1 = X_OK[0][:3, 3] + z_1[..., None] * d_1  # eq. 6.64
-    p_2 = X_OK[1][:3, 3] + z_2[..., None] * d_2
-    miss = np.linalg.norm(p_1 - p_2, axis=-1)
-    if miss.ndim == 0:
-        miss = float(miss)
-    return 0.5 * (p_1 + p_2), miss  # eq. 6.65
+    single = sensor_1.ndim == 1
+    s_1 = np.ascontiguousarray(sensor_1.reshape(-1, 2))
+    s_2 = np.ascontiguousarray(sensor_2.reshape(-1, 2))
+    if s_1.shape != s_2.shape:
+        raise ValueError(f"sensor points of both cameras must match, got {sensor_1.shape}, {sensor_2.shape}")
+    p_OL, miss = np.empty((len(s_1), 3)), np.empty(len(s_1))
+    _triangulate_into(s_1, s_2, np.array([c.as_tuple() for c in intrinsics]),
+                      np.ascontiguousarray(np.stack(X_OK), dtype=float), p_OL, miss)
+    if single:
+        return p_OL[0], float(miss[0])
+    return p_OL, miss
+
+
+@njit(cache=True, nogil=True)
+def _triangulate_into(sensor_1, sensor_2, intrinsics, X_OK, p_OL, miss):
+    d = np.empty((2, 3))  # the two rays' directions in O
+    for i in range(sensor_1.shape[0]):
+        for k in range(2):
+            x_s, y_s = (sensor_1[i, 0], sensor_1[i, 1]) if k == 0 else (sensor_2[i, 0], sensor_2[i, 1])
+            f, c_x, c_y, k1, k2 = intrinsics[k, 0], intrinsics[k, 1], intrinsics[k, 2], intrinsics[k, 3], \
+                intrinsics[k, 4]
+            # Eq. 6.23 and 6.22 backwards (as optics.undistort), then eq. 6.21 at z_k = 1.
+            x_d, y_d = x_s - c_x, y_s - c_y
+            r2 = x_d * x_d + y_d * y_d
+            factor = 1.0 + k1 * r2 + k2 * r2 * r2
+            u, v = x_d * factor / f, y_d * factor / f
+            for r in range(3):
+                d[k, r] = X_OK[k, r, 0] * u + X_OK[k, r, 1] * v + X_OK[k, r, 2]
+        b0, b1, b2 = X_OK[1, 0, 3] - X_OK[0, 0, 3], X_OK[1, 1, 3] - X_OK[0, 1, 3], X_OK[1, 2, 3] - X_OK[0, 2, 3]
+        # Eq. 6.63, A = [d_1, -d_2], A z = b: (A^T A) z = A^T b.
+        a11 = d[0, 0] * d[0, 0] + d[0, 1] * d[0, 1] + d[0, 2] * d[0, 2]
+        a12 = -(d[0, 0] * d[1, 0] + d[0, 1] * d[1, 1] + d[0, 2] * d[1, 2])
+        a22 = d[1, 0] * d[1, 0] + d[1, 1] * d[1, 1] + d[1, 2] * d[1, 2]
+        r1 = d[0, 0] * b0 + d[0, 1] * b1 + d[0, 2] * b2
+        r2_ = -(d[1, 0] * b0 + d[1, 1] * b1 + d[1, 2] * b2)
+        determinant = a11 * a22 - a12 * a12
+        if abs(determinant) <= 1e-12 * a11 * a22:
+            determinant = math.nan  # parallel rays
+        z_1 = (a22 * r1 - a12 * r2_) / determinant
+        z_2 = (a11 * r2_ - a12 * r1) / determinant
+        distance2 = 0.0
+        for r in range(3):
+            p_1 = X_OK[0, r, 3] + z_1 * d[0, r]  # eq. 6.64
+            p_2 = X_OK[1, r, 3] + z_2 * d[1, r]
+            p_OL[i, r] = 0.5 * (p_1 + p_2)  # eq. 6.65
+            distance2 += (p_1 - p_2) ** 2
+        miss[i] = math.sqrt(distance2)
 
 
 def check_diode_layout(p_EL) -> np.ndarray:

@@ -96,10 +96,16 @@ class TrajectoryGenerator2(LeafSystem):
             start[:] = discrete_state.get_value(self._correction)
             target[:] = new_target
             segment[12] = t - self._period
-        # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
-        s = min(max((t - segment[12]) / self._move_duration, 0.0), 1.0)
-        discrete_state.get_mutable_value(self._correction)[:] = (
-            start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s)))
+            moved = True
+        else:
+            # Still moving, unless the last tick reached the target already (then P_kor,
+            # in discrete_state, holds).
+            moved = (t - self._period - segment[12]) / self._move_duration < 1.0
+        if moved:
+            # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
+            s = min(max((t - segment[12]) / self._move_duration, 0.0), 1.0)
+            discrete_state.get_mutable_value(self._correction)[:] = (
+                start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s)))
 
 
 def pose_sum() -> Diagram:
