@@ -41,10 +41,11 @@ def main() -> None:
         process_cycle(means, config)
     cycle_us = (time.perf_counter() - start) / 2000 * 1e6
     result = {
-        "what": "StereoCameraSystem alone (1 ms A/D sampling, 100 ms cycles), default noise",
+        "what": "StereoCameraSystem alone, default noise, fixed pose: each 100 ms cycle's 100 A/D "
+                "samples (1 ms apart) evaluated at once at the cycle's end",
         "wall_seconds_per_simulated_second": seconds,
         "median_wall_seconds_per_simulated_second": float(np.median(seconds)),
-        "microseconds_per_1ms_tick": float(np.median(seconds) * 1e3),
+        "microseconds_per_simulated_millisecond": float(np.median(seconds) * 1e3),
         "sample_function_us": sample_us,
         "process_cycle_us": cycle_us,
         "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},

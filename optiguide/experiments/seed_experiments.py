@@ -5,7 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from optiguide.experiments.closed_loop import run_closed_loop
+from optiguide.experiments.closed_loop import (
+    STABLE_FINAL_RMS_DEG,
+    STABLE_FINAL_RMS_MM,
+    STABLE_MAX_ANGLE_DEG,
+    STABLE_MAX_POSITION_MM,
+    run_closed_loop,
+)
 from optiguide.scenario import load_scenario
 
 DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
@@ -44,6 +50,32 @@ def run_seed_experiments(out_dir: Path, names=None, progress: bool = True) -> di
     return results
 
 
+# A deciding statistic within this fraction of its threshold is flagged as a near thing.
+NEAR_THRESHOLD = 0.25
+
+
+def verdict_reason(summary: dict) -> str:
+    """What decided a run's stable/unstable under the documented rule, with the numbers
+    and how far they are from their thresholds."""
+    on = summary["tracking_error"]["loop_on"]
+    final = summary["tracking_error"]["final_second"]
+    checks = [
+        ("max position error", on["max_position_mm"] if on else float("inf"), STABLE_MAX_POSITION_MM, "mm"),
+        ("max angle error", on["max_angle_deg"] if on else float("inf"), STABLE_MAX_ANGLE_DEG, "deg"),
+        ("last-second RMS position", final["rms_position_mm"], STABLE_FINAL_RMS_MM, "mm"),
+        ("last-second RMS angle", final["rms_angle_deg"], STABLE_FINAL_RMS_DEG, "deg"),
+    ]
+    failed = [c for c in checks if c[1] > c[2]]
+    # Unstable: the checks that failed; stable: the one closest to failing.
+    deciding = failed if failed else [max(checks, key=lambda c: c[1] / c[2])]
+    parts = []
+    for label, value, threshold, unit in deciding:
+        near = abs(value - threshold) <= NEAR_THRESHOLD * threshold
+        parts.append(f"{label} {value:.2f} {unit} {'>' if value > threshold else '<='} {threshold:g} {unit}"
+                     + (" (near the threshold)" if near else ""))
+    return ("unstable: " if failed else "stable: ") + "; ".join(parts)
+
+
 def _report(results: dict) -> str:
     lines = [
         "# The seed's chapter-7 experiments, simulated",
@@ -77,8 +109,23 @@ def _report(results: dict) -> str:
                      for label, s in segments.items()]
             lines.append(f"- {name}: " + "; ".join(parts))
     agree = sum(summary["stable"] == SEED[name][1] for name, summary in results.items())
+    lines += ["", f"Agreement on stability: {agree} of {len(results)} scenarios.", "",
+              "Where they disagree, what decided the simulation's verdict (a statistic within",
+              f"{NEAR_THRESHOLD:.0%} of its threshold makes the verdict a near thing, not a finding):", ""]
+    for name, summary in results.items():
+        if summary["stable"] != SEED[name][1]:
+            lines.append(f"- {name} (seed: {SEED[name][0]}): {verdict_reason(summary)}")
+    if "model_error_d5_300" in results and "model_error_d5_303" in results:
+        finals = [results[n]["tracking_error"]["final_second"]["rms_position_mm"]
+                  for n in ("model_error_d5_303", "model_error_d5_300")]
+        lines += ["", "d5 = 300 mm (the seed: unstable) against d5 = 303 mm (the seed: worse but "
+                  f"stable): last-second RMS {finals[1]:.2f} against {finals[0]:.2f} mm. The "
+                  "simulation does not see the seed's instability: the accumulating correction "
+                  "(SPEC §8) absorbs a constant kinematic error whatever its size, so both runs "
+                  "show the jitter of the loop without a deadband and nothing more; the seed's "
+                  "instability needs a mechanism the model lacks."]
     lines += [
-        "", f"Agreement on stability: {agree} of {len(results)} scenarios.", "",
+        "",
         "Caveats: the stability rule is one statistic (last-second RMS) and is noisy near its",
         "threshold; the accumulating correction of SPEC §8 absorbs any constant kinematic",
         "model error, so a wrong d5 cannot by itself destabilise this loop; without a",
