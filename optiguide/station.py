@@ -293,10 +293,14 @@ class _CellPoses(LeafSystem):
         self._slide = self.DeclareVectorInputPort("slide_position", 1)
         self._recent = self.DeclareVectorInputPort("recent_positions",
                                                    CAMERA_RECORD_SAMPLES * (NUM_JOINTS + 1))
-        self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee)
-        self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object)
-        self.DeclareVectorOutputPort("object_to_end_effector_samples",
-                                     CAMERA_RECORD_SAMPLES * 12, self._calc_samples)
+        # Each output a function of its input alone (Drake need not invalidate it when
+        # time moves or another input changes).
+        self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee,
+                                       prerequisites_of_calc={self._q.ticket()})
+        self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object,
+                                       prerequisites_of_calc={self._slide.ticket()})
+        self.DeclareVectorOutputPort("object_to_end_effector_samples", CAMERA_RECORD_SAMPLES * 12,
+                                     self._calc_samples, prerequisites_of_calc={self._recent.ticket()})
 
     def _calc_ee(self, context, output):
         output.set_value(RigidTransform(forward_kinematics(self._q.Eval(context), AMTEC_R7)))

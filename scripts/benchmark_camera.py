@@ -3,6 +3,7 @@
 disturbances, fixed poses), so the closed loop's real-time factor can be budgeted.
 Writes JSON (default results/benchmark_camera.json)."""
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import json
 import os

@@ -9,6 +9,7 @@ default 20 ms) so that the whole 60 s is measured; the ticks later than 0.5 ms (
 margin of a normal run) are counted. Writes JSON (default results/benchmark_hil.json).
 """
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import gc
 import json

@@ -74,6 +74,7 @@ Usage::
 
 from __future__ import annotations
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import glob
 import json

@@ -18,6 +18,7 @@ ratios of separate runs are not. Each repeat builds all three afresh.
 
 Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import importlib.metadata
 import json

@@ -7,6 +7,7 @@ directory under --out; the numbers go to JSON (default results/benchmark_sweep.j
     scripts/benchmark_sweep.py [--gain 0.6:1.4:6] [--deadband-position 0:2.5mm:6]
 """
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import json
 import os

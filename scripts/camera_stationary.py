@@ -3,6 +3,7 @@
 the visual EE pose error P_e - P_e* (position in mm, orientation in degrees) over time,
 with the seed's band (1 mm, 1.5 deg). Writes a PNG and a JSON summary."""
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import json
 from pathlib import Path

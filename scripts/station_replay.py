@@ -3,6 +3,7 @@
 program) and writes a self-contained Meshcat HTML replay; with --live it also keeps the
 Meshcat server up and prints its URL."""
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 from pathlib import Path
 

@@ -1,6 +1,7 @@
 """Shared fixtures. Every python-can bus a test opens must be shut down by the end of the
 test (SPEC §7.2: the CAN interface and the emulator own their buses' lifetimes)."""
 
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import weakref
 
 import can

@@ -189,7 +189,9 @@ class VisualPoseDifference(LeafSystem):
             "object_to_end_effector", AbstractValue.Make(RigidTransform())
         )
         self._estimate = self.DeclareVectorInputPort("object_pose_estimate", 6)
-        self.DeclareVectorOutputPort("delta_pose", 6, self._calc)
+        # A function of the inputs alone (Drake need not invalidate it when time moves).
+        self.DeclareVectorOutputPort("delta_pose", 6, self._calc,
+                                     prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc(self, context, output: BasicVector):
         output.SetFromVector(visual_pose_error(
@@ -210,7 +212,8 @@ class Deadband(LeafSystem):
         deadband(np.zeros(6), position_threshold, angle_threshold)  # validates
         self._thresholds = (position_threshold, angle_threshold)
         self._input = self.DeclareVectorInputPort("delta_pose", 6)
-        self.DeclareVectorOutputPort("delta_pose_filtered", 6, self._calc)
+        self.DeclareVectorOutputPort("delta_pose_filtered", 6, self._calc,
+                                     prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc(self, context, output: BasicVector):
         output.SetFromVector(deadband(self._input.Eval(context), *self._thresholds))
@@ -228,7 +231,8 @@ class ProportionalController(LeafSystem):
             raise ValueError(f"the P gain k must be > 0, got {gain}")
         self._gain = gain
         self._input = self.DeclareVectorInputPort("delta_pose_filtered", 6)
-        self.DeclareVectorOutputPort("correction_step", 6, self._calc)
+        self.DeclareVectorOutputPort("correction_step", 6, self._calc,
+                                     prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc(self, context, output: BasicVector):
         output.SetFromVector(self._gain * self._input.Eval(context))

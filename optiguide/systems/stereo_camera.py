@@ -92,14 +92,17 @@ class StereoCameraSystem(LeafSystem):
         self._first_sample = self.DeclareDiscreteState(1)
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(config.cycle_duration, self.evaluation_delay, self._update)
+        # The outputs depend on the last cycle's result only (not on time or the input):
+        # told so, Drake does not invalidate them at every step.
+        result = {self.discrete_state_ticket(self._result)}
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()),
-            self._calc_pose,
+            self._calc_pose, prerequisites_of_calc=result,
         )
-        self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid)
-        self.DeclareVectorOutputPort("slot_times", NUM_SLOTS, self._calc_slot_times)
-        self.DeclareVectorOutputPort("diode_signals", _SIGNALS, self._calc_signals)
-        self.DeclareVectorOutputPort("cycle_counts", 2, self._calc_counts)
+        self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid, prerequisites_of_calc=result)
+        self.DeclareVectorOutputPort("slot_times", NUM_SLOTS, self._calc_slot_times, prerequisites_of_calc=result)
+        self.DeclareVectorOutputPort("diode_signals", _SIGNALS, self._calc_signals, prerequisites_of_calc=result)
+        self.DeclareVectorOutputPort("cycle_counts", 2, self._calc_counts, prerequisites_of_calc=result)
 
     @property
     def config(self) -> StereoCameraConfig:
