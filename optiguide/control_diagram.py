@@ -26,7 +26,7 @@ from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import reference_cell
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
 from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
-from optiguide.station import Station, build_can_station, build_station
+from optiguide.station import CAMERA_RECORD_SAMPLES, Station, build_can_station, build_station
 from optiguide.systems.control import (
     CorrectionAccumulator,
     Deadband,
@@ -129,13 +129,15 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
 # The closed-loop run's logged signals and their sizes, every control period (see
 # _add_logger).
 LOGGED_SIGNALS = (("joints", 7), ("slide", 1), ("ik_status", 3), ("position_commanded", 7),
-                  ("correction", 6), ("object_pose_estimate", 6))
+                  ("correction", 6), ("object_pose_estimate", 6), ("correction_cycle_counts", 3),
+                  ("last_cycle", 7))
 
 
 def _add_logger(builder, cell, systems, control_period: float):
     """The compiled log sink of the closed-loop run: every control period the cell's
-    joints and slide, the IK's status and output, the correction C and the estimate
-    X_BO,est (a sink publishes at t what a discrete update at t would read), one
+    joints and slide, the IK's status and output, the correction C, the estimate
+    X_BO,est, the correction's cycle counts and its view of the last camera cycle
+    (a sink publishes at t what a discrete update at t would read), one
     multiplexed vector (a sink's publish costs more than copying a longer vector).
     The rows of its log follow LOGGED_SIGNALS."""
     s = systems
@@ -146,6 +148,8 @@ def _add_logger(builder, cell, systems, control_period: float):
         "position_commanded": s["inverse_kinematics"].GetOutputPort("position_commanded"),
         "correction": s["correction"].GetOutputPort("correction_target"),
         "object_pose_estimate": s["correction"].GetOutputPort("object_pose_estimate"),
+        "correction_cycle_counts": s["correction"].GetOutputPort("cycle_counts"),
+        "last_cycle": s["correction"].GetOutputPort("last_cycle"),
     }
     mux = builder.AddNamedSystem("logged_signals", Multiplexer([size for _, size in LOGGED_SIGNALS]))
     for i, (signal, _) in enumerate(LOGGED_SIGNALS):
@@ -203,7 +207,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         disturbances=Disturbances() if scenario.camera.disturbances == "default" else Disturbances.none(),
         estimator=scenario.camera.estimator,
     )
-    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(camera_config, scenario.camera.seed))
+    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
+        camera_config, scenario.camera.seed, record_length=CAMERA_RECORD_SAMPLES))
     builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 
@@ -245,6 +250,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
     connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
     connect(camera.GetOutputPort("pose_valid"), s["correction"].GetInputPort("pose_valid"))
+    connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["correction"].GetInputPort("delta_pose"))
     if not console:
         connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
                 s["correction"].GetInputPort("visual_loop_enabled"))

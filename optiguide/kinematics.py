@@ -153,8 +153,6 @@ def forward_kinematics(q, params: DHParameters | None = None) -> np.ndarray:
     return joint_frames(q, params)[-1]
 
 
-
-
 def end_effector_pose_vector(q, params: DHParameters | None = None) -> np.ndarray:
     """P = pose_vector(forward_kinematics(q)) in one compiled call (the FK block's work
     every control period)."""

@@ -132,8 +132,10 @@ class Station:
 
 
 def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
-                  publish_period: float = 0.01) -> Station:
-    """Builds the simulated cell of ``scenario``; see the module docstring."""
+                  publish_period: float = 0.01, camera_record: bool = True) -> Station:
+    """Builds the simulated cell of ``scenario``; see the module docstring.
+    ``camera_record=False`` leaves out the camera's 1 ms record (and its output port):
+    for measuring what the record costs (scripts/benchmark_sim.py)."""
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap"), builder
@@ -209,7 +211,8 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     builder.Connect(plant.get_state_output_port(slide), slide_state.get_input_port())
     builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
-    _add_camera_samples(builder, robot_state.get_output_port(0), slide_state.get_output_port(0), poses)
+    if camera_record:
+        _add_camera_samples(builder, robot_state.get_output_port(0), slide_state.get_output_port(0), poses)
 
     visualizer = None
     if meshcat is not None:
@@ -275,7 +278,7 @@ class _CellPoses(LeafSystem):
     parameters, and the slide's pose along its axis.
 
     Computed from the state vectors rather than from the plant's body-poses list: the
-    camera asks for both every millisecond, and turning that list into Python objects
+    camera once asked for both every millisecond, and turning that list into Python objects
     cost ~30 us a time. ``tests/test_station.py`` checks that this is the plant's EE pose.
 
     Input  position_measured (7) [rad]; slide_position (1) [m]
@@ -299,7 +302,7 @@ class _CellPoses(LeafSystem):
                                        prerequisites_of_calc={self._q.ticket()})
         self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object,
                                        prerequisites_of_calc={self._slide.ticket()})
-        self.DeclareVectorOutputPort("object_to_end_effector_samples", CAMERA_RECORD_SAMPLES * 12,
+        self.DeclareVectorOutputPort("object_to_end_effector_samples", CAMERA_RECORD_SAMPLES * POSE_SAMPLE_SIZE,
                                      self._calc_samples, prerequisites_of_calc={self._recent.ticket()})
 
     def _calc_ee(self, context, output):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optiguide.camera.stereo_camera import process_cycle, sample
+from optiguide.camera.stereo_camera import accumulate_samples, process_cycle
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 
 
@@ -27,27 +27,29 @@ def main() -> None:
     run_stationary(0.2, config, X_BE, X_BO)  # untimed: compiles or loads the kernels
     seconds = [run_stationary(arguments.duration, config, X_BE, X_BO).wall_time / arguments.duration
                for _ in range(arguments.repeats)]
-    # The pieces: one A/D sample (compiled) and one cycle's processing (numpy).
-    X_OE = np.linalg.inv(X_BO) @ X_BE
-    noise = np.zeros((2, 3))
-    n = 20000
+    # The pieces: one cycle's 100 A/D samples (one compiled call) and the cycle's
+    # processing (background compensation, triangulation, pose).
+    X_OE = np.repeat((np.linalg.inv(X_BO) @ X_BE)[None], config.samples_per_cycle, 0)
+    noise = np.zeros((config.samples_per_cycle, 2, 3))
+    n = 2000
     start = time.perf_counter()
     for k in range(n):
-        sample(k * 0.001, k, X_OE, config, noise)
-    sample_us = (time.perf_counter() - start) / n * 1e6
-    means = np.array([[sample(0.010 + 0.02 * slot, 10 + 20 * slot, X_OE, config, noise)[c]
-                       for slot in range(5)] for c in range(2)])
+        sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
+        accumulate_samples(k * config.samples_per_cycle, X_OE, noise, config, sums, counts, np.zeros(5))
+    samples_us = (time.perf_counter() - start) / n * 1e6
+    means = sums / counts[None, :, None]
     start = time.perf_counter()
     for _ in range(2000):
         process_cycle(means, config)
     cycle_us = (time.perf_counter() - start) / 2000 * 1e6
     result = {
         "what": "StereoCameraSystem alone, default noise, fixed pose: each 100 ms cycle's 100 A/D "
-                "samples (1 ms apart) evaluated at once at the cycle's end",
+                "samples (1 ms apart) evaluated at once, 0.5 ms after the cycle's end; the pieces: "
+                "cycle_samples_us (the 100 samples, one compiled call) and process_cycle_us",
         "wall_seconds_per_simulated_second": seconds,
         "median_wall_seconds_per_simulated_second": float(np.median(seconds)),
         "microseconds_per_simulated_millisecond": float(np.median(seconds) * 1e3),
-        "sample_function_us": sample_us,
+        "cycle_samples_us": samples_us,
         "process_cycle_us": cycle_us,
         "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
     }

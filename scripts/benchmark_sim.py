@@ -1,20 +1,25 @@
 #!/usr/bin/env python
 """Real-time factors, measured in one run, without Meshcat:
 
-* the closed-loop diagram (Exp. 1, its whole slide program by default: TG1's approach,
-  the visual loop switched on, C -> B -> A -> B);
-* the simulated cell alone making the *same motions*: the station replaying the IK
-  output of an earlier run of the same (deterministic) scenario from a compiled
-  trajectory source, the slide on the same program. The closed loop over this is what
-  the controller's blocks cost: the issue's measure (all Python blocks at most a quarter
-  of the plant: ratio >= 0.8);
-* the simulated cell alone with the robot holding its start pose (less work for the
-  plant than a moving arm: the lower bound of the cell's cost).
+* ``closed``: the closed-loop diagram (Exp. 1, its whole slide program by default: TG1's
+  approach, the visual loop switched on, C -> B -> A -> B);
+* ``replay``: the simulated cell alone making the *same motions*: the station replaying
+  the IK output of an earlier run of the same (deterministic) scenario from a compiled
+  trajectory source, the slide on the same program, with the camera's 1 ms sample
+  record as the station builds it;
+* ``replay_without_record``: the same without that record, which exists only to feed
+  the camera: the cell as it would be without a camera;
+* ``rest``: the cell (with the record) with the robot holding its start pose (less work
+  for the plant than a moving arm).
 
-The three simulators advance in turns, ``--chunk`` simulated seconds at a time, each
-turn timed on its own. This VM's speed drifts by +-15 % from one 10 s run to the next;
-turns of 0.1 s expose all three to the same drift, so their ratios are stable where
-ratios of separate runs are not. Each repeat builds all three afresh.
+closed / replay is the issue's measure with the record counted as part of the cell;
+closed / replay_without_record charges the record to the camera. Goal >= 0.8 (all
+Python blocks together at most a quarter of the cell).
+
+The simulators advance in turns, ``--chunk`` simulated seconds at a time, each turn
+timed on its own. This VM's speed drifts by +-15 % from one 10 s run to the next; turns
+of 0.1 s expose all of them to the same drift, so their ratios are stable where ratios
+of separate runs are not. Each repeat builds all of them afresh.
 
 Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
@@ -96,6 +101,9 @@ def _rest_simulator(scenario, slide_start_time):
     return simulator
 
 
+NAMES = ("closed", "replay", "replay_without_record", "rest")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
@@ -123,14 +131,15 @@ def main() -> None:
     repeats = []
     for repeat in range(arguments.repeats):
         closed, control = _closed_loop_simulator(scenario)
-        # The IK output logged at t_k was commanded from t_k - period on.
-        replay, _, replay_joints = replay_simulator(scenario, signals["time"] - period,
-                                                    signals["position_commanded"], slide_start)
-        rest = _rest_simulator(scenario, slide_start)
-        wall = {"closed": 0.0, "replay": 0.0, "rest": 0.0}
+        replay, _, replay_joints = replay_simulator(scenario, signals["time"], signals["position_commanded"],
+                                                    slide_start, period)
+        bare_replay, _, _ = replay_simulator(scenario, signals["time"], signals["position_commanded"],
+                                             slide_start, period, camera_record=False)
+        simulators = dict(zip(NAMES, (closed, replay, bare_replay, _rest_simulator(scenario, slide_start))))
+        wall = dict.fromkeys(NAMES, 0.0)
         for turn in range(1, turns + 1):
             t = turn * arguments.chunk
-            for name, simulator in (("closed", closed), ("replay", replay), ("rest", rest)):
+            for name, simulator in simulators.items():
                 start = time.perf_counter()
                 simulator.AdvanceTo(t)
                 wall[name] += time.perf_counter() - start
@@ -140,12 +149,16 @@ def main() -> None:
         deviation = _replay_deviation(log.sample_times(), log.data().T, signals)
         repeats.append({**{f"{name}_real_time_factor": f for name, f in factors.items()},
                         "closed_over_replay": factors["closed"] / factors["replay"],
+                        "closed_over_replay_without_record": factors["closed"] / factors["replay_without_record"],
                         "closed_over_rest": factors["closed"] / factors["rest"],
                         "replay_max_joint_deviation_deg": deviation})
+        r = repeats[-1]
         print(f"repeat {repeat + 1}: real-time factors closed loop {factors['closed']:.2f}, cell replaying "
-              f"its motion {factors['replay']:.2f}, cell at rest {factors['rest']:.2f}; closed/replay "
-              f"{repeats[-1]['closed_over_replay']:.3f} (replay within {deviation:.3f} deg of the closed loop)")
-        del closed, control, replay, rest
+              f"its motion {factors['replay']:.2f} (without the camera's record "
+              f"{factors['replay_without_record']:.2f}), cell at rest {factors['rest']:.2f}; closed/replay "
+              f"{r['closed_over_replay']:.3f}, without the record {r['closed_over_replay_without_record']:.3f} "
+              f"(replay within {deviation:.2g} deg of the closed loop)")
+        del simulators, closed, control, replay, bare_replay
     bare = bare_plant_step_us()
     print(f"bare plant (arm + slide, SAP with PD, fixed inputs): {bare:.0f} us per 1 ms step")
 
@@ -156,20 +169,18 @@ def main() -> None:
     result = {
         "what": "real-time factors of the closed-loop diagram and of the simulated cell alone "
                 "(MultibodyPlant 1 ms SAP with joint PD and gravity compensation, PowerCube ramp "
-                "as a 1 ms Python LeafSystem over a numba kernel, slide program, the camera's "
-                "compiled sample record), advancing in turns; no Meshcat",
+                "as a 1 ms Python LeafSystem over a numba kernel, slide program; with and without "
+                "the camera's compiled 1 ms sample record), advancing in turns; no Meshcat",
         "scenario": scenario.name,
         "simulated_time_s": simulated,
         "turn_s": arguments.chunk,
         "repeats": repeats,
-        "closed_loop_real_time_factor_median": median("closed_real_time_factor"),
-        "cell_replaying_real_time_factor_median": median("replay_real_time_factor"),
-        "cell_at_rest_real_time_factor_median": median("rest_real_time_factor"),
+        "median_real_time_factors": {name: median(f"{name}_real_time_factor") for name in NAMES},
         "closed_loop_over_cell_replaying": median("closed_over_replay"),
+        "closed_loop_over_cell_replaying_without_record": median("closed_over_replay_without_record"),
         "closed_loop_over_cell_at_rest": median("closed_over_rest"),
         "microseconds_per_1ms_step_median": {
-            name: 1e6 * simulated / median(f"{name}_real_time_factor") / steps
-            for name in ("closed", "replay", "rest")},
+            name: 1e6 * simulated / median(f"{name}_real_time_factor") / steps for name in NAMES},
         "bare_plant_microseconds_per_step": bare,
         "machine": {
             "platform": platform.platform(),
@@ -182,11 +193,13 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     us = result["microseconds_per_1ms_step_median"]
-    print(f"medians: closed loop {result['closed_loop_real_time_factor_median']:.2f} ({us['closed']:.0f} us "
-          f"per 1 ms step); cell replaying the same motion {result['cell_replaying_real_time_factor_median']:.2f} "
-          f"({us['replay']:.0f} us), closed/replay {result['closed_loop_over_cell_replaying']:.3f}; cell at rest "
-          f"{result['cell_at_rest_real_time_factor_median']:.2f} ({us['rest']:.0f} us), closed/rest "
-          f"{result['closed_loop_over_cell_at_rest']:.3f}; wrote {out}")
+    factor = result["median_real_time_factors"]
+    print(f"medians: closed loop {factor['closed']:.2f} ({us['closed']:.0f} us per 1 ms step); cell replaying "
+          f"the same motion {factor['replay']:.2f} ({us['replay']:.0f} us), closed/replay "
+          f"{result['closed_loop_over_cell_replaying']:.3f}; without the camera's record "
+          f"{factor['replay_without_record']:.2f} ({us['replay_without_record']:.0f} us), closed/that "
+          f"{result['closed_loop_over_cell_replaying_without_record']:.3f}; cell at rest {factor['rest']:.2f} "
+          f"({us['rest']:.0f} us), closed/rest {result['closed_loop_over_cell_at_rest']:.3f}; wrote {out}")
 
 
 def _replay_deviation(times, joints, signals) -> float:

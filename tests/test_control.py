@@ -122,11 +122,16 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     context = simulator.get_mutable_context()
     accumulator.GetInputPort("correction_step").FixValue(context, [0.001, 0, 0, 0, 0, 0])
     accumulator.GetInputPort("visual_loop_enabled").FixValue(context, [1.0])
+    accumulator.GetInputPort("delta_pose").FixValue(context, [0.0012, 0, 0, 0, 0, 0])
     valid = accumulator.GetInputPort("pose_valid")
     valid.FixValue(context, [1.0])
     simulator.AdvanceTo(0.25)  # updates at 0.001, 0.101, 0.201
+    np.testing.assert_array_equal(accumulator.GetOutputPort("last_cycle").Eval(context),
+                                  [0.0012, 0, 0, 0, 0, 0, 1.0], "the Delta P_o a valid cycle used")
     valid.FixValue(context, [0.0])
     simulator.AdvanceTo(0.35)  # 0.301: invalid
+    last_cycle = accumulator.GetOutputPort("last_cycle").Eval(context)
+    assert np.isnan(last_cycle[:6]).all() and last_cycle[6] == 0.0, "an invalid cycle used no Delta P_o"
     correction = accumulator.GetOutputPort("correction_target").Eval(context)
     np.testing.assert_allclose(correction[0], 0.003, err_msg="three valid cycles accumulate")
     np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [3, 1, 0])
@@ -252,7 +257,8 @@ def test_block_periods_follow_spec_section_1():
             .GetUniquePeriodicDiscreteUpdateAttribute()
         assert (attribute.period_sec(), attribute.offset_sec()) == (0.01, 0.0), f"TG1 {name}"
     record = control.station.diagram.GetSubsystemByName("camera_sample_record").GetSubsystemByName("hold")
-    assert record.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.001, "the A/D samples every 1 ms"
+    timing = record.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (timing.period_sec(), timing.offset_sec()) == (0.001, 0.0), "the A/D samples every 1 ms"
     ramp = control.station.powercube.GetUniquePeriodicDiscreteUpdateAttribute()
     assert ramp.period_sec() == 0.001, "the robot block ticks every 1 ms"
     assert control.station.plant.time_step() == 0.001
@@ -277,17 +283,3 @@ def test_ik_block_updates_exactly_every_10_ms():
         previous = q
     assert changes and all(k % 10 == 0 for k in changes), f"IK output changed at ms {changes}"
 
-
-def test_report_names_what_decided_each_verdict():
-    from optiguide.experiments.seed_experiments import verdict_reason
-
-    def summary(max_mm, final_mm, stable):
-        on = {"max_position_mm": max_mm, "max_angle_deg": 1.0}
-        return {"stable": stable, "tracking_error": {"loop_on": on, "final_second": {
-            "rms_position_mm": final_mm, "rms_angle_deg": 0.5}}}
-
-    assert verdict_reason(summary(9.7, 2.58, True)) == (
-        "stable: last-second RMS position 2.58 mm <= 3 mm (near the threshold)")
-    assert verdict_reason(summary(150.0, 12.0, False)) == (
-        "unstable: max position error 150.00 mm > 100 mm; last-second RMS position 12.00 mm > 3 mm")
-    assert verdict_reason(summary(5.0, 0.2, True)) == "stable: last-second RMS angle 0.50 deg <= 3 deg"

@@ -114,6 +114,20 @@ def test_an_injected_fault_halts_names_the_module_and_writes_the_logs(tmp_path, 
     assert len(frames) == report["counters"]["frames_sent"] + report["counters"]["frames_received"]
 
 
+def test_a_halt_inside_the_first_control_period_is_reported(tmp_path, capsys):
+    # The loop stops mid-period, before the log sink's first sample of the run.
+    out = tmp_path / "hil"
+    code = main(["hil", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--stepped", "--quiet",
+                 "--duration", "0.5", "--fault", "error:3@0.002"])
+    printed = capsys.readouterr()
+    assert code == 3, printed.out + printed.err
+    assert "HALT: module 3 reports NOT_OK" in printed.out and "Traceback" not in printed.out + printed.err
+    report = json.loads((out / "hil_report.json").read_text())
+    assert report["outcome"] == "halted"
+    loop = report["closed_loop"]
+    assert 0.0 < loop["simulated_time_s"] < 0.01, "the summary covers what ran before the HALT"
+
+
 def test_ctrl_c_halts_every_module(tmp_path, monkeypatch):
     original = driver_module.PowerCubeBusDriver.tick
 

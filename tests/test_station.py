@@ -241,3 +241,24 @@ def _replay_commands(html: str) -> bytes:
     blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
     assert blobs, "no embedded Meshcat commands"
     return b"".join(base64.b64decode(blob) for blob in blobs)
+
+
+def test_the_cell_alone_replays_a_closed_loop_run_exactly(tmp_path):
+    """The benchmark's baseline (scripts/benchmark_sim.py): the station replaying a
+    closed-loop run's logged IK output makes the same motion, joint for joint."""
+    from optiguide.experiments.closed_loop import run_closed_loop
+    from optiguide.experiments.station_run import replay_simulator
+
+    scenario = load_scenario(EXPERIMENT_1)
+    summary = run_closed_loop(scenario, out_dir=tmp_path, progress=False, end_time=2.0)
+    signals = np.load(tmp_path / "signals.npz")
+    simulator, _, joints = replay_simulator(scenario, signals["time"], signals["position_commanded"],
+                                            summary["visual_loop_on_at_s"], scenario.controller.period)
+    simulator.AdvanceTo(2.0)
+    log = joints.FindLog(simulator.get_context())
+    replayed = log.data().T[np.searchsorted(log.sample_times(), signals["time"])]
+    assert np.ptp(signals["joints"], axis=0).max() > np.radians(5.0), "the arm must move (TG1's approach)"
+    # All but the run's final instant: there the two runs' last samples come one plant
+    # step apart (how each run's final AdvanceTo ends), not from a different motion.
+    np.testing.assert_allclose(replayed[:-1], signals["joints"][:-1], rtol=0, atol=1e-12,
+                               err_msg="the replay must make the closed loop's motion")

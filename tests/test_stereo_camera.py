@@ -1,5 +1,7 @@
 """The stereo camera LeafSystem and its light model (SPEC §5)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
@@ -8,7 +10,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from optiguide.camera.psd import PsdConfig, background_compensation
-from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig, process_cycle, sample
+from optiguide.camera.stereo_camera import (
+    Disturbances,
+    StereoCameraConfig,
+    is_settled,
+    process_cycle,
+    sample,
+    slot_of_sample,
+)
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 from optiguide.kinematics import rotation_vector
 from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
@@ -152,22 +161,24 @@ class _PoseProbe(LeafSystem):
         self.seen[int(round(context.get_time() / 0.001))] = X_OE
 
 
-def test_slot_batches_equal_sampling_the_moving_cell_every_millisecond():
-    """The camera evaluates a cycle's A/D samples at the cycle's end from the station's
+def test_cycle_batches_equal_sampling_the_moving_cell_every_millisecond():
+    """The camera evaluates a cycle's A/D samples after the cycle from the station's
     1 ms record: the result must be what sampling the cell at each millisecond gives.
     Reference: a 1 ms probe's view of the cell, fed sample by sample to the light model
-    with the camera's noise, for the cycle in which the object passes B at 50 mm/s (the
-    robot at its home pose, so the diodes are in view)."""
+    with the camera's noise, for every cycle of the object's approach to B at 50 mm/s
+    (the robot at its home pose; the diodes come into view). Every cycle: in about one
+    in six, k * 0.1 s and 100 k * 0.001 s differ in their last bit."""
     from optiguide.control_diagram import build_control_diagram
     from optiguide.scenario import load_scenario
-    from optiguide.station import build_station
+    from optiguide.station import CAMERA_RECORD_SAMPLES, build_station
 
-    scenario = load_scenario("diagrams/experiment1.yaml")
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / "experiment1.yaml")
     camera_config = build_control_diagram(scenario, logging=False).systems["stereo_camera"].config
     builder = DiagramBuilder()
     station = build_station(scenario, slide_start_time=0.0)
     cell = builder.AddNamedSystem("station", station.diagram)
-    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(camera_config, seed=3))
+    camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
+        camera_config, seed=3, record_length=CAMERA_RECORD_SAMPLES))
     probe = builder.AddNamedSystem("probe", _PoseProbe())
     builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
@@ -179,23 +190,42 @@ def test_slot_batches_equal_sampling_the_moving_cell_every_millisecond():
     context = simulator.get_mutable_context()
     station.initialize(context, scenario.q_start)
     diagram.GetInputPort("position_commanded").FixValue(context, scenario.q_start)
-    # The cycle in which the object, on its way C -> B at 50 mm/s, is 5 mm short of B.
-    program = station.slide_trajectory
-    cycle = next(n for n in range(400) if program.position(n * 0.1) >= -0.005)
-    simulator.AdvanceTo((cycle + 1) * 0.1 + 0.0008)
     camera_context = camera.GetMyContextFromRoot(context)
-    assert camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0, "the diodes must be in view"
-    first, last = probe.seen[100 * cycle], probe.seen[100 * cycle + 99]
-    moved = np.linalg.norm(last[:3, 3] - first[:3, 3])
-    assert moved > 1e-3, f"E must move relative to O during the cycle (moved {moved * 1e3:.3f} mm)"
-    sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
-    noise = np.random.default_rng([3, cycle]).standard_normal((100, 2, 3))
-    for m in range(100):
-        index = 100 * cycle + m
-        slot, within = divmod(m, 20)
-        if within >= camera_config.first_settled_sample:
-            sums[:, slot] += sample(index * 0.001, index, probe.seen[index], camera_config, noise[m])
-            counts[slot] += 1
-    signals = camera.GetOutputPort("diode_signals").Eval(camera_context)
-    np.testing.assert_allclose(signals[:30].reshape(2, 5, 3), sums / counts[None, :, None], rtol=0, atol=1e-9,
-                               err_msg="one moving cycle's raw slot means (V)")
+    # Until the object is 5 mm short of B (C -> B at 50 mm/s).
+    program = station.slide_trajectory
+    last = next(n for n in range(400) if program.position(n * 0.1) >= -0.005)
+    valid, misaligned_instants = 0, 0
+    for cycle in range(last + 1):
+        simulator.AdvanceTo((cycle + 1) * 0.1 + 0.0008)  # the camera reads 0.5 ms after the end
+        misaligned_instants += (cycle + 1) * 0.1 != (100 * (cycle + 1)) * 0.001
+        valid += camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0
+        sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
+        noise = np.random.default_rng([3, cycle]).standard_normal((100, 2, 3))
+        for m in range(100):
+            index = 100 * cycle + m
+            slot, within = slot_of_sample(index, camera_config)
+            if is_settled(within, camera_config):
+                sums[:, slot] += sample(index * 0.001, index, probe.seen[index], camera_config, noise[m])
+                counts[slot] += 1
+        signals = camera.GetOutputPort("diode_signals").Eval(camera_context)
+        np.testing.assert_allclose(signals[:30].reshape(2, 5, 3), sums / counts[None, :, None], rtol=0,
+                                   atol=1e-9, err_msg=f"cycle {cycle}'s raw slot means (V)")
+    first, final = probe.seen[100 * last], probe.seen[100 * last + 99]
+    assert np.linalg.norm(final[:3, 3] - first[:3, 3]) > 1e-3, "E moves relative to O within a cycle"
+    assert valid >= 3 and misaligned_instants >= 5, (valid, misaligned_instants)
+
+
+@pytest.mark.parametrize("start, counts_after_first, counts_after_second", [
+    (0.05, [1.0, 1.0], [2.0, 1.0]),    # starts mid-cycle: that cycle is partial, hence invalid
+    (0.1003, [0.0, 0.0], [1.0, 0.0]),  # starts after cycle 0 ended, before its evaluation
+])
+def test_a_run_that_starts_late_counts_only_its_own_cycles(start, counts_after_first, counts_after_second):
+    config, X_BE, X_BO = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0))
+    camera, simulator, context = _camera_context(config, X_BE, X_BO)
+    context.SetTime(start)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.1008)
+    assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == counts_after_first
+    simulator.AdvanceTo(0.2008)
+    assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == counts_after_second
+    assert camera.GetOutputPort("pose_valid").Eval(context)[0] == 1.0, "the first whole cycle is valid"

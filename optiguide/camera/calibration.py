@@ -80,10 +80,8 @@ from optiguide.camera.stereo_camera import (
     NUM_DIODES,
     NUM_SLOTS,
     StereoCameraConfig,
-    is_settled,
+    accumulate_samples,
     process_cycle,
-    sample,
-    slot_of_sample,
 )
 from optiguide.cell import transform
 
@@ -231,16 +229,9 @@ class CameraCycles:
         config = self.config
         per_cycle = config.samples_per_cycle
         noise = self.rng.standard_normal((per_cycle, NUM_CAMERAS, 3))
-        sums = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3))
-        counts = np.zeros(NUM_SLOTS)
-        first = self.cycles_run * per_cycle
-        for n in range(per_cycle):
-            index = first + n
-            slot, within = slot_of_sample(index, config)
-            if not is_settled(within, config):
-                continue
-            sums[:, slot] += sample(index * config.sample_period, index, X_OE, config, noise[n])
-            counts[slot] += 1
+        sums, counts = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS)
+        accumulate_samples(self.cycles_run * per_cycle, np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, 0),
+                           noise, config, sums, counts, np.zeros(NUM_SLOTS))
         self.cycles_run += 1
         return process_cycle(sums / counts[None, :, None], config)
 

@@ -1,6 +1,7 @@
 """The PSD stereo camera of the seed (ch. 3, 6): what both chips see at one A/D sample,
-and what one 100 ms camera cycle makes of its samples. Pure numpy; the LeafSystem
-(:mod:`optiguide.systems.stereo_camera`) only keeps the slot sums in its Context.
+and what one 100 ms camera cycle makes of its samples. Pure numpy and numba; the
+LeafSystem (:mod:`optiguide.systems.stereo_camera`) evaluates each cycle's samples at
+once and keeps the last cycle's result in its Context.
 
 Timing (seed §3, §6.4; SPEC §5.2): the diodes are lit one after another for 20 ms each,
 then a 20 ms pause: a 100 ms cycle. The A/D samples every 1 ms; a slot's value is the
@@ -98,7 +99,7 @@ class StereoCameraConfig:
     def __post_init__(self):
         object.__setattr__(self, "p_EL", check_diode_layout(self.p_EL))
         object.__setattr__(self, "packed", _packed(self))
-        # Derived counts, computed once: the 1 ms A/D update asks for them every sample.
+        # Derived counts, computed once (the camera's update asks for them every cycle).
         object.__setattr__(self, "samples_per_slot", int(round(self.slot_duration / self.sample_period)))
         object.__setattr__(self, "samples_per_cycle", NUM_SLOTS * self.samples_per_slot)
         # The first settled sample within a slot (the same rule as is_settled).

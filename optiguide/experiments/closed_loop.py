@@ -66,7 +66,7 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     if control.logger is None:
         raise ValueError("run_closed_loop needs a control diagram built with logging")
     # The loop only advances (and paces, and asks whether to stop): the signals are logged
-    # inside the diagram by compiled sinks, so the run pays no Python per logged sample.
+    # inside the diagram by a compiled sink, so the run pays no Python per logged sample.
     bar = None
     if progress:
         from tqdm import tqdm
@@ -84,8 +84,14 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     wall_time = time.perf_counter() - wall_start
     if bar is not None:
         bar.close()
-    signals = _logged_signals(control, context, stopped_at if stopped_at is not None else steps * period,
-                              period)
+    if stopped_at is not None:
+        # Stopped inside a control period (a HALT mid-way): the sink has not sampled the
+        # state the run ended in; log it now, as the old per-period reads did.
+        log_context = control.logger.GetMyContextFromRoot(context)
+        times = control.logger.FindLog(context).sample_times()
+        if len(times) == 0 or times[-1] < context.get_time() - 1e-12:
+            control.logger.ForcedPublish(log_context)
+    signals = _logged_signals(control, context, period)
     signals["segment"] = np.array([program.segment_label(t) for t in signals["time"]])
     systems = control.systems
 
@@ -112,15 +118,18 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     return summary
 
 
-def _logged_signals(control, context, end_time: float, period: float) -> dict:
-    """The sink's log from the first control period to ``end_time``, and what follows
-    from it: the tracking error (the true EE relative to the true object against the set
-    pose, from the logged joints and slide) and the object estimate along the slide.
-    Per control period: time, slide, joints, IK output (position_commanded) and
+def _logged_signals(control, context, period: float) -> dict:
+    """The sink's log after the start (the row at t = 0 is the initial state, not a
+    sample of the run; kept only if it is all there is), and what follows from it: the
+    tracking error (the true EE relative to the true object against the set pose, from
+    the logged joints and slide) and the object estimate along the slide. Per control
+    period: time, slide, joints, IK output (position_commanded) and
     iterations/residual/converged, correction, estimate, error."""
     log = control.logger.FindLog(context)
     times = log.sample_times()
-    keep = (times > 0.5 * period) & (times < end_time + 0.5 * period)
+    keep = times > 0.5 * period
+    if not keep.any():
+        keep[-1] = True
     logged, start = {}, 0
     for signal, size in LOGGED_SIGNALS:
         logged[signal] = log.data()[start:start + size, keep].T.copy()
@@ -134,6 +143,9 @@ def _logged_signals(control, context, end_time: float, period: float) -> dict:
     direction = cell.X_BO_at_origin[:3, 0]
     origin = cell.X_BO_at_origin[:3, 3]
     status = logged["ik_status"]
+    # Per camera cycle: the rows where the correction's cycle count moved.
+    cycles = logged["correction_cycle_counts"].sum(axis=1)
+    new_cycle = np.flatnonzero(np.diff(np.r_[0.0, cycles]) > 0)
     return {
         "time": times[keep],
         "slide": slide,
@@ -145,6 +157,11 @@ def _logged_signals(control, context, end_time: float, period: float) -> dict:
         "ik_residual": status[:, 1],
         "ik_converged": status[:, 2],
         "correction": logged["correction"],
+        # The control period in which each camera cycle reached the correction, the
+        # Delta P_o it used (NaN: not used) and the camera's valid flag.
+        "cycle_time": times[keep][new_cycle],
+        "delta_pose": logged["last_cycle"][new_cycle, :6],
+        "camera_valid": logged["last_cycle"][new_cycle, 6],
     }
 
 

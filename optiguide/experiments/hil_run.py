@@ -216,6 +216,13 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     quiet = dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, can=can_config))
     with tempfile.TemporaryDirectory() as directory:
         run_hil(quiet, Path(directory), realtime=False, progress=False, end_time=duration, _warm=False)
+    # The triangulation runs only once a diode is seen by both cameras, seconds into a
+    # run (~5 ms for its first call): load it now.
+    from optiguide.camera.optics import TABLE_6_1
+    from optiguide.camera.pose_estimation import triangulate
+    from optiguide.cell import camera_poses_in_object
+
+    triangulate(np.zeros((4, 2)), np.zeros((4, 2)), TABLE_6_1, camera_poses_in_object())
 
 
 def _raise_terminated(signum, frame):

@@ -1,7 +1,6 @@
 """The simulated cell on its own: the robot holds its start pose while the slide runs
-its program, or replays joint commands recorded elsewhere (a closed-loop run's IK
-output: the same motion without the controller). Used by ``scripts/station_replay.py``
-and ``scripts/benchmark_sim.py``."""
+its program, or replays a closed-loop run's recorded IK output (the same motion without
+the controller). Used by ``scripts/station_replay.py`` and ``scripts/benchmark_sim.py``."""
 
 from __future__ import annotations
 
@@ -72,25 +71,31 @@ def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0
     return StationRun(station, context.get_time(), wall_time)
 
 
-def replay_simulator(scenario: Scenario, times, position_commanded, slide_start_time: float,
-                     log_period: float = 0.01):
-    """The station alone, its robot commanded by a recording: ``position_commanded[k]``
-    (n, 7) [rad] held from ``times[k]`` (n) [s] on, ``scenario.q_start`` before the first,
-    from a compiled TrajectorySource. With a closed-loop run's IK output and its
-    ``slide_start_time``, the cell makes the same motions as in that run, without a
-    controller block: the cost of the cell itself. The joints are logged every
-    ``log_period`` (a compiled sink) so that the motion can be compared.
+def replay_simulator(scenario: Scenario, logged_times, position_commanded, slide_start_time: float,
+                     control_period: float, log_period: float = 0.01, camera_record: bool = True):
+    """The station alone, its robot commanded by a closed-loop run's recorded IK output:
+    with that run's ``slide_start_time`` the cell makes the same motions, without a
+    controller block (the cost of the cell itself).
+
+    ``position_commanded[k]`` (n, 7) [rad] is the IK output as the run's log sink saw it
+    at ``logged_times[k]``: the IK set it at the control tick before, and the robot block
+    (1 ms) took it up one robot tick after that tick (at the tick itself it still read
+    the old value). A compiled TrajectorySource holds each command from half a robot
+    tick after the IK's tick, so that it changes between two robot ticks, never on one;
+    ``scenario.q_start`` before the first. The joints are logged every ``log_period``;
+    ``camera_record`` as in :func:`~optiguide.station.build_station`.
 
     Returns (simulator, initialised at rest at q_start; station; the joints' sink)."""
-    times = np.asarray(times, dtype=float)
+    times = np.asarray(logged_times, dtype=float)
     commands = np.asarray(position_commanded, dtype=float)
     if commands.shape != (len(times), 7) or len(times) == 0 or np.any(np.diff(times) <= 0.0):
         raise ValueError("replay_simulator needs increasing times (n) and commands (n, 7)")
     builder = DiagramBuilder()
-    station = build_station(scenario, slide_start_time=slide_start_time)
+    station = build_station(scenario, slide_start_time=slide_start_time, camera_record=camera_record)
     cell = builder.AddNamedSystem("station", station.diagram)
-    breaks = np.concatenate([[0.0], times]) if times[0] > 0.0 else times
-    samples = np.vstack([scenario.q_start, commands]) if times[0] > 0.0 else commands
+    robot_tick = station.powercube.GetUniquePeriodicDiscreteUpdateAttribute().period_sec()
+    breaks = np.concatenate([[0.0], times - control_period + 0.5 * robot_tick])
+    samples = np.vstack([scenario.q_start, commands])
     source = builder.AddNamedSystem(
         "recorded_commands", TrajectorySource(PiecewisePolynomial.ZeroOrderHold(breaks, samples.T)))
     builder.Connect(source.get_output_port(), cell.GetInputPort("robot.position_commanded"))
@@ -100,24 +105,3 @@ def replay_simulator(scenario: Scenario, times, position_commanded, slide_start_
     station.initialize(simulator.get_mutable_context(), scenario.q_start)
     simulator.Initialize()
     return simulator, station, joints
-
-
-def run_station_replay(scenario: Scenario, times, position_commanded, slide_start_time: float,
-                       duration: float, log_period: float = 0.01) -> "ReplayRun":
-    """Runs :func:`replay_simulator` for ``duration`` seconds; returns the timing and the
-    logged joints."""
-    simulator, station, joints = replay_simulator(scenario, times, position_commanded, slide_start_time,
-                                                  log_period)
-    context = simulator.get_mutable_context()
-    wall_start = time.perf_counter()
-    simulator.AdvanceTo(duration)
-    wall_time = time.perf_counter() - wall_start
-    log = joints.FindLog(context)
-    return ReplayRun(station, context.get_time(), wall_time, log.sample_times().copy(), log.data().T.copy())
-
-
-@dataclass
-class ReplayRun(StationRun):
-    # The joints measured every log period: times (n) [s], joints (n, 7) [rad].
-    times: np.ndarray
-    joints: np.ndarray

@@ -1,4 +1,6 @@
-"""The controller blocks of Fig. 2.3 as thin LeafSystems over the pure code (SPEC §1, §8).
+"""The controller blocks of Fig. 2.3 (SPEC §1, §8): thin LeafSystems over the pure code,
+and, where Drake's compiled blocks do the same (TG1's fixed quintic, the pose sum), small
+diagrams of those.
 
 Periods: TG1, TG2, IK, FK at the control period (10 ms); the visual correction at the
 camera cycle (100 ms), one A/D sample after the camera finishes its cycle so that it
@@ -36,6 +38,10 @@ def trajectory_generator_1(P_start, P_goal, duration: float, settle_time: float,
     Output visual_loop_enabled (1): 1 from ``duration + settle_time`` on (seed §7.1: the
            optical feedback is switched on after TG1 has placed the EE), updated every
            ``period``
+
+    The samples start at zero: :func:`initialize_trajectory_generator_1` (which
+    ``ControlDiagram.initialize`` calls) puts the start pose there, or the first IK
+    target would be the zero pose.
     """
     segment = PoseSegment(P_start, P_goal, duration)
     move = np.array([[Polynomial(segment.coefficients[:, i])] for i in range(6)])
@@ -244,9 +250,14 @@ class CorrectionAccumulator(LeafSystem):
     cycle, or the loop not yet enabled, leaves both unchanged (and is counted).
 
     Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1)
+    Input  delta_pose (6), optional: Delta P_o(n) before the deadband, only kept for the
+           record (``last_cycle``)
     Output correction_target (6): C(n)
     Output object_pose_estimate (6): X_BO,est(n) as a 6-vector
     Output cycle_counts (3): applied cycles, invalid cycles, cycles before the loop was on
+    Output last_cycle (7): the last cycle as the correction saw it: Delta P_o (6; NaN when
+           it was not used: loop off, invalid cycle, or ``delta_pose`` unconnected) and
+           the camera's valid flag (1)
     """
 
     def __init__(self, P_BO_initial, period: float, offset: float):
@@ -254,25 +265,34 @@ class CorrectionAccumulator(LeafSystem):
         self._step = self.DeclareVectorInputPort("correction_step", 6)
         self._valid = self.DeclareVectorInputPort("pose_valid", 1)
         self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
+        self._delta = self.DeclareVectorInputPort("delta_pose", 6)
         self._correction = self.DeclareDiscreteState(6)
         self._estimate = self.DeclareDiscreteState(np.asarray(P_BO_initial, dtype=float))
         self._counts = self.DeclareDiscreteState(3)
+        self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
         self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._update)
         self.DeclareStateOutputPort("correction_target", self._correction)
         self.DeclareStateOutputPort("object_pose_estimate", self._estimate)
         self.DeclareStateOutputPort("cycle_counts", self._counts)
+        self.DeclareStateOutputPort("last_cycle", self._last_cycle)
 
     def _update(self, context, discrete_state):
-        counts = context.get_discrete_state(self._counts).CopyToVector()
+        # (discrete_state holds the current values on entry: Drake copies them in.)
+        counts = discrete_state.get_mutable_value(self._counts)
+        last_cycle = discrete_state.get_mutable_value(self._last_cycle)
+        valid = self._valid.Eval(context)[0] >= 0.5
+        last_cycle[:6] = np.nan
+        last_cycle[6] = float(valid)
         if self._enabled.Eval(context)[0] < 0.5:
             counts[2] += 1
-        elif self._valid.Eval(context)[0] < 0.5:
+        elif not valid:
             counts[1] += 1
         else:
             u = self._step.Eval(context)
-            correction = context.get_discrete_state(self._correction).get_value() + u
-            estimate = add_to_pose(context.get_discrete_state(self._estimate).get_value(), u)
-            discrete_state.get_mutable_vector(self._correction).SetFromVector(correction)
-            discrete_state.get_mutable_vector(self._estimate).SetFromVector(estimate)
+            correction = discrete_state.get_mutable_value(self._correction)
+            correction += u
+            estimate = discrete_state.get_mutable_value(self._estimate)
+            estimate[:] = add_to_pose(estimate, u)
             counts[0] += 1
-        discrete_state.get_mutable_vector(self._counts).SetFromVector(counts)
+            if self._delta.HasValue(context):
+                last_cycle[:6] = self._delta.Eval(context)

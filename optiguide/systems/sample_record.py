@@ -7,12 +7,16 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, Multiplexer, ZeroOrderHold
 
 
-def sample_record(period: float, size: int, window: int) -> Diagram:
-    """The last ``window`` samples of a ``size``-vector signal, one every ``period``.
+def sample_record(period: float, size: int, window: int, offset: float = 0.0) -> Diagram:
+    """The last ``window`` samples of a ``size``-vector signal, one every ``period``
+    (latched at ``offset`` + k ``period``).
 
     A delay line of Drake's own (C++) blocks: a ZeroOrderHold of the whole record, fed
-    its own output shifted by one sample with the new sample appended. Costs a few
-    microseconds per period, where a Python update would cost tens.
+    its own output shifted by one sample with the new sample appended. In the cell it
+    costs about 15-20 us per latch (benchmark_sim.py measures it), against ~80 us for
+    the camera's Python update every millisecond it replaces. A two-level record (blocks
+    of 10 latched into a long one every 10 ms) measured no cheaper (20 against 17 us, one
+    run each): the cost is Drake's per-event work in the cell, not the copy.
 
     Input  signal (size)
     Output record (window * size): the last ``window`` samples latched, oldest first.
@@ -22,11 +26,11 @@ def sample_record(period: float, size: int, window: int) -> Diagram:
            0.1 s is not always m * 0.001 s): read it in between. Before ``window``
            samples have been taken the oldest entries are zero.
     """
-    if window < 1 or size < 1 or period <= 0.0:
-        raise ValueError(f"sample_record needs window >= 1, size >= 1, period > 0; got "
-                         f"{window}, {size}, {period}")
+    if window < 1 or size < 1 or period <= 0.0 or not 0.0 <= offset < period:
+        raise ValueError(f"sample_record needs window >= 1, size >= 1, period > 0, 0 <= offset < period; "
+                         f"got {window}, {size}, {period}, {offset}")
     builder = DiagramBuilder()
-    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, window * size))
+    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, window * size, offset))
     if window == 1:
         builder.ExportInput(hold.get_input_port(), "signal")
     else:

@@ -43,9 +43,12 @@ def pose_samples_from_vector(vector: np.ndarray) -> np.ndarray:
     return X
 
 
-def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig) -> np.ndarray:
-    """The ``object_to_end_effector_samples`` input of an EE standing still at X_OE."""
-    return pose_samples_vector(np.repeat(np.asarray(X_OE, dtype=float)[None], config.samples_per_cycle + 1, 0))
+def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig, record_length: int | None = None
+                       ) -> np.ndarray:
+    """The ``object_to_end_effector_samples`` input of an EE standing still at X_OE
+    (``record_length`` samples, by default the camera's)."""
+    length = config.samples_per_cycle + 1 if record_length is None else record_length
+    return pose_samples_vector(np.repeat(np.asarray(X_OE, dtype=float)[None], length, 0))
 
 
 class StereoCameraSystem(LeafSystem):
@@ -57,18 +60,19 @@ class StereoCameraSystem(LeafSystem):
     together when the cycle ends, from the cell's 1 ms record of the true pose (the
     input; in the station a compiled delay line): the same numbers as an update every
     millisecond, at a fraction of the cost. The evaluation runs half a sample period
-    after the cycle's end (``evaluation_delay``): at the end itself it would share its
-    instant with the record's latch, and which of the two Drake runs first depends on
-    the last bit of k * 0.1 s against m * 0.001 s. The finished cycle gives X_OE from the
+    after the cycle's end (``evaluation_delay``), between two of the record's latches:
+    at a latch's instant, which of the two events Drake runs first would depend on the
+    last bit of k * 0.1 s against m * 0.001 s. The finished cycle gives X_OE from the
     diodes (background compensation eq. 6.15, stereo eq. 6.63-6.65, pose eq. 6.73 or
     the SVD fit). Noise is a pure function of ``seed`` and the sample index, so runs are
     reproducible. Samples before the simulation's start count for nothing (the first
     cycle is then partial, hence invalid).
 
-    Input  object_to_end_effector_samples ((W + 1) * 12): the true X_OE at the last W + 1
-           A/D instants, oldest first, up to the latest one (W = samples per cycle; each
-           pose as :func:`pose_samples_vector` packs it). Read half a sample period after
-           a cycle's end, its first W are that cycle's samples (the last is the next's).
+    Input  object_to_end_effector_samples (N * 12): the true X_OE at the last N >= W + 1
+           A/D instants, oldest first, the last being the sample at the cycle's end
+           instant (the next cycle's first) when the camera reads it (W = samples per
+           cycle, N = ``record_length``; each pose as :func:`pose_samples_vector` packs
+           it). The W before the last are the cycle's samples.
     Output object_to_end_effector  RigidTransform X_OE, the last *valid* cycle's
            estimate (check ``pose_valid``: an invalid cycle never overwrites it); it
            changes ``evaluation_delay`` after each cycle's end
@@ -79,12 +83,16 @@ class StereoCameraSystem(LeafSystem):
     Output cycle_counts (2): cycles finished, invalid cycles
     """
 
-    def __init__(self, config: StereoCameraConfig, seed: int = 0):
+    def __init__(self, config: StereoCameraConfig, seed: int = 0, record_length: int | None = None):
         super().__init__()
         self._config = config
+        self._record_length = config.samples_per_cycle + 1 if record_length is None else int(record_length)
+        if self._record_length < config.samples_per_cycle + 1:
+            raise ValueError(f"the sample record must hold a cycle and one more sample "
+                             f"({config.samples_per_cycle + 1}), got {self._record_length}")
         self._seed = int(seed)
         self._samples = self.DeclareVectorInputPort(
-            "object_to_end_effector_samples", (config.samples_per_cycle + 1) * POSE_SAMPLE_SIZE)
+            "object_to_end_effector_samples", self._record_length * POSE_SAMPLE_SIZE)
         initial = np.zeros(_RESULT_SIZE)
         initial[[0, 4, 8]] = 1.0  # identity rotation until the first valid cycle
         self._result = self.DeclareDiscreteState(initial)
@@ -134,12 +142,13 @@ class StereoCameraSystem(LeafSystem):
         # (discrete_state holds the current values on entry: Drake copies them in.)
         result = discrete_state.get_mutable_value(self._result)
         # Samples from before the start were never taken.
-        skip = min(per_cycle, max(0, int(discrete_state.get_value(self._first_sample)[0]) - first_index))
+        skip = max(0, int(discrete_state.get_value(self._first_sample)[0]) - first_index)
+        if skip >= per_cycle:
+            return  # the run started after this cycle: not a cycle of this run
         sums, counts, time_sums = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
-        if skip < per_cycle:
-            X_OE = pose_samples_from_vector(self._samples.Eval(context))[:per_cycle]
-            accumulate_samples(first_index + skip, X_OE[skip:], self._noise(cycle)[skip:], config, sums,
-                               counts, time_sums)
+        X_OE = pose_samples_from_vector(self._samples.Eval(context))[-per_cycle - 1:-1]
+        accumulate_samples(first_index + skip, X_OE[skip:], self._noise(cycle)[skip:], config, sums,
+                           counts, time_sums)
         cycles, invalid = result[-2], result[-1]
         if np.any(counts == 0):
             # A partial cycle (the simulation started mid-cycle): nothing to estimate.
