@@ -320,3 +320,38 @@ def test_reset_releases_and_the_watchdog_keeps_them_released(rig_factory):
     assert not rig.driver.halted and not any(m.halted for m in rig.emulator.modules), \
         "released, and not re-halted by a watchdog starved while halted"
     assert rig.driver.report()["earlier_halts_released"][0]["reason"] == "operator: Halt"
+
+
+class _LateHostClock:
+    """Test-only: a real-time clock the test sets, for a host that was held up (a
+    scheduler stall) and now runs its overdue ticks microseconds apart."""
+
+    realtime = True
+
+    def __init__(self, time):
+        self.time = time
+
+    def now(self):
+        return self.time
+
+    def wait_until(self, t):
+        pass
+
+
+def test_a_held_up_host_gives_a_late_request_its_full_reply_time(rig_factory):
+    rig = rig_factory()
+    rig.driver.start()
+    rig.run(Q_REF, 0.010)  # ticks 0 .. 9 ms, on time
+    late = _LateHostClock(0.0166)  # the host stalled: tick 10 runs 6.6 ms late
+    rig.driver.clock = late
+    rig.driver.tick(0.010, Q_REF)  # sends this tick's requests now, at 16.6 ms
+    for k in range(11, 16):  # catching up, 50 us apart, before the modules were heard
+        late.time += 0.00005
+        rig.driver.tick(k * TICK, Q_REF)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    rig.emulator.advance_to(late.time + 0.0005)  # the replies arrive
+    late.time += 0.0006
+    rig.driver.tick(0.016, Q_REF)
+    assert not rig.driver.halted and rig.driver.counters.replies_missed == 0
+    rig.clock.time = 0.017  # back on the stepped clock for the shutdown
+    rig.driver.clock = rig.clock

@@ -198,7 +198,7 @@ class TickResult:
 
 @dataclass
 class _Pending:
-    sent_at: float
+    sent_at: float  # on the run's clock (wall time in real time), when the request left
     target: float
 
 
@@ -417,8 +417,12 @@ class PowerCubeBusDriver:
             self._bits_before_ticks = self.counters.bits_sent + self.counters.bits_received
         self._last_tick = t
         self._drain()
+        # Timed on the clock, not by tick numbers: after the host itself was held up, the
+        # ticks it catches up on run microseconds apart, and a request sent late must get
+        # its full time to be answered.
+        now = self.clock.now()
         overdue = [(k, pending) for k, pending in self._pending.items()
-                   if t - pending.sent_at >= self.config.reply_timeout - 1e-9]
+                   if now - pending.sent_at >= self.config.reply_timeout - 1e-9]
         for k, _ in overdue:
             self.counters.replies_missed += 1
             del self._pending[k]
@@ -456,16 +460,17 @@ class PowerCubeBusDriver:
                 self.halt_all(f"module {self.config.module_ids[k]}: target {math.degrees(target):.3f} deg "
                               f"refused, outside the joint limit +-{math.degrees(self.limit[k]):.1f} deg")
                 return
-            if self._send(encode(SetMotion(Motion.FRAMP_EXT, target), self.config.module_ids[k])):
-                self._pending[k] = _Pending(t, target)
+            sent_at = self.clock.now()
+            if self._send(encode(SetMotion(Motion.FRAMP_EXT, target), self.config.module_ids[k]), sent_at):
+                self._pending[k] = _Pending(sent_at, target)
             if self.halted:
                 return
 
-    def _send(self, frame: Frame) -> bool:
+    def _send(self, frame: Frame, stamp: float | None = None) -> bool:
         # Stamped with the run's clock (0 = the run's start), in real time too: the log reads
         # in run time, and an emulator on the same clock knows when the frame was sent.
         message = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
-                              timestamp=self.clock.now())
+                              timestamp=self.clock.now() if stamp is None else stamp)
         try:
             self.bus.send(message)
         except can.CanError as error:
