@@ -63,7 +63,8 @@ def end_effector_on_slide_samples_into(samples, sign, offset, d, a, alpha, R_BO,
     """The EE relative to an object on a straight slide, for a record of samples.
 
     samples: flat (n * 8): per sample the 7 joint angles and the slide position s;
-    the object's frame is X_BO(s) = (R_BO, p_BO_origin + s * R_BO[:, 0]). Writes flat
+    the object's frame is X_BO(s) = (R_BO, p_BO_origin + s * R_BO[:, 0]), the rule of
+    ``cell.CellGeometry.X_BO`` (tests/test_station.py checks the two against each other). Writes flat
     (n * 12) out: per sample R_OE row-major (9), then p_OE (3)."""
     frames = np.empty((NUM_JOINTS + 1, 4, 4))
     q = np.empty(NUM_JOINTS)

@@ -227,8 +227,10 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         "visual_pose_difference": VisualPoseDifference(),
         "deadband": Deadband(scenario.visual.deadband_position, scenario.visual.deadband_angle),
         "p_controller": ProportionalController(scenario.visual.gain),
+        # One A/D sample after each cycle's end: after the camera's evaluation of that
+        # cycle (camera.evaluation_delay, half a sample), never at the same instant.
         "correction": CorrectionAccumulator(pose_vector(X_BO_initial), camera_config.cycle_duration,
-                                            offset=camera_config.sample_period),
+                                            offset=max(camera_config.sample_period, 2 * camera.evaluation_delay)),
     }
     for name, system in systems.items():
         builder.AddNamedSystem(name, system)

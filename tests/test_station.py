@@ -11,6 +11,7 @@ from optiguide.cell import diode_lit_index
 from optiguide.model_files import model_file_texts
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.ramp import ramp_step
+from optiguide.reference import Q_REF
 from optiguide.scenario import load_scenario
 from optiguide.station import build_station, save_replay
 
@@ -262,3 +263,15 @@ def test_the_cell_alone_replays_a_closed_loop_run_exactly(tmp_path):
     # step apart (how each run's final AdvanceTo ends), not from a different motion.
     np.testing.assert_allclose(replayed[:-1], signals["joints"][:-1], rtol=0, atol=1e-12,
                                err_msg="the replay must make the closed loop's motion")
+
+
+def test_the_camera_record_poses_are_the_cells_forward_kinematics_and_slide():
+    from optiguide.cell import reference_cell
+    from optiguide.station import object_to_end_effector
+
+    cell = reference_cell(forward_kinematics(Q_REF), [1.0, 0.0, 0.0])
+    rng = np.random.default_rng(7)
+    Q = Q_REF + rng.uniform(-0.3, 0.3, (20, 7))
+    slide = rng.uniform(-0.3, 0.3, 20)
+    expected = np.array([np.linalg.inv(cell.X_BO(s)) @ forward_kinematics(q, AMTEC_R7) for q, s in zip(Q, slide)])
+    np.testing.assert_allclose(object_to_end_effector(cell, Q, slide), expected, atol=1e-12)
