@@ -32,7 +32,8 @@ def trajectory_generator_1(P_start, P_goal, duration: float, settle_time: float,
     segment's polynomial coefficients in a PiecewisePolynomial (a TrajectorySource),
     sampled by a ZeroOrderHold at the control period, as a Python LeafSystem would
     update its state. The angles follow the segment's unwrapped path (the short way,
-    SPEC §2); the pose sum wraps them.
+    SPEC §2) and may leave (-pi, pi]: the same pose, and the IK takes the wrapped
+    difference to it.
 
     Output pose_desired (6): P_soll, updated every ``period``
     Output visual_loop_enabled (1): 1 from ``duration + settle_time`` on (seed §7.1: the
