@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optiguide.experiments.station_run import replay_simulator, run_station
+from optiguide.experiments.station_run import replay_simulator, rest_simulator, run_station
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -87,20 +87,6 @@ def _closed_loop_simulator(scenario):
     return simulator, control
 
 
-def _rest_simulator(scenario, slide_start_time):
-    from pydrake.systems.analysis import Simulator
-
-    from optiguide.station import build_station
-
-    station = build_station(scenario, slide_start_time=slide_start_time)
-    simulator = Simulator(station.diagram)
-    context = simulator.get_mutable_context()
-    station.initialize(context, scenario.q_start)
-    station.diagram.GetInputPort("robot.position_commanded").FixValue(context, scenario.q_start)
-    simulator.Initialize()
-    return simulator
-
-
 NAMES = ("closed", "replay", "replay_without_record", "rest")
 
 
@@ -135,7 +121,7 @@ def main() -> None:
                                                     slide_start, period)
         bare_replay, _, _ = replay_simulator(scenario, signals["time"], signals["position_commanded"],
                                              slide_start, period, camera_record=False)
-        simulators = dict(zip(NAMES, (closed, replay, bare_replay, _rest_simulator(scenario, slide_start))))
+        simulators = dict(zip(NAMES, (closed, replay, bare_replay, rest_simulator(scenario, slide_start)[0])))
         wall = dict.fromkeys(NAMES, 0.0)
         for turn in range(1, turns + 1):
             t = turn * arguments.chunk

@@ -102,7 +102,8 @@ class StereoCameraConfig:
         # Derived counts, computed once (the camera's update asks for them every cycle).
         object.__setattr__(self, "samples_per_slot", int(round(self.slot_duration / self.sample_period)))
         object.__setattr__(self, "samples_per_cycle", NUM_SLOTS * self.samples_per_slot)
-        # The first settled sample within a slot (the same rule as is_settled).
+        # The first settled sample within a slot: the first after settling_time (the rule of
+        # is_settled and of the compiled sample kernel).
         object.__setattr__(self, "first_settled_sample", next(
             (w for w in range(self.samples_per_slot)
              if w * self.sample_period >= self.settling_time - 1e-12), self.samples_per_slot))
@@ -129,7 +130,7 @@ def slot_of_sample(sample_index: int, config: StereoCameraConfig) -> tuple[int, 
 
 
 def is_settled(within_slot: int, config: StereoCameraConfig) -> bool:
-    return within_slot * config.sample_period >= config.settling_time - 1e-12
+    return within_slot >= config.first_settled_sample
 
 
 def _packed(config: "StereoCameraConfig"):

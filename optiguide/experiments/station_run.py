@@ -32,11 +32,9 @@ class StationRun:
         return self.simulated_time / self.wall_time
 
 
-def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0.5,
-                meshcat: Meshcat | None = None, record: bool = False,
-                progress: bool = False) -> StationRun:
-    """Simulates the station for ``duration`` seconds with the robot commanded to hold
-    ``scenario.q_start``; returns the station (for its replay) and the timing."""
+def rest_simulator(scenario: Scenario, slide_start_time: float = 0.5, meshcat: Meshcat | None = None):
+    """The station with the robot commanded to hold ``scenario.q_start``, the slide on its
+    program from ``slide_start_time``: (simulator, initialised; station)."""
     station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat)
     simulator = Simulator(station.diagram)
     context = simulator.get_mutable_context()
@@ -49,6 +47,16 @@ def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0
             context, X_BE_target
         )
     simulator.Initialize()
+    return simulator, station
+
+
+def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0.5,
+                meshcat: Meshcat | None = None, record: bool = False,
+                progress: bool = False) -> StationRun:
+    """Simulates the station for ``duration`` seconds with the robot commanded to hold
+    ``scenario.q_start``; returns the station (for its replay) and the timing."""
+    simulator, station = rest_simulator(scenario, slide_start_time, meshcat)
+    context = simulator.get_mutable_context()
     if record:
         if station.visualizer is None:
             raise ValueError("recording needs a Meshcat")

@@ -43,11 +43,16 @@ def pose_samples_from_vector(vector: np.ndarray) -> np.ndarray:
     return X
 
 
+def shortest_record(config: StereoCameraConfig) -> int:
+    """The fewest samples the camera's record can hold: a cycle and one more."""
+    return config.samples_per_cycle + 1
+
+
 def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig, record_length: int | None = None
                        ) -> np.ndarray:
     """The ``object_to_end_effector_samples`` input of an EE standing still at X_OE
-    (``record_length`` samples, by default the camera's)."""
-    length = config.samples_per_cycle + 1 if record_length is None else record_length
+    (``record_length`` samples, by default the shortest record)."""
+    length = shortest_record(config) if record_length is None else record_length
     return pose_samples_vector(np.repeat(np.asarray(X_OE, dtype=float)[None], length, 0))
 
 
@@ -86,10 +91,10 @@ class StereoCameraSystem(LeafSystem):
     def __init__(self, config: StereoCameraConfig, seed: int = 0, record_length: int | None = None):
         super().__init__()
         self._config = config
-        self._record_length = config.samples_per_cycle + 1 if record_length is None else int(record_length)
-        if self._record_length < config.samples_per_cycle + 1:
+        self._record_length = shortest_record(config) if record_length is None else int(record_length)
+        if self._record_length < shortest_record(config):
             raise ValueError(f"the sample record must hold a cycle and one more sample "
-                             f"({config.samples_per_cycle + 1}), got {self._record_length}")
+                             f"({shortest_record(config)}), got {self._record_length}")
         self._seed = int(seed)
         self._samples = self.DeclareVectorInputPort(
             "object_to_end_effector_samples", self._record_length * POSE_SAMPLE_SIZE)
