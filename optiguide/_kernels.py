@@ -345,8 +345,21 @@ def _ik_evaluate(
     SETTING_ORIENTATION_TOLERANCE,
 ) = range(13)
 NUM_SETTINGS = 13
+# Layout of the per-call ``step_limits`` array of :func:`lm_solve` (inf = no limit):
+# entries 0..6 the largest |q_i - q_start_i| [rad], entry 7 the null-space budget [rad].
+STEP_LIMIT_NULL_SPACE = NUM_JOINTS
+NUM_STEP_LIMITS = NUM_JOINTS + 1
 # Layout of the ``info`` array written by :func:`lm_solve`.
-INFO_POSITION_ERROR, INFO_ORIENTATION_ERROR, INFO_RESIDUAL, INFO_LIMIT_COST = range(4)
+(
+    INFO_POSITION_ERROR,
+    INFO_ORIENTATION_ERROR,
+    INFO_RESIDUAL,
+    INFO_LIMIT_COST,
+    INFO_STEP_SCALE,
+    INFO_NULL_SPACE_MOTION,
+    INFO_NULL_SPACE_LIMITED,
+) = range(7)
+NUM_INFO = 7
 
 
 @_jit
@@ -358,16 +371,30 @@ def _all_finite(x):
 
 
 @_jit
-def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_out, info):
+def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step_limits, q_out, info):
     """Levenberg-Marquardt on eq. 5.71 (eq. 5.51-5.53), warm-started at q_start.
 
     Iterates until the pose error is within the stop tolerances, or it is within the
     (looser) convergence tolerances and has stopped halving per step, or the budget of
     linear solves is spent.
 
+    ``step_limits`` (layout ``STEP_LIMIT_*``, inf = off) bounds the call's motion:
+
+    * Null-space budget (entry 7, with the joint-limit cost on): each LM step is split
+      into the pose-only LM step h_p (eq. 5.51 on the 6 pose rows) and the part that the
+      joint-limit cost adds, h_u = h - h_p (the E_u rows of J are diagonal, so both
+      systems come from the same sums). The accepted h_u are capped so that the sum of
+      their max-abs norms over the call stays within the budget; a capped step
+      h_p + c h_u is accepted if it lowers the full cost or the pose cost.
+    * Joint step (entries 0..6): the final q - q_start (start clamped to the box) is
+      scaled by one common factor, keeping its direction, so that
+      |q_i - q_start_i| <= step_limits[i]; the result is re-evaluated there.
+
     Writes the solution into q_out and (position error [m], orientation error [rad],
-    |weighted pose residual| without E_u, sum of E_u) into info; returns the number of
-    linear solves, or -1 (and does nothing) if q_start or P_target is not finite.
+    |weighted pose residual| without E_u, sum of E_u, the joint step's scale factor
+    (1 = not limited), the sum of max-abs null-space parts applied [rad], 1 if the
+    null-space budget capped a step else 0) into info; returns the number of linear
+    solves, or -1 (and does nothing) if q_start or P_target is not finite.
     Every trial point is projected onto the joint box |q_i| <= q_max_i.
     """
     if not (_all_finite(q_start) and _all_finite(P_target)):
@@ -387,6 +414,12 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     stop_ori = settings[SETTING_STOP_ORIENTATION_TOLERANCE]
     tol_pos = settings[SETTING_POSITION_TOLERANCE]
     tol_ori = settings[SETTING_ORIENTATION_TOLERANCE]
+    null_budget = step_limits[STEP_LIMIT_NULL_SPACE]
+    limit_null_space = use_limit_cost and null_budget < math.inf
+    limit_step = False
+    for i in range(NUM_JOINTS):
+        if step_limits[i] < math.inf:
+            limit_step = True
 
     R_target = np.empty((3, 3))
     rotation_from_euler_into(P_target[3], P_target[4], P_target[5], R_target)
@@ -408,8 +441,19 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     h = np.empty(NUM_JOINTS)
     q = np.empty(NUM_JOINTS)
     q_trial = np.empty(NUM_JOINTS)
+    q0 = np.empty(NUM_JOINTS)
+    if limit_null_space:
+        A_pose = np.empty((NUM_JOINTS, NUM_JOINTS))
+        g_pose = np.empty(NUM_JOINTS)
+        h_pose = np.empty(NUM_JOINTS)
+    else:
+        # Unused; typed placeholders keep numba's type inference happy.
+        A_pose = A
+        g_pose = g
+        h_pose = h
     for i in range(NUM_JOINTS):
         q[i] = min(max(q_start[i], -q_max[i]), q_max[i])
+        q0[i] = q[i]
 
     cost, e_pos, e_ori, n_rows = _ik_evaluate(
         q, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max, use_euler,
@@ -418,24 +462,65 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     )
     lam = lambda_initial
     iterations = 0
+    null_used = 0.0
+    null_capped = False
     while iterations < max_iterations and not (e_pos <= stop_pos and e_ori <= stop_ori):
         iterations += 1
-        # eq. 5.51: (2 J^T J + lambda I) h = -2 J^T y
-        for r in range(NUM_JOINTS):
-            s = 0.0
-            for k in range(n_rows):
-                s += J[k, r] * y[k]
-            g[r] = -2.0 * s
-            for c in range(r, NUM_JOINTS):
+        capped = False
+        null_applied = 0.0
+        if limit_null_space:
+            # Pose rows only: (2 Jp^T Jp + lambda I) h_p = -2 Jp^T y_p ...
+            for r in range(NUM_JOINTS):
+                s = 0.0
+                for k in range(6):
+                    s += J[k, r] * y[k]
+                g_pose[r] = -2.0 * s
+                for c in range(r, NUM_JOINTS):
+                    s = 0.0
+                    for k in range(6):
+                        s += J[k, r] * J[k, c]
+                    A_pose[r, c] = 2.0 * s
+                    A_pose[c, r] = 2.0 * s
+                    A[r, c] = 2.0 * s
+                    A[c, r] = 2.0 * s
+                # ... and the full system of eq. 5.51: the E_u rows are diagonal.
+                j_u = J[6 + r, r]
+                g[r] = g_pose[r] - 2.0 * j_u * y[6 + r]
+                A[r, r] += 2.0 * j_u * j_u + lam
+                A_pose[r, r] += lam
+            if not (cholesky_solve_into(A, g, h) and cholesky_solve_into(A_pose, g_pose, h_pose)):
+                lam *= lambda_factor
+                continue
+            # h_u = h - h_p: what E_u adds to the step; cap its max-abs norm to the
+            # budget left in this call.
+            norm_u = 0.0
+            for i in range(NUM_JOINTS):
+                norm_u = max(norm_u, abs(h[i] - h_pose[i]))
+            left = max(null_budget - null_used, 0.0)
+            null_applied = norm_u
+            if norm_u > left:
+                scale = left / norm_u
+                for i in range(NUM_JOINTS):
+                    h[i] = h_pose[i] + scale * (h[i] - h_pose[i])
+                null_applied = left
+                capped = True
+        else:
+            # eq. 5.51: (2 J^T J + lambda I) h = -2 J^T y
+            for r in range(NUM_JOINTS):
                 s = 0.0
                 for k in range(n_rows):
-                    s += J[k, r] * J[k, c]
-                A[r, c] = 2.0 * s
-                A[c, r] = 2.0 * s
-            A[r, r] += lam
-        if not cholesky_solve_into(A, g, h):
-            lam *= lambda_factor
-            continue
+                    s += J[k, r] * y[k]
+                g[r] = -2.0 * s
+                for c in range(r, NUM_JOINTS):
+                    s = 0.0
+                    for k in range(n_rows):
+                        s += J[k, r] * J[k, c]
+                    A[r, c] = 2.0 * s
+                    A[c, r] = 2.0 * s
+                A[r, r] += lam
+            if not cholesky_solve_into(A, g, h):
+                lam *= lambda_factor
+                continue
         for i in range(NUM_JOINTS):
             q_trial[i] = min(max(q[i] + h[i], -q_max[i]), q_max[i])
         cost_trial, e_pos_trial, e_ori_trial, _ = _ik_evaluate(
@@ -443,7 +528,17 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
             use_limit_cost, limit_scale, limit_half_exponent, w_pos, w_ori, frames, J0,
             S_inv, euler, rotvec, y_trial, J_trial,
         )
-        if cost_trial < cost:
+        accept = cost_trial < cost
+        if capped and not accept:
+            # A capped step holds the pose while E_u's share is rationed: judge it by the
+            # pose cost too (with the budget spent it is the pose-only step h_p).
+            pose_cost = 0.0
+            pose_cost_trial = 0.0
+            for k in range(6):
+                pose_cost += y[k] * y[k]
+                pose_cost_trial += y_trial[k] * y_trial[k]
+            accept = pose_cost_trial < pose_cost
+        if accept:
             # eq. 5.52: accept the step and return to lambda_0.
             for i in range(NUM_JOINTS):
                 q[i] = q_trial[i]
@@ -452,6 +547,8 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
             previous_error = max(e_pos / tol_pos, e_ori / tol_ori)
             cost, e_pos, e_ori = cost_trial, e_pos_trial, e_ori_trial
             lam = lambda_initial
+            null_used += null_applied
+            null_capped = null_capped or capped
             # Reached, and the pose error no longer halves per step: the minimum of
             # eq. 5.71 is not at zero pose error near a joint limit (the E_u gradient
             # holds it off), so further steps only trade pose error against E_u.
@@ -460,6 +557,26 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
                 break
         else:
             lam *= lambda_factor
+    step_scale = 1.0
+    if limit_step:
+        # One common factor for the whole step q - q0, so the joints stay in proportion
+        # (the EE stays on the path to first order); per-joint clipping would not.
+        ratio = 0.0
+        for i in range(NUM_JOINTS):
+            dq = abs(q[i] - q0[i])
+            if dq > step_limits[i]:
+                ratio = max(ratio, dq / step_limits[i])
+        if ratio > 1.0:
+            step_scale = 1.0 / ratio
+            for i in range(NUM_JOINTS):
+                moved = q0[i] + step_scale * (q[i] - q0[i])
+                # Rounding must not put the binding joint a few ulps past its limit.
+                q[i] = min(max(moved, q0[i] - step_limits[i]), q0[i] + step_limits[i])
+            cost, e_pos, e_ori, _ = _ik_evaluate(
+                q, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max,
+                use_euler, use_limit_cost, limit_scale, limit_half_exponent, w_pos, w_ori,
+                frames, J0, S_inv, euler, rotvec, y, J,
+            )
     pose_residual = 0.0
     for k in range(6):
         pose_residual += y[k] * y[k]
@@ -471,4 +588,7 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, q_ou
     info[INFO_ORIENTATION_ERROR] = e_ori
     info[INFO_RESIDUAL] = math.sqrt(pose_residual)
     info[INFO_LIMIT_COST] = limit_cost
+    info[INFO_STEP_SCALE] = step_scale
+    info[INFO_NULL_SPACE_MOTION] = null_used
+    info[INFO_NULL_SPACE_LIMITED] = 1.0 if null_capped else 0.0
     return iterations

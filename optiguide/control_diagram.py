@@ -33,6 +33,7 @@ from optiguide.systems.control import (
     ForwardKinematicsSystem,
     InverseKinematicsSystem,
     ProportionalController,
+    TimeConsistentObjectPose,
     TrajectoryGenerator2,
     VisualPoseDifference,
     initialize_trajectory_generator_1,
@@ -230,8 +231,18 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         # One A/D sample after each cycle's end: after the camera's evaluation of that
         # cycle (camera.evaluation_delay, half a sample), never at the same instant.
         "correction": CorrectionAccumulator(pose_vector(X_BO_initial), camera_config.cycle_duration,
-                                            offset=max(camera_config.sample_period, 2 * camera.evaluation_delay)),
+                                            offset=max(camera_config.sample_period, 2 * camera.evaluation_delay),
+                                            X_OE_desired=cell_geometry.X_OE_desired,
+                                            estimate_update=scenario.visual.estimate_update),
     }
+    if scenario.visual.timing == "per_diode":
+        # Between the camera's result (evaluation_delay after the cycle's end) and the
+        # joint record's next latch (one A/D sample after it), before the correction.
+        systems["time_consistent_pose"] = TimeConsistentObjectPose(
+            controller_params, camera_config.p_EL, camera_config.samples_per_cycle,
+            camera_config.samples_per_slot, camera_config.first_settled_sample, camera_config.sample_period,
+            camera_config.cycle_duration,
+            offset=0.5 * (camera.evaluation_delay + camera_config.sample_period))
     for name, system in systems.items():
         builder.AddNamedSystem(name, system)
     s = systems
@@ -244,14 +255,23 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                 cell.GetInputPort("robot.position_commanded"))
     connect(cell.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
     connect(s["forward_kinematics"].GetOutputPort("pose"), s["visual_pose_difference"].GetInputPort("pose"))
-    connect(camera.GetOutputPort("object_to_end_effector"),
-            s["visual_pose_difference"].GetInputPort("object_to_end_effector"))
+    if scenario.visual.timing == "per_diode":
+        consistent = s["time_consistent_pose"]
+        connect(camera.GetOutputPort("diode_points"), consistent.GetInputPort("diode_points"))
+        connect(camera.GetOutputPort("cycle_index"), consistent.GetInputPort("cycle_index"))
+        connect(cell.GetOutputPort("robot.position_measured_record"),
+                consistent.GetInputPort("position_measured_record"))
+        connect(s["forward_kinematics"].GetOutputPort("pose"), consistent.GetInputPort("pose"))
+        measurement, valid = consistent.GetOutputPort("object_to_end_effector"), consistent.GetOutputPort("pose_valid")
+    else:
+        measurement, valid = camera.GetOutputPort("object_to_end_effector"), camera.GetOutputPort("pose_valid")
+    connect(measurement, s["visual_pose_difference"].GetInputPort("object_to_end_effector"))
     connect(s["correction"].GetOutputPort("object_pose_estimate"),
             s["visual_pose_difference"].GetInputPort("object_pose_estimate"))
     connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["deadband"].GetInputPort("delta_pose"))
     connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
     connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
-    connect(camera.GetOutputPort("pose_valid"), s["correction"].GetInputPort("pose_valid"))
+    connect(valid, s["correction"].GetInputPort("pose_valid"))
     connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["correction"].GetInputPort("delta_pose"))
     if not console:
         connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),

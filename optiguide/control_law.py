@@ -5,19 +5,37 @@ Per camera cycle n: ``Delta P_o(n) = P_e(n) (-) P_e*(n)`` with
 accumulating correction ``C(n) = C(n-1) + u(n)``, ``X_BO,est(n) = X_BO,est(n-1) (+) u(n)``
 (**decision**, SPEC §8: Delta P_o is the object's motion within one cycle).
 
-"(+)" is the 6-vector addition of SPEC §2 (angles wrapped), applied to the object
-estimate's own 6-vector, as SPEC §8 writes it. Known consequence (review, left to the
-SPEC): an angle correction turns the estimate about O's origin, ~16 cm from the EE, so
-it also moves the seen EE position one cycle later; moving the *seen EE pose* by u
-instead (X_BO,est(n) = X(P_e*(n) + u(n)) X_OE(n)^-1) was tried and made the
-reference experiment settle worse (last-second RMS 0.8 -> 7.5 mm), see the closing note.
+How "(+)" acts on the estimate (SPEC §8 step 6, made consistent on SE(3)): u is a
+change of the *EE's set pose* (the robot's target moves by it: P*_soll = P_soll + C),
+so the estimate moves so that its set pose moves by the same u,
+``X_BO,est(n) = X(pose(X_BO,est(n-1) X_OE,desired) + u(n)) X_OE,desired^-1``
+(:func:`update_object_estimate`, ``visual.estimate_update: set_pose``, the default).
+Then the robot is always sent to X_BO,est X_OE,desired and the pose error decouples:
+linearised, e(n) = e(n-1) + u(n) for each of the six components. The earlier rule
+(``object_vector``) added u to the estimate's own 6-vector: an angle correction then
+turns the estimate about O's origin, ~16 cm from the EE, and moves the seen EE
+position one cycle later by ~2.8 mm per degree (docs/loop_stability.md shows what that
+coupling does to the loop's poles).
+
+Per-diode timing (SPEC §8 step 2, ``visual.timing: per_diode``): each diode's
+triangulated position in O is matched with where the controller's FK puts that diode
+in B at the instants it was sampled (:func:`diode_positions_in_base`), the object pose
+is fitted to those four time-consistent correspondences
+(:func:`object_pose_from_diodes`), and the camera's X_OE is referred to the instant of
+P_e: X_OE = X_BO,meas^-1 X(P_e) (:func:`time_consistent_object_to_end_effector`). The
+robot's own motion within the cycle then drops out of Delta P_o.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from optiguide.kinematics import pose_difference, pose_vector, wrap_pose_angles
+from optiguide import _kernels
+from optiguide.camera.pose_estimation import pose_svd
+from optiguide.cell import inverse
+from optiguide.kinematics import DHParameters, pose_difference, pose_from_vector, pose_vector, wrap_pose_angles
+
+ESTIMATE_UPDATES = ("set_pose", "object_vector")
 
 
 def deadband(delta_pose, position_threshold: float, angle_threshold: float) -> np.ndarray:
@@ -47,3 +65,76 @@ def add_to_pose(P, u) -> np.ndarray:
     return wrap_pose_angles(result)
 
 
+
+
+def update_object_estimate(P_BO_estimate, u, X_OE_desired: np.ndarray, rule: str = "set_pose") -> np.ndarray:
+    """X_BO,est(n) from X_BO,est(n-1) (6-vector) and the correction step u(n) (6).
+
+    ``set_pose`` (default): the estimate's set pose X_BO,est X_OE,desired moves by u
+    (6-vector sum, the same sum that moves the robot's target), so C(n) and the estimate
+    stay consistent on SE(3). ``object_vector``: u added to the estimate's own 6-vector
+    (the project's rule before 2026-12-16, kept to measure the difference)."""
+    if rule == "object_vector":
+        return add_to_pose(P_BO_estimate, u)
+    if rule != "set_pose":
+        raise ValueError(f"estimate update must be one of {ESTIMATE_UPDATES}, got {rule!r}")
+    set_pose = pose_vector(pose_from_vector(P_BO_estimate) @ X_OE_desired)
+    moved = pose_from_vector(set_pose + np.asarray(u, dtype=float))
+    return pose_vector(moved @ inverse(X_OE_desired))
+
+
+def end_effector_poses(Q: np.ndarray, params: DHParameters) -> np.ndarray:
+    """X_BE (n, 4, 4) of joint vectors Q (n, 7) by the model ``params``, one compiled call."""
+    Q = np.asarray(Q, dtype=float)
+    n = len(Q)
+    samples = np.zeros((n, Q.shape[1] + 1))
+    samples[:, :-1] = Q
+    flat = np.empty(n * 12)
+    # The kernel's EE relative to an object at the base origin with slide position 0: X_BE.
+    _kernels.end_effector_on_slide_samples_into(samples.ravel(), *params.kernel_arrays, np.eye(3),
+                                                np.zeros(3), flat)
+    rows = flat.reshape(n, 12)
+    X = np.zeros((n, 4, 4))
+    X[:, :3, :3] = rows[:, :9].reshape(n, 3, 3)
+    X[:, :3, 3] = rows[:, 9:]
+    X[:, 3, 3] = 1.0
+    return X
+
+
+def diode_positions_in_base(Q_cycle: np.ndarray, p_EL: np.ndarray, params: DHParameters,
+                            samples_per_slot: int, first_settled_sample: int) -> np.ndarray:
+    """Where the controller's kinematics puts each diode in B while it was sampled: the
+    mean over the settled samples of diode i's slot of X_BE(q(t_m)) p_EL,i (the PSD
+    averages its slot's samples the same way). ``Q_cycle`` (W, 7): the measured joints
+    at the cycle's W A/D instants, oldest first; slot i holds samples i * W_s ..
+    (i + 1) * W_s - 1 of which the first ``first_settled_sample`` are skipped. Returns
+    p_BL (4, 3) [m]."""
+    p_EL = np.asarray(p_EL, dtype=float)
+    num_diodes = len(p_EL)
+    if len(Q_cycle) < num_diodes * samples_per_slot:
+        raise ValueError(f"the cycle record holds {len(Q_cycle)} samples, the diode slots need "
+                         f"{num_diodes * samples_per_slot}")
+    p_BL = np.empty((num_diodes, 3))
+    for i in range(num_diodes):
+        settled = Q_cycle[i * samples_per_slot + first_settled_sample:(i + 1) * samples_per_slot]
+        X_BE = end_effector_poses(settled, params)
+        p_BL[i] = np.mean(X_BE[:, :3, :3] @ p_EL[i] + X_BE[:, :3, 3], axis=0)
+    return p_BL
+
+
+def object_pose_from_diodes(p_OL: np.ndarray, p_BL: np.ndarray) -> np.ndarray | None:
+    """X_BO fitted (least squares, rigid: Kabsch) to the diodes seen in O (``p_OL``, NaN
+    rows: not seen) and placed in B at the same instants (``p_BL``); None with fewer than
+    three diodes seen."""
+    p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
+    seen = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
+    if seen.sum() < 3:
+        return None
+    return pose_svd(p_OL[seen], p_BL[seen])
+
+
+def time_consistent_object_to_end_effector(X_BO_measured: np.ndarray, P_e) -> np.ndarray:
+    """X_OE at the instant of P_e (the FK pose the correction compares with):
+    X_BO,meas^-1 X(P_e). With it, P_e* = X_BO,est X_OE differs from P_e only by the
+    estimate's error, whatever the robot did within the cycle."""
+    return inverse(X_BO_measured) @ pose_from_vector(P_e)

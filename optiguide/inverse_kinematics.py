@@ -77,6 +77,16 @@ class IKResult:
     converged: bool
     # Joint-limit cost sum E_u(q) of Table 5.3 at q.
     joint_limit_cost: float
+    # max_joint_step scaled the whole step q - q_start down (by ``step_scale``); the
+    # errors and ``converged`` above describe the returned (scaled) q.
+    step_limited: bool = False
+    # The common factor applied to q - q_start (1.0 when not limited).
+    step_scale: float = 1.0
+    # null_space_step_limit capped the joint-limit cost's share of a step in this call.
+    null_space_limited: bool = False
+    # Sum over the accepted steps of max_i |h_u,i| [rad], the joint-limit cost's share of
+    # the step (see the module docstring); 0.0 unless null_space_step_limit is set.
+    null_space_motion: float = 0.0
 
 
 class LevenbergMarquardtIK:
@@ -95,6 +105,8 @@ class LevenbergMarquardtIK:
         stop_position_tolerance [m], stop_orientation_tolerance [rad]: iterate until the
             error is within these, or it is within the convergence tolerances and no
             longer halves per step, or the budget is spent.
+        max_joint_step [rad], null_space_step_limit [rad]: the defaults of the
+            :meth:`solve` arguments of the same names (None = unlimited, as before).
     """
 
     def __init__(
@@ -114,6 +126,8 @@ class LevenbergMarquardtIK:
         orientation_tolerance: float = 2e-4,
         stop_position_tolerance: float = 1e-7,
         stop_orientation_tolerance: float = 1e-6,
+        max_joint_step=None,
+        null_space_step_limit: float | None = None,
     ):
         self.params = AMTEC_R7 if params is None else params
         if not isinstance(self.params, DHParameters):
@@ -160,6 +174,15 @@ class LevenbergMarquardtIK:
         self.position_tolerance = position_tolerance
         self.orientation_tolerance = orientation_tolerance
         self._q_max = self.params.joint_limits_array
+        # Per-call limits handed to the kernel (inf = off); a shared read-only-by-use
+        # default so that a call without limits allocates nothing extra.
+        self._step_limits = self._make_step_limits(max_joint_step, null_space_step_limit)
+        self.max_joint_step = (
+            None if max_joint_step is None else self._step_limits[:NUM_JOINTS].copy()
+        )
+        self.null_space_step_limit = (
+            None if null_space_step_limit is None else float(null_space_step_limit)
+        )
         self._settings = np.zeros(_kernels.NUM_SETTINGS)
         for index, value in (
             (_kernels.SETTING_MAX_ITERATIONS, self.max_iterations),
@@ -178,13 +201,57 @@ class LevenbergMarquardtIK:
         ):
             self._settings[index] = float(value)
 
-    def solve(self, target_pose_vector, q_start) -> IKResult:
+    @staticmethod
+    def _make_step_limits(max_joint_step, null_space_step_limit) -> np.ndarray:
+        limits = np.full(_kernels.NUM_STEP_LIMITS, math.inf)
+        if max_joint_step is not None:
+            step = np.array(max_joint_step, dtype=float)
+            if step.shape == ():
+                step = np.full(NUM_JOINTS, float(step))
+            if step.shape != (NUM_JOINTS,):
+                raise ValueError(
+                    f"max_joint_step must be a scalar or have shape ({NUM_JOINTS},), "
+                    f"got shape {step.shape}"
+                )
+            if np.any(np.isnan(step)) or np.any(step <= 0.0):
+                raise ValueError(f"max_joint_step must be positive (inf = unlimited), got {step}")
+            limits[:NUM_JOINTS] = step
+        if null_space_step_limit is not None:
+            value = float(null_space_step_limit)
+            if math.isnan(value) or value < 0.0:
+                raise ValueError(
+                    f"null_space_step_limit must be >= 0 (inf = unlimited), got {value}"
+                )
+            limits[_kernels.STEP_LIMIT_NULL_SPACE] = value
+        return limits
+
+    def solve(
+        self, target_pose_vector, q_start, *, max_joint_step=None, null_space_step_limit=None
+    ) -> IKResult:
         """Joint angles that put the EE at ``target_pose_vector`` (x, y, z [m], alpha,
         beta, gamma [rad]), starting from ``q_start`` (the previous cycle's solution).
 
-        Raises ValueError for malformed input (wrong shape, NaN or inf); an unreachable
-        target is not an error: it returns the best configuration found with
-        ``converged=False``.
+        Args:
+            max_joint_step: largest |q_i - q_start_i| [rad] of the result, a 7-vector
+                (or a scalar for all joints), each > 0 (inf = that joint unlimited). The
+                whole step q - q_start is scaled by one common factor (its direction is
+                kept, so the EE stays on its path to first order); ``step_limited`` and
+                ``step_scale`` report it, and the errors and ``converged`` describe the
+                returned q. The controller passes Vel% * v_max * T. None: the
+                solver's setting (unlimited unless set at construction).
+            null_space_step_limit: budget [rad per call] of the joint-limit cost's share
+                of the motion (module docstring): the sum over the call's steps of
+                max_i |h_u,i| stays within it. 0 = E_u moves nothing beyond what the
+                pose needs; inf = unlimited. ``SUGGESTED_NULL_SPACE_STEP_LIMIT`` is
+                the measured choice for the 10 ms cycle. None: the solver's setting.
+                Only acts with the joint-limit cost on.
+
+        If q_start is outside the joint box it is first clamped to it, and the step is
+        measured from the clamped start.
+
+        Raises ValueError for malformed input (wrong shape, NaN or inf, non-positive
+        limits); an unreachable target is not an error: it returns the best
+        configuration found with ``converged=False``.
         """
         # Fresh writable copies: the kernel must never see read-only or strided arrays.
         P_target = np.array(target_pose_vector, dtype=float)
@@ -193,10 +260,20 @@ class LevenbergMarquardtIK:
             validate_pose_vector(P_target, "target_pose_vector")
         if q_start.shape != (NUM_JOINTS,):
             validate_joint_vector(q_start, "q_start")
+        if max_joint_step is None and null_space_step_limit is None:
+            step_limits = self._step_limits
+        else:
+            step_limits = self._step_limits.copy()
+            given = self._make_step_limits(max_joint_step, null_space_step_limit)
+            if max_joint_step is not None:
+                step_limits[:NUM_JOINTS] = given[:NUM_JOINTS]
+            if null_space_step_limit is not None:
+                step_limits[_kernels.STEP_LIMIT_NULL_SPACE] = given[_kernels.STEP_LIMIT_NULL_SPACE]
         q = np.empty(NUM_JOINTS)
-        info = np.empty(4)
+        info = np.empty(_kernels.NUM_INFO)
         iterations = _kernels.lm_solve(
-            q_start, P_target, *self.params.kernel_arrays, self._q_max, self._settings, q, info
+            q_start, P_target, *self.params.kernel_arrays, self._q_max, self._settings,
+            step_limits, q, info,
         )
         if iterations < 0:
             # The kernel refused non-finite input; let the validators say which.
@@ -215,6 +292,10 @@ class LevenbergMarquardtIK:
                 and orientation_error <= self.orientation_tolerance
             ),
             joint_limit_cost=float(info[_kernels.INFO_LIMIT_COST]),
+            step_limited=bool(info[_kernels.INFO_STEP_SCALE] < 1.0),
+            step_scale=float(info[_kernels.INFO_STEP_SCALE]),
+            null_space_limited=bool(info[_kernels.INFO_NULL_SPACE_LIMITED] != 0.0),
+            null_space_motion=float(info[_kernels.INFO_NULL_SPACE_MOTION]),
         )
 
 

@@ -16,10 +16,14 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.model_files import SLIDE_TRAVEL
 from optiguide.reference import Q_REF
+
+
+VISUAL_TIMINGS = ("seed", "per_diode")
 
 
 class ScenarioError(ValueError):
@@ -116,6 +120,15 @@ class VisualConfig:
     # (seed: 1 mm / 1.5 deg for Exp. 1; 2 mm / 2 deg at rest; 0.5 mm; 0).
     deadband_position: float = 0.001
     deadband_angle: float = 0.026179938779914945
+    # When Delta P_o is measured (SPEC §8 step 2): "seed" (X_OE of the cycle's four
+    # diodes against P_e = FK at the correction tick, the seed's architecture) or
+    # "per_diode" (each diode against the EE pose at the instants it was sampled; the
+    # robot's own motion within a cycle drops out). docs/loop_stability.md.
+    timing: str = "seed"
+    # How a correction step moves the object estimate (SPEC §8 step 6): "set_pose" (its
+    # set pose X_BO,est X_OE,desired moves by u, as the robot's target does) or
+    # "object_vector" (u added to the estimate's 6-vector; the rule before 2026-12-16).
+    estimate_update: str = "set_pose"
 
 
 @dataclass
@@ -238,6 +251,10 @@ class Scenario:
             value = getattr(visual, key)
             _require(math.isfinite(value) and value >= 0.0, f"visual.{key}",
                      f"must be finite and >= 0, got {value}")
+        _require(visual.timing in VISUAL_TIMINGS, "visual.timing",
+                 f"must be one of {VISUAL_TIMINGS}, got {visual.timing!r}")
+        _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",
+                 f"must be one of {ESTIMATE_UPDATES}, got {visual.estimate_update!r}")
         _require(self.camera.disturbances in ("default", "none"), "camera.disturbances",
                  f"must be 'default' or 'none', got {self.camera.disturbances!r}")
         _require(self.camera.estimator in ("linear", "svd"), "camera.estimator",

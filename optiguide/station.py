@@ -270,6 +270,31 @@ def _add_camera_samples(builder, position_port, slide_port, poses) -> None:
     builder.Connect(record.GetOutputPort("record"), poses.GetInputPort("recent_positions"))
     builder.ExportOutput(poses.GetOutputPort("object_to_end_effector_samples"),
                          "cell.object_to_end_effector_samples")
+    joints = builder.AddNamedSystem("joint_record", _JointRecord())
+    builder.Connect(record.GetOutputPort("record"), joints.GetInputPort("recent_positions"))
+    builder.ExportOutput(joints.GetOutputPort("position_measured_record"), "robot.position_measured_record")
+
+
+class _JointRecord(LeafSystem):
+    """The measured joint angles of the camera's sample record, without the slide: what
+    the controller's own 1 ms read-out of the joints holds (the per-diode timing of the
+    visual loop, SPEC §8 step 2, needs the EE pose at each diode's samples). Evaluated
+    only when read (once per camera cycle).
+
+    Input  recent_positions (101 * 8): joints [rad] and slide [m] at the last 101 A/D
+           instants, oldest first
+    Output position_measured_record (101 * 7): the joints alone [rad], oldest first
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._recent = self.DeclareVectorInputPort("recent_positions", CAMERA_RECORD_SAMPLES * (NUM_JOINTS + 1))
+        self.DeclareVectorOutputPort("position_measured_record", CAMERA_RECORD_SAMPLES * NUM_JOINTS, self._calc,
+                                     prerequisites_of_calc={self._recent.ticket()})
+
+    def _calc(self, context, output):
+        samples = self._recent.Eval(context).reshape(CAMERA_RECORD_SAMPLES, NUM_JOINTS + 1)
+        output.SetFromVector(samples[:, :NUM_JOINTS].ravel())
 
 
 class _CellPoses(LeafSystem):

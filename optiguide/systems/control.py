@@ -17,9 +17,16 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import Adder, TrajectorySource, ZeroOrderHold
 from pydrake.trajectories import PiecewisePolynomial
 
-from optiguide.control_law import add_to_pose, deadband, visual_pose_error
+from optiguide.control_law import (
+    deadband,
+    diode_positions_in_base,
+    object_pose_from_diodes,
+    time_consistent_object_to_end_effector,
+    update_object_estimate,
+    visual_pose_error,
+)
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import DHParameters, end_effector_pose_vector, pose_from_vector
+from optiguide.kinematics import DHParameters, end_effector_pose_vector, pose_from_vector, pose_vector
 from optiguide.trajectory import PoseSegment
 
 
@@ -247,8 +254,11 @@ class ProportionalController(LeafSystem):
 
 class CorrectionAccumulator(LeafSystem):
     """The accumulating correction of SPEC §8 step 6, once per camera cycle:
-    C(n) = C(n-1) + u(n) and X_BO,est(n) = X_BO,est(n-1) (+) u(n); an invalid camera
-    cycle, or the loop not yet enabled, leaves both unchanged (and is counted).
+    C(n) = C(n-1) + u(n) and X_BO,est(n) = X_BO,est(n-1) (+) u(n) by the rule
+    ``estimate_update`` (:func:`~optiguide.control_law.update_object_estimate`: by
+    default the estimate's set pose X_BO,est X_OE,desired moves by u, as the robot's
+    target does); an invalid camera cycle, or the loop not yet enabled, leaves both
+    unchanged (and is counted).
 
     Input  correction_step (6): u(n); pose_valid (1); visual_loop_enabled (1)
     Input  delta_pose (6), optional: Delta P_o(n) before the deadband, only kept for the
@@ -261,8 +271,14 @@ class CorrectionAccumulator(LeafSystem):
            the camera's valid flag (1)
     """
 
-    def __init__(self, P_BO_initial, period: float, offset: float):
+    def __init__(self, P_BO_initial, period: float, offset: float, X_OE_desired: np.ndarray | None = None,
+                 estimate_update: str = "set_pose"):
         super().__init__()
+        if estimate_update == "set_pose" and X_OE_desired is None:
+            raise ValueError("the set_pose estimate update needs X_OE_desired")
+        update_object_estimate(np.zeros(6), np.zeros(6), np.eye(4), estimate_update)  # validates
+        self._X_OE_desired = None if X_OE_desired is None else np.array(X_OE_desired, dtype=float)
+        self._estimate_update = estimate_update
         self._step = self.DeclareVectorInputPort("correction_step", 6)
         self._valid = self.DeclareVectorInputPort("pose_valid", 1)
         self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
@@ -293,7 +309,97 @@ class CorrectionAccumulator(LeafSystem):
             correction = discrete_state.get_mutable_value(self._correction)
             correction += u
             estimate = discrete_state.get_mutable_value(self._estimate)
-            estimate[:] = add_to_pose(estimate, u)
+            estimate[:] = update_object_estimate(estimate, u, self._X_OE_desired, self._estimate_update)
             counts[0] += 1
             if self._delta.HasValue(context):
                 last_cycle[:6] = self._delta.Eval(context)
+
+
+class TimeConsistentObjectPose(LeafSystem):
+    """The per-diode timing of the visual loop (SPEC §8 step 2, ``visual.timing:
+    per_diode``): the object pose fitted to each diode's stereo position in O matched
+    with where the controller's FK put that diode in B *while it was sampled*, and the
+    camera's X_OE referred to the instant of P_e.
+
+    Once per camera cycle, after the camera has evaluated it (``offset``, between the
+    camera's result and the next 1 ms latch of the joint record), the diodes' positions
+    in B are averaged over each slot's settled samples from the measured joints of the
+    record (:func:`~optiguide.control_law.diode_positions_in_base`), and X_BO,meas is
+    the rigid fit to the camera's p_OL (three diodes or more;
+    :func:`~optiguide.control_law.object_pose_from_diodes`).
+
+    Input  diode_points (12): p_OL of the camera's last cycle [m] (NaN: not seen)
+    Input  cycle_index (1): that cycle's index c (samples c W .. c W + W - 1)
+    Input  position_measured_record (N * 7): measured joints at the last N = W + 1 A/D
+           instants, oldest first, the newest at the cycle's end instant
+    Input  pose (6): P_e, the controller's FK pose the correction compares with
+    Output object_to_end_effector (RigidTransform): X_BO,meas^-1 X(P_e)
+    Output pose_valid (1): 1 when the last cycle gave a fit
+    Output object_pose_measured (6): X_BO,meas as a 6-vector (NaN before the first fit)
+    """
+
+    def __init__(self, params: DHParameters, p_EL: np.ndarray, samples_per_cycle: int, samples_per_slot: int,
+                 first_settled_sample: int, sample_period: float, cycle_duration: float, offset: float):
+        super().__init__()
+        self._params = params
+        self._p_EL = np.array(p_EL, dtype=float)
+        self._samples_per_cycle = int(samples_per_cycle)
+        self._samples_per_slot = int(samples_per_slot)
+        self._first_settled = int(first_settled_sample)
+        self._sample_period = float(sample_period)
+        record = self._samples_per_cycle + 1
+        self._points = self.DeclareVectorInputPort("diode_points", 12)
+        self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
+        self._record = self.DeclareVectorInputPort("position_measured_record", record * 7)
+        self._pose = self.DeclareVectorInputPort("pose", 6)
+        # X_BO,meas: rotation row-major (9), translation (3); valid flag; the cycle fitted.
+        initial = np.r_[np.eye(3).ravel(), np.zeros(3), 0.0, -1.0]
+        self._state = self.DeclareDiscreteState(initial)
+        self.DeclarePeriodicDiscreteUpdateEvent(cycle_duration, offset, self._update)
+        state = {self.discrete_state_ticket(self._state)}
+        self.DeclareAbstractOutputPort(
+            "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_OE,
+            prerequisites_of_calc={self.discrete_state_ticket(self._state), self._pose.ticket()})
+        self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid, prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort("object_pose_measured", 6, self._calc_measured, prerequisites_of_calc=state)
+
+    def _update(self, context, discrete_state):
+        state = discrete_state.get_mutable_value(self._state)
+        cycle = int(round(self._cycle.Eval(context)[0]))
+        # The record's newest sample must be this cycle's end instant, else the camera's
+        # result is not the cycle that just ended (none yet, or a skipped one).
+        newest = int(np.floor(context.get_time() / self._sample_period + 1e-9))
+        if cycle < 0 or newest != (cycle + 1) * self._samples_per_cycle:
+            state[12] = 0.0
+            return
+        Q = self._record.Eval(context).reshape(-1, 7)[:-1]
+        p_BL = diode_positions_in_base(Q, self._p_EL, self._params, self._samples_per_slot, self._first_settled)
+        X_BO = object_pose_from_diodes(self._points.Eval(context).reshape(4, 3), p_BL)
+        if X_BO is None:
+            state[12] = 0.0
+            return
+        state[:9] = X_BO[:3, :3].ravel()
+        state[9:12] = X_BO[:3, 3]
+        state[12] = 1.0
+        state[13] = cycle
+
+    def _X_BO(self, context) -> np.ndarray:
+        values = context.get_discrete_state(self._state).get_value()
+        X = np.eye(4)
+        X[:3, :3] = values[:9].reshape(3, 3)
+        X[:3, 3] = values[9:12]
+        return X
+
+    def _calc_X_OE(self, context, output):
+        output.set_value(RigidTransform(time_consistent_object_to_end_effector(
+            self._X_BO(context), self._pose.Eval(context))))
+
+    def _calc_valid(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[12])
+
+    def _calc_measured(self, context, output: BasicVector):
+        values = context.get_discrete_state(self._state).get_value()
+        if values[13] < 0:
+            output.SetFromVector(np.full(6, np.nan))
+        else:
+            output.SetFromVector(pose_vector(self._X_BO(context)))

@@ -21,9 +21,13 @@ POSE_SAMPLE_SIZE = 12
 
 # Discrete state: the last finished cycle: X_OE (12: rotation row-major, then
 # translation), valid flag, the five slot time stamps, raw slot means (2 x 5 x 3),
-# corrected diode points (2 x 4 x 2), cycles, invalid cycles.
+# corrected diode points (2 x 4 x 2), the diodes triangulated in O (4 x 3, NaN where not
+# seen by both cameras), the cycle's index (-1 before the first), cycles, invalid cycles.
 _SIGNALS = NUM_CAMERAS * NUM_SLOTS * 3 + NUM_CAMERAS * NUM_DIODES * 2
-_RESULT_SIZE = 12 + 1 + NUM_SLOTS + _SIGNALS + 2
+_POINTS = NUM_DIODES * 3
+_POINTS_AT = 13 + NUM_SLOTS + _SIGNALS
+_CYCLE_AT = _POINTS_AT + _POINTS
+_RESULT_SIZE = _CYCLE_AT + 1 + 2
 
 
 def pose_samples_vector(X_OE: np.ndarray) -> np.ndarray:
@@ -85,6 +89,12 @@ class StereoCameraSystem(LeafSystem):
     Output slot_times (5) [s]: mean time stamp of each slot's settled samples
     Output diode_signals (46): raw slot means (X, Y, S) [V] per camera and slot (30),
            then background-corrected chip points (x, y) [m] per camera and diode (16)
+    Output diode_points (12): the last cycle's diode positions p_OL triangulated in O
+           (eq. 6.63-6.65) [m], diode after diode, NaN where a diode was not seen by both
+           cameras (the per-diode timing of the loop, SPEC §8 step 2, fits the object
+           pose to these)
+    Output cycle_index (1): the index c of the last cycle (its A/D samples are
+           c * W .. c * W + W - 1), -1 before the first
     Output cycle_counts (2): cycles finished, invalid cycles
     """
 
@@ -100,6 +110,8 @@ class StereoCameraSystem(LeafSystem):
             "object_to_end_effector_samples", self._record_length * POSE_SAMPLE_SIZE)
         initial = np.zeros(_RESULT_SIZE)
         initial[[0, 4, 8]] = 1.0  # identity rotation until the first valid cycle
+        initial[_POINTS_AT:_CYCLE_AT] = np.nan
+        initial[_CYCLE_AT] = -1.0
         self._result = self.DeclareDiscreteState(initial)
         # The index of the first A/D sample of this run, set when the simulation starts.
         self._first_sample = self.DeclareDiscreteState(1)
@@ -115,6 +127,8 @@ class StereoCameraSystem(LeafSystem):
         self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid, prerequisites_of_calc=result)
         self.DeclareVectorOutputPort("slot_times", NUM_SLOTS, self._calc_slot_times, prerequisites_of_calc=result)
         self.DeclareVectorOutputPort("diode_signals", _SIGNALS, self._calc_signals, prerequisites_of_calc=result)
+        self.DeclareVectorOutputPort("diode_points", _POINTS, self._calc_points, prerequisites_of_calc=result)
+        self.DeclareVectorOutputPort("cycle_index", 1, self._calc_cycle, prerequisites_of_calc=result)
         self.DeclareVectorOutputPort("cycle_counts", 2, self._calc_counts, prerequisites_of_calc=result)
 
     @property
@@ -155,9 +169,11 @@ class StereoCameraSystem(LeafSystem):
         accumulate_samples(first_index + skip, X_OE[skip:], self._noise(cycle)[skip:], config, sums,
                            counts, time_sums)
         cycles, invalid = result[-2], result[-1]
+        result[_CYCLE_AT] = cycle
         if np.any(counts == 0):
             # A partial cycle (the simulation started mid-cycle): nothing to estimate.
             result[12] = 0.0
+            result[_POINTS_AT:_CYCLE_AT] = np.nan
             result[-2:] = (cycles + 1, invalid + 1)
             return
         means = sums / counts[None, :, None]
@@ -170,6 +186,7 @@ class StereoCameraSystem(LeafSystem):
         signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
         signals[:NUM_CAMERAS * NUM_SLOTS * 3] = means.ravel()
         signals[NUM_CAMERAS * NUM_SLOTS * 3:] = estimate.corrected.ravel()
+        result[_POINTS_AT:_CYCLE_AT] = estimate.p_OL.ravel()
         result[-2:] = (cycles + 1, invalid + (0 if estimate.valid else 1))
 
     def _result_values(self, context) -> np.ndarray:
@@ -190,6 +207,12 @@ class StereoCameraSystem(LeafSystem):
 
     def _calc_signals(self, context, output: BasicVector):
         output.SetFromVector(self._result_values(context)[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS])
+
+    def _calc_points(self, context, output: BasicVector):
+        output.SetFromVector(self._result_values(context)[_POINTS_AT:_CYCLE_AT])
+
+    def _calc_cycle(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._result_values(context)[_CYCLE_AT])
 
     def _calc_counts(self, context, output: BasicVector):
         output.SetFromVector(self._result_values(context)[-2:])

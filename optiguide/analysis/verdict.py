@@ -1,0 +1,525 @@
+"""A closed-loop run's stability verdict judged from the loop's dynamics, not its level.
+
+Why: the documented rule of ``optiguide.experiments.closed_loop`` (RMS of the tracking
+error over the last second below 3 mm) mixes noise-driven jitter with real oscillation
+and flips for runs near the threshold. The visual loop is a sampled-data loop at the
+camera cycle (100 ms), so its stability is a property of the poles of the per-cycle
+error dynamics: an undamped or growing oscillation has a pole on or outside the unit
+circle, a noise-driven stable loop shows its (inside) closed-loop poles, a decaying
+transient a pole with |z| < 1. This module estimates that dominant pole from the run's
+data by a least-squares ARX fit per error component and decides on its radius; a
+divergence bound and an envelope check in successive 1 s windows complement it.
+
+Pure numpy (no scipy). Units: error positions in mm, angles in degrees, time in s,
+object speed in m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+# ---------------------------------------------------------------------------------------
+# Thresholds (fixed here once, from the loop's structure; not to be tuned to any
+# expected experiment outcome).
+# ---------------------------------------------------------------------------------------
+
+# Divergence: the same bounds as the documented closed-loop rule (closed_loop.py), far
+# beyond any tracking error a working loop produces (mm / deg) - past them the run is lost.
+DIVERGENCE_POSITION_MM = 100.0
+DIVERGENCE_ANGLE_DEG = 20.0
+
+# Settling window skipped after loop-on [s]: 5 camera cycles, the switch-on transient
+# (the first corrections of a pre-loop offset) is not the loop's steady dynamics.
+SETTLING_SKIP_S = 0.5
+
+# ARX orders. NA: the loop holds an oscillatory pair (gain against the camera delay)
+# plus up to two real poles (one cycle of image processing/transport delay and the
+# robot's trajectory lag within a cycle); four poles cover that, more would overfit a
+# few hundred samples and add spurious roots. NB: the object's speed reaches the error
+# through up to two cycles of delay plus one lag, so three lagged inputs.
+ARX_AR_ORDER = 4
+ARX_INPUT_ORDER = 3
+
+# A fit needs at least this many regression rows (per-cycle samples after the lags):
+# 40 rows for at most 8 parameters, i.e. >= 5 rows per parameter.
+ARX_MIN_ROWS = 40
+
+# Condition number (columns scaled to unit RMS) above which a regressor set counts as
+# collinear: the data then hold fewer modes than the model order (e.g. a clean sinusoid
+# spans only two lags), so the order is reduced; if even order 1 is collinear the fit
+# is ill-conditioned and the envelope check decides.
+ARX_CONDITION_MAX = 1e6
+
+# An object speed whose per-cycle variation in the fit window is below this [m/s] is
+# constant there: its lags would be collinear with the constant term, so it is dropped.
+SPEED_VARIATION_FLOOR_M_PER_S = 1e-6
+
+# Dominant pole radius at or above which the loop counts as undamped: |z| = 0.97 is an
+# oscillation that decays by less than 3 % per cycle (time constant > 33 cycles = 3.3 s,
+# longer than any program segment), i.e. practically a limit cycle; the least-squares
+# fit of a sustained oscillation in noise lands within a few hundredths below 1.
+RHO_UNSTABLE = 0.97
+
+# Oscillation floors: per-cycle first-difference RMS below which a component does not
+# count (a loop resting in its deadband, or sub-micron numeric jitter). 0.02 mm and
+# 0.01 deg are below any visible motion and below the camera's resolution of a step.
+OSCILLATION_FLOOR_MM = 0.02
+OSCILLATION_FLOOR_DEG = 0.01
+
+# Envelope windows [s] (10 camera cycles each).
+ENVELOPE_WINDOW_S = 1.0
+# Envelope check, deciding only when the ARX fit cannot (ill-conditioned or too few
+# samples): the last window's amplitude at least twice the median of the earlier ones
+# *and* a positive log-linear growth rate. The RMS of ten samples of a stationary
+# signal rarely doubles by chance; requiring both guards against one loud window. (An
+# envelope cannot tell a constant-amplitude limit cycle from stationary noise - only
+# the pole can - hence it is secondary.)
+ENVELOPE_RATIO_UNSTABLE = 2.0
+
+# The shortest loop-on stretch after the settling window that gets a verdict [s]: two
+# envelope windows (a diverged run gets its verdict regardless).
+MIN_ANALYSIS_S = 2.0
+
+COMPONENT_NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
+COMPONENT_UNITS = ("mm", "mm", "mm", "deg", "deg", "deg")
+_OSCILLATION_FLOORS = np.array([OSCILLATION_FLOOR_MM] * 3 + [OSCILLATION_FLOOR_DEG] * 3)
+
+RULE = (
+    "Stability verdict from the loop's dynamics, judged on the tracking error resampled "
+    "once per camera cycle after the visual loop is switched on: (1) unstable if the "
+    f"position error ever exceeds {DIVERGENCE_POSITION_MM:g} mm (norm of x, y, z) or an "
+    f"angle component {DIVERGENCE_ANGLE_DEG:g} deg after loop-on (divergence); (2) after "
+    f"skipping {SETTLING_SKIP_S:g} s of settling, each component whose per-cycle first "
+    f"difference has an RMS of at least {OSCILLATION_FLOOR_MM:g} mm / "
+    f"{OSCILLATION_FLOOR_DEG:g} deg is fitted by least squares with an ARX model "
+    f"e(n) = sum_i a_i e(n-i) + sum_j b_j v(n-j) + c (na = {ARX_AR_ORDER}, "
+    f"nb = {ARX_INPUT_ORDER} lags of the object speed v when given; the order is reduced "
+    f"while the regressors are collinear, condition number > {ARX_CONDITION_MAX:g}); the "
+    "largest root modulus of z^na - a_1 z^(na-1) - ... - a_na is the dominant pole "
+    f"radius rho, and the loop is unstable if the worst counted component has "
+    f"rho >= {RHO_UNSTABLE:g} (an oscillation decaying by less than "
+    f"{100 * (1 - RHO_UNSTABLE):.0f} % per cycle counts as undamped); components below "
+    "the floor (a loop resting in its deadband) do not count; (3) amplitudes (RMS of the "
+    f"linearly detrended signal) in successive {ENVELOPE_WINDOW_S:g} s windows give the "
+    "ratio of the last window to the median of the earlier ones and a log-linear growth "
+    "rate; they are reported, and decide only when no ARX fit is possible (fewer than "
+    f"{ARX_MIN_ROWS} rows or ill-conditioned): unstable if the ratio is >= "
+    f"{ENVELOPE_RATIO_UNSTABLE:g} and the growth rate positive; (4) otherwise stable. "
+    f"Runs with less than {MIN_ANALYSIS_S:g} s of loop-on data after settling get no "
+    "verdict unless they diverged."
+)
+
+
+@dataclass(frozen=True)
+class ComponentFit:
+    """The dynamics found in one error component (x, y, z in mm; alpha, beta, gamma in deg).
+
+    ``counted`` is False when the component's oscillation is below its floor; then no
+    pole is fitted (``pole_radius`` NaN). ``fit_status`` says which way the fit went:
+    "fitted", "below floor", "too few samples" or "ill-conditioned".
+    """
+
+    component: str
+    unit: str
+    first_difference_rms: float
+    counted: bool
+    fit_status: str
+    pole_radius: float
+    pole_period_cycles: float
+    ar_order: int
+    input_order: int
+    amplitude: float
+    envelope_ratio: float
+    growth_rate_per_s: float
+
+
+@dataclass(frozen=True)
+class StabilityVerdict:
+    """The verdict on one run, with the numbers that decided it.
+
+    ``decided_by`` is one of "divergence", "dominant pole", "envelope" or "no
+    oscillation". ``pole_radius`` / ``pole_period_cycles`` are of the worst counted
+    component (NaN when no component was fitted; the period is inf for a real root),
+    ``amplitude`` its oscillation RMS (mm or deg, see ``unit``) in the analysis window,
+    ``envelope_ratio`` / ``growth_rate_per_s`` its envelope check.
+    """
+
+    stable: bool
+    verdict: str
+    reason: str
+    decided_by: str
+    pole_radius: float
+    pole_period_cycles: float
+    component: str
+    unit: str
+    amplitude: float
+    envelope_ratio: float
+    growth_rate_per_s: float
+    diverged: bool
+    max_position_error_mm: float
+    max_angle_error_deg: float
+    analysis_cycles: int
+    components: tuple[ComponentFit, ...] = ()
+
+    def to_dict(self) -> dict:
+        """A JSON-ready dict: plain floats, inf as the string "inf" (or "-inf"), NaN as None."""
+        return _json_ready(asdict(self))
+
+
+def _json_ready(value):
+    if isinstance(value, dict):
+        return {key: _json_ready(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(item) for item in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        if math.isnan(number):
+            return None
+        if math.isinf(number):
+            return "inf" if number > 0 else "-inf"
+        return number
+    return value
+
+
+# ---------------------------------------------------------------------------------------
+# Input checks and resampling
+# ---------------------------------------------------------------------------------------
+
+def _validated_inputs(time, error, loop_on_time, object_speed, cycle_period):
+    """Arrays checked for shape and finiteness; raises ValueError saying what is wrong."""
+    time = np.asarray(time, dtype=float)
+    error = np.asarray(error, dtype=float)
+    if time.ndim != 1:
+        raise ValueError(f"time must be a 1-D array of seconds, got shape {time.shape}")
+    if error.ndim != 2 or error.shape[1] != 6:
+        raise ValueError(f"error must have shape (n, 6) (x, y, z mm; alpha, beta, gamma deg), "
+                         f"got {error.shape}")
+    if error.shape[0] != time.shape[0]:
+        raise ValueError(f"time has {time.shape[0]} samples but error has {error.shape[0]}")
+    if time.shape[0] < 2:
+        raise ValueError("the run is too short: fewer than 2 samples")
+    if not np.all(np.isfinite(time)):
+        raise ValueError("time contains non-finite values")
+    if not np.all(np.isfinite(error)):
+        raise ValueError("error contains non-finite values (NaN or inf)")
+    if np.any(np.diff(time) <= 0):
+        raise ValueError("time must be strictly increasing")
+    if object_speed is not None:
+        object_speed = np.asarray(object_speed, dtype=float)
+        if object_speed.shape != time.shape:
+            raise ValueError(f"object_speed must have shape {time.shape} like time, "
+                             f"got {object_speed.shape}")
+        if not np.all(np.isfinite(object_speed)):
+            raise ValueError("object_speed contains non-finite values")
+    cycle_period = float(cycle_period)
+    if not (math.isfinite(cycle_period) and cycle_period > 0):
+        raise ValueError(f"cycle_period must be a positive number of seconds, got {cycle_period}")
+    loop_on_time = float(loop_on_time)
+    if not math.isfinite(loop_on_time):
+        raise ValueError("loop_on_time must be finite")
+    if loop_on_time < time[0] - cycle_period or loop_on_time > time[-1]:
+        raise ValueError(f"loop_on_time {loop_on_time:g} s lies outside the run "
+                         f"[{time[0]:g}, {time[-1]:g}] s")
+    sample_interval = float(np.median(np.diff(time)))
+    if sample_interval > cycle_period / 2:
+        raise ValueError(f"the error is sampled every {sample_interval:g} s, too coarse to "
+                         f"resample once per camera cycle of {cycle_period:g} s")
+    return time, error, loop_on_time, object_speed, cycle_period
+
+
+def _per_cycle_indices(time, start_time, cycle_period):
+    """Indices of the samples nearest start_time + k * cycle_period, k = 0, 1, ... up to
+    the run's end (the loop only acts once per camera cycle, so its dynamics live there)."""
+    count = int(math.floor((time[-1] - start_time) / cycle_period + 1e-9)) + 1
+    if count <= 0:
+        return np.zeros(0, dtype=int)
+    targets = start_time + cycle_period * np.arange(count)
+    right = np.clip(np.searchsorted(time, targets), 1, len(time) - 1)
+    left = right - 1
+    nearest = np.where(np.abs(time[left] - targets) <= np.abs(time[right] - targets), left, right)
+    return nearest
+
+
+# ---------------------------------------------------------------------------------------
+# ARX fit and envelope
+# ---------------------------------------------------------------------------------------
+
+def _scaled_condition_number(regressors):
+    """Condition number with each column scaled to unit RMS (so units do not matter)."""
+    scale = np.sqrt(np.mean(regressors**2, axis=0))
+    if np.any(scale == 0):
+        return math.inf
+    singular_values = np.linalg.svd(regressors / scale, compute_uv=False)
+    if singular_values[-1] == 0:
+        return math.inf
+    return float(singular_values[0] / singular_values[-1])
+
+
+def _fit_arx(sequence, speed, ar_order, input_order):
+    """Least-squares ARX fit; returns (coefficients a_1..a_na, condition number) or None
+    when there are too few rows. The sequence and speed are mean-centred first (the
+    constant c absorbs the offset; the roots are unchanged) so that an error offset does
+    not make the lags collinear with the constant."""
+    lags = max(ar_order, input_order)
+    rows = len(sequence) - lags
+    if rows < ARX_MIN_ROWS:
+        return None
+    centred = sequence - sequence.mean()
+    columns = [centred[lags - i:lags - i + rows] for i in range(1, ar_order + 1)]
+    if input_order:
+        centred_speed = speed - speed.mean()
+        columns += [centred_speed[lags - j:lags - j + rows] for j in range(1, input_order + 1)]
+    columns.append(np.ones(rows))
+    regressors = np.column_stack(columns)
+    condition = _scaled_condition_number(regressors)
+    if not math.isfinite(condition) or condition > ARX_CONDITION_MAX:
+        return np.zeros(0), condition
+    solution, *_ = np.linalg.lstsq(regressors, centred[lags:], rcond=None)
+    return solution[:ar_order], condition
+
+
+def _dominant_root(ar_coefficients):
+    """Largest-modulus root of z^na - a_1 z^(na-1) - ... - a_na: (radius, period in cycles)."""
+    roots = np.roots(np.concatenate([[1.0], -np.asarray(ar_coefficients)]))
+    if roots.size == 0:
+        return 0.0, math.inf
+    dominant = roots[np.argmax(np.abs(roots))]
+    angle = abs(float(np.angle(dominant)))
+    period = math.inf if angle < 1e-9 else 2 * math.pi / angle
+    return float(abs(dominant)), period
+
+
+def _component_pole(sequence, speed):
+    """(status, radius, period, ar_order, input_order) for one component: the highest
+    order (na <= ARX_AR_ORDER, nb <= ARX_INPUT_ORDER) whose regressors are not collinear."""
+    use_speed = speed is not None and np.std(speed) > SPEED_VARIATION_FLOOR_M_PER_S
+    input_orders = (ARX_INPUT_ORDER, 1) if use_speed else (0,)
+    status = "too few samples"
+    for ar_order in range(ARX_AR_ORDER, 0, -1):
+        for input_order in input_orders:
+            fit = _fit_arx(sequence, speed, ar_order, input_order)
+            if fit is None:
+                continue
+            coefficients, _condition = fit
+            if coefficients.size == 0:
+                status = "ill-conditioned"
+                continue
+            radius, period = _dominant_root(coefficients)
+            return "fitted", radius, period, ar_order, input_order
+    return status, math.nan, math.nan, 0, 0
+
+
+def _window_amplitudes(sequence, cycles_per_window):
+    """RMS of the linearly detrended signal in successive windows, aligned so that the
+    last window ends with the run (a partial window at the start is dropped)."""
+    window_count = len(sequence) // cycles_per_window
+    if window_count == 0:
+        return np.zeros(0)
+    start = len(sequence) - window_count * cycles_per_window
+    windows = sequence[start:].reshape(window_count, cycles_per_window)
+    steps = np.arange(cycles_per_window, dtype=float)
+    steps -= steps.mean()
+    means = windows.mean(axis=1, keepdims=True)
+    slopes = (windows - means) @ steps / np.dot(steps, steps)
+    residuals = windows - means - slopes[:, None] * steps[None, :]
+    return np.sqrt(np.mean(residuals**2, axis=1))
+
+
+def _envelope(amplitudes, window_s):
+    """(ratio of the last window to the median of the earlier ones, growth rate [1/s])."""
+    if len(amplitudes) < 2:
+        return math.nan, math.nan
+    earlier = float(np.median(amplitudes[:-1]))
+    last = float(amplitudes[-1])
+    if earlier > 0:
+        ratio = last / earlier
+    else:
+        ratio = math.inf if last > 0 else 1.0
+    positive = amplitudes > 0
+    if positive.sum() < 2:
+        return ratio, 0.0
+    centres = window_s * np.arange(len(amplitudes))[positive]
+    slope = np.polyfit(centres, np.log(amplitudes[positive]), 1)[0]
+    return ratio, float(slope)
+
+
+# ---------------------------------------------------------------------------------------
+# The verdict
+# ---------------------------------------------------------------------------------------
+
+def _format_period(period_cycles):
+    return "real root" if math.isinf(period_cycles) else f"period {period_cycles:.1f} cycles"
+
+
+def judge_stability(time, error, loop_on_time, object_speed=None, *,
+                    cycle_period=0.1) -> StabilityVerdict:
+    """Judges a closed-loop run stable or unstable from its tracking-error dynamics.
+
+    time: (n,) s, sampled every control period (10 ms); error: (n, 6) tracking error,
+    x, y, z in mm and alpha, beta, gamma in deg; loop_on_time: s, when the visual loop
+    was switched on; object_speed: optional (n,) m/s along the slide, the known
+    exogenous input of the ARX fit (so that a speed-proportional lag is not read as
+    oscillation); cycle_period: s, the camera cycle at which the error is resampled.
+
+    The rule is the module's RULE. Raises ValueError for malformed input or a run too
+    short to judge (less than MIN_ANALYSIS_S of loop-on data after settling, unless it
+    diverged).
+    """
+    time, error, loop_on_time, object_speed, cycle_period = _validated_inputs(
+        time, error, loop_on_time, object_speed, cycle_period)
+
+    # 1. Divergence, on every control period after loop-on.
+    on = time >= loop_on_time
+    position_norm = np.linalg.norm(error[on, :3], axis=1)
+    angle_abs = np.abs(error[on, 3:])
+    max_position = float(position_norm.max()) if position_norm.size else 0.0
+    max_angle = float(angle_abs.max()) if angle_abs.size else 0.0
+    diverged = max_position > DIVERGENCE_POSITION_MM or max_angle > DIVERGENCE_ANGLE_DEG
+
+    # Per-cycle resampling of the analysis window (after settling).
+    indices = _per_cycle_indices(time, loop_on_time + SETTLING_SKIP_S, cycle_period)
+    cycles = error[indices]
+    speed_cycles = object_speed[indices] if object_speed is not None else None
+    analysis_cycles = len(indices)
+    cycles_per_window = max(1, int(round(ENVELOPE_WINDOW_S / cycle_period)))
+    too_short = analysis_cycles * cycle_period < MIN_ANALYSIS_S - 1e-9
+
+    if too_short and not diverged:
+        raise ValueError(
+            f"the run is too short to judge: {analysis_cycles * cycle_period:.2f} s of "
+            f"loop-on data after the {SETTLING_SKIP_S:g} s settling window, at least "
+            f"{MIN_ANALYSIS_S:g} s needed (loop on at {loop_on_time:g} s, run ends at "
+            f"{time[-1]:g} s)")
+
+    # 2./3. Per-component dominant pole and envelope.
+    fits = []
+    if not too_short:
+        for index, (name, unit) in enumerate(zip(COMPONENT_NAMES, COMPONENT_UNITS)):
+            sequence = cycles[:, index]
+            difference_rms = float(np.sqrt(np.mean(np.diff(sequence) ** 2)))
+            counted = difference_rms >= _OSCILLATION_FLOORS[index]
+            if counted:
+                status, radius, period, ar_order, input_order = _component_pole(sequence, speed_cycles)
+            else:
+                status, radius, period, ar_order, input_order = "below floor", math.nan, math.nan, 0, 0
+            amplitudes = _window_amplitudes(sequence, cycles_per_window)
+            ratio, growth = _envelope(amplitudes, cycles_per_window * cycle_period)
+            amplitude = float(np.sqrt(np.mean(amplitudes**2))) if amplitudes.size else math.nan
+            fits.append(ComponentFit(name, unit, difference_rms, bool(counted), status, radius,
+                                     period, ar_order, input_order, amplitude, ratio, growth))
+
+    counted_fits = [fit for fit in fits if fit.counted]
+    fitted = [fit for fit in counted_fits if fit.fit_status == "fitted"]
+    unfitted = [fit for fit in counted_fits if fit.fit_status != "fitted"]
+
+    # The component reported: the worst fitted pole; else (ARX impossible) the fastest
+    # growing envelope; else the component oscillating most relative to its floor.
+    if fitted:
+        worst = max(fitted, key=lambda fit: fit.pole_radius)
+    elif unfitted:
+        worst = max(unfitted, key=lambda fit: (fit.envelope_ratio if math.isfinite(fit.envelope_ratio)
+                                               else math.inf))
+    elif fits:
+        worst = max(fits, key=lambda fit: fit.first_difference_rms
+                    / _OSCILLATION_FLOORS[COMPONENT_NAMES.index(fit.component)])
+    else:
+        worst = None
+
+    envelope_unstable = [
+        fit for fit in unfitted
+        if fit.envelope_ratio >= ENVELOPE_RATIO_UNSTABLE and fit.growth_rate_per_s > 0
+    ]
+
+    if diverged:
+        decided_by = "divergence"
+        stable = False
+        if max_position > DIVERGENCE_POSITION_MM:
+            reason = (f"unstable: diverged, |position error| {max_position:.1f} mm > "
+                      f"{DIVERGENCE_POSITION_MM:g} mm after loop-on")
+        else:
+            reason = (f"unstable: diverged, |angle error| {max_angle:.1f} deg > "
+                      f"{DIVERGENCE_ANGLE_DEG:g} deg after loop-on")
+    elif fitted and worst.pole_radius >= RHO_UNSTABLE:
+        decided_by = "dominant pole"
+        stable = False
+        reason = (f"unstable: dominant pole |z| = {worst.pole_radius:.3f} >= {RHO_UNSTABLE:g} "
+                  f"({_format_period(worst.pole_period_cycles)}) in {worst.component}, "
+                  f"oscillation {worst.amplitude:.3g} {worst.unit} RMS")
+    elif envelope_unstable:
+        growing = max(envelope_unstable, key=lambda fit: fit.growth_rate_per_s)
+        worst = growing
+        decided_by = "envelope"
+        stable = False
+        reason = (f"unstable: envelope of {growing.component} grows, last second "
+                  f"{growing.envelope_ratio:.2f}x the earlier median, growth "
+                  f"{growing.growth_rate_per_s:.3f}/s (ARX fit {growing.fit_status})")
+    elif fitted:
+        decided_by = "dominant pole"
+        stable = True
+        reason = (f"stable: dominant pole |z| = {worst.pole_radius:.3f} < {RHO_UNSTABLE:g} "
+                  f"({_format_period(worst.pole_period_cycles)}) in {worst.component}, "
+                  f"oscillation {worst.amplitude:.3g} {worst.unit} RMS")
+        if unfitted:
+            reason += f"; no ARX fit for {', '.join(fit.component for fit in unfitted)}, envelope not growing"
+    elif unfitted:
+        decided_by = "envelope"
+        stable = True
+        reason = (f"stable: no ARX fit ({worst.fit_status}), envelope of {worst.component} "
+                  f"not growing (ratio {worst.envelope_ratio:.2f}, growth "
+                  f"{worst.growth_rate_per_s:.3f}/s)")
+    else:
+        decided_by = "no oscillation"
+        stable = True
+        reason = (f"stable: no component oscillates above the floor ({OSCILLATION_FLOOR_MM:g} mm"
+                  f" / {OSCILLATION_FLOOR_DEG:g} deg per-cycle difference RMS), loop at rest")
+
+    return StabilityVerdict(
+        stable=bool(stable),
+        verdict="stable" if stable else "unstable",
+        reason=reason,
+        decided_by=decided_by,
+        pole_radius=worst.pole_radius if worst is not None else math.nan,
+        pole_period_cycles=worst.pole_period_cycles if worst is not None else math.nan,
+        component=worst.component if worst is not None else "",
+        unit=worst.unit if worst is not None else "",
+        amplitude=worst.amplitude if worst is not None else math.nan,
+        envelope_ratio=worst.envelope_ratio if worst is not None else math.nan,
+        growth_rate_per_s=worst.growth_rate_per_s if worst is not None else math.nan,
+        diverged=bool(diverged),
+        max_position_error_mm=max_position,
+        max_angle_error_deg=max_angle,
+        analysis_cycles=int(analysis_cycles),
+        components=tuple(fits),
+    )
+
+
+def combine_seed_verdicts(verdicts: list[StabilityVerdict]) -> dict:
+    """One verdict over runs that differ only in their noise seed: "stable" or "unstable"
+    when all seeds agree, "marginal" when they disagree (the loop sits at the border and a
+    single run's verdict would be chance). Pole radii are over the runs that had one."""
+    verdicts = list(verdicts)
+    if not verdicts:
+        raise ValueError("combine_seed_verdicts needs at least one verdict")
+    stable_count = sum(1 for verdict in verdicts if verdict.stable)
+    if stable_count == len(verdicts):
+        combined = "stable"
+    elif stable_count == 0:
+        combined = "unstable"
+    else:
+        combined = "marginal"
+    radii = [verdict.pole_radius for verdict in verdicts if math.isfinite(verdict.pole_radius)]
+    return {
+        "verdict": combined,
+        "stable_count": int(stable_count),
+        "runs": len(verdicts),
+        "pole_radius_min": float(min(radii)) if radii else None,
+        "pole_radius_max": float(max(radii)) if radii else None,
+        "diverged_count": sum(1 for verdict in verdicts if verdict.diverged),
+    }
