@@ -371,6 +371,44 @@ def _all_finite(x):
 
 
 @_jit
+def _null_space_limited_step(J, y, lam, budget, A, g, h, A_pose, g_pose, h_pose):
+    """The LM step h of eq. 5.51 with the joint-limit cost's share capped: solves the
+    full system and the pose-only one (rows 0..5), h_u = h - h_p, and if
+    max_i |h_u,i| > budget replaces h by h_p + (budget / max_i |h_u,i|) h_u.
+
+    Returns (solved, max-abs norm of the h_u kept, capped)."""
+    for r in range(NUM_JOINTS):
+        s = 0.0
+        for k in range(6):
+            s += J[k, r] * y[k]
+        g_pose[r] = -2.0 * s
+        for c in range(r, NUM_JOINTS):
+            s = 0.0
+            for k in range(6):
+                s += J[k, r] * J[k, c]
+            A_pose[r, c] = 2.0 * s
+            A_pose[c, r] = 2.0 * s
+            A[r, c] = 2.0 * s
+            A[c, r] = 2.0 * s
+        # The E_u rows of J are diagonal: the full system adds to the diagonal only.
+        j_u = J[6 + r, r]
+        g[r] = g_pose[r] - 2.0 * j_u * y[6 + r]
+        A[r, r] += 2.0 * j_u * j_u + lam
+        A_pose[r, r] += lam
+    if not (cholesky_solve_into(A, g, h) and cholesky_solve_into(A_pose, g_pose, h_pose)):
+        return False, 0.0, False
+    norm_u = 0.0
+    for i in range(NUM_JOINTS):
+        norm_u = max(norm_u, abs(h[i] - h_pose[i]))
+    if norm_u <= budget:
+        return True, norm_u, False
+    scale = budget / norm_u
+    for i in range(NUM_JOINTS):
+        h[i] = h_pose[i] + scale * (h[i] - h_pose[i])
+    return True, budget, True
+
+
+@_jit
 def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step_limits, q_out, info):
     """Levenberg-Marquardt on eq. 5.71 (eq. 5.51-5.53), warm-started at q_start.
 
@@ -394,10 +432,16 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
     |weighted pose residual| without E_u, sum of E_u, the joint step's scale factor
     (1 = not limited), the sum of max-abs null-space parts applied [rad], 1 if the
     null-space budget capped a step else 0) into info; returns the number of linear
-    solves, or -1 (and does nothing) if q_start or P_target is not finite.
+    solves, or -1 (and does nothing) if q_start or P_target is not finite or a step
+    limit is not positive (the null-space budget may be 0) or NaN.
     Every trial point is projected onto the joint box |q_i| <= q_max_i.
     """
     if not (_all_finite(q_start) and _all_finite(P_target)):
+        return -1
+    for i in range(NUM_JOINTS):
+        if not step_limits[i] > 0.0:
+            return -1
+    if not step_limits[STEP_LIMIT_NULL_SPACE] >= 0.0:
         return -1
     max_iterations = int(settings[SETTING_MAX_ITERATIONS])
     use_euler = settings[SETTING_USE_EULER] != 0.0
@@ -441,19 +485,17 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
     h = np.empty(NUM_JOINTS)
     q = np.empty(NUM_JOINTS)
     q_trial = np.empty(NUM_JOINTS)
-    q0 = np.empty(NUM_JOINTS)
     if limit_null_space:
         A_pose = np.empty((NUM_JOINTS, NUM_JOINTS))
         g_pose = np.empty(NUM_JOINTS)
         h_pose = np.empty(NUM_JOINTS)
     else:
-        # Unused; typed placeholders keep numba's type inference happy.
+        # Unused: typed placeholders (allocating costs time in every call).
         A_pose = A
         g_pose = g
         h_pose = h
     for i in range(NUM_JOINTS):
         q[i] = min(max(q_start[i], -q_max[i]), q_max[i])
-        q0[i] = q[i]
 
     cost, e_pos, e_ori, n_rows = _ik_evaluate(
         q, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max, use_euler,
@@ -469,41 +511,12 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
         capped = False
         null_applied = 0.0
         if limit_null_space:
-            # Pose rows only: (2 Jp^T Jp + lambda I) h_p = -2 Jp^T y_p ...
-            for r in range(NUM_JOINTS):
-                s = 0.0
-                for k in range(6):
-                    s += J[k, r] * y[k]
-                g_pose[r] = -2.0 * s
-                for c in range(r, NUM_JOINTS):
-                    s = 0.0
-                    for k in range(6):
-                        s += J[k, r] * J[k, c]
-                    A_pose[r, c] = 2.0 * s
-                    A_pose[c, r] = 2.0 * s
-                    A[r, c] = 2.0 * s
-                    A[c, r] = 2.0 * s
-                # ... and the full system of eq. 5.51: the E_u rows are diagonal.
-                j_u = J[6 + r, r]
-                g[r] = g_pose[r] - 2.0 * j_u * y[6 + r]
-                A[r, r] += 2.0 * j_u * j_u + lam
-                A_pose[r, r] += lam
-            if not (cholesky_solve_into(A, g, h) and cholesky_solve_into(A_pose, g_pose, h_pose)):
+            ok, null_applied, capped = _null_space_limited_step(
+                J, y, lam, max(null_budget - null_used, 0.0), A, g, h, A_pose, g_pose, h_pose
+            )
+            if not ok:
                 lam *= lambda_factor
                 continue
-            # h_u = h - h_p: what E_u adds to the step; cap its max-abs norm to the
-            # budget left in this call.
-            norm_u = 0.0
-            for i in range(NUM_JOINTS):
-                norm_u = max(norm_u, abs(h[i] - h_pose[i]))
-            left = max(null_budget - null_used, 0.0)
-            null_applied = norm_u
-            if norm_u > left:
-                scale = left / norm_u
-                for i in range(NUM_JOINTS):
-                    h[i] = h_pose[i] + scale * (h[i] - h_pose[i])
-                null_applied = left
-                capped = True
         else:
             # eq. 5.51: (2 J^T J + lambda I) h = -2 J^T y
             for r in range(NUM_JOINTS):
@@ -561,6 +574,10 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
     if limit_step:
         # One common factor for the whole step q - q0, so the joints stay in proportion
         # (the EE stays on the path to first order); per-joint clipping would not.
+        # q0: the start, clamped to the box as above.
+        q0 = np.empty(NUM_JOINTS)
+        for i in range(NUM_JOINTS):
+            q0[i] = min(max(q_start[i], -q_max[i]), q_max[i])
         ratio = 0.0
         for i in range(NUM_JOINTS):
             dq = abs(q[i] - q0[i])
@@ -570,8 +587,10 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
             step_scale = 1.0 / ratio
             for i in range(NUM_JOINTS):
                 moved = q0[i] + step_scale * (q[i] - q0[i])
-                # Rounding must not put the binding joint a few ulps past its limit.
-                q[i] = min(max(moved, q0[i] - step_limits[i]), q0[i] + step_limits[i])
+                # Rounding must not put the binding joint an ulp past its limit.
+                while abs(moved - q0[i]) > step_limits[i]:
+                    moved = np.nextafter(moved, q0[i])
+                q[i] = moved
             cost, e_pos, e_ori, _ = _ik_evaluate(
                 q, P_target, R_target, target_euler, sign, offset, d, a, alpha, q_max,
                 use_euler, use_limit_cost, limit_scale, limit_half_exponent, w_pos, w_ori,

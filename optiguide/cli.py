@@ -137,8 +137,11 @@ def _sweep(arguments) -> int:
     except KeyboardInterrupt:
         return 130
     rows = records_for(points, summary["records"])
-    maps = write_maps(rows, out)
-    report = write_report(rows, out, summary, maps, f"{scenario.name} ({arguments.scenario})")
+    from optiguide.experiments.sweep import analytic_boundary
+
+    boundary = analytic_boundary(scenario, positions, angles)
+    maps = write_maps(rows, out, boundary)
+    report = write_report(rows, out, summary, maps, f"{scenario.name} ({arguments.scenario})", boundary)
     ok = [row for row in rows if row["status"] == "ok"]
     print(f"sweep: {len(rows)} runs ({summary['ran']} run now, {summary['skipped']} recorded before): "
           f"{sum(row['stable'] for row in ok)} stable, {sum(not row['stable'] for row in ok)} unstable, "

@@ -24,7 +24,8 @@ from optiguide.camera.optics import TABLE_6_1
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import reference_cell
-from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.control_law import update_object_estimate
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_from_vector, pose_vector
 from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
 from optiguide.station import CAMERA_RECORD_SAMPLES, Station, build_can_station, build_station
 from optiguide.systems.control import (
@@ -98,6 +99,26 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
     s["supervisor"], s["operator_panel"] = supervisor, panel
 
 
+def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
+    """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry)."""
+    return StereoCameraConfig(
+        TABLE_6_1, cell.X_OK, cell.p_EL,
+        disturbances=Disturbances() if scenario.camera.disturbances == "default" else Disturbances.none(),
+        estimator=scenario.camera.estimator,
+    )
+
+
+def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None) -> LevenbergMarquardtIK:
+    """The controller's IK as the scenario configures it (``max_iterations`` overrides
+    the per-cycle budget, e.g. for an off-line solve)."""
+    ik_config = scenario.controller.inverse_kinematics
+    return LevenbergMarquardtIK(
+        scenario.controller_parameters(),
+        max_iterations=ik_config.max_iterations if max_iterations is None else max_iterations,
+        orientation_error=ik_config.orientation_error, joint_limit_cost=ik_config.joint_limit_cost,
+    )
+
+
 def _approach_duration(scenario: Scenario, P_start, P_goal) -> float:
     controller = scenario.controller
     return pose_move_duration(
@@ -112,9 +133,7 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
     the object at C, B or A (the rests of the slide program): the IK of the controller's
     kinematics, given ample iterations and warm-started along C -> B -> A from q_start,
     must converge at each. Raises UnreachablePoseError naming the position and the miss."""
-    ik = LevenbergMarquardtIK(scenario.controller_parameters(), max_iterations=max_iterations,
-                              orientation_error=scenario.controller.inverse_kinematics.orientation_error,
-                              joint_limit_cost=scenario.controller.inverse_kinematics.joint_limit_cost)
+    ik = make_inverse_kinematics(scenario, max_iterations=max_iterations)
     q = scenario.q_start
     for label, position in (("C", scenario.slide.position_c), ("B", scenario.slide.position_b),
                             ("A", scenario.slide.position_a)):
@@ -185,7 +204,13 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     # X_OE,desired.
     cell_geometry = reference_cell(forward_kinematics(q_start, AMTEC_R7), scenario.slide.direction)
     X_BO_initial = cell_geometry.X_BO(scenario.slide.position_c)
-    P_goal = pose_vector(X_BO_initial @ cell_geometry.X_OE_desired)
+    # The controller's first object estimate, off the truth by visual.initial_offset in
+    # the set pose (a loop started from a known error; zero by default): TG1 places the
+    # EE where that estimate says, and the loop has to remove the offset.
+    P_BO_estimate_initial = update_object_estimate(
+        pose_vector(X_BO_initial), np.asarray(scenario.visual.initial_offset, dtype=float),
+        cell_geometry.X_OE_desired, "set_pose")
+    P_goal = pose_vector(pose_from_vector(P_BO_estimate_initial) @ cell_geometry.X_OE_desired)
     check_reachable(scenario, cell_geometry)
     tg1_duration = _approach_duration(scenario, P_start, P_goal)
     enable_time = tg1_duration + scenario.settle_time
@@ -203,21 +228,13 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                                 publish_period=publish_period)
     cell = builder.AddNamedSystem("station", station.diagram)
 
-    camera_config = StereoCameraConfig(
-        TABLE_6_1, station.cell.X_OK, station.cell.p_EL,
-        disturbances=Disturbances() if scenario.camera.disturbances == "default" else Disturbances.none(),
-        estimator=scenario.camera.estimator,
-    )
+    camera_config = make_camera_config(scenario, station.cell)
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
         camera_config, scenario.camera.seed, record_length=CAMERA_RECORD_SAMPLES))
     builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 
-    ik_config = scenario.controller.inverse_kinematics
-    ik = LevenbergMarquardtIK(
-        controller_params, max_iterations=ik_config.max_iterations,
-        orientation_error=ik_config.orientation_error, joint_limit_cost=ik_config.joint_limit_cost,
-    )
+    ik = make_inverse_kinematics(scenario)
     systems = {
         "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration,
                                                        scenario.settle_time, period),
@@ -230,7 +247,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         "p_controller": ProportionalController(scenario.visual.gain),
         # One A/D sample after each cycle's end: after the camera's evaluation of that
         # cycle (camera.evaluation_delay, half a sample), never at the same instant.
-        "correction": CorrectionAccumulator(pose_vector(X_BO_initial), camera_config.cycle_duration,
+        "correction": CorrectionAccumulator(P_BO_estimate_initial, camera_config.cycle_duration,
                                             offset=max(camera_config.sample_period, 2 * camera.evaluation_delay),
                                             X_OE_desired=cell_geometry.X_OE_desired,
                                             estimate_update=scenario.visual.estimate_update),

@@ -38,6 +38,44 @@ Decisions the seed leaves open (SPEC §4):
   (1e-7 m, 1e-6 rad), so that a slowly moving target is followed smoothly, not in
   1e-5 m steps; it stops earlier once the target is reached and the pose error no
   longer halves per step (the bias above), and in any case after the budget.
+
+Limits per call (options of :meth:`LevenbergMarquardtIK.solve`, off by default; with
+them off every result is bit-identical to the solver without them):
+
+* ``max_joint_step`` [rad, 7-vector]: the whole step q - q_start is scaled by one common
+  factor so that no joint moves more than its limit (the controller passes
+  Vel% v_max T). A common factor keeps the direction, so the EE stays on the path from
+  the start pose toward the solution to first order; per-joint clipping would bend it.
+  The errors and ``converged`` of the result describe the returned, scaled q.
+* ``null_space_step_limit`` [rad per call]: with the joint-limit cost the arm's
+  redundancy is used to lower E_u, and a warm-started solver walks along the self-motion
+  manifold a little in every call that iterates; at rest in front of the camera (the
+  target constant apart from mm-level corrections) this walk is the whole motion:
+  from Q_REF q3 and q5 move 10-13 deg in 2 s, at up to 0.94 of the 25 % velocity limit,
+  and the ramps of modules with different limits let the EE leave its target by
+  2-7 mm. The limit splits each LM step: h_p solves eq. 5.51 on the six pose rows
+  only (pose error alone; with the damping it lies in the row space of J, so it moves
+  nothing along the null space); h_u = h - h_p is what E_u adds, mainly the null-space
+  motion (plus the small range-space share by which E_u holds the pose off near a
+  limit). The step taken is h_p + c h_u with c <= 1 such that the sum over the call's
+  accepted steps of max_i |c h_u,i| stays within the limit; a capped step is accepted if
+  it lowers the full cost or the pose cost. So E_u moves no joint by more than the limit
+  per call beyond what the pose needs, and the pose itself is solved as before.
+  SUGGESTED_NULL_SPACE_STEP_LIMIT = 1e-4 rad per 10 ms (0.57 deg/s on any joint, 2.3 %
+  of the slowest module's 25 % velocity) was measured with the FRAMP ramps at 25 %
+  Vel/Acc following the IK at Q_REF (1 mm step, 0.01 mm noise on the target): the EE
+  error of the modules stays at the floor the noise alone gives (0.018 mm rms) up to
+  1e-4, rises by 0.004 mm rms at 1.5e-4, 0.02 mm at 2e-4, 0.07 mm at 3e-4 and 0.25 mm
+  at 5e-4 rad per call (roughly with the square of the rate), and reaches 2 mm rms
+  unlimited: 1e-4 leaves a factor 3 to the ~0.1 mm the loop has to hold. The price is
+  that E_u then also turns a joint away from a limit only at that rate: on the Fig. 5.17
+  path (theta_1 driven toward 190 deg at up to 19 deg/s) theta_1 peaks at 157.7 deg
+  instead of 130.8 deg (not at the 160 deg stop; every target still reached): use the
+  limit while the arm rests or moves slowly, not for large motions near a limit.
+  With the limit a constant target no longer walks to the E_u optimum (once the pose
+  is within the stop tolerances no call iterates); :meth:`settle_null_space` goes
+  there before the loop starts (from Q_REF: q3 -14.9 deg, q5 -13.1 deg, E_u from
+  0.0075 to 0.0026, about 1400 calls, 0.03 s of CPU).
 """
 
 from __future__ import annotations
@@ -57,6 +95,10 @@ from optiguide.kinematics import (
 )
 
 ORIENTATION_ERRORS = ("euler", "rotation_vector")
+
+# null_space_step_limit [rad per call] measured for the 10 ms cycle at 25 % Vel/Acc
+# (module docstring): 1e-4 rad per 10 ms = 0.57 deg/s on any joint.
+SUGGESTED_NULL_SPACE_STEP_LIMIT = 1e-4
 
 
 @dataclass(slots=True)
@@ -87,6 +129,20 @@ class IKResult:
     # Sum over the accepted steps of max_i |h_u,i| [rad], the joint-limit cost's share of
     # the step (see the module docstring); 0.0 unless null_space_step_limit is set.
     null_space_motion: float = 0.0
+
+
+@dataclass(slots=True)
+class NullSpaceSettling:
+    """Outcome of :meth:`LevenbergMarquardtIK.settle_null_space`."""
+
+    # The last call's result; ``result.q`` is the settled configuration.
+    result: IKResult
+    # Calls made, at most max_calls.
+    calls: int
+    # The last call moved no joint by more than the tolerance.
+    settled: bool
+    # q_start (clamped to the box) and the q of every call, shape (calls + 1, 7) [rad].
+    path: np.ndarray
 
 
 class LevenbergMarquardtIK:
@@ -263,40 +319,117 @@ class LevenbergMarquardtIK:
         if max_joint_step is None and null_space_step_limit is None:
             step_limits = self._step_limits
         else:
+            # Lean on purpose (this runs every cycle): the kernel checks the values and
+            # _make_step_limits explains a rejection.
             step_limits = self._step_limits.copy()
-            given = self._make_step_limits(max_joint_step, null_space_step_limit)
-            if max_joint_step is not None:
-                step_limits[:NUM_JOINTS] = given[:NUM_JOINTS]
-            if null_space_step_limit is not None:
-                step_limits[_kernels.STEP_LIMIT_NULL_SPACE] = given[_kernels.STEP_LIMIT_NULL_SPACE]
+            try:
+                if max_joint_step is not None:
+                    step_limits[:NUM_JOINTS] = max_joint_step
+                if null_space_step_limit is not None:
+                    step_limits[_kernels.STEP_LIMIT_NULL_SPACE] = null_space_step_limit
+            except (TypeError, ValueError):
+                self._make_step_limits(max_joint_step, null_space_step_limit)
+                raise
+        return self._run(P_target, q_start, self._settings, step_limits)
+
+    def _run(self, P_target, q_start, settings, step_limits) -> IKResult:
+        """The kernel on validated, fresh arrays, and its result."""
         q = np.empty(NUM_JOINTS)
         info = np.empty(_kernels.NUM_INFO)
         iterations = _kernels.lm_solve(
-            q_start, P_target, *self.params.kernel_arrays, self._q_max, self._settings,
+            q_start, P_target, *self.params.kernel_arrays, self._q_max, settings,
             step_limits, q, info,
         )
         if iterations < 0:
-            # The kernel refused non-finite input; let the validators say which.
+            # The kernel refused non-finite input or step limits; let the validators say
+            # which.
             validate_pose_vector(P_target, "target_pose_vector")
             validate_joint_vector(q_start, "q_start")
-        position_error = float(info[_kernels.INFO_POSITION_ERROR])
-        orientation_error = float(info[_kernels.INFO_ORIENTATION_ERROR])
+            self._make_step_limits(
+                step_limits[:NUM_JOINTS], step_limits[_kernels.STEP_LIMIT_NULL_SPACE]
+            )
+            raise AssertionError("lm_solve refused input that the validators accept")
+        # One conversion to Python floats (indexing a numpy array per field is slower).
+        values = info.tolist()
+        position_error = values[_kernels.INFO_POSITION_ERROR]
+        orientation_error = values[_kernels.INFO_ORIENTATION_ERROR]
+        step_scale = values[_kernels.INFO_STEP_SCALE]
         return IKResult(
-            q=q,
-            iterations=int(iterations),
-            residual=float(info[_kernels.INFO_RESIDUAL]),
-            position_error=position_error,
-            orientation_error=orientation_error,
-            converged=(
-                position_error <= self.position_tolerance
-                and orientation_error <= self.orientation_tolerance
-            ),
-            joint_limit_cost=float(info[_kernels.INFO_LIMIT_COST]),
-            step_limited=bool(info[_kernels.INFO_STEP_SCALE] < 1.0),
-            step_scale=float(info[_kernels.INFO_STEP_SCALE]),
-            null_space_limited=bool(info[_kernels.INFO_NULL_SPACE_LIMITED] != 0.0),
-            null_space_motion=float(info[_kernels.INFO_NULL_SPACE_MOTION]),
+            q,
+            iterations,
+            values[_kernels.INFO_RESIDUAL],
+            position_error,
+            orientation_error,
+            position_error <= self.position_tolerance
+            and orientation_error <= self.orientation_tolerance,
+            values[_kernels.INFO_LIMIT_COST],
+            step_scale < 1.0,
+            step_scale,
+            values[_kernels.INFO_NULL_SPACE_LIMITED] != 0.0,
+            values[_kernels.INFO_NULL_SPACE_MOTION],
+        )
+
+    def settle_null_space(
+        self,
+        target_pose_vector,
+        q_start,
+        max_calls: int = 2000,
+        *,
+        tolerance: float = 1e-6,
+        max_joint_step=None,
+        null_space_step_limit=math.inf,
+    ) -> NullSpaceSettling:
+        """Walks from ``q_start`` to the minimum of eq. 5.71 on the target's self-motion
+        manifold (where E_u is optimal for the pose), by repeated calls at the constant
+        target: for use *before* a loop that runs with ``null_space_step_limit``, so that
+        the loop starts where the joint-limit cost has nothing left to drive.
+
+        Each call is :meth:`solve` with ``max_joint_step`` and ``null_space_step_limit``
+        as given here (default: no joint step limit, null-space motion unlimited) but
+        without the stop tolerances, so that a call iterates even when the pose is
+        already reached (the E_u gradient is what is left). With ``max_joint_step`` =
+        Vel% v_max T, ``path`` is a 10 ms command stream the modules can follow.
+
+        Stops when a call moves no joint by more than ``tolerance`` [rad] (settled) or
+        after ``max_calls`` calls.
+        """
+        P_target = np.array(target_pose_vector, dtype=float)
+        q = np.array(q_start, dtype=float)
+        validate_pose_vector(P_target, "target_pose_vector")
+        validate_joint_vector(q, "q_start")
+        if int(max_calls) != max_calls or max_calls < 1:
+            raise ValueError(f"max_calls must be a positive integer, got {max_calls}")
+        if not (math.isfinite(tolerance) and tolerance > 0.0):
+            raise ValueError(f"tolerance must be positive and finite, got {tolerance}")
+        step_limits = self._step_limits.copy()
+        given = self._make_step_limits(max_joint_step, null_space_step_limit)
+        if max_joint_step is not None:
+            step_limits[:NUM_JOINTS] = given[:NUM_JOINTS]
+        step_limits[_kernels.STEP_LIMIT_NULL_SPACE] = given[_kernels.STEP_LIMIT_NULL_SPACE]
+        settings = self._settings.copy()
+        settings[_kernels.SETTING_STOP_POSITION_TOLERANCE] = 0.0
+        settings[_kernels.SETTING_STOP_ORIENTATION_TOLERANCE] = 0.0
+        q = np.clip(q, -self._q_max, self._q_max)
+        path = [q.copy()]
+        settled = False
+        result = None
+        for _ in range(int(max_calls)):
+            result = self._run(P_target, q.copy(), settings, step_limits)
+            moved = float(np.max(np.abs(result.q - q)))
+            q = result.q
+            path.append(q.copy())
+            if moved <= tolerance:
+                settled = True
+                break
+        return NullSpaceSettling(
+            result=result, calls=len(path) - 1, settled=settled, path=np.array(path)
         )
 
 
-__all__ = ["IKResult", "LevenbergMarquardtIK", "ORIENTATION_ERRORS"]
+__all__ = [
+    "IKResult",
+    "LevenbergMarquardtIK",
+    "NullSpaceSettling",
+    "ORIENTATION_ERRORS",
+    "SUGGESTED_NULL_SPACE_STEP_LIMIT",
+]

@@ -129,6 +129,11 @@ class VisualConfig:
     # set pose X_BO,est X_OE,desired moves by u, as the robot's target does) or
     # "object_vector" (u added to the estimate's 6-vector; the rule before 2026-12-16).
     estimate_update: str = "set_pose"
+    # The controller's first object estimate is off the true object by this, in the set
+    # pose's coordinates (x, y, z [m], alpha, beta, gamma [rad]): TG1 places the EE
+    # there and the loop starts from that error (the stability analysis starts its runs
+    # with 2 mm / 1 deg; docs/loop_stability.md). Zero: the object's pose is known.
+    initial_offset: list[float] = field(default_factory=lambda: [0.0] * 6)
 
 
 @dataclass
@@ -251,6 +256,11 @@ class Scenario:
             value = getattr(visual, key)
             _require(math.isfinite(value) and value >= 0.0, f"visual.{key}",
                      f"must be finite and >= 0, got {value}")
+        _require(len(visual.initial_offset) == 6 and all(math.isfinite(v) for v in visual.initial_offset)
+                 and np.linalg.norm(visual.initial_offset[:3]) <= 0.05
+                 and np.max(np.abs(visual.initial_offset[3:])) <= math.radians(10.0),
+                 "visual.initial_offset", "must be 6 finite values within 50 mm and 10 deg, got "
+                 f"{visual.initial_offset}")
         _require(visual.timing in VISUAL_TIMINGS, "visual.timing",
                  f"must be one of {VISUAL_TIMINGS}, got {visual.timing!r}")
         _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",

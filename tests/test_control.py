@@ -7,7 +7,7 @@ import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from optiguide.control_law import add_to_pose, deadband
+from optiguide.control_law import add_to_pose, deadband, update_object_estimate
 from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.scenario import load_scenario
 from optiguide.control_law import visual_pose_error
@@ -115,7 +115,8 @@ def test_inverse_and_forward_kinematics_blocks_update_every_10_ms():
 
 
 def test_accumulator_skips_invalid_cycles_and_counts_them():
-    accumulator = CorrectionAccumulator(np.zeros(6), period=0.1, offset=0.001)
+    X_OE_desired = pose_from_vector([0.01, -0.02, 0.15, np.radians(179.4), 0.0, np.radians(10.0)])
+    accumulator = CorrectionAccumulator(np.zeros(6), period=0.1, offset=0.001, X_OE_desired=X_OE_desired)
     timing = accumulator.GetUniquePeriodicDiscreteUpdateAttribute()
     assert (timing.period_sec(), timing.offset_sec()) == (0.1, 0.001)
     simulator = Simulator(accumulator)
@@ -135,7 +136,8 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     correction = accumulator.GetOutputPort("correction_target").Eval(context)
     np.testing.assert_allclose(correction[0], 0.003, err_msg="three valid cycles accumulate")
     np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [3, 1, 0])
-    # X_BO,est(n) = X_BO,est(n-1) (+) u(n) (SPEC §8), three times.
+    # X_BO,est(n) = X_BO,est(n-1) (+) u(n) (SPEC §8), three times: a pure translation of
+    # the set pose translates the estimate by the same.
     np.testing.assert_allclose(
         accumulator.GetOutputPort("object_pose_estimate").Eval(context), [0.003, 0, 0, 0, 0, 0],
         atol=1e-15,
@@ -283,3 +285,22 @@ def test_ik_block_updates_exactly_every_10_ms():
         previous = q
     assert changes and all(k % 10 == 0 for k in changes), f"IK output changed at ms {changes}"
 
+
+
+def test_the_estimate_update_moves_the_set_pose_by_the_correction_step():
+    """SPEC §8 step 6 on SE(3): pose(X_BO,est(n) X_OE,desired) = pose(X_BO,est(n-1)
+    X_OE,desired) + u, so the estimate stays where the robot is sent (P_soll + C); the
+    old rule (u added to the estimate's own 6-vector) turns an angle step about O's
+    origin and moves the set pose's position by the lever (~16 cm x angle)."""
+    X_OE_desired = pose_from_vector([-0.01, 0.0, 0.16, np.radians(179.4), np.radians(-0.3), np.radians(89.2)])
+    P_BO = np.array([0.48, -0.03, 0.1, 0.0, 0.0, np.radians(90.0)])
+    u = np.array([0.001, -0.0005, 0.0002, np.radians(0.5), np.radians(-0.3), np.radians(0.2)])
+    set_pose = pose_vector(pose_from_vector(P_BO) @ X_OE_desired)
+    moved = update_object_estimate(P_BO, u, X_OE_desired, "set_pose")
+    np.testing.assert_allclose(pose_vector(pose_from_vector(moved) @ X_OE_desired), set_pose + u, atol=1e-12)
+    old = update_object_estimate(P_BO, u, X_OE_desired, "object_vector")
+    np.testing.assert_allclose(old, P_BO + u, atol=1e-15)
+    lever = np.linalg.norm(pose_vector(pose_from_vector(old) @ X_OE_desired)[:3] - (set_pose + u)[:3])
+    assert lever > 0.5e-3, f"the old rule moves the set pose's position by the lever, {lever * 1e3:.2f} mm"
+    with pytest.raises(ValueError, match="estimate update"):
+        update_object_estimate(P_BO, u, X_OE_desired, "sideways")

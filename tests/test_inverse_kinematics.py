@@ -5,11 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.inverse_kinematics import SUGGESTED_NULL_SPACE_STEP_LIMIT, LevenbergMarquardtIK
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, geometric_jacobian, pose_vector
+from optiguide.powercube.limits import MAX_VELOCITY
 from optiguide.reference import Q_REF, triangle_trajectory
 
 LIMITS = AMTEC_R7.joint_limits_array
+# What the controller passes as max_joint_step: Vel% = 25 % of v_max over one 10 ms cycle.
+STEP_25_PERCENT = 0.25 * np.array(MAX_VELOCITY) * 0.01
 
 
 def _assert_within_limits(q, what):
@@ -246,5 +249,223 @@ def test_bad_input_raises_value_error(target, q_start, message):
     ],
 )
 def test_bad_settings_raise_value_error(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        LevenbergMarquardtIK(**kwargs)
+
+
+def _null_direction(q):
+    """Unit vector of the 1-D null space of the 6x7 Jacobian at q."""
+    return np.linalg.svd(geometric_jacobian(q))[2][-1]
+
+
+def _resting_targets(count, seed=0):
+    """The IK target of an object at rest in front of the camera: FK(Q_REF) moved 1 mm,
+    plus 0.05 mm of noise per cycle (the visual loop's corrections)."""
+    rng = np.random.default_rng(seed)
+    P = pose_vector(forward_kinematics(Q_REF))
+    P[1] += 1e-3
+    targets = np.repeat(P[None], count, axis=0)
+    targets[:, :3] += rng.normal(0.0, 0.05e-3, (count, 3))
+    return targets
+
+
+def test_max_joint_step_bounds_every_call_with_one_common_factor():
+    """A far target, tracked call by call with max_joint_step: no call moves a joint by
+    more than its limit, and every step is the unlimited step from the same start scaled
+    by one common factor (per-joint clipping would turn the direction)."""
+    ik = LevenbergMarquardtIK()
+    q_goal = Q_REF + np.radians([20.0, -15.0, 25.0, -20.0, 30.0, 10.0, -25.0])
+    target = pose_vector(forward_kinematics(q_goal))
+    q = Q_REF.copy()
+    limited = 0
+    for call in range(400):
+        result = ik.solve(target, q, max_joint_step=STEP_25_PERCENT)
+        free = ik.solve(target, q)
+        step, free_step = result.q - q, free.q - q
+        assert np.all(np.abs(step) <= STEP_25_PERCENT), f"call {call}: {np.degrees(step)} deg"
+        _assert_within_limits(result.q, f"call {call}")
+        if result.step_limited:
+            limited += 1
+            assert result.step_scale < 1.0
+            np.testing.assert_allclose(step, result.step_scale * free_step, rtol=0, atol=1e-13)
+            # The binding joint uses its whole allowance.
+            assert np.max(np.abs(step) / STEP_25_PERCENT) == pytest.approx(1.0, abs=1e-12)
+        else:
+            assert result.step_scale == 1.0
+            np.testing.assert_array_equal(result.q, free.q)
+        # The reported errors and `converged` are those of the returned q.
+        reached = forward_kinematics(result.q)
+        assert result.position_error == pytest.approx(
+            float(np.linalg.norm(reached[:3, 3] - target[:3])), rel=1e-9, abs=1e-15
+        )
+        q = result.q
+        if result.converged and not result.step_limited:
+            break
+    assert limited >= 20, f"only {limited} calls were limited: the test shows nothing"
+    assert result.converged, "the far target is reached in the end"
+    reached = pose_vector(forward_kinematics(result.q))
+    assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
+
+
+def test_max_joint_step_changes_nothing_within_the_limits():
+    """Targets whose solution lies within the step limits: the result is bit-identical
+    to the unlimited solver's (the resting scenario, and random nearby round trips with
+    a generous limit)."""
+    ik = LevenbergMarquardtIK()
+    q = Q_REF.copy()
+    for target in _resting_targets(100):
+        free = ik.solve(target, q)
+        assert np.all(np.abs(free.q - q) < STEP_25_PERCENT), "premise: the step is within"
+        limited = ik.solve(target, q, max_joint_step=STEP_25_PERCENT)
+        assert not limited.step_limited and limited.step_scale == 1.0
+        np.testing.assert_array_equal(limited.q, free.q)
+        for field in ("iterations", "residual", "position_error", "orientation_error",
+                      "converged", "joint_limit_cost"):
+            assert getattr(limited, field) == getattr(free, field), field
+        q = free.q
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        q_true = rng.uniform(-0.8 * LIMITS, 0.8 * LIMITS)
+        q_start = q_true + np.radians(rng.uniform(-3.0, 3.0, 7))
+        target = pose_vector(forward_kinematics(q_true))
+        free = ik.solve(target, q_start)
+        limited = ik.solve(target, q_start, max_joint_step=np.full(7, 0.5))
+        np.testing.assert_array_equal(limited.q, free.q)
+        assert not limited.step_limited
+
+
+def test_null_space_step_limit_bounds_the_drift_and_the_pose_converges():
+    """The measured problem: at rest (Q_REF, target constant but for mm-level noise) the
+    joint-limit cost walks the arm along its self-motion manifold, q3 and q5 by degrees
+    per second. With null_space_step_limit the motion along the null space per call stays
+    within the limit, while every call still reaches the pose."""
+    limit = SUGGESTED_NULL_SPACE_STEP_LIMIT
+    targets = _resting_targets(200)
+
+    def track(**options):
+        ik = LevenbergMarquardtIK()
+        q = Q_REF.copy()
+        null_steps, results = [], []
+        for target in targets:
+            result = ik.solve(target, q, **options)
+            null_steps.append(abs(_null_direction(q) @ (result.q - q)))
+            results.append(result)
+            q = result.q
+        return np.array(null_steps), results, q
+
+    free_steps, _, q_free = track()
+    steps, results, q_end = track(null_space_step_limit=limit)
+    # Without the limit the drift is large (else this test shows nothing).
+    assert free_steps.max() > 20 * limit
+    assert np.degrees(np.abs(q_free - Q_REF)).max() > 10.0
+    for k, result in enumerate(results):
+        assert result.null_space_motion <= limit * (1 + 1e-12), k
+        assert result.converged, f"call {k}: pose not reached ({result.position_error} m)"
+    # sum of max-abs parts <= limit bounds the 2-norm of E_u's motion by sqrt(7) limit;
+    # the pose-only step moves along the null space only to second order.
+    assert steps.max() <= math.sqrt(7) * limit + 1e-6, np.degrees(steps.max())
+    assert np.abs(q_end - Q_REF).max() <= 200 * limit + 0.005
+    assert any(r.null_space_limited for r in results)
+    # A constant target: the pose converges, and the drift stops.
+    ik = LevenbergMarquardtIK()
+    target = targets[0].copy()
+    target[:3] = pose_vector(forward_kinematics(Q_REF))[:3] + [0.0, 1e-3, 0.0]
+    q = q_end
+    for call in range(50):
+        result = ik.solve(target, q, null_space_step_limit=limit)
+        q_previous, q = q, result.q
+    assert result.converged and result.iterations == 0
+    np.testing.assert_array_equal(q, q_previous)
+    reached = pose_vector(forward_kinematics(q))
+    assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-7
+
+
+def test_null_space_step_limit_zero_keeps_the_self_motion_still():
+    """A budget of 0: E_u moves nothing beyond the pose step; 0 is also the limit of the
+    bound above (the null-space motion of a call is second order in the pose step)."""
+    ik = LevenbergMarquardtIK()
+    q = Q_REF.copy()
+    for target in _resting_targets(100, seed=3):
+        result = ik.solve(target, q, null_space_step_limit=0.0)
+        assert result.null_space_motion == 0.0 and result.converged
+        assert abs(_null_direction(q) @ (result.q - q)) <= 1e-6
+        q = result.q
+    assert np.abs(q - Q_REF).max() < math.radians(0.5)
+
+
+def test_settle_null_space_reaches_the_joint_limit_optimum():
+    """settle_null_space walks to the E_u optimum for the pose; from there the unlimited
+    solver has nothing left to drive (no drift), and with max_joint_step its path is a
+    stream of commands within the step limits."""
+    ik = LevenbergMarquardtIK()
+    target = pose_vector(forward_kinematics(Q_REF))
+    settling = ik.settle_null_space(target, Q_REF, max_joint_step=STEP_25_PERCENT)
+    assert settling.settled and settling.calls < 2000
+    settled = settling.result
+    assert settled.converged
+    assert settled.joint_limit_cost < 0.5 * ik.solve(target, Q_REF).joint_limit_cost
+    assert np.degrees(np.abs(settled.q - Q_REF)).max() > 5.0, "it did move"
+    steps = np.abs(np.diff(settling.path, axis=0))
+    assert np.all(steps <= STEP_25_PERCENT)
+    np.testing.assert_array_equal(settling.path[0], Q_REF)
+    np.testing.assert_array_equal(settling.path[-1], settled.q)
+    q = settled.q
+    for perturbed in _resting_targets(100) - [0.0, 1e-3, 0.0, 0.0, 0.0, 0.0]:
+        result = ik.solve(perturbed, q)
+        assert result.converged
+        q = result.q
+    assert np.degrees(np.abs(q - settled.q)).max() < 0.1, "no drift from the optimum"
+
+
+def test_round_trip_with_the_new_options():
+    """IK -> FK with max_joint_step and null_space_step_limit: from a start 3 deg away the
+    target is reached within a few calls, every call within the step limits."""
+    rng = np.random.default_rng(13)
+    ik = LevenbergMarquardtIK(
+        max_joint_step=STEP_25_PERCENT * 4, null_space_step_limit=SUGGESTED_NULL_SPACE_STEP_LIMIT
+    )
+    converged = 0
+    trials = 100
+    for _ in range(trials):
+        q_true = rng.uniform(-0.8 * LIMITS, 0.8 * LIMITS)
+        q = q_true + np.radians(rng.uniform(-3.0, 3.0, 7))
+        target = pose_vector(forward_kinematics(q_true))
+        for _ in range(20):
+            result = ik.solve(target, q)
+            assert np.all(np.abs(result.q - q) <= STEP_25_PERCENT * 4)
+            _assert_within_limits(result.q, "round trip")
+            q = result.q
+            if result.converged and not result.step_limited:
+                break
+        if result.converged:
+            converged += 1
+            reached = pose_vector(forward_kinematics(result.q))
+            assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
+    assert converged >= 0.95 * trials, f"only {converged}/{trials} round trips converged"
+
+
+def test_solve_arguments_override_the_constructor_settings():
+    ik = LevenbergMarquardtIK(max_joint_step=1e-3, null_space_step_limit=0.0)
+    target = pose_vector(forward_kinematics(Q_REF + 0.1))
+    assert ik.solve(target, Q_REF).step_limited
+    unlimited = ik.solve(target, Q_REF, max_joint_step=math.inf, null_space_step_limit=math.inf)
+    np.testing.assert_array_equal(unlimited.q, LevenbergMarquardtIK().solve(target, Q_REF).q)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(max_joint_step=np.zeros(7)), "max_joint_step must be positive"),
+        (dict(max_joint_step=-0.01), "max_joint_step must be positive"),
+        (dict(max_joint_step=np.full(7, np.nan)), "max_joint_step must be positive"),
+        (dict(max_joint_step=np.ones(6)), r"max_joint_step must be a scalar or have shape \(7,\)"),
+        (dict(null_space_step_limit=-1e-4), "null_space_step_limit must be >= 0"),
+        (dict(null_space_step_limit=math.nan), "null_space_step_limit must be >= 0"),
+    ],
+)
+def test_bad_step_limits_raise_value_error(kwargs, message):
+    target = pose_vector(forward_kinematics(Q_REF))
+    with pytest.raises(ValueError, match=message):
+        LevenbergMarquardtIK().solve(target, Q_REF, **kwargs)
     with pytest.raises(ValueError, match=message):
         LevenbergMarquardtIK(**kwargs)

@@ -21,9 +21,10 @@ from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
-# A short scenario: the object at rest, the loop on at 1.01 s, 3 s in all; without a
+# A short scenario: the object at rest, the loop on at 1.01 s, 4 s in all (the verdict
+# needs 2 s of loop after its 0.5 s settling window); without a
 # deadband the loop moves the robot, so the runs of the grid differ.
-SHORT = ["duration=3.0"]
+SHORT = ["duration=4.0"]
 
 
 def _rows(path: Path) -> list[dict]:

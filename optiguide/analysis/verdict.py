@@ -35,11 +35,12 @@ DIVERGENCE_ANGLE_DEG = 20.0
 # (the first corrections of a pre-loop offset) is not the loop's steady dynamics.
 SETTLING_SKIP_S = 0.5
 
-# ARX orders. NA: the loop holds an oscillatory pair (gain against the camera delay)
-# plus up to two real poles (one cycle of image processing/transport delay and the
-# robot's trajectory lag within a cycle); four poles cover that, more would overfit a
-# few hundred samples and add spurious roots. NB: the object's speed reaches the error
-# through up to two cycles of delay plus one lag, so three lagged inputs.
+# ARX orders, the maxima (the orders used are chosen by BIC, see _component_pole).
+# NA: the loop holds an oscillatory pair (gain against the camera delay) plus up to two
+# real poles (one cycle of image processing/transport delay and the robot's trajectory
+# lag within a cycle); four poles cover that, more would fit a few hundred samples with
+# spurious roots. NB: the object's speed reaches the error through up to two cycles of
+# delay plus one lag, so three lagged inputs.
 ARX_AR_ORDER = 4
 ARX_INPUT_ORDER = 3
 
@@ -49,7 +50,7 @@ ARX_MIN_ROWS = 40
 
 # Condition number (columns scaled to unit RMS) above which a regressor set counts as
 # collinear: the data then hold fewer modes than the model order (e.g. a clean sinusoid
-# spans only two lags), so the order is reduced; if even order 1 is collinear the fit
+# spans only two lags), so that order is not a candidate; if no order is left the fit
 # is ill-conditioned and the envelope check decides.
 ARX_CONDITION_MAX = 1e6
 
@@ -59,13 +60,16 @@ SPEED_VARIATION_FLOOR_M_PER_S = 1e-6
 
 # Dominant pole radius at or above which the loop counts as undamped: |z| = 0.97 is an
 # oscillation that decays by less than 3 % per cycle (time constant > 33 cycles = 3.3 s,
-# longer than any program segment), i.e. practically a limit cycle; the least-squares
-# fit of a sustained oscillation in noise lands within a few hundredths below 1.
+# so it outlasts the object motions it should follow): practically a limit cycle. The
+# least-squares fit of a sustained, noise-driven oscillation lands at 0.98-1.0 (noise
+# entering the loop makes the phase wander, which reads as slight damping); 0.97 leaves
+# that margin while noise-driven stable loops with |z| <= ~0.9 stay clearly below.
 RHO_UNSTABLE = 0.97
 
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
-# count (a loop resting in its deadband, or sub-micron numeric jitter). 0.02 mm and
-# 0.01 deg are below any visible motion and below the camera's resolution of a step.
+# count (a loop resting in its deadband, or numeric jitter). 20 um and 0.01 deg per
+# camera cycle are motions far below the 3 mm / 3 deg scale the loop is judged at, too
+# small to identify poles from reliably.
 OSCILLATION_FLOOR_MM = 0.02
 OSCILLATION_FLOOR_DEG = 0.01
 
@@ -78,6 +82,17 @@ ENVELOPE_WINDOW_S = 1.0
 # envelope cannot tell a constant-amplitude limit cycle from stationary noise - only
 # the pole can - hence it is secondary.)
 ENVELOPE_RATIO_UNSTABLE = 2.0
+
+# Runs without an external excitation (camera noise off, object at rest: the k_crit
+# comparison of docs/loop_stability.md): a stable loop's error then decays to nothing,
+# so an oscillation that has not decayed to half its first window's amplitude by the
+# last window, and is still above SUSTAINED_FLOOR, is self-sustained (a limit cycle of
+# the nonlinear loop, which an ARX fit can read as a damped process when it is irregular).
+# 0.05 mm / 0.02 deg: 2.5 and 2 times the oscillation floors, far above the micrometre
+# residue of a converged noise-free run.
+SUSTAINED_DECAY_RATIO = 0.5
+SUSTAINED_FLOOR_MM = 0.05
+SUSTAINED_FLOOR_DEG = 0.02
 
 # The shortest loop-on stretch after the settling window that gets a verdict [s]: two
 # envelope windows (a diverged run gets its verdict regardless).
@@ -96,8 +111,9 @@ RULE = (
     f"difference has an RMS of at least {OSCILLATION_FLOOR_MM:g} mm / "
     f"{OSCILLATION_FLOOR_DEG:g} deg is fitted by least squares with an ARX model "
     f"e(n) = sum_i a_i e(n-i) + sum_j b_j v(n-j) + c (na = {ARX_AR_ORDER}, "
-    f"nb = {ARX_INPUT_ORDER} lags of the object speed v when given; the order is reduced "
-    f"while the regressors are collinear, condition number > {ARX_CONDITION_MAX:g}); the "
+    f"nb = {ARX_INPUT_ORDER} lags of the object speed v when given, at most; the orders "
+    f"are chosen by BIC among those whose regressors are not collinear, condition number "
+    f"<= {ARX_CONDITION_MAX:g}); the "
     "largest root modulus of z^na - a_1 z^(na-1) - ... - a_na is the dominant pole "
     f"radius rho, and the loop is unstable if the worst counted component has "
     f"rho >= {RHO_UNSTABLE:g} (an oscillation decaying by less than "
@@ -107,7 +123,11 @@ RULE = (
     "ratio of the last window to the median of the earlier ones and a log-linear growth "
     "rate; they are reported, and decide only when no ARX fit is possible (fewer than "
     f"{ARX_MIN_ROWS} rows or ill-conditioned): unstable if the ratio is >= "
-    f"{ENVELOPE_RATIO_UNSTABLE:g} and the growth rate positive; (4) otherwise stable. "
+    f"{ENVELOPE_RATIO_UNSTABLE:g} and the growth rate positive; (4) in a run without "
+    "external excitation (camera noise off, object at rest), an oscillation whose last "
+    f"window still holds {SUSTAINED_DECAY_RATIO:g} of its first window's amplitude and "
+    f"at least {SUSTAINED_FLOOR_MM:g} mm / {SUSTAINED_FLOOR_DEG:g} deg is self-sustained: "
+    "unstable; (5) otherwise stable. "
     f"Runs with less than {MIN_ANALYSIS_S:g} s of loop-on data after settling get no "
     "verdict unless they diverged."
 )
@@ -262,15 +282,14 @@ def _scaled_condition_number(regressors):
     return float(singular_values[0] / singular_values[-1])
 
 
-def _fit_arx(sequence, speed, ar_order, input_order):
-    """Least-squares ARX fit; returns (coefficients a_1..a_na, condition number) or None
-    when there are too few rows. The sequence and speed are mean-centred first (the
-    constant c absorbs the offset; the roots are unchanged) so that an error offset does
+def _arx_candidate(sequence, speed, lags, ar_order, input_order):
+    """One least-squares ARX fit on the rows after ``lags`` samples (the same rows for
+    every candidate order, so their residuals compare); returns (a_1..a_na, residual sum
+    of squares, parameter count) or None when the regressors are collinear (condition
+    number above ARX_CONDITION_MAX). The sequence and speed are mean-centred first (the
+    constant c absorbs the offset, the roots are unchanged) so that an error offset does
     not make the lags collinear with the constant."""
-    lags = max(ar_order, input_order)
     rows = len(sequence) - lags
-    if rows < ARX_MIN_ROWS:
-        return None
     centred = sequence - sequence.mean()
     columns = [centred[lags - i:lags - i + rows] for i in range(1, ar_order + 1)]
     if input_order:
@@ -280,9 +299,11 @@ def _fit_arx(sequence, speed, ar_order, input_order):
     regressors = np.column_stack(columns)
     condition = _scaled_condition_number(regressors)
     if not math.isfinite(condition) or condition > ARX_CONDITION_MAX:
-        return np.zeros(0), condition
-    solution, *_ = np.linalg.lstsq(regressors, centred[lags:], rcond=None)
-    return solution[:ar_order], condition
+        return None
+    target = centred[lags:]
+    solution, *_ = np.linalg.lstsq(regressors, target, rcond=None)
+    residual_sum = float(np.sum((target - regressors @ solution) ** 2))
+    return solution[:ar_order], residual_sum, regressors.shape[1]
 
 
 def _dominant_root(ar_coefficients):
@@ -297,23 +318,38 @@ def _dominant_root(ar_coefficients):
 
 
 def _component_pole(sequence, speed):
-    """(status, radius, period, ar_order, input_order) for one component: the highest
-    order (na <= ARX_AR_ORDER, nb <= ARX_INPUT_ORDER) whose regressors are not collinear."""
+    """(status, radius, period, ar_order, input_order) for one component.
+
+    Candidates na = 1..ARX_AR_ORDER (times nb in (ARX_INPUT_ORDER, 1) when the speed
+    varies) are fitted on common rows; collinear ones are skipped (a clean sinusoid only
+    supports na = 2) and the one with the least BIC is kept. Why BIC: an over-fitted
+    AR(4) of a noise-driven AR(2) loop adds spurious roots that scatter the dominant
+    radius by +-0.1 over seeds; BIC picks the parsimonious order and keeps it steady.
+    """
     use_speed = speed is not None and np.std(speed) > SPEED_VARIATION_FLOOR_M_PER_S
     input_orders = (ARX_INPUT_ORDER, 1) if use_speed else (0,)
-    status = "too few samples"
-    for ar_order in range(ARX_AR_ORDER, 0, -1):
+    lags = max(ARX_AR_ORDER, max(input_orders))
+    rows = len(sequence) - lags
+    if rows < ARX_MIN_ROWS:
+        return "too few samples", math.nan, math.nan, 0, 0
+    target_scale = float(np.sum((sequence - sequence.mean()) ** 2))
+    # Residual floor: an exact fit (a noise-free sinusoid) must not give log(0).
+    residual_floor = max(target_scale, 1e-30) * 1e-24
+    best = None
+    for ar_order in range(1, ARX_AR_ORDER + 1):
         for input_order in input_orders:
-            fit = _fit_arx(sequence, speed, ar_order, input_order)
-            if fit is None:
+            candidate = _arx_candidate(sequence, speed, lags, ar_order, input_order)
+            if candidate is None:
                 continue
-            coefficients, _condition = fit
-            if coefficients.size == 0:
-                status = "ill-conditioned"
-                continue
-            radius, period = _dominant_root(coefficients)
-            return "fitted", radius, period, ar_order, input_order
-    return status, math.nan, math.nan, 0, 0
+            coefficients, residual_sum, parameters = candidate
+            bic = rows * math.log(max(residual_sum, residual_floor) / rows) + parameters * math.log(rows)
+            if best is None or bic < best[0]:
+                best = (bic, coefficients, ar_order, input_order)
+    if best is None:
+        return "ill-conditioned", math.nan, math.nan, 0, 0
+    _bic, coefficients, ar_order, input_order = best
+    radius, period = _dominant_root(coefficients)
+    return "fitted", radius, period, ar_order, input_order
 
 
 def _window_amplitudes(sequence, cycles_per_window):
@@ -359,14 +395,16 @@ def _format_period(period_cycles):
 
 
 def judge_stability(time, error, loop_on_time, object_speed=None, *,
-                    cycle_period=0.1) -> StabilityVerdict:
+                    cycle_period=0.1, noise_free: bool = False) -> StabilityVerdict:
     """Judges a closed-loop run stable or unstable from its tracking-error dynamics.
 
     time: (n,) s, sampled every control period (10 ms); error: (n, 6) tracking error,
     x, y, z in mm and alpha, beta, gamma in deg; loop_on_time: s, when the visual loop
     was switched on; object_speed: optional (n,) m/s along the slide, the known
     exogenous input of the ARX fit (so that a speed-proportional lag is not read as
-    oscillation); cycle_period: s, the camera cycle at which the error is resampled.
+    oscillation); cycle_period: s, the camera cycle at which the error is resampled;
+    noise_free: the run had no external excitation (camera noise off, object at rest),
+    so an oscillation that does not decay is self-sustained (RULE part 4).
 
     The rule is the module's RULE. Raises ValueError for malformed input or a run too
     short to judge (less than MIN_ANALYSIS_S of loop-on data after settling, unless it
@@ -437,6 +475,16 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
         if fit.envelope_ratio >= ENVELOPE_RATIO_UNSTABLE and fit.growth_rate_per_s > 0
     ]
 
+    sustained = []
+    if noise_free and not too_short:
+        floors = np.array([SUSTAINED_FLOOR_MM] * 3 + [SUSTAINED_FLOOR_DEG] * 3)
+        for index, fit in enumerate(fits):
+            amplitudes = _window_amplitudes(cycles[:, index], cycles_per_window)
+            if (fit.counted and len(amplitudes) >= 2 and amplitudes[-1] >= floors[index]
+                    and amplitudes[-1] >= SUSTAINED_DECAY_RATIO * amplitudes[0]):
+                sustained.append((fit, float(amplitudes[-1] / amplitudes[0]) if amplitudes[0] > 0 else math.inf,
+                                  float(amplitudes[-1])))
+
     if diverged:
         decided_by = "divergence"
         stable = False
@@ -452,6 +500,15 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
         reason = (f"unstable: dominant pole |z| = {worst.pole_radius:.3f} >= {RHO_UNSTABLE:g} "
                   f"({_format_period(worst.pole_period_cycles)}) in {worst.component}, "
                   f"oscillation {worst.amplitude:.3g} {worst.unit} RMS")
+    elif sustained:
+        fit, ratio, last = max(sustained, key=lambda item: item[2] / (SUSTAINED_FLOOR_MM if item[0].unit == "mm"
+                                                                    else SUSTAINED_FLOOR_DEG))
+        worst = fit
+        decided_by = "sustained oscillation"
+        stable = False
+        reason = (f"unstable: self-sustained oscillation without excitation in {fit.component}, last "
+                  f"window {last:.3g} {fit.unit} RMS = {ratio:.2f} of the first (not decayed to "
+                  f"{SUSTAINED_DECAY_RATIO:g}); dominant pole |z| = {fit.pole_radius:.3f}")
     elif envelope_unstable:
         growing = max(envelope_unstable, key=lambda fit: fit.growth_rate_per_s)
         worst = growing

@@ -4,11 +4,13 @@ every control period, summarised and plotted in the style of the seed's Fig. 7.6
 Tracking error: the true EE pose relative to the true object, against the set relative
 pose X_OE,desired (what the whole loop exists to hold), in mm and degrees.
 
-Stability (**documented rule**): a run is *stable* when (a) the tracking error never
-exceeds 100 mm / 20 deg, and (b) in the last second of the run (the object at rest
-after its program) the tracking error's RMS is below 3 mm and 3 deg. The seed calls a
-run unstable when the robot oscillates with growing or undamped amplitude; (a) catches
-divergence, (b) undamped oscillation at rest.
+Stability (**documented rule**, docs/loop_stability.md): judged from the loop's
+dynamics by :func:`optiguide.analysis.verdict.judge_stability`: divergence beyond
+100 mm / 20 deg, or a dominant pole of the per-camera-cycle tracking error (an ARX fit
+with the object's speed as the known input) on or outside |z| = RHO_UNSTABLE, is
+unstable. The seed calls a run unstable when the robot oscillates with growing or
+undamped amplitude; a noise-driven jitter of a damped loop is not. The last-second RMS
+(the rule before 2026-12-16) is still reported.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from optiguide.analysis.verdict import RULE as STABILITY_RULE
+from optiguide.analysis.verdict import judge_stability
 from optiguide.control_diagram import LOGGED_SIGNALS, build_control_diagram
 from optiguide.kinematics import pose_difference, pose_vector
 from optiguide.scenario import Scenario
@@ -184,13 +188,8 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
     final = times >= times[-1] - 1.0
     overall = _stats(errors[on]) if on.any() else None
     final_stats = _stats(errors[final])
-    stable = bool(
-        overall is not None
-        and overall["max_position_mm"] <= STABLE_MAX_POSITION_MM
-        and overall["max_angle_deg"] <= STABLE_MAX_ANGLE_DEG
-        and final_stats["rms_position_mm"] <= STABLE_FINAL_RMS_MM
-        and final_stats["rms_angle_deg"] <= STABLE_FINAL_RMS_DEG
-    )
+    stability = _stability(signals, control)
+    stable = bool(stability is not None and stability["stable"])
     per_segment = {
         label: _stats(errors[signals["segment"] == label])
         for label in SEGMENTS if np.any(signals["segment"] == label)
@@ -200,12 +199,9 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
         "description": scenario.description,
         "closed_loop": True,
         "stable": stable,
-        "stability_rule": (
-            f"stable iff the tracking error (true EE relative to the true object vs the set "
-            f"relative pose) stays within {STABLE_MAX_POSITION_MM:g} mm / {STABLE_MAX_ANGLE_DEG:g} "
-            f"deg after the loop is on, and its RMS over the last second is below "
-            f"{STABLE_FINAL_RMS_MM:g} mm / {STABLE_FINAL_RMS_DEG:g} deg"
-        ),
+        "stability": stability,
+        "stability_rule": STABILITY_RULE,
+        "visual_timing": scenario.visual.timing,
         "tracking_error": {"loop_on": overall, "final_second": final_stats, "per_segment": per_segment},
         "camera_cycles": int(camera_counts[0]),
         "invalid_camera_cycles": int(camera_counts[1]),
@@ -220,6 +216,25 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
         "wall_time_s": wall_time,
         "real_time_factor": float(times[-1] / wall_time),
     }
+
+
+def _stability(signals, control) -> dict | None:
+    """The verdict of the run's dynamics (None when the loop never came on), with the
+    numbers that decided it."""
+    times = signals["time"]
+    if times[-1] <= control.enable_time:
+        return None
+    speed = np.abs(np.gradient(signals["slide"], times)) if len(times) > 1 else np.zeros_like(times)
+    camera = control.systems["stereo_camera"].config
+    disturbances = camera.disturbances
+    noise_free = (disturbances.noise_xy == 0.0 and disturbances.noise_sum == 0.0
+                  and not np.any(speed > 1e-6))
+    try:
+        verdict = judge_stability(times, signals["error"], control.enable_time, speed,
+                                  cycle_period=camera.cycle_duration, noise_free=noise_free)
+    except ValueError as error:  # too short a run to judge
+        return {"stable": False, "verdict": "not judged", "reason": f"not judged: {error}"}
+    return verdict.to_dict()
 
 
 def _plot(path, scenario, signals, control):

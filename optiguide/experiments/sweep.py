@@ -48,6 +48,7 @@ COLUMNS = (
     "stable", "max_position_mm", "rms_position_mm", "max_angle_deg", "rms_angle_deg",
     "final_rms_position_mm", "final_rms_angle_deg", "camera_cycles", "invalid_camera_cycles",
     "ik_max_iterations", "ik_not_converged_cycles", "simulated_time_s",
+    "pole_radius", "stability_reason",
     "wall_time_s", "real_time_factor", "worker", "finished_at",
 )
 WALL_CLOCK_COLUMNS = ("wall_time_s", "real_time_factor", "worker", "finished_at")
@@ -177,11 +178,18 @@ def run_sweep_point(scenario: Scenario, point: SweepPoint) -> dict:
             ik_max_iterations=summary["ik_max_iterations"],
             ik_not_converged_cycles=summary["ik_not_converged_cycles"],
             simulated_time_s=summary["simulated_time_s"],
+            pole_radius=_number_or_blank((summary["stability"] or {}).get("pole_radius")),
+            stability_reason=(summary["stability"] or {}).get("reason", ""),
             real_time_factor=summary["real_time_factor"],
         )
     record["wall_time_s"] = time.perf_counter() - start
     record["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
     return record
+
+
+def _number_or_blank(value):
+    """A verdict's number for the CSV: None (NaN in the verdict's JSON) is blank."""
+    return "" if value is None or value == "" else float(value)
 
 
 class ResultsFile:
@@ -370,7 +378,7 @@ def records_for(points: list[SweepPoint], records: dict) -> list[dict]:
             continue
         row = dict(records[point.key])
         for column in COLUMNS:
-            if column in ("key", "status", "error", "worker", "finished_at", "stable"):
+            if column in ("key", "status", "error", "worker", "finished_at", "stable", "stability_reason"):
                 continue
             row[column] = float(row[column]) if row[column] != "" else math.nan
         row["seed"] = int(row["seed"])
@@ -389,10 +397,37 @@ def _cell_edges(values: list[float], scale: float) -> np.ndarray:
     return np.concatenate([[v[0] - (middle[0] - v[0])], middle, [v[-1] + (v[-1] - middle[-1])]])
 
 
-def write_maps(rows: list[dict], out_dir: Path) -> list[str]:
+def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -> dict:
+    """The loop's k_crit from its linear model (:mod:`optiguide.analysis.loop_model`)
+    and, per deadband, the describing-function boundary k_crit / N(A / s) for
+    oscillations of the amplitude A the loop sees while the object moves: the object's
+    motion in one camera cycle at the program's top speed (at rest: the 1 mm of the
+    camera's noise band). Returns {"k_crit", "amplitude_m", "amplitude_rad",
+    "boundary": {angle: [(position, k), ...]}}."""
+    from optiguide.analysis.loop_model import critical_gain_with_deadband, loop_model
+
+    model = loop_model(scenario)
+    k_crit = model.critical_gain()
+    slide = scenario.slide
+    moving = len({slide.position_c, slide.position_b, slide.position_a}) > 1
+    speed = max(slide.speed_c_to_b, slide.speed_b_to_a, slide.speed_a_to_b) if moving else 0.0
+    amplitude = max(speed * model.cycle_period, 1.0e-3)
+    # Angles: the camera's stationary band (1.5 deg, SPEC §5.3); the slide does not turn O.
+    amplitude_angle = math.radians(1.5)
+    boundary = {}
+    for angle in deadband_angles:
+        boundary[angle] = [(position, min(critical_gain_with_deadband(k_crit, position, amplitude),
+                                          critical_gain_with_deadband(k_crit, angle, amplitude_angle)))
+                           for position in deadband_positions]
+    return {"k_crit": k_crit, "amplitude_m": amplitude, "amplitude_rad": amplitude_angle, "boundary": boundary,
+            "timing": scenario.visual.timing}
+
+
+def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) -> list[str]:
     """Stability maps over (deadband position, k), one PNG per deadband angle: the
     fraction of seeds that ran stable, the max and the RMS position error and the max
-    angle error (means over seeds); failed runs hatched; the seed's settings marked."""
+    angle error (means over seeds); failed runs hatched; the seed's settings marked;
+    ``boundary`` (:func:`analytic_boundary`) drawn as the line k_crit(deadband)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -456,6 +491,14 @@ def write_maps(rows: list[dict], out_dir: Path) -> list[str]:
             axis.set_xlabel("deadband position [mm]")
             axis.set_ylabel("gain k")
             axis.set_title(titles[name])
+            if boundary is not None:
+                line = [(p, k) for p, k in boundary["boundary"].get(angle, []) if math.isfinite(k)]
+                if line:
+                    xs, ks = zip(*line)
+                    axis.plot([x * 1e3 for x in xs], ks, color="black", linewidth=2.0, linestyle="--",
+                              label=f"k_crit of the linear model ({boundary['timing']} timing), "
+                                    f"{boundary['k_crit']:.2f} at deadband 0")
+                    axis.set_ylim(y_edges[0], y_edges[-1])
             for gain, position, label in SEED_SETTINGS:
                 if (x_edges[0] <= position * 1e3 <= x_edges[-1]) and (y_edges[0] <= gain <= y_edges[-1]):
                     axis.plot(position * 1e3, gain, marker="*", markersize=13, markeredgecolor="black",
@@ -474,7 +517,16 @@ def write_maps(rows: list[dict], out_dir: Path) -> list[str]:
     return written
 
 
-def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str], title: str) -> Path:
+def _pole_text(value) -> str:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return "-"
+    return f"{value:.3f}" if math.isfinite(value) else "-"
+
+
+def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str], title: str,
+                 boundary: dict | None = None) -> Path:
     """``report.md``: the grid's verdicts, the failed runs with their messages, the maps."""
     ok = [row for row in rows if row["status"] == "ok"]
     lines = [
@@ -483,24 +535,32 @@ def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str]
         f"{sum(not row['stable'] for row in ok)} unstable, {len(rows) - len(ok)} failed. "
         f"This invocation ran {summary['ran']} (skipped {summary['skipped']} already recorded) in "
         f"{summary['wall_time_s']:.1f} s.", "",
-        "Stable: the rule of `optiguide.experiments.closed_loop` (tracking error within",
-        "100 mm / 20 deg once the loop is on, RMS over the last second below 3 mm / 3 deg).", "",
-        "| k | deadband mm | deadband deg | seed | status | stable | max mm | RMS mm | max deg | last-second RMS mm | RTF |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "Stable: the verdict of `optiguide.analysis.verdict` (docs/loop_stability.md): the",
+        "dominant pole of the per-cycle tracking error, divergence, sustained oscillation.", "",
+    ]
+    if boundary is not None:
+        lines += [f"Analytic boundary (dashed on the maps): k_crit = {boundary['k_crit']:.3f} of the linear "
+                  f"model ({boundary['timing']} timing) at deadband 0, raised by the deadband's describing "
+                  f"function for oscillations of {boundary['amplitude_m'] * 1e3:.3g} mm / "
+                  f"{math.degrees(boundary['amplitude_rad']):.3g} deg.", ""]
+    lines += [
+        "| k | deadband mm | deadband deg | seed | status | stable | pole abs(z) | max mm | RMS mm | max deg | last-second RMS mm | RTF |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         if row["status"] == "ok":
             lines.append(
                 f"| {row['gain']:.3g} | {row['deadband_position_m'] * 1e3:.3g} | "
                 f"{math.degrees(row['deadband_angle_rad']):.3g} | {row['seed']} | ok | "
-                f"{'yes' if row['stable'] else '**no**'} | {row['max_position_mm']:.2f} | "
+                f"{'yes' if row['stable'] else '**no**'} | {_pole_text(row.get('pole_radius'))} | "
+                f"{row['max_position_mm']:.2f} | "
                 f"{row['rms_position_mm']:.2f} | {row['max_angle_deg']:.2f} | "
                 f"{row['final_rms_position_mm']:.2f} | {row['real_time_factor']:.2f} |")
         else:
             lines.append(
                 f"| {row['gain']:.3g} | {row['deadband_position_m'] * 1e3:.3g} | "
                 f"{math.degrees(row['deadband_angle_rad']):.3g} | {row['seed']} | **failed** | "
-                f"| | | | | |")
+                f"| | | | | | |")
     failures = [row for row in rows if row["status"] != "ok"]
     if failures:
         lines += ["", "Failed runs:", ""]

@@ -1,0 +1,83 @@
+"""k_crit found by simulation, to set beside the linear model's (docs/loop_stability.md).
+
+The runs of the comparison: object at rest, camera noise off, deadband 0, the loop
+started from a known error (``visual.initial_offset`` = START_OFFSET: 2 mm along
+(1, 1, 1)/sqrt(3) and 1 deg spread over the three angles), judged by the stability
+verdict of :mod:`optiguide.analysis.verdict`. The simulated k_crit is bisected between a
+stable and an unstable gain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from optiguide.scenario import Scenario
+
+START_OFFSET = tuple([2.0e-3 / math.sqrt(3.0)] * 3 + [math.radians(1.0) / math.sqrt(3.0)] * 3)
+# Simulated time of one comparison run [s]: about 6 s of loop after TG1's 2 mm approach
+# and the settle time.
+RUN_DURATION = 8.0
+
+
+def comparison_scenario(scenario: Scenario, gain: float, duration: float = RUN_DURATION) -> Scenario:
+    """``scenario`` as a run of the k_crit comparison at gain ``gain``: object at rest at
+    C, camera noise off, deadband 0, started from START_OFFSET."""
+    slide = dataclasses.replace(scenario.slide, position_b=scenario.slide.position_c,
+                                position_a=scenario.slide.position_c)
+    visual = dataclasses.replace(scenario.visual, gain=float(gain), deadband_position=0.0, deadband_angle=0.0,
+                                 initial_offset=list(START_OFFSET))
+    camera = dataclasses.replace(scenario.camera, disturbances="none")
+    return dataclasses.replace(scenario, slide=slide, visual=visual, camera=camera, duration=duration,
+                               name=f"{scenario.name}_k{gain:g}").validate()
+
+
+def judge_gain(scenario: Scenario, gain: float, duration: float = RUN_DURATION) -> dict:
+    """One comparison run at ``gain``: its summary's stability verdict."""
+    from optiguide.experiments.closed_loop import run_closed_loop
+
+    summary = run_closed_loop(comparison_scenario(scenario, gain, duration), None, progress=False)
+    return {"gain": float(gain), **summary["stability"]}
+
+
+def simulated_critical_gain(scenario: Scenario, low: float, high: float, tolerance: float = 0.02,
+                            duration: float = RUN_DURATION, log=print) -> dict:
+    """Bisects k between ``low`` (must judge stable) and ``high`` (must judge unstable)
+    until the bracket is narrower than ``tolerance`` (relative). Returns the bracket,
+    its midpoint and every run's verdict; raises ValueError when the ends are not a
+    bracket (then say which end failed)."""
+    runs = []
+
+    def judged(gain):
+        result = judge_gain(scenario, gain, duration)
+        runs.append(result)
+        if log is not None:
+            log(f"  k = {gain:.4f}: {result['reason']}")
+        return result["stable"]
+
+    if not judged(low):
+        raise ValueError(f"k = {low} is not stable: no bracket (lower the low end)")
+    if judged(high):
+        raise ValueError(f"k = {high} is stable: no bracket (raise the high end)")
+    while (high - low) > tolerance * 0.5 * (high + low):
+        middle = 0.5 * (low + high)
+        if judged(middle):
+            low = middle
+        else:
+            high = middle
+    return {"stable_gain": low, "unstable_gain": high, "critical_gain": 0.5 * (low + high),
+            "runs": runs}
+
+
+def model_critical_gain(scenario: Scenario) -> dict:
+    """The linear model's k_crit for ``scenario`` and its oscillation period at the margin."""
+    from optiguide.analysis.loop_model import loop_model
+
+    model = loop_model(comparison_scenario(scenario, 1.0))
+    k_crit = model.critical_gain()
+    period = model.period_cycles(k_crit) if math.isfinite(k_crit) else math.inf
+    pole = model.dominant_pole(k_crit) if math.isfinite(k_crit) else complex(np.nan)
+    return {"critical_gain": k_crit, "period_cycles": period,
+            "pole_at_margin": [pole.real, pole.imag], "model": model}

@@ -1,0 +1,297 @@
+"""The visual loop as a sampled-data system (SPEC §8; derivation in docs/loop_stability.md).
+
+Per camera cycle n (period T = 100 ms, cycle end t_n), linearised about the set pose,
+in the 6-vector pose coordinates of SPEC §2 (the robot's target moves by u in them):
+
+* e(n): the error of the estimate's set pose, pose(X_BO,est(n) X_OE,desired) minus the
+  true set pose pose(X_BO X_OE,desired) (the object at rest).
+* The estimate update (step 6): e(n) = e(n-1) + L u(n), L = I for the ``set_pose`` rule,
+  L = d pose(X(P_BO) X_OE,d) / d P_BO for the ``object_vector`` rule (its angle columns
+  carry the ~16 cm lever from O's origin to the EE).
+* The robot: the correction C(n) = C(n-1) + u(n) is a step of u(n) at the correction
+  tick; TG2, the IK, the ramps and the joints turn it into the EE motion
+  E(t) = sum_j H(t - t_j) u(j), H (6 x 6) the EE's response to a unit correction step
+  issued at cycle end t_j (:func:`robot_step_response`, identified on the diagram's own
+  blocks).
+* The measurement (steps 1-4): Delta P_o(n) = P_e(n) - P_e*(n) = m(n) - e(n-1), where
+  m(n) = E(t_n) - sum_i G_i Ebar_i(n) is what the robot's own motion within the cycle
+  leaves in it: P_e = FK at t_n, while the camera's pose is a fit to four diodes, diode
+  i seen at the mean of its slot's settled samples (Ebar_i), G_i (6 x 6) the fit's
+  sensitivity to diode i alone (sum_i G_i = I). So m(n) = sum_{m>=1} B_m u(n-m) with
+  ``B_m = H(mT) - sum_i G_i mean_{s in slot i} H((m-1)T + t_s)``.
+  With ``timing: per_diode`` each diode is compared with the EE pose at its own
+  samples and the pose referred to t_n: m(n) = 0, B = 0.
+* The control law (step 5, deadband 0): u(n) = k Delta P_o(n).
+
+Characteristic equation: det[(1 - z^-1)(I - k B(z)) + k z^-1 L] = 0 with
+B(z) = sum_m B_m z^-m. The scalar case B(z) = beta z^-1, L = 1 gives
+z^2 - (1 - k + k beta) z + k beta = 0: k_crit = 1/beta (for beta > 1/3), oscillating at
+the margin with period 2 pi / arccos((1 - k + k beta) / 2). For ``per_diode`` and
+``set_pose``: z = 1 - k, k_crit = 2, independent of the robot.
+
+The ramps are nonlinear (trapezoidal profiles limited by Vel% and Acc%), so H depends on
+the step's size: it is identified for a stated amplitude (the loop's own, near its
+margin) and the model holds for oscillations of that size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from optiguide.control_law import update_object_estimate
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_from_vector, pose_vector
+
+# The steps the robot's response is identified with: per translation axis [m], per angle
+# [rad]. The loop started with a 2 mm / 1 deg offset takes first steps of k times that;
+# near the margins (k ~ 1) about half of the offset is what the later cycles move.
+DEFAULT_STEP_POSITION = 1.0e-3
+DEFAULT_STEP_ANGLE = math.radians(0.5)
+# How long the robot's response is followed [s] (it has settled well before at 25 %).
+RESPONSE_DURATION = 0.8
+
+
+@dataclass(frozen=True)
+class LoopModel:
+    """The linear model of one scenario's loop: its cycle coefficients B (M, 6, 6), the
+    estimate update's Jacobian L (6, 6), and what follows from them."""
+
+    timing: str
+    estimate_update: str
+    B: np.ndarray
+    L: np.ndarray
+    cycle_period: float
+
+    def transition_matrix(self, gain: float) -> np.ndarray:
+        """The loop's state transition for gain k: state (e(n-1), u(n-1) .. u(n-M))."""
+        M = len(self.B)
+        size = 6 * (M + 1)
+        A = np.zeros((size, size))
+        # u(n) = k (sum_m B_m u(n-m) - e(n-1))
+        row_u = np.zeros((6, size))
+        row_u[:, :6] = -gain * np.eye(6)
+        for m in range(M):
+            row_u[:, 6 * (m + 1):6 * (m + 2)] = gain * self.B[m]
+        # e(n) = e(n-1) + L u(n)
+        A[:6] = np.eye(6, size) + self.L @ row_u
+        if M > 0:
+            A[6:12] = row_u
+            for m in range(1, M):
+                A[6 * (m + 1):6 * (m + 2), 6 * m:6 * (m + 1)] = np.eye(6)
+        return A
+
+    def poles(self, gain: float) -> np.ndarray:
+        return np.linalg.eigvals(self.transition_matrix(gain))
+
+    def spectral_radius(self, gain: float) -> float:
+        return float(np.max(np.abs(self.poles(gain))))
+
+    def dominant_pole(self, gain: float) -> complex:
+        poles = self.poles(gain)
+        return complex(poles[np.argmax(np.abs(poles))])
+
+    def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4) -> float:
+        """The smallest k > 0 at which a pole reaches the unit circle (inf if none up to
+        k_max): scanned, then bisected."""
+        gains = np.linspace(0.0, k_max, 501)[1:]
+        radii = np.array([self.spectral_radius(k) for k in gains])
+        unstable = np.flatnonzero(radii >= 1.0)
+        if len(unstable) == 0:
+            return math.inf
+        high = gains[unstable[0]]
+        low = gains[unstable[0] - 1] if unstable[0] > 0 else 0.0
+        while high - low > tolerance:
+            middle = 0.5 * (low + high)
+            if self.spectral_radius(middle) >= 1.0:
+                high = middle
+            else:
+                low = middle
+        return 0.5 * (low + high)
+
+    def period_cycles(self, gain: float) -> float:
+        """The dominant pole's oscillation period in camera cycles (inf: not oscillating)."""
+        angle = abs(np.angle(self.dominant_pole(gain)))
+        return math.inf if angle < 1e-9 else 2.0 * math.pi / angle
+
+
+def critical_gain_with_deadband(k_crit: float, deadband: float, amplitude: float) -> float:
+    """The boundary in k for a deadband ``deadband`` on signals of ``amplitude`` (same
+    units): the deadband zeroes |x| < s and passes the rest, its describing function
+    N(A) = 1 - (2/pi) (theta_0 - sin theta_0 cos theta_0), sin theta_0 = s/A, scales the
+    loop gain, so oscillations of amplitude A grow only where k N(A) > k_crit. N <= 1:
+    a deadband never lowers the boundary; below A = s nothing passes (inf)."""
+    if deadband <= 0.0:
+        return k_crit
+    if amplitude <= deadband:
+        return math.inf
+    theta = math.asin(deadband / amplitude)
+    gain = 1.0 - (2.0 / math.pi) * (theta - math.sin(theta) * math.cos(theta))
+    return k_crit / gain
+
+
+def measurement_sensitivities(camera_config, X_BO: np.ndarray, X_OE: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """G (4, 6, 6): how the camera's pose (as P_e* = pose(X_BO X_OE,est)) moves when only
+    diode i sees the EE displaced by a pose-vector step (noise-free; the triangulation is
+    then exact and only the pose fit matters). Central differences."""
+    from optiguide.camera.pose_estimation import pose_linear, pose_svd
+
+    p_EL = camera_config.p_EL
+    P = pose_vector(X_BO @ X_OE)
+    X_OB = np.linalg.inv(X_BO)
+
+    def fitted(displaced_diode: int, delta: np.ndarray) -> np.ndarray:
+        p_OL = np.empty((len(p_EL), 3))
+        for j, p_E in enumerate(p_EL):
+            X_BE = pose_from_vector(P + (delta if j == displaced_diode else 0.0))
+            p_OL[j] = (X_OB @ X_BE @ np.r_[p_E, 1.0])[:3]
+        X_fit = pose_linear(p_EL, p_OL) if camera_config.estimator == "linear" else pose_svd(p_EL, p_OL)
+        return pose_vector(X_BO @ X_fit)
+
+    G = np.zeros((len(p_EL), 6, 6))
+    for i in range(len(p_EL)):
+        for j in range(6):
+            delta = np.zeros(6)
+            delta[j] = step
+            G[i, :, j] = pose_difference(fitted(i, delta), fitted(i, -delta)) / (2 * step)
+    return G
+
+
+def estimate_update_jacobian(P_BO: np.ndarray, X_OE_desired: np.ndarray, rule: str, step: float = 1e-6) -> np.ndarray:
+    """L (6, 6): how the estimate's set pose moves per correction step u under ``rule``."""
+    def set_pose(P):
+        return pose_vector(pose_from_vector(P) @ X_OE_desired)
+
+    L = np.zeros((6, 6))
+    for j in range(6):
+        u = np.zeros(6)
+        u[j] = step
+        plus = set_pose(update_object_estimate(P_BO, u, X_OE_desired, rule))
+        minus = set_pose(update_object_estimate(P_BO, -u, X_OE_desired, rule))
+        L[:, j] = pose_difference(plus, minus) / (2 * step)
+    return L
+
+
+def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DURATION):
+    """H: the EE's response to a unit correction step, identified on the diagram's own
+    robot chain (TG2 -> pose sum -> IK -> the station's ramps and joints), the object at
+    rest and the EE at the set pose of the object at C.
+
+    The step C = a e_j enters TG2 as the correction would at a cycle end t_c (TG2's first
+    tick after it starts the quintic at t_c). Returns (tau, H): tau (n,) [s] after t_c at
+    the 1 ms A/D instants, H (n, 6, 6) with column j the EE pose change (true arm,
+    6-vector) per unit step along j, minus the run without a step (the IK's own
+    null-space drift is not a response to the correction).
+    """
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    from optiguide.control_diagram import make_inverse_kinematics
+    from optiguide.station import build_station
+    from optiguide.systems.control import InverseKinematicsSystem, TrajectoryGenerator2, pose_sum
+
+    if amplitudes is None:
+        amplitudes = np.r_[np.full(3, DEFAULT_STEP_POSITION), np.full(3, DEFAULT_STEP_ANGLE)]
+    amplitudes = np.asarray(amplitudes, dtype=float)
+    period = scenario.controller.period
+    cycle = 0.1
+    # The robot rests at the set pose with the object at C (where the loop starts).
+    rest = dataclasses.replace(scenario, slide=dataclasses.replace(
+        scenario.slide, position_c=scenario.slide.position_c, position_b=scenario.slide.position_c,
+        position_a=scenario.slide.position_c))
+    from optiguide.cell import reference_cell
+
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
+    ik = make_inverse_kinematics(scenario, max_iterations=500)
+    start = ik.solve(P_set, scenario.q_start)
+    if not start.converged:
+        raise ValueError("the set pose at C is unreachable: no robot response to identify")
+    q_rest = start.q
+
+    def run(step: np.ndarray) -> np.ndarray:
+        builder = DiagramBuilder()
+        station = build_station(rest, slide_start_time=1e9)
+        cell_system = builder.AddSystem(station.diagram)
+        target = builder.AddSystem(ConstantVectorSource(step))
+        tg2 = builder.AddSystem(TrajectoryGenerator2(cycle, period))
+        total = builder.AddSystem(pose_sum())
+        set_pose = builder.AddSystem(ConstantVectorSource(P_set))
+        ik_system = builder.AddSystem(InverseKinematicsSystem(make_inverse_kinematics(scenario), q_rest, period))
+        builder.Connect(target.get_output_port(), tg2.GetInputPort("correction_target"))
+        builder.Connect(set_pose.get_output_port(), total.GetInputPort("pose_desired"))
+        builder.Connect(tg2.GetOutputPort("correction"), total.GetInputPort("correction"))
+        builder.Connect(total.GetOutputPort("pose_commanded"), ik_system.GetInputPort("pose_commanded"))
+        builder.Connect(ik_system.GetOutputPort("position_commanded"),
+                        cell_system.GetInputPort("robot.position_commanded"))
+        logger = LogVectorOutput(cell_system.GetOutputPort("robot.position_measured"), builder, 0.001)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        station.initialize(context, q_rest)
+        ik_system.set_initial_position(ik_system.GetMyMutableContextFromRoot(context), q_rest)
+        simulator.AdvanceTo(duration)
+        log = logger.FindLog(context)
+        return np.array([pose_vector(forward_kinematics(q, AMTEC_R7)) for q in log.data().T]), log.sample_times()
+
+    baseline, times = run(np.zeros(6))
+    # TG2's first tick (t = 0 here) starts the quintic at t - period: the correction's
+    # cycle end lies at t_c = -period; the sample at time t is at tau = t + period.
+    tau = times + period
+    H = np.zeros((len(times), 6, 6))
+    for j in range(6):
+        step = np.zeros(6)
+        step[j] = amplitudes[j]
+        moved, _ = run(step)
+        H[:, :, j] = np.array([pose_difference(a, b) for a, b in zip(moved, baseline)]) / amplitudes[j]
+    return tau, H
+
+
+def response_at(tau: np.ndarray, H: np.ndarray, t: float) -> np.ndarray:
+    """H at time t after the step's cycle end (zero before the response starts, the last
+    sample's value after the record ends)."""
+    if t < tau[0] - 1e-9:
+        return np.zeros((6, 6))
+    index = int(round((t - tau[0]) / (tau[1] - tau[0])))
+    return H[min(index, len(H) - 1)]
+
+
+def cycle_coefficients(tau, H, G, camera_config, cycles: int | None = None) -> np.ndarray:
+    """B_m (M, 6, 6) of the seed timing: B_m = H(mT) - sum_i G_i mean_{s in slot i}
+    H((m-1)T + t_s), t_s the settled sample instants of diode i's slot."""
+    T = camera_config.cycle_duration
+    dt = camera_config.sample_period
+    if cycles is None:
+        cycles = int(math.ceil((tau[-1] + 1e-9) / T))
+    B = np.zeros((cycles, 6, 6))
+    W = camera_config.samples_per_slot
+    settled = range(camera_config.first_settled_sample, W)
+    for m in range(1, cycles + 1):
+        seen = np.zeros((6, 6))
+        for i in range(len(G)):
+            mean = np.mean([response_at(tau, H, (m - 1) * T + (i * W + s) * dt) for s in settled], axis=0)
+            seen += G[i] @ mean
+        B[m - 1] = response_at(tau, H, m * T) - seen
+    return B
+
+
+def loop_model(scenario, response=None) -> LoopModel:
+    """The linear model of ``scenario``'s loop (its timing, estimator, estimate update and
+    robot). ``response`` = (tau, H) reuses an identified robot response."""
+    from optiguide.control_diagram import make_camera_config
+    from optiguide.cell import reference_cell
+
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    camera_config = make_camera_config(scenario, cell)
+    X_BO = cell.X_BO(scenario.slide.position_c)
+    L = estimate_update_jacobian(pose_vector(X_BO), cell.X_OE_desired, scenario.visual.estimate_update)
+    if scenario.visual.timing == "per_diode":
+        B = np.zeros((0, 6, 6))
+    else:
+        tau, H = robot_step_response(scenario) if response is None else response
+        G = measurement_sensitivities(camera_config, X_BO, cell.X_OE_desired)
+        B = cycle_coefficients(tau, H, G, camera_config)
+    return LoopModel(scenario.visual.timing, scenario.visual.estimate_update, B, L, camera_config.cycle_duration)

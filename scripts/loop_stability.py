@@ -1,0 +1,100 @@
+"""k_crit of the visual loop, predicted by its linear model and found by a simulated k
+sweep, for both measurement timings and the robot at several Vel%/Acc% (the table of
+docs/loop_stability.md).
+
+    .venv/bin/python scripts/loop_stability.py [--out results/loop_stability.json]
+        [--velocity-percent 25 50 100] [--timings seed per_diode] [--workers 2]
+
+Each simulated k_crit is bisected (to 3 %) between a stable and an unstable gain with
+runs of the object at rest, noise off, deadband 0, the loop started from a 2 mm / 1 deg
+offset (optiguide.analysis.gain_search), judged by the stability verdict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import math
+import multiprocessing
+import time
+from pathlib import Path
+
+import optiguide  # noqa: F401  (thread settings before numpy)
+
+
+def _one(name: str, timing: str, percent: float, tolerance: float, duration: float) -> dict:
+    import dataclasses
+
+    from optiguide.analysis.gain_search import model_critical_gain, simulated_critical_gain
+    from optiguide.scenario import load_scenario
+
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / f"{name}.yaml")
+    scenario = dataclasses.replace(
+        scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=percent, acceleration_percent=percent),
+        visual=dataclasses.replace(scenario.visual, timing=timing))
+    start = time.perf_counter()
+    model = model_critical_gain(scenario)
+    k_model = model["critical_gain"]
+    lines = []
+    low, high = 0.7 * k_model, 1.3 * k_model
+    found = None
+    for _ in range(4):
+        try:
+            found = simulated_critical_gain(scenario, low, high, tolerance=tolerance, duration=duration,
+                                            log=lines.append)
+            break
+        except ValueError as error:
+            lines.append(f"  bracket [{low:.3f}, {high:.3f}] failed: {error}")
+            if "not stable" in str(error):
+                low *= 0.7
+            else:
+                high *= 1.3
+    result = {
+        "scenario": name, "timing": timing, "velocity_percent": percent,
+        "model_critical_gain": k_model, "model_period_cycles": model["period_cycles"],
+        "model_pole_at_margin": model["pole_at_margin"],
+        "simulated": None if found is None else {k: v for k, v in found.items() if k != "runs"},
+        "runs": [] if found is None else found["runs"],
+        "log": lines, "wall_time_s": time.perf_counter() - start,
+    }
+    if found is not None:
+        result["relative_difference"] = found["critical_gain"] / k_model - 1.0
+    return result
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="results/loop_stability.json")
+    parser.add_argument("--scenario", default="stationary_no_deadband")
+    parser.add_argument("--velocity-percent", type=float, nargs="+", default=[25.0, 50.0, 100.0])
+    parser.add_argument("--timings", nargs="+", default=["seed", "per_diode"])
+    parser.add_argument("--tolerance", type=float, default=0.03)
+    parser.add_argument("--duration", type=float, default=16.0)
+    parser.add_argument("--workers", type=int, default=2)
+    arguments = parser.parse_args()
+    jobs = [(arguments.scenario, timing, percent, arguments.tolerance, arguments.duration)
+            for timing in arguments.timings for percent in arguments.velocity_percent]
+    results = []
+    with concurrent.futures.ProcessPoolExecutor(arguments.workers, mp_context=multiprocessing.get_context("spawn")) \
+            as executor:
+        for result in executor.map(_one, *zip(*jobs)):
+            results.append(result)
+            simulated = result["simulated"]
+            print(f"{result['timing']:9s} Vel/Acc {result['velocity_percent']:5.1f} %: model k_crit "
+                  f"{result['model_critical_gain']:.3f} (period {result['model_period_cycles']:.1f} cycles), "
+                  + (f"simulated {simulated['critical_gain']:.3f} in [{simulated['stable_gain']:.3f}, "
+                     f"{simulated['unstable_gain']:.3f}], {100 * result['relative_difference']:+.1f} %"
+                     if simulated else "simulated: no bracket found"), flush=True)
+            for line in result["log"]:
+                print(line)
+    out = Path(arguments.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2, default=lambda v: None if isinstance(v, float) and math.isnan(v)
+                              else str(v)) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,287 @@
+"""The stability verdict judged from the loop's dynamics (optiguide.analysis.verdict):
+constructed tracking-error traces with known poles, sampled every 10 ms with the visual
+loop switched on at 1 s, must get the verdict their poles imply - independent of the
+noise seed - and malformed input must be refused with a clear message."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from optiguide.analysis.verdict import (
+    RHO_UNSTABLE, RULE, StabilityVerdict, combine_seed_verdicts, judge_stability,
+)
+
+CONTROL_PERIOD_S = 0.01
+CAMERA_CYCLE_S = 0.1
+LOOP_ON_S = 1.0
+SEEDS = (0, 1, 2, 3, 4)
+
+
+def _time(duration_s: float) -> np.ndarray:
+    return np.arange(int(round(duration_s / CONTROL_PERIOD_S)) + 1) * CONTROL_PERIOD_S
+
+
+def _error_in(component_index: int, values: np.ndarray) -> np.ndarray:
+    """A (n, 6) error with ``values`` in one component and zeros elsewhere."""
+    error = np.zeros((len(values), 6))
+    error[:, component_index] = values
+    return error
+
+
+def _held_per_cycle(time: np.ndarray, per_cycle: np.ndarray) -> np.ndarray:
+    """Per-cycle values (cycle k at LOOP_ON_S + k * 0.1 s) held for the 10 ms samples of
+    that cycle - the robot follows one correction per camera cycle; before loop-on the
+    first value."""
+    cycle = np.floor((time - LOOP_ON_S) / CAMERA_CYCLE_S + 1e-9).astype(int)
+    held = per_cycle[np.clip(cycle, 0, len(per_cycle) - 1)]
+    held[time < LOOP_ON_S] = per_cycle[0]
+    return held
+
+
+def _cycle_count(time: np.ndarray) -> int:
+    return int((time[-1] - LOOP_ON_S) / CAMERA_CYCLE_S) + 2
+
+
+def _ar2_noise(cycles: int, rng, pole: complex, drive_sigma: float, warmup: int = 100) -> np.ndarray:
+    """x(n) = 2 Re(p) x(n-1) - |p|^2 x(n-2) + w(n): a loop with the pole pair p, p*
+    driven by white noise (the camera noise entering through the corrections)."""
+    a1, a2 = 2 * pole.real, -abs(pole) ** 2
+    drive = rng.normal(0.0, drive_sigma, cycles + warmup)
+    x = np.zeros(cycles + warmup)
+    for n in range(2, cycles + warmup):
+        x[n] = a1 * x[n - 1] + a2 * x[n - 2] + drive[n]
+    return x[warmup:]
+
+
+def _noisy_limit_cycle(cycles: int, rng, angle_rad: float, amplitude_mm: float,
+                       drive_sigma: float) -> np.ndarray:
+    """The same pole pair's angle but radius 1 at the oscillation amplitude: a state
+    rotated by the pole angle each cycle and scaled by 1 + 0.05 (1 - (|s| / A)^2)
+    (|z| > 1 when small, < 1 when large, = 1.0 on the limit cycle), driven by noise."""
+    rotation = np.array([[math.cos(angle_rad), -math.sin(angle_rad)],
+                         [math.sin(angle_rad), math.cos(angle_rad)]])
+    state = np.array([amplitude_mm, 0.0])
+    out = np.zeros(cycles)
+    for n in range(cycles):
+        radius_gain = 1.0 + 0.05 * (1.0 - (np.linalg.norm(state) / amplitude_mm) ** 2)
+        state = radius_gain * (rotation @ state) + rng.normal(0.0, drive_sigma, 2)
+        out[n] = state[0]
+    return out
+
+
+STABLE_POLE = complex(0.6, 0.3)  # |z| = 0.671, period 13.5 cycles
+
+
+def test_decaying_oscillation_is_stable_with_its_pole():
+    time = _time(30.0)
+    since_on = np.maximum(time - LOOP_ON_S, 0.0)
+    decay_per_s = math.log(0.8) / CAMERA_CYCLE_S           # |z| = 0.8 per cycle
+    omega = 2 * math.pi / (6 * CAMERA_CYCLE_S)              # period 6 cycles
+    rng = np.random.default_rng(11)
+    x = 5.0 * np.exp(decay_per_s * since_on) * np.cos(omega * since_on) + rng.normal(0, 0.02, len(time))
+    verdict = judge_stability(time, _error_in(0, x), LOOP_ON_S)
+    assert verdict.stable and verdict.verdict == "stable", verdict.reason
+    assert verdict.decided_by == "dominant pole"
+    assert verdict.component == "x"
+    assert abs(verdict.pole_radius - 0.8) < 0.05, verdict.reason
+    assert abs(verdict.pole_period_cycles - 6.0) < 0.5, verdict.reason
+    assert not verdict.diverged
+
+
+def test_constant_amplitude_limit_cycle_is_unstable():
+    time = _time(30.0)
+    rng = np.random.default_rng(12)
+    y = 1.5 * np.sin(2 * math.pi * time / 0.6) + rng.normal(0, 0.01, len(time))
+    verdict = judge_stability(time, _error_in(1, y), LOOP_ON_S)
+    assert not verdict.stable and verdict.verdict == "unstable", verdict.reason
+    assert verdict.decided_by == "dominant pole"
+    assert verdict.component == "y"
+    assert verdict.pole_radius >= RHO_UNSTABLE
+    assert abs(verdict.pole_period_cycles - 6.0) < 0.3, verdict.reason
+    # The envelope alone cannot see it: a constant amplitude neither grows nor decays.
+    assert 0.7 < verdict.envelope_ratio < 1.4
+    assert "unstable: dominant pole |z| =" in verdict.reason and "in y" in verdict.reason
+
+
+def test_clean_sinusoid_is_unstable_although_higher_orders_are_collinear():
+    """A noise-free sinusoid spans only two lags: AR(3), AR(4) are singular, AR(2) is exact."""
+    time = _time(20.0)
+    gamma = 0.5 * np.sin(2 * math.pi * time / 0.8)
+    verdict = judge_stability(time, _error_in(5, gamma), LOOP_ON_S)
+    assert not verdict.stable and verdict.component == "gamma", verdict.reason
+    assert abs(verdict.pole_radius - 1.0) < 0.01 and abs(verdict.pole_period_cycles - 8.0) < 0.2
+
+
+def test_growing_oscillation_is_unstable_before_it_diverges():
+    time = _time(25.0)
+    since_on = np.maximum(time - LOOP_ON_S, 0.0)
+    rng = np.random.default_rng(13)
+    z = 0.3 * np.exp(0.1 * since_on) * np.sin(2 * math.pi * since_on / 0.7) + rng.normal(0, 0.02, len(time))
+    verdict = judge_stability(time, _error_in(2, z), LOOP_ON_S)
+    assert not verdict.diverged and verdict.max_position_error_mm < 100.0
+    assert not verdict.stable, verdict.reason
+    assert verdict.pole_radius > 1.0, verdict.reason          # 1.01 per cycle
+    assert verdict.growth_rate_per_s > 0.05 and verdict.envelope_ratio > 1.5
+
+
+def test_divergent_ramp_is_unstable_and_diverged():
+    time = _time(20.0)
+    x = np.where(time > LOOP_ON_S, 8.0 * (time - LOOP_ON_S), 0.0)  # 152 mm at the end
+    verdict = judge_stability(time, _error_in(0, x), LOOP_ON_S)
+    assert verdict.diverged and not verdict.stable, verdict.reason
+    assert verdict.decided_by == "divergence" and verdict.reason.startswith("unstable: diverged")
+    # A large angle error diverges too, and an error before loop-on does not count.
+    angle = np.where(time > 5.0, 25.0, 0.0)
+    assert judge_stability(time, _error_in(3, angle), LOOP_ON_S).diverged
+    before = np.where(time < LOOP_ON_S, 150.0, 0.0)
+    assert not judge_stability(time, _error_in(0, before), LOOP_ON_S).diverged
+
+
+def test_divergence_is_judged_even_when_the_run_is_too_short_for_dynamics():
+    time = _time(2.0)
+    x = np.where(time > LOOP_ON_S, 200.0 * (time - LOOP_ON_S), 0.0)
+    verdict = judge_stability(time, _error_in(0, x), LOOP_ON_S)
+    assert verdict.diverged and not verdict.stable
+    assert math.isnan(verdict.pole_radius)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_noise_driven_stable_ar2_loop_is_stable_with_its_pole(seed):
+    """40 s (390 cycles): the fitted radius then scatters by 0.035 (1 sigma) over seeds,
+    about 1 % of seeds fall outside +-0.1 (2 % at 30 s) - estimation error, not a bias
+    (the mean over 300 seeds is 0.670); the verdict is stable for every seed."""
+    time = _time(40.0)
+    rng = np.random.default_rng(seed)
+    per_cycle = _ar2_noise(_cycle_count(time), rng, STABLE_POLE, drive_sigma=0.25)
+    per_cycle *= 0.5 / per_cycle.std()                    # 0.5 mm level
+    verdict = judge_stability(time, _error_in(0, _held_per_cycle(time, per_cycle)), LOOP_ON_S)
+    assert verdict.stable, verdict.reason
+    assert abs(verdict.pole_radius - abs(STABLE_POLE)) < 0.1, verdict.reason
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_noise_driven_undamped_pole_pair_is_unstable(seed):
+    time = _time(30.0)
+    rng = np.random.default_rng(100 + seed)
+    per_cycle = _noisy_limit_cycle(_cycle_count(time), rng, np.angle(STABLE_POLE),
+                                   amplitude_mm=1.0, drive_sigma=0.1)
+    verdict = judge_stability(time, _error_in(0, _held_per_cycle(time, per_cycle)), LOOP_ON_S)
+    assert not verdict.stable, verdict.reason
+    assert verdict.pole_radius >= RHO_UNSTABLE
+    assert abs(verdict.pole_period_cycles - 2 * math.pi / np.angle(STABLE_POLE)) < 1.5
+
+
+def test_seed_verdicts_agree_for_a_clearly_stable_and_a_clearly_unstable_loop():
+    time = _time(30.0)
+    cycles = _cycle_count(time)
+    stable_runs, unstable_runs = [], []
+    for seed in SEEDS:
+        rng = np.random.default_rng(200 + seed)
+        stable_runs.append(judge_stability(
+            time, _error_in(0, _held_per_cycle(time, _ar2_noise(cycles, rng, STABLE_POLE, 0.25))), LOOP_ON_S))
+        unstable_runs.append(judge_stability(
+            time, _error_in(0, _held_per_cycle(time, _noisy_limit_cycle(cycles, rng, 0.5, 1.0, 0.1))),
+            LOOP_ON_S))
+    assert combine_seed_verdicts(stable_runs)["verdict"] == "stable"
+    assert combine_seed_verdicts(unstable_runs)["verdict"] == "unstable"
+
+
+def test_settled_signal_stuck_in_the_deadband_is_stable():
+    """Rings down from loop-on (2 mm, |z| = 0.7), then the deadband freezes it once a
+    cycle moves it by less than 0.1 mm, at a non-zero value; in y a
+    deadband creep (a 5 um nudge every 3 s), which as a fitted sequence is a random walk
+    (|z| = 1) but far below the oscillation floor."""
+    time = _time(30.0)
+    cycles = _cycle_count(time)
+    n = np.arange(cycles)
+    ring_down = 2.0 * 0.7**n * np.cos(2 * math.pi * n / 6)   # sticks at cycle 6
+    stick = int(np.argmax(np.abs(np.diff(ring_down)) < 0.1)) + 1
+    ring_down[stick:] = ring_down[stick]
+    creep = 0.2 + 0.005 * (n // 30)
+    error = np.zeros((len(time), 6))
+    error[:, 0] = _held_per_cycle(time, ring_down)
+    error[:, 1] = _held_per_cycle(time, creep)
+    tail = time > LOOP_ON_S + 2.0
+    assert np.all(error[tail, 0] == error[-1, 0])           # exactly constant
+    verdict = judge_stability(time, error, LOOP_ON_S)
+    assert verdict.stable, verdict.reason
+    assert verdict.decided_by == "no oscillation", verdict.reason
+    assert not any(fit.counted for fit in verdict.components)
+
+
+def test_constant_speed_lag_is_not_read_as_oscillation():
+    """The error lags the moving object by ~20 mm while it moves at 0.1 m/s (5-20.5 s)
+    and returns when it stops; with the speed as the ARX input that trend is explained,
+    leaving the lag's real pole (0.61) and the noise."""
+    time = _time(30.0)
+    speed = 0.1 * np.clip(np.minimum((time - 5.0) / 0.5, (20.5 - time) / 0.5), 0.0, 1.0)
+    lag = np.zeros_like(time)
+    time_constant_s = 0.2
+    for k in range(1, len(time)):
+        lag[k] = lag[k - 1] + CONTROL_PERIOD_S / time_constant_s * (-200.0 * speed[k] - lag[k - 1])
+    rng = np.random.default_rng(14)
+    x = lag + rng.normal(0, 0.05, len(time))
+    verdict = judge_stability(time, _error_in(0, x), LOOP_ON_S, speed)
+    assert verdict.stable, verdict.reason
+    assert verdict.pole_radius < 0.8, verdict.reason
+    assert verdict.components[0].input_order > 0
+
+
+def test_envelope_decides_when_the_run_is_too_short_for_an_arx_fit():
+    time = _time(4.0)                                        # 25 cycles after settling
+    since_on = np.maximum(time - LOOP_ON_S, 0.0)
+    growing = 0.2 * np.exp(1.0 * since_on) * np.sin(2 * math.pi * since_on / 0.6)
+    verdict = judge_stability(time, _error_in(0, growing), LOOP_ON_S)
+    assert verdict.decided_by == "envelope" and not verdict.stable, verdict.reason
+    assert verdict.envelope_ratio >= 2.0 and verdict.growth_rate_per_s > 0
+    steady = 0.5 * np.sin(2 * math.pi * time / 0.6)
+    verdict = judge_stability(time, _error_in(0, steady), LOOP_ON_S)
+    assert verdict.decided_by == "envelope" and verdict.stable, verdict.reason
+
+
+def test_combine_seed_verdicts_mixed_is_marginal():
+    time = _time(20.0)
+    rng = np.random.default_rng(15)
+    stable = judge_stability(time, _error_in(0, rng.normal(0, 0.3, len(time))), LOOP_ON_S)
+    unstable = judge_stability(time, _error_in(0, 1.5 * np.sin(2 * math.pi * time / 0.6)), LOOP_ON_S)
+    assert stable.stable and not unstable.stable
+    combined = combine_seed_verdicts([stable, unstable, stable])
+    assert combined["verdict"] == "marginal"
+    assert combined["stable_count"] == 2 and combined["runs"] == 3
+    assert combined["pole_radius_min"] == pytest.approx(stable.pole_radius)
+    assert combined["pole_radius_max"] == pytest.approx(unstable.pole_radius)
+    assert combine_seed_verdicts([unstable, unstable])["verdict"] == "unstable"
+    with pytest.raises(ValueError, match="at least one"):
+        combine_seed_verdicts([])
+
+
+def test_verdict_is_frozen_and_json_ready():
+    time = _time(10.0)
+    verdict = judge_stability(time, np.zeros((len(time), 6)), LOOP_ON_S)
+    assert isinstance(verdict, StabilityVerdict)
+    with pytest.raises(AttributeError):
+        verdict.stable = False
+    as_dict = verdict.to_dict()
+    text = json.dumps(as_dict, allow_nan=False)               # NaN -> None, inf -> "inf"
+    assert json.loads(text)["verdict"] == "stable"
+    assert as_dict["pole_radius"] is None or isinstance(as_dict["pole_radius"], float)
+    assert "0.97" in RULE and "100 mm" in RULE
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t, e, s: (t, e[:, :5], s), "shape"),
+    (lambda t, e, s: (t[:-1], e, s), "samples"),
+    (lambda t, e, s: (t, np.where(np.arange(len(t))[:, None] == 50, np.nan, e), s), "non-finite"),
+    (lambda t, e, s: (t, e, s[:-1]), "object_speed"),
+    (lambda t, e, s: (t[::-1], e, s), "increasing"),
+    (lambda t, e, s: (t[:200], e[:200], s[:200]), "too short"),
+])
+def test_malformed_input_is_refused_with_a_clear_message(change, message):
+    time = _time(10.0)
+    error = np.zeros((len(time), 6))
+    speed = np.zeros(len(time))
+    bad_time, bad_error, bad_speed = change(time, error, speed)
+    with pytest.raises(ValueError, match=message):
+        judge_stability(bad_time, bad_error, LOOP_ON_S, bad_speed)
