@@ -21,8 +21,8 @@ def _simulate(arguments) -> int:
     summary = run_closed_loop(scenario, Path(arguments.out), meshcat=meshcat,
                               progress=not arguments.quiet)
     error = summary["tracking_error"]
-    print(f"\n{summary['scenario']}: closed loop, {'stable' if summary['stable'] else 'UNSTABLE'} "
-          f"({summary['stability_rule']})")
+    print(f"\n{summary['scenario']}: closed loop ({summary['visual_timing']} timing), "
+          f"{summary['stability']['reason']}")
     print(f"  simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "
           f"(real-time factor {summary['real_time_factor']:.2f})")
     print(f"  camera cycles {summary['camera_cycles']} (invalid {summary['invalid_camera_cycles']}), "
@@ -68,10 +68,18 @@ def _preview(arguments) -> int:
 
 
 def _experiments(arguments) -> int:
-    from optiguide.experiments.seed_experiments import run_seed_experiments
+    from optiguide.experiments.seed_experiments import ExperimentsError, run_seed_experiments
 
-    results = run_seed_experiments(Path(arguments.out), arguments.only or None,
-                                   progress=not arguments.quiet)
+    try:
+        results = run_seed_experiments(Path(arguments.out), arguments.only or None,
+                                       progress=not arguments.quiet, timings=tuple(arguments.timings),
+                                       seeds=arguments.seeds, workers=arguments.workers,
+                                       overrides=tuple(arguments.set))
+    except ExperimentsError as error:
+        print(f"optiguide: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
     print((Path(arguments.out) / "report.md").read_text())
     return 0 if results else 1
 
@@ -224,6 +232,13 @@ def build_parser() -> argparse.ArgumentParser:
     experiments.add_argument("--out", required=True, help="output directory")
     experiments.add_argument("--only", action="append", default=[], metavar="NAME",
                              help="run only this scenario (repeatable)")
+    experiments.add_argument("--timings", nargs="+", default=["seed", "per_diode"],
+                             help="visual.timing values to run each scenario with (default: both)")
+    experiments.add_argument("--seeds", type=int, default=5,
+                             help="camera noise seeds per scenario and timing (default 5)")
+    experiments.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    experiments.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                             help="override a field of every scenario (repeatable)")
     experiments.add_argument("--quiet", action="store_true")
     experiments.set_defaults(handler=_experiments)
     calibrate = commands.add_parser(

@@ -108,14 +108,27 @@ def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
     )
 
 
-def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None) -> LevenbergMarquardtIK:
+def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,
+                            per_cycle_limits: bool = True) -> LevenbergMarquardtIK:
     """The controller's IK as the scenario configures it (``max_iterations`` overrides
-    the per-cycle budget, e.g. for an off-line solve)."""
+    the per-cycle budget, e.g. for an off-line solve). ``per_cycle_limits``: the limits
+    of one control period's step (the ramps' Vel% x v_max x period per joint, the
+    null-space rate x period) as configured; off for an off-line solve."""
+    from optiguide.powercube.limits import MAX_VELOCITY
+
     ik_config = scenario.controller.inverse_kinematics
+    period = scenario.controller.period
+    max_joint_step = null_space_step_limit = None
+    if per_cycle_limits:
+        if ik_config.limit_joint_steps:
+            max_joint_step = np.asarray(MAX_VELOCITY) * scenario.robot.velocity_percent / 100.0 * period
+        if np.isfinite(ik_config.null_space_rate_limit):
+            null_space_step_limit = ik_config.null_space_rate_limit * period
     return LevenbergMarquardtIK(
         scenario.controller_parameters(),
         max_iterations=ik_config.max_iterations if max_iterations is None else max_iterations,
         orientation_error=ik_config.orientation_error, joint_limit_cost=ik_config.joint_limit_cost,
+        max_joint_step=max_joint_step, null_space_step_limit=null_space_step_limit,
     )
 
 
@@ -133,7 +146,7 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
     the object at C, B or A (the rests of the slide program): the IK of the controller's
     kinematics, given ample iterations and warm-started along C -> B -> A from q_start,
     must converge at each. Raises UnreachablePoseError naming the position and the miss."""
-    ik = make_inverse_kinematics(scenario, max_iterations=max_iterations)
+    ik = make_inverse_kinematics(scenario, max_iterations=max_iterations, per_cycle_limits=False)
     q = scenario.q_start
     for label, position in (("C", scenario.slide.position_c), ("B", scenario.slide.position_b),
                             ("A", scenario.slide.position_a)):

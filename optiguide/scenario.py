@@ -95,6 +95,16 @@ class InverseKinematicsConfig:
     orientation_error: str = "euler"
     # Include the joint-limit cost of Table 5.3 (eq. 5.71).
     joint_limit_cost: bool = True
+    # How fast the joint-limit cost may move the arm along its null space [rad/s per
+    # joint], beyond what the pose needs (.inf: unbounded, the seed's solver). Unbounded,
+    # any new target lets it walk ~15 deg in ~1 s at the ramps' limit and the seven
+    # ramps push the EE ~7 mm off (issue 13); 0.01 rad/s keeps that within the ramps'
+    # following error (measured in tests/test_inverse_kinematics.py and the closing note).
+    null_space_rate_limit: float = 0.01
+    # Keep the IK's joint steps per control period within what the modules' ramps can
+    # execute (Vel% x v_max x period per joint, the step scaled as a whole so that its
+    # direction is kept).
+    limit_joint_steps: bool = True
 
 
 @dataclass
@@ -274,6 +284,11 @@ class Scenario:
             ik.max_iterations >= 1,
             "controller.inverse_kinematics.max_iterations",
             f"must be >= 1, got {ik.max_iterations}",
+        )
+        _require(
+            ik.null_space_rate_limit >= 0.0 and not math.isnan(ik.null_space_rate_limit),
+            "controller.inverse_kinematics.null_space_rate_limit",
+            f"must be >= 0 (.inf: unbounded), got {ik.null_space_rate_limit}",
         )
         _require(
             ik.orientation_error in ORIENTATION_ERRORS,

@@ -53,7 +53,8 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
     result = {
         "scenario": name, "timing": timing, "velocity_percent": percent,
         "model_critical_gain": k_model, "model_period_cycles": model["period_cycles"],
-        "model_pole_at_margin": model["pole_at_margin"],
+        "model_pole_at_margin": model["pole_at_margin"], "model_deciding_amplitude_m": model["amplitude_m"],
+        "model_per_amplitude": model["per_amplitude"],
         "simulated": None if found is None else {k: v for k, v in found.items() if k != "runs"},
         "runs": [] if found is None else found["runs"],
         "log": lines, "wall_time_s": time.perf_counter() - start,
@@ -82,7 +83,10 @@ def main() -> int:
             results.append(result)
             simulated = result["simulated"]
             print(f"{result['timing']:9s} Vel/Acc {result['velocity_percent']:5.1f} %: model k_crit "
-                  f"{result['model_critical_gain']:.3f} (period {result['model_period_cycles']:.1f} cycles), "
+                  f"{result['model_critical_gain']:.3f} (period {result['model_period_cycles']:.1f} cycles, at "
+                  f"{result['model_deciding_amplitude_m'] * 1e3:.3g} mm; per amplitude "
+                  + ", ".join(f"{a['amplitude_m'] * 1e3:.3g} mm: {a['critical_gain']:.3f}"
+                              for a in result["model_per_amplitude"]) + "), "
                   + (f"simulated {simulated['critical_gain']:.3f} in [{simulated['stable_gain']:.3f}, "
                      f"{simulated['unstable_gain']:.3f}], {100 * result['relative_difference']:+.1f} %"
                      if simulated else "simulated: no bracket found"), flush=True)

@@ -1,16 +1,86 @@
-"""The report that puts the simulated chapter-7 experiments beside the seed's."""
+"""The report that puts the simulated chapter-7 experiments beside the seed's, generated
+from made-up run summaries (no simulation): seeds combined into one verdict, "marginal"
+when they disagree, agreement counted per timing, every seed's deciding numbers shown."""
 
-from optiguide.experiments.seed_experiments import verdict_reason
+import pytest
+
+from optiguide.experiments.seed_experiments import (
+    ExperimentsError,
+    agrees,
+    combine_runs,
+    report,
+    run_seed_experiments,
+)
 
 
-def test_report_names_what_decided_each_verdict():
-    def summary(max_mm, final_mm, stable):
-        on = {"max_position_mm": max_mm, "max_angle_deg": 1.0}
-        return {"stable": stable, "tracking_error": {"loop_on": on, "final_second": {
-            "rms_position_mm": final_mm, "rms_angle_deg": 0.5}}}
+def _summary(verdict: str, pole: float | None, reason: str, seed: int, final_mm: float = 0.5) -> dict:
+    stats = {"max_position_mm": 7.5, "rms_position_mm": 2.0, "max_angle_deg": 1.0, "rms_angle_deg": 0.3}
+    return {
+        "camera_seed": seed,
+        "stability": {"stable": verdict == "stable", "verdict": verdict, "reason": reason,
+                      "pole_radius": pole, "diverged": False},
+        "tracking_error": {"loop_on": stats, "final_second": {**stats, "rms_position_mm": final_mm},
+                           "per_segment": {"C->B": stats}},
+        "corrections_skipped_invalid": 0,
+        "real_time_factor": 3.0,
+    }
 
-    assert verdict_reason(summary(9.7, 2.58, True)) == (
-        "stable: last-second RMS position 2.58 mm <= 3 mm (near the threshold)")
-    assert verdict_reason(summary(150.0, 12.0, False)) == (
-        "unstable: max position error 150.00 mm > 100 mm; last-second RMS position 12.00 mm > 3 mm")
-    assert verdict_reason(summary(5.0, 0.2, True)) == "stable: last-second RMS angle 0.50 deg <= 3 deg"
+
+def test_seeds_combine_into_one_verdict_or_marginal():
+    stable = [_summary("stable", 0.80 + 0.01 * s, f"stable: pole {0.80 + 0.01 * s:.2f}", s) for s in range(5)]
+    combined = combine_runs(stable)
+    assert combined["verdict"] == "stable" and combined["stable_count"] == 5 and combined["runs"] == 5
+    assert combined["pole_radius_min"] == pytest.approx(0.80) and combined["pole_radius_max"] == pytest.approx(0.84)
+    mixed = stable[:4] + [_summary("unstable", 0.99, "unstable: pole 0.99", 4)]
+    assert combine_runs(mixed)["verdict"] == "marginal"
+    assert agrees(combine_runs(mixed), True) == "marginal"
+    assert agrees(combined, True) == "yes" and agrees(combined, False) == "no"
+    short = stable[:1] + [_summary("not judged", None, "not judged: too short", 1)]
+    assert combine_runs(short)["verdict"] == "not judged"
+
+
+def test_report_shows_both_timings_agreement_and_every_deciding_number():
+    results = {
+        "stationary": {
+            "seed": combine_runs([_summary("stable", 0.9, "stable: dominant pole |z| = 0.900", s) for s in range(3)]),
+            "per_diode": combine_runs([_summary("stable", 0.7, "stable: dominant pole |z| = 0.700", s)
+                                       for s in range(3)]),
+        },
+        "model_error_d5_300": {  # the seed: unstable
+            "seed": combine_runs([_summary("stable", 0.95, "stable: dominant pole |z| = 0.950", s) for s in range(3)]),
+            "per_diode": combine_runs([_summary("unstable", 1.01, "unstable: dominant pole |z| = 1.010", 0),
+                                       _summary("stable", 0.96, "stable: dominant pole |z| = 0.960", 1),
+                                       _summary("unstable", 1.02, "unstable: dominant pole |z| = 1.020", 2)]),
+        },
+    }
+    text = report(results)
+    assert "Agreement with the seed, `seed` timing: 1 of 2 scenarios." in text
+    assert "Agreement with the seed, `per_diode` timing: 1 of 2 scenarios." in text
+    assert "marginal (1/3)" in text and "**marginal**" in text
+    assert "0.960-1.020" in text, "the spread of the seeds' poles"
+    for number in ("0.900", "0.700", "0.950", "1.010", "0.960", "1.020"):
+        assert f"|z| = {number}" in text, number
+    assert "- model_error_d5_300, per_diode (marginal):" in text
+
+
+def test_bad_options_are_refused_before_any_run(tmp_path):
+    with pytest.raises(ExperimentsError, match="unknown experiment 'nope'"):
+        run_seed_experiments(tmp_path, ["nope"], progress=False)
+    with pytest.raises(ExperimentsError, match="--seeds"):
+        run_seed_experiments(tmp_path, ["stationary"], progress=False, seeds=0)
+    with pytest.raises(ExperimentsError, match="timings"):
+        run_seed_experiments(tmp_path, ["stationary"], progress=False, timings=("sometimes",))
+    assert not (tmp_path / "report.md").exists()
+
+
+def test_a_short_experiments_run_end_to_end(tmp_path):
+    """Two scenarios, both timings, two seeds, shortened: files and report written."""
+    results = run_seed_experiments(tmp_path, ["stationary", "stationary_no_deadband"], progress=False,
+                                   seeds=2, workers=1, overrides=("duration=4.0",))
+    assert set(results) == {"stationary", "stationary_no_deadband"}
+    for name in results:
+        for timing in ("seed", "per_diode"):
+            assert results[name][timing]["runs"] == 2
+            assert (tmp_path / name / timing / "summary.json").is_file()
+    text = (tmp_path / "report.md").read_text()
+    assert "stationary_no_deadband" in text and "Agreement with the seed" in text

@@ -285,3 +285,39 @@ def test_malformed_input_is_refused_with_a_clear_message(change, message):
     bad_time, bad_error, bad_speed = change(time, error, speed)
     with pytest.raises(ValueError, match=message):
         judge_stability(bad_time, bad_error, LOOP_ON_S, bad_speed)
+
+
+def _logistic_chaos(cycles: int, amplitude_mm: float) -> np.ndarray:
+    """A deterministic, irregular, non-decaying per-cycle sequence (the logistic map at
+    r = 3.9, centred): what an ARX fit reads as a damped noise-driven process."""
+    x = np.empty(cycles)
+    value = 0.3
+    for n in range(cycles):
+        value = 3.9 * value * (1.0 - value)
+        x[n] = value
+    return amplitude_mm * (x - x.mean()) / x.std()
+
+
+def test_a_noise_free_irregular_oscillation_that_does_not_decay_is_unstable():
+    """Rule 4: without excitation a stable loop's error decays to nothing; an irregular
+    oscillation that keeps its amplitude is self-sustained, whatever the ARX pole says."""
+    time = _time(16.0)
+    error = _error_in(0, _held_per_cycle(time, _logistic_chaos(_cycle_count(time), 0.5)))
+    with_noise = judge_stability(time, error, LOOP_ON_S)
+    assert with_noise.stable, "with excitation it may be noise: the ARX pole decides " + with_noise.reason
+    assert with_noise.pole_radius < RHO_UNSTABLE
+    verdict = judge_stability(time, error, LOOP_ON_S, noise_free=True)
+    assert not verdict.stable and verdict.decided_by == "sustained oscillation", verdict.reason
+    assert "self-sustained" in verdict.reason and "x" in verdict.reason
+
+
+def test_a_noise_free_decaying_oscillation_is_stable():
+    time = _time(16.0)
+    cycles = np.arange(_cycle_count(time))
+    decaying = 2.0 * 0.85 ** cycles * np.cos(2 * math.pi * cycles / 6.0)
+    verdict = judge_stability(time, _error_in(1, _held_per_cycle(time, decaying)), LOOP_ON_S, noise_free=True)
+    assert verdict.stable, verdict.reason
+    # The same amplitude sustained is not:
+    sustained = 2.0 * np.cos(2 * math.pi * cycles / 6.0 + 0.3 * np.sin(0.37 * cycles))
+    verdict = judge_stability(time, _error_in(1, _held_per_cycle(time, sustained)), LOOP_ON_S, noise_free=True)
+    assert not verdict.stable, verdict.reason

@@ -71,13 +71,36 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
             "runs": runs}
 
 
-def model_critical_gain(scenario: Scenario) -> dict:
-    """The linear model's k_crit for ``scenario`` and its oscillation period at the margin."""
-    from optiguide.analysis.loop_model import loop_model
+# The step sizes the robot's response is identified at [m per translation axis; the
+# angles in proportion, 0.5 deg per mm]: from 30 um (below, the IK's own tolerances
+# and the joint-limit cost's pose bias of ~1 um distort a response) up to the start
+# offset's per-axis size (2 mm / sqrt(3)). The ramps' limits make the response depend on
+# the size, so the loop is linearised at each; a run from the offset passes through
+# them all on its way to rest.
+AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
 
-    model = loop_model(comparison_scenario(scenario, 1.0))
-    k_crit = model.critical_gain()
-    period = model.period_cycles(k_crit) if math.isfinite(k_crit) else math.inf
-    pole = model.dominant_pole(k_crit) if math.isfinite(k_crit) else complex(np.nan)
-    return {"critical_gain": k_crit, "period_cycles": period,
-            "pole_at_margin": [pole.real, pole.imag], "model": model}
+
+def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES) -> dict:
+    """The linear model's k_crit for ``scenario`` at each identification amplitude, and
+    the loop's: the smallest of them (a run from the offset must decay at every size it
+    passes through), with its amplitude and the oscillation period at the margin."""
+    from optiguide.analysis.loop_model import loop_model, robot_step_response
+
+    configured = comparison_scenario(scenario, 1.0)
+    per_amplitude = []
+    for amplitude in amplitudes:
+        if configured.visual.timing == "per_diode":
+            response = None  # the per-diode loop does not see the robot's response
+        else:
+            steps = np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(0.5) / 1e-3)]
+            response = robot_step_response(configured, amplitudes=steps)
+        model = loop_model(configured, response if response is not None else (None, None))
+        k_crit = model.critical_gain()
+        period = model.period_cycles(k_crit) if math.isfinite(k_crit) else math.inf
+        pole = model.dominant_pole(k_crit) if math.isfinite(k_crit) else complex(np.nan)
+        per_amplitude.append({"amplitude_m": float(amplitude), "critical_gain": k_crit, "period_cycles": period,
+                              "pole_at_margin": [pole.real, pole.imag]})
+        if configured.visual.timing == "per_diode":
+            break  # independent of the amplitude
+    deciding = min(per_amplitude, key=lambda item: item["critical_gain"])
+    return {**deciding, "per_amplitude": per_amplitude}

@@ -206,7 +206,7 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
 
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
     P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
-    ik = make_inverse_kinematics(scenario, max_iterations=500)
+    ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
     start = ik.solve(P_set, scenario.q_start)
     if not start.converged:
         raise ValueError("the set pose at C is unreachable: no robot response to identify")
@@ -289,7 +289,7 @@ def loop_model(scenario, response=None) -> LoopModel:
     X_BO = cell.X_BO(scenario.slide.position_c)
     L = estimate_update_jacobian(pose_vector(X_BO), cell.X_OE_desired, scenario.visual.estimate_update)
     if scenario.visual.timing == "per_diode":
-        B = np.zeros((0, 6, 6))
+        B = np.zeros((0, 6, 6))  # the robot's motion drops out of Delta P_o
     else:
         tau, H = robot_step_response(scenario) if response is None else response
         G = measurement_sensitivities(camera_config, X_BO, cell.X_OE_desired)

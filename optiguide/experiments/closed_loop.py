@@ -30,10 +30,6 @@ from optiguide.kinematics import pose_difference, pose_vector
 from optiguide.scenario import Scenario
 from optiguide.station import object_to_end_effector
 
-STABLE_MAX_POSITION_MM = 100.0
-STABLE_MAX_ANGLE_DEG = 20.0
-STABLE_FINAL_RMS_MM = 3.0
-STABLE_FINAL_RMS_DEG = 3.0
 SEGMENTS = ("C->B", "B->A", "A->B")
 
 
@@ -189,7 +185,7 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
     overall = _stats(errors[on]) if on.any() else None
     final_stats = _stats(errors[final])
     stability = _stability(signals, control)
-    stable = bool(stability is not None and stability["stable"])
+    stable = bool(stability["stable"])
     per_segment = {
         label: _stats(errors[signals["segment"] == label])
         for label in SEGMENTS if np.any(signals["segment"] == label)
@@ -218,12 +214,14 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
     }
 
 
-def _stability(signals, control) -> dict | None:
-    """The verdict of the run's dynamics (None when the loop never came on), with the
-    numbers that decided it."""
+def _stability(signals, control) -> dict:
+    """The verdict of the run's dynamics with the numbers that decided it ("not judged",
+    and not stable, when the run is too short to tell)."""
     times = signals["time"]
     if times[-1] <= control.enable_time:
-        return None
+        return {"stable": False, "verdict": "not judged",
+                "reason": f"not judged: the run ended at {times[-1]:.2f} s, before the loop came on "
+                          f"at {control.enable_time:.2f} s"}
     speed = np.abs(np.gradient(signals["slide"], times)) if len(times) > 1 else np.zeros_like(times)
     camera = control.systems["stereo_camera"].config
     disturbances = camera.disturbances

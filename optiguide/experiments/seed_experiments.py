@@ -1,20 +1,22 @@
-"""All scenarios of SPEC §9 side by side with what the seed saw (ch. 7), in one report."""
+"""All scenarios of SPEC §9 side by side with what the seed saw (ch. 7), in one report:
+each scenario with both measurement timings (``visual.timing: seed`` and
+``per_diode``) and several camera noise seeds, judged by the stability verdict of
+:mod:`optiguide.analysis.verdict` (docs/loop_stability.md). A scenario's verdict is
+"stable" or "unstable" when every seed agrees, else "marginal" (with the spread)."""
 
 from __future__ import annotations
 
+import concurrent.futures
+import dataclasses
 import json
+import multiprocessing
 from pathlib import Path
 
-from optiguide.experiments.closed_loop import (
-    STABLE_FINAL_RMS_DEG,
-    STABLE_FINAL_RMS_MM,
-    STABLE_MAX_ANGLE_DEG,
-    STABLE_MAX_POSITION_MM,
-    run_closed_loop,
-)
 from optiguide.scenario import load_scenario
 
 DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
+TIMINGS = ("seed", "per_diode")
+DEFAULT_SEEDS = 5
 
 # SPEC §9: scenario -> (what the seed saw, whether the seed found it stable).
 SEED = {
@@ -32,104 +34,200 @@ SEED = {
 }
 
 
-def run_seed_experiments(out_dir: Path, names=None, progress: bool = True) -> dict:
-    """Runs the scenarios (all of SEED by default), writes each run into
-    ``out_dir/<name>/`` and ``out_dir/report.md`` plus ``out_dir/report.json``."""
+class ExperimentsError(ValueError):
+    """Bad options for the experiments run (unknown scenario, no seeds, no timings)."""
+
+
+def _scenario(name: str, timing: str, seed: int, overrides=()):
+    scenario = load_scenario(DIAGRAMS / f"{name}.yaml", overrides)
+    return dataclasses.replace(
+        scenario, visual=dataclasses.replace(scenario.visual, timing=timing),
+        camera=dataclasses.replace(scenario.camera, seed=scenario.camera.seed + seed)).validate()
+
+
+def _run_one(name: str, timing: str, seed: int, out_dir: str | None, overrides=()) -> dict:
+    """One run (a top-level function: process pools pickle it). The first seed of each
+    scenario and timing writes its files (plots, signals) into ``out_dir``."""
+    from optiguide.experiments.closed_loop import run_closed_loop
+
+    scenario = _scenario(name, timing, seed, overrides)
+    summary = run_closed_loop(scenario, None if out_dir is None else Path(out_dir), progress=False)
+    summary["camera_seed"] = scenario.camera.seed
+    return summary
+
+
+def run_seed_experiments(out_dir: Path, names=None, progress: bool = True, *, timings=TIMINGS,
+                         seeds: int = DEFAULT_SEEDS, workers: int = 1, overrides=()) -> dict:
+    """Runs the scenarios (all of SEED by default) with each timing and ``seeds`` camera
+    seeds on ``workers`` processes; writes the first seed's run into
+    ``out_dir/<name>/<timing>/``, and ``out_dir/report.md`` plus ``report.json``.
+    ``overrides`` (``FIELD=VALUE``) apply to every scenario (e.g. a shorter dwell)."""
+    names = list(names or SEED)
+    unknown = [name for name in names if name not in SEED]
+    if unknown:
+        raise ExperimentsError(f"unknown experiment {unknown[0]!r}; known: {', '.join(SEED)}")
+    bad_timings = [t for t in timings if t not in TIMINGS]
+    if not timings or bad_timings:
+        raise ExperimentsError(f"timings must be among {TIMINGS}, got {list(timings)}")
+    if seeds < 1:
+        raise ExperimentsError(f"--seeds must be >= 1, got {seeds}")
+    if workers < 1:
+        raise ExperimentsError(f"--workers must be >= 1, got {workers}")
+    for name in names:  # fail early on a broken file or override, before any run
+        _scenario(name, timings[0], 0, overrides)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for name in names or SEED:
-        if name not in SEED:
-            raise ValueError(f"unknown experiment {name!r}; known: {', '.join(SEED)}")
-        scenario = load_scenario(DIAGRAMS / f"{name}.yaml")
-        if progress:
-            print(f"== {name}: {scenario.description}")
-        results[name] = run_closed_loop(scenario, out_dir / name, progress=progress)
+    jobs = [(name, timing, seed, str(out_dir / name / timing) if seed == 0 else None)
+            for name in names for timing in timings for seed in range(seeds)]
+    summaries: dict = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        print(f"experiments: {len(names)} scenarios x {len(timings)} timings x {seeds} seeds = "
+              f"{len(jobs)} runs on {workers} worker{'s' if workers > 1 else ''}")
+        bar = tqdm(total=len(jobs), desc="experiments", unit="run", dynamic_ncols=True)
+
+    def record(job, summary):
+        name, timing, seed, _ = job
+        summaries.setdefault(name, {}).setdefault(timing, {})[seed] = summary
+        if bar is not None:
+            bar.set_postfix_str(f"{name} {timing} seed {seed}: {summary['stability']['verdict']}", refresh=False)
+            bar.update(1)
+
+    if workers == 1:
+        for job in jobs:
+            record(job, _run_one(*job, overrides))
+    else:
+        with concurrent.futures.ProcessPoolExecutor(
+                max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as executor:
+            futures = {executor.submit(_run_one, *job, tuple(overrides)): job for job in jobs}
+            for future in concurrent.futures.as_completed(futures):
+                record(futures[future], future.result())
+    if bar is not None:
+        bar.close()
+    results = {name: {timing: combine_runs([summaries[name][timing][s] for s in range(seeds)])
+                      for timing in timings} for name in names}
     (out_dir / "report.json").write_text(json.dumps(results, indent=2) + "\n")
-    (out_dir / "report.md").write_text(_report(results))
+    (out_dir / "report.md").write_text(report(results))
     return results
 
 
-# A deciding statistic within this fraction of its threshold is flagged as a near thing.
-NEAR_THRESHOLD = 0.25
+def combine_runs(summaries: list[dict]) -> dict:
+    """One scenario and timing over its seeds: the combined verdict (stable / unstable /
+    marginal), each seed's verdict and deciding numbers, and the first seed's errors."""
+    from optiguide.analysis.verdict import combine_seed_verdicts
+
+    verdicts = [_verdict_view(summary) for summary in summaries]
+    combined = combine_seed_verdicts(verdicts)
+    if any(summary["stability"]["verdict"] == "not judged" for summary in summaries):
+        combined["verdict"] = "not judged"
+    first = summaries[0]
+    return {
+        "verdict": combined["verdict"],
+        "stable_count": combined["stable_count"],
+        "runs": combined["runs"],
+        "pole_radius_min": combined["pole_radius_min"],
+        "pole_radius_max": combined["pole_radius_max"],
+        "seeds": [{"camera_seed": s.get("camera_seed"), "verdict": s["stability"]["verdict"],
+                   "reason": s["stability"]["reason"],
+                   "pole_radius": s["stability"].get("pole_radius"),
+                   "final_rms_position_mm": s["tracking_error"]["final_second"]["rms_position_mm"]}
+                  for s in summaries],
+        "tracking_error": first["tracking_error"],
+        "corrections_skipped_invalid": first["corrections_skipped_invalid"],
+        "real_time_factor": first["real_time_factor"],
+    }
 
 
-def verdict_reason(summary: dict) -> str:
-    """What decided a run's stable/unstable under the documented rule, with the numbers
-    and how far they are from their thresholds."""
-    on = summary["tracking_error"]["loop_on"]
-    final = summary["tracking_error"]["final_second"]
-    checks = [
-        ("max position error", on["max_position_mm"] if on else float("inf"), STABLE_MAX_POSITION_MM, "mm"),
-        ("max angle error", on["max_angle_deg"] if on else float("inf"), STABLE_MAX_ANGLE_DEG, "deg"),
-        ("last-second RMS position", final["rms_position_mm"], STABLE_FINAL_RMS_MM, "mm"),
-        ("last-second RMS angle", final["rms_angle_deg"], STABLE_FINAL_RMS_DEG, "deg"),
-    ]
-    failed = [c for c in checks if c[1] > c[2]]
-    # Unstable: the checks that failed; stable: the one closest to failing.
-    deciding = failed if failed else [max(checks, key=lambda c: c[1] / c[2])]
-    parts = []
-    for label, value, threshold, unit in deciding:
-        near = abs(value - threshold) <= NEAR_THRESHOLD * threshold
-        parts.append(f"{label} {value:.2f} {unit} {'>' if value > threshold else '<='} {threshold:g} {unit}"
-                     + (" (near the threshold)" if near else ""))
-    return ("unstable: " if failed else "stable: ") + "; ".join(parts)
+class _VerdictView:
+    """What combine_seed_verdicts reads of a verdict, from a summary's JSON."""
+
+    def __init__(self, stability: dict):
+        self.stable = bool(stability["stable"])
+        radius = stability.get("pole_radius")
+        self.pole_radius = float(radius) if isinstance(radius, (int, float)) else float("nan")
+        self.diverged = bool(stability.get("diverged", False))
 
 
-def _report(results: dict) -> str:
+def _verdict_view(summary: dict) -> _VerdictView:
+    return _VerdictView(summary["stability"])
+
+
+def agrees(result: dict, seed_stable: bool) -> str:
+    """"yes" / "no" against the seed, "marginal" when the seeds disagree."""
+    if result["verdict"] in ("marginal", "not judged"):
+        return result["verdict"]
+    return "yes" if (result["verdict"] == "stable") == seed_stable else "no"
+
+
+def _radius_text(result: dict) -> str:
+    low, high = result["pole_radius_min"], result["pole_radius_max"]
+    if low is None or high is None or low != low or high != high:
+        return "-"
+    return f"{low:.3f}" if abs(high - low) < 5e-4 else f"{low:.3f}-{high:.3f}"
+
+
+def report(results: dict) -> str:
+    """report.md: per scenario and timing the combined verdict beside the seed's, the
+    deciding numbers of every seed's verdict, and the errors of the first seed."""
+    from optiguide.analysis.verdict import RULE
+
+    timings = [t for t in TIMINGS if any(t in by_timing for by_timing in results.values())]
     lines = [
         "# The seed's chapter-7 experiments, simulated",
         "",
-        "Stable: the documented rule of `optiguide.experiments.closed_loop` (tracking error",
-        "within 100 mm / 20 deg once the loop is on, RMS over the last second below 3 mm /",
-        "3 deg). Tracking error: the true EE relative to the true object against the set",
-        "relative pose. Agreement compares stable/unstable with the seed; the error",
-        "numbers have no counterpart in the seed's text beyond the bands quoted.",
+        "Verdict (docs/loop_stability.md): " + RULE,
         "",
-        "| scenario | seed saw | seed stable | sim stable | agrees | max mm | RMS mm | max deg | last-second RMS mm | invalid cycles (loop on) | RTF |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "Each scenario runs with every camera seed listed; its verdict is stable or unstable when all "
+        "seeds agree, else marginal. Agreement compares it with the seed's; the errors (true EE "
+        "relative to the true object against the set relative pose) are the first seed's.",
+        "",
     ]
-    for name, summary in results.items():
+    header = "| scenario | seed saw | seed stable |"
+    rule = "|---|---|---|"
+    for timing in timings:
+        header += f" {timing}: verdict (stable seeds) | pole abs(z) | agrees | max mm | last-second RMS mm |"
+        rule += "---|---|---|---|---|"
+    lines += [header, rule]
+    agreement = {timing: 0 for timing in timings}
+    for name, by_timing in results.items():
         seen, seed_stable = SEED[name]
-        on = summary["tracking_error"]["loop_on"]
-        final = summary["tracking_error"]["final_second"]
-        lines.append(
-            f"| {name} | {seen} | {'yes' if seed_stable else 'no'} | "
-            f"{'yes' if summary['stable'] else 'no'} | "
-            f"{'**yes**' if summary['stable'] == seed_stable else '**no**'} | "
-            f"{on['max_position_mm']:.2f} | {on['rms_position_mm']:.2f} | {on['max_angle_deg']:.2f} | "
-            f"{final['rms_position_mm']:.2f} | {summary['corrections_skipped_invalid']} | "
-            f"{summary['real_time_factor']:.1f} |"
-        )
-    lines += ["", "Per slide segment (max / RMS position error, mm):", ""]
-    for name, summary in results.items():
-        segments = summary["tracking_error"]["per_segment"]
-        if segments:
-            parts = [f"{label}: {s['max_position_mm']:.1f} / {s['rms_position_mm']:.1f}"
-                     for label, s in segments.items()]
-            lines.append(f"- {name}: " + "; ".join(parts))
-    agree = sum(summary["stable"] == SEED[name][1] for name, summary in results.items())
-    lines += ["", f"Agreement on stability: {agree} of {len(results)} scenarios.", "",
-              "Where they disagree, what decided the simulation's verdict (a statistic within",
-              f"{NEAR_THRESHOLD:.0%} of its threshold makes the verdict a near thing, not a finding):", ""]
-    for name, summary in results.items():
-        if summary["stable"] != SEED[name][1]:
-            lines.append(f"- {name} (seed: {SEED[name][0]}): {verdict_reason(summary)}")
-    if "model_error_d5_300" in results and "model_error_d5_303" in results:
-        finals = [results[n]["tracking_error"]["final_second"]["rms_position_mm"]
-                  for n in ("model_error_d5_303", "model_error_d5_300")]
-        lines += ["", "d5 = 300 mm (the seed: unstable) against d5 = 303 mm (the seed: worse but "
-                  f"stable): last-second RMS {finals[1]:.2f} against {finals[0]:.2f} mm. The "
-                  "simulation does not see the seed's instability: the accumulating correction "
-                  "(SPEC §8) absorbs a constant kinematic error whatever its size, so both runs "
-                  "show the jitter of the loop without a deadband and nothing more; the seed's "
-                  "instability needs a mechanism the model lacks."]
-    lines += [
-        "",
-        "Caveats: the stability rule is one statistic (last-second RMS) and is noisy near its",
-        "threshold; the accumulating correction of SPEC §8 absorbs any constant kinematic",
-        "model error, so a wrong d5 cannot by itself destabilise this loop; without a",
-        "deadband the loop jitters by millimetres even noise-free (the IK's null-space steps,",
-        "driven by the joint-limit cost, executed by seven independent FRAMP ramps).", "",
-    ]
+        row = f"| {name} | {seen} | {'yes' if seed_stable else 'no'} |"
+        for timing in timings:
+            result = by_timing.get(timing)
+            if result is None:
+                row += " | | | | |"
+                continue
+            verdict_agrees = agrees(result, seed_stable)
+            agreement[timing] += verdict_agrees == "yes"
+            on = result["tracking_error"]["loop_on"] or {}
+            final = result["tracking_error"]["final_second"]
+            row += (f" {result['verdict']} ({result['stable_count']}/{result['runs']}) | {_radius_text(result)} | "
+                    f"{'**' + verdict_agrees + '**'} | {on.get('max_position_mm', float('nan')):.2f} | "
+                    f"{final['rms_position_mm']:.2f} |")
+        lines.append(row)
+    lines += [""]
+    for timing in timings:
+        counted = sum(1 for by_timing in results.values() if timing in by_timing)
+        lines.append(f"Agreement with the seed, `{timing}` timing: {agreement[timing]} of {counted} scenarios.")
+    lines += ["", "What decided each verdict (per seed):", ""]
+    for name, by_timing in results.items():
+        for timing in timings:
+            result = by_timing.get(timing)
+            if result is None:
+                continue
+            lines.append(f"- {name}, {timing} ({result['verdict']}):")
+            lines += [f"  - camera seed {s['camera_seed']}: {s['reason']}" for s in result["seeds"]]
+    lines += ["", "Per slide segment, first seed (max / RMS position error, mm):", ""]
+    for name, by_timing in results.items():
+        for timing in timings:
+            result = by_timing.get(timing)
+            segments = (result or {}).get("tracking_error", {}).get("per_segment") or {}
+            if segments:
+                parts = [f"{label}: {s['max_position_mm']:.1f} / {s['rms_position_mm']:.1f}"
+                         for label, s in segments.items()]
+                lines.append(f"- {name}, {timing}: " + "; ".join(parts))
+    lines += ["", "Where the simulation and the seed disagree, docs/loop_stability.md names the mechanism "
+              "and the run that shows it.", ""]
     return "\n".join(lines)

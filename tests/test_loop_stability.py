@@ -1,0 +1,154 @@
+"""The visual loop as a sampled-data system (docs/loop_stability.md): the linear model's
+pieces against closed forms, the per-diode timing's time-consistent object pose, every
+scenario file building its diagram, and a coarse k_crit comparison of model and
+simulation for both timings."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from optiguide.analysis.gain_search import comparison_scenario, judge_gain
+from optiguide.analysis.loop_model import (
+    LoopModel,
+    critical_gain_with_deadband,
+    estimate_update_jacobian,
+    loop_model,
+    measurement_sensitivities,
+    robot_step_response,
+)
+from optiguide.cell import reference_cell
+from optiguide.control_diagram import build_control_diagram, make_camera_config
+from optiguide.control_law import diode_positions_in_base, end_effector_poses, object_pose_from_diodes
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.reference import Q_REF
+from optiguide.scenario import load_scenario
+
+DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
+STATIONARY = DIAGRAMS / "stationary_no_deadband.yaml"
+
+
+def _scalar_model(beta: float) -> LoopModel:
+    """B(z) = beta z^-1 on every axis, L = I: z^2 - (1 - k + k beta) z + k beta = 0."""
+    return LoopModel("seed", "set_pose", beta * np.eye(6)[None], np.eye(6), 0.1)
+
+
+def test_the_model_reproduces_the_scalar_characteristic_polynomial():
+    # beta = 1: z^2 - z + k, the margin k = 1 with the roots exp(+-i pi/3): period 6.
+    model = _scalar_model(1.0)
+    assert model.critical_gain() == pytest.approx(1.0, abs=1e-3)
+    assert model.period_cycles(1.0) == pytest.approx(6.0, abs=1e-6)
+    for k in (0.3, 0.8, 1.3):
+        np.testing.assert_allclose(sorted(np.abs(np.unique(np.round(model.poles(k), 9)))),
+                                   sorted(np.abs(np.roots([1.0, -1.0, k]))), atol=1e-9)
+    # beta = 0.5: k beta < 1 and 2 - k + 2 k beta > 0 give k_crit = 2, roots +-i there.
+    half = _scalar_model(0.5)
+    assert half.critical_gain() == pytest.approx(2.0, abs=1e-3)
+    assert half.period_cycles(2.0) == pytest.approx(4.0, abs=1e-6)
+    # No measurement leak (per-diode timing): z = 1 - k, k_crit = 2, period 2.
+    clean = LoopModel("per_diode", "set_pose", np.zeros((0, 6, 6)), np.eye(6), 0.1)
+    assert clean.critical_gain() == pytest.approx(2.0, abs=1e-3)
+    np.testing.assert_allclose(clean.poles(0.7), 0.3, atol=1e-12)
+
+
+def test_the_deadband_describing_function_only_raises_the_boundary():
+    assert critical_gain_with_deadband(0.9, 0.0, 0.01) == 0.9
+    assert critical_gain_with_deadband(0.9, 0.002, 0.001) == math.inf, "nothing passes below the deadband"
+    raised = [critical_gain_with_deadband(0.9, s, 0.01) for s in (0.001, 0.003, 0.006, 0.009)]
+    assert all(k > 0.9 for k in raised) and raised == sorted(raised)
+    # N(A) at A = 2 s: theta_0 = 30 deg, N = 1 - (2/pi)(pi/6 - sin 30 cos 30) = 0.8045.
+    assert critical_gain_with_deadband(1.0, 0.005, 0.010) == pytest.approx(1.0 / 0.80449, rel=1e-4)
+
+
+def test_camera_fit_sensitivities_and_estimate_update_jacobian():
+    scenario = load_scenario(STATIONARY)
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    X_BO = cell.X_BO(0.0)
+    for estimator in ("linear", "svd"):
+        import dataclasses
+
+        config = make_camera_config(dataclasses.replace(
+            scenario, camera=dataclasses.replace(scenario.camera, estimator=estimator)), cell)
+        G = measurement_sensitivities(config, X_BO, cell.X_OE_desired)
+        np.testing.assert_allclose(G.sum(axis=0), np.eye(6), atol=1e-6,
+                                   err_msg="all four diodes displaced alike: the fit sees the displacement")
+        assert np.abs(G[:, 3:, :3]).max() > 1.0, "a diode seen alone turns the fitted pose (rad per m)"
+    P_BO = pose_vector(X_BO)
+    np.testing.assert_allclose(estimate_update_jacobian(P_BO, cell.X_OE_desired, "set_pose"), np.eye(6), atol=1e-7)
+    L_old = estimate_update_jacobian(P_BO, cell.X_OE_desired, "object_vector")
+    assert np.abs(L_old[:3, 3:]).max() > 0.1, "the old rule moves the set pose's position with an angle step"
+
+
+def test_the_per_diode_fit_is_blind_to_the_robots_own_motion():
+    """The robot moves during the cycle, the object rests: the object pose fitted to the
+    diodes in O and where FK put them while they were sampled is the true one, while the
+    one-pose fit of the seed timing is off by the motion."""
+    scenario = load_scenario(STATIONARY)
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    config = make_camera_config(scenario, cell)
+    X_BO = cell.X_BO(0.0)
+    W = config.samples_per_cycle
+    # Joints moving linearly by 0.3 deg each over the cycle's 100 samples.
+    Q = Q_REF + np.linspace(0.0, 1.0, W)[:, None] * np.radians(0.3) * np.array([1, -1, 1, 1, -1, 1, 1])
+    X_BE = end_effector_poses(Q, AMTEC_R7)
+    np.testing.assert_allclose(X_BE[37], forward_kinematics(Q[37], AMTEC_R7), atol=1e-12)
+    X_OB = np.linalg.inv(X_BO)
+    p_OL = np.empty((4, 3))
+    per_slot, first = config.samples_per_slot, config.first_settled_sample
+    for i, p_E in enumerate(config.p_EL):
+        settled = X_BE[i * per_slot + first:(i + 1) * per_slot]
+        p_OL[i] = np.mean([(X_OB @ X @ np.r_[p_E, 1.0])[:3] for X in settled], axis=0)
+    p_BL = diode_positions_in_base(Q, config.p_EL, AMTEC_R7, per_slot, first)
+    X_BO_fit = object_pose_from_diodes(p_OL, p_BL)
+    np.testing.assert_allclose(X_BO_fit, X_BO, atol=1e-9)
+    # Three diodes are enough; two are not.
+    missing = p_OL.copy()
+    missing[2] = np.nan
+    np.testing.assert_allclose(object_pose_from_diodes(missing, p_BL), X_BO, atol=1e-9)
+    missing[0] = np.nan
+    assert object_pose_from_diodes(missing, p_BL) is None
+    from optiguide.camera.pose_estimation import pose_linear
+
+    X_OE_seed = pose_linear(config.p_EL, p_OL)
+    seed_view = X_BO @ X_OE_seed  # what the seed timing compares with FK at the cycle's end
+    assert np.linalg.norm(seed_view[:3, 3] - X_BE[-1][:3, 3]) > 0.5e-3, "the robot's motion leaks into it"
+
+
+@pytest.mark.parametrize("path", sorted(DIAGRAMS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_scenario_file_builds_its_diagram(path):
+    scenario = load_scenario(path)
+    control = build_control_diagram(scenario, logging=False)
+    assert control.diagram.GetSystems(), path.name
+    for timing in ("seed", "per_diode"):
+        other = load_scenario(path, [f"visual.timing={timing}"])
+        build_control_diagram(other, logging=False)
+
+
+def test_per_diode_k_crit_coarse_comparison():
+    """Model k_crit = 2 (z = 1 - k); simulated: stable at 0.9 k_crit, unstable at 1.1."""
+    scenario = load_scenario(STATIONARY, ["visual.timing=per_diode"])
+    model = loop_model(comparison_scenario(scenario, 1.0))
+    k_crit = model.critical_gain()
+    assert k_crit == pytest.approx(2.0, abs=1e-3)
+    near = judge_gain(scenario, 0.9 * k_crit, duration=8.0)
+    assert near["stable"], near["reason"]
+    above = judge_gain(scenario, 1.1 * k_crit, duration=8.0)
+    assert not above["stable"], above["reason"]
+
+
+def test_seed_timing_k_crit_coarse_comparison():
+    """The seed timing's model k_crit (robot at 100 %, linearised at 0.1 mm steps, where
+    the simulated k_crit lies within 2 %, docs/loop_stability.md): simulated stable at
+    0.88 k_crit (near the boundary), unstable at 1.12 k_crit."""
+    scenario = load_scenario(STATIONARY, ["robot.velocity_percent=100", "robot.acceleration_percent=100"])
+    configured = comparison_scenario(scenario, 1.0)
+    steps = np.r_[np.full(3, 1e-4), np.full(3, math.radians(0.05))]
+    model = loop_model(configured, robot_step_response(configured, amplitudes=steps))
+    k_crit = model.critical_gain()
+    assert 0.8 < k_crit < 1.2, f"model k_crit {k_crit:.3f}: expected near 1 (z^2 - z + k at its margin)"
+    assert 5.0 < model.period_cycles(k_crit) < 7.0, "the margin's oscillation: about 6 camera cycles"
+    near = judge_gain(scenario, 0.88 * k_crit, duration=12.0)
+    assert near["stable"], near["reason"]
+    above = judge_gain(scenario, 1.12 * k_crit, duration=12.0)
+    assert not above["stable"], above["reason"]
