@@ -13,6 +13,7 @@ PowerCube modules behind the same ``robot.*`` ports.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,11 +102,14 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
 
 def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
     """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry)."""
-    return StereoCameraConfig(
-        TABLE_6_1, cell.X_OK, cell.p_EL,
-        disturbances=Disturbances() if scenario.camera.disturbances == "default" else Disturbances.none(),
-        estimator=scenario.camera.estimator,
-    )
+    if scenario.camera.disturbances == "default":
+        default = Disturbances()
+        disturbances = dataclasses.replace(default, noise_xy=default.noise_xy * scenario.camera.noise_scale,
+                                           noise_sum=default.noise_sum * scenario.camera.noise_scale)
+    else:
+        disturbances = Disturbances.none()
+    return StereoCameraConfig(TABLE_6_1, cell.X_OK, cell.p_EL, disturbances=disturbances,
+                              estimator=scenario.camera.estimator)
 
 
 def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,

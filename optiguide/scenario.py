@@ -154,6 +154,9 @@ class CameraConfig:
     seed: int = 0
     # Pose from the diodes: "linear" (eq. 6.73) or "svd".
     estimator: str = "linear"
+    # Scale of the default disturbances' Gaussian A/D noise (X, Y and S); 1 is the
+    # SPEC §5.3 band. For studies of what more noise does (docs/loop_stability.md §7).
+    noise_scale: float = 1.0
 
 
 @dataclass
@@ -277,6 +280,8 @@ class Scenario:
                  f"must be one of {ESTIMATE_UPDATES}, got {visual.estimate_update!r}")
         _require(self.camera.disturbances in ("default", "none"), "camera.disturbances",
                  f"must be 'default' or 'none', got {self.camera.disturbances!r}")
+        _require(math.isfinite(self.camera.noise_scale) and self.camera.noise_scale >= 0.0,
+                 "camera.noise_scale", f"must be finite and >= 0, got {self.camera.noise_scale}")
         _require(self.camera.estimator in ("linear", "svd"), "camera.estimator",
                  f"must be 'linear' or 'svd', got {self.camera.estimator!r}")
         ik = controller.inverse_kinematics

@@ -57,8 +57,8 @@ def test_the_deadband_describing_function_only_raises_the_boundary():
     assert critical_gain_with_deadband(0.9, 0.002, 0.001) == math.inf, "nothing passes below the deadband"
     raised = [critical_gain_with_deadband(0.9, s, 0.01) for s in (0.001, 0.003, 0.006, 0.009)]
     assert all(k > 0.9 for k in raised) and raised == sorted(raised)
-    # N(A) at A = 2 s: theta_0 = 30 deg, N = 1 - (2/pi)(pi/6 - sin 30 cos 30) = 0.8045.
-    assert critical_gain_with_deadband(1.0, 0.005, 0.010) == pytest.approx(1.0 / 0.80449, rel=1e-4)
+    # N(A) at A = 2 s: theta_0 = 30 deg, N = 1 - (2/pi)(pi/6 - sin 30 cos 30) = 0.94232.
+    assert critical_gain_with_deadband(1.0, 0.005, 0.010) == pytest.approx(1.0 / 0.94232, rel=1e-4)
 
 
 def test_camera_fit_sensitivities_and_estimate_update_jacobian():

@@ -258,7 +258,9 @@ def test_the_cell_alone_replays_a_closed_loop_run_exactly(tmp_path):
     simulator.AdvanceTo(2.0)
     log = joints.FindLog(simulator.get_context())
     replayed = log.data().T[np.searchsorted(log.sample_times(), signals["time"])]
-    assert np.ptp(signals["joints"], axis=0).max() > np.radians(5.0), "the arm must move (TG1's approach)"
+    # TG1's first 2 s move q1 by ~2 deg (before the IK's null-space rate was bounded, its
+    # walk moved q3 by more than 5 deg in that time).
+    assert np.ptp(signals["joints"], axis=0).max() > np.radians(1.0), "the arm must move (TG1's approach)"
     # All but the run's final instant: there the two runs' last samples come one plant
     # step apart (how each run's final AdvanceTo ends), not from a different motion.
     np.testing.assert_allclose(replayed[:-1], signals["joints"][:-1], rtol=0, atol=1e-12,

@@ -83,14 +83,18 @@ ENVELOPE_WINDOW_S = 1.0
 # the pole can - hence it is secondary.)
 ENVELOPE_RATIO_UNSTABLE = 2.0
 
-# Runs without an external excitation (camera noise off, object at rest: the k_crit
-# comparison of docs/loop_stability.md): a stable loop's error then decays to nothing,
-# so an oscillation that has not decayed to half its first window's amplitude by the
-# last window, and is still above SUSTAINED_FLOOR, is self-sustained (a limit cycle of
-# the nonlinear loop, which an ARX fit can read as a damped process when it is irregular).
+# Runs without an external excitation (camera noise off: the k_crit comparison of
+# docs/loop_stability.md, and the noise-free twin every closed-loop run is judged with):
+# once the object has come to rest, a stable loop's error decays to nothing, so an
+# oscillation in the final rest stretch (from REST_SETTLE_S after the object's last
+# motion, or from the settling window when it never moves) that has not decayed to half
+# its first window's amplitude by the last window, and is still above SUSTAINED_FLOOR,
+# is self-sustained (a limit cycle of the nonlinear loop, which an ARX fit can read as a
+# damped process when it is irregular).
 # 0.05 mm / 0.02 deg: 2.5 and 2 times the oscillation floors, far above the micrometre
 # residue of a converged noise-free run.
 SUSTAINED_DECAY_RATIO = 0.5
+REST_SETTLE_S = 0.5
 SUSTAINED_FLOOR_MM = 0.05
 SUSTAINED_FLOOR_DEG = 0.02
 
@@ -124,8 +128,9 @@ RULE = (
     "rate; they are reported, and decide only when no ARX fit is possible (fewer than "
     f"{ARX_MIN_ROWS} rows or ill-conditioned): unstable if the ratio is >= "
     f"{ENVELOPE_RATIO_UNSTABLE:g} and the growth rate positive; (4) in a run without "
-    "external excitation (camera noise off, object at rest), an oscillation whose last "
-    f"window still holds {SUSTAINED_DECAY_RATIO:g} of its first window's amplitude and "
+    "external excitation (camera noise off), an oscillation in the final rest stretch "
+    f"({REST_SETTLE_S:g} s after the object's last motion on) whose last window still "
+    f"holds {SUSTAINED_DECAY_RATIO:g} of the stretch's first window's amplitude and "
     f"at least {SUSTAINED_FLOOR_MM:g} mm / {SUSTAINED_FLOOR_DEG:g} deg is self-sustained: "
     "unstable; (5) otherwise stable. "
     f"Runs with less than {MIN_ANALYSIS_S:g} s of loop-on data after settling get no "
@@ -403,8 +408,9 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
     was switched on; object_speed: optional (n,) m/s along the slide, the known
     exogenous input of the ARX fit (so that a speed-proportional lag is not read as
     oscillation); cycle_period: s, the camera cycle at which the error is resampled;
-    noise_free: the run had no external excitation (camera noise off, object at rest),
-    so an oscillation that does not decay is self-sustained (RULE part 4).
+    noise_free: the run had no external excitation (camera noise off), so an
+    oscillation that does not decay once the object rests is self-sustained (RULE
+    part 4).
 
     The rule is the module's RULE. Raises ValueError for malformed input or a run too
     short to judge (less than MIN_ANALYSIS_S of loop-on data after settling, unless it
@@ -478,9 +484,14 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
     sustained = []
     if noise_free and not too_short:
         floors = np.array([SUSTAINED_FLOOR_MM] * 3 + [SUSTAINED_FLOOR_DEG] * 3)
+        rest = np.ones(analysis_cycles, dtype=bool)
+        if speed_cycles is not None:
+            moving = np.flatnonzero(np.abs(object_speed) > SPEED_VARIATION_FLOOR_M_PER_S)
+            if len(moving):
+                rest = time[indices] >= time[moving[-1]] + REST_SETTLE_S
         for index, fit in enumerate(fits):
-            amplitudes = _window_amplitudes(cycles[:, index], cycles_per_window)
-            if (fit.counted and len(amplitudes) >= 2 and amplitudes[-1] >= floors[index]
+            amplitudes = _window_amplitudes(cycles[rest, index], cycles_per_window)
+            if (len(amplitudes) >= 2 and amplitudes[-1] >= floors[index]
                     and amplitudes[-1] >= SUSTAINED_DECAY_RATIO * amplitudes[0]):
                 sustained.append((fit, float(amplitudes[-1] / amplitudes[0]) if amplitudes[0] > 0 else math.inf,
                                   float(amplitudes[-1])))
@@ -506,8 +517,8 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
         worst = fit
         decided_by = "sustained oscillation"
         stable = False
-        reason = (f"unstable: self-sustained oscillation without excitation in {fit.component}, last "
-                  f"window {last:.3g} {fit.unit} RMS = {ratio:.2f} of the first (not decayed to "
+        reason = (f"unstable: self-sustained oscillation without excitation in {fit.component} at rest, "
+                  f"last window {last:.3g} {fit.unit} RMS = {ratio:.2f} of the first (not decayed to "
                   f"{SUSTAINED_DECAY_RATIO:g}); dominant pole |z| = {fit.pole_radius:.3f}")
     elif envelope_unstable:
         growing = max(envelope_unstable, key=lambda fit: fit.growth_rate_per_s)

@@ -8,7 +8,9 @@ Stability (**documented rule**, docs/loop_stability.md): judged from the loop's
 dynamics by :func:`optiguide.analysis.verdict.judge_stability`: divergence beyond
 100 mm / 20 deg, or a dominant pole of the per-camera-cycle tracking error (an ARX fit
 with the object's speed as the known input) on or outside |z| = RHO_UNSTABLE, is
-unstable. The seed calls a run unstable when the robot oscillates with growing or
+unstable; so is an oscillation that outlasts the object's motion in the run's
+noise-free twin (:func:`run_closed_loop`). The seed calls a run unstable when the robot
+oscillates with growing or
 undamped amplitude; a noise-driven jitter of a damped loop is not. The last-second RMS
 (the rule before 2026-12-16) is still reported.
 """
@@ -35,15 +37,24 @@ SEGMENTS = ("C->B", "B->A", "A->B")
 
 def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
                     progress: bool = True, end_time: float | None = None, control=None,
-                    advance=None, should_stop=None) -> dict:
+                    advance=None, should_stop=None, twin="auto") -> dict:
     """Simulates the scenario; writes summary.json, signals.npz, plots (and replay.html
     with ``meshcat``) into ``out_dir`` when given; returns the summary.
+
+    The stability verdict (docs/loop_stability.md §5) judges the run's own data and,
+    for a run with camera noise, its *noise-free twin*: the same scenario with the
+    camera noise off, in which an oscillation that outlasts the object's motion is
+    self-sustained (the noise only excites the loop; whether it grows or decays is the
+    loop's). ``twin``: "auto" (simulate the twin when the camera is noisy and the
+    diagram is simulated here), False (none), or a twin's verdict computed already (a
+    dict, as ``summary["stability"]`` of a noise-free run).
 
     For the hardware-in-the-loop run: ``control`` is a control diagram built already
     (with the CAN station), ``advance(simulator, t)`` replaces ``simulator.AdvanceTo(t)``
     (real-time pacing, or stepping the emulator), and ``should_stop()``, asked every
     control period, ends the run early (after a HALT); the summary then says when.
     """
+    simulated_here = control is None and advance is None
     if control is None:
         control = build_control_diagram(scenario, meshcat=meshcat)
     if advance is None:
@@ -103,6 +114,20 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     camera_counts = read("stereo_camera", "cycle_counts")
     summary = _summarise(scenario, signals, counts, camera_counts, control, wall_time)
     summary["stopped_early_at_s"] = stopped_at
+    noisy = _camera_is_noisy(control)
+    summary["camera_noisy"] = noisy
+    if isinstance(twin, dict):
+        twin_verdict = twin
+    elif twin == "auto" and noisy and simulated_here:
+        twin_summary = run_closed_loop(noise_free_twin(scenario), None, progress=False, end_time=end_time,
+                                       twin=False)
+        twin_verdict = twin_summary["stability"]
+        summary["noise_free_twin_wall_time_s"] = twin_summary["wall_time_s"]
+    else:
+        twin_verdict = None
+    if noisy and twin_verdict is not None:
+        summary["stability"] = combine_with_twin(summary["stability"], twin_verdict)
+        summary["stable"] = bool(summary["stability"]["stable"])
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -214,6 +239,35 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
     }
 
 
+def noise_free_twin(scenario: Scenario) -> Scenario:
+    """``scenario`` with the camera noise off (everything else, the seed included, kept)."""
+    import dataclasses
+
+    return dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, disturbances="none"))
+
+
+def _camera_is_noisy(control) -> bool:
+    disturbances = control.systems["stereo_camera"].config.disturbances
+    return disturbances.noise_xy > 0.0 or disturbances.noise_sum > 0.0
+
+
+def combine_with_twin(own: dict, twin: dict) -> dict:
+    """The verdict of a noisy run and of its noise-free twin: unstable when either is
+    (divergence or an undamped pole in the run itself, or an oscillation of the twin
+    that outlasts the object's motion); the run's own numbers are kept, both reasons
+    shown."""
+    stable = bool(own["stable"]) and bool(twin["stable"])
+    if own.get("verdict") == "not judged" or twin.get("verdict") == "not judged":
+        verdict = "not judged"
+    else:
+        verdict = "stable" if stable else "unstable"
+    if not twin["stable"] and own["stable"]:
+        reason = f"unstable (noise-free twin): {twin['reason']}; the run itself: {own['reason']}"
+    else:
+        reason = f"{own['reason']}; noise-free twin: {twin['reason']}"
+    return {**own, "stable": stable, "verdict": verdict, "reason": reason, "own": own, "noise_free_twin": twin}
+
+
 def _stability(signals, control) -> dict:
     """The verdict of the run's dynamics with the numbers that decided it ("not judged",
     and not stable, when the run is too short to tell)."""
@@ -224,9 +278,7 @@ def _stability(signals, control) -> dict:
                           f"at {control.enable_time:.2f} s"}
     speed = np.abs(np.gradient(signals["slide"], times)) if len(times) > 1 else np.zeros_like(times)
     camera = control.systems["stereo_camera"].config
-    disturbances = camera.disturbances
-    noise_free = (disturbances.noise_xy == 0.0 and disturbances.noise_sum == 0.0
-                  and not np.any(speed > 1e-6))
+    noise_free = not _camera_is_noisy(control)
     try:
         verdict = judge_stability(times, signals["error"], control.enable_time, speed,
                                   cycle_period=camera.cycle_duration, noise_free=noise_free)

@@ -45,13 +45,21 @@ def _scenario(name: str, timing: str, seed: int, overrides=()):
         camera=dataclasses.replace(scenario.camera, seed=scenario.camera.seed + seed)).validate()
 
 
-def _run_one(name: str, timing: str, seed: int, out_dir: str | None, overrides=()) -> dict:
-    """One run (a top-level function: process pools pickle it). The first seed of each
-    scenario and timing writes its files (plots, signals) into ``out_dir``."""
-    from optiguide.experiments.closed_loop import run_closed_loop
+# The job that runs a scenario's noise-free twin (one per scenario and timing: every
+# camera seed shares it).
+TWIN = "noise-free twin"
 
-    scenario = _scenario(name, timing, seed, overrides)
-    summary = run_closed_loop(scenario, None if out_dir is None else Path(out_dir), progress=False)
+
+def _run_one(name: str, timing: str, seed, out_dir: str | None, overrides=()) -> dict:
+    """One run (a top-level function: process pools pickle it), judged without its twin
+    (``seed`` = TWIN runs the twin itself). The first seed of each scenario and timing
+    writes its files (plots, signals) into ``out_dir``."""
+    from optiguide.experiments.closed_loop import noise_free_twin, run_closed_loop
+
+    scenario = _scenario(name, timing, 0 if seed == TWIN else seed, overrides)
+    if seed == TWIN:
+        scenario = noise_free_twin(scenario)
+    summary = run_closed_loop(scenario, None if out_dir is None else Path(out_dir), progress=False, twin=False)
     summary["camera_seed"] = scenario.camera.seed
     return summary
 
@@ -78,21 +86,22 @@ def run_seed_experiments(out_dir: Path, names=None, progress: bool = True, *, ti
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(name, timing, seed, str(out_dir / name / timing) if seed == 0 else None)
-            for name in names for timing in timings for seed in range(seeds)]
+            for name in names for timing in timings for seed in (TWIN, *range(seeds))]
     summaries: dict = {}
     bar = None
     if progress:
         from tqdm import tqdm
 
-        print(f"experiments: {len(names)} scenarios x {len(timings)} timings x {seeds} seeds = "
-              f"{len(jobs)} runs on {workers} worker{'s' if workers > 1 else ''}")
+        print(f"experiments: {len(names)} scenarios x {len(timings)} timings x ({seeds} seeds + the "
+              f"noise-free twin) = {len(jobs)} runs on {workers} worker{'s' if workers > 1 else ''}")
         bar = tqdm(total=len(jobs), desc="experiments", unit="run", dynamic_ncols=True)
 
     def record(job, summary):
         name, timing, seed, _ = job
         summaries.setdefault(name, {}).setdefault(timing, {})[seed] = summary
         if bar is not None:
-            bar.set_postfix_str(f"{name} {timing} seed {seed}: {summary['stability']['verdict']}", refresh=False)
+            label = seed if seed == TWIN else f"seed {seed}"
+            bar.set_postfix_str(f"{name} {timing} {label}: {summary['stability']['verdict']}", refresh=False)
             bar.update(1)
 
     if workers == 1:
@@ -106,6 +115,15 @@ def run_seed_experiments(out_dir: Path, names=None, progress: bool = True, *, ti
                 record(futures[future], future.result())
     if bar is not None:
         bar.close()
+    from optiguide.experiments.closed_loop import combine_with_twin
+
+    for name in names:
+        for timing in timings:
+            twin = summaries[name][timing].pop(TWIN)["stability"]
+            for summary in summaries[name][timing].values():
+                if summary["camera_noisy"]:
+                    summary["stability"] = combine_with_twin(summary["stability"], twin)
+                    summary["stable"] = bool(summary["stability"]["stable"])
     results = {name: {timing: combine_runs([summaries[name][timing][s] for s in range(seeds)])
                       for timing in timings} for name in names}
     (out_dir / "report.json").write_text(json.dumps(results, indent=2) + "\n")
