@@ -152,3 +152,20 @@ def test_seed_timing_k_crit_coarse_comparison():
     assert near["stable"], near["reason"]
     above = judge_gain(scenario, 1.12 * k_crit, duration=12.0)
     assert not above["stable"], above["reason"]
+
+
+def test_a_noisy_run_is_unstable_when_its_noise_free_twin_sustains_an_oscillation():
+    from optiguide.experiments.closed_loop import combine_with_twin, noise_free_twin
+
+    own = {"stable": True, "verdict": "stable", "reason": "stable: dominant pole |z| = 0.877", "pole_radius": 0.877}
+    sustained = {"stable": False, "verdict": "unstable", "reason": "unstable: self-sustained oscillation"}
+    resting = {"stable": True, "verdict": "stable", "reason": "stable: loop at rest"}
+    combined = combine_with_twin(own, sustained)
+    assert not combined["stable"] and combined["verdict"] == "unstable"
+    assert combined["reason"].startswith("unstable (noise-free twin)") and "0.877" in combined["reason"]
+    assert combined["pole_radius"] == 0.877 and combined["noise_free_twin"] is sustained
+    assert combine_with_twin(own, resting)["stable"]
+    diverged = {"stable": False, "verdict": "unstable", "reason": "unstable: diverged"}
+    assert not combine_with_twin(diverged, resting)["stable"]
+    twin = noise_free_twin(load_scenario(STATIONARY))
+    assert twin.camera.disturbances == "none" and twin.visual == load_scenario(STATIONARY).visual

@@ -22,11 +22,13 @@ START_OFFSET = tuple([2.0e-3 / math.sqrt(3.0)] * 3 + [math.radians(1.0) / math.s
 RUN_DURATION = 8.0
 
 
-def comparison_scenario(scenario: Scenario, gain: float, duration: float = RUN_DURATION) -> Scenario:
+def comparison_scenario(scenario: Scenario, gain: float, duration: float = RUN_DURATION,
+                        rest_at: float | None = None) -> Scenario:
     """``scenario`` as a run of the k_crit comparison at gain ``gain``: object at rest at
-    C, camera noise off, deadband 0, started from START_OFFSET."""
-    slide = dataclasses.replace(scenario.slide, position_b=scenario.slide.position_c,
-                                position_a=scenario.slide.position_c)
+    ``rest_at`` (default: C) [m along the slide], camera noise off, deadband 0, started
+    from START_OFFSET."""
+    position = scenario.slide.position_c if rest_at is None else float(rest_at)
+    slide = dataclasses.replace(scenario.slide, position_c=position, position_b=position, position_a=position)
     visual = dataclasses.replace(scenario.visual, gain=float(gain), deadband_position=0.0, deadband_angle=0.0,
                                  initial_offset=list(START_OFFSET))
     camera = dataclasses.replace(scenario.camera, disturbances="none")
@@ -80,13 +82,14 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
 AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
 
 
-def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES) -> dict:
-    """The linear model's k_crit for ``scenario`` at each identification amplitude, and
-    the loop's: the smallest of them (a run from the offset must decay at every size it
-    passes through), with its amplitude and the oscillation period at the margin."""
+def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: float | None = None) -> dict:
+    """The linear model's k_crit for ``scenario`` (the object resting at ``rest_at``,
+    default C) at each identification amplitude, and the smallest of them (a run from
+    the offset must decay at every size it passes through), with its amplitude and the
+    oscillation period at the margin."""
     from optiguide.analysis.loop_model import loop_model, robot_step_response
 
-    configured = comparison_scenario(scenario, 1.0)
+    configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
     per_amplitude = []
     for amplitude in amplitudes:
         if configured.visual.timing == "per_diode":

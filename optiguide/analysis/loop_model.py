@@ -30,8 +30,9 @@ the margin with period 2 pi / arccos((1 - k + k beta) / 2). For ``per_diode`` an
 ``set_pose``: z = 1 - k, k_crit = 2, independent of the robot.
 
 The ramps are nonlinear (trapezoidal profiles limited by Vel% and Acc%), so H depends on
-the step's size: it is identified for a stated amplitude (the loop's own, near its
-margin) and the model holds for oscillations of that size.
+the step's size: it is identified for a stated step (by default the small-signal one,
+DEFAULT_STEP_POSITION) and the model holds for oscillations of that size
+(:func:`optiguide.analysis.gain_search.model_critical_gain` computes it over several).
 """
 
 from __future__ import annotations
@@ -45,11 +46,13 @@ import numpy as np
 from optiguide.control_law import update_object_estimate
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_from_vector, pose_vector
 
-# The steps the robot's response is identified with: per translation axis [m], per angle
-# [rad]. The loop started with a 2 mm / 1 deg offset takes first steps of k times that;
-# near the margins (k ~ 1) about half of the offset is what the later cycles move.
-DEFAULT_STEP_POSITION = 1.0e-3
-DEFAULT_STEP_ANGLE = math.radians(0.5)
+# The steps the robot's response is identified with by default, per translation axis [m]
+# and per angle [rad]: the small-signal linearisation, the smallest step the IK follows
+# to 10 % (its convergence tolerance is 10 um; below, the joint-limit cost's ~1 um pose
+# bias and the IK's stop rule distort the response). docs/loop_stability.md §3 shows
+# k_crit for other step sizes: the ramps' acceleration limits make it size-dependent.
+DEFAULT_STEP_POSITION = 1.0e-4
+DEFAULT_STEP_ANGLE = math.radians(0.05)
 # How long the robot's response is followed [s] (it has settled well before at 25 %).
 RESPONSE_DURATION = 0.8
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from optiguide.analysis.camera_noise import camera_pose_noise
 from optiguide.analysis.verdict import RULE as STABILITY_RULE
 from optiguide.analysis.verdict import judge_stability
 from optiguide.control_diagram import LOGGED_SIGNALS, build_control_diagram
@@ -116,6 +117,11 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     summary["stopped_early_at_s"] = stopped_at
     noisy = _camera_is_noisy(control)
     summary["camera_noisy"] = noisy
+    # What excites the loop at rest: the camera's own per-cycle pose noise at the set pose.
+    camera_config = control.systems["stereo_camera"].config
+    summary["camera_pose_noise_per_cycle"] = dict(zip(
+        ("x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"),
+        camera_pose_noise(camera_config, control.station.cell.X_OE_desired).round(4).tolist()))
     if isinstance(twin, dict):
         twin_verdict = twin
     elif twin == "auto" and noisy and simulated_here:
