@@ -85,16 +85,20 @@ ENVELOPE_RATIO_UNSTABLE = 2.0
 
 # Runs without an external excitation (camera noise off: the k_crit comparison of
 # docs/loop_stability.md, and the noise-free twin every closed-loop run is judged with):
-# once the object has come to rest, a stable loop's error decays to nothing, so an
-# oscillation in the final rest stretch (from REST_SETTLE_S after the object's last
-# motion, or from the settling window when it never moves) that has not decayed to half
-# its first window's amplitude by the last window, and is still above SUSTAINED_FLOOR,
-# is self-sustained (a limit cycle of the nonlinear loop, which an ARX fit can read as a
-# damped process when it is irregular).
+# once the object has come to rest, a stable loop's error decays to nothing. In the
+# final rest stretch (from REST_SETTLE_S after the object's last motion, or from the
+# settling window when it never moves) the oscillation's amplitude is taken in 1 s
+# windows every 0.5 s; the first window (the stop's own transient) is left out and the
+# log-linear decay of the others gives a decay factor per camera cycle. An oscillation
+# that decays by less than RHO_UNSTABLE per cycle (the pole rule's threshold) and is
+# still above SUSTAINED_FLOOR in the last window is self-sustained: a limit cycle of the
+# nonlinear loop, which an ARX fit can read as a damped process when it is irregular.
+# (First version, replaced 2026-12-16 before the final runs: "last window >= 0.5 of the
+# first" was fooled by a large stop transient above a lasting 0.9 mm oscillation.)
 # 0.05 mm / 0.02 deg: 2.5 and 2 times the oscillation floors, far above the micrometre
 # residue of a converged noise-free run.
-SUSTAINED_DECAY_RATIO = 0.5
 REST_SETTLE_S = 0.5
+SUSTAINED_WINDOW_HOP_S = 0.5
 SUSTAINED_FLOOR_MM = 0.05
 SUSTAINED_FLOOR_DEG = 0.02
 
@@ -129,9 +133,10 @@ RULE = (
     f"{ARX_MIN_ROWS} rows or ill-conditioned): unstable if the ratio is >= "
     f"{ENVELOPE_RATIO_UNSTABLE:g} and the growth rate positive; (4) in a run without "
     "external excitation (camera noise off), an oscillation in the final rest stretch "
-    f"({REST_SETTLE_S:g} s after the object's last motion on) whose last window still "
-    f"holds {SUSTAINED_DECAY_RATIO:g} of the stretch's first window's amplitude and "
-    f"at least {SUSTAINED_FLOOR_MM:g} mm / {SUSTAINED_FLOOR_DEG:g} deg is self-sustained: "
+    f"({REST_SETTLE_S:g} s after the object's last motion on) whose amplitude, in "
+    f"{ENVELOPE_WINDOW_S:g} s windows every {SUSTAINED_WINDOW_HOP_S:g} s after the first, "
+    f"decays by less than {RHO_UNSTABLE:g} per cycle and ends at "
+    f"{SUSTAINED_FLOOR_MM:g} mm / {SUSTAINED_FLOOR_DEG:g} deg or more is self-sustained: "
     "unstable; (5) otherwise stable. "
     f"Runs with less than {MIN_ANALYSIS_S:g} s of loop-on data after settling get no "
     "verdict unless they diverged."
@@ -373,6 +378,35 @@ def _window_amplitudes(sequence, cycles_per_window):
     return np.sqrt(np.mean(residuals**2, axis=1))
 
 
+def _rest_decay(sequence, cycles_per_window, hop):
+    """(decay factor per cycle, last window's amplitude) of an oscillation at rest: the
+    amplitudes (RMS of the linearly detrended signal) of windows of ``cycles_per_window``
+    every ``hop`` cycles, aligned to the end; without the first window, the log-linear
+    fit of the others (or, with two windows, their ratio). (0, 0) when too short."""
+    n = len(sequence)
+    if n < cycles_per_window + hop:
+        return 0.0, 0.0
+    starts = list(range(n - cycles_per_window, -1, -hop))[::-1]
+    steps = np.arange(cycles_per_window, dtype=float)
+    steps -= steps.mean()
+    amplitudes = []
+    for start in starts:
+        window = sequence[start:start + cycles_per_window]
+        centred = window - window.mean()
+        slope = centred @ steps / np.dot(steps, steps)
+        amplitudes.append(float(np.sqrt(np.mean((centred - slope * steps) ** 2))))
+    amplitudes = np.array(amplitudes)
+    last = float(amplitudes[-1])
+    if last <= 0.0:
+        return 0.0, 0.0
+    used = amplitudes[1:] if len(amplitudes) >= 3 else amplitudes
+    if np.any(used <= 0.0):
+        return 0.0, last
+    centres = hop * np.arange(len(used), dtype=float)
+    slope = np.polyfit(centres, np.log(used), 1)[0]  # per cycle
+    return float(math.exp(slope)), last
+
+
 def _envelope(amplitudes, window_s):
     """(ratio of the last window to the median of the earlier ones, growth rate [1/s])."""
     if len(amplitudes) < 2:
@@ -489,12 +523,11 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
             moving = np.flatnonzero(np.abs(object_speed) > SPEED_VARIATION_FLOOR_M_PER_S)
             if len(moving):
                 rest = time[indices] >= time[moving[-1]] + REST_SETTLE_S
+        hop = max(1, int(round(SUSTAINED_WINDOW_HOP_S / cycle_period)))
         for index, fit in enumerate(fits):
-            amplitudes = _window_amplitudes(cycles[rest, index], cycles_per_window)
-            if (len(amplitudes) >= 2 and amplitudes[-1] >= floors[index]
-                    and amplitudes[-1] >= SUSTAINED_DECAY_RATIO * amplitudes[0]):
-                sustained.append((fit, float(amplitudes[-1] / amplitudes[0]) if amplitudes[0] > 0 else math.inf,
-                                  float(amplitudes[-1])))
+            decay, last = _rest_decay(cycles[rest, index], cycles_per_window, hop)
+            if last >= floors[index] and decay >= RHO_UNSTABLE:
+                sustained.append((fit, decay, last))
 
     if diverged:
         decided_by = "divergence"
@@ -518,8 +551,8 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
         decided_by = "sustained oscillation"
         stable = False
         reason = (f"unstable: self-sustained oscillation without excitation in {fit.component} at rest, "
-                  f"last window {last:.3g} {fit.unit} RMS = {ratio:.2f} of the first (not decayed to "
-                  f"{SUSTAINED_DECAY_RATIO:g}); dominant pole |z| = {fit.pole_radius:.3f}")
+                  f"amplitude decays by {ratio:.3f} per cycle (>= {RHO_UNSTABLE:g}), last window "
+                  f"{last:.3g} {fit.unit} RMS; dominant pole |z| = {fit.pole_radius:.3f}")
     elif envelope_unstable:
         growing = max(envelope_unstable, key=lambda fit: fit.growth_rate_per_s)
         worst = growing
