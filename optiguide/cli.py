@@ -6,6 +6,72 @@ import argparse
 import sys
 from pathlib import Path
 
+# Every server the project starts listens here unless a --host says otherwise: Meshcat
+# has no authentication, and the console's page drives the arm (README: "Servers and
+# the network").
+LOOPBACK_HOST = "localhost"
+# The host values that mean "every interface" (Drake's Meshcat takes "*" and "" too).
+_ALL_INTERFACES = frozenset({"", "*", "0.0.0.0", "::"})
+
+
+def _bare_host(host: str) -> str:
+    return host[1:-1] if host.startswith("[") and host.endswith("]") else host
+
+
+def is_loopback(host: str | None) -> bool:
+    """Whether a server bound to ``host`` (a name or an address; None: the default,
+    :data:`LOOPBACK_HOST`) is reachable from this machine only: ``localhost``, an
+    address in 127.0.0.0/8 or ``::1``, or a name all of whose addresses are."""
+    import ipaddress
+    import socket
+
+    if host is None:
+        return True
+    name = _bare_host(host.strip())
+    if name.lower() == "localhost":
+        return True
+    if name in _ALL_INTERFACES:
+        return False
+    try:
+        return ipaddress.ip_address(name.split("%")[0]).is_loopback
+    except ValueError:
+        pass
+    try:
+        addresses = {info[4][0] for info in socket.getaddrinfo(name, None)}
+    except OSError:
+        return False  # unknown names are not taken for loopback
+    return bool(addresses) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addresses)
+
+
+def make_meshcat(host: str | None = None, port: int | None = None):
+    """The project's one way to start a Meshcat server (the CLI, the console, the
+    preview). It listens on :data:`LOOPBACK_HOST` unless ``host`` is given (``0.0.0.0``:
+    every interface), on ``port`` or the first free one from 7000; its ``web_url()`` is
+    the one a browser on this machine opens (``http://localhost:7000`` also when it
+    listens on every interface, whereas Drake's default prints ``http://*:7000`` or
+    ``http://0.0.0.0:7000``; IPv6 addresses in brackets)."""
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    host = LOOPBACK_HOST if host is None else _bare_host(host.strip())
+    params = MeshcatParams(host=host)
+    if port is not None:
+        params.port = port
+    if host in _ALL_INTERFACES:
+        params.web_url_pattern = "http://localhost:{port}"
+    elif ":" in host:  # an IPv6 address
+        params.web_url_pattern = "http://[{host}]:{port}"
+    return Meshcat(params)
+
+
+_HOST_HELP = ("address to serve Meshcat on (default: localhost, this machine only; 0.0.0.0: every "
+              "interface, reachable from the network without authentication)")
+
+
+def _network_note(what: str, host: str | None) -> None:
+    if not is_loopback(host):
+        print(f"optiguide: note: {what} listens on {host}: reachable from the network, without "
+              f"authentication", file=sys.stderr)
+
 
 def _simulate(arguments) -> int:
     from optiguide.experiments.closed_loop import run_closed_loop
@@ -14,9 +80,8 @@ def _simulate(arguments) -> int:
     scenario = load_scenario(arguments.scenario, arguments.set)
     meshcat = None
     if not arguments.no_replay:
-        from pydrake.geometry import Meshcat
-
-        meshcat = Meshcat()
+        _network_note("Meshcat", arguments.host)
+        meshcat = make_meshcat(arguments.host)
         print(f"Meshcat (live while the run lasts): {meshcat.web_url()}")
     summary = run_closed_loop(scenario, Path(arguments.out), meshcat=meshcat,
                               progress=not arguments.quiet)
@@ -46,7 +111,9 @@ def _preview(arguments) -> int:
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(arguments.scenario, arguments.set)
-    summary = run_kinematic_preview(scenario, Path(arguments.out), progress=not arguments.quiet)
+    _network_note("Meshcat", arguments.host)
+    summary = run_kinematic_preview(scenario, Path(arguments.out), progress=not arguments.quiet,
+                                    host=arguments.host)
     errors = summary["errors"]
     print(f"\n{summary['scenario']}: {summary['mode']}")
     print(f"  simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "
@@ -190,15 +257,26 @@ def _hil(arguments) -> int:
 
 
 def _console(arguments) -> int:
-    from optiguide.experiments.console_run import run_console
+    from optiguide.experiments.console_run import OperatorHostRefused, check_operator_host, run_console
     from optiguide.scenario import load_scenario
 
+    try:  # before the scenario, any bus or Meshcat; run_console prints the warning
+        check_operator_host(arguments.host, arguments.interface, arguments.allow_remote_operator,
+                            warn=lambda message: None)
+    except OperatorHostRefused as error:
+        print(f"optiguide: error: {error}", file=sys.stderr)
+        return 2
     overrides = list(arguments.set)
     if arguments.channel is not None:
         overrides.append(f"robot.can.channel={arguments.channel}")
     scenario = load_scenario(arguments.scenario, overrides)
-    return run_console(scenario, Path(arguments.out), duration=arguments.duration,
-                       realtime_rate=arguments.realtime_rate, interface=arguments.interface)
+    try:
+        return run_console(scenario, Path(arguments.out), duration=arguments.duration,
+                           realtime_rate=arguments.realtime_rate, interface=arguments.interface,
+                           host=arguments.host, allow_remote_operator=arguments.allow_remote_operator)
+    except OperatorHostRefused as error:
+        print(f"optiguide: error: {error}", file=sys.stderr)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -217,6 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--no-replay", action="store_true", help="no Meshcat, no replay.html")
     simulate.add_argument("--meshcat", action="store_true",
                           help="keep the live Meshcat server up after the run (until Enter)")
+    simulate.add_argument("--host", default=None, metavar="ADDRESS",
+                          help=_HOST_HELP)
     simulate.set_defaults(handler=_simulate)
     preview = commands.add_parser(
         "preview", help="open loop: the scenario's EE path through IK -> FK and the simulated cell"
@@ -225,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("--out", required=True, help="output directory")
     preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     preview.add_argument("--quiet", action="store_true", help="no progress bar")
+    preview.add_argument("--host", default=None, metavar="ADDRESS",
+                         help=_HOST_HELP)
     preview.set_defaults(handler=_preview)
     experiments = commands.add_parser(
         "experiments", help="run the seed's chapter-7 scenarios and write one report beside the seed"
@@ -303,6 +385,14 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--channel", default=None, help="CAN channel (with --interface)")
     console.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: until Ctrl-C)")
     console.add_argument("--realtime-rate", type=float, default=1.0)
+    console.add_argument("--host", default=None, metavar="ADDRESS",
+                         help="address to serve the console's Meshcat page on (default: localhost, this "
+                              "machine only; reach it from elsewhere through an SSH tunnel, README). "
+                              "0.0.0.0 exposes it to the network, without authentication; with a CAN "
+                              "--interface that needs --allow-remote-operator")
+    console.add_argument("--allow-remote-operator", action="store_true",
+                         help="with a CAN --interface, allow a non-loopback --host: anyone who can reach "
+                              "the page can halt, reset and jog the arm")
     console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     console.set_defaults(handler=_console)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")

@@ -7,8 +7,7 @@ import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.
 import argparse
 from pathlib import Path
 
-from pydrake.geometry import Meshcat
-
+from optiguide.cli import make_meshcat
 from optiguide.experiments.station_run import run_station
 from optiguide.scenario import load_scenario
 from optiguide.station import save_replay
@@ -23,9 +22,11 @@ def main() -> None:
     parser.add_argument("--out", default="results/station/replay.html")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     parser.add_argument("--live", action="store_true", help="keep the Meshcat server running")
+    parser.add_argument("--host", default=None, metavar="ADDRESS",
+                        help="where Meshcat listens (default: this machine only)")
     arguments = parser.parse_args()
     scenario = load_scenario(arguments.scenario, arguments.set)
-    meshcat = Meshcat()
+    meshcat = make_meshcat(arguments.host)
     print(f"Meshcat: {meshcat.web_url()}")
     run = run_station(scenario, arguments.duration, meshcat=meshcat, record=True, progress=True)
     path = save_replay(run.station, arguments.out)

@@ -214,9 +214,9 @@ def test_slide_follows_its_program(scenario):
 
 
 def test_replay_html_contains_the_scene(scenario, tmp_path):
-    from pydrake.geometry import Meshcat
+    from optiguide.cli import make_meshcat
 
-    meshcat = Meshcat()
+    meshcat = make_meshcat()
     station = build_station(scenario, slide_start_time=0.0, meshcat=meshcat)
     simulator = Simulator(station.diagram)
     context = simulator.get_mutable_context()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import sys
 import threading
 import time
 from pathlib import Path
@@ -17,10 +18,42 @@ from pathlib import Path
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
+from optiguide.cli import LOOPBACK_HOST, is_loopback, make_meshcat
+
 from optiguide.console import IKP, MODES, OKP
 from optiguide.control_diagram import build_control_diagram
 from optiguide.experiments.hil_run import step_ticks
 from optiguide.scenario import Scenario
+
+SIMULATED = "simulated"  # the console's --interface for the simulated cell; anything else is CAN
+
+
+class OperatorHostRefused(ValueError):
+    """A console driving the CAN robot was asked to serve its page beyond this machine
+    without ``allow_remote_operator``."""
+
+
+def check_operator_host(host: str | None, interface: str = SIMULATED,
+                        allow_remote_operator: bool = False, warn=None) -> str:
+    """The host the console's Meshcat may listen on (None: :data:`LOOPBACK_HOST`). With a
+    CAN ``interface`` a non-loopback host raises :class:`OperatorHostRefused` unless
+    ``allow_remote_operator``, and then ``warn`` (default: a line on stderr) names it."""
+    host = LOOPBACK_HOST if host is None else host
+    if interface == SIMULATED or is_loopback(host):
+        return host
+    if not allow_remote_operator:
+        raise OperatorHostRefused(
+            f"console --interface {interface} drives the arm: refusing --host {host} (not loopback; "
+            f"Meshcat has no authentication). Use an SSH tunnel (README, 'Servers and the network') "
+            f"or add --allow-remote-operator")
+    message = (f"optiguide console: WARNING: the operator console of the CAN robot (--interface "
+               f"{interface}) listens on {host}: anyone who can reach this address can halt, reset and "
+               f"jog the arm (Meshcat has no authentication)")
+    if warn is None:
+        print(message, file=sys.stderr)
+    else:
+        warn(message)
+    return host
 
 
 class Console:
@@ -29,14 +62,16 @@ class Console:
 
     def __init__(self, scenario: Scenario, out_dir: Path, meshcat: Meshcat | None = None,
                  realtime_rate: float = 1.0, say=print, robot_driver=None, hardware_step=None,
-                 before_start=None):
-        """``robot_driver``: the CAN robot block's driver (``scenario.robot.block`` must be
+                 before_start=None, host: str | None = None):
+        """``meshcat``: default a new one from :func:`optiguide.cli.make_meshcat` on
+        ``host`` (default loopback; the policy for a CAN robot is
+        :func:`check_operator_host`'s, applied by :func:`run_console`). ``robot_driver``: the CAN robot block's driver (``scenario.robot.block`` must be
         ``powercube_can``); ``before_start()`` is called between building the diagram and
         its first step (the driver's start-up); ``hardware_step(t)``, for stepped runs,
         advances the emulated modules after each 1 ms step."""
         self.scenario = scenario
         self.out_dir = Path(out_dir)
-        self.meshcat = meshcat if meshcat is not None else Meshcat()
+        self.meshcat = meshcat if meshcat is not None else make_meshcat(host)
         self.control = build_control_diagram(scenario, meshcat=self.meshcat, console=True,
                                              robot_driver=robot_driver, logging=False)
         self.simulator = Simulator(self.control.diagram)
@@ -114,12 +149,19 @@ class Console:
 
 
 def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None,
-                realtime_rate: float = 1.0, interface: str = "simulated") -> int:
+                realtime_rate: float = 1.0, interface: str = SIMULATED, host: str | None = None,
+                allow_remote_operator: bool = False) -> int:
     """Runs the console until ``duration`` of simulated time or Ctrl-C: on the simulated
     cell, or (``interface`` a python-can interface; ``virtual``: the module emulator)
-    with the CAN robot block, its driver in a real-time process of its own."""
-    if interface == "simulated":
-        console = Console(scenario, out_dir, realtime_rate=realtime_rate)
+    with the CAN robot block, its driver in a real-time process of its own. Its Meshcat
+    listens on ``host`` (default loopback); with CAN a non-loopback host raises
+    :class:`OperatorHostRefused`, before any bus is opened, unless ``allow_remote_operator``."""
+    host = check_operator_host(host, interface, allow_remote_operator)
+    if interface == SIMULATED:
+        if not is_loopback(host):
+            print(f"optiguide console: note: the console listens on {host}: reachable from the network, "
+                  f"without authentication", file=sys.stderr)
+        console = Console(scenario, out_dir, realtime_rate=realtime_rate, host=host)
         return _run(console, duration)
     from optiguide.experiments.hil_run import STARTUP_WINDOW, real_time_can_side, warm_up
     from optiguide.powercube.driver import StartupRefused
@@ -140,7 +182,8 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
             driver.clock.wait_until(0.0)  # the diagram's time 0 is the driver's
 
         try:
-            console = Console(scenario, out_dir, realtime_rate=1.0, robot_driver=driver, before_start=start)
+            console = Console(scenario, out_dir, realtime_rate=1.0, robot_driver=driver, before_start=start,
+                              host=host)
         except StartupRefused as error:
             print(f"optiguide: start-up refused: {error}")
             return 4

@@ -35,11 +35,12 @@ from optiguide.trajectory import PoseSegment, pose_move_duration
 
 
 def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = True,
-                          plant: bool = True) -> dict:
+                          plant: bool = True, host: str | None = None) -> dict:
     """Runs the preview, writes ``summary.json``, ``signals.npz`` and ``preview.png`` into
     ``out_dir`` and returns the summary. With ``plant``, the IK's joint commands also
     drive the simulated cell (MultibodyPlant and PowerCube ramps, the slide running its
-    program), open loop, recorded as ``replay.html`` (Meshcat) and ``plant_signals.npz``.
+    program), open loop, recorded as ``replay.html`` (Meshcat) and ``plant_signals.npz``;
+    that Meshcat (:func:`optiguide.cli.make_meshcat`) listens on ``host``, default loopback.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -182,7 +183,7 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
     if plant:
         plant_ee, summary["plant"] = _run_plant(scenario, times, joints, targets, segment,
                                                 tg1_duration + scenario.settle_time, out_dir,
-                                                progress)
+                                                progress, host=host)
         summary["files"] += ["replay.html", "plant_signals.npz"]
     _plot(out_dir / "preview.png", scenario, times, targets, reached, joints, iterations,
           residual, converged, direction, plant_ee)
@@ -190,20 +191,22 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
     return summary
 
 
-def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_dir, progress):
+def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_dir, progress, host=None):
     """The IK's joint commands (held for each control period) into the simulated cell;
     returns the true EE positions (N x 3) and a summary of its tracking errors."""
-    from pydrake.geometry import Meshcat
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
+    from optiguide.cli import make_meshcat
     from optiguide.kinematics import pose_from_vector
     from optiguide.station import build_station, save_replay
 
-    meshcat = Meshcat()
+    meshcat = make_meshcat(host)
+    if progress:
+        print(f"Meshcat (live while the simulated cell runs): {meshcat.web_url()}")
     station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat)
     builder = DiagramBuilder()
     cell = builder.AddNamedSystem("station", station.diagram)

@@ -248,10 +248,13 @@ def _format(value) -> str:
 
 
 @contextlib.contextmanager
-def open_executor(workers: int = 1, scheduler: str | None = None):
+def open_executor(workers: int = 1, scheduler: str | None = None, host: str = "127.0.0.1"):
     """An Executor: ``workers`` local processes (spawned, so each has its own Drake and
     numba), or with ``scheduler`` a Dask cluster: ``"local"`` starts a LocalCluster of
-    ``workers`` single-threaded worker processes, anything else is a scheduler address."""
+    ``workers`` single-threaded worker processes, anything else is a scheduler address.
+    The LocalCluster's scheduler, its workers and nannies (and the scheduler's HTTP
+    endpoints, port 8787 or a free one; its dashboard is off) listen on ``host``, by
+    default the loopback address only (README: "Servers and the network")."""
     if workers < 1:
         raise SweepError(f"--workers must be >= 1, got {workers}")
     if scheduler is None:
@@ -269,7 +272,7 @@ def open_executor(workers: int = 1, scheduler: str | None = None):
     with contextlib.ExitStack() as stack:
         if scheduler == "local":
             cluster = stack.enter_context(LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True,
+                n_workers=workers, threads_per_worker=1, processes=True, host=host,
                 dashboard_address=None, silence_logs=40))
             client = stack.enter_context(Client(cluster))
         else:
@@ -398,20 +401,27 @@ def _cell_edges(values: list[float], scale: float) -> np.ndarray:
 
 
 def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -> dict:
-    """The loop's k_crit from its linear model (:mod:`optiguide.analysis.loop_model`)
-    and, per deadband, the describing-function boundary k_crit / N(A / s) for
-    oscillations of the amplitude A the loop sees while the object moves: the object's
-    motion in one camera cycle at the program's top speed (at rest: the 1 mm of the
-    camera's noise band). Returns {"k_crit", "amplitude_m", "amplitude_rad",
-    "boundary": {angle: [(position, k), ...]}}."""
-    from optiguide.analysis.loop_model import critical_gain_with_deadband, loop_model
+    """The loop's k_crit from its linear model (:mod:`optiguide.analysis.loop_model`,
+    the small-signal linearisation; ``k_crit_range`` over the step sizes of
+    docs/loop_stability.md §3), the object resting at B, and, per deadband, the describing-function boundary
+    k_crit / N(A / s) for oscillations of the amplitude A the loop sees while the object
+    moves: the object's motion in one camera cycle at the program's top speed (at rest:
+    the 1 mm of the camera's noise band). Returns {"k_crit", "k_crit_range",
+    "amplitude_m", "amplitude_rad", "boundary": {angle: [(position, k), ...]}}."""
+    from optiguide.analysis.gain_search import model_critical_gain
+    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, critical_gain_with_deadband
 
-    model = loop_model(scenario)
-    k_crit = model.critical_gain()
+    # Linearised where the program's last rest is (B), where the verdict's noise-free
+    # twin judges whether an oscillation outlasts the motion.
+    family = model_critical_gain(scenario, rest_at=scenario.slide.position_b)["per_amplitude"]
+    k_crit = next((item["critical_gain"] for item in family if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
+                  family[0]["critical_gain"])
+    k_range = (min(item["critical_gain"] for item in family), max(item["critical_gain"] for item in family))
+    cycle_period = 0.1
     slide = scenario.slide
     moving = len({slide.position_c, slide.position_b, slide.position_a}) > 1
     speed = max(slide.speed_c_to_b, slide.speed_b_to_a, slide.speed_a_to_b) if moving else 0.0
-    amplitude = max(speed * model.cycle_period, 1.0e-3)
+    amplitude = max(speed * cycle_period, 1.0e-3)
     # Angles: the camera's stationary band (1.5 deg, SPEC §5.3); the slide does not turn O.
     amplitude_angle = math.radians(1.5)
     boundary = {}
@@ -419,8 +429,8 @@ def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -
         boundary[angle] = [(position, min(critical_gain_with_deadband(k_crit, position, amplitude),
                                           critical_gain_with_deadband(k_crit, angle, amplitude_angle)))
                            for position in deadband_positions]
-    return {"k_crit": k_crit, "amplitude_m": amplitude, "amplitude_rad": amplitude_angle, "boundary": boundary,
-            "timing": scenario.visual.timing}
+    return {"k_crit": k_crit, "k_crit_range": k_range, "amplitude_m": amplitude, "amplitude_rad": amplitude_angle,
+            "boundary": boundary, "timing": scenario.visual.timing}
 
 
 def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) -> list[str]:
@@ -496,8 +506,12 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                 if line:
                     xs, ks = zip(*line)
                     axis.plot([x * 1e3 for x in xs], ks, color="black", linewidth=2.0, linestyle="--",
-                              label=f"k_crit of the linear model ({boundary['timing']} timing), "
-                                    f"{boundary['k_crit']:.2f} at deadband 0")
+                              label=f"k_crit of the linear model ({boundary['timing']} timing, small "
+                                    f"signal), {boundary['k_crit']:.2f} at deadband 0")
+                    low, high = boundary["k_crit_range"]
+                    if high > low:
+                        axis.axhspan(low, high, color="black", alpha=0.12, linewidth=0,
+                                     label=f"k_crit over the step sizes 0.03-1.15 mm: {low:.2f}-{high:.2f}")
                     axis.set_ylim(y_edges[0], y_edges[-1])
             for gain, position, label in SEED_SETTINGS:
                 if (x_edges[0] <= position * 1e3 <= x_edges[-1]) and (y_edges[0] <= gain <= y_edges[-1]):
@@ -539,10 +553,12 @@ def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str]
         "dominant pole of the per-cycle tracking error, divergence, sustained oscillation.", "",
     ]
     if boundary is not None:
+        low, high = boundary["k_crit_range"]
         lines += [f"Analytic boundary (dashed on the maps): k_crit = {boundary['k_crit']:.3f} of the linear "
-                  f"model ({boundary['timing']} timing) at deadband 0, raised by the deadband's describing "
-                  f"function for oscillations of {boundary['amplitude_m'] * 1e3:.3g} mm / "
-                  f"{math.degrees(boundary['amplitude_rad']):.3g} deg.", ""]
+                  f"model ({boundary['timing']} timing, small-signal linearisation) at deadband 0, raised by the "
+                  f"deadband's describing function for oscillations of {boundary['amplitude_m'] * 1e3:.3g} mm / "
+                  f"{math.degrees(boundary['amplitude_rad']):.3g} deg; over the step sizes of "
+                  f"docs/loop_stability.md §3 the model's k_crit spans {low:.3f}-{high:.3f} (shaded).", ""]
     lines += [
         "| k | deadband mm | deadband deg | seed | status | stable | pole abs(z) | max mm | RMS mm | max deg | last-second RMS mm | RTF |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
