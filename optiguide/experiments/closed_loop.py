@@ -9,14 +9,15 @@ dynamics by :func:`optiguide.analysis.verdict.judge_stability`: divergence beyon
 100 mm / 20 deg, or a dominant pole of the per-camera-cycle tracking error (an ARX fit
 with the object's speed as the known input) on or outside |z| = RHO_UNSTABLE, is
 unstable; so is an oscillation that outlasts the object's motion in the run's
-noise-free twin (:func:`run_closed_loop`). The seed calls a run unstable when the robot
-oscillates with growing or
-undamped amplitude; a noise-driven jitter of a damped loop is not. The last-second RMS
-(the rule before 2026-12-16) is still reported.
+noise-free twin (:func:`run_closed_loop`; a hardware-in-the-loop run has no twin). The
+seed calls a run unstable when the robot oscillates with growing or undamped amplitude;
+a noise-driven jitter of a damped loop is not. The last-second RMS (the rule before
+2026-12-16) is still reported.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -247,8 +248,6 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
 
 def noise_free_twin(scenario: Scenario) -> Scenario:
     """``scenario`` with the camera noise off (everything else, the seed included, kept)."""
-    import dataclasses
-
     return dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, disturbances="none"))
 
 
