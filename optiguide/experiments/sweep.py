@@ -502,7 +502,10 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
             axis.set_ylabel("gain k")
             axis.set_title(titles[name])
             if boundary is not None:
-                line = [(p, k) for p, k in boundary["boundary"].get(angle, []) if math.isfinite(k)]
+                # The grid's angles are canonicalised (rounded): match the nearest.
+                nearest = min(boundary["boundary"], key=lambda a: abs(a - angle), default=None)
+                points = boundary["boundary"][nearest] if nearest is not None and abs(nearest - angle) < 1e-9 else []
+                line = [(p, k) for p, k in points if math.isfinite(k)]
                 if line:
                     xs, ks = zip(*line)
                     axis.plot([x * 1e3 for x in xs], ks, color="black", linewidth=2.0, linestyle="--",
