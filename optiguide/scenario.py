@@ -98,8 +98,9 @@ class InverseKinematicsConfig:
     # How fast the joint-limit cost may move the arm along its null space [rad/s per
     # joint], beyond what the pose needs (.inf: unbounded, the seed's solver). Unbounded,
     # any new target lets it walk ~15 deg in ~1 s at the ramps' limit and the seven
-    # ramps push the EE ~7 mm off (issue 13); 0.01 rad/s keeps that within the ramps'
-    # following error (measured in tests/test_inverse_kinematics.py and the closing note).
+    # ramps push the EE ~7 mm off (issue 13); at 0.01 rad/s (1e-4 rad per 10 ms) a
+    # ramp model of the modules kept the EE at its noise floor, and the closed loop's
+    # loop-on transient fell from ~7 mm to 0.02 mm (docs/loop_stability.md §6).
     null_space_rate_limit: float = 0.01
     # Keep the IK's joint steps per control period within what the modules' ramps can
     # execute (Vel% x v_max x period per joint, the step scaled as a whole so that its
@@ -155,7 +156,7 @@ class CameraConfig:
     # Pose from the diodes: "linear" (eq. 6.73) or "svd".
     estimator: str = "linear"
     # Scale of the default disturbances' Gaussian A/D noise (X, Y and S); 1 is the
-    # SPEC §5.3 band. For studies of what more noise does (docs/loop_stability.md §7).
+    # SPEC §5.3 band. For studies of what more (or less) noise does to the loop.
     noise_scale: float = 1.0
 
 
