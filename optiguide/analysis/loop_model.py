@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optiguide.cell import reference_cell
 from optiguide.control_law import update_object_estimate
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_from_vector, pose_vector
 
@@ -192,7 +193,7 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-    from optiguide.control_diagram import make_inverse_kinematics
+    from optiguide.control_diagram import make_camera_config, make_inverse_kinematics
     from optiguide.station import build_station
     from optiguide.systems.control import InverseKinematicsSystem, TrajectoryGenerator2, pose_sum
 
@@ -200,14 +201,11 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
         amplitudes = np.r_[np.full(3, DEFAULT_STEP_POSITION), np.full(3, DEFAULT_STEP_ANGLE)]
     amplitudes = np.asarray(amplitudes, dtype=float)
     period = scenario.controller.period
-    cycle = 0.1
     # The robot rests at the set pose with the object at C (where the loop starts).
     rest = dataclasses.replace(scenario, slide=dataclasses.replace(
-        scenario.slide, position_c=scenario.slide.position_c, position_b=scenario.slide.position_c,
-        position_a=scenario.slide.position_c))
-    from optiguide.cell import reference_cell
-
+        scenario.slide, position_b=scenario.slide.position_c, position_a=scenario.slide.position_c))
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cycle = make_camera_config(scenario, cell).cycle_duration  # TG2's move lasts one camera cycle
     P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
     ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
     start = ik.solve(P_set, scenario.q_start)
@@ -285,7 +283,6 @@ def loop_model(scenario, response=None) -> LoopModel:
     """The linear model of ``scenario``'s loop (its timing, estimator, estimate update and
     robot). ``response`` = (tau, H) reuses an identified robot response."""
     from optiguide.control_diagram import make_camera_config
-    from optiguide.cell import reference_cell
 
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
     camera_config = make_camera_config(scenario, cell)
