@@ -1,8 +1,8 @@
 """A closed-loop run's stability verdict judged from the loop's dynamics, not its level.
 
-Why: the documented rule of ``optiguide.experiments.closed_loop`` (RMS of the tracking
-error over the last second below 3 mm) mixes noise-driven jitter with real oscillation
-and flips for runs near the threshold. The visual loop is a sampled-data loop at the
+Why: the rule it replaces (the tracking error's RMS over the last second below 3 mm)
+mixed noise-driven jitter with real oscillation and flipped for runs near the
+threshold. The visual loop is a sampled-data loop at the
 camera cycle (100 ms), so its stability is a property of the poles of the per-cycle
 error dynamics: an undamped or growing oscillation has a pole on or outside the unit
 circle, a noise-driven stable loop shows its (inside) closed-loop poles, a decaying
@@ -68,8 +68,8 @@ RHO_UNSTABLE = 0.97
 
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
 # count (a loop resting in its deadband, or numeric jitter). 20 um and 0.01 deg per
-# camera cycle are motions far below the 3 mm / 3 deg scale the loop is judged at, too
-# small to identify poles from reliably.
+# camera cycle are motions far below the millimetre / degree scale of the loop's errors,
+# too small to identify poles from reliably.
 OSCILLATION_FLOOR_MM = 0.02
 OSCILLATION_FLOOR_DEG = 0.01
 
