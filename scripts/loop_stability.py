@@ -59,8 +59,14 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
         "runs": [] if found is None else found["runs"],
         "log": lines, "wall_time_s": time.perf_counter() - start,
     }
+    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION
+
+    small = next((a["critical_gain"] for a in model["per_amplitude"]
+                  if abs(a["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12), model["per_amplitude"][0]["critical_gain"])
+    result["model_small_signal_critical_gain"] = small
     if found is not None:
         result["relative_difference"] = found["critical_gain"] / k_model - 1.0
+        result["relative_difference_small_signal"] = found["critical_gain"] / small - 1.0
     return result
 
 
@@ -88,7 +94,9 @@ def main() -> int:
                   + ", ".join(f"{a['amplitude_m'] * 1e3:.3g} mm: {a['critical_gain']:.3f}"
                               for a in result["model_per_amplitude"]) + "), "
                   + (f"simulated {simulated['critical_gain']:.3f} in [{simulated['stable_gain']:.3f}, "
-                     f"{simulated['unstable_gain']:.3f}], {100 * result['relative_difference']:+.1f} %"
+                     f"{simulated['unstable_gain']:.3f}], {100 * result['relative_difference']:+.1f} % against the "
+                     f"smallest, {100 * result['relative_difference_small_signal']:+.1f} % against the small "
+                     f"signal ({result['model_small_signal_critical_gain']:.3f})"
                      if simulated else "simulated: no bracket found"), flush=True)
             for line in result["log"]:
                 print(line)

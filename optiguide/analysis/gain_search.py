@@ -74,9 +74,9 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
 
 
 # The step sizes the robot's response is identified at [m per translation axis; the
-# angles in proportion, 0.5 deg per mm]: from 30 um (below, the IK's own tolerances
-# and the joint-limit cost's pose bias of ~1 um distort a response) up to the start
-# offset's per-axis size (2 mm / sqrt(3)). The ramps' limits make the response depend on
+# angles in proportion, 0.5 deg per mm]: from 30 um (the IK's 10 um convergence
+# tolerance already distorts that one by ~30 %; 0.1 mm, DEFAULT_STEP_POSITION, is the
+# small-signal step) up to the start offset's per-axis size (2 mm / sqrt(3)). The ramps' limits make the response depend on
 # the size, so the loop is linearised at each; a run from the offset passes through
 # them all on its way to rest.
 AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
@@ -84,9 +84,10 @@ AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
 
 def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: float | None = None) -> dict:
     """The linear model's k_crit for ``scenario`` (the object resting at ``rest_at``,
-    default C) at each identification amplitude, and the smallest of them (a run from
-    the offset must decay at every size it passes through), with its amplitude and the
-    oscillation period at the margin."""
+    default C) at each identification amplitude (``per_amplitude``; the small-signal one
+    is at DEFAULT_STEP_POSITION), and the smallest of them (a run from the offset passes
+    through every size on its way to rest), with its amplitude and the oscillation
+    period at the margin."""
     from optiguide.analysis.loop_model import loop_model, robot_step_response
 
     configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
