@@ -362,14 +362,15 @@ def _component_pole(sequence, speed):
     return "fitted", radius, period, ar_order, input_order
 
 
-def _window_amplitudes(sequence, cycles_per_window):
-    """RMS of the linearly detrended signal in successive windows, aligned so that the
-    last window ends with the run (a partial window at the start is dropped)."""
-    window_count = len(sequence) // cycles_per_window
-    if window_count == 0:
+def _window_amplitudes(sequence, cycles_per_window, hop=None):
+    """RMS of the linearly detrended signal in windows of ``cycles_per_window`` every
+    ``hop`` cycles (default: back to back), aligned so that the last window ends with
+    the run (a partial window at the start is dropped)."""
+    hop = cycles_per_window if hop is None else hop
+    if len(sequence) < cycles_per_window:
         return np.zeros(0)
-    start = len(sequence) - window_count * cycles_per_window
-    windows = sequence[start:].reshape(window_count, cycles_per_window)
+    starts = np.arange(len(sequence) - cycles_per_window, -1, -hop)[::-1]
+    windows = np.stack([sequence[start:start + cycles_per_window] for start in starts])
     steps = np.arange(cycles_per_window, dtype=float)
     steps -= steps.mean()
     means = windows.mean(axis=1, keepdims=True)
@@ -383,19 +384,9 @@ def _rest_decay(sequence, cycles_per_window, hop):
     amplitudes (RMS of the linearly detrended signal) of windows of ``cycles_per_window``
     every ``hop`` cycles, aligned to the end; without the first window, the log-linear
     fit of the others (or, with two windows, their ratio). (0, 0) when too short."""
-    n = len(sequence)
-    if n < cycles_per_window + hop:
+    if len(sequence) < cycles_per_window + hop:
         return 0.0, 0.0
-    starts = list(range(n - cycles_per_window, -1, -hop))[::-1]
-    steps = np.arange(cycles_per_window, dtype=float)
-    steps -= steps.mean()
-    amplitudes = []
-    for start in starts:
-        window = sequence[start:start + cycles_per_window]
-        centred = window - window.mean()
-        slope = centred @ steps / np.dot(steps, steps)
-        amplitudes.append(float(np.sqrt(np.mean((centred - slope * steps) ** 2))))
-    amplitudes = np.array(amplitudes)
+    amplitudes = _window_amplitudes(sequence, cycles_per_window, hop)
     last = float(amplitudes[-1])
     if last <= 0.0:
         return 0.0, 0.0
