@@ -59,10 +59,7 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
         "runs": [] if found is None else found["runs"],
         "log": lines, "wall_time_s": time.perf_counter() - start,
     }
-    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION
-
-    small = next((a["critical_gain"] for a in model["per_amplitude"]
-                  if abs(a["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12), model["per_amplitude"][0]["critical_gain"])
+    small = model["small_signal_critical_gain"]
     result["model_small_signal_critical_gain"] = small
     if found is not None:
         result["relative_difference"] = found["critical_gain"] / k_model - 1.0

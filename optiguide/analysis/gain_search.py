@@ -85,10 +85,11 @@ AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
 def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: float | None = None) -> dict:
     """The linear model's k_crit for ``scenario`` (the object resting at ``rest_at``,
     default C) at each identification amplitude (``per_amplitude``; the small-signal one
-    is at DEFAULT_STEP_POSITION), and the smallest of them (a run from the offset passes
-    through every size on its way to rest), with its amplitude and the oscillation
-    period at the margin."""
-    from optiguide.analysis.loop_model import loop_model, robot_step_response
+    is at DEFAULT_STEP_POSITION, also returned as ``small_signal_critical_gain``), and the
+    smallest of them (a run from the offset passes through every size on its way to
+    rest), with its amplitude, the oscillation period at the margin and the model's
+    ``cycle_period`` [s]."""
+    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, loop_model, robot_step_response
 
     configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
     per_amplitude = []
@@ -107,4 +108,8 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
         if configured.visual.timing == "per_diode":
             break  # independent of the amplitude
     deciding = min(per_amplitude, key=lambda item: item["critical_gain"])
-    return {**deciding, "per_amplitude": per_amplitude}
+    # per_diode has one entry (its k_crit does not depend on the step).
+    small = next((item for item in per_amplitude if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
+                 per_amplitude[0])
+    return {**deciding, "per_amplitude": per_amplitude, "small_signal_critical_gain": small["critical_gain"],
+            "cycle_period": model.cycle_period}

@@ -409,15 +409,15 @@ def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -
     the 1 mm of the camera's noise band). Returns {"k_crit", "k_crit_range",
     "amplitude_m", "amplitude_rad", "boundary": {angle: [(position, k), ...]}}."""
     from optiguide.analysis.gain_search import model_critical_gain
-    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, critical_gain_with_deadband
+    from optiguide.analysis.loop_model import critical_gain_with_deadband
 
     # Linearised where the program's last rest is (B), where the verdict's noise-free
     # twin judges whether an oscillation outlasts the motion.
-    family = model_critical_gain(scenario, rest_at=scenario.slide.position_b)["per_amplitude"]
-    k_crit = next((item["critical_gain"] for item in family if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
-                  family[0]["critical_gain"])
+    model = model_critical_gain(scenario, rest_at=scenario.slide.position_b)
+    k_crit = model["small_signal_critical_gain"]
+    family = model["per_amplitude"]
     k_range = (min(item["critical_gain"] for item in family), max(item["critical_gain"] for item in family))
-    cycle_period = 0.1
+    cycle_period = model["cycle_period"]
     slide = scenario.slide
     moving = len({slide.position_c, slide.position_b, slide.position_a}) > 1
     speed = max(slide.speed_c_to_b, slide.speed_b_to_a, slide.speed_a_to_b) if moving else 0.0
