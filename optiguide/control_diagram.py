@@ -273,10 +273,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         # Between the camera's result (evaluation_delay after the cycle's end) and the
         # joint record's next latch (one A/D sample after it), before the correction.
         systems["time_consistent_pose"] = TimeConsistentObjectPose(
-            controller_params, camera_config.p_EL, camera_config.samples_per_cycle,
-            camera_config.samples_per_slot, camera_config.first_settled_sample, camera_config.sample_period,
-            camera_config.cycle_duration,
-            offset=0.5 * (camera.evaluation_delay + camera_config.sample_period))
+            controller_params, camera_config, offset=0.5 * (camera.evaluation_delay + camera_config.sample_period))
     for name, system in systems.items():
         builder.AddNamedSystem(name, system)
     s = systems

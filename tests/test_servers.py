@@ -223,12 +223,18 @@ def test_console_over_can_refuses_a_remote_host(no_bus_no_meshcat, tmp_path, cap
     assert captured.out == ""
 
 
-def test_console_over_can_with_allow_remote_operator_warns_naming_the_address(monkeypatch, tmp_path, capsys):
+@pytest.fixture
+def can_side_stopped(monkeypatch):
+    """The console gets past the host check and stops (``_Stop``) where it would open the
+    CAN side: no warm-up, no bus."""
     def can_side(*args, **kwargs):
         raise _Stop
 
     monkeypatch.setattr(hil_run, "warm_up", lambda scenario: None)
     monkeypatch.setattr(hil_run, "real_time_can_side", can_side)
+
+
+def test_console_over_can_with_allow_remote_operator_warns_naming_the_address(can_side_stopped, tmp_path, capsys):
     with pytest.raises(_Stop):
         main(["console", "--scenario", str(STATIONARY), "--out", str(tmp_path), "--interface", "virtual",
               "--host", "0.0.0.0", "--allow-remote-operator"])
@@ -237,12 +243,7 @@ def test_console_over_can_with_allow_remote_operator_warns_naming_the_address(mo
 
 
 @pytest.mark.parametrize("host", [None, "127.0.0.1", "localhost", "::1"])
-def test_console_over_can_on_loopback_needs_no_flag(monkeypatch, tmp_path, capsys, host):
-    def can_side(*args, **kwargs):
-        raise _Stop
-
-    monkeypatch.setattr(hil_run, "warm_up", lambda scenario: None)
-    monkeypatch.setattr(hil_run, "real_time_can_side", can_side)
+def test_console_over_can_on_loopback_needs_no_flag(can_side_stopped, tmp_path, capsys, host):
     with pytest.raises(_Stop):
         main(["console", "--scenario", str(STATIONARY), "--out", str(tmp_path), "--interface", "virtual",
               *(["--host", host] if host else [])])

@@ -338,16 +338,11 @@ class TimeConsistentObjectPose(LeafSystem):
     Output object_pose_measured (6): X_BO,meas as a 6-vector (NaN before the first fit)
     """
 
-    def __init__(self, params: DHParameters, p_EL: np.ndarray, samples_per_cycle: int, samples_per_slot: int,
-                 first_settled_sample: int, sample_period: float, cycle_duration: float, offset: float):
+    def __init__(self, params: DHParameters, camera_config, offset: float):
         super().__init__()
         self._params = params
-        self._p_EL = np.array(p_EL, dtype=float)
-        self._samples_per_cycle = int(samples_per_cycle)
-        self._samples_per_slot = int(samples_per_slot)
-        self._first_settled = int(first_settled_sample)
-        self._sample_period = float(sample_period)
-        record = self._samples_per_cycle + 1
+        self._camera = camera_config  # StereoCameraConfig: diodes, slot timing, settling
+        record = camera_config.samples_per_cycle + 1
         self._points = self.DeclareVectorInputPort("diode_points", 12)
         self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
         self._record = self.DeclareVectorInputPort("position_measured_record", record * 7)
@@ -355,7 +350,7 @@ class TimeConsistentObjectPose(LeafSystem):
         # X_BO,meas: rotation row-major (9), translation (3); valid flag; the cycle fitted.
         initial = np.r_[np.eye(3).ravel(), np.zeros(3), 0.0, -1.0]
         self._state = self.DeclareDiscreteState(initial)
-        self.DeclarePeriodicDiscreteUpdateEvent(cycle_duration, offset, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.cycle_duration, offset, self._update)
         state = {self.discrete_state_ticket(self._state)}
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_OE,
@@ -368,12 +363,14 @@ class TimeConsistentObjectPose(LeafSystem):
         cycle = int(round(self._cycle.Eval(context)[0]))
         # The record's newest sample must be this cycle's end instant, else the camera's
         # result is not the cycle that just ended (none yet, or a skipped one).
-        newest = int(np.floor(context.get_time() / self._sample_period + 1e-9))
-        if cycle < 0 or newest != (cycle + 1) * self._samples_per_cycle:
+        camera = self._camera
+        newest = int(np.floor(context.get_time() / camera.sample_period + 1e-9))
+        if cycle < 0 or newest != (cycle + 1) * camera.samples_per_cycle:
             state[12] = 0.0
             return
         Q = self._record.Eval(context).reshape(-1, 7)[:-1]
-        p_BL = diode_positions_in_base(Q, self._p_EL, self._params, self._samples_per_slot, self._first_settled)
+        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
+                                       camera.first_settled_sample)
         X_BO = object_pose_from_diodes(self._points.Eval(context).reshape(4, 3), p_BL)
         if X_BO is None:
             state[12] = 0.0
