@@ -279,13 +279,17 @@ def _console(arguments) -> int:
         return 2
 
 
+SCENARIO_HELP = ("a scenario YAML file, or the name of a packaged one (experiment1, stationary, ...: "
+                 "the seed's diagrams/*.yaml)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     simulate = commands.add_parser(
         "simulate", help="run a scenario headless and write plots, signals and a summary"
     )
-    simulate.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    simulate.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     simulate.add_argument("--out", required=True, help="output directory")
     simulate.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -301,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     preview = commands.add_parser(
         "preview", help="open loop: the scenario's EE path through IK -> FK and the simulated cell"
     )
-    preview.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    preview.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     preview.add_argument("--out", required=True, help="output directory")
     preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     preview.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -336,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = commands.add_parser(
         "sweep", help="stability sweep over gain and deadband: parallel, resumable, with maps"
     )
-    sweep.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    sweep.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     sweep.add_argument("--out", required=True,
                        help="output directory; re-running into it skips the runs already recorded")
     sweep.add_argument("--gain", metavar="START:STOP:N", help="gains k (default: the scenario's)")
@@ -396,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     console.set_defaults(handler=_console)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
-    render.add_argument("--scenario", default="diagrams/experiment1.yaml")
+    render.add_argument("--scenario", default="experiment1", help=SCENARIO_HELP)
     render.add_argument("--out", default="diagrams")
     render.set_defaults(handler=_render_diagrams)
     return parser

@@ -316,10 +316,14 @@ def _require(condition: bool, key: str, message: str) -> None:
 def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
     """Reads a scenario file, applies ``FIELD=VALUE`` overrides (dotted field paths,
     VALUE in YAML syntax, e.g. ``slide.dwell=1.5`` or ``controller.d=[...]``), and
-    validates the result."""
-    path = Path(filename)
-    if not path.is_file():
-        raise ScenarioError(f"scenario file {path} does not exist")
+    validates the result. ``filename`` is a path or the name of a packaged scenario
+    (``experiment1``, :func:`optiguide.resources.resolve_scenario`)."""
+    from optiguide.resources import resolve_scenario
+
+    try:
+        path = resolve_scenario(filename)
+    except FileNotFoundError as error:
+        raise ScenarioError(str(error)) from None
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except (RuntimeError, ValueError) as error:

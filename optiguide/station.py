@@ -57,6 +57,7 @@ from optiguide import _kernels
 from optiguide.kinematics import AMTEC_R7, forward_kinematics
 from optiguide.powercube.driver import StartupRefused
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.resources import MODELS_PACKAGE_NAME, models_directory
 from optiguide.scenario import Scenario
 from optiguide.slide import SlideTrajectory, experiment_program
 from optiguide.systems.powercube_model import PowerCubeRampModel
@@ -64,7 +65,6 @@ from optiguide.systems.sample_record import sample_record
 from optiguide.systems.stereo_camera import POSE_SAMPLE_SIZE, pose_samples_from_vector
 from optiguide.systems.slide_program import slide_program_source
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
 NUM_JOINTS = 7
 # Joint PD gains of the modules' position loop [N m/rad, N m s/rad] (modelling choice:
 # stiff enough that the joints follow the ramp within 1 % of its speed and settle far
@@ -142,8 +142,9 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     )
     plant.set_name("plant")
     parser = Parser(plant)
-    robot = parser.AddModels(str(MODELS / "amtec_r7.urdf"))[0]
-    slide = parser.AddModels(str(MODELS / "slide.urdf"))[0]
+    parser.package_map().AddPackageXml(str(models_directory() / "package.xml"))
+    robot = parser.AddModels(url=f"package://{MODELS_PACKAGE_NAME}/amtec_r7.urdf")[0]
+    slide = parser.AddModels(url=f"package://{MODELS_PACKAGE_NAME}/slide.urdf")[0]
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
 
     # The cell is built around the true arm's home pose (the plant keeps Table 5.1).

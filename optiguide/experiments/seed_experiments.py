@@ -12,9 +12,9 @@ import json
 import multiprocessing
 from pathlib import Path
 
+from optiguide.resources import scenarios_directory
 from optiguide.scenario import load_scenario
 
-DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 TIMINGS = ("seed", "per_diode")
 DEFAULT_SEEDS = 5
 
@@ -39,7 +39,7 @@ class ExperimentsError(ValueError):
 
 
 def _scenario(name: str, timing: str, seed: int, overrides=()):
-    scenario = load_scenario(DIAGRAMS / f"{name}.yaml", overrides)
+    scenario = load_scenario(scenarios_directory() / f"{name}.yaml", overrides)
     return dataclasses.replace(
         scenario, visual=dataclasses.replace(scenario.visual, timing=timing),
         camera=dataclasses.replace(scenario.camera, seed=scenario.camera.seed + seed)).validate()
