@@ -1,63 +1,26 @@
-"""The console page in headless Chromium (Debian's ``chromium``): load it, click Halt in
-Meshcat's control panel as an operator would, see the robot stop, and keep a screenshot
-(``results/console_halt.png``). Skipped where no Chromium is installed
-(``apt-get install chromium``). Chromium is driven over its DevTools protocol with
-tornado's websocket client (a test dependency through Dask)."""
+"""The console page in headless Chromium: load it, click Halt in Meshcat's control panel
+as an operator would, see the robot stop, and keep a screenshot (under the test's
+tmp_path). Needs Debian's ``chromium`` (tests/chromium.py: skipped without it, failed
+under CI)."""
 
 import base64
-import json
-import shutil
-import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
 
+from chromium import launch, require_chromium
 from optiguide.experiments.console_run import Console
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
 
 
-class DevTools:
-    """A minimal DevTools-protocol client: one page, commands in order."""
-
-    def __init__(self, websocket_url: str):
-        from tornado.ioloop import IOLoop
-        from tornado.websocket import websocket_connect
-
-        self._loop = IOLoop()
-        self._connection = self._loop.run_sync(lambda: websocket_connect(websocket_url), timeout=20)
-        self._next = 0
-
-    def call(self, method: str, **params):
-        self._next += 1
-        identifier = self._next
-
-        async def exchange():
-            await self._connection.write_message(json.dumps({"id": identifier, "method": method, "params": params}))
-            while True:
-                reply = json.loads(await self._connection.read_message())
-                if reply.get("id") == identifier:
-                    return reply
-
-        reply = self._loop.run_sync(exchange, timeout=30)
-        if "error" in reply:
-            raise RuntimeError(f"{method}: {reply['error']}")
-        return reply["result"]
-
-    def evaluate(self, expression: str):
-        return self.call("Runtime.evaluate", expression=expression, returnByValue=True)["result"].get("value")
-
-    def close(self):
-        self._connection.close()
-        self._loop.close()
+@pytest.fixture(autouse=True)
+def _chromium():
+    require_chromium()
 
 
 # Finds the control-panel element labelled exactly ``name`` and clicks it (Meshcat's
@@ -72,40 +35,11 @@ CLICK = """(() => {{
 }})()"""
 
 
-def _launch(url: str, profile: Path) -> tuple[subprocess.Popen, DevTools]:
-    process = subprocess.Popen(
-        [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={profile}", "--remote-debugging-port=0", "--window-size=1280,900", url],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    port_file = profile / "DevToolsActivePort"
-    deadline = time.monotonic() + 30
-    while not port_file.exists() or not port_file.read_text().strip():
-        if time.monotonic() > deadline or process.poll() is not None:
-            process.kill()
-            pytest.fail("Chromium did not open its DevTools port")
-        time.sleep(0.1)
-    try:
-        port = int(port_file.read_text().split()[0])
-        while True:
-            targets = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=5).read())
-            pages = [t for t in targets if t.get("type") == "page"]
-            if pages:
-                return process, DevTools(pages[0]["webSocketDebuggerUrl"])
-            if time.monotonic() > deadline:
-                pytest.fail("Chromium opened no page")
-            time.sleep(0.1)
-    except BaseException:
-        process.kill()
-        process.wait(timeout=10)
-        raise
-
-
 def test_clicking_halt_in_the_browser_stops_the_robot(tmp_path):
     scenario = load_scenario(REPOSITORY / "diagrams" / "stationary.yaml", ["duration=0"])
     console = Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None)
     console.advance(0.5)
-    process, browser = _launch(console.meshcat.web_url(), tmp_path / "chromium")
+    process, browser = launch(console.meshcat.web_url(), tmp_path / "chromium")
     try:
         deadline = time.monotonic() + 30
         while not browser.evaluate(CLICK.format(name="Mode: Hand").replace(".click();", ";")):
@@ -139,8 +73,7 @@ def test_clicking_halt_in_the_browser_stops_the_robot(tmp_path):
                                    err_msg="the robot stays where Halt caught it")
         browser.evaluate(CLICK.format(name="Open Controls"))  # show the panel in the picture
         time.sleep(0.3)
-        screenshot = REPOSITORY / "results" / "console_halt.png"
-        screenshot.parent.mkdir(exist_ok=True)
+        screenshot = tmp_path / "console_halt.png"
         data = browser.call("Page.captureScreenshot", format="png")["data"]
         screenshot.write_bytes(base64.b64decode(data))
         assert screenshot.stat().st_size > 10_000
