@@ -198,9 +198,8 @@ def _sweep(arguments) -> int:
                      if arguments.deadband_position else [scenario.visual.deadband_position])
         angles = (parse_range(arguments.deadband_angle, "deadband-angle")
                   if arguments.deadband_angle else [scenario.visual.deadband_angle])
-        if arguments.seeds < 1:
-            raise SweepError(f"--seeds must be >= 1, got {arguments.seeds}")
         seeds = [scenario.camera.seed + i for i in range(arguments.seeds)]
+        _check_grid(scenario, gains, positions, angles)
         points = make_grid(gains, positions, angles, seeds)
         out = Path(arguments.out)
         summary = run_sweep(scenario, points, out, workers=arguments.workers,
@@ -223,6 +222,21 @@ def _sweep(arguments) -> int:
           f"{len(rows) - len(ok)} failed; {summary['wall_time_s']:.1f} s")
     print(f"  wrote results.csv, {', '.join(maps)} and {report.name} to {out}")
     return 1 if summary["lost"] else 0
+
+
+def _check_grid(scenario, gains, positions, angles) -> None:
+    """Every grid value is one the scenario accepts (k > 0, deadbands >= 0), before any run."""
+    import dataclasses
+
+    from optiguide.scenario import ScenarioError
+
+    for option, field, values in (("--gain", "gain", gains), ("--deadband-position", "deadband_position", positions),
+                                  ("--deadband-angle", "deadband_angle", angles)):
+        for value in values:
+            try:
+                dataclasses.replace(scenario, visual=dataclasses.replace(scenario.visual, **{field: value})).validate()
+            except ScenarioError as error:
+                raise ScenarioError(f"{option} value {value:g}: {error}") from None
 
 
 def _hil(arguments) -> int:
@@ -283,8 +297,54 @@ SCENARIO_HELP = ("a scenario YAML file, or the name of a packaged one (experimen
                  "the seed's diagrams/*.yaml)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line (the usage is one --help away)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _count(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _writable_directory(out: str) -> None:
+    """Creates ``out`` and checks a file can be written there, before any long run: an
+    unwritable --out must not surface as a traceback after the simulation."""
+    import tempfile
+
+    try:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as error:
+        raise _UsageError(f"--out {out}: cannot write there ({error.strerror or error})") from None
+
+
+class _UsageError(Exception):
+    """Bad input found by the command line itself (exit code 2)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="optiguide", description=__doc__)
+    parser = _Parser(prog="optiguide", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     simulate = commands.add_parser(
         "simulate", help="run a scenario headless and write plots, signals and a summary"
@@ -320,9 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
                              help="run only this scenario (repeatable)")
     experiments.add_argument("--timings", nargs="+", default=["seed", "per_diode"],
                              help="visual.timing values to run each scenario with (default: both)")
-    experiments.add_argument("--seeds", type=int, default=5,
+    experiments.add_argument("--seeds", type=_count, default=5,
                              help="camera noise seeds per scenario and timing (default 5)")
-    experiments.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    experiments.add_argument("--workers", type=_count, default=2, help="local worker processes (default 2)")
     experiments.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                              help="override a field of every scenario (repeatable)")
     experiments.add_argument("--quiet", action="store_true")
@@ -334,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--out", required=True, help="output directory")
     calibrate.add_argument("--noise", choices=["default", "off", "quantised"], default="default")
     calibrate.add_argument("--seed", type=int, default=0)
-    calibrate.add_argument("--repeats", type=int, default=5, help="runs with seeds seed..seed+N-1")
+    calibrate.add_argument("--repeats", type=_count, default=5, help="runs with seeds seed..seed+N-1")
     calibrate.add_argument("--quiet", action="store_true")
     calibrate.set_defaults(handler=_calibrate)
     sweep = commands.add_parser(
@@ -348,8 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="deadband on positions, m or with a unit: 0:2mm:5 (default: the scenario's)")
     sweep.add_argument("--deadband-angle", metavar="START:STOP:N",
                        help="deadband on angles, rad or with a unit: 0:2deg:5 (default: the scenario's)")
-    sweep.add_argument("--seeds", type=int, default=1, help="camera noise seeds per grid point")
-    sweep.add_argument("--workers", type=int, default=1, help="parallel runs (local processes or Dask workers)")
+    sweep.add_argument("--seeds", type=_count, default=1, help="camera noise seeds per grid point")
+    sweep.add_argument("--workers", type=_count, default=1, help="parallel runs (local processes or Dask workers)")
     sweep.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="a Dask scheduler address, or 'local' for a Dask LocalCluster")
     sweep.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -368,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--bitrate", type=int, default=None, help="bit rate [bit/s] (default: the scenario's)")
     hil.add_argument("--stepped", action="store_true",
                      help="run on the simulation's clock instead of real time (emulator only; deterministic)")
-    hil.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the scenario's)")
+    hil.add_argument("--duration", type=_positive, default=None, help="simulated time [s] (default: the scenario's)")
     hil.add_argument("--fault", action="append", default=[], metavar="KIND[:MODULE][@TIME][+DELAY]",
                      help="inject a fault (emulator): drop_replies, late_replies, error, halt (each naming a "
                           "module), send_raises; e.g. error:4@3.0 (repeatable)")
@@ -387,7 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="simulated (the cell), or a python-can interface for the CAN robot block: "
                               "virtual (the module emulator), socketcan, pcan, ...")
     console.add_argument("--channel", default=None, help="CAN channel (with --interface)")
-    console.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: until Ctrl-C)")
+    console.add_argument("--duration", type=_positive, default=None, help="simulated time [s] (default: until Ctrl-C)")
     console.add_argument("--realtime-rate", type=float, default=1.0)
     console.add_argument("--host", default=None, metavar="ADDRESS",
                          help="address to serve the console's Meshcat page on (default: localhost, this "
@@ -411,9 +471,12 @@ def main(argv: list[str] | None = None) -> int:
 
     arguments = build_parser().parse_args(argv)
     try:
+        if getattr(arguments, "out", None):
+            _writable_directory(arguments.out)
         return arguments.handler(arguments)
-    except ScenarioError as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
+    except (ScenarioError, _UsageError) as error:
+        # One line: a multi-line message (e.g. YAML's caret) is folded.
+        print(f"optiguide: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
 
 

@@ -1,0 +1,66 @@
+"""Every subcommand's bad input ends in one clear line on stderr and exit code 2, with no
+traceback and before any long run (issue 16). ``main`` runs in-process: each case must
+be refused within a few seconds, which also shows nothing was simulated first."""
+
+import time
+
+import pytest
+
+from optiguide.cli import main
+
+# (arguments, a fragment the one line must contain); "{out}" is a writable folder.
+CASES = [
+    ("simulate --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("simulate --scenario diagrams/nope.yaml --out {out}", "does not exist"),
+    ("simulate --scenario experiment1 --set visual.gainz=1 --out {out}", "gainz"),
+    ("simulate --scenario experiment1 --set visual.gain=[ --out {out}", "not valid YAML"),
+    ("simulate --scenario experiment1 --set visual.gain=-1 --out {out}", "must be > 0"),
+    ("simulate --scenario experiment1 --set novalue --out {out}", "FIELD=VALUE"),
+    ("simulate --scenario experiment1 --out /proc/optiguide/r", "cannot write there"),
+    ("simulate --scenario experiment1 --out {out} --bogus", "unrecognized arguments"),
+    ("preview --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("preview --scenario experiment1 --out /proc/optiguide/r", "cannot write there"),
+    ("experiments --only experiment_1 --out {out}", "unknown experiment 'experiment_1'"),
+    ("experiments --seeds 0 --out {out}", "--seeds: must be >= 1"),
+    ("experiments --workers 0 --out {out}", "--workers: must be >= 1"),
+    ("experiments --timings fast --out {out}", "timings must be among"),
+    ("experiments --set visual.gain=0 --out {out}", "must be > 0"),
+    ("calibrate --repeats 0 --out {out}", "--repeats: must be >= 1"),
+    ("calibrate --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("calibrate --noise loud --out {out}", "invalid choice"),
+    ("calibrate --out /proc/optiguide/r", "cannot write there"),
+    ("sweep --scenario experiment1 --gain 1:0:3 --out {out}", "--gain value 0"),
+    ("sweep --scenario experiment1 --gain abc --out {out}", "not a number"),
+    ("sweep --scenario experiment1 --gain 0.5:1:0 --out {out}", "N must be >= 1"),
+    ("sweep --scenario experiment1 --deadband-position=-1mm --out {out}", "--deadband-position value"),
+    ("sweep --scenario experiment1 --seeds 0 --out {out}", "--seeds: must be >= 1"),
+    ("sweep --scenario experiment1 --workers 0 --out {out}", "--workers: must be >= 1"),
+    ("hil --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("hil --scenario experiment1 --fault bogus --out {out}", "unknown fault 'bogus'"),
+    ("hil --scenario experiment1 --duration -1 --out {out}", "--duration: must be a finite number > 0"),
+    ("hil --scenario experiment1 --bitrate fast --out {out}", "invalid int value"),
+    ("console --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("console --scenario stationary --interface virtual --host 0.0.0.0 --out {out}", "--allow-remote-operator"),
+    ("console --scenario stationary --duration 0 --out {out}", "--duration: must be a finite number > 0"),
+    ("render-diagrams --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("render-diagrams --out /proc/optiguide/r", "cannot write there"),
+    ("nosuchcommand", "invalid choice"),
+]
+
+
+@pytest.mark.parametrize("command, fragment", CASES, ids=[case[0].split(" --out")[0] for case in CASES])
+def test_bad_input_gives_one_line_and_exit_code_2(command, fragment, tmp_path, capsys):
+    argv = command.format(out=tmp_path / "out").split()
+    start = time.perf_counter()
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    elapsed = time.perf_counter() - start
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert code == 2, (code, captured.err)
+    assert len(lines) == 1, captured.err
+    assert "Traceback" not in captured.err and fragment in lines[0], lines[0]
+    assert lines[0].startswith("optiguide"), lines[0]
+    assert elapsed < 20.0, f"refused only after {elapsed:.1f} s: something ran first"
