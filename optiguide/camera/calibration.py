@@ -68,17 +68,26 @@ object, so it is not reused.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from optiguide.camera.calibration_plan import (
+    ExpectedPrecision,
+    adc_floor,
+    chip_covariance_per_cycle,
+    expected_precision,
+    noise_free,
+)
 from optiguide.camera.optics import Intrinsics, project, undistort
 from optiguide.camera.pose_estimation import triangulate
 from optiguide.camera.stereo_camera import (
     NUM_CAMERAS,
     NUM_DIODES,
     NUM_SLOTS,
+    PAUSE_SLOT,
     StereoCameraConfig,
     accumulate_samples,
     process_cycle,
@@ -95,6 +104,8 @@ K2_SIGNIFICANCE = 5.0
 # A slot whose mean sum signal S reaches this [V] is saturated (OT-301 clips at 10 V),
 # and its diode's chip point is not used.
 SATURATION_VOLTS = 9.95
+# Where the IKP's trajectory points go along their rays (IntrinsicDesign).
+TRAJECTORY_PLACEMENTS = ("depth", "common", "signal")
 # Depths closer than this [m] count as equal when checking a design.
 DEPTH_RESOLUTION = 1e-4
 
@@ -208,6 +219,25 @@ def flip_about_diode(X_OE: np.ndarray, p_E: np.ndarray) -> np.ndarray:
     return X_OE @ X_flip
 
 
+# --- The calibration's camera ------------------------------------------------------
+
+# **Decision (issue 18), the calibration's settling time [s].** The loop's camera skips
+# 4 ms of each slot; the calibration, standing still, skips 10 ms: the afterglow of the
+# diode before (0.3 at switch-off, 1.5 ms) has then fallen to 4e-4, so the pause slot
+# holds the background alone (eq. 6.15 is exact for it) and L3's afterglow is gone from
+# L4's slot. Measured without noise over the IKP (k2 held at 0; the ideal camera gives
+# +0.90 / +1.04 % from holding k2 alone): 4 ms gives k1 +8.7 / +10.2 % (camera 1 / 2),
+# 10 ms +0.71 / +1.06 %; with k2 fitted, 10 ms leaves c_y +0.3 %, f and t < 0.01 %. The
+# cost: 10 instead of 16 samples per slot, 1.26x the noise of a cycle.
+CALIBRATION_SETTLING_TIME = 0.010
+
+
+def calibration_camera(config: StereoCameraConfig,
+                       settling_time: float = CALIBRATION_SETTLING_TIME) -> StereoCameraConfig:
+    """The camera as the calibration reads it: the same light, a longer settling time."""
+    return dataclasses.replace(config, settling_time=settling_time)
+
+
 # --- Measurements through the camera model --------------------------------------------
 
 class CameraCycles:
@@ -219,10 +249,15 @@ class CameraCycles:
     caller's generator.
     """
 
-    def __init__(self, config: StereoCameraConfig, rng: np.random.Generator):
+    def __init__(self, config: StereoCameraConfig, rng: np.random.Generator,
+                 noise_config: StereoCameraConfig | None = None):
         self.config = config
         self.rng = rng
         self.cycles_run = 0
+        # The camera whose noise levels the predicted covariances use: the camera itself,
+        # or, for a plan run on its noise-free twin (calibration_plan.noise_free), the
+        # real one.
+        self.noise_config = noise_config or config
 
     def cycle(self, X_OE: np.ndarray):
         """One 100 ms cycle with the EE at X_OE: the CycleResult of process_cycle."""
@@ -238,12 +273,18 @@ class CameraCycles:
     def measure(self, poses, cycles: int) -> "Measurement":
         """``cycles`` cycles at each of the EE poses ``poses``, all cycles pooled."""
         points, valid = [], np.ones((NUM_CAMERAS, NUM_DIODES), dtype=bool)
+        predicted = np.zeros((NUM_CAMERAS, NUM_DIODES, 2, 2))
+        signal = np.zeros((NUM_CAMERAS, NUM_DIODES))
+        lit_sum = np.zeros((NUM_CAMERAS, NUM_DIODES))
         for X_OE in poses:
             for _ in range(cycles):
                 result = self.cycle(X_OE)
                 valid &= result.diode_valid
                 valid &= result.raw[:, :NUM_DIODES, 2] < SATURATION_VOLTS
                 points.append(np.where(result.diode_valid[..., None], result.corrected, 0.0))
+                predicted += chip_covariance_per_cycle(result.raw, self.noise_config)
+                signal += result.raw[:, :NUM_DIODES, 2] - result.raw[:, PAUSE_SLOT, None, 2]
+                lit_sum += result.raw[:, :NUM_DIODES, 2]
         points = np.array(points)
         n = len(points)
         mean = points.mean(axis=0)
@@ -251,19 +292,16 @@ class CameraCycles:
         if n > 1:
             deviation = points - mean
             covariance = np.einsum("nkdi,nkdj->kdij", deviation, deviation) / (n - 1) / n
-        covariance += self.floor**2 * np.eye(2)
-        return Measurement(mean, valid, covariance)
+        floor = self.floor**2 * np.eye(2)
+        return Measurement(mean, valid, covariance + floor, predicted / n**2 + floor, signal / n,
+                           lit_sum / n)
 
     @property
     def floor(self) -> float:
         """Standard error [m] a chip coordinate keeps however many cycles are averaged:
         the A/D step over sqrt(12) (a deterministic rounding when nothing else is
         noisy), or 1 pm without quantisation."""
-        bits = self.config.psd.adc_bits
-        if bits <= 0:
-            return 1e-12
-        step = self.config.psd.active_length / 2.0**bits  # 2 x 10 V / 2^bits, in metres
-        return step / math.sqrt(12.0)
+        return adc_floor(self.config)
 
 
 @dataclass
@@ -272,11 +310,17 @@ class Measurement:
     [m], whether every cycle saw the diode without saturating its sum signal (2, 4), and
     the covariance of the mean (2, 4, 2, 2) [m^2] from the cycles' scatter (plus
     CameraCycles.floor^2 on the diagonal). At the chip's corners the noise is mostly
-    radial: eq. 6.15 scales the whole radius by the sum signals' noise."""
+    radial: eq. 6.15 scales the whole radius by the sum signals' noise. Also the
+    covariance of the mean that the light model predicts from the cycles' slot means
+    (calibration_plan.chip_covariance_per_cycle, same floor), the mean signal
+    S_i - S_0 and the mean lit slot's sum S_i [V] (2, 4)."""
 
     chip: np.ndarray
     valid: np.ndarray
     covariance: np.ndarray
+    predicted_covariance: np.ndarray | None = None
+    signal: np.ndarray | None = None
+    lit_sum: np.ndarray | None = None
 
     @property
     def standard_error(self) -> np.ndarray:
@@ -304,12 +348,19 @@ def cycles_per_orientation(cycles_per_point: int, flip: bool) -> int:
 # --- IKP (§6.3.1) ---------------------------------------------------------------------
 
 def _default_trajectory() -> tuple[tuple[float, float], ...]:
-    # Fig. 6.13: point 0 near the centre, then out to the edges and corners, as fractions
-    # of the chip's half size in sensor coordinates (so the spots stay on the chip
-    # whatever the principal-point offset); the radii from the chip centre are 0.08, 0.3,
-    # 0.55, 0.67, 0.85 and 1.2 half sizes, so both r^2 and r^4 of eq. 6.42 vary.
-    return ((0.05, 0.06), (0.3, 0.0), (0.0, -0.55), (-0.85, 0.0), (0.0, 0.85),
-            (0.85, 0.85), (-0.85, 0.85), (-0.85, -0.85), (0.85, -0.85), (0.6, -0.3))
+    # Fig. 6.13 planned for k1 (calibration_plan): the chip's four corners, the four edge
+    # midpoints and four points halfway out, as fractions of the chip's half size in
+    # sensor coordinates (so the spots stay on the chip whatever the principal-point
+    # offset); radii 0.7, 0.85 and 1.2 half sizes. Points near the centre carry no k1
+    # (its effect grows as r^3) and are left to steps a and b.
+    # **Decision** (the plan at 400 cycles per point, k2 held at 0, camera 1 / 2): corners
+    # at 0.85 half sizes know k1 to 2.9 / 2.8 % but holding k2 at 0 puts +0.93 / +0.99 %
+    # into it (k1 takes up k2 r^2); at 0.75, 3.6 / 3.4 % and +0.74 / +0.80 %; at 0.65,
+    # 4.7 / 4.4 % and +0.58 / +0.63 %. 0.75 keeps that bias below 1 % with a margin
+    # for the light model's own (-0.2 / +0.0 %, measured without noise).
+    return ((0.75, 0.75), (-0.75, 0.75), (-0.75, -0.75), (0.75, -0.75),
+            (0.75, 0.0), (-0.75, 0.0), (0.0, 0.75), (0.0, -0.75),
+            (0.45, 0.45), (-0.45, -0.45), (0.45, -0.45), (-0.45, 0.45))
 
 
 @dataclass(frozen=True)
@@ -331,25 +382,47 @@ class IntrinsicDesign:
     displacement: float = 0.03
     # Eq. 6.40-6.41: depths of the points on the nominal optical axis [m] (seed: five).
     axis_depths: tuple[float, ...] = (0.095, 0.12, 0.145, 0.17, 0.20)
-    # Eq. 6.42-6.44: depth of the 10-point trajectory [m] and its targets on the chip
-    # (sensor coordinates as fractions of the half size).
+    # Eq. 6.42-6.44: the trajectory's targets on the chip (sensor coordinates as
+    # fractions of the half size), and where along each target's ray the diode is put
+    # (``trajectory_placement``): "depth": at ``trajectory_depth`` in front of the camera,
+    # as in the seed (Fig. 6.13); "signal": each at the distance where the sum signal S
+    # of a pilot measurement at that depth scales (1/d^2 along the ray, the flange aimed
+    # at the lens) to ``trajectory_sum_volts``; "common": all at the depth where the
+    # brightest one does. Never nearer than ``trajectory_minimum_distance`` to the lens.
+    # Then each point again at each of ``trajectory_distance_factors`` times that
+    # distance. **Decision** (the plan, calibration_plan, at 200 cycles per point,
+    # camera 1 / 2): "depth" knows k1 to 5.5 / 6.1 % (1 sigma); "signal" alone, 69 / 59 %
+    # (the corners, brighter, are nearer: their depth follows their radius, and t_z's
+    # scale change at a depth mimics k1); "signal" at 1 and 1.5 times, 4.0 / 3.9 % with
+    # f and t_z known 20x better (the pilot's S and the factors break that tie).
     trajectory_depth: float = 0.10
     trajectory_chip_points: tuple[tuple[float, float], ...] = field(
         default_factory=_default_trajectory)
+    trajectory_placement: str = "signal"
+    trajectory_sum_volts: float = 8.0
+    trajectory_minimum_distance: float = 0.060
+    trajectory_distance_factors: tuple[float, ...] = (1.0, 1.5)
     # Camera cycles per position of steps a and b, and of the trajectory (which carries
-    # k1: its whole effect at the trajectory's corners is 53 µm for camera 1, against
-    # ~13 µm of noise per cycle), split over the flange orientations (4 s and 20 s of
-    # standstill); and whether to measure each position in two orientations 180 deg
-    # apart (module docstring).
-    cycles_per_point: int = 40
-    trajectory_cycles_per_point: int = 200
+    # k1), split over the flange orientations; and whether to measure each position in
+    # two orientations 180 deg apart (module docstring). The pilot of a trajectory
+    # point takes ``pilot_cycles`` more.
+    # **Decision** (the plan): 200 and 400 cycles (20 s and 40 s standing still) know
+    # camera 1's c_y (100 µm) to 0.5 µm and k1 to 3.6 % (1 sigma); 40 and 200, to 0.8
+    # µm and 5.1 %.
+    cycles_per_point: int = 200
+    trajectory_cycles_per_point: int = 400
+    pilot_cycles: int = 2
     flip: bool = True
     # Which diode the robot moves (index into p_EL), and whether the flange points its
     # axis at the lens (module docstring) or keeps E's z along -K's z.
     diode: int = CALIBRATION_DIODE
     aim: bool = True
-    # Fit k2 "always", "never" (k2 = 0), or "auto": only if significant (refine_intrinsics).
-    fit_k2: str = "auto"
+    # k2: "never" fitted (held at 0; the default, SPEC §5.5), "always" fitted, or "auto":
+    # only if significant (refine_intrinsics).
+    fit_k2: str = "never"
+    # The k2 [m^-4] the plan assumes when it states the bias that holding k2 at 0 puts
+    # into k1 (the size of Table 6.1's: 1000 and 1200 m^-4).
+    k2_assumed: float = 1000.0
 
     def __post_init__(self):
         _require_depths(self.displacement_depths, 2, "displacement_depths (eq. 6.36)",
@@ -364,9 +437,19 @@ class IntrinsicDesign:
                 "trajectory_chip_points (eq. 6.44) need >= 3 points at >= 3 distances from "
                 "the chip centre: k1 r^2 and k2 r^4 cannot be separated otherwise"
             )
-        if not self.displacement > 0.0 or min(self.cycles_per_point,
+        if not self.displacement > 0.0 or min(self.cycles_per_point, self.pilot_cycles,
                                                 self.trajectory_cycles_per_point) < 1:
             raise ValueError("displacement must be > 0 and the cycles per point >= 1")
+        if self.fit_k2 not in ("auto", "always", "never"):
+            raise ValueError(f"fit_k2 must be 'auto', 'always' or 'never', got {self.fit_k2!r}")
+        if self.trajectory_placement not in TRAJECTORY_PLACEMENTS:
+            raise ValueError(f"trajectory_placement must be one of {TRAJECTORY_PLACEMENTS}, "
+                             f"got {self.trajectory_placement!r}")
+        if not min(self.trajectory_distance_factors, default=0.0) > 0.0:
+            raise ValueError("trajectory_distance_factors must be > 0 (and at least one)")
+        if not (0.0 < self.trajectory_sum_volts < SATURATION_VOLTS):
+            raise ValueError(f"trajectory_sum_volts must lie in (0, {SATURATION_VOLTS}) V (the "
+                             f"sum signal saturates), got {self.trajectory_sum_volts}")
         depths = (*self.displacement_depths, *self.axis_depths, self.trajectory_depth)
         if min(depths) <= 0.0:
             raise ValueError(f"all depths must lie in front of the camera (> 0), got {depths}")
@@ -521,8 +604,19 @@ class IntrinsicResult:
     points: int
     cycles: int
     fit: LevenbergMarquardtResult
-    # False when k2 was not significant and fixed at 0 (refine_intrinsics).
+    # False when k2 was held at 0 (refine_intrinsics).
     k2_fitted: bool = True
+    # The points of the joint fit: rig positions (n, 3) [m], mean chip points (n, 2)
+    # [m], their covariance from the cycles' scatter and as the light model predicts it
+    # (n, 2, 2) [m^2], the cycles spent on each (n,), its step ("a", "b", "c"), and the
+    # mean signal S_i - S_0 [V] (n,).
+    p_W: np.ndarray | None = None
+    chip: np.ndarray | None = None
+    chip_covariance: np.ndarray | None = None
+    predicted_chip_covariance: np.ndarray | None = None
+    point_cycles: np.ndarray | None = None
+    point_steps: tuple = ()
+    signal: np.ndarray | None = None
 
     @property
     def chip_rms(self) -> float:
@@ -572,21 +666,32 @@ def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, de
     say = progress or (lambda message: None)
     first_cycle = cycles.cycles_run
 
-    def measure(points_W, label, cycles_per_point):
-        per_orientation = cycles_per_orientation(cycles_per_point, design.flip)
-        chips, covariances = [], []
+    def measure_one(p_W, label, cycles_per_point, lens_W):
+        X_OE = ikp_rig_pose(X_OK, true_offset, p_W, p_E, lens_W if design.aim else None)
+        m = cycles.measure(diode_poses(X_OE, p_E, design.flip),
+                           cycles_per_orientation(cycles_per_point, design.flip))
+        if not m.valid[camera, diode]:
+            raise ValueError(
+                f"IKP step {label}: camera {camera + 1} does not see the diode (or its "
+                f"sum signal saturates) at rig position {np.round(p_W * 1e3, 2)} mm; "
+                "move the design point into view or further away"
+            )
+        return m
+
+    measured = {"chip": [], "covariance": [], "predicted": [], "cycles": [], "signal": []}
+
+    def measure(points_W, label, cycles_per_point, lens_W):
+        chips = []
         for p_W in points_W:
-            X_OE = ikp_rig_pose(X_OK, true_offset, p_W, p_E, -nominal if design.aim else None)
-            m = cycles.measure(diode_poses(X_OE, p_E, design.flip), per_orientation)
-            if not m.valid[camera, diode]:
-                raise ValueError(
-                    f"IKP step {label}: camera {camera + 1} does not see the diode (or its "
-                    f"sum signal saturates) at rig position {np.round(p_W * 1e3, 2)} mm; "
-                    "move the design point into view or further away"
-                )
+            m = measure_one(p_W, label, cycles_per_point, lens_W)
             chips.append(m.chip[camera, diode])
-            covariances.append(m.covariance[camera, diode])
-        return np.array(chips), np.array(covariances)
+            measured["chip"].append(m.chip[camera, diode])
+            measured["covariance"].append(m.covariance[camera, diode])
+            measured["predicted"].append(m.predicted_covariance[camera, diode])
+            measured["signal"].append(m.signal[camera, diode])
+            measured["cycles"].append((2 if design.flip else 1)
+                                      * cycles_per_orientation(cycles_per_point, design.flip))
+        return np.array(chips)
 
     def nominal_point(q):  # rig coordinates of the nominal camera-frame point q
         return np.asarray(q, dtype=float) - nominal
@@ -602,7 +707,7 @@ def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, de
                 pair_points.append(nominal_point(q))
             pair_depths.append(depth - nominal[2])
     pair_points = np.array(pair_points)
-    pair_chips, pair_covariance = measure(pair_points, "a", design.cycles_per_point)
+    pair_chips = measure(pair_points, "a", design.cycles_per_point, -nominal)
     axes = np.tile([0, 1], len(design.displacement_depths))
     delta_s = np.array([pair_chips[2 * j, axes[j]] - pair_chips[2 * j + 1, axes[j]]
                         for j in range(len(axes))])
@@ -613,41 +718,36 @@ def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, de
 
     # b. Eq. 6.40-6.41: points along the nominal optical axis.
     axis_points = np.array([nominal_point([0.0, 0.0, depth]) for depth in design.axis_depths])
-    axis_chips, axis_covariance = measure(axis_points, "b", design.cycles_per_point)
+    axis_chips = measure(axis_points, "b", design.cycles_per_point, -nominal)
     t_x_b, t_y_b, c_x_b, c_y_b = principal_point_and_offset(axis_points, axis_chips, f_a, t_z_a)
     say(f"  IKP camera {camera + 1}, b (eq. 6.41): c = ({c_x_b * 1e3:.4f}, {c_y_b * 1e3:.4f}) mm, "
         f"t_x, t_y = ({t_x_b * 1e3:.2f}, {t_y_b * 1e3:.2f}) mm from {len(axis_points)} points")
 
-    # c. Eq. 6.42-6.44: the trajectory, aimed with the estimates of a and b.
+    # c. Eq. 6.42-6.44: the trajectory, aimed with the estimates of a and b (the lens at
+    # -offset_ab in W), each point along its target's ray (IntrinsicDesign).
     offset_ab = np.array([t_x_b, t_y_b, t_z_a])
-    depth_w = design.trajectory_depth - nominal[2]
-    half_size = config.intrinsics[camera].half_size
-    trajectory_points = []
-    for u, v in design.trajectory_chip_points:
-        x_s, y_s = u * half_size, v * half_size
-        Z = depth_w + offset_ab[2]
-        trajectory_points.append([(x_s - c_x_b) * Z / f_a - offset_ab[0],
-                                  (y_s - c_y_b) * Z / f_a - offset_ab[1], depth_w])
-    trajectory_points = np.array(trajectory_points)
-    trajectory_chips, trajectory_covariance = measure(trajectory_points, "c",
-                                                  design.trajectory_cycles_per_point)
+    trajectory_points = _trajectory_points(
+        f_a, (c_x_b, c_y_b), offset_ab, config.intrinsics[camera].half_size, design,
+        lambda p_W: measure_one(p_W, "c (pilot)", design.pilot_cycles, -offset_ab), camera)
+    trajectory_chips = measure(trajectory_points, "c", design.trajectory_cycles_per_point, -offset_ab)
     k1_c, k2_c = distortion_linear(trajectory_points, trajectory_chips, f_a, c_x_b, c_y_b, offset_ab)
+    distances = np.linalg.norm(trajectory_points + offset_ab, axis=1)
     say(f"  IKP camera {camera + 1}, c (eq. 6.44): k1 = {k1_c:.3f} m^-2, k2 = {k2_c:.1f} m^-4 "
-        f"from {len(trajectory_points)} trajectory points")
+        f"from {len(trajectory_points)} trajectory points {distances.min() * 1e3:.0f}-"
+        f"{distances.max() * 1e3:.0f} mm from the lens")
 
     # Joint refinement of all eight parameters over all points.
     p_W = np.vstack([pair_points, axis_points, trajectory_points])
-    chip = np.vstack([pair_chips, axis_chips, trajectory_chips])
+    chip = np.array(measured["chip"])
     theta0 = np.array([f_a, c_x_b, c_y_b, k1_c, k2_c, *offset_ab])
-    covariance = np.concatenate([pair_covariance, axis_covariance, trajectory_covariance])
+    covariance = np.array(measured["covariance"])
     fit, k2_fitted, (k2_full, k2_full_error) = refine_intrinsics(p_W, chip, theta0,
                                                                  design.fit_k2, covariance)
     if not k2_fitted:
-        say(f"  IKP camera {camera + 1}: k2 not significant (|k2| < {K2_SIGNIFICANCE:g} "
-            "standard errors), fixed at 0")
+        say(f"  IKP camera {camera + 1}: k2 held at 0 (fit_k2 = {design.fit_k2!r})")
     f, c_x, c_y, k1, k2, t_x, t_y, t_z = fit.x
     intrinsics = Intrinsics(focal_length=f, c_x=c_x, c_y=c_y, k1=k1, k2=k2,
-                            half_size=half_size)
+                            half_size=config.intrinsics[camera].half_size)
     offset = np.array([t_x, t_y, t_z])
     x_s, y_s, _ = project(p_W + offset, intrinsics)
     chip_residuals = np.column_stack([x_s, y_s]) - chip
@@ -657,17 +757,109 @@ def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, de
         "c_k1": k1_c, "c_k2": k2_c,
         "k2_all_eight": k2_full, "k2_all_eight_standard_error": k2_full_error,
     }
+    labels = ["a"] * len(pair_points) + ["b"] * len(axis_points) + ["c"] * len(trajectory_points)
     result = IntrinsicResult(
         camera=camera, intrinsics=intrinsics, offset=offset, steps=steps,
         standard_errors=fit.standard_errors(), chip_residuals=chip_residuals,
         ideal_residuals=fit.residuals, points=len(p_W),
         cycles=cycles.cycles_run - first_cycle, fit=fit,
-        k2_fitted=k2_fitted,
+        k2_fitted=k2_fitted, p_W=p_W, chip=chip, chip_covariance=covariance,
+        predicted_chip_covariance=np.array(measured["predicted"]),
+        point_cycles=np.array(measured["cycles"]), point_steps=tuple(labels),
+        signal=np.array(measured["signal"]),
     )
     say(f"  IKP camera {camera + 1}, joint LM ({fit.iterations} iterations): f = {f * 1e3:.4f} mm, "
-        f"c = ({c_x * 1e3:.4f}, {c_y * 1e3:.4f}) mm, k1 = {k1:.3f}, k2 = {k2:.1f}, "
-        f"chip rms {result.chip_rms * 1e6:.2f} µm")
+        f"c = ({c_x * 1e3:.4f}, {c_y * 1e3:.4f}) mm, k1 = {k1:.3f} ± {result.standard_errors[3]:.3f}, "
+        f"k2 = {k2:.1f}, chip rms {result.chip_rms * 1e6:.2f} µm")
     return result
+
+
+def _trajectory_points(focal_length, principal_point, offset, half_size,
+                       design: IntrinsicDesign, pilot, camera: int) -> np.ndarray:
+    """Rig positions (n, 3) of the trajectory points for the chip targets of
+    ``design.trajectory_chip_points`` (fractions of the half size), with the camera as
+    estimated (f, c, offset): each on its target's ray, at the distance the design's
+    placement says (IntrinsicDesign), then at each of ``trajectory_distance_factors``
+    times it. ``pilot(p_W)`` measures there (a Measurement); the spot's power goes as
+    1/d^2 along the ray, the background stays."""
+    directions = np.array([[(u * half_size - principal_point[0]) / focal_length,
+                            (v * half_size - principal_point[1]) / focal_length, 1.0]
+                           for u, v in design.trajectory_chip_points])
+    q = directions * design.trajectory_depth  # camera-frame points, as estimated
+    if design.trajectory_placement == "depth":
+        scales = np.ones(len(q))
+    else:
+        scales = []
+        for point in q:
+            m = pilot(point - offset)
+            signal = float(m.signal[camera, design.diode])
+            background = float(m.lit_sum[camera, design.diode]) - signal
+            wanted = design.trajectory_sum_volts - background
+            if not wanted > 0.0:
+                raise ValueError(f"trajectory_sum_volts {design.trajectory_sum_volts} V is below "
+                                 f"the background's sum signal {background:.2f} V")
+            scales.append(math.sqrt(signal / wanted))
+        scales = np.array(scales)
+        if design.trajectory_placement == "common":
+            scales = np.full(len(q), scales.max())  # the brightest target sets the depth
+    scales = np.maximum(scales, design.trajectory_minimum_distance / np.linalg.norm(q, axis=1))
+    points = [q * (scales * factor)[:, None] - offset for factor in design.trajectory_distance_factors]
+    return np.vstack(points)
+
+
+@dataclass
+class IntrinsicPlan:
+    """What an IKP design is expected to give before it is run (calibration_plan)."""
+
+    camera: int
+    design: IntrinsicDesign
+    # At the design's cycles per point.
+    expected: ExpectedPrecision
+    # Expected 1-sigma standard error of k1 [m^-2] with the trajectory's cycles per
+    # point set to each of the keys (the other steps as designed).
+    k1_standard_error_by_trajectory_cycles: dict
+    # The planned points' distances from the lens [m] and predicted signals [V] (n,).
+    distances: np.ndarray
+    signal: np.ndarray
+    point_steps: tuple
+
+
+def plan_intrinsic_calibration(config: StereoCameraConfig, camera: int, true_offset,
+                               design: IntrinsicDesign,
+                               trajectory_cycles=(25, 50, 100, 200, 400, 800)) -> IntrinsicPlan:
+    """The design's expected precision (calibration_plan): the IKP run once on the
+    camera's noise-free twin (what a pilot measurement would show: where the points
+    land, their signals), the noise of each point predicted by the light model for the
+    cycles the design spends on it, and the joint fit's Fisher information from that."""
+    twin = noise_free(config)
+    quick = dataclasses.replace(design, cycles_per_point=1, trajectory_cycles_per_point=1,
+                                pilot_cycles=1, fit_k2="always")
+    result = run_intrinsic_calibration(CameraCycles(twin, np.random.default_rng(0), config),
+                                       camera, true_offset, quick)
+    floor = adc_floor(config) ** 2 * np.eye(2)
+    per_cycle = (result.predicted_chip_covariance - adc_floor(twin) ** 2 * np.eye(2)) \
+        * result.point_cycles[:, None, None]
+    orientations = 2 if design.flip else 1
+    steps = np.array(result.point_steps)
+    fit_k2 = design.fit_k2 == "always"
+    theta = result.parameter_vector()
+    if not fit_k2:
+        theta[4] = 0.0
+
+    def precision(trajectory_cycles_per_point):
+        n = np.where(steps == "c",
+                     orientations * cycles_per_orientation(trajectory_cycles_per_point, design.flip),
+                     orientations * cycles_per_orientation(design.cycles_per_point, design.flip))
+        covariance = per_cycle / n[:, None, None] + floor
+        return expected_precision(theta, result.p_W, result.chip, covariance, ikp_jacobian,
+                                  fit_k2, design.k2_assumed)
+
+    sweep = {int(n): float(precision(n).standard_errors[3]) for n in trajectory_cycles}
+    return IntrinsicPlan(
+        camera=camera, design=design, expected=precision(design.trajectory_cycles_per_point),
+        k1_standard_error_by_trajectory_cycles=sweep,
+        distances=np.linalg.norm(result.p_W + result.offset, axis=1), signal=result.signal,
+        point_steps=result.point_steps)
 
 
 # --- OKP (§6.3.2) ---------------------------------------------------------------------
@@ -692,7 +884,10 @@ class ExtrinsicDesign:
     # camera 2, where the sum signal saturates.
     heights: tuple[float, ...] = (0.0,)
     # Cycles per position in the final pass (per camera when aiming) and the coarse one.
-    cycles_per_point: int = 40
+    # **Decision** (issue 18): 200 (20 s per position and camera): with 40 the 3-D
+    # check's max X error came out 0.121 mm (seed 0, against 0.071 mm with the true
+    # parameters and the seed's 0.11 mm).
+    cycles_per_point: int = 200
     coarse_cycles_per_point: int = 4
     flip: bool = True
     aim: bool = True
