@@ -412,6 +412,9 @@ class IntrinsicDesign:
     cycles_per_point: int = 200
     trajectory_cycles_per_point: int = 400
     pilot_cycles: int = 2
+    # Cycles per position of a coarse pass over steps a and b that finds the lens to aim
+    # at (0: aim at the drawing's lens).
+    coarse_cycles_per_point: int = 4
     flip: bool = True
     # Which diode the robot moves (index into p_EL), and whether the flange points its
     # axis at the lens (module docstring) or keeps E's z along -K's z.
@@ -680,11 +683,13 @@ def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, de
 
     measured = {"chip": [], "covariance": [], "predicted": [], "cycles": [], "signal": []}
 
-    def measure(points_W, label, cycles_per_point, lens_W):
+    def measure(points_W, label, cycles_per_point, lens_W, record=True):
         chips = []
         for p_W in points_W:
             m = measure_one(p_W, label, cycles_per_point, lens_W)
             chips.append(m.chip[camera, diode])
+            if not record:
+                continue
             measured["chip"].append(m.chip[camera, diode])
             measured["covariance"].append(m.covariance[camera, diode])
             measured["predicted"].append(m.predicted_covariance[camera, diode])
@@ -707,19 +712,29 @@ def run_intrinsic_calibration(cycles: CameraCycles, camera: int, true_offset, de
                 pair_points.append(nominal_point(q))
             pair_depths.append(depth - nominal[2])
     pair_points = np.array(pair_points)
-    pair_chips = measure(pair_points, "a", design.cycles_per_point, -nominal)
     axes = np.tile([0, 1], len(design.displacement_depths))
-    delta_s = np.array([pair_chips[2 * j, axes[j]] - pair_chips[2 * j + 1, axes[j]]
-                        for j in range(len(axes))])
-    f_a, t_z_a = focal_length_and_depth_offset(
-        pair_depths, np.full(len(axes), design.displacement), delta_s)
+    axis_points = np.array([nominal_point([0.0, 0.0, depth]) for depth in design.axis_depths])
+
+    def steps_a_b(cycles_per_point, lens_W, record):
+        chips = measure(pair_points, "a", cycles_per_point, lens_W, record)
+        delta_s = np.array([chips[2 * j, axes[j]] - chips[2 * j + 1, axes[j]]
+                            for j in range(len(axes))])
+        f, t_z = focal_length_and_depth_offset(
+            pair_depths, np.full(len(axes), design.displacement), delta_s)
+        # b. Eq. 6.40-6.41: points along the nominal optical axis.
+        axis_chips = measure(axis_points, "b", cycles_per_point, lens_W, record)
+        return (f, t_z, *principal_point_and_offset(axis_points, axis_chips, f, t_z))
+
+    # The coarse pass only finds the lens to aim at (module docstring: aimed at the
+    # drawing's lens, 2 mm off, the reflection pulls c_y of camera 1 by 0.5 µm).
+    lens_W = -nominal
+    if design.aim and design.coarse_cycles_per_point > 0:
+        _, t_z_coarse, t_x_coarse, t_y_coarse, _, _ = steps_a_b(design.coarse_cycles_per_point,
+                                                                lens_W, False)
+        lens_W = -np.array([t_x_coarse, t_y_coarse, t_z_coarse])
+    f_a, t_z_a, t_x_b, t_y_b, c_x_b, c_y_b = steps_a_b(design.cycles_per_point, lens_W, True)
     say(f"  IKP camera {camera + 1}, a (eq. 6.36): f = {f_a * 1e3:.4f} mm, t_z = {t_z_a * 1e3:.2f} mm"
         f" from {len(axes)} pairs at {len(design.displacement_depths)} depths")
-
-    # b. Eq. 6.40-6.41: points along the nominal optical axis.
-    axis_points = np.array([nominal_point([0.0, 0.0, depth]) for depth in design.axis_depths])
-    axis_chips = measure(axis_points, "b", design.cycles_per_point, -nominal)
-    t_x_b, t_y_b, c_x_b, c_y_b = principal_point_and_offset(axis_points, axis_chips, f_a, t_z_a)
     say(f"  IKP camera {camera + 1}, b (eq. 6.41): c = ({c_x_b * 1e3:.4f}, {c_y_b * 1e3:.4f}) mm, "
         f"t_x, t_y = ({t_x_b * 1e3:.2f}, {t_y_b * 1e3:.2f}) mm from {len(axis_points)} points")
 
@@ -833,7 +848,8 @@ def plan_intrinsic_calibration(config: StereoCameraConfig, camera: int, true_off
     cycles the design spends on it, and the joint fit's Fisher information from that."""
     twin = noise_free(config)
     quick = dataclasses.replace(design, cycles_per_point=1, trajectory_cycles_per_point=1,
-                                pilot_cycles=1, fit_k2="always")
+                                pilot_cycles=1, coarse_cycles_per_point=min(1, design.coarse_cycles_per_point),
+                                fit_k2="always")
     result = run_intrinsic_calibration(CameraCycles(twin, np.random.default_rng(0), config),
                                        camera, true_offset, quick)
     floor = adc_floor(config) ** 2 * np.eye(2)

@@ -118,7 +118,7 @@ def default_designs(noise: str, fit_k2: bool = False, cycles_per_point: int | No
         ikp, okp, check = IntrinsicDesign(fit_k2=fit), ExtrinsicDesign(), CHECK_CYCLES_PER_POINT
     else:
         ikp = IntrinsicDesign(cycles_per_point=1, trajectory_cycles_per_point=1, pilot_cycles=1,
-                              fit_k2=fit)
+                              coarse_cycles_per_point=1, fit_k2=fit)
         okp, check = ExtrinsicDesign(cycles_per_point=1, coarse_cycles_per_point=1), 1
     changes = {name: value for name, value in (("cycles_per_point", cycles_per_point),
                ("trajectory_cycles_per_point", trajectory_cycles_per_point)) if value is not None}
