@@ -177,11 +177,17 @@ def _render_diagrams(arguments) -> int:
 
 
 def _calibrate(arguments) -> int:
-    from optiguide.experiments.calibration_run import run_calibration
+    from optiguide.experiments.calibration_run import default_designs, run_calibration
 
-    run_calibration(arguments.scenario, arguments.out, noise=arguments.noise, seed=arguments.seed,
-                    repeats=arguments.repeats, progress=not arguments.quiet)
-    print(f"wrote calibration.json and calibration_report.md to {arguments.out}")
+    intrinsic, _, _ = default_designs(arguments.noise, arguments.fit_k2, arguments.cycles_per_point,
+                                      arguments.trajectory_cycles_per_point)
+    summary = run_calibration(arguments.scenario, arguments.out, noise=arguments.noise,
+                              seed=arguments.seed, repeats=arguments.repeats,
+                              intrinsic_design=intrinsic, fit_k2=arguments.fit_k2,
+                              settling_time=arguments.settling_time, plan=not arguments.no_plan,
+                              progress=not arguments.quiet)
+    verdict = "all criteria pass" if summary["targets"]["all_pass"] else "some criteria fail"
+    print(f"wrote calibration.json and report.md to {arguments.out} ({verdict})")
     return 0
 
 
@@ -331,6 +337,15 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--noise", choices=["default", "off", "quantised"], default="default")
     calibrate.add_argument("--seed", type=int, default=0)
     calibrate.add_argument("--repeats", type=int, default=5, help="runs with seeds seed..seed+N-1")
+    calibrate.add_argument("--fit-k2", action="store_true",
+                           help="fit k2 (default: held at 0; the report gives its standard error)")
+    calibrate.add_argument("--cycles-per-point", type=int, default=None,
+                           help="IKP camera cycles per position of steps a-b (default 200)")
+    calibrate.add_argument("--trajectory-cycles-per-point", type=int, default=None,
+                           help="IKP camera cycles per trajectory position (default 400; sets sigma(k1))")
+    calibrate.add_argument("--settling-time", type=float, default=None,
+                           help="calibration camera's settling time [s] (default 0.010)")
+    calibrate.add_argument("--no-plan", action="store_true", help="skip the expected standard errors")
     calibrate.add_argument("--quiet", action="store_true")
     calibrate.set_defaults(handler=_calibrate)
     sweep = commands.add_parser(

@@ -1,23 +1,11 @@
-"""Camera calibration (seed §6.3, SPEC §5.5): the IKP and OKP recover the parameters the
-camera model was given, through the same camera model the closed loop uses.
+"""Camera calibration (seed §6.3, SPEC §5.5, issue 18): the IKP and OKP recover the
+parameters the camera model was given, through the same camera model the closed loop uses.
 
-Targets: noise off, every parameter to 0.1 % (poses to 0.05 mm / 0.01 deg); default
-light model, the seed's 1.2 % and its 3-D reconstruction errors (0.11 / 0.13 / 0.21 mm).
-Where the default light model does not allow 1.2 %, the test asserts what was measured
-over 20 noise seeds and says why (see the module docstring of
-``optiguide.camera.calibration`` and the calibration report):
-
-* k2's whole effect at the trajectory's largest radius is 0.4-0.7 µm, under the chip
-  noise (~13 µm per cycle): it is not determinable and is fixed at 0;
-* k1's whole effect there is 53-77 µm: over 20 seeds k1 came out +6.0 ± 5.8 % (camera
-  1) and +3.8 ± 3.1 % (camera 2), max 14.4 %; the bias is what the light model's
-  systematic errors leave (~1-3 µm at the chip's corners);
-* c_y of camera 1 is only 100 µm, so 1.2 % of it is 1.2 µm, under the noise of the
-  principal point (over 20 seeds std 1.6 µm, max 4.0 µm; camera 2: max 5.5 µm, which is
-  0.7 % of its 800 µm). The test bounds the absolute error instead.
-
-Measured over seeds 0-19 (one run each) besides: f <= 0.53 %, c_x <= 0.50 %, t <= 0.81 %,
-X_OK <= 0.60 mm and <= 0.15 deg, 3-D check max 0.079 / 0.103 / 0.118 mm.
+Targets: noise off, every parameter (k2 included, fitted) to 0.1 % (poses to 0.05 mm /
+0.01 deg); default light model, f, c and t within the seed's 1.2 %, k1 within 2 of its
+standard errors and without bias (< 1 %), the 3-D reconstruction within 0.11 / 0.13 /
+0.21 mm. The 20-seed table is scripts/calibration_seeds.py's (results/); here one seed,
+and the bias from runs without noise (deterministic, so exact).
 """
 
 import dataclasses
@@ -29,18 +17,23 @@ from numpy.testing import assert_array_less
 
 from optiguide.camera.calibration import (
     CALIBRATION_DIODE,
+    IKP_PARAMETERS,
     CameraCycles,
     IntrinsicDesign,
     aimed_rotation,
+    calibration_camera,
     diode_poses,
     focal_length_and_depth_offset,
     ikp_jacobian,
     ikp_residuals,
     ikp_rig_pose,
     numeric_jacobian,
+    plan_intrinsic_calibration,
     principal_point_and_offset,
+    run_intrinsic_calibration,
     solve_camera_pose,
 )
+from optiguide.camera.calibration_plan import noise_free
 from optiguide.camera.optics import TABLE_6_1, project
 from optiguide.camera.psd import PsdConfig
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
@@ -48,89 +41,153 @@ from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
     SEED_RECONSTRUCTION_MM,
     camera_model,
+    default_designs,
+    render_calibration_report,
     run_calibration,
 )
 from optiguide.kinematics import rotation_from_euler
 
-INTRINSICS = ("focal_length", "c_x", "c_y", "k1", "k2", "t_x", "t_y", "t_z")
+JUDGED = ("focal_length", "c_x", "c_y", "t_x", "t_y", "t_z")
+
+
+def _truth(camera):
+    i = TABLE_6_1[camera]
+    return np.array([i.focal_length, i.c_x, i.c_y, i.k1, i.k2, *IKP_RIG_OFFSETS[camera]])
+
+
+def _ikp_errors_without_noise(config, fit_k2):
+    """Relative errors [%] (2, 8) of the IKP of both cameras with ``config``'s light
+    but no Gaussian noise and no A/D: the procedure's deterministic bias."""
+    design = default_designs("off", fit_k2)[0]
+    out = []
+    for k in range(2):
+        result = run_intrinsic_calibration(CameraCycles(noise_free(config), np.random.default_rng(0)),
+                                           k, IKP_RIG_OFFSETS[k], design)
+        out.append((result.parameter_vector() - _truth(k)) / np.abs(_truth(k)) * 100)
+    return np.array(out)
 
 
 @pytest.fixture(scope="module")
 def noise_off(tmp_path_factory):
     return run_calibration(None, tmp_path_factory.mktemp("calibration_off"), noise="off",
-                           repeats=1, progress=False)
+                           fit_k2=True, repeats=1, progress=False)
 
 
 @pytest.fixture(scope="module")
 def default_noise(tmp_path_factory):
     out = tmp_path_factory.mktemp("calibration_default")
-    return out, run_calibration(None, out, noise="default", seed=0, repeats=2, progress=False)
+    return out, run_calibration(None, out, noise="default", seed=0, repeats=1, progress=False)
 
 
 def test_noise_off_recovers_every_parameter(noise_off):
     for camera in noise_off["cameras"]:
-        for name in INTRINSICS:
+        for name in IKP_PARAMETERS:
             p = camera["intrinsics"][name]
-            assert abs(p["relative_error_percent"]) < 0.1, (
+            assert abs(p["relative_error_percent"]) < 0.1 and p["pass"], (
                 f"camera {camera['camera']} {name}: recovered {p['recovered']}, true {p['true']}: "
                 "an ideal camera must give the parameters back")
-        assert camera["k2_fitted"], "without noise k2 is significant and must be fitted"
+        assert camera["k2_fitted"] and camera["intrinsics"]["k2"]["distinguishable_from_zero"]
         e = camera["extrinsics"]
         assert_array_less(np.abs(e["position_error_mm"]), 0.05,
                           err_msg=f"camera {camera['camera']}: X_OK position off by more than 0.05 mm")
         assert e["rotation_error_deg"] < 0.01, f"camera {camera['camera']}: X_OK rotation off"
     for name, errors in noise_off["reconstruction"]["calibration_protocol"].items():
         assert_array_less(errors["max_abs_mm"], 1e-6, err_msg=f"3-D check with {name} parameters")
+    assert noise_off["targets"]["all_pass"]
 
 
-def test_default_noise_intrinsics_within_the_seeds_repeatability_where_observable(default_noise):
+def test_k1_bias_removed_by_the_calibrations_settling_time():
+    """Without noise the estimate is what the procedure converges to. With the loop's 4 ms
+    settling the afterglow (in the pause slot, with the background: eq. 6.15 is exact
+    only for constant light) biased k1 by +9-10 %; with the calibration's 10 ms what is
+    left is the k2 held at 0 (+0.7 / +0.8 % measured with the ideal camera)."""
+    loop, _ = camera_model(None, "default")
+    calibrated = _ikp_errors_without_noise(calibration_camera(loop), False)
+    assert_array_less(np.abs(calibrated[:, 3]), 1.0, err_msg=f"k1 bias [%] per camera: {calibrated[:, 3]}")
+    for name in JUDGED:
+        i = IKP_PARAMETERS.index(name)
+        assert_array_less(np.abs(calibrated[:, i]), 0.1, err_msg=f"{name} bias [%] without noise")
+    short = _ikp_errors_without_noise(loop, False)
+    assert (short[:, 3] > 5.0).all(), f"the loop's 4 ms settling should bias k1 by > 5 %: {short[:, 3]}"
+    # The ideal camera: what is left is the bias of holding k2 at 0, as the plan says.
+    ideal = dataclasses.replace(loop, disturbances=Disturbances.none(), psd=PsdConfig(adc_bits=0))
+    held = _ikp_errors_without_noise(ideal, False)
+    design = default_designs("default")[0]
+    for k in range(2):
+        plan = plan_intrinsic_calibration(calibration_camera(loop), k, IKP_RIG_OFFSETS[k], design)
+        predicted = plan.expected.k2_fixed_bias[3] * TABLE_6_1[k].k2 / design.k2_assumed
+        np.testing.assert_allclose(held[k, 3] / 100 * TABLE_6_1[k].k1, predicted, rtol=0.15,
+                                   err_msg=f"camera {k + 1}: k1 bias of holding k2 at 0, plan vs run")
+
+
+def test_default_noise_one_seed_meets_the_criteria(default_noise):
     _, summary = default_noise
-    # Per camera: the parameters that meet 1.2 % (measured over 20 seeds: f <= 0.53 %,
-    # c_x <= 0.50 %, t <= 0.81 %; camera 2's c_y <= 0.69 %).
-    observable = {1: ("focal_length", "c_x", "t_x", "t_y", "t_z"),
-                  2: ("focal_length", "c_x", "c_y", "t_x", "t_y", "t_z")}
     for camera in summary["cameras"]:
         k = camera["camera"]
-        for name in observable[k]:
+        for name in JUDGED:
             p = camera["intrinsics"][name]
-            assert p["max_relative_error_over_repeats_percent"] <= 1.2, (
-                f"camera {k} {name}: {p['repeats_recovered']} vs true {p['true']}")
-            assert p["repeatability_percent"] <= 1.2, f"camera {k} {name}: repeatability"
-        # Not observable to 1.2 % with this noise (module docstring): what was measured.
+            assert abs(p["relative_error_percent"]) <= 1.2 and p["pass"], (
+                f"camera {k} {name}: {p['recovered']} vs true {p['true']}")
         k1 = camera["intrinsics"]["k1"]
-        assert k1["max_relative_error_over_repeats_percent"] <= 25.0, (
-            f"camera {k} k1 {k1['repeats_recovered']} vs {k1['true']}: beyond the measured "
-            "scatter (max 14 % over 20 seeds)")
-        assert not any(camera["k2_fitted_in_repeats"]), (
-            f"camera {k}: k2 (effect < 1 µm on the chip) must not pass the significance test")
-        assert camera["distortion_at_largest_radius_um"]["k2_term"] < 1.0
-        c_y = camera["intrinsics"]["c_y"]
-        assert abs(c_y["error"]) < 6e-6, (
-            f"camera {k} c_y off by {c_y['error'] * 1e6:.2f} µm (measured: within 5.5 µm)")
-
-
-def test_default_noise_3d_reconstruction_within_the_seeds_errors(default_noise):
-    _, summary = default_noise
+        assert abs(k1["error"]) <= 2.0 * k1["standard_error"] and k1["pass"], (
+            f"camera {k} k1 {k1['recovered']} ± {k1['standard_error']} vs {k1['true']}")
+        # The fit's standard error against the plan's (same design, the light model's
+        # noise): they agree within the scatter of an estimated variance.
+        assert 0.7 < k1["standard_error"] / k1["expected_standard_error"] < 1.4, k1
+        assert not camera["k2_fitted"] and camera["intrinsics"]["k2"]["pass"] is None
     errors = summary["reconstruction"]["calibration_protocol"]["recovered"]["max_abs_mm"]
     assert_array_less(errors, SEED_RECONSTRUCTION_MM,
                       err_msg="max |error| X/Y/Z with the recovered parameters vs the seed's")
-    for camera in summary["cameras"]:
-        e = camera["extrinsics"]
-        # Measured over 20 seeds: <= 0.60 mm, <= 0.15 deg. The OKP pose absorbs the
-        # intrinsics' errors (an error of f and t_z moves the camera along its axis).
-        assert e["position_error_norm_mm"] < 1.0, f"camera {camera['camera']} X_OK position"
-        assert e["rotation_error_deg"] < 0.3, f"camera {camera['camera']} X_OK rotation"
+    assert summary["targets"]["all_pass"]
+
+
+def test_predicted_chip_noise_matches_the_scatter():
+    """The plan's noise model (eq. 6.15 linearised) against 300 cycles at a chip corner,
+    where the pause slot's sum noise makes it large and radial."""
+    loop, _ = camera_model(None, "default")
+    config = calibration_camera(loop)
+    cycles = CameraCycles(config, np.random.default_rng(7))
+    nominal = np.asarray(IntrinsicDesign().nominal_offset)
+    offset = np.asarray(IKP_RIG_OFFSETS[0])
+    p_E = config.p_EL[CALIBRATION_DIODE]
+    X_OE = ikp_rig_pose(config.X_OK[0], offset, np.array([0.07, 0.08, 0.095]) - nominal, p_E, -nominal)
+    measurements = [cycles.measure([X_OE], 1) for _ in range(300)]
+    chips = np.array([m.chip[0, CALIBRATION_DIODE] for m in measurements])
+    scatter = np.sqrt(np.diag(np.cov(chips.T)))
+    predicted = np.sqrt(np.diag(np.mean([m.predicted_covariance[0, CALIBRATION_DIODE]
+                                         for m in measurements], axis=0)))
+    # 300 samples: the standard deviation is known to ~4 %.
+    np.testing.assert_allclose(scatter, predicted, rtol=0.15, err_msg="chip noise [m]: scatter vs light model")
+    assert predicted[1] > 2.0 * predicted[0], "at this corner the noise is mostly along y (radial)"
 
 
 def test_report_and_json_are_written(default_noise):
     out, summary = default_noise
-    assert json.loads((out / "calibration.json").read_text())["cameras"][0]["camera"] == 1
-    report = (out / "calibration_report.md").read_text()
-    for heading in ("layout of Table 6.1", "layout of Table 6.2", "3-D reconstruction", "Verdict"):
+    stored = json.loads((out / "calibration.json").read_text())
+    for name in IKP_PARAMETERS:
+        p = stored["cameras"][0]["intrinsics"][name]
+        for key in ("true", "recovered", "standard_error", "relative_error_percent", "criterion", "pass"):
+            assert key in p, f"calibration.json lacks {key} for {name}"
+    report = (out / "report.md").read_text()
+    assert render_calibration_report(stored) == report, "the report renders from the JSON alone"
+    for heading in ("layout of Table 6.1", "layout of Table 6.2", "3-D reconstruction", "Verdict",
+                    "expected σ(k1)"):
         assert heading in report, f"report lacks '{heading}'"
-    assert "not determinable" in report, "the report must say that k2 was not determined"
+    assert "k2 held at 0" in report
     # Table 6.1's units: f in cm.
     assert "| Brennweite f | cm | 0.98000 |" in report
+
+
+def test_fit_k2_reports_its_standard_error(tmp_path):
+    """--fit-k2 at the default noise: k2's standard error is stated and k2 is not
+    known to worse than its own size (its effect on the chip is < 1 µm)."""
+    design = default_designs("default", True, cycles_per_point=40, trajectory_cycles_per_point=100)[0]
+    summary = run_calibration(None, tmp_path, noise="default", seed=3, repeats=1, progress=False,
+                              intrinsic_design=design, fit_k2=True, plan=False)
+    for camera in summary["cameras"]:
+        k2 = camera["intrinsics"]["k2"]
+        assert camera["k2_fitted"] and k2["standard_error"] > abs(k2["true"]), k2
+    assert "from 0 at 2σ" in (tmp_path / "report.md").read_text()
 
 
 def test_degenerate_design_is_refused():

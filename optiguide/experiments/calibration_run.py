@@ -169,7 +169,7 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
                     repeats: int = 5, *, intrinsic_design: IntrinsicDesign | None = None,
                     extrinsic_design: ExtrinsicDesign | None = None,
                     check_cycles_per_point: int | None = None, fit_k2: bool = False,
-                    settling_time: float = CALIBRATION_SETTLING_TIME, plan: bool = True,
+                    settling_time: float | None = None, plan: bool = True,
                     progress: bool = True) -> dict:
     """Plans the IKP (the expected standard errors), runs IKP + OKP (seed ``seed``), the
     3-D reconstruction check, and IKP + OKP again for seeds seed+1 .. seed+repeats-1 (the
@@ -185,7 +185,8 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     out_dir.mkdir(parents=True, exist_ok=True)
     say = print if progress else (lambda message: None)
     loop_config, X_OE_set = camera_model(scenario, noise)
-    config = calibration_camera(loop_config, settling_time)
+    config = calibration_camera(loop_config, CALIBRATION_SETTLING_TIME if settling_time is None
+                                else settling_time)
     designs = default_designs(noise, fit_k2)
     intrinsic_design = intrinsic_design or designs[0]
     extrinsic_design = extrinsic_design or designs[1]
