@@ -31,23 +31,32 @@ IKP rig of camera 1, 95 mm in front of it, at the trajectory's points, each effe
   in its own slot, is worse: eq. 6.15 subtracts L4's pause-slot afterglow from it, up to
   16 µm, and L4 sits 33 mm nearer the lens, so the flip cannot cancel it.)
 
-Left over: ~1-3 µm from the afterglow and the background together (eq. 6.15 works on
-slot means of ratios, exact only for constant light) and the 0.3 µm steps of the A/D,
-against ~13 µm of noise per cycle. The sum signal saturates nearer than ~88 mm from a
-lens; such measurements are refused (SATURATION_VOLTS).
+Left over at the loop's 4 ms settling: ~1-3 µm from the afterglow and the background
+together (eq. 6.15 works on slot means of ratios, exact only for constant light), which
+biased k1 by +4 to +10 %. **The calibration therefore reads the camera with a 10 ms
+settling time** (CALIBRATION_SETTLING_TIME): the afterglow is gone from the pause slot
+and from L4's slot, and without noise k1 comes out within 0.02 % (k2 fitted). The 0.3 µm
+steps of the A/D stay, against ~15 µm of noise per cycle. The sum signal saturates
+nearer than ~88 mm from a lens on the axis; such measurements are refused
+(SATURATION_VOLTS).
 
 IKP (§6.3.1). The camera looks "perpendicular to the EE" (Fig. 6.10): its axes are
 parallel to the rig frame W in which the robot moves the diode (eq. 6.24 with gamma = 0,
 which the seed also sets by mounting, eq. 6.35), but the offset t, p_K = p_W + t, is
 unknown and estimated with the intrinsics:
 
+0. a coarse pass over the points of a and b (4 cycles each) finds the lens, at which the
+   flange is then aimed (aimed at the drawing's lens, 2 mm off, the reflection pulled
+   camera 1's c_y by +0.66 %);
 a. f and t_z from the relative displacement of pairs of points at known lateral distance
    at >= 2 (seed: 3) known depths, eq. 6.35-6.36 (linear);
 b. t_x, t_y, c_x, c_y from points along the (nominal) optical axis at several depths,
    eq. 6.40-6.41 (linear). **At one depth c_x and f t_x / (z + t_z) both shift the image
    by the same constant and cannot be told apart**: the design needs >= 2 depths (seed:
    5 points at 5 depths n Δz) and is refused otherwise;
-c. k1, k2 from a 10-point trajectory over the whole chip (Fig. 6.13), eq. 6.42-6.44 with
+c. k1, k2 from a trajectory over the chip (Fig. 6.13; planned for k1, IntrinsicDesign and
+   calibration_plan: 12 targets away from the centre, each placed where its sum signal
+   reaches 8 V and again 1.5 times as far), eq. 6.42-6.44 with
    the other parameters fixed (E is quadratic in k1, k2, so its minimum is a linear
    least-squares solve), then a Levenberg-Marquardt refinement of all eight parameters
    (f, c_x, c_y, k1, k2, t_x, t_y, t_z) jointly over all points of a-c, minimising eq.
@@ -225,10 +234,12 @@ def flip_about_diode(X_OE: np.ndarray, p_E: np.ndarray) -> np.ndarray:
 # 4 ms of each slot; the calibration, standing still, skips 10 ms: the afterglow of the
 # diode before (0.3 at switch-off, 1.5 ms) has then fallen to 4e-4, so the pause slot
 # holds the background alone (eq. 6.15 is exact for it) and L3's afterglow is gone from
-# L4's slot. Measured without noise over the IKP (k2 held at 0; the ideal camera gives
-# +0.90 / +1.04 % from holding k2 alone): 4 ms gives k1 +8.7 / +10.2 % (camera 1 / 2),
-# 10 ms +0.71 / +1.06 %; with k2 fitted, 10 ms leaves c_y +0.3 %, f and t < 0.01 %. The
-# cost: 10 instead of 16 samples per slot, 1.26x the noise of a cycle.
+# L4's slot. Measured without noise (Gaussian noise and A/D off, the rest of the light
+# model on) over the default IKP, k1's error camera 1 / 2: 4 ms settling +9.3 / +11.7 %
+# with k2 held at 0 (+22 / +9 % with k2 fitted); 10 ms +0.71 / +0.88 % held, which is the
+# bias of holding k2 at 0 alone (the ideal camera: +0.72 / +0.84 %), and +0.016 / +0.010
+# % with k2 fitted (c_y +0.04 %, f and t < 0.01 %). The cost: 10 instead of 16 samples
+# per slot, 1.26x the noise of a cycle (scripts/calibration_seeds.py, tests).
 CALIBRATION_SETTLING_TIME = 0.010
 
 
@@ -351,13 +362,14 @@ def _default_trajectory() -> tuple[tuple[float, float], ...]:
     # Fig. 6.13 planned for k1 (calibration_plan): the chip's four corners, the four edge
     # midpoints and four points halfway out, as fractions of the chip's half size in
     # sensor coordinates (so the spots stay on the chip whatever the principal-point
-    # offset); radii 0.7, 0.85 and 1.2 half sizes. Points near the centre carry no k1
+    # offset); radii 0.64, 0.75 and 1.06 half sizes. Points near the centre carry no k1
     # (its effect grows as r^3) and are left to steps a and b.
-    # **Decision** (the plan at 400 cycles per point, k2 held at 0, camera 1 / 2): corners
-    # at 0.85 half sizes know k1 to 2.9 / 2.8 % but holding k2 at 0 puts +0.93 / +0.99 %
-    # into it (k1 takes up k2 r^2); at 0.75, 3.6 / 3.4 % and +0.74 / +0.80 %; at 0.65,
-    # 4.7 / 4.4 % and +0.58 / +0.63 %. 0.75 keeps that bias below 1 % with a margin
-    # for the light model's own (-0.2 / +0.0 %, measured without noise).
+    # **Decision** (the plan at 400 cycles per point, k2 held at 0, camera 1 / 2, with the
+    # plan's k2 = 1000 m^-4 scaled to Table 6.1's 1000 / 1200): corners at 0.85 half
+    # sizes know k1 to 2.9 / 2.8 % but holding k2 at 0 puts +0.93 / +0.99 % into it (k1
+    # takes up k2 r^2); at 0.75, 3.6 / 3.4 % and +0.74 / +0.80 %; at 0.65, 4.7 / 4.4 %
+    # and +0.58 / +0.63 %. 0.75 keeps that bias below 1 % (measured without noise:
+    # +0.71 / +0.88 %).
     return ((0.75, 0.75), (-0.75, 0.75), (-0.75, -0.75), (0.75, -0.75),
             (0.75, 0.0), (-0.75, 0.0), (0.0, 0.75), (0.0, -0.75),
             (0.45, 0.45), (-0.45, -0.45), (0.45, -0.45), (-0.45, 0.45))
