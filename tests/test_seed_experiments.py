@@ -2,6 +2,7 @@
 from made-up run summaries (no simulation): seeds combined into one verdict, "marginal"
 when they disagree, agreement counted per timing, every seed's deciding numbers shown."""
 
+import json
 import pytest
 
 from optiguide.experiments.seed_experiments import (
@@ -73,14 +74,19 @@ def test_bad_options_are_refused_before_any_run(tmp_path):
     assert not (tmp_path / "report.md").exists()
 
 
-def test_a_short_experiments_run_end_to_end(tmp_path):
-    """Two scenarios, both timings, two seeds, shortened: files and report written."""
-    results = run_seed_experiments(tmp_path, ["stationary", "stationary_no_deadband"], progress=False,
-                                   seeds=2, workers=1, overrides=("duration=4.0",))
-    assert set(results) == {"stationary", "stationary_no_deadband"}
-    for name in results:
-        for timing in ("seed", "per_diode"):
-            assert results[name][timing]["runs"] == 2
-            assert (tmp_path / name / timing / "summary.json").is_file()
+def test_a_short_experiments_run_end_to_end(tmp_path, capsys):
+    """``optiguide experiments`` as a user runs it: two scenarios, both timings, two
+    seeds, shortened: exit 0, files and report written, the report printed."""
+    from optiguide.cli import main
+
+    code = main(["experiments", "--only", "stationary", "--only", "stationary_no_deadband", "--seeds", "2",
+                 "--workers", "1", "--set", "duration=4.0", "--quiet", "--out", str(tmp_path)])
+    assert code == 0
+    for name in ("stationary", "stationary_no_deadband"):
+        for timing in ("seed", "per_diode"):  # the first seed's run keeps its files
+            assert (tmp_path / name / timing / "summary.json").is_file(), (name, timing)
     text = (tmp_path / "report.md").read_text()
     assert "stationary_no_deadband" in text and "Agreement with the seed" in text
+    assert text.strip() in capsys.readouterr().out
+    results = json.loads((tmp_path / "report.json").read_text())
+    assert all(results[name][timing]["runs"] == 2 for name in results for timing in ("seed", "per_diode"))
