@@ -4,10 +4,14 @@ docs/loop_stability.md).
 
     .venv/bin/python scripts/loop_stability.py [--out results/loop_stability.json]
         [--velocity-percent 25 50 100] [--timings seed per_diode] [--workers 2]
+        [--offset-scale 1.0]
 
 Each simulated k_crit is bisected (to 3 %) between a stable and an unstable gain with
 runs of the object at rest, noise off, deadband 0, the loop started from a 2 mm / 1 deg
-offset (optiguide.analysis.gain_search), judged by the stability verdict.
+offset (optiguide.analysis.gain_search; ``--offset-scale 0.1``: from 0.2 mm / 0.1 deg,
+where the robot's response stays near the small-signal one), judged by the stability
+verdict. The model's k_crit is given where its dominant pole reaches |z| = 1 and where it
+reaches the verdict's 0.97 ("judged"), the value a judged sweep should find.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from pathlib import Path
 import optiguide  # noqa: F401  (thread settings before numpy)
 
 
-def _one(name: str, timing: str, percent: float, tolerance: float, duration: float) -> dict:
+def _one(name: str, timing: str, percent: float, tolerance: float, duration: float, offset_scale: float) -> dict:
     import dataclasses
 
     from optiguide.analysis.gain_search import model_critical_gain, simulated_critical_gain
@@ -37,12 +41,12 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
     model = model_critical_gain(scenario)
     k_model = model["critical_gain"]
     lines = []
-    low, high = 0.7 * k_model, 1.3 * k_model
+    low, high = 0.7 * model["small_signal_judged_critical_gain"], 1.3 * k_model
     found = None
     for _ in range(4):
         try:
             found = simulated_critical_gain(scenario, low, high, tolerance=tolerance, duration=duration,
-                                            log=lines.append)
+                                            log=lines.append, offset_scale=offset_scale)
             break
         except ValueError as error:
             lines.append(f"  bracket [{low:.3f}, {high:.3f}] failed: {error}")
@@ -51,7 +55,7 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
             else:
                 high *= 1.3
     result = {
-        "scenario": name, "timing": timing, "velocity_percent": percent,
+        "scenario": name, "timing": timing, "velocity_percent": percent, "offset_scale": offset_scale,
         "model_critical_gain": k_model, "model_period_cycles": model["period_cycles"],
         "model_pole_at_margin": model["pole_at_margin"], "model_deciding_amplitude_m": model["amplitude_m"],
         "model_per_amplitude": model["per_amplitude"],
@@ -61,9 +65,12 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
     }
     small = model["small_signal_critical_gain"]
     result["model_small_signal_critical_gain"] = small
+    judged = model["small_signal_judged_critical_gain"]
+    result["model_small_signal_judged_critical_gain"] = judged
     if found is not None:
         result["relative_difference"] = found["critical_gain"] / k_model - 1.0
         result["relative_difference_small_signal"] = found["critical_gain"] / small - 1.0
+        result["relative_difference_judged"] = found["critical_gain"] / judged - 1.0
     return result
 
 
@@ -76,8 +83,11 @@ def main() -> int:
     parser.add_argument("--tolerance", type=float, default=0.03)
     parser.add_argument("--duration", type=float, default=16.0)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--offset-scale", type=float, default=1.0,
+                        help="start offset as a multiple of 2 mm / 1 deg (default 1)")
     arguments = parser.parse_args()
-    jobs = [(arguments.scenario, timing, percent, arguments.tolerance, arguments.duration)
+    jobs = [(arguments.scenario, timing, percent, arguments.tolerance, arguments.duration,
+             arguments.offset_scale)
             for timing in arguments.timings for percent in arguments.velocity_percent]
     results = []
     with concurrent.futures.ProcessPoolExecutor(arguments.workers, mp_context=multiprocessing.get_context("spawn")) \
@@ -93,7 +103,9 @@ def main() -> int:
                   + (f"simulated {simulated['critical_gain']:.3f} in [{simulated['stable_gain']:.3f}, "
                      f"{simulated['unstable_gain']:.3f}], {100 * result['relative_difference']:+.1f} % against the "
                      f"smallest, {100 * result['relative_difference_small_signal']:+.1f} % against the small "
-                     f"signal ({result['model_small_signal_critical_gain']:.3f})"
+                     f"signal ({result['model_small_signal_critical_gain']:.3f}), "
+                     f"{100 * result['relative_difference_judged']:+.1f} % against the small signal at |z| = 0.97 "
+                     f"({result['model_small_signal_judged_critical_gain']:.3f})"
                      if simulated else "simulated: no bracket found"), flush=True)
             for line in result["log"]:
                 print(line)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from optiguide.analysis.gain_search import comparison_scenario, judge_gain
+from optiguide.analysis.verdict import RHO_UNSTABLE
 from optiguide.analysis.loop_model import (
     LoopModel,
     critical_gain_with_deadband,
@@ -50,6 +51,11 @@ def test_the_model_reproduces_the_scalar_characteristic_polynomial():
     clean = LoopModel("per_diode", "set_pose", np.zeros((0, 6, 6)), np.eye(6), 0.1)
     assert clean.critical_gain() == pytest.approx(2.0, abs=1e-3)
     np.testing.assert_allclose(clean.poles(0.7), 0.3, atol=1e-12)
+    # Where the verdict's |z| = 0.97 is reached: z = 1 - k at k = 1.97 (not at the tiny
+    # gains where the integrator's pole is still near 1); complex roots of z^2 - z + k
+    # have |z| = sqrt(k): 0.97^2 = 0.9409.
+    assert clean.critical_gain(radius=0.97) == pytest.approx(1.97, abs=1e-3)
+    assert model.critical_gain(radius=0.97) == pytest.approx(0.9409, abs=1e-3)
 
 
 def test_the_deadband_describing_function_only_raises_the_boundary():
@@ -151,6 +157,23 @@ def test_seed_timing_k_crit_coarse_comparison():
     near = judge_gain(scenario, 0.88 * k_crit, duration=12.0)
     assert near["stable"], near["reason"]
     above = judge_gain(scenario, 1.12 * k_crit, duration=12.0)
+    assert not above["stable"], above["reason"]
+
+
+def test_seed_timing_at_half_speed_from_a_small_offset():
+    """Vel/Acc 50 % (the case where the 2 mm start makes the loop nonlinear, §4): from a
+    0.2 mm / 0.1 deg start the simulated boundary is where the model's dominant pole
+    reaches the verdict's 0.97 (within 7 %, docs/loop_stability.md): stable at 0.88 of
+    it, unstable at 1.12."""
+    scenario = load_scenario(STATIONARY, ["robot.velocity_percent=50", "robot.acceleration_percent=50"])
+    configured = comparison_scenario(scenario, 1.0)
+    steps = np.r_[np.full(3, 1e-4), np.full(3, math.radians(0.05))]
+    k_judged = loop_model(configured, robot_step_response(configured, amplitudes=steps)).critical_gain(
+        radius=RHO_UNSTABLE)
+    assert 0.8 < k_judged < 1.0, k_judged
+    near = judge_gain(scenario, 0.88 * k_judged, duration=12.0, offset_scale=0.1)
+    assert near["stable"], near["reason"]
+    above = judge_gain(scenario, 1.12 * k_judged, duration=12.0, offset_scale=0.1)
     assert not above["stable"], above["reason"]
 
 

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from optiguide.analysis.verdict import RHO_UNSTABLE
 from optiguide.scenario import Scenario
 
 START_OFFSET = tuple([2.0e-3 / math.sqrt(3.0)] * 3 + [math.radians(1.0) / math.sqrt(3.0)] * 3)
@@ -23,29 +24,31 @@ RUN_DURATION = 8.0
 
 
 def comparison_scenario(scenario: Scenario, gain: float, duration: float = RUN_DURATION,
-                        rest_at: float | None = None) -> Scenario:
+                        rest_at: float | None = None, offset_scale: float = 1.0) -> Scenario:
     """``scenario`` as a run of the k_crit comparison at gain ``gain``: object at rest at
     ``rest_at`` (default: C) [m along the slide], camera noise off, deadband 0, started
-    from START_OFFSET."""
+    from START_OFFSET times ``offset_scale`` (0.1: 0.2 mm / 0.1 deg, where the robot's
+    response stays near the small-signal one; docs/loop_stability.md §4)."""
     position = scenario.slide.position_c if rest_at is None else float(rest_at)
     slide = dataclasses.replace(scenario.slide, position_c=position, position_b=position, position_a=position)
     visual = dataclasses.replace(scenario.visual, gain=float(gain), deadband_position=0.0, deadband_angle=0.0,
-                                 initial_offset=list(START_OFFSET))
+                                 initial_offset=[offset_scale * value for value in START_OFFSET])
     camera = dataclasses.replace(scenario.camera, disturbances="none")
     return dataclasses.replace(scenario, slide=slide, visual=visual, camera=camera, duration=duration,
                                name=f"{scenario.name}_k{gain:g}").validate()
 
 
-def judge_gain(scenario: Scenario, gain: float, duration: float = RUN_DURATION) -> dict:
+def judge_gain(scenario: Scenario, gain: float, duration: float = RUN_DURATION, offset_scale: float = 1.0) -> dict:
     """One comparison run at ``gain``: its summary's stability verdict."""
     from optiguide.experiments.closed_loop import run_closed_loop
 
-    summary = run_closed_loop(comparison_scenario(scenario, gain, duration), None, progress=False)
+    summary = run_closed_loop(comparison_scenario(scenario, gain, duration, offset_scale=offset_scale), None,
+                              progress=False)
     return {"gain": float(gain), **summary["stability"]}
 
 
 def simulated_critical_gain(scenario: Scenario, low: float, high: float, tolerance: float = 0.02,
-                            duration: float = RUN_DURATION, log=print) -> dict:
+                            duration: float = RUN_DURATION, log=print, offset_scale: float = 1.0) -> dict:
     """Bisects k between ``low`` (must judge stable) and ``high`` (must judge unstable)
     until the bracket is narrower than ``tolerance`` (relative). Returns the bracket,
     its midpoint and every run's verdict; raises ValueError when the ends are not a
@@ -53,7 +56,7 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
     runs = []
 
     def judged(gain):
-        result = judge_gain(scenario, gain, duration)
+        result = judge_gain(scenario, gain, duration, offset_scale)
         runs.append(result)
         if log is not None:
             log(f"  k = {gain:.4f}: {result['reason']}")
@@ -88,7 +91,9 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     is at DEFAULT_STEP_POSITION, also returned as ``small_signal_critical_gain``), and the
     smallest of them (a run from the offset passes through every size on its way to
     rest), with its amplitude, the oscillation period at the margin and the model's
-    ``cycle_period`` [s]."""
+    ``cycle_period`` [s]. ``judged_critical_gain``: the gain at which the model's
+    dominant pole reaches the verdict's RHO_UNSTABLE (0.97), where a k sweep judged by
+    the verdict should find its boundary."""
     from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, loop_model, robot_step_response
 
     configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
@@ -101,9 +106,11 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
             response = robot_step_response(configured, amplitudes=steps)
         model = loop_model(configured, response if response is not None else (None, None))
         k_crit = model.critical_gain()
+        k_judged = model.critical_gain(radius=RHO_UNSTABLE)
         period = model.period_cycles(k_crit) if math.isfinite(k_crit) else math.inf
         pole = model.dominant_pole(k_crit) if math.isfinite(k_crit) else complex(np.nan)
-        per_amplitude.append({"amplitude_m": float(amplitude), "critical_gain": k_crit, "period_cycles": period,
+        per_amplitude.append({"amplitude_m": float(amplitude), "critical_gain": k_crit,
+                              "judged_critical_gain": k_judged, "period_cycles": period,
                               "pole_at_margin": [pole.real, pole.imag]})
         if configured.visual.timing == "per_diode":
             break  # independent of the amplitude
@@ -112,4 +119,4 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     small = next((item for item in per_amplitude if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
                  per_amplitude[0])
     return {**deciding, "per_amplitude": per_amplitude, "small_signal_critical_gain": small["critical_gain"],
-            "cycle_period": model.cycle_period}
+            "small_signal_judged_critical_gain": small["judged_critical_gain"], "cycle_period": model.cycle_period}

@@ -97,19 +97,26 @@ class LoopModel:
         poles = self.poles(gain)
         return complex(poles[np.argmax(np.abs(poles))])
 
-    def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4) -> float:
-        """The smallest k > 0 at which a pole reaches the unit circle (inf if none up to
-        k_max): scanned, then bisected."""
+    def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4, radius: float = 1.0) -> float:
+        """The smallest k > 0 at which a pole reaches |z| = ``radius`` (inf if none up to
+        k_max): scanned, then bisected. radius = 1 is the margin; the stability verdict
+        calls a loop undamped from RHO_UNSTABLE = 0.97 on, so ``radius=0.97`` is where a
+        k sweep judged by the verdict should find its boundary."""
         gains = np.linspace(0.0, k_max, 501)[1:]
         radii = np.array([self.spectral_radius(k) for k in gains])
-        unstable = np.flatnonzero(radii >= 1.0)
+        # As k -> 0 the integrator's pole tends to 1, so a radius below 1 is also passed
+        # at tiny gains: the boundary is the first crossing after the best-damped gain.
+        best = int(np.argmin(radii))
+        if radii[best] >= radius:
+            return 0.0
+        unstable = best + np.flatnonzero(radii[best:] >= radius)
         if len(unstable) == 0:
             return math.inf
         high = gains[unstable[0]]
-        low = gains[unstable[0] - 1] if unstable[0] > 0 else 0.0
+        low = gains[unstable[0] - 1]
         while high - low > tolerance:
             middle = 0.5 * (low + high)
-            if self.spectral_radius(middle) >= 1.0:
+            if self.spectral_radius(middle) >= radius:
                 high = middle
             else:
                 low = middle
@@ -295,3 +302,24 @@ def loop_model(scenario, response=None) -> LoopModel:
         G = measurement_sensitivities(camera_config, X_BO, cell.X_OE_desired)
         B = cycle_coefficients(tau, H, G, camera_config)
     return LoopModel(scenario.visual.timing, scenario.visual.estimate_update, B, L, camera_config.cycle_duration)
+
+
+def superposed_response(times: np.ndarray, correction: np.ndarray, tau: np.ndarray, H: np.ndarray,
+                        period: float) -> np.ndarray:
+    """What the linear model says the EE did: E(t) = sum_j H(t - t_j) u_j (n, 6), for the
+    correction target ``correction`` (n, 6) logged at ``times`` (n,) every control period,
+    u_j its jumps and t_j = (the first sample showing jump j) - period, the cycle end TG2
+    starts from (as in :func:`robot_step_response`). Relative to the EE before the
+    first jump. Comparing it with the EE's actual motion tests the model's one
+    assumption about the robot: that its response to the loop's own sequence of
+    corrections is the sum of its step responses."""
+    times = np.asarray(times, dtype=float)
+    correction = np.asarray(correction, dtype=float)
+    predicted = np.zeros_like(correction)
+    jumps = np.flatnonzero(np.any(np.diff(correction, axis=0) != 0.0, axis=1)) + 1
+    for i in jumps:
+        u = correction[i] - correction[i - 1]
+        t_j = times[i] - period
+        for k in range(i, len(times)):
+            predicted[k] += response_at(tau, H, times[k] - t_j) @ u
+    return predicted
