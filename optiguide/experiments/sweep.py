@@ -403,20 +403,23 @@ def _cell_edges(values: list[float], scale: float) -> np.ndarray:
 def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -> dict:
     """The loop's k_crit from its linear model (:mod:`optiguide.analysis.loop_model`,
     the small-signal linearisation; ``k_crit_range`` over the step sizes of
-    docs/loop_stability.md §3), the object resting at B, and, per deadband, the describing-function boundary
+    docs/loop_stability.md §3), taken where the model's dominant pole reaches the
+    verdict's |z| = 0.97 (the boundary a sweep judged by the verdict finds, §4; the
+    margin |z| = 1 as ``k_margin``), the object resting at B, and, per deadband, the describing-function boundary
     k_crit / N(A / s) for oscillations of the amplitude A the loop sees while the object
     moves: the object's motion in one camera cycle at the program's top speed (at rest:
     the 1 mm of the camera's noise band). Returns {"k_crit", "k_crit_range",
-    "amplitude_m", "amplitude_rad", "boundary": {angle: [(position, k), ...]}}."""
+    "k_margin", "amplitude_m", "amplitude_rad", "boundary": {angle: [(position, k), ...]}}."""
     from optiguide.analysis.gain_search import model_critical_gain
     from optiguide.analysis.loop_model import critical_gain_with_deadband
 
     # Linearised where the program's last rest is (B), where the verdict's noise-free
     # twin judges whether an oscillation outlasts the motion.
     model = model_critical_gain(scenario, rest_at=scenario.slide.position_b)
-    k_crit = model["small_signal_critical_gain"]
+    k_crit = model["small_signal_judged_critical_gain"]
     family = model["per_amplitude"]
-    k_range = (min(item["critical_gain"] for item in family), max(item["critical_gain"] for item in family))
+    k_range = (min(item["judged_critical_gain"] for item in family),
+               max(item["judged_critical_gain"] for item in family))
     cycle_period = model["cycle_period"]
     slide = scenario.slide
     moving = len({slide.position_c, slide.position_b, slide.position_a}) > 1
@@ -429,8 +432,9 @@ def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -
         boundary[angle] = [(position, min(critical_gain_with_deadband(k_crit, position, amplitude),
                                           critical_gain_with_deadband(k_crit, angle, amplitude_angle)))
                            for position in deadband_positions]
-    return {"k_crit": k_crit, "k_crit_range": k_range, "amplitude_m": amplitude, "amplitude_rad": amplitude_angle,
-            "boundary": boundary, "timing": scenario.visual.timing}
+    return {"k_crit": k_crit, "k_margin": model["small_signal_critical_gain"], "k_crit_range": k_range,
+            "amplitude_m": amplitude, "amplitude_rad": amplitude_angle, "boundary": boundary,
+            "timing": scenario.visual.timing}
 
 
 def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) -> list[str]:
@@ -510,7 +514,7 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                     xs, ks = zip(*line)
                     axis.plot([x * 1e3 for x in xs], ks, color="black", linewidth=2.0, linestyle="--",
                               label=f"k_crit of the linear model ({boundary['timing']} timing, small "
-                                    f"signal), {boundary['k_crit']:.2f} at deadband 0")
+                                    f"signal, |z| = 0.97), {boundary['k_crit']:.2f} at deadband 0")
                     low, high = boundary["k_crit_range"]
                     if high > low:
                         axis.axhspan(low, high, color="black", alpha=0.12, linewidth=0,
@@ -558,7 +562,9 @@ def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str]
     if boundary is not None:
         low, high = boundary["k_crit_range"]
         lines += [f"Analytic boundary (dashed on the maps): k_crit = {boundary['k_crit']:.3f} of the linear "
-                  f"model ({boundary['timing']} timing, small-signal linearisation) at deadband 0, raised by the "
+                  f"model ({boundary['timing']} timing, small-signal linearisation, where its dominant pole "
+                  f"reaches the verdict's |z| = 0.97; the margin |z| = 1 at k = {boundary['k_margin']:.3f}) "
+                  f"at deadband 0, raised by the "
                   f"deadband's describing function for oscillations of {boundary['amplitude_m'] * 1e3:.3g} mm / "
                   f"{math.degrees(boundary['amplitude_rad']):.3g} deg; over the step sizes of "
                   f"docs/loop_stability.md §3 the model's k_crit spans {low:.3f}-{high:.3f} (shaded).", ""]
