@@ -40,8 +40,8 @@ def test_framp_ext_example_of_spec_is_byte_exact():
 def test_identifiers_and_payloads():
     assert encode(GetParameter(Parameter.ACT_STATE), 7) == Frame(0x0C7, bytes([0x0A, 0x27]))
     assert encode(Halt(), 31) == Frame(0x0FF, bytes([0x02]))
-    assert encode(Watchdog()) == Frame(0x100, bytes([0x07]))
-    assert encode(StartMove()) == Frame(0x100, bytes([0x0F]))
+    assert encode(Watchdog()) == Frame(0x100, bytes([0x07, 0x00]))  # libm5api writeAll
+    assert encode(StartMove()) == Frame(0x100, bytes([0x0F, 0x00]))
     step = encode(SetMotion(Motion.FSTEP, -1.25, step_time_ms=300), 2)
     assert step == Frame(0x0E2, bytes([0x0B, 0x06]) + struct.pack("<f", -1.25) + struct.pack("<H", 300))
     reply = encode(MotionReply(Motion.FRAMP_EXT, 0.25, 0x20, 0), 3)

@@ -7,10 +7,13 @@ Identifiers: host -> module set/command/motion ``0x0E0 + id``, host -> module ge
 state word, u16 [ms] for step times.
 
 Example (SPEC §7.2): a FRAMP_EXT request to module 3 with 0.5 rad is
-``0x0E3: 0B 0E 00 00 00 3F``.
+``0x0E3: 0B 0E 00 00 00 3F``. Where SPEC §7.2 gives no layout, Schunk's libm5api
+(ProtocolDevice.cpp) does: broadcasts are ``[command, 0]`` (writeAll), and of the echo of
+RESET / HOME / HALT only byte 0 is read (writeCommand). tests/test_powercube_frames.py
+checks every message type against literal frames.
 
-Not yet here (the CAN-interface issue builds on this): the scheduler, the python-can
-interface, the emulator.
+The scheduler, the python-can interface and the module emulator build on this module
+(``scheduler.py``, ``driver.py``, ``emulator.py``).
 """
 
 from __future__ import annotations
@@ -206,10 +209,11 @@ def _float32(value: float, what: str) -> bytes:
 
 def encode(message: Message, module_id: int | None = None) -> Frame:
     """The frame that carries ``message`` (to or from ``module_id``; broadcasts take none)."""
+    # Broadcasts as libm5api's writeAll sends them: [command, parameter = 0] (DLC 2).
     if isinstance(message, Watchdog):
-        return Frame(BROADCAST_ID, bytes([Command.WATCHDOG]))
+        return Frame(BROADCAST_ID, bytes([Command.WATCHDOG, 0]))
     if isinstance(message, StartMove):
-        return Frame(BROADCAST_ID, bytes([Command.START_MOVE]))
+        return Frame(BROADCAST_ID, bytes([Command.START_MOVE, 0]))
     module = _module(module_id)
     if type(message) in _COMMANDS:
         return Frame(SET_BASE + module, bytes([_COMMANDS[type(message)]]))
@@ -275,9 +279,9 @@ def decode(frame: Frame) -> tuple[int | None, Message]:
             _expect(command == Command.GET_PARAM and len(data) == 2, frame)
             return module, GetParameter(Parameter(data[1]))
         if command in (Command.RESET, Command.HOME, Command.HALT):
-            _expect(len(data) == 1, frame)
-            if base == REPLY_BASE:
+            if base == REPLY_BASE:  # libm5api's writeCommand checks byte 0 only
                 return module, CommandReply(command)
+            _expect(len(data) == 1, frame)
             return module, {Command.RESET: Reset, Command.HOME: Home, Command.HALT: Halt}[command]()
         if command in (Command.SET_PARAM, Command.GET_PARAM):
             _expect(len(data) == 6, frame)
