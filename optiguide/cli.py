@@ -237,6 +237,8 @@ def _hil(arguments) -> int:
         overrides.append(f"robot.can.channel={arguments.channel}")
     if arguments.bitrate is not None:
         overrides.append(f"robot.can.bit_rate={arguments.bitrate}")
+    if arguments.strict:
+        overrides.append("robot.can.strict_deadlines=true")
     scenario = load_scenario(arguments.scenario, overrides)
     try:
         faults = [Fault.parse(text) for text in arguments.fault]
@@ -365,6 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--stepped", action="store_true",
                      help="run on the simulation's clock instead of real time (emulator only; deterministic)")
     hil.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the scenario's)")
+    hil.add_argument("--strict", action="store_true",
+                     help="HALT on any 1 ms tick later than robot.can.deadline_margin (0.5 ms) and on the diagram "
+                          "lagging more than robot.can.diagram_deadline_margin: for a PREEMPT_RT control PC "
+                          "(default: late ticks are measured; a stale command or a missed reply HALTs)")
     hil.add_argument("--fault", action="append", default=[], metavar="KIND[:MODULE][@TIME][+DELAY]",
                      help="inject a fault (emulator): drop_replies, late_replies, error, halt (each naming a "
                           "module), send_raises; e.g. error:4@3.0 (repeatable)")

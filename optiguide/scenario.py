@@ -20,6 +20,7 @@ from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.model_files import SLIDE_TRAVEL
+from optiguide.powercube.limits import STALE_COMMAND_LIMIT
 from optiguide.reference import Q_REF
 
 
@@ -66,12 +67,24 @@ class CanConfig:
     module_ids: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6, 7])
     # Ceiling of the computed bus load (SPEC §7.2).
     load_ceiling: float = 0.70
-    # A request unanswered this long HALTs all modules [s].
+    # A request unanswered this long HALTs all modules [s], counted from when it left the
+    # host; the time the host itself was held up meanwhile is added.
     reply_timeout: float = 0.005
-    # In real time, a 1 ms bus tick later than this HALTs all modules [s].
+    # The modules' command older than this HALTs all modules [s]: the age of the newest
+    # target each module has acknowledged, from the control diagram's step that computed
+    # it (a lagging diagram and a held-up host both age it). Default 40 ms: the modules'
+    # watchdog (50 ms, assumed) less one 10 ms IK period, so the host's HALT comes while
+    # the watchdog still holds; the module then lags at most 4 IK steps (README,
+    # "Running on a real control PC").
+    stale_command_limit: float = STALE_COMMAND_LIMIT
+    # True (optiguide hil --strict, for a PREEMPT_RT control PC): a 1 ms bus tick later
+    # than deadline_margin, or the diagram lagging the wall clock by more than
+    # diagram_deadline_margin, HALTs all modules. False: both are measured and reported.
+    strict_deadlines: bool = False
+    # Strict: a 1 ms bus tick later than this HALTs all modules [s].
     deadline_margin: float = 0.0005
-    # In real time, the control diagram lagging the wall clock by more than this HALTs
-    # all modules [s]: one control period (a sleeping process here can wake ms late).
+    # Strict: the control diagram lagging the wall clock by more than this HALTs all
+    # modules [s]: one control period.
     diagram_deadline_margin: float = 0.010
 
 
@@ -242,6 +255,16 @@ class Scenario:
             _require(math.isfinite(value) and value > 0.0, f"robot.can.{key}", f"must be > 0, got {value}")
         _require(can_config.reply_timeout >= 0.001, "robot.can.reply_timeout",
                  f"must be at least one 1 ms tick, got {can_config.reply_timeout}")
+        _require(math.isfinite(can_config.stale_command_limit), "robot.can.stale_command_limit",
+                 f"must be finite, got {can_config.stale_command_limit}")
+        from optiguide.powercube.scheduler import BusSchedule
+
+        schedule = BusSchedule(NUM_JOINTS, can_config.bit_rate, 0.001, can_config.load_ceiling)
+        floor = schedule.ticks_per_round * 0.001 + can_config.reply_timeout
+        _require(can_config.stale_command_limit > floor, "robot.can.stale_command_limit",
+                 f"must exceed one round of the bus schedule ({schedule.ticks_per_round} ms at "
+                 f"{can_config.bit_rate} bit/s) plus robot.can.reply_timeout: {floor * 1e3:g} ms, got "
+                 f"{can_config.stale_command_limit * 1e3:g} ms")
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
         _require(

@@ -59,6 +59,7 @@ def driver_config(scenario: Scenario) -> DriverConfig:
     return DriverConfig(
         module_ids=tuple(can_config.module_ids), bit_rate=can_config.bit_rate,
         load_ceiling=can_config.load_ceiling, tick=TICK, reply_timeout=can_config.reply_timeout,
+        stale_command_limit=can_config.stale_command_limit, strict_deadlines=can_config.strict_deadlines,
         deadline_margin=can_config.deadline_margin,
         diagram_deadline_margin=can_config.diagram_deadline_margin, velocity_percent=robot.velocity_percent,
         acceleration_percent=robot.acceleration_percent,
@@ -261,12 +262,20 @@ def run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime, pr
     stepped, with the emulator advanced after each tick."""
     from optiguide.experiments.closed_loop import run_closed_loop
 
+    # The run's end, as run_closed_loop would choose it: at its last step the driver is told
+    # that the targets are final (the summary and plots after it take seconds, and a command
+    # no longer refreshed is not stale then).
+    if end_time is None:
+        end_time = scenario.duration if scenario.duration > 0.0 else control.station.slide_trajectory.end_time
+
     def advance(simulator, t_target):
         if realtime:
             step_ticks(simulator, t_target, wait_until=clock.wait_until, step_times=driver.tick_compute_times,
                        stop=lambda: driver.halted)
         else:
             step_ticks(simulator, t_target, hardware=emulator.advance_to, stop=lambda: driver.halted)
+        if simulator.get_context().get_time() >= end_time - 1e-9:
+            driver.finish()
 
     return run_closed_loop(scenario, out_dir, progress=progress, end_time=end_time, control=control,
                            advance=advance, should_stop=lambda: driver.halted)

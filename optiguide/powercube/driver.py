@@ -4,15 +4,26 @@ exchange with the modules, and the safety rules. No Drake here; the LeafSystem
 
 Per tick: read every frame that has arrived (replies are matched to the request they
 answer; frames with unexpected identifiers, malformed payloads or unasked-for replies are
-ignored and counted), check reply timeouts and (in real time) the tick's deadline, then
+ignored and counted), check reply timeouts and the age of the modules' command, then
 send FRAMP_EXT targets to the modules the :class:`BusSchedule` serves in this tick, and
 every ``watchdog_period`` a WATCHDOG broadcast.
 
 Safety (SPEC §7.2): :meth:`start` refuses unless every module answers, is homed and free
 of errors, and sets the ramp limits (Vel%, Acc%) before anything moves; a target outside
 the joint limits is never sent; all modules are HALTed on a module error (NOT_OK in a
-reply), a reply timeout, a missed deadline beyond the margin, a failing bus, and on
-:meth:`shutdown`. Once halted the driver sends no more motion; the reason names the module
+reply), a reply timeout, a stale command, a failing bus, and on :meth:`shutdown`.
+
+Deadlines by hazard (issue 15). A module in FRAMP keeps moving to its last target on its
+own ramp: a host tick a millisecond late is no hazard, and is only measured (the report's
+lateness histogram). What HALTs:
+- a *stale command*: the newest target a module has acknowledged was computed by the
+  control diagram more than ``stale_command_limit`` ago (the diagram falling behind and
+  the host being held up both age it);
+- a *missed reply*: a request unanswered for ``reply_timeout`` of the host's own time
+  awake, from when it left the host; the time the host itself was held up (a gap between
+  two looks at the bus beyond one tick) is not the module's silence and is added;
+- with ``strict_deadlines`` (a PREEMPT_RT control PC) also any tick later than
+  ``deadline_margin``, as before issue 15. Once halted the driver sends no more motion; the reason names the module
 and the fault. If the bus itself fails, the HALT cannot be sent: the modules' watchdog
 (they stop when the WATCHDOG broadcasts stop) halts them.
 """
@@ -27,7 +38,7 @@ import can
 import numpy as np
 
 from optiguide.kinematics import AMTEC_R7
-from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.limits import CONTROL_PERIOD, MAX_ACCELERATION, MAX_VELOCITY, STALE_COMMAND_LIMIT
 from optiguide.powercube.protocol import (
     BROADCAST_ID,
     GET_BASE,
@@ -64,6 +75,8 @@ from optiguide.powercube.state import (
 
 
 _COMMAND_OF = {Reset: Command.RESET, Halt: Command.HALT}
+# The report's histogram of tick lateness: ticks later than each of these [ms].
+LATENESS_BINS_MS = (0.1, 0.5, 1.0, 5.0)
 
 
 class StartupRefused(RuntimeError):
@@ -77,25 +90,32 @@ class DriverConfig:
     # Ceiling of the computed bus load (SPEC §7.2 decision).
     load_ceiling: float = 0.70
     tick: float = 0.001
-    # A request unanswered this long HALTs everything [s].
+    # A request unanswered this long HALTs everything [s] (host time awake: the time the
+    # host itself was held up is added).
     reply_timeout: float = 0.005
+    # The modules' command older than this HALTs everything [s]: see
+    # optiguide.powercube.limits.STALE_COMMAND_LIMIT for the derivation of the default.
+    stale_command_limit: float = STALE_COMMAND_LIMIT
+    # True: a tick later than deadline_margin HALTs (and the diagram lagging more than
+    # diagram_deadline_margin): for a PREEMPT_RT control PC. False: both are measured only.
+    strict_deadlines: bool = False
     # Start-up: how long to wait for the answers to one round of requests [s].
     startup_timeout: float = 0.05
     # Shutdown: how long to wait for the HALT acknowledgements (longer than the modules'
     # watchdog, so that a failed bus still ends with halted modules) [s].
     shutdown_timeout: float = 0.1
-    # Real time: a tick later than this HALTs everything [s] ...
+    # Real time, strict_deadlines: a tick later than this HALTs everything [s] ...
     deadline_margin: float = 0.0005
     # ... once the loop has run this long [s]: the first camera cycle's ticks are the
     # loop's warm-up (first evaluations of every block); their lateness is measured and
     # reported, as ``late_during_warm_up``, but does not halt.
     deadline_warm_up: float = 0.1
-    # Real time: the control diagram's 1 ms step may lag the wall clock by this much
-    # before everything is HALTed [s]: one 10 ms control period (the 100 ms ticks, where
+    # Real time, strict_deadlines: the control diagram's 1 ms step may lag the wall clock
+    # by this much before everything is HALTed [s]: one 10 ms control period (the 100 ms ticks, where
     # the camera cycle and the 10 ms blocks meet, take 1-2 ms of Python, and a sleeping
     # process on this kind of machine can wake several ms late).
     diagram_deadline_margin: float = 0.010
-    watchdog_period: float = 0.01
+    watchdog_period: float = CONTROL_PERIOD
     velocity_percent: float = 25.0
     acceleration_percent: float = 25.0
     joint_limit: tuple[float, ...] = AMTEC_R7.joint_limit
@@ -110,7 +130,7 @@ class DriverConfig:
             if len(getattr(self, name)) != n:
                 raise ValueError(f"{name} needs {n} entries (one per module)")
         for name in ("tick", "reply_timeout", "startup_timeout", "shutdown_timeout", "deadline_margin",
-                     "diagram_deadline_margin", "watchdog_period"):
+                     "diagram_deadline_margin", "watchdog_period", "stale_command_limit"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be > 0, got {value}")
@@ -118,6 +138,13 @@ class DriverConfig:
             raise ValueError(f"deadline_warm_up must be >= 0, got {self.deadline_warm_up}")
         if self.reply_timeout < self.tick:
             raise ValueError("reply_timeout must be at least one tick")
+        # In normal running a module's acknowledged command is up to one round of the
+        # schedule plus one reply old: a limit below that would HALT every run.
+        schedule = BusSchedule(n, self.bit_rate, self.tick, self.load_ceiling)
+        floor = schedule.ticks_per_round * self.tick + self.reply_timeout
+        if self.stale_command_limit <= floor:
+            raise ValueError(f"stale_command_limit ({self.stale_command_limit * 1e3:g} ms) must exceed one round "
+                             f"of the bus schedule plus the reply timeout ({floor * 1e3:g} ms)")
         for name in ("velocity_percent", "acceleration_percent"):
             if not 0.0 < getattr(self, name) <= 100.0:
                 raise ValueError(f"{name} must lie in (0, 100]")
@@ -200,6 +227,10 @@ class TickResult:
 class _Pending:
     sent_at: float  # on the run's clock (wall time in real time), when the request left
     target: float
+    # The diagram's time of the command this request carries [s].
+    command_time: float = math.nan
+    # The host's held-up time accumulated when the request left [s] (see tick).
+    held_up_at_send: float = 0.0
 
 
 @dataclass
@@ -220,8 +251,10 @@ class Counters:
     host_frames_seen: int = 0
     # Real time: ticks that used the previous targets because the diagram was mid-write.
     stale_targets: int = 0
+    # HALTs for a stale command (or, strict_deadlines, a late tick): the deadlines missed.
     missed_deadlines: int = 0
     late_during_warm_up: int = 0
+    stale_during_warm_up: int = 0
     refused_targets: int = 0
     send_errors: int = 0
 
@@ -273,6 +306,15 @@ class PowerCubeBusDriver:
         self._last_watchdog = -math.inf
         self.tick_wall_times: list[float] = []
         self.tick_lateness: list[float] = []
+        self.tick_staleness: list[float] = []  # real time: the oldest acknowledged command, per tick
+        # The diagram's time of the newest command each module has acknowledged [s].
+        self._acknowledged_command_time = np.full(n, math.nan)
+        # Time the host was held up, summed over the run: the gaps between two looks at
+        # the bus beyond one tick [s].
+        self.held_up = 0.0
+        self.held_up_max = 0.0
+        self._last_look: float | None = None
+        self._command_final = False
         self._first_tick: float | None = None
         self._bits_before_ticks = 0
         self._bits_in_ticks = 0
@@ -385,6 +427,12 @@ class PowerCubeBusDriver:
             self.reset()
         self._operator_halt = bool(operator_halt)
 
+    def finish(self) -> None:
+        """The control diagram has run to its end: its last targets are final. The modules
+        reach them on their own ramps; the command no longer ages (until :meth:`shutdown`
+        HALTs them)."""
+        self._command_final = True
+
     def reset(self) -> None:
         """RESET every module after a HALT; targets flow again when all have answered."""
         self._resetting = set(self.config.module_ids)
@@ -392,10 +440,14 @@ class PowerCubeBusDriver:
             if not self._send(encode(Reset(), module_id)):
                 return
 
-    def tick(self, t: float, position_commanded) -> TickResult:
-        """One tick at time ``t`` [s] with the latest targets [rad]."""
+    def tick(self, t: float, position_commanded, command_time: float | None = None) -> TickResult:
+        """One tick at time ``t`` [s] with the latest targets [rad], which the control
+        diagram computed at its time ``command_time`` (default ``t``: stepped, the
+        diagram's step is this tick)."""
         if not self.started:
             raise RuntimeError("PowerCubeBusDriver.tick before start()")
+        config = self.config
+        command_time = t if command_time is None else float(command_time)
         if not self.clock.realtime:
             self.clock.time = t
         else:
@@ -403,45 +455,76 @@ class PowerCubeBusDriver:
             self.tick_wall_times.append(now)
             lateness = now - t
             self.tick_lateness.append(lateness)
-            if self.halted or lateness <= self.config.deadline_margin:
-                pass  # on time (or halted already: no deadline to keep)
-            elif t < self.config.deadline_warm_up:
+            if self.halted or lateness <= config.deadline_margin or not config.strict_deadlines:
+                pass  # on time, halted already, or (not strict) measured only: no hazard
+            elif t < config.deadline_warm_up:
                 self.counters.late_during_warm_up += 1
             else:
                 self.counters.missed_deadlines += 1
-                self.halt_all(f"the control loop missed its deadline: tick at t = {t:.3f} s ran "
-                              f"{lateness * 1e3:.2f} ms late (margin {self.config.deadline_margin * 1e3:g} ms)")
+                self.halt_all(f"the control loop missed its deadline (strict): tick at t = {t:.3f} s ran "
+                              f"{lateness * 1e3:.2f} ms late (margin {config.deadline_margin * 1e3:g} ms, "
+                              f"robot.can.deadline_margin)")
         self.counters.ticks += 1
         if self._first_tick is None:
             self._first_tick = t
             self._bits_before_ticks = self.counters.bits_sent + self.counters.bits_received
+            # The run starts with the modules at rest on the targets of the start-up.
+            self._acknowledged_command_time[:] = command_time
         self._last_tick = t
         self._drain()
+        now = self.clock.now()
+        # Held up: the host did not look at the bus for longer than a tick (descheduled,
+        # or stalled between polling an emulator and reading its replies). That time is
+        # the host's, not the modules': it extends the replies' time (and ages the command).
+        if self._last_look is not None:
+            gap = now - self._last_look - config.tick
+            if gap > 0.0:
+                self.held_up += gap
+                self.held_up_max = max(self.held_up_max, gap)
+        self._last_look = now
         # Timed on the clock, not by tick numbers: after the host itself was held up, the
         # ticks it catches up on run microseconds apart, and a request sent late must get
         # its full time to be answered.
-        now = self.clock.now()
         overdue = [(k, pending) for k, pending in self._pending.items()
-                   if now - pending.sent_at >= self.config.reply_timeout - 1e-9]
+                   if now - pending.sent_at - (self.held_up - pending.held_up_at_send)
+                   >= config.reply_timeout - 1e-9]
         for k, _ in overdue:
             self.counters.replies_missed += 1
             del self._pending[k]
         if overdue:
             self.fault = True
             k, pending = overdue[0]
-            self.halt_all(f"module {self.config.module_ids[k]}: no reply to FRAMP_EXT sent at "
-                          f"t = {pending.sent_at:.3f} s within {self.config.reply_timeout * 1e3:g} ms")
+            held = self.held_up - pending.held_up_at_send
+            self.halt_all(f"module {config.module_ids[k]}: no reply to FRAMP_EXT sent at "
+                          f"t = {pending.sent_at:.3f} s within {config.reply_timeout * 1e3:g} ms "
+                          f"(robot.can.reply_timeout)"
+                          + (f" plus the {held * 1e3:.2f} ms the host itself was held up" if held > 0.0 else ""))
+        if not self.halted and not self._command_final:
+            staleness = now - float(np.min(self._acknowledged_command_time))
+            if self.clock.realtime:
+                self.tick_staleness.append(staleness)
+            if staleness > config.stale_command_limit:
+                k = int(np.argmin(self._acknowledged_command_time))
+                if t < config.deadline_warm_up:
+                    self.counters.stale_during_warm_up += 1
+                else:
+                    self.counters.missed_deadlines += 1
+                    self.halt_all(
+                        f"the modules' command went stale: module {config.module_ids[k]} follows a target the "
+                        f"control diagram computed at t = {self._acknowledged_command_time[k]:.3f} s, "
+                        f"{staleness * 1e3:.1f} ms before t = {now:.3f} s (limit "
+                        f"{config.stale_command_limit * 1e3:g} ms, robot.can.stale_command_limit)")
         if not self.halted:
-            self._send_targets(t, np.asarray(position_commanded, dtype=float))
+            self._send_targets(t, np.asarray(position_commanded, dtype=float), command_time)
         elif self.started and not self._bus_failed:
             # Halted: keep the measured positions true (FPOS), for the display and for
             # jogs that start from here after a Reset.
             self.velocity[:] = 0.0
             for k in self.schedule.modules_in_tick(self._tick_index):
-                self._send(encode(GetParameter(Parameter.FPOS), self.config.module_ids[k]))
+                self._send(encode(GetParameter(Parameter.FPOS), config.module_ids[k]))
         # The WATCHDOG says the host is alive, halted or not: without it the modules halt
         # themselves (and would halt again right after an operator's Reset).
-        if t - self._last_watchdog >= self.config.watchdog_period - 1e-9 and not self._bus_failed:
+        if t - self._last_watchdog >= config.watchdog_period - 1e-9 and not self._bus_failed:
             if self._send(encode(Watchdog())):
                 self._last_watchdog = t
         self._tick_index += 1
@@ -449,7 +532,7 @@ class PowerCubeBusDriver:
         self._bits_in_ticks = self.counters.bits_sent + self.counters.bits_received - self._bits_before_ticks
         return TickResult(self.position.copy(), self.velocity.copy(), self.status())
 
-    def _send_targets(self, t: float, targets: np.ndarray) -> None:
+    def _send_targets(self, t: float, targets: np.ndarray, command_time: float) -> None:
         for k in self.schedule.modules_in_tick(self._tick_index):
             if k in self._pending:
                 continue  # still waiting for this module's last reply
@@ -462,7 +545,7 @@ class PowerCubeBusDriver:
                 return
             sent_at = self.clock.now()
             if self._send(encode(SetMotion(Motion.FRAMP_EXT, target), self.config.module_ids[k]), sent_at):
-                self._pending[k] = _Pending(sent_at, target)
+                self._pending[k] = _Pending(sent_at, target, command_time, self.held_up)
             if self.halted:
                 return
 
@@ -536,6 +619,8 @@ class PowerCubeBusDriver:
             if pending is None or not self.started:
                 self.counters.unexpected_replies += 1
                 return
+            if math.isfinite(pending.command_time):
+                self._acknowledged_command_time[k] = max(self._acknowledged_command_time[k], pending.command_time)
             previous, previous_time = self.position[k], self._sample_time[k]
             self.position[k] = reply.position
             if math.isfinite(previous_time) and pending.sent_at > previous_time:
@@ -615,6 +700,8 @@ class PowerCubeBusDriver:
         self._sample_time[:] = np.nan  # no velocity across the halt
         self._diagnosis_pending.clear()
         self._released_at = self.clock.now()
+        # The command's age counts from the release: the modules were halted, not stale.
+        self._acknowledged_command_time[:] = self._released_at
         for k in range(self.n):
             self.state_words[k] &= ~int(ModuleState.HALTED | ModuleState.ERROR)
 
@@ -684,13 +771,18 @@ class PowerCubeBusDriver:
                 "tick_jitter_ms": _percentiles(jitter * 1e3),
                 "tick_lateness_ms": _percentiles(lateness * 1e3),
                 "ticks_later_than": {f"{limit:g} ms": int((lateness * 1e3 > limit).sum())
-                                     for limit in (0.1, 0.2, 0.5, 1.0)},
-
+                                     for limit in LATENESS_BINS_MS},
                 "deadline_margin_ms": self.config.deadline_margin * 1e3,
+                "strict_deadlines": self.config.strict_deadlines,
                 "missed_deadlines": counters.missed_deadlines,
                 "late_during_warm_up": counters.late_during_warm_up,
+                "stale_during_warm_up": counters.stale_during_warm_up,
                 "deadline_warm_up_s": self.config.deadline_warm_up,
+                "stale_command_limit_ms": self.config.stale_command_limit * 1e3,
+                "host_held_up_ms": {"total": self.held_up * 1e3, "max": self.held_up_max * 1e3},
             }
+            if self.tick_staleness:
+                report["timing"]["stale_command_ms"] = _percentiles(np.array(self.tick_staleness) * 1e3)
         return report
 
 

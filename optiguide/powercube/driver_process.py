@@ -17,7 +17,8 @@ HALT requests, shutdown with the report) travel over a pipe.
 
 :class:`DriverProcess` offers what :class:`PowerCubeCanInterface` and the CAN station use
 of a :class:`PowerCubeBusDriver`: ``n``, ``config``, ``clock``, ``started``,
-``position``, ``halted``, ``status()``, ``exchange(t, q)``, ``shutdown()``, ``report()``.
+``position``, ``halted``, ``status()``, ``exchange(t, q)``, ``finish()``, ``shutdown()``,
+``report()``.
 """
 
 from __future__ import annotations
@@ -58,8 +59,10 @@ class _Layout:
         self.targets = slice(1, 1 + n)
         # The operator's Halt (-1: not connected, 0, 1), written with the targets.
         self.operator_halt = 1 + n
-        self.command = slice(1, 2 + n)
-        start = 2 + n
+        # The diagram's time of the step that wrote the targets [s] (their age: issue 15).
+        self.command_time = 2 + n
+        self.command = slice(1, 3 + n)
+        start = 3 + n
         self.measurement_sequence = start
         self.position = slice(start + 1, start + 1 + n)
         self.velocity = slice(start + 1 + n, start + 1 + 2 * n)
@@ -150,6 +153,8 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
                 gc.enable()
             elif command == "halt":
                 driver.halt_all(argument)
+            elif command == "finish":
+                driver.finish()
             elif command == "shutdown":
                 driver.shutdown(argument)
                 report = driver.report()
@@ -211,23 +216,26 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
     arrives (a ``halt`` is carried out at once and the ticks go on); returns it."""
     clock, tick = driver.clock, driver.config.tick
     k = max(0, math.ceil(clock.now() / tick - 1e-9))
-    targets = driver.position.copy()
+    targets, command_time = driver.position.copy(), 0.0
     while True:
         if conn.poll():
             command, argument = conn.recv()
-            if command != "halt":
+            if command == "halt":
+                driver.halt_all(argument)
+            elif command == "finish":
+                driver.finish()
+            else:
                 return command, argument
-            driver.halt_all(argument)
         t = k * tick
         clock.wait_until(t)
         latest = _read(memory, layout.targets_sequence, layout.command)
         if latest is not None:
-            targets = latest[: layout.n]
+            targets, command_time = latest[: layout.n], latest[layout.n + 1]
             if latest[layout.n] >= 0.0:
                 driver.operator(bool(latest[layout.n] > 0.5))
         else:
             driver.counters.stale_targets += 1  # the diagram was descheduled mid-write: last targets
-        result = driver.tick(t, targets)
+        result = driver.tick(t, targets, command_time)
         _write(memory, layout.measurement_sequence, layout.measurement,
                np.concatenate([result.position, result.velocity, result.status, [float(driver.halted)]]))
         k += 1
@@ -309,7 +317,8 @@ class DriverProcess:
             raise StartupRefused(detail)
         self.position = np.array(detail)
         layout = self._layout
-        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, -1.0))
+        # The start-up's targets: where the modules are, as of the run's time 0.
+        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, [-1.0, 0.0]))
         measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
         measurement[: self.n] = self.position
         _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
@@ -344,19 +353,27 @@ class DriverProcess:
             self._check_alive()
         lateness = self.clock.now() - t
         self.diagram_lateness.append(lateness)
-        if (lateness > self.config.diagram_deadline_margin and not self._halt_requested
-                and t >= self.config.deadline_warm_up):
+        # Not strict, the diagram's lag is measured here and ages the command (t goes with
+        # the targets): the driver HALTs when that age passes stale_command_limit.
+        if (self.config.strict_deadlines and lateness > self.config.diagram_deadline_margin
+                and not self._halt_requested and t >= self.config.deadline_warm_up):
             self._halt_requested = True
             self._conn.send(("halt", f"the control diagram fell {lateness * 1e3:.2f} ms behind real time at "
-                                     f"t = {t:.3f} s (margin {self.config.diagram_deadline_margin * 1e3:g} ms)"))
+                                     f"t = {t:.3f} s (strict: margin {self.config.diagram_deadline_margin * 1e3:g} "
+                                     f"ms, robot.can.diagram_deadline_margin)"))
         layout, n = self._layout, self.n
         halt = -1.0 if operator_halt is None else float(operator_halt)
         _write(self._memory, layout.targets_sequence, layout.command,
-               np.append(np.asarray(position_commanded, dtype=float), halt))
+               np.concatenate([np.asarray(position_commanded, dtype=float), [halt, t]]))
         values = self._measurement()
         if self._halt_requested and values[-1] < 0.5:
             self._halt_requested = False  # released (an operator's Reset): the guard is armed again
         return TickResult(values[:n], values[n: 2 * n], values[2 * n: 3 * n + 2])
+
+    def finish(self) -> None:
+        """The diagram has run to its end (:meth:`PowerCubeBusDriver.finish`)."""
+        if self._report is None and self._process.is_alive():
+            self._conn.send(("finish", None))
 
     def shutdown(self, reason: str = "shutdown") -> None:
         """HALT every module and collect the driver's report; ends the process."""

@@ -58,11 +58,11 @@ from optiguide.powercube.protocol import (
     encode,
     frame_time,
 )
+from optiguide.powercube.limits import WATCHDOG_TIMEOUT
 from optiguide.powercube.ramp import ramp_step_into
 from optiguide.powercube.state import ModuleState
 
 SUBSTEP = 0.00025  # the module's control cycle [s] (SPEC §7.2)
-WATCHDOG_TIMEOUT = 0.05  # [s] an assumption: the order of libm5api's watchdog period
 
 FAULT_KINDS = ("drop_replies", "late_replies", "error", "halt", "send_raises")
 
