@@ -355,3 +355,173 @@ def test_a_held_up_host_gives_a_late_request_its_full_reply_time(rig_factory):
     assert not rig.driver.halted and rig.driver.counters.replies_missed == 0
     rig.clock.time = 0.017  # back on the stepped clock for the shutdown
     rig.driver.clock = rig.clock
+
+
+class _FakeWallClock:
+    """Test-only: a real-time clock (``realtime = True``: lateness, held-up time and the
+    deadline rules apply) that the test sets; waiting advances it and the emulator."""
+
+    realtime = True
+
+    def __init__(self, time, hardware):
+        self.time = time
+        self.hardware = hardware
+
+    def now(self):
+        return self.time
+
+    def wait_until(self, t):
+        self.time = max(self.time, t)
+        self.hardware(self.time)
+
+    def wait(self, duration):
+        self.wait_until(self.time + duration)
+
+
+def _real_time_rig(rig_factory, **kwargs):
+    """A started rig whose driver runs on a fake wall clock; the emulator stays stepped."""
+    rig = rig_factory(**kwargs)
+    rig.driver.start()
+    rig.clock.wait_until(0.0)
+    rig.driver.clock = _FakeWallClock(0.0, rig.emulator.advance_to)
+    return rig
+
+
+def _tick_on_time(rig, start, duration, lateness=0.0):
+    """Ticks from ``start`` for ``duration``, each ``lateness`` late on the fake clock, the
+    emulator run through each interval (the modules do not wait for the host)."""
+    clock = rig.driver.clock
+    for k in range(int(round(duration / TICK))):
+        t = start + k * TICK
+        clock.time = max(clock.time, t + lateness)
+        rig.emulator.advance_to(clock.time)
+        rig.driver.tick(t, Q_REF)
+        rig.emulator.advance_to(t + lateness + TICK)
+
+
+def _assert_every_module_halted_and_acknowledged(rig):
+    rig.driver.shutdown()
+    assert rig.driver.halt_acknowledged == set(range(1, 8)), \
+        f"HALT acknowledged by {sorted(rig.driver.halt_acknowledged)} only"
+    assert rig.emulator.all_halted()
+
+
+def test_a_stale_command_after_the_warm_up_halts_every_module(rig_factory):
+    rig = _real_time_rig(rig_factory)
+    config = rig.driver.config
+    t_stall = 0.2
+    assert t_stall > config.deadline_warm_up
+    _tick_on_time(rig, 0.0, t_stall)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    # The host is held up for longer than the stale-command horizon: nothing reaches the
+    # modules meanwhile (they run on, and their watchdog may halt them, as real ones would).
+    held_up = config.stale_command_limit + 0.005
+    rig.driver.clock.time = t_stall + held_up
+    rig.emulator.advance_to(rig.driver.clock.time)
+    rig.driver.tick(t_stall, Q_REF)
+    assert rig.driver.halted
+    assert "the modules' command went stale" in rig.driver.halt_reason, rig.driver.halt_reason
+    assert "robot.can.stale_command_limit" in rig.driver.halt_reason
+    assert rig.driver.counters.missed_deadlines == 1
+    assert rig.driver.counters.replies_missed == 0, "a held-up host is not a silent module"
+    _assert_every_module_halted_and_acknowledged(rig)
+
+
+def test_a_late_tick_short_of_the_stale_horizon_is_only_measured(rig_factory):
+    rig = _real_time_rig(rig_factory)
+    config = rig.driver.config
+    _tick_on_time(rig, 0.0, 0.2)
+    # Held up for half the horizon (minus the schedule's round, which ages the command
+    # too): the modules ramp on to their last targets; no hazard.
+    schedule_round = rig.driver.schedule.ticks_per_round * TICK
+    rig.driver.clock.time = 0.2 + (config.stale_command_limit - schedule_round) / 2.0
+    _tick_on_time(rig, 0.2, 0.1)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    report = rig.driver.report()
+    assert report["counters"]["missed_deadlines"] == 0 and report["counters"]["replies_missed"] == 0
+    assert report["timing"]["ticks_later_than"]["5 ms"] >= 1, "the late ticks are counted"
+    assert report["timing"]["stale_command_ms"]["max"] <= config.stale_command_limit * 1e3
+
+
+def test_a_missed_reply_after_a_held_up_host_halts_every_module(rig_factory):
+    """The host is held up right after its requests: that time is its own and is added to
+    the reply timeout; a module still silent after the reply timeout of awake time HALTs."""
+    delay = 0.030  # module 6's replies from 0.2 s on: late enough to be missed, early enough to ack the HALT
+    rig = _real_time_rig(rig_factory, faults=[Fault("late_replies", 6, at=0.2, delay=delay)])
+    config = rig.driver.config
+    _tick_on_time(rig, 0.0, 0.2)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    _tick_on_time(rig, 0.2, rig.driver.schedule.ticks_per_round * TICK)  # every module gets a request
+    sent = {k: p.sent_at for k, p in rig.driver._pending.items()}
+    assert 5 in sent, "module 6 has a request in flight"
+    stall = 2.0 * config.reply_timeout  # held up beyond the reply timeout, short of the stale horizon
+    t = 0.2 + rig.driver.schedule.ticks_per_round * TICK
+    rig.driver.clock.time = t + stall
+    rig.emulator.advance_to(rig.driver.clock.time)
+    rig.driver.tick(t, Q_REF)
+    assert not rig.driver.halted, f"the host's own stall counted against the modules: {rig.driver.halt_reason}"
+    k = 1
+    while not rig.driver.halted and k < 100:
+        _tick_on_time(rig, t + k * TICK, TICK, lateness=stall)
+        k += 1
+    assert rig.driver.halted
+    assert "module 6: no reply to FRAMP_EXT" in rig.driver.halt_reason, rig.driver.halt_reason
+    assert "the host itself was held up" in rig.driver.halt_reason
+    held = rig.driver.held_up
+    # HALTed at the first tick once the reply timeout of awake time has passed.
+    assert rig.driver.halt_time >= sent[5] + config.reply_timeout + held - 1e-9
+    assert rig.driver.halt_time <= sent[5] + config.reply_timeout + held + TICK + 1e-9
+    assert rig.driver.counters.replies_missed == 1 and rig.driver.counters.missed_deadlines == 0
+    _assert_every_module_halted_and_acknowledged(rig)
+
+
+@pytest.mark.parametrize("strict", [True, False])
+def test_a_late_tick_inside_the_warm_up_is_only_counted(rig_factory, strict):
+    config = DriverConfig(strict_deadlines=strict)
+    rig = _real_time_rig(rig_factory, config=config)
+    late = 2.0 * config.deadline_margin
+    _tick_on_time(rig, 0.0, config.deadline_warm_up, lateness=late)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    ticks_in_warm_up = round(config.deadline_warm_up / TICK)
+    assert rig.driver.counters.late_during_warm_up == (ticks_in_warm_up if strict else 0)
+    _tick_on_time(rig, config.deadline_warm_up, 0.05, lateness=late)
+    if strict:  # a PREEMPT_RT control PC: a late tick after the warm-up HALTs
+        assert rig.driver.halted and "missed its deadline (strict)" in rig.driver.halt_reason
+        assert rig.driver.counters.missed_deadlines == 1
+        _assert_every_module_halted_and_acknowledged(rig)
+    else:
+        assert not rig.driver.halted, rig.driver.halt_reason
+        assert rig.driver.counters.missed_deadlines == 0
+
+
+def test_a_stale_command_inside_the_warm_up_is_only_counted(rig_factory):
+    rig = _real_time_rig(rig_factory)
+    config = rig.driver.config
+    rig.driver.clock.time = config.stale_command_limit + 0.005  # the first tick, held up
+    rig.emulator.advance_to(rig.driver.clock.time)
+    rig.driver.tick(0.0, Q_REF)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    assert rig.driver.counters.stale_during_warm_up == 1 and rig.driver.counters.missed_deadlines == 0
+
+
+def test_a_diagram_that_falls_behind_ages_the_command_and_halts(rig_factory):
+    """The driver ticks on time but the control diagram's targets stop at 0.15 s: their age
+    (not the driver's ticks) passes the horizon."""
+    rig = _real_time_rig(rig_factory)
+    config = rig.driver.config
+    clock = rig.driver.clock
+    for k in range(400):
+        t = k * TICK
+        clock.time = t
+        rig.driver.tick(t, Q_REF, command_time=min(t, 0.15))
+        rig.emulator.advance_to(t + TICK)
+        if rig.driver.halted:
+            break
+    assert rig.driver.halted and "the modules' command went stale" in rig.driver.halt_reason
+    assert rig.driver.halt_time == pytest.approx(0.15 + config.stale_command_limit, abs=2 * TICK)
+    _assert_every_module_halted_and_acknowledged(rig)
+
+
+def test_a_stale_command_limit_below_one_round_is_refused():
+    with pytest.raises(ValueError, match="stale_command_limit"):
+        DriverConfig(stale_command_limit=0.004)
