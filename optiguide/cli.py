@@ -248,7 +248,7 @@ def _hil(arguments) -> int:
     try:
         report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
                          log_frames=arguments.log_frames, progress=not arguments.quiet,
-                         end_time=arguments.duration)
+                         end_time=arguments.duration, announce=not arguments.stepped)
     except ValueError as error:
         print(f"optiguide: error: {error}", file=sys.stderr)
         return 2

@@ -176,30 +176,95 @@ def test_real_modules_answer_the_startup():
 
 
 def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
-    """A short real-time run: the driver and the emulator in their own process, the
-    diagram here. Margins are wide (this test checks the plumbing, not the machine's
-    timing; scripts/benchmark_hil.py measures that)."""
-    scenario = load_scenario(EXPERIMENT_1, ["robot.can.deadline_margin=0.05",
-                                            "robot.can.diagram_deadline_margin=0.05"])
+    """A short real-time run with the default settings: the driver and the emulator in
+    their own process, the diagram here. It checks the plumbing, not the machine's timing
+    (scripts/benchmark_hil.py measures that): with the deadlines by hazard a busy machine
+    makes ticks late, which is measured, and HALTs only past the configured horizons."""
+    scenario = load_scenario(EXPERIMENT_1)
+    config = driver_config(scenario)
     affinity = os.sched_getaffinity(0)
     report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=1.0)
     assert os.sched_getaffinity(0) == affinity, "this process's CPUs are given back after the run"
     assert report["outcome"] == "completed", report.get("message")
     assert report["emulator"]["all_modules_halted"], "halted at the end, in the driver's process"
-    assert report["counters"]["replies_missed"] == 0
+    assert report["halt_acknowledged_by"] == list(range(1, 8))
+    assert report["counters"]["replies_missed"] == 0 and report["counters"]["missed_deadlines"] == 0
     timing = report["timing"]
-    assert timing["bus_ticks_in_own_process"] and timing["tick_period_ms"]["count"] >= 900
-    assert timing["tick_period_ms"]["p50"] == pytest.approx(1.0, abs=0.05)
+    assert timing["bus_ticks_in_own_process"] and not timing["strict_deadlines"]
+    # One tick per ms of the run (catching up after a stall, never skipping one).
+    assert timing["tick_period_ms"]["count"] >= round(1.0 / config.tick)
+    assert timing["tick_period_ms"]["mean"] == pytest.approx(config.tick * 1e3, rel=0.05)
+    assert timing["stale_command_ms"]["max"] <= config.stale_command_limit * 1e3
+    assert set(timing["ticks_later_than"]) == {"0.1 ms", "0.5 ms", "1 ms", "5 ms"}
     assert report["closed_loop"]["simulated_time_s"] == pytest.approx(1.0)
 
 
 def test_real_time_fault_halts_from_the_driver_process(tmp_path):
-    scenario = load_scenario(EXPERIMENT_1, ["robot.can.deadline_margin=0.05",
-                                            "robot.can.diagram_deadline_margin=0.05"])
+    scenario = load_scenario(EXPERIMENT_1)
+    config = driver_config(scenario)
+    at = 0.5
     report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=2.0,
-                     faults=[Fault("drop_replies", 6, at=0.5)])
-    assert report["outcome"] == "halted"
+                     faults=[Fault("drop_replies", 6, at=at)])
+    assert report["outcome"] == "halted", report.get("message")
     assert "module 6: no reply" in report["message"]
-    assert report["halt_time_s"] == pytest.approx(0.5, abs=0.02)
+    assert report["counters"]["replies_missed"] == 1 and report["counters"]["missed_deadlines"] == 0
+    # Module 6's first request after the fault goes out within one round of the schedule;
+    # the HALT follows one reply timeout of the host's time awake later (plus, at most, all
+    # the time the host was held up in the run, and the tick that notices it).
+    held_up = report["timing"]["host_held_up_ms"]["total"] * 1e-3
+    schedule_round = report["ticks_per_round"] * config.tick
+    earliest = at + config.reply_timeout - schedule_round
+    latest = at + schedule_round + config.reply_timeout + held_up + config.tick
+    assert earliest <= report["halt_time_s"] <= latest, (report["halt_time_s"], earliest, latest)
     assert report["emulator"]["all_modules_halted"]
     assert report["halt_acknowledged_by"] == [1, 2, 3, 4, 5, 7], "all but the silent module 6"
+
+
+def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_path):
+    """A real Ctrl-C (SIGINT) to ``optiguide hil`` in real time: exit 130, every module
+    HALTed and acknowledged, the report and the frame log written."""
+    import signal
+    import subprocess
+    import sys
+
+    import time
+
+    from optiguide.experiments.hil_run import STARTUP_WINDOW
+    from optiguide.powercube import driver_process
+
+    out, log = tmp_path / "hil", tmp_path / "frames.asc"
+    command = [sys.executable, "-m", "optiguide", "hil", "--scenario", str(EXPERIMENT_1), "--out", str(out),
+               "--quiet", "--duration", "60", "--log-frames", str(log)]
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY), os.environ.get("PYTHONPATH", "")])}
+    # A session of its own: the SIGINT goes to its process group, as a terminal's Ctrl-C
+    # reaches the command and the driver process it started.
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=environment, start_new_session=True)
+    try:
+        lines = []
+        for line in process.stdout:  # until the run is under way (or the process ends)
+            lines.append(line)
+            if line.startswith("hil: modules started"):
+                break
+        assert process.poll() is None, "".join(lines)
+        time.sleep(STARTUP_WINDOW + 0.5)  # the ticks start STARTUP_WINDOW after the start-up: mid-run
+        os.killpg(process.pid, signal.SIGINT)
+        # The command waits for the driver's report, then for its process to end, each
+        # bounded by the driver process's timeouts; as long again for its own exit.
+        code = process.wait(timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
+        printed = "".join(lines) + process.stdout.read()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert code == 130, printed
+    assert "Traceback" not in printed, printed
+    report = json.loads((out / "hil_report.json").read_text())
+    assert report["outcome"] == "interrupted", report.get("message")
+    assert report["counters"]["ticks"] > 0, "interrupted while running"
+    assert report["halt_acknowledged_by"] == list(range(1, 8)), "HALTed by the host, not by the watchdog"
+    assert report["emulator"]["all_modules_halted"]
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) == report["counters"]["frames_sent"] + report["counters"]["frames_received"]
+    assert sum(frame.data[:1] == b"\x02" and frame.arbitration_id & ~0x1F == 0x0E0 for frame in frames) >= 7, \
+        "the HALTs are in the frame log"

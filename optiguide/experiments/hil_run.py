@@ -77,11 +77,12 @@ class _Terminated(Exception):
 
 def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=(),
             log_frames: str | Path | None = None, progress: bool = True,
-            end_time: float | None = None, _warm: bool = True) -> dict:
+            end_time: float | None = None, announce: bool = False, _warm: bool = True) -> dict:
     """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
     the ``virtual`` interface). Returns the report (also written
     to ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
-    the report's ``outcome`` says what ended the run and ``message`` why."""
+    the report's ``outcome`` says what ended the run and ``message`` why. ``announce``: a
+    line on stdout once the modules are started and the run is under way."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
@@ -115,6 +116,8 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 gc.disable()
                 stack.callback(gc.enable)
                 driver.start(time.perf_counter() + STARTUP_WINDOW)  # time 0 of the run
+                if announce:
+                    print("hil: modules started, running in real time (Ctrl-C HALTs every module)", flush=True)
             else:
                 driver.start()
                 clock.wait_until(0.0)  # the emulator idles to the start of the run
@@ -297,10 +300,17 @@ def print_report(report: dict) -> None:
               f"{c['malformed_frames']}, unexpected replies {c['unexpected_replies']}, "
               f"missed deadlines {c['missed_deadlines']}")
     timing = report.get("timing")
-    if timing:
+    if timing and "tick_period_ms" in timing:  # none before the first ticks (an early Ctrl-C)
         period, jitter, late = timing["tick_period_ms"], timing["tick_jitter_ms"], timing["tick_lateness_ms"]
         print(f"  tick period ms: p50 {period['p50']:.3f}, p99 {period['p99']:.3f}, max {period['max']:.3f}; "
               f"jitter p99 {jitter['p99']:.3f} ms; lateness p99 {late['p99']:.3f} ms, max {late['max']:.3f} ms")
+        later = ", ".join(f"> {limit}: {count}" for limit, count in timing["ticks_later_than"].items())
+        stale = timing.get("stale_command_ms")
+        print(f"  late ticks ({'strict: HALT' if timing['strict_deadlines'] else 'measured only'} beyond "
+              f"{timing['deadline_margin_ms']:g} ms): {later}; host held up max "
+              f"{timing['host_held_up_ms']['max']:.2f} ms"
+              + (f"; command age max {stale['max']:.1f} ms (HALT beyond {timing['stale_command_limit_ms']:g} ms)"
+                 if stale else ""))
     if report.get("halted"):
         acknowledged = report.get("halt_acknowledged_by", [])
         print(f"  HALT acknowledged by modules {acknowledged or 'none'}"

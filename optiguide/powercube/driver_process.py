@@ -174,6 +174,11 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
 
 
 REAL_TIME_PRIORITY = 20  # SCHED_FIFO priority of the driver process (1..99)
+# How long the diagram's side waits for the driver process's report after asking it to
+# shut down (the HALT and its acknowledgements take DriverConfig.shutdown_timeout) [s] ...
+SHUTDOWN_TIMEOUT = 10.0
+# ... and then for the process to end [s].
+JOIN_TIMEOUT = 5.0
 RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
 
 
@@ -383,12 +388,12 @@ class DriverProcess:
         try:
             self._conn.send(("shutdown", reason))
             while True:
-                kind, detail = self._receive(10.0, "shut down")
+                kind, detail = self._receive(SHUTDOWN_TIMEOUT, "shut down")
                 if kind == "report":
                     self._report = detail
                     break
         finally:
-            self._process.join(timeout=5.0)
+            self._process.join(timeout=JOIN_TIMEOUT)
             if self._process.is_alive():
                 self._process.terminate()
             self._restore_affinity()
