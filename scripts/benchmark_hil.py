@@ -1,12 +1,20 @@
 #!/usr/bin/env python
 """The real-time hardware-in-the-loop run measured: a 60 s Exp. 1 run on the virtual bus
-(driver and module emulator in their own process, spinning between 1 ms ticks), beside
-the floor of this machine: a bare loop that does nothing but wait for each 1 ms tick the
-same way (pinned, spinning; SCHED_FIFO where the kernel allows it).
+(driver and module emulator in their own process, spinning between 1 ms ticks) with the
+default settings (deadlines by hazard: a stale command or a missed reply HALTs, late
+ticks are measured), beside the floor of this machine in the same invocation: a bare loop
+that does nothing but wait for each 1 ms tick the same way (pinned, spinning; SCHED_FIFO
+where the kernel allows it).
 
-The deadline HALTs and the reply timeout are widened for the measurement (--margin,
-default 20 ms) so that the whole 60 s is measured; the ticks later than 0.5 ms (the HALT
-margin of a normal run) are counted. Writes JSON (default results/benchmark_hil.json).
+Reports tick jitter p99, the lateness histogram (ticks later than 0.1/0.5/1/5 ms), the
+command's age (max against robot.can.stale_command_limit), the time the host was held up,
+replies missed, and the load average before and after. ``--busy N`` starts N busy
+processes (``python -c 'while True: pass'``) beside it for the whole measurement;
+``--strict`` measures the PREEMPT_RT setting (any tick later than 0.5 ms HALTs).
+Writes JSON (default results/benchmark_hil.json).
+
+    python scripts/benchmark_hil.py                 # idle machine, 60 s
+    python scripts/benchmark_hil.py --busy 1        # beside one busy process
 """
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
@@ -47,7 +55,7 @@ late *= 1e3
 print(json.dumps({{"scheduling": scheduling, "ticks": n,
     "lateness_ms": {{"p50": float(np.percentile(late, 50)), "p99": float(np.percentile(late, 99)),
                     "p99.9": float(np.percentile(late, 99.9)), "max": float(late.max())}},
-    "ticks_later_than": {{f"{{x:g}} ms": int((late > x).sum()) for x in (0.1, 0.2, 0.5, 1.0)}}}}))
+    "ticks_later_than": {{f"{{x:g}} ms": int((late > x).sum()) for x in (0.1, 0.5, 1.0, 5.0)}}}}))
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(result.stdout)
@@ -57,7 +65,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
     parser.add_argument("--duration", type=float, default=60.0)
-    parser.add_argument("--margin", type=float, default=0.020, help="deadline margin for the measurement [s]")
+    parser.add_argument("--busy", type=int, default=0, help="busy processes beside the measurement")
+    parser.add_argument("--strict", action="store_true", help="robot.can.strict_deadlines (PREEMPT_RT setting)")
     parser.add_argument("--out", default=str(REPOSITORY / "results" / "benchmark_hil"))
     parser.add_argument("--json", default=str(REPOSITORY / "results" / "benchmark_hil.json"))
     arguments = parser.parse_args()
@@ -70,28 +79,45 @@ def main() -> int:
     except OSError:
         rt_runtime = "unknown"
     result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version(), "sched_rt_runtime_us": rt_runtime}}
-    print(f"bare 1 ms loop, {arguments.duration:g} s, normal priority ...", flush=True)
-    result["bare_loop_normal"] = bare_loop(arguments.duration, fifo=False)
-    print(f"bare 1 ms loop, {arguments.duration:g} s, SCHED_FIFO where allowed ...", flush=True)
-    result["bare_loop_fifo"] = bare_loop(arguments.duration, fifo=rt_runtime == "-1")
-    scenario = load_scenario(arguments.scenario, [
-        f"duration={arguments.duration}", f"robot.can.deadline_margin={arguments.margin}",
-        f"robot.can.diagram_deadline_margin={arguments.margin}", f"robot.can.reply_timeout={arguments.margin}"])
-    print(f"HIL run, {arguments.duration:g} s of Exp. 1 in real time on the virtual bus ...", flush=True)
-    gc.collect()
-    report = run_hil(scenario, Path(arguments.out), realtime=True, progress=True)
+                          "python": platform.python_version(), "sched_rt_runtime_us": rt_runtime},
+              "busy_processes": arguments.busy, "strict": arguments.strict,
+              "load_average_before": os.getloadavg()}
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(arguments.busy)]
+    try:
+        print(f"bare 1 ms loop, {arguments.duration:g} s, normal priority ...", flush=True)
+        result["bare_loop_normal"] = bare_loop(arguments.duration, fifo=False)
+        print(f"bare 1 ms loop, {arguments.duration:g} s, SCHED_FIFO where allowed ...", flush=True)
+        result["bare_loop_fifo"] = bare_loop(arguments.duration, fifo=rt_runtime == "-1")
+        overrides = [f"duration={arguments.duration}"]
+        if arguments.strict:
+            overrides.append("robot.can.strict_deadlines=true")
+        scenario = load_scenario(arguments.scenario, overrides)
+        print(f"HIL run, {arguments.duration:g} s of Exp. 1 in real time on the virtual bus ...", flush=True)
+        gc.collect()
+        report = run_hil(scenario, Path(arguments.out), realtime=True, progress=True)
+    finally:
+        for process in busy:  # only the processes started here
+            process.kill()
+            process.wait()
+    result["load_average_after"] = os.getloadavg()
     result["hil"] = {key: report.get(key) for key in (
-        "outcome", "message", "bus_load_computed", "bus_load_measured", "modules_per_tick",
+        "outcome", "message", "halt_time_s", "bus_load_computed", "bus_load_measured", "modules_per_tick",
         "ticks_per_round", "counters", "timing", "driver_process_scheduling")}
     result["hil"]["closed_loop"] = report.get("closed_loop")
     Path(arguments.json).parent.mkdir(parents=True, exist_ok=True)
     Path(arguments.json).write_text(json.dumps(result, indent=2) + "\n")
     timing = report.get("timing", {})
-    print(json.dumps({"bare_normal": result["bare_loop_normal"], "bare_fifo": result["bare_loop_fifo"],
+    print(json.dumps({"outcome": report.get("outcome"), "message": report.get("message"),
+                      "load_average_before_after": [result["load_average_before"], result["load_average_after"]],
+                      "bare_normal": result["bare_loop_normal"], "bare_fifo": result["bare_loop_fifo"],
                       "hil_tick_jitter_ms": timing.get("tick_jitter_ms"),
                       "hil_tick_lateness_ms": timing.get("tick_lateness_ms"),
                       "hil_ticks_later_than": timing.get("ticks_later_than"),
+                      "hil_stale_command_ms": timing.get("stale_command_ms"),
+                      "stale_command_limit_ms": timing.get("stale_command_limit_ms"),
+                      "hil_host_held_up_ms": timing.get("host_held_up_ms"),
+                      "hil_diagram_lateness_ms": timing.get("diagram_lateness_ms"),
+                      "replies_missed": report.get("counters", {}).get("replies_missed"),
                       "bus_load_computed": report.get("bus_load_computed")}, indent=2))
     print(f"wrote {arguments.json}")
     return 0
