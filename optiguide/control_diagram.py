@@ -78,8 +78,7 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
         LevenbergMarquardtIK(controller_params, max_iterations=20), q_start,
         velocity_percent=scenario.robot.velocity_percent, acceleration_percent=scenario.robot.acceleration_percent))
     panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
-        meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent,
-        ramp_sliders=station.plant is not None))
+        meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))
     screens = builder.AddNamedSystem("diode_screens", DiodeScreens(
         meshcat, station.cell, camera_config.psd, camera_config.cycle_duration,
         offset=camera_config.sample_period))
@@ -93,8 +92,8 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
     connect(supervisor.GetOutputPort("position_commanded"), cell.GetInputPort("robot.position_commanded"))
     connect(supervisor.GetOutputPort("halt"), cell.GetInputPort("robot.halt"))
     connect(cell.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
-    if station.plant is not None:  # the CAN modules' limits are set at their start-up
-        connect(supervisor.GetOutputPort("ramp_percent"), cell.GetInputPort("robot.ramp_percent"))
+    # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
+    connect(supervisor.GetOutputPort("ramp_percent"), cell.GetInputPort("robot.ramp_percent"))
     connect(cell.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel
@@ -238,8 +237,9 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
             raise ScenarioError("robot.block 'powercube_can' needs a PowerCube driver on an open bus "
                                 "(run it with optiguide hil)")
         if meshcat is not None and not console:
-            raise ValueError("Meshcat drawing needs the simulated cell's plant; the CAN station has none")
-        station = build_can_station(scenario, robot_driver, slide_start_time=enable_time)
+            raise ValueError("Meshcat drawing over CAN is the console's (optiguide console --interface ...)")
+        station = build_can_station(scenario, robot_driver, slide_start_time=enable_time, meshcat=meshcat,
+                                    publish_period=publish_period)
     else:
         station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
                                 publish_period=publish_period)

@@ -98,6 +98,9 @@ class Station:
     visualizer: MeshcatVisualizer | None
     meshcat: Meshcat | None
     robot_interface: object | None = None  # systems.powercube_can.PowerCubeCanInterface
+    # The CAN station's drawing: a plant that only holds the models' geometry (not a
+    # system of the diagram; it must live as long as the diagram that draws it).
+    visual_plant: MultibodyPlant | None = None
 
     def initialize(self, context, q) -> None:
         """Puts robot (plant and ramp) at rest at q and the slide at its program start;
@@ -223,14 +226,16 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     return Station(diagram, plant, powercube, slide_trajectory, cell, visualizer, meshcat)
 
 
-def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> Station:
+def build_can_station(scenario: Scenario, driver, slide_start_time: float, meshcat: Meshcat | None = None,
+                      publish_period: float = 0.01) -> Station:
     """The station of the hardware-in-the-loop run: the robot is the PowerCube modules
     behind :class:`PowerCubeCanInterface` (``driver`` opened on a bus, not yet or already
     started), the slide is its program (simulated; the real slide's PLC runs open loop),
     and the EE pose the camera model sees is the forward kinematics of the *measured*
     joint angles. Exports the same ports as :func:`build_station` but the visualization
-    and the simulated modules' ``robot.ramp_percent`` (over CAN the ramp limits are set
-    at the modules' start-up)."""
+    (``robot.ramp_percent``, the operator's Vel%/Acc%, goes to the modules as SET_PARAM).
+    With ``meshcat`` the robot is drawn from the *measured* joint angles and the slide from
+    its program: a visual-only plant (geometry, no dynamics, no state in the diagram)."""
     from optiguide.systems.powercube_can import PowerCubeCanInterface
 
     builder = DiagramBuilder()
@@ -238,6 +243,8 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> St
     interface = builder.AddNamedSystem("powercube_can", PowerCubeCanInterface(driver, period=0.001))
     builder.ExportInput(interface.GetInputPort("position_commanded"), "robot.position_commanded")
     builder.ExportInput(interface.GetInputPort("halt"), "robot.halt")  # optional (the console)
+    # Optional (the console's Vel%/Acc%): SET_PARAM on the modules during the run.
+    builder.ExportInput(interface.GetInputPort("ramp_percent"), "robot.ramp_percent")
     builder.ExportOutput(interface.GetOutputPort("position_measured"), "robot.position_measured")
     builder.ExportOutput(interface.GetOutputPort("velocity_estimated"), "robot.velocity_estimated")
     builder.ExportOutput(interface.GetOutputPort("status"), "robot.status")
@@ -253,9 +260,55 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float) -> St
     builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
     _add_camera_samples(builder, interface.GetOutputPort("position_measured"),
                         slide_state.get_output_port(0), poses)
+    visualizer = visual_plant = None
+    if meshcat is not None:
+        visualizer, visual_plant = _add_measured_robot_drawing(
+            builder, cell, meshcat, interface.GetOutputPort("position_measured"), slide_state.get_output_port(0),
+            poses, publish_period)
     diagram = builder.Build()
     diagram.set_name("station")
-    return Station(diagram, None, None, slide_trajectory, cell, None, None, robot_interface=interface)
+    return Station(diagram, None, None, slide_trajectory, cell, visualizer, meshcat if visualizer else None,
+                   robot_interface=interface, visual_plant=visual_plant)
+
+
+def _add_measured_robot_drawing(builder, cell, meshcat, position_port, slide_port, poses, publish_period):
+    """The arm drawn at ``position_port`` (the modules' measured angles) and the slide at
+    ``slide_port``, with the same models, camera view and diode glow as the simulated
+    cell's drawing. The plant is built for its geometry only and is not added to the
+    diagram: no dynamics run, the positions set the geometry's poses directly."""
+    from pydrake.geometry import SceneGraph
+    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+    scene_graph = builder.AddNamedSystem("visual_scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    parser = Parser(plant)
+    robot = parser.AddModels(str(MODELS / "amtec_r7.urdf"))[0]
+    slide = parser.AddModels(str(MODELS / "slide.urdf"))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("slide_base", slide),
+                     RigidTransform(cell.X_BO_at_origin))
+    plant.Finalize()
+    # The plant's positions in its own order: each joint's measured angle, the slide's.
+    select = np.zeros((plant.num_positions(), NUM_JOINTS + 1))
+    for i in range(NUM_JOINTS):
+        select[plant.GetJointActuatorByName(f"actuator_{i + 1}", robot).joint().position_start(), i] = 1.0
+    select[plant.GetJointActuatorByName("slide_drive", slide).joint().position_start(), NUM_JOINTS] = 1.0
+    positions = builder.AddNamedSystem("visual_positions", Multiplexer([NUM_JOINTS, 1]))
+    builder.Connect(position_port, positions.get_input_port(0))
+    builder.Connect(slide_port, positions.get_input_port(1))
+    order = builder.AddNamedSystem("visual_position_order", MatrixGain(select))
+    builder.Connect(positions.get_output_port(), order.get_input_port())
+    to_pose = builder.AddNamedSystem("visual_geometry_pose", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(order.get_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=publish_period)
+    visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    target = cell.X_BO_at_origin[:3, 3] * np.array([0.6, 0.6, 1.0])
+    meshcat.SetCameraPose(target + np.array([0.8, -0.75, 0.5]), target)
+    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, DIODE_SLOT))
+    builder.Connect(poses.GetOutputPort("end_effector_pose"), glow.GetInputPort("end_effector_pose"))
+    return visualizer, plant
 
 
 def _add_camera_samples(builder, position_port, slide_port, poses) -> None:

@@ -208,3 +208,90 @@ def test_a_robot_that_halts_again_after_reset_is_latched():
     assert not out.halt, "Reset releases (the modules get the RESET)"
     state, out = supervise(state, operator_input(), Q_REF, Q_REF, Q_REF, ik, robot_halted=True)
     assert out.halt, "still (or again) halted after the grace: latched again"
+
+
+def _drawn_rotation(meshcat, path):
+    """The rotation Meshcat holds for ``path`` (what a browser would draw)."""
+    message = msgpack.unpackb(meshcat._GetPackedTransform(path))
+    matrix = np.array(message["matrix"], dtype=float).reshape(4, 4).T  # column-major
+    return matrix[:3, :3]
+
+
+def test_console_over_can_sets_vel_acc_on_the_modules_and_draws_the_measured_robot(tmp_path):
+    """Over CAN (stepped, the emulator on a virtual bus): the Vel%/Acc% sliders reach every
+    module as SET_PARAM during the run, echoed and checked, and the jog runs at the new
+    speed; the arm in Meshcat is drawn from the modules' measured angles."""
+    from optiguide.experiments.hil_run import stepped_can_side
+    from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+
+    scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
+    with contextlib.ExitStack() as stack:
+        driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
+        stack.callback(driver.shutdown)
+
+        def start():
+            driver.start()
+            clock.wait_until(0.0)
+
+        console = Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None, robot_driver=driver,
+                          hardware_step=emulator.advance_to, before_start=start)
+        meshcat = console.meshcat
+        assert {"Vel%", "Acc%"} <= set(meshcat.GetSliderNames()), "the CAN console offers Vel%/Acc%"
+        console.advance(0.5)
+        np.testing.assert_allclose(emulator._v_ramp, np.array(MAX_VELOCITY) * 0.25, err_msg="start-up's Vel% 25")
+        _click(meshcat, "Mode: Hand")
+        console.advance(0.05)
+        _slide(meshcat, "Vel%", 50.0)
+        _slide(meshcat, "Acc%", 100.0)
+        console.advance(0.1)  # two SET_PARAMs per module, in its slots of the schedule
+        np.testing.assert_allclose(emulator._v_ramp, np.array(MAX_VELOCITY) * 0.5, rtol=1e-6,
+                                   err_msg="every module's FRAMP_VEL set during the run")
+        np.testing.assert_allclose(emulator._a_ramp, np.array(MAX_ACCELERATION), rtol=1e-6)
+        report = driver.report()
+        assert report["ramp_percent"]["acknowledged_by_every_module"] == [50.0, 100.0], report["ramp_percent"]
+        assert not driver.halted and report["counters"]["replies_missed"] == 0
+        assert report["counters"]["unexpected_replies"] == 0, "every echo matched its SET_PARAM"
+
+        link_1 = "/drake/visualizer/amtec_r7/link_1"
+        assert meshcat.HasPath(link_1), "the arm is drawn"
+        station = console.control.station
+        plant = station.visual_plant
+        plant_context = plant.CreateDefaultContext()
+
+        def pose_of_link_1(q):  # the model's pose of link 1 at the joint angles q
+            plant.SetPositions(plant_context, plant.GetModelInstanceByName("amtec_r7"), q)
+            return plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("link_1")).rotation().matrix()
+
+        _slide(meshcat, "Hand q1 [deg]", 30.0)
+        console.advance(0.6)
+        speed = abs(driver.velocity[0])
+        assert speed == pytest.approx(MAX_VELOCITY[0] * 0.5, rel=0.02), "module 1 cruises at the new Vel% 50"
+        console.advance(1.0)
+        # Drawn at the angles the modules reported (the joint turned 30 deg on the way).
+        np.testing.assert_allclose(_drawn_rotation(meshcat, link_1), pose_of_link_1(driver.position), atol=1e-6,
+                                   err_msg="link 1 drawn at the measured angles")
+        assert abs(driver.position[0] - scenario.q_start[0]) == pytest.approx(math.radians(30.0), abs=1e-3)
+        assert not np.allclose(pose_of_link_1(driver.position), pose_of_link_1(scenario.q_start), atol=1e-3)
+
+
+def test_a_module_that_sets_another_ramp_limit_halts_every_module(tmp_path):
+    """The echo of a SET_PARAM during the run is checked: a module that clamps the value
+    (here its maximum below the one asked for) HALTs all."""
+    from optiguide.experiments.hil_run import stepped_can_side
+
+    scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
+    with contextlib.ExitStack() as stack:
+        driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
+        stack.callback(driver.shutdown)
+        driver.start()
+        clock.wait_until(0.0)
+        emulator.modules[2].max_velocity *= 0.5  # module 3 takes no more than half its rated speed
+        t = 0.0
+        driver.request_ramp_percent(80.0, 25.0)
+        while not driver.halted and t < 0.1:
+            driver.tick(t, scenario.q_start)
+            emulator.advance_to(t + 0.001)
+            t += 0.001
+        assert driver.halted and "module 3 set FRAMP_VEL to" in driver.halt_reason, driver.halt_reason
+        driver.shutdown()
+        assert driver.halt_acknowledged == set(range(1, 8)) and emulator.all_halted()

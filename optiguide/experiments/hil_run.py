@@ -45,7 +45,7 @@ from optiguide.powercube.driver import (
 )
 from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
-from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
 from optiguide.scenario import Scenario
 
 STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
@@ -77,12 +77,17 @@ class _Terminated(Exception):
 
 def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=(),
             log_frames: str | Path | None = None, progress: bool = True,
-            end_time: float | None = None, announce: bool = False, _warm: bool = True) -> dict:
+            end_time: float | None = None, announce: bool = False, emulator_watchdog_timeout: float | None = None,
+            _warm: bool = True) -> dict:
     """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
     the ``virtual`` interface). Returns the report (also written
     to ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
     the report's ``outcome`` says what ended the run and ``message`` why. ``announce``: a
-    line on stdout once the modules are started and the run is under way."""
+    line on stdout once the modules are started and the run is under way.
+    ``emulator_watchdog_timeout``: the emulated modules' watchdog [s] (default
+    :data:`~optiguide.powercube.limits.WATCHDOG_TIMEOUT`; tests of the plumbing widen it
+    with ``robot.can.stale_command_limit``, so that a machine busy with other work does
+    not end them)."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
@@ -104,9 +109,10 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             if threading.current_thread() is threading.main_thread():
                 previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
             if realtime:
-                driver, emulator = real_time_can_side(scenario, faults, log_frames, stack)
+                driver, emulator = real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout)
             else:
-                driver, emulator, clock = stepped_can_side(scenario, faults, log_frames, stack)
+                driver, emulator, clock = stepped_can_side(scenario, faults, log_frames, stack,
+                                                           emulator_watchdog_timeout)
             stack.callback(driver.shutdown)  # HALT, whatever ends the run, from here on
             control = build_control_diagram(scenario, robot_driver=driver)
             if realtime:
@@ -163,21 +169,21 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     return report
 
 
-def _emulator_arguments(scenario: Scenario, faults) -> dict:
+def _emulator_arguments(scenario: Scenario, faults, watchdog_timeout: float | None = None) -> dict:
     return dict(module_ids=tuple(scenario.robot.can.module_ids), q_initial=list(scenario.q_start),
                 joint_limit=list(AMTEC_R7.joint_limit), max_velocity=list(MAX_VELOCITY),
                 max_acceleration=list(MAX_ACCELERATION), bit_rate=scenario.robot.can.bit_rate,
-                faults=tuple(faults))
+                faults=tuple(faults), watchdog_timeout=WATCHDOG_TIMEOUT if watchdog_timeout is None else watchdog_timeout)
 
 
-def stepped_can_side(scenario, faults, log_frames, stack):
+def stepped_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout=None):
     """Driver and emulator in this process on a private virtual channel, one clock."""
     can_config = scenario.robot.can
     clock = SteppedClock(start=-STARTUP_WINDOW)
     # A channel of its own per run: two runs in one process never share a bus.
     channel = f"{can_config.channel}-{os.getpid()}-{next(_channels)}"
     emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel=channel, preserve_timestamps=True),
-                                 **_emulator_arguments(scenario, faults))
+                                 **_emulator_arguments(scenario, faults, emulator_watchdog_timeout))
     emulator.time = clock.now()
     stack.callback(emulator.close)
     clock.hardware = emulator.advance_to
@@ -194,7 +200,7 @@ def stepped_can_side(scenario, faults, log_frames, stack):
     return PowerCubeBusDriver(bus, driver_config(scenario), clock, frame_log=logger), emulator, clock
 
 
-def real_time_can_side(scenario, faults, log_frames, stack):
+def real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout=None):
     """The driver in a process of its own; on ``virtual`` the emulator beside it there,
     else real modules."""
     can_config = scenario.robot.can
@@ -202,7 +208,7 @@ def real_time_can_side(scenario, faults, log_frames, stack):
     if can_config.interface == "virtual":
         bus_arguments = dict(interface="virtual", channel=f"{can_config.channel}-{os.getpid()}",
                              preserve_timestamps=True)
-        emulator_arguments = _emulator_arguments(scenario, faults)
+        emulator_arguments = _emulator_arguments(scenario, faults, emulator_watchdog_timeout)
     else:
         bus_arguments = dict(interface=can_config.interface, channel=can_config.channel,
                              bitrate=can_config.bit_rate)

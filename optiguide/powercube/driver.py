@@ -231,6 +231,13 @@ class _Pending:
     command_time: float = math.nan
     # The host's held-up time accumulated when the request left [s] (see tick).
     held_up_at_send: float = 0.0
+    # A SET_PARAM of the ramp limits during the run (the operator's Vel%/Acc%) instead of
+    # a FRAMP_EXT: the parameter and the value asked for.
+    parameter: Parameter | None = None
+
+    @property
+    def request(self) -> str:
+        return "FRAMP_EXT" if self.parameter is None else f"SET_PARAM {self.parameter.name}"
 
 
 @dataclass
@@ -315,6 +322,12 @@ class PowerCubeBusDriver:
         self.held_up_max = 0.0
         self._last_look: float | None = None
         self._command_final = False
+        # The ramp limits (Vel%, Acc%): the percentages asked for, those every module has
+        # echoed, and the SET_PARAMs still to send, per module (the operator's sliders).
+        self.ramp_percent_requested = (config.velocity_percent, config.acceleration_percent)
+        self.ramp_percent_acknowledged = self.ramp_percent_requested
+        self.ramp_changes = 0
+        self._ramp_to_send: dict[int, list[tuple[Parameter, float]]] = {}
         self._first_tick: float | None = None
         self._bits_before_ticks = 0
         self._bits_in_ticks = 0
@@ -353,8 +366,7 @@ class PowerCubeBusDriver:
                 if state_flags(int(word)) & (ModuleState.HALTED | ModuleState.ERROR):
                     self._refuse(f"module {config.module_ids[k]} stays halted after RESET "
                                  f"(state {_flag_names(state_flags(int(word)))})")
-        velocity = np.array(config.max_velocity) * config.velocity_percent / 100.0
-        acceleration = np.array(config.max_acceleration) * config.acceleration_percent / 100.0
+        velocity, acceleration = self._ramp_values(config.velocity_percent, config.acceleration_percent)
         for parameter, values in ((Parameter.FRAMP_VEL, velocity), (Parameter.FRAMP_ACC, acceleration)):
             echoes = self._ask_all(lambda k: SetParameter(parameter, float(values[k])), parameter.name)
             for k, echo in echoes.items():
@@ -405,7 +417,8 @@ class PowerCubeBusDriver:
 
     # -- the 1 ms exchange ----------------------------------------------------------------
 
-    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None) -> TickResult:
+    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None,
+                 ramp_percent=None) -> TickResult:
         """What the robot block calls every 1 ms of simulated time: here (stepped runs)
         the tick itself. In real time the ticks run in a process of their own and the
         robot block calls :meth:`DriverProcess.exchange` instead (the same method).
@@ -413,9 +426,35 @@ class PowerCubeBusDriver:
         ``operator_halt`` (the console's Halt, when connected): rising, all modules are
         HALTed; falling (the operator's Reset), they are RESET and move again once every
         module has acknowledged. A HALT for a fault is released the same way: the
-        console latches it as a Halt, the operator resets."""
+        console latches it as a Halt, the operator resets. ``ramp_percent`` (the console's
+        Vel%, Acc%, when connected): see :meth:`request_ramp_percent`."""
         self.operator(operator_halt)
+        if ramp_percent is not None:
+            self.request_ramp_percent(*ramp_percent)
         return self.tick(t, position_commanded)
+
+    def request_ramp_percent(self, velocity_percent: float, acceleration_percent: float) -> None:
+        """New ramp limits (Vel%, Acc% of each module's maximum) during the run: one
+        SET_PARAM FRAMP_VEL and one FRAMP_ACC per module, each in that module's slot of the
+        bus schedule in place of its FRAMP_EXT (the bus load stays as computed). Every echo
+        is checked against the value asked for; a module that sets another HALTs all.
+        A later change replaces what is not yet sent."""
+        requested = (float(velocity_percent), float(acceleration_percent))
+        if requested == self.ramp_percent_requested:
+            return
+        for value in requested:
+            if not (math.isfinite(value) and 0.0 < value <= 100.0):
+                raise ValueError(f"Vel%/Acc% must lie in (0, 100], got {requested}")
+        self.ramp_percent_requested = requested
+        self.ramp_changes += 1
+        velocity, acceleration = self._ramp_values(*requested)
+        self._ramp_to_send = {k: [(Parameter.FRAMP_VEL, float(velocity[k])),
+                                  (Parameter.FRAMP_ACC, float(acceleration[k]))] for k in range(self.n)}
+
+    def _ramp_values(self, velocity_percent: float, acceleration_percent: float):
+        config = self.config
+        return (np.array(config.max_velocity) * velocity_percent / 100.0,
+                np.array(config.max_acceleration) * acceleration_percent / 100.0)
 
     def operator(self, operator_halt: bool | None) -> None:
         """The edges of the operator's Halt signal (see :meth:`exchange`)."""
@@ -495,7 +534,7 @@ class PowerCubeBusDriver:
             self.fault = True
             k, pending = overdue[0]
             held = self.held_up - pending.held_up_at_send
-            self.halt_all(f"module {config.module_ids[k]}: no reply to FRAMP_EXT sent at "
+            self.halt_all(f"module {config.module_ids[k]}: no reply to {pending.request} sent at "
                           f"t = {pending.sent_at:.3f} s within {config.reply_timeout * 1e3:g} ms "
                           f"(robot.can.reply_timeout)"
                           + (f" plus the {held * 1e3:.2f} ms the host itself was held up" if held > 0.0 else ""))
@@ -536,6 +575,16 @@ class PowerCubeBusDriver:
         for k in self.schedule.modules_in_tick(self._tick_index):
             if k in self._pending:
                 continue  # still waiting for this module's last reply
+            if self._ramp_to_send.get(k):
+                parameter, value = self._ramp_to_send[k].pop(0)
+                if not self._ramp_to_send[k]:
+                    del self._ramp_to_send[k]
+                sent_at = self.clock.now()
+                if self._send(encode(SetParameter(parameter, value), self.config.module_ids[k]), sent_at):
+                    self._pending[k] = _Pending(sent_at, value, math.nan, self.held_up, parameter)
+                if self.halted:
+                    return
+                continue
             target = float(targets[k])
             if not (math.isfinite(target) and abs(target) <= self.limit[k] + 1e-9):
                 self.counters.refused_targets += 1
@@ -611,7 +660,11 @@ class PowerCubeBusDriver:
             self.counters.malformed_frames += 1
             return
         if isinstance(reply, MotionReply):
-            pending = self._pending.pop(k, None)
+            pending = self._pending.get(k)
+            if pending is not None and pending.parameter is not None:
+                self.counters.unexpected_replies += 1  # a SET_PARAM is in flight, not a motion
+                return
+            self._pending.pop(k, None)
             if pending is None and k in self._abandoned:
                 self._abandoned.discard(k)
                 self.counters.replies_after_halt += 1
@@ -639,6 +692,11 @@ class PowerCubeBusDriver:
                 if self._send(encode(GetParameter(Parameter.ACT_STATE), self.config.module_ids[k])):
                     self._diagnosis_pending.add(self.config.module_ids[k])
         elif isinstance(reply, ParameterReply):
+            pending = self._pending.get(k)
+            if (self.started and not self.halted and pending is not None and reply.command == Command.SET_PARAM
+                    and pending.parameter == reply.parameter):
+                self._ramp_echo(k, pending, float(reply.value))
+                return
             if not self.started and self._expected == (reply.command, reply.parameter):
                 self._startup_replies[k] = reply.value
             if self.halted and reply.parameter == Parameter.ACT_STATE:
@@ -664,6 +722,18 @@ class PowerCubeBusDriver:
         else:
             self.counters.ignored_frames += 1
 
+    def _ramp_echo(self, k: int, pending: _Pending, echo: float) -> None:
+        """A module's echo of a ramp limit set during the run: checked, then (when every
+        module has echoed both) the new Vel%/Acc% are in force."""
+        del self._pending[k]
+        if not math.isclose(echo, pending.target, rel_tol=1e-6):
+            self.fault = True
+            self.halt_all(f"module {self.config.module_ids[k]} set {pending.parameter.name} to {echo:g}, not the "
+                          f"requested {pending.target:g} (Vel%/Acc% {self.ramp_percent_requested})")
+            return
+        if not self._ramp_to_send and not any(p.parameter is not None for p in self._pending.values()):
+            self.ramp_percent_acknowledged = self.ramp_percent_requested
+
     # -- halt and shutdown ----------------------------------------------------------------
 
     def halt_all(self, reason: str) -> None:
@@ -678,6 +748,9 @@ class PowerCubeBusDriver:
         self.halted = True
         self.halt_reason = reason
         self.halt_time = self.clock.now()
+        for k, pending in self._pending.items():  # a ramp limit in flight goes out again after a Reset
+            if pending.parameter is not None:
+                self._ramp_to_send.setdefault(k, []).insert(0, (pending.parameter, pending.target))
         self._abandoned.update(self._pending)
         self._pending.clear()
         failed = [module_id for module_id in self.config.module_ids
@@ -761,6 +834,9 @@ class PowerCubeBusDriver:
             "halt_acknowledged_by": sorted(self.halt_acknowledged),
             "module_state_after_halt": {str(k): v for k, v in self.module_diagnosis.items()},
             "earlier_halts_released": self.earlier_halts,
+            "ramp_percent": {"requested": list(self.ramp_percent_requested),
+                             "acknowledged_by_every_module": list(self.ramp_percent_acknowledged),
+                             "changes_during_run": self.ramp_changes},
         }
         if self.clock.realtime and len(self.tick_wall_times) > 1:
             periods = np.diff(np.array(self.tick_wall_times))

@@ -61,8 +61,10 @@ class _Layout:
         self.operator_halt = 1 + n
         # The diagram's time of the step that wrote the targets [s] (their age: issue 15).
         self.command_time = 2 + n
-        self.command = slice(1, 3 + n)
-        start = 3 + n
+        # The operator's Vel%, Acc% (-1: not connected).
+        self.ramp_percent = slice(3 + n, 5 + n)
+        self.command = slice(1, 5 + n)
+        start = 5 + n
         self.measurement_sequence = start
         self.position = slice(start + 1, start + 1 + n)
         self.velocity = slice(start + 1 + n, start + 1 + 2 * n)
@@ -235,9 +237,12 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
         clock.wait_until(t)
         latest = _read(memory, layout.targets_sequence, layout.command)
         if latest is not None:
-            targets, command_time = latest[: layout.n], latest[layout.n + 1]
-            if latest[layout.n] >= 0.0:
-                driver.operator(bool(latest[layout.n] > 0.5))
+            n = layout.n
+            targets, command_time = latest[:n], latest[n + 1]
+            if latest[n] >= 0.0:
+                driver.operator(bool(latest[n] > 0.5))
+            if latest[n + 2] > 0.0:
+                driver.request_ramp_percent(latest[n + 2], latest[n + 3])
         else:
             driver.counters.stale_targets += 1  # the diagram was descheduled mid-write: last targets
         result = driver.tick(t, targets, command_time)
@@ -323,7 +328,7 @@ class DriverProcess:
         self.position = np.array(detail)
         layout = self._layout
         # The start-up's targets: where the modules are, as of the run's time 0.
-        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, [-1.0, 0.0]))
+        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, [-1.0, 0.0, -1.0, -1.0]))
         measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
         measurement[: self.n] = self.position
         _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
@@ -352,7 +357,8 @@ class DriverProcess:
             raise RuntimeError(f"the driver process died (exit code {self._process.exitcode}); "
                                f"the modules' watchdog halts them")
 
-    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None) -> TickResult:
+    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None,
+                 ramp_percent=None) -> TickResult:
         self._exchanges += 1
         if self._exchanges % 100 == 0:  # every 0.1 s: is the driver still there?
             self._check_alive()
@@ -368,8 +374,9 @@ class DriverProcess:
                                      f"ms, robot.can.diagram_deadline_margin)"))
         layout, n = self._layout, self.n
         halt = -1.0 if operator_halt is None else float(operator_halt)
+        ramp = (-1.0, -1.0) if ramp_percent is None else tuple(float(x) for x in ramp_percent)
         _write(self._memory, layout.targets_sequence, layout.command,
-               np.concatenate([np.asarray(position_commanded, dtype=float), [halt, t]]))
+               np.concatenate([np.asarray(position_commanded, dtype=float), [halt, t, *ramp]]))
         values = self._measurement()
         if self._halt_requested and values[-1] < 0.5:
             self._halt_requested = False  # released (an operator's Reset): the guard is armed again

@@ -115,20 +115,15 @@ class MeshcatOperatorPanel(LeafSystem):
     ONLINE_RANGE = (100.0, 100.0, 100.0, 20.0, 20.0, 20.0)  # mm, mm, mm, deg, deg, deg
 
     def __init__(self, meshcat: Meshcat, velocity_percent: float = 25.0, acceleration_percent: float = 25.0,
-                 period: float = CONSOLE_PERIOD, ramp_sliders: bool = True):
-        """``ramp_sliders``: offer Vel% and Acc% (False for a robot block whose ramp limits
-        are fixed at its start-up, as the CAN modules' are here)."""
+                 period: float = CONSOLE_PERIOD):
         super().__init__()
         self._meshcat = meshcat
-        self._ramp_sliders = ramp_sliders
-        self._percent = (velocity_percent, acceleration_percent)
         self._mode_buttons = tuple(f"Mode: {mode.upper() if mode in ('ikp', 'okp', 'vb') else mode.capitalize()}"
                                    for mode in MODES)
         for name in self.BUTTONS + self._mode_buttons:
             meshcat.AddButton(name)
-        if ramp_sliders:
-            meshcat.AddSlider("Vel%", 1.0, 100.0, 1.0, velocity_percent)
-            meshcat.AddSlider("Acc%", 1.0, 100.0, 1.0, acceleration_percent)
+        meshcat.AddSlider("Vel%", 1.0, 100.0, 1.0, velocity_percent)
+        meshcat.AddSlider("Acc%", 1.0, 100.0, 1.0, acceleration_percent)
         self._hand = tuple(f"Hand q{i + 1} [deg]" for i in range(NUM_JOINTS))
         for name in self._hand:
             meshcat.AddSlider(name, -self.HAND_RANGE_DEG, self.HAND_RANGE_DEG, 0.5, 0.0)
@@ -154,11 +149,8 @@ class MeshcatOperatorPanel(LeafSystem):
         if modes.size or pressed[INIT] or pressed[RESET]:
             for name in self._hand + self._online:  # new reference: jogs start at zero
                 self._meshcat.SetSliderValue(name, 0.0)
-        if self._ramp_sliders:
-            u[VELOCITY_PERCENT] = self._meshcat.GetSliderValue("Vel%")
-            u[ACCELERATION_PERCENT] = self._meshcat.GetSliderValue("Acc%")
-        else:
-            u[VELOCITY_PERCENT], u[ACCELERATION_PERCENT] = self._percent
+        u[VELOCITY_PERCENT] = self._meshcat.GetSliderValue("Vel%")
+        u[ACCELERATION_PERCENT] = self._meshcat.GetSliderValue("Acc%")
         u[HAND_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._hand]
         u[ONLINE_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._online]
         discrete_state.set_value(self._clicks, clicks)

@@ -18,6 +18,8 @@ class PowerCubeCanInterface(LeafSystem):
     Output status (n + 2): module state words (ACT_STATE bits, as floats), fault, halted.
     Input  halt (1), optional: the operator's Halt (rising: HALT all modules; falling,
            the operator's Reset: RESET them).
+    Input  ramp_percent (2), optional: the operator's Vel%, Acc% [%]; a change is set on
+           every module with SET_PARAM during the run and its echo checked.
 
     The outputs are discrete state, updated at each tick; the driver's bus and its
     book-keeping of requests in flight are the hardware's state, outside the Context
@@ -33,6 +35,7 @@ class PowerCubeCanInterface(LeafSystem):
         self._n = n
         self._command = self.DeclareVectorInputPort("position_commanded", n)
         self._halt = self.DeclareVectorInputPort("halt", 1)
+        self._ramp_percent = self.DeclareVectorInputPort("ramp_percent", 2)
         self._position = self.DeclareDiscreteState(n)
         self._velocity = self.DeclareDiscreteState(n)
         self._status = self.DeclareDiscreteState(status_size(n))
@@ -53,7 +56,8 @@ class PowerCubeCanInterface(LeafSystem):
 
     def _update(self, context, discrete_state):
         halt = self._halt.Eval(context)[0] > 0.5 if self._halt.HasValue(context) else None
-        result = self._driver.exchange(context.get_time(), self._command.Eval(context), halt)
+        ramp = self._ramp_percent.Eval(context) if self._ramp_percent.HasValue(context) else None
+        result = self._driver.exchange(context.get_time(), self._command.Eval(context), halt, ramp)
         discrete_state.set_value(self._position, result.position)
         discrete_state.set_value(self._velocity, result.velocity)
         discrete_state.set_value(self._status, result.status)
