@@ -11,10 +11,14 @@ command's age (max against robot.can.stale_command_limit), the time the host was
 replies missed, and the load average before and after. ``--busy N`` starts N busy
 processes (``python -c 'while True: pass'``) beside it for the whole measurement;
 ``--strict`` measures the PREEMPT_RT setting (any tick later than 0.5 ms HALTs).
-Writes JSON (default results/benchmark_hil.json).
+``--runs N`` first runs the command line ``optiguide hil --duration 10`` N times
+(``--run-duration``), each a process of its own as a user would, and counts how many
+complete; ``--no-measurement`` then skips the 60 s measurement. Writes JSON (default
+results/benchmark_hil.json).
 
     python scripts/benchmark_hil.py                 # idle machine, 60 s
     python scripts/benchmark_hil.py --busy 1        # beside one busy process
+    python scripts/benchmark_hil.py --runs 10 --no-measurement   # completion count, 10 x 10 s
 """
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
@@ -61,12 +65,45 @@ print(json.dumps({{"scheduling": scheduling, "ticks": n,
     return json.loads(result.stdout)
 
 
+def completion_runs(arguments, out: Path) -> dict:
+    """``optiguide hil`` on the virtual bus, ``arguments.runs`` times, each in a process of
+    its own; per run the outcome, the HALT message and the timing that matters."""
+    runs = []
+    for i in range(arguments.runs):
+        directory = out / f"run{i + 1}"
+        command = [sys.executable, "-m", "optiguide", "hil", "--scenario", arguments.scenario, "--interface",
+                   "virtual", "--duration", f"{arguments.run_duration:g}", "--out", str(directory), "--quiet"]
+        if arguments.strict:
+            command.append("--strict")
+        load = os.getloadavg()[0]
+        completed = subprocess.run(command, capture_output=True, text=True)
+        report = json.loads((directory / "hil_report.json").read_text())
+        timing = report.get("timing", {})
+        row = {"exit_code": completed.returncode, "outcome": report["outcome"], "message": report.get("message"),
+               "load_average_1min_before": load,
+               "ticks_later_than": timing.get("ticks_later_than"),
+               "tick_lateness_max_ms": timing.get("tick_lateness_ms", {}).get("max"),
+               "stale_command_max_ms": timing.get("stale_command_ms", {}).get("max"),
+               "host_held_up_max_ms": timing.get("host_held_up_ms", {}).get("max"),
+               "diagram_lateness_max_ms": timing.get("diagram_lateness_ms", {}).get("max"),
+               "replies_missed": report.get("counters", {}).get("replies_missed")}
+        runs.append(row)
+        print(f"run {i + 1}: {row['outcome']} {row['message'] or ''} (stale max {row['stale_command_max_ms']} ms)",
+              flush=True)
+    return {"command": "optiguide hil --scenario ... --interface virtual --duration "
+                       f"{arguments.run_duration:g}" + (" --strict" if arguments.strict else ""),
+            "completed": sum(row["outcome"] == "completed" for row in runs), "of": len(runs), "runs": runs}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--busy", type=int, default=0, help="busy processes beside the measurement")
     parser.add_argument("--strict", action="store_true", help="robot.can.strict_deadlines (PREEMPT_RT setting)")
+    parser.add_argument("--runs", type=int, default=0, help="optiguide hil runs to count completions of")
+    parser.add_argument("--run-duration", type=float, default=10.0, help="duration of each of those runs [s]")
+    parser.add_argument("--no-measurement", action="store_true", help="only the completion count")
     parser.add_argument("--out", default=str(REPOSITORY / "results" / "benchmark_hil"))
     parser.add_argument("--json", default=str(REPOSITORY / "results" / "benchmark_hil.json"))
     arguments = parser.parse_args()
@@ -84,6 +121,15 @@ def main() -> int:
               "load_average_before": os.getloadavg()}
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(arguments.busy)]
     try:
+        if arguments.runs:
+            result["completion"] = completion_runs(arguments, Path(arguments.out) / "runs")
+            print(json.dumps({k: v for k, v in result["completion"].items() if k != "runs"}), flush=True)
+        if arguments.no_measurement:
+            result["load_average_after"] = os.getloadavg()
+            Path(arguments.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(arguments.json).write_text(json.dumps(result, indent=2) + "\n")
+            print(f"wrote {arguments.json}")
+            return 0
         print(f"bare 1 ms loop, {arguments.duration:g} s, normal priority ...", flush=True)
         result["bare_loop_normal"] = bare_loop(arguments.duration, fifo=False)
         print(f"bare 1 ms loop, {arguments.duration:g} s, SCHED_FIFO where allowed ...", flush=True)

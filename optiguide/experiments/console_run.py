@@ -62,13 +62,16 @@ class Console:
 
     def __init__(self, scenario: Scenario, out_dir: Path, meshcat: Meshcat | None = None,
                  realtime_rate: float = 1.0, say=print, robot_driver=None, hardware_step=None,
-                 before_start=None, host: str | None = None):
+                 before_start=None, host: str | None = None, wait_until=None):
         """``meshcat``: default a new one from :func:`optiguide.cli.make_meshcat` on
         ``host`` (default loopback; the policy for a CAN robot is
         :func:`check_operator_host`'s, applied by :func:`run_console`). ``robot_driver``: the CAN robot block's driver (``scenario.robot.block`` must be
         ``powercube_can``); ``before_start()`` is called between building the diagram and
         its first step (the driver's start-up); ``hardware_step(t)``, for stepped runs,
-        advances the emulated modules after each 1 ms step."""
+        advances the emulated modules after each 1 ms step. ``wait_until(t)``, for the CAN
+        robot in real time, paces each 1 ms step by the driver's clock (its time 0 is the
+        diagram's), so that the targets' time is the driver's; ``realtime_rate`` is then
+        not used."""
         self.scenario = scenario
         self.out_dir = Path(out_dir)
         self.meshcat = meshcat if meshcat is not None else make_meshcat(host)
@@ -77,10 +80,12 @@ class Console:
         self.simulator = Simulator(self.control.diagram)
         self.context = self.simulator.get_mutable_context()
         self._hardware_step = hardware_step
+        self._wait_until = wait_until
         if before_start is not None:
             before_start()
         self.control.initialize(self.context)
-        self.simulator.set_target_realtime_rate(realtime_rate)
+        if wait_until is None:
+            self.simulator.set_target_realtime_rate(realtime_rate)
         self.simulator.Initialize()
         self.supervisor = self.control.systems["supervisor"]
         self.say = say
@@ -107,7 +112,9 @@ class Console:
 
     def advance(self, duration: float) -> None:
         end = self.context.get_time() + duration
-        if self._hardware_step is None:
+        if self._wait_until is not None:  # the CAN modules in real time: the driver's clock
+            step_ticks(self.simulator, end, wait_until=self._wait_until)
+        elif self._hardware_step is None:
             self.simulator.AdvanceTo(end)
         else:  # stepped CAN modules: the emulator runs through each 1 ms after its tick
             step_ticks(self.simulator, end, hardware=self._hardware_step)
@@ -182,12 +189,24 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
             driver.clock.wait_until(0.0)  # the diagram's time 0 is the driver's
 
         try:
-            console = Console(scenario, out_dir, realtime_rate=1.0, robot_driver=driver, before_start=start,
-                              host=host)
+            console = Console(scenario, out_dir, robot_driver=driver, before_start=start, host=host,
+                              wait_until=lambda t: driver.clock.wait_until(t))
         except StartupRefused as error:
             print(f"optiguide: start-up refused: {error}")
             return 4
-        return _run(console, duration)
+        code = _run(console, duration)
+    # The driver's own account (its process has ended with the shutdown's HALT): why the
+    # modules halted, each time, and the timing.
+    report = driver.report()
+    for halt in report.get("earlier_halts_released", []):
+        print(f"  HALT at {halt['time_s']:.3f} s, released at {halt['released_s']:.3f} s: {halt['reason']}")
+    if report.get("halt_reason") and report.get("halt_reason") != "shutdown":
+        print(f"  HALT at {report['halt_time_s']:.3f} s: {report['halt_reason']}")
+    timing = report.get("timing", {})
+    if "stale_command_ms" in timing:
+        print(f"  command age max {timing['stale_command_ms']['max']:.1f} ms (HALT beyond "
+              f"{timing['stale_command_limit_ms']:g} ms); ticks later than {timing['ticks_later_than']}")
+    return code
 
 
 def _run(console: Console, duration: float | None) -> int:

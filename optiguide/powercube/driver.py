@@ -23,7 +23,9 @@ lateness histogram). What HALTs:
   awake, from when it left the host; the time the host itself was held up (a gap between
   two looks at the bus beyond one tick) is not the module's silence and is added;
 - with ``strict_deadlines`` (a PREEMPT_RT control PC) also any tick later than
-  ``deadline_margin``, as before issue 15. Once halted the driver sends no more motion; the reason names the module
+  ``deadline_margin``, as before issue 15.
+
+Once halted the driver sends no more motion; the reason names the module
 and the fault. If the bus itself fails, the HALT cannot be sent: the modules' watchdog
 (they stop when the WATCHDOG broadcasts stop) halts them.
 """
