@@ -199,17 +199,26 @@ class WallClock:
 
 
 class SpinClock(WallClock):
-    """A WallClock that waits by spinning, never sleeping: on this kind of machine (a VM)
-    a sleeping thread wakes up to several ms late (measured: >0.5 ms in 0.5-1 % of 1 ms
-    sleeps, max 7 ms; spinning: max 0.09 ms). It costs the waiting thread's core. While it
-    waits it calls ``hardware(now)`` (an emulator polled beside the driver)."""
+    """A WallClock that waits by spinning: on this kind of machine (a VM) a sleeping thread
+    wakes up to several ms late (measured idle: >0.5 ms in 0.5-1 % of 1 ms sleeps, max 7 ms;
+    spinning: max 0.09 ms). It costs the waiting thread's core. With ``sleep_margin`` it
+    sleeps until that long before ``t`` and spins only the rest (on a machine shared with
+    other work; see driver_process.SLEEP_MARGIN). While it spins it calls ``hardware(now)``
+    (an emulator polled beside the driver)."""
 
-    def __init__(self, start: float = 0.0, hardware=None):
+    def __init__(self, start: float = 0.0, hardware=None, sleep_margin: float | None = None):
         super().__init__(start)
         self.hardware = hardware
+        self.sleep_margin = sleep_margin
 
     def wait_until(self, t: float) -> None:
         hardware = self.hardware
+        if self.sleep_margin is not None:
+            if hardware is not None:
+                hardware(self.now())
+            remaining = t - self.now() - self.sleep_margin
+            if remaining > 0.0:
+                time.sleep(remaining)
         while True:
             now = self.now()
             if hardware is not None:

@@ -115,8 +115,11 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
             # Load the compiled ramp now, not on the first request.
             ramp_step_into(emulator.q.copy(), emulator.v.copy(), emulator.target.copy(),
                            emulator._v_ramp.copy(), emulator._a_ramp.copy(), 0.00025)
-        # Spin, never sleep, between ticks, polling the emulator beside the driver.
-        clock = SpinClock(hardware=emulator.poll if emulator is not None else None)
+        # Between ticks: strict (a control PC, the driver's CPU its own), spin, never sleep;
+        # else sleep to SLEEP_MARGIN before each tick, then spin; either way polling the
+        # emulator beside the driver while it spins.
+        clock = SpinClock(hardware=emulator.poll if emulator is not None else None,
+                          sleep_margin=None if config.strict_deadlines else SLEEP_MARGIN)
         host_bus = bus
         for fault in faults:
             if fault.kind == "send_raises":
@@ -133,6 +136,7 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
             close()
         return
     conn.send(("ready", None))
+    _fine_timer_slack()  # the sleeps between ticks wake within 1 us of their time, not 50 us
     cores = _pin_to(cores)
     priority = _real_time_priority()
     try:
@@ -160,7 +164,9 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
             elif command == "shutdown":
                 driver.shutdown(argument)
                 report = driver.report()
-                report["driver_process_scheduling"] = f"{priority}; {cores}; spins between ticks"
+                report["driver_process_scheduling"] = (
+                    f"{priority}; {cores}; " + ("spins between ticks" if config.strict_deadlines else
+                                                f"sleeps between ticks, spins the last {SLEEP_MARGIN * 1e3:g} ms"))
                 if emulator is not None:
                     report["emulator"] = {"counters": dict(emulator.counters),
                                           "all_modules_halted": emulator.all_halted(),
@@ -176,6 +182,13 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
 
 
 REAL_TIME_PRIORITY = 20  # SCHED_FIFO priority of the driver process (1..99)
+# Not strict: the driver sleeps until this long before each tick, then spins [s].
+# Measured on this 2-core VM beside one busy process and two other users' simulations
+# (load 4-4.7), a bare 1 ms loop for 10 s: spinning and pinned to a CPU, ticks later than
+# 5 ms 137-201 times, p99 5.8-6.9 ms; sleeping to 0.3 ms before each tick and unpinned,
+# 19-22 times, p99 2.9-3.1 ms (a sleeper is what the kernel's fair scheduler favours).
+SLEEP_MARGIN = 0.0003
+ISOLATED_CPUS = "/sys/devices/system/cpu/isolated"
 # How long the diagram's side waits for the driver process's report after asking it to
 # shut down (the HALT and its acknowledgements take DriverConfig.shutdown_timeout) [s] ...
 SHUTDOWN_TIMEOUT = 10.0
@@ -205,11 +218,38 @@ def _real_time_priority() -> str:
     return f"SCHED_FIFO priority {REAL_TIME_PRIORITY}"
 
 
+def isolated_cpus() -> list[int]:
+    """The CPUs the kernel keeps free of other tasks (``isolcpus=``), e.g. [3]; [] if none."""
+    try:
+        text = open(ISOLATED_CPUS).read().strip()
+    except OSError:
+        return []
+    cpus = []
+    for part in filter(None, text.split(",")):
+        first, _, last = part.partition("-")
+        cpus.extend(range(int(first), int(last or first) + 1))
+    return cpus
+
+
+def pin_driver(config: DriverConfig) -> bool:
+    """Pin the driver to a CPU of its own (and the diagram off it)? Strict (a control PC),
+    or where the last CPU is isolated. Not on an ordinary machine: there the pinned driver
+    shares its CPU with whatever the scheduler puts there and cannot move away (measured
+    above, SLEEP_MARGIN), and on two cores the diagram's process would get one CPU only."""
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+    except AttributeError:
+        return False
+    return len(cores) >= 2 and (config.strict_deadlines or cores[-1] in isolated_cpus())
+
+
 def _pin_to(cores) -> str:
     """This (the driver's) process on the last of ``cores``; the diagram's process keeps
     the others (:class:`DriverProcess` moves itself off that core): the spinning ticks
     then never share a core with the diagram. Linux only; elsewhere unpinned."""
-    if cores is None or len(cores) < 2:
+    if cores is None:
+        return "not pinned (not strict, no isolated CPU)"
+    if len(cores) < 2:
         return "not pinned (fewer than two CPUs)"
     try:
         os.sched_setaffinity(0, {cores[-1]})
@@ -270,10 +310,7 @@ class DriverProcess:
         self.n = len(config.module_ids)
         self._layout = _Layout(self.n)
         context = multiprocessing.get_context("spawn")
-        try:
-            self._affinity = sorted(os.sched_getaffinity(0))
-        except AttributeError:
-            self._affinity = None
+        self._affinity = sorted(os.sched_getaffinity(0)) if pin_driver(config) else None
         self._shared = context.RawArray("d", self._layout.size)
         self._memory = np.frombuffer(self._shared, dtype=float)
         self._conn, child = context.Pipe()
