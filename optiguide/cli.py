@@ -288,6 +288,8 @@ def _hil(arguments) -> int:
         overrides.append(f"robot.can.channel={arguments.channel}")
     if arguments.bitrate is not None:
         overrides.append(f"robot.can.bit_rate={arguments.bitrate}")
+    if arguments.strict:
+        overrides.append("robot.can.strict_deadlines=true")
     scenario = load_scenario(arguments.scenario, overrides)
     try:
         faults = [Fault.parse(text) for text in arguments.fault]
@@ -297,7 +299,7 @@ def _hil(arguments) -> int:
     try:
         report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
                          log_frames=arguments.log_frames, progress=not arguments.quiet,
-                         end_time=arguments.duration)
+                         end_time=arguments.duration, announce=not arguments.stepped)
     except ValueError as error:
         print(f"optiguide: error: {error}", file=sys.stderr)
         return 2
@@ -465,7 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
     hil = commands.add_parser(
         "hil", help="hardware in the loop: the control diagram driving PowerCube modules over CAN"
     )
-    hil.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    hil.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     hil.add_argument("--out", required=True, help="output directory (hil_report.json, summary, plots)")
     hil.add_argument("--interface", default=None,
                      help="python-can interface: virtual (the module emulator), socketcan, pcan, kvaser, ... "
@@ -475,6 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--stepped", action="store_true",
                      help="run on the simulation's clock instead of real time (emulator only; deterministic)")
     hil.add_argument("--duration", type=_positive, default=None, help="simulated time [s] (default: the scenario's)")
+    hil.add_argument("--strict", action="store_true",
+                     help="HALT on any 1 ms tick later than robot.can.deadline_margin (0.5 ms) and on the diagram "
+                          "lagging more than robot.can.diagram_deadline_margin: for a PREEMPT_RT control PC "
+                          "(default: late ticks are measured; a stale command or a missed reply HALTs)")
     hil.add_argument("--fault", action="append", default=[], metavar="KIND[:MODULE][@TIME][+DELAY]",
                      help="inject a fault (emulator): drop_replies, late_replies, error, halt (each naming a "
                           "module), send_raises; e.g. error:4@3.0 (repeatable)")
@@ -487,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     console = commands.add_parser(
         "console", help="the operator's control desk in Meshcat: modes, Halt/Reset/Init, Vel%%/Acc%%, diode views"
     )
-    console.add_argument("--scenario", required=True, help="scenario YAML file (diagrams/*.yaml)")
+    console.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     console.add_argument("--out", default="results/console", help="where IKP/OKP results go")
     console.add_argument("--interface", default="simulated",
                          help="simulated (the cell), or a python-can interface for the CAN robot block: "

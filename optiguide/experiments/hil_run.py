@@ -45,7 +45,7 @@ from optiguide.powercube.driver import (
 )
 from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
-from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
 from optiguide.scenario import Scenario
 
 STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
@@ -59,6 +59,7 @@ def driver_config(scenario: Scenario) -> DriverConfig:
     return DriverConfig(
         module_ids=tuple(can_config.module_ids), bit_rate=can_config.bit_rate,
         load_ceiling=can_config.load_ceiling, tick=TICK, reply_timeout=can_config.reply_timeout,
+        stale_command_limit=can_config.stale_command_limit, strict_deadlines=can_config.strict_deadlines,
         deadline_margin=can_config.deadline_margin,
         diagram_deadline_margin=can_config.diagram_deadline_margin, velocity_percent=robot.velocity_percent,
         acceleration_percent=robot.acceleration_percent,
@@ -76,11 +77,17 @@ class _Terminated(Exception):
 
 def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=(),
             log_frames: str | Path | None = None, progress: bool = True,
-            end_time: float | None = None, _warm: bool = True) -> dict:
+            end_time: float | None = None, announce: bool = False, emulator_watchdog_timeout: float | None = None,
+            _warm: bool = True) -> dict:
     """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
     the ``virtual`` interface). Returns the report (also written
     to ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
-    the report's ``outcome`` says what ended the run and ``message`` why."""
+    the report's ``outcome`` says what ended the run and ``message`` why. ``announce``: a
+    line on stdout once the modules are started and the run is under way.
+    ``emulator_watchdog_timeout``: the emulated modules' watchdog [s] (default
+    :data:`~optiguide.powercube.limits.WATCHDOG_TIMEOUT`; tests of the plumbing widen it
+    with ``robot.can.stale_command_limit``, so that a machine busy with other work does
+    not end them)."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
@@ -102,9 +109,10 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             if threading.current_thread() is threading.main_thread():
                 previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
             if realtime:
-                driver, emulator = real_time_can_side(scenario, faults, log_frames, stack)
+                driver, emulator = real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout)
             else:
-                driver, emulator, clock = stepped_can_side(scenario, faults, log_frames, stack)
+                driver, emulator, clock = stepped_can_side(scenario, faults, log_frames, stack,
+                                                           emulator_watchdog_timeout)
             stack.callback(driver.shutdown)  # HALT, whatever ends the run, from here on
             control = build_control_diagram(scenario, robot_driver=driver)
             if realtime:
@@ -114,6 +122,8 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 gc.disable()
                 stack.callback(gc.enable)
                 driver.start(time.perf_counter() + STARTUP_WINDOW)  # time 0 of the run
+                if announce:
+                    print("hil: modules started, running in real time (Ctrl-C HALTs every module)", flush=True)
             else:
                 driver.start()
                 clock.wait_until(0.0)  # the emulator idles to the start of the run
@@ -159,21 +169,21 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     return report
 
 
-def _emulator_arguments(scenario: Scenario, faults) -> dict:
+def _emulator_arguments(scenario: Scenario, faults, watchdog_timeout: float | None = None) -> dict:
     return dict(module_ids=tuple(scenario.robot.can.module_ids), q_initial=list(scenario.q_start),
                 joint_limit=list(AMTEC_R7.joint_limit), max_velocity=list(MAX_VELOCITY),
                 max_acceleration=list(MAX_ACCELERATION), bit_rate=scenario.robot.can.bit_rate,
-                faults=tuple(faults))
+                faults=tuple(faults), watchdog_timeout=WATCHDOG_TIMEOUT if watchdog_timeout is None else watchdog_timeout)
 
 
-def stepped_can_side(scenario, faults, log_frames, stack):
+def stepped_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout=None):
     """Driver and emulator in this process on a private virtual channel, one clock."""
     can_config = scenario.robot.can
     clock = SteppedClock(start=-STARTUP_WINDOW)
     # A channel of its own per run: two runs in one process never share a bus.
     channel = f"{can_config.channel}-{os.getpid()}-{next(_channels)}"
     emulator = PowerCubeEmulator(can.Bus(interface="virtual", channel=channel, preserve_timestamps=True),
-                                 **_emulator_arguments(scenario, faults))
+                                 **_emulator_arguments(scenario, faults, emulator_watchdog_timeout))
     emulator.time = clock.now()
     stack.callback(emulator.close)
     clock.hardware = emulator.advance_to
@@ -190,7 +200,7 @@ def stepped_can_side(scenario, faults, log_frames, stack):
     return PowerCubeBusDriver(bus, driver_config(scenario), clock, frame_log=logger), emulator, clock
 
 
-def real_time_can_side(scenario, faults, log_frames, stack):
+def real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout=None):
     """The driver in a process of its own; on ``virtual`` the emulator beside it there,
     else real modules."""
     can_config = scenario.robot.can
@@ -198,7 +208,7 @@ def real_time_can_side(scenario, faults, log_frames, stack):
     if can_config.interface == "virtual":
         bus_arguments = dict(interface="virtual", channel=f"{can_config.channel}-{os.getpid()}",
                              preserve_timestamps=True)
-        emulator_arguments = _emulator_arguments(scenario, faults)
+        emulator_arguments = _emulator_arguments(scenario, faults, emulator_watchdog_timeout)
     else:
         bus_arguments = dict(interface=can_config.interface, channel=can_config.channel,
                              bitrate=can_config.bit_rate)
@@ -261,12 +271,20 @@ def run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime, pr
     stepped, with the emulator advanced after each tick."""
     from optiguide.experiments.closed_loop import run_closed_loop
 
+    # The run's end, as run_closed_loop would choose it: at its last step the driver is told
+    # that the targets are final (the summary and plots after it take seconds, and a command
+    # no longer refreshed is not stale then).
+    if end_time is None:
+        end_time = scenario.duration if scenario.duration > 0.0 else control.station.slide_trajectory.end_time
+
     def advance(simulator, t_target):
         if realtime:
             step_ticks(simulator, t_target, wait_until=clock.wait_until, step_times=driver.tick_compute_times,
                        stop=lambda: driver.halted)
         else:
             step_ticks(simulator, t_target, hardware=emulator.advance_to, stop=lambda: driver.halted)
+        if simulator.get_context().get_time() >= end_time - 1e-9:
+            driver.finish()
 
     return run_closed_loop(scenario, out_dir, progress=progress, end_time=end_time, control=control,
                            advance=advance, should_stop=lambda: driver.halted)
@@ -288,10 +306,17 @@ def print_report(report: dict) -> None:
               f"{c['malformed_frames']}, unexpected replies {c['unexpected_replies']}, "
               f"missed deadlines {c['missed_deadlines']}")
     timing = report.get("timing")
-    if timing:
+    if timing and "tick_period_ms" in timing:  # none before the first ticks (an early Ctrl-C)
         period, jitter, late = timing["tick_period_ms"], timing["tick_jitter_ms"], timing["tick_lateness_ms"]
         print(f"  tick period ms: p50 {period['p50']:.3f}, p99 {period['p99']:.3f}, max {period['max']:.3f}; "
               f"jitter p99 {jitter['p99']:.3f} ms; lateness p99 {late['p99']:.3f} ms, max {late['max']:.3f} ms")
+        later = ", ".join(f"> {limit}: {count}" for limit, count in timing["ticks_later_than"].items())
+        stale = timing.get("stale_command_ms")
+        print(f"  late ticks ({'strict: HALT' if timing['strict_deadlines'] else 'measured only'} beyond "
+              f"{timing['deadline_margin_ms']:g} ms): {later}; host held up max "
+              f"{timing['host_held_up_ms']['max']:.2f} ms"
+              + (f"; command age max {stale['max']:.1f} ms (HALT beyond {timing['stale_command_limit_ms']:g} ms)"
+                 if stale else ""))
     if report.get("halted"):
         acknowledged = report.get("halt_acknowledged_by", [])
         print(f"  HALT acknowledged by modules {acknowledged or 'none'}"

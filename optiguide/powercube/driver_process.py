@@ -17,7 +17,8 @@ HALT requests, shutdown with the report) travel over a pipe.
 
 :class:`DriverProcess` offers what :class:`PowerCubeCanInterface` and the CAN station use
 of a :class:`PowerCubeBusDriver`: ``n``, ``config``, ``clock``, ``started``,
-``position``, ``halted``, ``status()``, ``exchange(t, q)``, ``shutdown()``, ``report()``.
+``position``, ``halted``, ``status()``, ``exchange(t, q)``, ``finish()``, ``shutdown()``,
+``report()``.
 """
 
 from __future__ import annotations
@@ -58,8 +59,12 @@ class _Layout:
         self.targets = slice(1, 1 + n)
         # The operator's Halt (-1: not connected, 0, 1), written with the targets.
         self.operator_halt = 1 + n
-        self.command = slice(1, 2 + n)
-        start = 2 + n
+        # The diagram's time of the step that wrote the targets [s] (their age: issue 15).
+        self.command_time = 2 + n
+        # The operator's Vel%, Acc% (-1: not connected).
+        self.ramp_percent = slice(3 + n, 5 + n)
+        self.command = slice(1, 5 + n)
+        start = 5 + n
         self.measurement_sequence = start
         self.position = slice(start + 1, start + 1 + n)
         self.velocity = slice(start + 1 + n, start + 1 + 2 * n)
@@ -110,8 +115,11 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
             # Load the compiled ramp now, not on the first request.
             ramp_step_into(emulator.q.copy(), emulator.v.copy(), emulator.target.copy(),
                            emulator._v_ramp.copy(), emulator._a_ramp.copy(), 0.00025)
-        # Spin, never sleep, between ticks, polling the emulator beside the driver.
-        clock = SpinClock(hardware=emulator.poll if emulator is not None else None)
+        # Between ticks: strict (a control PC, the driver's CPU its own), spin, never sleep;
+        # else sleep to SLEEP_MARGIN before each tick, then spin; either way polling the
+        # emulator beside the driver while it spins.
+        clock = SpinClock(hardware=emulator.poll if emulator is not None else None,
+                          sleep_margin=None if config.strict_deadlines else SLEEP_MARGIN)
         host_bus = bus
         for fault in faults:
             if fault.kind == "send_raises":
@@ -128,6 +136,7 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
             close()
         return
     conn.send(("ready", None))
+    _fine_timer_slack()  # the sleeps between ticks wake within 1 us of their time, not 50 us
     cores = _pin_to(cores)
     priority = _real_time_priority()
     try:
@@ -150,10 +159,14 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
                 gc.enable()
             elif command == "halt":
                 driver.halt_all(argument)
+            elif command == "finish":
+                driver.finish()
             elif command == "shutdown":
                 driver.shutdown(argument)
                 report = driver.report()
-                report["driver_process_scheduling"] = f"{priority}; {cores}; spins between ticks"
+                report["driver_process_scheduling"] = (
+                    f"{priority}; {cores}; " + ("spins between ticks" if config.strict_deadlines else
+                                                f"sleeps between ticks, spins the last {SLEEP_MARGIN * 1e3:g} ms"))
                 if emulator is not None:
                     report["emulator"] = {"counters": dict(emulator.counters),
                                           "all_modules_halted": emulator.all_halted(),
@@ -169,6 +182,18 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
 
 
 REAL_TIME_PRIORITY = 20  # SCHED_FIFO priority of the driver process (1..99)
+# Not strict: the driver sleeps until this long before each tick, then spins [s].
+# Measured on this 2-core VM beside one busy process and two other users' simulations
+# (load 4-4.7), a bare 1 ms loop for 10 s: spinning and pinned to a CPU, ticks later than
+# 5 ms 137-201 times, p99 5.8-6.9 ms; sleeping to 0.3 ms before each tick and unpinned,
+# 19-22 times, p99 2.9-3.1 ms (a sleeper is what the kernel's fair scheduler favours).
+SLEEP_MARGIN = 0.0003
+ISOLATED_CPUS = "/sys/devices/system/cpu/isolated"
+# How long the diagram's side waits for the driver process's report after asking it to
+# shut down (the HALT and its acknowledgements take DriverConfig.shutdown_timeout) [s] ...
+SHUTDOWN_TIMEOUT = 10.0
+# ... and then for the process to end [s].
+JOIN_TIMEOUT = 5.0
 RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
 
 
@@ -193,11 +218,38 @@ def _real_time_priority() -> str:
     return f"SCHED_FIFO priority {REAL_TIME_PRIORITY}"
 
 
+def isolated_cpus() -> list[int]:
+    """The CPUs the kernel keeps free of other tasks (``isolcpus=``), e.g. [3]; [] if none."""
+    try:
+        text = open(ISOLATED_CPUS).read().strip()
+    except OSError:
+        return []
+    cpus = []
+    for part in filter(None, text.split(",")):
+        first, _, last = part.partition("-")
+        cpus.extend(range(int(first), int(last or first) + 1))
+    return cpus
+
+
+def pin_driver(config: DriverConfig) -> bool:
+    """Pin the driver to a CPU of its own (and the diagram off it)? Strict (a control PC),
+    or where the last CPU is isolated. Not on an ordinary machine: there the pinned driver
+    shares its CPU with whatever the scheduler puts there and cannot move away (measured
+    above, SLEEP_MARGIN), and on two cores the diagram's process would get one CPU only."""
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+    except AttributeError:
+        return False
+    return len(cores) >= 2 and (config.strict_deadlines or cores[-1] in isolated_cpus())
+
+
 def _pin_to(cores) -> str:
     """This (the driver's) process on the last of ``cores``; the diagram's process keeps
     the others (:class:`DriverProcess` moves itself off that core): the spinning ticks
     then never share a core with the diagram. Linux only; elsewhere unpinned."""
-    if cores is None or len(cores) < 2:
+    if cores is None:
+        return "not pinned (not strict, no isolated CPU)"
+    if len(cores) < 2:
         return "not pinned (fewer than two CPUs)"
     try:
         os.sched_setaffinity(0, {cores[-1]})
@@ -211,23 +263,29 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
     arrives (a ``halt`` is carried out at once and the ticks go on); returns it."""
     clock, tick = driver.clock, driver.config.tick
     k = max(0, math.ceil(clock.now() / tick - 1e-9))
-    targets = driver.position.copy()
+    targets, command_time = driver.position.copy(), 0.0
     while True:
         if conn.poll():
             command, argument = conn.recv()
-            if command != "halt":
+            if command == "halt":
+                driver.halt_all(argument)
+            elif command == "finish":
+                driver.finish()
+            else:
                 return command, argument
-            driver.halt_all(argument)
         t = k * tick
         clock.wait_until(t)
         latest = _read(memory, layout.targets_sequence, layout.command)
         if latest is not None:
-            targets = latest[: layout.n]
-            if latest[layout.n] >= 0.0:
-                driver.operator(bool(latest[layout.n] > 0.5))
+            n = layout.n
+            targets, command_time = latest[:n], latest[n + 1]
+            if latest[n] >= 0.0:
+                driver.operator(bool(latest[n] > 0.5))
+            if latest[n + 2] > 0.0:
+                driver.request_ramp_percent(latest[n + 2], latest[n + 3])
         else:
             driver.counters.stale_targets += 1  # the diagram was descheduled mid-write: last targets
-        result = driver.tick(t, targets)
+        result = driver.tick(t, targets, command_time)
         _write(memory, layout.measurement_sequence, layout.measurement,
                np.concatenate([result.position, result.velocity, result.status, [float(driver.halted)]]))
         k += 1
@@ -252,10 +310,7 @@ class DriverProcess:
         self.n = len(config.module_ids)
         self._layout = _Layout(self.n)
         context = multiprocessing.get_context("spawn")
-        try:
-            self._affinity = sorted(os.sched_getaffinity(0))
-        except AttributeError:
-            self._affinity = None
+        self._affinity = sorted(os.sched_getaffinity(0)) if pin_driver(config) else None
         self._shared = context.RawArray("d", self._layout.size)
         self._memory = np.frombuffer(self._shared, dtype=float)
         self._conn, child = context.Pipe()
@@ -309,7 +364,8 @@ class DriverProcess:
             raise StartupRefused(detail)
         self.position = np.array(detail)
         layout = self._layout
-        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, -1.0))
+        # The start-up's targets: where the modules are, as of the run's time 0.
+        _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, [-1.0, 0.0, -1.0, -1.0]))
         measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
         measurement[: self.n] = self.position
         _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
@@ -338,25 +394,35 @@ class DriverProcess:
             raise RuntimeError(f"the driver process died (exit code {self._process.exitcode}); "
                                f"the modules' watchdog halts them")
 
-    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None) -> TickResult:
+    def exchange(self, t: float, position_commanded, operator_halt: bool | None = None,
+                 ramp_percent=None) -> TickResult:
         self._exchanges += 1
         if self._exchanges % 100 == 0:  # every 0.1 s: is the driver still there?
             self._check_alive()
         lateness = self.clock.now() - t
         self.diagram_lateness.append(lateness)
-        if (lateness > self.config.diagram_deadline_margin and not self._halt_requested
-                and t >= self.config.deadline_warm_up):
+        # Not strict, the diagram's lag is measured here and ages the command (t goes with
+        # the targets): the driver HALTs when that age passes stale_command_limit.
+        if (self.config.strict_deadlines and lateness > self.config.diagram_deadline_margin
+                and not self._halt_requested and t >= self.config.deadline_warm_up):
             self._halt_requested = True
             self._conn.send(("halt", f"the control diagram fell {lateness * 1e3:.2f} ms behind real time at "
-                                     f"t = {t:.3f} s (margin {self.config.diagram_deadline_margin * 1e3:g} ms)"))
+                                     f"t = {t:.3f} s (strict: margin {self.config.diagram_deadline_margin * 1e3:g} "
+                                     f"ms, robot.can.diagram_deadline_margin)"))
         layout, n = self._layout, self.n
         halt = -1.0 if operator_halt is None else float(operator_halt)
+        ramp = (-1.0, -1.0) if ramp_percent is None else tuple(float(x) for x in ramp_percent)
         _write(self._memory, layout.targets_sequence, layout.command,
-               np.append(np.asarray(position_commanded, dtype=float), halt))
+               np.concatenate([np.asarray(position_commanded, dtype=float), [halt, t, *ramp]]))
         values = self._measurement()
         if self._halt_requested and values[-1] < 0.5:
             self._halt_requested = False  # released (an operator's Reset): the guard is armed again
         return TickResult(values[:n], values[n: 2 * n], values[2 * n: 3 * n + 2])
+
+    def finish(self) -> None:
+        """The diagram has run to its end (:meth:`PowerCubeBusDriver.finish`)."""
+        if self._report is None and self._process.is_alive():
+            self._conn.send(("finish", None))
 
     def shutdown(self, reason: str = "shutdown") -> None:
         """HALT every module and collect the driver's report; ends the process."""
@@ -366,12 +432,12 @@ class DriverProcess:
         try:
             self._conn.send(("shutdown", reason))
             while True:
-                kind, detail = self._receive(10.0, "shut down")
+                kind, detail = self._receive(SHUTDOWN_TIMEOUT, "shut down")
                 if kind == "report":
                     self._report = detail
                     break
         finally:
-            self._process.join(timeout=5.0)
+            self._process.join(timeout=JOIN_TIMEOUT)
             if self._process.is_alive():
                 self._process.terminate()
             self._restore_affinity()
