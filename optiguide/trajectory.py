@@ -185,3 +185,93 @@ def pose_move_duration(P_start, P_goal, max_velocity: float, max_acceleration: f
                             max_angular_acceleration),
         minimum,
     )
+
+
+# ---------------------------------------------------------------------------------------
+# Online TG2 (issue 14): a jerk-limited generator that follows a moving target.
+
+
+@dataclass(frozen=True)
+class OnlineLimits:
+    """Per-coordinate limits of :func:`online_step`: velocity, acceleration, jerk (n,)
+    each (SI: m, rad; s)."""
+
+    max_velocity: np.ndarray
+    max_acceleration: np.ndarray
+    max_jerk: np.ndarray
+
+    def __post_init__(self):
+        for name in ("max_velocity", "max_acceleration", "max_jerk"):
+            value = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+            if not (np.all(np.isfinite(value)) and np.all(value > 0.0)):
+                raise ValueError(f"online TG2 limit {name} must be finite and > 0, got {value}")
+            object.__setattr__(self, name, value)
+
+
+def braking_speed(distance, max_acceleration, max_jerk):
+    """The highest closing speed u from which a jerk-limited stop (acceleration starting
+    at 0, ramped at max_jerk up to max_acceleration) covers at most ``distance``:
+    the root of d = u^2 / (2 A) + u A / (2 J)."""
+    d = np.abs(np.asarray(distance, dtype=float))
+    A, J = max_acceleration, max_jerk
+    return A * (np.sqrt((A / (2.0 * J)) ** 2 + 2.0 * d / A) - A / (2.0 * J))
+
+
+def online_step(position, velocity, acceleration, target, target_velocity, limits: OnlineLimits, dt: float,
+                time_constant: float | None = None):
+    """One step of the online TG2: (position, velocity, acceleration) after ``dt`` of
+    following ``target``, which moves at ``target_velocity`` (per coordinate).
+
+    Per coordinate, in the target's moving frame (distance to go e, closing speed c,
+    closing acceleration a_c):
+
+    * **brake** (jerk towards the full deceleration) when the state reached by first
+      unwinding the acceleration to zero at the jerk limit (closing speed c_u after
+      distance d_u) is faster than the jerk-limited stop from there allows
+      (:func:`braking_speed`); this is what keeps a stop from overshooting;
+    * otherwise **follow** the velocity wanted: the target's velocity fed forward plus a
+      closing speed (the braking curve, linear with ``time_constant`` near the goal,
+      default 8 dt), clipped to the velocity limit and never against the target's
+      direction of motion (the generator waits rather than reverses while the target
+      moves one way), reached by the acceleration from which a jerk-limited approach
+      lands on it (square root far, linear near);
+    * the velocity limit likewise looks ahead by the unwinding of the acceleration.
+
+    The jerk is clipped to its limit and the state integrated exactly over ``dt``. At
+    constant target velocity the fixed point is on the target at its velocity: no lag
+    (the loop becomes type 2).
+    """
+    p, v, a = (np.asarray(x, dtype=float) for x in (position, velocity, acceleration))
+    target, target_velocity = np.asarray(target, dtype=float), np.asarray(target_velocity, dtype=float)
+    V, A, J = limits.max_velocity, limits.max_acceleration, limits.max_jerk
+    tau = 8.0 * dt if time_constant is None else float(time_constant)
+    error = target - p
+    direction = np.where(error >= 0.0, 1.0, -1.0)
+    closing_speed = direction * (v - target_velocity)
+    closing_acceleration = direction * a
+    # Unwind the acceleration to zero at the jerk limit: where and how fast that leaves us.
+    t_unwind = np.abs(closing_acceleration) / J
+    sign_a = np.sign(closing_acceleration)
+    speed_unwound = closing_speed + sign_a * closing_acceleration**2 / (2.0 * J)
+    distance_unwound = np.abs(error) - (closing_speed * t_unwind + closing_acceleration * t_unwind**2 / 2.0
+                                        - sign_a * J * t_unwind**3 / 6.0)
+    # One step of look-ahead: the decision is only taken again after dt.
+    distance_unwound = distance_unwound - np.maximum(speed_unwound, 0.0) * dt
+    brake = (speed_unwound > 0.0) & (
+        (distance_unwound <= 0.0) | (speed_unwound > braking_speed(np.maximum(distance_unwound, 0.0), 0.9 * A, J)))
+    brake &= np.abs(error) > tau * A * dt  # near the goal the linear follower is exact
+
+    closing = np.minimum(braking_speed(error, 0.8 * A, J), np.abs(error) / tau)
+    v_desired = np.clip(target_velocity + direction * closing, -V, V)
+    # No reversal: while the target moves one way, the generator does not move the other.
+    moving = np.abs(target_velocity) > 1e-9
+    v_desired = np.where(moving & (target_velocity > 0.0), np.maximum(v_desired, 0.0), v_desired)
+    v_desired = np.where(moving & (target_velocity < 0.0), np.minimum(v_desired, 0.0), v_desired)
+    dv = v_desired - (v + a * np.abs(a) / (2.0 * J))  # against the velocity after unwinding
+    a_desired = np.sign(dv) * np.minimum(np.sqrt(2.0 * J * np.abs(dv)), np.abs(dv) / (0.5 * tau))
+    a_desired = np.where(brake, -direction * A, np.clip(a_desired, -A, A))
+    jerk = np.clip((a_desired - a) / dt, -J, J)
+    p_next = p + v * dt + a * dt**2 / 2.0 + jerk * dt**3 / 6.0
+    v_next = v + a * dt + jerk * dt**2 / 2.0
+    a_next = a + jerk * dt
+    return p_next, v_next, a_next

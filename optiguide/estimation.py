@@ -1,0 +1,236 @@
+"""Object-motion estimation for the feed-forward controller (issue 14): pure numpy.
+
+The seed's loop (SPEC §8) accumulates a P-controlled correction once per camera cycle:
+a type-1 loop, whose error at constant object speed v is about v T / k plus the loop's
+delays. Feeding an estimate of the object's *velocity* forward makes it type 2 and
+removes that lag (Corke & Good 1996; ViSP's moving-target servoing). This module
+estimates the object's pose X_BO and twist (v, omega, both in B) on SE(3) from the
+camera's time-stamped diode measurements, one diode at a time (the SCAAT idea: each
+single-diode measurement updates the filter at its own instant, so that nothing waits for
+a full constellation, and the instants the diodes were seen stay distinct).
+
+Measurement of diode i at its instant t_i (the mean time of its settled A/D samples):
+p_OL,i, its position in O triangulated by the stereo camera (eq. 6.63-6.65; noisy), and
+p_BL,i, where the controller's FK of the *recorded* joints put the diode in B over the
+same samples (:func:`optiguide.control_law.diode_positions_in_base`; the joints are
+measured to the encoders' precision). The model is
+
+    p_BL,i = R_BO(t_i) (p_OL,i - n_i) + p_BO(t_i),      n_i ~ N(0, Sigma_i)  (in O),
+
+three equations on the six pose coordinates: one diode observes the translation and
+the rotation about two axes; the four diodes of a cycle (or of a colour sample) observe
+the full pose.
+
+Filter: an error-state extended Kalman filter on (p_BO, R_BO, v, omega) with the
+constant-velocity model (white acceleration and angular acceleration noise, spectral
+densities q and q_w), R perturbed on the left (R = Exp(dtheta) R_hat, dtheta in B). The
+error state is (dp, dtheta, dv, domega) (12). Each innovation is gated by its
+Mahalanobis distance (chi-square, 3 degrees of freedom); a diode not seen (NaN) is
+skipped. At constant velocity the model is exact, so the estimate is free of bias; at
+constant acceleration a the position lags by about a / (q-dependent bandwidth)^2 (tests
+in ``tests/test_tracking_estimator.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# Mahalanobis gate of one 3-vector innovation: chi-square with 3 dof at 1 - 1e-4.
+CHI2_3DOF_GATE = 21.11
+
+# The packed filter state: time (1), p_BO (3), R_BO row-major (9), v (3), omega (3),
+# covariance of the error state (12 x 12).
+STATE_SIZE = 1 + 3 + 9 + 3 + 3 + 144
+
+
+@dataclass(frozen=True)
+class ObjectMotionFilterConfig:
+    """Tuning of the object-motion filter; SI units."""
+
+    # Spectral density of the white acceleration of the object [m^2/s^3] (the
+    # constant-velocity model's process noise). **Decision**: 0.003, measured on
+    # synthetic slot measurements of the camera's noise level (tests/
+    # test_tracking_estimator.py): a 0.7 mm lag at the slide's 0.5 m/s^2 and ~0.2 mm
+    # position / ~5 mm/s velocity noise; 0.0001 would average ~1 s and lag by ~0.1 m at
+    # 0.5 m/s^2 (the bandwidth is (q / r)^(1/4), r the (0.15 mm)^2 of one diode).
+    acceleration_noise: float = 0.003
+    # The same for the angular acceleration [rad^2/s^3] (the slide does not turn the
+    # object: small, so that the rotation is averaged over seconds).
+    angular_acceleration_noise: float = 1e-4
+    # Initial standard deviations: position [m], angle [rad], velocity [m/s], angular
+    # velocity [rad/s].
+    initial_position_sigma: float = 0.01
+    initial_angle_sigma: float = 0.03
+    initial_velocity_sigma: float = 0.3
+    initial_angular_velocity_sigma: float = 0.1
+    # Innovations with a squared Mahalanobis distance above this are rejected.
+    gate: float = CHI2_3DOF_GATE
+
+    def __post_init__(self):
+        for name in ("acceleration_noise", "angular_acceleration_noise", "initial_position_sigma",
+                     "initial_angle_sigma", "initial_velocity_sigma", "initial_angular_velocity_sigma", "gate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"object-motion filter: {name} must be finite and > 0, got {value}")
+
+
+def skew(w) -> np.ndarray:
+    """[w]x, the cross-product matrix."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def so3_exp(w) -> np.ndarray:
+    """Rotation matrix of the rotation vector w (Rodrigues)."""
+    w = np.asarray(w, dtype=float)
+    angle = float(np.linalg.norm(w))
+    K = skew(w)
+    if angle < 1e-9:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + math.sin(angle) / angle * K + (1.0 - math.cos(angle)) / angle**2 * K @ K
+
+
+@dataclass
+class ObjectMotionState:
+    """The filter's estimate at ``time``: X_BO = (R, p), twist (v, omega) in B, and the
+    error-state covariance (12 x 12, order dp, dtheta, dv, domega)."""
+
+    time: float
+    p: np.ndarray
+    R: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    P: np.ndarray
+
+    @staticmethod
+    def initial(X_BO: np.ndarray, time: float, config: ObjectMotionFilterConfig,
+                velocity=(0.0, 0.0, 0.0)) -> "ObjectMotionState":
+        sigmas = np.repeat([config.initial_position_sigma, config.initial_angle_sigma,
+                            config.initial_velocity_sigma, config.initial_angular_velocity_sigma], 3)
+        X_BO = np.asarray(X_BO, dtype=float)
+        return ObjectMotionState(float(time), X_BO[:3, 3].copy(), X_BO[:3, :3].copy(),
+                                 np.asarray(velocity, dtype=float).copy(), np.zeros(3), np.diag(sigmas**2))
+
+    def pack(self) -> np.ndarray:
+        return np.concatenate([[self.time], self.p, self.R.ravel(), self.v, self.w, self.P.ravel()])
+
+    @staticmethod
+    def unpack(vector) -> "ObjectMotionState":
+        x = np.asarray(vector, dtype=float)
+        if x.shape != (STATE_SIZE,):
+            raise ValueError(f"a packed object-motion state has {STATE_SIZE} entries, got {x.shape}")
+        return ObjectMotionState(float(x[0]), x[1:4].copy(), x[4:13].reshape(3, 3).copy(), x[13:16].copy(),
+                                 x[16:19].copy(), x[19:].reshape(12, 12).copy())
+
+    def pose_at(self, t: float) -> np.ndarray:
+        """X_BO extrapolated to time t with the constant twist (4 x 4)."""
+        dt = float(t) - self.time
+        X = np.eye(4)
+        X[:3, :3] = so3_exp(self.w * dt) @ self.R
+        X[:3, 3] = self.p + self.v * dt
+        return X
+
+
+def predict(state: ObjectMotionState, t: float, config: ObjectMotionFilterConfig) -> ObjectMotionState:
+    """The estimate propagated to time t (t >= state.time) by the constant-velocity model."""
+    dt = float(t) - state.time
+    if dt < -1e-12:
+        raise ValueError(f"the filter cannot predict backwards ({state.time} -> {t})")
+    dt = max(dt, 0.0)
+    F = np.eye(12)
+    F[0:3, 6:9] = np.eye(3) * dt
+    F[3:6, 9:12] = np.eye(3) * dt
+    Q = np.zeros((12, 12))
+    for position, rate, q in ((slice(0, 3), slice(6, 9), config.acceleration_noise),
+                              (slice(3, 6), slice(9, 12), config.angular_acceleration_noise)):
+        Q[position, position] = np.eye(3) * q * dt**3 / 3.0
+        Q[position, rate] = Q[rate, position] = np.eye(3) * q * dt**2 / 2.0
+        Q[rate, rate] = np.eye(3) * q * dt
+    P = F @ state.P @ F.T + Q
+    return ObjectMotionState(float(t), state.p + state.v * dt, so3_exp(state.w * dt) @ state.R,
+                             state.v.copy(), state.w.copy(), 0.5 * (P + P.T))
+
+
+def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: ObjectMotionFilterConfig
+                 ) -> tuple[ObjectMotionState, bool, float]:
+    """One diode's measurement at ``state.time`` (predict first): p_OL (3) seen in O with
+    noise covariance ``covariance_O`` (3 x 3, in O), p_BL (3) where FK put it in B.
+    Returns (state, accepted, squared Mahalanobis distance); a gated innovation leaves
+    the state unchanged."""
+    p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
+    lever = state.R @ p_OL  # the diode relative to O's origin, in B
+    residual = p_BL - (lever + state.p)
+    H = np.zeros((3, 12))
+    H[:, 0:3] = np.eye(3)
+    H[:, 3:6] = -skew(lever)  # d(Exp(dtheta) R p)/d dtheta = -[R p]x
+    noise = state.R @ np.asarray(covariance_O, dtype=float) @ state.R.T
+    S = H @ state.P @ H.T + noise
+    S_inverse = np.linalg.inv(S)
+    distance2 = float(residual @ S_inverse @ residual)
+    if not distance2 <= config.gate:
+        return state, False, distance2
+    K = state.P @ H.T @ S_inverse
+    dx = K @ residual
+    # Joseph form: the covariance stays symmetric positive definite.
+    A = np.eye(12) - K @ H
+    P = A @ state.P @ A.T + K @ noise @ K.T
+    return ObjectMotionState(state.time, state.p + dx[0:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9],
+                             state.w + dx[9:12], 0.5 * (P + P.T)), True, distance2
+
+
+@dataclass(frozen=True)
+class UpdateCounts:
+    """What a batch of diode measurements did: accepted, rejected by the gate, not seen."""
+
+    accepted: int
+    gated: int
+    invalid: int
+
+
+def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances_O,
+                        config: ObjectMotionFilterConfig) -> tuple[ObjectMotionState, UpdateCounts]:
+    """Sequential single-diode updates in time order: ``times`` (k,), ``p_OL`` and
+    ``p_BL`` (k, 3), ``covariances_O`` (k, 3, 3). A row with a NaN (a diode not seen, or
+    not placed) is skipped and counted invalid; a measurement older than the estimate is
+    also counted invalid (the filter does not run backwards)."""
+    times = np.asarray(times, dtype=float)
+    p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
+    accepted = gated = invalid = 0
+    for k in np.argsort(times, kind="stable"):
+        if not (np.isfinite(times[k]) and np.all(np.isfinite(p_OL[k])) and np.all(np.isfinite(p_BL[k]))) \
+                or times[k] < state.time - 1e-12:
+            invalid += 1
+            continue
+        state = predict(state, times[k], config)
+        state, ok, _ = update_diode(state, p_OL[k], p_BL[k], covariances_O[k], config)
+        accepted += ok
+        gated += not ok
+    return state, UpdateCounts(accepted, gated, invalid)
+
+
+def diode_point_covariances(camera_config, X_OE: np.ndarray, cycles: int = 100, seed: int = 2024) -> np.ndarray:
+    """Covariance (4, 3, 3) [m^2] in O of each diode's triangulated position p_OL of one
+    camera cycle (its slot's settled samples averaged), with the EE still at X_OE: a
+    Monte Carlo over ``cycles`` cycles of the camera model's own noise. The filter's
+    measurement noise (the PSD noise, through the optics and the stereo geometry: the
+    depth along the cameras' mean axis is the noisiest direction). Zero noise gives a
+    floor of (10 um)^2 so that the filter stays well posed."""
+    from optiguide.camera.stereo_camera import NUM_CAMERAS, NUM_SLOTS, accumulate_samples, process_cycle
+
+    per_cycle = camera_config.samples_per_cycle
+    poses = np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, axis=0)
+
+    def points(cycle: int, noise: np.ndarray) -> np.ndarray:
+        sums, counts, times = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
+        accumulate_samples(cycle * per_cycle, poses, noise, camera_config, sums, counts, times)
+        return process_cycle(sums / counts[None, :, None], camera_config).p_OL
+
+    reference = points(1, np.zeros((per_cycle, NUM_CAMERAS, 3)))
+    rng = np.random.default_rng(seed)
+    errors = np.array([points(c, rng.standard_normal((per_cycle, NUM_CAMERAS, 3))) - reference
+                       for c in range(1, cycles + 1)])
+    covariances = np.array([np.cov(errors[:, i].T) for i in range(errors.shape[1])])
+    floor = (1e-5) ** 2 * np.eye(3)
+    return np.nan_to_num(covariances) + floor

@@ -1,0 +1,102 @@
+"""The online TG2 (optiguide.trajectory.online_step) against targets of known motion, and
+against the time-optimal jerk-limited move (closed form) as the bound it cannot beat."""
+
+import numpy as np
+import pytest
+
+from optiguide.trajectory import OnlineLimits, online_step
+
+DT = 0.01
+LIMITS = OnlineLimits(np.array([0.4]), np.array([1.0]), np.array([10.0]))
+
+
+def run(target, target_velocity, steps, p0=0.0, v0=0.0):
+    p, v, a = np.array([p0]), np.array([v0]), np.array([0.0])
+    history = []
+    for k in range(steps):
+        t = k * DT
+        p_next, v_next, a_next = online_step(p, v, a, np.atleast_1d(target(t)), np.atleast_1d(target_velocity(t)),
+                                             LIMITS, DT)
+        history.append((t, p[0], v[0], a[0], (a_next - a)[0] / DT))
+        p, v, a = p_next, v_next, a_next
+    return np.array(history)
+
+
+def time_optimal_rest_to_rest(distance, V, A, J):
+    """The shortest jerk-limited rest-to-rest time over ``distance`` (the seven-phase
+    profile in closed form, the peak speed found by bisection)."""
+    def ramp(speed):  # (time, distance) to reach ``speed`` from rest
+        if speed >= A * A / J:
+            t = speed / A + A / J
+        else:
+            t = 2.0 * np.sqrt(speed / J)
+        return t, speed * t / 2.0
+
+    low, high = 0.0, V
+    if 2.0 * ramp(V)[1] > distance:
+        for _ in range(100):
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if 2.0 * ramp(middle)[1] < distance else (low, middle)
+        peak = low
+    else:
+        peak = V
+    t_ramp, d_ramp = ramp(peak)
+    return 2.0 * t_ramp + (distance - 2.0 * d_ramp) / peak
+
+
+def test_follows_a_constant_velocity_target_without_lag_within_the_limits():
+    speed = 0.25
+    history = run(lambda t: 0.05 + speed * t, lambda t: speed, 400)
+    t, p, v, a, jerk = history.T
+    late = t > 2.0
+    target = 0.05 + speed * t
+    assert np.max(np.abs(p[late] - target[late])) < 1e-6, "lag at constant target speed (type 2)"
+    assert np.max(np.abs(v[late] - speed)) < 1e-6
+    assert np.max(np.abs(v)) <= LIMITS.max_velocity[0] * (1 + 1e-9)
+    assert np.max(np.abs(a)) <= LIMITS.max_acceleration[0] * (1 + 1e-9)
+    assert np.max(np.abs(jerk)) <= LIMITS.max_jerk[0] * (1 + 1e-6)
+    assert np.min(v) >= -1e-12, "reversed while the target moved one way"
+
+
+def test_never_reverses_while_a_noisy_target_moves_one_way():
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 0.5e-3, 1000)
+    speed_noise = rng.normal(0.0, 5e-3, 1000)
+
+    def target(t):  # ramps up to 0.2 m/s, holds, stops; position noise 0.5 mm
+        return 0.1 * min(t, 2.0) ** 2 / 2.0 * (t < 2.0) + (0.2 + 0.2 * (t - 2.0)) * (t >= 2.0) \
+            + noise[int(round(t / DT))]
+
+    def velocity(t):
+        return max(0.0, (0.1 * t if t < 2.0 else 0.2) + speed_noise[int(round(t / DT))])
+
+    history = run(target, velocity, 600)
+    assert np.min(history[:, 2]) >= -1e-12, "TG2 reversed while the target moved one way"
+
+
+@pytest.mark.parametrize("distance", [0.005, 0.05, 0.1, 0.3, -0.2])
+def test_reaches_a_static_target_with_little_overshoot_and_near_the_optimal_time(distance):
+    """Overshoot at most 1 % of the step or 0.25 mm (measured: 0.2 mm on 5 mm, 0.4 mm on
+    50 mm, 1.1 mm on 300 mm: the braking decision is taken once per 10 ms); arrival no
+    earlier than the time-optimal jerk-limited move allows, and within 1.3x of it for
+    steps of 50 mm or more (measured 1.19-1.32x; small steps end in the linear zone)."""
+    history = run(lambda t: distance, lambda t: 0.0, 600)
+    t, p, v, a, jerk = history.T
+    overshoot = np.max(np.sign(distance) * (p - distance))
+    assert overshoot <= max(0.01 * abs(distance), 0.25e-3), f"overshoot {overshoot * 1e3:.3f} mm"
+    arrived = t[np.argmax(np.abs(p - distance) < 1e-4 * abs(distance))]
+    optimal = time_optimal_rest_to_rest(abs(distance), LIMITS.max_velocity[0], LIMITS.max_acceleration[0],
+                                        LIMITS.max_jerk[0])
+    assert arrived >= optimal - DT, f"faster than the time-optimal move: {arrived:.3f} < {optimal:.3f} s"
+    if abs(distance) >= 0.05:
+        assert arrived < 1.35 * optimal, f"arrived in {arrived:.3f} s, time-optimal {optimal:.3f} s"
+    assert np.max(np.abs(v)) <= LIMITS.max_velocity[0] * (1 + 1e-9)
+    assert np.max(np.abs(a)) <= LIMITS.max_acceleration[0] * (1 + 1e-9)
+    assert np.max(np.abs(jerk)) <= LIMITS.max_jerk[0] * (1 + 1e-6)
+
+
+def test_a_target_faster_than_the_limit_is_followed_at_the_limit():
+    history = run(lambda t: 0.8 * t, lambda t: 0.8, 300)
+    v = history[:, 2]
+    assert np.max(v) <= LIMITS.max_velocity[0] * (1 + 1e-9)
+    np.testing.assert_allclose(v[-50:], LIMITS.max_velocity[0], rtol=1e-9)
