@@ -32,9 +32,13 @@ from optiguide.station import CAMERA_RECORD_SAMPLES, Station, build_can_station,
 from optiguide.systems.control import (
     CorrectionAccumulator,
     Deadband,
+    FeedforwardTarget,
     ForwardKinematicsSystem,
     InverseKinematicsSystem,
+    ObjectMotionEstimator,
+    OnlineTrajectoryGenerator2,
     ProportionalController,
+    RampLead,
     TimeConsistentObjectPose,
     TrajectoryGenerator2,
     VisualPoseDifference,
@@ -71,7 +75,7 @@ class ControlDiagram:
 
 
 def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
-                 station) -> None:
+                 station, position_commanded) -> None:
     from optiguide.systems.console import DiodeScreens, MeshcatOperatorPanel, Supervisor
 
     supervisor = builder.AddNamedSystem("supervisor", Supervisor(
@@ -85,8 +89,7 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
         offset=camera_config.sample_period))
     connect = builder.Connect
     connect(panel.GetOutputPort("operator"), supervisor.GetInputPort("operator"))
-    connect(s["inverse_kinematics"].GetOutputPort("position_commanded"),
-            supervisor.GetInputPort("visual_position_commanded"))
+    connect(position_commanded, supervisor.GetInputPort("visual_position_commanded"))
     connect(cell.GetOutputPort("robot.position_measured"), supervisor.GetInputPort("position_measured"))
     connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"), supervisor.GetInputPort("approach_done"))
     connect(supervisor.GetOutputPort("visual_loop_enabled"), s["correction"].GetInputPort("visual_loop_enabled"))
@@ -185,8 +188,9 @@ def _add_logger(builder, cell, systems, control_period: float):
         "position_commanded": s["inverse_kinematics"].GetOutputPort("position_commanded"),
         "correction": s["correction"].GetOutputPort("correction_target"),
         "object_pose_estimate": s["correction"].GetOutputPort("object_pose_estimate"),
-        "correction_cycle_counts": s["correction"].GetOutputPort("cycle_counts"),
-        "last_cycle": s["correction"].GetOutputPort("last_cycle"),
+        # The correction's cycles, or (feed-forward) the estimator's.
+        "correction_cycle_counts": s.get("object_motion_estimator", s["correction"]).GetOutputPort("cycle_counts"),
+        "last_cycle": s.get("object_motion_estimator", s["correction"]).GetOutputPort("last_cycle"),
     }
     mux = builder.AddNamedSystem("logged_signals", Multiplexer([size for _, size in LOGGED_SIGNALS]))
     for i, (signal, _) in enumerate(LOGGED_SIGNALS):
@@ -194,6 +198,95 @@ def _add_logger(builder, cell, systems, control_period: float):
     logger = LogVectorOutput(mux.get_output_port(), builder, control_period)
     logger.set_name("log")
     return logger
+
+
+def _seed_systems(scenario, camera, camera_config, controller_params, cell_geometry, P_BO_estimate_initial):
+    """The seed's controller (``visual.controller: seed``, SPEC §8): visual pose
+    difference, deadband, P gain, the accumulating correction once per camera cycle, the
+    quintic TG2 (and, with ``visual.timing: per_diode``, the time-consistent object pose)."""
+    period = scenario.controller.period
+    systems = {
+        "trajectory_generator_2": TrajectoryGenerator2(camera_config.cycle_duration, period),
+        "visual_pose_difference": VisualPoseDifference(),
+        "deadband": Deadband(scenario.visual.deadband_position, scenario.visual.deadband_angle),
+        "p_controller": ProportionalController(scenario.visual.gain),
+        # One A/D sample after each cycle's end: after the camera's evaluation of that
+        # cycle (camera.evaluation_delay, half a sample), never at the same instant.
+        "correction": CorrectionAccumulator(P_BO_estimate_initial, camera_config.cycle_duration,
+                                            offset=max(camera_config.sample_period, 2 * camera.evaluation_delay),
+                                            X_OE_desired=cell_geometry.X_OE_desired,
+                                            estimate_update=scenario.visual.estimate_update),
+    }
+    if scenario.visual.timing == "per_diode":
+        # Between the camera's result (evaluation_delay after the cycle's end) and the
+        # joint record's next latch (one A/D sample after it), before the correction.
+        systems["time_consistent_pose"] = TimeConsistentObjectPose(
+            controller_params, camera_config, offset=0.5 * (camera.evaluation_delay + camera_config.sample_period))
+    return systems
+
+
+def _connect_seed_controller(builder, scenario, camera, cell, s) -> None:
+    connect = builder.Connect
+    connect(s["forward_kinematics"].GetOutputPort("pose"), s["visual_pose_difference"].GetInputPort("pose"))
+    if scenario.visual.timing == "per_diode":
+        consistent = s["time_consistent_pose"]
+        connect(camera.GetOutputPort("diode_points"), consistent.GetInputPort("diode_points"))
+        connect(camera.GetOutputPort("cycle_index"), consistent.GetInputPort("cycle_index"))
+        connect(cell.GetOutputPort("robot.position_measured_record"),
+                consistent.GetInputPort("position_measured_record"))
+        connect(s["forward_kinematics"].GetOutputPort("pose"), consistent.GetInputPort("pose"))
+        measurement, valid = consistent.GetOutputPort("object_to_end_effector"), consistent.GetOutputPort("pose_valid")
+    else:
+        measurement, valid = camera.GetOutputPort("object_to_end_effector"), camera.GetOutputPort("pose_valid")
+    connect(measurement, s["visual_pose_difference"].GetInputPort("object_to_end_effector"))
+    connect(s["correction"].GetOutputPort("object_pose_estimate"),
+            s["visual_pose_difference"].GetInputPort("object_pose_estimate"))
+    connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["deadband"].GetInputPort("delta_pose"))
+    connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
+    connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
+    connect(valid, s["correction"].GetInputPort("pose_valid"))
+    connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["correction"].GetInputPort("delta_pose"))
+
+
+def diode_noise_covariances(scenario: Scenario, cell) -> np.ndarray:
+    """The filter's measurement noise (4, 3, 3) in O: the default disturbances at the
+    scenario's noise scale, at the set pose, whatever ``camera.disturbances`` says (the
+    noise-free twin runs the same controller)."""
+    from optiguide.estimation import diode_point_covariances
+
+    noisy = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, disturbances="default"))
+    return diode_point_covariances(make_camera_config(noisy, cell), cell.X_OE_desired)
+
+
+def _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
+                         P_BO_estimate_initial, P_goal, q_start):
+    """The feed-forward controller (``visual.controller: feedforward``, issue 14): the
+    object-motion estimator (per camera cycle, diode by diode), the predicted target and
+    its rate, the online TG2 (control period) and the modules' ramp lead."""
+    from optiguide.estimation import ObjectMotionFilterConfig
+    from optiguide.powercube.limits import MAX_ACCELERATION
+    from optiguide.trajectory import OnlineLimits
+
+    period = scenario.controller.period
+    ff = scenario.visual.feedforward
+    filter_config = ObjectMotionFilterConfig(acceleration_noise=ff.acceleration_noise,
+                                             angular_acceleration_noise=ff.angular_acceleration_noise)
+    limits = OnlineLimits(np.repeat([ff.max_velocity, ff.max_angular_velocity], 3),
+                          np.repeat([ff.max_acceleration, ff.max_angular_acceleration], 3),
+                          np.repeat([ff.max_jerk, ff.max_angular_jerk], 3))
+    systems = {
+        "trajectory_generator_2": OnlineTrajectoryGenerator2(limits, period),
+        # As the per-diode fit: between the camera's result and the record's next latch.
+        "object_motion_estimator": ObjectMotionEstimator(
+            controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
+            diode_noise_covariances(scenario, cell_geometry),
+            offset=0.5 * (camera.evaluation_delay + camera_config.sample_period)),
+        "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time),
+    }
+    if ff.ramp_lead:
+        acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
+        systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array)
+    return systems
 
 
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
@@ -220,7 +313,10 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     # The cell is built around the true home pose (as the station builds it); it gives
     # X_OE,desired.
     cell_geometry = reference_cell(forward_kinematics(q_start, AMTEC_R7), scenario.slide.direction)
-    X_BO_initial = cell_geometry.X_BO(scenario.slide.position_c)
+    from optiguide.slide import program_waypoints
+
+    # The object rests at the program's first position (C for the seed's program).
+    X_BO_initial = cell_geometry.X_BO(program_waypoints(scenario.slide)[1][0])
     # The controller's first object estimate, off the truth by visual.initial_offset in
     # the set pose (a loop started from a known error; zero by default): TG1 places the
     # EE where that estimate says, and the loop has to remove the offset.
@@ -252,28 +348,21 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                     camera.GetInputPort("object_to_end_effector_samples"))
 
     ik = make_inverse_kinematics(scenario)
+    if scenario.visual.controller == "feedforward":
+        controller_systems = _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
+                                                  P_BO_estimate_initial, P_goal, q_start)
+    else:
+        controller_systems = _seed_systems(scenario, camera, camera_config, controller_params, cell_geometry,
+                                           P_BO_estimate_initial)
     systems = {
         "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration,
                                                        scenario.settle_time, period),
-        "trajectory_generator_2": TrajectoryGenerator2(camera_config.cycle_duration, period),
+        "trajectory_generator_2": controller_systems.pop("trajectory_generator_2"),
         "pose_sum": pose_sum(),
         "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
         "forward_kinematics": ForwardKinematicsSystem(controller_params, q_start, period),
-        "visual_pose_difference": VisualPoseDifference(),
-        "deadband": Deadband(scenario.visual.deadband_position, scenario.visual.deadband_angle),
-        "p_controller": ProportionalController(scenario.visual.gain),
-        # One A/D sample after each cycle's end: after the camera's evaluation of that
-        # cycle (camera.evaluation_delay, half a sample), never at the same instant.
-        "correction": CorrectionAccumulator(P_BO_estimate_initial, camera_config.cycle_duration,
-                                            offset=max(camera_config.sample_period, 2 * camera.evaluation_delay),
-                                            X_OE_desired=cell_geometry.X_OE_desired,
-                                            estimate_update=scenario.visual.estimate_update),
+        **controller_systems,
     }
-    if scenario.visual.timing == "per_diode":
-        # Between the camera's result (evaluation_delay after the cycle's end) and the
-        # joint record's next latch (one A/D sample after it), before the correction.
-        systems["time_consistent_pose"] = TimeConsistentObjectPose(
-            controller_params, camera_config, offset=0.5 * (camera.evaluation_delay + camera_config.sample_period))
     for name, system in systems.items():
         builder.AddNamedSystem(name, system)
     s = systems
@@ -281,29 +370,28 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     connect(s["trajectory_generator_1"].GetOutputPort("pose_desired"), s["pose_sum"].GetInputPort("pose_desired"))
     connect(s["trajectory_generator_2"].GetOutputPort("correction"), s["pose_sum"].GetInputPort("correction"))
     connect(s["pose_sum"].GetOutputPort("pose_commanded"), s["inverse_kinematics"].GetInputPort("pose_commanded"))
-    if not console:
+    # What the robot is sent: the IK's joints, or (feed-forward) those pushed ahead by the
+    # modules' braking distance.
+    if "ramp_lead" in s:
         connect(s["inverse_kinematics"].GetOutputPort("position_commanded"),
-                cell.GetInputPort("robot.position_commanded"))
-    connect(cell.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
-    connect(s["forward_kinematics"].GetOutputPort("pose"), s["visual_pose_difference"].GetInputPort("pose"))
-    if scenario.visual.timing == "per_diode":
-        consistent = s["time_consistent_pose"]
-        connect(camera.GetOutputPort("diode_points"), consistent.GetInputPort("diode_points"))
-        connect(camera.GetOutputPort("cycle_index"), consistent.GetInputPort("cycle_index"))
-        connect(cell.GetOutputPort("robot.position_measured_record"),
-                consistent.GetInputPort("position_measured_record"))
-        connect(s["forward_kinematics"].GetOutputPort("pose"), consistent.GetInputPort("pose"))
-        measurement, valid = consistent.GetOutputPort("object_to_end_effector"), consistent.GetOutputPort("pose_valid")
+                s["ramp_lead"].GetInputPort("position_commanded"))
+        position_commanded = s["ramp_lead"].GetOutputPort("position_commanded_with_lead")
     else:
-        measurement, valid = camera.GetOutputPort("object_to_end_effector"), camera.GetOutputPort("pose_valid")
-    connect(measurement, s["visual_pose_difference"].GetInputPort("object_to_end_effector"))
-    connect(s["correction"].GetOutputPort("object_pose_estimate"),
-            s["visual_pose_difference"].GetInputPort("object_pose_estimate"))
-    connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["deadband"].GetInputPort("delta_pose"))
-    connect(s["deadband"].GetOutputPort("delta_pose_filtered"), s["p_controller"].GetInputPort("delta_pose_filtered"))
-    connect(s["p_controller"].GetOutputPort("correction_step"), s["correction"].GetInputPort("correction_step"))
-    connect(valid, s["correction"].GetInputPort("pose_valid"))
-    connect(s["visual_pose_difference"].GetOutputPort("delta_pose"), s["correction"].GetInputPort("delta_pose"))
+        position_commanded = s["inverse_kinematics"].GetOutputPort("position_commanded")
+    if not console:
+        connect(position_commanded, cell.GetInputPort("robot.position_commanded"))
+    connect(cell.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
+    if scenario.visual.controller == "feedforward":
+        estimator = s["object_motion_estimator"]
+        for port in ("diode_points", "cycle_index", "slot_times"):
+            connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
+        connect(cell.GetOutputPort("robot.position_measured_record"),
+                estimator.GetInputPort("position_measured_record"))
+        connect(estimator.GetOutputPort("object_motion"), s["correction"].GetInputPort("object_motion"))
+        connect(s["correction"].GetOutputPort("correction_rate"),
+                s["trajectory_generator_2"].GetInputPort("correction_rate"))
+    else:
+        _connect_seed_controller(builder, scenario, camera, cell, s)
     if not console:
         connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
                 s["correction"].GetInputPort("visual_loop_enabled"))
@@ -311,7 +399,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         if meshcat is None:
             raise ValueError("the console needs Meshcat")
         _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
-                     station)
+                     station, position_commanded)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))
     if meshcat is not None and station.plant is not None:

@@ -210,6 +210,31 @@ def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances
     return state, UpdateCounts(accepted, gated, invalid)
 
 
+# Cycles in a row whose every seen diode was gated out before the filter re-acquires.
+REACQUIRE_AFTER_GATED_CYCLES = 2
+
+
+def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, config: ObjectMotionFilterConfig,
+                 gated_cycles: int) -> tuple[ObjectMotionState, UpdateCounts, int]:
+    """:func:`update_measurements` for one camera cycle, with re-acquisition: a gate
+    only protects an estimate that is right. When ``REACQUIRE_AFTER_GATED_CYCLES``
+    cycles in a row had every seen diode rejected (the estimate, not the measurements,
+    is off: e.g. biased while the diodes were seen far off the cameras' axes during
+    TG1's approach), the covariance is reset to its initial spread and the cycle is
+    applied again from the state before it. Returns (state, counts, gated cycles in a
+    row)."""
+    updated, counts = update_measurements(state, times, p_OL, p_BL, covariances_O, config)
+    if counts.accepted == 0 and counts.gated > 0:
+        gated_cycles += 1
+        if gated_cycles >= REACQUIRE_AFTER_GATED_CYCLES:
+            reset = ObjectMotionState.initial(state.pose_at(state.time), state.time, config, velocity=state.v)
+            updated, counts = update_measurements(reset, times, p_OL, p_BL, covariances_O, config)
+            gated_cycles = 0
+    else:
+        gated_cycles = 0
+    return updated, counts, gated_cycles
+
+
 def diode_point_covariances(camera_config, X_OE: np.ndarray, cycles: int = 100, seed: int = 2024) -> np.ndarray:
     """Covariance (4, 3, 3) [m^2] in O of each diode's triangulated position p_OL of one
     camera cycle (its slot's settled samples averaged), with the EE still at X_OE: a

@@ -24,6 +24,8 @@ from optiguide.reference import Q_REF
 
 
 VISUAL_TIMINGS = ("seed", "per_diode")
+VISUAL_CONTROLLERS = ("seed", "feedforward")
+CAMERA_MULTIPLEXINGS = ("time", "colour")
 
 
 class ScenarioError(ValueError):
@@ -45,6 +47,11 @@ class SlideConfig:
     speed_c_to_b: float = 0.050
     speed_b_to_a: float = 0.075
     speed_a_to_b: float = 0.100
+    # The program: positions C, B, A joined by "->" (SPEC §9: C->B->A->B at the three
+    # speeds above); another program (e.g. "C->A->C", issue 14) takes its speeds from
+    # ``speeds``, one per move [m/s].
+    program: str = "C->B->A->B"
+    speeds: list[float] = field(default_factory=list)
     # Rest after each move [s] (an assumption: Fig. 7.5 shows dwells, not their length).
     dwell: float = 3.0
     # The slide's own acceleration limit [m/s^2] (an assumption: the seed gives none).
@@ -124,6 +131,29 @@ class ControllerConfig:
 
 
 @dataclass
+class FeedforwardConfig:
+    # The object-motion filter's process noise: white acceleration [m^2/s^3] and angular
+    # acceleration [rad^2/s^3] (optiguide/estimation.py: the trade between lag at the
+    # slide's acceleration and noise).
+    acceleration_noise: float = 0.003
+    angular_acceleration_noise: float = 0.0001
+    # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
+    # period later, the modules and the joint PD follow within a few ms.
+    lead_time: float = 0.02
+    # The online TG2's limits per coordinate of the pose 6-vector: position [m/s, m/s^2,
+    # m/s^3] and angles [rad/s, rad/s^2, rad/s^3].
+    max_velocity: float = 0.6
+    max_acceleration: float = 0.6
+    max_jerk: float = 5.0
+    max_angular_velocity: float = 0.5
+    max_angular_acceleration: float = 2.0
+    max_angular_jerk: float = 20.0
+    # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
+    # control.py: RampLead), so that a streamed ramp runs at the commanded speed.
+    ramp_lead: bool = True
+
+
+@dataclass
 class VisualConfig:
     # P-controller gain k (seed ch. 7: 1, and 1.2 for the wider range).
     gain: float = 1.0
@@ -145,6 +175,13 @@ class VisualConfig:
     # there and the loop starts from that error (the stability analysis starts its runs
     # with 2 mm / 1 deg; docs/loop_stability.md). Zero: the object's pose is known.
     initial_offset: list[float] = field(default_factory=lambda: [0.0] * 6)
+    # The visual controller: "seed" (deadband, P gain, accumulating correction, TG2's
+    # quintic per camera cycle; SPEC §8) or "feedforward" (issue 14: the object's pose
+    # and velocity estimated diode by diode, the predicted set pose and its rate to an
+    # online jerk-limited TG2; the gain, deadband, estimate_update and timing are not
+    # used: it always compares each diode with the EE at the instants it was sampled).
+    controller: str = "seed"
+    feedforward: FeedforwardConfig = field(default_factory=FeedforwardConfig)
 
 
 @dataclass
@@ -158,6 +195,10 @@ class CameraConfig:
     # Scale of the default disturbances' Gaussian A/D noise (X, Y and S); 1 is the
     # SPEC §5.3 band. For studies of what more (or less) noise does to the loop.
     noise_scale: float = 1.0
+    # Diode multiplexing: "time" (the seed's: one diode per 20 ms slot, then a pause; a
+    # pose per 100 ms) or "colour" (four wavelengths on wavelength-separating PSDs: all
+    # diodes at every 1 ms A/D sample; issue 14).
+    multiplexing: str = "time"
 
 
 @dataclass
@@ -204,6 +245,14 @@ class Scenario:
         for key in ("speed_c_to_b", "speed_b_to_a", "speed_a_to_b", "acceleration"):
             value = getattr(slide, key)
             _require(value > 0.0 and math.isfinite(value), f"slide.{key}", f"must be > 0, got {value}")
+        from optiguide.slide import program_waypoints
+
+        try:
+            _, _, program_speeds = program_waypoints(slide)
+        except ValueError as error:
+            raise ScenarioError(f"scenario key 'slide.program' / 'slide.speeds': {error}") from None
+        _require(all(math.isfinite(v) and v > 0.0 for v in program_speeds), "slide.speeds",
+                 f"must all be > 0, got {program_speeds}")
         _require(
             math.isfinite(slide.dwell) and slide.dwell >= 0.0, "slide.dwell",
             f"must be finite and >= 0, got {slide.dwell}",
@@ -277,6 +326,18 @@ class Scenario:
                  f"{visual.initial_offset}")
         _require(visual.timing in VISUAL_TIMINGS, "visual.timing",
                  f"must be one of {VISUAL_TIMINGS}, got {visual.timing!r}")
+        _require(visual.controller in VISUAL_CONTROLLERS, "visual.controller",
+                 f"must be one of {VISUAL_CONTROLLERS}, got {visual.controller!r}")
+        ff = visual.feedforward
+        for key in ("acceleration_noise", "angular_acceleration_noise", "max_velocity", "max_acceleration",
+                    "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk"):
+            value = getattr(ff, key)
+            _require(math.isfinite(value) and value > 0.0, f"visual.feedforward.{key}",
+                     f"must be finite and > 0, got {value}")
+        _require(math.isfinite(ff.lead_time) and 0.0 <= ff.lead_time <= 0.5, "visual.feedforward.lead_time",
+                 f"must lie in [0, 0.5] s, got {ff.lead_time}")
+        _require(self.camera.multiplexing in CAMERA_MULTIPLEXINGS, "camera.multiplexing",
+                 f"must be one of {CAMERA_MULTIPLEXINGS}, got {self.camera.multiplexing!r}")
         _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",
                  f"must be one of {ESTIMATE_UPDATES}, got {visual.estimate_update!r}")
         _require(self.camera.disturbances in ("default", "none"), "camera.disturbances",

@@ -129,13 +129,37 @@ class SlideTrajectory:
         return "rest"
 
 
+DEFAULT_PROGRAM = "C->B->A->B"
+
+
+def program_waypoints(config) -> tuple[list[str], list[float], list[float]]:
+    """(letters, positions [m], speeds [m/s]) of a scenario's ``slide`` program: the
+    seed's C -> B -> A -> B at speed_c_to_b, speed_b_to_a, speed_a_to_b (SPEC §9), or
+    any other sequence of C, B and A (``slide.program``, e.g. "C->A->C") at
+    ``slide.speeds`` (one per move)."""
+    letters = [part.strip() for part in config.program.split("->")]
+    if len(letters) < 2 or any(letter not in ("A", "B", "C") for letter in letters):
+        raise ValueError(f"slide.program must be positions C, B, A joined by '->', got {config.program!r}")
+    positions = {"C": config.position_c, "B": config.position_b, "A": config.position_a}
+    if config.program == DEFAULT_PROGRAM and not config.speeds:
+        speeds = [config.speed_c_to_b, config.speed_b_to_a, config.speed_a_to_b]
+    else:
+        speeds = list(config.speeds)
+        if len(speeds) != len(letters) - 1:
+            raise ValueError(f"slide.speeds must have one speed per move of {config.program!r} "
+                             f"({len(letters) - 1}), got {speeds}")
+    return letters, [positions[letter] for letter in letters], [float(v) for v in speeds]
+
+
 def experiment_program(config, start_time: float) -> SlideTrajectory:
-    """The program C -> B -> A -> B of SPEC §9 from a scenario's ``slide`` section
-    (positions, speeds, dwell, acceleration), starting at ``start_time`` [s]."""
+    """The slide program of a scenario's ``slide`` section (by default the C -> B -> A
+    -> B of SPEC §9; positions, speeds, dwell, acceleration), starting at ``start_time``
+    [s]."""
+    letters, positions, speeds = program_waypoints(config)
     return SlideTrajectory(
-        waypoints=[config.position_c, config.position_b, config.position_a, config.position_b],
-        speeds=[config.speed_c_to_b, config.speed_b_to_a, config.speed_a_to_b],
-        labels=["C->B", "B->A", "A->B"],
+        waypoints=positions,
+        speeds=speeds,
+        labels=[f"{a}->{b}" for a, b in zip(letters[:-1], letters[1:])],
         acceleration=config.acceleration,
         dwell=config.dwell,
         start_time=start_time,

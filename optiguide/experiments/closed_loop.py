@@ -106,13 +106,16 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
             control.logger.ForcedPublish(log_context)
     signals = _logged_signals(control, context, period)
     signals["segment"] = np.array([program.segment_label(t) for t in signals["time"]])
+    signals["motion_phase"] = motion_phases(program, signals["time"])
     systems = control.systems
 
     def read(name, port):
         system = systems[name]
         return np.array(system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context)), copy=True)
 
-    counts = read("correction", "cycle_counts")
+    # The correction's cycle counts, or (feed-forward controller) the estimator's.
+    counts = read("object_motion_estimator" if "object_motion_estimator" in systems else "correction",
+                  "cycle_counts")
     camera_counts = read("stereo_camera", "cycle_counts")
     summary = _summarise(scenario, signals, counts, camera_counts, control, wall_time)
     summary["stopped_early_at_s"] = stopped_at
@@ -220,8 +223,14 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
     stable = bool(stability["stable"])
     per_segment = {
         label: _stats(errors[signals["segment"] == label])
-        for label in SEGMENTS if np.any(signals["segment"] == label)
+        for label in dict.fromkeys(move.label for move in control.station.slide_trajectory.moves)
+        if np.any(signals["segment"] == label)
     }
+    # The slide at its cruise speed, apart from its accelerations (issue 14): a type-2
+    # loop has no lag at constant speed, and the accelerations show what remains.
+    phases = signals["motion_phase"]
+    by_phase = {phase: _stats(errors[on & (phases == phase)]) if np.any(on & (phases == phase)) else None
+                for phase in ("constant_speed", "accelerating")}
     return {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -230,7 +239,10 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
         "stability": stability,
         "stability_rule": STABILITY_RULE,
         "visual_timing": scenario.visual.timing,
-        "tracking_error": {"loop_on": overall, "final_second": final_stats, "per_segment": per_segment},
+        "visual_controller": scenario.visual.controller,
+        "camera_multiplexing": scenario.camera.multiplexing,
+        "tracking_error": {"loop_on": overall, "final_second": final_stats, "per_segment": per_segment,
+                           "constant_speed": by_phase["constant_speed"], "accelerating": by_phase["accelerating"]},
         "camera_cycles": int(camera_counts[0]),
         "invalid_camera_cycles": int(camera_counts[1]),
         "corrections_applied": int(counts[0]),
@@ -244,6 +256,21 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
         "wall_time_s": wall_time,
         "real_time_factor": float(times[-1] / wall_time),
     }
+
+
+def motion_phases(program, times) -> np.ndarray:
+    """Per time: "constant_speed" (a move at its cruise speed), "accelerating" (a move's
+    ramps, or a short move that never reaches its cruise speed) or "rest"."""
+    phases = np.full(len(times), "rest", dtype=object)
+    times = np.asarray(times, dtype=float)
+    for move in program.moves:
+        during = (times >= move.t_begin) & (times < move.t_end)
+        cruise = during & (times >= move.t_begin + move.ramp_time) & (times <= move.t_end - move.ramp_time)
+        if move.peak_speed < move.speed - 1e-12:
+            cruise[:] = False
+        phases[during] = "accelerating"
+        phases[cruise] = "constant_speed"
+    return phases.astype(str)
 
 
 def noise_free_twin(scenario: Scenario) -> Scenario:

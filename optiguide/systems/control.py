@@ -25,9 +25,11 @@ from optiguide.control_law import (
     update_object_estimate,
     visual_pose_error,
 )
+from optiguide.estimation import ObjectMotionFilterConfig, ObjectMotionState, update_cycle
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import DHParameters, end_effector_pose_vector, pose_from_vector, pose_vector
-from optiguide.trajectory import PoseSegment
+from optiguide.kinematics import (DHParameters, end_effector_pose_vector, pose_difference, pose_from_vector,
+                                  pose_vector)
+from optiguide.trajectory import OnlineLimits, PoseSegment, online_step
 
 
 def trajectory_generator_1(P_start, P_goal, duration: float, settle_time: float, period: float) -> Diagram:
@@ -400,3 +402,223 @@ class TimeConsistentObjectPose(LeafSystem):
             output.SetFromVector(np.full(6, np.nan))
         else:
             output.SetFromVector(pose_vector(self._X_BO(context)))
+
+
+# ---------------------------------------------------------------------------------------
+# The feed-forward controller (``visual.controller: feedforward``, issue 14).
+
+# The object_motion port: the estimate's time (1), p_BO (3), R_BO row-major (9), v (3),
+# omega (3), all in B.
+OBJECT_MOTION_SIZE = 19
+
+
+def object_motion_vector(state: ObjectMotionState) -> np.ndarray:
+    return np.concatenate([[state.time], state.p, state.R.ravel(), state.v, state.w])
+
+
+def object_motion_from_vector(vector) -> ObjectMotionState:
+    """The estimate of an ``object_motion`` port (its covariance left empty)."""
+    x = np.asarray(vector, dtype=float)
+    return ObjectMotionState(float(x[0]), x[1:4], x[4:13].reshape(3, 3), x[13:16], x[16:19], np.zeros((12, 12)))
+
+
+class ObjectMotionEstimator(LeafSystem):
+    """The object's pose and twist from the camera's diodes, one diode at a time
+    (:mod:`optiguide.estimation`): once per camera cycle, after the camera has evaluated
+    it (``offset``, before the joint record's next latch, as the per-diode fit), each
+    diode the camera saw updates the filter at its slot's mean time, with p_BL from the
+    controller's FK of the recorded joints over that slot's settled samples. Background
+    compensation needs the cycle's pause slot, so the four updates are run when the
+    cycle ends; each at its own instant. A diode not seen is skipped; an innovation
+    outside the gate is rejected (both counted); two cycles in a row rejected entirely
+    make the filter re-acquire (:func:`~optiguide.estimation.update_cycle`).
+
+    Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
+    Input  position_measured_record (N * 7): the station's 1 ms joint record
+    Output object_motion (19): the estimate (its time, X_BO, v, omega)
+    Output cycle_counts (3): cycles with an accepted diode, cycles without one, 0 (the
+           accumulator's layout: applied, invalid, before loop-on)
+    Output last_cycle (7): NaN (6) and the cycle's valid flag (the accumulator's layout)
+    Output diode_counts (3): diodes accepted, gated out, not seen
+    """
+
+    def __init__(self, params: DHParameters, camera_config, filter_config: ObjectMotionFilterConfig,
+                 X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float):
+        super().__init__()
+        self._params = params
+        self._camera = camera_config
+        self._filter = filter_config
+        self._covariances = np.asarray(covariances_O, dtype=float)
+        record = camera_config.samples_per_cycle + 1
+        self._points = self.DeclareVectorInputPort("diode_points", 12)
+        self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
+        self._slot_times = self.DeclareVectorInputPort("slot_times", 5)
+        self._record = self.DeclareVectorInputPort("position_measured_record", record * 7)
+        initial = ObjectMotionState.initial(X_BO_initial, 0.0, filter_config)
+        self._state = self.DeclareDiscreteState(initial.pack())
+        self._counts = self.DeclareDiscreteState(3)
+        self._diode_counts = self.DeclareDiscreteState(3)
+        self._gated_cycles = self.DeclareDiscreteState(1)  # cycles in a row fully gated out
+        self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.cycle_duration, offset, self._update)
+        state = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion,
+                                     prerequisites_of_calc=state)
+        self.DeclareStateOutputPort("cycle_counts", self._counts)
+        self.DeclareStateOutputPort("last_cycle", self._last_cycle)
+        self.DeclareStateOutputPort("diode_counts", self._diode_counts)
+
+    def _update(self, context, discrete_state):
+        camera = self._camera
+        cycle = int(round(self._cycle.Eval(context)[0]))
+        newest = int(np.floor(context.get_time() / camera.sample_period + 1e-9))
+        last_cycle = discrete_state.get_mutable_value(self._last_cycle)
+        if cycle < 0 or newest != (cycle + 1) * camera.samples_per_cycle:
+            last_cycle[6] = 0.0
+            return  # not the cycle that just ended (none yet, or a partial first one)
+        Q = self._record.Eval(context).reshape(-1, 7)[:-1]
+        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
+                                       camera.first_settled_sample)
+        p_OL = self._points.Eval(context).reshape(4, 3)
+        times = self._slot_times.Eval(context)[:4]
+        estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
+        gated = discrete_state.get_mutable_value(self._gated_cycles)
+        estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
+                                                        self._filter, int(gated[0]))
+        gated[0] = gated_in_a_row
+        discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
+        discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
+        cycle_counts = discrete_state.get_mutable_value(self._counts)
+        cycle_counts[0 if counts.accepted > 0 else 1] += 1
+        last_cycle[6] = float(counts.accepted > 0)
+
+    def _calc_motion(self, context, output: BasicVector):
+        output.SetFromVector(object_motion_vector(
+            ObjectMotionState.unpack(context.get_discrete_state(self._state).get_value())))
+
+
+def feedforward_target(motion: ObjectMotionState, t: float, lead_time: float, X_OE_desired: np.ndarray,
+                       P_hold, step: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+    """The correction target C and its rate for the feed-forward controller at time t:
+    the set pose of the object predicted ``lead_time`` ahead (the delay from TG2's output
+    to the EE being there), pose(X_BO(t + lead) X_OE,desired), as a wrapped difference
+    from TG1's held pose ``P_hold`` (P*_soll = P_soll + C reaches it); the rate by a
+    central difference over +-``step`` (the Euler-angle rates of the twist)."""
+    def set_pose(time):
+        return pose_vector(motion.pose_at(time) @ X_OE_desired)
+
+    ahead = t + lead_time
+    correction = pose_difference(set_pose(ahead), P_hold)
+    rate = pose_difference(set_pose(ahead + step), set_pose(ahead - step)) / (2.0 * step)
+    return correction, rate
+
+
+class FeedforwardTarget(LeafSystem):
+    """The feed-forward controller's target for TG2 (issue 14): the predicted set pose
+    relative to TG1's held goal, and its rate (:func:`feedforward_target`); zero while
+    the visual loop is off (TG1 alone places the EE).
+
+    Input  object_motion (19): the object-motion estimate
+    Input  visual_loop_enabled (1)
+    Output correction_target (6): C(t), computed at the time it is read
+    Output correction_rate (6): dC/dt (the object's velocity fed forward)
+    Output object_pose_estimate (6): X_BO predicted to now, as a 6-vector (the log's
+           "visually determined object")
+    """
+
+    def __init__(self, X_OE_desired: np.ndarray, P_hold, lead_time: float):
+        super().__init__()
+        self._X_OE_desired = np.array(X_OE_desired, dtype=float)
+        self._P_hold = np.array(P_hold, dtype=float)
+        self._lead_time = float(lead_time)
+        self._motion = self.DeclareVectorInputPort("object_motion", OBJECT_MOTION_SIZE)
+        self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
+        self.DeclareVectorOutputPort("correction_target", 6, lambda c, o: o.SetFromVector(self._target(c)[0]))
+        self.DeclareVectorOutputPort("correction_rate", 6, lambda c, o: o.SetFromVector(self._target(c)[1]))
+        self.DeclareVectorOutputPort("object_pose_estimate", 6, self._calc_estimate)
+
+    def _target(self, context):
+        if self._enabled.Eval(context)[0] < 0.5:
+            return np.zeros(6), np.zeros(6)
+        return feedforward_target(object_motion_from_vector(self._motion.Eval(context)), context.get_time(),
+                                  self._lead_time, self._X_OE_desired, self._P_hold)
+
+    def _calc_estimate(self, context, output: BasicVector):
+        motion = object_motion_from_vector(self._motion.Eval(context))
+        output.SetFromVector(pose_vector(motion.pose_at(context.get_time())))
+
+
+class OnlineTrajectoryGenerator2(LeafSystem):
+    """The online TG2 of the feed-forward controller (issue 14): every control period one
+    step of :func:`~optiguide.trajectory.online_step` towards the moving target, its
+    rate fed forward, within velocity, acceleration and jerk limits per coordinate.
+
+    Input  correction_target (6), correction_rate (6)
+    Output correction (6): P_kor
+    """
+
+    def __init__(self, limits: OnlineLimits, period: float):
+        super().__init__()
+        self._limits = limits
+        self._period = period
+        self._target = self.DeclareVectorInputPort("correction_target", 6)
+        self._rate = self.DeclareVectorInputPort("correction_rate", 6)
+        self._correction = self.DeclareDiscreteState(6)
+        self._motion = self.DeclareDiscreteState(12)  # velocity, acceleration
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("correction", self._correction)
+
+    def _update(self, context, discrete_state):
+        p = discrete_state.get_mutable_value(self._correction)
+        motion = discrete_state.get_mutable_value(self._motion)
+        p_next, v_next, a_next = online_step(p, motion[:6], motion[6:], self._target.Eval(context),
+                                             self._rate.Eval(context), self._limits, self._period)
+        p[:] = p_next
+        motion[:6], motion[6:] = v_next, a_next
+
+
+def ramp_lead(q, q_previous, period: float, max_acceleration, joint_limits) -> np.ndarray:
+    """The IK's joints q pushed ahead by each module's FRAMP braking distance at the
+    commanded joint speed, v |v| / (2 a) (v = (q - q_previous) / period): a module
+    streamed a FRAMP target runs at speed v only while its target is at least that far
+    ahead (it brakes to stop *at* the target, SPEC §7.1), so without the lead it lags
+    the commanded motion by v^2 / (2 a) (~0.02 rad at 0.3 rad/s and 2 rad/s^2). Clipped
+    to the joint limits."""
+    v = (np.asarray(q, dtype=float) - np.asarray(q_previous, dtype=float)) / period
+    lead = v * np.abs(v) / (2.0 * np.asarray(max_acceleration, dtype=float))
+    limits = np.asarray(joint_limits, dtype=float)
+    return np.clip(q + lead, -limits, limits)
+
+
+class RampLead(LeafSystem):
+    """Between the IK and the robot (feed-forward controller): the IK's output pushed
+    ahead by the modules' braking distance (:func:`ramp_lead`). It adds no delay: the
+    output is computed from the IK's current output and the one before it (state,
+    latched every control period).
+
+    Input  position_commanded (7): the IK's theta_soll
+    Output position_commanded (7): the target sent to the modules
+    """
+
+    def __init__(self, q_start, period: float, max_acceleration, joint_limits):
+        super().__init__()
+        self._period = period
+        self._max_acceleration = np.asarray(max_acceleration, dtype=float)
+        self._joint_limits = np.asarray(joint_limits, dtype=float)
+        self._q = self.DeclareVectorInputPort("position_commanded", 7)
+        # The IK's output of the control period before its latest.
+        self._history = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareVectorOutputPort("position_commanded_with_lead", 7, self._calc)
+
+    def set_initial_position(self, context, q) -> None:
+        context.SetDiscreteState(self._history, np.asarray(q, dtype=float))
+
+    def _update(self, context, discrete_state):
+        # Runs at the IK's tick and reads its output before the IK's update: that is the
+        # solution of the last tick, which becomes "the one before" the new solution.
+        discrete_state.get_mutable_value(self._history)[:] = self._q.Eval(context)
+
+    def _calc(self, context, output: BasicVector):
+        q_previous = context.get_discrete_state(self._history).get_value()
+        output.SetFromVector(ramp_lead(self._q.Eval(context), q_previous, self._period, self._max_acceleration, self._joint_limits))

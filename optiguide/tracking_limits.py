@@ -1,0 +1,94 @@
+"""How fast the arm itself can follow the object along its slide (issue 14): the EE at
+the set pose relative to the object, the object moving along the slide axis.
+
+With the project's IK (converged, warm-started along the path, so the redundancy is
+resolved as the controller resolves it, the joint-limit cost of eq. 5.71 included or
+not), the joints along the path q(s) give dq/ds; at Vel% the modules allow
+|dq_i/dt| <= Vel% v_max,i, so the slide speed is limited to
+min_i Vel% v_max,i / |dq_i/ds| at each point, and along the path by its minimum. Pure
+numpy on top of the IK.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.powercube.limits import MAX_VELOCITY
+
+
+@dataclass(frozen=True)
+class SpeedLimit:
+    """The slide speed the module limits allow along a path."""
+
+    positions: np.ndarray  # slide positions [m]
+    speed_limits: np.ndarray  # [m/s] at each position
+    binding_joints: np.ndarray  # the joint that binds there (1..7)
+
+    @property
+    def minimum(self) -> float:
+        return float(self.speed_limits.min())
+
+    @property
+    def minimum_at(self) -> float:
+        return float(self.positions[int(self.speed_limits.argmin())])
+
+
+def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
+                          joint_limit_cost: bool | None = None, velocity_percent: float | None = None,
+                          online: bool = False) -> SpeedLimit:
+    """The slide speed limit along start..end [m] (slide positions) for ``scenario``'s
+    set pose, IK and Vel% (``velocity_percent`` overrides it; ``joint_limit_cost``
+    overrides the IK's setting).
+
+    ``online=False``: each point solved to convergence (the redundancy at the joint-limit
+    cost's optimum). ``online=True``: the loop's own per-cycle IK (its iteration budget,
+    its null-space rate limit) tracking the path 0.5 mm per control period, from the
+    converged start: the redundancy resolved as the running loop resolves it."""
+    from optiguide.cell import reference_cell
+    from optiguide.control_diagram import make_inverse_kinematics
+
+    if joint_limit_cost is not None:
+        scenario = dataclasses.replace(scenario, controller=dataclasses.replace(
+            scenario.controller, inverse_kinematics=dataclasses.replace(
+                scenario.controller.inverse_kinematics, joint_limit_cost=joint_limit_cost)))
+    percent = scenario.robot.velocity_percent if velocity_percent is None else velocity_percent
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
+    positions = np.linspace(start, end, samples)
+    q = scenario.q_start
+    # Warm-start from the object at C (where the scenarios start) towards the path.
+    for s in np.linspace(scenario.slide.position_c, start, 20):
+        q = ik.solve(pose_vector(cell.X_BO(s) @ cell.X_OE_desired), q).q
+    if online:
+        q = ik.solve(pose_vector(cell.X_BO(start) @ cell.X_OE_desired), q).q
+        # The per-cycle IK at 100 % Vel and 0.5 mm per period: its step limit never binds.
+        ik = make_inverse_kinematics(dataclasses.replace(
+            scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=100.0)))
+        steps = max(2, int(np.ceil(abs(end - start) / 0.0005)) + 1)
+        path = np.linspace(start, end, steps)
+        trace = []
+        for s in path:
+            q = ik.solve(pose_vector(cell.X_BO(s) @ cell.X_OE_desired), q).q
+            trace.append(q)
+        trace = np.array(trace)
+        joints = np.array([np.interp(positions, path if end > start else path, trace[:, i])
+                           if end > start else np.interp(positions[::-1], path[::-1], trace[::-1, i])[::-1]
+                           for i in range(trace.shape[1])]).T
+    else:
+        joints = []
+        for s in positions:
+            result = ik.solve(pose_vector(cell.X_BO(s) @ cell.X_OE_desired), q)
+            if not result.converged:
+                raise ValueError(f"the set pose at slide {s * 1e3:.1f} mm is unreachable")
+            q = result.q
+            joints.append(q)
+        joints = np.array(joints)
+    dq_ds = np.gradient(joints, positions, axis=0)
+    v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
+    with np.errstate(divide="ignore"):
+        per_joint = v_max[None, :] / np.abs(dq_ds)
+    return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1)
