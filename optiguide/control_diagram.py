@@ -258,8 +258,27 @@ def diode_noise_covariances(scenario: Scenario, cell) -> np.ndarray:
     return diode_point_covariances(make_camera_config(noisy, cell), cell.X_OE_desired)
 
 
+def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_acceleration: float
+                           ) -> tuple[float, float]:
+    """The online TG2's translational velocity and acceleration limits, no higher than
+    the arm allows along the slide's program (issue 14): the lowest slide speed and
+    acceleration the modules' Vel%/Acc% limits allow for the set pose between the
+    program's extreme positions (:func:`optiguide.tracking_limits.kinematic_speed_limit`,
+    21 points solved to convergence). A TG2 asking for more (its own 0.6 m/s, 0.6 m/s^2
+    at C, where the arm allows 271 mm/s and 0.54 m/s^2) commands joint motions the
+    modules cannot follow: they fell 40-120 mm behind the IK's joints at C after the
+    stop (runs d_fl2_nf, d_fl2)."""
+    from optiguide.slide import program_waypoints
+    from optiguide.tracking_limits import kinematic_speed_limit
+
+    waypoints = program_waypoints(scenario.slide)[1]
+    limit = kinematic_speed_limit(scenario, min(waypoints), max(waypoints), samples=21)
+    return (min(max_velocity, limit.minimum),
+            min(max_acceleration, float(np.min(limit.acceleration_limits))))
+
+
 def _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
-                         P_BO_estimate_initial, P_goal, q_start):
+                         P_BO_estimate_initial, P_goal, q_start, start_time: float):
     """The feed-forward controller (``visual.controller: feedforward``, issue 14): the
     object-motion estimator (per camera cycle, diode by diode), the predicted target and
     its rate, the online TG2 (control period) and the modules' ramp lead."""
@@ -271,16 +290,20 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
     ff = scenario.visual.feedforward
     filter_config = ObjectMotionFilterConfig(acceleration_noise=ff.acceleration_noise,
                                              angular_acceleration_noise=ff.angular_acceleration_noise)
-    limits = OnlineLimits(np.repeat([ff.max_velocity, ff.max_angular_velocity], 3),
-                          np.repeat([ff.max_acceleration, ff.max_angular_acceleration], 3),
-                          np.repeat([ff.max_jerk, ff.max_angular_jerk], 3))
+    max_velocity, max_acceleration = ff.max_velocity, ff.max_acceleration
+    if ff.limits_from_arm:
+        max_velocity, max_acceleration = arm_limited_tg2_limits(scenario, max_velocity, max_acceleration)
+    limits = OnlineLimits(np.repeat([max_velocity, ff.max_angular_velocity], 3),
+                          np.repeat([max_acceleration, ff.max_angular_acceleration], 3),
+                          np.repeat([ff.max_jerk, ff.max_angular_jerk], 3),
+                          np.repeat([ff.moving_velocity, ff.moving_angular_velocity], 3))
     systems = {
         "trajectory_generator_2": OnlineTrajectoryGenerator2(limits, period),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
             diode_noise_covariances(scenario, cell_geometry),
-            offset=0.5 * (camera.evaluation_delay + camera_config.sample_period)),
+            offset=0.5 * (camera.evaluation_delay + camera_config.sample_period), start_time=start_time),
         "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time),
     }
     if ff.ramp_lead:
@@ -350,7 +373,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     ik = make_inverse_kinematics(scenario)
     if scenario.visual.controller == "feedforward":
         controller_systems = _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
-                                                  P_BO_estimate_initial, P_goal, q_start)
+                                                  P_BO_estimate_initial, P_goal, q_start,
+                                                  start_time=tg1_duration)
     else:
         controller_systems = _seed_systems(scenario, camera, camera_config, controller_params, cell_geometry,
                                            P_BO_estimate_initial)

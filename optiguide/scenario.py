@@ -25,7 +25,7 @@ from optiguide.reference import Q_REF
 
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
-CAMERA_MULTIPLEXINGS = ("time", "colour")
+CAMERA_MULTIPLEXINGS = ("time",)
 
 
 class ScenarioError(ValueError):
@@ -148,6 +148,16 @@ class FeedforwardConfig:
     max_angular_velocity: float = 0.5
     max_angular_acceleration: float = 2.0
     max_angular_jerk: float = 20.0
+    # The target's speed above which TG2 takes it for moving one way and does not move
+    # the other way [m/s, rad/s]. **Decision**: about 3.5 sigma of the estimate's
+    # velocity noise at rest (run d_fl, fast_long with default noise, A's dwell: std
+    # 3-6 mm/s, max 11 mm/s; 0.1-0.2 deg/s, max 0.44 deg/s). With the former 1e-9 a
+    # rate of -1 um/s held TG2 39 mm past the target at C for 0.4 s (run d_fl_nf).
+    moving_velocity: float = 0.02
+    # Cap TG2's translational velocity and acceleration at what the arm allows along the
+    # slide's program (control_diagram.arm_limited_tg2_limits).
+    limits_from_arm: bool = True
+    moving_angular_velocity: float = 0.01
     # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
     # control.py: RampLead), so that a streamed ramp runs at the commanded speed.
     ramp_lead: bool = True
@@ -196,8 +206,8 @@ class CameraConfig:
     # SPEC §5.3 band. For studies of what more (or less) noise does to the loop.
     noise_scale: float = 1.0
     # Diode multiplexing: "time" (the seed's: one diode per 20 ms slot, then a pause; a
-    # pose per 100 ms) or "colour" (four wavelengths on wavelength-separating PSDs: all
-    # diodes at every 1 ms A/D sample; issue 14).
+    # pose per 100 ms). "colour" (four wavelengths on wavelength-separating PSDs: all
+    # diodes at every 1 ms A/D sample; issue 14 item 5) is not implemented: rejected.
     multiplexing: str = "time"
 
 
@@ -330,12 +340,18 @@ class Scenario:
                  f"must be one of {VISUAL_CONTROLLERS}, got {visual.controller!r}")
         ff = visual.feedforward
         for key in ("acceleration_noise", "angular_acceleration_noise", "max_velocity", "max_acceleration",
-                    "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk"):
+                    "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk",
+                    "moving_velocity", "moving_angular_velocity"):
             value = getattr(ff, key)
             _require(math.isfinite(value) and value > 0.0, f"visual.feedforward.{key}",
                      f"must be finite and > 0, got {value}")
         _require(math.isfinite(ff.lead_time) and 0.0 <= ff.lead_time <= 0.5, "visual.feedforward.lead_time",
                  f"must lie in [0, 0.5] s, got {ff.lead_time}")
+        # The multi-colour camera (issue 14 item 5) is not built: rejected, not run as the
+        # time-multiplexed one under another name.
+        _require(self.camera.multiplexing != "colour", "camera.multiplexing",
+                 "'colour' (all four diodes at every 1 ms sample, issue 14 item 5) is not implemented yet; "
+                 "only 'time' (one diode per 20 ms slot) is")
         _require(self.camera.multiplexing in CAMERA_MULTIPLEXINGS, "camera.multiplexing",
                  f"must be one of {CAMERA_MULTIPLEXINGS}, got {self.camera.multiplexing!r}")
         _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",

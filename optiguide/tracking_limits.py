@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
-from optiguide.powercube.limits import MAX_VELOCITY
+from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,9 @@ class SpeedLimit:
     positions: np.ndarray  # slide positions [m]
     speed_limits: np.ndarray  # [m/s] at each position
     binding_joints: np.ndarray  # the joint that binds there (1..7)
+    # The slide acceleration the modules' Acc% a_max allow at each position [m/s^2]:
+    # min_i Acc% a_max,i / |dq_i/ds| (the path's curvature term q''(s) v^2 left out).
+    acceleration_limits: np.ndarray | None = None
 
     @property
     def minimum(self) -> float:
@@ -91,4 +94,8 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
     with np.errstate(divide="ignore"):
         per_joint = v_max[None, :] / np.abs(dq_ds)
-    return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1)
+    a_max = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
+    with np.errstate(divide="ignore"):
+        per_joint_acceleration = a_max[None, :] / np.abs(dq_ds)
+    return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1,
+                      per_joint_acceleration.min(axis=1))

@@ -194,14 +194,21 @@ def pose_move_duration(P_start, P_goal, max_velocity: float, max_acceleration: f
 @dataclass(frozen=True)
 class OnlineLimits:
     """Per-coordinate limits of :func:`online_step`: velocity, acceleration, jerk (n,)
-    each (SI: m, rad; s)."""
+    each (SI: m, rad; s), and ``moving_velocity``: the target's speed above which it
+    counts as moving one way (the generator then does not move the other way); below
+    it, the target's velocity is taken for an estimate's noise about rest, and the
+    generator may correct either way. Default (None): 1e-9, any nonzero speed."""
 
     max_velocity: np.ndarray
     max_acceleration: np.ndarray
     max_jerk: np.ndarray
+    moving_velocity: np.ndarray | None = None
 
     def __post_init__(self):
-        for name in ("max_velocity", "max_acceleration", "max_jerk"):
+        if self.moving_velocity is None:
+            object.__setattr__(self, "moving_velocity", np.full_like(
+                np.atleast_1d(np.asarray(self.max_velocity, dtype=float)), 1e-9))
+        for name in ("max_velocity", "max_acceleration", "max_jerk", "moving_velocity"):
             value = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
             if not (np.all(np.isfinite(value)) and np.all(value > 0.0)):
                 raise ValueError(f"online TG2 limit {name} must be finite and > 0, got {value}")
@@ -264,7 +271,7 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     closing = np.minimum(braking_speed(error, 0.8 * A, J), np.abs(error) / tau)
     v_desired = np.clip(target_velocity + direction * closing, -V, V)
     # No reversal: while the target moves one way, the generator does not move the other.
-    moving = np.abs(target_velocity) > 1e-9
+    moving = np.abs(target_velocity) > limits.moving_velocity
     v_desired = np.where(moving & (target_velocity > 0.0), np.maximum(v_desired, 0.0), v_desired)
     v_desired = np.where(moving & (target_velocity < 0.0), np.minimum(v_desired, 0.0), v_desired)
     dv = v_desired - (v + a * np.abs(a) / (2.0 * J))  # against the velocity after unwinding

@@ -98,3 +98,12 @@ def test_simulate_reports_bad_scenario_without_traceback(tmp_path, capsys):
     code = main(["simulate", "--scenario", str(EXPERIMENT_1), "--out", str(tmp_path), "--set", "slide.dwell=-2"])
     assert code == 2
     assert "slide.dwell" in capsys.readouterr().err
+
+
+def test_the_colour_camera_is_rejected_until_it_is_built():
+    """camera.multiplexing: colour (issue 14 item 5) is refused with a clear error, not
+    run as the time-multiplexed camera."""
+    with pytest.raises(ScenarioError, match="not implemented"):
+        load_scenario("experiment1", ["camera.multiplexing=colour"])
+    with pytest.raises(ScenarioError, match="camera.multiplexing"):
+        load_scenario("experiment1", ["camera.multiplexing=rainbow"])

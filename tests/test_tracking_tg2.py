@@ -100,3 +100,18 @@ def test_a_target_faster_than_the_limit_is_followed_at_the_limit():
     v = history[:, 2]
     assert np.max(v) <= LIMITS.max_velocity[0] * (1 + 1e-9)
     np.testing.assert_allclose(v[-50:], LIMITS.max_velocity[0], rtol=1e-9)
+
+
+def test_a_target_velocity_below_moving_velocity_does_not_block_the_way_back():
+    """A rate of an estimate's noise about rest (here -1 mm/s, below ``moving_velocity``)
+    does not hold the generator past a resting target: it returns to it. With the
+    moving threshold at 1e-9 the same rate keeps it from moving back at all."""
+    def settle(limits):
+        p, v, a = np.array([-0.04]), np.array([0.0]), np.array([0.0])
+        for _ in range(200):
+            p, v, a = online_step(p, v, a, np.array([0.0]), np.array([-0.001]), limits, DT)
+        return p[0]
+
+    tolerant = OnlineLimits(LIMITS.max_velocity, LIMITS.max_acceleration, LIMITS.max_jerk, np.array([0.02]))
+    assert abs(settle(tolerant)) < 1e-4
+    assert settle(LIMITS) < -0.039  # the strict threshold: it never moves towards the target

@@ -431,7 +431,9 @@ class ObjectMotionEstimator(LeafSystem):
     compensation needs the cycle's pause slot, so the four updates are run when the
     cycle ends; each at its own instant. A diode not seen is skipped; an innovation
     outside the gate is rejected (both counted); two cycles in a row rejected entirely
-    make the filter re-acquire (:func:`~optiguide.estimation.update_cycle`).
+    make the filter re-acquire (:func:`~optiguide.estimation.update_cycle`). Cycles
+    that end before ``start_time`` (TG1's arrival at the set pose) are not used: the
+    estimate is held at ``X_BO_initial``, at rest.
 
     Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
     Input  position_measured_record (N * 7): the station's 1 ms joint record
@@ -443,9 +445,11 @@ class ObjectMotionEstimator(LeafSystem):
     """
 
     def __init__(self, params: DHParameters, camera_config, filter_config: ObjectMotionFilterConfig,
-                 X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float):
+                 X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float, start_time: float = 0.0):
         super().__init__()
         self._params = params
+        self._X_BO_initial = np.array(X_BO_initial, dtype=float)
+        self._start_time = float(start_time)
         self._camera = camera_config
         self._filter = filter_config
         self._covariances = np.asarray(covariances_O, dtype=float)
@@ -481,6 +485,18 @@ class ObjectMotionEstimator(LeafSystem):
                                        camera.first_settled_sample)
         p_OL = self._points.Eval(context).reshape(4, 3)
         times = self._slot_times.Eval(context)[:4]
+        if (cycle + 1) * camera.cycle_duration <= self._start_time + 1e-9:
+            # Before the EE has reached the set pose: the estimate stays the initial one
+            # (its time moved to the cycle's end), no diode is used. Far from the set
+            # pose the diodes are seen off the cameras' axes, with a noise (and a bias)
+            # the filter's covariances, computed at the set pose, do not describe:
+            # fed those, the filter's orientation ran off by 15-28 deg during TG1's
+            # approach (run d_fl_start, issue 14).
+            initial = ObjectMotionState.initial(self._X_BO_initial, (cycle + 1) * camera.cycle_duration,
+                                                self._filter)
+            discrete_state.get_mutable_value(self._state)[:] = initial.pack()
+            last_cycle[6] = 0.0
+            return
         estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
         gated = discrete_state.get_mutable_value(self._gated_cycles)
         estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
