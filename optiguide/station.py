@@ -134,6 +134,16 @@ class Station:
         )
 
 
+def add_cell_models(plant: MultibodyPlant) -> tuple:
+    """Adds the arm and the slide from the package's models (package://optiguide_models,
+    found through :mod:`optiguide.resources`); returns their model instances."""
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(str(models_directory() / "package.xml"))
+    robot = parser.AddModels(url=f"package://{MODELS_PACKAGE_NAME}/amtec_r7.urdf")[0]
+    slide = parser.AddModels(url=f"package://{MODELS_PACKAGE_NAME}/slide.urdf")[0]
+    return robot, slide
+
+
 def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
                   publish_period: float = 0.01, camera_record: bool = True) -> Station:
     """Builds the simulated cell of ``scenario``; see the module docstring.
@@ -144,10 +154,7 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
         MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap"), builder
     )
     plant.set_name("plant")
-    parser = Parser(plant)
-    parser.package_map().AddPackageXml(str(models_directory() / "package.xml"))
-    robot = parser.AddModels(url=f"package://{MODELS_PACKAGE_NAME}/amtec_r7.urdf")[0]
-    slide = parser.AddModels(url=f"package://{MODELS_PACKAGE_NAME}/slide.urdf")[0]
+    robot, slide = add_cell_models(plant)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
 
     # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
@@ -283,9 +290,7 @@ def _add_measured_robot_drawing(builder, cell, meshcat, position_port, slide_por
     scene_graph = builder.AddNamedSystem("visual_scene_graph", SceneGraph())
     plant = MultibodyPlant(0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
-    parser = Parser(plant)
-    robot = parser.AddModels(str(MODELS / "amtec_r7.urdf"))[0]
-    slide = parser.AddModels(str(MODELS / "slide.urdf"))[0]
+    robot, slide = add_cell_models(plant)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("slide_base", slide),
                      RigidTransform(cell.X_BO_at_origin))

@@ -20,6 +20,7 @@ from optiguide.console import (
     supervise,
 )
 from optiguide.experiments.console_run import Console
+from optiguide.systems.console import DiodeScreens
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
 from optiguide.reference import Q_REF
@@ -58,12 +59,71 @@ def _slide(meshcat, name, value):
     meshcat._InjectWebsocketMessage(msgpack.packb({"type": "slider", "name": name, "value": float(value)}))
 
 
-@pytest.fixture(scope="module")
-def console(tmp_path_factory):
+@pytest.fixture
+def console(tmp_path):
+    """A console of its own for every test (about 1 s to build): no test depends on what
+    another left behind."""
     scenario = load_scenario(STATIONARY, ["duration=0"])
-    console = Console(scenario, tmp_path_factory.mktemp("console"), realtime_rate=0.0, say=lambda m: None)
+    console = Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None)
     console.advance(1.5)  # TG1 has nothing to do: the object rests at the start pose
     return console
+
+
+def _console(tmp_path, overrides, settle: float = 1.5) -> Console:
+    console = Console(load_scenario(STATIONARY, ["duration=0", *overrides]), tmp_path, realtime_rate=0.0,
+                      say=lambda m: None)
+    console.advance(settle)
+    return console
+
+
+def _end_effector(console) -> np.ndarray:
+    return pose_vector(forward_kinematics(np.array(console.port("robot.position_measured"))))
+
+
+def test_vb_off_holds_the_robot_and_vb_on_lets_the_loop_correct(tmp_path):
+    """The object estimate starts 2 mm off along base x (noise off): TG1 takes the EE to
+    where that estimate puts the set pose; with VB off it stays there after the loop's
+    switch-on time, with VB on the visual correction moves it the 2 mm back."""
+    console = _console(tmp_path, ["camera.disturbances=none", "visual.initial_offset=[0.002, 0, 0, 0, 0, 0]"],
+                       settle=0.0)
+    start = _end_effector(console)
+    assert console.mode == "vb"
+    _click(console.meshcat, "VB on/off")  # off, before TG1 has moved
+    console.advance(4.0)  # TG1 done and well past the loop's switch-on
+    held = _end_effector(console)
+    np.testing.assert_allclose((held[:3] - start[:3]) * 1e3, [2.0, 0.0, 0.0], atol=0.05,
+                               err_msg="TG1 placed the EE at the offset estimate's set pose")
+    console.advance(2.0)
+    np.testing.assert_allclose(_end_effector(console)[:3], held[:3], atol=1e-5,
+                               err_msg="VB off: no visual correction moves the robot")
+    _click(console.meshcat, "VB on/off")  # on
+    console.advance(3.0)
+    moved = (_end_effector(console)[:3] - held[:3]) * 1e3
+    np.testing.assert_allclose(moved, [-2.0, 0.0, 0.0], atol=0.1,
+                               err_msg=f"VB on: the loop removes the 2 mm offset (moved {moved} mm)")
+
+
+def test_okp_runs_the_calibration_and_mode_vb_gives_the_robot_back_to_the_loop(tmp_path):
+    console = _console(tmp_path, ["camera.disturbances=none"])
+    _click(console.meshcat, "Mode: Hand")
+    console.advance(0.05)
+    _slide(console.meshcat, "Hand q1 [deg]", 3.0)
+    console.advance(1.0)
+    jogged = np.array(console.port("robot.position_measured"))
+    _click(console.meshcat, "Mode: OKP")
+    console.advance(0.5)
+    assert console.mode == "okp"
+    console.wait_for_calibration(timeout=120)
+    console.advance(0.2)
+    assert console.calibration_result is not None and console.calibration_error is None, console.calibration_error
+    assert any(name.startswith("IKP/OKP done") for name in console.meshcat.GetButtonNames())
+    np.testing.assert_allclose(console.port("robot.position_measured"), jogged, atol=np.radians(0.05),
+                               err_msg="held during OKP")
+    _click(console.meshcat, "Mode: VB")
+    console.advance(3.0)
+    assert console.mode == "vb"
+    q = np.array(console.port("robot.position_measured"))
+    assert abs(math.degrees(q[0] - jogged[0])) > 2.5, "Mode: VB: the loop's IK takes the jog back"
 
 
 def test_hand_jog_moves_halt_holds_reset_releases(console):
@@ -141,10 +201,33 @@ def test_vel_percent_slider_sets_the_ramp_speed(console):
     assert speed == pytest.approx(1.0 * 0.5, rel=0.02), "module 1 cruises at 50 % of its 1 rad/s"
 
 
-def test_diode_screens_show_the_spots(console):
-    # Published every camera cycle: raw and corrected spots of camera 1 are in the scene.
-    for name in ("raw_1", "corrected_4", "background"):
-        assert console.meshcat.HasPath(f"/diode_screens/camera_1/{name}")
+def test_diode_screens_show_the_cameras_spots(console):
+    """Every spot drawn on the two screens sits where the camera block's output puts it:
+    the background-corrected chip point of each diode (eq. 6.15) and the raw centroids,
+    read back from what Meshcat holds, in the screen's frame, at the screen's scale."""
+    from optiguide.camera.psd import volts_to_chip
+
+    console.advance(0.25)  # past a camera cycle's publish
+    screens = console.control.diagram.GetSubsystemByName("diode_screens")
+    context = screens.GetMyContextFromRoot(console.context)
+    X_BO = screens.GetInputPort("object_pose").Eval(context).GetAsMatrix4()
+    signals = screens.GetInputPort("diode_signals").Eval(context)
+    corrected = signals[30:].reshape(2, 4, 2)
+    raw = signals[:30].reshape(2, 5, 3)
+    for k in range(2):
+        X_BS = screens.screen_pose(X_BO, k)
+        x, y = volts_to_chip(raw[k, :, 0], raw[k, :, 1], screens._psd)
+        expected = {f"corrected_{i + 1}": corrected[k, i] for i in range(4)}
+        expected.update({f"raw_{i + 1}": (x[i], y[i]) for i in range(4)})
+        for name, chip in expected.items():
+            message = msgpack.unpackb(console.meshcat._GetPackedTransform(f"/diode_screens/camera_{k + 1}/{name}"))
+            p_W = np.array(message["matrix"], dtype=float).reshape(4, 4).T[:3, 3]
+            p_S = X_BS[:3, :3].T @ (p_W - X_BS[:3, 3])
+            drawn = p_S[:2] / (DiodeScreens.SCREEN / screens._psd.active_length)
+            np.testing.assert_allclose(drawn, chip, atol=1e-9, err_msg=f"camera {k + 1} {name}")
+        # And the spots are the diodes': all four on the chip, distinct.
+        assert np.all(np.abs(corrected[k]) < screens._psd.active_length / 2)
+        assert min(np.linalg.norm(corrected[k, i] - corrected[k, j]) for i in range(4) for j in range(i)) > 1e-4
 
 
 def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path):
@@ -192,8 +275,12 @@ def test_ikp_mode_runs_the_calibration_and_shows_its_result(console):
     console.wait_for_calibration(timeout=120)
     console.advance(0.2)
     assert console.calibration_result is not None, "IKP/OKP ran"
-    report = console.out_dir / "calibration" / "calibration_report.md"
+    report = console.out_dir / "calibration" / "report.md"
     assert report.exists()
+    from optiguide.experiments.calibration_run import render_calibration_report
+
+    assert render_calibration_report(console.calibration_result) == report.read_text(), \
+        "the console shows the report `optiguide calibrate` writes"
     assert any(name.startswith("IKP/OKP done") for name in meshcat.GetButtonNames()), "the result is on the panel"
     np.testing.assert_allclose(console.port("robot.position_measured"), q, atol=np.radians(0.05),
                                err_msg="the robot is held while the calibration runs")

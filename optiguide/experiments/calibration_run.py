@@ -173,10 +173,10 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
                     progress: bool = True) -> dict:
     """Plans the IKP (the expected standard errors), runs IKP + OKP (seed ``seed``), the
     3-D reconstruction check, and IKP + OKP again for seeds seed+1 .. seed+repeats-1 (the
-    repeatability); writes ``out_dir/calibration.json`` and ``out_dir/report.md`` (also
-    as ``calibration_report.md``) and returns the JSON's content. ``scenario``: see
-    :func:`camera_model` (None: the reference cell). ``settling_time``: the calibration
-    camera's (calibration.CALIBRATION_SETTLING_TIME); the 3-D check with the flange held
+    repeatability); writes ``out_dir/calibration.json`` and ``out_dir/report.md`` and
+    returns the JSON's content. ``scenario``: see :func:`camera_model` (None: the
+    reference cell). ``settling_time``: the calibration camera's
+    (calibration.CALIBRATION_SETTLING_TIME); the 3-D check with the flange held
     as the loop holds it reads the loop's camera.
     """
     if repeats < 1:
@@ -258,7 +258,6 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     text = render_calibration_report(summary)
     (out_dir / "calibration.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     (out_dir / "report.md").write_text(text)
-    (out_dir / "calibration_report.md").write_text(text)
     say(f"wrote calibration.json and report.md to {out_dir} "
         f"({wall_time:.1f} s, {total_cycles} camera cycles)")
     return summary

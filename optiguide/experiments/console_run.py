@@ -125,9 +125,17 @@ class Console:
         if calibrating and self._calibration is None:
             self._start_calibration()
         if self._calibration is not None and not self._calibration.is_alive() and not self._calibration_shown:
-            report = self.out_dir / "calibration" / "calibration_report.md"
-            label = (f"IKP/OKP done: {report}" if self.calibration_error is None
-                     else f"IKP/OKP failed: {self.calibration_error}")
+            report = self.out_dir / "calibration" / "report.md"
+            if self.calibration_error is None:
+                from optiguide.experiments.calibration_run import render_calibration_report
+
+                verdict = ("all criteria pass" if self.calibration_result["targets"]["all_pass"]
+                           else "some criteria fail")
+                label = f"IKP/OKP done ({verdict}): {report}"
+                # The same report as `optiguide calibrate` writes (Tables 6.1/6.2 layout).
+                self.say(render_calibration_report(self.calibration_result))
+            else:
+                label = f"IKP/OKP failed: {self.calibration_error}"
             self.meshcat.AddButton(label)
             self.say(label)
             self._calibration_shown = True
