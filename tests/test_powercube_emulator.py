@@ -119,7 +119,10 @@ def test_the_exchange_moves_the_modules_and_measures_them(rig_factory):
     # 2 modules per 1 ms tick at 1 Mbit/s (SPEC decision: under the 70 % ceiling).
     assert rig.driver.schedule.modules_per_tick == 2
     report = rig.driver.report()
-    assert report["bus_load_computed"] == pytest.approx(0.506, abs=0.001)
+    # Per tick two FRAMP_EXT requests (DLC 6: 115 bits with worst-case stuffing) and their
+    # replies (DLC 8: 135 bits), 500 bits per 1 ms at 1 Mbit/s, plus the WATCHDOG
+    # broadcast (DLC 2: 75 bits) every 10 ms: 0.5 + 0.0075.
+    assert report["bus_load_computed"] == pytest.approx(0.5075, abs=1e-6)
     assert report["bus_load_measured"] == pytest.approx(report["bus_load_computed"], abs=0.01)
 
 
