@@ -316,14 +316,18 @@ class Scenario:
                  f"must be at least one 1 ms tick, got {can_config.reply_timeout}")
         _require(math.isfinite(can_config.stale_command_limit), "robot.can.stale_command_limit",
                  f"must be finite, got {can_config.stale_command_limit}")
-        from optiguide.powercube.scheduler import BusSchedule
+        if self.robot.block == "powercube_can":  # the bus schedule matters only on the bus
+            from optiguide.powercube.scheduler import BusSchedule
 
-        schedule = BusSchedule(NUM_JOINTS, can_config.bit_rate, 0.001, can_config.load_ceiling)
-        floor = schedule.ticks_per_round * 0.001 + can_config.reply_timeout
-        _require(can_config.stale_command_limit > floor, "robot.can.stale_command_limit",
-                 f"must exceed one round of the bus schedule ({schedule.ticks_per_round} ms at "
-                 f"{can_config.bit_rate} bit/s) plus robot.can.reply_timeout: {floor * 1e3:g} ms, got "
-                 f"{can_config.stale_command_limit * 1e3:g} ms")
+            try:
+                schedule = BusSchedule(NUM_JOINTS, can_config.bit_rate, 0.001, can_config.load_ceiling)
+            except ValueError as error:
+                raise ScenarioError(f"robot.can: {error}") from None
+            floor = schedule.ticks_per_round * 0.001 + can_config.reply_timeout
+            _require(can_config.stale_command_limit > floor, "robot.can.stale_command_limit",
+                     f"must exceed one round of the bus schedule ({schedule.ticks_per_round} ms at "
+                     f"{can_config.bit_rate} bit/s) plus robot.can.reply_timeout: {floor * 1e3:g} ms, got "
+                     f"{can_config.stale_command_limit * 1e3:g} ms")
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
         _require(

@@ -250,7 +250,10 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
 
     out, log = tmp_path / "hil", tmp_path / "frames.asc"
     command = [sys.executable, "-m", "optiguide", "hil", "--scenario", str(EXPERIMENT_1), "--out", str(out),
-               "--quiet", "--duration", "60", "--log-frames", str(log)]
+               "--quiet", "--duration", "60", "--log-frames", str(log),
+               # A busy machine must not HALT the run before the Ctrl-C does (the
+               # stale-command HALT has tests of its own): a 1 s horizon.
+               "--set", "robot.can.stale_command_limit=1.0"]
     environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY), os.environ.get("PYTHONPATH", "")])}
     # A session of its own: the SIGINT goes to its process group, as a terminal's Ctrl-C
     # reaches the command and the driver process it started.

@@ -15,6 +15,7 @@ from optiguide.powercube.driver import DriverConfig, PowerCubeBusDriver, Startup
 from optiguide.powercube.emulator import SUBSTEP, Fault, FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.protocol import frame_time
+from optiguide.powercube.state import ModuleState
 from optiguide.reference import Q_REF
 
 TICK = 0.001
@@ -528,3 +529,58 @@ def test_a_diagram_that_falls_behind_ages_the_command_and_halts(rig_factory):
 def test_a_stale_command_limit_below_one_round_is_refused():
     with pytest.raises(ValueError, match="stale_command_limit"):
         DriverConfig(stale_command_limit=0.004)
+
+
+def test_ramp_limits_change_only_at_rest_and_one_change_at_a_time(rig_factory):
+    """A Vel%/Acc% change asked for while the modules move reaches none of them until
+    each is at rest (a lower acceleration given mid-ramp makes the joint overshoot); a
+    drag of the slider meanwhile (many values) ends in the last value, applied once the
+    change before it is acknowledged, and the targets keep flowing."""
+    rig = rig_factory()
+    rig.driver.start()
+    before = (rig.emulator._v_ramp.copy(), rig.emulator._a_ramp.copy())
+    target = Q_REF + np.radians([20, 0, 0, 0, 0, 0, 0])
+    rig.run(target, 0.2)  # module 1 is under way
+    assert rig.driver.state_words[0] & ModuleState.MOTION
+    for percent in (10.0, 12.0, 14.0, 16.0):
+        rig.driver.request_ramp_percent(percent, percent)
+        rig.run(target, 0.013, start=rig.clock.now() + TICK)
+    assert rig.emulator._a_ramp[0] == before[1][0], "module 1 got no new limit while it moved"
+    rig.run(target, 6.0, start=rig.clock.now() + TICK)  # at rest at the target, then the changes
+    np.testing.assert_allclose(rig.emulator.positions()[0], target[0], atol=1e-9,
+                               err_msg="the move ended on its target, no overshoot")
+    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * 0.16, rtol=1e-6)
+    np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * 0.16, rtol=1e-6)
+    assert rig.driver.ramp_percent_acknowledged == (16.0, 16.0)
+    assert not rig.driver.halted, rig.driver.halt_reason
+
+
+class _ShortSetParameterEchoes:
+    """The host's side of the bus, where every SET_PARAM echo arrives as just [0x08,
+    parameter id] (all that libm5api reads of it)."""
+
+    def __init__(self, bus, clock):
+        self._bus = bus
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+    def recv(self, timeout=None):
+        message = self._bus.recv(timeout)
+        if message is not None and 0x0A0 <= message.arbitration_id < 0x0C0 and message.data[0] == 0x08:
+            message = can.Message(arbitration_id=message.arbitration_id, data=bytes(message.data[:2]),
+                                  is_extended_id=False, timestamp=message.timestamp)
+        return message
+
+
+def test_set_parameter_echoes_without_the_value_are_read_back_at_start_up(rig_factory):
+    rig = rig_factory(wrap=_ShortSetParameterEchoes)
+    rig.driver.start()  # the limits are read back with GET_PARAM and checked
+    config = DriverConfig()
+    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * config.acceleration_percent / 100,
+                               rtol=1e-6)
+    rig.run(Q_REF, 0.05)
+    rig.driver.request_ramp_percent(40.0, 40.0)
+    rig.run(Q_REF, 0.1, start=rig.clock.now() + TICK)
+    assert rig.driver.ramp_percent_acknowledged == (40.0, 40.0) and not rig.driver.halted
+    np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * 0.4, rtol=1e-6)

@@ -53,7 +53,9 @@ REPLIES = [
     # HOME_OK 0x2 | RAMP_END 0x8000 = 0x00008002 -> 02 80 00 00.
     (frame(0x0A3, "0A 27 02 80 00 00"), MODULE, m5.ParameterReply(m5.Command(0x0A), m5.Parameter(0x27), 0x8002)),
     (frame(0x0A3, "0A 3C 00 00 80 3E"), MODULE, m5.ParameterReply(m5.Command(0x0A), m5.Parameter(0x3C), 0.25)),
-    # SETPARAM's echo: [0x08, parameter id, the value].
+    # SETPARAM's echo. libm5api (writeFloat) reads only [0x08, parameter id]; that the
+    # module repeats the value in bytes 2-5 is this project's assumption (the emulator
+    # does), so both forms are read.
     (frame(0x0A3, "08 48 00 00 80 3F"), MODULE, m5.ParameterReply(m5.Command(0x08), m5.Parameter(0x48), 1.0)),
     # FRAMP_EXT's reply (DLC 8): [0x0B, 0x0E, f32 actual position, short state, DIO];
     # short state MOTION 0x10 | RAMP_END 0x20 = 0x30.
@@ -99,3 +101,10 @@ def test_command_echo_with_more_bytes_is_still_the_echo():
     """libm5api checks only byte 0 of the echo of RESET / HOME / HALT (writeCommand), so
     a module that pads it is answering."""
     assert m5.decode(frame(0x0A3, "02 00")) == (MODULE, m5.CommandReply(m5.Command(0x02)))
+
+
+def test_a_set_parameter_echo_without_the_value_is_read():
+    """The part of the echo libm5api checks, [0x08, parameter id], is enough."""
+    assert m5.decode(frame(0x0A3, "08 48")) == (MODULE, m5.ParameterReply(m5.Command(0x08), m5.Parameter(0x48), None))
+    with pytest.raises(m5.MalformedFrame):
+        m5.decode(frame(0x0A3, "0A 48"))  # a GETPARAM reply must carry its value

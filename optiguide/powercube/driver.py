@@ -339,6 +339,8 @@ class PowerCubeBusDriver:
         self.ramp_percent_acknowledged = self.ramp_percent_requested
         self.ramp_changes = 0
         self._ramp_to_send: dict[int, list[tuple[Parameter, float]]] = {}
+        self._ramp_next: tuple[float, float] | None = None  # asked for while a change is under way
+        self._ramp_sent_last: set[int] = set()  # modules whose last slot carried a SET_PARAM
         self._first_tick: float | None = None
         self._bits_before_ticks = 0
         self._bits_in_ticks = 0
@@ -380,6 +382,10 @@ class PowerCubeBusDriver:
         velocity, acceleration = self._ramp_values(config.velocity_percent, config.acceleration_percent)
         for parameter, values in ((Parameter.FRAMP_VEL, velocity), (Parameter.FRAMP_ACC, acceleration)):
             echoes = self._ask_all(lambda k: SetParameter(parameter, float(values[k])), parameter.name)
+            unechoed = [k for k, echo in echoes.items() if echo is None]
+            if unechoed:  # an echo without the value: read the limit back
+                echoes.update(self._ask_all(lambda k: GetParameter(parameter), f"{parameter.name} read-back",
+                                            only=unechoed))
             for k, echo in echoes.items():
                 if not math.isclose(float(echo), float(values[k]), rel_tol=1e-6):
                     self._refuse(f"module {config.module_ids[k]} set {parameter.name} to {echo:g}, "
@@ -449,13 +455,32 @@ class PowerCubeBusDriver:
         SET_PARAM FRAMP_VEL and one FRAMP_ACC per module, each in that module's slot of the
         bus schedule in place of its FRAMP_EXT (the bus load stays as computed). Every echo
         is checked against the value asked for; a module that sets another HALTs all.
-        A later change replaces what is not yet sent."""
+
+        Safety: a module gets its new limits only while it is at rest (no MOTION in its
+        last reply): a lower acceleration limit given in the middle of a ramp re-plans
+        the braking and the joint overshoots its target (21 deg past it with Acc% set to
+        2 % 50 ms before a stop from 0.2 rad/s). One change is carried out at a time,
+        with a FRAMP_EXT between a module's two SET_PARAMs, so dragging a slider cannot
+        starve the targets (it had HALTed a 500 kbit/s bus for a stale command); the
+        latest value asked for meanwhile follows when the change in progress is
+        acknowledged. Values outside (0, 100] raise ValueError and change nothing."""
         requested = (float(velocity_percent), float(acceleration_percent))
-        if requested == self.ramp_percent_requested:
-            return
         for value in requested:
             if not (math.isfinite(value) and 0.0 < value <= 100.0):
                 raise ValueError(f"Vel%/Acc% must lie in (0, 100], got {requested}")
+        if requested == self.ramp_percent_requested:
+            self._ramp_next = None
+            return
+        if self._ramp_change_in_progress():
+            self._ramp_next = requested
+            return
+        self._start_ramp_change(requested)
+
+    def _ramp_change_in_progress(self) -> bool:
+        return bool(self._ramp_to_send) or any(p.parameter is not None for p in self._pending.values())
+
+    def _start_ramp_change(self, requested: tuple[float, float]) -> None:
+        self._ramp_next = None
         self.ramp_percent_requested = requested
         self.ramp_changes += 1
         velocity, acceleration = self._ramp_values(*requested)
@@ -586,7 +611,9 @@ class PowerCubeBusDriver:
         for k in self.schedule.modules_in_tick(self._tick_index):
             if k in self._pending:
                 continue  # still waiting for this module's last reply
-            if self._ramp_to_send.get(k):
+            at_rest = not int(self.state_words[k]) & int(ModuleState.MOTION)
+            if self._ramp_to_send.get(k) and at_rest and k not in self._ramp_sent_last:
+                self._ramp_sent_last.add(k)  # this module's next slot carries its target
                 parameter, value = self._ramp_to_send[k].pop(0)
                 if not self._ramp_to_send[k]:
                     del self._ramp_to_send[k]
@@ -596,6 +623,7 @@ class PowerCubeBusDriver:
                 if self.halted:
                     return
                 continue
+            self._ramp_sent_last.discard(k)
             target = float(targets[k])
             if not (math.isfinite(target) and abs(target) <= self.limit[k] + 1e-9):
                 self.counters.refused_targets += 1
@@ -706,7 +734,9 @@ class PowerCubeBusDriver:
             pending = self._pending.get(k)
             if (self.started and not self.halted and pending is not None and reply.command == Command.SET_PARAM
                     and pending.parameter == reply.parameter):
-                self._ramp_echo(k, pending, float(reply.value))
+                # An echo without the value is taken as libm5api takes it (command and
+                # parameter only); the value was checked at start-up by a read-back.
+                self._ramp_echo(k, pending, pending.target if reply.value is None else float(reply.value))
                 return
             if not self.started and self._expected == (reply.command, reply.parameter):
                 self._startup_replies[k] = reply.value
@@ -736,14 +766,18 @@ class PowerCubeBusDriver:
     def _ramp_echo(self, k: int, pending: _Pending, echo: float) -> None:
         """A module's echo of a ramp limit set during the run: checked, then (when every
         module has echoed both) the new Vel%/Acc% are in force."""
-        del self._pending[k]
         if not math.isclose(echo, pending.target, rel_tol=1e-6):
             self.fault = True
+            # halt_all puts the value still pending back in the queue: after a Reset it
+            # goes out again, and the change counts as acknowledged only when it is.
             self.halt_all(f"module {self.config.module_ids[k]} set {pending.parameter.name} to {echo:g}, not the "
                           f"requested {pending.target:g} (Vel%/Acc% {self.ramp_percent_requested})")
             return
-        if not self._ramp_to_send and not any(p.parameter is not None for p in self._pending.values()):
+        del self._pending[k]
+        if not self._ramp_change_in_progress():
             self.ramp_percent_acknowledged = self.ramp_percent_requested
+            if self._ramp_next is not None and self._ramp_next != self.ramp_percent_requested:
+                self._start_ramp_change(self._ramp_next)
 
     # -- halt and shutdown ----------------------------------------------------------------
 

@@ -142,11 +142,12 @@ class GetParameter:
 
 @dataclass(frozen=True)
 class ParameterReply:
-    """A module's answer to GET_PARAM (and its echo of SET_PARAM)."""
+    """A module's answer to GET_PARAM (and its echo of SET_PARAM; ``value`` None where
+    the echo carries only [command, parameter])."""
 
     command: Command
     parameter: Parameter
-    value: float | int
+    value: float | int | None
 
 
 @dataclass(frozen=True)
@@ -283,6 +284,10 @@ def decode(frame: Frame) -> tuple[int | None, Message]:
                 return module, CommandReply(command)
             _expect(len(data) == 1, frame)
             return module, {Command.RESET: Reset, Command.HOME: Home, Command.HALT: Halt}[command]()
+        if command == Command.SET_PARAM and base == REPLY_BASE and 2 <= len(data) < 6:
+            # libm5api's writeFloat reads only [command, parameter] of this echo: a module
+            # may leave the value out (the driver then reads it back where it must know).
+            return module, ParameterReply(command, Parameter(data[1]), None)
         if command in (Command.SET_PARAM, Command.GET_PARAM):
             _expect(len(data) == 6, frame)
             parameter = Parameter(data[1])
