@@ -303,7 +303,8 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
             diode_noise_covariances(scenario, cell_geometry),
             offset=0.5 * (camera.evaluation_delay + camera_config.sample_period), start_time=start_time),
-        "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time),
+        "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time,
+                                        scenario.controller.period),
     }
     if ff.ramp_lead:
         acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0

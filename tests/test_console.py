@@ -103,6 +103,23 @@ def test_vb_off_holds_the_robot_and_vb_on_lets_the_loop_correct(tmp_path):
                                err_msg=f"VB on: the loop removes the 2 mm offset (moved {moved} mm)")
 
 
+def test_vb_off_holds_the_feedforward_controllers_correction(tmp_path):
+    """With ``visual.controller: feedforward`` VB off holds the correction the loop had
+    reached (as the seed's accumulator does), instead of driving the EE back to TG1's
+    goal (the offset estimate's set pose, 2 mm off)."""
+    console = _console(tmp_path, ["camera.disturbances=none", "visual.controller=feedforward",
+                                  "visual.initial_offset=[0.002, 0, 0, 0, 0, 0]"], settle=0.0)
+    start = _end_effector(console)
+    console.advance(6.0)  # TG1 to the offset pose, the loop on, the offset removed
+    corrected = _end_effector(console)
+    np.testing.assert_allclose((corrected[:3] - start[:3]) * 1e3, 0.0, atol=0.2,
+                               err_msg="the feed-forward loop put the EE back on the set pose")
+    _click(console.meshcat, "VB on/off")  # off
+    console.advance(3.0)
+    np.testing.assert_allclose((_end_effector(console)[:3] - corrected[:3]) * 1e3, 0.0, atol=0.05,
+                               err_msg="VB off holds the correction")
+
+
 def test_okp_runs_the_calibration_and_mode_vb_gives_the_robot_back_to_the_loop(tmp_path):
     console = _console(tmp_path, ["camera.disturbances=none"])
     _click(console.meshcat, "Mode: Hand")

@@ -532,7 +532,9 @@ def feedforward_target(motion: ObjectMotionState, t: float, lead_time: float, X_
 class FeedforwardTarget(LeafSystem):
     """The feed-forward controller's target for TG2 (issue 14): the predicted set pose
     relative to TG1's held goal, and its rate (:func:`feedforward_target`); zero while
-    the visual loop is off (TG1 alone places the EE).
+    the visual loop is off before it was ever on (TG1 alone places the EE); switched
+    off later (the console's VB off), the last correction is held, at rest, as the
+    seed's accumulator holds its own (not driven back to zero, TG1's goal).
 
     Input  object_motion (19): the object-motion estimate
     Input  visual_loop_enabled (1)
@@ -542,20 +544,30 @@ class FeedforwardTarget(LeafSystem):
            "visually determined object")
     """
 
-    def __init__(self, X_OE_desired: np.ndarray, P_hold, lead_time: float):
+    def __init__(self, X_OE_desired: np.ndarray, P_hold, lead_time: float, period: float = 0.01):
         super().__init__()
         self._X_OE_desired = np.array(X_OE_desired, dtype=float)
         self._P_hold = np.array(P_hold, dtype=float)
         self._lead_time = float(lead_time)
         self._motion = self.DeclareVectorInputPort("object_motion", OBJECT_MOTION_SIZE)
         self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
+        # [the correction while the loop was last on (6), whether it has been on (1)],
+        # latched every control period.
+        self._held = self.DeclareDiscreteState(7)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._latch)
         self.DeclareVectorOutputPort("correction_target", 6, lambda c, o: o.SetFromVector(self._target(c)[0]))
         self.DeclareVectorOutputPort("correction_rate", 6, lambda c, o: o.SetFromVector(self._target(c)[1]))
         self.DeclareVectorOutputPort("object_pose_estimate", 6, self._calc_estimate)
 
+    def _latch(self, context, state):
+        if self._enabled.Eval(context)[0] >= 0.5:
+            target, _ = self._target(context)
+            state.get_mutable_vector(self._held).SetFromVector(np.r_[target, 1.0])
+
     def _target(self, context):
         if self._enabled.Eval(context)[0] < 0.5:
-            return np.zeros(6), np.zeros(6)
+            held = context.get_discrete_state(self._held).get_value()
+            return (held[:6].copy() if held[6] > 0.5 else np.zeros(6)), np.zeros(6)
         return feedforward_target(object_motion_from_vector(self._motion.Eval(context)), context.get_time(),
                                   self._lead_time, self._X_OE_desired, self._P_hold)
 
