@@ -17,8 +17,17 @@ SCENARIOS_PACKAGE = "optiguide.scenarios"
 MODELS_PACKAGE_NAME = "optiguide_models"
 
 
-def _directory(package: str) -> Path:
-    root = resources.files(package)
+def _directory(package: str, folder: str) -> Path:
+    try:
+        root = resources.files(package)
+    except ModuleNotFoundError:
+        # A source checkout on the path without an install (PYTHONPATH=checkout): the
+        # folder beside the package, as the build maps it.
+        checkout = Path(__file__).resolve().parents[1] / folder
+        if (checkout / "__init__.py").is_file():
+            return checkout
+        raise RuntimeError(f"the package data {package} is missing: install optiguide (pip install .) or run "
+                           f"from its source checkout") from None
     path = Path(str(root))
     if not path.is_dir():  # e.g. a zipped install: Drake needs files on disk
         raise RuntimeError(f"the package data {package} is not a directory on disk ({root})")
@@ -27,12 +36,12 @@ def _directory(package: str) -> Path:
 
 def models_directory() -> Path:
     """The folder with the URDF models and their ``package.xml``."""
-    return _directory(MODELS_PACKAGE)
+    return _directory(MODELS_PACKAGE, "models")
 
 
 def scenarios_directory() -> Path:
     """The folder with the seed's scenario files (``*.yaml``)."""
-    return _directory(SCENARIOS_PACKAGE)
+    return _directory(SCENARIOS_PACKAGE, "diagrams")
 
 
 def scenario_names() -> list[str]:

@@ -71,3 +71,14 @@ def test_installed_package_simulates_a_packaged_scenario_by_name(wheel, tmp_path
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads((work / "r" / "summary.json").read_text())
     assert summary["scenario"] == "experiment1"
+
+
+def test_a_source_checkout_on_the_path_finds_its_data_without_an_install(tmp_path):
+    """``PYTHONPATH=<checkout>`` with no install at all (``-S``: not even the venv's
+    editable finder): the models and scenarios are the checkout's own folders."""
+    code = (f"import sys; sys.path.insert(0, {str(REPOSITORY)!r}); import optiguide.resources as r; "
+            "print(r.models_directory()); print(r.scenarios_directory()); print(len(r.scenario_names()))")
+    printed = subprocess.run([sys.executable, "-S", "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                             check=True).stdout.split()
+    assert printed[:2] == [str(REPOSITORY / "models"), str(REPOSITORY / "diagrams")]
+    assert int(printed[2]) == len(list((REPOSITORY / "diagrams").glob("*.yaml")))
