@@ -271,6 +271,8 @@ def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_accelera
     from optiguide.tracking_limits import kinematic_speed_limit
 
     waypoints = program_waypoints(scenario.slide)[1]
+    if max(waypoints) - min(waypoints) < 1e-3:  # the object stays put: no path to bound along
+        return max_velocity, max_acceleration
     limit = kinematic_speed_limit(scenario, min(waypoints), max(waypoints), samples=21)
     return (min(max_velocity, limit.minimum),
             min(max_acceleration, float(np.min(limit.acceleration_limits))))
