@@ -247,9 +247,10 @@ def test_diode_screens_show_the_cameras_spots(console):
         assert min(np.linalg.norm(corrected[k, i] - corrected[k, j]) for i in range(4) for j in range(i)) > 1e-4
 
 
-def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path):
-    """The same console over CAN (stepped, the emulator on a virtual bus): Halt HALTs
-    every module, Reset RESETs them and the jogs move them again."""
+@contextlib.contextmanager
+def _can_console(tmp_path):
+    """The console with the CAN robot block, stepped: the emulated modules on a virtual
+    bus, the driver started as the console's first step; shut down on leaving."""
     from optiguide.experiments.hil_run import stepped_can_side
 
     scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
@@ -261,8 +262,14 @@ def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path)
             driver.start()
             clock.wait_until(0.0)
 
-        console = Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None, robot_driver=driver,
-                          hardware_step=emulator.advance_to, before_start=start)
+        yield (Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None, robot_driver=driver,
+                       hardware_step=emulator.advance_to, before_start=start), driver, emulator)
+
+
+def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path):
+    """The same console over CAN (stepped, the emulator on a virtual bus): Halt HALTs
+    every module, Reset RESETs them and the jogs move them again."""
+    with _can_console(tmp_path) as (console, driver, emulator):
         console.advance(0.5)
         meshcat = console.meshcat
         _click(meshcat, "Mode: Hand")
@@ -325,20 +332,9 @@ def test_console_over_can_sets_vel_acc_on_the_modules_and_draws_the_measured_rob
     """Over CAN (stepped, the emulator on a virtual bus): the Vel%/Acc% sliders reach every
     module as SET_PARAM during the run, echoed and checked, and the jog runs at the new
     speed; the arm in Meshcat is drawn from the modules' measured angles."""
-    from optiguide.experiments.hil_run import stepped_can_side
     from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 
-    scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
-    with contextlib.ExitStack() as stack:
-        driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
-        stack.callback(driver.shutdown)
-
-        def start():
-            driver.start()
-            clock.wait_until(0.0)
-
-        console = Console(scenario, tmp_path, realtime_rate=0.0, say=lambda m: None, robot_driver=driver,
-                          hardware_step=emulator.advance_to, before_start=start)
+    with _can_console(tmp_path) as (console, driver, emulator):
         meshcat = console.meshcat
         assert {"Vel%", "Acc%"} <= set(meshcat.GetSliderNames()), "the CAN console offers Vel%/Acc%"
         console.advance(0.5)
@@ -374,8 +370,8 @@ def test_console_over_can_sets_vel_acc_on_the_modules_and_draws_the_measured_rob
         # Drawn at the angles the modules reported (the joint turned 30 deg on the way).
         np.testing.assert_allclose(_drawn_rotation(meshcat, link_1), pose_of_link_1(driver.position), atol=1e-6,
                                    err_msg="link 1 drawn at the measured angles")
-        assert abs(driver.position[0] - scenario.q_start[0]) == pytest.approx(math.radians(30.0), abs=1e-3)
-        assert not np.allclose(pose_of_link_1(driver.position), pose_of_link_1(scenario.q_start), atol=1e-3)
+        assert abs(driver.position[0] - console.scenario.q_start[0]) == pytest.approx(math.radians(30.0), abs=1e-3)
+        assert not np.allclose(pose_of_link_1(driver.position), pose_of_link_1(console.scenario.q_start), atol=1e-3)
 
 
 def test_a_module_that_sets_another_ramp_limit_halts_every_module(tmp_path):
