@@ -306,7 +306,8 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             diode_noise_covariances(scenario, cell_geometry),
             offset=0.5 * (camera.evaluation_delay + camera_config.sample_period), start_time=start_time),
         "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time,
-                                        scenario.controller.period),
+                                        scenario.controller.period,
+                                        max_extrapolation=ff.max_extrapolation_cycles * camera_config.cycle_duration),
     }
     if ff.ramp_lead:
         acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0

@@ -153,11 +153,21 @@ class FeedforwardConfig:
     # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
     # period later, the modules and the joint PD follow within a few ms.
     lead_time: float = 0.02
+    # How far past its own time the estimate is extrapolated, in camera cycles: one
+    # cycle and its evaluation are always within (the estimate is renewed every cycle
+    # the diodes are seen); beyond it the target holds (systems/control.py
+    # feedforward_target).
+    max_extrapolation_cycles: float = 2.0
     # The online TG2's limits per coordinate of the pose 6-vector: position [m/s, m/s^2,
     # m/s^3] and angles [rad/s, rad/s^2, rad/s^3].
+    # **Decision** (2026-12-16): acceleration 2.0 and jerk 50, so that with
+    # limits_from_arm the arm decides (0.54 m/s^2 at C on fast_long, 0.92 at B on
+    # fast_short; the modules' ramps have no jerk limit of their own). With the former
+    # 0.6 m/s^2 and 5 m/s^3, fast_long (default noise) lagged 39.5 mm on C->A and
+    # held 35.4 mm RMS in its last second; with 2.0 and 50: 34.1 mm and 9.2 mm.
     max_velocity: float = 0.6
-    max_acceleration: float = 0.6
-    max_jerk: float = 5.0
+    max_acceleration: float = 2.0
+    max_jerk: float = 50.0
     max_angular_velocity: float = 0.5
     max_angular_acceleration: float = 2.0
     max_angular_jerk: float = 20.0
@@ -368,7 +378,7 @@ class Scenario:
         ff = visual.feedforward
         for key in ("acceleration_noise", "angular_acceleration_noise", "max_velocity", "max_acceleration",
                     "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk",
-                    "moving_velocity", "moving_angular_velocity"):
+                    "moving_velocity", "moving_angular_velocity", "max_extrapolation_cycles"):
             value = getattr(ff, key)
             _require(math.isfinite(value) and value > 0.0, f"visual.feedforward.{key}",
                      f"must be finite and > 0, got {value}")

@@ -514,17 +514,31 @@ class ObjectMotionEstimator(LeafSystem):
 
 
 def feedforward_target(motion: ObjectMotionState, t: float, lead_time: float, X_OE_desired: np.ndarray,
-                       P_hold, step: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+                       P_hold, step: float = 0.005, max_extrapolation: float = np.inf
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """The correction target C and its rate for the feed-forward controller at time t:
     the set pose of the object predicted ``lead_time`` ahead (the delay from TG2's output
     to the EE being there), pose(X_BO(t + lead) X_OE,desired), as a wrapped difference
     from TG1's held pose ``P_hold`` (P*_soll = P_soll + C reaches it); the rate by a
-    central difference over +-``step`` (the Euler-angle rates of the twist)."""
+    central difference over +-``step`` (the Euler-angle rates of the twist).
+
+    The prediction reaches at most ``max_extrapolation`` past the estimate's own time;
+    beyond it the target holds there, at rest (rate 0). **Decision**: an estimate that
+    no diode has updated for a while (the diodes out of view) must not drive the arm on
+    with its last velocity, on a real arm without end. It happens: with the diodes out of
+    view for 0.7 s after an overshoot at A the estimate ran 39 mm past the resting
+    object at 50 mm/s (fast_short, slide 0.7 m/s^2, default noise, 2026-12-16). That run
+    diverged with the cap too (211.8 against 164.3 mm): the cap is a safety bound, not
+    what decides fast_short."""
+    horizon = motion.time + max_extrapolation
+
     def set_pose(time):
-        return pose_vector(motion.pose_at(time) @ X_OE_desired)
+        return pose_vector(motion.pose_at(min(time, horizon)) @ X_OE_desired)
 
     ahead = t + lead_time
     correction = pose_difference(set_pose(ahead), P_hold)
+    if ahead + step > horizon:
+        return correction, np.zeros(6)
     rate = pose_difference(set_pose(ahead + step), set_pose(ahead - step)) / (2.0 * step)
     return correction, rate
 
@@ -544,8 +558,10 @@ class FeedforwardTarget(LeafSystem):
            "visually determined object")
     """
 
-    def __init__(self, X_OE_desired: np.ndarray, P_hold, lead_time: float, period: float = 0.01):
+    def __init__(self, X_OE_desired: np.ndarray, P_hold, lead_time: float, period: float = 0.01,
+                 max_extrapolation: float = np.inf):
         super().__init__()
+        self._max_extrapolation = float(max_extrapolation)
         self._X_OE_desired = np.array(X_OE_desired, dtype=float)
         self._P_hold = np.array(P_hold, dtype=float)
         self._lead_time = float(lead_time)
@@ -569,7 +585,8 @@ class FeedforwardTarget(LeafSystem):
             held = context.get_discrete_state(self._held).get_value()
             return (held[:6].copy() if held[6] > 0.5 else np.zeros(6)), np.zeros(6)
         return feedforward_target(object_motion_from_vector(self._motion.Eval(context)), context.get_time(),
-                                  self._lead_time, self._X_OE_desired, self._P_hold)
+                                  self._lead_time, self._X_OE_desired, self._P_hold,
+                                  max_extrapolation=self._max_extrapolation)
 
     def _calc_estimate(self, context, output: BasicVector):
         motion = object_motion_from_vector(self._motion.Eval(context))

@@ -1,0 +1,40 @@
+"""The feed-forward controller's target (optiguide.systems.control.feedforward_target):
+the predicted set pose and its rate, and the bound on how far a stale estimate is
+extrapolated (a blind estimate must not drive the arm on with its last velocity)."""
+
+import numpy as np
+
+from optiguide.estimation import ObjectMotionFilterConfig, ObjectMotionState
+from optiguide.kinematics import pose_vector
+from optiguide.systems.control import feedforward_target
+
+X_OE = np.eye(4)
+X_OE[:3, 3] = (0.0, 0.0, 0.3)
+V = np.array([0.0, 0.2, 0.0])  # the object along base y at 200 mm/s
+
+
+def _motion(time=1.0):
+    return ObjectMotionState.initial(np.eye(4), time, ObjectMotionFilterConfig(), velocity=V)
+
+
+def test_target_is_the_set_pose_predicted_lead_ahead_with_the_objects_rate():
+    P_hold = pose_vector(X_OE)
+    correction, rate = feedforward_target(_motion(), 1.05, 0.02, X_OE, P_hold)
+    np.testing.assert_allclose(correction[:3], V * 0.07, atol=1e-12)
+    np.testing.assert_allclose(rate[:3], V, atol=1e-9)
+    np.testing.assert_allclose(correction[3:], 0.0, atol=1e-12)
+
+
+def test_stale_estimate_holds_the_target_at_the_horizon():
+    P_hold = pose_vector(X_OE)
+    horizon = 0.2
+    within, rate_within = feedforward_target(_motion(), 1.1, 0.02, X_OE, P_hold, max_extrapolation=horizon)
+    np.testing.assert_allclose(rate_within[:3], V, atol=1e-9)
+    np.testing.assert_allclose(within[:3], V * 0.12, atol=1e-12)
+    for t in (1.19, 1.5, 10.0):  # t + lead past the horizon: held, at rest
+        held, rate = feedforward_target(_motion(), t, 0.02, X_OE, P_hold, max_extrapolation=horizon)
+        np.testing.assert_allclose(held[:3], V * horizon, atol=1e-12)
+        np.testing.assert_array_equal(rate, np.zeros(6))
+    # Without the bound the same stale estimate runs on (what the bound prevents).
+    unbounded, _ = feedforward_target(_motion(), 10.0, 0.02, X_OE, P_hold)
+    assert unbounded[1] > 1.0
