@@ -211,7 +211,15 @@ def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances
 
 
 # Cycles in a row whose every seen diode was gated out before the filter re-acquires.
-REACQUIRE_AFTER_GATED_CYCLES = 2
+# **Decision** (2026-12-16): 1. The four diodes of a cycle are seen in four different
+# slots, so a cycle in which *every* seen diode disagrees with the prediction says the
+# prediction is off (the constant-velocity model while the object brakes hard), not
+# the measurements. With 2, on fast_short (default noise) the filter coasted through
+# the cycle at 1.8 s, in which all four diodes were rejected while the slide braked at
+# 0.8 m/s^2, ran 20-30 mm past the object at 400 mm/s, and the EE diverged (273 mm);
+# with 1 (or the gate off) the same run is stable, loop-on max 97 mm (run
+# /tmp/s6/gate.py, the gate at chi^2 21.1 with REACQUIRE 1 vs 2, and 1e9 with 2).
+REACQUIRE_AFTER_GATED_CYCLES = 1
 
 
 def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, config: ObjectMotionFilterConfig,

@@ -135,21 +135,30 @@ def test_prediction_extrapolates_the_twist():
 
 
 def test_a_confidently_wrong_estimate_is_reacquired_not_locked_out():
-    """Gating protects a right estimate; a wrong one that rejects every diode for two
-    cycles resets its covariance and converges (seen in the closed loop: biased during
-    TG1's approach, then locked out by the gate)."""
-    from optiguide.estimation import update_cycle
+    """Gating protects a right estimate; a wrong one that rejects every diode of a cycle
+    resets its covariance and converges (seen in the closed loop: biased during TG1's
+    approach, then locked out by the gate; on fast_short, a prediction that ran past a
+    braking object)."""
+    from optiguide.estimation import REACQUIRE_AFTER_GATED_CYCLES, update_cycle, update_measurements
 
     config = ObjectMotionFilterConfig()
     rows = synthetic_cycles(lambda t: P0, duration=2.0)
     state = ObjectMotionState.initial(np.r_[np.c_[R0, P0 + [0.0, 0.015, 0.0]], [[0, 0, 0, 1]]], 0.0, config)
     state.P[:] = np.diag(np.repeat([1e-4, 1e-3, 1e-3, 1e-3], 3)) ** 2  # sure of a 15 mm error
-    gated_in_a_row, gated_total = 0, 0
-    for n in range(20):
+
+    def measurements(n):
         cycle = [r for r in rows if r[0] == n]
-        state, counts, gated_in_a_row = update_cycle(
-            state, [r[2] for r in cycle], np.array([r[3] for r in cycle]), np.array([r[4] for r in cycle]),
-            np.repeat(COVARIANCE_O[None], 4, 0), config, gated_in_a_row)
-        gated_total += counts.gated
-    assert gated_total >= 4, "the wrong estimate was never gated: the test does not test re-acquisition"
+        return ([r[2] for r in cycle], np.array([r[3] for r in cycle]), np.array([r[4] for r in cycle]),
+                np.repeat(COVARIANCE_O[None], 4, 0))
+
+    # The gate alone locks the wrong estimate out: every diode of the first cycle rejected.
+    _, alone = update_measurements(state, *measurements(0), config)
+    assert alone.accepted == 0 and alone.gated == 4, "the wrong estimate was never gated: no re-acquisition to test"
+    gated_in_a_row = 0
+    for n in range(REACQUIRE_AFTER_GATED_CYCLES):
+        state, counts, gated_in_a_row = update_cycle(state, *measurements(n), config, gated_in_a_row)
+    # Re-acquired after REACQUIRE_AFTER_GATED_CYCLES fully rejected cycles, at once.
+    assert counts.accepted > 0
+    for n in range(REACQUIRE_AFTER_GATED_CYCLES, 20):
+        state, counts, gated_in_a_row = update_cycle(state, *measurements(n), config, gated_in_a_row)
     assert np.linalg.norm(centroid_error(state, P0)) < 1e-3
