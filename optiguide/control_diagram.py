@@ -257,25 +257,30 @@ def diode_noise_covariances(scenario: Scenario, cell) -> np.ndarray:
     return diode_point_covariances(make_camera_config(noisy, cell), cell.X_OE_desired)
 
 
-def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_acceleration: float
-                           ) -> tuple[float, float]:
-    """The online TG2's translational velocity and acceleration limits, no higher than
-    the arm allows along the slide's program (issue 14): the lowest slide speed and
-    acceleration the modules' Vel%/Acc% limits allow for the set pose between the
-    program's extreme positions (:func:`optiguide.tracking_limits.kinematic_speed_limit`,
-    21 points solved to convergence). A TG2 asking for more (its own 0.6 m/s, 0.6 m/s^2
-    at C, where the arm allows 271 mm/s and 0.54 m/s^2) commands joint motions the
-    modules cannot follow: they fell 40-120 mm behind the IK's joints at C after the
-    stop (runs d_fl2_nf, d_fl2)."""
+def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_acceleration: float):
+    """The online TG2's translational limits from what the arm allows along the slide's
+    program (issue 14), as (max_velocity, max_acceleration, path_limits): with
+    ``visual.feedforward.limits_along_path`` the limits where TG2's output puts the set
+    pose (:class:`~optiguide.tracking_limits.PathLimits`; the constant ones unchanged),
+    else the constant ones capped at the lowest slide speed and acceleration the
+    modules' Vel%/Acc% allow between the program's extreme positions (path_limits None).
+    Both from :func:`optiguide.tracking_limits.kinematic_speed_limit` (21 points solved
+    to convergence). A TG2 asking for more than the arm allows (its own 0.6 m/s,
+    0.6 m/s^2 at C, where the arm allows 271 mm/s and 0.54 m/s^2) commands joint
+    motions the modules cannot follow: they fell 40-120 mm behind the IK's joints at C
+    after the stop (runs d_fl2_nf, d_fl2)."""
     from optiguide.slide import program_waypoints
-    from optiguide.tracking_limits import kinematic_speed_limit
+    from optiguide.tracking_limits import PathLimits, kinematic_speed_limit
 
     waypoints = program_waypoints(scenario.slide)[1]
     if max(waypoints) - min(waypoints) < 1e-3:  # the object stays put: no path to bound along
-        return max_velocity, max_acceleration
+        return max_velocity, max_acceleration, None
     limit = kinematic_speed_limit(scenario, min(waypoints), max(waypoints), samples=21)
+    if scenario.visual.feedforward.limits_along_path:
+        return max_velocity, max_acceleration, PathLimits(limit, np.asarray(scenario.slide.direction, dtype=float),
+                                                          float(waypoints[0]))
     return (min(max_velocity, limit.minimum),
-            min(max_acceleration, float(np.min(limit.acceleration_limits))))
+            min(max_acceleration, float(np.min(limit.acceleration_limits))), None)
 
 
 def _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
@@ -291,15 +296,16 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
     ff = scenario.visual.feedforward
     filter_config = ObjectMotionFilterConfig(acceleration_noise=ff.acceleration_noise,
                                              angular_acceleration_noise=ff.angular_acceleration_noise)
-    max_velocity, max_acceleration = ff.max_velocity, ff.max_acceleration
+    max_velocity, max_acceleration, path_limits = ff.max_velocity, ff.max_acceleration, None
     if ff.limits_from_arm:
-        max_velocity, max_acceleration = arm_limited_tg2_limits(scenario, max_velocity, max_acceleration)
+        max_velocity, max_acceleration, path_limits = arm_limited_tg2_limits(scenario, max_velocity,
+                                                                             max_acceleration)
     limits = OnlineLimits(np.repeat([max_velocity, ff.max_angular_velocity], 3),
                           np.repeat([max_acceleration, ff.max_angular_acceleration], 3),
                           np.repeat([ff.max_jerk, ff.max_angular_jerk], 3),
                           np.repeat([ff.moving_velocity, ff.moving_angular_velocity], 3))
     systems = {
-        "trajectory_generator_2": OnlineTrajectoryGenerator2(limits, period),
+        "trajectory_generator_2": OnlineTrajectoryGenerator2(limits, period, path_limits),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),

@@ -180,6 +180,12 @@ class FeedforwardConfig:
     # Cap TG2's translational velocity and acceleration at what the arm allows along the
     # slide's program (control_diagram.arm_limited_tg2_limits).
     limits_from_arm: bool = True
+    # With limits_from_arm: the limits where TG2's output puts the set pose along the
+    # slide (tracking_limits.PathLimits), not their minimum over the program.
+    # **Decision**: on. Exp. 1 at Vel/Acc 100 %, default noise: constant-speed max
+    # 13.7 -> 11.0 mm (A->B starts at A, where the arm allows 1.34 m/s^2, not C's
+    # 0.54); fast_long unchanged (34.15 / 34.14 mm: it starts at C, the slowest point).
+    limits_along_path: bool = True
     moving_angular_velocity: float = 0.01
     # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
     # control.py: RampLead), so that a streamed ramp runs at the commanded speed.

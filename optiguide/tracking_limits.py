@@ -40,6 +40,43 @@ class SpeedLimit:
         return float(self.positions[int(self.speed_limits.argmin())])
 
 
+@dataclass(frozen=True)
+class PathLimits:
+    """The online TG2's translational limits where its output puts the set pose (issue 14):
+    the arm's speed and acceleration limits along the slide (a :class:`SpeedLimit`),
+    read at the slide position s = ``origin`` + ``direction`` . p of TG2's translation p
+    (p = 0 is TG1's goal, the set pose with the object at ``origin``), and the lower of
+    the limits there and where a stop at the acceleration limit would end
+    (v |v| / 2a along the slide), so that the generator brakes before a slower stretch."""
+
+    limits: SpeedLimit
+    direction: np.ndarray
+    origin: float
+
+    def __post_init__(self):
+        direction = np.asarray(self.direction, dtype=float)
+        if direction.shape != (3,) or not np.isclose(np.linalg.norm(direction), 1.0):
+            raise ValueError(f"path limits: direction must be a unit 3-vector, got {self.direction}")
+        if self.limits.acceleration_limits is None:
+            raise ValueError("path limits need the SpeedLimit's acceleration_limits")
+        order = np.argsort(self.limits.positions)
+        object.__setattr__(self, "direction", direction)
+        object.__setattr__(self, "_table", (self.limits.positions[order], self.limits.speed_limits[order],
+                                            self.limits.acceleration_limits[order]))
+
+    def at(self, translation, velocity) -> tuple[float, float]:
+        """(speed limit [m/s], acceleration limit [m/s^2]) for TG2's translation and its
+        velocity (base frame, m and m/s)."""
+        positions, speed, acceleration = self._table
+        s = self.origin + float(self.direction @ np.asarray(translation, dtype=float))
+        u = float(self.direction @ np.asarray(velocity, dtype=float))
+        a_here = float(np.interp(s, positions, acceleration))
+        s_stop = s + u * abs(u) / (2.0 * a_here)
+        v_limit = min(float(np.interp(s, positions, speed)), float(np.interp(s_stop, positions, speed)))
+        a_limit = min(a_here, float(np.interp(s_stop, positions, acceleration)))
+        return v_limit, a_limit
+
+
 def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
                           joint_limit_cost: bool | None = None, velocity_percent: float | None = None,
                           online: bool = False) -> SpeedLimit:

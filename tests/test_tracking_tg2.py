@@ -115,3 +115,20 @@ def test_a_target_velocity_below_moving_velocity_does_not_block_the_way_back():
     tolerant = OnlineLimits(LIMITS.max_velocity, LIMITS.max_acceleration, LIMITS.max_jerk, np.array([0.02]))
     assert abs(settle(tolerant)) < 1e-4
     assert settle(LIMITS) < -0.039  # the strict threshold: it never moves towards the target
+
+
+def test_path_limits_read_the_arms_limit_where_the_set_pose_is_and_look_ahead():
+    from optiguide.tracking_limits import PathLimits, SpeedLimit
+
+    positions = np.array([-0.2, 0.0, 0.2])
+    table = SpeedLimit(positions, np.array([0.2, 0.4, 0.6]), np.array([1, 1, 4]), np.array([0.5, 1.0, 1.5]))
+    limits = PathLimits(table, np.array([0.0, 1.0, 0.0]), origin=-0.2)  # p = 0: the set pose at s = -0.2
+    assert limits.at([0.0, 0.2, 0.0], [0.0, 0.0, 0.0]) == pytest.approx((0.4, 1.0))  # at s = 0, at rest
+    assert limits.at([0.0, 0.1, 0.0], [0.0, 0.0, 0.0]) == pytest.approx((0.3, 0.75))  # interpolated
+    # Moving towards the slower end at 0.4 m/s: a stop at 1.0 m/s^2 ends 80 mm further on.
+    v_limit, a_limit = limits.at([0.0, 0.2, 0.0], [0.0, -0.4, 0.0])
+    assert v_limit == pytest.approx(0.4 - 0.08) and a_limit == pytest.approx(1.0 - 0.2)
+    # Beyond the table: its end values (the arm's limit is not extrapolated).
+    assert limits.at([0.0, 1.0, 0.0], [0.0, 0.0, 0.0]) == pytest.approx((0.6, 1.5))
+    with pytest.raises(ValueError, match="unit 3-vector"):
+        PathLimits(table, np.array([0.0, 2.0, 0.0]), origin=0.0)

@@ -9,6 +9,8 @@ reads that cycle's pose. Pose 6-vectors are (x, y, z [m], alpha, beta, gamma [ra
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -596,15 +598,19 @@ class FeedforwardTarget(LeafSystem):
 class OnlineTrajectoryGenerator2(LeafSystem):
     """The online TG2 of the feed-forward controller (issue 14): every control period one
     step of :func:`~optiguide.trajectory.online_step` towards the moving target, its
-    rate fed forward, within velocity, acceleration and jerk limits per coordinate.
+    rate fed forward, within velocity, acceleration and jerk limits per coordinate;
+    with ``path_limits`` (:class:`~optiguide.tracking_limits.PathLimits`) the
+    translational velocity and acceleration limits are those the arm allows where the
+    output puts the set pose along the slide (at most the constant ones).
 
     Input  correction_target (6), correction_rate (6)
     Output correction (6): P_kor
     """
 
-    def __init__(self, limits: OnlineLimits, period: float):
+    def __init__(self, limits: OnlineLimits, period: float, path_limits=None):
         super().__init__()
         self._limits = limits
+        self._path_limits = path_limits
         self._period = period
         self._target = self.DeclareVectorInputPort("correction_target", 6)
         self._rate = self.DeclareVectorInputPort("correction_rate", 6)
@@ -613,11 +619,21 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("correction", self._correction)
 
+    def _step_limits(self, p, v) -> OnlineLimits:
+        if self._path_limits is None:
+            return self._limits
+        speed, acceleration = self._path_limits.at(p[:3], v[:3])
+        V, A = self._limits.max_velocity.copy(), self._limits.max_acceleration.copy()
+        V[:3] = np.minimum(V[:3], speed)
+        A[:3] = np.minimum(A[:3], acceleration)
+        return dataclasses.replace(self._limits, max_velocity=V, max_acceleration=A)
+
     def _update(self, context, discrete_state):
         p = discrete_state.get_mutable_value(self._correction)
         motion = discrete_state.get_mutable_value(self._motion)
         p_next, v_next, a_next = online_step(p, motion[:6], motion[6:], self._target.Eval(context),
-                                             self._rate.Eval(context), self._limits, self._period)
+                                             self._rate.Eval(context), self._step_limits(p, motion[:6]),
+                                             self._period)
         p[:] = p_next
         motion[:6], motion[6:] = v_next, a_next
 
