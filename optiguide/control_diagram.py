@@ -305,7 +305,8 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
                           np.repeat([ff.max_jerk, ff.max_angular_jerk], 3),
                           np.repeat([ff.moving_velocity, ff.moving_angular_velocity], 3))
     systems = {
-        "trajectory_generator_2": OnlineTrajectoryGenerator2(limits, period, path_limits),
+        "trajectory_generator_2": OnlineTrajectoryGenerator2(
+            limits, period, path_limits, np.repeat([ff.object_max_acceleration, ff.object_max_angular_acceleration], 3)),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),

@@ -168,6 +168,16 @@ class FeedforwardConfig:
     max_velocity: float = 0.6
     max_acceleration: float = 2.0
     max_jerk: float = 50.0
+    # The largest acceleration the object may have [m/s^2, rad/s^2]: TG2 closes in on
+    # the target no faster than it could still stop relative to it if the object braked
+    # that hard (trajectory.online_step). **Decision** (2026-12-16): 1.0 m/s^2 (above
+    # the scenarios' slides, 0.5-0.8). fast_short, default noise, camera seeds 0-3:
+    # stable 4 of 4, loop-on max 81 / 56 / 54 / 57 mm; with 0: 2 of 4, 97 / 106 / 98 /
+    # 108 mm (the verdict's divergence bound is 100 mm). Why it helps there is not
+    # established: a synthetic target braking behind a one-cycle-late rate overshoots
+    # *more* with it (37 against 23 mm), so it is not simply "room to stop".
+    object_max_acceleration: float = 1.0
+    object_max_angular_acceleration: float = 0.0
     max_angular_velocity: float = 0.5
     max_angular_acceleration: float = 2.0
     max_angular_jerk: float = 20.0
@@ -182,10 +192,12 @@ class FeedforwardConfig:
     limits_from_arm: bool = True
     # With limits_from_arm: the limits where TG2's output puts the set pose along the
     # slide (tracking_limits.PathLimits), not their minimum over the program.
-    # **Decision**: on. Exp. 1 at Vel/Acc 100 %, default noise: constant-speed max
-    # 13.7 -> 11.0 mm (A->B starts at A, where the arm allows 1.34 m/s^2, not C's
-    # 0.54); fast_long unchanged (34.15 / 34.14 mm: it starts at C, the slowest point).
-    limits_along_path: bool = True
+    # **Decision**: off. On, Exp. 1 at Vel/Acc 100 % (default noise) gains: constant-
+    # speed max 13.8 -> 11.4 mm (A->B starts at A, where the arm allows 1.34 m/s^2, not
+    # C's 0.54); fast_long 34.15 -> 33.99 mm; but fast_short (faster towards A, a larger
+    # overshoot at the stop there) went unstable with camera seed 0 (loop-on max 124
+    # against 81 mm, object_max_acceleration 1.0).
+    limits_along_path: bool = False
     moving_angular_velocity: float = 0.01
     # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
     # control.py: RampLead), so that a streamed ramp runs at the commanded speed.

@@ -225,7 +225,7 @@ def braking_speed(distance, max_acceleration, max_jerk):
 
 
 def online_step(position, velocity, acceleration, target, target_velocity, limits: OnlineLimits, dt: float,
-                time_constant: float | None = None):
+                time_constant: float | None = None, target_max_acceleration=None):
     """One step of the online TG2: (position, velocity, acceleration) after ``dt`` of
     following ``target``, which moves at ``target_velocity`` (per coordinate).
 
@@ -247,11 +247,19 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     The jerk is clipped to its limit and the state integrated exactly over ``dt``. At
     constant target velocity the fixed point is on the target at its velocity: no lag
     (the loop becomes type 2).
+
+    ``target_max_acceleration`` (per coordinate; default none): the largest acceleration
+    the target may have; the braking curves (closing speed and brake decision) then use
+    A - a_target (at least A / 10), what is left to stop with in the target's frame.
     """
     p, v, a = (np.asarray(x, dtype=float) for x in (position, velocity, acceleration))
     target, target_velocity = np.asarray(target, dtype=float), np.asarray(target_velocity, dtype=float)
     V, A, J = limits.max_velocity, limits.max_acceleration, limits.max_jerk
     tau = 8.0 * dt if time_constant is None else float(time_constant)
+    if target_max_acceleration is not None:
+        A_relative = np.maximum(A - np.asarray(target_max_acceleration, dtype=float), 0.1 * A)
+    else:
+        A_relative = A
     error = target - p
     direction = np.where(error >= 0.0, 1.0, -1.0)
     closing_speed = direction * (v - target_velocity)
@@ -265,10 +273,10 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     # One step of look-ahead: the decision is only taken again after dt.
     distance_unwound = distance_unwound - np.maximum(speed_unwound, 0.0) * dt
     brake = (speed_unwound > 0.0) & (
-        (distance_unwound <= 0.0) | (speed_unwound > braking_speed(np.maximum(distance_unwound, 0.0), 0.9 * A, J)))
+        (distance_unwound <= 0.0) | (speed_unwound > braking_speed(np.maximum(distance_unwound, 0.0), 0.9 * A_relative, J)))
     brake &= np.abs(error) > tau * A * dt  # near the goal the linear follower is exact
 
-    closing = np.minimum(braking_speed(error, 0.8 * A, J), np.abs(error) / tau)
+    closing = np.minimum(braking_speed(error, 0.8 * A_relative, J), np.abs(error) / tau)
     v_desired = np.clip(target_velocity + direction * closing, -V, V)
     # No reversal: while the target moves one way, the generator does not move the other.
     moving = np.abs(target_velocity) > limits.moving_velocity

@@ -132,3 +132,30 @@ def test_path_limits_read_the_arms_limit_where_the_set_pose_is_and_look_ahead():
     assert limits.at([0.0, 1.0, 0.0], [0.0, 0.0, 0.0]) == pytest.approx((0.6, 1.5))
     with pytest.raises(ValueError, match="unit 3-vector"):
         PathLimits(table, np.array([0.0, 2.0, 0.0]), origin=0.0)
+
+
+
+def test_closing_speed_leaves_room_for_a_target_that_may_brake():
+    """Told the target may brake at a_T, the generator closes in along the braking curve
+    of A - a_T (at least A / 10), not of A: far behind a target at constant speed, its
+    speed above the target's stays below braking_speed(e, 0.8 (A - a_T))."""
+    from optiguide.trajectory import braking_speed
+
+    limits = OnlineLimits(np.array([2.0]), np.array([1.0]), np.array([50.0]))
+    v_target = 0.3
+
+    def excess_over_curve(target_max_acceleration, A_relative):
+        p, v, a = np.array([-0.05]), np.array([v_target]), np.array([0.0])
+        worst = -np.inf
+        for k in range(200):
+            t = k * DT
+            error = v_target * t - p[0]
+            if error > 0.002:
+                worst = max(worst, (v[0] - v_target) - braking_speed(error, 0.8 * A_relative, 50.0))
+            p, v, a = online_step(p, v, a, np.array([v_target * t]), np.array([v_target]), limits, DT,
+                                  target_max_acceleration=target_max_acceleration)
+        return worst
+
+    assert excess_over_curve(np.array([0.7]), 0.3) < 0.01  # on or below the curve of A - a_T
+    assert excess_over_curve(np.array([2.0]), 0.1) < 0.01  # the floor A / 10
+    assert excess_over_curve(None, 0.3) > 0.05  # without it: the curve of the full A

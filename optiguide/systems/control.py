@@ -607,8 +607,9 @@ class OnlineTrajectoryGenerator2(LeafSystem):
     Output correction (6): P_kor
     """
 
-    def __init__(self, limits: OnlineLimits, period: float, path_limits=None):
+    def __init__(self, limits: OnlineLimits, period: float, path_limits=None, target_max_acceleration=None):
         super().__init__()
+        self._target_max_acceleration = target_max_acceleration
         self._limits = limits
         self._path_limits = path_limits
         self._period = period
@@ -633,7 +634,7 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         motion = discrete_state.get_mutable_value(self._motion)
         p_next, v_next, a_next = online_step(p, motion[:6], motion[6:], self._target.Eval(context),
                                              self._rate.Eval(context), self._step_limits(p, motion[:6]),
-                                             self._period)
+                                             self._period, target_max_acceleration=self._target_max_acceleration)
         p[:] = p_next
         motion[:6], motion[6:] = v_next, a_next
 
