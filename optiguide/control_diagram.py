@@ -111,7 +111,7 @@ def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
     else:
         disturbances = Disturbances.none()
     return StereoCameraConfig(TABLE_6_1, cell.X_OK, cell.p_EL, disturbances=disturbances,
-                              estimator=scenario.camera.estimator)
+                              estimator=scenario.camera.estimator, multiplexing=scenario.camera.multiplexing)
 
 
 def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,

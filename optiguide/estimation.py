@@ -210,25 +210,83 @@ def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances
     return state, UpdateCounts(accepted, gated, invalid)
 
 
+def update_simultaneous(state: ObjectMotionState, t: float, p_OL, p_BL, covariances_O,
+                        config: ObjectMotionFilterConfig) -> tuple[ObjectMotionState, UpdateCounts]:
+    """The diodes of one colour sample, all seen at the same instant ``t``, as one
+    update (the multi-colour camera, issue 14 item 5): the estimate predicted to t, each
+    diode's innovation gated on its own (its 3 x 3 block of the innovation covariance,
+    chi-square with 3 dof: one bad diode does not take the others with it), and the
+    accepted ones stacked into one 3n-dimensional Kalman update (the diodes' noises are
+    independent: separate colour channels). ``p_OL``, ``p_BL`` (k, 3), ``covariances_O``
+    (k, 3, 3); a row with a NaN is counted invalid and skipped; a sample older than the
+    estimate is not used (all counted invalid)."""
+    p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
+    usable = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
+    if not math.isfinite(t) or t < state.time - 1e-12:
+        return state, UpdateCounts(0, 0, len(p_OL))
+    state = predict(state, t, config)
+    invalid = int(np.count_nonzero(~usable))
+    rows = np.flatnonzero(usable)
+    if len(rows) == 0:
+        return state, UpdateCounts(0, 0, invalid)
+    levers = p_OL[rows] @ state.R.T  # each diode relative to O's origin, in B
+    residuals = p_BL[rows] - (levers + state.p)
+    H = np.zeros((len(rows), 3, 12))
+    H[:, :, 0:3] = np.eye(3)
+    for j, lever in enumerate(levers):
+        H[j, :, 3:6] = -skew(lever)
+    noises = state.R @ np.asarray(covariances_O, dtype=float)[rows] @ state.R.T
+    # Each diode's gate against the prediction.
+    S_blocks = H @ state.P @ H.transpose(0, 2, 1) + noises
+    distances2 = np.einsum("ji,jik,jk->j", residuals, np.linalg.inv(S_blocks), residuals)
+    accepted = distances2 <= config.gate  # False for nan too
+    if not accepted.any():
+        return state, UpdateCounts(0, len(rows), invalid)
+    H_stack = H[accepted].reshape(-1, 12)
+    noise = np.zeros((len(H_stack), len(H_stack)))
+    for j, block in enumerate(noises[accepted]):
+        noise[3 * j:3 * j + 3, 3 * j:3 * j + 3] = block
+    PHt = state.P @ H_stack.T
+    K = np.linalg.solve(H_stack @ PHt + noise, PHt.T).T  # S is symmetric
+    dx = K @ residuals[accepted].ravel()
+    A = np.eye(12) - K @ H_stack
+    P = A @ state.P @ A.T + K @ noise @ K.T
+    updated = ObjectMotionState(state.time, state.p + dx[0:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9],
+                                state.w + dx[9:12], 0.5 * (P + P.T))
+    n_accepted = int(np.count_nonzero(accepted))
+    return updated, UpdateCounts(n_accepted, len(rows) - n_accepted, invalid)
+
+
 # Cycles in a row whose every seen diode was gated out before the filter re-acquires.
 REACQUIRE_AFTER_GATED_CYCLES = 2
 
 
 def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, config: ObjectMotionFilterConfig,
-                 gated_cycles: int) -> tuple[ObjectMotionState, UpdateCounts, int]:
+                 gated_cycles: int, simultaneous: bool = False) -> tuple[ObjectMotionState, UpdateCounts, int]:
     """:func:`update_measurements` for one camera cycle, with re-acquisition: a gate
     only protects an estimate that is right. When ``REACQUIRE_AFTER_GATED_CYCLES``
     cycles in a row had every seen diode rejected (the estimate, not the measurements,
     is off: e.g. biased while the diodes were seen far off the cameras' axes during
     TG1's approach), the covariance is reset to its initial spread and the cycle is
     applied again from the state before it. Returns (state, counts, gated cycles in a
-    row)."""
-    updated, counts = update_measurements(state, times, p_OL, p_BL, covariances_O, config)
+    row).
+
+    ``simultaneous``: the frame is one colour sample, its diodes all seen at
+    ``times[0]`` (:func:`update_simultaneous`); a "cycle" is then one sample, and
+    re-acquisition follows two samples in a row rejected entirely (with the estimate
+    right, the chance of one is below 1e-16: the gate passes each diode with 1 - 1e-4)."""
+    def update(start):
+        if simultaneous:
+            return update_simultaneous(start, float(np.asarray(times, dtype=float)[0]), p_OL, p_BL,
+                                       covariances_O, config)
+        return update_measurements(start, times, p_OL, p_BL, covariances_O, config)
+
+    updated, counts = update(state)
     if counts.accepted == 0 and counts.gated > 0:
         gated_cycles += 1
         if gated_cycles >= REACQUIRE_AFTER_GATED_CYCLES:
             reset = ObjectMotionState.initial(state.pose_at(state.time), state.time, config, velocity=state.v)
-            updated, counts = update_measurements(reset, times, p_OL, p_BL, covariances_O, config)
+            updated, counts = update(reset)
             gated_cycles = 0
     else:
         gated_cycles = 0
@@ -241,8 +299,18 @@ def diode_point_covariances(camera_config, X_OE: np.ndarray, cycles: int = 100, 
     Monte Carlo over ``cycles`` cycles of the camera model's own noise. The filter's
     measurement noise (the PSD noise, through the optics and the stereo geometry: the
     depth along the cameras' mean axis is the noisiest direction). Zero noise gives a
-    floor of (10 um)^2 so that the filter stays well posed."""
-    from optiguide.camera.stereo_camera import NUM_CAMERAS, NUM_SLOTS, accumulate_samples, process_cycle
+    floor of (10 um)^2 so that the filter stays well posed.
+
+    Colour camera (``camera_config.multiplexing == "colour"``): the covariance of one
+    A/D sample's triangulated diodes, the PSD model's linear prediction
+    (:func:`~optiguide.camera.stereo_camera.predicted_sample_covariances`, which
+    tests/test_colour_camera.py checks against the camera's own scatter), plus the
+    same floor; ``cycles`` and ``seed`` are then not used."""
+    from optiguide.camera.stereo_camera import (NUM_CAMERAS, NUM_SLOTS, accumulate_samples,
+                                                predicted_sample_covariances, process_cycle)
+
+    if camera_config.colour:
+        return predicted_sample_covariances(camera_config, X_OE) + (1e-5) ** 2 * np.eye(3)
 
     per_cycle = camera_config.samples_per_cycle
     poses = np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, axis=0)

@@ -26,7 +26,7 @@ from optiguide.reference import Q_REF
 
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
-CAMERA_MULTIPLEXINGS = ("time",)
+CAMERA_MULTIPLEXINGS = ("time", "colour")
 
 
 class ScenarioError(ValueError):
@@ -219,8 +219,10 @@ class CameraConfig:
     # SPEC §5.3 band. For studies of what more (or less) noise does to the loop.
     noise_scale: float = 1.0
     # Diode multiplexing: "time" (the seed's: one diode per 20 ms slot, then a pause; a
-    # pose per 100 ms). "colour" (four wavelengths on wavelength-separating PSDs: all
-    # diodes at every 1 ms A/D sample; issue 14 item 5) is not implemented: rejected.
+    # pose per 100 ms) or "colour" (issue 14 item 5: four wavelengths on
+    # wavelength-separating PSDs, all diodes at every 1 ms A/D sample, a 6 ms dark
+    # interval every 100 ms for the background; optiguide.camera.stereo_camera.
+    # COLOUR_CAMERA_NOTES). Colour needs visual.controller: feedforward.
     multiplexing: str = "time"
 
 
@@ -374,13 +376,18 @@ class Scenario:
                      f"must be finite and > 0, got {value}")
         _require(math.isfinite(ff.lead_time) and 0.0 <= ff.lead_time <= 0.5, "visual.feedforward.lead_time",
                  f"must lie in [0, 0.5] s, got {ff.lead_time}")
-        # The multi-colour camera (issue 14 item 5) is not built: rejected, not run as the
-        # time-multiplexed one under another name.
-        _require(self.camera.multiplexing != "colour", "camera.multiplexing",
-                 "'colour' (all four diodes at every 1 ms sample, issue 14 item 5) is not implemented yet; "
-                 "only 'time' (one diode per 20 ms slot) is")
         _require(self.camera.multiplexing in CAMERA_MULTIPLEXINGS, "camera.multiplexing",
                  f"must be one of {CAMERA_MULTIPLEXINGS}, got {self.camera.multiplexing!r}")
+        # **Decision** (issue 14 item 5): the colour camera's pose per 1 ms sample is for
+        # the feed-forward controller's estimator. The seed's controller compares one pose
+        # per 100 ms camera cycle with the previous estimate and moves its quintic TG2 over
+        # that cycle, its gain and deadband sized for a cycle's noise; fed a noisier pose
+        # every millisecond (or the last sample of each cycle) it would be a different,
+        # untuned loop under the seed's name. Refused, not run.
+        _require(not (self.camera.multiplexing == "colour" and visual.controller == "seed"), "camera.multiplexing",
+                 "'colour' (a pose per 1 ms A/D sample) needs visual.controller 'feedforward': the seed's "
+                 "controller runs its deadband and P accumulator once per 100 ms camera cycle and has no use "
+                 "for a pose per sample")
         _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",
                  f"must be one of {ESTIMATE_UPDATES}, got {visual.estimate_update!r}")
         _require(self.camera.disturbances in ("default", "none"), "camera.disturbances",

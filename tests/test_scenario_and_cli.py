@@ -100,10 +100,11 @@ def test_simulate_reports_bad_scenario_without_traceback(tmp_path, capsys):
     assert "slide.dwell" in capsys.readouterr().err
 
 
-def test_the_colour_camera_is_rejected_until_it_is_built():
-    """camera.multiplexing: colour (issue 14 item 5) is refused with a clear error, not
-    run as the time-multiplexed camera."""
-    with pytest.raises(ScenarioError, match="not implemented"):
+def test_the_colour_camera_is_refused_to_the_seed_controller():
+    """camera.multiplexing: colour (issue 14 item 5) is the feed-forward controller's; the
+    seed's controller (experiment1) refuses it with a clear error (tests/
+    test_colour_camera.py runs it); an unknown mode is refused."""
+    with pytest.raises(ScenarioError, match="camera.multiplexing.*feedforward"):
         load_scenario("experiment1", ["camera.multiplexing=colour"])
     with pytest.raises(ScenarioError, match="camera.multiplexing"):
         load_scenario("experiment1", ["camera.multiplexing=rainbow"])

@@ -229,3 +229,22 @@ def test_a_run_that_starts_late_counts_only_its_own_cycles(start, counts_after_f
     simulator.AdvanceTo(0.2008)
     assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == counts_after_second
     assert camera.GetOutputPort("pose_valid").Eval(context)[0] == 1.0, "the first whole cycle is valid"
+
+
+def test_a_colour_camera_needs_a_dark_interval_longer_than_its_settling():
+    """camera.multiplexing colour: the dark interval (all diodes off, every cycle) must
+    hold at least one settled sample to measure the background, and fit in the cycle."""
+    from optiguide.camera.stereo_camera import colour_sample, is_dark, measures_background
+
+    config, X_BE, X_BO = reference_camera_config(multiplexing="colour")
+    assert (config.dark_samples, config.first_settled_sample, config.frame_period) == (6, 4, 0.001)
+    for dark in (0.004, 0.0045, 0.1):
+        with pytest.raises(ValueError, match="dark_duration"):
+            reference_camera_config(multiplexing="colour", dark_duration=dark)
+    with pytest.raises(ValueError, match="multiplexing"):
+        reference_camera_config(multiplexing="rainbow")
+    # A dark sample sees the background (and the decaying afterglow) only: a small sum.
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    assert is_dark(204, config) and measures_background(204, config) and not measures_background(203, config)
+    dark, lit = (colour_sample(m, X_OE, config, np.zeros((2, 4, 3))) for m in (205, 206))
+    assert np.all(dark[..., 2] < 0.5) and np.all(lit[..., 2] > 2.5)

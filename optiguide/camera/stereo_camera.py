@@ -30,7 +30,8 @@ import numpy as np
 from numba import njit
 
 from optiguide.camera.optics import Intrinsics, project_point
-from optiguide.camera.pose_estimation import check_diode_layout, pose_linear, pose_svd, triangulate
+from optiguide.camera.pose_estimation import (_triangulate_into, check_diode_layout, pose_linear, pose_svd,
+                                              triangulate)
 from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
 
 NUM_CAMERAS = 2
@@ -38,6 +39,7 @@ NUM_DIODES = 4
 NUM_SLOTS = NUM_DIODES + 1  # four diodes, then the pause
 PAUSE_SLOT = NUM_DIODES
 ESTIMATORS = ("linear", "svd")
+MULTIPLEXINGS = ("time", "colour")
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,17 @@ class StereoCameraConfig:
     minimum_signal: float = 0.5
     # "linear" (eq. 6.73, needs all four diodes) or "svd" (needs three).
     estimator: str = "linear"
+    # Diode multiplexing (SPEC §5.2; issue 14 item 5): "time" (the seed's: one diode per
+    # slot, then the pause; a pose per cycle) or "colour" (four wavelengths on
+    # wavelength-separating PSDs: every diode at every A/D sample, a pose per sample;
+    # see COLOUR_CAMERA_NOTES).
+    multiplexing: str = "time"
+    # Colour only: all four diodes are switched off for ``dark_duration`` at the start of
+    # every cycle; its samples after ``settling_time`` (the diodes' afterglow) measure the
+    # background, and the background of a lit sample is the mean of the last
+    # ``background_samples`` such dark samples.
+    dark_duration: float = 0.006
+    background_samples: int = 16
 
     def __post_init__(self):
         object.__setattr__(self, "p_EL", check_diode_layout(self.p_EL))
@@ -116,10 +129,40 @@ class StereoCameraConfig:
             raise ValueError(
                 f"settling_time must lie in [0, slot_duration), got {self.settling_time}"
             )
+        if self.multiplexing not in MULTIPLEXINGS:
+            raise ValueError(f"multiplexing must be one of {MULTIPLEXINGS}, got {self.multiplexing!r}")
+        dark = self.dark_duration / self.sample_period
+        object.__setattr__(self, "dark_samples", int(round(dark)))
+        if self.multiplexing == "colour":
+            if abs(dark - round(dark)) > 1e-9 or not self.first_settled_sample < self.dark_samples < \
+                    self.samples_per_cycle:
+                raise ValueError(
+                    f"dark_duration must be a whole number of sample periods, longer than the settling "
+                    f"time ({self.settling_time} s) and shorter than the cycle, got {self.dark_duration}")
+            if int(self.background_samples) != self.background_samples or self.background_samples < 1:
+                raise ValueError(f"background_samples must be a whole number >= 1, got {self.background_samples}")
 
     @property
     def cycle_duration(self) -> float:
+        """The camera cycle: the diode slots and the pause (time multiplexing), or the
+        interval between two dark intervals (colour) [s]."""
         return NUM_SLOTS * self.slot_duration
+
+    @property
+    def colour(self) -> bool:
+        return self.multiplexing == "colour"
+
+    @property
+    def frame_period(self) -> float:
+        """How often the camera delivers a pose (its LeafSystem's period) [s]: one cycle
+        (time multiplexing) or one A/D sample (colour)."""
+        return self.sample_period if self.colour else self.cycle_duration
+
+    def frame_end_sample(self, frame: int) -> int:
+        """The index of the newest A/D sample the joint record holds when frame ``frame``
+        (a cycle, or in colour a sample) is read: the next cycle's first sample, or in
+        colour the frame's own sample."""
+        return int(frame) if self.colour else (int(frame) + 1) * self.samples_per_cycle
 
 
 
@@ -229,12 +272,10 @@ def _spot(x_E, y_E, z_E, X_OE, X_OK, intrinsics, nominal_distance):
 @njit(cache=True, nogil=True)
 def _sample_into(t, slot, within, X_OE, X_OK, intrinsics, p_EL, background, parameters,
                  noise, out):
-    noise_xy, noise_sum, power_drift = parameters[0], parameters[1], parameters[2]
+    power_drift = parameters[2]
     drift_x, drift_y, reflection = parameters[3], parameters[4], parameters[5]
     afterglow, tau, nominal_distance = parameters[6], parameters[7], parameters[8]
-    sample_period, active_length, sum_gain = parameters[9], parameters[10], parameters[11]
-    adc_bits, full_scale = parameters[12], parameters[13]
-    half = active_length / 2.0
+    sample_period = parameters[9]
     values = np.empty(3)
     for k in range(NUM_CAMERAS):
         total = 0.0
@@ -266,20 +307,34 @@ def _sample_into(t, slot, within, X_OE, X_OK, intrinsics, p_EL, background, para
             total += glow * power
             moment_x += glow * power * x
             moment_y += glow * power * y
-        # PSD centroid and sum, OT-301 outputs (saturating at +-10 V), noise, A/D.
-        if total > 0.0:
-            values[0] = full_scale * min(max(moment_x / total / half, -1.0), 1.0)
-            values[1] = full_scale * min(max(moment_y / total / half, -1.0), 1.0)
-            values[2] = min(full_scale, sum_gain * total)
-        else:
-            values[:] = 0.0
-        values[0] += noise_xy * noise[k, 0]
-        values[1] += noise_xy * noise[k, 1]
-        values[2] += noise_sum * noise[k, 2]
-        step = 2.0 * full_scale / 2.0**adc_bits
+        _readout(total, moment_x, moment_y, noise[k, 0], noise[k, 1], noise[k, 2], parameters, values)
         for c in range(3):
-            v = min(max(values[c], -full_scale), full_scale)
-            out[k, c] = round(v / step) * step if adc_bits > 0 else v
+            out[k, c] = values[c]
+
+
+@njit(cache=True, nogil=True)
+def _readout(total, moment_x, moment_y, noise_x, noise_y, noise_s, parameters, out):
+    """One PSD channel's A/D values (X, Y, S) [V] into ``out`` (3): the centroid and sum
+    of the light on the chip (total power, its first moments), the OT-301 outputs
+    (saturating at +-10 V), Gaussian noise (standard-normal draws scaled by noise_xy,
+    noise_sum) and the A/D's quantisation."""
+    noise_xy, noise_sum = parameters[0], parameters[1]
+    active_length, sum_gain = parameters[10], parameters[11]
+    adc_bits, full_scale = parameters[12], parameters[13]
+    half = active_length / 2.0
+    if total > 0.0:
+        out[0] = full_scale * min(max(moment_x / total / half, -1.0), 1.0)
+        out[1] = full_scale * min(max(moment_y / total / half, -1.0), 1.0)
+        out[2] = min(full_scale, sum_gain * total)
+    else:
+        out[:] = 0.0
+    out[0] += noise_xy * noise_x
+    out[1] += noise_xy * noise_y
+    out[2] += noise_sum * noise_s
+    step = 2.0 * full_scale / 2.0**adc_bits
+    for c in range(3):
+        v = min(max(out[c], -full_scale), full_scale)
+        out[c] = round(v / step) * step if adc_bits > 0 else v
 
 
 @dataclass
@@ -325,3 +380,288 @@ def process_cycle(slot_means: np.ndarray, config: StereoCameraConfig) -> CycleRe
     else:
         X_OE = pose_svd(config.p_EL[seen], p_OL[seen])
     return CycleResult(X_OE, True, slot_means, corrected, diode_valid, p_OL)
+
+
+# ---------------------------------------------------------------------------------------
+# The multi-colour camera (``multiplexing: "colour"``, issue 14 item 5).
+
+COLOUR_CAMERA_NOTES = """\
+Multi-colour diode camera (issue 14 item 5; the seed's outlook, ch. 7.3).
+
+Sensor. The four diodes emit at four wavelengths; each camera's chip is a
+wavelength-separating PSD, modelled as four PSD channels on the same optics (one per
+wavelength, each with its own electrodes, OT-301 outputs X, Y, S and A/D channels). At
+every 1 ms A/D sample each channel sees its own diode's spot and that diode's reflection
+(the same wavelength), so all four diodes are seen at once and a pose comes every
+sample, all four diodes at the same instant (the time-multiplexed camera sees them 20 ms
+apart). Cross-talk between channels is not modelled (ideal separation).
+
+**Decision, background.** Each channel sees the whole modelled background (power and
+centroid as the time-multiplexed PSD): conservative, a real filter passes only its band
+of a broadband background. With the diodes lit continuously there is no pause slot, so:
+at the start of every 100 ms cycle all four diodes switch off for ``dark_duration``
+(6 ms: 6 % of the samples give no pose); its first ``settling_time`` (4 ms, as the
+seed's slots) is skipped for the diodes' afterglow, its remaining samples (2) measure
+the background (S_0, x_0) of every channel, and a lit sample is compensated (eq. 6.15,
+unchanged) against the mean of the last ``background_samples`` (16) dark samples, i.e.
+of the last 8 dark intervals (0.8 s): their mean S_0 and the centroid of their mean
+light (``background_estimate``). Why averaged: the compensation's error from S_0's
+noise is S_i (x_i - x_0) / (S_i - S_0)^2 sigma_S per sample, ~33 um on the chip for one
+dark sample at the set pose (the background centroid 5 mm from the spot), common to
+every lit sample until the next dark interval; 16 samples bring it to the seed's pause
+slot mean (16 samples, ~8 um). Why a dark interval, not a running estimate from the lit
+samples: a lit channel's (S, x) mixes the spot and the background and does not
+separate them. Exact for a constant background (as the seed's pause slot); a drifting
+background is followed with a lag of about half the window (0.4 s; the seed's pause
+lags 0.05 s). The first 6 ms of a run give no pose (no background yet).
+
+**Decision, afterglow and settling.** The diodes stay lit between dark intervals, so no
+lit sample carries a previous diode's afterglow and none is skipped (the seed's
+settling within each slot does not apply). The afterglow does apply at the start of a
+dark interval: each channel sees its own diode decaying (afterglow_power,
+afterglow_time_constant as the time-multiplexed model), hence the dark interval's
+settling. The model has no rise time at switch-on, so the first lit sample after a
+dark interval is used. What the settling leaves: the dark interval's two measured
+samples still carry 2.1 % and 1.1 % of each diode's spot (exp(-4/1.5), exp(-5/1.5)
+of 0.3), in its own channel at its own position, so the background estimate holds
+~1.6 % of the spot where it was during the dark intervals. With the EE at rest relative
+to O this cancels exactly in eq. 6.15; with the EE moved by d on the chip since then it
+biases the corrected spot by ~1.6 % of d (the EE moves relative to O only by the
+tracking error: microns on the chip). The time-multiplexed slot's first settled sample
+carries 2.1 % of the *previous* diode's spot, 1.3 % of the diodes' separation on the
+chip: 0.28 mm in space, noise-free, at rest (the colour camera: 0).
+
+**Decision, per-sample noise.** The PSD noise model is unchanged: noise_xy = 45 mV on X
+and Y and noise_sum = 30 mV on S per A/D sample and channel, i.e. 45 um on the 20 mm
+chip per sample (a 20 ms slot's mean of 16 settled samples: 11 um). A single sample's
+triangulated diode is therefore noisier than a slot mean by sqrt(16) = 4 in its lit
+part; at the reference home pose (``predicted_sample_covariances``, checked against the
+model's own scatter in tests/test_colour_camera.py) the standard deviation per diode and
+sample is 0.36-0.50 mm in x, 0.48-0.55 mm in y and 0.52-0.89 mm in z of O, against
+0.10-0.16 / 0.13-0.17 / 0.13-0.25 mm for a slot mean of the time-multiplexed camera
+(ratio 2.9-4.2, mean 3.5: the slot mean also carries its pause slot's noise). Per
+diode and 100 ms the filter gets 94 samples of ~12x a slot mean's variance instead of
+one slot mean: ~8x the information. Of the per-sample variance the background
+estimate's error is ~2 % (0.03-0.14 mm per diode and axis, with 16 dark samples; one
+would give 0.12-0.55 mm), but it is shared by every sample of its window: a slowly
+varying offset (correlation ~0.8 s) that the filter does not average away (64 dark
+samples would halve it, at a 3.2 s window).
+"""
+
+
+def colour_sample(sample_index: int, X_OE: np.ndarray, config: "StereoCameraConfig",
+                  noise: np.ndarray) -> np.ndarray:
+    """The A/D values (X, Y, S) [V] of every camera and colour channel at sample
+    ``sample_index`` with the EE at X_OE (its true pose in O at that instant);
+    ``noise`` (2, 4, 3) standard-normal draws. Returns (2, 4, 3): camera, channel (=
+    diode), value. A sample in the cycle's first ``dark_samples`` has the diodes off."""
+    out = np.empty((NUM_CAMERAS, NUM_DIODES, 3))
+    within = int(sample_index) % config.samples_per_cycle
+    _colour_sample_into(int(sample_index) * config.sample_period, within, config.dark_samples,
+                        np.ascontiguousarray(X_OE, dtype=float), *config.packed,
+                        np.ascontiguousarray(noise, dtype=float), out)
+    return out
+
+
+def is_dark(sample_index: int, config: "StereoCameraConfig") -> bool:
+    """Colour: the diodes are off at this sample (the cycle's dark interval)."""
+    return int(sample_index) % config.samples_per_cycle < config.dark_samples
+
+
+def measures_background(sample_index: int, config: "StereoCameraConfig") -> bool:
+    """Colour: a settled dark sample (the diodes' afterglow has decayed): it measures the
+    background of every channel."""
+    within = int(sample_index) % config.samples_per_cycle
+    return config.first_settled_sample <= within < config.dark_samples
+
+
+def background_estimate(dark_values) -> np.ndarray:
+    """The background (X_0, Y_0, S_0) per camera and channel (2, 4, 3) from dark samples'
+    values (n, 2, 4, 3): S_0 their mean sum and X_0, Y_0 the centroid of their mean light,
+    mean(S X) / mean(S) (eq. 6.15 subtracts the light's first moment S_0 x_0; averaging the
+    centroids instead would be biased when the dark samples' light differs, e.g. by the
+    decaying afterglow)."""
+    dark = np.asarray(dark_values, dtype=float)
+    S = dark[..., 2].mean(axis=0)
+    out = np.empty(dark.shape[1:])
+    out[..., 2] = S
+    safe = np.where(S != 0.0, S, 1.0)
+    for c in range(2):
+        out[..., c] = np.where(S != 0.0, (dark[..., 2] * dark[..., c]).mean(axis=0) / safe, dark[..., c].mean(axis=0))
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _colour_sample_into(t, within_cycle, dark_samples, X_OE, X_OK, intrinsics, p_EL, background,
+                        parameters, noise, out):
+    power_drift = parameters[2]
+    drift_x, drift_y, reflection = parameters[3], parameters[4], parameters[5]
+    afterglow, tau, nominal_distance = parameters[6], parameters[7], parameters[8]
+    sample_period = parameters[9]
+    lit = within_cycle >= dark_samples
+    # At a dark sample: the afterglow of each channel's own diode, switched off at the
+    # cycle's start (the time-multiplexed model's decay, counted from the switch-off).
+    glow = 0.0 if lit else afterglow * math.exp(-within_cycle * sample_period / tau)
+    for k in range(NUM_CAMERAS):
+        background_power = background[k, 0] * (1.0 + power_drift * t)
+        for i in range(NUM_DIODES):
+            total = 0.0
+            moment_x = 0.0
+            moment_y = 0.0
+            if background_power > 0.0:
+                total += background_power
+                moment_x += background_power * (background[k, 1] + drift_x * t)
+                moment_y += background_power * (background[k, 2] + drift_y * t)
+            if lit or glow > 0.0:
+                weight = 1.0 if lit else glow
+                x, y, power = _spot(p_EL[i, 0], p_EL[i, 1], p_EL[i, 2], X_OE, X_OK[k], intrinsics[k],
+                                    nominal_distance)
+                total += weight * power
+                moment_x += weight * power * x
+                moment_y += weight * power * y
+                if reflection > 0.0:
+                    x, y, power = _spot(p_EL[i, 0], p_EL[i, 1], -p_EL[i, 2], X_OE, X_OK[k], intrinsics[k],
+                                        nominal_distance)
+                    total += weight * reflection * power
+                    moment_x += weight * reflection * power * x
+                    moment_y += weight * reflection * power * y
+            _readout(total, moment_x, moment_y, noise[k, i, 0], noise[k, i, 1], noise[k, i, 2], parameters,
+                     out[k, i])
+
+
+@dataclass
+class ColourSampleResult:
+    """What one A/D sample of the colour camera delivers."""
+
+    # X_OE estimated from the diodes (4x4; None when invalid, or when not asked for).
+    X_OE: np.ndarray | None
+    valid: bool
+    # Per camera and channel: the sample's (X, Y, S) [V] (2, 4, 3).
+    raw: np.ndarray
+    # Per camera and channel: the background-corrected chip point [m] (2, 4, 2), nan if
+    # invalid.
+    corrected: np.ndarray
+    # Per camera and channel: seen well enough (S_i - S_0 >= minimum) (2, 4).
+    diode_valid: np.ndarray
+    # Diode positions in O triangulated from both cameras (4, 3), nan if not seen by both.
+    p_OL: np.ndarray
+    reason: str = ""
+
+
+def seen_enough(seen: np.ndarray, config: "StereoCameraConfig") -> bool:
+    """Whether the diodes seen by both cameras (4 flags) give a pose with the configured
+    estimator (linear: all four; svd: three)."""
+    return int(np.count_nonzero(seen)) >= (NUM_DIODES if config.estimator == "linear" else 3)
+
+
+def pose_from_points(p_OL: np.ndarray, config: "StereoCameraConfig") -> np.ndarray | None:
+    """X_OE from triangulated diodes (4, 3; nan rows not seen) by the configured estimator,
+    or None when too few were seen."""
+    seen = np.all(np.isfinite(p_OL), axis=1)
+    if not seen_enough(seen, config):
+        return None
+    if config.estimator == "linear":
+        return pose_linear(config.p_EL, p_OL)
+    return pose_svd(config.p_EL[seen], p_OL[seen])
+
+
+def process_colour_sample(values: np.ndarray, background: np.ndarray | None, config: "StereoCameraConfig",
+                          dark: bool = False, with_pose: bool = True) -> ColourSampleResult:
+    """Background compensation (eq. 6.15, against the background estimate ``background``
+    (2, 4, 3): the mean (X, Y, S) of recent dark samples per camera and channel; None
+    before the first), stereo triangulation (eq. 6.63-6.65) of each channel's diode, and
+    (``with_pose``) the pose from the diodes, for one colour sample's values (2, 4, 3).
+    A dark sample, or one without a background estimate, is invalid."""
+    nan_points = np.full((NUM_DIODES, 3), np.nan)
+    if dark or background is None:
+        reason = "a dark sample (the diodes are off)" if dark else "no background estimate yet"
+        return ColourSampleResult(None, False, values, np.full((NUM_CAMERAS, NUM_DIODES, 2), np.nan),
+                                  np.zeros((NUM_CAMERAS, NUM_DIODES), dtype=bool), nan_points, reason)
+    corrected = np.empty((NUM_CAMERAS, NUM_DIODES, 2))
+    diode_valid = np.empty((NUM_CAMERAS, NUM_DIODES), dtype=np.bool_)
+    p_OL = np.empty((NUM_DIODES, 3))
+    X_OK, intrinsics = config.packed[0], config.packed[1]
+    _colour_process_into(np.ascontiguousarray(values, dtype=float), np.ascontiguousarray(background, dtype=float),
+                         config.psd.active_length / 2.0, FULL_SCALE_VOLTS, config.minimum_signal, intrinsics,
+                         X_OK, corrected, diode_valid, p_OL)
+    seen = diode_valid.all(axis=0)
+    if not seen_enough(seen, config):
+        missing = [i + 1 for i in range(NUM_DIODES) if not seen[i]]
+        return ColourSampleResult(None, False, values, corrected, diode_valid, p_OL,
+                                  f"diodes {missing} not seen by both cameras")
+    X_OE = pose_from_points(p_OL, config) if with_pose else None
+    return ColourSampleResult(X_OE, True, values, corrected, diode_valid, p_OL)
+
+
+@njit(cache=True, nogil=True)
+def _colour_process_into(values, background, half, full_scale, minimum_signal, intrinsics, X_OK, corrected,
+                         diode_valid, p_OL):
+    """Eq. 6.15 per camera and channel (as :func:`~optiguide.camera.psd.background_compensation`:
+    invalid when S_i - S_0 < minimum_signal) and the triangulation of every diode both
+    cameras see (:func:`~optiguide.camera.pose_estimation.triangulate`; nan otherwise),
+    in one compiled call (it runs every millisecond)."""
+    for k in range(NUM_CAMERAS):
+        for i in range(NUM_DIODES):
+            S_i, S_0 = values[k, i, 2], background[k, i, 2]
+            difference = S_i - S_0
+            diode_valid[k, i] = difference >= minimum_signal
+            for c in range(2):
+                if diode_valid[k, i]:
+                    x_i = values[k, i, c] / full_scale * half
+                    x_0 = background[k, i, c] / full_scale * half
+                    corrected[k, i, c] = (S_i * x_i - S_0 * x_0) / difference
+                else:
+                    corrected[k, i, c] = math.nan
+    miss = np.empty(1)
+    point = np.empty((1, 3))
+    for i in range(NUM_DIODES):
+        if diode_valid[0, i] and diode_valid[1, i]:
+            _triangulate_into(corrected[0, i:i + 1], corrected[1, i:i + 1], intrinsics, X_OK, point, miss)
+            for r in range(3):
+                p_OL[i, r] = point[0, r]
+        else:
+            for r in range(3):
+                p_OL[i, r] = math.nan
+
+
+def predicted_sample_covariances(config: "StereoCameraConfig", X_OE: np.ndarray,
+                                 background_samples: int | None = None) -> np.ndarray:
+    """The PSD noise model's prediction of one colour sample's diode noise: covariance
+    (4, 3, 3) [m^2] in O of each diode's triangulated p_OL with the EE still at X_OE, by
+    linear propagation of the per-sample A/D noise (noise_xy on X, Y, noise_sum on S,
+    plus the quantisation's step^2 / 12, independent per camera and channel) through
+    eq. 6.15 and the triangulation; the background estimate (the mean of
+    ``background_samples`` dark samples, the configured number by default) adds its
+    own noise, the per-sample variances divided by that number. The channels are
+    independent, so the diodes' errors are. (The numerical Jacobian is taken of
+    :func:`process_colour_sample` itself, about the noise-free values.)"""
+    K = config.background_samples if background_samples is None else int(background_samples)
+    zero = np.zeros((NUM_CAMERAS, NUM_DIODES, 3))
+    lit_index = config.samples_per_cycle + config.dark_samples  # a lit sample
+    dark_index = config.samples_per_cycle + config.dark_samples - 1  # a settled dark sample
+    lit = colour_sample(lit_index, X_OE, config, zero)
+    dark = colour_sample(dark_index, X_OE, config, zero)
+    reference = process_colour_sample(lit, dark, config, with_pose=False)
+    if not reference.valid:
+        raise ValueError(f"the colour camera gives no pose at this X_OE: {reference.reason}")
+    d = config.disturbances
+    step = 2.0 * FULL_SCALE_VOLTS / 2.0**config.psd.adc_bits if config.psd.adc_bits > 0 else 0.0
+    variance = np.array([d.noise_xy**2, d.noise_xy**2, d.noise_sum**2]) + step**2 / 12.0
+    covariances = np.zeros((NUM_DIODES, 3, 3))
+    h = 1e-4  # [V]: the map is smooth on this scale, far above rounding
+    for which, base, scale in (("lit", lit, 1.0), ("background", dark, 1.0 / K)):
+        for k in range(NUM_CAMERAS):
+            for i in range(NUM_DIODES):
+                for c in range(3):
+                    plus, minus = base.copy(), base.copy()
+                    plus[k, i, c] += h
+                    minus[k, i, c] -= h
+                    if which == "lit":
+                        p_plus = process_colour_sample(plus, dark, config, with_pose=False).p_OL
+                        p_minus = process_colour_sample(minus, dark, config, with_pose=False).p_OL
+                    else:
+                        p_plus = process_colour_sample(lit, plus, config, with_pose=False).p_OL
+                        p_minus = process_colour_sample(lit, minus, config, with_pose=False).p_OL
+                    column = (p_plus[i] - p_minus[i]) / (2.0 * h)  # channel i moves diode i only
+                    covariances[i] += scale * variance[c] * np.outer(column, column)
+    return covariances

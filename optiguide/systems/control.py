@@ -435,6 +435,14 @@ class ObjectMotionEstimator(LeafSystem):
     that end before ``start_time`` (TG1's arrival at the set pose) are not used: the
     estimate is held at ``X_BO_initial``, at rest.
 
+    With the colour camera (``camera_config.multiplexing == "colour"``) a frame is one
+    A/D sample: the estimator runs every sample period (1 ms, as the camera), at the
+    same offset after the camera's evaluation and before the record's next latch; the
+    four diodes of the sample, all seen at its instant, are one update at that instant
+    (:func:`~optiguide.estimation.update_simultaneous`), with p_BL from the controller's
+    FK of the joints recorded at that same sample (the record's newest). The counts are
+    then per sample (a dark sample counts as one without an accepted diode).
+
     Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
     Input  position_measured_record (N * 7): the station's 1 ms joint record
     Output object_motion (19): the estimate (its time, X_BO, v, omega)
@@ -464,7 +472,7 @@ class ObjectMotionEstimator(LeafSystem):
         self._diode_counts = self.DeclareDiscreteState(3)
         self._gated_cycles = self.DeclareDiscreteState(1)  # cycles in a row fully gated out
         self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
-        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.cycle_duration, offset, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.frame_period, offset, self._update)
         state = {self.discrete_state_ticket(self._state)}
         self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion,
                                      prerequisites_of_calc=state)
@@ -477,30 +485,38 @@ class ObjectMotionEstimator(LeafSystem):
         cycle = int(round(self._cycle.Eval(context)[0]))
         newest = int(np.floor(context.get_time() / camera.sample_period + 1e-9))
         last_cycle = discrete_state.get_mutable_value(self._last_cycle)
-        if cycle < 0 or newest != (cycle + 1) * camera.samples_per_cycle:
+        if cycle < 0 or newest != camera.frame_end_sample(cycle):
             last_cycle[6] = 0.0
-            return  # not the cycle that just ended (none yet, or a partial first one)
-        Q = self._record.Eval(context).reshape(-1, 7)[:-1]
-        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
-                                       camera.first_settled_sample)
+            return  # not the frame that just ended (none yet, or a partial first one)
+        if camera.colour:
+            from optiguide.control_law import end_effector_poses
+
+            # The EE at the sample's instant: the record's newest joints.
+            X_BE = end_effector_poses(self._record.Eval(context)[-7:][None], self._params)[0]
+            p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
+            frame_time = newest * camera.sample_period
+        else:
+            Q = self._record.Eval(context).reshape(-1, 7)[:-1]
+            p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
+                                           camera.first_settled_sample)
+            frame_time = (cycle + 1) * camera.cycle_duration
         p_OL = self._points.Eval(context).reshape(4, 3)
         times = self._slot_times.Eval(context)[:4]
-        if (cycle + 1) * camera.cycle_duration <= self._start_time + 1e-9:
+        if frame_time <= self._start_time + 1e-9:
             # Before the EE has reached the set pose: the estimate stays the initial one
             # (its time moved to the cycle's end), no diode is used. Far from the set
             # pose the diodes are seen off the cameras' axes, with a noise (and a bias)
             # the filter's covariances, computed at the set pose, do not describe:
             # fed those, the filter's orientation ran off by 15-28 deg during TG1's
             # approach (run d_fl_start, issue 14).
-            initial = ObjectMotionState.initial(self._X_BO_initial, (cycle + 1) * camera.cycle_duration,
-                                                self._filter)
+            initial = ObjectMotionState.initial(self._X_BO_initial, frame_time, self._filter)
             discrete_state.get_mutable_value(self._state)[:] = initial.pack()
             last_cycle[6] = 0.0
             return
         estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
         gated = discrete_state.get_mutable_value(self._gated_cycles)
         estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
-                                                        self._filter, int(gated[0]))
+                                                        self._filter, int(gated[0]), simultaneous=camera.colour)
         gated[0] = gated_in_a_row
         discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
         discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)

@@ -13,6 +13,12 @@ from optiguide.camera.stereo_camera import (
     NUM_SLOTS,
     StereoCameraConfig,
     accumulate_samples,
+    background_estimate,
+    colour_sample,
+    is_dark,
+    measures_background,
+    pose_from_points,
+    process_colour_sample,
     process_cycle,
 )
 
@@ -28,6 +34,8 @@ _POINTS = NUM_DIODES * 3
 _POINTS_AT = 13 + NUM_SLOTS + _SIGNALS
 _CYCLE_AT = _POINTS_AT + _POINTS
 _RESULT_SIZE = _CYCLE_AT + 1 + 2
+# Colour: one sample's values of all cameras and channels (2 x 4 x 3).
+_CHANNEL_VALUES = NUM_CAMERAS * NUM_DIODES * 3
 
 
 def pose_samples_vector(X_OE: np.ndarray) -> np.ndarray:
@@ -48,8 +56,9 @@ def pose_samples_from_vector(vector: np.ndarray) -> np.ndarray:
 
 
 def shortest_record(config: StereoCameraConfig) -> int:
-    """The fewest samples the camera's record can hold: a cycle and one more."""
-    return config.samples_per_cycle + 1
+    """The fewest samples the camera's record can hold: a cycle and one more (time
+    multiplexing), or the one sample it reads (colour)."""
+    return 1 if config.colour else config.samples_per_cycle + 1
 
 
 def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig, record_length: int | None = None
@@ -96,6 +105,24 @@ class StereoCameraSystem(LeafSystem):
     Output cycle_index (1): the index c of the last cycle (its A/D samples are
            c * W .. c * W + W - 1), -1 before the first
     Output cycle_counts (2): cycles finished, invalid cycles
+
+    Colour multiplexing (``config.multiplexing == "colour"``, see
+    :data:`~optiguide.camera.stereo_camera.COLOUR_CAMERA_NOTES`): a frame is one A/D
+    sample. The update runs every sample period (1 ms), ``evaluation_delay`` after the
+    sample's instant, and reads the record's newest pose (that sample's); a settled dark
+    sample enters the background estimate (the mean of the last ``background_samples``
+    of them, kept in the Context), a lit one is compensated against it and
+    triangulated. The outputs keep their layout, per sample:
+    object_to_end_effector  X_OE of the last valid sample (fitted when read)
+    pose_valid              1 if the last sample gave a pose (0 at a dark sample)
+    slot_times (5)          the sample's time for each of the four diodes, then the
+                            mean time of the dark samples in the background estimate
+    diode_signals (46)      per camera: the four channels' (X, Y, S), then the
+                            background estimate's (X, Y, S) averaged over the channels
+                            (30); the corrected chip points per camera and channel (16)
+    diode_points (12)       the sample's p_OL, all four diodes at the sample's instant
+    cycle_index (1)         the sample's index m (its instant m * sample_period)
+    cycle_counts (2)        samples evaluated, samples without a pose (dark ones too)
     """
 
     def __init__(self, config: StereoCameraConfig, seed: int = 0, record_length: int | None = None):
@@ -116,13 +143,27 @@ class StereoCameraSystem(LeafSystem):
         # The index of the first A/D sample of this run, set when the simulation starts.
         self._first_sample = self.DeclareDiscreteState(1)
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
-        self.DeclarePeriodicDiscreteUpdateEvent(config.cycle_duration, self.evaluation_delay, self._update)
         # The outputs depend on the last cycle's result only (not on time or the input):
         # told so, Drake does not invalidate them at every step.
         result = {self.discrete_state_ticket(self._result)}
+        if config.colour:
+            # The background estimate: the last K dark samples' values (K x 2 x 4 x 3),
+            # their times (K), the estimate from them (2 x 4 x 3, background_estimate; then
+            # their mean time), how many are held
+            # and where the next goes.
+            K = config.background_samples
+            self._background = self.DeclareDiscreteState(np.zeros((K + 1) * (_CHANNEL_VALUES + 1) + 2))
+            # The diodes of the last valid sample (the pose output is fitted to them).
+            self._valid_points = self.DeclareDiscreteState(np.full(_POINTS, np.nan))
+            self._noise_memo = (None, None)
+            self.DeclarePeriodicDiscreteUpdateEvent(config.frame_period, self.evaluation_delay, self._update_colour)
+            pose_prerequisites = {self.discrete_state_ticket(self._valid_points)}
+        else:
+            self.DeclarePeriodicDiscreteUpdateEvent(config.cycle_duration, self.evaluation_delay, self._update)
+            pose_prerequisites = result
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()),
-            self._calc_pose, prerequisites_of_calc=result,
+            self._calc_pose, prerequisites_of_calc=pose_prerequisites,
         )
         self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid, prerequisites_of_calc=result)
         self.DeclareVectorOutputPort("slot_times", NUM_SLOTS, self._calc_slot_times, prerequisites_of_calc=result)
@@ -189,10 +230,70 @@ class StereoCameraSystem(LeafSystem):
         result[_POINTS_AT:_CYCLE_AT] = estimate.p_OL.ravel()
         result[-2:] = (cycles + 1, invalid + (0 if estimate.valid else 1))
 
+    def _colour_noise(self, sample_index: int) -> np.ndarray:
+        """Standard-normal draws (2, 4, 3) of one colour sample: the cycle's draws from a
+        generator keyed by (seed, cycle), as the time-multiplexed camera's (a pure
+        function of the key; the last cycle's are memoised)."""
+        cycle, within = divmod(int(sample_index), self._config.samples_per_cycle)
+        memo_cycle, draws = self._noise_memo
+        if memo_cycle != cycle:
+            generator = np.random.default_rng([self._seed, cycle])
+            draws = generator.standard_normal((self._config.samples_per_cycle, NUM_CAMERAS, NUM_DIODES, 3))
+            self._noise_memo = (cycle, draws)
+        return draws[within]
+
+    def _update_colour(self, context, discrete_state):
+        config = self._config
+        m = int(round((context.get_time() - self.evaluation_delay) / config.sample_period))
+        if m < int(discrete_state.get_value(self._first_sample)[0]):
+            return  # not a sample of this run
+        X_OE = pose_samples_from_vector(self._samples.Eval(context)[-POSE_SAMPLE_SIZE:])[0]
+        values = colour_sample(m, X_OE, config, self._colour_noise(m))
+        K = config.background_samples
+        ring = discrete_state.get_mutable_value(self._background)
+        count, slot = int(ring[-2]), int(ring[-1])
+        times_at, means_at = K * _CHANNEL_VALUES, K * (_CHANNEL_VALUES + 1)
+        if measures_background(m, config):
+            ring[slot * _CHANNEL_VALUES:(slot + 1) * _CHANNEL_VALUES] = values.ravel()
+            ring[times_at + slot] = m * config.sample_period
+            count, slot = min(count + 1, K), (slot + 1) % K
+            ring[-2:] = (count, slot)
+            held = ring[:times_at].reshape(K, NUM_CAMERAS, NUM_DIODES, 3)[:count]
+            ring[means_at:means_at + _CHANNEL_VALUES] = background_estimate(held).ravel()
+            ring[means_at + _CHANNEL_VALUES] = ring[times_at:times_at + count].mean()
+        if count > 0:
+            background = ring[means_at:means_at + _CHANNEL_VALUES].reshape(NUM_CAMERAS, NUM_DIODES, 3)
+            background_time = ring[means_at + _CHANNEL_VALUES]
+        else:
+            background, background_time = None, np.nan
+        estimate = process_colour_sample(values, background, config, dark=is_dark(m, config), with_pose=False)
+        result = discrete_state.get_mutable_value(self._result)
+        cycles, invalid = result[-2], result[-1]
+        result[12] = 1.0 if estimate.valid else 0.0
+        result[13:13 + NUM_DIODES] = m * config.sample_period
+        result[13 + NUM_DIODES] = background_time
+        raw = np.full((NUM_CAMERAS, NUM_SLOTS, 3), np.nan)
+        raw[:, :NUM_DIODES] = values
+        if background is not None:
+            raw[:, NUM_DIODES] = background.mean(axis=1)
+        signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
+        signals[:NUM_CAMERAS * NUM_SLOTS * 3] = raw.ravel()
+        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = estimate.corrected.ravel()
+        result[_POINTS_AT:_CYCLE_AT] = estimate.p_OL.ravel()
+        result[_CYCLE_AT] = m
+        result[-2:] = (cycles + 1, invalid + (0 if estimate.valid else 1))
+        if estimate.valid:
+            discrete_state.get_mutable_value(self._valid_points)[:] = estimate.p_OL.ravel()
+
     def _result_values(self, context) -> np.ndarray:
         return context.get_discrete_state(self._result).get_value()
 
     def _calc_pose(self, context, output):
+        if self._config.colour:
+            points = context.get_discrete_state(self._valid_points).get_value().reshape(NUM_DIODES, 3)
+            X = pose_from_points(points, self._config) if np.isfinite(points).any() else None
+            output.set_value(RigidTransform() if X is None else RigidTransform(X))
+            return
         r = self._result_values(context)
         X = np.eye(4)
         X[:3, :3] = r[:9].reshape(3, 3)

@@ -1,0 +1,317 @@
+"""The multi-colour diode camera (``camera.multiplexing: colour``, issue 14 item 5): all
+four diodes at every 1 ms A/D sample, a pose per sample, the PSD noise model unchanged
+(optiguide/camera/stereo_camera.py, COLOUR_CAMERA_NOTES)."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from optiguide.camera.psd import PsdConfig
+from optiguide.camera.stereo_camera import (
+    Disturbances,
+    background_estimate,
+    colour_sample,
+    is_dark,
+    measures_background,
+    predicted_sample_covariances,
+    process_colour_sample,
+)
+from optiguide.estimation import (
+    ObjectMotionFilterConfig,
+    ObjectMotionState,
+    diode_point_covariances,
+    update_cycle,
+)
+from optiguide.experiments.camera_stationary import reference_camera_config
+from optiguide.kinematics import AMTEC_R7, rotation_vector
+from optiguide.reference import Q_REF
+from optiguide.systems.control import ObjectMotionEstimator
+from optiguide.systems.stereo_camera import StereoCameraSystem, pose_samples_vector, still_pose_samples
+
+RECORD = 101  # the station's camera record (a cycle and one more sample)
+
+
+def colour_config(disturbances=None, **overrides):
+    config, X_BE, X_BO = reference_camera_config(disturbances, **overrides)
+    return dataclasses.replace(config, multiplexing="colour"), X_BE, X_BO
+
+
+def true_points(X_OE, config):
+    return config.p_EL @ X_OE[:3, :3].T + X_OE[:3, 3]
+
+
+def camera_simulator(config, seed=0):
+    camera = StereoCameraSystem(config, seed, record_length=RECORD)
+    simulator = Simulator(camera)
+    return camera, simulator, simulator.get_mutable_context()
+
+
+def test_the_camera_period_follows_the_mode():
+    """Time multiplexing: one evaluation per 100 ms cycle; colour: one per 1 ms sample,
+    both half a sample after the frame's instant."""
+    for multiplexing, period in (("time", 0.1), ("colour", 0.001)):
+        config, _, _ = reference_camera_config(multiplexing=multiplexing)
+        assert config.frame_period == period
+        timing = StereoCameraSystem(config, record_length=RECORD).GetUniquePeriodicDiscreteUpdateAttribute()
+        assert (timing.period_sec(), timing.offset_sec()) == (period, 0.0005)
+
+
+@pytest.mark.parametrize("afterglow, amplitude", [(0.0, 1e-3), (Disturbances().afterglow_power, 0.0)])
+def test_noise_free_points_are_the_true_diodes_at_each_samples_instant(afterglow, amplitude):
+    """Noise, reflection and quantisation off, the background on: every lit sample's
+    four triangulated diodes are where the diodes are at that sample's instant (the EE
+    moving by up to 1 mm, a different pose every sample), time-stamped with it; dark
+    samples give no pose. With the afterglow on (in the dark interval's settled samples,
+    1-2 % of each diode's own spot) exact with the EE at rest (with the EE moving
+    relative to O it biases by ~1.6 % of the motion on the chip since the dark interval,
+    see COLOUR_CAMERA_NOTES)."""
+    disturbances = dataclasses.replace(Disturbances(), noise_xy=0.0, noise_sum=0.0, reflection_power=0.0,
+                                       afterglow_power=afterglow)
+    config, X_BE, X_BO = colour_config(disturbances, psd=PsdConfig(adc_bits=0))
+    camera, simulator, context = camera_simulator(config)
+    X_OE_home = np.linalg.inv(X_BO) @ X_BE
+    port = camera.GetInputPort("object_to_end_effector_samples")
+
+    def pose_at(m):
+        X = X_OE_home.copy()
+        X[:3, 3] += np.array([1.0, -0.5, 0.3]) * amplitude * np.sin(0.05 * m)
+        return X
+
+    simulator.Initialize()
+    lit = 0
+    for m in range(0, 230):
+        # The record's newest pose is the sample the camera reads at m ms + 0.5 ms.
+        port.FixValue(context, np.r_[still_pose_samples(X_OE_home, config, RECORD - 1), pose_samples_vector(
+            pose_at(m)[None])])
+        simulator.AdvanceTo(m * 0.001 + 0.0008)
+        assert camera.GetOutputPort("cycle_index").Eval(context)[0] == m
+        valid = camera.GetOutputPort("pose_valid").Eval(context)[0]
+        times = camera.GetOutputPort("slot_times").Eval(context)
+        np.testing.assert_allclose(times[:4], m * 0.001, atol=1e-12)
+        if is_dark(m, config) or m < config.dark_samples:
+            assert valid == 0.0, f"sample {m} is dark: no pose"
+            continue
+        lit += 1
+        assert valid == 1.0
+        points = camera.GetOutputPort("diode_points").Eval(context).reshape(4, 3)
+        np.testing.assert_allclose(points, true_points(pose_at(m), config), atol=1e-9)
+        X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
+        np.testing.assert_allclose(X_OE[:3, 3], pose_at(m)[:3, 3], atol=1e-9)
+        assert np.linalg.norm(rotation_vector(X_OE[:3, :3] @ pose_at(m)[:3, :3].T)) < 1e-9
+    assert lit == 230 - 3 * config.dark_samples, "every lit sample gives a pose"
+    cycles, invalid = camera.GetOutputPort("cycle_counts").Eval(context)
+    assert (cycles, invalid) == (230, 3 * config.dark_samples)
+
+
+def test_per_sample_noise_matches_the_psd_models_prediction():
+    """The scatter of 1880 samples' triangulated diodes (the camera at rest, default
+    disturbances, 2 s) against the linear propagation of the PSD model's per-sample A/D
+    noise (45 mV on X, Y, 30 mV on S, quantisation) through eq. 6.15 and the stereo
+    geometry: each diode's standard deviation along x, y, z of O within 10 % (the
+    estimate of a standard deviation from 1880 samples scatters by ~1.6 %; the background
+    estimate's error is shared by ~100 samples, a further ~1 %). The per-sample noise is
+    2.9-4.2x (mean 3.5x) a 20 ms slot mean's of the time-multiplexed camera."""
+    config, X_BE, X_BO = colour_config()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    camera, simulator, context = camera_simulator(config, seed=4)
+    camera.GetInputPort("object_to_end_effector_samples").FixValue(context, still_pose_samples(X_OE, config, RECORD))
+    simulator.Initialize()
+    points = []
+    for m in range(100, 2100):
+        simulator.AdvanceTo(m * 0.001 + 0.0008)
+        if camera.GetOutputPort("pose_valid").Eval(context)[0]:
+            points.append(camera.GetOutputPort("diode_points").Eval(context).reshape(4, 3).copy())
+    points = np.array(points)
+    assert len(points) == 2000 - 20 * config.dark_samples
+    measured = points.std(axis=0)
+    predicted = np.sqrt(np.diagonal(predicted_sample_covariances(config, X_OE), axis1=1, axis2=2))
+    np.testing.assert_allclose(measured / predicted, 1.0, atol=0.10)
+    # The numbers the camera's notes state.
+    assert np.all((predicted[:, 0] > 0.3e-3) & (predicted[:, 0] < 0.55e-3))
+    assert np.all((predicted[:, 2] > 0.45e-3) & (predicted[:, 2] < 0.95e-3))
+    slot_mean = np.sqrt(np.diagonal(diode_point_covariances(
+        dataclasses.replace(config, multiplexing="time"), X_OE, cycles=200), axis1=1, axis2=2))
+    ratio = predicted / slot_mean
+    assert 2.5 < ratio.min() and ratio.max() < 4.6 and 3.2 < ratio.mean() < 3.9, ratio
+
+
+def test_a_constant_background_is_removed_and_the_noise_free_camera_is_unbiased():
+    """Against the estimate from the last 16 dark samples a constant background (5 % of
+    a spot, 5 mm from the spots) leaves no bias: the mean of 5640 noisy samples' diodes
+    (6 s) is the noise-free one within 3 standard errors; and the dark samples are the
+    settled ones of the 6 ms dark interval at each cycle's start."""
+    config, X_BE, X_BO = colour_config(dataclasses.replace(Disturbances(), reflection_power=0.0))
+    assert [m for m in range(100, 110) if measures_background(m, config)] == [104, 105]
+    assert [m for m in range(100, 110) if is_dark(m, config)] == [100, 101, 102, 103, 104, 105]
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    rng = np.random.default_rng(11)
+    dark, points = [], []
+    for m in range(100, 6100):
+        values = colour_sample(m, X_OE, config, rng.standard_normal((2, 4, 3)))
+        if measures_background(m, config):
+            dark = (dark + [values])[-config.background_samples:]
+        if is_dark(m, config):
+            continue
+        points.append(process_colour_sample(values, background_estimate(dark), config, with_pose=False).p_OL)
+    points = np.array(points)
+    error = points.mean(axis=0) - true_points(X_OE, config)
+    # The background estimate's error is shared by the samples of its 0.8 s window: the
+    # 6 s hold ~7 independent ones (5 counted).
+    background_variance = np.diagonal(predicted_sample_covariances(config, X_OE) - predicted_sample_covariances(
+        config, X_OE, background_samples=10**9), axis1=1, axis2=2)
+    standard_error = np.sqrt(points.var(axis=0) / len(points) + background_variance / 5)
+    assert np.all(np.abs(error) < 3 * standard_error + 5e-6), f"bias {error * 1e6} um"
+
+
+def _colour_filter_run(velocity, seed, disturbances, duration=4.0):
+    """The camera model at each 1 ms sample, the EE following the object exactly (X_OE
+    constant) while the object moves at ``velocity`` in B, into the filter's
+    simultaneous update: (times, the estimate's error at the diodes' centroid, its
+    velocity error), the estimate taken as the controller reads it (predicted to the
+    sample's instant)."""
+    config, X_BE, X_BO = colour_config(disturbances)
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    covariances = diode_point_covariances(config, X_OE)
+    filter_config = ObjectMotionFilterConfig()
+    rng = np.random.default_rng(seed)
+    X_BO_start = X_BO.copy()
+    X_BO_start[:3, 3] += 0.003
+    state = ObjectMotionState.initial(X_BO_start, 0.0, filter_config)
+    centroid_O = true_points(X_OE, config).mean(axis=0)
+    gated, dark, rows = 0, [], []
+    for m in range(int(duration / 0.001)):
+        t = m * 0.001
+        values = colour_sample(m, X_OE, config, rng.standard_normal((2, 4, 3)))
+        if measures_background(m, config):
+            dark = (dark + [values])[-config.background_samples:]
+        if is_dark(m, config) or not dark:
+            continue
+        p_OL = process_colour_sample(values, background_estimate(dark), config, with_pose=False).p_OL
+        X_BO_t = X_BO.copy()
+        X_BO_t[:3, 3] += velocity * t
+        X_BE_t = X_BO_t @ X_OE
+        p_BL = config.p_EL @ X_BE_t[:3, :3].T + X_BE_t[:3, 3]
+        state, counts, gated = update_cycle(state, np.full(4, t), p_OL, p_BL, covariances, filter_config, gated,
+                                            simultaneous=True)
+        assert counts.accepted + counts.gated + counts.invalid == 4
+        X = state.pose_at(t)
+        rows.append((t, X[:3, :3] @ centroid_O + X[:3, 3] - (X_BO_t[:3, :3] @ centroid_O + X_BO_t[:3, 3]),
+                     state.v - velocity))
+    return tuple(np.array([r[k] for r in rows]) for k in range(3))
+
+
+# The camera without its static reflection bias (a camera property, tested above).
+NO_REFLECTION = dataclasses.replace(Disturbances(), reflection_power=0.0)
+
+
+def test_the_filter_fed_colour_samples_is_unbiased_at_constant_velocity():
+    """The object at 0.2 m/s (the EE with it), the colour camera's samples one update per
+    sample. (1) Against the same samples with the object at rest (the same noise draws:
+    X_OE is the same), the motion adds no error: the type-2 filter has no lag at
+    constant speed (< 5 um, measured < 1 um; with the samples stamped 1 ms late it would
+    be 200 um). (2) With the background off (its estimate's slowly varying error, ~0.1
+    mm for 0.8 s, would need minutes to average out) the error after 1 s is within 3
+    standard errors of zero and below 0.05 mm, the velocity's below 2 mm/s; the noise at
+    the centroid (measured ~0.1 mm RMS per component) is below 0.2 mm, against 0.36-0.89
+    mm per diode and sample."""
+    velocity = np.array([0.0, 0.2, 0.0])
+    times, moving, _ = _colour_filter_run(velocity, 3, NO_REFLECTION)
+    _, resting, _ = _colour_filter_run(np.zeros(3), 3, NO_REFLECTION)
+    settled = times > 1.0
+    lag = moving[settled] - resting[settled]
+    assert np.abs(lag).max() < 5e-6, f"the motion adds {np.abs(lag).max() * 1e6:.2f} um"
+
+    no_background = dataclasses.replace(NO_REFLECTION, background_power=0.0)
+    for seed in (3, 5):
+        times, position_errors, velocity_errors = _colour_filter_run(velocity, seed, no_background)
+        settled = times > 1.0
+        errors = position_errors[settled]
+        # The filter's errors are correlated over ~1/bandwidth (tens of ms): a
+        # conservative effective count of one per 50 samples.
+        standard_error = errors.std(axis=0) / np.sqrt(settled.sum() / 50.0)
+        assert np.all(np.abs(errors.mean(axis=0)) < 3 * standard_error), \
+            f"position bias {errors.mean(axis=0) * 1e3} mm at constant speed (seed {seed})"
+        assert np.all(np.abs(errors.mean(axis=0)) < 0.05e-3)
+        assert np.all(np.abs(velocity_errors[settled].mean(axis=0)) < 2e-3), "velocity bias at constant speed"
+        assert np.sqrt((errors**2).mean(axis=0)).max() < 0.2e-3
+
+
+def test_the_estimator_runs_every_sample_on_the_colour_camera():
+    """The ObjectMotionEstimator behind the colour camera (object and EE at rest): it
+    updates once per 1 ms sample (between the camera's evaluation and the record's next
+    latch), every lit sample's four diodes accepted as one update, dark samples counted
+    without one, none used before ``start_time``; the estimate converges on the true
+    X_BO."""
+    config, X_BE, X_BO = colour_config()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    builder = DiagramBuilder()
+    camera = builder.AddNamedSystem("camera", StereoCameraSystem(config, 2, record_length=RECORD))
+    X_BO_off = X_BO.copy()
+    X_BO_off[:3, 3] += [0.002, -0.002, 0.001]
+    estimator = builder.AddNamedSystem("estimator", ObjectMotionEstimator(
+        AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO_off, diode_point_covariances(config, X_OE),
+        offset=0.00075, start_time=0.2))
+    for port in ("diode_points", "cycle_index", "slot_times"):
+        builder.Connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
+    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"), "samples")
+    builder.ExportInput(estimator.GetInputPort("position_measured_record"), "joints")
+    diagram = builder.Build()
+    timing = estimator.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (timing.period_sec(), timing.offset_sec()) == (0.001, 0.00075)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.GetInputPort("samples").FixValue(context, still_pose_samples(X_OE, config, RECORD))
+    diagram.GetInputPort("joints").FixValue(context, np.tile(Q_REF, RECORD))
+    simulator.AdvanceTo(1.0)
+    estimator_context = estimator.GetMyContextFromRoot(context)
+    with_update, without = estimator.GetOutputPort("cycle_counts").Eval(estimator_context)[:2]
+    accepted, gated, not_seen = estimator.GetOutputPort("diode_counts").Eval(estimator_context)
+    # Samples 201..999 after start_time (0.2 s), 47 of them dark (201-205, 300-305, ...).
+    dark = sum(is_dark(m, config) for m in range(201, 1000))
+    assert dark == 47
+    assert with_update + without == 799, "one frame per sample"
+    assert (with_update, without) == (799 - dark, dark)
+    assert not_seen == 4 * dark
+    assert accepted == 4 * with_update and gated == 0
+    motion = estimator.GetOutputPort("object_motion").Eval(estimator_context)
+    assert abs(motion[0] - 0.999) < 1e-9, "the estimate's time is the last sample's instant"
+    # At the diodes' centroid (O's origin is 13 cm away, where angle errors are levered
+    # up): within the camera's static reflection bias (~0.2 mm) and the noise.
+    centroid_O = true_points(X_OE, config).mean(axis=0)
+    R, p = motion[4:13].reshape(3, 3), motion[1:4]
+    np.testing.assert_allclose(R @ centroid_O + p, X_BO[:3, :3] @ centroid_O + X_BO[:3, 3], atol=0.4e-3)
+    np.testing.assert_allclose(motion[13:16], 0.0, atol=5e-3)
+
+
+def test_the_seed_controller_refuses_the_colour_camera():
+    from optiguide.scenario import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match="camera.multiplexing.*feedforward"):
+        load_scenario("experiment1", ["camera.multiplexing=colour"])
+    scenario = load_scenario("fast_short", ["camera.multiplexing=colour"])
+    assert scenario.camera.multiplexing == "colour"
+
+
+def test_a_feedforward_closed_loop_run_with_the_colour_camera(tmp_path):
+    """``optiguide simulate`` with the colour camera builds, runs and reports: a pose
+    per millisecond (camera frames = simulated ms), the estimator updated at every lit
+    sample after TG1's arrival, the loop holding the EE at rest within a few mm."""
+    from optiguide.cli import main
+
+    code = main(["simulate", "--scenario", "fast_short", "--set", "camera.multiplexing=colour",
+                 "--set", "duration=1.5", "--out", str(tmp_path), "--no-replay", "--quiet"])
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["camera_multiplexing"] == "colour"
+    assert summary["camera_cycles"] == 1500
+    loop_on = summary["visual_loop_on_at_s"]
+    # Frames after TG1's arrival (start_time = TG1's duration), the dark ones without.
+    after = 1500 - int(np.ceil(summary["tg1_duration_s"] / 0.001 - 1e-9))
+    assert summary["corrections_applied"] >= after * 0.93
+    assert summary["real_time_factor"] > 0.0
+    assert summary["tracking_error"]["loop_on"]["max_position_mm"] < 60.0
+    assert loop_on < 1.5
