@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 # Mahalanobis gate of one 3-vector innovation: chi-square with 3 dof at 1 - 1e-4.
 CHI2_3DOF_GATE = 21.11
@@ -213,48 +214,116 @@ def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances
 def update_simultaneous(state: ObjectMotionState, t: float, p_OL, p_BL, covariances_O,
                         config: ObjectMotionFilterConfig) -> tuple[ObjectMotionState, UpdateCounts]:
     """The diodes of one colour sample, all seen at the same instant ``t``, as one
-    update (the multi-colour camera, issue 14 item 5): the estimate predicted to t, each
-    diode's innovation gated on its own (its 3 x 3 block of the innovation covariance,
-    chi-square with 3 dof: one bad diode does not take the others with it), and the
-    accepted ones stacked into one 3n-dimensional Kalman update (the diodes' noises are
-    independent: separate colour channels). ``p_OL``, ``p_BL`` (k, 3), ``covariances_O``
-    (k, 3, 3); a row with a NaN is counted invalid and skipped; a sample older than the
-    estimate is not used (all counted invalid)."""
-    p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
-    usable = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
+    update (the multi-colour camera, issue 14 item 5): the estimate predicted to t
+    (:func:`predict`), each diode's innovation gated on its own (its 3 x 3 block of the
+    innovation covariance, chi-square with 3 dof: one bad diode does not take the others
+    with it), and the accepted ones stacked into one 3n-dimensional Kalman update with
+    the Joseph-form covariance (the diodes' noises are independent: separate colour
+    channels). ``p_OL``, ``p_BL`` (k, 3), ``covariances_O`` (k, 3, 3); a row with a NaN
+    is counted invalid and skipped; a sample older than the estimate is not used (all
+    counted invalid). One compiled call (it runs every millisecond); the same equations
+    as :func:`predict` and :func:`update_diode`, stacked (tests/test_colour_camera.py
+    checks it against them written out in numpy)."""
+    p_OL = np.ascontiguousarray(p_OL, dtype=float)
+    p_BL = np.ascontiguousarray(p_BL, dtype=float)
     if not math.isfinite(t) or t < state.time - 1e-12:
         return state, UpdateCounts(0, 0, len(p_OL))
-    state = predict(state, t, config)
+    usable = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
+    p, R, v, w, P = state.p.copy(), state.R.copy(), state.v.copy(), state.w.copy(), state.P.copy()
+    counts = np.zeros(2, dtype=np.int64)
+    _simultaneous_update(max(float(t) - state.time, 0.0), config.acceleration_noise,
+                         config.angular_acceleration_noise, config.gate, p_OL, p_BL,
+                         np.ascontiguousarray(covariances_O, dtype=float), usable, p, R, v, w, P, counts)
     invalid = int(np.count_nonzero(~usable))
-    rows = np.flatnonzero(usable)
-    if len(rows) == 0:
-        return state, UpdateCounts(0, 0, invalid)
-    levers = p_OL[rows] @ state.R.T  # each diode relative to O's origin, in B
-    residuals = p_BL[rows] - (levers + state.p)
-    H = np.zeros((len(rows), 3, 12))
-    H[:, :, 0:3] = np.eye(3)
-    for j, lever in enumerate(levers):
-        H[j, :, 3:6] = -skew(lever)
-    noises = state.R @ np.asarray(covariances_O, dtype=float)[rows] @ state.R.T
-    # Each diode's gate against the prediction.
-    S_blocks = H @ state.P @ H.transpose(0, 2, 1) + noises
-    distances2 = np.einsum("ji,jik,jk->j", residuals, np.linalg.inv(S_blocks), residuals)
-    accepted = distances2 <= config.gate  # False for nan too
-    if not accepted.any():
-        return state, UpdateCounts(0, len(rows), invalid)
-    H_stack = H[accepted].reshape(-1, 12)
-    noise = np.zeros((len(H_stack), len(H_stack)))
-    for j, block in enumerate(noises[accepted]):
-        noise[3 * j:3 * j + 3, 3 * j:3 * j + 3] = block
-    PHt = state.P @ H_stack.T
-    K = np.linalg.solve(H_stack @ PHt + noise, PHt.T).T  # S is symmetric
-    dx = K @ residuals[accepted].ravel()
-    A = np.eye(12) - K @ H_stack
-    P = A @ state.P @ A.T + K @ noise @ K.T
-    updated = ObjectMotionState(state.time, state.p + dx[0:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9],
-                                state.w + dx[9:12], 0.5 * (P + P.T))
-    n_accepted = int(np.count_nonzero(accepted))
-    return updated, UpdateCounts(n_accepted, len(rows) - n_accepted, invalid)
+    return ObjectMotionState(float(t), p, R, v, w, P), UpdateCounts(int(counts[0]), int(counts[1]), invalid)
+
+
+@njit(cache=True, nogil=True)
+def _so3_exp(w0, w1, w2):
+    angle = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    if angle < 1e-9:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle**2
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+@njit(cache=True, nogil=True)
+def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, usable, p, R, v, w, P, counts):
+    """In place on (p, R, v, w, P): predict by dt (as :func:`predict`), gate each usable
+    diode, one stacked update with the accepted ones; counts <- (accepted, gated)."""
+    # Predict.
+    F = np.eye(12)
+    for r in range(3):
+        F[r, 6 + r] = dt
+        F[3 + r, 9 + r] = dt
+    Q = np.zeros((12, 12))
+    for base, rate, density in ((0, 6, q), (3, 9, q_w)):
+        for r in range(3):
+            Q[base + r, base + r] = density * dt**3 / 3.0
+            Q[base + r, rate + r] = density * dt**2 / 2.0
+            Q[rate + r, base + r] = density * dt**2 / 2.0
+            Q[rate + r, rate + r] = density * dt
+    P_prior = F @ P @ F.T + Q
+    P_prior = 0.5 * (P_prior + P_prior.T)
+    for r in range(3):
+        p[r] += v[r] * dt
+    R_prior = _so3_exp(w[0] * dt, w[1] * dt, w[2] * dt) @ R
+    # Gate each diode against the prediction.
+    counts[:] = 0
+    n = p_OL.shape[0]
+    H_all = np.zeros((n, 3, 12))
+    residual_all = np.zeros((n, 3))
+    noise_all = np.zeros((n, 3, 3))
+    accepted = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        if not usable[j]:
+            continue
+        lever = R_prior @ p_OL[j]
+        for r in range(3):
+            residual_all[j, r] = p_BL[j, r] - lever[r] - p[r]
+            H_all[j, r, r] = 1.0
+        # -[lever]x
+        H_all[j, 0, 4], H_all[j, 0, 5] = lever[2], -lever[1]
+        H_all[j, 1, 3], H_all[j, 1, 5] = -lever[2], lever[0]
+        H_all[j, 2, 3], H_all[j, 2, 4] = lever[1], -lever[0]
+        noise_all[j] = R_prior @ covariances_O[j] @ R_prior.T
+        S = H_all[j] @ P_prior @ H_all[j].T + noise_all[j]
+        y = np.linalg.solve(S, residual_all[j])
+        distance2 = residual_all[j, 0] * y[0] + residual_all[j, 1] * y[1] + residual_all[j, 2] * y[2]
+        if distance2 <= gate:
+            accepted[j] = True
+            counts[0] += 1
+        else:
+            counts[1] += 1
+    m = counts[0]
+    if m == 0:
+        P[:, :] = P_prior
+        R[:, :] = R_prior
+        return
+    H = np.zeros((3 * m, 12))
+    N = np.zeros((3 * m, 3 * m))
+    residual = np.zeros(3 * m)
+    row = 0
+    for j in range(n):
+        if accepted[j]:
+            H[row:row + 3] = H_all[j]
+            N[row:row + 3, row:row + 3] = noise_all[j]
+            residual[row:row + 3] = residual_all[j]
+            row += 3
+    PHt = P_prior @ H.T
+    S = H @ PHt + N
+    K = np.linalg.solve(S, PHt.T).T  # S is symmetric
+    dx = K @ residual
+    A = np.eye(12) - K @ H
+    P_post = A @ P_prior @ A.T + K @ N @ K.T
+    P[:, :] = 0.5 * (P_post + P_post.T)
+    for r in range(3):
+        p[r] += dx[r]
+        v[r] += dx[6 + r]
+        w[r] += dx[9 + r]
+    R[:, :] = _so3_exp(dx[3], dx[4], dx[5]) @ R_prior
 
 
 # Cycles in a row whose every seen diode was gated out before the filter re-acquires.

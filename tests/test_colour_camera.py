@@ -240,6 +240,72 @@ def test_the_filter_fed_colour_samples_is_unbiased_at_constant_velocity():
         assert np.sqrt((errors**2).mean(axis=0)).max() < 0.2e-3
 
 
+def _stacked_update_reference(state, t, p_OL, p_BL, covariances_O, config):
+    """The simultaneous update written out in numpy from the filter's own predict and
+    the single-diode model of update_diode (its H, noise and gate), stacked."""
+    from optiguide.estimation import predict, skew, so3_exp
+
+    state = predict(state, t, config)
+    rows = [j for j in range(len(p_OL)) if np.all(np.isfinite(p_OL[j])) and np.all(np.isfinite(p_BL[j]))]
+    H, blocks, r = [], [], []
+    for j in rows:
+        lever = state.R @ p_OL[j]
+        H_j = np.zeros((3, 12))
+        H_j[:, 0:3] = np.eye(3)
+        H_j[:, 3:6] = -skew(lever)
+        N_j = state.R @ covariances_O[j] @ state.R.T
+        r_j = p_BL[j] - (lever + state.p)
+        if r_j @ np.linalg.inv(H_j @ state.P @ H_j.T + N_j) @ r_j <= config.gate:
+            H.append(H_j), blocks.append(N_j), r.append(r_j)
+    if not H:
+        return state, 0
+    H, r = np.vstack(H), np.concatenate(r)
+    N = np.zeros((len(r), len(r)))
+    for k, block in enumerate(blocks):
+        N[3 * k:3 * k + 3, 3 * k:3 * k + 3] = block
+    K = state.P @ H.T @ np.linalg.inv(H @ state.P @ H.T + N)
+    dx = K @ r
+    A = np.eye(12) - K @ H
+    P = A @ state.P @ A.T + K @ N @ K.T
+    return ObjectMotionState(t, state.p + dx[:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9], state.w + dx[9:12],
+                             0.5 * (P + P.T)), len(blocks)
+
+
+def test_the_compiled_simultaneous_update_is_the_stacked_kalman_update():
+    """update_simultaneous (compiled) against the stacked update written out in numpy
+    from predict and update_diode's measurement model: the same state to 1e-12, on random
+    states and diodes; a diode far off is gated alone, a NaN diode skipped."""
+    from optiguide.estimation import so3_exp, update_simultaneous
+
+    rng = np.random.default_rng(8)
+    config = ObjectMotionFilterConfig()
+    p_OL_true = np.array([[-0.01, 0.0, 0.155], [0.01, -0.017, 0.12], [0.01, 0.017, 0.12], [-0.03, 0.0, 0.12]])
+    for trial in range(20):
+        R = so3_exp(rng.normal(size=3))
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = R, rng.normal(size=3) * 0.3
+        state = ObjectMotionState.initial(X, 0.5, config, velocity=rng.normal(size=3) * 0.1)
+        state.w = rng.normal(size=3) * 0.05
+        A = rng.normal(size=(12, 12)) * 1e-3
+        state.P = state.P + A @ A.T
+        covariances = np.array([np.diag(rng.uniform(0.2e-3, 1e-3, 3) ** 2) for _ in range(4)])
+        p_OL = p_OL_true + rng.normal(size=(4, 3)) * 0.5e-3
+        p_BL = p_OL_true @ R.T + X[:3, 3] + rng.normal(size=(4, 3)) * 2e-3
+        if trial % 4 == 1:
+            p_BL[2] += 0.2  # far outside the gate
+        if trial % 4 == 2:
+            p_OL[1] = np.nan
+        t = 0.5 + rng.uniform(0.0, 0.01)
+        fast, counts = update_simultaneous(state, t, p_OL, p_BL, covariances, config)
+        slow, accepted = _stacked_update_reference(state, t, p_OL, p_BL, covariances, config)
+        assert counts.accepted == accepted
+        assert counts.gated == (1 if trial % 4 == 1 else 0) and counts.invalid == (1 if trial % 4 == 2 else 0)
+        assert fast.time == slow.time
+        for name in ("p", "R", "v", "w"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(fast.P, slow.P, atol=1e-12 * np.abs(slow.P).max())
+
+
 def test_the_estimator_runs_every_sample_on_the_colour_camera():
     """The ObjectMotionEstimator behind the colour camera (object and EE at rest): it
     updates once per 1 ms sample (between the camera's evaluation and the record's next

@@ -488,20 +488,7 @@ class ObjectMotionEstimator(LeafSystem):
         if cycle < 0 or newest != camera.frame_end_sample(cycle):
             last_cycle[6] = 0.0
             return  # not the frame that just ended (none yet, or a partial first one)
-        if camera.colour:
-            from optiguide.control_law import end_effector_poses
-
-            # The EE at the sample's instant: the record's newest joints.
-            X_BE = end_effector_poses(self._record.Eval(context)[-7:][None], self._params)[0]
-            p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
-            frame_time = newest * camera.sample_period
-        else:
-            Q = self._record.Eval(context).reshape(-1, 7)[:-1]
-            p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
-                                           camera.first_settled_sample)
-            frame_time = (cycle + 1) * camera.cycle_duration
-        p_OL = self._points.Eval(context).reshape(4, 3)
-        times = self._slot_times.Eval(context)[:4]
+        frame_time = newest * camera.sample_period if camera.colour else (cycle + 1) * camera.cycle_duration
         if frame_time <= self._start_time + 1e-9:
             # Before the EE has reached the set pose: the estimate stays the initial one
             # (its time moved to the cycle's end), no diode is used. Far from the set
@@ -513,6 +500,18 @@ class ObjectMotionEstimator(LeafSystem):
             discrete_state.get_mutable_value(self._state)[:] = initial.pack()
             last_cycle[6] = 0.0
             return
+        if camera.colour:
+            from optiguide.control_law import end_effector_poses
+
+            # The EE at the sample's instant: the record's newest joints.
+            X_BE = end_effector_poses(self._record.Eval(context)[-7:][None], self._params)[0]
+            p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
+        else:
+            Q = self._record.Eval(context).reshape(-1, 7)[:-1]
+            p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
+                                           camera.first_settled_sample)
+        p_OL = self._points.Eval(context).reshape(4, 3)
+        times = self._slot_times.Eval(context)[:4]
         estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
         gated = discrete_state.get_mutable_value(self._gated_cycles)
         estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
