@@ -19,6 +19,10 @@ generator):
 * reflection: a weak second spot at the diode's mirror image in the flange plane;
 * afterglow: the previous diode, decaying exponentially after it is switched off;
 * Gaussian noise on X, Y, S and A/D quantisation.
+
+The multi-colour camera (``multiplexing="colour"``, issue 14 item 5) is at the end of the
+module: four wavelength channels per chip, all diodes at every sample, a dark interval
+per cycle for the background (COLOUR_CAMERA_NOTES holds its decisions).
 """
 
 from __future__ import annotations
@@ -406,7 +410,7 @@ the background (S_0, x_0) of every channel, and a lit sample is compensated (eq.
 unchanged) against the mean of the last ``background_samples`` (16) dark samples, i.e.
 of the last 8 dark intervals (0.8 s): their mean S_0 and the centroid of their mean
 light (``background_estimate``). Why averaged: the compensation's error from S_0's
-noise is S_i (x_i - x_0) / (S_i - S_0)^2 sigma_S per sample, ~33 um on the chip for one
+noise is S_i (x_i - x_0) / (S_i - S_0)^2 sigma_S per sample, up to ~33 um on the chip for one
 dark sample at the set pose (the background centroid 5 mm from the spot), common to
 every lit sample until the next dark interval; 16 samples bring it to the seed's pause
 slot mean (16 samples, ~8 um). Why a dark interval, not a running estimate from the lit
@@ -427,9 +431,10 @@ of 0.3), in its own channel at its own position, so the background estimate hold
 ~1.6 % of the spot where it was during the dark intervals. With the EE at rest relative
 to O this cancels exactly in eq. 6.15; with the EE moved by d on the chip since then it
 biases the corrected spot by ~1.6 % of d (the EE moves relative to O only by the
-tracking error: microns on the chip). The time-multiplexed slot's first settled sample
-carries 2.1 % of the *previous* diode's spot, 1.3 % of the diodes' separation on the
-chip: 0.28 mm in space, noise-free, at rest (the colour camera: 0).
+tracking error: microns on the chip). The time-multiplexed slot's settled samples carry
+the *previous* diode's afterglow (2.1 % of its spot in the first, 0.27 % over the slot
+mean), pulling the centroid towards the other diode: measured 0.28 mm in space,
+noise-free, at rest, against 0 for the colour camera (reflection off in both).
 
 **Decision, per-sample noise.** The PSD noise model is unchanged: noise_xy = 45 mV on X
 and Y and noise_sum = 30 mV on S per A/D sample and channel, i.e. 45 um on the 20 mm
