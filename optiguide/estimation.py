@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 # Mahalanobis gate of one 3-vector innovation: chi-square with 3 dof at 1 - 1e-4.
 CHI2_3DOF_GATE = 21.11
@@ -210,6 +211,121 @@ def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances
     return state, UpdateCounts(accepted, gated, invalid)
 
 
+def update_simultaneous(state: ObjectMotionState, t: float, p_OL, p_BL, covariances_O,
+                        config: ObjectMotionFilterConfig) -> tuple[ObjectMotionState, UpdateCounts]:
+    """The diodes of one colour sample, all seen at the same instant ``t``, as one
+    update (the multi-colour camera, issue 14 item 5): the estimate predicted to t
+    (:func:`predict`), each diode's innovation gated on its own (its 3 x 3 block of the
+    innovation covariance, chi-square with 3 dof: one bad diode does not take the others
+    with it), and the accepted ones stacked into one 3n-dimensional Kalman update with
+    the Joseph-form covariance (the diodes' noises are independent: separate colour
+    channels). ``p_OL``, ``p_BL`` (k, 3), ``covariances_O`` (k, 3, 3); a row with a NaN
+    is counted invalid and skipped; a sample older than the estimate is not used (all
+    counted invalid). One compiled call (it runs every millisecond); the same equations
+    as :func:`predict` and :func:`update_diode`, stacked (tests/test_colour_camera.py
+    checks it against them written out in numpy)."""
+    p_OL = np.ascontiguousarray(p_OL, dtype=float)
+    p_BL = np.ascontiguousarray(p_BL, dtype=float)
+    if not math.isfinite(t) or t < state.time - 1e-12:
+        return state, UpdateCounts(0, 0, len(p_OL))
+    usable = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
+    p, R, v, w, P = state.p.copy(), state.R.copy(), state.v.copy(), state.w.copy(), state.P.copy()
+    counts = np.zeros(2, dtype=np.int64)
+    _simultaneous_update(max(float(t) - state.time, 0.0), config.acceleration_noise,
+                         config.angular_acceleration_noise, config.gate, p_OL, p_BL,
+                         np.ascontiguousarray(covariances_O, dtype=float), usable, p, R, v, w, P, counts)
+    invalid = int(np.count_nonzero(~usable))
+    return ObjectMotionState(float(t), p, R, v, w, P), UpdateCounts(int(counts[0]), int(counts[1]), invalid)
+
+
+@njit(cache=True, nogil=True)
+def _so3_exp(w0, w1, w2):
+    angle = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    if angle < 1e-9:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle**2
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+@njit(cache=True, nogil=True)
+def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, usable, p, R, v, w, P, counts):
+    """In place on (p, R, v, w, P): predict by dt (as :func:`predict`), gate each usable
+    diode, one stacked update with the accepted ones; counts <- (accepted, gated)."""
+    # Predict.
+    F = np.eye(12)
+    for r in range(3):
+        F[r, 6 + r] = dt
+        F[3 + r, 9 + r] = dt
+    Q = np.zeros((12, 12))
+    for base, rate, density in ((0, 6, q), (3, 9, q_w)):
+        for r in range(3):
+            Q[base + r, base + r] = density * dt**3 / 3.0
+            Q[base + r, rate + r] = density * dt**2 / 2.0
+            Q[rate + r, base + r] = density * dt**2 / 2.0
+            Q[rate + r, rate + r] = density * dt
+    P_prior = F @ P @ F.T + Q
+    P_prior = 0.5 * (P_prior + P_prior.T)
+    for r in range(3):
+        p[r] += v[r] * dt
+    R_prior = _so3_exp(w[0] * dt, w[1] * dt, w[2] * dt) @ R
+    # Gate each diode against the prediction.
+    counts[:] = 0
+    n = p_OL.shape[0]
+    H_all = np.zeros((n, 3, 12))
+    residual_all = np.zeros((n, 3))
+    noise_all = np.zeros((n, 3, 3))
+    accepted = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        if not usable[j]:
+            continue
+        lever = R_prior @ p_OL[j]
+        for r in range(3):
+            residual_all[j, r] = p_BL[j, r] - lever[r] - p[r]
+            H_all[j, r, r] = 1.0
+        # -[lever]x
+        H_all[j, 0, 4], H_all[j, 0, 5] = lever[2], -lever[1]
+        H_all[j, 1, 3], H_all[j, 1, 5] = -lever[2], lever[0]
+        H_all[j, 2, 3], H_all[j, 2, 4] = lever[1], -lever[0]
+        noise_all[j] = R_prior @ covariances_O[j] @ R_prior.T
+        S = H_all[j] @ P_prior @ H_all[j].T + noise_all[j]
+        y = np.linalg.solve(S, residual_all[j])
+        distance2 = residual_all[j, 0] * y[0] + residual_all[j, 1] * y[1] + residual_all[j, 2] * y[2]
+        if distance2 <= gate:
+            accepted[j] = True
+            counts[0] += 1
+        else:
+            counts[1] += 1
+    m = counts[0]
+    if m == 0:
+        P[:, :] = P_prior
+        R[:, :] = R_prior
+        return
+    H = np.zeros((3 * m, 12))
+    N = np.zeros((3 * m, 3 * m))
+    residual = np.zeros(3 * m)
+    row = 0
+    for j in range(n):
+        if accepted[j]:
+            H[row:row + 3] = H_all[j]
+            N[row:row + 3, row:row + 3] = noise_all[j]
+            residual[row:row + 3] = residual_all[j]
+            row += 3
+    PHt = P_prior @ H.T
+    S = H @ PHt + N
+    K = np.linalg.solve(S, PHt.T).T  # S is symmetric
+    dx = K @ residual
+    A = np.eye(12) - K @ H
+    P_post = A @ P_prior @ A.T + K @ N @ K.T
+    P[:, :] = 0.5 * (P_post + P_post.T)
+    for r in range(3):
+        p[r] += dx[r]
+        v[r] += dx[6 + r]
+        w[r] += dx[9 + r]
+    R[:, :] = _so3_exp(dx[3], dx[4], dx[5]) @ R_prior
+
+
 # Cycles in a row whose every seen diode was gated out before the filter re-acquires.
 # **Decision** (2026-12-16): 1. The four diodes of a cycle are seen in four different
 # slots, so a cycle in which *every* seen diode disagrees with the prediction says the
@@ -223,20 +339,32 @@ REACQUIRE_AFTER_GATED_CYCLES = 1
 
 
 def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, config: ObjectMotionFilterConfig,
-                 gated_cycles: int) -> tuple[ObjectMotionState, UpdateCounts, int]:
+                 gated_cycles: int, simultaneous: bool = False) -> tuple[ObjectMotionState, UpdateCounts, int]:
     """:func:`update_measurements` for one camera cycle, with re-acquisition: a gate
     only protects an estimate that is right. When ``REACQUIRE_AFTER_GATED_CYCLES``
     cycles in a row had every seen diode rejected (the estimate, not the measurements,
     is off: e.g. biased while the diodes were seen far off the cameras' axes during
     TG1's approach), the covariance is reset to its initial spread and the cycle is
     applied again from the state before it. Returns (state, counts, gated cycles in a
-    row)."""
-    updated, counts = update_measurements(state, times, p_OL, p_BL, covariances_O, config)
+    row).
+
+    ``simultaneous``: the frame is one colour sample, its diodes all seen at
+    ``times[0]`` (:func:`update_simultaneous`); a "cycle" is then one sample, and
+    re-acquisition follows ``REACQUIRE_AFTER_GATED_CYCLES`` samples in a row rejected
+    entirely (with the estimate right, the chance of one is below 1e-16: the gate passes
+    each diode with 1 - 1e-4)."""
+    def update(start):
+        if simultaneous:
+            return update_simultaneous(start, float(np.asarray(times, dtype=float)[0]), p_OL, p_BL,
+                                       covariances_O, config)
+        return update_measurements(start, times, p_OL, p_BL, covariances_O, config)
+
+    updated, counts = update(state)
     if counts.accepted == 0 and counts.gated > 0:
         gated_cycles += 1
         if gated_cycles >= REACQUIRE_AFTER_GATED_CYCLES:
             reset = ObjectMotionState.initial(state.pose_at(state.time), state.time, config, velocity=state.v)
-            updated, counts = update_measurements(reset, times, p_OL, p_BL, covariances_O, config)
+            updated, counts = update(reset)
             gated_cycles = 0
     else:
         gated_cycles = 0
@@ -249,8 +377,18 @@ def diode_point_covariances(camera_config, X_OE: np.ndarray, cycles: int = 100, 
     Monte Carlo over ``cycles`` cycles of the camera model's own noise. The filter's
     measurement noise (the PSD noise, through the optics and the stereo geometry: the
     depth along the cameras' mean axis is the noisiest direction). Zero noise gives a
-    floor of (10 um)^2 so that the filter stays well posed."""
-    from optiguide.camera.stereo_camera import NUM_CAMERAS, NUM_SLOTS, accumulate_samples, process_cycle
+    floor of (10 um)^2 so that the filter stays well posed.
+
+    Colour camera (``camera_config.multiplexing == "colour"``): the covariance of one
+    A/D sample's triangulated diodes, the PSD model's linear prediction
+    (:func:`~optiguide.camera.stereo_camera.predicted_sample_covariances`, which
+    tests/test_colour_camera.py checks against the camera's own scatter), plus the
+    same floor; ``cycles`` and ``seed`` are then not used."""
+    from optiguide.camera.stereo_camera import (NUM_CAMERAS, NUM_SLOTS, accumulate_samples,
+                                                predicted_sample_covariances, process_cycle)
+
+    if camera_config.colour:
+        return predicted_sample_covariances(camera_config, X_OE) + (1e-5) ** 2 * np.eye(3)
 
     per_cycle = camera_config.samples_per_cycle
     poses = np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, axis=0)
