@@ -137,9 +137,13 @@ def _markdown(report: dict) -> str:
                              f"not available: {bisection['reason']} |" + " |" * len(report["speeds_mm_s"]))
                 continue
             best = bisection["highest_stable_mm_s"]
-            best = (f"{best}" + (f" ({bisection['bracket_mm_s'][0]}-{bisection['bracket_mm_s'][1]})"
-                                 if bisection["bracket_mm_s"] else f" ({bisection['note']})")
-                    if best is not None else bisection["note"])
+            if best is not None:
+                best = f"{best}" + (f" ({bisection['bracket_mm_s'][0]}-{bisection['bracket_mm_s'][1]})"
+                                    if bisection["bracket_mm_s"] else f" ({bisection['note']})")
+            else:  # what decided the slowest run
+                slowest = min(bisection.get("runs", []), key=lambda run: run["speed_mm_s"], default={})
+                reason = slowest.get("reason", "").split(";")[0].replace("|", "\\|")  # inside a table
+                best = bisection["note"] + (f" ({reason})" if reason else "")
             cells = []
             for speed in report["speeds_mm_s"]:
                 run = result["at_speeds"].get(f"{speed:.0f}")
@@ -163,7 +167,14 @@ def main() -> None:
     parser.add_argument("--speeds", type=float, nargs="+", default=[0.1, 0.2, 0.4],
                         help="slide speeds [m/s] at which the errors are reported")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--table-only", action="store_true",
+                        help="only (re)write the Markdown table from the JSON at --out")
     args = parser.parse_args()
+    if args.table_only:
+        out = Path(args.out)
+        out.with_suffix(".md").write_text(_markdown(json.loads(out.read_text())))
+        print(out.with_suffix(".md").read_text())
+        return
     if args.iterations < 0 or args.workers < 1 or args.low <= 0.0:
         parser.error("--iterations >= 0, --workers >= 1 and --low > 0 are required")
     out = Path(args.out)

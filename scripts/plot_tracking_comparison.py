@@ -1,8 +1,9 @@
 """Both visual controllers on one scenario, in the manner of the seed's Fig. 7.6 (issue
 14): the object along the slide and the EE's position error relative to it, over time,
-for the seed's controller (deadband, P gain, accumulating correction) and the
-feed-forward one (object-motion estimator, predicted target, online TG2), the same
-scenario, camera noise and seed otherwise. Writes the PNG and a JSON of the numbers.
+for the seed's controller (deadband, P gain, accumulating correction), the feed-forward
+one (object-motion estimator, predicted target, online TG2) with the 100 ms camera, and
+the feed-forward one with the colour camera; the same scenario, camera noise and seed
+otherwise. Writes the PNG and a JSON of the numbers.
 
     .venv/bin/python scripts/plot_tracking_comparison.py [--scenario fast_short]
         [--out docs/figures/tracking_fast_short.png]
@@ -21,13 +22,14 @@ import numpy as np
 import optiguide  # noqa: F401  (thread settings before numpy work)
 
 
-def _run(scenario, controller: str, directory: Path) -> tuple[dict, dict]:
+def _run(scenario, controller: str, multiplexing: str, directory: Path) -> tuple[dict, dict]:
     from optiguide.experiments.closed_loop import run_closed_loop
 
-    scenario = dataclasses.replace(scenario, visual=dataclasses.replace(scenario.visual, controller=controller))
-    summary = run_closed_loop(scenario, directory / controller, progress=False)
-    signals = dict(np.load(directory / controller / "signals.npz"))
-    return summary, signals
+    scenario = dataclasses.replace(scenario, visual=dataclasses.replace(scenario.visual, controller=controller),
+                                   camera=dataclasses.replace(scenario.camera, multiplexing=multiplexing)).validate()
+    out = directory / f"{controller}_{multiplexing}"
+    summary = run_closed_loop(scenario, out, progress=False)
+    return summary, dict(np.load(out / "signals.npz"))
 
 
 def main() -> None:
@@ -48,20 +50,22 @@ def main() -> None:
     numbers = {"scenario": scenario.name, "controllers": {}}
     figure, axes = plt.subplots(3, 1, figsize=(10, 10), sharex=True)
     with tempfile.TemporaryDirectory() as work:
-        for controller, colour in (("seed", "tab:red"), ("feedforward", "tab:blue")):
-            print(f"running {scenario.name} with the {controller} controller ...", flush=True)
-            summary, signals = _run(scenario, controller, Path(work))
+        for controller, multiplexing, colour in (("seed", "time", "tab:red"), ("feedforward", "time", "tab:blue"),
+                                                 ("feedforward", "colour", "tab:green")):
+            print(f"running {scenario.name}: {controller} controller, {multiplexing} camera ...", flush=True)
+            summary, signals = _run(scenario, controller, multiplexing, Path(work))
+            name = controller if multiplexing == "time" else f"{controller}, colour camera"
             t = signals["time"]
             position_error = np.linalg.norm(signals["error"][:, :3], axis=1)
-            label = f"{controller}: {summary['stability']['verdict']}"
+            label = f"{name}: {summary['stability']['verdict']}"
             if controller == "seed":
                 axes[0].plot(t, signals["slide"] * 1e3, color="k", linewidth=2, label="object (true slide)")
             axes[0].plot(t, signals["object_estimate_along"] * 1e3, "--", color=colour,
-                         label=f"object, visually determined ({controller})")
+                         label=f"object, visually determined ({name})")
             axes[1].plot(t, signals["error"][:, 0], color=colour, label=label)
             axes[2].plot(t, position_error, color=colour, label=label)
             errors = summary["tracking_error"]
-            numbers["controllers"][controller] = {
+            numbers["controllers"][name] = {
                 "verdict": summary["stability"]["verdict"], "reason": summary["stability"]["reason"],
                 "loop_on_max_mm": errors["loop_on"]["max_position_mm"],
                 "constant_speed_max_mm": (errors["constant_speed"] or {}).get("max_position_mm"),
