@@ -159,3 +159,50 @@ def test_closing_speed_leaves_room_for_a_target_that_may_brake():
     assert excess_over_curve(np.array([0.7]), 0.3) < 0.01  # on or below the curve of A - a_T
     assert excess_over_curve(np.array([2.0]), 0.1) < 0.01  # the floor A / 10
     assert excess_over_curve(None, 0.3) > 0.05  # without it: the curve of the full A
+
+
+# Ruckig (Berscheid & Kroeger 2021), an independent time-optimal jerk-limited generator, as
+# the bound the online TG2 cannot beat (test-only dependency).
+ruckig = pytest.importorskip("ruckig")
+
+
+def _ruckig_duration(distance, target_velocity, limits):
+    parameters = ruckig.InputParameter(1)
+    parameters.current_position, parameters.current_velocity, parameters.current_acceleration = [0.0], [0.0], [0.0]
+    parameters.target_position, parameters.target_velocity = [distance], [target_velocity]
+    parameters.target_acceleration = [0.0]
+    parameters.max_velocity = list(limits.max_velocity)
+    parameters.max_acceleration = list(limits.max_acceleration)
+    parameters.max_jerk = list(limits.max_jerk)
+    trajectory = ruckig.Trajectory(1)
+    assert ruckig.Ruckig(1).calculate(parameters, trajectory) == ruckig.Result.Working
+    return trajectory.duration
+
+
+@pytest.mark.parametrize("distance", [0.005, 0.05, 0.3])
+def test_closed_form_time_optimal_move_agrees_with_ruckig(distance):
+    ours = time_optimal_rest_to_rest(distance, LIMITS.max_velocity[0], LIMITS.max_acceleration[0],
+                                     LIMITS.max_jerk[0])
+    assert ours == pytest.approx(_ruckig_duration(distance, 0.0, LIMITS), rel=1e-6)
+
+
+@pytest.mark.parametrize("offset, speed", [(0.05, 0.2), (0.0, 0.3), (-0.05, 0.2)])
+def test_catching_a_moving_target_no_faster_than_ruckig_and_within_1_6x(offset, speed):
+    """From rest, a target at ``offset`` moving at ``speed``: the earliest time T at which
+    Ruckig can be on it at its speed (the least T with duration(offset + speed T) <= T,
+    found by bisection) bounds when the online TG2 is on it (within 0.1 mm, 1 mm/s)."""
+    low, high = 0.0, 5.0
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        if _ruckig_duration(offset + speed * middle, speed, LIMITS) <= middle:
+            high = middle
+        else:
+            low = middle
+    T = high
+    history = run(lambda t: offset + speed * t, lambda t: speed, 400)
+    t, p, v = history[:, 0], history[:, 1], history[:, 2]
+    on = (np.abs(p - (offset + speed * t)) < 1e-4) & (np.abs(v - speed) < 1e-3)
+    assert on[-1], "not on the target at the end"
+    arrived = t[len(on) - np.argmin(on[::-1])]  # from here on it stays on the target
+    assert arrived >= T - DT, f"faster than Ruckig's time-optimal catch: {arrived:.3f} < {T:.3f} s"
+    assert arrived <= 1.6 * T, f"caught it in {arrived:.3f} s, Ruckig's time-optimal {T:.3f} s"
