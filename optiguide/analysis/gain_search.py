@@ -85,7 +85,8 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
 AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
 
 
-def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: float | None = None) -> dict:
+def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: float | None = None,
+                        keep_models: bool = False) -> dict:
     """The linear model's k_crit for ``scenario`` (the object resting at ``rest_at``,
     default C) at each identification amplitude (``per_amplitude``; the small-signal one
     is at DEFAULT_STEP_POSITION, also returned as ``small_signal_critical_gain``), and the
@@ -93,7 +94,9 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     rest), with its amplitude, the oscillation period at the margin and the model's
     ``cycle_period`` [s]. ``judged_critical_gain``: the gain at which the model's
     dominant pole reaches the verdict's RHO_UNSTABLE (0.97), where a k sweep judged by
-    the verdict should find its boundary."""
+    the verdict should find its boundary. ``keep_models``: each ``per_amplitude`` entry
+    also holds its :class:`~optiguide.analysis.loop_model.LoopModel` under ``"model"``
+    (not JSON-serialisable)."""
     from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, loop_model, robot_step_response
 
     configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
@@ -112,6 +115,8 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
         per_amplitude.append({"amplitude_m": float(amplitude), "critical_gain": k_crit,
                               "judged_critical_gain": k_judged, "period_cycles": period,
                               "pole_at_margin": [pole.real, pole.imag]})
+        if keep_models:
+            per_amplitude[-1]["model"] = model
         if configured.visual.timing == "per_diode":
             break  # independent of the amplitude
     deciding = min(per_amplitude, key=lambda item: item["critical_gain"])

@@ -21,7 +21,10 @@ in the 6-vector pose coordinates of SPEC §2 (the robot's target moves by u in t
   ``B_m = H(mT) - sum_i G_i mean_{s in slot i} H((m-1)T + t_s)``.
   With ``timing: per_diode`` each diode is compared with the EE pose at its own
   samples and the pose referred to t_n: m(n) = 0, B = 0.
-* The control law (step 5, deadband 0): u(n) = k Delta P_o(n).
+* The control law (step 5, deadband 0): u(n) = k Delta P_o(n). With the deadband, its
+  describing function per component (N_j of the amplitude A_j that component sees):
+  u(n) = k diag(N) Delta P_o(n); a component with N_j = 0 (its amplitude inside its
+  band) is open and drops out of the loop.
 
 Characteristic equation: det[(1 - z^-1)(I - k B(z)) + k z^-1 L] = 0 with
 B(z) = sum_m B_m z^-m. The scalar case B(z) = beta z^-1, L = 1 gives
@@ -69,41 +72,69 @@ class LoopModel:
     L: np.ndarray
     cycle_period: float
 
-    def transition_matrix(self, gain: float) -> np.ndarray:
-        """The loop's state transition for gain k: state (e(n-1), u(n-1) .. u(n-M))."""
+    def transition_matrix(self, gain: float, channel_gain=None) -> np.ndarray:
+        """The loop's state transition for gain k: state (e(n-1), u(n-1) .. u(n-M)).
+
+        ``channel_gain`` (6,), optional: u(n) = k diag(channel_gain) Delta P_o(n), each
+        component of Delta P_o passed with its own gain in [0, 1] (the deadband's
+        describing function per component, :func:`deadband_describing_function`). A
+        component with gain 0 is open: its u is 0 for ever, its e never moves and enters
+        no other row of Delta P_o (= m - e(n-1), row by row), so it is left out of the
+        state (keeping it would add its frozen integrator's pole z = 1, the error resting
+        inside the band, not an oscillation). The state is then (e_S, u_S, ...) over the
+        passed components S only."""
+        if channel_gain is None:
+            passed = np.arange(6)
+            D = np.eye(6)
+        else:
+            channel_gain = np.asarray(channel_gain, dtype=float)
+            if channel_gain.shape != (6,) or np.any(channel_gain < 0.0) or np.any(channel_gain > 1.0):
+                raise ValueError(f"channel_gain must be 6 values in [0, 1], got {channel_gain}")
+            passed = np.flatnonzero(channel_gain > 0.0)
+            D = np.diag(channel_gain[passed])
+        n = len(passed)
         M = len(self.B)
-        size = 6 * (M + 1)
+        size = n * (M + 1)
         A = np.zeros((size, size))
-        # u(n) = k (sum_m B_m u(n-m) - e(n-1))
-        row_u = np.zeros((6, size))
-        row_u[:, :6] = -gain * np.eye(6)
+        if n == 0:
+            return A
+        B = self.B[:, passed][:, :, passed] if M else self.B
+        L = self.L[np.ix_(passed, passed)]
+        # u(n) = k D (sum_m B_m u(n-m) - e(n-1))
+        row_u = np.zeros((n, size))
+        row_u[:, :n] = -gain * D
         for m in range(M):
-            row_u[:, 6 * (m + 1):6 * (m + 2)] = gain * self.B[m]
+            row_u[:, n * (m + 1):n * (m + 2)] = gain * D @ B[m]
         # e(n) = e(n-1) + L u(n)
-        A[:6] = np.eye(6, size) + self.L @ row_u
+        A[:n] = np.eye(n, size) + L @ row_u
         if M > 0:
-            A[6:12] = row_u
+            A[n:2 * n] = row_u
             for m in range(1, M):
-                A[6 * (m + 1):6 * (m + 2), 6 * m:6 * (m + 1)] = np.eye(6)
+                A[n * (m + 1):n * (m + 2), n * m:n * (m + 1)] = np.eye(n)
         return A
 
-    def poles(self, gain: float) -> np.ndarray:
-        return np.linalg.eigvals(self.transition_matrix(gain))
+    def poles(self, gain: float, channel_gain=None) -> np.ndarray:
+        return np.linalg.eigvals(self.transition_matrix(gain, channel_gain))
 
-    def spectral_radius(self, gain: float) -> float:
-        return float(np.max(np.abs(self.poles(gain))))
+    def spectral_radius(self, gain: float, channel_gain=None) -> float:
+        poles = self.poles(gain, channel_gain)
+        return float(np.max(np.abs(poles))) if poles.size else 0.0
 
-    def dominant_pole(self, gain: float) -> complex:
-        poles = self.poles(gain)
+    def dominant_pole(self, gain: float, channel_gain=None) -> complex:
+        poles = self.poles(gain, channel_gain)
         return complex(poles[np.argmax(np.abs(poles))])
 
-    def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4, radius: float = 1.0) -> float:
+    def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4, radius: float = 1.0,
+                      channel_gain=None) -> float:
         """The smallest k > 0 at which a pole reaches |z| = ``radius`` (inf if none up to
         k_max): scanned, then bisected. radius = 1 is the margin; the stability verdict
         calls a loop undamped from RHO_UNSTABLE = 0.97 on, so ``radius=0.97`` is where a
-        k sweep judged by the verdict should find its boundary."""
+        k sweep judged by the verdict should find its boundary. ``channel_gain``: as in
+        :meth:`transition_matrix` (all components open: inf)."""
+        if channel_gain is not None and not np.any(np.asarray(channel_gain, dtype=float) > 0.0):
+            return math.inf
         gains = np.linspace(0.0, k_max, 501)[1:]
-        radii = np.array([self.spectral_radius(k) for k in gains])
+        radii = np.array([self.spectral_radius(k, channel_gain) for k in gains])
         # As k -> 0 the integrator's pole tends to 1, so a radius below 1 is also passed
         # at tiny gains: the boundary is the first crossing after the best-damped gain.
         best = int(np.argmin(radii))
@@ -116,7 +147,7 @@ class LoopModel:
         low = gains[unstable[0] - 1]
         while high - low > tolerance:
             middle = 0.5 * (low + high)
-            if self.spectral_radius(middle) >= radius:
+            if self.spectral_radius(middle, channel_gain) >= radius:
                 high = middle
             else:
                 low = middle
@@ -128,18 +159,33 @@ class LoopModel:
         return math.inf if angle < 1e-9 else 2.0 * math.pi / angle
 
 
+def deadband_describing_function(deadband: float, amplitude: float) -> float:
+    """N(A): the first-harmonic gain of the seed's deadband (:func:`optiguide.control_law.deadband`,
+    a *gate* on each component: |x| < s gives 0, |x| >= s passes x whole, nothing is
+    subtracted) for x = A sin(theta). With sin(theta_0) = s / A (A > s) the gate passes
+    theta_0 < theta < pi - theta_0 (and the mirror half), so
+    b_1 = (4 A / pi) int_{theta_0}^{pi/2} sin^2 = A [1 - (2/pi)(theta_0 - sin theta_0 cos theta_0)],
+    a_1 = 0 (odd, memoryless): N = 1 - (2/pi)(theta_0 - sin theta_0 cos theta_0).
+    (A dead zone that subtracts s would have + sin theta_0 cos theta_0.) N = 1 without a
+    deadband, 0 for A <= s, rising steeply: 0.51 at A = 1.1 s, 0.85 at 1.5 s, 0.94 at 2 s."""
+    if deadband <= 0.0:
+        return 1.0
+    if amplitude <= deadband:
+        return 0.0
+    theta = math.asin(deadband / amplitude)
+    return 1.0 - (2.0 / math.pi) * (theta - math.sin(theta) * math.cos(theta))
+
+
 def critical_gain_with_deadband(k_crit: float, deadband: float, amplitude: float) -> float:
     """The boundary in k for a deadband ``deadband`` on signals of ``amplitude`` (same
-    units): the deadband zeroes |x| < s and passes the rest, its describing function
-    N(A) = 1 - (2/pi) (theta_0 - sin theta_0 cos theta_0), sin theta_0 = s/A, scales the
-    loop gain, so oscillations of amplitude A grow only where k N(A) > k_crit. N <= 1:
-    a deadband never lowers the boundary; below A = s nothing passes (inf)."""
-    if deadband <= 0.0:
-        return k_crit
-    if amplitude <= deadband:
+    units), when every component of Delta P_o sees the same describing function N(A)
+    (:func:`deadband_describing_function`): it scales the loop gain, so oscillations of
+    amplitude A grow only where k N(A) > k_crit. N <= 1: a deadband never lowers the
+    boundary; below A = s nothing passes (inf). With different N per component (the
+    position and the angle deadband) use ``LoopModel.critical_gain(channel_gain=...)``."""
+    gain = deadband_describing_function(deadband, amplitude)
+    if gain <= 0.0:
         return math.inf
-    theta = math.asin(deadband / amplitude)
-    gain = 1.0 - (2.0 / math.pi) * (theta - math.sin(theta) * math.cos(theta))
     return k_crit / gain
 
 

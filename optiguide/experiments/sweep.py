@@ -400,26 +400,59 @@ def _cell_edges(values: list[float], scale: float) -> np.ndarray:
     return np.concatenate([[v[0] - (middle[0] - v[0])], middle, [v[-1] + (v[-1] - middle[-1])]])
 
 
+def deadband_channel_gains(position_deadband: float, angle_deadband: float, amplitude_m: float,
+                           amplitude_rad: float) -> np.ndarray:
+    """The deadband's describing function per component of Delta P_o (6,): N(A / s) of
+    the gate (:func:`~optiguide.analysis.loop_model.deadband_describing_function`) for
+    the position components at ``amplitude_m`` against ``position_deadband`` and for the
+    angle components at ``amplitude_rad`` against ``angle_deadband``."""
+    from optiguide.analysis.loop_model import deadband_describing_function
+
+    return np.array([deadband_describing_function(position_deadband, amplitude_m)] * 3
+                    + [deadband_describing_function(angle_deadband, amplitude_rad)] * 3)
+
+
+def deadband_boundary(model, position_deadband: float, angle_deadband: float, amplitude_m: float,
+                      amplitude_rad: float, radius: float | None = None) -> float:
+    """k where ``model`` (a :class:`~optiguide.analysis.loop_model.LoopModel`) with the
+    deadband's describing function on each component (:func:`deadband_channel_gains`)
+    has its dominant pole at ``radius`` (default: the verdict's RHO_UNSTABLE). The
+    position and the angle deadband act on their own components, so the loop is the
+    model with u = k diag(N) Delta P_o, not k_crit / N of either alone: where a
+    channel's amplitude is inside its band (N = 0) that channel is open and the loop
+    is the model's other channel alone (docs/loop_stability.md §8)."""
+    from optiguide.analysis.verdict import RHO_UNSTABLE
+
+    gains = deadband_channel_gains(position_deadband, angle_deadband, amplitude_m, amplitude_rad)
+    return model.critical_gain(radius=RHO_UNSTABLE if radius is None else radius, channel_gain=gains)
+
+
 def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -> dict:
     """The loop's k_crit from its linear model (:mod:`optiguide.analysis.loop_model`,
     the small-signal linearisation; ``k_crit_range`` over the step sizes of
     docs/loop_stability.md §3), taken where the model's dominant pole reaches the
     verdict's |z| = 0.97 (the boundary a sweep judged by the verdict finds, §4; the
-    margin |z| = 1 as ``k_margin``), the object resting at B, and, per deadband, the describing-function boundary
-    k_crit / N(A / s) for oscillations of the amplitude A the loop sees while the object
-    moves: the object's motion in one camera cycle at the program's top speed (at rest:
-    the 1 mm of the camera's noise band). Returns {"k_crit", "k_crit_range",
-    "k_margin", "amplitude_m", "amplitude_rad", "boundary": {angle: [(position, k), ...]}}."""
+    margin |z| = 1 as ``k_margin``), the object resting at B, and, per deadband, the
+    model with the deadband's describing function on each component
+    (:func:`deadband_boundary`) for the amplitudes the loop is taken to see: positions
+    the object's motion in one camera cycle at the program's top speed (at rest: the
+    1 mm of the camera's noise band), angles the camera's stationary band 1.5 deg (SPEC
+    §5.3; the slide does not turn O). Returns {"k_crit", "k_crit_range", "k_margin",
+    "amplitude_m", "amplitude_rad", "timing", "boundary": {angle: [(position, k), ...]},
+    "band": {angle: [(position, k_low, k_high), ...]} (the same over the step sizes),
+    "channel_gains": {angle: [(position, N_position, N_angle), ...]}}."""
     from optiguide.analysis.gain_search import model_critical_gain
-    from optiguide.analysis.loop_model import critical_gain_with_deadband
+    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION
 
     # Linearised where the program's last rest is (B), where the verdict's noise-free
     # twin judges whether an oscillation outlasts the motion.
-    model = model_critical_gain(scenario, rest_at=scenario.slide.position_b)
+    model = model_critical_gain(scenario, rest_at=scenario.slide.position_b, keep_models=True)
     k_crit = model["small_signal_judged_critical_gain"]
     family = model["per_amplitude"]
     k_range = (min(item["judged_critical_gain"] for item in family),
                max(item["judged_critical_gain"] for item in family))
+    # The small-signal model (per_diode has one, independent of the step).
+    small = min(family, key=lambda item: abs(item["amplitude_m"] - DEFAULT_STEP_POSITION))["model"]
     cycle_period = model["cycle_period"]
     slide = scenario.slide
     moving = len({slide.position_c, slide.position_b, slide.position_a}) > 1
@@ -427,14 +460,20 @@ def analytic_boundary(scenario: Scenario, deadband_positions, deadband_angles) -
     amplitude = max(speed * cycle_period, 1.0e-3)
     # Angles: the camera's stationary band (1.5 deg, SPEC §5.3); the slide does not turn O.
     amplitude_angle = math.radians(1.5)
-    boundary = {}
+    boundary, band, channel_gains = {}, {}, {}
     for angle in deadband_angles:
-        boundary[angle] = [(position, min(critical_gain_with_deadband(k_crit, position, amplitude),
-                                          critical_gain_with_deadband(k_crit, angle, amplitude_angle)))
-                           for position in deadband_positions]
-    return {"k_crit": k_crit, "k_margin": model["small_signal_critical_gain"], "k_crit_range": k_range,
-            "amplitude_m": amplitude, "amplitude_rad": amplitude_angle, "boundary": boundary,
-            "timing": scenario.visual.timing}
+        boundary[angle], band[angle], channel_gains[angle] = [], [], []
+        for position in deadband_positions:
+            boundary[angle].append((position, float(deadband_boundary(small, position, angle, amplitude,
+                                                                      amplitude_angle))))
+            over_sizes = [deadband_boundary(item["model"], position, angle, amplitude, amplitude_angle)
+                          for item in family]
+            band[angle].append((position, float(min(over_sizes)), float(max(over_sizes))))
+            gains = deadband_channel_gains(position, angle, amplitude, amplitude_angle)
+            channel_gains[angle].append((position, float(gains[0]), float(gains[3])))
+    return {"k_crit": k_crit, "k_margin": model["small_signal_critical_gain"],
+            "k_crit_range": (float(k_range[0]), float(k_range[1])), "amplitude_m": amplitude, "amplitude_rad": amplitude_angle, "boundary": boundary,
+            "band": band, "channel_gains": channel_gains, "timing": scenario.visual.timing}
 
 
 def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) -> list[str]:
@@ -513,12 +552,14 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                 if line:
                     xs, ks = zip(*line)
                     axis.plot([x * 1e3 for x in xs], ks, color="black", linewidth=2.0, linestyle="--",
-                              label=f"k_crit of the linear model ({boundary['timing']} timing, small "
-                                    f"signal, |z| = 0.97), {boundary['k_crit']:.2f} at deadband 0")
-                    low, high = boundary["k_crit_range"]
-                    if high > low:
-                        axis.axhspan(low, high, color="black", alpha=0.12, linewidth=0,
-                                     label=f"k_crit over the step sizes 0.03-1.15 mm: {low:.2f}-{high:.2f}")
+                              label=f"k_crit of the linear model with the deadband's describing function "
+                                    f"per component ({boundary['timing']} timing, small signal, |z| = 0.97)")
+                    bands = (boundary.get("band") or {}).get(nearest, [])
+                    shaded = [(p, low, high) for p, low, high in bands if math.isfinite(low) and math.isfinite(high)]
+                    if shaded and any(high > low for _p, low, high in shaded):
+                        bx, blow, bhigh = zip(*shaded)
+                        axis.fill_between([x * 1e3 for x in bx], blow, bhigh, color="black", alpha=0.12,
+                                          linewidth=0, label="the same over the step sizes 0.03-1.15 mm")
                     axis.set_ylim(y_edges[0], y_edges[-1])
             for gain, position, label in SEED_SETTINGS:
                 if (x_edges[0] <= position * 1e3 <= x_edges[-1]) and (y_edges[0] <= gain <= y_edges[-1]):
@@ -546,6 +587,46 @@ def _pole_text(value) -> str:
     return f"{value:.3f}" if math.isfinite(value) else "-"
 
 
+def edges_against_line(rows: list[dict], boundary: dict) -> list[dict]:
+    """Per (deadband angle, deadband position) column of the grid: the verdict along k
+    (a gain is stable when every seed's run there is: "s", else "U"; "-" no ok run), the
+    last gain of the stable run from the lowest gain and the next gain (the edge lies
+    between them; None when the column is stable throughout), the analytic line there,
+    and how far the line is from the edge's midpoint in grid steps ("within one grid
+    step" of the issue: at most 1). ``contiguous``: no stable gain above the first
+    unstable one."""
+    result = []
+    angles = sorted({row["deadband_angle_rad"] for row in rows})
+    positions = sorted({row["deadband_position_m"] for row in rows})
+    gains = sorted({row["gain"] for row in rows})
+    step = (gains[-1] - gains[0]) / (len(gains) - 1) if len(gains) > 1 else math.nan
+    for angle in angles:
+        nearest = min(boundary["boundary"], key=lambda a: abs(a - angle), default=None)
+        line = dict(boundary["boundary"][nearest]) if nearest is not None and abs(nearest - angle) < 1e-9 else {}
+        for position in positions:
+            verdicts = []
+            for gain in gains:
+                cell = [row for row in rows if row["status"] == "ok" and row["gain"] == gain
+                        and row["deadband_position_m"] == position and row["deadband_angle_rad"] == angle]
+                verdicts.append("-" if not cell else ("s" if all(row["stable"] for row in cell) else "U"))
+            first_unstable = next((i for i, v in enumerate(verdicts) if v == "U"), None)
+            last_stable = None if first_unstable in (None, 0) else first_unstable - 1
+            k_line = next((k for p, k in line.items() if abs(p - position) < 1e-12), math.nan)
+            if first_unstable is None or last_stable is None:
+                middle, distance = math.nan, math.nan
+            else:
+                middle = 0.5 * (gains[last_stable] + gains[first_unstable])
+                distance = abs(k_line - middle) / step if math.isfinite(k_line) else math.inf
+            result.append({
+                "deadband_angle_rad": angle, "deadband_position_m": position, "verdicts": "".join(verdicts),
+                "last_stable_gain": gains[last_stable] if last_stable is not None else None,
+                "first_unstable_gain": gains[first_unstable] if first_unstable is not None else None,
+                "line_gain": k_line, "distance_steps": distance,
+                "contiguous": first_unstable is None or "s" not in verdicts[first_unstable:],
+            })
+    return result
+
+
 def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str], title: str,
                  boundary: dict | None = None) -> Path:
     """``report.md``: the grid's verdicts, the failed runs with their messages, the maps."""
@@ -561,13 +642,38 @@ def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str]
     ]
     if boundary is not None:
         low, high = boundary["k_crit_range"]
-        lines += [f"Analytic boundary (dashed on the maps): k_crit = {boundary['k_crit']:.3f} of the linear "
-                  f"model ({boundary['timing']} timing, small-signal linearisation, where its dominant pole "
-                  f"reaches the verdict's |z| = 0.97; the margin |z| = 1 at k = {boundary['k_margin']:.3f}) "
-                  f"at deadband 0, raised by the "
-                  f"deadband's describing function for oscillations of {boundary['amplitude_m'] * 1e3:.3g} mm / "
-                  f"{math.degrees(boundary['amplitude_rad']):.3g} deg; over the step sizes of "
-                  f"docs/loop_stability.md §3 the model's k_crit spans {low:.3f}-{high:.3f} (shaded).", ""]
+        lines += [f"Analytic boundary (dashed on the maps): the linear model ({boundary['timing']} timing, "
+                  f"small-signal linearisation, where its dominant pole reaches the verdict's |z| = 0.97) with "
+                  f"the deadband's describing function on each component of Delta P_o, for oscillations of "
+                  f"{boundary['amplitude_m'] * 1e3:.3g} mm / {math.degrees(boundary['amplitude_rad']):.3g} deg. "
+                  f"Without a deadband it is k_crit = {boundary['k_crit']:.3f} (the margin |z| = 1 at "
+                  f"k = {boundary['k_margin']:.3f}; over the step sizes of docs/loop_stability.md §3 "
+                  f"{low:.3f}-{high:.3f}).", ""]
+        band = boundary.get("band") or {}
+        for angle, points in boundary["boundary"].items():
+            gains = dict((p, (n_p, n_a)) for p, n_p, n_a in (boundary.get("channel_gains") or {}).get(angle, []))
+            ranges = dict((p, (lo, hi)) for p, lo, hi in band.get(angle, []))
+            lines += [f"Deadband angle {math.degrees(angle):.3g} deg:", "",
+                      "| deadband mm | N position | N angle | k (small signal) | k over the step sizes (shaded) |",
+                      "|---|---|---|---|---|"]
+            for position, k in points:
+                n_p, n_a = gains.get(position, (math.nan, math.nan))
+                lo, hi = ranges.get(position, (math.nan, math.nan))
+                lines.append(f"| {position * 1e3:.3g} | {n_p:.3f} | {n_a:.3f} | {k:.3f} | {lo:.3f}-{hi:.3f} |")
+            lines.append("")
+    if boundary is not None and rows:
+        lines += ["Edge against the line, per deadband (verdicts along k from the lowest gain, s stable on "
+                  "every seed, U not; the edge lies between the last stable gain and the next; distance: "
+                  "from the line to the edge's midpoint, in grid steps):", "",
+                  "| deadband mm | deadband deg | verdicts along k | last stable k | first unstable k | line k | distance (steps) | contiguous |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for edge in edges_against_line(rows, boundary):
+            def text(value):
+                return "-" if value is None else f"{value:.3g}"
+            lines.append(f"| {edge['deadband_position_m'] * 1e3:.3g} | {math.degrees(edge['deadband_angle_rad']):.3g} | "
+                         f"`{edge['verdicts']}` | {text(edge['last_stable_gain'])} | {text(edge['first_unstable_gain'])} | "
+                         f"{edge['line_gain']:.3f} | {edge['distance_steps']:.2f} | {'yes' if edge['contiguous'] else '**no**'} |")
+        lines.append("")
     lines += [
         "| k | deadband mm | deadband deg | seed | status | stable | pole abs(z) | max mm | RMS mm | max deg | last-second RMS mm | RTF |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
