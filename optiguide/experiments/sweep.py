@@ -552,14 +552,16 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                 if line:
                     xs, ks = zip(*line)
                     axis.plot([x * 1e3 for x in xs], ks, color="black", linewidth=2.0, linestyle="--",
-                              label=f"k_crit of the linear model with the deadband's describing function "
-                                    f"per component ({boundary['timing']} timing, small signal, |z| = 0.97)")
+                              label=f"line: linear model, {boundary['timing']} timing, small signal, "
+                                    f"|z| = 0.97, deadband DF per component")
                     bands = (boundary.get("band") or {}).get(nearest, [])
                     shaded = [(p, low, high) for p, low, high in bands if math.isfinite(low) and math.isfinite(high)]
                     if shaded and any(high > low for _p, low, high in shaded):
                         bx, blow, bhigh = zip(*shaded)
-                        axis.fill_between([x * 1e3 for x in bx], blow, bhigh, color="black", alpha=0.12,
+                        axis.fill_between([x * 1e3 for x in bx], blow, bhigh, facecolor="black", alpha=0.2,
                                           linewidth=0, label="the same over the step sizes 0.03-1.15 mm")
+                        for edge in (blow, bhigh):
+                            axis.plot([x * 1e3 for x in bx], edge, color="black", linewidth=0.8, linestyle=":")
                     axis.set_ylim(y_edges[0], y_edges[-1])
             for gain, position, label in SEED_SETTINGS:
                 if (x_edges[0] <= position * 1e3 <= x_edges[-1]) and (y_edges[0] <= gain <= y_edges[-1]):
@@ -567,11 +569,11 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                               linestyle="none", label=f"k={gain:g}, {position * 1e3:g} mm: {label}")
         handles, labels = axes.flat[0].get_legend_handles_labels()
         if handles:
-            figure.legend(handles, labels, loc="lower center", ncol=3, fontsize=8,
-                          title="the seed's settings (ch. 7), where inside the grid")
+            figure.legend(handles, labels, loc="lower center", ncol=2, fontsize=8,
+                          title="the analytic line; the seed's settings (ch. 7), where inside the grid")
         figure.suptitle(f"stability map, deadband angle {math.degrees(angle):.3g} deg "
                         f"(hatched: a run failed; numbers: mean over seeds)")
-        figure.tight_layout(rect=(0, 0.08 if handles else 0, 1, 0.96))
+        figure.tight_layout(rect=(0, 0.1 if handles else 0, 1, 0.96))
         name = f"stability_map_angle_{math.degrees(angle):.3g}deg.png"
         figure.savefig(out_dir / name, dpi=110)
         plt.close(figure)
