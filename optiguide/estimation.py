@@ -223,19 +223,34 @@ def update_simultaneous(state: ObjectMotionState, t: float, p_OL, p_BL, covarian
     is counted invalid and skipped; a sample older than the estimate is not used (all
     counted invalid). One compiled call (it runs every millisecond); the same equations
     as :func:`predict` and :func:`update_diode`, stacked (tests/test_colour_camera.py
-    checks it against them written out in numpy)."""
+    checks it against them written out in numpy). :func:`update_simultaneous_packed`
+    is the same on the packed state, in place."""
+    if not math.isfinite(t) or t < state.time - 1e-12:
+        return state, UpdateCounts(0, 0, len(np.asarray(p_OL)))
+    x = state.pack()
+    counts = UpdateCounts(*update_simultaneous_packed(x, t, p_OL, p_BL, covariances_O, config))
+    return ObjectMotionState.unpack(x), counts
+
+
+def update_simultaneous_packed(x: np.ndarray, t: float, p_OL, p_BL, covariances_O,
+                               config: ObjectMotionFilterConfig) -> tuple[int, int, int]:
+    """:func:`update_simultaneous` in place on a packed state ``x`` (STATE_SIZE,
+    contiguous float64, as :meth:`ObjectMotionState.pack`; the compiled kernel works on
+    views of it: no unpacking, no copies, the same numbers). Returns the counts
+    (accepted, gated, invalid); ``x`` is left as it was when the sample is not used."""
     p_OL = np.ascontiguousarray(p_OL, dtype=float)
     p_BL = np.ascontiguousarray(p_BL, dtype=float)
-    if not math.isfinite(t) or t < state.time - 1e-12:
-        return state, UpdateCounts(0, 0, len(p_OL))
+    time = float(x[0])
+    if not math.isfinite(t) or t < time - 1e-12:
+        return 0, 0, len(p_OL)
     usable = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
-    p, R, v, w, P = state.p.copy(), state.R.copy(), state.v.copy(), state.w.copy(), state.P.copy()
     counts = np.zeros(2, dtype=np.int64)
-    _simultaneous_update(max(float(t) - state.time, 0.0), config.acceleration_noise,
+    _simultaneous_update(max(float(t) - time, 0.0), config.acceleration_noise,
                          config.angular_acceleration_noise, config.gate, p_OL, p_BL,
-                         np.ascontiguousarray(covariances_O, dtype=float), usable, p, R, v, w, P, counts)
-    invalid = int(np.count_nonzero(~usable))
-    return ObjectMotionState(float(t), p, R, v, w, P), UpdateCounts(int(counts[0]), int(counts[1]), invalid)
+                         np.ascontiguousarray(covariances_O, dtype=float), usable, x[1:4], x[4:13].reshape(3, 3),
+                         x[13:16], x[16:19], x[19:].reshape(12, 12), counts)
+    x[0] = float(t)
+    return int(counts[0]), int(counts[1]), int(np.count_nonzero(~usable))
 
 
 @njit(cache=True, nogil=True)

@@ -380,6 +380,8 @@ class _CellPoses(LeafSystem):
         self._slide = self.DeclareVectorInputPort("slide_position", 1)
         self._recent = self.DeclareVectorInputPort("recent_positions",
                                                    CAMERA_RECORD_SAMPLES * (NUM_JOINTS + 1))
+        # The last evaluation of object_to_end_effector_samples: (its input, its output).
+        self._samples_memo = (None, None)
         # Each output a function of its input alone (Drake need not invalidate it when
         # time moves or another input changes).
         self.DeclareAbstractOutputPort("end_effector_pose", _abstract_transform, self._calc_ee,
@@ -396,7 +398,31 @@ class _CellPoses(LeafSystem):
         output.set_value(RigidTransform(self._cell.X_BO(self._slide.Eval(context)[0])))
 
     def _calc_samples(self, context, output):
-        output.SetFromVector(_object_to_end_effector_samples(self._cell, self._recent.Eval(context)))
+        recent = np.array(self._recent.Eval(context), dtype=float)  # (a copy of our own)
+        memo_recent, memo_samples = self._samples_memo
+        width = NUM_JOINTS + 1
+        # Compared bit for bit (not ==: -0.0 and 0.0, NaN).
+        if memo_recent is not None and _same_bits(recent[:-width], memo_recent[width:]):
+            # The record moved on by one sample since the last evaluation (the colour
+            # camera reads it every millisecond): the older poses are the last
+            # evaluation's, only the newest is new. Each pose is a function of its own
+            # sample alone (one pass of the kernel's loop), so this is the full
+            # evaluation's vector, bit for bit (tests/test_station.py).
+            samples = np.empty_like(memo_samples)
+            samples[:-POSE_SAMPLE_SIZE] = memo_samples[POSE_SAMPLE_SIZE:]
+            samples[-POSE_SAMPLE_SIZE:] = _object_to_end_effector_samples(self._cell, recent[-width:])
+        elif memo_recent is not None and _same_bits(recent, memo_recent):
+            samples = memo_samples
+        else:
+            samples = _object_to_end_effector_samples(self._cell, recent)
+        # A memo of a pure function of the input, keyed by the input's values: right for
+        # any context.
+        self._samples_memo = (recent, samples)
+        output.SetFromVector(samples)
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 def _object_to_end_effector_samples(cell: CellGeometry, samples: np.ndarray) -> np.ndarray:

@@ -577,11 +577,11 @@ def process_colour_sample(values: np.ndarray, background: np.ndarray | None, con
     before the first), stereo triangulation (eq. 6.63-6.65) of each channel's diode, and
     (``with_pose``) the pose from the diodes, for one colour sample's values (2, 4, 3).
     A dark sample, or one without a background estimate, is invalid."""
-    nan_points = np.full((NUM_DIODES, 3), np.nan)
     if dark or background is None:
         reason = "a dark sample (the diodes are off)" if dark else "no background estimate yet"
         return ColourSampleResult(None, False, values, np.full((NUM_CAMERAS, NUM_DIODES, 2), np.nan),
-                                  np.zeros((NUM_CAMERAS, NUM_DIODES), dtype=bool), nan_points, reason)
+                                  np.zeros((NUM_CAMERAS, NUM_DIODES), dtype=bool), np.full((NUM_DIODES, 3), np.nan),
+                                  reason)
     corrected = np.empty((NUM_CAMERAS, NUM_DIODES, 2))
     diode_valid = np.empty((NUM_CAMERAS, NUM_DIODES), dtype=np.bool_)
     p_OL = np.empty((NUM_DIODES, 3))

@@ -27,7 +27,9 @@ from optiguide.control_law import (
     update_object_estimate,
     visual_pose_error,
 )
-from optiguide.estimation import ObjectMotionFilterConfig, ObjectMotionState, update_cycle
+from optiguide import _kernels
+from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
+                                  update_simultaneous_packed)
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import (DHParameters, end_effector_pose_vector, pose_difference, pose_from_vector,
                                   pose_vector)
@@ -469,7 +471,13 @@ class ObjectMotionEstimator(LeafSystem):
         self._slot_times = self.DeclareVectorInputPort("slot_times", 5)
         self._record = self.DeclareVectorInputPort("position_measured_record", record * 7)
         initial = ObjectMotionState.initial(X_BO_initial, 0.0, filter_config)
+        # The held initial estimate, packed (its time set when it is stored).
+        self._initial_packed = initial.pack()
         self._state = self.DeclareDiscreteState(initial.pack())
+        # Colour: the FK kernel's input (the newest joints, slide 0) and output, and X_BE.
+        self._fk_sample, self._fk_pose, self._X_BE = np.zeros(8), np.empty(12), np.zeros((4, 4))
+        self._X_BE[3, 3] = 1.0
+        self._eye3, self._zero3 = np.eye(3), np.zeros(3)
         self._counts = self.DeclareDiscreteState(3)
         self._diode_counts = self.DeclareDiscreteState(3)
         self._gated_cycles = self.DeclareDiscreteState(1)  # cycles in a row fully gated out
@@ -498,32 +506,67 @@ class ObjectMotionEstimator(LeafSystem):
             # the filter's covariances, computed at the set pose, do not describe:
             # fed those, the filter's orientation ran off by 15-28 deg during TG1's
             # approach (run d_fl_start, issue 14).
-            initial = ObjectMotionState.initial(self._X_BO_initial, frame_time, self._filter)
-            discrete_state.get_mutable_value(self._state)[:] = initial.pack()
+            # (ObjectMotionState.initial(self._X_BO_initial, frame_time, self._filter), packed.)
+            state = discrete_state.get_mutable_value(self._state)
+            state[:] = self._initial_packed
+            state[0] = frame_time
             last_cycle[6] = 0.0
             return
         if camera.colour:
-            from optiguide.control_law import end_effector_poses
-
-            # The EE at the sample's instant: the record's newest joints.
-            X_BE = end_effector_poses(self._record.Eval(context)[-7:][None], self._params)[0]
-            p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
-        else:
-            Q = self._record.Eval(context).reshape(-1, 7)[:-1]
-            p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
-                                           camera.first_settled_sample)
+            self._update_colour(context, discrete_state, last_cycle)
+            return
+        Q = self._record.Eval(context).reshape(-1, 7)[:-1]
+        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
+                                       camera.first_settled_sample)
         p_OL = self._points.Eval(context).reshape(4, 3)
         times = self._slot_times.Eval(context)[:4]
         estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
         gated = discrete_state.get_mutable_value(self._gated_cycles)
         estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
-                                                        self._filter, int(gated[0]), simultaneous=camera.colour)
+                                                        self._filter, int(gated[0]))
         gated[0] = gated_in_a_row
         discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
         discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
         cycle_counts = discrete_state.get_mutable_value(self._counts)
         cycle_counts[0 if counts.accepted > 0 else 1] += 1
         last_cycle[6] = float(counts.accepted > 0)
+
+    def _update_colour(self, context, discrete_state, last_cycle):
+        """The colour camera's sample (every millisecond): what :meth:`_update` does with
+        ``update_cycle(..., simultaneous=True)``, on the packed state in place and with
+        the FK kernel on preallocated arrays, the same numbers with fewer Python calls
+        (tests/test_control.py compares the two)."""
+        camera = self._camera
+        # The EE at the sample's instant: the record's newest joints (control_law.
+        # end_effector_poses, by the controller's kinematics).
+        sample, pose, X_BE = self._fk_sample, self._fk_pose, self._X_BE
+        sample[:7] = self._record.Eval(context)[-7:]
+        _kernels.end_effector_on_slide_samples_into(sample, *self._params.kernel_arrays, self._eye3, self._zero3,
+                                                    pose)
+        X_BE[:3, :3] = pose[:9].reshape(3, 3)
+        X_BE[:3, 3] = pose[9:]
+        p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
+        p_OL = self._points.Eval(context).reshape(4, 3)
+        times = self._slot_times.Eval(context)[:4]
+        t = float(times[0])  # all four diodes at the sample's instant
+        stored = discrete_state.get_mutable_value(self._state)
+        gated = discrete_state.get_mutable_value(self._gated_cycles)
+        x = stored.copy()
+        accepted, rejected, invalid = update_simultaneous_packed(x, t, p_OL, p_BL, self._covariances, self._filter)
+        if accepted == 0 and rejected > 0:
+            # Every seen diode gated out: update_cycle decides on re-acquisition (rare).
+            estimate, counts, gated_in_a_row = update_cycle(
+                ObjectMotionState.unpack(stored), times, p_OL, p_BL, self._covariances, self._filter,
+                int(gated[0]), simultaneous=True)
+            x = estimate.pack()
+            accepted, rejected, invalid = counts.accepted, counts.gated, counts.invalid
+            gated[0] = gated_in_a_row
+        else:
+            gated[0] = 0
+        stored[:] = x
+        discrete_state.get_mutable_value(self._diode_counts)[:] += (accepted, rejected, invalid)
+        discrete_state.get_mutable_value(self._counts)[0 if accepted > 0 else 1] += 1
+        last_cycle[6] = float(accepted > 0)
 
     def _calc_motion(self, context, output: BasicVector):
         output.SetFromVector(object_motion_vector(

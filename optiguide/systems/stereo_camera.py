@@ -156,6 +156,8 @@ class StereoCameraSystem(LeafSystem):
             # The diodes of the last valid sample (the pose output is fitted to them).
             self._valid_points = self.DeclareDiscreteState(np.full(_POINTS, np.nan))
             self._noise_memo = (None, None)
+            # The pose of the sample evaluated (its last row stays 0 0 0 1).
+            self._X_OE = np.eye(4)
             self.DeclarePeriodicDiscreteUpdateEvent(config.frame_period, self.evaluation_delay, self._update_colour)
             pose_prerequisites = {self.discrete_state_ticket(self._valid_points)}
         else:
@@ -247,7 +249,11 @@ class StereoCameraSystem(LeafSystem):
         m = int(round((context.get_time() - self.evaluation_delay) / config.sample_period))
         if m < int(discrete_state.get_value(self._first_sample)[0]):
             return  # not a sample of this run
-        X_OE = pose_samples_from_vector(self._samples.Eval(context)[-POSE_SAMPLE_SIZE:])[0]
+        # The newest pose (pose_samples_from_vector of the record's last 12 entries).
+        newest = self._samples.Eval(context)[-POSE_SAMPLE_SIZE:]
+        X_OE = self._X_OE
+        X_OE[:3, :3] = newest[:9].reshape(3, 3)
+        X_OE[:3, 3] = newest[9:]
         values = colour_sample(m, X_OE, config, self._colour_noise(m))
         K = config.background_samples
         ring = discrete_state.get_mutable_value(self._background)
