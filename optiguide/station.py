@@ -398,11 +398,11 @@ class _CellPoses(LeafSystem):
         output.set_value(RigidTransform(self._cell.X_BO(self._slide.Eval(context)[0])))
 
     def _calc_samples(self, context, output):
-        recent = np.array(self._recent.Eval(context), dtype=float)  # (a copy of our own)
-        memo_recent, memo_samples = self._samples_memo
+        recent = self._recent.Eval(context)  # (a fresh array of its own)
         width = NUM_JOINTS + 1
-        # Compared bit for bit (not ==: -0.0 and 0.0, NaN).
-        if memo_recent is not None and _same_bits(recent[:-width], memo_recent[width:]):
+        memo_tail, memo_samples = self._samples_memo
+        # Compared bit for bit (not by value: -0.0 and 0.0, NaN).
+        if memo_tail is not None and recent[:-width].tobytes() == memo_tail:
             # The record moved on by one sample since the last evaluation (the colour
             # camera reads it every millisecond): the older poses are the last
             # evaluation's, only the newest is new. Each pose is a function of its own
@@ -411,18 +411,12 @@ class _CellPoses(LeafSystem):
             samples = np.empty_like(memo_samples)
             samples[:-POSE_SAMPLE_SIZE] = memo_samples[POSE_SAMPLE_SIZE:]
             samples[-POSE_SAMPLE_SIZE:] = _object_to_end_effector_samples(self._cell, recent[-width:])
-        elif memo_recent is not None and _same_bits(recent, memo_recent):
-            samples = memo_samples
         else:
             samples = _object_to_end_effector_samples(self._cell, recent)
-        # A memo of a pure function of the input, keyed by the input's values: right for
-        # any context.
-        self._samples_memo = (recent, samples)
+        # A memo of a pure function of the input, keyed by the input's bits: right for
+        # any context. (The input's newest samples, to match the next one's oldest.)
+        self._samples_memo = (recent[width:].tobytes(), samples)
         output.SetFromVector(samples)
-
-
-def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
-    return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 def _object_to_end_effector_samples(cell: CellGeometry, samples: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ from optiguide.estimation import (
     ObjectMotionState,
     diode_point_covariances,
     update_cycle,
+    update_simultaneous,
 )
 from optiguide.experiments.camera_stationary import reference_camera_config
 from optiguide.kinematics import AMTEC_R7, rotation_vector
@@ -381,3 +382,58 @@ def test_a_feedforward_closed_loop_run_with_the_colour_camera(tmp_path):
     assert summary["real_time_factor"] > 0.0
     assert summary["tracking_error"]["loop_on"]["max_position_mm"] < 60.0
     assert loop_on < 1.5
+
+
+def test_the_estimators_colour_update_is_update_cycle_bit_for_bit():
+    """The estimator's per-sample update on the packed state (update_simultaneous_packed,
+    FK on preallocated arrays) against what it replaced, written out: X_BE from
+    control_law.end_effector_poses, ``update_cycle(..., simultaneous=True)`` on the
+    unpacked state. Bit for bit, sample after sample, with the arm moving, diodes not
+    seen, single diodes gated out and whole samples gated out (re-acquisition)."""
+    from optiguide.control_law import end_effector_poses
+
+    config, X_BE, X_BO = colour_config()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    filter_config = ObjectMotionFilterConfig()
+    covariances = diode_point_covariances(config, X_OE)
+    estimator = ObjectMotionEstimator(AMTEC_R7, config, filter_config, X_BO, covariances, offset=0.00075)
+    simulator = Simulator(estimator)
+    context = simulator.get_mutable_context()
+    rng = np.random.default_rng(11)
+    ports = {name: estimator.GetInputPort(name) for name in
+             ("diode_points", "cycle_index", "slot_times", "position_measured_record")}
+    state_index, gated_index = 0, 3  # the discrete state groups: estimate, counts, diode counts, gated
+    gated_cycles, reacquired = 0, 0
+    counts = np.zeros(3)
+    for m in range(1, 120):
+        q = Q_REF + 0.01 * np.sin(0.05 * m + np.arange(7))
+        X_OE_m = np.linalg.inv(X_BO) @ end_effector_poses(q[None], AMTEC_R7)[0]
+        p_OL = true_points(X_OE_m, config) + rng.normal(size=(4, 3)) * 0.5e-3
+        if m % 7 == 3:
+            p_OL[1] += 0.05  # one diode gated out
+        if m % 11 == 5:
+            p_OL += 0.05  # the whole sample gated out: re-acquisition
+        if m % 13 == 6:
+            p_OL[2] = np.nan  # not seen
+        ports["diode_points"].FixValue(context, p_OL.ravel())
+        ports["cycle_index"].FixValue(context, [float(m)])
+        ports["slot_times"].FixValue(context, np.r_[np.full(4, m * 0.001), np.nan])
+        ports["position_measured_record"].FixValue(context, np.tile(q, RECORD))
+        before = context.get_discrete_state(state_index).get_value().copy()
+        # What the update did before, written out.
+        X = end_effector_poses(np.tile(q, RECORD)[-7:][None], AMTEC_R7)[0]
+        p_BL = config.p_EL @ X[:3, :3].T + X[:3, 3]
+        expected, step, gated_cycles_after = update_cycle(
+            ObjectMotionState.unpack(before), np.full(4, m * 0.001), p_OL, p_BL, covariances, filter_config,
+            gated_cycles, simultaneous=True)
+        first = update_simultaneous(ObjectMotionState.unpack(before), m * 0.001, p_OL, p_BL, covariances,
+                                    filter_config)[1]
+        reacquired += first.accepted == 0 and first.gated > 0
+        simulator.AdvanceTo(m * 0.001 + 0.0008)
+        after = context.get_discrete_state(state_index).get_value()
+        assert after.tobytes() == expected.pack().tobytes(), f"sample {m}"
+        gated_cycles = gated_cycles_after
+        assert context.get_discrete_state(gated_index).get_value()[0] == gated_cycles
+        counts += (step.accepted, step.gated, step.invalid)
+        np.testing.assert_array_equal(estimator.GetOutputPort("diode_counts").Eval(context), counts)
+    assert reacquired >= 10, "whole samples gated out (re-acquisition)"

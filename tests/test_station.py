@@ -277,3 +277,41 @@ def test_the_camera_record_poses_are_the_cells_forward_kinematics_and_slide():
     slide = rng.uniform(-0.3, 0.3, 20)
     expected = np.array([np.linalg.inv(cell.X_BO(s)) @ forward_kinematics(q, AMTEC_R7) for q, s in zip(Q, slide)])
     np.testing.assert_allclose(object_to_end_effector(cell, Q, slide), expected, atol=1e-12)
+
+
+def test_the_camera_record_poses_read_every_millisecond_are_the_full_evaluations_bit_for_bit(scenario, monkeypatch):
+    """The station's pose record evaluates only the newest sample when its input moved on
+    by one since the last evaluation (the colour camera reads it every millisecond): at
+    every millisecond, and at the camera's 100 ms reads, the port's vector is bit for bit
+    the full evaluation of all 101 samples (the arm moving, the slide on its program)."""
+    import optiguide.station as station_module
+    from optiguide.station import _object_to_end_effector_samples
+
+    evaluated = []  # samples per evaluation of the station's poses
+
+    def counting(cell, recent):
+        evaluated.append(len(recent) // 8)
+        return _object_to_end_effector_samples(cell, recent)
+
+    monkeypatch.setattr(station_module, "_object_to_end_effector_samples", counting)
+    station = build_station(scenario, slide_start_time=0.0)
+    diagram = station.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    diagram.GetInputPort("robot.position_commanded").FixValue(context, np.asarray(scenario.q_start) + 0.2)
+    poses = diagram.GetSubsystemByName("cell_poses")
+    poses_context = poses.GetMyContextFromRoot(context)
+    record = poses.GetInputPort("recent_positions")
+    samples = poses.GetOutputPort("object_to_end_effector_samples")
+    reads = 0
+    for k in range(1, 400):
+        simulator.AdvanceTo((k + 0.5) * 0.001)
+        if k < 150 or k % 100 == 0:  # every millisecond, then once per camera cycle
+            full = _object_to_end_effector_samples(station.cell, record.Eval(poses_context))
+            read = samples.Eval(poses_context)
+            assert read.tobytes() == full.tobytes(), f"at {k} ms"
+            reads += 1
+    assert reads == 151
+    assert evaluated.count(1) >= 140 and evaluated.count(101) <= 12, "mostly the newest sample alone"
+    assert np.ptp(record.Eval(poses_context).reshape(-1, 8)[:, 0]) > 0.01, "the arm moved within the record"

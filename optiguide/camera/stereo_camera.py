@@ -585,17 +585,25 @@ def process_colour_sample(values: np.ndarray, background: np.ndarray | None, con
     corrected = np.empty((NUM_CAMERAS, NUM_DIODES, 2))
     diode_valid = np.empty((NUM_CAMERAS, NUM_DIODES), dtype=np.bool_)
     p_OL = np.empty((NUM_DIODES, 3))
-    X_OK, intrinsics = config.packed[0], config.packed[1]
-    _colour_process_into(np.ascontiguousarray(values, dtype=float), np.ascontiguousarray(background, dtype=float),
-                         config.psd.active_length / 2.0, FULL_SCALE_VOLTS, config.minimum_signal, intrinsics,
-                         X_OK, corrected, diode_valid, p_OL)
-    seen = diode_valid.all(axis=0)
+    seen = colour_points_into(values, background, config, corrected, diode_valid, p_OL)
     if not seen_enough(seen, config):
         missing = [i + 1 for i in range(NUM_DIODES) if not seen[i]]
         return ColourSampleResult(None, False, values, corrected, diode_valid, p_OL,
                                   f"diodes {missing} not seen by both cameras")
     X_OE = pose_from_points(p_OL, config) if with_pose else None
     return ColourSampleResult(X_OE, True, values, corrected, diode_valid, p_OL)
+
+
+def colour_points_into(values: np.ndarray, background: np.ndarray, config: "StereoCameraConfig",
+                       corrected: np.ndarray, diode_valid: np.ndarray, p_OL: np.ndarray) -> np.ndarray:
+    """The compiled part of :func:`process_colour_sample` for a lit sample with a
+    background estimate, into given arrays (corrected (2, 4, 2), diode_valid (2, 4)
+    bool, p_OL (4, 3); the camera's update reuses its own every millisecond). Returns
+    the diodes seen by both cameras (4 flags)."""
+    _colour_process_into(np.ascontiguousarray(values, dtype=float), np.ascontiguousarray(background, dtype=float),
+                         config.psd.active_length / 2.0, FULL_SCALE_VOLTS, config.minimum_signal, config.packed[1],
+                         config.packed[0], corrected, diode_valid, p_OL)
+    return diode_valid.all(axis=0)
 
 
 @njit(cache=True, nogil=True)

@@ -14,12 +14,13 @@ from optiguide.camera.stereo_camera import (
     StereoCameraConfig,
     accumulate_samples,
     background_estimate,
+    colour_points_into,
     colour_sample,
     is_dark,
     measures_background,
     pose_from_points,
-    process_colour_sample,
     process_cycle,
+    seen_enough,
 )
 
 # One pose sample on a vector port: the rotation row-major (9), then the translation (3).
@@ -149,15 +150,21 @@ class StereoCameraSystem(LeafSystem):
         if config.colour:
             # The background estimate: the last K dark samples' values (K x 2 x 4 x 3),
             # their times (K), the estimate from them (2 x 4 x 3, background_estimate; then
-            # their mean time), how many are held
-            # and where the next goes.
+            # their mean time), the estimate's mean over the channels per camera (2 x 3:
+            # the diode_signals output's fifth slot), how many are held and where the next
+            # goes.
             K = config.background_samples
-            self._background = self.DeclareDiscreteState(np.zeros((K + 1) * (_CHANNEL_VALUES + 1) + 2))
+            self._background = self.DeclareDiscreteState(
+                np.zeros((K + 1) * (_CHANNEL_VALUES + 1) + NUM_CAMERAS * 3 + 2))
             # The diodes of the last valid sample (the pose output is fitted to them).
             self._valid_points = self.DeclareDiscreteState(np.full(_POINTS, np.nan))
             self._noise_memo = (None, None)
-            # The pose of the sample evaluated (its last row stays 0 0 0 1).
+            # Scratch arrays of the update: the sample's pose (its last row stays
+            # 0 0 0 1) and process_colour_sample's outputs.
             self._X_OE = np.eye(4)
+            self._corrected = np.empty((NUM_CAMERAS, NUM_DIODES, 2))
+            self._diode_valid = np.empty((NUM_CAMERAS, NUM_DIODES), dtype=np.bool_)
+            self._p_OL = np.empty((NUM_DIODES, 3))
             self.DeclarePeriodicDiscreteUpdateEvent(config.frame_period, self.evaluation_delay, self._update_colour)
             pose_prerequisites = {self.discrete_state_ticket(self._valid_points)}
         else:
@@ -259,6 +266,7 @@ class StereoCameraSystem(LeafSystem):
         ring = discrete_state.get_mutable_value(self._background)
         count, slot = int(ring[-2]), int(ring[-1])
         times_at, means_at = K * _CHANNEL_VALUES, K * (_CHANNEL_VALUES + 1)
+        channel_mean_at = means_at + _CHANNEL_VALUES + 1
         if measures_background(m, config):
             ring[slot * _CHANNEL_VALUES:(slot + 1) * _CHANNEL_VALUES] = values.ravel()
             ring[times_at + slot] = m * config.sample_period
@@ -267,29 +275,41 @@ class StereoCameraSystem(LeafSystem):
             held = ring[:times_at].reshape(K, NUM_CAMERAS, NUM_DIODES, 3)[:count]
             ring[means_at:means_at + _CHANNEL_VALUES] = background_estimate(held).ravel()
             ring[means_at + _CHANNEL_VALUES] = ring[times_at:times_at + count].mean()
+            ring[channel_mean_at:channel_mean_at + NUM_CAMERAS * 3] = ring[means_at:means_at + _CHANNEL_VALUES] \
+                .reshape(NUM_CAMERAS, NUM_DIODES, 3).mean(axis=1).ravel()
         if count > 0:
             background = ring[means_at:means_at + _CHANNEL_VALUES].reshape(NUM_CAMERAS, NUM_DIODES, 3)
             background_time = ring[means_at + _CHANNEL_VALUES]
         else:
             background, background_time = None, np.nan
-        estimate = process_colour_sample(values, background, config, dark=is_dark(m, config), with_pose=False)
+        # process_colour_sample(values, background, config, dark=is_dark(m, config),
+        # with_pose=False), into the scratch arrays.
+        corrected, p_OL = self._corrected, self._p_OL
+        if is_dark(m, config) or background is None:
+            valid = False
+            corrected.fill(np.nan)
+            p_OL.fill(np.nan)
+        else:
+            valid = seen_enough(colour_points_into(values, background, config, corrected, self._diode_valid, p_OL),
+                                config)
         result = discrete_state.get_mutable_value(self._result)
         cycles, invalid = result[-2], result[-1]
-        result[12] = 1.0 if estimate.valid else 0.0
+        result[12] = 1.0 if valid else 0.0
         result[13:13 + NUM_DIODES] = m * config.sample_period
         result[13 + NUM_DIODES] = background_time
-        raw = np.full((NUM_CAMERAS, NUM_SLOTS, 3), np.nan)
-        raw[:, :NUM_DIODES] = values
-        if background is not None:
-            raw[:, NUM_DIODES] = background.mean(axis=1)
         signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
-        signals[:NUM_CAMERAS * NUM_SLOTS * 3] = raw.ravel()
-        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = estimate.corrected.ravel()
-        result[_POINTS_AT:_CYCLE_AT] = estimate.p_OL.ravel()
+        # Per camera: the four channels' (X, Y, S), then the background's averaged over
+        # the channels (NaN before the first).
+        raw = signals[:NUM_CAMERAS * NUM_SLOTS * 3].reshape(NUM_CAMERAS, NUM_SLOTS, 3)
+        raw[:, :NUM_DIODES] = values
+        raw[:, NUM_DIODES] = ring[channel_mean_at:channel_mean_at + NUM_CAMERAS * 3].reshape(NUM_CAMERAS, 3) \
+            if background is not None else np.nan
+        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = corrected.ravel()
+        result[_POINTS_AT:_CYCLE_AT] = p_OL.ravel()
         result[_CYCLE_AT] = m
-        result[-2:] = (cycles + 1, invalid + (0 if estimate.valid else 1))
-        if estimate.valid:
-            discrete_state.get_mutable_value(self._valid_points)[:] = estimate.p_OL.ravel()
+        result[-2:] = (cycles + 1, invalid + (0 if valid else 1))
+        if valid:
+            discrete_state.get_mutable_value(self._valid_points)[:] = p_OL.ravel()
 
     def _result_values(self, context) -> np.ndarray:
         return context.get_discrete_state(self._result).get_value()
