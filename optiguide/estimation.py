@@ -243,14 +243,12 @@ def update_simultaneous_packed(x: np.ndarray, t: float, p_OL, p_BL, covariances_
     time = float(x[0])
     if not math.isfinite(t) or t < time - 1e-12:
         return 0, 0, len(p_OL)
-    usable = np.all(np.isfinite(p_OL), axis=1) & np.all(np.isfinite(p_BL), axis=1)
-    counts = np.zeros(2, dtype=np.int64)
+    counts = np.zeros(3, dtype=np.int64)
     _simultaneous_update(max(float(t) - time, 0.0), config.acceleration_noise,
                          config.angular_acceleration_noise, config.gate, p_OL, p_BL,
-                         np.ascontiguousarray(covariances_O, dtype=float), usable, x[1:4], x[4:13].reshape(3, 3),
-                         x[13:16], x[16:19], x[19:].reshape(12, 12), counts)
+                         np.ascontiguousarray(covariances_O, dtype=float), x, counts)
     x[0] = float(t)
-    return int(counts[0]), int(counts[1]), int(np.count_nonzero(~usable))
+    return int(counts[0]), int(counts[1]), int(counts[2])
 
 
 @njit(cache=True, nogil=True)
@@ -265,9 +263,19 @@ def _so3_exp(w0, w1, w2):
 
 
 @njit(cache=True, nogil=True)
-def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, usable, p, R, v, w, P, counts):
-    """In place on (p, R, v, w, P): predict by dt (as :func:`predict`), gate each usable
-    diode, one stacked update with the accepted ones; counts <- (accepted, gated)."""
+def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, x, counts):
+    """In place on the packed state x (its p, R, v, w, P; not its time): predict by dt
+    (as :func:`predict`), gate each usable diode (no NaN in p_OL, p_BL), one stacked
+    update with the accepted ones; counts <- (accepted, gated, not usable)."""
+    p, R, v, w = x[1:4], x[4:13].reshape((3, 3)), x[13:16], x[16:19]
+    P = x[19:].reshape((12, 12))
+    n = p_OL.shape[0]
+    usable = np.empty(n, dtype=np.bool_)
+    for j in range(n):
+        usable[j] = True
+        for r in range(3):
+            if not (math.isfinite(p_OL[j, r]) and math.isfinite(p_BL[j, r])):
+                usable[j] = False
     # Predict.
     F = np.eye(12)
     for r in range(3):
@@ -287,7 +295,9 @@ def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, usable, p,
     R_prior = _so3_exp(w[0] * dt, w[1] * dt, w[2] * dt) @ R
     # Gate each diode against the prediction.
     counts[:] = 0
-    n = p_OL.shape[0]
+    for j in range(n):
+        if not usable[j]:
+            counts[2] += 1
     H_all = np.zeros((n, 3, 12))
     residual_all = np.zeros((n, 3))
     noise_all = np.zeros((n, 3, 3))

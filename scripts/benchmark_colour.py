@@ -92,10 +92,12 @@ def main() -> None:
         raise SystemExit("benchmark_colour: --repeats >= 1, --chunk > 0, --profile-seconds >= 0")
     scenarios = {mode: load_scenario(arguments.scenario, [*arguments.set, f"camera.multiplexing={mode}"])
                  for mode in MODES}
-    # Untimed: compiles or loads the numba kernels of both modes.
+    # Untimed: compiles or loads the numba kernels of both modes, up to just after the
+    # visual loop's switch-on (the estimator's kernels run only from TG1's arrival; a
+    # first run after a checkout compiles them, seconds that would count as the run's).
     for scenario in scenarios.values():
-        simulator, _ = _simulator(scenario)
-        simulator.AdvanceTo(0.05)
+        simulator, control = _simulator(scenario)
+        simulator.AdvanceTo(control.enable_time + 0.05)
     repeats = []
     for repeat in range(arguments.repeats):
         built = {mode: _simulator(scenario) for mode, scenario in scenarios.items()}
