@@ -1,10 +1,20 @@
 """The calibration over noise seeds (issue 18): the IKP + OKP + 3-D check at the default
-noise for seeds 0..N-1 (one run each), and two runs without noise: the ideal camera with
+noise for seeds F..F+N-1 (one run each), and two runs without noise: the ideal camera with
 k2 fitted (every parameter to 0.1 %) and the default light model without its Gaussian
-noise and A/D (the procedure's deterministic bias). Writes
-``results/calibration_seeds.json`` and ``results/calibration_seeds.md``.
+noise and A/D (the procedure's deterministic bias). Writes ``results/<name>.json`` (after
+every seed, so that a stopped run keeps what it did) and ``results/<name>.md``.
 
-    PYTHONPATH=. python scripts/calibration_seeds.py [--seeds 20] [--out results]
+    PYTHONPATH=. python scripts/calibration_seeds.py [--seeds 20] [--first-seed 0]
+        [--antithetic] [--out results] [--name calibration_seeds]
+    PYTHONPATH=. python scripts/calibration_seeds.py --combine A.json B.json ... [--name N]
+
+``--first-seed``: further seeds (20, 21, ...) to be combined with earlier ones without
+re-running them (a seed's run is deterministic: the same seed gives the same numbers).
+``--antithetic``: each seed also with its noise negated (the same draws, opposite sign,
+equally likely): a pair's mean cancels what depends linearly on the noise, so the pairs
+measure the k1 bias the noise adds of its own (beyond the noise-free run's) with a far
+smaller standard error than the seeds' mean. ``--combine``: the rows of earlier outputs
+(no seed twice) summarised together, the 20-seed table from seeds 0..19.
 """
 
 from __future__ import annotations
@@ -40,36 +50,45 @@ from optiguide.experiments.calibration_run import (
 JUDGED = ("focal_length", "c_x", "c_y", "t_x", "t_y", "t_z")
 
 
-def seed_table(seeds: int, directory: Path) -> list[dict]:
+def seed_table(seeds, directory: Path, signs=(1,), done=None) -> list[dict]:
+    """One run per seed and noise sign; ``done(rows)`` after each."""
     rows = []
-    for seed in range(seeds):
-        start = time.perf_counter()
-        s = run_calibration(None, directory / f"seed_{seed}", noise="default", seed=seed,
-                            repeats=1, progress=False)
-        row = {"seed": seed, "wall_time_s": time.perf_counter() - start, "cameras": [],
-               "reconstruction_max_mm": s["reconstruction"]["calibration_protocol"]["recovered"]["max_abs_mm"],
-               "reconstruction_pass": s["reconstruction"]["pass"]}
-        for cam in s["cameras"]:
-            p = cam["intrinsics"]
-            row["cameras"].append({
-                "relative_error_percent": {n: p[n]["relative_error_percent"] for n in IKP_PARAMETERS},
-                "k1_standard_error_percent": p["k1"]["relative_standard_error_percent"],
-                "k1_expected_standard_error_percent": (p["k1"]["expected_standard_error"]
-                                                       / p["k1"]["true"] * 100),
-                "k1_within_2_sigma": p["k1"]["pass"],
-                "pass": {n: p[n]["pass"] for n in IKP_PARAMETERS},
-                "X_OK_position_error_mm": cam["extrinsics"]["position_error_norm_mm"],
-                "X_OK_rotation_error_deg": cam["extrinsics"]["rotation_error_deg"],
-            })
-        rows.append(row)
-        print(f"seed {seed}: " + "; ".join(
-            f"camera {k + 1} k1 {c['relative_error_percent']['k1']:+.2f} ± "
-            f"{c['k1_standard_error_percent']:.2f} %, worst of f/c/t "
-            f"{max(abs(c['relative_error_percent'][n]) for n in JUDGED):.3f} %"
-            for k, c in enumerate(row["cameras"]))
-            + " ; 3-D " + " / ".join(f"{v:.3f}" for v in row["reconstruction_max_mm"])
-            + f" mm ({row['wall_time_s']:.1f} s)", flush=True)
+    for seed in seeds:
+        for sign in signs:
+            rows.append(seed_row(seed, sign, directory))
+            if done is not None:
+                done(rows)
     return rows
+
+
+def seed_row(seed: int, sign: int, directory: Path) -> dict:
+    start = time.perf_counter()
+    s = run_calibration(None, directory / f"seed_{seed}_{sign:+d}", noise="default",
+                        seed=seed, repeats=1, progress=False, noise_sign=sign)
+    row = {"seed": seed, "noise_sign": sign, "wall_time_s": time.perf_counter() - start,
+           "cameras": [],
+           "reconstruction_max_mm": s["reconstruction"]["calibration_protocol"]["recovered"]["max_abs_mm"],
+           "reconstruction_pass": s["reconstruction"]["pass"]}
+    for cam in s["cameras"]:
+        p = cam["intrinsics"]
+        row["cameras"].append({
+            "relative_error_percent": {n: p[n]["relative_error_percent"] for n in IKP_PARAMETERS},
+            "k1_standard_error_percent": p["k1"]["relative_standard_error_percent"],
+            "k1_expected_standard_error_percent": (p["k1"]["expected_standard_error"]
+                                                   / p["k1"]["true"] * 100),
+            "k1_within_2_sigma": p["k1"]["pass"],
+            "pass": {n: p[n]["pass"] for n in IKP_PARAMETERS},
+            "X_OK_position_error_mm": cam["extrinsics"]["position_error_norm_mm"],
+            "X_OK_rotation_error_deg": cam["extrinsics"]["rotation_error_deg"],
+        })
+    print(f"seed {seed}{'' if sign == 1 else ' (negated)'}: " + "; ".join(
+        f"camera {k + 1} k1 {c['relative_error_percent']['k1']:+.2f} ± "
+        f"{c['k1_standard_error_percent']:.2f} %, worst of f/c/t "
+        f"{max(abs(c['relative_error_percent'][n]) for n in JUDGED):.3f} %"
+        for k, c in enumerate(row["cameras"]))
+        + " ; 3-D " + " / ".join(f"{v:.3f}" for v in row["reconstruction_max_mm"])
+        + f" mm ({row['wall_time_s']:.1f} s)", flush=True)
+    return row
 
 
 def deterministic_bias(fit_k2: bool) -> list[dict]:
@@ -88,57 +107,161 @@ def deterministic_bias(fit_k2: bool) -> list[dict]:
     return out
 
 
-def summarise(rows: list[dict]) -> dict:
-    summary = {"seeds": len(rows), "cameras": []}
-    for k in range(2):
-        cams = [row["cameras"][k] for row in rows]
-        k1 = np.array([c["relative_error_percent"]["k1"] for c in cams])
-        sigma = np.array([c["k1_standard_error_percent"] for c in cams])
-        worst = {n: float(max(abs(c["relative_error_percent"][n]) for c in cams)) for n in JUDGED}
-        within = {n: int(sum(abs(c["relative_error_percent"][n]) <= SEED_REPEATABILITY_PERCENT
-                             for c in cams)) for n in JUDGED}
-        summary["cameras"].append({
-            "camera": k + 1,
-            "k1_mean_error_percent": float(k1.mean()),
-            "k1_mean_error_standard_error_percent": float(k1.std(ddof=1) / math.sqrt(len(k1))),
-            "k1_spread_percent": float(k1.std(ddof=1)),
-            "k1_mean_standard_error_percent": float(sigma.mean()),
-            "k1_expected_standard_error_percent": float(cams[0]["k1_expected_standard_error_percent"]),
-            "k1_within_2_sigma": int(sum(c["k1_within_2_sigma"] for c in cams)),
-            "max_abs_relative_error_percent": worst,
-            "within_1.2_percent": within,
-            "X_OK_position_error_max_mm": float(max(c["X_OK_position_error_mm"] for c in cams)),
-            "X_OK_rotation_error_max_deg": float(max(c["X_OK_rotation_error_deg"] for c in cams)),
-        })
+def camera_statistics(rows: list[dict], k: int, noise_free_k1: float) -> dict:
+    """Camera k over ``rows``: worst |relative error| of f/c/t, counts within 1.2 %, k1's
+    mean error with the standard error of the mean (std / sqrt n), its spread, the mean
+    fitted sigma, the count within 2 sigma, and the mean minus the noise-free run's k1
+    error (the bias the noise adds of its own; same standard error)."""
+    cams = [row["cameras"][k] for row in rows]
+    n = len(cams)
+    k1 = np.array([c["relative_error_percent"]["k1"] for c in cams])
+    sigma = np.array([c["k1_standard_error_percent"] for c in cams])
+    standard_error = float(k1.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+    return {
+        "camera": k + 1, "runs": n,
+        "k1_mean_error_percent": float(k1.mean()),
+        "k1_mean_error_standard_error_percent": standard_error,
+        "k1_spread_percent": float(k1.std(ddof=1)) if n > 1 else float("nan"),
+        "k1_mean_standard_error_percent": float(sigma.mean()),
+        "k1_expected_standard_error_percent": float(cams[0]["k1_expected_standard_error_percent"]),
+        "k1_within_2_sigma": int(sum(c["k1_within_2_sigma"] for c in cams)),
+        "k1_noise_free_error_percent": float(noise_free_k1),
+        "k1_mean_minus_noise_free_percent": float(k1.mean() - noise_free_k1),
+        "max_abs_relative_error_percent": {
+            name: float(max(abs(c["relative_error_percent"][name]) for c in cams)) for name in JUDGED},
+        "within_1.2_percent": {
+            name: int(sum(abs(c["relative_error_percent"][name]) <= SEED_REPEATABILITY_PERCENT
+                          for c in cams)) for name in JUDGED},
+        "X_OK_position_error_max_mm": float(max(c["X_OK_position_error_mm"] for c in cams)),
+        "X_OK_rotation_error_max_deg": float(max(c["X_OK_rotation_error_deg"] for c in cams)),
+    }
+
+
+def antithetic_statistics(rows: list[dict], k: int, noise_free_k1: float) -> dict | None:
+    """Camera k over the seeds run with both noise signs: the pairs' mean k1 error (an
+    unbiased estimate of the noisy runs' mean, -z being as likely as z) with the standard
+    error from the spread of the pairs' means, and that minus the noise-free error."""
+    by_seed = {}
+    for row in rows:
+        by_seed.setdefault(row["seed"], {})[row["noise_sign"]] = row["cameras"][k]["relative_error_percent"]["k1"]
+    pairs = np.array([(v[1], v[-1]) for _, v in sorted(by_seed.items()) if 1 in v and -1 in v])
+    if len(pairs) < 2:
+        return None
+    means = pairs.mean(axis=1)
+    standard_error = float(means.std(ddof=1) / math.sqrt(len(means)))
+    return {
+        "camera": k + 1, "pairs": len(pairs),
+        "k1_pair_mean_error_percent": float(means.mean()),
+        "k1_pair_mean_error_standard_error_percent": standard_error,
+        "k1_pair_mean_spread_percent": float(means.std(ddof=1)),
+        "k1_half_difference_spread_percent": float((0.5 * (pairs[:, 0] - pairs[:, 1])).std(ddof=1)),
+        "k1_correlation_of_the_pair": float(np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1]),
+        "k1_noise_free_error_percent": float(noise_free_k1),
+        "k1_noise_own_bias_percent": float(means.mean() - noise_free_k1),
+    }
+
+
+def _reconstruction(rows: list[dict]) -> dict:
     reconstruction = np.array([row["reconstruction_max_mm"] for row in rows])
-    summary["reconstruction_max_mm"] = reconstruction.max(axis=0).tolist()
-    summary["reconstruction_pass_count"] = int(sum(all(row["reconstruction_pass"]) for row in rows))
+    return {"reconstruction_max_mm": reconstruction.max(axis=0).tolist(),
+            "reconstruction_pass_count": int(sum(all(row["reconstruction_pass"]) for row in rows))}
+
+
+def summarise(rows: list[dict], bias: dict) -> dict:
+    """The issue's 20-seed table (seeds 0..19, noise as drawn), all seeds as drawn, all
+    runs (the negated ones too) and the antithetic pairs."""
+    noise_free_k1 = [e["k1"] for e in bias["held"]]
+    plain = sorted((row for row in rows if row["noise_sign"] == 1), key=lambda row: row["seed"])
+    first_20 = [row for row in plain if row["seed"] < 20]
+    groups = {"seeds_0_19": first_20 if len(first_20) == 20 else [],
+              "seeds_as_drawn": plain, "all_runs": rows}
+    summary = {"seeds": sorted({row["seed"] for row in plain}),
+               "negated_seeds": sorted({row["seed"] for row in rows if row["noise_sign"] == -1})}
+    for name, group in groups.items():
+        if len(group) < 2:
+            summary[name] = None
+            continue
+        summary[name] = {"runs": len(group),
+                         "cameras": [camera_statistics(group, k, noise_free_k1[k]) for k in range(2)],
+                         **_reconstruction(group)}
+    antithetic = [antithetic_statistics(rows, k, noise_free_k1[k]) for k in range(2)]
+    summary["antithetic"] = None if antithetic[0] is None else antithetic
     return summary
 
 
-def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], command: str) -> str:
-    n = summary["seeds"]
+def _seed_range(seeds: list[int]) -> str:
+    if not seeds:
+        return "none"
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}..{seeds[-1]}"
+    return ", ".join(str(s) for s in seeds)
+
+
+def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], commands) -> str:
     lines = ["# Calibration over noise seeds (issue 18)", "",
-             f"`{command}`: IKP + OKP + 3-D check at the default noise, seeds 0..{n - 1}, "
-             "one run each (the default designs; k2 held at 0).", "",
-             "| Camera | max abs. rel. error % f / c_x / c_y / t_x / t_y / t_z | within 1.2 % (of "
-             f"{n}) | k1 mean error ± s.e. of the mean % | k1 spread (std) % | k1 mean σ (fit) % "
-             f"| k1 σ planned % | k1 within {K1_WITHIN_SIGMAS:g}σ |",
-             "|---|---|---|---|---|---|---|---|"]
-    for cam in summary["cameras"]:
-        worst = cam["max_abs_relative_error_percent"]
-        within = cam["within_1.2_percent"]
-        lines.append(
-            f"| {cam['camera']} | " + " / ".join(f"{worst[k]:.3f}" for k in JUDGED)
-            + " | " + " / ".join(str(within[k]) for k in JUDGED)
-            + f" | {cam['k1_mean_error_percent']:+.2f} ± {cam['k1_mean_error_standard_error_percent']:.2f}"
-            f" | {cam['k1_spread_percent']:.2f} | {cam['k1_mean_standard_error_percent']:.2f} "
-            f"| {cam['k1_expected_standard_error_percent']:.2f} | {cam['k1_within_2_sigma']} of {n} |")
-    rec = summary["reconstruction_max_mm"]
-    lines += ["", f"3-D reconstruction, max |error| over all seeds: {rec[0]:.3f} / {rec[1]:.3f} / "
-              f"{rec[2]:.3f} mm in X / Y / Z (seed: {' / '.join(str(v) for v in SEED_RECONSTRUCTION_MM)});"
-              f" within the seed's in {summary['reconstruction_pass_count']} of {n} runs.", "",
-              "Without noise (k1 error %, camera 1 / 2): "]
+             "Commands: " + "; ".join(f"`{c}`" for c in commands) + ". IKP + OKP + 3-D check at "
+             "the default noise, one run per seed (the default designs; k2 held at 0); seeds "
+             f"{_seed_range(summary['seeds'])}, negated (antithetic twins) "
+             f"{_seed_range(summary['negated_seeds'])}.", ""]
+    table_20 = summary["seeds_0_19"]
+    if table_20 is not None:
+        n = table_20["runs"]
+        lines += [f"## Seeds 0..19 (the issue's table)", "",
+                  "| Camera | max abs. rel. error % f / c_x / c_y / t_x / t_y / t_z | within 1.2 % (of "
+                  f"{n}) | k1 mean error ± s.e. of the mean % | k1 spread (std) % | k1 mean σ (fit) % "
+                  f"| k1 σ planned % | k1 within {K1_WITHIN_SIGMAS:g}σ |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for cam in table_20["cameras"]:
+            worst = cam["max_abs_relative_error_percent"]
+            within = cam["within_1.2_percent"]
+            lines.append(
+                f"| {cam['camera']} | " + " / ".join(f"{worst[k]:.3f}" for k in JUDGED)
+                + " | " + " / ".join(str(within[k]) for k in JUDGED)
+                + f" | {cam['k1_mean_error_percent']:+.2f} ± {cam['k1_mean_error_standard_error_percent']:.2f}"
+                f" | {cam['k1_spread_percent']:.2f} | {cam['k1_mean_standard_error_percent']:.2f} "
+                f"| {cam['k1_expected_standard_error_percent']:.2f} | {cam['k1_within_2_sigma']} of {n} |")
+        rec = table_20["reconstruction_max_mm"]
+        lines += ["", f"3-D reconstruction, max |error| over seeds 0..19: {rec[0]:.3f} / {rec[1]:.3f} / "
+                  f"{rec[2]:.3f} mm in X / Y / Z (seed: {' / '.join(str(v) for v in SEED_RECONSTRUCTION_MM)});"
+                  f" within the seed's in {table_20['reconstruction_pass_count']} of {n} runs.", ""]
+    lines += ["## All runs", "",
+              "| Camera | runs | k1 mean error ± s.e. % | k1 spread % | mean − noise-free ± s.e. % "
+              f"| k1 within {K1_WITHIN_SIGMAS:g}σ | max abs. rel. error % f / c_x / c_y / t_x / t_y / t_z "
+              "| within 1.2 % (all six) |", "|---|---|---|---|---|---|---|---|"]
+    for label in ("seeds_as_drawn", "all_runs"):
+        group = summary[label]
+        if group is None:
+            continue
+        for cam in group["cameras"]:
+            worst = cam["max_abs_relative_error_percent"]
+            lines.append(
+                f"| {cam['camera']} | {cam['runs']} ({'seeds as drawn' if label == 'seeds_as_drawn' else 'with the negated'})"
+                f" | {cam['k1_mean_error_percent']:+.3f} ± {cam['k1_mean_error_standard_error_percent']:.3f}"
+                f" | {cam['k1_spread_percent']:.2f}"
+                f" | {cam['k1_mean_minus_noise_free_percent']:+.3f} ± {cam['k1_mean_error_standard_error_percent']:.3f}"
+                f" | {cam['k1_within_2_sigma']} of {cam['runs']} | "
+                + " / ".join(f"{worst[k]:.3f}" for k in JUDGED)
+                + f" | {min(cam['within_1.2_percent'].values())} of {cam['runs']} |")
+    group = summary["all_runs"]
+    if group is not None:
+        rec = group["reconstruction_max_mm"]
+        lines += ["", f"3-D reconstruction, max |error| over all {group['runs']} runs: {rec[0]:.3f} / "
+                  f"{rec[1]:.3f} / {rec[2]:.3f} mm; within the seed's in "
+                  f"{group['reconstruction_pass_count']} of {group['runs']}."]
+    if summary["antithetic"] is not None:
+        lines += ["", "Antithetic pairs (each seed and its negated twin; the pair's mean cancels "
+                  "what is linear in the noise):", "",
+                  "| Camera | pairs | k1 pair-mean error ± s.e. % | pair-mean spread % | half-difference "
+                  "spread % | correlation in a pair | noise-free % | noise's own bias ± s.e. % |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for a in summary["antithetic"]:
+            lines.append(
+                f"| {a['camera']} | {a['pairs']} | {a['k1_pair_mean_error_percent']:+.3f} ± "
+                f"{a['k1_pair_mean_error_standard_error_percent']:.3f} | {a['k1_pair_mean_spread_percent']:.3f} "
+                f"| {a['k1_half_difference_spread_percent']:.2f} | {a['k1_correlation_of_the_pair']:+.3f} "
+                f"| {a['k1_noise_free_error_percent']:+.3f} | {a['k1_noise_own_bias_percent']:+.3f} ± "
+                f"{a['k1_pair_mean_error_standard_error_percent']:.3f} |")
+    lines += ["", "Without noise (k1 error %, camera 1 / 2): "]
     for label, key in (("default light model minus its noise and A/D, k2 held at 0", "held"),
                        ("same, k2 fitted", "fitted")):
         lines.append(f"- {label}: " + "; ".join(
@@ -146,9 +269,12 @@ def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], com
                      or key == "fitted") for e in bias[key]))
     lines.append("- ideal camera, k2 fitted: max |relative error| over all parameters "
                  + " / ".join(f"{max(abs(v) for v in e.values()):.2e} %" for e in ideal))
-    lines += ["", "| seed | cam 1 k1 % | cam 1 σ % | cam 2 k1 % | cam 2 σ % | worst f/c/t % | 3-D X / Y / Z mm |",
+    lines += ["", "Seeds 0..19 as drawn (every run in the JSON):", "",
+              "| seed | cam 1 k1 % | cam 1 σ % | cam 2 k1 % | cam 2 σ % | worst f/c/t % | 3-D X / Y / Z mm |",
               "|---|---|---|---|---|---|---|"]
-    for row in rows:
+    for row in sorted(rows, key=lambda row: (row["seed"], -row["noise_sign"])):
+        if row["seed"] >= 20 or row["noise_sign"] != 1:
+            continue
         c1, c2 = row["cameras"]
         worst = max(abs(c["relative_error_percent"][n]) for c in row["cameras"] for n in JUDGED)
         lines.append(f"| {row['seed']} | {c1['relative_error_percent']['k1']:+.2f} | "
@@ -158,27 +284,84 @@ def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], com
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--out", default="results")
-    arguments = parser.parse_args()
-    out = Path(arguments.out)
-    out.mkdir(parents=True, exist_ok=True)
-    command = f"python scripts/calibration_seeds.py --seeds {arguments.seeds}"
-    with tempfile.TemporaryDirectory() as directory:
-        rows = seed_table(arguments.seeds, Path(directory))
-        ideal_summary = run_calibration(None, Path(directory) / "off", noise="off", fit_k2=True,
-                                        repeats=1, progress=False)
+def noise_free_runs(directory: Path) -> tuple[dict, list[dict]]:
+    ideal_summary = run_calibration(None, directory / "off", noise="off", fit_k2=True,
+                                    repeats=1, progress=False)
     ideal = [{n: p["relative_error_percent"] for n, p in cam["intrinsics"].items()}
              for cam in ideal_summary["cameras"]]
     bias = {"held": deterministic_bias(False), "fitted": deterministic_bias(True)}
-    summary = summarise(rows)
-    payload = {"command": command, "summary": summary, "deterministic_bias_percent": bias,
-               "ideal_camera_relative_error_percent": ideal, "rows": rows}
-    (out / "calibration_seeds.json").write_text(json.dumps(payload, indent=2, allow_nan=False))
-    text = markdown(summary, rows, bias, ideal, command)
-    (out / "calibration_seeds.md").write_text(text)
+    return bias, ideal
+
+
+def _key(row: dict) -> tuple[int, int]:
+    return row["seed"], row["noise_sign"]
+
+
+def merge_rows(files) -> tuple[list[dict], list[str], int]:
+    """The rows of earlier outputs, each (seed, sign) once; a run found in two files must
+    agree (the runs are deterministic) to 1e-9 % in every relative error. Returns the
+    rows, the files' commands and how many runs were found twice (and agreed)."""
+    rows, commands, repeated = {}, [], 0
+    for name in files:
+        payload = json.loads(Path(name).read_text())
+        commands += payload.get("commands", [payload.get("command", str(name))])
+        for row in payload["rows"]:
+            row.setdefault("noise_sign", 1)
+            if _key(row) in rows:
+                old = rows[_key(row)]
+                for a, b in zip(old["cameras"], row["cameras"]):
+                    for n in IKP_PARAMETERS:
+                        if abs(a["relative_error_percent"][n] - b["relative_error_percent"][n]) > 1e-9:
+                            raise SystemExit(f"seed {row['seed']} (sign {row['noise_sign']:+d}) differs "
+                                             f"between the files in {n}: not the same code or design")
+                repeated += 1
+                continue
+            rows[_key(row)] = row
+    return sorted(rows.values(), key=_key), commands, repeated
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20, help="how many seeds (default 20)")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
+    parser.add_argument("--antithetic", action="store_true",
+                        help="each seed also with its noise negated")
+    parser.add_argument("--combine", nargs="+", metavar="JSON",
+                        help="summarise the rows of earlier outputs instead of running seeds")
+    parser.add_argument("--out", default="results")
+    parser.add_argument("--name", default="calibration_seeds", help="output file stem")
+    arguments = parser.parse_args()
+    out = Path(arguments.out)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = out / f"{arguments.name}.json", out / f"{arguments.name}.md"
+    with tempfile.TemporaryDirectory() as directory:
+        bias, ideal = noise_free_runs(Path(directory))
+
+        def write(rows, commands, extra=None):
+            summary = summarise(rows, bias)
+            payload = {"commands": commands, "summary": summary,
+                       "deterministic_bias_percent": bias,
+                       "ideal_camera_relative_error_percent": ideal, **(extra or {}), "rows": rows}
+            json_path.write_text(json.dumps(payload, indent=2, allow_nan=True))
+            return summary
+
+        if arguments.combine:
+            rows, commands, repeated = merge_rows(arguments.combine)
+            print(f"combined {len(rows)} runs from {len(arguments.combine)} files "
+                  f"({repeated} found twice, identical)")
+            summary = write(rows, commands, {"combined_from": arguments.combine,
+                                             "runs_found_twice_identical": repeated})
+        else:
+            command = (f"python scripts/calibration_seeds.py --seeds {arguments.seeds}"
+                       + (f" --first-seed {arguments.first_seed}" if arguments.first_seed else "")
+                       + (" --antithetic" if arguments.antithetic else ""))
+            commands = [command]
+            seeds = range(arguments.first_seed, arguments.first_seed + arguments.seeds)
+            rows = seed_table(seeds, Path(directory), (1, -1) if arguments.antithetic else (1,),
+                              lambda rows: write(rows, commands))
+            summary = write(rows, commands)
+    text = markdown(summary, rows, bias, ideal, commands)
+    md_path.write_text(text)
     print(text)
 
 

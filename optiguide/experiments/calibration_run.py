@@ -125,12 +125,36 @@ def default_designs(noise: str, fit_k2: bool = False, cycles_per_point: int | No
     return dataclasses.replace(ikp, **changes), okp, check
 
 
+class NegatedNormals:
+    """A noise generator whose standard normals are those of ``rng`` negated: the
+    antithetic twin of a seed (the same noise with the opposite sign, equally likely).
+    Only ``standard_normal`` is offered (all CameraCycles draws); the mean of a run and
+    its twin cancels whatever depends linearly on the noise, so the pairs' means measure
+    the part that does not (a bias of the noise's own) with a far smaller spread
+    (scripts/calibration_seeds.py --antithetic)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self._rng = rng
+
+    def standard_normal(self, *args, **kwargs):
+        return -self._rng.standard_normal(*args, **kwargs)
+
+
+def noise_generator(seed, noise_sign: int = 1):
+    """The generator seeded with ``seed``, its normals negated for ``noise_sign`` -1."""
+    if noise_sign not in (1, -1):
+        raise ValueError(f"noise_sign must be +1 or -1, got {noise_sign!r}")
+    rng = np.random.default_rng(seed)
+    return rng if noise_sign == 1 else NegatedNormals(rng)
+
+
 def calibrate(config: StereoCameraConfig, X_OE_set: np.ndarray, seed: int,
               intrinsic_design: IntrinsicDesign, extrinsic_design: ExtrinsicDesign,
-              say=None) -> tuple[list[IntrinsicResult], ExtrinsicResult, CameraCycles]:
+              say=None, noise_sign: int = 1
+              ) -> tuple[list[IntrinsicResult], ExtrinsicResult, CameraCycles]:
     """IKP of both cameras, then the OKP with the recovered intrinsics, all from one
-    noise generator seeded with ``seed``."""
-    cycles = CameraCycles(config, np.random.default_rng(seed))
+    noise generator seeded with ``seed`` (its normals negated for ``noise_sign`` -1)."""
+    cycles = CameraCycles(config, noise_generator(seed, noise_sign))
     intrinsic = [run_intrinsic_calibration(cycles, k, IKP_RIG_OFFSETS[k], intrinsic_design, say)
                  for k in range(2)]
     extrinsic = run_extrinsic_calibration(
@@ -170,14 +194,15 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
                     extrinsic_design: ExtrinsicDesign | None = None,
                     check_cycles_per_point: int | None = None, fit_k2: bool = False,
                     settling_time: float | None = None, plan: bool = True,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, noise_sign: int = 1) -> dict:
     """Plans the IKP (the expected standard errors), runs IKP + OKP (seed ``seed``), the
     3-D reconstruction check, and IKP + OKP again for seeds seed+1 .. seed+repeats-1 (the
     repeatability); writes ``out_dir/calibration.json`` and ``out_dir/report.md`` and
     returns the JSON's content. ``scenario``: see :func:`camera_model` (None: the
     reference cell). ``settling_time``: the calibration camera's
     (calibration.CALIBRATION_SETTLING_TIME); the 3-D check with the flange held
-    as the loop holds it reads the loop's camera.
+    as the loop holds it reads the loop's camera. ``noise_sign`` -1: every noise draw of
+    the run negated (the seed's antithetic twin, :class:`NegatedNormals`).
     """
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
@@ -212,7 +237,8 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
         say(f"calibration run {r + 1}/{repeats} (noise {noise!r}, seed {seed + r})")
         run_start = time.perf_counter()
         intrinsic, extrinsic, cycles = calibrate(config, X_OE_set, seed + r, intrinsic_design,
-                                                 extrinsic_design, say if r == 0 else None)
+                                                 extrinsic_design, say if r == 0 else None,
+                                                 noise_sign)
         runs.append((intrinsic, extrinsic, cycles, time.perf_counter() - run_start))
         for k in range(2):
             truth = _true_ikp_vector(k)
@@ -241,7 +267,7 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     check_cycles_run = cycles.cycles_run - check_start
     # As the loop sees the diode: its camera (settling time), the flange at its set
     # orientation, not flipped; noise from the run's seed, apart from the calibration's.
-    loop_cycles = CameraCycles(loop_config, np.random.default_rng([seed, 1]))
+    loop_cycles = CameraCycles(loop_config, noise_generator([seed, 1], noise_sign))
     held = reconstruction_errors(loop_cycles, points, X_OE_set[:3, :3], parameter_sets,
                                  check_cycles, False, None, intrinsic_design.diode)
     check_cycles_run += loop_cycles.cycles_run
