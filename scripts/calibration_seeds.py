@@ -33,6 +33,7 @@ from optiguide.camera.calibration import (
     IKP_PARAMETERS,
     CameraCycles,
     calibration_camera,
+    plan_intrinsic_calibration,
     run_intrinsic_calibration,
 )
 from optiguide.camera.optics import TABLE_6_1
@@ -293,6 +294,53 @@ def noise_free_runs(directory: Path) -> tuple[dict, list[dict]]:
     return bias, ideal
 
 
+def _trajectory_targets(corner: float, edge: float, inner: float) -> tuple:
+    return ((corner, corner), (-corner, corner), (-corner, -corner), (corner, -corner),
+            (edge, 0.0), (-edge, 0.0), (0.0, edge), (0.0, -edge),
+            (inner, inner), (-inner, -inner), (inner, -inner), (-inner, inner))
+
+
+# Variants of the default IKP trajectory for --design-study: (label, design changes).
+DESIGN_VARIANTS = (
+    ("default (corners, edges 0.75; inner 0.45; distances 1, 1.5; 400 cycles)", {}),
+    *((f"corners and edges at {c}", {"trajectory_chip_points": _trajectory_targets(c, c, 0.45)})
+      for c in (0.55, 0.65, 0.85)),
+    ("corners 0.65, edges 0.85", {"trajectory_chip_points": _trajectory_targets(0.65, 0.85, 0.45)}),
+    ("corners 0.75, edges 0.60", {"trajectory_chip_points": _trajectory_targets(0.75, 0.60, 0.45)}),
+    ("inner points at 0.30", {"trajectory_chip_points": _trajectory_targets(0.75, 0.75, 0.30)}),
+    ("distances 1, 2", {"trajectory_distance_factors": (1.0, 2.0)}),
+    ("distances 1, 1.5, 2 at 267 cycles (same total)",
+     {"trajectory_distance_factors": (1.0, 1.5, 2.0), "trajectory_cycles_per_point": 267}),
+    ("sum signal 9.5 V", {"trajectory_sum_volts": 9.5}),
+    ("corners and edges at 0.65, 800 cycles",
+     {"trajectory_chip_points": _trajectory_targets(0.65, 0.65, 0.45), "trajectory_cycles_per_point": 800}),
+)
+
+
+def design_study() -> str:
+    """The plan (Fisher information of the design on the camera's noise-free twin) for
+    variants of the IKP trajectory: expected sigma(k1) and the bias of holding k2 at 0
+    (linearised, with each camera's true k2 from Table 6.1), camera 1 / 2."""
+    loop_config, _ = camera_model(None, "default")
+    config = calibration_camera(loop_config)
+    base = default_designs("default")[0]
+    lines = ["| IKP trajectory | σ(k1) planned % | hold-k2 bias planned % | bias × σ %² |",
+             "|---|---|---|---|"]
+    for label, changes in DESIGN_VARIANTS:
+        cells = []
+        for k in range(2):
+            design = dataclasses.replace(base, k2_assumed=TABLE_6_1[k].k2, **changes)
+            plan = plan_intrinsic_calibration(config, k, IKP_RIG_OFFSETS[k], design,
+                                              trajectory_cycles=(design.trajectory_cycles_per_point,))
+            truth = TABLE_6_1[k].k1
+            cells.append((plan.expected.standard_errors[3] / truth * 100,
+                          plan.expected.k2_fixed_bias[3] / truth * 100))
+        lines.append(f"| {label} | " + " / ".join(f"{s:.2f}" for s, _ in cells) + " | "
+                     + " / ".join(f"{b:+.3f}" for _, b in cells) + " | "
+                     + " / ".join(f"{s * b:.2f}" for s, b in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _key(row: dict) -> tuple[int, int]:
     return row["seed"], row["noise_sign"]
 
@@ -330,7 +378,13 @@ def main() -> None:
                         help="summarise the rows of earlier outputs instead of running seeds")
     parser.add_argument("--out", default="results")
     parser.add_argument("--name", default="calibration_seeds", help="output file stem")
+    parser.add_argument("--design-study", action="store_true",
+                        help="only print the plan's sigma(k1) and hold-k2 bias for variants of "
+                             "the IKP trajectory (seconds)")
     arguments = parser.parse_args()
+    if arguments.design_study:
+        print(design_study(), end="")
+        return
     out = Path(arguments.out)
     out.mkdir(parents=True, exist_ok=True)
     json_path, md_path = out / f"{arguments.name}.json", out / f"{arguments.name}.md"
