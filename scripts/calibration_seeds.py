@@ -37,7 +37,7 @@ from optiguide.camera.calibration import (
     run_intrinsic_calibration,
 )
 from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.calibration_plan import noise_free
+from optiguide.camera.calibration_plan import adc_floor, compensation_bias_per_cycle, noise_free
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
     K1_WITHIN_SIGMAS,
@@ -92,16 +92,49 @@ def seed_row(seed: int, sign: int, directory: Path) -> dict:
     return row
 
 
-def deterministic_bias(fit_k2: bool) -> list[dict]:
+class _WeightedTwinCycles(CameraCycles):
+    """The camera without its Gaussian noise and A/D (``twin``), measured as the noisy
+    runs are but deterministically: each point's covariance (the fit's weights) is the
+    one the light model predicts for the real camera ``real`` and the cycles spent
+    (calibration_plan.chip_covariance_per_cycle, what a noisy run's scatter estimates),
+    plus its A/D floor; with ``ratio_bias`` each cycle's compensated point also carries
+    the mean that eq. 6.15's division by the noisy S_i - S_0 adds, second order in the
+    sum noise (calibration_plan.compensation_bias_per_cycle)."""
+
+    def __init__(self, twin, real, ratio_bias: bool):
+        super().__init__(twin, np.random.default_rng(0), real)
+        self.ratio_bias = ratio_bias
+        self.real_floor = adc_floor(real)
+
+    def cycle(self, X_OE):
+        result = super().cycle(X_OE)
+        if not self.ratio_bias:
+            return result
+        shift = compensation_bias_per_cycle(result.raw, self.noise_config)
+        p = result.corrected
+        return dataclasses.replace(result, corrected=p + np.where(np.isfinite(p), shift, 0.0))
+
+    def measure(self, poses, cycles):
+        m = super().measure(poses, cycles)
+        return dataclasses.replace(m, covariance=m.predicted_covariance
+                                   + self.real_floor**2 * np.eye(2))
+
+
+def deterministic_bias(fit_k2: bool, weighted: bool = False, ratio_bias: bool = False) -> list[dict]:
     """The IKP with the default light model minus its Gaussian noise and A/D: what the
-    procedure's estimate converges to (one cycle per orientation says it all)."""
+    procedure's estimate converges to (one cycle per orientation says it all, the fit
+    unweighted). ``weighted``: the default design's cycles, the points weighted as the
+    noisy runs weight them (_WeightedTwinCycles), ``ratio_bias`` with eq. 6.15's
+    second-order mean added: the noisy runs' limit to second order in the sum noise."""
     loop_config, _ = camera_model(None, "default")
-    config = noise_free(calibration_camera(loop_config))
-    design = dataclasses.replace(default_designs("off", fit_k2)[0])
+    real = calibration_camera(loop_config)
+    config = noise_free(real)
+    design = default_designs("default" if weighted else "off", fit_k2)[0]
     out = []
     for k in range(2):
-        result = run_intrinsic_calibration(CameraCycles(config, np.random.default_rng(0)), k,
-                                           IKP_RIG_OFFSETS[k], design)
+        cycles = (_WeightedTwinCycles(config, real, ratio_bias) if weighted
+                  else CameraCycles(config, np.random.default_rng(0)))
+        result = run_intrinsic_calibration(cycles, k, IKP_RIG_OFFSETS[k], design)
         truth = np.array([*dataclasses.astuple(TABLE_6_1[k])[:5], *IKP_RIG_OFFSETS[k]])
         errors = (result.parameter_vector() - truth) / np.abs(truth) * 100
         out.append({n: float(e) for n, e in zip(IKP_PARAMETERS, errors)})
@@ -138,7 +171,8 @@ def camera_statistics(rows: list[dict], k: int, noise_free_k1: float) -> dict:
     }
 
 
-def antithetic_statistics(rows: list[dict], k: int, noise_free_k1: float) -> dict | None:
+def antithetic_statistics(rows: list[dict], k: int, noise_free_k1: float,
+                          predicted_k1: float | None = None) -> dict | None:
     """Camera k over the seeds run with both noise signs: the pairs' mean k1 error (an
     unbiased estimate of the noisy runs' mean, -z being as likely as z) with the standard
     error from the spread of the pairs' means, and that minus the noise-free error."""
@@ -159,6 +193,9 @@ def antithetic_statistics(rows: list[dict], k: int, noise_free_k1: float) -> dic
         "k1_correlation_of_the_pair": float(np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1]),
         "k1_noise_free_error_percent": float(noise_free_k1),
         "k1_noise_own_bias_percent": float(means.mean() - noise_free_k1),
+        "k1_predicted_percent": predicted_k1,
+        "k1_measured_minus_predicted_percent": (None if predicted_k1 is None
+                                                else float(means.mean() - predicted_k1)),
     }
 
 
@@ -185,7 +222,9 @@ def summarise(rows: list[dict], bias: dict) -> dict:
         summary[name] = {"runs": len(group),
                          "cameras": [camera_statistics(group, k, noise_free_k1[k]) for k in range(2)],
                          **_reconstruction(group)}
-    antithetic = [antithetic_statistics(rows, k, noise_free_k1[k]) for k in range(2)]
+    predicted = ([e["k1"] for e in bias["held_weighted_ratio_bias"]]
+                 if "held_weighted_ratio_bias" in bias else [None, None])
+    antithetic = [antithetic_statistics(rows, k, noise_free_k1[k], predicted[k]) for k in range(2)]
     summary["antithetic"] = None if antithetic[0] is None else antithetic
     return summary
 
@@ -253,18 +292,28 @@ def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], com
         lines += ["", "Antithetic pairs (each seed and its negated twin; the pair's mean cancels "
                   "what is linear in the noise):", "",
                   "| Camera | pairs | k1 pair-mean error ± s.e. % | pair-mean spread % | half-difference "
-                  "spread % | correlation in a pair | noise-free % | noise's own bias ± s.e. % |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "spread % | correlation in a pair | noise-free % | noise's own bias ± s.e. % "
+                  "| predicted (weighted, + eq. 6.15 2nd order) % | measured − predicted % |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for a in summary["antithetic"]:
+            predicted = a.get("k1_predicted_percent")
             lines.append(
                 f"| {a['camera']} | {a['pairs']} | {a['k1_pair_mean_error_percent']:+.3f} ± "
                 f"{a['k1_pair_mean_error_standard_error_percent']:.3f} | {a['k1_pair_mean_spread_percent']:.3f} "
                 f"| {a['k1_half_difference_spread_percent']:.2f} | {a['k1_correlation_of_the_pair']:+.3f} "
                 f"| {a['k1_noise_free_error_percent']:+.3f} | {a['k1_noise_own_bias_percent']:+.3f} ± "
-                f"{a['k1_pair_mean_error_standard_error_percent']:.3f} |")
+                f"{a['k1_pair_mean_error_standard_error_percent']:.3f} | "
+                + ("–" if predicted is None else f"{predicted:+.3f}") + " | "
+                + ("–" if predicted is None else f"{a['k1_measured_minus_predicted_percent']:+.3f}") + " |")
     lines += ["", "Without noise (k1 error %, camera 1 / 2): "]
     for label, key in (("default light model minus its noise and A/D, k2 held at 0", "held"),
-                       ("same, k2 fitted", "fitted")):
+                       ("same, k2 fitted", "fitted"),
+                       ("held at 0, the default design's cycles, the points weighted as the noisy "
+                        "runs weight them (the predicted covariances)", "held_weighted"),
+                       ("same, each cycle's point with eq. 6.15's second-order mean in the sum "
+                        "noise added", "held_weighted_ratio_bias")):
+        if key not in bias:
+            continue
         lines.append(f"- {label}: " + "; ".join(
             " ".join(f"{name} {e[name]:+.3f}" for name in IKP_PARAMETERS if name != "k2"
                      or key == "fitted") for e in bias[key]))
@@ -290,7 +339,9 @@ def noise_free_runs(directory: Path) -> tuple[dict, list[dict]]:
                                     repeats=1, progress=False)
     ideal = [{n: p["relative_error_percent"] for n, p in cam["intrinsics"].items()}
              for cam in ideal_summary["cameras"]]
-    bias = {"held": deterministic_bias(False), "fitted": deterministic_bias(True)}
+    bias = {"held": deterministic_bias(False), "fitted": deterministic_bias(True),
+            "held_weighted": deterministic_bias(False, weighted=True),
+            "held_weighted_ratio_bias": deterministic_bias(False, weighted=True, ratio_bias=True)}
     return bias, ideal
 
 

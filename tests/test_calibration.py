@@ -33,15 +33,17 @@ from optiguide.camera.calibration import (
     run_intrinsic_calibration,
     solve_camera_pose,
 )
-from optiguide.camera.calibration_plan import noise_free
+from optiguide.camera.calibration_plan import compensation_bias_per_cycle, noise_free, settled_samples
 from optiguide.camera.optics import TABLE_6_1, project
-from optiguide.camera.psd import PsdConfig
+from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
     SEED_RECONSTRUCTION_MM,
+    NegatedNormals,
     camera_model,
     default_designs,
+    noise_generator,
     render_calibration_report,
     run_calibration,
 )
@@ -277,3 +279,45 @@ def test_aiming_and_flipping_cancel_reflection_and_afterglow():
     assert pull[False] > 1.5 and pull[True] < 0.3, f"afterglow pull [µm] without/with flip: {pull}"
     # aimed_rotation puts E's z along the requested direction.
     np.testing.assert_allclose(aimed_rotation([0.0, 0.0, -2.0])[:, 2], [0.0, 0.0, -1.0], atol=1e-15)
+
+
+def test_compensation_bias_matches_monte_carlo():
+    """Eq. 6.15 divides by the noisy S_i - S_0: its mean is off by the second-order term
+    calibration_plan.compensation_bias_per_cycle (the k1 bias the noise adds of its own,
+    docs/calibration.md). Monte Carlo of the compensation with the sum noise of a slot's
+    mean, in antithetic pairs (the first-order part cancels exactly)."""
+    loop, _ = camera_model(None, "default")
+    config = calibration_camera(loop)
+    half = config.psd.active_length / 2.0
+    to_volts = FULL_SCALE_VOLTS / half
+    slot_means = np.zeros((2, 5, 3))
+    # A weak diode far out on the chip (D = 2 V) over a 1 V background near the centre.
+    slot_means[:, :4] = [6e-3 * to_volts, -4e-3 * to_volts, 3.0]
+    slot_means[:, 4] = [0.5e-3 * to_volts, 0.2e-3 * to_volts, 1.0]
+    predicted = compensation_bias_per_cycle(slot_means, config)[0, 0]
+    sigma = np.sqrt((config.disturbances.noise_sum**2
+                     + (2 * FULL_SCALE_VOLTS / 2.0**config.psd.adc_bits)**2 / 12) / settled_samples(config))
+    rng = np.random.default_rng(5)
+    lit, pause = slot_means[0, 0], slot_means[0, 4]
+    x_i, y_i = volts_to_chip(lit[0], lit[1], config.psd)
+    x_0, y_0 = volts_to_chip(pause[0], pause[1], config.psd)
+    exact = np.array(background_compensation(x_i, y_i, lit[2], x_0, y_0, pause[2], 0.0)[:2])
+    z = rng.standard_normal((2, 400_000))
+    means = []
+    for sign in (1.0, -1.0):
+        x, y, _ = background_compensation(x_i, y_i, lit[2] + sign * sigma * z[0], x_0, y_0,
+                                          pause[2] + sign * sigma * z[1], 0.0)
+        means.append([x.mean(), y.mean()])
+    measured = np.mean(means, axis=0) - exact
+    np.testing.assert_allclose(measured, predicted, rtol=0.03,
+                               err_msg="eq. 6.15's second-order mean [m]: Monte Carlo vs formula")
+    # Outward from the background's centroid.
+    assert np.dot(predicted, exact - [x_0, y_0]) > 0
+
+
+def test_negated_noise_is_the_seeds_antithetic_twin():
+    draws = NegatedNormals(np.random.default_rng(4)).standard_normal((3, 2, 3))
+    np.testing.assert_array_equal(draws, -np.random.default_rng(4).standard_normal((3, 2, 3)))
+    assert isinstance(noise_generator(4, 1), np.random.Generator)
+    with pytest.raises(ValueError, match="noise_sign"):
+        noise_generator(4, 0)

@@ -86,6 +86,33 @@ def chip_covariance_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig
     return covariance
 
 
+def compensation_bias_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig) -> np.ndarray:
+    """Mean [m] (2, 4, 2) that eq. 6.15's division adds to each camera's and diode's
+    compensated chip point of one cycle, from the cycle's noise-free slot means (2, 5, 3)
+    [V]: to second order in the sum noise, x = (S_i x_i - S_0 x_0) / D has
+    d2x/dS_i2 = -2 (x_i - x) / D^2 and d2x/dS_0^2 = 2 (x - x_0) / D^2, so
+
+        E x - x = sigma_S^2 ((x - x_0) - (x_i - x)) / D^2
+
+    with sigma_S^2 the variance of a slot's mean sum (the settled samples' noise and A/D
+    step); outward from the background's centroid, and not reduced by averaging cycles
+    (each cycle is compensated, then the cycles are averaged). nan where the diode is not
+    seen."""
+    half = config.psd.active_length / 2.0
+    n = settled_samples(config)
+    bits = config.psd.adc_bits
+    step = 2.0 * FULL_SCALE_VOLTS / 2.0**bits if bits > 0 else 0.0
+    sum_variance = (config.disturbances.noise_sum**2 + step**2 / 12.0) / n
+    lit, pause = slot_means[:, :NUM_DIODES], slot_means[:, PAUSE_SLOT, None]
+    to_chip = half / FULL_SCALE_VOLTS
+    p_i, S_i = lit[..., :2] * to_chip, lit[..., 2]
+    p_0, S_0 = pause[..., :2] * to_chip, pause[..., 2]
+    D = S_i - S_0
+    D = np.where(D >= config.minimum_signal, D, np.nan)
+    p = (S_i[..., None] * p_i - S_0[..., None] * p_0) / D[..., None]
+    return sum_variance * ((p - p_0) - (p_i - p)) / D[..., None] ** 2
+
+
 def residual_covariance(theta, chip, chip_covariance, jacobian) -> np.ndarray:
     """Covariance (n, 2, 2) of the IKP residuals (eq. 6.44) of chip points (n, 2) with
     covariance (n, 2, 2): G C G^T with G = d r / d chip = -(d r / d c), read off the
