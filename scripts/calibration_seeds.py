@@ -199,6 +199,33 @@ def antithetic_statistics(rows: list[dict], k: int, noise_free_k1: float,
     }
 
 
+def block_statistics(plain: list[dict], size: int = 20) -> list[dict]:
+    """The issue's must-show per block of ``size`` consecutive seeds (as drawn, complete
+    blocks 0..19, 20..39, ...): per camera k1 within 2 sigma (of size) and its mean error,
+    f/c/t all within 1.2 %, and the 3-D check within the seed's."""
+    by_seed = {row["seed"]: row for row in plain}
+    blocks = []
+    for first in range(0, max(by_seed, default=-1) + 1, size):
+        rows = [by_seed.get(s) for s in range(first, first + size)]
+        if any(row is None for row in rows):
+            continue
+        block = {"first_seed": first, "cameras": []}
+        for k in range(2):
+            cams = [row["cameras"][k] for row in rows]
+            block["cameras"].append({
+                "k1_within_2_sigma": int(sum(c["k1_within_2_sigma"] for c in cams)),
+                "k1_mean_error_percent": float(np.mean([c["relative_error_percent"]["k1"] for c in cams])),
+                "f_c_t_within_1.2_percent": int(sum(all(abs(c["relative_error_percent"][n])
+                                                        <= SEED_REPEATABILITY_PERCENT for n in JUDGED)
+                                                    for c in cams)),
+                "worst_f_c_t": max(JUDGED, key=lambda n: max(abs(c["relative_error_percent"][n]) for c in cams)),
+                "worst_f_c_t_percent": float(max(abs(c["relative_error_percent"][n]) for c in cams for n in JUDGED)),
+            })
+        block["reconstruction_pass_count"] = int(sum(all(row["reconstruction_pass"]) for row in rows))
+        blocks.append(block)
+    return blocks
+
+
 def _reconstruction(rows: list[dict]) -> dict:
     reconstruction = np.array([row["reconstruction_max_mm"] for row in rows])
     return {"reconstruction_max_mm": reconstruction.max(axis=0).tolist(),
@@ -224,6 +251,7 @@ def summarise(rows: list[dict], bias: dict) -> dict:
                          **_reconstruction(group)}
     predicted = ([e["k1"] for e in bias["held_weighted_ratio_bias"]]
                  if "held_weighted_ratio_bias" in bias else [None, None])
+    summary["blocks_of_20"] = block_statistics(plain)
     antithetic = [antithetic_statistics(rows, k, noise_free_k1[k], predicted[k]) for k in range(2)]
     summary["antithetic"] = None if antithetic[0] is None else antithetic
     return summary
@@ -288,6 +316,23 @@ def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], com
         lines += ["", f"3-D reconstruction, max |error| over all {group['runs']} runs: {rec[0]:.3f} / "
                   f"{rec[1]:.3f} / {rec[2]:.3f} mm; within the seed's in "
                   f"{group['reconstruction_pass_count']} of {group['runs']}."]
+    blocks = summary.get("blocks_of_20") or []
+    if blocks:
+        lines += ["", "The must-show per block of 20 seeds (as drawn), camera 1 / 2:", "",
+                  "| seeds | k1 within 2σ (of 20) | k1 mean error % | f/c/t all within 1.2 % (of 20) "
+                  "| worst of f/c/t % | 3-D within the seed's (of 20) |", "|---|---|---|---|---|---|"]
+        for b in blocks:
+            c = b["cameras"]
+            lines.append(
+                f"| {b['first_seed']}..{b['first_seed'] + 19} | "
+                + " / ".join(str(x["k1_within_2_sigma"]) for x in c) + " | "
+                + " / ".join(f"{x['k1_mean_error_percent']:+.2f}" for x in c) + " | "
+                + " / ".join(str(x["f_c_t_within_1.2_percent"]) for x in c) + " | "
+                + " / ".join(f"{x['worst_f_c_t_percent']:.3f} ({x['worst_f_c_t']})" for x in c)
+                + f" | {b['reconstruction_pass_count']} |")
+        good = [sum(b["cameras"][k]["k1_within_2_sigma"] >= 19 for b in blocks) for k in range(2)]
+        lines += ["", f"Blocks with k1 within 2σ on ≥ 19 of 20: {good[0]} / {good[1]} of {len(blocks)} "
+                  "(camera 1 / 2)."]
     if summary["antithetic"] is not None:
         lines += ["", "Antithetic pairs (each seed and its negated twin; the pair's mean cancels "
                   "what is linear in the noise):", "",
