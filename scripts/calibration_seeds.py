@@ -497,6 +497,8 @@ def main() -> None:
 
         if arguments.combine:
             rows, commands, repeated = merge_rows(arguments.combine)
+            commands.append("python scripts/calibration_seeds.py --combine " + " ".join(arguments.combine)
+                            + (f" --name {arguments.name}" if arguments.name != "calibration_seeds" else ""))
             print(f"combined {len(rows)} runs from {len(arguments.combine)} files "
                   f"({repeated} found twice, identical)")
             summary = write(rows, commands, {"combined_from": arguments.combine,
@@ -504,7 +506,8 @@ def main() -> None:
         else:
             command = (f"python scripts/calibration_seeds.py --seeds {arguments.seeds}"
                        + (f" --first-seed {arguments.first_seed}" if arguments.first_seed else "")
-                       + (" --antithetic" if arguments.antithetic else ""))
+                       + (" --antithetic" if arguments.antithetic else "")
+                       + (f" --name {arguments.name}" if arguments.name != "calibration_seeds" else ""))
             commands = [command]
             seeds = range(arguments.first_seed, arguments.first_seed + arguments.seeds)
             rows = seed_table(seeds, Path(directory), (1, -1) if arguments.antithetic else (1,),
