@@ -437,3 +437,22 @@ def test_the_estimators_colour_update_is_update_cycle_bit_for_bit():
         counts += (step.accepted, step.gated, step.invalid)
         np.testing.assert_array_equal(estimator.GetOutputPort("diode_counts").Eval(context), counts)
     assert reacquired >= 10, "whole samples gated out (re-acquisition)"
+
+
+def test_the_summarys_pose_noise_is_the_colour_cameras_own_per_sample():
+    """The pose noise a run's summary reports for the colour camera is its own, per A/D
+    sample (background estimate included), not the time-multiplexed camera's per cycle:
+    about 3.5x noisier per position axis (one sample against a 20 ms slot average), and
+    zero without noise."""
+    from optiguide.analysis.camera_noise import camera_pose_noise, colour_pose_noise
+    from optiguide.camera.stereo_camera import Disturbances
+
+    config, X_BE, X_BO = colour_config()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    time_config = dataclasses.replace(config, multiplexing="time")
+    colour, per_cycle = camera_pose_noise(config, X_OE), camera_pose_noise(time_config, X_OE)
+    np.testing.assert_array_equal(colour, colour_pose_noise(config, X_OE))
+    ratio = colour[:3] / per_cycle[:3]
+    assert np.all((ratio > 2.0) & (ratio < 6.0)), ratio
+    quiet, _, _ = colour_config(Disturbances.none())
+    np.testing.assert_array_equal(camera_pose_noise(quiet, X_OE), np.zeros(6))

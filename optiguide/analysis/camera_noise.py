@@ -1,12 +1,23 @@
-"""The camera's own noise on the pose it delivers, per camera cycle: what excites the
-loop when the object rests (the verdict's rule 6 compares the oscillation at rest with
-what this noise can drive through the loop's identified dynamics)."""
+"""The camera's own noise on the pose it delivers, per camera cycle (time multiplexing)
+or per A/D sample (colour): what excites the loop when the object rests (the verdict's
+rule 6 compares the oscillation at rest with what this noise can drive through the
+loop's identified dynamics)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from optiguide.camera.stereo_camera import NUM_CAMERAS, NUM_SLOTS, accumulate_samples, process_cycle
+from optiguide.camera.stereo_camera import (
+    NUM_CAMERAS,
+    NUM_DIODES,
+    NUM_SLOTS,
+    accumulate_samples,
+    background_estimate,
+    colour_sample,
+    measures_background,
+    process_colour_sample,
+    process_cycle,
+)
 from optiguide.kinematics import pose_difference, pose_vector
 
 # Cycles of the estimate (20 s of camera): the standard deviation to ~5 %.
@@ -16,7 +27,10 @@ NOISE_CYCLES = 200
 def camera_pose_noise(config, X_OE: np.ndarray, cycles: int = NOISE_CYCLES, seed: int = 12345) -> np.ndarray:
     """Standard deviation (6) of the camera's per-cycle X_OE about its noise-free value,
     the EE still at X_OE: x, y, z in mm and alpha, beta, gamma in deg (the tracking
-    error's units). Zero for a noise-free camera."""
+    error's units). Zero for a noise-free camera. For the colour camera
+    (``config.colour``) per lit A/D sample instead: :func:`colour_pose_noise`."""
+    if getattr(config, "colour", False):
+        return colour_pose_noise(config, X_OE, samples=cycles, seed=seed)
     X_OE = np.asarray(X_OE, dtype=float)
     per_cycle = config.samples_per_cycle
     poses = np.repeat(X_OE[None], per_cycle, axis=0)
@@ -34,6 +48,44 @@ def camera_pose_noise(config, X_OE: np.ndarray, cycles: int = NOISE_CYCLES, seed
     errors = []
     for cycle in range(1, cycles + 1):
         seen = estimate(cycle, rng.standard_normal((per_cycle, NUM_CAMERAS, 3)))
+        if seen is not None:
+            errors.append(pose_difference(seen, reference))
+    errors = np.array(errors)
+    scale = np.r_[np.full(3, 1e3), np.full(3, 180.0 / np.pi)]
+    return errors.std(axis=0) * scale
+
+
+def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, seed: int = 12345) -> np.ndarray:
+    """Standard deviation (6; mm and deg) of the colour camera's per-sample X_OE about its
+    noise-free value, the EE still at X_OE: each of ``samples`` lit samples compensated
+    against its own background estimate from ``config.background_samples`` noisy dark
+    samples (as the camera forms it), so that the background estimate's share of the
+    noise is in it."""
+    X_OE = np.asarray(X_OE, dtype=float)
+    per_cycle = config.samples_per_cycle
+    dark = [i for i in range(per_cycle) if measures_background(i, config)]
+    lit = config.dark_samples  # the first lit sample of a cycle
+
+    def background(cycle: int, rng) -> np.ndarray:
+        draws = []
+        for k in range(config.background_samples):
+            index = (cycle * config.background_samples + k) // len(dark) * per_cycle + dark[k % len(dark)]
+            noise = np.zeros((NUM_CAMERAS, NUM_DIODES, 3)) if rng is None else rng.standard_normal(
+                (NUM_CAMERAS, NUM_DIODES, 3))
+            draws.append(colour_sample(index, X_OE, config, noise))
+        return background_estimate(np.array(draws))
+
+    def estimate(index: int, noise, reference_background) -> np.ndarray | None:
+        result = process_colour_sample(colour_sample(index, X_OE, config, noise), reference_background, config)
+        return None if not result.valid else pose_vector(result.X_OE)
+
+    reference = estimate(per_cycle + lit, np.zeros((NUM_CAMERAS, NUM_DIODES, 3)), background(0, None))
+    if reference is None:
+        raise ValueError("the camera does not see the diodes at this pose: no noise level")
+    rng = np.random.default_rng(seed)
+    errors = []
+    for n in range(1, samples + 1):
+        seen = estimate(n * per_cycle + lit, rng.standard_normal((NUM_CAMERAS, NUM_DIODES, 3)), background(n, rng))
         if seen is not None:
             errors.append(pose_difference(seen, reference))
     errors = np.array(errors)

@@ -123,7 +123,9 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     summary["camera_noisy"] = noisy
     # What excites the loop at rest: the camera's own per-cycle pose noise at the set pose.
     camera_config = control.systems["stereo_camera"].config
-    summary["camera_pose_noise_per_cycle"] = dict(zip(
+    # (Colour camera: per A/D sample, the pose it gives every millisecond.)
+    noise_key = "camera_pose_noise_per_sample" if camera_config.colour else "camera_pose_noise_per_cycle"
+    summary[noise_key] = dict(zip(
         ("x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"),
         camera_pose_noise(camera_config, control.station.cell.X_OE_desired).round(4).tolist()))
     if isinstance(twin, dict):
