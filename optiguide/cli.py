@@ -90,7 +90,10 @@ def _simulate(arguments) -> int:
           f"{summary['stability']['reason']}")
     print(f"  simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "
           f"(real-time factor {summary['real_time_factor']:.2f})")
-    print(f"  camera cycles {summary['camera_cycles']} (invalid {summary['invalid_camera_cycles']}), "
+    # The colour camera's frames are its 1 ms A/D samples (dark ones and TG1's approach
+    # among the invalid), the time-multiplexed camera's its 100 ms cycles.
+    frames = "camera samples" if summary.get("camera_multiplexing") == "colour" else "camera cycles"
+    print(f"  {frames} {summary['camera_cycles']} (invalid {summary['invalid_camera_cycles']}), "
           f"corrections applied {summary['corrections_applied']}, IK max iterations "
           f"{summary['ik_max_iterations']}, not converged {summary['ik_not_converged_cycles']}")
     print(f"  {'tracking error':14s} {'max mm':>9s} {'rms mm':>9s} {'max deg':>9s} {'rms deg':>9s}")
