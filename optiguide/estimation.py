@@ -237,11 +237,18 @@ def update_simultaneous_packed(x: np.ndarray, t: float, p_OL, p_BL, covariances_
     """:func:`update_simultaneous` in place on a packed state ``x`` (STATE_SIZE,
     contiguous float64, as :meth:`ObjectMotionState.pack`; the compiled kernel works on
     views of it: no unpacking, no copies, the same numbers). Returns the counts
-    (accepted, gated, invalid); ``x`` is left as it was when the sample is not used."""
+    (accepted, gated, invalid); ``x`` is left as it was when the sample is not used:
+    too old, or no diode in it usable (a dark sample, the diodes out of view). As
+    :func:`update_measurements` skips such rows, the estimate's time then stays that of
+    the last sample that had a diode, which is what tells the feed-forward target how
+    stale the estimate is (``feedforward_target``'s ``max_extrapolation``; the constant-
+    velocity prediction over the gap is the same as over its single milliseconds)."""
     p_OL = np.ascontiguousarray(p_OL, dtype=float)
     p_BL = np.ascontiguousarray(p_BL, dtype=float)
     time = float(x[0])
     if not math.isfinite(t) or t < time - 1e-12:
+        return 0, 0, len(p_OL)
+    if not np.any(np.isfinite(p_OL).all(axis=1) & np.isfinite(p_BL).all(axis=1)):
         return 0, 0, len(p_OL)
     counts = np.zeros(3, dtype=np.int64)
     _simultaneous_update(max(float(t) - time, 0.0), config.acceleration_noise,

@@ -38,3 +38,25 @@ def test_stale_estimate_holds_the_target_at_the_horizon():
     # Without the bound the same stale estimate runs on (what the bound prevents).
     unbounded, _ = feedforward_target(_motion(), 10.0, 0.02, X_OE, P_hold)
     assert unbounded[1] > 1.0
+
+
+def test_colour_samples_without_a_usable_diode_do_not_renew_the_estimate():
+    """The colour camera's per-sample update leaves the estimate (and its time) alone for
+    a sample in which no diode is usable (dark, or out of view), as the time-multiplexed
+    path skips such slots: so a blind estimate ages, and the target's bound on
+    extrapolation holds it. (Before, such samples renewed the time every millisecond and
+    a blind estimate was driven on without end.)"""
+    from optiguide.estimation import update_simultaneous
+
+    state = _motion(time=1.0)
+    blind = np.full((4, 3), np.nan)
+    covariances = np.repeat((1e-4**2 * np.eye(3))[None], 4, axis=0)
+    for k in range(1, 1001):  # one second of samples without a usable diode
+        state, counts = update_simultaneous(state, 1.0 + 0.001 * k, blind, blind, covariances,
+                                            ObjectMotionFilterConfig())
+        assert (counts.accepted, counts.gated, counts.invalid) == (0, 0, 4)
+    assert state.time == 1.0
+    np.testing.assert_array_equal(state.p, np.zeros(3))
+    held, rate = feedforward_target(state, 2.0, 0.02, X_OE, pose_vector(X_OE), max_extrapolation=0.2)
+    np.testing.assert_allclose(held[:3], V * 0.2, atol=1e-12)
+    np.testing.assert_array_equal(rate, np.zeros(6))
