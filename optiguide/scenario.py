@@ -170,12 +170,17 @@ class FeedforwardConfig:
     max_jerk: float = 50.0
     # The largest acceleration the object may have [m/s^2, rad/s^2]: TG2 closes in on
     # the target no faster than it could still stop relative to it if the object braked
-    # that hard (trajectory.online_step). **Decision** (2026-12-16): 1.0 m/s^2 (above
-    # the scenarios' slides, 0.5-0.8). fast_short, default noise, camera seeds 0-3:
-    # stable 4 of 4, loop-on max 81 / 56 / 54 / 57 mm; with 0: 2 of 4, 97 / 106 / 98 /
-    # 108 mm (the verdict's divergence bound is 100 mm). Why it helps there is not
-    # established: a synthetic target braking behind a one-cycle-late rate overshoots
-    # *more* with it (37 against 23 mm), so it is not simply "room to stop".
+    # that hard (trajectory.online_step: the braking curves of A - a_object, at least
+    # A / 10). **Decision** (2026-12-16): 1.0 m/s^2. What it does on these scenarios:
+    # TG2's A is the arm's (0.54 m/s^2 on fast_long, 0.91 on fast_short), below 1.0, so
+    # the floor applies: the braking curves of A / 10 (any value above ~0.83 gives the
+    # same runs; found in review). Measured: fast_short, default noise, camera seeds
+    # 0-3: stable 4 of 4, loop-on max 81 / 56 / 54 / 57 mm; with 0: 2 of 4, 97 / 106 /
+    # 98 / 108 mm (the verdict's divergence bound is 100 mm). Its cost: the brake
+    # decision at 0.09 A and the brake at A make TG2 switch between braking and
+    # following (29 sign changes of its acceleration against 8 on a 50 mm catch-up, and
+    # 1.90 against 1.15 s to within 1 mm). Why it helps fast_short is not established:
+    # a synthetic target braking behind a one-cycle-late rate overshoots *more* with it.
     object_max_acceleration: float = 1.0
     object_max_angular_acceleration: float = 0.0
     max_angular_velocity: float = 0.5
