@@ -383,8 +383,10 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     ``simultaneous``: the frame is one colour sample, its diodes all seen at
     ``times[0]`` (:func:`update_simultaneous`); a "cycle" is then one sample, and
     re-acquisition follows ``REACQUIRE_AFTER_GATED_CYCLES`` samples in a row rejected
-    entirely (with the estimate right, the chance of one is below 1e-16: the gate passes
-    each diode with 1 - 1e-4)."""
+    entirely. With the estimate right the gate passes each diode with 1 - 1e-4, so a
+    sample with all four diodes seen is rejected entirely with a chance of 1e-16, but
+    one with a single diode seen with 1e-4 (a reset about every 10 s at 1 kHz while only
+    one diode is in view; found in review, not changed)."""
     def update(start):
         if simultaneous:
             return update_simultaneous(start, float(np.asarray(times, dtype=float)[0]), p_OL, p_BL,

@@ -535,7 +535,7 @@ class ObjectMotionEstimator(LeafSystem):
         """The colour camera's sample (every millisecond): what :meth:`_update` does with
         ``update_cycle(..., simultaneous=True)``, on the packed state in place and with
         the FK kernel on preallocated arrays, the same numbers with fewer Python calls
-        (tests/test_control.py compares the two)."""
+        (tests/test_colour_camera.py compares the two)."""
         camera = self._camera
         # The EE at the sample's instant: the record's newest joints (control_law.
         # end_effector_poses, by the controller's kinematics).
