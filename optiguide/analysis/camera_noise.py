@@ -67,9 +67,13 @@ def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, see
     lit = config.dark_samples  # the first lit sample of a cycle
 
     def background(cycle: int, rng) -> np.ndarray:
+        # The settled dark samples of the cycles up to and including ``cycle`` (the lit
+        # sample comes after its own cycle's dark interval), newest last, as the camera's
+        # window holds them.
         draws = []
+        cycles_back = -(-config.background_samples // len(dark))
         for k in range(config.background_samples):
-            index = (cycle * config.background_samples + k) // len(dark) * per_cycle + dark[k % len(dark)]
+            index = (cycle - cycles_back + 1 + k // len(dark)) * per_cycle + dark[k % len(dark)]
             noise = np.zeros((NUM_CAMERAS, NUM_DIODES, 3)) if rng is None else rng.standard_normal(
                 (NUM_CAMERAS, NUM_DIODES, 3))
             draws.append(colour_sample(index, X_OE, config, noise))
@@ -79,12 +83,13 @@ def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, see
         result = process_colour_sample(colour_sample(index, X_OE, config, noise), reference_background, config)
         return None if not result.valid else pose_vector(result.X_OE)
 
-    reference = estimate(per_cycle + lit, np.zeros((NUM_CAMERAS, NUM_DIODES, 3)), background(0, None))
+    first = -(-config.background_samples // len(dark))  # the first cycle with a full window behind it
+    reference = estimate(first * per_cycle + lit, np.zeros((NUM_CAMERAS, NUM_DIODES, 3)), background(first, None))
     if reference is None:
         raise ValueError("the camera does not see the diodes at this pose: no noise level")
     rng = np.random.default_rng(seed)
     errors = []
-    for n in range(1, samples + 1):
+    for n in range(first, first + samples):
         seen = estimate(n * per_cycle + lit, rng.standard_normal((NUM_CAMERAS, NUM_DIODES, 3)), background(n, rng))
         if seen is not None:
             errors.append(pose_difference(seen, reference))
