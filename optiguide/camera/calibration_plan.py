@@ -63,6 +63,21 @@ def settled_samples(config: StereoCameraConfig) -> int:
     return config.samples_per_slot - config.first_settled_sample
 
 
+def _compensation(slot_means: np.ndarray, config: StereoCameraConfig):
+    """Eq. 6.15 on a cycle's slot means (2, 5, 3) [V]: the lit slots' chip points p_i
+    [m] and sums S_i, the pause slot's p_0 and S_0, the signal D = S_i - S_0 (nan below
+    the camera's minimum_signal) and the compensated point p = (S_i p_i - S_0 p_0) / D."""
+    half = config.psd.active_length / 2.0
+    lit, pause = slot_means[:, :NUM_DIODES], slot_means[:, PAUSE_SLOT, None]
+    to_chip = half / FULL_SCALE_VOLTS
+    p_i, S_i = lit[..., :2] * to_chip, lit[..., 2]
+    p_0, S_0 = pause[..., :2] * to_chip, pause[..., 2]
+    D = S_i - S_0
+    D = np.where(D >= config.minimum_signal, D, np.nan)
+    p = (S_i[..., None] * p_i - S_0[..., None] * p_0) / D[..., None]
+    return p_i, S_i, p_0, S_0, D, p
+
+
 def chip_covariance_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig) -> np.ndarray:
     """Covariance [m^2] (2, 4, 2, 2) of each camera's and diode's background-compensated
     chip point from one cycle, predicted from the cycle's noise-free slot means (2, 5, 3)
@@ -72,13 +87,7 @@ def chip_covariance_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig
     n = settled_samples(config)
     sigma_c = config.disturbances.noise_xy / FULL_SCALE_VOLTS * half / np.sqrt(n)
     sigma_S = config.disturbances.noise_sum / np.sqrt(n)
-    lit, pause = slot_means[:, :NUM_DIODES], slot_means[:, PAUSE_SLOT, None]
-    to_chip = half / FULL_SCALE_VOLTS
-    p_i, S_i = lit[..., :2] * to_chip, lit[..., 2]
-    p_0, S_0 = pause[..., :2] * to_chip, pause[..., 2]
-    D = S_i - S_0
-    D = np.where(D >= config.minimum_signal, D, np.nan)
-    p = (S_i[..., None] * p_i - S_0[..., None] * p_0) / D[..., None]
+    p_i, S_i, p_0, S_0, D, p = _compensation(slot_means, config)
     a, b = p_i - p, p - p_0  # d p / d S_i = a / D, d p / d S_0 = b / D
     covariance = sigma_S**2 * (np.einsum("...i,...j->...ij", a, a)
                                + np.einsum("...i,...j->...ij", b, b)) / D[..., None, None] ** 2
@@ -98,18 +107,11 @@ def compensation_bias_per_cycle(slot_means: np.ndarray, config: StereoCameraConf
     step); outward from the background's centroid, and not reduced by averaging cycles
     (each cycle is compensated, then the cycles are averaged). nan where the diode is not
     seen."""
-    half = config.psd.active_length / 2.0
     n = settled_samples(config)
     bits = config.psd.adc_bits
     step = 2.0 * FULL_SCALE_VOLTS / 2.0**bits if bits > 0 else 0.0
     sum_variance = (config.disturbances.noise_sum**2 + step**2 / 12.0) / n
-    lit, pause = slot_means[:, :NUM_DIODES], slot_means[:, PAUSE_SLOT, None]
-    to_chip = half / FULL_SCALE_VOLTS
-    p_i, S_i = lit[..., :2] * to_chip, lit[..., 2]
-    p_0, S_0 = pause[..., :2] * to_chip, pause[..., 2]
-    D = S_i - S_0
-    D = np.where(D >= config.minimum_signal, D, np.nan)
-    p = (S_i[..., None] * p_i - S_0[..., None] * p_0) / D[..., None]
+    p_i, _, p_0, _, D, p = _compensation(slot_means, config)
     return sum_variance * ((p - p_0) - (p_i - p)) / D[..., None] ** 2
 
 
