@@ -343,12 +343,15 @@ def _readout(total, moment_x, moment_y, noise_x, noise_y, noise_s, parameters, o
 
 @dataclass
 class CycleResult:
-    """What one camera cycle delivers (SPEC §5.2, §8 step 1)."""
+    """What one camera frame delivers (SPEC §5.2, §8 step 1): a time-multiplexed cycle
+    (:func:`process_cycle`) or one colour A/D sample (:func:`process_colour_sample`)."""
 
-    # X_OE estimated from the diodes (4x4), or None when the cycle is invalid.
+    # X_OE estimated from the diodes (4x4), or None when the frame is invalid (colour:
+    # also when not asked for).
     X_OE: np.ndarray | None
     valid: bool
-    # Per camera and slot: the mean (X, Y, S) [V] of the settled samples (2, 5, 3).
+    # Time multiplexing: per camera and slot, the mean (X, Y, S) [V] of the settled
+    # samples (2, 5, 3). Colour: per camera and channel, the sample's (X, Y, S) (2, 4, 3).
     raw: np.ndarray
     # Per camera and diode: background-corrected chip point [m] (2, 4, 2), nan if invalid.
     corrected: np.ndarray
@@ -534,25 +537,6 @@ def _colour_sample_into(t, within_cycle, dark_samples, X_OE, X_OK, intrinsics, p
                      out[k, i])
 
 
-@dataclass
-class ColourSampleResult:
-    """What one A/D sample of the colour camera delivers."""
-
-    # X_OE estimated from the diodes (4x4; None when invalid, or when not asked for).
-    X_OE: np.ndarray | None
-    valid: bool
-    # Per camera and channel: the sample's (X, Y, S) [V] (2, 4, 3).
-    raw: np.ndarray
-    # Per camera and channel: the background-corrected chip point [m] (2, 4, 2), nan if
-    # invalid.
-    corrected: np.ndarray
-    # Per camera and channel: seen well enough (S_i - S_0 >= minimum) (2, 4).
-    diode_valid: np.ndarray
-    # Diode positions in O triangulated from both cameras (4, 3), nan if not seen by both.
-    p_OL: np.ndarray
-    reason: str = ""
-
-
 def seen_enough(seen: np.ndarray, config: "StereoCameraConfig") -> bool:
     """Whether the diodes seen by both cameras (4 flags) give a pose with the configured
     estimator (linear: all four; svd: three)."""
@@ -571,7 +555,7 @@ def pose_from_points(p_OL: np.ndarray, config: "StereoCameraConfig") -> np.ndarr
 
 
 def process_colour_sample(values: np.ndarray, background: np.ndarray | None, config: "StereoCameraConfig",
-                          dark: bool = False, with_pose: bool = True) -> ColourSampleResult:
+                          dark: bool = False, with_pose: bool = True) -> CycleResult:
     """Background compensation (eq. 6.15, against the background estimate ``background``
     (2, 4, 3): the mean (X, Y, S) of recent dark samples per camera and channel; None
     before the first), stereo triangulation (eq. 6.63-6.65) of each channel's diode, and
@@ -579,7 +563,7 @@ def process_colour_sample(values: np.ndarray, background: np.ndarray | None, con
     A dark sample, or one without a background estimate, is invalid."""
     if dark or background is None:
         reason = "a dark sample (the diodes are off)" if dark else "no background estimate yet"
-        return ColourSampleResult(None, False, values, np.full((NUM_CAMERAS, NUM_DIODES, 2), np.nan),
+        return CycleResult(None, False, values, np.full((NUM_CAMERAS, NUM_DIODES, 2), np.nan),
                                   np.zeros((NUM_CAMERAS, NUM_DIODES), dtype=bool), np.full((NUM_DIODES, 3), np.nan),
                                   reason)
     corrected = np.empty((NUM_CAMERAS, NUM_DIODES, 2))
@@ -588,10 +572,10 @@ def process_colour_sample(values: np.ndarray, background: np.ndarray | None, con
     seen = colour_points_into(values, background, config, corrected, diode_valid, p_OL)
     if not seen_enough(seen, config):
         missing = [i + 1 for i in range(NUM_DIODES) if not seen[i]]
-        return ColourSampleResult(None, False, values, corrected, diode_valid, p_OL,
+        return CycleResult(None, False, values, corrected, diode_valid, p_OL,
                                   f"diodes {missing} not seen by both cameras")
     X_OE = pose_from_points(p_OL, config) if with_pose else None
-    return ColourSampleResult(X_OE, True, values, corrected, diode_valid, p_OL)
+    return CycleResult(X_OE, True, values, corrected, diode_valid, p_OL)
 
 
 def colour_points_into(values: np.ndarray, background: np.ndarray, config: "StereoCameraConfig",
