@@ -229,6 +229,29 @@ def test_constant_speed_lag_is_not_read_as_oscillation():
     assert verdict.components[0].input_order > 0
 
 
+def test_a_lag_that_reverses_with_the_motion_needs_the_signed_velocity():
+    """B -> A then A -> B: the lag is -200 mm per m/s of *signed* velocity, so it flips
+    sign with the motion. The signed velocity explains it (the lag's real pole, 0.61);
+    the speed |v| cannot, and the fit then reads the flip as a slow real root near 1,
+    an 'undamped' loop that is not there (the verdict's callers pass the velocity)."""
+    time = _time(30.0)
+    ramp = 0.5
+    out = np.clip(np.minimum((time - 5.0) / ramp, (11.0 - time) / ramp), 0.0, 1.0)
+    back = np.clip(np.minimum((time - 14.0) / ramp, (20.0 - time) / ramp), 0.0, 1.0)
+    velocity = 0.1 * (out - back)
+    lag = np.zeros_like(time)
+    time_constant_s = 0.2
+    for k in range(1, len(time)):
+        lag[k] = lag[k - 1] + CONTROL_PERIOD_S / time_constant_s * (-200.0 * velocity[k] - lag[k - 1])
+    rng = np.random.default_rng(15)
+    x = lag + rng.normal(0, 0.05, len(time))
+    signed = judge_stability(time, _error_in(0, x), LOOP_ON_S, velocity)
+    assert signed.stable, signed.reason
+    assert signed.pole_radius < 0.8, signed.reason
+    unsigned = judge_stability(time, _error_in(0, x), LOOP_ON_S, np.abs(velocity))
+    assert unsigned.pole_radius > signed.pole_radius + 0.1, (signed.reason, unsigned.reason)
+
+
 def test_envelope_decides_when_the_run_is_too_short_for_an_arx_fit():
     time = _time(4.0)                                        # 25 cycles after settling
     since_on = np.maximum(time - LOOP_ON_S, 0.0)
@@ -274,7 +297,7 @@ def test_verdict_is_frozen_and_json_ready():
     (lambda t, e, s: (t, e[:, :5], s), "shape"),
     (lambda t, e, s: (t[:-1], e, s), "samples"),
     (lambda t, e, s: (t, np.where(np.arange(len(t))[:, None] == 50, np.nan, e), s), "non-finite"),
-    (lambda t, e, s: (t, e, s[:-1]), "object_speed"),
+    (lambda t, e, s: (t, e, s[:-1]), "object_velocity"),
     (lambda t, e, s: (t[::-1], e, s), "increasing"),
     (lambda t, e, s: (t[:200], e[:200], s[:200]), "too short"),
 ])

@@ -11,7 +11,7 @@ data by a least-squares ARX fit per error component and decides on its radius; a
 divergence bound and an envelope check in successive 1 s windows complement it.
 
 Pure numpy (no scipy). Units: error positions in mm, angles in degrees, time in s,
-object speed in m/s.
+object velocity (signed, along the slide) in m/s.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ SETTLING_SKIP_S = 0.5
 # NA: the loop holds an oscillatory pair (gain against the camera delay) plus up to two
 # real poles (one cycle of image processing/transport delay and the robot's trajectory
 # lag within a cycle); four poles cover that, more would fit a few hundred samples with
-# spurious roots. NB: the object's speed reaches the error through up to two cycles of
-# delay plus one lag, so three lagged inputs.
+# spurious roots. NB: the object's velocity reaches the error through up to two cycles
+# of delay plus one lag, so three lagged inputs.
 ARX_AR_ORDER = 4
 ARX_INPUT_ORDER = 3
 
@@ -54,7 +54,7 @@ ARX_MIN_ROWS = 40
 # is ill-conditioned and the envelope check decides.
 ARX_CONDITION_MAX = 1e6
 
-# An object speed whose per-cycle variation in the fit window is below this [m/s] is
+# An object velocity whose per-cycle variation in the fit window is below this [m/s] is
 # constant there: its lags would be collinear with the constant term, so it is dropped.
 SPEED_VARIATION_FLOOR_M_PER_S = 1e-6
 
@@ -119,7 +119,8 @@ RULE = (
     f"difference has an RMS of at least {OSCILLATION_FLOOR_MM:g} mm / "
     f"{OSCILLATION_FLOOR_DEG:g} deg is fitted by least squares with an ARX model "
     f"e(n) = sum_i a_i e(n-i) + sum_j b_j v(n-j) + c (na = {ARX_AR_ORDER}, "
-    f"nb = {ARX_INPUT_ORDER} lags of the object speed v when given, at most; the orders "
+    f"nb = {ARX_INPUT_ORDER} lags of the object's signed velocity v along the slide "
+    "when given, at most; the orders "
     f"are chosen by BIC among those whose regressors are not collinear, condition number "
     f"<= {ARX_CONDITION_MAX:g}); the "
     "largest root modulus of z^na - a_1 z^(na-1) - ... - a_na is the dominant pole "
@@ -222,7 +223,7 @@ def _json_ready(value):
 # Input checks and resampling
 # ---------------------------------------------------------------------------------------
 
-def _validated_inputs(time, error, loop_on_time, object_speed, cycle_period):
+def _validated_inputs(time, error, loop_on_time, object_velocity, cycle_period):
     """Arrays checked for shape and finiteness; raises ValueError saying what is wrong."""
     time = np.asarray(time, dtype=float)
     error = np.asarray(error, dtype=float)
@@ -241,13 +242,13 @@ def _validated_inputs(time, error, loop_on_time, object_speed, cycle_period):
         raise ValueError("error contains non-finite values (NaN or inf)")
     if np.any(np.diff(time) <= 0):
         raise ValueError("time must be strictly increasing")
-    if object_speed is not None:
-        object_speed = np.asarray(object_speed, dtype=float)
-        if object_speed.shape != time.shape:
-            raise ValueError(f"object_speed must have shape {time.shape} like time, "
-                             f"got {object_speed.shape}")
-        if not np.all(np.isfinite(object_speed)):
-            raise ValueError("object_speed contains non-finite values")
+    if object_velocity is not None:
+        object_velocity = np.asarray(object_velocity, dtype=float)
+        if object_velocity.shape != time.shape:
+            raise ValueError(f"object_velocity must have shape {time.shape} like time, "
+                             f"got {object_velocity.shape}")
+        if not np.all(np.isfinite(object_velocity)):
+            raise ValueError("object_velocity contains non-finite values")
     cycle_period = float(cycle_period)
     if not (math.isfinite(cycle_period) and cycle_period > 0):
         raise ValueError(f"cycle_period must be a positive number of seconds, got {cycle_period}")
@@ -261,7 +262,7 @@ def _validated_inputs(time, error, loop_on_time, object_speed, cycle_period):
     if sample_interval > cycle_period / 2:
         raise ValueError(f"the error is sampled every {sample_interval:g} s, too coarse to "
                          f"resample once per camera cycle of {cycle_period:g} s")
-    return time, error, loop_on_time, object_speed, cycle_period
+    return time, error, loop_on_time, object_velocity, cycle_period
 
 
 def _per_cycle_indices(time, start_time, cycle_period):
@@ -424,15 +425,19 @@ def _format_period(period_cycles):
     return "real root" if math.isinf(period_cycles) else f"period {period_cycles:.1f} cycles"
 
 
-def judge_stability(time, error, loop_on_time, object_speed=None, *,
+def judge_stability(time, error, loop_on_time, object_velocity=None, *,
                     cycle_period=0.1, noise_free: bool = False) -> StabilityVerdict:
     """Judges a closed-loop run stable or unstable from its tracking-error dynamics.
 
     time: (n,) s, sampled every control period (10 ms); error: (n, 6) tracking error,
     x, y, z in mm and alpha, beta, gamma in deg; loop_on_time: s, when the visual loop
-    was switched on; object_speed: optional (n,) m/s along the slide, the known
-    exogenous input of the ARX fit (so that a speed-proportional lag is not read as
-    oscillation); cycle_period: s, the camera cycle at which the error is resampled;
+    was switched on; object_velocity: optional (n,) m/s, the object's *signed* velocity
+    along the slide, the known exogenous input of the ARX fit (so that a
+    velocity-proportional lag is not read as oscillation). Signed, because the lag
+    changes sign with the motion: fed the speed |v|, a program that reverses (A -> B
+    after B -> A) leaves the lag's sign flip unexplained and the fit reads it as a slow
+    real root near 1 (measured: fast_short at 25 mm/s, seed controller, |z| = 0.990
+    with |v|, 0.779 with v); cycle_period: s, the camera cycle at which the error is resampled;
     noise_free: the run had no external excitation (camera noise off), so an
     oscillation that does not decay once the object rests is self-sustained (RULE
     part 4).
@@ -441,8 +446,8 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
     short to judge (less than MIN_ANALYSIS_S of loop-on data after settling, unless it
     diverged).
     """
-    time, error, loop_on_time, object_speed, cycle_period = _validated_inputs(
-        time, error, loop_on_time, object_speed, cycle_period)
+    time, error, loop_on_time, object_velocity, cycle_period = _validated_inputs(
+        time, error, loop_on_time, object_velocity, cycle_period)
 
     # 1. Divergence, on every control period after loop-on.
     on = time >= loop_on_time
@@ -455,7 +460,7 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
     # Per-cycle resampling of the analysis window (after settling).
     indices = _per_cycle_indices(time, loop_on_time + SETTLING_SKIP_S, cycle_period)
     cycles = error[indices]
-    speed_cycles = object_speed[indices] if object_speed is not None else None
+    velocity_cycles = object_velocity[indices] if object_velocity is not None else None
     analysis_cycles = len(indices)
     cycles_per_window = max(1, int(round(ENVELOPE_WINDOW_S / cycle_period)))
     too_short = analysis_cycles * cycle_period < MIN_ANALYSIS_S - 1e-9
@@ -475,7 +480,7 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
             difference_rms = float(np.sqrt(np.mean(np.diff(sequence) ** 2)))
             counted = difference_rms >= _OSCILLATION_FLOORS[index]
             if counted:
-                status, radius, period, ar_order, input_order = _component_pole(sequence, speed_cycles)
+                status, radius, period, ar_order, input_order = _component_pole(sequence, velocity_cycles)
             else:
                 status, radius, period, ar_order, input_order = "below floor", math.nan, math.nan, 0, 0
             amplitudes = _window_amplitudes(sequence, cycles_per_window)
@@ -510,8 +515,8 @@ def judge_stability(time, error, loop_on_time, object_speed=None, *,
     if noise_free and not too_short:
         floors = np.array([SUSTAINED_FLOOR_MM] * 3 + [SUSTAINED_FLOOR_DEG] * 3)
         rest = np.ones(analysis_cycles, dtype=bool)
-        if speed_cycles is not None:
-            moving = np.flatnonzero(np.abs(object_speed) > SPEED_VARIATION_FLOOR_M_PER_S)
+        if velocity_cycles is not None:
+            moving = np.flatnonzero(np.abs(object_velocity) > SPEED_VARIATION_FLOOR_M_PER_S)
             if len(moving):
                 rest = time[indices] >= time[moving[-1]] + REST_SETTLE_S
         hop = max(1, int(round(SUSTAINED_WINDOW_HOP_S / cycle_period)))

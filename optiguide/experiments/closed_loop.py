@@ -310,11 +310,12 @@ def _stability(signals, control) -> dict:
         return {"stable": False, "verdict": "not judged",
                 "reason": f"not judged: the run ended at {times[-1]:.2f} s, before the loop came on "
                           f"at {control.enable_time:.2f} s"}
-    speed = np.abs(np.gradient(signals["slide"], times)) if len(times) > 1 else np.zeros_like(times)
+    # Signed: the lag changes sign with the motion (judge_stability says why).
+    velocity = np.gradient(signals["slide"], times) if len(times) > 1 else np.zeros_like(times)
     camera = control.systems["stereo_camera"].config
     noise_free = not _camera_is_noisy(control)
     try:
-        verdict = judge_stability(times, signals["error"], control.enable_time, speed,
+        verdict = judge_stability(times, signals["error"], control.enable_time, velocity,
                                   cycle_period=camera.cycle_duration, noise_free=noise_free)
     except ValueError as error:  # too short a run to judge
         return {"stable": False, "verdict": "not judged", "reason": f"not judged: {error}"}
