@@ -144,3 +144,24 @@ def test_sweep_refuses_another_scenario_in_the_same_directory(tmp_path, capsys):
     assert main(["sweep", "--scenario", str(STATIONARY), "--set", "duration=2.0", *common]) == 2
     assert "another scenario" in capsys.readouterr().err
     assert main(["sweep", "--scenario", str(STATIONARY), "--gain", "1:2:0", "--out", str(tmp_path / "b")]) == 2
+
+
+def test_the_seeds_of_a_point_share_one_noise_free_twin(tmp_path):
+    """Two seeds at one point: one twin is simulated (kept in twins.jsonl), both runs are
+    judged with it exactly as a run that simulates its own twin is; a resumed sweep with
+    a third seed reuses the kept twin."""
+    scenario = load_scenario(STATIONARY, SHORT)
+    points = make_grid([1.0], [0.0], [0.0], [0, 1])
+    summary = run_sweep(scenario, points, tmp_path, workers=1, progress=False)
+    assert summary["ran"] == 2 and summary["failed"] == 0 and summary["twins_ran"] == 1
+    twins = (tmp_path / "twins.jsonl").read_text().splitlines()
+    assert len(twins) == 1 and points[0].twin_key in twins[0]
+    rows = {row["key"]: row for row in _rows(tmp_path / "results.csv")}
+    own = run_sweep_point(scenario, points[1])  # simulates its own twin
+    assert own["status"] == "ok" and "noise-free twin" in own["stability_reason"]
+    assert _deterministic(rows[points[1].key]) == _deterministic(
+        {column: str(own[column]) if not isinstance(own[column], float) else repr(own[column])
+         for column in COLUMNS})
+    more = make_grid([1.0], [0.0], [0.0], [0, 1, 2])
+    resumed = run_sweep(scenario, more, tmp_path, workers=1, progress=False)
+    assert resumed["ran"] == 1 and resumed["skipped"] == 2 and resumed["twins_ran"] == 0

@@ -12,6 +12,9 @@ closed loop of :mod:`optiguide.experiments.closed_loop` on every point of a grid
   an exception in the simulation) is a finished run: it is recorded with
   ``status=failed`` and its error message, and the sweep goes on. A run lost with its
   worker (the executor's failure, not the run's) is not recorded: the next run retries it.
+- With camera noise each run is judged with its noise-free twin (docs/loop_stability.md
+  §5). The twin does not depend on the camera seed, so each (k, deadband) point's twin
+  is simulated once, kept in ``twins.jsonl``, and handed to its seeds' runs.
 - The same camera seed gives the same record whatever the executor: the simulation is
   deterministic (noise is a function of seed and cycle), the record excludes nothing but
   wall-clock fields.
@@ -40,6 +43,7 @@ from optiguide.scenario import Scenario, ScenarioError, apply_override
 
 RESULTS_FILE = "results.csv"
 SWEEP_FILE = "sweep.json"
+TWINS_FILE = "twins.jsonl"
 
 # The record of one run, in the CSV's column order. Wall-clock columns (the last four)
 # differ between runs of the same point; everything before them must not.
@@ -121,6 +125,13 @@ class SweepPoint:
         return (f"k={self.gain!r};dbp={self.deadband_position!r};"
                 f"dba={self.deadband_angle!r};seed={self.seed}")
 
+    @property
+    def twin_key(self) -> str:
+        """The point without its camera seed: the noise-free twin's key (with the camera
+        noise off the seed changes nothing, so the seeds of a point share one twin)."""
+        return (f"k={self.gain!r};dbp={self.deadband_position!r};"
+                f"dba={self.deadband_angle!r}")
+
     def overrides(self) -> list[str]:
         return [f"visual.gain={self.gain!r}",
                 f"visual.deadband_position={self.deadband_position!r}",
@@ -143,10 +154,36 @@ def make_grid(gains, deadband_positions, deadband_angles, seeds) -> list[SweepPo
     return points
 
 
-def run_sweep_point(scenario: Scenario, point: SweepPoint) -> dict:
-    """One run of the grid: the closed loop with the point's gain, deadband and seed.
-    Never raises: an error becomes a record with ``status=failed`` and the message.
-    A top-level function so that process pools and Dask workers can pickle it."""
+def _configured(scenario: Scenario, point: SweepPoint) -> Scenario:
+    configured = scenario
+    for override in point.overrides():
+        configured = apply_override(configured, override)
+    return configured.validate()
+
+
+def run_sweep_twin(scenario: Scenario, point: SweepPoint) -> dict:
+    """The noise-free twin of ``point`` (docs/loop_stability.md §5), shared by its seeds:
+    ``{"twin_key", "stability"}`` (the twin's verdict, as ``summary["stability"]``), or
+    ``{"twin_key", "error"}`` when it could not be run (the seeds then run their own
+    twins and record the failure). Never raises; top-level so that executors pickle it."""
+    from optiguide.experiments.closed_loop import noise_free_twin, run_closed_loop
+
+    start = time.perf_counter()
+    try:
+        twin = noise_free_twin(_configured(scenario, point))
+        summary = run_closed_loop(twin, out_dir=None, progress=False, twin=False)
+    except Exception as error:  # noqa: BLE001 -- the seeds' own runs record the failure
+        return {"twin_key": point.twin_key, "error": f"{type(error).__name__}: {error}"}
+    return {"twin_key": point.twin_key, "stability": summary["stability"],
+            "wall_time_s": time.perf_counter() - start}
+
+
+def run_sweep_point(scenario: Scenario, point: SweepPoint, twin="auto") -> dict:
+    """One run of the grid: the closed loop with the point's gain, deadband and seed,
+    judged with its noise-free twin (``twin``: a verdict from :func:`run_sweep_twin`,
+    or "auto" to simulate it here). Never raises: an error becomes a record with
+    ``status=failed`` and the message. A top-level function so that process pools and
+    Dask workers can pickle it."""
     from optiguide.experiments.closed_loop import run_closed_loop
 
     record = {column: "" for column in COLUMNS}
@@ -155,11 +192,7 @@ def run_sweep_point(scenario: Scenario, point: SweepPoint) -> dict:
                   worker=f"{socket.gethostname()}:{os.getpid()}")
     start = time.perf_counter()
     try:
-        configured = scenario
-        for override in point.overrides():
-            configured = apply_override(configured, override)
-        configured.validate()
-        summary = run_closed_loop(configured, out_dir=None, progress=False)
+        summary = run_closed_loop(_configured(scenario, point), out_dir=None, progress=False, twin=twin)
     except ScenarioError as error:
         record.update(status="failed", error=f"scenario: {error}")
     except Exception as error:  # noqa: BLE001 -- any failure of one run is recorded, the sweep goes on
@@ -287,50 +320,119 @@ def open_executor(workers: int = 1, scheduler: str | None = None, host: str = "1
             executor.shutdown(wait=False)
 
 
+class TwinsFile:
+    """``twins.jsonl``: the noise-free twins' verdicts, one JSON line per twin as it
+    finishes (flushed and fsync'ed), so that a resumed sweep does not simulate them again.
+    A twin that could not be run is not kept (the next invocation retries it)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.verdicts: dict[str, dict] = {}
+        if self.path.exists():
+            for line in self.path.read_text(encoding="utf-8").splitlines():
+                try:
+                    entry = json.loads(line)
+                except json.JSONDecodeError:  # a line cut by a killed sweep
+                    continue
+                if isinstance(entry, dict) and "twin_key" in entry and "stability" in entry:
+                    self.verdicts[entry["twin_key"]] = entry["stability"]
+
+    def append(self, twin_key: str, stability: dict) -> None:
+        with open(self.path, "a", encoding="utf-8") as handle:
+            handle.write(json.dumps({"twin_key": twin_key, "stability": stability}) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        self.verdicts[twin_key] = stability
+
+
 def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, workers: int = 1,
               scheduler: str | None = None, progress: bool = True, scenario_source: str = "",
               overrides: tuple[str, ...] = ()) -> dict:
     """Runs the grid points not yet in ``out_dir/results.csv``; returns
-    ``{"records": {key: row}, "ran": n, "skipped": n, "failed": n, "wall_time_s": s}``."""
+    ``{"records": {key: row}, "ran": n, "skipped": n, "failed": n, "lost": n,
+    "twins_ran": n, "wall_time_s": s}``.
+
+    With camera noise every run is judged with its noise-free twin; the twin does not
+    depend on the camera seed, so each (k, deadband) point's twin is simulated once
+    (kept in ``twins.jsonl``) and its seeds' runs start when it is done.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _check_same_sweep(out_dir, scenario, scenario_source, overrides)
     results = ResultsFile(out_dir / RESULTS_FILE)
     todo = [point for point in points if point.key not in results.records]
     skipped = len(points) - len(todo)
+    shared_twins = scenario.camera.disturbances != "none"
+    twins = TwinsFile(out_dir / TWINS_FILE) if shared_twins else None
+    waiting: dict[str, list[SweepPoint]] = {}
+    ready: list[tuple[SweepPoint, object]] = []
+    for point in todo:
+        if not shared_twins:
+            ready.append((point, "auto"))
+        elif point.twin_key in twins.verdicts:
+            ready.append((point, twins.verdicts[point.twin_key]))
+        else:
+            waiting.setdefault(point.twin_key, []).append(point)
     if progress:
         print(f"sweep: {len(points)} runs in the grid, {skipped} already in {results.path}, "
-              f"running {len(todo)} on {_describe(workers, scheduler)}")
-    failed = lost = 0
+              f"running {len(todo)} (and {len(waiting)} noise-free twins) on "
+              f"{_describe(workers, scheduler)}")
+    failed = lost = twins_ran = 0
     last_loss = ""
     bar = None
-    if progress and todo:
+    if progress and (todo or waiting):
         from tqdm import tqdm
 
-        bar = tqdm(total=len(todo), desc="sweep", unit="run", dynamic_ncols=True)
+        bar = tqdm(total=len(todo) + len(waiting), desc="sweep", unit="run", dynamic_ncols=True)
+
+    def tick(count=1):
+        if bar is not None:
+            postfix = {"done": bar.n + count, "failed": failed}
+            if lost:
+                postfix["lost"] = lost
+            bar.set_postfix(postfix, refresh=False)
+            bar.update(count)
+
     start = time.perf_counter()
     with open_executor(workers, scheduler) as executor:
-        futures = {executor.submit(run_sweep_point, scenario, point): point for point in todo}
+        # A future maps to ("twin", its group's points) or ("run", its point).
+        pending: dict[concurrent.futures.Future, tuple] = {}
+        for twin_key, group in waiting.items():
+            pending[executor.submit(run_sweep_twin, scenario, group[0])] = ("twin", group)
+        for point, twin in ready:
+            pending[executor.submit(run_sweep_point, scenario, point, twin)] = ("run", point)
         try:
-            for future in concurrent.futures.as_completed(futures):
-                try:
-                    record = future.result()
-                except Exception as error:  # noqa: BLE001 -- a lost worker loses its runs, not the sweep
-                    # Not the run's failure (run_sweep_point records those) but the executor's,
-                    # e.g. a worker killed: not recorded, so that the next invocation retries it.
-                    lost += 1
-                    last_loss = f"{type(error).__name__}: {error}"
-                    if bar is not None:
-                        bar.set_postfix(done=bar.n + 1, failed=failed, lost=lost, refresh=False)
-                        bar.update(1)
-                    continue
-                results.append(record)
-                failed += record["status"] != "ok"
-                if bar is not None:
-                    bar.set_postfix(done=bar.n + 1, failed=failed, refresh=False)
-                    bar.update(1)
+            while pending:
+                done, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
+                for future in done:
+                    kind, payload = pending.pop(future)
+                    try:
+                        outcome = future.result()
+                    except Exception as error:  # noqa: BLE001 -- a lost worker loses its runs, not the sweep
+                        # Not the run's failure (run_sweep_point records those) but the executor's,
+                        # e.g. a worker killed: not recorded, so that the next invocation retries it.
+                        # A lost twin loses its group's runs with it (they never started).
+                        count = len(payload) if kind == "twin" else 1
+                        lost += count
+                        last_loss = f"{type(error).__name__}: {error}"
+                        tick(count + (kind == "twin"))
+                        continue
+                    if kind == "twin":
+                        twins_ran += 1
+                        if "stability" in outcome:
+                            twins.append(outcome["twin_key"], outcome["stability"])
+                            twin = outcome["stability"]
+                        else:
+                            twin = "auto"  # each seed runs (and records the failure of) its own
+                        for point in payload:
+                            pending[executor.submit(run_sweep_point, scenario, point, twin)] = ("run", point)
+                        tick()
+                        continue
+                    results.append(outcome)
+                    failed += outcome["status"] != "ok"
+                    tick()
         except KeyboardInterrupt:
-            for future in futures:
+            for future in pending:
                 future.cancel()
             if bar is not None:
                 bar.close()
@@ -343,7 +445,7 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
         print(f"sweep: {lost} runs lost to the executor ({last_loss}); they are not in {results.path}: "
               f"run the same command again to complete them")
     return {"records": results.records, "ran": len(todo) - lost, "skipped": skipped, "failed": failed,
-            "lost": lost, "wall_time_s": time.perf_counter() - start}
+            "lost": lost, "twins_ran": twins_ran, "wall_time_s": time.perf_counter() - start}
 
 
 def _describe(workers: int, scheduler: str | None) -> str:
