@@ -36,6 +36,7 @@ from optiguide.systems.control import (
     ForwardKinematicsSystem,
     InverseKinematicsSystem,
     ObjectMotionEstimator,
+    ObjectMotionOracle,
     OnlineTrajectoryGenerator2,
     ProportionalController,
     RampLead,
@@ -316,6 +317,10 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
                                         scenario.controller.period,
                                         max_extrapolation=ff.max_extrapolation_cycles * camera_config.cycle_duration),
     }
+    if ff.object_motion == "oracle":
+        # A diagnostic: the target follows the slide's true motion; the estimator still
+        # runs on the camera (its counts are the run's), unread.
+        systems["object_motion_oracle"] = ObjectMotionOracle()
     if ff.ramp_lead:
         acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
         systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array)
@@ -422,6 +427,11 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
             connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
         connect(cell.GetOutputPort("robot.position_measured_record"),
                 estimator.GetInputPort("position_measured_record"))
+        if "object_motion_oracle" in s:
+            oracle = s["object_motion_oracle"]
+            connect(cell.GetOutputPort("slide.object_pose"), oracle.GetInputPort("object_pose"))
+            connect(cell.GetOutputPort("slide.velocity"), oracle.GetInputPort("slide_velocity"))
+            estimator = oracle
         connect(estimator.GetOutputPort("object_motion"), s["correction"].GetInputPort("object_motion"))
         connect(s["correction"].GetOutputPort("correction_rate"),
                 s["trajectory_generator_2"].GetInputPort("correction_rate"))

@@ -27,6 +27,8 @@ from optiguide.reference import Q_REF
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
 CAMERA_MULTIPLEXINGS = ("time", "colour")
+# The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
+OBJECT_MOTION_SOURCES = ("filter", "oracle")
 
 
 class ScenarioError(ValueError):
@@ -207,6 +209,12 @@ class FeedforwardConfig:
     # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
     # control.py: RampLead), so that a streamed ramp runs at the commanded speed.
     ramp_lead: bool = True
+    # Where the object's motion comes from: "filter" (the object-motion estimator on the
+    # camera's diodes) or "oracle", a diagnostic: the true pose and velocity of the
+    # object from the slide, with no delay and no noise (systems/control.py
+    # ObjectMotionOracle). With it the errors left are those of TG2, the IK and the
+    # modules alone: the least any estimator could give (docs/tracking.md).
+    object_motion: str = "filter"
 
 
 @dataclass
@@ -409,6 +417,8 @@ class Scenario:
                      f"must be finite and > 0, got {value}")
         _require(math.isfinite(ff.lead_time) and 0.0 <= ff.lead_time <= 0.5, "visual.feedforward.lead_time",
                  f"must lie in [0, 0.5] s, got {ff.lead_time}")
+        _require(ff.object_motion in OBJECT_MOTION_SOURCES, "visual.feedforward.object_motion",
+                 f"must be one of {OBJECT_MOTION_SOURCES}, got {ff.object_motion!r}")
         _require(self.camera.multiplexing in CAMERA_MULTIPLEXINGS, "camera.multiplexing",
                  f"must be one of {CAMERA_MULTIPLEXINGS}, got {self.camera.multiplexing!r}")
         # **Decision** (issue 14 item 5): the colour camera's pose per 1 ms sample is for

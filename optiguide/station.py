@@ -12,6 +12,7 @@ of SPEC §7 plus the cell's signals:
     output robot.status               (9) module state words, fault, halted
     output robot.end_effector_pose    RigidTransform X_BE (true, from the plant)
     output slide.position             (1) [m] along the slide axis (measured)
+    output slide.velocity             (1) [m/s] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
     output cell.object_to_end_effector_samples (101 * 12) the true X_OE at the last 101
            A/D instants (1 ms apart: a camera cycle and one more), the camera's input
@@ -221,6 +222,7 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     slide_state = builder.AddNamedSystem("slide_state", Demultiplexer([1, 1]))
     builder.Connect(plant.get_state_output_port(slide), slide_state.get_input_port())
     builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
+    builder.ExportOutput(slide_state.get_output_port(1), "slide.velocity")
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
     if camera_record:
         _add_camera_samples(builder, robot_state.get_output_port(0), slide_state.get_output_port(0), poses)
@@ -261,6 +263,7 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float, meshc
     slide_state = builder.AddNamedSystem("slide_state", Demultiplexer([1, 1]))
     builder.Connect(slide_program.get_output_port(), slide_state.get_input_port())
     builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
+    builder.ExportOutput(slide_state.get_output_port(1), "slide.velocity")
     poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell))
     builder.Connect(interface.GetOutputPort("position_measured"), poses.GetInputPort("position_measured"))
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))

@@ -60,3 +60,39 @@ def test_colour_samples_without_a_usable_diode_do_not_renew_the_estimate():
     held, rate = feedforward_target(state, 2.0, 0.02, X_OE, pose_vector(X_OE), max_extrapolation=0.2)
     np.testing.assert_allclose(held[:3], V * 0.2, atol=1e-12)
     np.testing.assert_array_equal(rate, np.zeros(6))
+
+
+def test_the_oracle_reports_the_true_object_motion_at_the_time_it_is_read():
+    """The diagnostic ``visual.feedforward.object_motion: oracle``: the pose it is given,
+    and the slide's velocity along O's x axis, stamped with the context's time."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from optiguide.systems.control import ObjectMotionOracle, object_motion_from_vector
+
+    oracle = ObjectMotionOracle()
+    context = oracle.CreateDefaultContext()
+    X_BO = RigidTransform(RollPitchYaw(0.1, -0.2, 1.5), [0.4, -0.1, 0.2])
+    oracle.GetInputPort("object_pose").FixValue(context, X_BO)
+    oracle.GetInputPort("slide_velocity").FixValue(context, [0.25])
+    context.SetTime(3.21)
+    motion = object_motion_from_vector(oracle.GetOutputPort("object_motion").Eval(context))
+    assert motion.time == 3.21
+    np.testing.assert_allclose(motion.pose_at(3.21), X_BO.GetAsMatrix4(), atol=1e-12)
+    np.testing.assert_allclose(motion.v, 0.25 * X_BO.rotation().matrix()[:, 0], atol=1e-15)
+    np.testing.assert_array_equal(motion.w, np.zeros(3))
+
+
+def test_the_oracle_is_chosen_in_the_scenario_and_checked():
+    import pytest
+
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.resources import resolve_scenario
+    from optiguide.scenario import ScenarioError, load_scenario
+
+    path = resolve_scenario("diagrams/fast_short.yaml")
+    with pytest.raises(ScenarioError, match="visual.feedforward.object_motion"):
+        load_scenario(path, ["visual.feedforward.object_motion=truth"])
+    control = build_control_diagram(load_scenario(path, ["visual.feedforward.object_motion=oracle"]),
+                                    logging=False)
+    assert "object_motion_oracle" in control.systems
+    assert "object_motion_oracle" not in build_control_diagram(load_scenario(path), logging=False).systems

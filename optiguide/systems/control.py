@@ -603,6 +603,33 @@ def feedforward_target(motion: ObjectMotionState, t: float, lead_time: float, X_
     return correction, rate
 
 
+class ObjectMotionOracle(LeafSystem):
+    """A diagnostic in place of the object-motion estimator (``visual.feedforward.
+    object_motion: oracle``): the true object motion, read from the slide with no delay
+    and no noise, as the estimator's ``object_motion`` vector stamped with the time it
+    is read. The slide translates O along its own x axis (cell.CellGeometry.X_BO), so
+    v = R_BO e_x * ds/dt and omega = 0. With it, what is left of the tracking error is
+    TG2's, the IK's and the modules': the least any estimator could give.
+
+    Input  object_pose (RigidTransform): X_BO, the true object pose
+    Input  slide_velocity (1): ds/dt [m/s]
+    Output object_motion (19): time, p_BO, R_BO (row-major), v, omega, all in B
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._pose = self.DeclareAbstractInputPort("object_pose", AbstractValue.Make(RigidTransform()))
+        self._velocity = self.DeclareVectorInputPort("slide_velocity", 1)
+        self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion)
+
+    def _calc_motion(self, context, output: BasicVector):
+        X_BO = self._pose.Eval(context)
+        R = X_BO.rotation().matrix()
+        speed = float(self._velocity.Eval(context)[0])
+        output.SetFromVector(np.concatenate([[context.get_time()], X_BO.translation(), R.ravel(),
+                                             R[:, 0] * speed, np.zeros(3)]))
+
+
 class FeedforwardTarget(LeafSystem):
     """The feed-forward controller's target for TG2 (issue 14): the predicted set pose
     relative to TG1's held goal, and its rate (:func:`feedforward_target`); zero while
