@@ -344,3 +344,42 @@ def test_a_noise_free_decaying_oscillation_is_stable():
     sustained = 2.0 * np.cos(2 * math.pi * cycles / 6.0 + 0.3 * np.sin(0.37 * cycles))
     verdict = judge_stability(time, _error_in(1, _held_per_cycle(time, sustained)), LOOP_ON_S, noise_free=True)
     assert not verdict.stable, verdict.reason
+
+
+# Per camera cycle after the settling window: the x error [mm] and the slide's velocity
+# [mm/s] of fast_short with the feed-forward controller and the colour camera at
+# 100 mm/s, noise-free (recorded 2026-12-16): a steady 1.2 mm lag, an overshoot of
+# 4-6 mm at each stop, then rest; no oscillation.
+_COLOUR_STOPS_X_MM = [
+    0.672, 1.23, 1.264, 1.221, 1.212, 1.212, 1.211, 1.208, 1.206, 1.205, 1.202, 1.201, 1.198,
+    1.195, 1.193, 1.189, 1.186, 1.182, 1.177, 4.222, 5.695, 3.36, 1.615, 0.551, 0.013, -0.032,
+    -0.005, 0.001, -0.001, -0.002, -0.003, -0.001, -0.0, -0.001, -0.002, -0.002, -0.002, -0.001,
+    -0.002, -0.001, 1.948, 5.058, 2.814, 0.77, -0.49, -1.118, -1.239, -1.196, -1.182, -1.182,
+    -1.182, -1.179, -1.178, -1.176, -1.175, -1.175, -1.174, -1.174, -1.173, -1.173, -1.173,
+    -1.175, -1.176, -3.169, -6.341, -3.94, -1.984, -0.738, -0.099, 0.037, 0.007, -0.002, -0.001,
+    0.0, -0.001, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002]
+_COLOUR_STOPS_V_MM_S = [100] * 18 + [99, 21] + [0] * 20 + [-59] + [-100] * 22 + [-41] + [0] * 21
+
+
+def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
+    """Least squares put a root at -1.22 (period 2) into the record above to absorb the
+    stops' overshoots; the record decays to 0.002 mm and never alternates, so that fit
+    is not admitted and the next-best one (the lag's real pole) decides: stable. A
+    growing oscillation, whose envelope does grow, still reads as unstable."""
+    from optiguide.analysis.verdict import _component_pole
+
+    x = np.array(_COLOUR_STOPS_X_MM)
+    v = np.array(_COLOUR_STOPS_V_MM_S) * 1e-3
+    status, radius, period, _, _ = _component_pole(x, v)
+    assert status == "fitted" and radius > 1.2 and period == 2.0      # the artefact
+    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
+    start = LOOP_ON_S + 0.5
+    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+    assert verdict.stable, verdict.reason
+    assert verdict.pole_radius < 0.8 and verdict.components[0].envelope_ratio < 0.5, verdict.reason
+    # The same stops with an alternating mode growing by 5 % per cycle on top of them.
+    n = np.arange(len(x))
+    growing = x + 0.01 * 1.05**n * (-1.0) ** n
+    verdict = judge_stability(time, _error_in(0, growing[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+    assert not verdict.stable, verdict.reason

@@ -66,6 +66,20 @@ SPEED_VARIATION_FLOOR_M_PER_S = 1e-6
 # that margin while noise-driven stable loops with |z| <= ~0.9 stay clearly below.
 RHO_UNSTABLE = 0.97
 
+# A fitted root outside the unit circle claims growth by |z| per cycle. Least squares
+# (unlike Yule-Walker) may put one there to absorb what the linear input model cannot
+# explain, e.g. the few cycles of a stop's overshoot: measured, fast_short with the
+# colour camera at 100 mm/s, noise-free, x: AR(2) with the velocity input gave a root
+# at -1.238 (period 2, 24 % growth per cycle) on an error that goes from a steady
+# 1.2 mm lag to 0.002 mm at rest, with no alternation anywhere in it. So a candidate
+# fit whose dominant root lies outside the circle is not admitted when the component's
+# own envelope contradicts growth decisively: its last window below this fraction of
+# the median of the earlier ones (the mirror of ENVELOPE_RATIO_UNSTABLE). A sustained
+# limit cycle (ratio ~1) and a growing oscillation (ratio > 1) are not affected.
+# (Added 2026-12-16, after the comparisons of docs/loop_stability.md §4 and §7; §5 says
+# what it changed.)
+GROWTH_CONTRADICTED_RATIO = 0.5
+
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
 # count (a loop resting in its deadband, or numeric jitter). 20 um and 0.01 deg per
 # camera cycle are motions far below the millimetre / degree scale of the loop's errors,
@@ -124,7 +138,10 @@ RULE = (
     f"are chosen by BIC among those whose regressors are not collinear, condition number "
     f"<= {ARX_CONDITION_MAX:g}); the "
     "largest root modulus of z^na - a_1 z^(na-1) - ... - a_na is the dominant pole "
-    f"radius rho, and the loop is unstable if the worst counted component has "
+    "radius rho (a candidate whose root lies outside the unit circle is not admitted when "
+    "the component's envelope contradicts growth: its last window below "
+    f"{GROWTH_CONTRADICTED_RATIO:g} of the median of the earlier ones), and the loop is "
+    "unstable if the worst counted component has "
     f"rho >= {RHO_UNSTABLE:g} (an oscillation decaying by less than "
     f"{100 * (1 - RHO_UNSTABLE):.0f} % per cycle counts as undamped); components below "
     "the floor (a loop resting in its deadband) do not count; (3) amplitudes (RMS of the "
@@ -328,12 +345,14 @@ def _dominant_root(ar_coefficients):
     return float(abs(dominant)), period
 
 
-def _component_pole(sequence, speed):
+def _component_pole(sequence, speed, growth_contradicted: bool = False):
     """(status, radius, period, ar_order, input_order) for one component.
 
     Candidates na = 1..ARX_AR_ORDER (times nb in (ARX_INPUT_ORDER, 1) when the speed
     varies) are fitted on common rows; collinear ones are skipped (a clean sinusoid only
-    supports na = 2) and the one with the least BIC is kept. Why BIC: an over-fitted
+    supports na = 2), and so, when ``growth_contradicted`` (the component's envelope
+    decays, GROWTH_CONTRADICTED_RATIO), are those whose dominant root lies outside the
+    unit circle; the one with the least BIC is kept. Why BIC: an over-fitted
     AR(4) of a noise-driven AR(2) loop adds spurious roots that scatter the dominant
     radius by +-0.1 over seeds; BIC picks the parsimonious order and keeps it steady.
     """
@@ -353,6 +372,8 @@ def _component_pole(sequence, speed):
             if candidate is None:
                 continue
             coefficients, residual_sum, parameters = candidate
+            if growth_contradicted and _dominant_root(coefficients)[0] > 1.0:
+                continue
             bic = rows * math.log(max(residual_sum, residual_floor) / rows) + parameters * math.log(rows)
             if best is None or bic < best[0]:
                 best = (bic, coefficients, ar_order, input_order)
@@ -479,12 +500,13 @@ def judge_stability(time, error, loop_on_time, object_velocity=None, *,
             sequence = cycles[:, index]
             difference_rms = float(np.sqrt(np.mean(np.diff(sequence) ** 2)))
             counted = difference_rms >= _OSCILLATION_FLOORS[index]
-            if counted:
-                status, radius, period, ar_order, input_order = _component_pole(sequence, velocity_cycles)
-            else:
-                status, radius, period, ar_order, input_order = "below floor", math.nan, math.nan, 0, 0
             amplitudes = _window_amplitudes(sequence, cycles_per_window)
             ratio, growth = _envelope(amplitudes, cycles_per_window * cycle_period)
+            if counted:
+                status, radius, period, ar_order, input_order = _component_pole(
+                    sequence, velocity_cycles, growth_contradicted=bool(ratio < GROWTH_CONTRADICTED_RATIO))
+            else:
+                status, radius, period, ar_order, input_order = "below floor", math.nan, math.nan, 0, 0
             amplitude = float(np.sqrt(np.mean(amplitudes**2))) if amplitudes.size else math.nan
             fits.append(ComponentFit(name, unit, difference_rms, bool(counted), status, radius,
                                      period, ar_order, input_order, amplitude, ratio, growth))
