@@ -363,9 +363,13 @@ _COLOUR_STOPS_V_MM_S = [100] * 18 + [99, 21] + [0] * 20 + [-59] + [-100] * 22 + 
 
 def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
     """Least squares put a root at -1.22 (period 2) into the record above to absorb the
-    stops' overshoots; the record decays to 0.002 mm and never alternates, so that fit
-    is not admitted and the next-best one (the lag's real pole) decides: stable. A
-    growing oscillation, whose envelope does grow, still reads as unstable."""
+    stops' overshoots; the record has no alternating mode that grows (its period-2
+    content is the stops' and ends at 0.002 mm), so that fit is not admitted and the
+    next-best one (the lag's real pole) decides: stable. An alternating mode growing
+    2 % or 5 % per cycle added to the record, whose own amplitude does grow, still reads
+    as unstable, with or without noise (the record ends at rest, so the component's
+    envelope alone would have hidden it: found in review). (1 % per cycle from 0.01 mm,
+    0.023 mm at the end, is not told from the stops' own period-2 content.)"""
     from optiguide.analysis.verdict import _component_pole
 
     x = np.array(_COLOUR_STOPS_X_MM)
@@ -377,9 +381,13 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
     cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
     verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
     assert verdict.stable, verdict.reason
-    assert verdict.pole_radius < 0.8 and verdict.components[0].envelope_ratio < 0.5, verdict.reason
-    # The same stops with an alternating mode growing by 5 % per cycle on top of them.
+    assert verdict.pole_radius < 0.8, verdict.reason
+    # The same stops with an alternating mode growing on top of them.
     n = np.arange(len(x))
-    growing = x + 0.01 * 1.05**n * (-1.0) ** n
-    verdict = judge_stability(time, _error_in(0, growing[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
-    assert not verdict.stable, verdict.reason
+    for growth in (1.02, 1.05):
+        growing = x + 0.01 * growth**n * (-1.0) ** n
+        for noise_free in (True, False):
+            verdict = judge_stability(time, _error_in(0, growing[cycle]), LOOP_ON_S, v[cycle],
+                                      noise_free=noise_free)
+            assert not verdict.stable, (growth, noise_free, verdict.reason)
+            assert verdict.pole_period_cycles == 2.0 and verdict.pole_radius > 1.0, verdict.reason

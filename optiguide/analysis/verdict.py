@@ -72,13 +72,20 @@ RHO_UNSTABLE = 0.97
 # colour camera at 100 mm/s, noise-free, x: AR(2) with the velocity input gave a root
 # at -1.238 (period 2, 24 % growth per cycle) on an error that goes from a steady
 # 1.2 mm lag to 0.002 mm at rest, with no alternation anywhere in it. So a candidate
-# fit whose dominant root lies outside the circle is not admitted when the component's
-# own envelope contradicts growth decisively: its last window below this fraction of
-# the median of the earlier ones (the mirror of ENVELOPE_RATIO_UNSTABLE). A sustained
-# limit cycle (ratio ~1) and a growing oscillation (ratio > 1) are not affected.
-# (Added 2026-12-16, after the comparisons of docs/loop_stability.md §4 and §7; §5 says
-# what it changed.)
+# fit whose dominant root z lies outside the circle, oscillatory (period below
+# MODE_CHECK_MAX_PERIOD_CYCLES), is not admitted when the record contradicts that mode's
+# growth decisively: the mode's own amplitude (the component demodulated at z's angle,
+# per 1 s window, each window linearly detrended) in the last window below this fraction
+# of its median over the earlier ones (the mirror of ENVELOPE_RATIO_UNSTABLE). The
+# mode's amplitude, not the component's envelope: a program that ends at rest has a
+# quiet last window whatever grows at a frequency of its own (found in review: an
+# alternating mode growing 3 % per cycle on top of the record above was hidden by the
+# envelope, not by its own amplitude). A sustained limit cycle (ratio ~1) and a growing
+# mode (ratio > 1) are admitted; a real root outside the circle (a growing trend, which
+# demodulation cannot isolate) always is. (Added 2026-12-16, after the comparisons of
+# docs/loop_stability.md §4 and §7; §5 says what it changed.)
 GROWTH_CONTRADICTED_RATIO = 0.5
+MODE_CHECK_MAX_PERIOD_CYCLES = 20.0
 
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
 # count (a loop resting in its deadband, or numeric jitter). 20 um and 0.01 deg per
@@ -138,9 +145,11 @@ RULE = (
     f"are chosen by BIC among those whose regressors are not collinear, condition number "
     f"<= {ARX_CONDITION_MAX:g}); the "
     "largest root modulus of z^na - a_1 z^(na-1) - ... - a_na is the dominant pole "
-    "radius rho (a candidate whose root lies outside the unit circle is not admitted when "
-    "the component's envelope contradicts growth: its last window below "
-    f"{GROWTH_CONTRADICTED_RATIO:g} of the median of the earlier ones), and the loop is "
+    "radius rho (a candidate whose dominant root lies outside the unit circle with a "
+    f"period below {MODE_CHECK_MAX_PERIOD_CYCLES:g} cycles is not admitted when the record "
+    "contradicts that mode's growth: the component demodulated at the root's angle has, in "
+    f"its last {ENVELOPE_WINDOW_S:g} s window, less than {GROWTH_CONTRADICTED_RATIO:g} of its "
+    "median amplitude over the earlier ones), and the loop is "
     "unstable if the worst counted component has "
     f"rho >= {RHO_UNSTABLE:g} (an oscillation decaying by less than "
     f"{100 * (1 - RHO_UNSTABLE):.0f} % per cycle counts as undamped); components below "
@@ -167,7 +176,7 @@ class ComponentFit:
 
     ``counted`` is False when the component's oscillation is below its floor; then no
     pole is fitted (``pole_radius`` NaN). ``fit_status`` says which way the fit went:
-    "fitted", "below floor", "too few samples" or "ill-conditioned".
+    "fitted", "below floor", "too few samples", "ill-conditioned" or "growth contradicted".
     """
 
     component: str
@@ -345,16 +354,49 @@ def _dominant_root(ar_coefficients):
     return float(abs(dominant)), period
 
 
-def _component_pole(sequence, speed, growth_contradicted: bool = False):
+def _mode_amplitude_ratio(sequence, angle, cycles_per_window):
+    """The amplitude of the mode at ``angle`` [rad per cycle] in the last window of
+    ``cycles_per_window`` against its median over the earlier windows (back to back,
+    aligned to the end; each window linearly detrended, then demodulated: amplitude
+    2 |mean(x_n exp(-i angle n))|). NaN when there are fewer than two windows."""
+    count = len(sequence) // cycles_per_window
+    if count < 2:
+        return math.nan
+    windows = np.asarray(sequence[len(sequence) - count * cycles_per_window:], dtype=float)
+    windows = windows.reshape(count, cycles_per_window)
+    steps = np.arange(cycles_per_window, dtype=float)
+    centred = steps - steps.mean()
+    means = windows.mean(axis=1, keepdims=True)
+    slopes = (windows - means) @ centred / np.dot(centred, centred)
+    residuals = windows - means - slopes[:, None] * centred[None, :]
+    amplitudes = 2.0 * np.abs(residuals @ np.exp(-1j * angle * steps)) / cycles_per_window
+    earlier = float(np.median(amplitudes[:-1]))
+    if earlier <= 0.0:
+        return math.inf if amplitudes[-1] > 0.0 else 1.0
+    return float(amplitudes[-1] / earlier)
+
+
+def _growth_contradicted(sequence, coefficients, cycles_per_window) -> bool:
+    """Whether the record contradicts the growth a candidate's dominant root claims
+    (GROWTH_CONTRADICTED_RATIO; only oscillatory roots outside the unit circle)."""
+    radius, period = _dominant_root(coefficients)
+    if radius <= 1.0 or not period < MODE_CHECK_MAX_PERIOD_CYCLES:
+        return False
+    ratio = _mode_amplitude_ratio(sequence, 2.0 * math.pi / period, cycles_per_window)
+    return bool(ratio < GROWTH_CONTRADICTED_RATIO)
+
+
+def _component_pole(sequence, speed, cycles_per_window: int | None = None):
     """(status, radius, period, ar_order, input_order) for one component.
 
     Candidates na = 1..ARX_AR_ORDER (times nb in (ARX_INPUT_ORDER, 1) when the speed
     varies) are fitted on common rows; collinear ones are skipped (a clean sinusoid only
-    supports na = 2), and so, when ``growth_contradicted`` (the component's envelope
-    decays, GROWTH_CONTRADICTED_RATIO), are those whose dominant root lies outside the
-    unit circle; the one with the least BIC is kept. Why BIC: an over-fitted
-    AR(4) of a noise-driven AR(2) loop adds spurious roots that scatter the dominant
-    radius by +-0.1 over seeds; BIC picks the parsimonious order and keeps it steady.
+    supports na = 2), and so, with ``cycles_per_window`` given, are those whose growing
+    oscillatory root the record contradicts (:func:`_growth_contradicted`); the one with
+    the least BIC is kept ("growth contradicted" when every candidate was, and the
+    envelope check decides). Why BIC: an over-fitted AR(4) of a noise-driven AR(2) loop
+    adds spurious roots that scatter the dominant radius by +-0.1 over seeds; BIC picks
+    the parsimonious order and keeps it steady.
     """
     use_speed = speed is not None and np.std(speed) > SPEED_VARIATION_FLOOR_M_PER_S
     input_orders = (ARX_INPUT_ORDER, 1) if use_speed else (0,)
@@ -366,19 +408,22 @@ def _component_pole(sequence, speed, growth_contradicted: bool = False):
     # Residual floor: an exact fit (a noise-free sinusoid) must not give log(0).
     residual_floor = max(target_scale, 1e-30) * 1e-24
     best = None
+    contradicted = False
     for ar_order in range(1, ARX_AR_ORDER + 1):
         for input_order in input_orders:
             candidate = _arx_candidate(sequence, speed, lags, ar_order, input_order)
             if candidate is None:
                 continue
             coefficients, residual_sum, parameters = candidate
-            if growth_contradicted and _dominant_root(coefficients)[0] > 1.0:
+            if cycles_per_window is not None and _growth_contradicted(sequence, coefficients,
+                                                                      cycles_per_window):
+                contradicted = True
                 continue
             bic = rows * math.log(max(residual_sum, residual_floor) / rows) + parameters * math.log(rows)
             if best is None or bic < best[0]:
                 best = (bic, coefficients, ar_order, input_order)
     if best is None:
-        return "ill-conditioned", math.nan, math.nan, 0, 0
+        return ("growth contradicted" if contradicted else "ill-conditioned"), math.nan, math.nan, 0, 0
     _bic, coefficients, ar_order, input_order = best
     radius, period = _dominant_root(coefficients)
     return "fitted", radius, period, ar_order, input_order
@@ -504,7 +549,7 @@ def judge_stability(time, error, loop_on_time, object_velocity=None, *,
             ratio, growth = _envelope(amplitudes, cycles_per_window * cycle_period)
             if counted:
                 status, radius, period, ar_order, input_order = _component_pole(
-                    sequence, velocity_cycles, growth_contradicted=bool(ratio < GROWTH_CONTRADICTED_RATIO))
+                    sequence, velocity_cycles, cycles_per_window)
             else:
                 status, radius, period, ar_order, input_order = "below floor", math.nan, math.nan, 0, 0
             amplitude = float(np.sqrt(np.mean(amplitudes**2))) if amplitudes.size else math.nan
