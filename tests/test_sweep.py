@@ -165,3 +165,24 @@ def test_the_seeds_of_a_point_share_one_noise_free_twin(tmp_path):
     more = make_grid([1.0], [0.0], [0.0], [0, 1, 2])
     resumed = run_sweep(scenario, more, tmp_path, workers=1, progress=False)
     assert resumed["ran"] == 1 and resumed["skipped"] == 2 and resumed["twins_ran"] == 0
+
+
+def test_twins_file_drops_a_cut_line_and_the_noise_test_matches_the_built_camera(tmp_path):
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.experiments.closed_loop import _camera_is_noisy, camera_noise_on
+    from optiguide.experiments.sweep import TwinsFile
+
+    path = tmp_path / "twins.jsonl"
+    twins = TwinsFile(path)
+    twins.append("k=1.0;dbp=0.0;dba=0.0", {"stable": True})
+    with open(path, "a") as handle:
+        handle.write('{"twin_key": "k=2.0;dbp=0.0;dba=0.0", "stab')  # killed mid-write
+    reloaded = TwinsFile(path)
+    assert list(reloaded.verdicts) == ["k=1.0;dbp=0.0;dba=0.0"]
+    reloaded.append("k=2.0;dbp=0.0;dba=0.0", {"stable": False})
+    assert set(TwinsFile(path).verdicts) == {"k=1.0;dbp=0.0;dba=0.0", "k=2.0;dbp=0.0;dba=0.0"}
+    for overrides in ([], ["camera.noise_scale=0"], ["camera.disturbances=none"]):
+        scenario = load_scenario(STATIONARY, SHORT + overrides)
+        built = build_control_diagram(scenario, logging=False)
+        assert camera_noise_on(scenario) == _camera_is_noisy(built), overrides
+    assert camera_noise_on(load_scenario(STATIONARY, SHORT))

@@ -280,6 +280,14 @@ def noise_free_twin(scenario: Scenario) -> Scenario:
     return dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, disturbances="none"))
 
 
+def camera_noise_on(scenario: Scenario) -> bool:
+    """Whether the scenario's camera adds noise, i.e. whether its runs are judged with a
+    noise-free twin: the default disturbances with a noise scale above 0 (the camera
+    control_diagram.make_camera_config builds then has noise_xy, noise_sum > 0, what
+    :func:`_camera_is_noisy` reads from a built diagram)."""
+    return scenario.camera.disturbances == "default" and scenario.camera.noise_scale > 0.0
+
+
 def _camera_is_noisy(control) -> bool:
     disturbances = control.systems["stereo_camera"].config.disturbances
     return disturbances.noise_xy > 0.0 or disturbances.noise_sum > 0.0

@@ -329,10 +329,17 @@ class TwinsFile:
         self.path = Path(path)
         self.verdicts: dict[str, dict] = {}
         if self.path.exists():
-            for line in self.path.read_text(encoding="utf-8").splitlines():
+            data = self.path.read_bytes()
+            if data and not data.endswith(b"\n"):
+                # A line cut by a killed sweep: dropped, so that the next one starts clean.
+                cut = data.rfind(b"\n") + 1
+                with open(self.path, "r+b") as handle:
+                    handle.truncate(cut)
+                data = data[:cut]
+            for line in data.decode("utf-8").splitlines():
                 try:
                     entry = json.loads(line)
-                except json.JSONDecodeError:  # a line cut by a killed sweep
+                except json.JSONDecodeError:
                     continue
                 if isinstance(entry, dict) and "twin_key" in entry and "stability" in entry:
                     self.verdicts[entry["twin_key"]] = entry["stability"]
@@ -350,7 +357,7 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
               overrides: tuple[str, ...] = ()) -> dict:
     """Runs the grid points not yet in ``out_dir/results.csv``; returns
     ``{"records": {key: row}, "ran": n, "skipped": n, "failed": n, "lost": n,
-    "twins_ran": n, "wall_time_s": s}``.
+    "twins_ran": n (simulated and kept), "twins_failed": n, "wall_time_s": s}``.
 
     With camera noise every run is judged with its noise-free twin; the twin does not
     depend on the camera seed, so each (k, deadband) point's twin is simulated once
@@ -362,7 +369,9 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
     results = ResultsFile(out_dir / RESULTS_FILE)
     todo = [point for point in points if point.key not in results.records]
     skipped = len(points) - len(todo)
-    shared_twins = scenario.camera.disturbances != "none"
+    from optiguide.experiments.closed_loop import camera_noise_on
+
+    shared_twins = camera_noise_on(scenario)
     twins = TwinsFile(out_dir / TWINS_FILE) if shared_twins else None
     waiting: dict[str, list[SweepPoint]] = {}
     ready: list[tuple[SweepPoint, object]] = []
@@ -377,7 +386,7 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
         print(f"sweep: {len(points)} runs in the grid, {skipped} already in {results.path}, "
               f"running {len(todo)} (and {len(waiting)} noise-free twins) on "
               f"{_describe(workers, scheduler)}")
-    failed = lost = twins_ran = 0
+    failed = lost = twins_ran = twins_failed = 0
     last_loss = ""
     bar = None
     if progress and (todo or waiting):
@@ -397,10 +406,22 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
     with open_executor(workers, scheduler) as executor:
         # A future maps to ("twin", its group's points) or ("run", its point).
         pending: dict[concurrent.futures.Future, tuple] = {}
+
+        def submit_runs(points_and_twins) -> None:
+            nonlocal lost, last_loss
+            for index, (point, twin) in enumerate(points_and_twins):
+                try:
+                    pending[executor.submit(run_sweep_point, scenario, point, twin)] = ("run", point)
+                except Exception as error:  # noqa: BLE001 -- e.g. a broken pool: these runs are lost
+                    rest = len(points_and_twins) - index
+                    lost += rest
+                    last_loss = f"{type(error).__name__}: {error}"
+                    tick(rest)
+                    return
+
         for twin_key, group in waiting.items():
             pending[executor.submit(run_sweep_twin, scenario, group[0])] = ("twin", group)
-        for point, twin in ready:
-            pending[executor.submit(run_sweep_point, scenario, point, twin)] = ("run", point)
+        submit_runs(ready)
         try:
             while pending:
                 done, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
@@ -411,22 +432,26 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
                     except Exception as error:  # noqa: BLE001 -- a lost worker loses its runs, not the sweep
                         # Not the run's failure (run_sweep_point records those) but the executor's,
                         # e.g. a worker killed: not recorded, so that the next invocation retries it.
-                        # A lost twin loses its group's runs with it (they never started).
-                        count = len(payload) if kind == "twin" else 1
-                        lost += count
                         last_loss = f"{type(error).__name__}: {error}"
-                        tick(count + (kind == "twin"))
+                        tick()
+                        if kind == "twin":
+                            # The twin's worker was lost: its seeds simulate their own twins
+                            # (or, with the executor broken, are lost too).
+                            twins_failed += 1
+                            submit_runs([(point, "auto") for point in payload])
+                        else:
+                            lost += 1
                         continue
                     if kind == "twin":
-                        twins_ran += 1
                         if "stability" in outcome:
+                            twins_ran += 1
                             twins.append(outcome["twin_key"], outcome["stability"])
                             twin = outcome["stability"]
                         else:
+                            twins_failed += 1
                             twin = "auto"  # each seed runs (and records the failure of) its own
-                        for point in payload:
-                            pending[executor.submit(run_sweep_point, scenario, point, twin)] = ("run", point)
                         tick()
+                        submit_runs([(point, twin) for point in payload])
                         continue
                     results.append(outcome)
                     failed += outcome["status"] != "ok"
@@ -445,7 +470,8 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
         print(f"sweep: {lost} runs lost to the executor ({last_loss}); they are not in {results.path}: "
               f"run the same command again to complete them")
     return {"records": results.records, "ran": len(todo) - lost, "skipped": skipped, "failed": failed,
-            "lost": lost, "twins_ran": twins_ran, "wall_time_s": time.perf_counter() - start}
+            "lost": lost, "twins_ran": twins_ran, "twins_failed": twins_failed,
+            "wall_time_s": time.perf_counter() - start}
 
 
 def _describe(workers: int, scheduler: str | None) -> str:
