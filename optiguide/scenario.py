@@ -212,8 +212,9 @@ class FeedforwardConfig:
     # Where the object's motion comes from: "filter" (the object-motion estimator on the
     # camera's diodes) or "oracle", a diagnostic: the true pose and velocity of the
     # object from the slide, with no delay and no noise (systems/control.py
-    # ObjectMotionOracle). With it the errors left are those of TG2, the IK and the
-    # modules alone: the least any estimator could give (docs/tracking.md).
+    # ObjectMotionOracle). With it the errors left are TG2's, the IK's and the modules'
+    # for an exact pose-and-velocity estimate, the target still predicted at constant
+    # velocity (docs/tracking.md).
     object_motion: str = "filter"
 
 
@@ -419,6 +420,10 @@ class Scenario:
                  f"must lie in [0, 0.5] s, got {ff.lead_time}")
         _require(ff.object_motion in OBJECT_MOTION_SOURCES, "visual.feedforward.object_motion",
                  f"must be one of {OBJECT_MOTION_SOURCES}, got {ff.object_motion!r}")
+        _require(ff.object_motion == "filter" or visual.controller == "feedforward",
+                 "visual.feedforward.object_motion",
+                 f"{ff.object_motion!r} is the feed-forward controller's; visual.controller is "
+                 f"{visual.controller!r}")
         _require(self.camera.multiplexing in CAMERA_MULTIPLEXINGS, "camera.multiplexing",
                  f"must be one of {CAMERA_MULTIPLEXINGS}, got {self.camera.multiplexing!r}")
         # **Decision** (issue 14 item 5): the colour camera's pose per 1 ms sample is for

@@ -65,21 +65,32 @@ def test_colour_samples_without_a_usable_diode_do_not_renew_the_estimate():
 def test_the_oracle_reports_the_true_object_motion_at_the_time_it_is_read():
     """The diagnostic ``visual.feedforward.object_motion: oracle``: the pose it is given,
     and the slide's velocity along O's x axis, stamped with the context's time."""
-    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.math import RigidTransform
 
     from optiguide.systems.control import ObjectMotionOracle, object_motion_from_vector
 
+    from optiguide.cell import reference_cell
+    from optiguide.kinematics import forward_kinematics
+    from optiguide.reference import Q_REF
+
+    # The slide's own geometry, independent of the oracle: X_BO(s) of the reference cell
+    # with the slide along base y, differentiated numerically.
+    cell = reference_cell(forward_kinematics(Q_REF), (0.0, 1.0, 0.0))
+    s, speed, ds = 0.12, 0.25, 1e-6
+    X_BO = RigidTransform(cell.X_BO(s))
+    velocity = (cell.X_BO(s + ds)[:3, 3] - cell.X_BO(s - ds)[:3, 3]) / (2 * ds) * speed
     oracle = ObjectMotionOracle()
     context = oracle.CreateDefaultContext()
-    X_BO = RigidTransform(RollPitchYaw(0.1, -0.2, 1.5), [0.4, -0.1, 0.2])
     oracle.GetInputPort("object_pose").FixValue(context, X_BO)
-    oracle.GetInputPort("slide_velocity").FixValue(context, [0.25])
+    oracle.GetInputPort("slide_velocity").FixValue(context, [speed])
     context.SetTime(3.21)
     motion = object_motion_from_vector(oracle.GetOutputPort("object_motion").Eval(context))
     assert motion.time == 3.21
     np.testing.assert_allclose(motion.pose_at(3.21), X_BO.GetAsMatrix4(), atol=1e-12)
-    np.testing.assert_allclose(motion.v, 0.25 * X_BO.rotation().matrix()[:, 0], atol=1e-15)
+    np.testing.assert_allclose(motion.v, velocity, atol=1e-9)
     np.testing.assert_array_equal(motion.w, np.zeros(3))
+    # Predicted ahead, the pose is the slide's own a little further on.
+    np.testing.assert_allclose(motion.pose_at(3.25)[:3, 3], cell.X_BO(s + speed * 0.04)[:3, 3], atol=1e-12)
 
 
 def test_the_oracle_is_chosen_in_the_scenario_and_checked():
@@ -92,6 +103,8 @@ def test_the_oracle_is_chosen_in_the_scenario_and_checked():
     path = resolve_scenario("diagrams/fast_short.yaml")
     with pytest.raises(ScenarioError, match="visual.feedforward.object_motion"):
         load_scenario(path, ["visual.feedforward.object_motion=truth"])
+    with pytest.raises(ScenarioError, match="feed-forward controller's"):
+        load_scenario(path, ["visual.feedforward.object_motion=oracle", "visual.controller=seed"])
     control = build_control_diagram(load_scenario(path, ["visual.feedforward.object_motion=oracle"]),
                                     logging=False)
     assert "object_motion_oracle" in control.systems

@@ -609,7 +609,8 @@ class ObjectMotionOracle(LeafSystem):
     and no noise, as the estimator's ``object_motion`` vector stamped with the time it
     is read. The slide translates O along its own x axis (cell.CellGeometry.X_BO), so
     v = R_BO e_x * ds/dt and omega = 0. With it, what is left of the tracking error is
-    TG2's, the IK's and the modules': the least any estimator could give.
+    TG2's, the IK's and the modules' for an exact estimate of pose and velocity (the
+    target is still predicted at constant velocity: no acceleration is given).
 
     Input  object_pose (RigidTransform): X_BO, the true object pose
     Input  slide_velocity (1): ds/dt [m/s]
