@@ -85,6 +85,9 @@ RHO_UNSTABLE = 0.97
 # demodulation cannot isolate) always is. (Added 2026-12-16, after the comparisons of
 # docs/loop_stability.md §4 and §7; §5 says what it changed.)
 GROWTH_CONTRADICTED_RATIO = 0.5
+# Up to two windows (20 cycles): a 1 s window then holds at least half a period, whose
+# curvature survives the window's linear detrend; a slower mode is mostly removed by it,
+# so its amplitude cannot be read per window and its root is admitted unchecked.
 MODE_CHECK_MAX_PERIOD_CYCLES = 20.0
 
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
