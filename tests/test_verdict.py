@@ -211,18 +211,23 @@ def test_settled_signal_stuck_in_the_deadband_is_stable():
     assert not any(fit.counted for fit in verdict.components)
 
 
+def _lagging(velocity: np.ndarray, seed: int) -> np.ndarray:
+    """A first-order lag (0.2 s) of -200 mm per m/s of the object's velocity, plus
+    0.05 mm of noise: a stable loop following the object."""
+    lag = np.zeros_like(velocity)
+    time_constant_s = 0.2
+    for k in range(1, len(velocity)):
+        lag[k] = lag[k - 1] + CONTROL_PERIOD_S / time_constant_s * (-200.0 * velocity[k] - lag[k - 1])
+    return lag + np.random.default_rng(seed).normal(0, 0.05, len(velocity))
+
+
 def test_constant_speed_lag_is_not_read_as_oscillation():
     """The error lags the moving object by ~20 mm while it moves at 0.1 m/s (5-20.5 s)
     and returns when it stops; with the speed as the ARX input that trend is explained,
     leaving the lag's real pole (0.61) and the noise."""
     time = _time(30.0)
     speed = 0.1 * np.clip(np.minimum((time - 5.0) / 0.5, (20.5 - time) / 0.5), 0.0, 1.0)
-    lag = np.zeros_like(time)
-    time_constant_s = 0.2
-    for k in range(1, len(time)):
-        lag[k] = lag[k - 1] + CONTROL_PERIOD_S / time_constant_s * (-200.0 * speed[k] - lag[k - 1])
-    rng = np.random.default_rng(14)
-    x = lag + rng.normal(0, 0.05, len(time))
+    x = _lagging(speed, 14)
     verdict = judge_stability(time, _error_in(0, x), LOOP_ON_S, speed)
     assert verdict.stable, verdict.reason
     assert verdict.pole_radius < 0.8, verdict.reason
@@ -239,12 +244,7 @@ def test_a_lag_that_reverses_with_the_motion_needs_the_signed_velocity():
     out = np.clip(np.minimum((time - 5.0) / ramp, (11.0 - time) / ramp), 0.0, 1.0)
     back = np.clip(np.minimum((time - 14.0) / ramp, (20.0 - time) / ramp), 0.0, 1.0)
     velocity = 0.1 * (out - back)
-    lag = np.zeros_like(time)
-    time_constant_s = 0.2
-    for k in range(1, len(time)):
-        lag[k] = lag[k - 1] + CONTROL_PERIOD_S / time_constant_s * (-200.0 * velocity[k] - lag[k - 1])
-    rng = np.random.default_rng(15)
-    x = lag + rng.normal(0, 0.05, len(time))
+    x = _lagging(velocity, 15)
     signed = judge_stability(time, _error_in(0, x), LOOP_ON_S, velocity)
     assert signed.stable, signed.reason
     assert signed.pole_radius < 0.8, signed.reason

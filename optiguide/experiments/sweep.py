@@ -225,6 +225,19 @@ def _number_or_blank(value):
     return "" if value is None or value == "" else float(value)
 
 
+def _read_complete_lines(path: Path) -> str:
+    """The file's text up to its last newline; a last line without one (cut by a killed
+    sweep: a run in flight) is truncated away first, so that the next append starts a
+    line of its own."""
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        with open(path, "r+b") as handle:
+            handle.truncate(cut)
+        data = data[:cut]
+    return data.decode("utf-8")
+
+
 class ResultsFile:
     """``results.csv``: one complete line per finished run, appended as it finishes.
 
@@ -242,13 +255,7 @@ class ResultsFile:
             self._write_line(COLUMNS)
 
     def _load(self) -> None:
-        data = self.path.read_bytes()
-        if data and not data.endswith(b"\n"):
-            cut = data.rfind(b"\n") + 1
-            with open(self.path, "r+b") as handle:
-                handle.truncate(cut)
-            data = data[:cut]
-        lines = data.decode().splitlines(keepends=True)
+        lines = _read_complete_lines(self.path).splitlines(keepends=True)
         if not lines:
             self._write_line(COLUMNS)
             return
@@ -329,14 +336,7 @@ class TwinsFile:
         self.path = Path(path)
         self.verdicts: dict[str, dict] = {}
         if self.path.exists():
-            data = self.path.read_bytes()
-            if data and not data.endswith(b"\n"):
-                # A line cut by a killed sweep: dropped, so that the next one starts clean.
-                cut = data.rfind(b"\n") + 1
-                with open(self.path, "r+b") as handle:
-                    handle.truncate(cut)
-                data = data[:cut]
-            for line in data.decode("utf-8").splitlines():
+            for line in _read_complete_lines(self.path).splitlines():
                 try:
                     entry = json.loads(line)
                 except json.JSONDecodeError:
