@@ -358,7 +358,7 @@ _COLOUR_STOPS_X_MM = [
     -1.182, -1.179, -1.178, -1.176, -1.175, -1.175, -1.174, -1.174, -1.173, -1.173, -1.173,
     -1.175, -1.176, -3.169, -6.341, -3.94, -1.984, -0.738, -0.099, 0.037, 0.007, -0.002, -0.001,
     0.0, -0.001, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002, -0.002]
-_COLOUR_STOPS_V_MM_S = [100] * 18 + [99, 21] + [0] * 20 + [-59] + [-100] * 22 + [-41] + [0] * 21
+_COLOUR_STOPS_V_MM_S = [100] * 18 + [99, 21] + [0] * 20 + [-59] + [-100] * 22 + [-41] + [0] * 20
 
 
 def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
@@ -374,6 +374,7 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
 
     x = np.array(_COLOUR_STOPS_X_MM)
     v = np.array(_COLOUR_STOPS_V_MM_S) * 1e-3
+    assert len(x) == len(v)
     status, radius, period, _, _ = _component_pole(x, v)
     assert status == "fitted" and radius > 1.2 and period == 2.0      # the artefact
     time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
@@ -391,3 +392,51 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
                                       noise_free=noise_free)
             assert not verdict.stable, (growth, noise_free, verdict.reason)
             assert verdict.pole_period_cycles == 2.0 and verdict.pole_radius > 1.0, verdict.reason
+
+
+# Per camera cycle after the settling window: beta [deg] and the slide's velocity
+# [0.1 mm/s] of fast_long with the seed's controller at 148 mm/s, noise-free (recorded
+# 2026-12-16): beta lags +-5 deg while the object moves and is held at -1.38 deg at A
+# and +1.09 deg at C, inside the 1.5 deg deadband.
+_HELD_BETA_DEG = [
+    -4.7334, -4.3407, -4.0983, -4.06, -4.1286, -4.3359, -4.446, -4.5639, -4.6754, -4.7715,
+    -4.8493, -4.9101, -4.9568, -4.9917, -5.0175, -5.0359, -5.0486, -5.0578, -5.0635,
+    -5.0684, -5.0693, -5.0679, -5.0694, -5.0733, -5.0797, -5.0837, -5.0876, -5.0898,
+    -5.0822, -5.0922, -5.0936, -4.8272, -2.9663, -1.428, -1.3985, -1.3841, -1.3827, -1.3828,
+    -1.3828, -1.3828, -1.3828, -1.3828, -1.3828, -1.3828, -1.3828, -1.3828, -1.3828,
+    -1.3828, -1.3828, -1.3828, -1.3828, -1.3828, -1.3828, -1.1749, 0.4515, 2.0991, 3.8118,
+    5.1365, 5.2501, 5.2652, 5.2628, 5.2556, 5.2456, 5.2349, 5.2239, 5.2148, 5.2058, 5.1985,
+    5.1934, 5.1899, 5.1901, 5.1921, 5.1897, 5.1793, 5.1754, 5.1645, 5.1517, 5.1347, 5.1121,
+    5.0831, 5.0336, 4.9363, 4.9233, 4.8711, 4.7946, 4.7005, 4.5859, 4.4463, 4.1622, 2.0737,
+    0.0838, 0.84, 1.5399, 1.1685, 1.0934, 1.0934, 1.0934, 1.0934, 1.0934, 1.0934, 1.0934,
+    1.0934, 1.0934, 1.0934, 1.0934, 1.0934, 1.0934, 1.0934, 1.0934]
+_HELD_BETA_V_TENTH_MM_S = [
+    1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481,
+    1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481, 1481,
+    1481, 1382, 879, 379, -3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -118,
+    -621, -1121, -1483, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481,
+    -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481,
+    -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1481, -1241, -740, -240, 1, 0,
+    0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+
+
+def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode():
+    """The held stretches say only e(n) = e(n-1); fitted, they made a real root of 0.971
+    ("unstable"). Left out (HELD_TOLERANCE), the moves decide: 0.93, stable."""
+    from optiguide.analysis import verdict
+
+    x = np.array(_HELD_BETA_DEG)
+    v = np.array(_HELD_BETA_V_TENTH_MM_S) * 1e-4
+    assert len(x) == len(v)
+    status, radius, period, _, _ = verdict._component_pole(x, v, 10)
+    assert status == "fitted" and radius < 0.95 and math.isinf(period), (status, radius, period)
+    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
+    start = LOOP_ON_S + 0.5
+    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    judged = judge_stability(time, _error_in(4, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+    assert judged.stable, judged.reason
+    # A loop that keeps moving (the same record, with a small oscillation where it was
+    # held) is fitted on every row, as before.
+    n = np.arange(len(x))
+    moving = x + np.where(v == 0.0, 0.02 * np.sin(2 * math.pi * n / 6), 0.0)
+    assert not verdict._held_rows(moving, v, 4).any()

@@ -90,6 +90,18 @@ GROWTH_CONTRADICTED_RATIO = 0.5
 # so its amplitude cannot be read per window and its root is admitted unchecked.
 MODE_CHECK_MAX_PERIOD_CYCLES = 20.0
 
+# A component whose error stands still (per-cycle change at most this, mm or deg) while
+# the object's velocity does too is held: inside its deadband its channel is open (the
+# describing function per component, docs/loop_stability.md §8.2), the robot does not
+# move for it, and the held value is not a mode of the loop. Regression rows whose
+# target and lags all lie in such a stretch are left out of the ARX fit: fitted, they
+# are evidence only of e(n) = e(n-1), a root at 1. Found on issue 14's benchmark: the
+# seed's controller on fast_long at 148 mm/s, noise-free, held beta at -1.38 deg at A
+# and +1.09 deg at C (inside the 1.5 deg band) between moves that lag +-5 deg; the fit
+# read a real root of 0.971, "unstable". 1e-6: a held error changes by 1e-11...3e-7 per
+# cycle there (the joint PD holding still), the loop's smallest moves by >= 1e-5.
+HELD_TOLERANCE = 1e-6
+
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
 # count (a loop resting in its deadband, or numeric jitter). 20 um and 0.01 deg per
 # camera cycle are motions far below the millimetre / degree scale of the loop's errors,
@@ -146,7 +158,9 @@ RULE = (
     f"nb = {ARX_INPUT_ORDER} lags of the object's signed velocity v along the slide "
     "when given, at most; the orders "
     f"are chosen by BIC among those whose regressors are not collinear, condition number "
-    f"<= {ARX_CONDITION_MAX:g}); the "
+    f"<= {ARX_CONDITION_MAX:g}; rows whose error, and velocity, stand still within "
+    f"{HELD_TOLERANCE:g} from the oldest lag to the target, an error held inside its "
+    "deadband, are left out); the "
     "largest root modulus of z^na - a_1 z^(na-1) - ... - a_na is the dominant pole "
     "radius rho (a candidate whose dominant root lies outside the unit circle with a "
     f"period below {MODE_CHECK_MAX_PERIOD_CYCLES:g} cycles is not admitted when the record "
@@ -322,13 +336,27 @@ def _scaled_condition_number(regressors):
     return float(singular_values[0] / singular_values[-1])
 
 
-def _arx_candidate(sequence, speed, lags, ar_order, input_order):
+def _held_rows(sequence, speed, lags):
+    """Per regression row (targets lags .. n-1): whether the error, and the object's
+    velocity when given, stand still (HELD_TOLERANCE) from the row's oldest lag to its
+    target: a held stretch, no dynamics in it."""
+    still = np.abs(np.diff(sequence)) <= HELD_TOLERANCE
+    if speed is not None:
+        still &= np.abs(np.diff(speed)) <= SPEED_VARIATION_FLOOR_M_PER_S
+    # Row r (target lags + r) needs differences lags + r - lags + 1 ... lags + r, i.e.
+    # still[r : r + lags] all true.
+    window = np.lib.stride_tricks.sliding_window_view(still, lags)
+    return window.all(axis=1)[:len(sequence) - lags]
+
+
+def _arx_candidate(sequence, speed, lags, ar_order, input_order, used=None):
     """One least-squares ARX fit on the rows after ``lags`` samples (the same rows for
-    every candidate order, so their residuals compare); returns (a_1..a_na, residual sum
-    of squares, parameter count) or None when the regressors are collinear (condition
-    number above ARX_CONDITION_MAX). The sequence and speed are mean-centred first (the
-    constant c absorbs the offset, the roots are unchanged) so that an error offset does
-    not make the lags collinear with the constant."""
+    every candidate order, so their residuals compare; ``used``, a mask over those rows,
+    leaves some out); returns (a_1..a_na, residual sum of squares, parameter count) or
+    None when the regressors are collinear (condition number above ARX_CONDITION_MAX).
+    The sequence and speed are mean-centred first (the constant c absorbs the offset,
+    the roots are unchanged) so that an error offset does not make the lags collinear
+    with the constant."""
     rows = len(sequence) - lags
     centred = sequence - sequence.mean()
     columns = [centred[lags - i:lags - i + rows] for i in range(1, ar_order + 1)]
@@ -337,10 +365,12 @@ def _arx_candidate(sequence, speed, lags, ar_order, input_order):
         columns += [centred_speed[lags - j:lags - j + rows] for j in range(1, input_order + 1)]
     columns.append(np.ones(rows))
     regressors = np.column_stack(columns)
+    target = centred[lags:]
+    if used is not None:
+        regressors, target = regressors[used], target[used]
     condition = _scaled_condition_number(regressors)
     if not math.isfinite(condition) or condition > ARX_CONDITION_MAX:
         return None
-    target = centred[lags:]
     solution, *_ = np.linalg.lstsq(regressors, target, rcond=None)
     residual_sum = float(np.sum((target - regressors @ solution) ** 2))
     return solution[:ar_order], residual_sum, regressors.shape[1]
@@ -404,7 +434,11 @@ def _component_pole(sequence, speed, cycles_per_window: int | None = None):
     use_speed = speed is not None and np.std(speed) > SPEED_VARIATION_FLOOR_M_PER_S
     input_orders = (ARX_INPUT_ORDER, 1) if use_speed else (0,)
     lags = max(ARX_AR_ORDER, max(input_orders))
-    rows = len(sequence) - lags
+    if len(sequence) - lags < ARX_MIN_ROWS:
+        return "too few samples", math.nan, math.nan, 0, 0
+    # Held stretches (HELD_TOLERANCE) carry no dynamics: their rows are left out.
+    used = ~_held_rows(sequence, speed if use_speed else None, lags)
+    rows = int(used.sum())
     if rows < ARX_MIN_ROWS:
         return "too few samples", math.nan, math.nan, 0, 0
     target_scale = float(np.sum((sequence - sequence.mean()) ** 2))
@@ -414,7 +448,7 @@ def _component_pole(sequence, speed, cycles_per_window: int | None = None):
     contradicted = False
     for ar_order in range(1, ARX_AR_ORDER + 1):
         for input_order in input_orders:
-            candidate = _arx_candidate(sequence, speed, lags, ar_order, input_order)
+            candidate = _arx_candidate(sequence, speed, lags, ar_order, input_order, used)
             if candidate is None:
                 continue
             coefficients, residual_sum, parameters = candidate
