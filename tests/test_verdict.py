@@ -385,10 +385,12 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
     assert verdict.pole_radius < 0.8, verdict.reason
     # The same stops with an alternating mode growing on top of them.
     n = np.arange(len(x))
+    noise = np.random.default_rng(19).normal(0.0, 0.02, len(time))
     for growth in (1.02, 1.05):
         growing = x + 0.01 * growth**n * (-1.0) ** n
         for noise_free in (True, False):
-            verdict = judge_stability(time, _error_in(0, growing[cycle]), LOOP_ON_S, v[cycle],
+            error = growing[cycle] + (0.0 if noise_free else noise)
+            verdict = judge_stability(time, _error_in(0, error), LOOP_ON_S, v[cycle],
                                       noise_free=noise_free)
             assert not verdict.stable, (growth, noise_free, verdict.reason)
             assert verdict.pole_period_cycles == 2.0 and verdict.pole_radius > 1.0, verdict.reason
@@ -420,9 +422,9 @@ _HELD_BETA_V_TENTH_MM_S = [
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
 
 
-def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode():
+def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode(monkeypatch):
     """The held stretches say only e(n) = e(n-1); fitted, they made a real root of 0.971
-    ("unstable"). Left out (HELD_TOLERANCE), the moves decide: 0.93, stable."""
+    ("unstable"). Left out (HELD_TOLERANCE), the moves decide: 0.935, stable."""
     from optiguide.analysis import verdict
 
     x = np.array(_HELD_BETA_DEG)
@@ -430,6 +432,9 @@ def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode():
     assert len(x) == len(v)
     status, radius, period, _, _ = verdict._component_pole(x, v, 10)
     assert status == "fitted" and radius < 0.95 and math.isinf(period), (status, radius, period)
+    with monkeypatch.context() as patched:  # every row fitted: the root the rule removes
+        patched.setattr(verdict, "HELD_TOLERANCE", -1.0)
+        assert verdict._component_pole(x, v, 10)[1] >= verdict.RHO_UNSTABLE
     time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
     start = LOOP_ON_S + 0.5
     cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
@@ -439,4 +444,35 @@ def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode():
     # held) is fitted on every row, as before.
     n = np.arange(len(x))
     moving = x + np.where(v == 0.0, 0.02 * np.sin(2 * math.pi * n / 6), 0.0)
+    assert verdict._held_rows(x, v, 4).sum() >= 20          # the record's rests are held
     assert not verdict._held_rows(moving, v, 4).any()
+
+
+@pytest.mark.parametrize("period", [2.0, 2.05, 3.0, 6.0, 15.0, 18.0])
+def test_the_mode_amplitude_does_not_depend_on_the_modes_phase(period):
+    """The growth check's per-window amplitude of r^n cos(theta n + phi) over phases:
+    sustained reads ~1, 2 %/cycle growth reads its true ratio (found in review:
+    demodulation read 0.07 and 0.21 at a period of 2.05 cycles)."""
+    from optiguide.analysis.verdict import _mode_amplitude_ratio
+
+    n = np.arange(80)
+    theta = 2 * math.pi / period
+    for phase in np.linspace(0.0, math.pi, 7):
+        if period == 2.0 and abs(math.cos(phase)) < 0.3:
+            continue  # at theta = pi the mode is cos(phase) (-1)^n: near pi/2 there is none
+        sustained = np.cos(theta * n + phase)
+        assert _mode_amplitude_ratio(sustained, theta, 10) == pytest.approx(1.0, abs=0.05), phase
+        growing = 1.02**n * np.cos(theta * n + phase)
+        # last window (n 70..79) against the median of the earlier seven (n 30..39)
+        assert _mode_amplitude_ratio(growing, theta, 10) == pytest.approx(1.02**40, rel=0.1), phase
+
+
+def test_a_slow_growing_oscillation_is_not_hidden_by_the_growth_check():
+    """Period 18 cycles, 1 %/cycle, 0.3 -> 2.2 mm over 20 s with 0.02 mm of noise (the
+    review's case, which the demodulating check called stable, |z| 0.959)."""
+    time = _time(LOOP_ON_S + 0.5 + 20.0)
+    since = np.maximum(time - LOOP_ON_S, 0.0) / CAMERA_CYCLE_S
+    x = 0.3 * 1.01**since * np.cos(2 * math.pi * since / 18.0 + 0.7)
+    x = x + np.random.default_rng(18).normal(0.0, 0.02, len(time))
+    verdict = judge_stability(time, _error_in(0, x), LOOP_ON_S)
+    assert not verdict.stable, verdict.reason

@@ -99,7 +99,10 @@ MODE_CHECK_MAX_PERIOD_CYCLES = 20.0
 # seed's controller on fast_long at 148 mm/s, noise-free, held beta at -1.38 deg at A
 # and +1.09 deg at C (inside the 1.5 deg band) between moves that lag +-5 deg; the fit
 # read a real root of 0.971, "unstable". 1e-6: a held error changes by 1e-11...3e-7 per
-# cycle there (the joint PD holding still), the loop's smallest moves by >= 1e-5.
+# cycle there (the joint PD holding still), the loop's smallest moves by >= 1e-5. The
+# verdict reads the true error, which stands still whenever the deadband holds the
+# robot while the object rests, camera noise or not: so this acts on noisy runs too.
+# When fewer than ARX_MIN_ROWS rows would be left, all are fitted (_component_pole).
 HELD_TOLERANCE = 1e-6
 
 # Oscillation floors: per-cycle first-difference RMS below which a component does not
@@ -390,19 +393,23 @@ def _dominant_root(ar_coefficients):
 def _mode_amplitude_ratio(sequence, angle, cycles_per_window):
     """The amplitude of the mode at ``angle`` [rad per cycle] in the last window of
     ``cycles_per_window`` against its median over the earlier windows (back to back,
-    aligned to the end; each window linearly detrended, then demodulated: amplitude
-    2 |mean(x_n exp(-i angle n))|). NaN when there are fewer than two windows."""
+    aligned to the end). Per window, a least-squares fit of a + b n + c cos(angle n) +
+    d sin(angle n), amplitude hypot(c, d): unlike demodulating a detrended window, it
+    does not depend on the mode's phase in the window (found in review: demodulation
+    read a sustained mode of period 2.05 cycles at as little as 0.07 of itself, and a
+    growing one of period 18 as decaying). NaN when there are fewer than two windows."""
     count = len(sequence) // cycles_per_window
     if count < 2:
         return math.nan
     windows = np.asarray(sequence[len(sequence) - count * cycles_per_window:], dtype=float)
     windows = windows.reshape(count, cycles_per_window)
     steps = np.arange(cycles_per_window, dtype=float)
-    centred = steps - steps.mean()
-    means = windows.mean(axis=1, keepdims=True)
-    slopes = (windows - means) @ centred / np.dot(centred, centred)
-    residuals = windows - means - slopes[:, None] * centred[None, :]
-    amplitudes = 2.0 * np.abs(residuals @ np.exp(-1j * angle * steps)) / cycles_per_window
+    basis = np.column_stack([np.ones(cycles_per_window), steps - steps.mean(),
+                             np.cos(angle * steps), np.sin(angle * steps)])
+    # lstsq: at angle = pi the sine column is zero, and the minimum-norm solution gives
+    # it no weight.
+    coefficients, *_ = np.linalg.lstsq(basis, windows.T, rcond=None)
+    amplitudes = np.hypot(coefficients[2], coefficients[3])
     earlier = float(np.median(amplitudes[:-1]))
     if earlier <= 0.0:
         return math.inf if amplitudes[-1] > 0.0 else 1.0
@@ -436,11 +443,14 @@ def _component_pole(sequence, speed, cycles_per_window: int | None = None):
     lags = max(ARX_AR_ORDER, max(input_orders))
     if len(sequence) - lags < ARX_MIN_ROWS:
         return "too few samples", math.nan, math.nan, 0, 0
-    # Held stretches (HELD_TOLERANCE) carry no dynamics: their rows are left out.
+    # Held stretches (HELD_TOLERANCE) carry no dynamics: their rows are left out, unless
+    # too few rows would be left; then all are fitted, as before the rule (found in
+    # review: fast_short's short runs of the seed's controller, held at every rest, lost
+    # every component to "too few samples" and left the verdict to the envelope alone).
     used = ~_held_rows(sequence, speed if use_speed else None, lags)
-    rows = int(used.sum())
-    if rows < ARX_MIN_ROWS:
-        return "too few samples", math.nan, math.nan, 0, 0
+    if int(used.sum()) < ARX_MIN_ROWS:
+        used = None
+    rows = len(sequence) - lags if used is None else int(used.sum())
     target_scale = float(np.sum((sequence - sequence.mean()) ** 2))
     # Residual floor: an exact fit (a noise-free sinusoid) must not give log(0).
     residual_floor = max(target_scale, 1e-30) * 1e-24
