@@ -186,3 +186,31 @@ def test_twins_file_drops_a_cut_line_and_the_noise_test_matches_the_built_camera
         built = build_control_diagram(scenario, logging=False)
         assert camera_noise_on(scenario) == _camera_is_noisy(built), overrides
     assert camera_noise_on(load_scenario(STATIONARY, SHORT))
+
+
+def test_a_lost_twin_lets_its_seeds_simulate_their_own(tmp_path, monkeypatch):
+    """The executor loses the twin's job (its worker died): the point's seeds are still
+    run, each judging itself with a twin of its own, and the loss is counted."""
+    import concurrent.futures
+    import contextlib
+
+    from optiguide.experiments import sweep
+
+    @contextlib.contextmanager
+    def threads(workers, scheduler=None, host="127.0.0.1"):
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as executor:
+            yield executor
+
+    def lost(scenario, point):
+        raise RuntimeError("worker died")
+
+    monkeypatch.setattr(sweep, "open_executor", threads)
+    monkeypatch.setattr(sweep, "run_sweep_twin", lost)
+    scenario = load_scenario(STATIONARY, SHORT)
+    points = make_grid([1.0], [0.0], [0.0], [0, 1])
+    summary = run_sweep(scenario, points, tmp_path, workers=1, progress=False)
+    assert summary["ran"] == 2 and summary["lost"] == 0, summary
+    assert summary["twins_failed"] == 1 and summary["twins_ran"] == 0
+    rows = _rows(tmp_path / "results.csv")
+    assert len(rows) == 2 and all("noise-free twin" in row["stability_reason"] for row in rows)
+    assert not (tmp_path / "twins.jsonl").exists()  # nothing kept: the next sweep retries it
