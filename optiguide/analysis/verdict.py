@@ -346,8 +346,8 @@ def _held_rows(sequence, speed, lags):
     still = np.abs(np.diff(sequence)) <= HELD_TOLERANCE
     if speed is not None:
         still &= np.abs(np.diff(speed)) <= SPEED_VARIATION_FLOOR_M_PER_S
-    # Row r (target lags + r) needs differences lags + r - lags + 1 ... lags + r, i.e.
-    # still[r : r + lags] all true.
+    # Row r covers samples r ... r + lags (its oldest lag to its target), whose
+    # differences are still[r : r + lags].
     window = np.lib.stride_tricks.sliding_window_view(still, lags)
     return window.all(axis=1)[:len(sequence) - lags]
 
