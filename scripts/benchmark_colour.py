@@ -37,15 +37,11 @@ MODES = ("colour", "time")
 
 
 def _simulator(scenario):
-    from pydrake.systems.analysis import Simulator
-
     from optiguide.control_diagram import build_control_diagram
+    from optiguide.experiments.closed_loop import start_simulator
 
     control = build_control_diagram(scenario)
-    simulator = Simulator(control.diagram)
-    control.initialize(simulator.get_mutable_context())
-    simulator.Initialize()
-    return simulator, control
+    return start_simulator(control), control
 
 
 def _top(stats: pstats.Stats, key: str, count: int) -> list[dict]:

@@ -76,15 +76,11 @@ def bare_plant_step_us(duration: float = 2.0) -> float:
 
 
 def _closed_loop_simulator(scenario):
-    from pydrake.systems.analysis import Simulator
-
     from optiguide.control_diagram import build_control_diagram
+    from optiguide.experiments.closed_loop import start_simulator
 
     control = build_control_diagram(scenario)
-    simulator = Simulator(control.diagram)
-    control.initialize(simulator.get_mutable_context())
-    simulator.Initialize()
-    return simulator, control
+    return start_simulator(control), control
 
 
 NAMES = ("closed", "replay", "replay_without_record", "rest")

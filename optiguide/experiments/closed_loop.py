@@ -37,6 +37,16 @@ from optiguide.station import object_to_end_effector
 SEGMENTS = ("C->B", "B->A", "A->B")
 
 
+def start_simulator(control) -> Simulator:
+    """A Simulator of the built control diagram ``control``, its context set to the
+    scenario's start (``control.initialize``) and initialised: the initialization events
+    and first output evaluations done now, before any timed tick."""
+    simulator = Simulator(control.diagram)
+    control.initialize(simulator.get_mutable_context())
+    simulator.Initialize()
+    return simulator
+
+
 def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
                     progress: bool = True, end_time: float | None = None, control=None,
                     advance=None, should_stop=None, twin="auto") -> dict:
@@ -62,12 +72,9 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     if advance is None:
         def advance(simulator, t):
             simulator.AdvanceTo(t)
-    diagram, station = control.diagram, control.station
-    simulator = Simulator(diagram)
+    station = control.station
+    simulator = start_simulator(control)
     context = simulator.get_mutable_context()
-    control.initialize(context)
-    # Initialization events and first output evaluations now, before any timed tick.
-    simulator.Initialize()
     if meshcat is not None:
         station.visualizer.StartRecording()
     program = station.slide_trajectory
