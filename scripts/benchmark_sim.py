@@ -29,7 +29,6 @@ import importlib.metadata
 import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 
@@ -98,15 +97,13 @@ def main() -> None:
     if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
             or not arguments.chunk > 0:
         raise SystemExit("benchmark_sim: --duration must be > 0, --repeats >= 1, --chunk > 0")
-    from optiguide.experiments.closed_loop import run_closed_loop
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
 
     scenario = load_scenario(arguments.scenario)
     period = scenario.controller.period
     run_station(scenario, 0.2)  # untimed: compiles or loads the numba kernels
     # The motion to replay: an untimed closed-loop run of the same scenario.
-    with tempfile.TemporaryDirectory() as scratch:
-        summary = run_closed_loop(scenario, out_dir=Path(scratch), progress=False, end_time=arguments.duration)
-        signals = dict(np.load(Path(scratch) / "signals.npz"))
+    summary, signals = run_closed_loop_with_signals(scenario, progress=False, end_time=arguments.duration)
     duration = summary["simulated_time_s"]
     slide_start = summary["visual_loop_on_at_s"]
     turns = int(round(duration / arguments.chunk))

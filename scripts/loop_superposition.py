@@ -17,7 +17,6 @@ import argparse
 import dataclasses
 import json
 import math
-import tempfile
 from pathlib import Path
 
 import optiguide  # noqa: F401  (thread settings before numpy)
@@ -35,7 +34,7 @@ def main() -> int:
 
     from optiguide.analysis.gain_search import comparison_scenario
     from optiguide.analysis.loop_model import robot_step_response, superposed_response
-    from optiguide.experiments.closed_loop import run_closed_loop
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
     from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_vector
     from optiguide.scenario import load_scenario
 
@@ -59,9 +58,7 @@ def main() -> int:
             responses[step] = robot_step_response(configured, amplitudes=steps, duration=1.5)
         for scale in arguments.offset_scales:
             scenario = comparison_scenario(base, arguments.gain, 16.0, offset_scale=scale)
-            with tempfile.TemporaryDirectory() as folder:
-                summary = run_closed_loop(scenario, Path(folder), progress=False, twin=False)
-                signals = dict(np.load(Path(folder) / "signals.npz"))
+            summary, signals = run_closed_loop_with_signals(scenario, progress=False, twin=False)
             times, correction = signals["time"], signals["correction"]
             poses = np.array([pose_vector(forward_kinematics(q, AMTEC_R7)) for q in signals["joints"]])
             first = int(np.flatnonzero(np.any(np.diff(correction, axis=0) != 0.0, axis=1))[0])

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +21,12 @@ import numpy as np
 import optiguide  # noqa: F401  (thread settings before numpy work)
 
 
-def _run(scenario, controller: str, multiplexing: str, directory: Path) -> tuple[dict, dict]:
-    from optiguide.experiments.closed_loop import run_closed_loop
+def _run(scenario, controller: str, multiplexing: str) -> tuple[dict, dict]:
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
 
     scenario = dataclasses.replace(scenario, visual=dataclasses.replace(scenario.visual, controller=controller),
                                    camera=dataclasses.replace(scenario.camera, multiplexing=multiplexing)).validate()
-    out = directory / f"{controller}_{multiplexing}"
-    summary = run_closed_loop(scenario, out, progress=False)
-    return summary, dict(np.load(out / "signals.npz"))
+    return run_closed_loop_with_signals(scenario, progress=False)
 
 
 def main() -> None:
@@ -49,28 +46,27 @@ def main() -> None:
     scenario = load_scenario(resolve_scenario(args.scenario))
     numbers = {"scenario": scenario.name, "controllers": {}}
     figure, axes = plt.subplots(3, 1, figsize=(10, 10), sharex=True)
-    with tempfile.TemporaryDirectory() as work:
-        for controller, multiplexing, colour in (("seed", "time", "tab:red"), ("feedforward", "time", "tab:blue"),
-                                                 ("feedforward", "colour", "tab:green")):
-            print(f"running {scenario.name}: {controller} controller, {multiplexing} camera ...", flush=True)
-            summary, signals = _run(scenario, controller, multiplexing, Path(work))
-            name = controller if multiplexing == "time" else f"{controller}, colour camera"
-            t = signals["time"]
-            position_error = np.linalg.norm(signals["error"][:, :3], axis=1)
-            label = f"{name}: {summary['stability']['verdict']}"
-            if controller == "seed":
-                axes[0].plot(t, signals["slide"] * 1e3, color="k", linewidth=2, label="object (true slide)")
-            axes[0].plot(t, signals["object_estimate_along"] * 1e3, "--", color=colour,
-                         label=f"object, visually determined ({name})")
-            axes[1].plot(t, signals["error"][:, 0], color=colour, label=label)
-            axes[2].plot(t, position_error, color=colour, label=label)
-            errors = summary["tracking_error"]
-            numbers["controllers"][name] = {
-                "verdict": summary["stability"]["verdict"], "reason": summary["stability"]["reason"],
-                "loop_on_max_mm": errors["loop_on"]["max_position_mm"],
-                "constant_speed_max_mm": (errors["constant_speed"] or {}).get("max_position_mm"),
-                "accelerating_max_mm": (errors["accelerating"] or {}).get("max_position_mm"),
-            }
+    for controller, multiplexing, colour in (("seed", "time", "tab:red"), ("feedforward", "time", "tab:blue"),
+                                             ("feedforward", "colour", "tab:green")):
+        print(f"running {scenario.name}: {controller} controller, {multiplexing} camera ...", flush=True)
+        summary, signals = _run(scenario, controller, multiplexing)
+        name = controller if multiplexing == "time" else f"{controller}, colour camera"
+        t = signals["time"]
+        position_error = np.linalg.norm(signals["error"][:, :3], axis=1)
+        label = f"{name}: {summary['stability']['verdict']}"
+        if controller == "seed":
+            axes[0].plot(t, signals["slide"] * 1e3, color="k", linewidth=2, label="object (true slide)")
+        axes[0].plot(t, signals["object_estimate_along"] * 1e3, "--", color=colour,
+                     label=f"object, visually determined ({name})")
+        axes[1].plot(t, signals["error"][:, 0], color=colour, label=label)
+        axes[2].plot(t, position_error, color=colour, label=label)
+        errors = summary["tracking_error"]
+        numbers["controllers"][name] = {
+            "verdict": summary["stability"]["verdict"], "reason": summary["stability"]["reason"],
+            "loop_on_max_mm": errors["loop_on"]["max_position_mm"],
+            "constant_speed_max_mm": (errors["constant_speed"] or {}).get("max_position_mm"),
+            "accelerating_max_mm": (errors["accelerating"] or {}).get("max_position_mm"),
+        }
     axes[0].set_ylabel("object along slide [mm]")
     axes[0].set_title(f"{scenario.name}: {scenario.description} (cf. seed Fig. 7.6)", fontsize=10)
     axes[1].set_ylabel("EE error along the slide [mm]")

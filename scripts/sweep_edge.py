@@ -37,7 +37,7 @@ def _values(text: str, name: str) -> list[float]:
 
 def run_point(scenario, gain: float, deadband_position: float, deadband_angle: float | None) -> dict:
     from optiguide.analysis import verdict as rules
-    from optiguide.experiments.closed_loop import noise_free_twin, run_closed_loop
+    from optiguide.experiments.closed_loop import noise_free_twin, run_closed_loop_with_signals
     from optiguide.scenario import apply_override
 
     configured = apply_override(scenario, f"visual.gain={gain!r}")
@@ -48,14 +48,9 @@ def run_point(scenario, gain: float, deadband_position: float, deadband_angle: f
     start = time.perf_counter()
     signals = {}
 
-    # run_closed_loop returns the summary only; the signals come from its out_dir.
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as directory:
-        summary = run_closed_loop(configured, Path(directory), progress=False)
-        with np.load(Path(directory) / "signals.npz", allow_pickle=True) as data:
-            for name in ("time", "slide", "error", "cycle_time", "delta_pose"):
-                signals[name] = data[name]
+    summary, run_signals = run_closed_loop_with_signals(configured, progress=False)
+    for name in ("time", "slide", "error", "cycle_time", "delta_pose"):
+        signals[name] = run_signals[name]
     t, error = signals["time"], signals["error"]
     speed = np.abs(np.gradient(signals["slide"], t))
     moving = np.flatnonzero(speed > rules.SPEED_VARIATION_FLOOR_M_PER_S)

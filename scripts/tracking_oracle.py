@@ -48,11 +48,9 @@ SOURCES = {
 
 
 def _run(label: str, path: str, overrides: list[str], source: str) -> dict:
-    from optiguide.experiments.closed_loop import run_closed_loop
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
     from optiguide.resources import resolve_scenario
     from optiguide.scenario import load_scenario
-
-    import tempfile
 
     import numpy as np
 
@@ -60,11 +58,7 @@ def _run(label: str, path: str, overrides: list[str], source: str) -> dict:
 
     scenario = load_scenario(resolve_scenario(path), overrides + SOURCES[source])
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory() as directory:
-        summary = run_closed_loop(scenario, Path(directory), progress=False, twin=False)
-        with np.load(Path(directory) / "signals.npz", allow_pickle=True) as data:
-            signals = {name: data[name] for name in ("time", "slide", "joints", "position_commanded",
-                                                     "error", "motion_phase")}
+    summary, signals = run_closed_loop_with_signals(scenario, progress=False, twin=False)
     errors = summary["tracking_error"]
     split = None
     if source == "oracle":

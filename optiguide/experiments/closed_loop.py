@@ -47,6 +47,13 @@ def start_simulator(control) -> Simulator:
     return simulator
 
 
+def run_closed_loop_with_signals(scenario: Scenario, **options) -> tuple[dict, dict]:
+    """:func:`run_closed_loop` (the same ``options``), returning (summary, signals): the
+    per-control-period signals it would write to signals.npz, without a round trip
+    through files."""
+    return _run_closed_loop(scenario, **options)
+
+
 def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
                     progress: bool = True, end_time: float | None = None, control=None,
                     advance=None, should_stop=None, twin="auto") -> dict:
@@ -66,6 +73,13 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
     (real-time pacing, or stepping the emulator), and ``should_stop()``, asked every
     control period, ends the run early (after a HALT); the summary then says when.
     """
+    return _run_closed_loop(scenario, out_dir, meshcat, progress, end_time, control, advance,
+                            should_stop, twin)[0]
+
+
+def _run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
+                     progress: bool = True, end_time: float | None = None, control=None,
+                     advance=None, should_stop=None, twin="auto") -> tuple[dict, dict]:
     simulated_here = control is None and advance is None
     if control is None:
         control = build_control_diagram(scenario, meshcat=meshcat)
@@ -159,7 +173,7 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
             save_replay(station, out_dir / "replay.html")
             summary["files"].append("replay.html")
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+    return summary, signals
 
 
 def _logged_signals(control, context, period: float) -> dict:
