@@ -11,6 +11,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from optiguide.errors import ConfigurationError
+
 MODELS_PACKAGE = "optiguide.models"
 SCENARIOS_PACKAGE = "optiguide.scenarios"
 # The name Drake's parser knows the models by: package://optiguide_models/<file>.
@@ -26,11 +28,11 @@ def _directory(package: str, folder: str) -> Path:
         checkout = Path(__file__).resolve().parents[1] / folder
         if (checkout / "__init__.py").is_file():
             return checkout
-        raise RuntimeError(f"the package data {package} is missing: install optiguide (pip install .) or run "
+        raise ConfigurationError(f"the package data {package} is missing: install optiguide (pip install .) or run "
                            f"from its source checkout") from None
     path = Path(str(root))
     if not path.is_dir():  # e.g. a zipped install: Drake needs files on disk
-        raise RuntimeError(f"the package data {package} is not a directory on disk ({root})")
+        raise ConfigurationError(f"the package data {package} is not a directory on disk ({root})")
     return path
 
 

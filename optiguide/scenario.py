@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from optiguide.errors import ConfigurationError
 from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
@@ -31,7 +32,7 @@ CAMERA_MULTIPLEXINGS = ("time", "colour")
 OBJECT_MOTION_SOURCES = ("filter", "oracle")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigurationError):
     """A scenario file or override is malformed or out of range."""
 
 

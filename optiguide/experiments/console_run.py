@@ -22,13 +22,14 @@ from optiguide.cli import LOOPBACK_HOST, is_loopback, make_meshcat
 
 from optiguide.console import IKP, MODES, OKP
 from optiguide.control_diagram import build_control_diagram
+from optiguide.errors import ConfigurationError
 from optiguide.experiments.hil_run import step_ticks
 from optiguide.scenario import Scenario
 
 SIMULATED = "simulated"  # the console's --interface for the simulated cell; anything else is CAN
 
 
-class OperatorHostRefused(ValueError):
+class OperatorHostRefused(ConfigurationError):
     """A console driving the CAN robot was asked to serve its page beyond this machine
     without ``allow_remote_operator``."""
 

@@ -36,6 +36,7 @@ import can
 import numpy as np
 
 from optiguide.control_diagram import build_control_diagram
+from optiguide.errors import ConfigurationError
 from optiguide.kinematics import AMTEC_R7
 from optiguide.powercube.driver import (
     DriverConfig,
@@ -92,9 +93,9 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     can_config = scenario.robot.can
     faults = tuple(faults)
     if can_config.interface != "virtual" and not realtime:
-        raise ValueError("stepped runs need the in-process emulator (--interface virtual)")
+        raise ConfigurationError("stepped runs need the in-process emulator (--interface virtual)")
     if can_config.interface not in EMULATED_INTERFACES and any(f.kind != "send_raises" for f in faults):
-        raise ValueError("faults other than send_raises need the emulator (--interface virtual)")
+        raise ConfigurationError("faults other than send_raises need the emulator (--interface virtual)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if realtime and _warm:

@@ -12,6 +12,7 @@ import json
 import multiprocessing
 from pathlib import Path
 
+from optiguide.errors import ConfigurationError
 from optiguide.resources import scenarios_directory
 from optiguide.scenario import load_scenario
 
@@ -34,7 +35,7 @@ SEED = {
 }
 
 
-class ExperimentsError(ValueError):
+class ExperimentsError(ConfigurationError):
     """Bad options for the experiments run (unknown scenario, no seeds, no timings)."""
 
 

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from optiguide.errors import ConfigurationError
 from optiguide.scenario import Scenario, ScenarioError, apply_override
 
 RESULTS_FILE = "results.csv"
@@ -69,7 +70,7 @@ SEED_SETTINGS = (
 _UNITS = {"m": 1.0, "mm": 1e-3, "rad": 1.0, "deg": math.pi / 180.0, "": 1.0}
 
 
-class SweepError(ValueError):
+class SweepError(ConfigurationError):
     """A sweep's grid, options or output directory are unusable; the message says why."""
 
 

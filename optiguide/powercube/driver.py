@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from optiguide.errors import HardwareError
 from optiguide.kinematics import AMTEC_R7
 from optiguide.powercube.limits import CONTROL_PERIOD, MAX_ACCELERATION, MAX_VELOCITY, STALE_COMMAND_LIMIT
 from optiguide.powercube.protocol import (
@@ -81,7 +82,7 @@ _COMMAND_OF = {Reset: Command.RESET, Halt: Command.HALT}
 LATENESS_BINS_MS = (0.1, 0.5, 1.0, 5.0)
 
 
-class StartupRefused(RuntimeError):
+class StartupRefused(HardwareError):
     """The modules are not fit to move; the message says which and why."""
 
 

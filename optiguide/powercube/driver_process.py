@@ -33,6 +33,7 @@ import time
 import can
 import numpy as np
 
+from optiguide.errors import HardwareError
 from optiguide.powercube.driver import (
     DriverConfig,
     PowerCubeBusDriver,
@@ -326,7 +327,7 @@ class DriverProcess:
         if kind != "ready":
             self._process.join(timeout=5.0)
             self._restore_affinity()
-            raise RuntimeError(f"the driver process failed to start: {detail}")
+            raise HardwareError(f"the driver process failed to start: {detail}")
         self.clock = WallClock()
         self.started = False
         self.position = np.zeros(self.n)
@@ -346,7 +347,7 @@ class DriverProcess:
             problem = f"died before it could {what} (exit code {self._process.exitcode})"
         self._process.terminate()
         self._restore_affinity()
-        raise RuntimeError(f"the driver process {problem}")
+        raise HardwareError(f"the driver process {problem}")
 
     def start(self, t0: float) -> np.ndarray:
         """Start-up now, then the ticks from ``t0`` (a ``time.perf_counter()`` value, the
@@ -387,12 +388,12 @@ class DriverProcess:
             if values is not None:
                 return values
             self._check_alive()
-        raise RuntimeError("the driver process stayed in the middle of writing its measurement")
+        raise HardwareError("the driver process stayed in the middle of writing its measurement")
 
     def _check_alive(self) -> None:
         if not self._process.is_alive():
-            raise RuntimeError(f"the driver process died (exit code {self._process.exitcode}); "
-                               f"the modules' watchdog halts them")
+            raise HardwareError(f"the driver process died (exit code {self._process.exitcode}); "
+                                f"the modules' watchdog halts them")
 
     def exchange(self, t: float, position_commanded, operator_halt: bool | None = None,
                  ramp_percent=None) -> TickResult:

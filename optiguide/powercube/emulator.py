@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from optiguide.errors import ConfigurationError
 from optiguide.powercube.protocol import (
     GET_BASE,
     SET_BASE,
@@ -84,16 +85,16 @@ class Fault:
 
     def __post_init__(self):
         if self.kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
+            raise ConfigurationError(f"unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
         if self.kind == "send_raises":
             if self.module is not None:
-                raise ValueError("send_raises is a fault of the host's bus, it names no module")
+                raise ConfigurationError("send_raises is a fault of the host's bus, it names no module")
         elif self.module is None:
-            raise ValueError(f"fault {self.kind} needs a module id, e.g. {self.kind}:3@2.0")
+            raise ConfigurationError(f"fault {self.kind} needs a module id, e.g. {self.kind}:3@2.0")
         if not (math.isfinite(self.at) and self.at >= 0.0):
-            raise ValueError(f"fault time must be finite and >= 0, got {self.at}")
+            raise ConfigurationError(f"fault time must be finite and >= 0, got {self.at}")
         if not (math.isfinite(self.delay) and self.delay > 0.0):
-            raise ValueError(f"late_replies delay must be > 0, got {self.delay}")
+            raise ConfigurationError(f"late_replies delay must be > 0, got {self.delay}")
 
     @classmethod
     def parse(cls, text: str) -> "Fault":
@@ -106,7 +107,7 @@ class Fault:
             return cls(kind.strip(), int(module) if module else None,
                        float(at) if at else 0.0, float(delay) if delay else 0.02)
         except ValueError as error:
-            raise ValueError(f"fault {text!r}: {error} (form KIND[:MODULE][@TIME][+DELAY])") from None
+            raise ConfigurationError(f"fault {text!r}: {error} (form KIND[:MODULE][@TIME][+DELAY])") from None
 
     def describe(self) -> str:
         where = f" on module {self.module}" if self.module is not None else ""
@@ -190,7 +191,7 @@ class PowerCubeEmulator:
         self.faults = tuple(f for f in faults if f.kind != "send_raises")
         for fault in self.faults:
             if fault.module not in self._index:
-                raise ValueError(f"fault {fault.describe()}: no module {fault.module} on this bus")
+                raise ConfigurationError(f"fault {fault.describe()}: no module {fault.module} on this bus")
         self.watchdog_timeout = watchdog_timeout
         self._watchdog_seen: float | None = None
         self.time = 0.0

@@ -23,6 +23,7 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum
 
+from optiguide.errors import ProtocolError
 from optiguide.powercube.state import ModuleState
 
 SET_BASE = 0x0E0
@@ -253,7 +254,7 @@ def _parameter_bytes(parameter: Parameter, value) -> bytes:
     return _float32(value, parameter.name)
 
 
-class MalformedFrame(ValueError):
+class MalformedFrame(ProtocolError):
     """A frame that does not parse as a PowerCube message (to be ignored and counted)."""
 
 
