@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from optiguide.errors import ConfigurationError, OptiGuideError
+
 # Every server the project starts listens here unless a --host says otherwise: Meshcat
 # has no authentication, and the console's page drives the arm (README: "Servers and
 # the network").
@@ -138,16 +140,13 @@ def _preview(arguments) -> int:
 
 
 def _experiments(arguments) -> int:
-    from optiguide.experiments.seed_experiments import ExperimentsError, run_seed_experiments
+    from optiguide.experiments.seed_experiments import run_seed_experiments
 
     try:
         results = run_seed_experiments(Path(arguments.out), arguments.only or None,
                                        progress=not arguments.quiet, timings=tuple(arguments.timings),
                                        seeds=arguments.seeds, workers=arguments.workers,
                                        overrides=tuple(arguments.set))
-    except ExperimentsError as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
     print((Path(arguments.out) / "report.md").read_text())
@@ -227,7 +226,7 @@ def _calibrate(arguments) -> int:
 
 def _sweep(arguments) -> int:
     from optiguide.experiments.sweep import (
-        SweepError, make_grid, parse_range, records_for, run_sweep, write_maps, write_report,
+        make_grid, parse_range, records_for, run_sweep, write_maps, write_report,
     )
     from optiguide.scenario import load_scenario
 
@@ -245,9 +244,6 @@ def _sweep(arguments) -> int:
         summary = run_sweep(scenario, points, out, workers=arguments.workers,
                             scheduler=arguments.scheduler, progress=not arguments.quiet,
                             scenario_source=str(arguments.scenario), overrides=tuple(arguments.set))
-    except SweepError as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
     rows = records_for(points, summary["records"])
@@ -294,18 +290,10 @@ def _hil(arguments) -> int:
     if arguments.strict:
         overrides.append("robot.can.strict_deadlines=true")
     scenario = load_scenario(arguments.scenario, overrides)
-    try:
-        faults = [Fault.parse(text) for text in arguments.fault]
-    except ValueError as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
-        return 2
-    try:
-        report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
-                         log_frames=arguments.log_frames, progress=not arguments.quiet,
-                         end_time=arguments.duration, announce=not arguments.stepped)
-    except ValueError as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
-        return 2
+    faults = [Fault.parse(text) for text in arguments.fault]
+    report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
+                     log_frames=arguments.log_frames, progress=not arguments.quiet,
+                     end_time=arguments.duration, announce=not arguments.stepped)
     print_report(report)
     print(f"  wrote hil_report.json{' and the frame log ' + str(arguments.log_frames) if arguments.log_frames else ''}"
           f" to {arguments.out}")
@@ -313,26 +301,19 @@ def _hil(arguments) -> int:
 
 
 def _console(arguments) -> int:
-    from optiguide.experiments.console_run import OperatorHostRefused, check_operator_host, run_console
+    from optiguide.experiments.console_run import check_operator_host, run_console
     from optiguide.scenario import load_scenario
 
-    try:  # before the scenario, any bus or Meshcat; run_console prints the warning
-        check_operator_host(arguments.host, arguments.interface, arguments.allow_remote_operator,
-                            warn=lambda message: None)
-    except OperatorHostRefused as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
-        return 2
+    # Before the scenario, any bus or Meshcat; run_console prints the warning.
+    check_operator_host(arguments.host, arguments.interface, arguments.allow_remote_operator,
+                        warn=lambda message: None)
     overrides = list(arguments.set)
     if arguments.channel is not None:
         overrides.append(f"robot.can.channel={arguments.channel}")
     scenario = load_scenario(arguments.scenario, overrides)
-    try:
-        return run_console(scenario, Path(arguments.out), duration=arguments.duration,
-                           realtime_rate=arguments.realtime_rate, interface=arguments.interface,
-                           host=arguments.host, allow_remote_operator=arguments.allow_remote_operator)
-    except OperatorHostRefused as error:
-        print(f"optiguide: error: {error}", file=sys.stderr)
-        return 2
+    return run_console(scenario, Path(arguments.out), duration=arguments.duration,
+                       realtime_rate=arguments.realtime_rate, interface=arguments.interface,
+                       host=arguments.host, allow_remote_operator=arguments.allow_remote_operator)
 
 
 SCENARIO_HELP = ("a scenario YAML file, or the name of a packaged one (experiment1, stationary, ...: "
@@ -381,8 +362,8 @@ def _writable_directory(out: str) -> None:
         raise _UsageError(f"--out {out}: cannot write there ({error.strerror or error})") from None
 
 
-class _UsageError(Exception):
-    """Bad input found by the command line itself (exit code 2)."""
+class _UsageError(ConfigurationError):
+    """Bad input found by the command line itself."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -522,17 +503,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from optiguide.scenario import ScenarioError
-
+    """Runs the command of ``argv`` (default: ``sys.argv[1:]``) and returns its exit code.
+    Any :class:`~optiguide.errors.OptiGuideError` ends it with one line on stderr: exit
+    code 2 for a :class:`~optiguide.errors.ConfigurationError` (bad input, argparse's
+    code), 1 for a hardware or protocol failure."""
     arguments = build_parser().parse_args(argv)
     try:
         if getattr(arguments, "out", None):
             _writable_directory(arguments.out)
         return arguments.handler(arguments)
-    except (ScenarioError, _UsageError) as error:
+    except OptiGuideError as error:
         # One line: a multi-line message (e.g. YAML's caret) is folded.
         print(f"optiguide: error: {' '.join(str(error).split())}", file=sys.stderr)
-        return 2
+        return 2 if isinstance(error, ConfigurationError) else 1
 
 
 if __name__ == "__main__":
