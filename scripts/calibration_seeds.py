@@ -29,15 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from optiguide.camera.calibration import (
-    IKP_PARAMETERS,
-    CameraCycles,
-    calibration_camera,
-    plan_intrinsic_calibration,
-    run_intrinsic_calibration,
-)
+from optiguide.camera.calibration.intrinsic import run_intrinsic_calibration
+from optiguide.camera.calibration.intrinsic_fit import IKP_PARAMETERS
+from optiguide.camera.calibration.measurement import CameraCycles, calibration_camera
+from optiguide.camera.calibration.noise import adc_floor, compensation_bias_per_cycle, noise_free
+from optiguide.camera.calibration.plan import plan_intrinsic_calibration
 from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.calibration_plan import adc_floor, compensation_bias_per_cycle, noise_free
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
     K1_WITHIN_SIGMAS,
@@ -96,10 +93,10 @@ class _WeightedTwinCycles(CameraCycles):
     """The camera without its Gaussian noise and A/D (``twin``), measured as the noisy
     runs are but deterministically: each point's covariance (the fit's weights) is the
     one the light model predicts for the real camera ``real`` and the cycles spent
-    (calibration_plan.chip_covariance_per_cycle, what a noisy run's scatter estimates),
+    (noise.chip_covariance_per_cycle, what a noisy run's scatter estimates),
     plus its A/D floor; with ``ratio_bias`` each cycle's compensated point also carries
     the mean that eq. 6.15's division by the noisy S_i - S_0 adds, second order in the
-    sum noise (calibration_plan.compensation_bias_per_cycle)."""
+    sum noise (noise.compensation_bias_per_cycle)."""
 
     def __init__(self, twin, real, ratio_bias: bool):
         super().__init__(twin, np.random.default_rng(0), real)

@@ -15,25 +15,29 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_less
 
-from optiguide.camera.calibration import (
-    CALIBRATION_DIODE,
-    IKP_PARAMETERS,
-    CameraCycles,
+from optiguide.camera.calibration.extrinsic import solve_camera_pose
+from optiguide.camera.calibration.intrinsic import (
     IntrinsicDesign,
-    aimed_rotation,
-    calibration_camera,
-    diode_poses,
+    ikp_rig_pose,
+    run_intrinsic_calibration,
+)
+from optiguide.camera.calibration.intrinsic_fit import (
+    IKP_PARAMETERS,
     focal_length_and_depth_offset,
     ikp_jacobian,
     ikp_residuals,
-    ikp_rig_pose,
-    numeric_jacobian,
-    plan_intrinsic_calibration,
     principal_point_and_offset,
-    run_intrinsic_calibration,
-    solve_camera_pose,
 )
-from optiguide.camera.calibration_plan import compensation_bias_per_cycle, noise_free, settled_samples
+from optiguide.camera.calibration.least_squares import numeric_jacobian
+from optiguide.camera.calibration.measurement import (
+    CALIBRATION_DIODE,
+    CameraCycles,
+    aimed_rotation,
+    calibration_camera,
+    diode_poses,
+)
+from optiguide.camera.calibration.noise import compensation_bias_per_cycle, noise_free, settled_samples
+from optiguide.camera.calibration.plan import plan_intrinsic_calibration
 from optiguide.camera.optics import TABLE_6_1, project
 from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
@@ -283,7 +287,7 @@ def test_aiming_and_flipping_cancel_reflection_and_afterglow():
 
 def test_compensation_bias_matches_monte_carlo():
     """Eq. 6.15 divides by the noisy S_i - S_0: its mean is off by the second-order term
-    calibration_plan.compensation_bias_per_cycle (the k1 bias the noise adds of its own,
+    noise.compensation_bias_per_cycle (the k1 bias the noise adds of its own,
     docs/calibration.md). Monte Carlo of the compensation with the sum noise of a slot's
     mean, in antithetic pairs (the first-order part cancels exactly)."""
     loop, _ = camera_model(None, "default")

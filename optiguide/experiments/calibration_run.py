@@ -21,22 +21,26 @@ from pathlib import Path
 
 import numpy as np
 
-from optiguide.camera.calibration import (
-    CALIBRATION_SETTLING_TIME,
-    IKP_PARAMETERS,
-    INTRINSIC_NAMES,
-    CameraCycles,
-    IntrinsicPlan,
+from optiguide.camera.calibration.extrinsic import (
     ExtrinsicDesign,
     ExtrinsicResult,
+    run_extrinsic_calibration,
+)
+from optiguide.camera.calibration.intrinsic import (
     IntrinsicDesign,
     IntrinsicResult,
+    run_intrinsic_calibration,
+)
+from optiguide.camera.calibration.intrinsic_fit import IKP_PARAMETERS
+from optiguide.camera.calibration.measurement import (
+    CALIBRATION_SETTLING_TIME,
+    CameraCycles,
     calibration_camera,
-    plan_intrinsic_calibration,
+)
+from optiguide.camera.calibration.plan import plan_intrinsic_calibration
+from optiguide.camera.calibration.reconstruction import (
     reconstruction_errors,
     reconstruction_positions,
-    run_extrinsic_calibration,
-    run_intrinsic_calibration,
 )
 from optiguide.camera.optics import TABLE_6_1
 from optiguide.camera.psd import PsdConfig
@@ -200,7 +204,7 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     repeatability); writes ``out_dir/calibration.json`` and ``out_dir/report.md`` and
     returns the JSON's content. ``scenario``: see :func:`camera_model` (None: the
     reference cell). ``settling_time``: the calibration camera's
-    (calibration.CALIBRATION_SETTLING_TIME); the 3-D check with the flange held
+    (measurement.CALIBRATION_SETTLING_TIME); the 3-D check with the flange held
     as the loop holds it reads the loop's camera. ``noise_sign`` -1: every noise draw of
     the run negated (the seed's antithetic twin, :class:`NegatedNormals`).
     """

@@ -1,6 +1,5 @@
-"""The planned IKP (issue 18): what the light model predicts a chip measurement's noise to
-be, and what an IKP design therefore knows about each parameter before it is run.
-Pure numpy.
+"""What the light model predicts a chip measurement's noise to be (issue 18), for the
+calibration's weights (:mod:`.measurement`) and its plan (:mod:`.plan`). Pure numpy.
 
 Noise of one background-compensated chip point (eq. 6.15, x = (S_i x_i - S_0 x_0) /
 (S_i - S_0), D = S_i - S_0). Each slot value is the mean of the slot's n settled A/D
@@ -17,29 +16,17 @@ r^3) are also the noisiest, **unless they get more light**: with the flange aime
 lens the spot's power along a ray falls as 1/d^2, so a corner point placed nearer to the
 lens, at the distance where the sum signal reaches a target below saturation, has a
 ~3x larger D than one at the chip centre's depth, and ~3x less noise
-(:func:`optiguide.camera.calibration.run_intrinsic_calibration` places them so).
-
-Expected precision. With these covariances C_i, the IKP's residuals r_i (eq. 6.44, ideal
-image coordinates) have covariance G_i C_i G_i^T, G_i = d r_i / d chip_i, and the
-least-squares estimate of the parameters the covariance (sum J_i^T (G_i C_i G_i^T)^-1
-J_i)^-1 (Fisher information of the design). The same linearisation gives the bias
-that fixing k2 at 0 puts into the others when the true k2 is not 0 (k1 takes up
-k2 r^2 at the radii that carry it).
+(:func:`.intrinsic.run_intrinsic_calibration` places them so).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 
 from optiguide.camera.psd import FULL_SCALE_VOLTS
 from optiguide.camera.stereo_camera import NUM_DIODES, PAUSE_SLOT, StereoCameraConfig
-
-# The IKP parameters (the order of optiguide.camera.calibration.IKP_PARAMETERS).
-_K1, _K2 = 3, 4
-_C_COLUMNS = (1, 2)
 
 
 def noise_free(config: StereoCameraConfig) -> StereoCameraConfig:
@@ -113,60 +100,3 @@ def compensation_bias_per_cycle(slot_means: np.ndarray, config: StereoCameraConf
     sum_variance = (config.disturbances.noise_sum**2 + step**2 / 12.0) / n
     p_i, _, p_0, _, D, p = _compensation(slot_means, config)
     return sum_variance * ((p - p_0) - (p_i - p)) / D[..., None] ** 2
-
-
-def residual_covariance(theta, chip, chip_covariance, jacobian) -> np.ndarray:
-    """Covariance (n, 2, 2) of the IKP residuals (eq. 6.44) of chip points (n, 2) with
-    covariance (n, 2, 2): G C G^T with G = d r / d chip = -(d r / d c), read off the
-    IKP Jacobian ``jacobian`` (2n, 8) at theta."""
-    n = len(chip)
-    G = -jacobian.reshape(n, 2, -1)[:, :, list(_C_COLUMNS)]
-    return np.einsum("nij,njk,nlk->nil", G, np.asarray(chip_covariance), G)
-
-
-def fisher_information(jacobian, covariance, free) -> np.ndarray:
-    """sum J_i^T Sigma_i^-1 J_i over points, for the parameter columns ``free``."""
-    n = len(covariance)
-    J = jacobian.reshape(n, 2, -1)[:, :, free]
-    inverse = np.linalg.inv(covariance)
-    return np.einsum("nia,nij,njb->ab", J, inverse, J)
-
-
-@dataclass
-class ExpectedPrecision:
-    """What a design is expected to give, before it is run."""
-
-    # 1-sigma standard error per parameter (8, IKP_PARAMETERS order; 0 where fixed).
-    standard_errors: np.ndarray
-    # Linearised bias per parameter from fixing k2 at 0 when the true k2 is k2_assumed
-    # (8; zero when k2 is fitted).
-    k2_fixed_bias: np.ndarray
-    k2_assumed: float
-    k2_fitted: bool
-
-
-def expected_precision(theta, p_W, chip, chip_covariance, jacobian_function, fit_k2: bool,
-                       k2_assumed: float) -> ExpectedPrecision:
-    """Standard errors and the k2-fixed bias of the IKP's joint fit over points p_W (n, 3)
-    seen at chip (n, 2) with covariance (n, 2, 2), the parameters near ``theta``;
-    ``jacobian_function(theta, p_W, chip)`` is the IKP Jacobian (2n, 8)."""
-    theta = np.asarray(theta, dtype=float)
-    free = list(range(8)) if fit_k2 else [0, 1, 2, 3, 5, 6, 7]
-    J = jacobian_function(theta, p_W, chip)
-    covariance = residual_covariance(theta, chip, chip_covariance, J)
-    information = fisher_information(J, covariance, free)
-    scale = np.sqrt(np.diag(information))
-    parameter_covariance = np.linalg.inv(information / np.outer(scale, scale)) / np.outer(scale, scale)
-    errors = np.zeros(8)
-    errors[free] = np.sqrt(np.diag(parameter_covariance))
-    bias = np.zeros(8)
-    if not fit_k2:
-        # The fit with k2 = 0 sees, at the true parameters, the residual + x_d r^4 k2.
-        d = np.asarray(chip) - theta[list(_C_COLUMNS)]
-        r2 = np.sum(d * d, axis=1)
-        residual = (d * (r2 * r2)[:, None] * k2_assumed)
-        inverse = np.linalg.inv(covariance)
-        Jn = J.reshape(len(chip), 2, -1)[:, :, free]
-        gradient = np.einsum("nia,nij,nj->a", Jn, inverse, residual)
-        bias[free] = -parameter_covariance @ gradient
-    return ExpectedPrecision(errors, bias, float(k2_assumed), bool(fit_k2))
