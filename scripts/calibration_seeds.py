@@ -34,11 +34,11 @@ from optiguide.camera.calibration.intrinsic_fit import IKP_PARAMETERS
 from optiguide.camera.calibration.measurement import CameraCycles, calibration_camera
 from optiguide.camera.calibration.noise import adc_floor, compensation_bias_per_cycle, noise_free
 from optiguide.camera.calibration.plan import plan_intrinsic_calibration
+from optiguide.camera.calibration.reconstruction import SEED_RECONSTRUCTION_MM
 from optiguide.camera.optics import TABLE_6_1
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
     K1_WITHIN_SIGMAS,
-    SEED_RECONSTRUCTION_MM,
     SEED_REPEATABILITY_PERCENT,
     camera_model,
     default_designs,

@@ -38,17 +38,17 @@ from optiguide.camera.calibration.measurement import (
 )
 from optiguide.camera.calibration.noise import compensation_bias_per_cycle, noise_free, settled_samples
 from optiguide.camera.calibration.plan import plan_intrinsic_calibration
+from optiguide.camera.calibration.reconstruction import SEED_RECONSTRUCTION_MM
 from optiguide.camera.optics import TABLE_6_1, project
 from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
+from optiguide.experiments.calibration_report import render_calibration_report
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
-    SEED_RECONSTRUCTION_MM,
     NegatedNormals,
     camera_model,
     default_designs,
     noise_generator,
-    render_calibration_report,
     run_calibration,
 )
 from optiguide.kinematics import rotation_from_euler

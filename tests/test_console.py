@@ -301,7 +301,7 @@ def test_ikp_mode_runs_the_calibration_and_shows_its_result(console):
     assert console.calibration_result is not None, "IKP/OKP ran"
     report = console.out_dir / "calibration" / "report.md"
     assert report.exists()
-    from optiguide.experiments.calibration_run import render_calibration_report
+    from optiguide.experiments.calibration_report import render_calibration_report
 
     assert render_calibration_report(console.calibration_result) == report.read_text(), \
         "the console shows the report `optiguide calibrate` writes"

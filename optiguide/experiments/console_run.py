@@ -127,7 +127,7 @@ class Console:
         if self._calibration is not None and not self._calibration.is_alive() and not self._calibration_shown:
             report = self.out_dir / "calibration" / "report.md"
             if self.calibration_error is None:
-                from optiguide.experiments.calibration_run import render_calibration_report
+                from optiguide.experiments.calibration_report import render_calibration_report
 
                 verdict = ("all criteria pass" if self.calibration_result["targets"]["all_pass"]
                            else "some criteria fail")

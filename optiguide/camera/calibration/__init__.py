@@ -16,6 +16,6 @@ One room per job; import from the room (nothing is re-exported here):
 - ``extrinsic``: the OKP: octagon design, camera pose fit, run, result;
 - ``reconstruction``: the 3-D reconstruction check (end of §6.3.1).
 
-The run in the simulated cell, its JSON and report:
-``optiguide.experiments.calibration_run``.
+The run in the simulated cell, its JSON and report: ``optiguide.experiments``
+(``calibration_run``, ``calibration_report``).
 """

@@ -1,8 +1,8 @@
 """The 3-D reconstruction check (end of seed §6.3.1): the diode placed at known positions
 around its set place, measured as the calibration measures (:mod:`.measurement`) and
 triangulated (eq. 6.63-6.65) with a set of camera parameters, recovered or true; the
-errors against the true positions say how well the calibration serves the loop. Pure
-numpy.
+errors against the true positions say how well the calibration serves the loop. Also
+the check's test volume and the seed's result it is compared with. Pure numpy.
 """
 
 from __future__ import annotations
@@ -15,6 +15,19 @@ from optiguide.camera.calibration.measurement import (
     measure_diode_at,
 )
 from optiguide.camera.pose_estimation import triangulate
+
+# The seed's 3-D reconstruction errors, max |error| in X, Y, Z [mm] (end of §6.3.1).
+SEED_RECONSTRUCTION_MM = (0.11, 0.13, 0.21)
+# The 3-D check: points, half edges of the test box around the diode's set position
+# (x, y, z in O) [m], and its seed (fixed, so all noise seeds test the same points).
+CHECK_POINTS = 20
+# Cycles per position of the 3-D check (at the default noise). **Decision** (issue 18):
+# 40; the calibration camera's 10 ms settling leaves 1.26x the noise per cycle of the
+# loop's, and with 20 the check's own noise (true parameters) reached 0.071 mm in X.
+CHECK_CYCLES_PER_POINT = 40
+CHECK_HALF_EXTENT = (0.020, 0.020, 0.015)
+CHECK_POSITIONS_SEED = 12345
+
 
 def reconstruction_positions(p_O_centre, count: int, half_extent, rng: np.random.Generator,
                              lenses=(), minimum_distance: float = 0.092) -> np.ndarray:
