@@ -23,9 +23,10 @@ the control diagram cannot tell them apart.
 
 Inside: a discrete MultibodyPlant (1 ms, SAP, the only solver with joint-level PD), the
 robot's joint PD controllers tracking the ramp of :class:`PowerCubeRampModel` (the
-PowerCube position loop), gravity compensation
-(``InverseDynamics`` on the plant itself), and the slide's prismatic joint tracking the slide program under
-a stiff PD (the stepper drive). PD gains are modelling choices, not seed values.
+PowerCube position loop), ideal gravity compensation (gravity is off for the arm's
+model instance, see :data:`PLANT_CONFIG`), and the slide's prismatic joint tracking the
+slide program under a stiff PD (the stepper drive). PD gains are modelling choices, not
+seed values.
 """
 
 from __future__ import annotations
@@ -48,7 +49,6 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 from pydrake.visualization import AddFrameTriadIllustration
@@ -67,6 +67,21 @@ from optiguide.systems.stereo_camera import POSE_SAMPLE_SIZE, pose_samples_from_
 from optiguide.systems.slide_program import slide_program_source
 
 NUM_JOINTS = 7
+# The cell's plant: discrete, 1 ms, SAP (the only solver with joint-level PD).
+# **Decision: live output ports** (``use_sampled_output_ports=False``). With Drake's
+# default, sampled ports, the plant's step is an *unrestricted* update, which the
+# Simulator runs before every discrete update of the same instant: the camera's 1 ms
+# record and the FK block latching at t_k read the state the step has just produced,
+# q(t_k + 1 ms), so the camera saw the arm 1 ms ahead of its A/D instants. With live
+# ports the step is a discrete update like the others, and every block sampling the
+# arm at t_k reads q(t_k) (docs/loop_stability.md §1; tests/test_station.py). The
+# plant's kinematic outputs (the state we read) are the same in both modes; only
+# their timing against the other blocks changes. It is cheaper too: the sampled mode
+# also computes and stores every dynamic output (reaction forces, contact results)
+# each step. Measured in one run (Exp. 1, 10 s, gravity as before): closed loop 168
+# -> 132 us per 1 ms step, cell at rest 102 -> 87 us.
+PLANT_CONFIG = MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap",
+                                    use_sampled_output_ports=False)
 # Joint PD gains of the modules' position loop [N m/rad, N m s/rad] (modelling choice:
 # stiff enough that the joints follow the ramp within 1 % of its speed and settle far
 # inside 0.1 mm, see tests/test_station.py; SAP integrates them implicitly).
@@ -145,25 +160,23 @@ def add_cell_models(plant: MultibodyPlant) -> tuple:
     return robot, slide
 
 
-def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
-                  publish_period: float = 0.01, camera_record: bool = True) -> Station:
-    """Builds the simulated cell of ``scenario``; see the module docstring.
-    ``camera_record=False`` leaves out the camera's 1 ms record (and its output port):
-    for measuring what the record costs (scripts/benchmark_sim.py)."""
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap"), builder
-    )
+def add_cell_plant(builder: DiagramBuilder, X_BO_at_origin) -> tuple:
+    """The cell's MultibodyPlant (:data:`PLANT_CONFIG`), finalized: the arm welded at
+    the base frame, the slide's base at ``X_BO_at_origin``, the joints' and the slide
+    drive's PD gains, the arm's gravity compensated. Returns (plant, scene_graph, robot,
+    slide). Also the floor of scripts/benchmark_sim.py (the same plant alone)."""
+    plant, scene_graph = AddMultibodyPlant(PLANT_CONFIG, builder)
     plant.set_name("plant")
     robot, slide = add_cell_models(plant)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
-
-    # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
-    X_BE_home = forward_kinematics(scenario.q_start, AMTEC_R7)
-    cell = reference_cell(X_BE_home, scenario.slide.direction)
-    plant.WeldFrames(
-        plant.world_frame(), plant.GetFrameByName("slide_base", slide), RigidTransform(cell.X_BO_at_origin)
-    )
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("slide_base", slide), RigidTransform(X_BO_at_origin))
+    # The modules' current loops hold the arm against gravity. **Decision:** ideal
+    # compensation as gravity switched off for the arm, not an InverseDynamics block
+    # feeding tau_g(q) forward: the same dynamics (the arm and the slide are separate
+    # trees, no gravity term couples them; Exp. 1's signals differ by rounding, at most
+    # 1.4e-9 rad in the joints), and the block cost ~10 us of the cell's ~100 us per
+    # step. The slide is horizontal.
+    plant.set_gravity_enabled(robot, False)
     for i in range(NUM_JOINTS):
         actuator = plant.GetJointActuatorByName(f"actuator_{i + 1}", robot)
         actuator.set_controller_gains(PdControllerGains(p=JOINT_STIFFNESS[i], d=JOINT_DAMPING[i]))
@@ -171,6 +184,19 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
         PdControllerGains(p=SLIDE_STIFFNESS, d=SLIDE_DAMPING)
     )
     plant.Finalize()
+    return plant, scene_graph, robot, slide
+
+
+def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
+                  publish_period: float = 0.01, camera_record: bool = True) -> Station:
+    """Builds the simulated cell of ``scenario``; see the module docstring.
+    ``camera_record=False`` leaves out the camera's 1 ms record (and its output port):
+    for measuring what the record costs (scripts/benchmark_sim.py)."""
+    builder = DiagramBuilder()
+    # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
+    X_BE_home = forward_kinematics(scenario.q_start, AMTEC_R7)
+    cell = reference_cell(X_BE_home, scenario.slide.direction)
+    plant, scene_graph, robot, slide = add_cell_plant(builder, cell.X_BO_at_origin)
 
     # The PowerCube modules' ramp, feeding the joint PD set points.
     robot_config = scenario.robot
@@ -183,23 +209,6 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
         ),
     )
     builder.Connect(powercube.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot))
-
-    # Gravity compensation (the modules' current loops hold the arm against gravity; here
-    # it is the feed-forward of the PD), from the plant itself: generalized forces for
-    # all 8 velocities, of which the arm's 7 go to its actuators (the slide is
-    # horizontal, its entry is zero).
-    gravity = builder.AddNamedSystem(
-        "gravity_compensation",
-        InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
-    )
-    builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
-    select_arm = np.zeros((NUM_JOINTS, plant.num_velocities()))
-    for i in range(NUM_JOINTS):
-        joint = plant.GetJointActuatorByName(f"actuator_{i + 1}", robot).joint()
-        select_arm[i, joint.velocity_start()] = 1.0
-    arm_forces = builder.AddNamedSystem("arm_gravity_forces", MatrixGain(select_arm))
-    builder.Connect(gravity.get_output_port_generalized_force(), arm_forces.get_input_port())
-    builder.Connect(arm_forces.get_output_port(), plant.get_actuation_input_port(robot))
 
     slide_trajectory = experiment_program(scenario.slide, slide_start_time)
     slide_program = builder.AddNamedSystem("slide_program", slide_program_source(slide_trajectory))

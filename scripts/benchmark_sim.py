@@ -40,34 +40,26 @@ from optiguide.scenario import load_scenario
 REPOSITORY = Path(__file__).resolve().parents[1]
 
 
-def bare_plant_step_us(duration: float = 2.0) -> float:
-    """Microseconds per step of the plant alone (arm + slide, SAP, PD, fixed inputs):
-    the floor under the station's cost."""
-
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-    from pydrake.multibody.tree import PdControllerGains
+def bare_plant_step_us(scenario, duration: float = 2.0) -> float:
+    """Microseconds per step of the cell's plant alone (arm + slide as the station
+    builds them, :func:`optiguide.station.add_cell_plant`; fixed PD set points, no
+    other block): the floor under the station's cost."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
+    from optiguide.cell import reference_cell
+    from optiguide.kinematics import AMTEC_R7, forward_kinematics
+    from optiguide.station import add_cell_plant
+
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap"), builder
-    )
-    parser = Parser(plant)
-    robot = parser.AddModels(str(REPOSITORY / "models" / "amtec_r7.urdf"))[0]
-    slide = parser.AddModels(str(REPOSITORY / "models" / "slide.urdf"))[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("slide_base", slide))
-    for actuator_index in plant.GetJointActuatorIndices():
-        plant.get_joint_actuator(actuator_index).set_controller_gains(PdControllerGains(p=1e4, d=1e2))
-    plant.Finalize()
+    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    plant, _, robot, slide = add_cell_plant(builder, cell.X_BO_at_origin)
     diagram = builder.Build()
     simulator = Simulator(diagram)
     plant_context = plant.GetMyContextFromRoot(simulator.get_mutable_context())
-    for instance, n in ((robot, 7), (slide, 1)):
-        plant.get_desired_state_input_port(instance).FixValue(plant_context, np.zeros(2 * n))
-        plant.get_actuation_input_port(instance).FixValue(plant_context, np.zeros(n))
+    plant.SetPositions(plant_context, robot, scenario.q_start)
+    plant.get_desired_state_input_port(robot).FixValue(plant_context, np.concatenate([scenario.q_start, np.zeros(7)]))
+    plant.get_desired_state_input_port(slide).FixValue(plant_context, np.zeros(2))
     simulator.AdvanceTo(0.1)
     start = time.perf_counter()
     simulator.AdvanceTo(0.1 + duration)
@@ -138,8 +130,8 @@ def main() -> None:
               f"{r['closed_over_replay']:.3f}, without the record {r['closed_over_replay_without_record']:.3f} "
               f"(replay within {deviation:.2g} deg of the closed loop)")
         del simulators, closed, control, replay, bare_replay
-    bare = bare_plant_step_us()
-    print(f"bare plant (arm + slide, SAP with PD, fixed inputs): {bare:.0f} us per 1 ms step")
+    bare = bare_plant_step_us(scenario)
+    print(f"bare plant (the cell's plant alone, fixed PD set points): {bare:.0f} us per 1 ms step")
 
     def median(key):
         return float(np.median([r[key] for r in repeats]))
@@ -147,7 +139,7 @@ def main() -> None:
     steps = simulated / 0.001
     result = {
         "what": "real-time factors of the closed-loop diagram and of the simulated cell alone "
-                "(MultibodyPlant 1 ms SAP with joint PD and gravity compensation, PowerCube ramp "
+                "(MultibodyPlant 1 ms SAP with joint PD, live output ports, the arm's gravity compensated, PowerCube ramp "
                 "as a 1 ms Python LeafSystem over a numba kernel, slide program; with and without "
                 "the camera's compiled 1 ms sample record), advancing in turns; no Meshcat",
         "scenario": scenario.name,

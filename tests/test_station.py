@@ -315,3 +315,26 @@ def test_the_camera_record_poses_read_every_millisecond_are_the_full_evaluations
     assert reads == 151
     assert evaluated.count(1) >= 140 and evaluated.count(101) <= 12, "mostly the newest sample alone"
     assert np.ptp(record.Eval(poses_context).reshape(-1, 8)[:, 0]) > 0.01, "the arm moved within the record"
+
+
+def test_the_camera_record_latches_the_arm_at_its_own_instant_not_a_step_later(scenario):
+    """The sample the record latches at t_k is q(t_k), the arm as Simulator.AdvanceTo(t_k)
+    leaves it before that instant's updates; with Drake's sampled output ports the plant's
+    step ran first (an unrestricted update) and the record held q(t_k + 1 ms): the camera
+    saw the arm one step ahead (station.PLANT_CONFIG)."""
+    station = build_station(scenario, slide_start_time=100.0)
+    diagram = station.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station.initialize(context, scenario.q_start)
+    diagram.GetInputPort("robot.position_commanded").FixValue(context, scenario.q_start + np.radians(10.0))
+    simulator.Initialize()
+    position = diagram.GetOutputPort("robot.position_measured")
+    record = diagram.GetOutputPort("robot.position_measured_record")
+    for k in (200, 201, 202):  # the arm moving at about 0.2 mrad per step
+        simulator.AdvanceTo(k * 0.001)
+        q_at_tick = position.Eval(context).copy()
+        simulator.AdvanceTo((k + 0.5) * 0.001)
+        newest = record.Eval(context)[-7:]
+        assert np.abs(position.Eval(context) - q_at_tick).max() > 1e-4  # it did move
+        np.testing.assert_array_equal(newest, q_at_tick)

@@ -67,3 +67,20 @@ def ramp_step_into(q, v, target, v_max, a_max, dt):
             desired = -desired
         v[i] += min(max(desired - v[i], -step), step)
         q[i] += v[i] * dt
+
+
+@njit(cache=True, nogil=True)
+def ramp_tick_into(state, command, joint_limit, v_max, a_max, dt):
+    """One module tick on ``state`` = [q, v] (2n, in place): the command clamped to
+    +-``joint_limit`` as the modules' FMINPOS/FMAXPOS do, then :func:`ramp_step_into`.
+    One compiled call per tick for the station's ramp block."""
+    n = command.shape[0]
+    target = np.empty(n)
+    for i in range(n):
+        t = command[i]  # a NaN stays NaN, as with np.minimum / np.maximum
+        if t > joint_limit[i]:
+            t = joint_limit[i]
+        elif t < -joint_limit[i]:
+            t = -joint_limit[i]
+        target[i] = t
+    ramp_step_into(state[:n], state[n:], target, v_max, a_max, dt)

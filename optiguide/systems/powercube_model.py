@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from optiguide.powercube.ramp import ramp_step_into
+from optiguide.powercube.ramp import ramp_tick_into
 from optiguide.powercube.state import (
     module_state_word,
     status_fault_index,
@@ -67,9 +67,9 @@ class PowerCubeRampModel(LeafSystem):
         return np.maximum(target, -self._limit, out=target)
 
     def _update(self, context, discrete_state):
-        # Few calls across the Python/C++ boundary: this runs every millisecond.
+        # This runs every millisecond: few calls across the Python/C++ boundary, one
+        # compiled kernel. Drake hands in discrete_state holding the current values.
         state = discrete_state.get_mutable_value(self._state_index)
-        state[:] = context.get_discrete_state(self._state_index).get_value()
         if self._halted(context):
             state[self._n:] = 0.0
             return
@@ -78,7 +78,7 @@ class PowerCubeRampModel(LeafSystem):
             velocity_percent, acceleration_percent = np.clip(self._percent.Eval(context), 1.0, 100.0)
             v_max = self._v_full * (velocity_percent / 100.0)
             a_max = self._a_full * (acceleration_percent / 100.0)
-        ramp_step_into(state[: self._n], state[self._n:], self._target(context), v_max, a_max, self._period)
+        ramp_tick_into(state, self._command.Eval(context), self._limit, v_max, a_max, self._period)
 
     def _halted(self, context) -> bool:
         return self._halt.HasValue(context) and self._halt.Eval(context)[0] > 0.5
