@@ -10,11 +10,13 @@
 * ``replay_without_record``: the same without that record, which exists only to feed
   the camera: the cell as it would be without a camera;
 * ``rest``: the cell (with the record) with the robot holding its start pose (less work
-  for the plant than a moving arm).
+  for the plant than a moving arm);
+* ``bare``: the cell's plant alone (:func:`optiguide.station.add_cell_plant`, fixed PD
+  set points at the start pose, no other block): the floor under the cell's cost.
 
-closed / replay is the issue's measure with the record counted as part of the cell;
-closed / replay_without_record charges the record to the camera. Goal >= 0.8 (all
-Python blocks together at most a quarter of the cell).
+Issue 17's goals, as ratios of real-time factors: closed / rest >= 0.8 and rest / bare
+>= 0.6. closed / replay counts the moving arm's own plant cost as the cell's;
+closed / replay_without_record also charges the record to the camera.
 
 The simulators advance in turns, ``--chunk`` simulated seconds at a time, each turn
 timed on its own. This VM's speed drifts by +-15 % from one 10 s run to the next; turns
@@ -40,10 +42,9 @@ from optiguide.scenario import load_scenario
 REPOSITORY = Path(__file__).resolve().parents[1]
 
 
-def bare_plant_step_us(scenario, duration: float = 2.0) -> float:
-    """Microseconds per step of the cell's plant alone (arm + slide as the station
-    builds them, :func:`optiguide.station.add_cell_plant`; fixed PD set points, no
-    other block): the floor under the station's cost."""
+def bare_plant_simulator(scenario):
+    """The cell's plant alone (arm + slide as the station builds them, with fixed PD set
+    points at the start pose and no other block), initialised."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
@@ -54,16 +55,13 @@ def bare_plant_step_us(scenario, duration: float = 2.0) -> float:
     builder = DiagramBuilder()
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
     plant, _, robot, slide = add_cell_plant(builder, cell.X_BO_at_origin)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
+    simulator = Simulator(builder.Build())
     plant_context = plant.GetMyContextFromRoot(simulator.get_mutable_context())
     plant.SetPositions(plant_context, robot, scenario.q_start)
     plant.get_desired_state_input_port(robot).FixValue(plant_context, np.concatenate([scenario.q_start, np.zeros(7)]))
     plant.get_desired_state_input_port(slide).FixValue(plant_context, np.zeros(2))
-    simulator.AdvanceTo(0.1)
-    start = time.perf_counter()
-    simulator.AdvanceTo(0.1 + duration)
-    return 1e6 * (time.perf_counter() - start) / (duration / 0.001)
+    simulator.Initialize()
+    return simulator
 
 
 def _closed_loop_simulator(scenario):
@@ -74,7 +72,7 @@ def _closed_loop_simulator(scenario):
     return start_simulator(control), control
 
 
-NAMES = ("closed", "replay", "replay_without_record", "rest")
+NAMES = ("closed", "replay", "replay_without_record", "rest", "bare")
 
 
 def main() -> None:
@@ -106,7 +104,8 @@ def main() -> None:
                                                     slide_start, period)
         bare_replay, _, _ = replay_simulator(scenario, signals["time"], signals["position_commanded"],
                                              slide_start, period, camera_record=False)
-        simulators = dict(zip(NAMES, (closed, replay, bare_replay, rest_simulator(scenario, slide_start)[0])))
+        simulators = dict(zip(NAMES, (closed, replay, bare_replay, rest_simulator(scenario, slide_start)[0],
+                                       bare_plant_simulator(scenario))))
         wall = dict.fromkeys(NAMES, 0.0)
         for turn in range(1, turns + 1):
             t = turn * arguments.chunk
@@ -122,16 +121,16 @@ def main() -> None:
                         "closed_over_replay": factors["closed"] / factors["replay"],
                         "closed_over_replay_without_record": factors["closed"] / factors["replay_without_record"],
                         "closed_over_rest": factors["closed"] / factors["rest"],
+                        "rest_over_bare": factors["rest"] / factors["bare"],
                         "replay_max_joint_deviation_deg": deviation})
         r = repeats[-1]
         print(f"repeat {repeat + 1}: real-time factors closed loop {factors['closed']:.2f}, cell replaying "
               f"its motion {factors['replay']:.2f} (without the camera's record "
-              f"{factors['replay_without_record']:.2f}), cell at rest {factors['rest']:.2f}; closed/replay "
+              f"{factors['replay_without_record']:.2f}), cell at rest {factors['rest']:.2f}, plant alone "
+              f"{factors['bare']:.2f}; closed/rest {r['closed_over_rest']:.3f}, rest/bare {r['rest_over_bare']:.3f}; closed/replay "
               f"{r['closed_over_replay']:.3f}, without the record {r['closed_over_replay_without_record']:.3f} "
               f"(replay within {deviation:.2g} deg of the closed loop)")
         del simulators, closed, control, replay, bare_replay
-    bare = bare_plant_step_us(scenario)
-    print(f"bare plant (the cell's plant alone, fixed PD set points): {bare:.0f} us per 1 ms step")
 
     def median(key):
         return float(np.median([r[key] for r in repeats]))
@@ -150,9 +149,10 @@ def main() -> None:
         "closed_loop_over_cell_replaying": median("closed_over_replay"),
         "closed_loop_over_cell_replaying_without_record": median("closed_over_replay_without_record"),
         "closed_loop_over_cell_at_rest": median("closed_over_rest"),
+        "cell_at_rest_over_bare_plant": median("rest_over_bare"),
+        "goals": {"closed_loop_over_cell_at_rest": 0.8, "cell_at_rest_over_bare_plant": 0.6},
         "microseconds_per_1ms_step_median": {
             name: 1e6 * simulated / median(f"{name}_real_time_factor") / steps for name in NAMES},
-        "bare_plant_microseconds_per_step": bare,
         "machine": {
             "platform": platform.platform(),
             "python": platform.python_version(),
@@ -170,7 +170,9 @@ def main() -> None:
           f"{result['closed_loop_over_cell_replaying']:.3f}; without the camera's record "
           f"{factor['replay_without_record']:.2f} ({us['replay_without_record']:.0f} us), closed/that "
           f"{result['closed_loop_over_cell_replaying_without_record']:.3f}; cell at rest {factor['rest']:.2f} "
-          f"({us['rest']:.0f} us), closed/rest {result['closed_loop_over_cell_at_rest']:.3f}; wrote {out}")
+          f"({us['rest']:.0f} us), plant alone {factor['bare']:.2f} ({us['bare']:.0f} us); closed/rest "
+          f"{result['closed_loop_over_cell_at_rest']:.3f} (goal 0.8), rest/bare "
+          f"{result['cell_at_rest_over_bare_plant']:.3f} (goal 0.6); wrote {out}")
 
 
 def _replay_deviation(times, joints, signals) -> float:
