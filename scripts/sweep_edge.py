@@ -37,6 +37,7 @@ def _values(text: str, name: str) -> list[float]:
 
 def run_point(scenario, gain: float, deadband_position: float, deadband_angle: float | None) -> dict:
     from optiguide.analysis import verdict as rules
+    from optiguide.analysis.envelope import window_amplitudes
     from optiguide.experiments.closed_loop import noise_free_twin, run_closed_loop_with_signals
     from optiguide.scenario import apply_override
 
@@ -61,7 +62,7 @@ def run_point(scenario, gain: float, deadband_position: float, deadband_angle: f
     rest_error = error[indices]
     per_window = max(1, int(round(rules.ENVELOPE_WINDOW_S / cycle)))
     hop = max(1, int(round(rules.SUSTAINED_WINDOW_HOP_S / cycle)))
-    windows = {name: rules._window_amplitudes(rest_error[:, i], per_window, hop).round(4).tolist()
+    windows = {name: window_amplitudes(rest_error[:, i], per_window, hop).round(4).tolist()
                for i, name in enumerate(rules.COMPONENT_NAMES)}
     # Delta P_o (SI, before the deadband) in the rest stretch, in mm / deg.
     used = np.isfinite(signals["delta_pose"]).all(axis=1) & (signals["cycle_time"] >= stop + rules.REST_SETTLE_S)

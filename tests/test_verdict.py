@@ -370,12 +370,12 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
     as unstable, with or without noise (the record ends at rest, so the component's
     envelope alone would have hidden it: found in review). (1 % per cycle from 0.01 mm,
     0.023 mm at the end, is not told from the stops' own period-2 content.)"""
-    from optiguide.analysis.verdict import _component_pole
+    from optiguide.analysis.arx_pole import component_pole
 
     x = np.array(_COLOUR_STOPS_X_MM)
     v = np.array(_COLOUR_STOPS_V_MM_S) * 1e-3
     assert len(x) == len(v)
-    status, radius, period, _, _ = _component_pole(x, v)
+    status, radius, period, _, _ = component_pole(x, v)
     assert status == "fitted" and radius > 1.2 and period == 2.0      # the artefact
     time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
     start = LOOP_ON_S + 0.5
@@ -425,16 +425,16 @@ _HELD_BETA_V_TENTH_MM_S = [
 def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode(monkeypatch):
     """The held stretches say only e(n) = e(n-1); fitted, they made a real root of 0.971
     ("unstable"). Left out (HELD_TOLERANCE), the moves decide: 0.935, stable."""
-    from optiguide.analysis import verdict
+    from optiguide.analysis import arx_pole, verdict
 
     x = np.array(_HELD_BETA_DEG)
     v = np.array(_HELD_BETA_V_TENTH_MM_S) * 1e-4
     assert len(x) == len(v)
-    status, radius, period, _, _ = verdict._component_pole(x, v, 10)
+    status, radius, period, _, _ = arx_pole.component_pole(x, v, 10)
     assert status == "fitted" and radius < 0.95 and math.isinf(period), (status, radius, period)
     with monkeypatch.context() as patched:  # every row fitted: the root the rule removes
-        patched.setattr(verdict, "HELD_TOLERANCE", -1.0)
-        assert verdict._component_pole(x, v, 10)[1] >= verdict.RHO_UNSTABLE
+        patched.setattr(arx_pole, "HELD_TOLERANCE", -1.0)
+        assert arx_pole.component_pole(x, v, 10)[1] >= verdict.RHO_UNSTABLE
     time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
     start = LOOP_ON_S + 0.5
     cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
@@ -444,8 +444,8 @@ def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode(monkeypatch):
     # held) is fitted on every row, as before.
     n = np.arange(len(x))
     moving = x + np.where(v == 0.0, 0.02 * np.sin(2 * math.pi * n / 6), 0.0)
-    assert verdict._held_rows(x, v, 4).sum() >= 20          # the record's rests are held
-    assert not verdict._held_rows(moving, v, 4).any()
+    assert arx_pole.held_rows(x, v, 4).sum() >= 20          # the record's rests are held
+    assert not arx_pole.held_rows(moving, v, 4).any()
 
 
 @pytest.mark.parametrize("period", [2.0, 2.05, 3.0, 6.0, 15.0, 18.0])
@@ -453,7 +453,7 @@ def test_the_mode_amplitude_does_not_depend_on_the_modes_phase(period):
     """The growth check's per-window amplitude of r^n cos(theta n + phi) over phases:
     sustained reads ~1, 2 %/cycle growth reads its true ratio (found in review:
     demodulation read 0.07 and 0.21 at a period of 2.05 cycles)."""
-    from optiguide.analysis.verdict import _mode_amplitude_ratio
+    from optiguide.analysis.arx_pole import mode_amplitude_ratio
 
     n = np.arange(80)
     theta = 2 * math.pi / period
@@ -461,10 +461,10 @@ def test_the_mode_amplitude_does_not_depend_on_the_modes_phase(period):
         if period == 2.0 and abs(math.cos(phase)) < 0.3:
             continue  # at theta = pi the mode is cos(phase) (-1)^n: near pi/2 there is none
         sustained = np.cos(theta * n + phase)
-        assert _mode_amplitude_ratio(sustained, theta, 10) == pytest.approx(1.0, abs=0.05), phase
+        assert mode_amplitude_ratio(sustained, theta, 10) == pytest.approx(1.0, abs=0.05), phase
         growing = 1.02**n * np.cos(theta * n + phase)
         # last window (n 70..79) against the median of the earlier seven (n 30..39)
-        assert _mode_amplitude_ratio(growing, theta, 10) == pytest.approx(1.02**40, rel=0.1), phase
+        assert mode_amplitude_ratio(growing, theta, 10) == pytest.approx(1.02**40, rel=0.1), phase
 
 
 def test_a_slow_growing_oscillation_is_not_hidden_by_the_growth_check():
