@@ -225,9 +225,9 @@ def _calibrate(arguments) -> int:
 
 
 def _sweep(arguments) -> int:
-    from optiguide.experiments.sweep import (
-        make_grid, parse_range, records_for, run_sweep, write_maps, write_report,
-    )
+    from optiguide.experiments.sweep import records_for, run_sweep
+    from optiguide.experiments.sweep_grid import make_grid, parse_range
+    from optiguide.experiments.sweep_map import write_maps, write_report
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(arguments.scenario, arguments.set)
@@ -247,7 +247,7 @@ def _sweep(arguments) -> int:
     except KeyboardInterrupt:
         return 130
     rows = records_for(points, summary["records"])
-    from optiguide.experiments.sweep import analytic_boundary
+    from optiguide.experiments.sweep_map import analytic_boundary
 
     boundary = analytic_boundary(scenario, positions, angles)
     maps = write_maps(rows, out, boundary)

@@ -17,7 +17,8 @@ import statistics
 import time
 from pathlib import Path
 
-from optiguide.experiments.sweep import make_grid, parse_range, records_for, run_sweep
+from optiguide.experiments.sweep import records_for, run_sweep
+from optiguide.experiments.sweep_grid import make_grid, parse_range
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -81,7 +82,7 @@ def main() -> int:
 def _identical(first: Path, second: Path) -> bool:
     import csv
 
-    from optiguide.experiments.sweep import WALL_CLOCK_COLUMNS
+    from optiguide.experiments.sweep_records import WALL_CLOCK_COLUMNS
 
     def load(directory):
         with open(directory / "results.csv", newline="") as handle:

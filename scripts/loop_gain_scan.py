@@ -59,7 +59,7 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def main() -> int:
-    from optiguide.experiments.sweep import parse_range
+    from optiguide.experiments.sweep_grid import parse_range
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="stationary_no_deadband")

@@ -27,7 +27,7 @@ import numpy as np
 
 
 def _values(text: str, name: str) -> list[float]:
-    from optiguide.experiments.sweep import parse_range
+    from optiguide.experiments.sweep_grid import parse_range
 
     values = []
     for part in text.split(","):

@@ -21,7 +21,7 @@ NOT_FAILURES = {
 EXPECTED_BRANCH = {
     "optiguide.scenario.ScenarioError": ConfigurationError,
     "optiguide.scenario.UnreachablePoseError": ConfigurationError,
-    "optiguide.experiments.sweep.SweepError": ConfigurationError,
+    "optiguide.experiments.sweep_grid.SweepError": ConfigurationError,
     "optiguide.experiments.seed_experiments.ExperimentsError": ConfigurationError,
     "optiguide.experiments.console_run.OperatorHostRefused": ConfigurationError,
     "optiguide.cli._UsageError": ConfigurationError,

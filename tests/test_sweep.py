@@ -13,10 +13,9 @@ from pathlib import Path
 import pytest
 
 from optiguide.cli import main
-from optiguide.experiments.sweep import (
-    COLUMNS, WALL_CLOCK_COLUMNS, ResultsFile, SweepError, make_grid, parse_range,
-    run_sweep, run_sweep_point,
-)
+from optiguide.experiments.sweep import run_sweep, run_sweep_point
+from optiguide.experiments.sweep_grid import SweepError, make_grid, parse_range
+from optiguide.experiments.sweep_records import COLUMNS, WALL_CLOCK_COLUMNS, ResultsFile
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -170,7 +169,7 @@ def test_the_seeds_of_a_point_share_one_noise_free_twin(tmp_path):
 def test_twins_file_drops_a_cut_line_and_the_noise_test_matches_the_built_camera(tmp_path):
     from optiguide.control_diagram import build_control_diagram
     from optiguide.experiments.closed_loop import _camera_is_noisy, camera_noise_on
-    from optiguide.experiments.sweep import TwinsFile
+    from optiguide.experiments.sweep_records import TwinsFile
 
     path = tmp_path / "twins.jsonl"
     twins = TwinsFile(path)

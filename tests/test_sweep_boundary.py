@@ -11,7 +11,7 @@ import pytest
 
 from optiguide.analysis.loop_model import LoopModel, deadband_describing_function
 from optiguide.control_law import deadband
-from optiguide.experiments.sweep import deadband_boundary, deadband_channel_gains
+from optiguide.experiments.sweep_map import deadband_boundary, deadband_channel_gains
 
 
 @pytest.mark.parametrize("ratio", [1.01, 1.1, 1.2, 1.5, 2.0, 3.0, 10.0])
@@ -84,7 +84,7 @@ def test_exp1_line_is_the_translation_only_loop_at_the_sweeps_angle_deadband():
     # band: N = 0) the angle channel is open and the line is the translation-only loop's
     # 1.076; without any deadband it is the six-component model's 0.813. The former rule
     # (min of k_crit / N per channel alone) gave 0.813 for both.
-    from optiguide.experiments.sweep import analytic_boundary
+    from optiguide.experiments.sweep_map import analytic_boundary
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario("experiment1")
