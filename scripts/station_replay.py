@@ -7,7 +7,7 @@ import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.
 import argparse
 from pathlib import Path
 
-from optiguide.cli import make_meshcat
+from optiguide.servers import make_meshcat
 from optiguide.experiments.station_run import run_station
 from optiguide.scenario import load_scenario
 from optiguide.station import save_replay

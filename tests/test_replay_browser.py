@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from chromium import launch, require_chromium
-from optiguide.cli import make_meshcat
+from optiguide.servers import make_meshcat
 from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.scenario import load_scenario
 

@@ -16,7 +16,8 @@ import pytest
 import optiguide.cli
 import optiguide.experiments.console_run as console_run
 import optiguide.experiments.hil_run as hil_run
-from optiguide.cli import is_loopback, main, make_meshcat
+from optiguide.cli import main
+from optiguide.servers import is_loopback, make_meshcat
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
@@ -130,7 +131,7 @@ def test_the_project_starts_meshcat_only_through_the_factory():
         for number, line in enumerate(path.read_text().splitlines(), 1):
             if re.search(r"\bMeshcat\(", line) and not line.lstrip().startswith("#"):
                 direct.append(f"{path.relative_to(REPOSITORY)}:{number}: {line.strip()}")
-    assert len(direct) == 1 and direct[0].startswith("optiguide/cli.py:") \
+    assert len(direct) == 1 and direct[0].startswith("optiguide/servers.py:") \
         and direct[0].endswith("return Meshcat(params)"), "\n".join(direct)
 
 

@@ -214,7 +214,7 @@ def test_slide_follows_its_program(scenario):
 
 
 def test_replay_html_contains_the_scene(scenario, tmp_path):
-    from optiguide.cli import make_meshcat
+    from optiguide.servers import make_meshcat
 
     meshcat = make_meshcat()
     station = build_station(scenario, slide_start_time=0.0, meshcat=meshcat)

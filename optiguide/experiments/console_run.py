@@ -18,7 +18,7 @@ from pathlib import Path
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
-from optiguide.cli import LOOPBACK_HOST, is_loopback, make_meshcat
+from optiguide.servers import LOOPBACK_HOST, is_loopback, make_meshcat
 
 from optiguide.console import IKP, MODES, OKP
 from optiguide.control_diagram import build_control_diagram
@@ -64,7 +64,7 @@ class Console:
     def __init__(self, scenario: Scenario, out_dir: Path, meshcat: Meshcat | None = None,
                  realtime_rate: float = 1.0, say=print, robot_driver=None, hardware_step=None,
                  before_start=None, host: str | None = None, wait_until=None):
-        """``meshcat``: default a new one from :func:`optiguide.cli.make_meshcat` on
+        """``meshcat``: default a new one from :func:`optiguide.servers.make_meshcat` on
         ``host`` (default loopback; the policy for a CAN robot is
         :func:`check_operator_host`'s, applied by :func:`run_console`). ``robot_driver``: the CAN robot block's driver (``scenario.robot.block`` must be
         ``powercube_can``); ``before_start()`` is called between building the diagram and

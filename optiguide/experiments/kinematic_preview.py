@@ -40,7 +40,7 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
     ``out_dir`` and returns the summary. With ``plant``, the IK's joint commands also
     drive the simulated cell (MultibodyPlant and PowerCube ramps, the slide running its
     program), open loop, recorded as ``replay.html`` (Meshcat) and ``plant_signals.npz``;
-    that Meshcat (:func:`optiguide.cli.make_meshcat`) listens on ``host``, default loopback.
+    that Meshcat (:func:`optiguide.servers.make_meshcat`) listens on ``host``, default loopback.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -200,7 +200,7 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
-    from optiguide.cli import make_meshcat
+    from optiguide.servers import make_meshcat
     from optiguide.kinematics import pose_from_vector
     from optiguide.station import build_station, save_replay
 
