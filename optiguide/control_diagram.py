@@ -332,7 +332,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                           console: bool = False, logging: bool = True) -> ControlDiagram:
     """Wires the blocks of Fig. 2.3 around the robot block ``scenario.robot.block`` names:
     the simulated cell, or (``powercube_can``) the PowerCube modules through
-    ``robot_driver``, a :class:`~optiguide.powercube.driver.PowerCubeBusDriver` on an
+    ``robot_driver``, a :class:`~optiguide.powercube.robot_driver.RobotDriver` on an
     open bus (``optiguide hil`` makes one). Nothing else in the wiring differs.
 
     ``console`` (needs ``meshcat`` and the simulated cell) puts the operator's supervisor

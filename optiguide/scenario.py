@@ -21,7 +21,8 @@ from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.model_files import SLIDE_TRAVEL
-from optiguide.powercube.limits import STALE_COMMAND_LIMIT
+# robot.can: the CAN robot block's configuration is its driver's, defined with it.
+from optiguide.powercube.config import CanConfig, CanConfigError
 from optiguide.reference import Q_REF
 
 
@@ -63,39 +64,6 @@ class SlideConfig:
     # Unit direction of the slide axis in the robot base frame B (horizontal). Base y,
     # not x as SPEC §9 says: see diagrams/experiment1.yaml (reach of the arm).
     direction: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
-
-
-@dataclass
-class CanConfig:
-    # python-can interface and channel of the CAN robot block (e.g. socketcan / can0,
-    # pcan / PCAN_USBBUS1, virtual / any name: the module emulator).
-    interface: str = "virtual"
-    channel: str = "optiguide"
-    # Bit rate [bit/s]: 125000, 250000, 500000 or 1000000.
-    bit_rate: int = 1000000
-    # The modules' CAN ids, shoulder to wrist.
-    module_ids: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6, 7])
-    # Ceiling of the computed bus load (SPEC §7.2).
-    load_ceiling: float = 0.70
-    # A request unanswered this long HALTs all modules [s], counted from when it left the
-    # host; the time the host itself was held up meanwhile is added.
-    reply_timeout: float = 0.005
-    # The modules' command older than this HALTs all modules [s]: the age of the newest
-    # target each module has acknowledged, from the control diagram's step that computed
-    # it (a lagging diagram and a held-up host both age it). Default 40 ms: the modules'
-    # watchdog (50 ms, assumed) less one 10 ms IK period, so the host's HALT comes while
-    # the watchdog still holds; the module then lags at most 4 IK steps (README,
-    # "Running on a real control PC").
-    stale_command_limit: float = STALE_COMMAND_LIMIT
-    # True (optiguide hil --strict, for a PREEMPT_RT control PC): a 1 ms bus tick later
-    # than deadline_margin, or the diagram lagging the wall clock by more than
-    # diagram_deadline_margin, HALTs all modules. False: both are measured and reported.
-    strict_deadlines: bool = False
-    # Strict: a 1 ms bus tick later than this HALTs all modules [s].
-    deadline_margin: float = 0.0005
-    # Strict: the control diagram lagging the wall clock by more than this HALTs all
-    # modules [s]: one control period.
-    diagram_deadline_margin: float = 0.010
 
 
 @dataclass
@@ -345,34 +313,10 @@ class Scenario:
             _require(0.0 < value <= 100.0, f"robot.{key}", f"must lie in (0, 100], got {value}")
         _require(self.robot.block in ("simulated", "powercube_can"), "robot.block",
                  f"must be 'simulated' or 'powercube_can', got {self.robot.block!r}")
-        can_config = self.robot.can
-        _require(can_config.bit_rate in (125000, 250000, 500000, 1000000), "robot.can.bit_rate",
-                 f"must be 125000, 250000, 500000 or 1000000, got {can_config.bit_rate}")
-        _require(len(can_config.module_ids) == NUM_JOINTS
-                 and len(set(can_config.module_ids)) == NUM_JOINTS
-                 and all(1 <= i <= 31 for i in can_config.module_ids),
-                 "robot.can.module_ids", f"must be 7 distinct ids in 1..31, got {can_config.module_ids}")
-        _require(0.0 < can_config.load_ceiling <= 1.0, "robot.can.load_ceiling",
-                 f"must lie in (0, 1], got {can_config.load_ceiling}")
-        for key in ("reply_timeout", "deadline_margin", "diagram_deadline_margin"):
-            value = getattr(can_config, key)
-            _require(math.isfinite(value) and value > 0.0, f"robot.can.{key}", f"must be > 0, got {value}")
-        _require(can_config.reply_timeout >= 0.001, "robot.can.reply_timeout",
-                 f"must be at least one 1 ms tick, got {can_config.reply_timeout}")
-        _require(math.isfinite(can_config.stale_command_limit), "robot.can.stale_command_limit",
-                 f"must be finite, got {can_config.stale_command_limit}")
-        if self.robot.block == "powercube_can":  # the bus schedule matters only on the bus
-            from optiguide.powercube.scheduler import BusSchedule
-
-            try:
-                schedule = BusSchedule(NUM_JOINTS, can_config.bit_rate, 0.001, can_config.load_ceiling)
-            except ValueError as error:
-                raise ScenarioError(f"robot.can: {error}") from None
-            floor = schedule.ticks_per_round * 0.001 + can_config.reply_timeout
-            _require(can_config.stale_command_limit > floor, "robot.can.stale_command_limit",
-                     f"must exceed one round of the bus schedule ({schedule.ticks_per_round} ms at "
-                     f"{can_config.bit_rate} bit/s) plus robot.can.reply_timeout: {floor * 1e3:g} ms, got "
-                     f"{can_config.stale_command_limit * 1e3:g} ms")
+        try:  # the bus schedule matters only on the bus
+            self.robot.can.validate(on_the_bus=self.robot.block == "powercube_can")
+        except CanConfigError as error:
+            raise ScenarioError(str(error)) from None
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
         _require(

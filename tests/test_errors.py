@@ -25,7 +25,10 @@ EXPECTED_BRANCH = {
     "optiguide.experiments.seed_experiments.ExperimentsError": ConfigurationError,
     "optiguide.experiments.console_run.OperatorHostRefused": ConfigurationError,
     "optiguide.cli._UsageError": ConfigurationError,
-    "optiguide.powercube.driver.StartupRefused": HardwareError,
+    # Defined with the RobotDriver protocol (both drivers raise it); importable from
+    # optiguide.powercube.driver as before.
+    "optiguide.powercube.robot_driver.StartupRefused": HardwareError,
+    "optiguide.powercube.config.CanConfigError": ConfigurationError,
     "optiguide.powercube.protocol.MalformedFrame": ProtocolError,
 }
 

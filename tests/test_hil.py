@@ -14,8 +14,9 @@ from pydrake.systems.analysis import Simulator
 from optiguide.cli import main
 from optiguide.control_diagram import build_control_diagram
 from optiguide.experiments.closed_loop import run_closed_loop
-from optiguide.experiments.hil_run import driver_config, run_hil, stepped_can_side
+from optiguide.experiments.hil_run import run_hil, start_ramp_percent, stepped_can_side
 from optiguide.powercube import driver as driver_module
+from optiguide.powercube.clocks import WallClock
 from optiguide.powercube.driver import PowerCubeBusDriver
 from optiguide.powercube.emulator import Fault
 from optiguide.kinematics import AMTEC_R7
@@ -166,7 +167,7 @@ def test_real_modules_answer_the_startup():
                   bitrate=int(os.environ.get("OPTIGUIDE_CAN_BITRATE", "1000000")))
     try:
         scenario = load_scenario(EXPERIMENT_1)
-        driver = PowerCubeBusDriver(bus, driver_config(scenario), driver_module.WallClock())
+        driver = PowerCubeBusDriver(bus, scenario.robot.can, WallClock(), ramp_percent=start_ramp_percent(scenario))
         q = driver.start()
         assert np.all(np.abs(q) <= np.array(AMTEC_R7.joint_limit))
         driver.shutdown()
@@ -197,7 +198,7 @@ def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
     """A short real-time run: the driver and the emulator in their own process, the diagram
     here; late ticks are measured, nothing HALTs short of the horizon."""
     scenario = load_scenario(EXPERIMENT_1, PLUMBING)
-    config = driver_config(scenario)
+    config = scenario.robot.can
     affinity = os.sched_getaffinity(0)
     report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=1.0,
                      emulator_watchdog_timeout=PLUMBING_HORIZON)
@@ -217,7 +218,7 @@ def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
 
 def test_real_time_fault_halts_from_the_driver_process(tmp_path):
     scenario = load_scenario(EXPERIMENT_1, PLUMBING)
-    config = driver_config(scenario)
+    config = scenario.robot.can
     at = 0.5
     report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=2.0,
                      faults=[Fault("drop_replies", 6, at=at)], emulator_watchdog_timeout=PLUMBING_HORIZON)

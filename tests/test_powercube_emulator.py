@@ -11,7 +11,9 @@ import pytest
 
 from conftest import open_buses
 from optiguide.kinematics import AMTEC_R7
-from optiguide.powercube.driver import DriverConfig, PowerCubeBusDriver, StartupRefused, SteppedClock
+from optiguide.powercube.clocks import SteppedClock
+from optiguide.powercube.config import CanConfig, CanConfigError
+from optiguide.powercube.driver import PowerCubeBusDriver, StartupRefused
 from optiguide.powercube.emulator import SUBSTEP, Fault, FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.protocol import frame_time
@@ -19,13 +21,14 @@ from optiguide.powercube.state import ModuleState
 from optiguide.reference import Q_REF
 
 TICK = 0.001
+RAMP_PERCENT = (25.0, 25.0)  # Vel%, Acc% at start-up (the scenario's robot.velocity_percent, ...)
 _names = itertools.count()
 
 
 class Rig:
     """Emulator and driver on a private virtual channel, stepped together."""
 
-    def __init__(self, faults=(), module_ids=range(1, 8), homed=True, config=DriverConfig(), wrap=None,
+    def __init__(self, faults=(), module_ids=range(1, 8), homed=True, config=None, wrap=None,
                  frame_log=None):
         self.channel = f"test-{next(_names)}"
         self.emulator_bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
@@ -37,7 +40,8 @@ class Rig:
         self.clock = SteppedClock(start=-0.5, hardware=self.emulator.advance_to)
         self.bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
         self.host_bus = wrap(self.bus, self.clock) if wrap else self.bus
-        self.driver = PowerCubeBusDriver(self.host_bus, config, self.clock, frame_log=frame_log)
+        self.driver = PowerCubeBusDriver(self.host_bus, CanConfig() if config is None else config, self.clock,
+                                         ramp_percent=RAMP_PERCENT, frame_log=frame_log)
 
     def run(self, targets, duration, start=0.0):
         """Ticks from ``start`` for ``duration`` with fixed targets (or a function of t)."""
@@ -74,9 +78,9 @@ def test_startup_reads_positions_and_sets_the_ramp_limits(rig_factory):
     rig = rig_factory()
     q = rig.driver.start()
     np.testing.assert_allclose(q, Q_REF, atol=1e-6, err_msg="positions as float32 from FPOS")
-    config = rig.driver.config
-    np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * config.velocity_percent / 100, rtol=1e-6)
-    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * config.acceleration_percent / 100,
+    velocity_percent, acceleration_percent = RAMP_PERCENT
+    np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * velocity_percent / 100, rtol=1e-6)
+    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * acceleration_percent / 100,
                                rtol=1e-6)
     assert not rig.driver.halted
 
@@ -262,7 +266,8 @@ def test_a_bus_that_echoes_our_frames_is_not_counted_twice(rig_factory):
     echoing = can.Bus(interface="virtual", channel=rig.channel, preserve_timestamps=True,
                       receive_own_messages=True)
     try:
-        driver = PowerCubeBusDriver(echoing, DriverConfig(), rig.clock, bus_echoes_own_frames=True)
+        driver = PowerCubeBusDriver(echoing, CanConfig(), rig.clock, ramp_percent=RAMP_PERCENT,
+                                    bus_echoes_own_frames=True)
         driver.start()
         rig.clock.wait_until(0.0)
         for k in range(20):
@@ -456,7 +461,7 @@ def test_a_missed_reply_after_a_held_up_host_halts_every_module(rig_factory):
     _tick_on_time(rig, 0.0, 0.2)
     assert not rig.driver.halted, rig.driver.halt_reason
     _tick_on_time(rig, 0.2, rig.driver.schedule.ticks_per_round * TICK)  # every module gets a request
-    sent = {k: p.sent_at for k, p in rig.driver._pending.items()}
+    sent = {k: p.sent_at for k, p in rig.driver.requests.items()}
     assert 5 in sent, "module 6 has a request in flight"
     stall = 2.0 * config.reply_timeout  # held up beyond the reply timeout, short of the stale horizon
     t = 0.2 + rig.driver.schedule.ticks_per_round * TICK
@@ -471,7 +476,7 @@ def test_a_missed_reply_after_a_held_up_host_halts_every_module(rig_factory):
     assert rig.driver.halted
     assert "module 6: no reply to FRAMP_EXT" in rig.driver.halt_reason, rig.driver.halt_reason
     assert "the host itself was held up" in rig.driver.halt_reason
-    held = rig.driver.held_up
+    held = rig.driver.timing.held_up
     # HALTed at the first tick once the reply timeout of awake time has passed.
     assert rig.driver.halt_time >= sent[5] + config.reply_timeout + held - 1e-9
     assert rig.driver.halt_time <= sent[5] + config.reply_timeout + held + TICK + 1e-9
@@ -481,7 +486,7 @@ def test_a_missed_reply_after_a_held_up_host_halts_every_module(rig_factory):
 
 @pytest.mark.parametrize("strict", [True, False])
 def test_a_late_tick_inside_the_warm_up_is_only_counted(rig_factory, strict):
-    config = DriverConfig(strict_deadlines=strict)
+    config = CanConfig(strict_deadlines=strict)
     rig = _real_time_rig(rig_factory, config=config)
     late = 2.0 * config.deadline_margin
     _tick_on_time(rig, 0.0, config.deadline_warm_up, lateness=late)
@@ -527,8 +532,17 @@ def test_a_diagram_that_falls_behind_ages_the_command_and_halts(rig_factory):
 
 
 def test_a_stale_command_limit_below_one_round_is_refused():
-    with pytest.raises(ValueError, match="stale_command_limit"):
-        DriverConfig(stale_command_limit=0.004)
+    """The scenario refuses it while loading; a driver built without a scenario refuses it
+    too, in the same words (the key to change)."""
+    config = CanConfig(stale_command_limit=0.004)
+    with pytest.raises(CanConfigError, match=r"'robot\.can\.stale_command_limit' must exceed one round"):
+        config.validate()
+    bus = can.Bus(interface="virtual", channel=f"test-{next(_names)}", preserve_timestamps=True)
+    try:
+        with pytest.raises(CanConfigError, match=r"'robot\.can\.stale_command_limit' must exceed one round"):
+            PowerCubeBusDriver(bus, config, ramp_percent=RAMP_PERCENT)
+    finally:
+        bus.shutdown()
 
 
 def test_ramp_limits_change_only_at_rest_and_one_change_at_a_time(rig_factory):
@@ -551,7 +565,7 @@ def test_ramp_limits_change_only_at_rest_and_one_change_at_a_time(rig_factory):
                                err_msg="the move ended on its target, no overshoot")
     np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * 0.16, rtol=1e-6)
     np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * 0.16, rtol=1e-6)
-    assert rig.driver.ramp_percent_acknowledged == (16.0, 16.0)
+    assert rig.driver.ramp.acknowledged == (16.0, 16.0)
     assert not rig.driver.halted, rig.driver.halt_reason
 
 
@@ -576,11 +590,10 @@ class _ShortSetParameterEchoes:
 def test_set_parameter_echoes_without_the_value_are_read_back_at_start_up(rig_factory):
     rig = rig_factory(wrap=_ShortSetParameterEchoes)
     rig.driver.start()  # the limits are read back with GET_PARAM and checked
-    config = DriverConfig()
-    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * config.acceleration_percent / 100,
+    np.testing.assert_allclose(rig.emulator._a_ramp, np.array(MAX_ACCELERATION) * RAMP_PERCENT[1] / 100,
                                rtol=1e-6)
     rig.run(Q_REF, 0.05)
     rig.driver.request_ramp_percent(40.0, 40.0)
     rig.run(Q_REF, 0.1, start=rig.clock.now() + TICK)
-    assert rig.driver.ramp_percent_acknowledged == (40.0, 40.0) and not rig.driver.halted
+    assert rig.driver.ramp.acknowledged == (40.0, 40.0) and not rig.driver.halted
     np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * 0.4, rtol=1e-6)

@@ -179,7 +179,7 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
                   f"without authentication", file=sys.stderr)
         console = Console(scenario, out_dir, realtime_rate=realtime_rate, host=host)
         return _run(console, duration)
-    from optiguide.experiments.hil_run import STARTUP_WINDOW, real_time_can_side, warm_up
+    from optiguide.experiments.hil_run import real_time_can_side, warm_up
     from optiguide.powercube.driver import StartupRefused
 
     if realtime_rate != 1.0:
@@ -194,7 +194,7 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
         stack.callback(driver.shutdown)
 
         def start():
-            driver.start(time.perf_counter() + STARTUP_WINDOW)
+            driver.start()  # the run's time 0 is hil_run.STARTUP_WINDOW after the start-up began
             driver.clock.wait_until(0.0)  # the diagram's time 0 is the driver's
 
         try:

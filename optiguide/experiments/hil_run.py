@@ -38,33 +38,24 @@ import numpy as np
 from optiguide.control_diagram import build_control_diagram
 from optiguide.errors import ConfigurationError
 from optiguide.kinematics import AMTEC_R7
-from optiguide.powercube.driver import (
-    DriverConfig,
-    PowerCubeBusDriver,
-    StartupRefused,
-    SteppedClock,
-)
+from optiguide.powercube.clocks import SteppedClock
+from optiguide.powercube.driver import PowerCubeBusDriver
 from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
-from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
+from optiguide.powercube.limits import BUS_TICK, MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
+from optiguide.powercube.robot_driver import StartupRefused
 from optiguide.scenario import Scenario
 
 STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
 EMULATED_INTERFACES = ("virtual",)
-TICK = 0.001
+TICK = BUS_TICK  # the diagram steps at the driver's tick
 _channels = itertools.count()
 
 
-def driver_config(scenario: Scenario) -> DriverConfig:
-    can_config, robot = scenario.robot.can, scenario.robot
-    return DriverConfig(
-        module_ids=tuple(can_config.module_ids), bit_rate=can_config.bit_rate,
-        load_ceiling=can_config.load_ceiling, tick=TICK, reply_timeout=can_config.reply_timeout,
-        stale_command_limit=can_config.stale_command_limit, strict_deadlines=can_config.strict_deadlines,
-        deadline_margin=can_config.deadline_margin,
-        diagram_deadline_margin=can_config.diagram_deadline_margin, velocity_percent=robot.velocity_percent,
-        acceleration_percent=robot.acceleration_percent,
-    )
+def start_ramp_percent(scenario: Scenario) -> tuple[float, float]:
+    """The modules' Vel%, Acc% the driver sets at start-up (``robot.velocity_percent``,
+    ``robot.acceleration_percent``: the simulated robot block's too)."""
+    return scenario.robot.velocity_percent, scenario.robot.acceleration_percent
 
 
 def _with_can_block(scenario: Scenario) -> Scenario:
@@ -122,7 +113,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 gc.collect()
                 gc.disable()
                 stack.callback(gc.enable)
-                driver.start(time.perf_counter() + STARTUP_WINDOW)  # time 0 of the run
+                driver.start()  # the run's time 0 is STARTUP_WINDOW after the start-up began
                 if announce:
                     print("hil: modules started, running in real time (Ctrl-C HALTs every module)", flush=True)
             else:
@@ -177,7 +168,8 @@ def _emulator_arguments(scenario: Scenario, faults, watchdog_timeout: float | No
                 faults=tuple(faults), watchdog_timeout=WATCHDOG_TIMEOUT if watchdog_timeout is None else watchdog_timeout)
 
 
-def stepped_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout=None):
+def stepped_can_side(scenario, faults, log_frames, stack,
+                     emulator_watchdog_timeout=None) -> tuple[PowerCubeBusDriver, PowerCubeEmulator, SteppedClock]:
     """Driver and emulator in this process on a private virtual channel, one clock."""
     can_config = scenario.robot.can
     clock = SteppedClock(start=-STARTUP_WINDOW)
@@ -198,12 +190,14 @@ def stepped_can_side(scenario, faults, log_frames, stack, emulator_watchdog_time
     if log_frames is not None:
         logger = can.Logger(str(log_frames))
         stack.callback(logger.stop)
-    return PowerCubeBusDriver(bus, driver_config(scenario), clock, frame_log=logger), emulator, clock
+    driver = PowerCubeBusDriver(bus, can_config, clock, ramp_percent=start_ramp_percent(scenario), frame_log=logger)
+    return driver, emulator, clock
 
 
-def real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout=None):
-    """The driver in a process of its own; on ``virtual`` the emulator beside it there,
-    else real modules."""
+def real_time_can_side(scenario, faults, log_frames, stack,
+                       emulator_watchdog_timeout=None) -> tuple[DriverProcess, None]:
+    """The driver in a process of its own (:class:`DriverProcess`); on ``virtual`` the
+    emulator beside it there, else real modules."""
     can_config = scenario.robot.can
     emulator_arguments = None
     if can_config.interface == "virtual":
@@ -213,7 +207,9 @@ def real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_ti
     else:
         bus_arguments = dict(interface=can_config.interface, channel=can_config.channel,
                              bitrate=can_config.bit_rate)
-    return DriverProcess(bus_arguments, driver_config(scenario), emulator_arguments, faults, log_frames), None
+    driver = DriverProcess(bus_arguments, can_config, start_ramp_percent(scenario), STARTUP_WINDOW,
+                           emulator_arguments=emulator_arguments, faults=faults, log_frames=log_frames)
+    return driver, None
 
 
 def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
@@ -331,4 +327,4 @@ def print_report(report: dict) -> None:
                   f"simulated {loop['simulated_time_s']:.2f} s in {loop['wall_time_s']:.2f} s")
 
 
-__all__ = ["driver_config", "print_report", "run_hil"]
+__all__ = ["print_report", "run_hil", "start_ramp_percent"]

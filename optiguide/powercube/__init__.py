@@ -1,1 +1,2 @@
-"""PowerCube modules: their motion model, and (later) the M5 CAN protocol."""
+"""PowerCube modules: their motion model, the M5 CAN protocol, the host's drivers (the
+:class:`~optiguide.powercube.robot_driver.RobotDriver` protocol) and the module emulator."""

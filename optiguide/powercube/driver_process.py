@@ -15,10 +15,9 @@ or has changed), so a descheduled diagram can never hold the driver's tick (with
 it did: a 4.8 ms tick when the diagram stalled inside the lock). Commands (start-up,
 HALT requests, shutdown with the report) travel over a pipe.
 
-:class:`DriverProcess` offers what :class:`PowerCubeCanInterface` and the CAN station use
-of a :class:`PowerCubeBusDriver`: ``n``, ``config``, ``clock``, ``started``,
-``position``, ``halted``, ``status()``, ``exchange(t, q)``, ``finish()``, ``shutdown()``,
-``report()``.
+:class:`DriverProcess` is a :class:`~optiguide.powercube.robot_driver.RobotDriver`, as
+:class:`PowerCubeBusDriver` is: the robot block, the CAN station and the runs use either
+through that protocol alone.
 """
 
 from __future__ import annotations
@@ -34,18 +33,14 @@ import can
 import numpy as np
 
 from optiguide.errors import HardwareError
-from optiguide.powercube.driver import (
-    DriverConfig,
-    PowerCubeBusDriver,
-    SpinClock,
-    StartupRefused,
-    TickResult,
-    WallClock,
-    _fine_timer_slack,
-    _percentiles,
-)
+from optiguide.powercube.clocks import SpinClock, WallClock, fine_timer_slack
+from optiguide.powercube.config import CanConfig
+from optiguide.powercube.driver import PowerCubeBusDriver
+from optiguide.powercube.driver_report import percentiles
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.ramp import ramp_step_into
+from optiguide.powercube.ramp_limits import check_ramp_percent
+from optiguide.powercube.robot_driver import StartupRefused, TickResult
 from optiguide.powercube.state import status_size
 
 
@@ -96,7 +91,7 @@ def _read(memory, sequence: int, region: slice, attempts: int = 100):
     return None
 
 
-def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arguments, faults,
+def _serve(conn, shared, bus_arguments: dict, config: CanConfig, ramp_percent, emulator_arguments, faults,
            log_frames, bus_echoes_own_frames: bool, cores) -> None:
     """The driver process: set up, then serve commands until ``shutdown``. Ctrl-C in the
     terminal reaches this process too: it is ignored here (the parent asks for the
@@ -129,7 +124,7 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
         logger = can.Logger(str(log_frames)) if log_frames is not None else None
         if logger is not None:
             closers.append(logger.stop)
-        driver = PowerCubeBusDriver(host_bus, config, clock, frame_log=logger,
+        driver = PowerCubeBusDriver(host_bus, config, clock, ramp_percent=ramp_percent, frame_log=logger,
                                     bus_echoes_own_frames=bus_echoes_own_frames)
     except Exception as error:  # noqa: BLE001 -- the parent reports it
         conn.send(("failed", f"{type(error).__name__}: {error}"))
@@ -137,7 +132,7 @@ def _serve(conn, shared, bus_arguments: dict, config: DriverConfig, emulator_arg
             close()
         return
     conn.send(("ready", None))
-    _fine_timer_slack()  # the sleeps between ticks wake within 1 us of their time, not 50 us
+    fine_timer_slack()  # the sleeps between ticks wake within 1 us of their time, not 50 us
     cores = _pin_to(cores)
     priority = _real_time_priority()
     try:
@@ -191,7 +186,7 @@ REAL_TIME_PRIORITY = 20  # SCHED_FIFO priority of the driver process (1..99)
 SLEEP_MARGIN = 0.0003
 ISOLATED_CPUS = "/sys/devices/system/cpu/isolated"
 # How long the diagram's side waits for the driver process's report after asking it to
-# shut down (the HALT and its acknowledgements take DriverConfig.shutdown_timeout) [s] ...
+# shut down (the HALT and its acknowledgements take robot.can.shutdown_timeout) [s] ...
 SHUTDOWN_TIMEOUT = 10.0
 # ... and then for the process to end [s].
 JOIN_TIMEOUT = 5.0
@@ -232,7 +227,7 @@ def isolated_cpus() -> list[int]:
     return cpus
 
 
-def pin_driver(config: DriverConfig) -> bool:
+def pin_driver(config: CanConfig) -> bool:
     """Pin the driver to a CPU of its own (and the diagram off it)? Strict (a control PC),
     or where the last CPU is isolated. Not on an ordinary machine: there the pinned driver
     shares its CPU with whatever the scheduler puts there and cannot move away (measured
@@ -293,11 +288,15 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
 
 
 class DriverProcess:
-    """A :class:`PowerCubeBusDriver` in its own process (see the module docstring).
+    """A :class:`PowerCubeBusDriver` in its own process (see the module docstring); a
+    :class:`~optiguide.powercube.robot_driver.RobotDriver`.
 
     Args:
         bus_arguments: ``can.Bus`` keyword arguments of the driver's bus.
-        config: the driver's configuration.
+        config: the scenario's ``robot.can`` (validated here, before the process starts).
+        ramp_percent: the modules' Vel%, Acc% from the start-up on.
+        startup_window: how long before the run's time 0 :meth:`start` begins the
+            start-up [s]: the ticks start that long after it.
         emulator_arguments: with a ``virtual`` bus, the :class:`PowerCubeEmulator`
             arguments (without the bus) of an emulator beside the driver; None for real
             modules or an emulator elsewhere.
@@ -305,9 +304,11 @@ class DriverProcess:
         log_frames: a python-can log file for every frame the driver sees.
     """
 
-    def __init__(self, bus_arguments: dict, config: DriverConfig, emulator_arguments=None, faults=(),
-                 log_frames=None, bus_echoes_own_frames: bool = False, timeout: float = 60.0):
-        self.config = config
+    def __init__(self, bus_arguments: dict, config: CanConfig, ramp_percent: tuple[float, float],
+                 startup_window: float, emulator_arguments=None, faults=(), log_frames=None,
+                 bus_echoes_own_frames: bool = False, timeout: float = 60.0):
+        self.config = config.validate()
+        self.startup_window = startup_window
         self.n = len(config.module_ids)
         self._layout = _Layout(self.n)
         context = multiprocessing.get_context("spawn")
@@ -317,8 +318,9 @@ class DriverProcess:
         self._conn, child = context.Pipe()
         self._process = context.Process(
             target=_serve, name="powercube-driver", daemon=True,
-            args=(child, self._shared, bus_arguments, config, emulator_arguments, tuple(faults),
-                  None if log_frames is None else str(log_frames), bus_echoes_own_frames, self._affinity))
+            args=(child, self._shared, bus_arguments, config, check_ramp_percent(*ramp_percent), emulator_arguments,
+                  tuple(faults), None if log_frames is None else str(log_frames), bus_echoes_own_frames,
+                  self._affinity))
         self._process.start()
         child.close()  # the child's end lives in the child: its death is then an EOF here
         if self._affinity is not None and len(self._affinity) >= 2:
@@ -349,13 +351,14 @@ class DriverProcess:
         self._restore_affinity()
         raise HardwareError(f"the driver process {problem}")
 
-    def start(self, t0: float) -> np.ndarray:
-        """Start-up now, then the ticks from ``t0`` (a ``time.perf_counter()`` value, the
-        run's time 0, some tenths of a second ahead); returns the measured positions."""
+    def start(self) -> np.ndarray:
+        """Start-up now, then the ticks from the run's time 0, ``startup_window`` from now
+        (on ``clock``); returns the measured positions."""
+        t0 = time.perf_counter() + self.startup_window  # time.perf_counter() of the run's time 0
         # The diagram paces its steps by sleeping: two spinning processes on two cores
         # preempt each other (measured: ticks > 0.5 ms late 20-50 times in 20 s). A sleep
         # may wake ms late; the diagram's margin (diagram_deadline_margin) allows for it.
-        _fine_timer_slack()
+        fine_timer_slack()
         self.clock = WallClock()
         self.clock.t0 = t0
         self._conn.send(("start", t0))
@@ -455,11 +458,11 @@ class DriverProcess:
         timing = report.setdefault("timing", {})
         timing["bus_ticks_in_own_process"] = True
         if self.diagram_lateness:
-            timing["diagram_lateness_ms"] = _percentiles(np.array(self.diagram_lateness) * 1e3)
+            timing["diagram_lateness_ms"] = percentiles(np.array(self.diagram_lateness) * 1e3)
             timing["diagram_deadline_margin_ms"] = self.config.diagram_deadline_margin * 1e3
         if self.tick_compute_times:
             steps = np.array(self.tick_compute_times)
-            timing["diagram_step_ms"] = _percentiles(steps * 1e3)
+            timing["diagram_step_ms"] = percentiles(steps * 1e3)
             slowest = np.argsort(steps)[::-1][:10]
             timing["slowest_diagram_steps"] = [{"t_s": round(float(i) * self.config.tick, 4),
                                                "step_ms": round(float(steps[i]) * 1e3, 3)} for i in slowest]

@@ -14,6 +14,10 @@ MAX_ACCELERATION = (2.0, 2.0, 3.0, 3.0, 4.0, 4.0, 4.0)
 # uses it and the default stale-command limit is derived from it.
 WATCHDOG_TIMEOUT = 0.05
 
+# The host's bus tick [s]: the driver exchanges with the modules every 1 ms (SPEC §7.2),
+# the CAN robot block updates and the hardware-in-the-loop diagram steps at it.
+BUS_TICK = 0.001
+
 # The host's control period (TG1, TG2, IK: the seed's 10 ms cycle; SPEC §1) [s]. The
 # driver sends its WATCHDOG broadcast once per control period.
 CONTROL_PERIOD = 0.01

@@ -26,6 +26,12 @@ class ModuleState(IntFlag):
     BEYOND_SOFT = 0x4000000
 
 
+def flag_names(flags: ModuleState) -> str:
+    """The set bits of a state word by name, e.g. ``HOME_OK|HALTED`` ("0": none)."""
+    names = [flag.name for flag in ModuleState if flag & flags]
+    return "|".join(names) if names else "0"
+
+
 def module_state_word(moving: bool, ramp_end: bool, homed: bool = True, error: bool = False,
                       halted: bool = False) -> float:
     """A state word as the float the ``status`` port carries (exact below 2^24)."""

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from optiguide.powercube.driver import PowerCubeBusDriver
+from optiguide.powercube.limits import BUS_TICK
+from optiguide.powercube.robot_driver import RobotDriver
 from optiguide.powercube.state import status_size
 
 
 class PowerCubeCanInterface(LeafSystem):
-    """Every ``period`` (1 ms) one exchange with the modules through ``driver``.
+    """Every ``period`` (1 ms) one exchange with the modules through ``driver``, a
+    :class:`~optiguide.powercube.robot_driver.RobotDriver` (in this process or its own).
 
     Input  position_commanded (n) [rad]: the latest targets.
     Output position_measured (n) [rad]: the positions of the modules' last replies.
@@ -25,10 +27,10 @@ class PowerCubeCanInterface(LeafSystem):
     book-keeping of requests in flight are the hardware's state, outside the Context
     (a Context cannot rewind real modules). Stepped, each update is the driver's bus
     tick; in real time the ticks run in the driver's own process and the update swaps
-    targets and measurements with it (``PowerCubeBusDriver.exchange``).
+    targets and measurements with it (``RobotDriver.exchange``, either way).
     """
 
-    def __init__(self, driver: PowerCubeBusDriver, period: float = 0.001):
+    def __init__(self, driver: RobotDriver, period: float = BUS_TICK):
         super().__init__()
         self._driver = driver
         n = driver.n
@@ -45,7 +47,7 @@ class PowerCubeCanInterface(LeafSystem):
         self.DeclareStateOutputPort("status", self._status)
 
     @property
-    def driver(self) -> PowerCubeBusDriver:
+    def driver(self) -> RobotDriver:
         return self._driver
 
     def set_initial_position(self, context, q) -> None:
