@@ -23,10 +23,9 @@ the control diagram cannot tell them apart.
 
 Inside: a discrete MultibodyPlant (1 ms, SAP, the only solver with joint-level PD), the
 robot's joint PD controllers tracking the ramp of :class:`PowerCubeRampModel` (the
-PowerCube position loop), ideal gravity compensation (gravity is off for the arm's
-model instance, see :data:`PLANT_CONFIG`), and the slide's prismatic joint tracking the
-slide program under a stiff PD (the stepper drive). PD gains are modelling choices, not
-seed values.
+PowerCube position loop), gravity compensation (``InverseDynamics`` on the plant
+itself), and the slide's prismatic joint tracking the slide program under a stiff PD
+(the stepper drive). PD gains are modelling choices, not seed values.
 """
 
 from __future__ import annotations
@@ -49,6 +48,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 from pydrake.visualization import AddFrameTriadIllustration
@@ -78,7 +78,7 @@ NUM_JOINTS = 7
 # plant's kinematic outputs (the state we read) are the same in both modes; only
 # their timing against the other blocks changes. It is cheaper too: the sampled mode
 # also computes and stores every dynamic output (reaction forces, contact results)
-# each step. Measured in one run (Exp. 1, 10 s, gravity as before): closed loop 168
+# each step. Measured in one run (Exp. 1, 10 s): closed loop 168
 # -> 132 us per 1 ms step, cell at rest 102 -> 87 us.
 PLANT_CONFIG = MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="sap",
                                     use_sampled_output_ports=False)
@@ -163,20 +163,13 @@ def add_cell_models(plant: MultibodyPlant) -> tuple:
 def add_cell_plant(builder: DiagramBuilder, X_BO_at_origin) -> tuple:
     """The cell's MultibodyPlant (:data:`PLANT_CONFIG`), finalized: the arm welded at
     the base frame, the slide's base at ``X_BO_at_origin``, the joints' and the slide
-    drive's PD gains, the arm's gravity compensated. Returns (plant, scene_graph, robot,
-    slide). Also the floor of scripts/benchmark_sim.py (the same plant alone)."""
+    drive's PD gains. Returns (plant, scene_graph, robot, slide). Also the floor of
+    scripts/benchmark_sim.py (the same plant alone)."""
     plant, scene_graph = AddMultibodyPlant(PLANT_CONFIG, builder)
     plant.set_name("plant")
     robot, slide = add_cell_models(plant)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", robot))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("slide_base", slide), RigidTransform(X_BO_at_origin))
-    # The modules' current loops hold the arm against gravity. **Decision:** ideal
-    # compensation as gravity switched off for the arm, not an InverseDynamics block
-    # feeding tau_g(q) forward: the same dynamics (the arm and the slide are separate
-    # trees, no gravity term couples them; Exp. 1's signals differ by rounding, at most
-    # 1.4e-9 rad in the joints), and the block cost ~10 us of the cell's ~100 us per
-    # step. The slide is horizontal.
-    plant.set_gravity_enabled(robot, False)
     for i in range(NUM_JOINTS):
         actuator = plant.GetJointActuatorByName(f"actuator_{i + 1}", robot)
         actuator.set_controller_gains(PdControllerGains(p=JOINT_STIFFNESS[i], d=JOINT_DAMPING[i]))
@@ -197,6 +190,28 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     X_BE_home = forward_kinematics(scenario.q_start, AMTEC_R7)
     cell = reference_cell(X_BE_home, scenario.slide.direction)
     plant, scene_graph, robot, slide = add_cell_plant(builder, cell.X_BO_at_origin)
+
+    # Gravity compensation (the modules' current loops hold the arm against gravity; here
+    # it is the feed-forward of the PD), from the plant itself: generalized forces for
+    # all 8 velocities, of which the arm's 7 go to its actuators (the slide is
+    # horizontal, its entry is zero). **Decision:** not gravity switched off for the arm
+    # instead, though that is ~10 us per step cheaper and ideal compensation on paper:
+    # with gravity off SAP failed to converge in 4 of Exp. 1's 5 camera seeds (at
+    # 18.9-24.5 s; seed 0 ran through, its signals within 1.4e-9 rad of these). Why is
+    # not established (a guess: the feed-forward enters SAP's PD constraint, which the
+    # effort limits clamp, while gravity is an external force).
+    gravity = builder.AddNamedSystem(
+        "gravity_compensation",
+        InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
+    )
+    builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
+    select_arm = np.zeros((NUM_JOINTS, plant.num_velocities()))
+    for i in range(NUM_JOINTS):
+        joint = plant.GetJointActuatorByName(f"actuator_{i + 1}", robot).joint()
+        select_arm[i, joint.velocity_start()] = 1.0
+    arm_forces = builder.AddNamedSystem("arm_gravity_forces", MatrixGain(select_arm))
+    builder.Connect(gravity.get_output_port_generalized_force(), arm_forces.get_input_port())
+    builder.Connect(arm_forces.get_output_port(), plant.get_actuation_input_port(robot))
 
     # The PowerCube modules' ramp, feeding the joint PD set points.
     robot_config = scenario.robot

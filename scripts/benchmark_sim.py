@@ -138,7 +138,7 @@ def main() -> None:
     steps = simulated / 0.001
     result = {
         "what": "real-time factors of the closed-loop diagram and of the simulated cell alone "
-                "(MultibodyPlant 1 ms SAP with joint PD, live output ports, the arm's gravity compensated, PowerCube ramp "
+                "(MultibodyPlant 1 ms SAP with joint PD, live output ports and gravity compensation, PowerCube ramp "
                 "as a 1 ms Python LeafSystem over a numba kernel, slide program; with and without "
                 "the camera's compiled 1 ms sample record), advancing in turns; no Meshcat",
         "scenario": scenario.name,
