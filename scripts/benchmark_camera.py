@@ -5,14 +5,12 @@ Writes JSON (default results/benchmark_camera.json)."""
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
+import itertools
 import json
-import os
-import platform
-import time
-from pathlib import Path
 
 import numpy as np
 
+from optiguide.benchmarking import machine_info, mean_call_microseconds, write_json
 from optiguide.camera.stereo_camera import accumulate_samples, process_cycle
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 
@@ -31,17 +29,17 @@ def main() -> None:
     # processing (background compensation, triangulation, pose).
     X_OE = np.repeat((np.linalg.inv(X_BO) @ X_BE)[None], config.samples_per_cycle, 0)
     noise = np.zeros((config.samples_per_cycle, 2, 3))
-    n = 2000
-    start = time.perf_counter()
-    for k in range(n):
+    cycles = itertools.count()
+
+    def one_cycle_samples():
         sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
-        accumulate_samples(k * config.samples_per_cycle, X_OE, noise, config, sums, counts, np.zeros(5))
-    samples_us = (time.perf_counter() - start) / n * 1e6
+        accumulate_samples(next(cycles) * config.samples_per_cycle, X_OE, noise, config, sums, counts, np.zeros(5))
+        return sums, counts
+
+    samples_us = mean_call_microseconds(one_cycle_samples, 2000)
+    sums, counts = one_cycle_samples()
     means = sums / counts[None, :, None]
-    start = time.perf_counter()
-    for _ in range(2000):
-        process_cycle(means, config)
-    cycle_us = (time.perf_counter() - start) / 2000 * 1e6
+    cycle_us = mean_call_microseconds(lambda: process_cycle(means, config), 2000)
     result = {
         "what": "StereoCameraSystem alone, default noise, fixed pose: each 100 ms cycle's 100 A/D "
                 "samples (1 ms apart) evaluated at once, 0.5 ms after the cycle's end; the pieces: "
@@ -51,11 +49,9 @@ def main() -> None:
         "microseconds_per_simulated_millisecond": float(np.median(seconds) * 1e3),
         "cycle_samples_us": samples_us,
         "process_cycle_us": cycle_us,
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
+        "machine": machine_info(),
     }
-    out = Path(arguments.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(arguments.out, result)
     print(json.dumps(result, indent=2))
 
 

@@ -19,29 +19,17 @@ Writes JSON (default results/benchmark_colour.json) and prints a summary."""
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
 import cProfile
-import importlib.metadata
 import io
-import json
 import os
-import platform
 import pstats
 import time
 from pathlib import Path
 
-import numpy as np
-
+from optiguide.benchmarking import advance_in_turns, closed_loop_simulator, machine_info, median_of, write_json
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 MODES = ("colour", "time")
-
-
-def _simulator(scenario):
-    from optiguide.control_diagram import build_control_diagram
-    from optiguide.experiments.closed_loop import start_simulator
-
-    control = build_control_diagram(scenario)
-    return start_simulator(control), control
 
 
 def _top(stats: pstats.Stats, key: str, count: int) -> list[dict]:
@@ -56,7 +44,7 @@ def _top(stats: pstats.Stats, key: str, count: int) -> list[dict]:
 
 
 def _profile(scenario, start: float, seconds: float, count: int) -> dict:
-    simulator, control = _simulator(scenario)
+    simulator, control = closed_loop_simulator(scenario)
     simulator.AdvanceTo(start)
     profiler = cProfile.Profile()
     wall = time.perf_counter()
@@ -92,23 +80,16 @@ def main() -> None:
     # visual loop's switch-on (the estimator's kernels run only from TG1's arrival; a
     # first run after a checkout compiles them, seconds that would count as the run's).
     for scenario in scenarios.values():
-        simulator, control = _simulator(scenario)
+        simulator, control = closed_loop_simulator(scenario)
         simulator.AdvanceTo(control.enable_time + 0.05)
     repeats = []
     for repeat in range(arguments.repeats):
-        built = {mode: _simulator(scenario) for mode, scenario in scenarios.items()}
+        built = {mode: closed_loop_simulator(scenario) for mode, scenario in scenarios.items()}
         control = built["colour"][1]
         duration = arguments.duration if arguments.duration is not None else control.station.slide_trajectory.end_time
-        turns = int(round(duration / arguments.chunk))
-        wall, cpu = dict.fromkeys(MODES, 0.0), dict.fromkeys(MODES, 0.0)
-        for turn in range(1, turns + 1):
-            t = turn * arguments.chunk
-            for mode, (simulator, _) in built.items():
-                w, c = time.perf_counter(), time.process_time()
-                simulator.AdvanceTo(t)
-                wall[mode] += time.perf_counter() - w
-                cpu[mode] += time.process_time() - c
-        simulated = turns * arguments.chunk
+        times = advance_in_turns({mode: simulator for mode, (simulator, _) in built.items()}, duration,
+                                 arguments.chunk)
+        simulated, wall, cpu = times.simulated_s, times.wall_s, times.cpu_s
         r = {"simulated_s": simulated,
              **{f"{mode}_wall_s": wall[mode] for mode in MODES},
              **{f"{mode}_cpu_s": cpu[mode] for mode in MODES},
@@ -131,9 +112,6 @@ def main() -> None:
                 print(f"  {row['own_s']:8.3f} s own {row['cumulative_s']:8.3f} s cum {row['calls']:8d} calls  "
                       f"{row['function']}")
 
-    def median(key):
-        return float(np.median([r[key] for r in repeats]))
-
     result = {
         "what": "closed-loop diagrams of one scenario with the colour and the time-multiplexed camera, "
                 "advanced alternately in turns (same load), no Meshcat, no noise-free twin; then a cProfile "
@@ -142,17 +120,13 @@ def main() -> None:
         "overrides": arguments.set,
         "turn_s": arguments.chunk,
         "repeats": repeats,
-        "median_colour_over_time_wall": median("colour_over_time_wall"),
-        "median_colour_over_time_cpu": median("colour_over_time_cpu"),
-        "median_real_time_factors": {mode: median(f"{mode}_real_time_factor") for mode in MODES},
+        "median_colour_over_time_wall": median_of(repeats, "colour_over_time_wall"),
+        "median_colour_over_time_cpu": median_of(repeats, "colour_over_time_cpu"),
+        "median_real_time_factors": {mode: median_of(repeats, f"{mode}_real_time_factor") for mode in MODES},
         "profiles": profiles,
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpu_count": os.cpu_count(), "load_average": os.getloadavg(),
-                    "drake": importlib.metadata.version("drake")},
+        "machine": machine_info(),
     }
-    out = Path(arguments.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    out = write_json(arguments.out, result)
     print(f"medians: colour/time wall {result['median_colour_over_time_wall']:.3f}, CPU "
           f"{result['median_colour_over_time_cpu']:.3f}; real-time factors colour "
           f"{result['median_real_time_factors']['colour']:.2f}, time {result['median_real_time_factors']['time']:.2f}; "

@@ -26,10 +26,11 @@ import argparse
 import gc
 import json
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
+
+from optiguide.benchmarking import machine_info, write_json
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
@@ -115,8 +116,7 @@ def main() -> int:
         rt_runtime = Path(RT_RUNTIME).read_text().strip()
     except OSError:
         rt_runtime = "unknown"
-    result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version(), "sched_rt_runtime_us": rt_runtime},
+    result = {"machine": machine_info(sched_rt_runtime_us=rt_runtime),
               "busy_processes": arguments.busy, "strict": arguments.strict,
               "load_average_before": os.getloadavg()}
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(arguments.busy)]
@@ -126,8 +126,7 @@ def main() -> int:
             print(json.dumps({k: v for k, v in result["completion"].items() if k != "runs"}), flush=True)
         if arguments.no_measurement:
             result["load_average_after"] = os.getloadavg()
-            Path(arguments.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(arguments.json).write_text(json.dumps(result, indent=2) + "\n")
+            write_json(arguments.json, result)
             print(f"wrote {arguments.json}")
             return 0
         print(f"bare 1 ms loop, {arguments.duration:g} s, normal priority ...", flush=True)
@@ -150,8 +149,7 @@ def main() -> int:
         "outcome", "message", "halt_time_s", "bus_load_computed", "bus_load_measured", "modules_per_tick",
         "ticks_per_round", "counters", "timing", "driver_process_scheduling")}
     result["hil"]["closed_loop"] = report.get("closed_loop")
-    Path(arguments.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(arguments.json).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(arguments.json, result)
     timing = report.get("timing", {})
     print(json.dumps({"outcome": report.get("outcome"), "message": report.get("message"),
                       "load_average_before_after": [result["load_average_before"], result["load_average_after"]],

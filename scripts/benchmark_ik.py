@@ -80,23 +80,18 @@ import glob
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:
-    sys.path.insert(0, str(REPO_ROOT))
-
-import numba  # noqa: E402
-
-from optiguide.inverse_kinematics import LevenbergMarquardtIK  # noqa: E402
-from optiguide.kinematics import (  # noqa: E402
+from optiguide.benchmarking import machine_info, write_json
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import (
     AMTEC_R7,
     NUM_JOINTS,
     forward_kinematics,
@@ -104,8 +99,8 @@ from optiguide.kinematics import (  # noqa: E402
     pose_from_vector,
     pose_vector,
 )
-from optiguide.reference import Q_REF  # noqa: E402
-from optiguide.trajectory import QuinticSegment  # noqa: E402
+from optiguide.reference import Q_REF
+from optiguide.trajectory import QuinticSegment
 
 try:
     import roboticstoolbox as rtb
@@ -115,6 +110,8 @@ except ImportError as error:  # no silent fallback: the comparison is the point
         f"benchmark_ik: the Robotics Toolbox is required ({error}); "
         "install the 'bench' extra (roboticstoolbox-python, spatialmath-python)"
     ) from error
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # --- scenario -----------------------------------------------------------------------
 CYCLE = 0.010  # s
@@ -514,38 +511,6 @@ def first_call(q_ref, P_first, cold: bool):
 
 
 # --- reporting -------------------------------------------------------------------------------
-def machine_info():
-    cpu_model = None
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    cpu_model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = None
-    clock = time.get_clock_info("perf_counter")
-    return {
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": platform.processor() or None,
-        "cpu_model": cpu_model,
-        "cpu_count": os.cpu_count(),
-        "cpus_usable": affinity,
-        "python": platform.python_version(),
-        "python_implementation": platform.python_implementation(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "roboticstoolbox": rtb.__version__,
-        "spatialmath": getattr(spatialmath, "__version__", None),
-        "perf_counter_resolution_s": clock.resolution,
-    }
-
-
 def print_table(results, ratio, first_calls, n_cycles):
     header = (f"{'solver':<29}{'median':>9}{'p99':>9}{'max':>9}{'it mean':>8}{'it max':>7}"
               f"{'success':>9}{'rep.fail':>9}{'max pos':>10}{'max ori':>11}{'JL viol':>8}")
@@ -639,7 +604,8 @@ def main(argv=None) -> int:
     report = {
         "benchmark": "warm-started IK tracking, scripts/benchmark_ik.py",
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "machine": machine_info(),
+        "machine": machine_info(roboticstoolbox=rtb.__version__,
+                                spatialmath=getattr(spatialmath, "__version__", None)),
         "trajectory": description,
         "n_cycles": n_cycles,
         "settings": {
@@ -666,10 +632,7 @@ def main(argv=None) -> int:
         "first_call_seconds": first_calls[-1]["first_call_seconds"],
         "first_call": first_calls,
     }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "w", encoding="utf-8") as handle:
-        json.dump(report, handle, indent=2)
-        handle.write("\n")
+    write_json(out, report)
 
     print_table(results, ratio, first_calls, n_cycles)
     print(f"\nwritten {out}")

@@ -27,15 +27,11 @@ Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
-import importlib.metadata
-import json
-import os
-import platform
-import time
 from pathlib import Path
 
 import numpy as np
 
+from optiguide.benchmarking import advance_in_turns, closed_loop_simulator, machine_info, median_of, write_json
 from optiguide.experiments.station_run import replay_simulator, rest_simulator, run_station
 from optiguide.scenario import load_scenario
 
@@ -64,14 +60,6 @@ def bare_plant_simulator(scenario):
     return simulator
 
 
-def _closed_loop_simulator(scenario):
-    from optiguide.control_diagram import build_control_diagram
-    from optiguide.experiments.closed_loop import start_simulator
-
-    control = build_control_diagram(scenario)
-    return start_simulator(control), control
-
-
 NAMES = ("closed", "replay", "replay_without_record", "rest", "bare")
 
 
@@ -96,25 +84,17 @@ def main() -> None:
     summary, signals = run_closed_loop_with_signals(scenario, progress=False, end_time=arguments.duration)
     duration = summary["simulated_time_s"]
     slide_start = summary["visual_loop_on_at_s"]
-    turns = int(round(duration / arguments.chunk))
     repeats = []
     for repeat in range(arguments.repeats):
-        closed, control = _closed_loop_simulator(scenario)
+        closed, control = closed_loop_simulator(scenario)
         replay, _, replay_joints = replay_simulator(scenario, signals["time"], signals["position_commanded"],
                                                     slide_start, period)
         bare_replay, _, _ = replay_simulator(scenario, signals["time"], signals["position_commanded"],
                                              slide_start, period, camera_record=False)
         simulators = dict(zip(NAMES, (closed, replay, bare_replay, rest_simulator(scenario, slide_start)[0],
                                        bare_plant_simulator(scenario))))
-        wall = dict.fromkeys(NAMES, 0.0)
-        for turn in range(1, turns + 1):
-            t = turn * arguments.chunk
-            for name, simulator in simulators.items():
-                start = time.perf_counter()
-                simulator.AdvanceTo(t)
-                wall[name] += time.perf_counter() - start
-        simulated = turns * arguments.chunk
-        factors = {name: simulated / seconds for name, seconds in wall.items()}
+        times = advance_in_turns(simulators, duration, arguments.chunk)
+        simulated, factors = times.simulated_s, times.real_time_factors()
         log = replay_joints.FindLog(replay.get_context())
         deviation = _replay_deviation(log.sample_times(), log.data().T, signals)
         repeats.append({**{f"{name}_real_time_factor": f for name, f in factors.items()},
@@ -132,9 +112,6 @@ def main() -> None:
               f"(replay within {deviation:.2g} deg of the closed loop)")
         del simulators, closed, control, replay, bare_replay
 
-    def median(key):
-        return float(np.median([r[key] for r in repeats]))
-
     steps = simulated / 0.001
     result = {
         "what": "real-time factors of the closed-loop diagram and of the simulated cell alone "
@@ -145,24 +122,17 @@ def main() -> None:
         "simulated_time_s": simulated,
         "turn_s": arguments.chunk,
         "repeats": repeats,
-        "median_real_time_factors": {name: median(f"{name}_real_time_factor") for name in NAMES},
-        "closed_loop_over_cell_replaying": median("closed_over_replay"),
-        "closed_loop_over_cell_replaying_without_record": median("closed_over_replay_without_record"),
-        "closed_loop_over_cell_at_rest": median("closed_over_rest"),
-        "cell_at_rest_over_bare_plant": median("rest_over_bare"),
+        "median_real_time_factors": {name: median_of(repeats, f"{name}_real_time_factor") for name in NAMES},
+        "closed_loop_over_cell_replaying": median_of(repeats, "closed_over_replay"),
+        "closed_loop_over_cell_replaying_without_record": median_of(repeats, "closed_over_replay_without_record"),
+        "closed_loop_over_cell_at_rest": median_of(repeats, "closed_over_rest"),
+        "cell_at_rest_over_bare_plant": median_of(repeats, "rest_over_bare"),
         "goals": {"closed_loop_over_cell_at_rest": 0.8, "cell_at_rest_over_bare_plant": 0.6},
         "microseconds_per_1ms_step_median": {
-            name: 1e6 * simulated / median(f"{name}_real_time_factor") / steps for name in NAMES},
-        "machine": {
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "cpu_count": os.cpu_count(),
-            "drake": importlib.metadata.version("drake"),
-        },
+            name: 1e6 * simulated / median_of(repeats, f"{name}_real_time_factor") / steps for name in NAMES},
+        "machine": machine_info(),
     }
-    out = Path(arguments.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    out = write_json(arguments.out, result)
     us = result["microseconds_per_1ms_step_median"]
     factor = result["median_real_time_factors"]
     print(f"medians: closed loop {factor['closed']:.2f} ({us['closed']:.0f} us per 1 ms step); cell replaying "

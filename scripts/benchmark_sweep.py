@@ -9,14 +9,11 @@ directory under --out; the numbers go to JSON (default results/benchmark_sweep.j
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import argparse
-import json
-import os
-import platform
 import shutil
-import statistics
 import time
 from pathlib import Path
 
+from optiguide.benchmarking import machine_info, median_of, write_json
 from optiguide.experiments.sweep import records_for, run_sweep
 from optiguide.experiments.sweep_grid import make_grid, parse_range
 from optiguide.scenario import load_scenario
@@ -54,15 +51,15 @@ def main() -> int:
             "runs": len(rows),
             "failed": len(rows) - len(ok),
             "stable": sum(row["stable"] for row in ok),
-            "single_run_real_time_factor_median": statistics.median(row["real_time_factor"] for row in ok),
-            "single_run_wall_time_s_median": statistics.median(row["wall_time_s"] for row in ok),
-            "simulated_time_per_run_s": statistics.median(row["simulated_time_s"] for row in ok),
+            "single_run_real_time_factor_median": median_of(ok, "real_time_factor"),
+            "single_run_wall_time_s_median": median_of(ok, "wall_time_s"),
+            "simulated_time_per_run_s": median_of(ok, "simulated_time_s"),
         }
         print(f"{workers} worker(s): {len(rows)} runs in {wall:.1f} s")
     result = {
         "scenario": scenario.name,
         "grid": {"gain": arguments.gain, "deadband_position": arguments.deadband_position, "points": len(points)},
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "machine": machine_info(),
         "timings": timings,
     }
     if 1 in timings and 2 in timings:
@@ -73,8 +70,7 @@ def main() -> int:
               f"(speed-up {result['speedup_2_workers']:.2f}); single-run RTF "
               f"{timings[1]['single_run_real_time_factor_median']:.2f} (1 worker), "
               f"{timings[2]['single_run_real_time_factor_median']:.2f} (2 workers)")
-    Path(arguments.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(arguments.json).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(arguments.json, result)
     print(f"wrote {arguments.json}")
     return 0
 

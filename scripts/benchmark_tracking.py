@@ -29,12 +29,11 @@ import argparse
 import concurrent.futures
 import dataclasses
 import json
-import math
-import platform
 import time
 from pathlib import Path
 
 import optiguide  # noqa: F401  (thread settings before numpy)
+from optiguide.benchmarking import machine_info, write_json
 
 CONTROLLERS = ("seed", "feedforward", "feedforward_colour")
 PATHS = ("fast_long", "fast_short")
@@ -178,10 +177,8 @@ def main() -> None:
     if args.iterations < 0 or args.workers < 1 or args.low <= 0.0:
         parser.error("--iterations >= 0, --workers >= 1 and --low > 0 are required")
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    report = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
-                          "node": platform.node()},
+    report = {"machine": machine_info(),
               "speeds_mm_s": [round(v * 1e3, 1) for v in args.speeds], "iterations": args.iterations,
               "paths": {}}
     count = [0]
@@ -211,9 +208,9 @@ def main() -> None:
                         at_speeds[f"{v * 1e3:.0f}"] = future.result()
                         log(at_speeds[f"{v * 1e3:.0f}"])
                 entry["controllers"][controller] = {"bisection": bisection, "at_speeds": at_speeds}
-                out.write_text(json.dumps(report, indent=2) + "\n")  # nothing lost if stopped
+                write_json(out, report)  # nothing lost if stopped
     report["wall_time_s"] = round(time.perf_counter() - started, 1)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    write_json(out, report)
     table = _markdown(report)
     out.with_suffix(".md").write_text(table)
     print(table)

@@ -1,0 +1,131 @@
+"""What the benchmark scripts (``scripts/benchmark_*.py``) share: the machine they ran
+on, how their result JSON is written, the timing of simulators advanced in turns and
+the median over repeats.
+
+Light on purpose: the standard library only at import; Drake is imported by the
+function that needs it.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+
+def package_version(distribution: str) -> str | None:
+    """The installed version of ``distribution`` (its pip name), None if not installed."""
+    try:
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def _cpu_model() -> str | None:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
+def machine_info(**extra) -> dict:
+    """The machine and the software a benchmark ran on, for its JSON's ``machine``:
+    platform, CPU (model, count, the CPUs this process may use), the load average at
+    the call, Python, the versions of numpy, numba and Drake, the resolution of
+    ``time.perf_counter``; ``extra`` adds a script's own entries (e.g. the Toolbox's
+    version)."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = None
+    return {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or None,
+        "node": platform.node(),
+        "cpu_model": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": usable,
+        "load_average": list(os.getloadavg()),
+        "python": platform.python_version(),
+        "python_implementation": platform.python_implementation(),
+        "numpy": package_version("numpy"),
+        "numba": package_version("numba"),
+        "drake": package_version("drake"),
+        "perf_counter_resolution_s": time.get_clock_info("perf_counter").resolution,
+        **extra,
+    }
+
+
+def write_json(path, data) -> Path:
+    """Writes ``data`` to ``path`` as indented JSON with a trailing newline, creating
+    the folders above it; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def median_of(rows: Iterable[Mapping], key: str) -> float:
+    """The median of ``row[key]`` over the rows (one row per repeat)."""
+    return float(statistics.median(row[key] for row in rows))
+
+
+def mean_call_microseconds(call: Callable[[], object], count: int) -> float:
+    """Mean wall time [us] of ``call()`` over ``count`` calls in a row."""
+    start = time.perf_counter()
+    for _ in range(count):
+        call()
+    return (time.perf_counter() - start) / count * 1e6
+
+
+@dataclass(frozen=True)
+class TurnTimes:
+    """What :func:`advance_in_turns` measured: the simulated time each simulator
+    covered, and per simulator the wall and process CPU seconds its turns took."""
+
+    simulated_s: float
+    wall_s: dict[str, float]
+    cpu_s: dict[str, float]
+
+    def real_time_factors(self) -> dict[str, float]:
+        return {name: self.simulated_s / wall for name, wall in self.wall_s.items()}
+
+
+def advance_in_turns(simulators: Mapping[str, object], duration: float, turn: float) -> TurnTimes:
+    """Advances every simulator to ``turn``, ``2 turn``, ... up to ``duration`` (rounded
+    to whole turns), one after another in the mapping's order at each step, and times
+    each ``AdvanceTo`` on its own.
+
+    Short turns expose all the simulators to the same drift of the machine's speed, so
+    the ratios of their times are stable where those of separate runs are not."""
+    turns = int(round(duration / turn))
+    wall, cpu = dict.fromkeys(simulators, 0.0), dict.fromkeys(simulators, 0.0)
+    for step in range(1, turns + 1):
+        t = step * turn
+        for name, simulator in simulators.items():
+            wall_start, cpu_start = time.perf_counter(), time.process_time()
+            simulator.AdvanceTo(t)
+            wall[name] += time.perf_counter() - wall_start
+            cpu[name] += time.process_time() - cpu_start
+    return TurnTimes(turns * turn, wall, cpu)
+
+
+def closed_loop_simulator(scenario):
+    """(simulator, control): the scenario's closed-loop diagram built (no Meshcat, no
+    noise-free twin) and its simulator initialised at the scenario's start."""
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.experiments.closed_loop import start_simulator
+
+    control = build_control_diagram(scenario)
+    return start_simulator(control), control
