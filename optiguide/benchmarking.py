@@ -1,9 +1,11 @@
 """What the benchmark scripts (``scripts/benchmark_*.py``) share: the machine they ran
-on, how their result JSON is written, the timing of simulators advanced in turns and
-the median over repeats.
+on, how their result JSON is written, the timing of simulators advanced in turns, the
+median over repeats, and the Robotics Toolbox's model of the arm (the independent
+implementation that ``tests/test_kinematics.py`` checks our forward kinematics against
+and ``scripts/benchmark_ik.py`` times its solvers on).
 
-Light on purpose: the standard library only at import; Drake is imported by the
-function that needs it.
+Light on purpose: the standard library only at import; Drake, numpy's kinematics and
+the Toolbox are imported by the functions that need them.
 """
 
 from __future__ import annotations
@@ -129,3 +131,34 @@ def closed_loop_simulator(scenario):
 
     control = build_control_diagram(scenario)
     return start_simulator(control), control
+
+
+def rtb_amtec_r7():
+    """The amtec r7 of :data:`optiguide.kinematics.AMTEC_R7` (Table 5.1) as a Robotics
+    Toolbox ``DHRobot`` with the joint limits: the independent DH implementation the
+    tests compare our kinematics with and the benchmark times the Toolbox's solvers on
+    (``.ets()`` gives the model its compiled ``ik_LM`` uses)."""
+    try:
+        import roboticstoolbox as rtb
+    except ImportError as error:
+        raise ImportError(
+            f"the Robotics Toolbox is not installed ({error}): pip install -e '.[test]' "
+            "(or '.[bench]' for the benchmarks alone)"
+        ) from error
+    from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
+
+    p = AMTEC_R7
+    return rtb.DHRobot(
+        [
+            rtb.RevoluteDH(
+                d=p.d[i],
+                a=p.a[i],
+                alpha=p.alpha[i],
+                offset=p.theta_offset[i],
+                flip=p.joint_sign[i] < 0,
+                qlim=[-p.joint_limit[i], p.joint_limit[i]],
+            )
+            for i in range(NUM_JOINTS)
+        ],
+        name="amtec_r7",
+    )

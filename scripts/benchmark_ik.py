@@ -35,8 +35,10 @@ reported failure, which is counted):
 a. ``LevenbergMarquardtIK()``: defaults (Euler-angle error, joint-limit cost on,
    max_iterations = 10);
 b. ``LevenbergMarquardtIK(orientation_error="rotation_vector")``;
-c. Robotics Toolbox ``ets.ik_LM`` (compiled C++), on an ETS built once from a
-   ``DHRobot`` of ``AMTEC_R7``: ``ilimit=10, slimit=1, tol=TOL, joint_limits=True``;
+c. Robotics Toolbox ``ets.ik_LM`` (compiled C++), on the ETS of the ``DHRobot`` of
+   ``AMTEC_R7`` that :func:`optiguide.benchmarking.rtb_amtec_r7` builds (the model
+   ``tests/test_kinematics.py`` checks against our forward kinematics, fkine and ETS
+   alike): ``ilimit=10, slimit=1, tol=TOL, joint_limits=True``;
 d. Robotics Toolbox ``robot.ikine_LM`` (Python) with the same arguments (plus
    ``seed``; with slimit=1 no random restart is used).
 
@@ -89,7 +91,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from optiguide.benchmarking import machine_info, write_json
+from optiguide.benchmarking import machine_info, package_version, rtb_amtec_r7, write_json
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import (
     AMTEC_R7,
@@ -101,15 +103,6 @@ from optiguide.kinematics import (
 )
 from optiguide.reference import Q_REF
 from optiguide.trajectory import QuinticSegment
-
-try:
-    import roboticstoolbox as rtb
-    import spatialmath
-except ImportError as error:  # no silent fallback: the comparison is the point
-    raise SystemExit(
-        f"benchmark_ik: the Robotics Toolbox is required ({error}); "
-        "install the 'bench' extra (roboticstoolbox-python, spatialmath-python)"
-    ) from error
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -270,48 +263,6 @@ def build_targets(duration: float):
         ],
     }
     return P_targets, T_targets, times, q_ref, P0, description
-
-
-# --- Robotics Toolbox model -------------------------------------------------------------
-def build_rtb_robot():
-    p = AMTEC_R7
-    robot = rtb.DHRobot(
-        [
-            rtb.RevoluteDH(
-                d=p.d[i],
-                a=p.a[i],
-                alpha=p.alpha[i],
-                offset=p.theta_offset[i],
-                flip=p.joint_sign[i] < 0,
-                qlim=[-p.joint_limit[i], p.joint_limit[i]],
-            )
-            for i in range(NUM_JOINTS)
-        ],
-        name="amtec_r7",
-    )
-    ets = robot.ets()
-    return robot, ets
-
-
-def check_rtb_model(robot, ets, q_ref, seed: int) -> float:
-    """Max |FK difference| between our model and the Toolbox's; raises if they disagree."""
-    rng = np.random.default_rng(seed)
-    limits = AMTEC_R7.joint_limits_array
-    samples = [q_ref] + [rng.uniform(-limits, limits) for _ in range(20)]
-    worst = 0.0
-    for q in samples:
-        ours = forward_kinematics(q)
-        worst = max(
-            worst,
-            float(np.max(np.abs(ets.fkine(q).A - ours))),
-            float(np.max(np.abs(robot.fkine(q).A - ours))),
-        )
-    if worst > 1e-12:
-        raise RuntimeError(
-            f"the Robotics Toolbox model disagrees with optiguide's FK by {worst:.3e} "
-            "(the comparison would be meaningless)"
-        )
-    return worst
 
 
 # --- solvers ------------------------------------------------------------------------------
@@ -555,8 +506,7 @@ def parse_args(argv=None):
     parser.add_argument("--duration", type=float, default=6.0,
                         help="tracked time in seconds; cycles = duration / 10 ms (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0,
-                        help="seed for the model cross-check samples and ikine_LM's RNG "
-                             "(default: %(default)s)")
+                        help="seed for ikine_LM's RNG (default: %(default)s)")
     parser.add_argument("--cold-cache", action="store_true",
                         help="also measure the first call with NUMBA_CACHE_DIR set to a fresh "
                              "temporary directory (full numba compile)")
@@ -578,9 +528,11 @@ def main(argv=None) -> int:
 
     P_targets, T_targets, times, q_ref, P0, description = build_targets(args.duration)
     n_cycles = len(P_targets)
-    robot, ets = build_rtb_robot()
-    fk_difference = check_rtb_model(robot, ets, q_ref, args.seed)
-    solvers = make_solvers(robot, ets, args.seed)
+    try:
+        robot = rtb_amtec_r7()
+    except ImportError as error:  # no silent fallback: the comparison is the point
+        raise SystemExit(f"benchmark_ik: {error}") from error
+    solvers = make_solvers(robot, robot.ets(), args.seed)
 
     # First call of ours in a fresh process (before this process has touched anything
     # that it could compile into the cache with a new signature).
@@ -604,8 +556,8 @@ def main(argv=None) -> int:
     report = {
         "benchmark": "warm-started IK tracking, scripts/benchmark_ik.py",
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "machine": machine_info(roboticstoolbox=rtb.__version__,
-                                spatialmath=getattr(spatialmath, "__version__", None)),
+        "machine": machine_info(roboticstoolbox=package_version("roboticstoolbox-python"),
+                                spatialmath=package_version("spatialmath-python")),
         "trajectory": description,
         "n_cycles": n_cycles,
         "settings": {
@@ -623,7 +575,8 @@ def main(argv=None) -> int:
             "timing": "time.perf_counter_ns around the single solver call; solvers run "
                       "sequentially in the listed order; one untimed warm-up call each; "
                       "gc enabled",
-            "rtb_fk_max_difference": fk_difference,
+            "rtb_model": "optiguide.benchmarking.rtb_amtec_r7 (its FK, fkine and ETS, matches ours "
+                         "to 1e-12: tests/test_kinematics.py)",
         },
         "solver_order": list(SOLVER_ORDER),
         "solvers": results,

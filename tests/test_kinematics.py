@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from optiguide.benchmarking import rtb_amtec_r7
 from optiguide.kinematics import (
     AMTEC_R7,
     DHParameters,
@@ -55,24 +56,18 @@ def _random_configurations(rng, count):
 
 
 def test_forward_kinematics_matches_robotics_toolbox():
-    import roboticstoolbox as rtb  # test-only dependency ([test] extra): a missing one fails
-    p = AMTEC_R7
-    robot = rtb.DHRobot(
-        [
-            rtb.RevoluteDH(
-                d=p.d[i], a=p.a[i], alpha=p.alpha[i], offset=p.theta_offset[i],
-                flip=p.joint_sign[i] < 0,
-            )
-            for i in range(7)
-        ]
-    )
+    """Our FK against the Toolbox's DH model (the [test] extra: a missing one fails),
+    both its Python ``fkine`` and the ETS its compiled ``ik_LM`` solves on: the model
+    scripts/benchmark_ik.py compares our solver with must be ours."""
+    robot = rtb_amtec_r7()
+    ets = robot.ets()
     rng = np.random.default_rng(1)
     worst_position = worst_rotation = 0.0
     for q in _random_configurations(rng, 1000):
         X_ours = forward_kinematics(q)
-        X_theirs = robot.fkine(q).A
-        worst_position = max(worst_position, np.abs(X_ours[:3, 3] - X_theirs[:3, 3]).max())
-        worst_rotation = max(worst_rotation, np.abs(X_ours[:3, :3] - X_theirs[:3, :3]).max())
+        for X_theirs in (robot.fkine(q).A, ets.fkine(q).A):
+            worst_position = max(worst_position, np.abs(X_ours[:3, 3] - X_theirs[:3, 3]).max())
+            worst_rotation = max(worst_rotation, np.abs(X_ours[:3, :3] - X_theirs[:3, :3]).max())
     assert worst_position <= 1e-12, f"FK position differs from the Toolbox by {worst_position} m"
     assert worst_rotation <= 1e-12, f"FK rotation differs from the Toolbox by {worst_rotation}"
 
