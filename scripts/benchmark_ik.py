@@ -12,17 +12,20 @@ object's pose at ``t_k = k * 10 ms`` (k = 1 .. N, N = duration / 10 ms): x, z an
 orientation stay those of P0, only y changes, ``y_k = y0 + s(t_k)`` with y0 = P0[1].
 
 The object's motion ``s(t)`` is exactly this piecewise polynomial (C2: position,
-velocity and acceleration are continuous; every blend is a 1-D
-:class:`optiguide.trajectory.QuinticSegment` with zero acceleration at both ends):
+velocity and acceleration are continuous; every piece is a 1-D
+:class:`optiguide.trajectory.QuinticSegment` with zero acceleration at both ends, a
+cruise the one with equal end velocities, a straight line up to the rounding of its
+coefficients: its velocity is within 3e-15 m/s of 200 mm/s, its position within 1e-15 m
+of the line's):
 
 1. start blend, ``START_BLEND`` = 0.25 s: rest at s = 0 -> +200 mm/s, quintic with
    (p, v, a) = (0, 0, 0) -> (v T/2 = 25 mm, +0.2 m/s, 0); velocity 3 v (t/T)^2 -
    2 v (t/T)^3, peak acceleration 1.5 v/T = 1.2 m/s^2;
-2. cruise at exactly +200 mm/s up to s = +A - 5/16 v T_turn (A = 150 mm);
+2. cruise at +200 mm/s up to s = +A - 5/16 v T_turn (A = 150 mm);
 3. turnaround blend, ``TURN_BLEND`` = 0.25 s: quintic from (s, +v, 0) to (s, -v, 0),
    i.e. s(t) = s0 + v t - 2 v t^3/T^2 + v t^4/T^3; it peaks at s0 + 5/16 v T = +A
    exactly (y0 + 150 mm) at T/2, peak |acceleration| 3 v/T = 2.4 m/s^2;
-4. cruise at exactly -200 mm/s down to s = -A + 5/16 v T_turn;
+4. cruise at -200 mm/s down to s = -A + 5/16 v T_turn;
 5. turnaround at -A (y0 - 150 mm), cruise at +200 mm/s, and so on (3 to 4, 5, ...)
    until the duration is covered (period 2 * (2 (A - 5/16 v T)/v + T) = 3.1875 s).
 
@@ -136,55 +139,40 @@ ITERATION_CONVENTIONS = {
 
 
 # --- trajectory -----------------------------------------------------------------------
-class _Cruise:
-    """Constant velocity piece s(t) = p0 + v t on [0, duration]."""
-
-    def __init__(self, p0: float, velocity: float, duration: float):
-        if not duration > 0.0:
-            raise ValueError(f"cruise duration must be positive, got {duration}")
-        self.p0, self.velocity, self.duration = p0, velocity, duration
-
-    def state(self, t: float) -> tuple[float, float]:
-        return self.p0 + self.velocity * t, self.velocity
+def _state(segment: QuinticSegment, t: float) -> tuple[float, float]:
+    """(s, ds/dt) of a 1-D segment at its own time t."""
+    state = segment.evaluate(t)
+    return float(state.position[0]), float(state.velocity[0])
 
 
-class _Blend:
-    """A 1-D QuinticSegment with its position and velocity as floats."""
-
-    def __init__(self, p0: float, pe: float, duration: float, v0: float, ve: float):
-        self.segment = QuinticSegment(p0, pe, duration, v0=v0, ve=ve)
-        self.duration = self.segment.duration
-
-    def state(self, t: float) -> tuple[float, float]:
-        state = self.segment.evaluate(t)
-        return float(state.position[0]), float(state.velocity[0])
-
-
-def object_pieces(duration: float) -> list[tuple[float, str, object]]:
-    """(start time, kind, piece) covering [0, duration] of the object's s(t), see module."""
+def object_pieces(duration: float) -> list[tuple[float, str, QuinticSegment]]:
+    """(start time, kind, segment) covering [0, duration] of the object's s(t), see
+    module: every piece a 1-D QuinticSegment; a cruise is the quintic with equal end
+    velocities and zero end accelerations over the distance v T, the line p0 + v t."""
     v, A, Ts, Tt = SPEED, AMPLITUDE, START_BLEND, TURN_BLEND
     excursion = 5.0 / 16.0 * v * Tt  # overshoot of a turnaround beyond its start
     turn_point = A - excursion
     start_end = v * Ts / 2.0
     if not (0.0 < start_end < turn_point):
         raise ValueError("start blend and turnaround do not fit into the amplitude")
-    pieces: list[tuple[float, str, object]] = []
+    pieces: list[tuple[float, str, QuinticSegment]] = []
     t = 0.0
 
-    def add(kind: str, piece) -> None:
+    def add(kind: str, p0: float, pe: float, piece_duration: float, v0: float, ve: float) -> None:
         nonlocal t
-        pieces.append((t, kind, piece))
-        t += piece.duration
+        segment = QuinticSegment(p0, pe, piece_duration, v0=v0, ve=ve)
+        pieces.append((t, kind, segment))
+        t += segment.duration
 
-    add("start blend 0 -> +v", _Blend(0.0, start_end, Ts, 0.0, v))
-    add("cruise +v", _Cruise(start_end, v, (turn_point - start_end) / v))
+    add("start blend 0 -> +v", 0.0, start_end, Ts, 0.0, v)
+    add("cruise +v", start_end, start_end + v * ((turn_point - start_end) / v),
+        (turn_point - start_end) / v, v, v)
     direction = 1.0
     while t <= duration + CYCLE:
         s_turn = direction * turn_point
-        add(f"turnaround at {direction * A * 1e3:+.0f} mm",
-            _Blend(s_turn, s_turn, Tt, direction * v, -direction * v))
-        add(f"cruise {'-' if direction > 0 else '+'}v",
-            _Cruise(s_turn, -direction * v, 2.0 * turn_point / v))
+        add(f"turnaround at {direction * A * 1e3:+.0f} mm", s_turn, s_turn, Tt, direction * v, -direction * v)
+        add(f"cruise {'-' if direction > 0 else '+'}v", s_turn, s_turn - direction * v * (2.0 * turn_point / v),
+            2.0 * turn_point / v, -direction * v, -direction * v)
         direction = -direction
     return pieces
 
@@ -196,7 +184,7 @@ def object_offset(pieces, t: float) -> tuple[float, float]:
         if t < start + piece.duration or last:
             if last and t > start + piece.duration + 1e-12:
                 raise ValueError(f"t = {t} s is beyond the built trajectory")
-            return piece.state(t - start)
+            return _state(piece, t - start)
     raise AssertionError("unreachable")
 
 
@@ -215,8 +203,8 @@ def build_targets(duration: float):
     # Check the trajectory is what the docstring says (fail loudly otherwise).
     # Continuity at the joins: position and velocity of consecutive pieces agree.
     for (start_a, _, a), (start_b, _, b) in zip(pieces[:-1], pieces[1:]):
-        pa, va = a.state(a.duration)
-        pb, vb = b.state(0.0)
+        pa, va = _state(a, a.duration)
+        pb, vb = _state(b, 0.0)
         if abs(pa - pb) > 1e-12 or abs(va - vb) > 1e-12:
             raise AssertionError(f"trajectory is discontinuous at t = {start_b} s")
     if np.max(np.abs(s)) > AMPLITUDE + 1e-12:
@@ -237,7 +225,7 @@ def build_targets(duration: float):
             "Object moves back and forth along base y; EE target = P0 with y = y0 + s(t), "
             "sampled every 10 ms (t_k = k*10 ms, k = 1..N). s(t): quintic start blend "
             f"({START_BLEND} s, rest -> +{SPEED * 1e3:.0f} mm/s over {START_BLEND * SPEED / 2 * 1e3:.1f} mm), "
-            f"then straight cruises at exactly {SPEED * 1e3:.0f} mm/s joined by quintic turnaround "
+            f"then straight cruises at {SPEED * 1e3:.0f} mm/s joined by quintic turnaround "
             f"blends ({TURN_BLEND} s, +-v -> -+v, peak |a| = {3 * SPEED / TURN_BLEND:.2f} m/s^2) "
             f"whose extremes are exactly y0 +- {AMPLITUDE * 1e3:.0f} mm. x, z and orientation fixed at P0."
         ),
