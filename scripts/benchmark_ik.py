@@ -12,17 +12,20 @@ object's pose at ``t_k = k * 10 ms`` (k = 1 .. N, N = duration / 10 ms): x, z an
 orientation stay those of P0, only y changes, ``y_k = y0 + s(t_k)`` with y0 = P0[1].
 
 The object's motion ``s(t)`` is exactly this piecewise polynomial (C2: position,
-velocity and acceleration are continuous; every blend is a 1-D
-:class:`optiguide.trajectory.QuinticSegment` with zero acceleration at both ends):
+velocity and acceleration are continuous; every piece is a 1-D
+:class:`optiguide.trajectory.QuinticSegment` with zero acceleration at both ends, a
+cruise the one with equal end velocities, a straight line up to the rounding of its
+coefficients: its velocity is within 3e-15 m/s of 200 mm/s, its position within 1e-15 m
+of the line's):
 
 1. start blend, ``START_BLEND`` = 0.25 s: rest at s = 0 -> +200 mm/s, quintic with
    (p, v, a) = (0, 0, 0) -> (v T/2 = 25 mm, +0.2 m/s, 0); velocity 3 v (t/T)^2 -
    2 v (t/T)^3, peak acceleration 1.5 v/T = 1.2 m/s^2;
-2. cruise at exactly +200 mm/s up to s = +A - 5/16 v T_turn (A = 150 mm);
+2. cruise at +200 mm/s up to s = +A - 5/16 v T_turn (A = 150 mm);
 3. turnaround blend, ``TURN_BLEND`` = 0.25 s: quintic from (s, +v, 0) to (s, -v, 0),
    i.e. s(t) = s0 + v t - 2 v t^3/T^2 + v t^4/T^3; it peaks at s0 + 5/16 v T = +A
    exactly (y0 + 150 mm) at T/2, peak |acceleration| 3 v/T = 2.4 m/s^2;
-4. cruise at exactly -200 mm/s down to s = -A + 5/16 v T_turn;
+4. cruise at -200 mm/s down to s = -A + 5/16 v T_turn;
 5. turnaround at -A (y0 - 150 mm), cruise at +200 mm/s, and so on (3 to 4, 5, ...)
    until the duration is covered (period 2 * (2 (A - 5/16 v T)/v + T) = 3.1875 s).
 
@@ -35,8 +38,10 @@ reported failure, which is counted):
 a. ``LevenbergMarquardtIK()``: defaults (Euler-angle error, joint-limit cost on,
    max_iterations = 10);
 b. ``LevenbergMarquardtIK(orientation_error="rotation_vector")``;
-c. Robotics Toolbox ``ets.ik_LM`` (compiled C++), on an ETS built once from a
-   ``DHRobot`` of ``AMTEC_R7``: ``ilimit=10, slimit=1, tol=TOL, joint_limits=True``;
+c. Robotics Toolbox ``ets.ik_LM`` (compiled C++), on the ETS of the ``DHRobot`` of
+   ``AMTEC_R7`` that :func:`optiguide.benchmarking.rtb_amtec_r7` builds (the model
+   ``tests/test_kinematics.py`` checks against our forward kinematics, fkine and ETS
+   alike): ``ilimit=10, slimit=1, tol=TOL, joint_limits=True``;
 d. Robotics Toolbox ``robot.ikine_LM`` (Python) with the same arguments (plus
    ``seed``; with slimit=1 no random restart is used).
 
@@ -80,23 +85,18 @@ import glob
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:
-    sys.path.insert(0, str(REPO_ROOT))
-
-import numba  # noqa: E402
-
-from optiguide.inverse_kinematics import LevenbergMarquardtIK  # noqa: E402
-from optiguide.kinematics import (  # noqa: E402
+from optiguide.benchmarking import machine_info, package_version, rtb_amtec_r7, write_json
+from optiguide.inverse_kinematics import LevenbergMarquardtIK
+from optiguide.kinematics import (
     AMTEC_R7,
     NUM_JOINTS,
     forward_kinematics,
@@ -104,17 +104,10 @@ from optiguide.kinematics import (  # noqa: E402
     pose_from_vector,
     pose_vector,
 )
-from optiguide.reference import Q_REF  # noqa: E402
-from optiguide.trajectory import QuinticSegment  # noqa: E402
+from optiguide.reference import Q_REF
+from optiguide.trajectory import QuinticSegment
 
-try:
-    import roboticstoolbox as rtb
-    import spatialmath
-except ImportError as error:  # no silent fallback: the comparison is the point
-    raise SystemExit(
-        f"benchmark_ik: the Robotics Toolbox is required ({error}); "
-        "install the 'bench' extra (roboticstoolbox-python, spatialmath-python)"
-    ) from error
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # --- scenario -----------------------------------------------------------------------
 CYCLE = 0.010  # s
@@ -146,55 +139,40 @@ ITERATION_CONVENTIONS = {
 
 
 # --- trajectory -----------------------------------------------------------------------
-class _Cruise:
-    """Constant velocity piece s(t) = p0 + v t on [0, duration]."""
-
-    def __init__(self, p0: float, velocity: float, duration: float):
-        if not duration > 0.0:
-            raise ValueError(f"cruise duration must be positive, got {duration}")
-        self.p0, self.velocity, self.duration = p0, velocity, duration
-
-    def state(self, t: float) -> tuple[float, float]:
-        return self.p0 + self.velocity * t, self.velocity
+def _state(segment: QuinticSegment, t: float) -> tuple[float, float]:
+    """(s, ds/dt) of a 1-D segment at its own time t."""
+    state = segment.evaluate(t)
+    return float(state.position[0]), float(state.velocity[0])
 
 
-class _Blend:
-    """A 1-D QuinticSegment with its position and velocity as floats."""
-
-    def __init__(self, p0: float, pe: float, duration: float, v0: float, ve: float):
-        self.segment = QuinticSegment(p0, pe, duration, v0=v0, ve=ve)
-        self.duration = self.segment.duration
-
-    def state(self, t: float) -> tuple[float, float]:
-        state = self.segment.evaluate(t)
-        return float(state.position[0]), float(state.velocity[0])
-
-
-def object_pieces(duration: float) -> list[tuple[float, str, object]]:
-    """(start time, kind, piece) covering [0, duration] of the object's s(t), see module."""
+def object_pieces(duration: float) -> list[tuple[float, str, QuinticSegment]]:
+    """(start time, kind, segment) covering [0, duration] of the object's s(t), see
+    module: every piece a 1-D QuinticSegment; a cruise is the quintic with equal end
+    velocities and zero end accelerations over the distance v T, the line p0 + v t."""
     v, A, Ts, Tt = SPEED, AMPLITUDE, START_BLEND, TURN_BLEND
     excursion = 5.0 / 16.0 * v * Tt  # overshoot of a turnaround beyond its start
     turn_point = A - excursion
     start_end = v * Ts / 2.0
     if not (0.0 < start_end < turn_point):
         raise ValueError("start blend and turnaround do not fit into the amplitude")
-    pieces: list[tuple[float, str, object]] = []
+    pieces: list[tuple[float, str, QuinticSegment]] = []
     t = 0.0
 
-    def add(kind: str, piece) -> None:
+    def add(kind: str, p0: float, pe: float, piece_duration: float, v0: float, ve: float) -> None:
         nonlocal t
-        pieces.append((t, kind, piece))
-        t += piece.duration
+        segment = QuinticSegment(p0, pe, piece_duration, v0=v0, ve=ve)
+        pieces.append((t, kind, segment))
+        t += segment.duration
 
-    add("start blend 0 -> +v", _Blend(0.0, start_end, Ts, 0.0, v))
-    add("cruise +v", _Cruise(start_end, v, (turn_point - start_end) / v))
+    add("start blend 0 -> +v", 0.0, start_end, Ts, 0.0, v)
+    add("cruise +v", start_end, start_end + v * ((turn_point - start_end) / v),
+        (turn_point - start_end) / v, v, v)
     direction = 1.0
     while t <= duration + CYCLE:
         s_turn = direction * turn_point
-        add(f"turnaround at {direction * A * 1e3:+.0f} mm",
-            _Blend(s_turn, s_turn, Tt, direction * v, -direction * v))
-        add(f"cruise {'-' if direction > 0 else '+'}v",
-            _Cruise(s_turn, -direction * v, 2.0 * turn_point / v))
+        add(f"turnaround at {direction * A * 1e3:+.0f} mm", s_turn, s_turn, Tt, direction * v, -direction * v)
+        add(f"cruise {'-' if direction > 0 else '+'}v", s_turn, s_turn - direction * v * (2.0 * turn_point / v),
+            2.0 * turn_point / v, -direction * v, -direction * v)
         direction = -direction
     return pieces
 
@@ -206,7 +184,7 @@ def object_offset(pieces, t: float) -> tuple[float, float]:
         if t < start + piece.duration or last:
             if last and t > start + piece.duration + 1e-12:
                 raise ValueError(f"t = {t} s is beyond the built trajectory")
-            return piece.state(t - start)
+            return _state(piece, t - start)
     raise AssertionError("unreachable")
 
 
@@ -225,8 +203,8 @@ def build_targets(duration: float):
     # Check the trajectory is what the docstring says (fail loudly otherwise).
     # Continuity at the joins: position and velocity of consecutive pieces agree.
     for (start_a, _, a), (start_b, _, b) in zip(pieces[:-1], pieces[1:]):
-        pa, va = a.state(a.duration)
-        pb, vb = b.state(0.0)
+        pa, va = _state(a, a.duration)
+        pb, vb = _state(b, 0.0)
         if abs(pa - pb) > 1e-12 or abs(va - vb) > 1e-12:
             raise AssertionError(f"trajectory is discontinuous at t = {start_b} s")
     if np.max(np.abs(s)) > AMPLITUDE + 1e-12:
@@ -247,7 +225,7 @@ def build_targets(duration: float):
             "Object moves back and forth along base y; EE target = P0 with y = y0 + s(t), "
             "sampled every 10 ms (t_k = k*10 ms, k = 1..N). s(t): quintic start blend "
             f"({START_BLEND} s, rest -> +{SPEED * 1e3:.0f} mm/s over {START_BLEND * SPEED / 2 * 1e3:.1f} mm), "
-            f"then straight cruises at exactly {SPEED * 1e3:.0f} mm/s joined by quintic turnaround "
+            f"then straight cruises at {SPEED * 1e3:.0f} mm/s joined by quintic turnaround "
             f"blends ({TURN_BLEND} s, +-v -> -+v, peak |a| = {3 * SPEED / TURN_BLEND:.2f} m/s^2) "
             f"whose extremes are exactly y0 +- {AMPLITUDE * 1e3:.0f} mm. x, z and orientation fixed at P0."
         ),
@@ -273,48 +251,6 @@ def build_targets(duration: float):
         ],
     }
     return P_targets, T_targets, times, q_ref, P0, description
-
-
-# --- Robotics Toolbox model -------------------------------------------------------------
-def build_rtb_robot():
-    p = AMTEC_R7
-    robot = rtb.DHRobot(
-        [
-            rtb.RevoluteDH(
-                d=p.d[i],
-                a=p.a[i],
-                alpha=p.alpha[i],
-                offset=p.theta_offset[i],
-                flip=p.joint_sign[i] < 0,
-                qlim=[-p.joint_limit[i], p.joint_limit[i]],
-            )
-            for i in range(NUM_JOINTS)
-        ],
-        name="amtec_r7",
-    )
-    ets = robot.ets()
-    return robot, ets
-
-
-def check_rtb_model(robot, ets, q_ref, seed: int) -> float:
-    """Max |FK difference| between our model and the Toolbox's; raises if they disagree."""
-    rng = np.random.default_rng(seed)
-    limits = AMTEC_R7.joint_limits_array
-    samples = [q_ref] + [rng.uniform(-limits, limits) for _ in range(20)]
-    worst = 0.0
-    for q in samples:
-        ours = forward_kinematics(q)
-        worst = max(
-            worst,
-            float(np.max(np.abs(ets.fkine(q).A - ours))),
-            float(np.max(np.abs(robot.fkine(q).A - ours))),
-        )
-    if worst > 1e-12:
-        raise RuntimeError(
-            f"the Robotics Toolbox model disagrees with optiguide's FK by {worst:.3e} "
-            "(the comparison would be meaningless)"
-        )
-    return worst
 
 
 # --- solvers ------------------------------------------------------------------------------
@@ -514,38 +450,6 @@ def first_call(q_ref, P_first, cold: bool):
 
 
 # --- reporting -------------------------------------------------------------------------------
-def machine_info():
-    cpu_model = None
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    cpu_model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = None
-    clock = time.get_clock_info("perf_counter")
-    return {
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": platform.processor() or None,
-        "cpu_model": cpu_model,
-        "cpu_count": os.cpu_count(),
-        "cpus_usable": affinity,
-        "python": platform.python_version(),
-        "python_implementation": platform.python_implementation(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "roboticstoolbox": rtb.__version__,
-        "spatialmath": getattr(spatialmath, "__version__", None),
-        "perf_counter_resolution_s": clock.resolution,
-    }
-
-
 def print_table(results, ratio, first_calls, n_cycles):
     header = (f"{'solver':<29}{'median':>9}{'p99':>9}{'max':>9}{'it mean':>8}{'it max':>7}"
               f"{'success':>9}{'rep.fail':>9}{'max pos':>10}{'max ori':>11}{'JL viol':>8}")
@@ -590,8 +494,7 @@ def parse_args(argv=None):
     parser.add_argument("--duration", type=float, default=6.0,
                         help="tracked time in seconds; cycles = duration / 10 ms (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0,
-                        help="seed for the model cross-check samples and ikine_LM's RNG "
-                             "(default: %(default)s)")
+                        help="seed for ikine_LM's RNG (default: %(default)s)")
     parser.add_argument("--cold-cache", action="store_true",
                         help="also measure the first call with NUMBA_CACHE_DIR set to a fresh "
                              "temporary directory (full numba compile)")
@@ -613,9 +516,11 @@ def main(argv=None) -> int:
 
     P_targets, T_targets, times, q_ref, P0, description = build_targets(args.duration)
     n_cycles = len(P_targets)
-    robot, ets = build_rtb_robot()
-    fk_difference = check_rtb_model(robot, ets, q_ref, args.seed)
-    solvers = make_solvers(robot, ets, args.seed)
+    try:
+        robot = rtb_amtec_r7()
+    except ImportError as error:  # no silent fallback: the comparison is the point
+        raise SystemExit(f"benchmark_ik: {error}") from error
+    solvers = make_solvers(robot, robot.ets(), args.seed)
 
     # First call of ours in a fresh process (before this process has touched anything
     # that it could compile into the cache with a new signature).
@@ -639,7 +544,8 @@ def main(argv=None) -> int:
     report = {
         "benchmark": "warm-started IK tracking, scripts/benchmark_ik.py",
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "machine": machine_info(),
+        "machine": machine_info(roboticstoolbox=package_version("roboticstoolbox-python"),
+                                spatialmath=package_version("spatialmath-python")),
         "trajectory": description,
         "n_cycles": n_cycles,
         "settings": {
@@ -657,7 +563,8 @@ def main(argv=None) -> int:
             "timing": "time.perf_counter_ns around the single solver call; solvers run "
                       "sequentially in the listed order; one untimed warm-up call each; "
                       "gc enabled",
-            "rtb_fk_max_difference": fk_difference,
+            "rtb_model": "optiguide.benchmarking.rtb_amtec_r7 (its FK, fkine and ETS, matches ours "
+                         "to 1e-12: tests/test_kinematics.py)",
         },
         "solver_order": list(SOLVER_ORDER),
         "solvers": results,
@@ -666,10 +573,7 @@ def main(argv=None) -> int:
         "first_call_seconds": first_calls[-1]["first_call_seconds"],
         "first_call": first_calls,
     }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "w", encoding="utf-8") as handle:
-        json.dump(report, handle, indent=2)
-        handle.write("\n")
+    write_json(out, report)
 
     print_table(results, ratio, first_calls, n_cycles)
     print(f"\nwritten {out}")
