@@ -24,6 +24,8 @@ from numba import njit
 
 _jit = njit(cache=True, nogil=True)
 
+# The arm's joints: the one definition (the kernels are compiled for it), public as
+# optiguide.kinematics.NUM_JOINTS; import it from there.
 NUM_JOINTS = 7
 # |(n_x, n_y)| below which gamma is undefined (beta = +-90 deg) and set to zero.
 GIMBAL_TOLERANCE = 1e-12

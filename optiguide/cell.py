@@ -13,6 +13,9 @@ O object (rides on the slide carriage), K1 and K2 the cameras, L1..L4 the diodes
   the slide origin B the EE is in its Table 7.1 home pose ``X_BE_home`` and the diode
   centroid sits at the sweet spot; that fixes ``X_OE_desired`` (the set relative pose
   the controller holds) and ``X_BO`` at the slide origin.
+
+Geometry only: when the diodes are lit, and when the camera samples them, is
+:mod:`optiguide.camera.multiplexing`.
 """
 
 from __future__ import annotations
@@ -29,10 +32,6 @@ CAMERA_POSES_TABLE_6_2 = (
     (np.array([0.0, -0.06831, 0.0384]), np.radians([36.33, 5.49, -179.1])),
     (np.array([0.0, 0.07123, 0.03732]), np.radians([-33.32, -0.24, 179.8])),
 )
-
-# Diode multiplexing (seed §3, §6.4): four 20 ms slots, then a 20 ms pause.
-DIODE_SLOT = 0.020
-NUM_DIODES = 4
 
 
 def transform(R: np.ndarray, p) -> np.ndarray:
@@ -72,12 +71,6 @@ def tetrahedron_diodes(edge: float = 0.040, standoff: float = 0.010) -> np.ndarr
         for a in np.radians([90.0, 210.0, 330.0])
     ]
     return np.array(corners + [(0.0, 0.0, standoff + height)])
-
-
-def diode_lit_index(t: float) -> int:
-    """Which diode is on at time t: 0..3 in its 20 ms slot, -1 in the pause slot."""
-    slot = int(math.floor(t / DIODE_SLOT + 1e-9)) % (NUM_DIODES + 1)
-    return slot if slot < NUM_DIODES else -1
 
 
 def slide_frame_rotation(direction) -> np.ndarray:

@@ -21,6 +21,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
+from optiguide.camera.multiplexing import scenario_multiplexing
 from optiguide.camera.optics import TABLE_6_1
 from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
@@ -28,7 +29,7 @@ from optiguide.cell import reference_cell
 from optiguide.control_law import update_object_estimate
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_from_vector, pose_vector
 from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
-from optiguide.station import CAMERA_RECORD_SAMPLES, Station, build_can_station, build_station
+from optiguide.station import Station, build_can_station, build_station
 from optiguide.systems.control import (
     CorrectionAccumulator,
     Deadband,
@@ -85,8 +86,8 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
     panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
         meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))
     screens = builder.AddNamedSystem("diode_screens", DiodeScreens(
-        meshcat, station.cell, camera_config.psd, camera_config.cycle_duration,
-        offset=camera_config.sample_period))
+        meshcat, station.cell, camera_config.psd, camera_config.multiplexing.cycle_duration,
+        offset=camera_config.multiplexing.sample_period))
     connect = builder.Connect
     connect(panel.GetOutputPort("operator"), supervisor.GetInputPort("operator"))
     connect(position_commanded, supervisor.GetInputPort("visual_position_commanded"))
@@ -104,7 +105,9 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
 
 
 def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
-    """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry)."""
+    """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry). Its
+    ``multiplexing`` (the diode schedule, :func:`~optiguide.camera.multiplexing.scenario_multiplexing`)
+    is the run's: the station takes it from here."""
     if scenario.camera.disturbances == "default":
         default = Disturbances()
         disturbances = dataclasses.replace(default, noise_xy=default.noise_xy * scenario.camera.noise_scale,
@@ -112,7 +115,7 @@ def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
     else:
         disturbances = Disturbances.none()
     return StereoCameraConfig(TABLE_6_1, cell.X_OK, cell.p_EL, disturbances=disturbances,
-                              estimator=scenario.camera.estimator, multiplexing=scenario.camera.multiplexing)
+                              estimator=scenario.camera.estimator, multiplexing=scenario_multiplexing(scenario))
 
 
 def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,
@@ -205,15 +208,16 @@ def _seed_systems(scenario, camera, camera_config, controller_params, cell_geome
     difference, deadband, P gain, the accumulating correction once per camera cycle, the
     quintic TG2 (and, with ``visual.timing: per_diode``, the time-consistent object pose)."""
     period = scenario.controller.period
+    schedule = camera_config.multiplexing
     systems = {
-        "trajectory_generator_2": TrajectoryGenerator2(camera_config.cycle_duration, period),
+        "trajectory_generator_2": TrajectoryGenerator2(schedule.cycle_duration, period),
         "visual_pose_difference": VisualPoseDifference(),
         "deadband": Deadband(scenario.visual.deadband_position, scenario.visual.deadband_angle),
         "p_controller": ProportionalController(scenario.visual.gain),
         # One A/D sample after each cycle's end: after the camera's evaluation of that
         # cycle (camera.evaluation_delay, half a sample), never at the same instant.
-        "correction": CorrectionAccumulator(P_BO_estimate_initial, camera_config.cycle_duration,
-                                            offset=max(camera_config.sample_period, 2 * camera.evaluation_delay),
+        "correction": CorrectionAccumulator(P_BO_estimate_initial, schedule.cycle_duration,
+                                            offset=max(schedule.sample_period, 2 * camera.evaluation_delay),
                                             X_OE_desired=cell_geometry.X_OE_desired,
                                             estimate_update=scenario.visual.estimate_update),
     }
@@ -221,7 +225,7 @@ def _seed_systems(scenario, camera, camera_config, controller_params, cell_geome
         # Between the camera's result (evaluation_delay after the cycle's end) and the
         # joint record's next latch (one A/D sample after it), before the correction.
         systems["time_consistent_pose"] = TimeConsistentObjectPose(
-            controller_params, camera_config, offset=0.5 * (camera.evaluation_delay + camera_config.sample_period))
+            controller_params, camera_config, offset=0.5 * (camera.evaluation_delay + schedule.sample_period))
     return systems
 
 
@@ -312,10 +316,12 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
             diode_noise_covariances(scenario, cell_geometry),
-            offset=0.5 * (camera.evaluation_delay + camera_config.sample_period), start_time=start_time),
+            offset=0.5 * (camera.evaluation_delay + camera_config.multiplexing.sample_period),
+            start_time=start_time),
         "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time,
                                         scenario.controller.period,
-                                        max_extrapolation=ff.max_extrapolation_cycles * camera_config.cycle_duration),
+                                        max_extrapolation=ff.max_extrapolation_cycles
+                                        * camera_config.multiplexing.cycle_duration),
     }
     if ff.object_motion == "oracle":
         # A diagnostic: the target follows the slide's true motion; the estimator still
@@ -366,6 +372,10 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     tg1_duration = _approach_duration(scenario, P_start, P_goal)
     enable_time = tg1_duration + scenario.settle_time
 
+    # The camera, with the run's diode schedule; the station records the cell for it at
+    # that schedule's A/D instants.
+    camera_config = make_camera_config(scenario, cell_geometry)
+    multiplexing = camera_config.multiplexing
     builder = DiagramBuilder()
     if scenario.robot.block == "powercube_can":
         if robot_driver is None:
@@ -374,15 +384,14 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         if meshcat is not None and not console:
             raise ValueError("Meshcat drawing over CAN is the console's (optiguide console --interface ...)")
         station = build_can_station(scenario, robot_driver, slide_start_time=enable_time, meshcat=meshcat,
-                                    publish_period=publish_period)
+                                    publish_period=publish_period, multiplexing=multiplexing)
     else:
         station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
-                                publish_period=publish_period)
+                                publish_period=publish_period, multiplexing=multiplexing)
     cell = builder.AddNamedSystem("station", station.diagram)
 
-    camera_config = make_camera_config(scenario, station.cell)
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
-        camera_config, scenario.camera.seed, record_length=CAMERA_RECORD_SAMPLES))
+        camera_config, scenario.camera.seed, record_length=multiplexing.record_samples))
     builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 

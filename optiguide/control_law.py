@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from optiguide import _kernels
+from optiguide.camera.multiplexing import Multiplexing
 from optiguide.camera.pose_estimation import pose_svd
 from optiguide.cell import inverse
 from optiguide.kinematics import DHParameters, pose_difference, pose_from_vector, pose_vector, wrap_pose_angles
@@ -102,21 +103,23 @@ def end_effector_poses(Q: np.ndarray, params: DHParameters) -> np.ndarray:
 
 
 def diode_positions_in_base(Q_cycle: np.ndarray, p_EL: np.ndarray, params: DHParameters,
-                            samples_per_slot: int, first_settled_sample: int) -> np.ndarray:
+                            multiplexing: Multiplexing) -> np.ndarray:
     """Where the controller's kinematics puts each diode in B while it was sampled: the
     mean over the settled samples of diode i's slot of X_BE(q(t_m)) p_EL,i (the PSD
     averages its slot's samples the same way). ``Q_cycle`` (W, 7): the measured joints
     at the cycle's W A/D instants, oldest first; slot i holds samples i * W_s ..
-    (i + 1) * W_s - 1 of which the first ``first_settled_sample`` are skipped. Returns
-    p_BL (4, 3) [m]."""
+    (i + 1) * W_s - 1 of which the first are skipped (the settled-sample rule of
+    ``multiplexing``, :meth:`~optiguide.camera.multiplexing.Multiplexing.settled_slot_samples`).
+    Returns p_BL (4, 3) [m]."""
     p_EL = np.asarray(p_EL, dtype=float)
     num_diodes = len(p_EL)
-    if len(Q_cycle) < num_diodes * samples_per_slot:
+    if len(Q_cycle) < num_diodes * multiplexing.samples_per_slot:
         raise ValueError(f"the cycle record holds {len(Q_cycle)} samples, the diode slots need "
-                         f"{num_diodes * samples_per_slot}")
+                         f"{num_diodes * multiplexing.samples_per_slot}")
     p_BL = np.empty((num_diodes, 3))
     for i in range(num_diodes):
-        settled = Q_cycle[i * samples_per_slot + first_settled_sample:(i + 1) * samples_per_slot]
+        samples = multiplexing.settled_slot_samples(i)
+        settled = Q_cycle[samples.start:samples.stop]
         X_BE = end_effector_poses(settled, params)
         p_BL[i] = np.mean(X_BE[:, :3, :3] @ p_EL[i] + X_BE[:, :3, 3], axis=0)
     return p_BL

@@ -413,18 +413,19 @@ def diode_point_covariances(camera_config, X_OE: np.ndarray, cycles: int = 100, 
     depth along the cameras' mean axis is the noisiest direction). Zero noise gives a
     floor of (10 um)^2 so that the filter stays well posed.
 
-    Colour camera (``camera_config.multiplexing == "colour"``): the covariance of one
+    Colour camera (``camera_config.multiplexing.colour``): the covariance of one
     A/D sample's triangulated diodes, the PSD model's linear prediction
     (:func:`~optiguide.camera.stereo_camera.predicted_sample_covariances`, which
     tests/test_colour_camera.py checks against the camera's own scatter), plus the
     same floor; ``cycles`` and ``seed`` are then not used."""
-    from optiguide.camera.stereo_camera import (NUM_CAMERAS, NUM_SLOTS, accumulate_samples,
-                                                predicted_sample_covariances, process_cycle)
+    from optiguide.camera.multiplexing import NUM_SLOTS
+    from optiguide.camera.stereo_camera import (NUM_CAMERAS, accumulate_samples, predicted_sample_covariances,
+                                                process_cycle)
 
-    if camera_config.colour:
+    if camera_config.multiplexing.colour:
         return predicted_sample_covariances(camera_config, X_OE) + (1e-5) ** 2 * np.eye(3)
 
-    per_cycle = camera_config.samples_per_cycle
+    per_cycle = camera_config.multiplexing.samples_per_cycle
     poses = np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, axis=0)
 
     def points(cycle: int, noise: np.ndarray) -> np.ndarray:

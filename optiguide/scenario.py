@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from optiguide.camera.multiplexing import MULTIPLEXING_MODES
 from optiguide.errors import ConfigurationError
 from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
@@ -27,7 +28,7 @@ from optiguide.reference import Q_REF
 
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
-CAMERA_MULTIPLEXINGS = ("time", "colour")
+CAMERA_MULTIPLEXINGS = MULTIPLEXING_MODES
 # The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
 OBJECT_MOTION_SOURCES = ("filter", "oracle")
 

@@ -14,8 +14,10 @@ of SPEC §7 plus the cell's signals:
     output slide.position             (1) [m] along the slide axis (measured)
     output slide.velocity             (1) [m/s] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
-    output cell.object_to_end_effector_samples (101 * 12) the true X_OE at the last 101
-           A/D instants (1 ms apart: a camera cycle and one more), the camera's input
+    output cell.object_to_end_effector_samples (N * 12) the true X_OE at the last N A/D
+           instants (the camera's sample period apart, 1 ms: a camera cycle and one more,
+           N = ``multiplexing.record_samples``, 101), the camera's input
+    output robot.position_measured_record (N * 7) the joints at the same instants
 
 With Meshcat, it also has the optional input ``visualization.end_effector_target``
 (RigidTransform), drawn as a triad. The CAN hardware station exports the same names, so
@@ -53,9 +55,10 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 from pydrake.visualization import AddFrameTriadIllustration
 
-from optiguide.cell import DIODE_SLOT, NUM_DIODES, CellGeometry, diode_lit_index, reference_cell
+from optiguide.camera.multiplexing import Multiplexing
+from optiguide.cell import CellGeometry, reference_cell
 from optiguide import _kernels
-from optiguide.kinematics import AMTEC_R7, forward_kinematics
+from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, forward_kinematics
 from optiguide.powercube.driver import StartupRefused
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.resources import MODELS_PACKAGE_NAME, models_directory
@@ -66,7 +69,6 @@ from optiguide.systems.sample_record import sample_record
 from optiguide.systems.stereo_camera import POSE_SAMPLE_SIZE, pose_samples_from_vector
 from optiguide.systems.slide_program import slide_program_source
 
-NUM_JOINTS = 7
 # The cell's plant: discrete, 1 ms, SAP (the only solver with joint-level PD).
 # **Decision: live output ports** (``use_sampled_output_ports=False``). With Drake's
 # default, sampled ports, the plant's step is an *unrestricted* update, which the
@@ -90,12 +92,6 @@ JOINT_DAMPING = (600.0, 600.0, 250.0, 250.0, 60.0, 60.0, 20.0)
 # The CAN station refuses to start when a module is farther than this from the
 # scenario's start configuration [rad] (the control diagram plans TG1 from q_start).
 START_POSITION_TOLERANCE = np.radians(0.5)
-# The camera's A/D: one sample every millisecond, one camera cycle of them at a time
-# (4 diode slots and the pause, SPEC §5.2): the station records the cell's positions for it.
-CAMERA_SAMPLE_PERIOD = 0.001
-CAMERA_SAMPLES_PER_CYCLE = int(round((NUM_DIODES + 1) * DIODE_SLOT / CAMERA_SAMPLE_PERIOD))
-# The record holds one more: the camera reads it just after the next cycle's first sample.
-CAMERA_RECORD_SAMPLES = CAMERA_SAMPLES_PER_CYCLE + 1
 # Slide drive PD [N/m, N s/m].
 SLIDE_STIFFNESS = 2.0e5
 SLIDE_DAMPING = 4.0e3
@@ -188,10 +184,15 @@ def add_cell_plant(builder: DiagramBuilder, X_BO_at_origin) -> tuple:
 
 
 def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
-                  publish_period: float = 0.01, camera_record: bool = True) -> Station:
+                  publish_period: float = 0.01, camera_record: bool = True, *,
+                  multiplexing: Multiplexing) -> Station:
     """Builds the simulated cell of ``scenario``; see the module docstring.
-    ``camera_record=False`` leaves out the camera's 1 ms record (and its output port):
-    for measuring what the record costs (scripts/benchmark_sim.py)."""
+    ``multiplexing`` is the camera's diode schedule, the one its config holds
+    (``camera_config.multiplexing``; without a camera
+    :func:`~optiguide.camera.multiplexing.scenario_multiplexing`): the record's sample
+    period and length and the drawn diodes follow it. ``camera_record=False`` leaves out
+    the camera's 1 ms record (and its output ports): for measuring what the record costs
+    (scripts/benchmark_sim.py)."""
     builder = DiagramBuilder()
     # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
     X_BE_home = forward_kinematics(scenario.q_start, AMTEC_R7)
@@ -224,7 +225,7 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     builder.ExportOutput(robot_state.get_output_port(0), "robot.position_measured")
     builder.ExportOutput(robot_state.get_output_port(1), "robot.velocity_estimated")
     builder.ExportOutput(powercube.GetOutputPort("status"), "robot.status")
-    poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell))
+    poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell, multiplexing.record_samples))
     builder.Connect(robot_state.get_output_port(0), poses.GetInputPort("position_measured"))
     builder.ExportOutput(poses.GetOutputPort("end_effector_pose"), "robot.end_effector_pose")
     builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
@@ -234,19 +235,20 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     builder.ExportOutput(slide_state.get_output_port(1), "slide.velocity")
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
     if camera_record:
-        _add_camera_samples(builder, robot_state.get_output_port(0), slide_state.get_output_port(0), poses)
+        _add_camera_samples(builder, robot_state.get_output_port(0), slide_state.get_output_port(0), poses,
+                            multiplexing)
 
     visualizer = None
     if meshcat is not None:
         visualizer = _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
-                                        poses, publish_period)
+                                        poses, publish_period, multiplexing)
     diagram = builder.Build()
     diagram.set_name("station")
     return Station(diagram, plant, powercube, slide_trajectory, cell, visualizer, meshcat)
 
 
 def build_can_station(scenario: Scenario, driver, slide_start_time: float, meshcat: Meshcat | None = None,
-                      publish_period: float = 0.01) -> Station:
+                      publish_period: float = 0.01, *, multiplexing: Multiplexing) -> Station:
     """The station of the hardware-in-the-loop run: the robot is the PowerCube modules
     behind :class:`PowerCubeCanInterface` (``driver`` opened on a bus, not yet or already
     started), the slide is its program (simulated; the real slide's PLC runs open loop),
@@ -254,7 +256,8 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float, meshc
     joint angles. Exports the same ports as :func:`build_station` but the visualization
     (``robot.ramp_percent``, the operator's Vel%/Acc%, goes to the modules as SET_PARAM).
     With ``meshcat`` the robot is drawn from the *measured* joint angles and the slide from
-    its program: a visual-only plant (geometry, no dynamics, no state in the diagram)."""
+    its program: a visual-only plant (geometry, no dynamics, no state in the diagram).
+    ``multiplexing``: as :func:`build_station`'s."""
     from optiguide.systems.powercube_can import PowerCubeCanInterface
 
     builder = DiagramBuilder()
@@ -273,25 +276,26 @@ def build_can_station(scenario: Scenario, driver, slide_start_time: float, meshc
     builder.Connect(slide_program.get_output_port(), slide_state.get_input_port())
     builder.ExportOutput(slide_state.get_output_port(0), "slide.position")
     builder.ExportOutput(slide_state.get_output_port(1), "slide.velocity")
-    poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell))
+    poses = builder.AddNamedSystem("cell_poses", _CellPoses(cell, multiplexing.record_samples))
     builder.Connect(interface.GetOutputPort("position_measured"), poses.GetInputPort("position_measured"))
     builder.Connect(slide_state.get_output_port(0), poses.GetInputPort("slide_position"))
     builder.ExportOutput(poses.GetOutputPort("end_effector_pose"), "robot.end_effector_pose")
     builder.ExportOutput(poses.GetOutputPort("object_pose"), "slide.object_pose")
     _add_camera_samples(builder, interface.GetOutputPort("position_measured"),
-                        slide_state.get_output_port(0), poses)
+                        slide_state.get_output_port(0), poses, multiplexing)
     visualizer = visual_plant = None
     if meshcat is not None:
         visualizer, visual_plant = _add_measured_robot_drawing(
             builder, cell, meshcat, interface.GetOutputPort("position_measured"), slide_state.get_output_port(0),
-            poses, publish_period)
+            poses, publish_period, multiplexing)
     diagram = builder.Build()
     diagram.set_name("station")
     return Station(diagram, None, None, slide_trajectory, cell, visualizer, meshcat if visualizer else None,
                    robot_interface=interface, visual_plant=visual_plant)
 
 
-def _add_measured_robot_drawing(builder, cell, meshcat, position_port, slide_port, poses, publish_period):
+def _add_measured_robot_drawing(builder, cell, meshcat, position_port, slide_port, poses, publish_period,
+                                multiplexing):
     """The arm drawn at ``position_port`` (the modules' measured angles) and the slide at
     ``slide_port``, with the same models, camera view and diode glow as the simulated
     cell's drawing. The plant is built for its geometry only and is not added to the
@@ -324,24 +328,27 @@ def _add_measured_robot_drawing(builder, cell, meshcat, position_port, slide_por
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
     target = cell.X_BO_at_origin[:3, 3] * np.array([0.6, 0.6, 1.0])
     meshcat.SetCameraPose(target + np.array([0.8, -0.75, 0.5]), target)
-    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, DIODE_SLOT))
+    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, multiplexing))
     builder.Connect(poses.GetOutputPort("end_effector_pose"), glow.GetInputPort("end_effector_pose"))
     return visualizer, plant
 
 
-def _add_camera_samples(builder, position_port, slide_port, poses) -> None:
-    """Records joint and slide positions every millisecond (compiled) and exports the
-    poses of E in O at those instants, ``cell.object_to_end_effector_samples``."""
+def _add_camera_samples(builder, position_port, slide_port, poses, multiplexing: Multiplexing) -> None:
+    """Records joint and slide positions at every A/D sample of ``multiplexing`` (1 ms;
+    compiled), its ``record_samples`` latest, and exports the poses of E in O at those
+    instants, ``cell.object_to_end_effector_samples``, and the joints,
+    ``robot.position_measured_record``."""
+    length = multiplexing.record_samples
     positions = builder.AddNamedSystem("cell_positions", Multiplexer([NUM_JOINTS, 1]))
     builder.Connect(position_port, positions.get_input_port(0))
     builder.Connect(slide_port, positions.get_input_port(1))
     record = builder.AddNamedSystem(
-        "camera_sample_record", sample_record(CAMERA_SAMPLE_PERIOD, NUM_JOINTS + 1, CAMERA_RECORD_SAMPLES))
+        "camera_sample_record", sample_record(multiplexing.sample_period, NUM_JOINTS + 1, length))
     builder.Connect(positions.get_output_port(), record.GetInputPort("signal"))
     builder.Connect(record.GetOutputPort("record"), poses.GetInputPort("recent_positions"))
     builder.ExportOutput(poses.GetOutputPort("object_to_end_effector_samples"),
                          "cell.object_to_end_effector_samples")
-    joints = builder.AddNamedSystem("joint_record", _JointRecord())
+    joints = builder.AddNamedSystem("joint_record", _JointRecord(length))
     builder.Connect(record.GetOutputPort("record"), joints.GetInputPort("recent_positions"))
     builder.ExportOutput(joints.GetOutputPort("position_measured_record"), "robot.position_measured_record")
 
@@ -352,19 +359,20 @@ class _JointRecord(LeafSystem):
     visual loop, SPEC §8 step 2, needs the EE pose at each diode's samples). Evaluated
     only when read (once per camera cycle).
 
-    Input  recent_positions (101 * 8): joints [rad] and slide [m] at the last 101 A/D
-           instants, oldest first
-    Output position_measured_record (101 * 7): the joints alone [rad], oldest first
+    Input  recent_positions (N * 8): joints [rad] and slide [m] at the last N A/D
+           instants, oldest first (N = ``record_samples``, the multiplexing's: 101)
+    Output position_measured_record (N * 7): the joints alone [rad], oldest first
     """
 
-    def __init__(self):
+    def __init__(self, record_samples: int):
         super().__init__()
-        self._recent = self.DeclareVectorInputPort("recent_positions", CAMERA_RECORD_SAMPLES * (NUM_JOINTS + 1))
-        self.DeclareVectorOutputPort("position_measured_record", CAMERA_RECORD_SAMPLES * NUM_JOINTS, self._calc,
+        self._record_samples = int(record_samples)
+        self._recent = self.DeclareVectorInputPort("recent_positions", self._record_samples * (NUM_JOINTS + 1))
+        self.DeclareVectorOutputPort("position_measured_record", self._record_samples * NUM_JOINTS, self._calc,
                                      prerequisites_of_calc={self._recent.ticket()})
 
     def _calc(self, context, output):
-        samples = self._recent.Eval(context).reshape(CAMERA_RECORD_SAMPLES, NUM_JOINTS + 1)
+        samples = self._recent.Eval(context).reshape(self._record_samples, NUM_JOINTS + 1)
         output.SetFromVector(samples[:, :NUM_JOINTS].ravel())
 
 
@@ -378,20 +386,21 @@ class _CellPoses(LeafSystem):
     cost ~30 us a time. ``tests/test_station.py`` checks that this is the plant's EE pose.
 
     Input  position_measured (7) [rad]; slide_position (1) [m]
-    Input  recent_positions (101 * 8): joint [rad] and slide [m] positions at the last
-           101 A/D instants, oldest first (the camera's sample record)
+    Input  recent_positions (N * 8): joint [rad] and slide [m] positions at the last
+           N A/D instants, oldest first (the camera's sample record; N =
+           ``record_samples``, the multiplexing's: 101)
     Output end_effector_pose, object_pose (RigidTransform)
-    Output object_to_end_effector_samples (101 * 12): X_OE at those instants, for the
+    Output object_to_end_effector_samples (N * 12): X_OE at those instants, for the
            stereo camera (``systems.stereo_camera.pose_samples_vector``)
     """
 
-    def __init__(self, cell: CellGeometry):
+    def __init__(self, cell: CellGeometry, record_samples: int):
         super().__init__()
         self._cell = cell
         self._q = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._slide = self.DeclareVectorInputPort("slide_position", 1)
         self._recent = self.DeclareVectorInputPort("recent_positions",
-                                                   CAMERA_RECORD_SAMPLES * (NUM_JOINTS + 1))
+                                                   int(record_samples) * (NUM_JOINTS + 1))
         # The last evaluation of object_to_end_effector_samples: (its input, its output).
         self._samples_memo = (None, None)
         # Each output a function of its input alone (Drake need not invalidate it when
@@ -400,7 +409,7 @@ class _CellPoses(LeafSystem):
                                        prerequisites_of_calc={self._q.ticket()})
         self.DeclareAbstractOutputPort("object_pose", _abstract_transform, self._calc_object,
                                        prerequisites_of_calc={self._slide.ticket()})
-        self.DeclareVectorOutputPort("object_to_end_effector_samples", CAMERA_RECORD_SAMPLES * POSE_SAMPLE_SIZE,
+        self.DeclareVectorOutputPort("object_to_end_effector_samples", int(record_samples) * POSE_SAMPLE_SIZE,
                                      self._calc_samples, prerequisites_of_calc={self._recent.ticket()})
 
     def _calc_ee(self, context, output):
@@ -493,31 +502,33 @@ class _TargetTriad(LeafSystem):
 
 
 class _DiodeGlow(LeafSystem):
-    """Shows the lit diode in Meshcat (and in the recording): a bright sphere at the
-    diode that is on in the current 20 ms slot of the 100 ms cycle (seed §6.4), updated
-    at every slot start (``period`` = the slot)."""
+    """Shows the lit diodes in Meshcat (and in the recording): a bright sphere at each
+    diode that is on, updated whenever the schedule switches (``multiplexing``: each
+    20 ms slot of the 100 ms cycle, seed §6.4; colour: the dark interval's start and end)."""
 
-    def __init__(self, meshcat: Meshcat, p_EL: np.ndarray, period: float):
+    def __init__(self, meshcat: Meshcat, p_EL: np.ndarray, multiplexing: Multiplexing):
         super().__init__()
         self._meshcat = meshcat
         self._p_EL = np.asarray(p_EL)
+        self._multiplexing = multiplexing
         self._pose = self.DeclareAbstractInputPort("end_effector_pose", _abstract_transform())
         for i in range(len(self._p_EL)):
             meshcat.SetObject(f"/diodes/lit_{i + 1}", Sphere(0.007), Rgba(1.0, 0.15, 0.1, 0.9))
-        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+        for period, offset in multiplexing.switching_events:
+            self.DeclarePeriodicPublishEvent(period, offset, self._publish)
 
     def _publish(self, context):
         X_BE = self._pose.Eval(context)
-        lit = diode_lit_index(context.get_time())
         t = context.get_time()
+        lit = self._multiplexing.diodes_lit(t)
         for i, p_EL in enumerate(self._p_EL):
             path = f"/diodes/lit_{i + 1}"
             self._meshcat.SetTransform(path, RigidTransform(X_BE.multiply(p_EL)), t)
-            self._meshcat.SetProperty(path, "visible", i == lit, t)
+            self._meshcat.SetProperty(path, "visible", lit[i], t)
 
 
 def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide, poses,
-                       publish_period):
+                       publish_period, multiplexing):
     params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=publish_period)
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
     # Look at the cell from the front right, slightly above the EE's working height.
@@ -531,7 +542,7 @@ def _add_visualization(builder, plant, scene_graph, meshcat, cell, robot, slide,
         scene_graph=scene_graph, plant=plant, frame=plant.GetFrameByName("carriage", slide),
         length=0.06, radius=0.002, name="O",
     )
-    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, DIODE_SLOT))
+    glow = builder.AddNamedSystem("diode_glow", _DiodeGlow(meshcat, cell.p_EL, multiplexing))
     builder.Connect(poses.GetOutputPort("end_effector_pose"), glow.GetInputPort("end_effector_pose"))
     target = builder.AddNamedSystem("target_triad", _TargetTriad(meshcat, publish_period))
     builder.ExportInput(target.GetInputPort("end_effector_target"), "visualization.end_effector_target")

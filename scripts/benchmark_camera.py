@@ -29,13 +29,14 @@ def main() -> None:
                for _ in range(arguments.repeats)]
     # The pieces: one cycle's 100 A/D samples (one compiled call) and the cycle's
     # processing (background compensation, triangulation, pose).
-    X_OE = np.repeat((np.linalg.inv(X_BO) @ X_BE)[None], config.samples_per_cycle, 0)
-    noise = np.zeros((config.samples_per_cycle, 2, 3))
+    per_cycle = config.multiplexing.samples_per_cycle
+    X_OE = np.repeat((np.linalg.inv(X_BO) @ X_BE)[None], per_cycle, 0)
+    noise = np.zeros((per_cycle, 2, 3))
     n = 2000
     start = time.perf_counter()
     for k in range(n):
         sums, counts = np.zeros((2, 5, 3)), np.zeros(5)
-        accumulate_samples(k * config.samples_per_cycle, X_OE, noise, config, sums, counts, np.zeros(5))
+        accumulate_samples(k * per_cycle, X_OE, noise, config, sums, counts, np.zeros(5))
     samples_us = (time.perf_counter() - start) / n * 1e6
     means = sums / counts[None, :, None]
     start = time.perf_counter()

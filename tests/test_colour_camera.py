@@ -10,13 +10,12 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from optiguide.camera.multiplexing import Multiplexing
 from optiguide.camera.psd import PsdConfig
 from optiguide.camera.stereo_camera import (
     Disturbances,
     background_estimate,
     colour_sample,
-    is_dark,
-    measures_background,
     predicted_sample_covariances,
     process_colour_sample,
 )
@@ -33,12 +32,13 @@ from optiguide.reference import Q_REF
 from optiguide.systems.control import ObjectMotionEstimator
 from optiguide.systems.stereo_camera import StereoCameraSystem, pose_samples_vector, still_pose_samples
 
-RECORD = 101  # the station's camera record (a cycle and one more sample)
+COLOUR = Multiplexing(mode="colour")
+RECORD = COLOUR.record_samples  # the station's camera record (a cycle and one more sample)
 
 
 def colour_config(disturbances=None, **overrides):
     config, X_BE, X_BO = reference_camera_config(disturbances, **overrides)
-    return dataclasses.replace(config, multiplexing="colour"), X_BE, X_BO
+    return dataclasses.replace(config, multiplexing=COLOUR), X_BE, X_BO
 
 
 def true_points(X_OE, config):
@@ -54,9 +54,9 @@ def camera_simulator(config, seed=0):
 def test_the_camera_period_follows_the_mode():
     """Time multiplexing: one evaluation per 100 ms cycle; colour: one per 1 ms sample,
     both half a sample after the frame's instant."""
-    for multiplexing, period in (("time", 0.1), ("colour", 0.001)):
+    for multiplexing, period in ((Multiplexing(), 0.1), (COLOUR, 0.001)):
         config, _, _ = reference_camera_config(multiplexing=multiplexing)
-        assert config.frame_period == period
+        assert config.multiplexing.frame_period == period
         timing = StereoCameraSystem(config, record_length=RECORD).GetUniquePeriodicDiscreteUpdateAttribute()
         assert (timing.period_sec(), timing.offset_sec()) == (period, 0.0005)
 
@@ -93,7 +93,7 @@ def test_noise_free_points_are_the_true_diodes_at_each_samples_instant(afterglow
         valid = camera.GetOutputPort("pose_valid").Eval(context)[0]
         times = camera.GetOutputPort("slot_times").Eval(context)
         np.testing.assert_allclose(times[:4], m * 0.001, atol=1e-12)
-        if is_dark(m, config) or m < config.dark_samples:
+        if config.multiplexing.is_dark(m) or m < config.multiplexing.dark_samples:
             assert valid == 0.0, f"sample {m} is dark: no pose"
             continue
         lit += 1
@@ -103,9 +103,9 @@ def test_noise_free_points_are_the_true_diodes_at_each_samples_instant(afterglow
         X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
         np.testing.assert_allclose(X_OE[:3, 3], pose_at(m)[:3, 3], atol=1e-9)
         assert np.linalg.norm(rotation_vector(X_OE[:3, :3] @ pose_at(m)[:3, :3].T)) < 1e-9
-    assert lit == 230 - 3 * config.dark_samples, "every lit sample gives a pose"
+    assert lit == 230 - 3 * config.multiplexing.dark_samples, "every lit sample gives a pose"
     cycles, invalid = camera.GetOutputPort("cycle_counts").Eval(context)
-    assert (cycles, invalid) == (230, 3 * config.dark_samples)
+    assert (cycles, invalid) == (230, 3 * config.multiplexing.dark_samples)
 
 
 def test_per_sample_noise_matches_the_psd_models_prediction():
@@ -127,7 +127,7 @@ def test_per_sample_noise_matches_the_psd_models_prediction():
         if camera.GetOutputPort("pose_valid").Eval(context)[0]:
             points.append(camera.GetOutputPort("diode_points").Eval(context).reshape(4, 3).copy())
     points = np.array(points)
-    assert len(points) == 2000 - 20 * config.dark_samples
+    assert len(points) == 2000 - 20 * config.multiplexing.dark_samples
     measured = points.std(axis=0)
     predicted = np.sqrt(np.diagonal(predicted_sample_covariances(config, X_OE), axis1=1, axis2=2))
     np.testing.assert_allclose(measured / predicted, 1.0, atol=0.10)
@@ -135,7 +135,7 @@ def test_per_sample_noise_matches_the_psd_models_prediction():
     assert np.all((predicted[:, 0] > 0.3e-3) & (predicted[:, 0] < 0.55e-3))
     assert np.all((predicted[:, 2] > 0.45e-3) & (predicted[:, 2] < 0.95e-3))
     slot_mean = np.sqrt(np.diagonal(diode_point_covariances(
-        dataclasses.replace(config, multiplexing="time"), X_OE, cycles=200), axis1=1, axis2=2))
+        dataclasses.replace(config, multiplexing=Multiplexing()), X_OE, cycles=200), axis1=1, axis2=2))
     ratio = predicted / slot_mean
     assert 2.5 < ratio.min() and ratio.max() < 4.6 and 3.2 < ratio.mean() < 3.9, ratio
 
@@ -146,16 +146,16 @@ def test_a_constant_background_is_removed_and_the_noise_free_camera_is_unbiased(
     (6 s) is the noise-free one within 3 standard errors; and the dark samples are the
     settled ones of the 6 ms dark interval at each cycle's start."""
     config, X_BE, X_BO = colour_config(dataclasses.replace(Disturbances(), reflection_power=0.0))
-    assert [m for m in range(100, 110) if measures_background(m, config)] == [104, 105]
-    assert [m for m in range(100, 110) if is_dark(m, config)] == [100, 101, 102, 103, 104, 105]
+    assert [m for m in range(100, 110) if config.multiplexing.measures_background(m)] == [104, 105]
+    assert [m for m in range(100, 110) if config.multiplexing.is_dark(m)] == [100, 101, 102, 103, 104, 105]
     X_OE = np.linalg.inv(X_BO) @ X_BE
     rng = np.random.default_rng(11)
     dark, points = [], []
     for m in range(100, 6100):
         values = colour_sample(m, X_OE, config, rng.standard_normal((2, 4, 3)))
-        if measures_background(m, config):
+        if config.multiplexing.measures_background(m):
             dark = (dark + [values])[-config.background_samples:]
-        if is_dark(m, config):
+        if config.multiplexing.is_dark(m):
             continue
         points.append(process_colour_sample(values, background_estimate(dark), config, with_pose=False).p_OL)
     points = np.array(points)
@@ -187,9 +187,9 @@ def _colour_filter_run(velocity, seed, disturbances, duration=4.0):
     for m in range(int(duration / 0.001)):
         t = m * 0.001
         values = colour_sample(m, X_OE, config, rng.standard_normal((2, 4, 3)))
-        if measures_background(m, config):
+        if config.multiplexing.measures_background(m):
             dark = (dark + [values])[-config.background_samples:]
-        if is_dark(m, config) or not dark:
+        if config.multiplexing.is_dark(m) or not dark:
             continue
         p_OL = process_colour_sample(values, background_estimate(dark), config, with_pose=False).p_OL
         X_BO_t = X_BO.copy()
@@ -338,7 +338,7 @@ def test_the_estimator_runs_every_sample_on_the_colour_camera():
     with_update, without = estimator.GetOutputPort("cycle_counts").Eval(estimator_context)[:2]
     accepted, gated, not_seen = estimator.GetOutputPort("diode_counts").Eval(estimator_context)
     # Samples 201..999 after start_time (0.2 s), 47 of them dark (201-205, 300-305, ...).
-    dark = sum(is_dark(m, config) for m in range(201, 1000))
+    dark = sum(config.multiplexing.is_dark(m) for m in range(201, 1000))
     assert dark == 47
     assert with_update + without == 799, "one frame per sample"
     assert (with_update, without) == (799 - dark, dark)
@@ -449,7 +449,7 @@ def test_the_summarys_pose_noise_is_the_colour_cameras_own_per_sample():
 
     config, X_BE, X_BO = colour_config()
     X_OE = np.linalg.inv(X_BO) @ X_BE
-    time_config = dataclasses.replace(config, multiplexing="time")
+    time_config = dataclasses.replace(config, multiplexing=Multiplexing())
     colour, per_cycle = camera_pose_noise(config, X_OE), camera_pose_noise(time_config, X_OE)
     np.testing.assert_array_equal(colour, colour_pose_noise(config, X_OE))
     ratio = colour[:3] / per_cycle[:3]

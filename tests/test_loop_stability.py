@@ -94,18 +94,18 @@ def test_the_per_diode_fit_is_blind_to_the_robots_own_motion():
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
     config = make_camera_config(scenario, cell)
     X_BO = cell.X_BO(0.0)
-    W = config.samples_per_cycle
+    W = config.multiplexing.samples_per_cycle
     # Joints moving linearly by 0.3 deg each over the cycle's 100 samples.
     Q = Q_REF + np.linspace(0.0, 1.0, W)[:, None] * np.radians(0.3) * np.array([1, -1, 1, 1, -1, 1, 1])
     X_BE = end_effector_poses(Q, AMTEC_R7)
     np.testing.assert_allclose(X_BE[37], forward_kinematics(Q[37], AMTEC_R7), atol=1e-12)
     X_OB = np.linalg.inv(X_BO)
     p_OL = np.empty((4, 3))
-    per_slot, first = config.samples_per_slot, config.first_settled_sample
+    per_slot, first = config.multiplexing.samples_per_slot, config.multiplexing.first_settled_sample
     for i, p_E in enumerate(config.p_EL):
         settled = X_BE[i * per_slot + first:(i + 1) * per_slot]
         p_OL[i] = np.mean([(X_OB @ X @ np.r_[p_E, 1.0])[:3] for X in settled], axis=0)
-    p_BL = diode_positions_in_base(Q, config.p_EL, AMTEC_R7, per_slot, first)
+    p_BL = diode_positions_in_base(Q, config.p_EL, AMTEC_R7, config.multiplexing)
     X_BO_fit = object_pose_from_diodes(p_OL, p_BL)
     np.testing.assert_allclose(X_BO_fit, X_BO, atol=1e-9)
     # Three diodes are enough; two are not.

@@ -7,7 +7,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from optiguide.kinematics import AMTEC_R7, forward_kinematics
-from optiguide.cell import diode_lit_index
+from optiguide.camera.multiplexing import scenario_multiplexing
 from optiguide.model_files import model_file_texts
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.ramp import ramp_step
@@ -31,7 +31,7 @@ def test_committed_models_are_generated_from_the_kinematics():
 
 
 def test_plant_end_effector_equals_forward_kinematics(scenario):
-    station = build_station(scenario, slide_start_time=0.0)
+    station = build_station(scenario, slide_start_time=0.0, multiplexing=scenario_multiplexing(scenario))
     plant = station.plant
     context = plant.CreateDefaultContext()
     robot = plant.GetModelInstanceByName("amtec_r7")
@@ -96,15 +96,8 @@ def test_ramp_respects_limits_is_time_optimal_and_lands_on_the_target():
     assert np.abs(np.diff(np.array(velocities)[:, 0])).max() <= 2.0 * dt * (1 + 1e-9)
 
 
-def test_diode_schedule_is_four_slots_of_20_ms_then_a_pause():
-    times = np.arange(0.0, 0.2, 0.001) + 0.0005
-    lit = np.array([diode_lit_index(t) for t in times])
-    expected = np.tile(np.repeat([0, 1, 2, 3, -1], 20), 2)
-    np.testing.assert_array_equal(lit, expected)
-
-
 def _simulate_step_response(scenario, q_target, duration):
-    station = build_station(scenario, slide_start_time=100.0)
+    station = build_station(scenario, slide_start_time=100.0, multiplexing=scenario_multiplexing(scenario))
     diagram = station.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -167,7 +160,7 @@ def test_slide_follows_its_program(scenario):
     from optiguide.scenario import apply_override
 
     short = apply_override(scenario, "slide.dwell=0.8")
-    station = build_station(short, slide_start_time=0.2)
+    station = build_station(short, slide_start_time=0.2, multiplexing=scenario_multiplexing(short))
     diagram = station.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -217,7 +210,8 @@ def test_replay_html_contains_the_scene(scenario, tmp_path):
     from optiguide.cli import make_meshcat
 
     meshcat = make_meshcat()
-    station = build_station(scenario, slide_start_time=0.0, meshcat=meshcat)
+    station = build_station(scenario, slide_start_time=0.0, meshcat=meshcat,
+                            multiplexing=scenario_multiplexing(scenario))
     simulator = Simulator(station.diagram)
     context = simulator.get_mutable_context()
     station.initialize(context, scenario.q_start)
@@ -294,7 +288,7 @@ def test_the_camera_record_poses_read_every_millisecond_are_the_full_evaluations
         return _object_to_end_effector_samples(cell, recent)
 
     monkeypatch.setattr(station_module, "_object_to_end_effector_samples", counting)
-    station = build_station(scenario, slide_start_time=0.0)
+    station = build_station(scenario, slide_start_time=0.0, multiplexing=scenario_multiplexing(scenario))
     diagram = station.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -322,7 +316,7 @@ def test_the_camera_record_latches_the_arm_at_its_own_instant_not_a_step_later(s
     leaves it before that instant's updates; with Drake's sampled output ports the plant's
     step ran first (an unrestricted update) and the record held q(t_k + 1 ms): the camera
     saw the arm one step ahead (station.PLANT_CONFIG)."""
-    station = build_station(scenario, slide_start_time=100.0)
+    station = build_station(scenario, slide_start_time=100.0, multiplexing=scenario_multiplexing(scenario))
     diagram = station.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()

@@ -9,14 +9,13 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
+from optiguide.camera.multiplexing import Multiplexing
 from optiguide.camera.psd import PsdConfig, background_compensation
 from optiguide.camera.stereo_camera import (
     Disturbances,
     StereoCameraConfig,
-    is_settled,
     process_cycle,
     sample,
-    slot_of_sample,
 )
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 from optiguide.kinematics import rotation_vector
@@ -51,7 +50,7 @@ def test_outputs_change_only_at_cycle_ends_and_slots_are_time_stamped():
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
     timing = camera.GetUniquePeriodicDiscreteUpdateAttribute()
     assert (timing.period_sec(), timing.offset_sec()) == (0.1, 0.0005), "once per camera cycle, 0.5 ms after its end"
-    assert config.samples_per_cycle == 100, "the A/D samples every 1 ms"
+    assert config.multiplexing.samples_per_cycle == 100, "the A/D samples every 1 ms"
     history = []
     for k in range(1, 301):
         simulator.AdvanceTo(k * 0.001 + 0.0008)
@@ -170,15 +169,15 @@ def test_cycle_batches_equal_sampling_the_moving_cell_every_millisecond():
     in six, k * 0.1 s and 100 k * 0.001 s differ in their last bit."""
     from optiguide.control_diagram import build_control_diagram
     from optiguide.scenario import load_scenario
-    from optiguide.station import CAMERA_RECORD_SAMPLES, build_station
+    from optiguide.station import build_station
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / "experiment1.yaml")
     camera_config = build_control_diagram(scenario, logging=False).systems["stereo_camera"].config
     builder = DiagramBuilder()
-    station = build_station(scenario, slide_start_time=0.0)
+    station = build_station(scenario, slide_start_time=0.0, multiplexing=camera_config.multiplexing)
     cell = builder.AddNamedSystem("station", station.diagram)
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
-        camera_config, seed=3, record_length=CAMERA_RECORD_SAMPLES))
+        camera_config, seed=3, record_length=camera_config.multiplexing.record_samples))
     probe = builder.AddNamedSystem("probe", _PoseProbe())
     builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
@@ -203,8 +202,8 @@ def test_cycle_batches_equal_sampling_the_moving_cell_every_millisecond():
         noise = np.random.default_rng([3, cycle]).standard_normal((100, 2, 3))
         for m in range(100):
             index = 100 * cycle + m
-            slot, within = slot_of_sample(index, camera_config)
-            if is_settled(within, camera_config):
+            slot, within = camera_config.multiplexing.slot_of_sample(index)
+            if camera_config.multiplexing.is_settled(within):
                 sums[:, slot] += sample(index * 0.001, index, probe.seen[index], camera_config, noise[m])
                 counts[slot] += 1
         signals = camera.GetOutputPort("diode_signals").Eval(camera_context)
@@ -234,17 +233,20 @@ def test_a_run_that_starts_late_counts_only_its_own_cycles(start, counts_after_f
 def test_a_colour_camera_needs_a_dark_interval_longer_than_its_settling():
     """camera.multiplexing colour: the dark interval (all diodes off, every cycle) must
     hold at least one settled sample to measure the background, and fit in the cycle."""
-    from optiguide.camera.stereo_camera import colour_sample, is_dark, measures_background
+    from optiguide.camera.stereo_camera import colour_sample
 
-    config, X_BE, X_BO = reference_camera_config(multiplexing="colour")
-    assert (config.dark_samples, config.first_settled_sample, config.frame_period) == (6, 4, 0.001)
+    config, X_BE, X_BO = reference_camera_config(multiplexing=Multiplexing(mode="colour"))
+    schedule = config.multiplexing
+    assert (schedule.dark_samples, schedule.first_settled_sample, schedule.frame_period) == (6, 4, 0.001)
     for dark in (0.004, 0.0045, 0.1):
         with pytest.raises(ValueError, match="dark_duration"):
-            reference_camera_config(multiplexing="colour", dark_duration=dark)
+            Multiplexing(mode="colour", dark_duration=dark)
     with pytest.raises(ValueError, match="multiplexing"):
-        reference_camera_config(multiplexing="rainbow")
+        Multiplexing(mode="rainbow")
+    with pytest.raises(TypeError, match="Multiplexing"):
+        reference_camera_config(multiplexing="colour")  # the mode alone is not a schedule
     # A dark sample sees the background (and the decaying afterglow) only: a small sum.
     X_OE = np.linalg.inv(X_BO) @ X_BE
-    assert is_dark(204, config) and measures_background(204, config) and not measures_background(203, config)
+    assert schedule.is_dark(204) and schedule.measures_background(204) and not schedule.measures_background(203)
     dark, lit = (colour_sample(m, X_OE, config, np.zeros((2, 4, 3))) for m in (205, 206))
     assert np.all(dark[..., 2] < 0.5) and np.all(lit[..., 2] > 2.5)

@@ -7,14 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
 from optiguide.camera.stereo_camera import (
     NUM_CAMERAS,
-    NUM_DIODES,
-    NUM_SLOTS,
     accumulate_samples,
     background_estimate,
     colour_sample,
-    measures_background,
     process_colour_sample,
     process_cycle,
 )
@@ -28,11 +26,11 @@ def camera_pose_noise(config, X_OE: np.ndarray, cycles: int = NOISE_CYCLES, seed
     """Standard deviation (6) of the camera's per-cycle X_OE about its noise-free value,
     the EE still at X_OE: x, y, z in mm and alpha, beta, gamma in deg (the tracking
     error's units). Zero for a noise-free camera. For the colour camera
-    (``config.colour``) per lit A/D sample instead: :func:`colour_pose_noise`."""
-    if getattr(config, "colour", False):
+    (``config.multiplexing.colour``) per lit A/D sample instead: :func:`colour_pose_noise`."""
+    if config.multiplexing.colour:
         return colour_pose_noise(config, X_OE, samples=cycles, seed=seed)
     X_OE = np.asarray(X_OE, dtype=float)
-    per_cycle = config.samples_per_cycle
+    per_cycle = config.multiplexing.samples_per_cycle
     poses = np.repeat(X_OE[None], per_cycle, axis=0)
 
     def estimate(cycle: int, noise: np.ndarray):
@@ -62,9 +60,10 @@ def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, see
     samples (as the camera forms it), so that the background estimate's share of the
     noise is in it."""
     X_OE = np.asarray(X_OE, dtype=float)
-    per_cycle = config.samples_per_cycle
-    dark = [i for i in range(per_cycle) if measures_background(i, config)]
-    lit = config.dark_samples  # the first lit sample of a cycle
+    schedule = config.multiplexing
+    per_cycle = schedule.samples_per_cycle
+    dark = [i for i in range(per_cycle) if schedule.measures_background(i)]
+    lit = schedule.dark_samples  # the first lit sample of a cycle
 
     def background(cycle: int, rng) -> np.ndarray:
         # The settled dark samples of the cycles up to and including ``cycle`` (the lit

@@ -258,7 +258,8 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     rest = dataclasses.replace(scenario, slide=dataclasses.replace(
         scenario.slide, position_b=scenario.slide.position_c, position_a=scenario.slide.position_c))
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
-    cycle = make_camera_config(scenario, cell).cycle_duration  # TG2's move lasts one camera cycle
+    multiplexing = make_camera_config(scenario, cell).multiplexing
+    cycle = multiplexing.cycle_duration  # TG2's move lasts one camera cycle
     P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
     ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
     start = ik.solve(P_set, scenario.q_start)
@@ -268,7 +269,7 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
 
     def run(step: np.ndarray) -> np.ndarray:
         builder = DiagramBuilder()
-        station = build_station(rest, slide_start_time=1e9)
+        station = build_station(rest, slide_start_time=1e9, multiplexing=multiplexing)
         cell_system = builder.AddSystem(station.diagram)
         target = builder.AddSystem(ConstantVectorSource(step))
         tg2 = builder.AddSystem(TrajectoryGenerator2(cycle, period))
@@ -316,17 +317,17 @@ def response_at(tau: np.ndarray, H: np.ndarray, t: float) -> np.ndarray:
 def cycle_coefficients(tau, H, G, camera_config, cycles: int | None = None) -> np.ndarray:
     """B_m (M, 6, 6) of the seed timing: B_m = H(mT) - sum_i G_i mean_{s in slot i}
     H((m-1)T + t_s), t_s the settled sample instants of diode i's slot."""
-    T = camera_config.cycle_duration
-    dt = camera_config.sample_period
+    schedule = camera_config.multiplexing
+    T = schedule.cycle_duration
+    dt = schedule.sample_period
     if cycles is None:
         cycles = int(math.ceil((tau[-1] + 1e-9) / T))
     B = np.zeros((cycles, 6, 6))
-    W = camera_config.samples_per_slot
-    settled = range(camera_config.first_settled_sample, W)
     for m in range(1, cycles + 1):
         seen = np.zeros((6, 6))
         for i in range(len(G)):
-            mean = np.mean([response_at(tau, H, (m - 1) * T + (i * W + s) * dt) for s in settled], axis=0)
+            mean = np.mean([response_at(tau, H, (m - 1) * T + s * dt) for s in schedule.settled_slot_samples(i)],
+                           axis=0)
             seen += G[i] @ mean
         B[m - 1] = response_at(tau, H, m * T) - seen
     return B
@@ -347,7 +348,8 @@ def loop_model(scenario, response=None) -> LoopModel:
         tau, H = robot_step_response(scenario) if response is None else response
         G = measurement_sensitivities(camera_config, X_BO, cell.X_OE_desired)
         B = cycle_coefficients(tau, H, G, camera_config)
-    return LoopModel(scenario.visual.timing, scenario.visual.estimate_update, B, L, camera_config.cycle_duration)
+    return LoopModel(scenario.visual.timing, scenario.visual.estimate_update, B, L,
+                     camera_config.multiplexing.cycle_duration)
 
 
 def superposed_response(times: np.ndarray, correction: np.ndarray, tau: np.ndarray, H: np.ndarray,

@@ -3,11 +3,12 @@ and what one 100 ms camera cycle makes of its samples. Pure numpy and numba; the
 LeafSystem (:mod:`optiguide.systems.stereo_camera`) evaluates each cycle's samples at
 once and keeps the last cycle's result in its Context.
 
-Timing (seed §3, §6.4; SPEC §5.2): the diodes are lit one after another for 20 ms each,
-then a 20 ms pause: a 100 ms cycle. The A/D samples every 1 ms; a slot's value is the
-mean of its samples after ``settling_time`` (skipping the previous diode's afterglow).
-The EE moves during the cycle, so the four diodes are seen at four different times;
-each slot keeps the mean time stamp of its samples.
+Timing (seed §3, §6.4; SPEC §5.2; :mod:`optiguide.camera.multiplexing` owns it): the
+diodes are lit one after another for 20 ms each, then a 20 ms pause: a 100 ms cycle. The
+A/D samples every 1 ms; a slot's value is the mean of its settled samples (those after
+the settling time, skipping the previous diode's afterglow). The EE moves during the
+cycle, so the four diodes are seen at four different times; each slot keeps the mean
+time stamp of its samples.
 
 Light model (SPEC §5.3; each part switchable, all randomness from the caller's
 generator):
@@ -20,9 +21,9 @@ generator):
 * afterglow: the previous diode, decaying exponentially after it is switched off;
 * Gaussian noise on X, Y, S and A/D quantisation.
 
-The multi-colour camera (``multiplexing="colour"``, issue 14 item 5) is at the end of the
-module: four wavelength channels per chip, all diodes at every sample, a dark interval
-per cycle for the background (COLOUR_CAMERA_NOTES holds its decisions).
+The multi-colour camera (``Multiplexing(mode="colour")``, issue 14 item 5) is at the end
+of the module: four wavelength channels per chip, all diodes at every sample, a dark
+interval per cycle for the background (COLOUR_CAMERA_NOTES holds its decisions).
 """
 
 from __future__ import annotations
@@ -33,17 +34,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT, Multiplexing
 from optiguide.camera.optics import Intrinsics, project_point
 from optiguide.camera.pose_estimation import (_triangulate_into, check_diode_layout, pose_linear, pose_svd,
                                               triangulate)
 from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
 
 NUM_CAMERAS = 2
-NUM_DIODES = 4
-NUM_SLOTS = NUM_DIODES + 1  # four diodes, then the pause
-PAUSE_SLOT = NUM_DIODES
 ESTIMATORS = ("linear", "svd")
-MULTIPLEXINGS = ("time", "colour")
 
 
 @dataclass(frozen=True)
@@ -93,91 +91,28 @@ class StereoCameraConfig:
     disturbances: Disturbances = field(default_factory=Disturbances)
     # Distance at which a diode on the camera axis gives a nominal spot [m].
     nominal_distance: float = 0.12
-    sample_period: float = 0.001
-    slot_duration: float = 0.020
-    # Samples at the start of each slot that are skipped (afterglow) [s].
-    settling_time: float = 0.004
+    # The diode schedule, the A/D's sample period and the settled-sample rule (time or
+    # colour multiplexing): the camera's whole timing, owned there.
+    multiplexing: Multiplexing = field(default_factory=Multiplexing)
     # S_i - S_0 below this makes a diode invalid in that camera [V].
     minimum_signal: float = 0.5
     # "linear" (eq. 6.73, needs all four diodes) or "svd" (needs three).
     estimator: str = "linear"
-    # Diode multiplexing (SPEC §5.2; issue 14 item 5): "time" (the seed's: one diode per
-    # slot, then the pause; a pose per cycle) or "colour" (four wavelengths on
-    # wavelength-separating PSDs: every diode at every A/D sample, a pose per sample;
-    # see COLOUR_CAMERA_NOTES).
-    multiplexing: str = "time"
-    # Colour only: all four diodes are switched off for ``dark_duration`` at the start of
-    # every cycle; its samples after ``settling_time`` (the diodes' afterglow) measure the
-    # background, and the background of a lit sample is the mean of the last
-    # ``background_samples`` such dark samples.
-    dark_duration: float = 0.006
+    # Colour only: the background of a lit sample is the mean of the last
+    # ``background_samples`` settled dark samples (Multiplexing.measures_background).
     background_samples: int = 16
 
     def __post_init__(self):
+        if not isinstance(self.multiplexing, Multiplexing):
+            raise TypeError(f"multiplexing must be an optiguide.camera.multiplexing.Multiplexing "
+                            f"(e.g. Multiplexing(mode='colour')), got {self.multiplexing!r}")
         object.__setattr__(self, "p_EL", check_diode_layout(self.p_EL))
         object.__setattr__(self, "packed", _packed(self))
-        # Derived counts, computed once (the camera's update asks for them every cycle).
-        object.__setattr__(self, "samples_per_slot", int(round(self.slot_duration / self.sample_period)))
-        object.__setattr__(self, "samples_per_cycle", NUM_SLOTS * self.samples_per_slot)
-        # The first settled sample within a slot: the first after settling_time (the rule of
-        # is_settled and of the compiled sample kernel).
-        object.__setattr__(self, "first_settled_sample", next(
-            (w for w in range(self.samples_per_slot)
-             if w * self.sample_period >= self.settling_time - 1e-12), self.samples_per_slot))
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
-        samples = self.slot_duration / self.sample_period
-        if abs(samples - round(samples)) > 1e-9 or samples < 1:
-            raise ValueError("slot_duration must be a whole number of sample periods")
-        if not 0.0 <= self.settling_time < self.slot_duration:
-            raise ValueError(
-                f"settling_time must lie in [0, slot_duration), got {self.settling_time}"
-            )
-        if self.multiplexing not in MULTIPLEXINGS:
-            raise ValueError(f"multiplexing must be one of {MULTIPLEXINGS}, got {self.multiplexing!r}")
-        dark = self.dark_duration / self.sample_period
-        object.__setattr__(self, "dark_samples", int(round(dark)))
-        if self.multiplexing == "colour":
-            if abs(dark - round(dark)) > 1e-9 or not self.first_settled_sample < self.dark_samples < \
-                    self.samples_per_cycle:
-                raise ValueError(
-                    f"dark_duration must be a whole number of sample periods, longer than the settling "
-                    f"time ({self.settling_time} s) and shorter than the cycle, got {self.dark_duration}")
-            if int(self.background_samples) != self.background_samples or self.background_samples < 1:
-                raise ValueError(f"background_samples must be a whole number >= 1, got {self.background_samples}")
-
-    @property
-    def cycle_duration(self) -> float:
-        """The camera cycle: the diode slots and the pause (time multiplexing), or the
-        interval between two dark intervals (colour) [s]."""
-        return NUM_SLOTS * self.slot_duration
-
-    @property
-    def colour(self) -> bool:
-        return self.multiplexing == "colour"
-
-    @property
-    def frame_period(self) -> float:
-        """How often the camera delivers a pose (its LeafSystem's period) [s]: one cycle
-        (time multiplexing) or one A/D sample (colour)."""
-        return self.sample_period if self.colour else self.cycle_duration
-
-    def frame_end_sample(self, frame: int) -> int:
-        """The index of the newest A/D sample the joint record holds when frame ``frame``
-        (a cycle, or in colour a sample) is read: the next cycle's first sample, or in
-        colour the frame's own sample."""
-        return int(frame) if self.colour else (int(frame) + 1) * self.samples_per_cycle
-
-
-
-def slot_of_sample(sample_index: int, config: StereoCameraConfig) -> tuple[int, int]:
-    """(slot 0..4, sample index within the slot) of A/D sample ``sample_index``."""
-    within_cycle = sample_index % config.samples_per_cycle
-    return within_cycle // config.samples_per_slot, within_cycle % config.samples_per_slot
-
-
-def is_settled(within_slot: int, config: StereoCameraConfig) -> bool:
-    return within_slot >= config.first_settled_sample
+        if self.multiplexing.colour and (int(self.background_samples) != self.background_samples
+                                         or self.background_samples < 1):
+            raise ValueError(f"background_samples must be a whole number >= 1, got {self.background_samples}")
 
 
 def _packed(config: "StereoCameraConfig"):
@@ -191,7 +126,7 @@ def _packed(config: "StereoCameraConfig"):
     parameters = np.array([
         d.noise_xy, d.noise_sum, d.background_power_drift, *d.background_centroid_drift,
         d.reflection_power, d.afterglow_power, d.afterglow_time_constant,
-        config.nominal_distance, config.sample_period, config.psd.active_length,
+        config.nominal_distance, config.multiplexing.sample_period, config.psd.active_length,
         config.psd.sum_gain, float(config.psd.adc_bits), FULL_SCALE_VOLTS,
     ])
     return X_OK, intrinsics, np.ascontiguousarray(config.p_EL), background, parameters
@@ -202,7 +137,7 @@ def sample(t: float, sample_index: int, X_OE: np.ndarray, config: "StereoCameraC
     """The A/D values (X, Y, S) [V] of both cameras at sample ``sample_index`` (time t),
     with the EE at X_OE (the true pose of E in O at that instant); ``noise`` (2, 3) are
     standard-normal draws. Returns (2, 3)."""
-    slot, within = slot_of_sample(sample_index, config)
+    slot, within = config.multiplexing.slot_of_sample(sample_index)
     out = np.empty((NUM_CAMERAS, 3))
     _sample_into(float(t), slot, within, np.ascontiguousarray(X_OE, dtype=float),
                  *config.packed, np.ascontiguousarray(noise, dtype=float), out)
@@ -222,8 +157,8 @@ def accumulate_samples(first_index: int, X_OE: np.ndarray, noise: np.ndarray,
     if X_OE.shape != (n, 4, 4) or noise.shape != (n, NUM_CAMERAS, 3):
         raise ValueError(f"X_OE must be (n, 4, 4) and noise (n, 2, 3), got {X_OE.shape}, {noise.shape}")
     _accumulate_into(int(first_index), np.ascontiguousarray(X_OE, dtype=float),
-                     np.ascontiguousarray(noise, dtype=float), config.samples_per_slot,
-                     config.first_settled_sample, *config.packed, sums, counts, time_sums)
+                     np.ascontiguousarray(noise, dtype=float), config.multiplexing.samples_per_slot,
+                     config.multiplexing.first_settled_sample, *config.packed, sums, counts, time_sums)
 
 
 @njit(cache=True, nogil=True)
@@ -463,24 +398,13 @@ def colour_sample(sample_index: int, X_OE: np.ndarray, config: "StereoCameraConf
     ``sample_index`` with the EE at X_OE (its true pose in O at that instant);
     ``noise`` (2, 4, 3) standard-normal draws. Returns (2, 4, 3): camera, channel (=
     diode), value. A sample in the cycle's first ``dark_samples`` has the diodes off."""
+    schedule = config.multiplexing
     out = np.empty((NUM_CAMERAS, NUM_DIODES, 3))
-    within = int(sample_index) % config.samples_per_cycle
-    _colour_sample_into(int(sample_index) * config.sample_period, within, config.dark_samples,
+    within = int(sample_index) % schedule.samples_per_cycle
+    _colour_sample_into(int(sample_index) * schedule.sample_period, within, schedule.dark_samples,
                         np.ascontiguousarray(X_OE, dtype=float), *config.packed,
                         np.ascontiguousarray(noise, dtype=float), out)
     return out
-
-
-def is_dark(sample_index: int, config: "StereoCameraConfig") -> bool:
-    """Colour: the diodes are off at this sample (the cycle's dark interval)."""
-    return int(sample_index) % config.samples_per_cycle < config.dark_samples
-
-
-def measures_background(sample_index: int, config: "StereoCameraConfig") -> bool:
-    """Colour: a settled dark sample (the diodes' afterglow has decayed): it measures the
-    background of every channel."""
-    within = int(sample_index) % config.samples_per_cycle
-    return config.first_settled_sample <= within < config.dark_samples
 
 
 def background_estimate(dark_values) -> np.ndarray:
@@ -634,8 +558,9 @@ def predicted_sample_covariances(config: "StereoCameraConfig", X_OE: np.ndarray,
     :func:`process_colour_sample` itself, about the noise-free values.)"""
     K = config.background_samples if background_samples is None else int(background_samples)
     zero = np.zeros((NUM_CAMERAS, NUM_DIODES, 3))
-    lit_index = config.samples_per_cycle + config.dark_samples  # a lit sample
-    dark_index = config.samples_per_cycle + config.dark_samples - 1  # a settled dark sample
+    schedule = config.multiplexing
+    lit_index = schedule.samples_per_cycle + schedule.dark_samples  # a lit sample
+    dark_index = schedule.samples_per_cycle + schedule.dark_samples - 1  # a settled dark sample
     lit = colour_sample(lit_index, X_OE, config, zero)
     dark = colour_sample(dark_index, X_OE, config, zero)
     reference = process_colour_sample(lit, dark, config, with_pose=False)

@@ -269,7 +269,7 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     total_cycles = sum(run[2].cycles_run for run in runs) + loop_cycles.cycles_run
     summary = _summary(config, runs, aimed, held, noise, seed, repeats, intrinsic_design,
                        extrinsic_design, check_cycles, check_cycles_run, wall_time, total_cycles,
-                       plans, loop_config.settling_time)
+                       plans, loop_config.multiplexing.settling_time)
     text = render_calibration_report(summary)
     (out_dir / "calibration.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     (out_dir / "report.md").write_text(text)
@@ -418,7 +418,7 @@ def _summary(config, runs, aimed, held, noise, seed, repeats, intrinsic_design,
         "wall_time_s": wall_time, "camera_cycles": total_cycles,
         "camera_cycles_3d_check": check_cycles_run,
         "run_times_s": [run[3] for run in runs],
-        "settling_time_s": {"calibration": config.settling_time, "loop": loop_settling_time},
+        "settling_time_s": {"calibration": config.multiplexing.settling_time, "loop": loop_settling_time},
         "design": {
             "intrinsic": _design_dict(intrinsic_design),
             "extrinsic": _design_dict(extrinsic_design),

@@ -55,10 +55,10 @@ def run_stationary(duration: float, config: StereoCameraConfig, X_BE: np.ndarray
     camera_context = camera.GetMyContextFromRoot(context)
     P_e = pose_vector(X_BE)
     times, errors, valid = [], [], []
-    cycle = config.cycle_duration
+    cycle = config.multiplexing.cycle_duration
     wall_start = time.perf_counter()
     for n in range(1, int(round(duration / cycle)) + 1):
-        simulator.AdvanceTo(n * cycle + camera.evaluation_delay + 0.1 * config.sample_period)
+        simulator.AdvanceTo(n * cycle + camera.evaluation_delay + 0.1 * config.multiplexing.sample_period)
         X_OE = camera.GetOutputPort("object_to_end_effector").Eval(camera_context).GetAsMatrix4()
         # Loop open, object still: X_BO,est is the true X_BO, so P_e* = X_BO X_OE (eq. 6.74).
         difference = visual_pose_error(P_e, X_BO, X_OE)

@@ -145,7 +145,8 @@ def _run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=No
     # What excites the loop at rest: the camera's own per-cycle pose noise at the set pose.
     camera_config = control.systems["stereo_camera"].config
     # (Colour camera: per A/D sample, the pose it gives every millisecond.)
-    noise_key = "camera_pose_noise_per_sample" if camera_config.colour else "camera_pose_noise_per_cycle"
+    noise_key = ("camera_pose_noise_per_sample" if camera_config.multiplexing.colour
+                 else "camera_pose_noise_per_cycle")
     summary[noise_key] = dict(zip(
         ("x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"),
         camera_pose_noise(camera_config, control.station.cell.X_OE_desired).round(4).tolist()))
@@ -345,7 +346,7 @@ def _stability(signals, control) -> dict:
     noise_free = not _camera_is_noisy(control)
     try:
         verdict = judge_stability(times, signals["error"], control.enable_time, velocity,
-                                  cycle_period=camera.cycle_duration, noise_free=noise_free)
+                                  cycle_period=camera.multiplexing.cycle_duration, noise_free=noise_free)
     except ValueError as error:  # too short a run to judge
         return {"stable": False, "verdict": "not judged", "reason": f"not judged: {error}"}
     return verdict.to_dict()

@@ -200,6 +200,7 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
+    from optiguide.camera.multiplexing import scenario_multiplexing
     from optiguide.cli import make_meshcat
     from optiguide.kinematics import pose_from_vector
     from optiguide.station import build_station, save_replay
@@ -207,7 +208,8 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     meshcat = make_meshcat(host)
     if progress:
         print(f"Meshcat (live while the simulated cell runs): {meshcat.web_url()}")
-    station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat)
+    station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat,
+                            multiplexing=scenario_multiplexing(scenario))
     builder = DiagramBuilder()
     cell = builder.AddNamedSystem("station", station.diagram)
     period = scenario.controller.period

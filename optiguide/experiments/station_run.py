@@ -16,6 +16,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from optiguide.camera.multiplexing import scenario_multiplexing
 from optiguide.kinematics import forward_kinematics
 from optiguide.scenario import Scenario
 from optiguide.station import Station, build_station
@@ -35,7 +36,8 @@ class StationRun:
 def rest_simulator(scenario: Scenario, slide_start_time: float = 0.5, meshcat: Meshcat | None = None):
     """The station with the robot commanded to hold ``scenario.q_start``, the slide on its
     program from ``slide_start_time``: (simulator, initialised; station)."""
-    station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat)
+    station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat,
+                            multiplexing=scenario_multiplexing(scenario))
     simulator = Simulator(station.diagram)
     context = simulator.get_mutable_context()
     station.initialize(context, scenario.q_start)
@@ -99,7 +101,8 @@ def replay_simulator(scenario: Scenario, logged_times, position_commanded, slide
     if commands.shape != (len(times), 7) or len(times) == 0 or np.any(np.diff(times) <= 0.0):
         raise ValueError("replay_simulator needs increasing times (n) and commands (n, 7)")
     builder = DiagramBuilder()
-    station = build_station(scenario, slide_start_time=slide_start_time, camera_record=camera_record)
+    station = build_station(scenario, slide_start_time=slide_start_time, camera_record=camera_record,
+                            multiplexing=scenario_multiplexing(scenario))
     cell = builder.AddNamedSystem("station", station.diagram)
     robot_tick = station.powercube.GetUniquePeriodicDiscreteUpdateAttribute().period_sec()
     breaks = np.concatenate([[0.0], times - control_period + 0.5 * robot_tick])

@@ -31,7 +31,7 @@ from optiguide import _kernels
 from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
                                   update_simultaneous_packed)
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import (DHParameters, end_effector_pose_vector, pose_difference, pose_from_vector,
+from optiguide.kinematics import (NUM_JOINTS, DHParameters, end_effector_pose_vector, pose_difference, pose_from_vector,
                                   pose_vector)
 from optiguide.trajectory import OnlineLimits, PoseSegment, online_step
 
@@ -347,16 +347,16 @@ class TimeConsistentObjectPose(LeafSystem):
     def __init__(self, params: DHParameters, camera_config, offset: float):
         super().__init__()
         self._params = params
-        self._camera = camera_config  # StereoCameraConfig: diodes, slot timing, settling
-        record = camera_config.samples_per_cycle + 1
+        self._camera = camera_config  # StereoCameraConfig: the diodes and (multiplexing) their timing
         self._points = self.DeclareVectorInputPort("diode_points", 12)
         self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
-        self._record = self.DeclareVectorInputPort("position_measured_record", record * 7)
+        self._record = self.DeclareVectorInputPort("position_measured_record",
+                                                   camera_config.multiplexing.record_samples * NUM_JOINTS)
         self._pose = self.DeclareVectorInputPort("pose", 6)
         # X_BO,meas: rotation row-major (9), translation (3); valid flag; the cycle fitted.
         initial = np.r_[np.eye(3).ravel(), np.zeros(3), 0.0, -1.0]
         self._state = self.DeclareDiscreteState(initial)
-        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.cycle_duration, offset, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.cycle_duration, offset, self._update)
         state = {self.discrete_state_ticket(self._state)}
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_OE,
@@ -370,13 +370,13 @@ class TimeConsistentObjectPose(LeafSystem):
         # The record's newest sample must be this cycle's end instant, else the camera's
         # result is not the cycle that just ended (none yet, or a skipped one).
         camera = self._camera
-        newest = int(np.floor(context.get_time() / camera.sample_period + 1e-9))
-        if cycle < 0 or newest != (cycle + 1) * camera.samples_per_cycle:
+        schedule = camera.multiplexing
+        newest = int(np.floor(context.get_time() / schedule.sample_period + 1e-9))
+        if cycle < 0 or newest != (cycle + 1) * schedule.samples_per_cycle:
             state[12] = 0.0
             return
-        Q = self._record.Eval(context).reshape(-1, 7)[:-1]
-        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
-                                       camera.first_settled_sample)
+        Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[:-1]
+        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
         X_BO = object_pose_from_diodes(self._points.Eval(context).reshape(4, 3), p_BL)
         if X_BO is None:
             state[12] = 0.0
@@ -439,7 +439,7 @@ class ObjectMotionEstimator(LeafSystem):
     that end before ``start_time`` (TG1's arrival at the set pose) are not used: the
     estimate is held at ``X_BO_initial``, at rest.
 
-    With the colour camera (``camera_config.multiplexing == "colour"``) a frame is one
+    With the colour camera (``camera_config.multiplexing.colour``) a frame is one
     A/D sample: the estimator runs every sample period (1 ms, as the camera), at the
     same offset after the camera's evaluation and before the record's next latch; the
     four diodes of the sample, all seen at its instant, are one update at that instant
@@ -465,11 +465,11 @@ class ObjectMotionEstimator(LeafSystem):
         self._camera = camera_config
         self._filter = filter_config
         self._covariances = np.asarray(covariances_O, dtype=float)
-        record = camera_config.samples_per_cycle + 1
         self._points = self.DeclareVectorInputPort("diode_points", 12)
         self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
         self._slot_times = self.DeclareVectorInputPort("slot_times", 5)
-        self._record = self.DeclareVectorInputPort("position_measured_record", record * 7)
+        self._record = self.DeclareVectorInputPort("position_measured_record",
+                                                   camera_config.multiplexing.record_samples * NUM_JOINTS)
         initial = ObjectMotionState.initial(X_BO_initial, 0.0, filter_config)
         # The held initial estimate, packed (its time set when it is stored).
         self._initial_packed = initial.pack()
@@ -482,7 +482,7 @@ class ObjectMotionEstimator(LeafSystem):
         self._diode_counts = self.DeclareDiscreteState(3)
         self._gated_cycles = self.DeclareDiscreteState(1)  # cycles in a row fully gated out
         self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
-        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.frame_period, offset, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.frame_period, offset, self._update)
         state = {self.discrete_state_ticket(self._state)}
         self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion,
                                      prerequisites_of_calc=state)
@@ -492,13 +492,14 @@ class ObjectMotionEstimator(LeafSystem):
 
     def _update(self, context, discrete_state):
         camera = self._camera
+        schedule = camera.multiplexing
         cycle = int(round(self._cycle.Eval(context)[0]))
-        newest = int(np.floor(context.get_time() / camera.sample_period + 1e-9))
+        newest = int(np.floor(context.get_time() / schedule.sample_period + 1e-9))
         last_cycle = discrete_state.get_mutable_value(self._last_cycle)
-        if cycle < 0 or newest != camera.frame_end_sample(cycle):
+        if cycle < 0 or newest != schedule.frame_end_sample(cycle):
             last_cycle[6] = 0.0
             return  # not the frame that just ended (none yet, or a partial first one)
-        frame_time = newest * camera.sample_period if camera.colour else (cycle + 1) * camera.cycle_duration
+        frame_time = newest * schedule.sample_period if schedule.colour else (cycle + 1) * schedule.cycle_duration
         if frame_time <= self._start_time + 1e-9:
             # Before the EE has reached the set pose: the estimate stays the initial one
             # (its time moved to the cycle's end), no diode is used. Far from the set
@@ -512,12 +513,11 @@ class ObjectMotionEstimator(LeafSystem):
             state[0] = frame_time
             last_cycle[6] = 0.0
             return
-        if camera.colour:
+        if schedule.colour:
             self._update_colour(context, discrete_state, last_cycle)
             return
-        Q = self._record.Eval(context).reshape(-1, 7)[:-1]
-        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, camera.samples_per_slot,
-                                       camera.first_settled_sample)
+        Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[:-1]
+        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
         p_OL = self._points.Eval(context).reshape(4, 3)
         times = self._slot_times.Eval(context)[:4]
         estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))

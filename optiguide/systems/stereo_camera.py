@@ -7,17 +7,14 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
 from optiguide.camera.stereo_camera import (
     NUM_CAMERAS,
-    NUM_DIODES,
-    NUM_SLOTS,
     StereoCameraConfig,
     accumulate_samples,
     background_estimate,
     colour_points_into,
     colour_sample,
-    is_dark,
-    measures_background,
     pose_from_points,
     process_cycle,
     seen_enough,
@@ -57,9 +54,9 @@ def pose_samples_from_vector(vector: np.ndarray) -> np.ndarray:
 
 
 def shortest_record(config: StereoCameraConfig) -> int:
-    """The fewest samples the camera's record can hold: a cycle and one more (time
-    multiplexing), or the one sample it reads (colour)."""
-    return 1 if config.colour else config.samples_per_cycle + 1
+    """The fewest samples the camera's record can hold: the station's record, a cycle
+    and one more (time multiplexing), or the one sample it reads (colour)."""
+    return 1 if config.multiplexing.colour else config.multiplexing.record_samples
 
 
 def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig, record_length: int | None = None
@@ -73,7 +70,7 @@ def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig, record_leng
 class StereoCameraSystem(LeafSystem):
     """Two PSD cameras on the object watching the four diodes on the EE.
 
-    The A/D samples both cameras every ``sample_period`` (1 ms) with the EE where it is
+    The A/D samples both cameras every ``multiplexing.sample_period`` (1 ms) with the EE where it is
     at that instant. A sample depends on nothing but the pose at its instant, so the
     samples of one camera cycle (4 diode slots + the pause, 100 ms) are evaluated
     together when the cycle ends, from the cell's 1 ms record of the true pose (the
@@ -107,7 +104,7 @@ class StereoCameraSystem(LeafSystem):
            c * W .. c * W + W - 1), -1 before the first
     Output cycle_counts (2): cycles finished, invalid cycles
 
-    Colour multiplexing (``config.multiplexing == "colour"``, see
+    Colour multiplexing (``config.multiplexing.colour``, see
     :data:`~optiguide.camera.stereo_camera.COLOUR_CAMERA_NOTES`): a frame is one A/D
     sample. The update runs every sample period (1 ms), ``evaluation_delay`` after the
     sample's instant, and reads the record's newest pose (that sample's); a settled dark
@@ -147,7 +144,8 @@ class StereoCameraSystem(LeafSystem):
         # The outputs depend on the last cycle's result only (not on time or the input):
         # told so, Drake does not invalidate them at every step.
         result = {self.discrete_state_ticket(self._result)}
-        if config.colour:
+        schedule = config.multiplexing
+        if schedule.colour:
             # The background estimate: the last K dark samples' values (K x 2 x 4 x 3),
             # their times (K), the estimate from them (2 x 4 x 3, background_estimate; then
             # their mean time), the estimate's mean over the channels per camera (2 x 3:
@@ -165,10 +163,11 @@ class StereoCameraSystem(LeafSystem):
             self._corrected = np.empty((NUM_CAMERAS, NUM_DIODES, 2))
             self._diode_valid = np.empty((NUM_CAMERAS, NUM_DIODES), dtype=np.bool_)
             self._p_OL = np.empty((NUM_DIODES, 3))
-            self.DeclarePeriodicDiscreteUpdateEvent(config.frame_period, self.evaluation_delay, self._update_colour)
+            self.DeclarePeriodicDiscreteUpdateEvent(schedule.frame_period, self.evaluation_delay,
+                                                   self._update_colour)
             pose_prerequisites = {self.discrete_state_ticket(self._valid_points)}
         else:
-            self.DeclarePeriodicDiscreteUpdateEvent(config.cycle_duration, self.evaluation_delay, self._update)
+            self.DeclarePeriodicDiscreteUpdateEvent(schedule.cycle_duration, self.evaluation_delay, self._update)
             pose_prerequisites = result
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()),
@@ -188,22 +187,22 @@ class StereoCameraSystem(LeafSystem):
     @property
     def evaluation_delay(self) -> float:
         """How long after a cycle's end its result appears [s]: half a sample period."""
-        return 0.5 * self._config.sample_period
+        return 0.5 * self._config.multiplexing.sample_period
 
     def _noise(self, cycle: int) -> np.ndarray:
         """Standard-normal draws (samples per cycle, 2, 3) for one cycle's samples, from a
         generator keyed by (seed, cycle)."""
         generator = np.random.default_rng([self._seed, cycle])
-        return generator.standard_normal((self._config.samples_per_cycle, NUM_CAMERAS, 3))
+        return generator.standard_normal((self._config.multiplexing.samples_per_cycle, NUM_CAMERAS, 3))
 
     def _start(self, context, discrete_state):
-        first = int(np.ceil(context.get_time() / self._config.sample_period - 1e-9))
+        first = int(np.ceil(context.get_time() / self._config.multiplexing.sample_period - 1e-9))
         discrete_state.get_mutable_value(self._first_sample)[0] = first
 
     def _update(self, context, discrete_state):
         config = self._config
-        per_cycle = config.samples_per_cycle
-        cycle_end = int(round((context.get_time() - self.evaluation_delay) / config.cycle_duration))
+        per_cycle = config.multiplexing.samples_per_cycle
+        cycle_end = int(round((context.get_time() - self.evaluation_delay) / config.multiplexing.cycle_duration))
         if cycle_end <= 0:
             return  # no cycle has ended yet
         cycle = cycle_end - 1
@@ -243,17 +242,19 @@ class StereoCameraSystem(LeafSystem):
         """Standard-normal draws (2, 4, 3) of one colour sample: the cycle's draws from a
         generator keyed by (seed, cycle), as the time-multiplexed camera's (a pure
         function of the key; the last cycle's are memoised)."""
-        cycle, within = divmod(int(sample_index), self._config.samples_per_cycle)
+        per_cycle = self._config.multiplexing.samples_per_cycle
+        cycle, within = divmod(int(sample_index), per_cycle)
         memo_cycle, draws = self._noise_memo
         if memo_cycle != cycle:
             generator = np.random.default_rng([self._seed, cycle])
-            draws = generator.standard_normal((self._config.samples_per_cycle, NUM_CAMERAS, NUM_DIODES, 3))
+            draws = generator.standard_normal((per_cycle, NUM_CAMERAS, NUM_DIODES, 3))
             self._noise_memo = (cycle, draws)
         return draws[within]
 
     def _update_colour(self, context, discrete_state):
         config = self._config
-        m = int(round((context.get_time() - self.evaluation_delay) / config.sample_period))
+        schedule = config.multiplexing
+        m = int(round((context.get_time() - self.evaluation_delay) / schedule.sample_period))
         if m < int(discrete_state.get_value(self._first_sample)[0]):
             return  # not a sample of this run
         # The newest pose (pose_samples_from_vector of the record's last 12 entries).
@@ -267,9 +268,9 @@ class StereoCameraSystem(LeafSystem):
         count, slot = int(ring[-2]), int(ring[-1])
         times_at, means_at = K * _CHANNEL_VALUES, K * (_CHANNEL_VALUES + 1)
         channel_mean_at = means_at + _CHANNEL_VALUES + 1
-        if measures_background(m, config):
+        if schedule.measures_background(m):
             ring[slot * _CHANNEL_VALUES:(slot + 1) * _CHANNEL_VALUES] = values.ravel()
-            ring[times_at + slot] = m * config.sample_period
+            ring[times_at + slot] = m * schedule.sample_period
             count, slot = min(count + 1, K), (slot + 1) % K
             ring[-2:] = (count, slot)
             held = ring[:times_at].reshape(K, NUM_CAMERAS, NUM_DIODES, 3)[:count]
@@ -282,10 +283,10 @@ class StereoCameraSystem(LeafSystem):
             background_time = ring[means_at + _CHANNEL_VALUES]
         else:
             background, background_time = None, np.nan
-        # process_colour_sample(values, background, config, dark=is_dark(m, config),
+        # process_colour_sample(values, background, config, dark=schedule.is_dark(m),
         # with_pose=False), into the scratch arrays.
         corrected, p_OL = self._corrected, self._p_OL
-        if is_dark(m, config) or background is None:
+        if schedule.is_dark(m) or background is None:
             valid = False
             corrected.fill(np.nan)
             p_OL.fill(np.nan)
@@ -295,7 +296,7 @@ class StereoCameraSystem(LeafSystem):
         result = discrete_state.get_mutable_value(self._result)
         cycles, invalid = result[-2], result[-1]
         result[12] = 1.0 if valid else 0.0
-        result[13:13 + NUM_DIODES] = m * config.sample_period
+        result[13:13 + NUM_DIODES] = m * schedule.sample_period
         result[13 + NUM_DIODES] = background_time
         signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
         # Per camera: the four channels' (X, Y, S), then the background's averaged over
@@ -315,7 +316,7 @@ class StereoCameraSystem(LeafSystem):
         return context.get_discrete_state(self._result).get_value()
 
     def _calc_pose(self, context, output):
-        if self._config.colour:
+        if self._config.multiplexing.colour:
             points = context.get_discrete_state(self._valid_points).get_value().reshape(NUM_DIODES, 3)
             X = pose_from_points(points, self._config) if np.isfinite(points).any() else None
             output.set_value(RigidTransform() if X is None else RigidTransform(X))

@@ -50,11 +50,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from optiguide.camera.calibration.noise import adc_floor, chip_covariance_per_cycle
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT
 from optiguide.camera.stereo_camera import (
     NUM_CAMERAS,
-    NUM_DIODES,
-    NUM_SLOTS,
-    PAUSE_SLOT,
     StereoCameraConfig,
     accumulate_samples,
     process_cycle,
@@ -86,7 +84,8 @@ CALIBRATION_SETTLING_TIME = 0.010
 def calibration_camera(config: StereoCameraConfig,
                        settling_time: float = CALIBRATION_SETTLING_TIME) -> StereoCameraConfig:
     """The camera as the calibration reads it: the same light, a longer settling time."""
-    return dataclasses.replace(config, settling_time=settling_time)
+    return dataclasses.replace(config, multiplexing=dataclasses.replace(config.multiplexing,
+                                                                        settling_time=settling_time))
 
 
 # --- Measurements through the camera model --------------------------------------------
@@ -112,7 +111,7 @@ class CameraCycles:
     def cycle(self, X_OE: np.ndarray):
         """One 100 ms cycle with the EE at X_OE: the CycleResult of process_cycle."""
         config = self.config
-        per_cycle = config.samples_per_cycle
+        per_cycle = config.multiplexing.samples_per_cycle
         noise = self.rng.standard_normal((per_cycle, NUM_CAMERAS, 3))
         sums, counts = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS)
         accumulate_samples(self.cycles_run * per_cycle, np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, 0),

@@ -26,7 +26,8 @@ import dataclasses
 import numpy as np
 
 from optiguide.camera.psd import FULL_SCALE_VOLTS
-from optiguide.camera.stereo_camera import NUM_DIODES, PAUSE_SLOT, StereoCameraConfig
+from optiguide.camera.multiplexing import NUM_DIODES, PAUSE_SLOT
+from optiguide.camera.stereo_camera import StereoCameraConfig
 
 
 def noise_free(config: StereoCameraConfig) -> StereoCameraConfig:
@@ -47,7 +48,7 @@ def adc_floor(config: StereoCameraConfig) -> float:
 
 
 def settled_samples(config: StereoCameraConfig) -> int:
-    return config.samples_per_slot - config.first_settled_sample
+    return config.multiplexing.settled_samples_per_slot
 
 
 def _compensation(slot_means: np.ndarray, config: StereoCameraConfig):
