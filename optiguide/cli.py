@@ -222,6 +222,7 @@ def _check_grid(scenario, gains, positions, angles) -> None:
 def _hil(arguments) -> int:
     from optiguide.experiments.hil_run import print_report, run_hil
     from optiguide.powercube.emulator import Fault
+    from optiguide.robot_blocks import PowerCubeCan
     from optiguide.scenario import load_scenario
 
     overrides = list(arguments.set)
@@ -233,7 +234,7 @@ def _hil(arguments) -> int:
         overrides.append(f"robot.can.bit_rate={arguments.bitrate}")
     if arguments.strict:
         overrides.append("robot.can.strict_deadlines=true")
-    scenario = load_scenario(arguments.scenario, overrides)
+    scenario = load_scenario(arguments.scenario, overrides, robot_block=PowerCubeCan)
     faults = [Fault.parse(text) for text in arguments.fault]
     report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
                      log_frames=arguments.log_frames, progress=not arguments.quiet,
@@ -246,6 +247,7 @@ def _hil(arguments) -> int:
 
 def _console(arguments) -> int:
     from optiguide.experiments.console_run import check_operator_host, run_console
+    from optiguide.robot_blocks import PowerCubeCan
     from optiguide.scenario import load_scenario
 
     # Before the scenario, any bus or Meshcat; run_console prints the warning.
@@ -253,8 +255,12 @@ def _console(arguments) -> int:
                         warn=lambda message: None)
     overrides = list(arguments.set)
     if arguments.channel is not None:
+        if arguments.interface is None:
+            raise _UsageError("console --channel goes with --interface (the modules over CAN)")
         overrides.append(f"robot.can.channel={arguments.channel}")
-    scenario = load_scenario(arguments.scenario, overrides)
+    # With --interface the console runs on the modules: the robot block is the CAN one.
+    robot_block = PowerCubeCan if arguments.interface is not None else None
+    scenario = load_scenario(arguments.scenario, overrides, robot_block=robot_block)
     return run_console(scenario, Path(arguments.out), duration=arguments.duration,
                        realtime_rate=arguments.realtime_rate, interface=arguments.interface,
                        host=arguments.host, allow_remote_operator=arguments.allow_remote_operator)

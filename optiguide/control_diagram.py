@@ -29,7 +29,8 @@ from optiguide.cell import reference_cell
 from optiguide.control_law import update_object_estimate
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_from_vector, pose_vector
 from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
-from optiguide.station import Station, build_can_station, build_station
+from optiguide.robot_blocks import RobotBlockError
+from optiguide.station import Station, build_station
 from optiguide.systems.control import (
     CorrectionAccumulator,
     Deadband,
@@ -336,10 +337,11 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
 def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                           publish_period: float = 0.01, robot_driver=None,
                           console: bool = False, logging: bool = True) -> ControlDiagram:
-    """Wires the blocks of Fig. 2.3 around the robot block ``scenario.robot.block`` names:
-    the simulated cell, or (``powercube_can``) the PowerCube modules through
-    ``robot_driver``, a :class:`~optiguide.powercube.robot_driver.RobotDriver` on an
-    open bus (``optiguide hil`` makes one). Nothing else in the wiring differs.
+    """Wires the blocks of Fig. 2.3 around the robot block ``scenario.robot`` names (by
+    its type, :mod:`optiguide.robot_blocks`): the simulated cell, or (``PowerCubeCan``)
+    the PowerCube modules through ``robot_driver``, a
+    :class:`~optiguide.powercube.robot_driver.RobotDriver` on an open bus (``optiguide
+    hil`` makes one). Nothing else in the wiring differs.
 
     ``console`` (needs ``meshcat`` and the simulated cell) puts the operator's supervisor
     between the IK and the robot (modes Hand, Online, IKP, OKP, VB; Halt, Reset, Init;
@@ -377,17 +379,13 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     camera_config = make_camera_config(scenario, cell_geometry)
     multiplexing = camera_config.multiplexing
     builder = DiagramBuilder()
-    if scenario.robot.block == "powercube_can":
-        if robot_driver is None:
-            raise ScenarioError("robot.block 'powercube_can' needs a PowerCube driver on an open bus "
-                                "(run it with optiguide hil)")
-        if meshcat is not None and not console:
-            raise ValueError("Meshcat drawing over CAN is the console's (optiguide console --interface ...)")
-        station = build_can_station(scenario, robot_driver, slide_start_time=enable_time, meshcat=meshcat,
-                                    publish_period=publish_period, multiplexing=multiplexing)
-    else:
+    if robot_driver is not None and meshcat is not None and not console:
+        raise ValueError("Meshcat drawing over CAN is the console's (optiguide console --interface ...)")
+    try:
         station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
-                                publish_period=publish_period, multiplexing=multiplexing)
+                                publish_period=publish_period, multiplexing=multiplexing, driver=robot_driver)
+    except RobotBlockError as error:
+        raise ScenarioError(str(error)) from None
     cell = builder.AddNamedSystem("station", station.diagram)
 
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
@@ -456,7 +454,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                      station, position_commanded)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))
-    if meshcat is not None and station.plant is not None:
+    if meshcat is not None:  # the EE target, drawn as a triad (either robot block)
         from optiguide.systems.visualization import PoseVectorToTransform
 
         to_transform = builder.AddNamedSystem("target_pose", PoseVectorToTransform())

@@ -22,8 +22,9 @@ from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.model_files import SLIDE_TRAVEL
-# robot.can: the CAN robot block's configuration is its driver's, defined with it.
-from optiguide.powercube.config import CanConfig, CanConfigError
+# robot: the robot block, chosen by the config's type (a YAML tag); each block's config
+# is defined with its builder.
+from optiguide.robot_blocks import ROBOT_BLOCK_TYPES, RobotBlockConfig, RobotBlockError, SimulatedPowerCubes, as_robot_block
 from optiguide.reference import Q_REF
 
 
@@ -65,18 +66,6 @@ class SlideConfig:
     # Unit direction of the slide axis in the robot base frame B (horizontal). Base y,
     # not x as SPEC §9 says: see diagrams/experiment1.yaml (reach of the arm).
     direction: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
-
-
-@dataclass
-class RobotConfig:
-    # The robot block: "simulated" (the MultibodyPlant cell) or "powercube_can" (the
-    # modules over CAN; optiguide hil sets it).
-    block: str = "simulated"
-    # The PowerCube modules' Vel% and Acc%: their ramp limits as a percentage of the
-    # modules' maxima (seed ch. 7: a quarter of the maximum for the experiments).
-    velocity_percent: float = 25.0
-    acceleration_percent: float = 25.0
-    can: CanConfig = field(default_factory=CanConfig)
 
 
 @dataclass
@@ -251,7 +240,10 @@ class Scenario:
     # Simulated time [s]; 0 runs to the end of the slide program plus one dwell.
     duration: float = 0.0
     slide: SlideConfig = field(default_factory=SlideConfig)
-    robot: RobotConfig = field(default_factory=RobotConfig)
+    # The robot block (optiguide.robot_blocks): untagged, the simulated modules
+    # (velocity_percent, acceleration_percent); ``!PowerCubeCan {..., can: {...}}`` the
+    # modules over CAN.
+    robot: RobotBlockConfig = field(default_factory=SimulatedPowerCubes)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     visual: VisualConfig = field(default_factory=VisualConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -309,14 +301,9 @@ class Scenario:
             abs(slide.direction[2]) < 1e-9, "slide.direction",
             "must be horizontal (the slide drive carries no gravity load)",
         )
-        for key in ("velocity_percent", "acceleration_percent"):
-            value = getattr(self.robot, key)
-            _require(0.0 < value <= 100.0, f"robot.{key}", f"must lie in (0, 100], got {value}")
-        _require(self.robot.block in ("simulated", "powercube_can"), "robot.block",
-                 f"must be 'simulated' or 'powercube_can', got {self.robot.block!r}")
-        try:  # the bus schedule matters only on the bus
-            self.robot.can.validate(on_the_bus=self.robot.block == "powercube_can")
-        except CanConfigError as error:
+        try:
+            self.robot.validate()
+        except RobotBlockError as error:
             raise ScenarioError(str(error)) from None
         controller = self.controller
         _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
@@ -418,11 +405,15 @@ def _require(condition: bool, key: str, message: str) -> None:
         raise ScenarioError(f"scenario key '{key}' {message}")
 
 
-def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] = (),
+                  robot_block: type | None = None) -> Scenario:
     """Reads a scenario file, applies ``FIELD=VALUE`` overrides (dotted field paths,
     VALUE in YAML syntax, e.g. ``slide.dwell=1.5`` or ``controller.d=[...]``), and
     validates the result. ``filename`` is a path or the name of a packaged scenario
-    (``experiment1``, :func:`optiguide.resources.resolve_scenario`)."""
+    (``experiment1``, :func:`optiguide.resources.resolve_scenario`). ``robot_block``
+    (a type of :mod:`optiguide.robot_blocks`, e.g. ``PowerCubeCan`` for ``optiguide
+    hil``): the file's robot as that block, before the overrides, so that they may set
+    its keys (``robot.can.channel=can0``)."""
     from optiguide.resources import resolve_scenario
 
     try:
@@ -433,6 +424,11 @@ def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] =
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except (RuntimeError, ValueError) as error:
         raise ScenarioError(f"{path}: {error}") from error
+    if robot_block is not None:
+        try:
+            scenario = dataclasses.replace(scenario, robot=as_robot_block(scenario.robot, robot_block))
+        except RobotBlockError as error:
+            raise ScenarioError(str(error)) from None
     for override in overrides:
         scenario = apply_override(scenario, override)
     return scenario.validate()
@@ -448,10 +444,21 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
         value = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise ScenarioError(f"override {override!r}: VALUE is not valid YAML: {error}") from error
+    parts = key.split(".")
+    if parts == ["robot", "block"]:
+        names = [t.__name__ for t in ROBOT_BLOCK_TYPES]
+        raise ScenarioError(f"override {override!r}: there is no robot.block any more; the robot block is the "
+                            f"type of the scenario's robot ({names}): `robot: !PowerCubeCan {{...}}` in the file, "
+                            f"and optiguide hil / optiguide console --interface run on the modules themselves")
+    # The robot is one of several types (a YAML tag): its keys are read with its own.
+    schema, target, parts = (type(scenario.robot), scenario.robot, parts[1:]) if parts[0] == "robot" and \
+        len(parts) > 1 else (Scenario, scenario, parts)
     nested: object = value
-    for part in reversed(key.split(".")):
+    for part in reversed(parts):
         nested = {part: nested}
     try:
-        return yaml_load_typed(schema=Scenario, data=yaml.safe_dump(nested), defaults=scenario)
+        result = yaml_load_typed(schema=schema, data=yaml.safe_dump(nested), defaults=target)
     except (RuntimeError, ValueError) as error:
-        raise ScenarioError(f"override {override!r}: {error}") from error
+        which = f" (the scenario's robot is a {schema.__name__})" if schema is not Scenario else ""
+        raise ScenarioError(f"override {override!r}: {error}{which}") from error
+    return result if schema is Scenario else dataclasses.replace(scenario, robot=result)

@@ -110,6 +110,7 @@ def main() -> int:
     arguments = parser.parse_args()
 
     from optiguide.experiments.hil_run import run_hil
+    from optiguide.robot_blocks import PowerCubeCan
     from optiguide.scenario import load_scenario
 
     try:
@@ -136,7 +137,7 @@ def main() -> int:
         overrides = [f"duration={arguments.duration}"]
         if arguments.strict:
             overrides.append("robot.can.strict_deadlines=true")
-        scenario = load_scenario(arguments.scenario, overrides)
+        scenario = load_scenario(arguments.scenario, overrides, robot_block=PowerCubeCan)
         print(f"HIL run, {arguments.duration:g} s of Exp. 1 in real time on the virtual bus ...", flush=True)
         gc.collect()
         report = run_hil(scenario, Path(arguments.out), realtime=True, progress=True)

@@ -11,7 +11,7 @@
   the camera: the cell as it would be without a camera;
 * ``rest``: the cell (with the record) with the robot holding its start pose (less work
   for the plant than a moving arm);
-* ``bare``: the cell's plant alone (:func:`optiguide.station.add_cell_plant`, fixed PD
+* ``bare``: the cell's plant alone (:func:`optiguide.robot_blocks.add_cell_plant`, fixed PD
   set points at the start pose, no other block): the floor under the cell's cost.
 
 Issue 17's goals, as ratios of real-time factors: closed / rest >= 0.8 and rest / bare
@@ -46,7 +46,7 @@ def bare_plant_simulator(scenario):
 
     from optiguide.cell import reference_cell
     from optiguide.kinematics import AMTEC_R7, forward_kinematics
-    from optiguide.station import add_cell_plant
+    from optiguide.robot_blocks import add_cell_plant
 
     builder = DiagramBuilder()
     cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)

@@ -25,6 +25,7 @@ from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
 from optiguide.reference import Q_REF
 from optiguide.scenario import load_scenario
+from optiguide.robot_blocks import PowerCubeCan
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
@@ -253,7 +254,7 @@ def _can_console(tmp_path):
     bus, the driver started as the console's first step; shut down on leaving."""
     from optiguide.experiments.hil_run import stepped_can_side
 
-    scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
+    scenario = load_scenario(STATIONARY, ["duration=0"], robot_block=PowerCubeCan)
     with contextlib.ExitStack() as stack:
         driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
         stack.callback(driver.shutdown)
@@ -379,7 +380,7 @@ def test_a_module_that_sets_another_ramp_limit_halts_every_module(tmp_path):
     (here its maximum below the one asked for) HALTs all."""
     from optiguide.experiments.hil_run import stepped_can_side
 
-    scenario = load_scenario(STATIONARY, ["duration=0", "robot.block=powercube_can"])
+    scenario = load_scenario(STATIONARY, ["duration=0"], robot_block=PowerCubeCan)
     with contextlib.ExitStack() as stack:
         driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
         stack.callback(driver.shutdown)

@@ -20,6 +20,7 @@ from optiguide.powercube.clocks import WallClock
 from optiguide.powercube.driver import PowerCubeBusDriver
 from optiguide.powercube.emulator import Fault
 from optiguide.kinematics import AMTEC_R7
+from optiguide.robot_blocks import PowerCubeCan
 from optiguide.scenario import ScenarioError, load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -30,7 +31,7 @@ EXPERIMENT_1 = REPOSITORY / "diagrams" / "experiment1.yaml"
 def stepped_driver():
     """A driver and its emulator on a private virtual channel, stepped together (the
     HIL run's own set-up), not yet started."""
-    scenario = load_scenario(EXPERIMENT_1, ["robot.block=powercube_can"])
+    scenario = load_scenario(EXPERIMENT_1, robot_block=PowerCubeCan)
     with contextlib.ExitStack() as stack:
         driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
         yield scenario, driver, emulator, clock
@@ -204,7 +205,7 @@ def _timing_of(report) -> str:
 def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
     """A short real-time run: the driver and the emulator in their own process, the diagram
     here; late ticks are measured, nothing HALTs short of the horizon."""
-    scenario = load_scenario(EXPERIMENT_1, PLUMBING)
+    scenario = load_scenario(EXPERIMENT_1, PLUMBING, robot_block=PowerCubeCan)
     config = scenario.robot.can
     affinity = os.sched_getaffinity(0)
     report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=1.0,
@@ -224,7 +225,7 @@ def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
 
 
 def test_real_time_fault_halts_from_the_driver_process(tmp_path):
-    scenario = load_scenario(EXPERIMENT_1, PLUMBING)
+    scenario = load_scenario(EXPERIMENT_1, PLUMBING, robot_block=PowerCubeCan)
     config = scenario.robot.can
     at = 0.5
     report = run_hil(scenario, tmp_path, realtime=True, progress=False, end_time=2.0,

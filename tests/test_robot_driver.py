@@ -16,6 +16,7 @@ from optiguide.experiments.hil_run import real_time_can_side, stepped_can_side
 from optiguide.powercube.driver import PowerCubeBusDriver
 from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.robot_driver import RobotDriver
+from optiguide.robot_blocks import PowerCubeCan
 from optiguide.scenario import load_scenario
 from optiguide.systems.powercube_can import PowerCubeCanInterface
 
@@ -68,7 +69,7 @@ def test_each_driver_has_every_member_of_the_protocol(driver_class):
 
 
 def test_a_stepped_driver_on_the_virtual_bus_is_a_robot_driver():
-    scenario = load_scenario(EXPERIMENT_1, ["robot.block=powercube_can"])
+    scenario = load_scenario(EXPERIMENT_1, robot_block=PowerCubeCan)
     with contextlib.ExitStack() as stack:
         driver, emulator, clock = stepped_can_side(scenario, (), None, stack)
         stack.callback(driver.shutdown)
@@ -81,7 +82,7 @@ def test_a_stepped_driver_on_the_virtual_bus_is_a_robot_driver():
 
 def test_the_driver_process_on_the_virtual_bus_is_a_robot_driver():
     """The real-time run's own set-up: the driver and the emulator in their process."""
-    scenario = load_scenario(EXPERIMENT_1, ["robot.block=powercube_can"])
+    scenario = load_scenario(EXPERIMENT_1, robot_block=PowerCubeCan)
     with contextlib.ExitStack() as stack:
         driver, _ = real_time_can_side(scenario, (), None, stack)
         stack.callback(driver.shutdown)

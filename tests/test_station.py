@@ -315,7 +315,7 @@ def test_the_camera_record_latches_the_arm_at_its_own_instant_not_a_step_later(s
     """The sample the record latches at t_k is q(t_k), the arm as Simulator.AdvanceTo(t_k)
     leaves it before that instant's updates; with Drake's sampled output ports the plant's
     step ran first (an unrestricted update) and the record held q(t_k + 1 ms): the camera
-    saw the arm one step ahead (station.PLANT_CONFIG)."""
+    saw the arm one step ahead (robot_blocks.PLANT_CONFIG)."""
     station = build_station(scenario, slide_start_time=100.0, multiplexing=scenario_multiplexing(scenario))
     diagram = station.diagram
     simulator = Simulator(diagram)

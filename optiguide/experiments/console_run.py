@@ -23,6 +23,7 @@ from optiguide.servers import LOOPBACK_HOST, is_loopback, make_meshcat
 from optiguide.console import IKP, MODES, OKP
 from optiguide.control_diagram import build_control_diagram
 from optiguide.errors import ConfigurationError
+from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 from optiguide.experiments.hil_run import step_ticks
 from optiguide.scenario import Scenario
 
@@ -185,8 +186,8 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
     if realtime_rate != 1.0:
         print("optiguide console: the CAN robot block runs in real time; --realtime-rate is ignored")
 
-    robot = dataclasses.replace(scenario.robot, block="powercube_can",
-                                can=dataclasses.replace(scenario.robot.can, interface=interface))
+    robot = as_robot_block(scenario.robot, PowerCubeCan)
+    robot = dataclasses.replace(robot, can=dataclasses.replace(robot.can, interface=interface))
     scenario = dataclasses.replace(scenario, robot=robot).validate()
     warm_up(scenario)  # the compiled kernels loaded before the first timed step
     with contextlib.ExitStack() as stack:

@@ -45,6 +45,7 @@ from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import BUS_TICK, MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
 from optiguide.powercube.robot_driver import StartupRefused
 from optiguide.scenario import Scenario
+from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 
 STARTUP_WINDOW = 0.5  # [s] before t = 0 for the start-up exchange
 EMULATED_INTERFACES = ("virtual",)
@@ -59,8 +60,9 @@ def start_ramp_percent(scenario: Scenario) -> tuple[float, float]:
 
 
 def _with_can_block(scenario: Scenario) -> Scenario:
-    robot = dataclasses.replace(scenario.robot, block="powercube_can")
-    return dataclasses.replace(scenario, robot=robot)
+    """The scenario with the modules over CAN as its robot block (already it, or the
+    simulated block's Vel%/Acc% on a default bus)."""
+    return dataclasses.replace(scenario, robot=as_robot_block(scenario.robot, PowerCubeCan))
 
 
 class _Terminated(Exception):

@@ -1,0 +1,79 @@
+"""The robot block is chosen by the type of the scenario's ``robot`` (a YAML tag), one
+builder per type, and the station around it does not depend on which."""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from optiguide import robot_blocks
+from optiguide.camera.multiplexing import scenario_multiplexing
+from optiguide.robot_blocks import PowerCubeCan, RobotBlockError, SimulatedPowerCubes
+from optiguide.scenario import ScenarioError, load_scenario
+from optiguide.station import build_station
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
+
+PORTS = {"robot.position_commanded", "robot.halt", "robot.ramp_percent", "robot.position_measured",
+         "robot.velocity_estimated", "robot.status", "robot.end_effector_pose", "slide.position",
+         "slide.velocity", "slide.object_pose", "cell.object_to_end_effector_samples",
+         "robot.position_measured_record"}
+
+
+def _ports(diagram) -> set:
+    inputs = {diagram.get_input_port(i).get_name() for i in range(diagram.num_input_ports())}
+    outputs = {diagram.get_output_port(i).get_name() for i in range(diagram.num_output_ports())}
+    return inputs | outputs
+
+
+def test_the_yaml_tag_chooses_the_block_and_untagged_is_the_simulation(tmp_path):
+    text = STATIONARY.read_text()
+    untagged = tmp_path / "untagged.yaml"
+    untagged.write_text(text + "\nrobot: {velocity_percent: 40.0}\n")
+    assert load_scenario(untagged).robot == SimulatedPowerCubes(velocity_percent=40.0)
+    tagged = tmp_path / "tagged.yaml"
+    tagged.write_text(text + "\nrobot: !PowerCubeCan {velocity_percent: 40.0, can: {channel: can3}}\n")
+    robot = load_scenario(tagged).robot
+    assert isinstance(robot, PowerCubeCan) and robot.velocity_percent == 40.0 and robot.can.channel == "can3"
+    # The CAN keys belong to the CAN block only; the override names the robot's type.
+    with pytest.raises(ScenarioError, match="SimulatedPowerCubes"):
+        load_scenario(untagged, ["robot.can.channel=can0"])
+    assert load_scenario(untagged, ["robot.can.channel=can0"], robot_block=PowerCubeCan).robot == PowerCubeCan(
+        velocity_percent=40.0, can=dataclasses.replace(PowerCubeCan().can, channel="can0"))
+    with pytest.raises(ScenarioError, match="robot.velocity_percent"):
+        load_scenario(tagged, ["robot.velocity_percent=120"])
+    with pytest.raises(ScenarioError, match="no robot.block"):
+        load_scenario(untagged, ["robot.block=powercube_can"])
+
+
+def test_each_block_gives_the_station_the_same_ports_and_refuses_a_wrong_driver():
+    scenario = load_scenario(STATIONARY)
+    station = build_station(scenario, 1.0, multiplexing=scenario_multiplexing(scenario))
+    assert _ports(station.diagram) == PORTS and station.plant is not None
+    with pytest.raises(RobotBlockError, match="takes no driver"):
+        build_station(scenario, 1.0, multiplexing=scenario_multiplexing(scenario), driver=object())
+    on_can = dataclasses.replace(scenario, robot=PowerCubeCan())
+    with pytest.raises(RobotBlockError, match="needs a PowerCube driver"):
+        build_station(on_can, 1.0, multiplexing=scenario_multiplexing(on_can))
+
+
+def test_a_third_block_needs_only_its_config_and_builder(monkeypatch):
+    """The station adds whatever the config's type names: a new block is a config type
+    and a builder in robot_blocks (here one that delegates to the simulated modules)."""
+
+    @dataclasses.dataclass
+    class LoggedPowerCubes(SimulatedPowerCubes):
+        pass
+
+    built = []
+
+    def add_logged(builder, config, cell, slide_program, driver=None):
+        built.append(config)
+        return robot_blocks.add_simulated_powercubes(builder, SimulatedPowerCubes(
+            config.velocity_percent, config.acceleration_percent), cell, slide_program, driver)
+
+    monkeypatch.setitem(robot_blocks.ROBOT_BLOCKS, LoggedPowerCubes, add_logged)
+    scenario = dataclasses.replace(load_scenario(STATIONARY), robot=LoggedPowerCubes(velocity_percent=30.0))
+    station = build_station(scenario, 1.0, multiplexing=scenario_multiplexing(scenario))
+    assert built == [scenario.robot] and _ports(station.diagram) == PORTS
