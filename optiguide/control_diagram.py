@@ -81,8 +81,11 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
                  station, position_commanded) -> None:
     from optiguide.systems.console import DiodeScreens, MeshcatOperatorPanel, Supervisor
 
+    # The Online mode's IK: the scenario's (orientation error, joint-limit cost), solved
+    # to convergence (20 solves, no per-cycle step limits: the supervisor keeps a jog
+    # only when its solve converges, and the modules' ramps then execute it).
     supervisor = builder.AddNamedSystem("supervisor", Supervisor(
-        LevenbergMarquardtIK(controller_params, max_iterations=20), q_start,
+        make_inverse_kinematics(scenario, max_iterations=20, per_cycle_limits=False), q_start,
         velocity_percent=scenario.robot.velocity_percent, acceleration_percent=scenario.robot.acceleration_percent))
     panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
         meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))

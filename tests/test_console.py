@@ -9,7 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from optiguide.console import (
+from optiguide.supervisor import (
     HAND,
     JOINT_LIMIT_MARGIN,
     ONLINE,

@@ -20,7 +20,7 @@ from pydrake.systems.analysis import Simulator
 
 from optiguide.servers import LOOPBACK_HOST, is_loopback, make_meshcat
 
-from optiguide.console import IKP, MODES, OKP
+from optiguide.supervisor import IKP, MODES, OKP
 from optiguide.control_diagram import build_control_diagram
 from optiguide.errors import ConfigurationError
 from optiguide.robot_blocks import PowerCubeCan, as_robot_block

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import (
     AMTEC_R7,
     forward_kinematics,
@@ -45,13 +44,10 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     controller_params = scenario.controller_parameters()
-    ik_config = scenario.controller.inverse_kinematics
-    ik = LevenbergMarquardtIK(
-        controller_params,
-        max_iterations=ik_config.max_iterations,
-        orientation_error=ik_config.orientation_error,
-        joint_limit_cost=ik_config.joint_limit_cost,
-    )
+    from optiguide.control_diagram import make_inverse_kinematics
+
+    # The scenario's IK without the per-cycle step limits (the preview checks reach).
+    ik = make_inverse_kinematics(scenario, per_cycle_limits=False)
     period = scenario.controller.period
     direction = np.asarray(scenario.slide.direction, dtype=float)
 

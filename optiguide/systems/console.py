@@ -12,7 +12,7 @@ from pydrake.systems.framework import LeafSystem
 
 from optiguide.camera.psd import PsdConfig, volts_to_chip
 from optiguide.cell import CellGeometry
-from optiguide.console import (
+from optiguide.supervisor import (
     ACCELERATION_PERCENT,
     HALT,
     HAND_OFFSETS,
@@ -36,7 +36,7 @@ CONSOLE_PERIOD = 0.01
 
 
 class Supervisor(LeafSystem):
-    """Mode and commands as state; every 10 ms :func:`optiguide.console.supervise`.
+    """Mode and commands as state; every 10 ms :func:`optiguide.supervisor.supervise`.
 
     Input  operator (OPERATOR_SIZE): this cycle's buttons and sliders (see console.py)
     Input  position_measured (7) [rad]
