@@ -28,7 +28,6 @@ the control diagram cannot tell them apart.
 
 # No ``from __future__ import annotations``: pydrake's yaml_load_typed reads the config
 # dataclasses' field types, which must be types, not strings.
-import math
 import typing
 from dataclasses import dataclass, field
 
@@ -47,6 +46,7 @@ from optiguide.errors import ConfigurationError
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.powercube.config import CanConfig, CanConfigError
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.ramp_limits import check_ramp_percent
 from optiguide.powercube.robot_driver import StartupRefused
 from optiguide.resources import MODELS_PACKAGE_NAME, models_directory
 from optiguide.systems.powercube_model import PowerCubeRampModel
@@ -59,9 +59,10 @@ class RobotBlockError(ConfigurationError):
 
 def _check_percentages(config) -> None:
     for key in ("velocity_percent", "acceleration_percent"):
-        value = getattr(config, key)
-        if not (math.isfinite(value) and 0.0 < value <= 100.0):
-            raise RobotBlockError(f"scenario key 'robot.{key}' must lie in (0, 100], got {value}")
+        try:  # the modules' own rule, named by the scenario key
+            check_ramp_percent(getattr(config, key), 100.0)
+        except ValueError:
+            raise RobotBlockError(f"scenario key 'robot.{key}' must lie in (0, 100], got {getattr(config, key)}") from None
 
 
 @dataclass

@@ -6,6 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from optiguide.powercube.ramp import ramp_tick_into
+from optiguide.powercube.ramp_limits import check_ramp_percent
 from optiguide.powercube.state import (
     module_state_word,
     status_fault_index,
@@ -41,10 +42,7 @@ class PowerCubeRampModel(LeafSystem):
         n = len(self._v_max)
         if not (len(self._a_max) == n == len(self._limit)):
             raise ValueError("max_velocity, max_acceleration and joint_limit must have equal length")
-        if not (0.0 < velocity_percent <= 100.0 and 0.0 < acceleration_percent <= 100.0):
-            raise ValueError(
-                f"Vel% and Acc% must lie in (0, 100], got {velocity_percent}, {acceleration_percent}"
-            )
+        check_ramp_percent(velocity_percent, acceleration_percent)
         self._n = n
         self._period = period
         self._command = self.DeclareVectorInputPort("position_commanded", n)
