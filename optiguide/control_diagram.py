@@ -23,7 +23,7 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
 from optiguide.camera.multiplexing import scenario_multiplexing
 from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
+from optiguide.camera.parameters import Disturbances, StereoCameraParameters
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import reference_cell
 from optiguide.control_law import update_object_estimate
@@ -104,7 +104,7 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
     s["supervisor"], s["operator_panel"] = supervisor, panel
 
 
-def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
+def make_camera_config(scenario: Scenario, cell) -> StereoCameraParameters:
     """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry). Its
     ``multiplexing`` (the diode schedule, :func:`~optiguide.camera.multiplexing.scenario_multiplexing`)
     is the run's: the station takes it from here."""
@@ -114,8 +114,8 @@ def make_camera_config(scenario: Scenario, cell) -> StereoCameraConfig:
                                            noise_sum=default.noise_sum * scenario.camera.noise_scale)
     else:
         disturbances = Disturbances.none()
-    return StereoCameraConfig(TABLE_6_1, cell.X_OK, cell.p_EL, disturbances=disturbances,
-                              estimator=scenario.camera.estimator, multiplexing=scenario_multiplexing(scenario))
+    return StereoCameraParameters(TABLE_6_1, cell.X_OK, cell.p_EL, disturbances=disturbances,
+                                  estimator=scenario.camera.estimator, multiplexing=scenario_multiplexing(scenario))
 
 
 def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,

@@ -415,12 +415,14 @@ def diode_point_covariances(camera_config, X_OE: np.ndarray, cycles: int = 100, 
 
     Colour camera (``camera_config.multiplexing.colour``): the covariance of one
     A/D sample's triangulated diodes, the PSD model's linear prediction
-    (:func:`~optiguide.camera.stereo_camera.predicted_sample_covariances`, which
+    (:func:`~optiguide.camera.colour_camera.predicted_sample_covariances`, which
     tests/test_colour_camera.py checks against the camera's own scatter), plus the
     same floor; ``cycles`` and ``seed`` are then not used."""
     from optiguide.camera.multiplexing import NUM_SLOTS
-    from optiguide.camera.stereo_camera import (NUM_CAMERAS, accumulate_samples, predicted_sample_covariances,
-                                                process_cycle)
+    from optiguide.camera.colour_camera import predicted_sample_covariances
+    from optiguide.camera.cycle_processing import process_cycle
+    from optiguide.camera.light_model import accumulate_samples
+    from optiguide.camera.parameters import NUM_CAMERAS
 
     if camera_config.multiplexing.colour:
         return predicted_sample_covariances(camera_config, X_OE) + (1e-5) ** 2 * np.eye(3)

@@ -11,7 +11,8 @@ import json
 import numpy as np
 
 from optiguide.benchmarking import machine_info, mean_call_microseconds, write_json
-from optiguide.camera.stereo_camera import accumulate_samples, process_cycle
+from optiguide.camera.cycle_processing import process_cycle
+from optiguide.camera.light_model import accumulate_samples
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 
 

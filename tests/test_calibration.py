@@ -40,8 +40,8 @@ from optiguide.camera.calibration.noise import compensation_bias_per_cycle, nois
 from optiguide.camera.calibration.plan import plan_intrinsic_calibration
 from optiguide.camera.calibration.reconstruction import SEED_RECONSTRUCTION_MM
 from optiguide.camera.optics import TABLE_6_1, project
+from optiguide.camera.parameters import Disturbances, StereoCameraParameters
 from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig, background_compensation, volts_to_chip
-from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.experiments.calibration_report import render_calibration_report
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
@@ -252,8 +252,8 @@ def test_aiming_and_flipping_cancel_reflection_and_afterglow():
     flange looks along the optical axis; aimed at the lens and flipped, by < 3 µm."""
     disturbances = Disturbances(noise_xy=0.0, noise_sum=0.0, background_power=0.0)
     config, _ = camera_model(None, "off")
-    config = StereoCameraConfig(config.intrinsics, config.X_OK, config.p_EL,
-                                psd=PsdConfig(adc_bits=0), disturbances=disturbances)
+    config = StereoCameraParameters(config.intrinsics, config.X_OK, config.p_EL,
+                                    psd=PsdConfig(adc_bits=0), disturbances=disturbances)
     cycles = CameraCycles(config, np.random.default_rng(0))
     offset = np.asarray(IKP_RIG_OFFSETS[0])
     nominal = np.asarray(IntrinsicDesign().nominal_offset)
@@ -271,8 +271,8 @@ def test_aiming_and_flipping_cancel_reflection_and_afterglow():
     # Near the chip's centre L3's afterglow alone is a near-constant pull of ~2.5 µm (it
     # would go into c), which the flip cancels.
     glow_only = dataclasses.replace(Disturbances.none(), afterglow_power=0.3)
-    cycles = CameraCycles(StereoCameraConfig(config.intrinsics, config.X_OK, config.p_EL,
-                                             psd=PsdConfig(adc_bits=0), disturbances=glow_only),
+    cycles = CameraCycles(StereoCameraParameters(config.intrinsics, config.X_OK, config.p_EL,
+                                                 psd=PsdConfig(adc_bits=0), disturbances=glow_only),
                           np.random.default_rng(0))
     p_W = np.array([0.0, 0.0, 0.095]) - nominal
     x_s, y_s, _ = project(p_W + offset, config.intrinsics[0])

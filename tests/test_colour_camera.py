@@ -1,6 +1,6 @@
 """The multi-colour diode camera (``camera.multiplexing: colour``, issue 14 item 5): all
 four diodes at every 1 ms A/D sample, a pose per sample, the PSD noise model unchanged
-(optiguide/camera/stereo_camera.py, COLOUR_CAMERA_NOTES)."""
+(optiguide/camera/colour_camera.py)."""
 
 import dataclasses
 import json
@@ -10,15 +10,11 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from optiguide.camera.colour_camera import background_estimate, predicted_sample_covariances, process_colour_sample
+from optiguide.camera.light_model import colour_sample
 from optiguide.camera.multiplexing import Multiplexing
+from optiguide.camera.parameters import Disturbances
 from optiguide.camera.psd import PsdConfig
-from optiguide.camera.stereo_camera import (
-    Disturbances,
-    background_estimate,
-    colour_sample,
-    predicted_sample_covariances,
-    process_colour_sample,
-)
 from optiguide.estimation import (
     ObjectMotionFilterConfig,
     ObjectMotionState,
@@ -69,7 +65,7 @@ def test_noise_free_points_are_the_true_diodes_at_each_samples_instant(afterglow
     samples give no pose. With the afterglow on (in the dark interval's settled samples,
     1-2 % of each diode's own spot) exact with the EE at rest (with the EE moving
     relative to O it biases by ~1.6 % of the motion on the chip since the dark interval,
-    see COLOUR_CAMERA_NOTES)."""
+    see optiguide/camera/colour_camera.py)."""
     disturbances = dataclasses.replace(Disturbances(), noise_xy=0.0, noise_sum=0.0, reflection_power=0.0,
                                        afterglow_power=afterglow)
     config, X_BE, X_BO = colour_config(disturbances, psd=PsdConfig(adc_bits=0))
@@ -445,7 +441,6 @@ def test_the_summarys_pose_noise_is_the_colour_cameras_own_per_sample():
     about 3.5x noisier per position axis (one sample against a 20 ms slot average), and
     zero without noise."""
     from optiguide.analysis.camera_noise import camera_pose_noise, colour_pose_noise
-    from optiguide.camera.stereo_camera import Disturbances
 
     config, X_BE, X_BO = colour_config()
     X_OE = np.linalg.inv(X_BO) @ X_BE

@@ -9,14 +9,11 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
+from optiguide.camera.cycle_processing import process_cycle
+from optiguide.camera.light_model import sample
 from optiguide.camera.multiplexing import Multiplexing
+from optiguide.camera.parameters import Disturbances, StereoCameraParameters
 from optiguide.camera.psd import PsdConfig, background_compensation
-from optiguide.camera.stereo_camera import (
-    Disturbances,
-    StereoCameraConfig,
-    process_cycle,
-    sample,
-)
 from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
 from optiguide.kinematics import rotation_vector
 from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
@@ -109,7 +106,7 @@ def test_coplanar_diodes_are_refused_at_configuration():
     flat = config.p_EL.copy()
     flat[:, 2] = 0.01
     with pytest.raises(ValueError, match="coplanar"):
-        StereoCameraConfig(config.intrinsics, config.X_OK, flat)
+        StereoCameraParameters(config.intrinsics, config.X_OK, flat)
 
 
 def test_diode_out_of_view_makes_the_cycle_invalid():
@@ -233,7 +230,7 @@ def test_a_run_that_starts_late_counts_only_its_own_cycles(start, counts_after_f
 def test_a_colour_camera_needs_a_dark_interval_longer_than_its_settling():
     """camera.multiplexing colour: the dark interval (all diodes off, every cycle) must
     hold at least one settled sample to measure the background, and fit in the cycle."""
-    from optiguide.camera.stereo_camera import colour_sample
+    from optiguide.camera.light_model import colour_sample
 
     config, X_BE, X_BO = reference_camera_config(multiplexing=Multiplexing(mode="colour"))
     schedule = config.multiplexing

@@ -7,15 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from optiguide.camera.colour_camera import background_estimate, process_colour_sample
+from optiguide.camera.cycle_processing import process_cycle
+from optiguide.camera.light_model import accumulate_samples, colour_sample
 from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
-from optiguide.camera.stereo_camera import (
-    NUM_CAMERAS,
-    accumulate_samples,
-    background_estimate,
-    colour_sample,
-    process_colour_sample,
-    process_cycle,
-)
+from optiguide.camera.parameters import NUM_CAMERAS
 from optiguide.kinematics import pose_difference, pose_vector
 
 # Cycles of the estimate (20 s of camera): the standard deviation to ~5 %.

@@ -9,7 +9,7 @@ the samples of a slot before ``settling_time`` (4 ms) carry the previous diode's
 afterglow and are skipped; a slot's value is the mean of the rest. A pose per cycle.
 
 Colour multiplexing (``mode="colour"``, issue 14 item 5; the decisions are
-:data:`optiguide.camera.stereo_camera.COLOUR_CAMERA_NOTES`): all four diodes lit at
+:mod:`optiguide.camera.colour_camera`): all four diodes lit at
 once on four wavelengths, except a dark interval of ``dark_duration`` (6 ms) at the
 start of every cycle; the dark interval's samples after ``settling_time`` (the diodes'
 afterglow) measure the background. A pose per A/D sample.
@@ -19,8 +19,8 @@ one more sample (the camera reads a cycle just after the next cycle's first samp
 the controllers' per-diode fits read the joints of the same samples).
 
 One :class:`Multiplexing` is made per run (:func:`scenario_multiplexing`, called by
-``control_diagram.make_camera_config``) and handed on: the camera config holds it
-(``StereoCameraConfig.multiplexing``), the station takes it from there
+``control_diagram.make_camera_config``) and handed on: the camera's parameters hold it
+(``StereoCameraParameters.multiplexing``), the station takes it from there
 (``build_station(..., multiplexing=camera_config.multiplexing)``), and the camera, the
 controllers and the analysis derive their periods and sample counts from it. A slot of
 another length is one value here (``slot_duration``); tests/test_multiplexing.py builds
@@ -210,6 +210,6 @@ class Multiplexing:
 
 def scenario_multiplexing(scenario: "Scenario") -> Multiplexing:
     """The diode schedule a scenario runs: its ``camera.multiplexing`` mode with the
-    seed's timing. The camera config holds it (``control_diagram.make_camera_config``);
+    seed's timing. The camera's parameters hold it (``control_diagram.make_camera_config``);
     a station built without a camera takes it from here."""
     return Multiplexing(mode=scenario.camera.multiplexing)

@@ -10,7 +10,7 @@ the A/D converter samples them. What is on the chip besides the lit diode: backg
 light (a broad, possibly drifting distribution, seen through its centroid and power),
 the diode's reflection on robot surfaces (a weak second spot), and the afterglow of the
 diode before. The centroid, the amplifier, the noise and the A/D of one sample are
-computed in the compiled kernel ``optiguide.camera.stereo_camera._sample_into`` (the only
+computed in the compiled kernels of :mod:`optiguide.camera.light_model` (the only
 implementation); this module holds the configuration, the voltage-to-chip conversion and
 the background compensation (eq. 6.13-6.15), which subtracts the pause slot's (S_0, x_0)
 and is exact for a constant background.

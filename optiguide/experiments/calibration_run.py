@@ -49,8 +49,8 @@ from optiguide.camera.calibration.reconstruction import (
     reconstruction_positions,
 )
 from optiguide.camera.optics import TABLE_6_1
+from optiguide.camera.parameters import Disturbances, StereoCameraParameters
 from optiguide.camera.psd import PsdConfig
-from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
 from optiguide.cell import reference_cell
 from optiguide.experiments.calibration_report import render_calibration_report
 from optiguide.kinematics import euler_from_rotation, forward_kinematics, orientation_distance
@@ -69,7 +69,7 @@ IKP_RIG_OFFSETS = ((0.405, 0.0445, 0.0702), (0.405, 0.0467, 0.0697))
 SEED_REPEATABILITY_PERCENT = 1.2
 
 
-def camera_model(scenario=None, noise: str = "default") -> tuple[StereoCameraConfig, np.ndarray]:
+def camera_model(scenario=None, noise: str = "default") -> tuple[StereoCameraParameters, np.ndarray]:
     """The camera of the cell and the EE's set pose X_OE (4x4).
 
     ``scenario``: None for the reference cell (q_ref, slide along base y), a Scenario,
@@ -90,8 +90,8 @@ def camera_model(scenario=None, noise: str = "default") -> tuple[StereoCameraCon
     cell = reference_cell(forward_kinematics(q_start), direction)
     disturbances = Disturbances() if noise == "default" else Disturbances.none()
     psd = PsdConfig(adc_bits=0) if noise == "off" else PsdConfig()
-    config = StereoCameraConfig(TABLE_6_1, cell.X_OK, cell.p_EL, psd=psd,
-                                disturbances=disturbances)
+    config = StereoCameraParameters(TABLE_6_1, cell.X_OK, cell.p_EL, psd=psd,
+                                    disturbances=disturbances)
     return config, cell.X_OE_desired
 
 
@@ -137,7 +137,7 @@ def noise_generator(seed, noise_sign: int = 1):
     return rng if noise_sign == 1 else NegatedNormals(rng)
 
 
-def calibrate(config: StereoCameraConfig, X_OE_set: np.ndarray, seed: int,
+def calibrate(config: StereoCameraParameters, X_OE_set: np.ndarray, seed: int,
               intrinsic_design: IntrinsicDesign, extrinsic_design: ExtrinsicDesign,
               say=None, noise_sign: int = 1
               ) -> tuple[list[IntrinsicResult], ExtrinsicResult, CameraCycles]:

@@ -11,7 +11,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.stereo_camera import Disturbances, StereoCameraConfig
+from optiguide.camera.parameters import Disturbances, StereoCameraParameters
 from optiguide.cell import reference_cell
 from optiguide.control_law import visual_pose_error
 from optiguide.kinematics import forward_kinematics, pose_vector
@@ -29,19 +29,19 @@ class StationaryRun:
 
 
 def reference_camera_config(disturbances: Disturbances | None = None, **overrides
-                            ) -> tuple[StereoCameraConfig, np.ndarray, np.ndarray]:
+                            ) -> tuple[StereoCameraParameters, np.ndarray, np.ndarray]:
     """The camera of the reference cell (Tables 6.1, 6.2), with the EE at its home pose:
     (config, X_BE_home, X_BO at the slide origin)."""
     X_BE = forward_kinematics(Q_REF)
     cell = reference_cell(X_BE, [0.0, 1.0, 0.0])
-    config = StereoCameraConfig(
+    config = StereoCameraParameters(
         TABLE_6_1, cell.X_OK, cell.p_EL,
         disturbances=Disturbances() if disturbances is None else disturbances, **overrides,
     )
     return config, X_BE, cell.X_BO(0.0)
 
 
-def run_stationary(duration: float, config: StereoCameraConfig, X_BE: np.ndarray,
+def run_stationary(duration: float, config: StereoCameraParameters, X_BE: np.ndarray,
                    X_BO: np.ndarray, seed: int = 0) -> StationaryRun:
     builder = DiagramBuilder()
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(config, seed))

@@ -1,4 +1,6 @@
-"""The PSD stereo camera block of Fig. 2.3 as a LeafSystem (SPEC §1, §5)."""
+"""The PSD stereo camera block of Fig. 2.3 as a LeafSystem (SPEC §1, §5): it hands the
+station's record of the EE pose to the maths of :mod:`optiguide.camera` (light_model,
+cycle_processing, colour_camera) and keeps each frame's result in its Context."""
 
 from __future__ import annotations
 
@@ -7,18 +9,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from optiguide.camera.colour_camera import background_estimate, colour_points_into
+from optiguide.camera.cycle_processing import pose_from_points, process_cycle, seen_enough
+from optiguide.camera.light_model import accumulate_samples, colour_sample
 from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
-from optiguide.camera.stereo_camera import (
-    NUM_CAMERAS,
-    StereoCameraConfig,
-    accumulate_samples,
-    background_estimate,
-    colour_points_into,
-    colour_sample,
-    pose_from_points,
-    process_cycle,
-    seen_enough,
-)
+from optiguide.camera.parameters import NUM_CAMERAS, StereoCameraParameters
 
 # One pose sample on a vector port: the rotation row-major (9), then the translation (3).
 POSE_SAMPLE_SIZE = 12
@@ -53,13 +48,13 @@ def pose_samples_from_vector(vector: np.ndarray) -> np.ndarray:
     return X
 
 
-def shortest_record(config: StereoCameraConfig) -> int:
+def shortest_record(config: StereoCameraParameters) -> int:
     """The fewest samples the camera's record can hold: the station's record, a cycle
     and one more (time multiplexing), or the one sample it reads (colour)."""
     return 1 if config.multiplexing.colour else config.multiplexing.record_samples
 
 
-def still_pose_samples(X_OE: np.ndarray, config: StereoCameraConfig, record_length: int | None = None
+def still_pose_samples(X_OE: np.ndarray, config: StereoCameraParameters, record_length: int | None = None
                        ) -> np.ndarray:
     """The ``object_to_end_effector_samples`` input of an EE standing still at X_OE
     (``record_length`` samples, by default the shortest record)."""
@@ -105,7 +100,7 @@ class StereoCameraSystem(LeafSystem):
     Output cycle_counts (2): cycles finished, invalid cycles
 
     Colour multiplexing (``config.multiplexing.colour``, see
-    :data:`~optiguide.camera.stereo_camera.COLOUR_CAMERA_NOTES`): a frame is one A/D
+    :mod:`~optiguide.camera.colour_camera`): a frame is one A/D
     sample. The update runs every sample period (1 ms), ``evaluation_delay`` after the
     sample's instant, and reads the record's newest pose (that sample's); a settled dark
     sample enters the background estimate (the mean of the last ``background_samples``
@@ -123,7 +118,7 @@ class StereoCameraSystem(LeafSystem):
     cycle_counts (2)        samples evaluated, samples without a pose (dark ones too)
     """
 
-    def __init__(self, config: StereoCameraConfig, seed: int = 0, record_length: int | None = None):
+    def __init__(self, config: StereoCameraParameters, seed: int = 0, record_length: int | None = None):
         super().__init__()
         self._config = config
         self._record_length = shortest_record(config) if record_length is None else int(record_length)
@@ -181,7 +176,7 @@ class StereoCameraSystem(LeafSystem):
         self.DeclareVectorOutputPort("cycle_counts", 2, self._calc_counts, prerequisites_of_calc=result)
 
     @property
-    def config(self) -> StereoCameraConfig:
+    def config(self) -> StereoCameraParameters:
         return self._config
 
     @property

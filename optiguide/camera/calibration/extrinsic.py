@@ -32,7 +32,7 @@ from optiguide.camera.calibration.measurement import (
     measure_diode_at,
 )
 from optiguide.camera.optics import Intrinsics, project, undistort
-from optiguide.camera.stereo_camera import NUM_CAMERAS
+from optiguide.camera.parameters import NUM_CAMERAS
 from optiguide.cell import transform
 
 

@@ -5,8 +5,8 @@ Pure numpy.
 
 Measurements. One measurement of a diode at a known position is a number of full 100 ms
 camera cycles with the EE standing still (the seed measures "im Stillstand"): per cycle
-the settled A/D samples of :func:`~optiguide.camera.stereo_camera.sample` are averaged
-per slot and :func:`~optiguide.camera.stereo_camera.process_cycle` compensates the
+the settled A/D samples of :func:`~optiguide.camera.light_model.sample` are averaged
+per slot and :func:`~optiguide.camera.cycle_processing.process_cycle` compensates the
 background (eq. 6.15); the corrected chip points of the cycles are averaged. The robot is
 trusted to reach the commanded pose exactly, as in the seed, which takes the diode's
 position from the forward kinematics; so the EE pose is set directly (X_OE).
@@ -50,13 +50,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from optiguide.camera.calibration.noise import adc_floor, chip_covariance_per_cycle
+from optiguide.camera.cycle_processing import process_cycle
+from optiguide.camera.light_model import accumulate_samples
 from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT
-from optiguide.camera.stereo_camera import (
-    NUM_CAMERAS,
-    StereoCameraConfig,
-    accumulate_samples,
-    process_cycle,
-)
+from optiguide.camera.parameters import NUM_CAMERAS, StereoCameraParameters
 from optiguide.cell import transform
 
 # The diode on E's z axis (the tetrahedron's apex, L4) that the calibration moves.
@@ -81,8 +78,8 @@ SATURATION_VOLTS = 9.95
 CALIBRATION_SETTLING_TIME = 0.010
 
 
-def calibration_camera(config: StereoCameraConfig,
-                       settling_time: float = CALIBRATION_SETTLING_TIME) -> StereoCameraConfig:
+def calibration_camera(config: StereoCameraParameters,
+                       settling_time: float = CALIBRATION_SETTLING_TIME) -> StereoCameraParameters:
     """The camera as the calibration reads it: the same light, a longer settling time."""
     return dataclasses.replace(config, multiplexing=dataclasses.replace(config.multiplexing,
                                                                         settling_time=settling_time))
@@ -99,8 +96,8 @@ class CameraCycles:
     caller's generator.
     """
 
-    def __init__(self, config: StereoCameraConfig, rng: np.random.Generator,
-                 noise_config: StereoCameraConfig | None = None):
+    def __init__(self, config: StereoCameraParameters, rng: np.random.Generator,
+                 noise_config: StereoCameraParameters | None = None):
         self.config = config
         self.rng = rng
         self.cycles_run = 0

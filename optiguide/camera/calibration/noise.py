@@ -27,10 +27,10 @@ import numpy as np
 
 from optiguide.camera.psd import FULL_SCALE_VOLTS
 from optiguide.camera.multiplexing import NUM_DIODES, PAUSE_SLOT
-from optiguide.camera.stereo_camera import StereoCameraConfig
+from optiguide.camera.parameters import StereoCameraParameters
 
 
-def noise_free(config: StereoCameraConfig) -> StereoCameraConfig:
+def noise_free(config: StereoCameraParameters) -> StereoCameraParameters:
     """The same camera with its Gaussian noise and A/D quantisation switched off: what
     its slot means converge to (background, reflection and afterglow stay)."""
     disturbances = dataclasses.replace(config.disturbances, noise_xy=0.0, noise_sum=0.0)
@@ -38,7 +38,7 @@ def noise_free(config: StereoCameraConfig) -> StereoCameraConfig:
                                psd=dataclasses.replace(config.psd, adc_bits=0))
 
 
-def adc_floor(config: StereoCameraConfig) -> float:
+def adc_floor(config: StereoCameraParameters) -> float:
     """Standard error [m] of a chip coordinate that averaging does not remove: the A/D
     step on the chip over sqrt(12), or 1 pm without quantisation."""
     bits = config.psd.adc_bits
@@ -47,11 +47,11 @@ def adc_floor(config: StereoCameraConfig) -> float:
     return config.psd.active_length / 2.0**bits / np.sqrt(12.0)
 
 
-def settled_samples(config: StereoCameraConfig) -> int:
+def settled_samples(config: StereoCameraParameters) -> int:
     return config.multiplexing.settled_samples_per_slot
 
 
-def _compensation(slot_means: np.ndarray, config: StereoCameraConfig):
+def _compensation(slot_means: np.ndarray, config: StereoCameraParameters):
     """Eq. 6.15 on a cycle's slot means (2, 5, 3) [V]: the lit slots' chip points p_i
     [m] and sums S_i, the pause slot's p_0 and S_0, the signal D = S_i - S_0 (nan below
     the camera's minimum_signal) and the compensated point p = (S_i p_i - S_0 p_0) / D."""
@@ -66,7 +66,7 @@ def _compensation(slot_means: np.ndarray, config: StereoCameraConfig):
     return p_i, S_i, p_0, S_0, D, p
 
 
-def chip_covariance_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig) -> np.ndarray:
+def chip_covariance_per_cycle(slot_means: np.ndarray, config: StereoCameraParameters) -> np.ndarray:
     """Covariance [m^2] (2, 4, 2, 2) of each camera's and diode's background-compensated
     chip point from one cycle, predicted from the cycle's noise-free slot means (2, 5, 3)
     [V] (module docstring: eq. 6.15 linearised); nan where the diode is not seen
@@ -83,7 +83,7 @@ def chip_covariance_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig
     return covariance
 
 
-def compensation_bias_per_cycle(slot_means: np.ndarray, config: StereoCameraConfig) -> np.ndarray:
+def compensation_bias_per_cycle(slot_means: np.ndarray, config: StereoCameraParameters) -> np.ndarray:
     """Mean [m] (2, 4, 2) that eq. 6.15's division adds to each camera's and diode's
     compensated chip point of one cycle, from the cycle's noise-free slot means (2, 5, 3)
     [V]: to second order in the sum noise, x = (S_i x_i - S_0 x_0) / D has

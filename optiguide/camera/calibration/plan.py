@@ -20,7 +20,7 @@ from optiguide.camera.calibration.intrinsic import IntrinsicDesign, run_intrinsi
 from optiguide.camera.calibration.intrinsic_fit import IKP_PARAMETERS, ikp_jacobian
 from optiguide.camera.calibration.measurement import CameraCycles, cycles_per_orientation
 from optiguide.camera.calibration.noise import adc_floor, noise_free
-from optiguide.camera.stereo_camera import StereoCameraConfig
+from optiguide.camera.parameters import StereoCameraParameters
 
 # The principal point's columns of the IKP's parameter vector.
 _C_COLUMNS = (IKP_PARAMETERS.index("c_x"), IKP_PARAMETERS.index("c_y"))
@@ -100,7 +100,7 @@ class IntrinsicPlan:
     point_steps: tuple
 
 
-def plan_intrinsic_calibration(config: StereoCameraConfig, camera: int, true_offset,
+def plan_intrinsic_calibration(config: StereoCameraParameters, camera: int, true_offset,
                                design: IntrinsicDesign,
                                trajectory_cycles=(25, 50, 100, 200, 400, 800)) -> IntrinsicPlan:
     """The design's expected precision: the IKP run once on the camera's noise-free twin
