@@ -22,8 +22,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
 from optiguide.camera.multiplexing import scenario_multiplexing
-from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.parameters import Disturbances, StereoCameraParameters
+from optiguide.camera.parameters import StereoCameraParameters, stereo_camera_parameters
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import reference_cell
 from optiguide.control_law import update_object_estimate
@@ -105,17 +104,14 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
 
 
 def make_camera_config(scenario: Scenario, cell) -> StereoCameraParameters:
-    """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry). Its
-    ``multiplexing`` (the diode schedule, :func:`~optiguide.camera.multiplexing.scenario_multiplexing`)
-    is the run's: the station takes it from here."""
-    if scenario.camera.disturbances == "default":
-        default = Disturbances()
-        disturbances = dataclasses.replace(default, noise_xy=default.noise_xy * scenario.camera.noise_scale,
-                                           noise_sum=default.noise_sum * scenario.camera.noise_scale)
-    else:
-        disturbances = Disturbances.none()
-    return StereoCameraParameters(TABLE_6_1, cell.X_OK, cell.p_EL, disturbances=disturbances,
-                                  estimator=scenario.camera.estimator, multiplexing=scenario_multiplexing(scenario))
+    """The camera model of ``scenario`` in the cell ``cell`` (a CellGeometry): the
+    parameters its ``camera:`` section selects (light model ``camera.disturbances``,
+    ``noise_scale``, ``estimator``). Its ``multiplexing`` (the diode schedule,
+    :func:`~optiguide.camera.multiplexing.scenario_multiplexing`) is the run's: the
+    station takes it from here."""
+    camera = scenario.camera
+    return stereo_camera_parameters(cell, camera.disturbances, camera.noise_scale, estimator=camera.estimator,
+                                    multiplexing=scenario_multiplexing(scenario))
 
 
 def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,

@@ -13,7 +13,7 @@ import numpy as np
 from optiguide.benchmarking import machine_info, mean_call_microseconds, write_json
 from optiguide.camera.cycle_processing import process_cycle
 from optiguide.camera.light_model import accumulate_samples
-from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
+from optiguide.experiments.camera_stationary import reference_camera, run_stationary
 
 
 def main() -> None:
@@ -22,7 +22,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default="results/benchmark_camera.json")
     arguments = parser.parse_args()
-    config, X_BE, X_BO = reference_camera_config()
+    config, X_BE, X_BO = reference_camera()
     run_stationary(0.2, config, X_BE, X_BO)  # untimed: compiles or loads the kernels
     seconds = [run_stationary(arguments.duration, config, X_BE, X_BO).wall_time / arguments.duration
                for _ in range(arguments.repeats)]

@@ -126,7 +126,7 @@ def deterministic_bias(fit_k2: bool, weighted: bool = False, ratio_bias: bool = 
     loop_config, _ = camera_model(None, "default")
     real = calibration_camera(loop_config)
     config = noise_free(real)
-    design = default_designs("default" if weighted else "off", fit_k2)[0]
+    design = default_designs("default" if weighted else "ideal", fit_k2)[0]
     out = []
     for k in range(2):
         cycles = (_WeightedTwinCycles(config, real, ratio_bias) if weighted
@@ -377,7 +377,7 @@ def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], com
 
 
 def noise_free_runs(directory: Path) -> tuple[dict, list[dict]]:
-    ideal_summary = run_calibration(None, directory / "off", noise="off", fit_k2=True,
+    ideal_summary = run_calibration(None, directory / "ideal", noise="ideal", fit_k2=True,
                                     repeats=1, progress=False)
     ideal = [{n: p["relative_error_percent"] for n, p in cam["intrinsics"].items()}
              for cam in ideal_summary["cameras"]]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
+from optiguide.experiments.camera_stationary import reference_camera, run_stationary
 
 
 def main() -> None:
@@ -21,7 +21,7 @@ def main() -> None:
     arguments = parser.parse_args()
     if arguments.duration < 0.1:
         raise SystemExit("camera_stationary: --duration must be at least one camera cycle (0.1 s)")
-    config, X_BE, X_BO = reference_camera_config()
+    config, X_BE, X_BO = reference_camera()
     run = run_stationary(arguments.duration, config, X_BE, X_BO, seed=arguments.seed)
     out = Path(arguments.out)
     out.mkdir(parents=True, exist_ok=True)

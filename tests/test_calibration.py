@@ -46,6 +46,7 @@ from optiguide.experiments.calibration_report import render_calibration_report
 from optiguide.experiments.calibration_run import (
     IKP_RIG_OFFSETS,
     NegatedNormals,
+    calibration_noise,
     camera_model,
     default_designs,
     noise_generator,
@@ -64,7 +65,7 @@ def _truth(camera):
 def _ikp_errors_without_noise(config, fit_k2):
     """Relative errors [%] (2, 8) of the IKP of both cameras with ``config``'s light
     but no Gaussian noise and no A/D: the procedure's deterministic bias."""
-    design = default_designs("off", fit_k2)[0]
+    design = default_designs("ideal", fit_k2)[0]
     out = []
     for k in range(2):
         result = run_intrinsic_calibration(CameraCycles(noise_free(config), np.random.default_rng(0)),
@@ -75,7 +76,7 @@ def _ikp_errors_without_noise(config, fit_k2):
 
 @pytest.fixture(scope="module")
 def noise_off(tmp_path_factory):
-    return run_calibration(None, tmp_path_factory.mktemp("calibration_off"), noise="off",
+    return run_calibration(None, tmp_path_factory.mktemp("calibration_ideal"), noise="ideal",
                            fit_k2=True, repeats=1, progress=False)
 
 
@@ -246,12 +247,23 @@ def test_camera_pose_round_trip(coplanar):
     assert fit.converged
 
 
+def test_noise_takes_the_cameras_words_and_the_old_spellings():
+    """--noise speaks the camera's vocabulary (optiguide.camera.parameters.LIGHT_MODELS);
+    "off" and "quantised", its words before, still work; anything else is refused."""
+    assert [calibration_noise(n) for n in ("default", "none", "ideal", "off", "quantised")] == [
+        "default", "none", "ideal", "ideal", "none"]
+    with pytest.raises(ValueError, match="--noise must be one of"):
+        calibration_noise("loud")
+    quantised, _ = camera_model(None, "quantised")
+    assert quantised.disturbances == Disturbances.none() and quantised.psd.adc_bits == 16
+
+
 def test_aiming_and_flipping_cancel_reflection_and_afterglow():
     """The measurement protocol's reason (calibration module docstring): L4's reflection
     and L3's afterglow pull L4's chip point by tens of µm at the chip's corner when the
     flange looks along the optical axis; aimed at the lens and flipped, by < 3 µm."""
     disturbances = Disturbances(noise_xy=0.0, noise_sum=0.0, background_power=0.0)
-    config, _ = camera_model(None, "off")
+    config, _ = camera_model(None, "ideal")
     config = StereoCameraParameters(config.intrinsics, config.X_OK, config.p_EL,
                                     psd=PsdConfig(adc_bits=0), disturbances=disturbances)
     cycles = CameraCycles(config, np.random.default_rng(0))

@@ -27,7 +27,7 @@ CASES = [
     ("experiments --set visual.gain=0 --out {out}", "must be > 0"),
     ("calibrate --repeats 0 --out {out}", "--repeats: must be >= 1"),
     ("calibrate --scenario nope --out {out}", "neither a file nor a packaged scenario"),
-    ("calibrate --noise loud --out {out}", "invalid choice"),
+    ("calibrate --noise loud --out {out}", "--noise must be one of"),
     ("calibrate --out /proc/optiguide/r", "cannot write there"),
     ("sweep --scenario experiment1 --gain 1:0:3 --out {out}", "--gain value 0"),
     ("sweep --scenario experiment1 --gain abc --out {out}", "not a number"),

@@ -22,7 +22,7 @@ from optiguide.estimation import (
     update_cycle,
     update_simultaneous,
 )
-from optiguide.experiments.camera_stationary import reference_camera_config
+from optiguide.experiments.camera_stationary import reference_camera
 from optiguide.kinematics import AMTEC_R7, rotation_vector
 from optiguide.reference import Q_REF
 from optiguide.systems.control import ObjectMotionEstimator
@@ -33,7 +33,7 @@ RECORD = COLOUR.record_samples  # the station's camera record (a cycle and one m
 
 
 def colour_config(disturbances=None, **overrides):
-    config, X_BE, X_BO = reference_camera_config(disturbances, **overrides)
+    config, X_BE, X_BO = reference_camera(disturbances, **overrides)
     return dataclasses.replace(config, multiplexing=COLOUR), X_BE, X_BO
 
 
@@ -51,7 +51,7 @@ def test_the_camera_period_follows_the_mode():
     """Time multiplexing: one evaluation per 100 ms cycle; colour: one per 1 ms sample,
     both half a sample after the frame's instant."""
     for multiplexing, period in ((Multiplexing(), 0.1), (COLOUR, 0.001)):
-        config, _, _ = reference_camera_config(multiplexing=multiplexing)
+        config, _, _ = reference_camera(multiplexing=multiplexing)
         assert config.multiplexing.frame_period == period
         timing = StereoCameraSystem(config, record_length=RECORD).GetUniquePeriodicDiscreteUpdateAttribute()
         assert (timing.period_sec(), timing.offset_sec()) == (period, 0.0005)

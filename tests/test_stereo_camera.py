@@ -14,7 +14,7 @@ from optiguide.camera.light_model import sample
 from optiguide.camera.multiplexing import Multiplexing
 from optiguide.camera.parameters import Disturbances, StereoCameraParameters
 from optiguide.camera.psd import PsdConfig, background_compensation
-from optiguide.experiments.camera_stationary import reference_camera_config, run_stationary
+from optiguide.experiments.camera_stationary import reference_camera, run_stationary
 from optiguide.kinematics import rotation_vector
 from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
 
@@ -32,7 +32,7 @@ def _camera_context(config, X_BE, X_BO, seed=0):
 
 @pytest.mark.parametrize("estimator", ["linear", "svd"])
 def test_noise_off_pose_equals_the_truth(estimator):
-    config, X_BE, X_BO = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0), estimator=estimator)
+    config, X_BE, X_BO = reference_camera(IDEAL, psd=PsdConfig(adc_bits=0), estimator=estimator)
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
     simulator.AdvanceTo(0.1008)  # the cycle is evaluated 0.5 ms after its end
     X_OE = camera.GetOutputPort("object_to_end_effector").Eval(context).GetAsMatrix4()
@@ -43,7 +43,7 @@ def test_noise_off_pose_equals_the_truth(estimator):
 
 
 def test_outputs_change_only_at_cycle_ends_and_slots_are_time_stamped():
-    config, X_BE, X_BO = reference_camera_config()
+    config, X_BE, X_BO = reference_camera()
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
     timing = camera.GetUniquePeriodicDiscreteUpdateAttribute()
     assert (timing.period_sec(), timing.offset_sec()) == (0.1, 0.0005), "once per camera cycle, 0.5 ms after its end"
@@ -65,8 +65,8 @@ def test_constant_background_is_removed_exactly_and_drift_is_reported():
     # Only background light (constant), no noise, no quantisation: eq. 6.15 is exact.
     with_background = Disturbances(noise_xy=0, noise_sum=0, reflection_power=0, afterglow_power=0,
                                    background_power=0.2)
-    config, X_BE, X_BO = reference_camera_config(with_background, psd=PsdConfig(adc_bits=0))
-    ideal_config, _, _ = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0))
+    config, X_BE, X_BO = reference_camera(with_background, psd=PsdConfig(adc_bits=0))
+    ideal_config, _, _ = reference_camera(IDEAL, psd=PsdConfig(adc_bits=0))
     X_OE = np.linalg.inv(X_BO) @ X_BE
 
     def cycle_means(configuration, cycle=0):
@@ -89,7 +89,7 @@ def test_constant_background_is_removed_exactly_and_drift_is_reported():
     # A drifting background is not removed: the error is there and reported, not hidden.
     drifting = Disturbances(noise_xy=0, noise_sum=0, reflection_power=0, afterglow_power=0,
                             background_power=0.2, background_power_drift=2.0)
-    drift_config, _, _ = reference_camera_config(drifting, psd=PsdConfig(adc_bits=0))
+    drift_config, _, _ = reference_camera(drifting, psd=PsdConfig(adc_bits=0))
     result = process_cycle(cycle_means(drift_config, cycle=5), drift_config)
     assert result.valid
     error = np.abs(result.X_OE[:3, 3] - X_OE[:3, 3]).max()
@@ -102,15 +102,41 @@ def test_background_compensation_flags_a_diode_that_is_not_seen():
 
 
 def test_coplanar_diodes_are_refused_at_configuration():
-    config, _, _ = reference_camera_config()
+    config, _, _ = reference_camera()
     flat = config.p_EL.copy()
     flat[:, 2] = 0.01
     with pytest.raises(ValueError, match="coplanar"):
         StereoCameraParameters(config.intrinsics, config.X_OK, flat)
 
 
+@pytest.mark.parametrize("light_model, disturbances, adc_bits", [
+    ("default", Disturbances(), 16), ("none", Disturbances.none(), 16), ("ideal", Disturbances.none(), 0)])
+def test_one_light_model_vocabulary_and_one_factory(light_model, disturbances, adc_bits):
+    """The scenario's camera.disturbances and the calibration's --noise name the same
+    light models, built by one factory; the scenario's camera section selects them."""
+    from optiguide.camera.parameters import stereo_camera_parameters
+    from optiguide.cell import reference_cell
+    from optiguide.control_diagram import make_camera_config
+    from optiguide.kinematics import forward_kinematics
+    from optiguide.reference import Q_REF
+    from optiguide.scenario import load_scenario
+
+    cell = reference_cell(forward_kinematics(Q_REF), [0.0, 1.0, 0.0])
+    parameters = stereo_camera_parameters(cell, light_model)
+    assert (parameters.disturbances, parameters.psd.adc_bits) == (disturbances, adc_bits)
+    if light_model != "ideal":  # the scenario has no ideal camera (its A/D always quantises)
+        scenario = load_scenario("stationary", [f"camera.disturbances={light_model}", "camera.estimator=svd"])
+        from_scenario = make_camera_config(scenario, cell)
+        assert (from_scenario.disturbances, from_scenario.psd, from_scenario.estimator) == (
+            parameters.disturbances, parameters.psd, "svd")
+    loud = stereo_camera_parameters(cell, "default", noise_scale=2.0)
+    assert (loud.disturbances.noise_xy, loud.disturbances.noise_sum) == (0.09, 0.06)
+    with pytest.raises(ValueError, match="light model must be one of"):
+        stereo_camera_parameters(cell, "off")
+
+
 def test_diode_out_of_view_makes_the_cycle_invalid():
-    config, X_BE, X_BO = reference_camera_config()
+    config, X_BE, X_BO = reference_camera()
     moved = X_BE.copy()
     moved[:3, 3] += X_BO[:3, :3] @ np.array([0.0, 0.0, 0.5])  # 0.5 m higher: off the chips
     camera, simulator, context = _camera_context(config, moved, X_BO)
@@ -124,7 +150,7 @@ def test_diode_out_of_view_makes_the_cycle_invalid():
 def test_stationary_visual_error_lies_in_the_seeds_band():
     """Default noise, object and robot still, loop open, 60 s: within 1 mm and 1.5 deg
     (Fig. 7.1-7.2), and reaching at least half of that (not unrealistically clean)."""
-    config, X_BE, X_BO = reference_camera_config()
+    config, X_BE, X_BO = reference_camera()
     run = run_stationary(60.0, config, X_BE, X_BO, seed=0)
     assert run.valid.all() and len(run.times) == 600
     position, orientation = np.abs(run.errors[:, :3]).max(), np.abs(run.errors[:, 3:]).max()
@@ -133,7 +159,7 @@ def test_stationary_visual_error_lies_in_the_seeds_band():
 
 
 def test_same_seed_same_run_other_seed_other_run():
-    config, X_BE, X_BO = reference_camera_config()
+    config, X_BE, X_BO = reference_camera()
     a = run_stationary(1.0, config, X_BE, X_BO, seed=3).errors
     b = run_stationary(1.0, config, X_BE, X_BO, seed=3).errors
     c = run_stationary(1.0, config, X_BE, X_BO, seed=4).errors
@@ -216,7 +242,7 @@ def test_cycle_batches_equal_sampling_the_moving_cell_every_millisecond():
     (0.1003, [0.0, 0.0], [1.0, 0.0]),  # starts after cycle 0 ended, before its evaluation
 ])
 def test_a_run_that_starts_late_counts_only_its_own_cycles(start, counts_after_first, counts_after_second):
-    config, X_BE, X_BO = reference_camera_config(IDEAL, psd=PsdConfig(adc_bits=0))
+    config, X_BE, X_BO = reference_camera(IDEAL, psd=PsdConfig(adc_bits=0))
     camera, simulator, context = _camera_context(config, X_BE, X_BO)
     context.SetTime(start)
     simulator.Initialize()
@@ -232,7 +258,7 @@ def test_a_colour_camera_needs_a_dark_interval_longer_than_its_settling():
     hold at least one settled sample to measure the background, and fit in the cycle."""
     from optiguide.camera.light_model import colour_sample
 
-    config, X_BE, X_BO = reference_camera_config(multiplexing=Multiplexing(mode="colour"))
+    config, X_BE, X_BO = reference_camera(multiplexing=Multiplexing(mode="colour"))
     schedule = config.multiplexing
     assert (schedule.dark_samples, schedule.first_settled_sample, schedule.frame_period) == (6, 4, 0.001)
     for dark in (0.004, 0.0045, 0.1):
@@ -241,7 +267,7 @@ def test_a_colour_camera_needs_a_dark_interval_longer_than_its_settling():
     with pytest.raises(ValueError, match="multiplexing"):
         Multiplexing(mode="rainbow")
     with pytest.raises(TypeError, match="Multiplexing"):
-        reference_camera_config(multiplexing="colour")  # the mode alone is not a schedule
+        reference_camera(multiplexing="colour")  # the mode alone is not a schedule
     # A dark sample sees the background (and the decaying afterglow) only: a small sum.
     X_OE = np.linalg.inv(X_BO) @ X_BE
     assert schedule.is_dark(204) and schedule.measures_background(204) and not schedule.measures_background(203)

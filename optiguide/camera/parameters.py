@@ -6,23 +6,33 @@ cameras' optics and poses, the diodes, the PSD chain, the disturbances of the li
 Not to be confused with the scenario's ``camera:`` section
 (:class:`optiguide.scenario.CameraConfig`): that says *which* camera a run uses (light
 model, noise seed, estimator, multiplexing mode); this is the model's every number,
-made from it by ``control_diagram.make_camera_config(scenario, cell)``.
+made from it by ``control_diagram.make_camera_config(scenario, cell)``, which like the
+calibration and the stationary-camera experiment builds it with
+:func:`stereo_camera_parameters`.
+
+One vocabulary for what the light model includes (:data:`LIGHT_MODELS`): "default" (SPEC
+§5.3's disturbances, a 16-bit A/D), "none" (no disturbances; the A/D still quantises:
+the scenario's ``camera.disturbances: none``) and "ideal" (no disturbances and no
+quantisation: the calibration's noise-free reference).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from optiguide.camera.multiplexing import Multiplexing
-from optiguide.camera.optics import Intrinsics
+from optiguide.camera.optics import TABLE_6_1, Intrinsics
 from optiguide.camera.pose_estimation import check_diode_layout
 from optiguide.camera.psd import FULL_SCALE_VOLTS, PsdConfig
 from optiguide.errors import ConfigurationError
 
 NUM_CAMERAS = 2
 ESTIMATORS = ("linear", "svd")
+# What the light model includes (see the module docstring).
+LIGHT_MODELS = ("default", "none", "ideal")
 
 
 @dataclass(frozen=True)
@@ -116,3 +126,29 @@ def _packed(parameters: StereoCameraParameters):
         parameters.psd.sum_gain, float(parameters.psd.adc_bits), FULL_SCALE_VOLTS,
     ])
     return X_OK, intrinsics, np.ascontiguousarray(parameters.p_EL), background, flat
+
+
+def light_model_parts(light_model: str, noise_scale: float = 1.0) -> tuple[Disturbances, PsdConfig]:
+    """The disturbances and the PSD chain of a light model named in :data:`LIGHT_MODELS`;
+    ``noise_scale`` scales the default disturbances' Gaussian A/D noise (X, Y and S)."""
+    if light_model == "default":
+        default = Disturbances()
+        return (dataclasses.replace(default, noise_xy=default.noise_xy * noise_scale,
+                                    noise_sum=default.noise_sum * noise_scale), PsdConfig())
+    if light_model == "none":
+        return Disturbances.none(), PsdConfig()
+    if light_model == "ideal":
+        return Disturbances.none(), PsdConfig(adc_bits=0)
+    raise ConfigurationError(f"the camera's light model must be one of {LIGHT_MODELS}, got {light_model!r}")
+
+
+def stereo_camera_parameters(cell, light_model: str = "default", noise_scale: float = 1.0,
+                             **fields) -> StereoCameraParameters:
+    """The camera model of ``cell`` (a :class:`~optiguide.cell.CellGeometry`: its camera
+    poses X_OK and diodes p_EL) with Table 6.1's intrinsics and the light model
+    ``light_model`` (:func:`light_model_parts`). ``fields``: any other field of
+    :class:`StereoCameraParameters` (the estimator, the multiplexing; ``disturbances``
+    or ``psd`` replace the light model's)."""
+    disturbances, psd = light_model_parts(light_model, noise_scale)
+    fields = {"disturbances": disturbances, "psd": psd, **fields}
+    return StereoCameraParameters(TABLE_6_1, cell.X_OK, cell.p_EL, **fields)

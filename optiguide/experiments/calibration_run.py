@@ -49,19 +49,23 @@ from optiguide.camera.calibration.reconstruction import (
     reconstruction_positions,
 )
 from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.parameters import Disturbances, StereoCameraParameters
-from optiguide.camera.psd import PsdConfig
+from optiguide.camera.parameters import LIGHT_MODELS, StereoCameraParameters, stereo_camera_parameters
 from optiguide.cell import reference_cell
+from optiguide.errors import ConfigurationError
 from optiguide.experiments.calibration_report import render_calibration_report
 from optiguide.kinematics import euler_from_rotation, forward_kinematics, orientation_distance
 from optiguide.reference import Q_REF
 
-NOISE_MODES = ("default", "off", "quantised")
+# The camera's light model in a calibration (``--noise``): the camera's own vocabulary
+# (optiguide.camera.parameters.LIGHT_MODELS, as the scenario's camera.disturbances), and
+# the command line's spellings from before it was shared.
+NOISE_MODES = LIGHT_MODELS
+NOISE_OLD_SPELLINGS = {"off": "ideal", "quantised": "none"}
 NOISE_DESCRIPTIONS = {
     "default": "the default light model (SPEC §5.3: noise, background, reflection, afterglow, "
                "16-bit A/D)",
-    "off": "an ideal camera (no disturbances, no A/D quantisation)",
-    "quantised": "an ideal camera but for the 16-bit A/D (0.3 µm steps on the chip)",
+    "none": "an ideal camera but for the 16-bit A/D (0.3 µm steps on the chip)",
+    "ideal": "an ideal camera (no disturbances, no A/D quantisation)",
 }
 # Table 6.1's t rows [m]: the true offset between each camera's IKP rig and the camera.
 IKP_RIG_OFFSETS = ((0.405, 0.0445, 0.0702), (0.405, 0.0467, 0.0697))
@@ -69,16 +73,26 @@ IKP_RIG_OFFSETS = ((0.405, 0.0445, 0.0702), (0.405, 0.0467, 0.0697))
 SEED_REPEATABILITY_PERCENT = 1.2
 
 
+def calibration_noise(noise: str) -> str:
+    """``noise`` in the camera's vocabulary (:data:`NOISE_MODES`); the old spellings "off"
+    (now "ideal") and "quantised" (now "none") are accepted."""
+    noise = NOISE_OLD_SPELLINGS.get(noise, noise)
+    if noise not in NOISE_MODES:
+        raise ConfigurationError(f"--noise must be one of {NOISE_MODES} (or the old spellings "
+                                 f"{tuple(NOISE_OLD_SPELLINGS)}), got {noise!r}")
+    return noise
+
+
 def camera_model(scenario=None, noise: str = "default") -> tuple[StereoCameraParameters, np.ndarray]:
     """The camera of the cell and the EE's set pose X_OE (4x4).
 
     ``scenario``: None for the reference cell (q_ref, slide along base y), a Scenario,
     or the path of a scenario file; the cell follows its start joints and slide axis.
-    ``noise``: "default" (the light model of SPEC §5.3), "off" (ideal: no disturbances,
-    no A/D quantisation), "quantised" (ideal but for the 16-bit A/D).
+    ``noise``: the light model (:func:`calibration_noise`): "default" (SPEC §5.3),
+    "none" (no disturbances; the 16-bit A/D still quantises), "ideal" (no disturbances,
+    no A/D quantisation).
     """
-    if noise not in NOISE_MODES:
-        raise ValueError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+    noise = calibration_noise(noise)
     if scenario is None:
         q_start, direction = Q_REF, (0.0, 1.0, 0.0)
     else:
@@ -88,11 +102,7 @@ def camera_model(scenario=None, noise: str = "default") -> tuple[StereoCameraPar
             scenario = load_scenario(scenario)
         q_start, direction = scenario.q_start, scenario.slide.direction
     cell = reference_cell(forward_kinematics(q_start), direction)
-    disturbances = Disturbances() if noise == "default" else Disturbances.none()
-    psd = PsdConfig(adc_bits=0) if noise == "off" else PsdConfig()
-    config = StereoCameraParameters(TABLE_6_1, cell.X_OK, cell.p_EL, psd=psd,
-                                    disturbances=disturbances)
-    return config, cell.X_OE_desired
+    return stereo_camera_parameters(cell, noise), cell.X_OE_desired
 
 
 def default_designs(noise: str, fit_k2: bool = False, cycles_per_point: int | None = None,
@@ -103,7 +113,7 @@ def default_designs(noise: str, fit_k2: bool = False, cycles_per_point: int | No
     held at 0); the cycles per point of the IKP's steps a-b and of its trajectory, None
     for the design's."""
     fit = "always" if fit_k2 else "never"
-    if noise == "default":
+    if calibration_noise(noise) == "default":
         ikp, okp, check = IntrinsicDesign(fit_k2=fit), ExtrinsicDesign(), CHECK_CYCLES_PER_POINT
     else:
         ikp = IntrinsicDesign(cycles_per_point=1, trajectory_cycles_per_point=1, pilot_cycles=1,
@@ -195,6 +205,7 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     """
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
+    noise = calibration_noise(noise)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     say = print if progress else (lambda message: None)
@@ -208,7 +219,7 @@ def run_calibration(scenario=None, out_dir="calibration", noise: str = "default"
     wall_start = time.perf_counter()
 
     plans = None
-    if plan and noise != "off":
+    if plan and noise != "ideal":
         plans = [plan_intrinsic_calibration(config, k, IKP_RIG_OFFSETS[k], intrinsic_design)
                  for k in range(2)]
         for k, p in enumerate(plans):
@@ -290,7 +301,7 @@ def parameter_criterion(name: str, noise: str, fitted: bool = True) -> tuple[str
     is not judged (k2 held at 0)."""
     if name == "k2" and not fitted:
         return None
-    if noise == "off":
+    if calibration_noise(noise) == "ideal":
         return ("percent", NOISE_OFF_PERCENT)
     if name in ("k1", "k2"):
         return ("sigmas", K1_WITHIN_SIGMAS)

@@ -10,8 +10,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from optiguide.camera.optics import TABLE_6_1
-from optiguide.camera.parameters import Disturbances, StereoCameraParameters
+from optiguide.camera.parameters import Disturbances, StereoCameraParameters, stereo_camera_parameters
 from optiguide.cell import reference_cell
 from optiguide.control_law import visual_pose_error
 from optiguide.kinematics import forward_kinematics, pose_vector
@@ -28,17 +27,17 @@ class StationaryRun:
     wall_time: float
 
 
-def reference_camera_config(disturbances: Disturbances | None = None, **overrides
-                            ) -> tuple[StereoCameraParameters, np.ndarray, np.ndarray]:
-    """The camera of the reference cell (Tables 6.1, 6.2), with the EE at its home pose:
-    (config, X_BE_home, X_BO at the slide origin)."""
+def reference_camera(disturbances: Disturbances | None = None, **fields
+                     ) -> tuple[StereoCameraParameters, np.ndarray, np.ndarray]:
+    """The camera of the reference cell (Tables 6.1, 6.2) with the EE at its home pose:
+    (the camera's parameters, X_BE_home, X_BO at the slide origin). ``disturbances``:
+    the light's (default: SPEC §5.3's); ``fields``: any other of
+    :class:`~optiguide.camera.parameters.StereoCameraParameters`."""
     X_BE = forward_kinematics(Q_REF)
     cell = reference_cell(X_BE, [0.0, 1.0, 0.0])
-    config = StereoCameraParameters(
-        TABLE_6_1, cell.X_OK, cell.p_EL,
-        disturbances=Disturbances() if disturbances is None else disturbances, **overrides,
-    )
-    return config, X_BE, cell.X_BO(0.0)
+    if disturbances is not None:
+        fields["disturbances"] = disturbances
+    return stereo_camera_parameters(cell, **fields), X_BE, cell.X_BO(0.0)
 
 
 def run_stationary(duration: float, config: StereoCameraParameters, X_BE: np.ndarray,
