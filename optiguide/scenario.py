@@ -222,8 +222,8 @@ class CameraConfig:
     # Diode multiplexing: "time" (the seed's: one diode per 20 ms slot, then a pause; a
     # pose per 100 ms) or "colour" (issue 14 item 5: four wavelengths on
     # wavelength-separating PSDs, all diodes at every 1 ms A/D sample, a 6 ms dark
-    # interval every 100 ms for the background; optiguide.camera.stereo_camera.
-    # COLOUR_CAMERA_NOTES). Colour needs visual.controller: feedforward.
+    # interval every 100 ms for the background; optiguide/camera/colour_camera.py).
+    # Colour needs visual.controller: feedforward.
     multiplexing: str = "time"
 
 

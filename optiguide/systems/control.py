@@ -347,7 +347,7 @@ class TimeConsistentObjectPose(LeafSystem):
     def __init__(self, params: DHParameters, camera_config, offset: float):
         super().__init__()
         self._params = params
-        self._camera = camera_config  # StereoCameraConfig: the diodes and (multiplexing) their timing
+        self._camera = camera_config  # StereoCameraParameters: the diodes and (multiplexing) their timing
         self._points = self.DeclareVectorInputPort("diode_points", 12)
         self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
         self._record = self.DeclareVectorInputPort("position_measured_record",
