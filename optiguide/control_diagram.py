@@ -76,7 +76,7 @@ class ControlDiagram:
         initialize_trajectory_generator_1(self.systems["trajectory_generator_1"], context, self.P_start)
 
 
-def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
+def _add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
                  station, position_commanded) -> None:
     from optiguide.systems.console import DiodeScreens, MeshcatOperatorPanel, Supervisor
 
@@ -94,15 +94,15 @@ def _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, con
     connect = builder.Connect
     connect(panel.GetOutputPort("operator"), supervisor.GetInputPort("operator"))
     connect(position_commanded, supervisor.GetInputPort("visual_position_commanded"))
-    connect(cell.GetOutputPort("robot.position_measured"), supervisor.GetInputPort("position_measured"))
+    connect(station_system.GetOutputPort("robot.position_measured"), supervisor.GetInputPort("position_measured"))
     connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"), supervisor.GetInputPort("approach_done"))
     connect(supervisor.GetOutputPort("visual_loop_enabled"), s["correction"].GetInputPort("visual_loop_enabled"))
-    connect(supervisor.GetOutputPort("position_commanded"), cell.GetInputPort("robot.position_commanded"))
-    connect(supervisor.GetOutputPort("halt"), cell.GetInputPort("robot.halt"))
-    connect(cell.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
+    connect(supervisor.GetOutputPort("position_commanded"), station_system.GetInputPort("robot.position_commanded"))
+    connect(supervisor.GetOutputPort("halt"), station_system.GetInputPort("robot.halt"))
+    connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
     # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
-    connect(supervisor.GetOutputPort("ramp_percent"), cell.GetInputPort("robot.ramp_percent"))
-    connect(cell.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
+    connect(supervisor.GetOutputPort("ramp_percent"), station_system.GetInputPort("robot.ramp_percent"))
+    connect(station_system.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel
 
@@ -176,7 +176,7 @@ LOGGED_SIGNALS = (("joints", 7), ("slide", 1), ("ik_status", 3), ("position_comm
                   ("last_cycle", 7))
 
 
-def _add_logger(builder, cell, systems, control_period: float):
+def _add_logger(builder, station_system, systems, control_period: float):
     """The compiled log sink of the closed-loop run: every control period the cell's
     joints and slide, the IK's status and output, the correction C, the estimate
     X_BO,est, the correction's cycle counts and its view of the last camera cycle
@@ -185,8 +185,8 @@ def _add_logger(builder, cell, systems, control_period: float):
     The rows of its log follow LOGGED_SIGNALS."""
     s = systems
     ports = {
-        "joints": cell.GetOutputPort("robot.position_measured"),
-        "slide": cell.GetOutputPort("slide.position"),
+        "joints": station_system.GetOutputPort("robot.position_measured"),
+        "slide": station_system.GetOutputPort("slide.position"),
         "ik_status": s["inverse_kinematics"].GetOutputPort("ik_status"),
         "position_commanded": s["inverse_kinematics"].GetOutputPort("position_commanded"),
         "correction": s["correction"].GetOutputPort("correction_target"),
@@ -229,14 +229,14 @@ def _seed_systems(scenario, camera, camera_config, controller_params, cell_geome
     return systems
 
 
-def _connect_seed_controller(builder, scenario, camera, cell, s) -> None:
+def _connect_seed_controller(builder, scenario, camera, station_system, s) -> None:
     connect = builder.Connect
     connect(s["forward_kinematics"].GetOutputPort("pose"), s["visual_pose_difference"].GetInputPort("pose"))
     if scenario.visual.timing == "per_diode":
         consistent = s["time_consistent_pose"]
         connect(camera.GetOutputPort("diode_points"), consistent.GetInputPort("diode_points"))
         connect(camera.GetOutputPort("cycle_index"), consistent.GetInputPort("cycle_index"))
-        connect(cell.GetOutputPort("robot.position_measured_record"),
+        connect(station_system.GetOutputPort("robot.position_measured_record"),
                 consistent.GetInputPort("position_measured_record"))
         connect(s["forward_kinematics"].GetOutputPort("pose"), consistent.GetInputPort("pose"))
         measurement, valid = consistent.GetOutputPort("object_to_end_effector"), consistent.GetOutputPort("pose_valid")
@@ -385,11 +385,11 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                                 publish_period=publish_period, multiplexing=multiplexing, driver=robot_driver)
     except RobotBlockError as error:
         raise ScenarioError(str(error)) from None
-    cell = builder.AddNamedSystem("station", station.diagram)
+    station_system = builder.AddNamedSystem("station", station.diagram)
 
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
         camera_config, scenario.camera.seed, record_length=multiplexing.record_samples))
-    builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
+    builder.Connect(station_system.GetOutputPort("cell.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 
     ik = make_inverse_kinematics(scenario)
@@ -425,31 +425,31 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     else:
         position_commanded = s["inverse_kinematics"].GetOutputPort("position_commanded")
     if not console:
-        connect(position_commanded, cell.GetInputPort("robot.position_commanded"))
-    connect(cell.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
+        connect(position_commanded, station_system.GetInputPort("robot.position_commanded"))
+    connect(station_system.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
     if scenario.visual.controller == "feedforward":
         estimator = s["object_motion_estimator"]
         for port in ("diode_points", "cycle_index", "slot_times"):
             connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
-        connect(cell.GetOutputPort("robot.position_measured_record"),
+        connect(station_system.GetOutputPort("robot.position_measured_record"),
                 estimator.GetInputPort("position_measured_record"))
         if "object_motion_oracle" in s:
             oracle = s["object_motion_oracle"]
-            connect(cell.GetOutputPort("slide.object_pose"), oracle.GetInputPort("object_pose"))
-            connect(cell.GetOutputPort("slide.velocity"), oracle.GetInputPort("slide_velocity"))
+            connect(station_system.GetOutputPort("slide.object_pose"), oracle.GetInputPort("object_pose"))
+            connect(station_system.GetOutputPort("slide.velocity"), oracle.GetInputPort("slide_velocity"))
             estimator = oracle
         connect(estimator.GetOutputPort("object_motion"), s["correction"].GetInputPort("object_motion"))
         connect(s["correction"].GetOutputPort("correction_rate"),
                 s["trajectory_generator_2"].GetInputPort("correction_rate"))
     else:
-        _connect_seed_controller(builder, scenario, camera, cell, s)
+        _connect_seed_controller(builder, scenario, camera, station_system, s)
     if not console:
         connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"),
                 s["correction"].GetInputPort("visual_loop_enabled"))
     else:
         if meshcat is None:
             raise ValueError("the console needs Meshcat")
-        _add_console(builder, scenario, meshcat, cell, camera, camera_config, s, controller_params, q_start,
+        _add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
                      station, position_commanded)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))
@@ -458,8 +458,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
 
         to_transform = builder.AddNamedSystem("target_pose", PoseVectorToTransform())
         connect(s["pose_sum"].GetOutputPort("pose_commanded"), to_transform.get_input_port())
-        connect(to_transform.get_output_port(), cell.GetInputPort("visualization.end_effector_target"))
-    logger = _add_logger(builder, cell, s, period) if logging else None
+        connect(to_transform.get_output_port(), station_system.GetInputPort("visualization.end_effector_target"))
+    logger = _add_logger(builder, station_system, s, period) if logging else None
     systems["stereo_camera"] = camera
     diagram = builder.Build()
     diagram.set_name("optically_guided_control")
