@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from optiguide import _kernels
+from optiguide import kinematics_kernels
 from optiguide.camera.multiplexing import Multiplexing
 from optiguide.camera.pose_estimation import pose_svd
 from optiguide.cell import inverse
@@ -92,8 +92,8 @@ def end_effector_poses(Q: np.ndarray, params: DHParameters) -> np.ndarray:
     samples[:, :-1] = Q
     flat = np.empty(n * 12)
     # The kernel's EE relative to an object at the base origin with slide position 0: X_BE.
-    _kernels.end_effector_on_slide_samples_into(samples.ravel(), *params.kernel_arrays, np.eye(3),
-                                                np.zeros(3), flat)
+    kinematics_kernels.end_effector_on_slide_samples_into(samples.ravel(), *params.kernel_arrays, np.eye(3),
+                                                          np.zeros(3), flat)
     rows = flat.reshape(n, 12)
     X = np.zeros((n, 4, 4))
     X[:, :3, :3] = rows[:, :9].reshape(n, 3, 3)

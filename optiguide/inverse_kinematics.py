@@ -1,7 +1,7 @@
 """Inverse kinematics by Levenberg-Marquardt (seed ch. 5.2.2-5.2.3).
 
 No Drake: numpy, with the iteration itself in a numba-compiled kernel
-(:mod:`optiguide._kernels`).
+(:mod:`optiguide.inverse_kinematics_kernels`).
 
 The solver minimises eq. 5.71, the squared pose error plus the joint-limit cost of
 Table 5.3, ``E_u(q_i) = 0.1 (q_i / q_i,max)^20``, by the LM iteration of eq. 5.51-5.53:
@@ -85,7 +85,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide import _kernels
+from optiguide.inverse_kinematics_kernels import (
+    INFO_LIMIT_COST,
+    INFO_NULL_SPACE_LIMITED,
+    INFO_NULL_SPACE_MOTION,
+    INFO_ORIENTATION_ERROR,
+    INFO_POSITION_ERROR,
+    INFO_RESIDUAL,
+    INFO_STEP_SCALE,
+    LMSettings,
+    NUM_INFO,
+    NUM_STEP_LIMITS,
+    STEP_LIMIT_NULL_SPACE,
+    lm_solve,
+)
 from optiguide.kinematics import (
     AMTEC_R7,
     NUM_JOINTS,
@@ -239,27 +252,31 @@ class LevenbergMarquardtIK:
         self.null_space_step_limit = (
             None if null_space_step_limit is None else float(null_space_step_limit)
         )
-        self._settings = np.zeros(_kernels.NUM_SETTINGS)
-        for index, value in (
-            (_kernels.SETTING_MAX_ITERATIONS, self.max_iterations),
-            (_kernels.SETTING_USE_EULER, orientation_error == "euler"),
-            (_kernels.SETTING_USE_LIMIT_COST, joint_limit_cost),
-            (_kernels.SETTING_LIMIT_WEIGHT, joint_limit_weight),
-            (_kernels.SETTING_LIMIT_EXPONENT, joint_limit_exponent),
-            (_kernels.SETTING_LAMBDA_INITIAL, lambda_initial),
-            (_kernels.SETTING_LAMBDA_FACTOR, lambda_factor),
-            (_kernels.SETTING_POSITION_WEIGHT, position_weight),
-            (_kernels.SETTING_ORIENTATION_WEIGHT, orientation_weight),
-            (_kernels.SETTING_STOP_POSITION_TOLERANCE, stop_position_tolerance),
-            (_kernels.SETTING_STOP_ORIENTATION_TOLERANCE, stop_orientation_tolerance),
-            (_kernels.SETTING_POSITION_TOLERANCE, position_tolerance),
-            (_kernels.SETTING_ORIENTATION_TOLERANCE, orientation_tolerance),
-        ):
-            self._settings[index] = float(value)
+        self._settings = LMSettings(
+            max_iterations=self.max_iterations,
+            use_euler=orientation_error == "euler",
+            use_limit_cost=bool(joint_limit_cost),
+            limit_weight=float(joint_limit_weight),
+            limit_exponent=int(joint_limit_exponent),
+            lambda_initial=float(lambda_initial),
+            lambda_factor=float(lambda_factor),
+            position_weight=float(position_weight),
+            orientation_weight=float(orientation_weight),
+            stop_position_tolerance=float(stop_position_tolerance),
+            stop_orientation_tolerance=float(stop_orientation_tolerance),
+            position_tolerance=float(position_tolerance),
+            orientation_tolerance=float(orientation_tolerance),
+        )
+        self._settings_record = self._settings.as_record()
+
+    @property
+    def settings(self) -> LMSettings:
+        """The fixed settings the kernel iterates with, by name."""
+        return self._settings
 
     @staticmethod
     def _make_step_limits(max_joint_step, null_space_step_limit) -> np.ndarray:
-        limits = np.full(_kernels.NUM_STEP_LIMITS, math.inf)
+        limits = np.full(NUM_STEP_LIMITS, math.inf)
         if max_joint_step is not None:
             step = np.array(max_joint_step, dtype=float)
             if step.shape == ():
@@ -278,7 +295,7 @@ class LevenbergMarquardtIK:
                 raise ValueError(
                     f"null_space_step_limit must be >= 0 (inf = unlimited), got {value}"
                 )
-            limits[_kernels.STEP_LIMIT_NULL_SPACE] = value
+            limits[STEP_LIMIT_NULL_SPACE] = value
         return limits
 
     def solve(
@@ -326,17 +343,17 @@ class LevenbergMarquardtIK:
                 if max_joint_step is not None:
                     step_limits[:NUM_JOINTS] = max_joint_step
                 if null_space_step_limit is not None:
-                    step_limits[_kernels.STEP_LIMIT_NULL_SPACE] = null_space_step_limit
+                    step_limits[STEP_LIMIT_NULL_SPACE] = null_space_step_limit
             except (TypeError, ValueError):
                 self._make_step_limits(max_joint_step, null_space_step_limit)
                 raise
-        return self._run(P_target, q_start, self._settings, step_limits)
+        return self._run(P_target, q_start, self._settings_record, step_limits)
 
     def _run(self, P_target, q_start, settings, step_limits) -> IKResult:
         """The kernel on validated, fresh arrays, and its result."""
         q = np.empty(NUM_JOINTS)
-        info = np.empty(_kernels.NUM_INFO)
-        iterations = _kernels.lm_solve(
+        info = np.empty(NUM_INFO)
+        iterations = lm_solve(
             q_start, P_target, *self.params.kernel_arrays, self._q_max, settings,
             step_limits, q, info,
         )
@@ -346,27 +363,27 @@ class LevenbergMarquardtIK:
             validate_pose_vector(P_target, "target_pose_vector")
             validate_joint_vector(q_start, "q_start")
             self._make_step_limits(
-                step_limits[:NUM_JOINTS], step_limits[_kernels.STEP_LIMIT_NULL_SPACE]
+                step_limits[:NUM_JOINTS], step_limits[STEP_LIMIT_NULL_SPACE]
             )
             raise AssertionError("lm_solve refused input that the validators accept")
         # One conversion to Python floats (indexing a numpy array per field is slower).
         values = info.tolist()
-        position_error = values[_kernels.INFO_POSITION_ERROR]
-        orientation_error = values[_kernels.INFO_ORIENTATION_ERROR]
-        step_scale = values[_kernels.INFO_STEP_SCALE]
+        position_error = values[INFO_POSITION_ERROR]
+        orientation_error = values[INFO_ORIENTATION_ERROR]
+        step_scale = values[INFO_STEP_SCALE]
         return IKResult(
             q,
             iterations,
-            values[_kernels.INFO_RESIDUAL],
+            values[INFO_RESIDUAL],
             position_error,
             orientation_error,
             position_error <= self.position_tolerance
             and orientation_error <= self.orientation_tolerance,
-            values[_kernels.INFO_LIMIT_COST],
+            values[INFO_LIMIT_COST],
             step_scale < 1.0,
             step_scale,
-            values[_kernels.INFO_NULL_SPACE_LIMITED] != 0.0,
-            values[_kernels.INFO_NULL_SPACE_MOTION],
+            values[INFO_NULL_SPACE_LIMITED] != 0.0,
+            values[INFO_NULL_SPACE_MOTION],
         )
 
     def settle_null_space(
@@ -405,10 +422,9 @@ class LevenbergMarquardtIK:
         given = self._make_step_limits(max_joint_step, null_space_step_limit)
         if max_joint_step is not None:
             step_limits[:NUM_JOINTS] = given[:NUM_JOINTS]
-        step_limits[_kernels.STEP_LIMIT_NULL_SPACE] = given[_kernels.STEP_LIMIT_NULL_SPACE]
-        settings = self._settings.copy()
-        settings[_kernels.SETTING_STOP_POSITION_TOLERANCE] = 0.0
-        settings[_kernels.SETTING_STOP_ORIENTATION_TOLERANCE] = 0.0
+        step_limits[STEP_LIMIT_NULL_SPACE] = given[STEP_LIMIT_NULL_SPACE]
+        settings = self._settings._replace(
+            stop_position_tolerance=0.0, stop_orientation_tolerance=0.0).as_record()
         q = np.clip(q, -self._q_max, self._q_max)
         path = [q.copy()]
         settled = False

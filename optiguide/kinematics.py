@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide import _kernels
-from optiguide._kernels import NUM_JOINTS
+from optiguide import kinematics_kernels
+from optiguide.kinematics_kernels import NUM_JOINTS
 
 
 @dataclass(frozen=True)
@@ -144,7 +144,7 @@ def joint_frames(q, params: DHParameters | None = None) -> np.ndarray:
     params = _parameters(params)
     q = validate_joint_vector(q)
     frames = np.empty((NUM_JOINTS + 1, 4, 4))
-    _kernels.joint_frames_into(q, *params.kernel_arrays, frames)
+    kinematics_kernels.joint_frames_into(q, *params.kernel_arrays, frames)
     return frames
 
 
@@ -159,13 +159,14 @@ def end_effector_pose_vector(q, params: DHParameters | None = None) -> np.ndarra
     params = _parameters(params)
     q = validate_joint_vector(q)
     out = np.empty(6)
-    _kernels.end_effector_pose_vector_into(q, *params.kernel_arrays, np.empty((NUM_JOINTS + 1, 4, 4)), out)
+    kinematics_kernels.end_effector_pose_vector_into(
+        q, *params.kernel_arrays, np.empty((NUM_JOINTS + 1, 4, 4)), out)
     return out
 
 def rotation_from_euler(alpha: float, beta: float, gamma: float) -> np.ndarray:
     """R = Rz(gamma) Ry(beta) Rx(alpha), eq. 5.9."""
     R = np.empty((3, 3))
-    _kernels.rotation_from_euler_into(float(alpha), float(beta), float(gamma), R)
+    kinematics_kernels.rotation_from_euler_into(float(alpha), float(beta), float(gamma), R)
     return R
 
 
@@ -183,7 +184,7 @@ def euler_from_rotation(R) -> np.ndarray:
     gamma := 0 where n_x = n_y = 0 (beta = +-90 deg), as in the seed.
     """
     euler = np.empty(3)
-    _kernels.euler_into(_rotation_copy(R), euler)
+    kinematics_kernels.euler_into(_rotation_copy(R), euler)
     return euler
 
 
@@ -246,7 +247,7 @@ def geometric_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
     params = _parameters(params)
     frames = joint_frames(q, params)
     J = np.empty((6, NUM_JOINTS))
-    _kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
+    kinematics_kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
     return J
 
 
@@ -265,7 +266,7 @@ def euler_rate_matrix_inverse(euler, min_cos_beta: float | None = None) -> np.nd
             )
         min_cos_beta = 0.0
     S_inv = np.empty((3, 3))
-    _kernels.euler_rate_inverse_into(beta, gamma, min_cos_beta, S_inv)
+    kinematics_kernels.euler_rate_inverse_into(beta, gamma, min_cos_beta, S_inv)
     return S_inv
 
 
@@ -282,7 +283,7 @@ def euler_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
     params = _parameters(params)
     frames = joint_frames(q, params)
     J = np.empty((6, NUM_JOINTS))
-    _kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
+    kinematics_kernels.geometric_jacobian_into(frames, params.kernel_arrays[0], J)
     euler = euler_from_rotation(frames[-1, :3, :3])
     J[3:] = euler_rate_matrix_inverse(euler) @ J[3:]
     return J
@@ -291,10 +292,11 @@ def euler_jacobian(q, params: DHParameters | None = None) -> np.ndarray:
 def rotation_vector(R) -> np.ndarray:
     """The rotation vector (axis times angle, |.| in [0, pi]) of a rotation matrix."""
     out = np.empty(3)
-    _kernels.rotation_vector_into(_rotation_copy(R), out)
+    kinematics_kernels.rotation_vector_into(_rotation_copy(R), out)
     return out
 
 
 def orientation_distance(R_a, R_b) -> float:
     """The angle of the rotation that takes R_b to R_a [rad], in [0, pi]."""
-    return float(_kernels.relative_rotation_angle(_rotation_copy(R_a), _rotation_copy(R_b)))
+    return float(
+        kinematics_kernels.relative_rotation_angle(_rotation_copy(R_a), _rotation_copy(R_b)))

@@ -57,7 +57,7 @@ from pydrake.visualization import AddFrameTriadIllustration
 
 from optiguide.camera.multiplexing import Multiplexing
 from optiguide.cell import CellGeometry, reference_cell
-from optiguide import _kernels
+from optiguide import kinematics_kernels as _kernels
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, forward_kinematics
 from optiguide.powercube.driver import StartupRefused
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY

@@ -389,9 +389,9 @@ result = ik.solve(P, q)
 t_first = time.perf_counter()
 ik.solve(P, q)
 t_second = time.perf_counter()
-from optiguide import _kernels
+from optiguide import inverse_kinematics_kernels
 import numba
-stats = _kernels.lm_solve.stats
+stats = inverse_kinematics_kernels.lm_solve.stats
 print(json.dumps({
     "first_call_seconds": t_first - t,
     "import_seconds": t_import - t,
@@ -425,7 +425,7 @@ def first_call(q_ref, P_first, cold: bool):
         index_files_before = 0
     else:
         cache_dir = env.get("NUMBA_CACHE_DIR") or str(REPO_ROOT / "optiguide" / "__pycache__")
-        index_files_before = len(glob.glob(os.path.join(cache_dir, "**", "_kernels.lm_solve-*.nbi"),
+        index_files_before = len(glob.glob(os.path.join(cache_dir, "**", "inverse_kinematics_kernels.lm_solve-*.nbi"),
                                            recursive=True))
         cache_before = f"{index_files_before} lm_solve index file(s) in {cache_dir}"
         completed = subprocess.run(args, env=env, cwd=REPO_ROOT, capture_output=True,

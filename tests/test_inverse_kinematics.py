@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from optiguide.inverse_kinematics import SUGGESTED_NULL_SPACE_STEP_LIMIT, LevenbergMarquardtIK
+from optiguide.inverse_kinematics_kernels import LMSettings
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, geometric_jacobian, pose_vector
 from optiguide.powercube.limits import MAX_VELOCITY
 from optiguide.reference import Q_REF, triangle_trajectory
@@ -37,6 +38,23 @@ def test_round_trip_from_nearby_start():
             assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
     # Random configurations include singular and near-limit ones; nearly all converge.
     assert converged >= 0.95 * trials, f"only {converged}/{trials} round trips converged"
+
+
+def test_settings_reach_the_kernel_by_name():
+    """The constructor's arguments become LMSettings fields, and the kernel's record has
+    the same fields and values (a field read in the wrong slot would show here)."""
+    ik = LevenbergMarquardtIK(max_iterations=7, orientation_error="rotation_vector",
+                              joint_limit_exponent=10, position_tolerance=2e-5)
+    settings = ik.settings
+    assert (settings.max_iterations, settings.use_euler, settings.use_limit_cost,
+            settings.limit_exponent, settings.position_tolerance) == (7, False, True, 10, 2e-5)
+    record = settings.as_record()
+    assert record.dtype.names == LMSettings._fields
+    assert [record[0][name] for name in LMSettings._fields] == list(settings)
+    # An unreachable target spends the whole budget of linear solves.
+    far = pose_vector(forward_kinematics(Q_REF))
+    far[0] += 5.0
+    assert ik.solve(far, Q_REF).iterations == 7, "max_iterations does not reach the kernel"
 
 
 def test_triangle_trajectory_fig_5_13():

@@ -27,7 +27,7 @@ from optiguide.control_law import (
     update_object_estimate,
     visual_pose_error,
 )
-from optiguide import _kernels
+from optiguide import kinematics_kernels as _kernels
 from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
                                   update_simultaneous_packed)
 from optiguide.inverse_kinematics import LevenbergMarquardtIK

@@ -1,16 +1,19 @@
-"""Compiled kernels behind :mod:`optiguide.kinematics` and
-:mod:`optiguide.inverse_kinematics`.
+"""Compiled kernels behind :mod:`optiguide.inverse_kinematics`: the Levenberg-Marquardt
+iteration on eq. 5.71 (eq. 5.51-5.53), its residual and Jacobian, the null-space cap of
+a step, and the Cholesky solve of its normal equations.
 
-The kinematics and the IK iteration live here once; the public modules validate their
-input and call in here (only one-line formulas such as the angle wrap and the
-joint-limit cost also have a numpy form there, for arrays). They are written as plain loops
-over scalars so that numba compiles them to machine code; the IK must fit many calls
-into one 10 ms cycle, and the HIL loop shares the CPU with a 1 ms CAN tick.
+:mod:`optiguide.inverse_kinematics` validates the input and calls :func:`lm_solve` once
+per solve; the kinematics it evaluates are those of :mod:`optiguide.kinematics_kernels`.
+Plain loops over scalars, as there: the IK must fit many calls into one 10 ms cycle,
+and the HIL loop shares the CPU with a 1 ms CAN tick.
 
 Set ``NUMBA_DISABLE_JIT=1`` to run them as ordinary Python (slow, but steppable in a
 debugger). Compiled code is cached on disk next to this file (``cache=True``): the
 compile (about 4 s on the 2-core CI machine) is paid once per machine, and a new process
 then loads it in about 0.3 s on its first call (``scripts/benchmark_ik.py`` measures both).
+numba keys that cache on this file alone: after an edit of ``kinematics_kernels.py`` the
+cached :func:`lm_solve` may still run the old kinematics (tests/test_kernel_caches.py
+finds such a cache; remove ``optiguide/__pycache__/inverse_kinematics_kernels.*``).
 Callers pass fresh, writable, contiguous float64 arrays: numba compiles a separate variant
 for read-only or strided arrays, which would stall a control loop for seconds.
 """
@@ -18,220 +21,24 @@ for read-only or strided arrays, which would stall a control loop for seconds.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple, get_type_hints
 
 import numpy as np
 from numba import njit
 
+from optiguide.kinematics_kernels import (
+    NUM_JOINTS,
+    euler_into,
+    euler_rate_inverse_into,
+    geometric_jacobian_into,
+    joint_frames_into,
+    relative_rotation_angle,
+    rotation_from_euler_into,
+    rotation_vector_into,
+    wrap,
+)
+
 _jit = njit(cache=True, nogil=True)
-
-# The arm's joints: the one definition (the kernels are compiled for it), public as
-# optiguide.kinematics.NUM_JOINTS; import it from there.
-NUM_JOINTS = 7
-# |(n_x, n_y)| below which gamma is undefined (beta = +-90 deg) and set to zero.
-GIMBAL_TOLERANCE = 1e-12
-
-
-@_jit
-def joint_frames_into(q, sign, offset, d, a, alpha, frames):
-    """frames[i] = X_B,i for DH frames 0..7 (eq. 5.4); frames has shape (8, 4, 4).
-
-    Each step right-multiplies by T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)
-    (eq. 5.2) with theta_i = sign_i q_i + offset_i (Table 5.1).
-    """
-    for r in range(4):
-        for c in range(4):
-            frames[0, r, c] = 1.0 if r == c else 0.0
-    for i in range(NUM_JOINTS):
-        theta = sign[i] * q[i] + offset[i]
-        ct, st = math.cos(theta), math.sin(theta)
-        ca, sa = math.cos(alpha[i]), math.sin(alpha[i])
-        for r in range(3):
-            p0 = frames[i, r, 0]
-            p1 = frames[i, r, 1]
-            p2 = frames[i, r, 2]
-            p3 = frames[i, r, 3]
-            frames[i + 1, r, 0] = p0 * ct + p1 * st
-            frames[i + 1, r, 1] = (-p0 * st + p1 * ct) * ca + p2 * sa
-            frames[i + 1, r, 2] = (p0 * st - p1 * ct) * sa + p2 * ca
-            frames[i + 1, r, 3] = (p0 * ct + p1 * st) * a[i] + p2 * d[i] + p3
-        frames[i + 1, 3, 0] = 0.0
-        frames[i + 1, 3, 1] = 0.0
-        frames[i + 1, 3, 2] = 0.0
-        frames[i + 1, 3, 3] = 1.0
-
-
-@_jit
-def end_effector_on_slide_samples_into(samples, sign, offset, d, a, alpha, R_BO, p_BO_origin, out):
-    """The EE relative to an object on a straight slide, for a record of samples.
-
-    samples: flat (n * 8): per sample the 7 joint angles and the slide position s;
-    the object's frame is X_BO(s) = (R_BO, p_BO_origin + s * R_BO[:, 0]), the rule of
-    ``cell.CellGeometry.X_BO`` (tests/test_station.py checks the two against each other). Writes flat
-    (n * 12) out: per sample R_OE row-major (9), then p_OE (3)."""
-    frames = np.empty((NUM_JOINTS + 1, 4, 4))
-    q = np.empty(NUM_JOINTS)
-    n = samples.shape[0] // (NUM_JOINTS + 1)
-    for m in range(n):
-        base = m * (NUM_JOINTS + 1)
-        for i in range(NUM_JOINTS):
-            q[i] = samples[base + i]
-        s = samples[base + NUM_JOINTS]
-        joint_frames_into(q, sign, offset, d, a, alpha, frames)
-        E = frames[NUM_JOINTS]
-        o = m * 12
-        for r in range(3):
-            for c in range(3):
-                out[o + 3 * r + c] = R_BO[0, r] * E[0, c] + R_BO[1, r] * E[1, c] + R_BO[2, r] * E[2, c]
-        dx = E[0, 3] - (p_BO_origin[0] + s * R_BO[0, 0])
-        dy = E[1, 3] - (p_BO_origin[1] + s * R_BO[1, 0])
-        dz = E[2, 3] - (p_BO_origin[2] + s * R_BO[2, 0])
-        for r in range(3):
-            out[o + 9 + r] = R_BO[0, r] * dx + R_BO[1, r] * dy + R_BO[2, r] * dz
-
-
-@_jit
-def geometric_jacobian_into(frames, sign, J):
-    """J_0 of eq. 5.69 (6x7): column i = sign_i (z_{i-1} x (p_E - p_{i-1}), z_{i-1})."""
-    for i in range(NUM_JOINTS):
-        zx, zy, zz = frames[i, 0, 2], frames[i, 1, 2], frames[i, 2, 2]
-        dx = frames[NUM_JOINTS, 0, 3] - frames[i, 0, 3]
-        dy = frames[NUM_JOINTS, 1, 3] - frames[i, 1, 3]
-        dz = frames[NUM_JOINTS, 2, 3] - frames[i, 2, 3]
-        s = sign[i]
-        J[0, i] = s * (zy * dz - zz * dy)
-        J[1, i] = s * (zz * dx - zx * dz)
-        J[2, i] = s * (zx * dy - zy * dx)
-        J[3, i] = s * zx
-        J[4, i] = s * zy
-        J[5, i] = s * zz
-
-
-@_jit
-def wrap(angle):
-    """angle wrapped to (-pi, pi]."""
-    wrapped = math.pi - (math.pi - angle) % (2.0 * math.pi)
-    # Rounding can land exactly on -pi (e.g. pi + 4e-16); the interval is open there.
-    return wrapped + 2.0 * math.pi if wrapped <= -math.pi else wrapped
-
-
-@_jit
-def euler_into(R, out):
-    """(alpha, beta, gamma) of R per eq. 5.21, 5.24, 5.25, each in (-pi, pi]."""
-    n_x, n_y, n_z = R[0, 0], R[1, 0], R[2, 0]
-    s_x, s_y = R[0, 1], R[1, 1]
-    a_x, a_y = R[0, 2], R[1, 2]
-    if math.hypot(n_x, n_y) < GIMBAL_TOLERANCE:
-        gamma = 0.0
-    else:
-        gamma = math.atan2(n_y, n_x)  # eq. 5.21
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    beta = math.atan2(-n_z, n_x * cg + n_y * sg)  # eq. 5.24
-    alpha = math.atan2(a_x * sg - a_y * cg, -s_x * sg + s_y * cg)  # eq. 5.25
-    # atan2 gives -pi for a signed zero; (-pi, pi] is the convention everywhere.
-    out[0] = wrap(alpha)
-    out[1] = wrap(beta)
-    out[2] = wrap(gamma)
-
-
-@_jit
-def end_effector_pose_vector_into(q, sign, offset, d, a, alpha, frames, out):
-    """out = P(X_BE(q)) = (x, y, z, alpha, beta, gamma); frames (8, 4, 4) is scratch."""
-    joint_frames_into(q, sign, offset, d, a, alpha, frames)
-    for r in range(3):
-        out[r] = frames[NUM_JOINTS, r, 3]
-    euler = np.empty(3)
-    euler_into(frames[NUM_JOINTS, :3, :3], euler)
-    out[3] = euler[0]
-    out[4] = euler[1]
-    out[5] = euler[2]
-
-
-@_jit
-def rotation_from_euler_into(alpha, beta, gamma, R):
-    """R = Rz(gamma) Ry(beta) Rx(alpha), eq. 5.9."""
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    cb, sb = math.cos(beta), math.sin(beta)
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    R[0, 0] = cg * cb
-    R[0, 1] = cg * sb * sa - sg * ca
-    R[0, 2] = ca * sb * cg + sa * sg
-    R[1, 0] = sg * cb
-    R[1, 1] = sg * sb * sa + cg * ca
-    R[1, 2] = ca * sb * sg - sa * cg
-    R[2, 0] = -sb
-    R[2, 1] = cb * sa
-    R[2, 2] = cb * ca
-
-
-@_jit
-def euler_rate_inverse_into(beta, gamma, min_cos_beta, S_inv):
-    """S^{-1}(Phi) of eq. 5.66 with |cos(beta)| bounded below by min_cos_beta."""
-    cb, sb = math.cos(beta), math.sin(beta)
-    if abs(cb) < min_cos_beta:
-        cb = min_cos_beta if cb >= 0.0 else -min_cos_beta
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    S_inv[0, 0] = cg / cb
-    S_inv[0, 1] = sg / cb
-    S_inv[0, 2] = 0.0
-    S_inv[1, 0] = -sg
-    S_inv[1, 1] = cg
-    S_inv[1, 2] = 0.0
-    S_inv[2, 0] = cg * sb / cb
-    S_inv[2, 1] = sg * sb / cb
-    S_inv[2, 2] = 1.0
-
-
-@_jit
-def rotation_vector_into(R, out):
-    """Rotation vector (axis * angle, angle in [0, pi]) of R, via the unit quaternion
-    (Shepperd's method), which stays well conditioned at 0 and at pi."""
-    trace = R[0, 0] + R[1, 1] + R[2, 2]
-    i = 0
-    if R[1, 1] > R[i, i]:
-        i = 1
-    if R[2, 2] > R[i, i]:
-        i = 2
-    if trace >= R[i, i]:
-        w = 0.5 * math.sqrt(max(1.0 + trace, 0.0))
-        f = 0.25 / w
-        vx = (R[2, 1] - R[1, 2]) * f
-        vy = (R[0, 2] - R[2, 0]) * f
-        vz = (R[1, 0] - R[0, 1]) * f
-    else:
-        j = (i + 1) % 3
-        k = (i + 2) % 3
-        v = np.empty(3)
-        v[i] = 0.5 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 0.0))
-        f = 0.25 / v[i]
-        v[j] = (R[j, i] + R[i, j]) * f
-        v[k] = (R[k, i] + R[i, k]) * f
-        w = (R[k, j] - R[j, k]) * f
-        if w < 0.0:
-            w = -w
-            v[0], v[1], v[2] = -v[0], -v[1], -v[2]
-        vx, vy, vz = v[0], v[1], v[2]
-    sin_half = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if sin_half < 1e-15:
-        scale = 2.0  # angle ~ 2 sin(angle / 2) to first order
-    else:
-        scale = 2.0 * math.atan2(sin_half, w) / sin_half
-    out[0] = scale * vx
-    out[1] = scale * vy
-    out[2] = scale * vz
-
-
-@_jit
-def relative_rotation_angle(R_a, R_b):
-    """Angle of R_a R_b^T [rad], in [0, pi]."""
-    # Through the rotation vector rather than acos(trace), which loses all accuracy
-    # near zero angle (acos(1 - e) ~ sqrt(2 e)).
-    M = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            M[r, c] = R_a[r, 0] * R_b[c, 0] + R_a[r, 1] * R_b[c, 1] + R_a[r, 2] * R_b[c, 2]
-    v = np.empty(3)
-    rotation_vector_into(M, v)
-    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
 @_jit
@@ -330,23 +137,55 @@ def _ik_evaluate(
     return cost, position_error, orientation_error, n_rows
 
 
-# Layout of the ``settings`` array of :func:`lm_solve`.
-(
-    SETTING_MAX_ITERATIONS,
-    SETTING_USE_EULER,
-    SETTING_USE_LIMIT_COST,
-    SETTING_LIMIT_WEIGHT,
-    SETTING_LIMIT_EXPONENT,
-    SETTING_LAMBDA_INITIAL,
-    SETTING_LAMBDA_FACTOR,
-    SETTING_POSITION_WEIGHT,
-    SETTING_ORIENTATION_WEIGHT,
-    SETTING_STOP_POSITION_TOLERANCE,
-    SETTING_STOP_ORIENTATION_TOLERANCE,
-    SETTING_POSITION_TOLERANCE,
-    SETTING_ORIENTATION_TOLERANCE,
-) = range(13)
-NUM_SETTINGS = 13
+class LMSettings(NamedTuple):
+    """The fixed settings of one solver (the arguments of
+    :class:`~optiguide.inverse_kinematics.LevenbergMarquardtIK` of the same names), handed
+    to :func:`lm_solve` as :meth:`as_record`.
+
+    **Decision, a record for the kernel:** :func:`lm_solve` reads these fields by name
+    from a one-element structured array, not from the NamedTuple itself. numba types a
+    NamedTuple argument in Python on every call, an array by its cached fingerprint:
+    passing the NamedTuple made each solve 1.55 us slower (9.2 us instead of 7.6 us, the
+    median over the tracking sequence of ``scripts/benchmark_ik.py``, +20 %); the record
+    costs what the positional 13-slot float array before it did (7.6 us, within 0.1 us).
+    """
+
+    # Linear solves per call.
+    max_iterations: int
+    # Orientation residual: the wrapped Euler angles (eq. 5.54), else the rotation vector.
+    use_euler: bool
+    # Add E_u of Table 5.3 to the cost (eq. 5.71).
+    use_limit_cost: bool
+    # E_u = limit_weight (q / q_max)^limit_exponent (limit_exponent even).
+    limit_weight: float
+    limit_exponent: int
+    # lambda_0 and the factor alpha of eq. 5.51-5.52.
+    lambda_initial: float
+    lambda_factor: float
+    # Residual scaling [1/m], [1/rad] (one unit of residual is 1 mm or 1 deg).
+    position_weight: float
+    orientation_weight: float
+    # Iterate until the pose error is within these [m], [rad] ...
+    stop_position_tolerance: float
+    stop_orientation_tolerance: float
+    # ... or within these and no longer halving per step [m], [rad].
+    position_tolerance: float
+    orientation_tolerance: float
+
+    def as_record(self) -> np.ndarray:
+        """These settings as :func:`lm_solve` takes them: shape (1,), dtype
+        ``SETTINGS_DTYPE`` (the same field names)."""
+        return np.array([tuple(self)], dtype=SETTINGS_DTYPE)
+
+
+# The record of LMSettings: its fields, as int64, bool or float64 by their annotation.
+SETTINGS_DTYPE = np.dtype(
+    [(name, {int: np.int64, bool: np.bool_, float: np.float64}[kind])
+     for name, kind in get_type_hints(LMSettings).items()],
+    align=True,
+)
+
+
 # Layout of the per-call ``step_limits`` array of :func:`lm_solve` (inf = no limit):
 # entries 0..6 the largest |q_i - q_start_i| [rad], entry 7 the null-space budget [rad].
 STEP_LIMIT_NULL_SPACE = NUM_JOINTS
@@ -418,7 +257,8 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
     (looser) convergence tolerances and has stopped halving per step, or the budget of
     linear solves is spent.
 
-    ``step_limits`` (layout ``STEP_LIMIT_*``, inf = off) bounds the call's motion:
+    ``settings`` is :meth:`LMSettings.as_record`; ``step_limits`` (layout
+    ``STEP_LIMIT_*``, inf = off) bounds the call's motion:
 
     * Null-space budget (entry 7, with the joint-limit cost on): each LM step is split
       into the pose-only LM step h_p (eq. 5.51 on the 6 pose rows) and the part that the
@@ -445,21 +285,22 @@ def lm_solve(q_start, P_target, sign, offset, d, a, alpha, q_max, settings, step
             return -1
     if not step_limits[STEP_LIMIT_NULL_SPACE] >= 0.0:
         return -1
-    max_iterations = int(settings[SETTING_MAX_ITERATIONS])
-    use_euler = settings[SETTING_USE_EULER] != 0.0
-    use_limit_cost = settings[SETTING_USE_LIMIT_COST] != 0.0
-    limit_weight = settings[SETTING_LIMIT_WEIGHT]
+    setting = settings[0]  # LMSettings.as_record()
+    max_iterations = int(setting["max_iterations"])
+    use_euler = bool(setting["use_euler"])
+    use_limit_cost = bool(setting["use_limit_cost"])
+    limit_weight = setting["limit_weight"]
     limit_scale = math.sqrt(limit_weight)
-    limit_exponent = int(settings[SETTING_LIMIT_EXPONENT])
+    limit_exponent = int(setting["limit_exponent"])
     limit_half_exponent = limit_exponent // 2
-    lambda_initial = settings[SETTING_LAMBDA_INITIAL]
-    lambda_factor = settings[SETTING_LAMBDA_FACTOR]
-    w_pos = settings[SETTING_POSITION_WEIGHT]
-    w_ori = settings[SETTING_ORIENTATION_WEIGHT]
-    stop_pos = settings[SETTING_STOP_POSITION_TOLERANCE]
-    stop_ori = settings[SETTING_STOP_ORIENTATION_TOLERANCE]
-    tol_pos = settings[SETTING_POSITION_TOLERANCE]
-    tol_ori = settings[SETTING_ORIENTATION_TOLERANCE]
+    lambda_initial = setting["lambda_initial"]
+    lambda_factor = setting["lambda_factor"]
+    w_pos = setting["position_weight"]
+    w_ori = setting["orientation_weight"]
+    stop_pos = setting["stop_position_tolerance"]
+    stop_ori = setting["stop_orientation_tolerance"]
+    tol_pos = setting["position_tolerance"]
+    tol_ori = setting["orientation_tolerance"]
     null_budget = step_limits[STEP_LIMIT_NULL_SPACE]
     limit_null_space = use_limit_cost and null_budget < math.inf
     limit_step = False
