@@ -62,12 +62,34 @@ TABLE_6_1 = (
 )
 
 
-def undistort(x_d, y_d, intrinsics: Intrinsics):
-    """Eq. 6.22: ideal image point (x_f, y_f) of the distorted chip point (x_d, y_d)."""
-    x_d, y_d = np.asarray(x_d, dtype=float), np.asarray(y_d, dtype=float)
+@njit(cache=True, nogil=True)
+def undistort_point(x_d, y_d, k1, k2):
+    """Eq. 6.22 for one point: the ideal image point (x_f, y_f) of the distorted chip
+    point (x_d, y_d), x_f = x_d (1 + k1 r^2 + k2 r^4) with r = |(x_d, y_d)|. The one
+    implementation: :func:`undistort` (arrays) and the triangulation's kernel
+    (:mod:`optiguide.camera.pose_estimation`) both call it."""
     r2 = x_d * x_d + y_d * y_d
-    factor = 1.0 + intrinsics.k1 * r2 + intrinsics.k2 * r2 * r2
+    factor = 1.0 + k1 * r2 + k2 * r2 * r2
     return x_d * factor, y_d * factor
+
+
+@njit(cache=True, nogil=True)
+def _undistort_many(x_d, y_d, k1, k2, x_f, y_f):
+    for i in range(x_d.shape[0]):
+        x_f[i], y_f[i] = undistort_point(x_d[i], y_d[i], k1, k2)
+
+
+def undistort(x_d, y_d, intrinsics: Intrinsics):
+    """Eq. 6.22: ideal image point (x_f, y_f) of the distorted chip point (x_d, y_d);
+    x_d and y_d broadcast against each other (:func:`undistort_point` per point)."""
+    x_d, y_d = np.broadcast_arrays(np.asarray(x_d, dtype=float), np.asarray(y_d, dtype=float))
+    shape = x_d.shape
+    x_f, y_f = np.empty(x_d.size), np.empty(x_d.size)
+    # flatten(): fresh, writable, contiguous copies (numba compiles another variant for
+    # read-only or strided arrays).
+    _undistort_many(x_d.flatten(), y_d.flatten(), float(intrinsics.k1), float(intrinsics.k2), x_f, y_f)
+    # [()]: a numpy scalar for scalar input, as numpy's own arithmetic returns.
+    return x_f.reshape(shape)[()], y_f.reshape(shape)[()]
 
 
 @njit(cache=True, nogil=True)

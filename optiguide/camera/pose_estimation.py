@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from optiguide.camera.optics import Intrinsics
+from optiguide.camera.optics import Intrinsics, undistort_point
 from optiguide.cell import transform
 
 # Below this smallest singular value of [p_EL 1] (4x4, in m) the diodes count as
@@ -54,11 +54,9 @@ def _triangulate_into(sensor_1, sensor_2, intrinsics, X_OK, p_OL, miss):
             x_s, y_s = (sensor_1[i, 0], sensor_1[i, 1]) if k == 0 else (sensor_2[i, 0], sensor_2[i, 1])
             f, c_x, c_y, k1, k2 = intrinsics[k, 0], intrinsics[k, 1], intrinsics[k, 2], intrinsics[k, 3], \
                 intrinsics[k, 4]
-            # Eq. 6.23 and 6.22 backwards (as optics.undistort), then eq. 6.21 at z_k = 1.
-            x_d, y_d = x_s - c_x, y_s - c_y
-            r2 = x_d * x_d + y_d * y_d
-            factor = 1.0 + k1 * r2 + k2 * r2 * r2
-            u, v = x_d * factor / f, y_d * factor / f
+            # Eq. 6.23 and 6.22 backwards, then eq. 6.21 at z_k = 1 (as optics.ray_direction).
+            x_f, y_f = undistort_point(x_s - c_x, y_s - c_y, k1, k2)
+            u, v = x_f / f, y_f / f
             for r in range(3):
                 d[k, r] = X_OK[k, r, 0] * u + X_OK[k, r, 1] * v + X_OK[k, r, 2]
         b0, b1, b2 = X_OK[1, 0, 3] - X_OK[0, 0, 3], X_OK[1, 1, 3] - X_OK[0, 1, 3], X_OK[1, 2, 3] - X_OK[0, 2, 3]
