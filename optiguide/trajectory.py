@@ -57,6 +57,21 @@ def quintic_coefficients(p0, pe, te, v0=0.0, ve=0.0, a0=0.0, ae=0.0) -> np.ndarr
     return coefficients[:, 0] if all_scalar else coefficients
 
 
+def rest_to_rest_quintic(s):
+    """The rest-to-rest quintic in normalised time: the fraction of the move done at
+    s = t / te in [0, 1], ``10 s^3 - 15 s^4 + 6 s^5`` (eq. 4.7 with v0 = ve = a0 = ae = 0:
+    :func:`quintic_coefficients` (0, 1, 1) are (0, 0, 0, 10, -15, 6)).
+
+    The one closed form of it, for a move whose endpoints change at run time: TG2's
+    correction is ``start + (target - start) * rest_to_rest_quintic(s)``
+    (tests/test_trajectory.py checks ``TrajectoryGenerator2`` against it bit for bit); a
+    move fixed in advance is a :class:`QuinticSegment`. Written s^3 (10 - 15 s + 6 s^2):
+    exactly 0 and 1 at the ends. For a float s (numpy's power on an array can round the
+    last bit differently).
+    """
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
 @dataclass(frozen=True)
 class QuinticState:
     """Position, velocity, acceleration and jerk at one time."""

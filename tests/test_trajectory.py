@@ -14,6 +14,7 @@ from optiguide.trajectory import (
     QuinticSegment,
     duration_for_limits,
     quintic_coefficients,
+    rest_to_rest_quintic,
 )
 
 RTOL = 1e-12
@@ -284,6 +285,43 @@ def test_rest_to_rest_peak_acceleration_on_fine_grid():
                     err_msg="peak velocity on fine grid must be 15/8 d/te")
     assert_allclose(np.max(np.abs(acceleration)), 10.0 / math.sqrt(3.0) * d / te**2,
                     rtol=1e-10, err_msg="peak |acceleration| on fine grid must be 10/sqrt(3) d/te^2")
+
+
+def test_rest_to_rest_quintic_is_the_normalised_segment():
+    """rest_to_rest_quintic(s) is QuinticSegment(0, 1, 1) (eq. 4.7, zero boundary rates),
+    with the ends exact."""
+    assert_array_equal(quintic_coefficients(0.0, 1.0, 1.0), [0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
+    s = np.linspace(0.0, 1.0, 1001)
+    segment = QuinticSegment(0.0, 1.0, 1.0)
+    # Up to the rounding of terms of size ~10 (the segment sums the powers of t).
+    assert_allclose(rest_to_rest_quintic(s), [segment.position(t)[0] for t in s], rtol=0, atol=1e-14,
+                    err_msg="the closed form is not the rest-to-rest quintic of quintic_coefficients")
+    assert rest_to_rest_quintic(0.0) == 0.0 and rest_to_rest_quintic(1.0) == 1.0, "ends exact"
+
+
+def test_trajectory_generator_2_moves_by_rest_to_rest_quintic_bit_for_bit():
+    """TG2's correction is start + (target - start) rest_to_rest_quintic(s), bit for bit
+    (the closed loop's signals depend on its last bit)."""
+    from pydrake.systems.analysis import Simulator
+
+    from optiguide.systems.control import TrajectoryGenerator2
+
+    move_duration, period = 0.1, 0.01
+    tg2 = TrajectoryGenerator2(move_duration=move_duration, period=period)
+    simulator = Simulator(tg2)
+    context = simulator.get_mutable_context()
+    start = np.zeros(6)
+    target = np.array([0.01, -0.003, 0.7e-3, 0.02, -0.011, 3.1])
+    tg2.get_input_port().FixValue(context, start)
+    simulator.AdvanceTo(0.101)
+    tg2.get_input_port().FixValue(context, target)
+    for k in range(11, 23):
+        simulator.AdvanceTo(k * period + 0.005)
+        # The segment starts one tick before the tick that sees the new target (k = 11).
+        s = min(max((k * period - (11 * period - period)) / move_duration, 0.0), 1.0)
+        assert_array_equal(tg2.get_output_port().Eval(context),
+                           start + (target - start) * rest_to_rest_quintic(s),
+                           err_msg=f"tick {k}: TG2 is not the rest-to-rest quintic")
 
 
 # --------------------------------------------------------------------------- 4. limits
