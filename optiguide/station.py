@@ -43,7 +43,7 @@ from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from optiguide.camera.multiplexing import Multiplexing
 from optiguide.cell import CellGeometry, reference_cell
-from optiguide import _kernels
+from optiguide import kinematics_kernels as _kernels
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, forward_kinematics
 from optiguide.robot_blocks import RobotBlock, add_robot_block
 from optiguide.scenario import Scenario
