@@ -33,14 +33,9 @@ from optiguide.station import Station, build_station
 from optiguide.systems.control import (
     CorrectionAccumulator,
     Deadband,
-    FeedforwardTarget,
     ForwardKinematicsSystem,
     InverseKinematicsSystem,
-    ObjectMotionEstimator,
-    ObjectMotionOracle,
-    OnlineTrajectoryGenerator2,
     ProportionalController,
-    RampLead,
     TimeConsistentObjectPose,
     TrajectoryGenerator2,
     VisualPoseDifference,
@@ -48,6 +43,8 @@ from optiguide.systems.control import (
     pose_sum,
     trajectory_generator_1,
 )
+from optiguide.systems.feedforward import FeedforwardTarget, OnlineTrajectoryGenerator2, RampLead
+from optiguide.systems.object_motion import ObjectMotionEstimator, ObjectMotionOracle
 from optiguide.systems.stereo_camera import StereoCameraSystem
 from optiguide.trajectory import pose_move_duration
 

@@ -25,7 +25,7 @@ from optiguide.estimation import (
 from optiguide.experiments.camera_stationary import reference_camera
 from optiguide.kinematics import AMTEC_R7, rotation_vector
 from optiguide.reference import Q_REF
-from optiguide.systems.control import ObjectMotionEstimator
+from optiguide.systems.object_motion import ObjectMotionEstimator
 from optiguide.systems.stereo_camera import StereoCameraSystem, pose_samples_vector, still_pose_samples
 
 COLOUR = Multiplexing(mode="colour")

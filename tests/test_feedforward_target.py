@@ -1,4 +1,4 @@
-"""The feed-forward controller's target (optiguide.systems.control.feedforward_target):
+"""The feed-forward controller's target (optiguide.systems.feedforward.feedforward_target):
 the predicted set pose and its rate, and the bound on how far a stale estimate is
 extrapolated (a blind estimate must not drive the arm on with its last velocity)."""
 
@@ -6,7 +6,7 @@ import numpy as np
 
 from optiguide.estimation import ObjectMotionFilterConfig, ObjectMotionState
 from optiguide.kinematics import pose_vector
-from optiguide.systems.control import feedforward_target
+from optiguide.systems.feedforward import feedforward_target
 
 X_OE = np.eye(4)
 X_OE[:3, 3] = (0.0, 0.0, 0.3)
@@ -67,7 +67,7 @@ def test_the_oracle_reports_the_true_object_motion_at_the_time_it_is_read():
     and the slide's velocity along O's x axis, stamped with the context's time."""
     from pydrake.math import RigidTransform
 
-    from optiguide.systems.control import ObjectMotionOracle, object_motion_from_vector
+    from optiguide.systems.object_motion import ObjectMotionOracle, object_motion_from_vector
 
     from optiguide.cell import reference_cell
     from optiguide.kinematics import forward_kinematics

@@ -119,7 +119,8 @@ def test_a_25_ms_slot_set_in_one_place_reaches_the_cell_the_camera_and_the_contr
     from optiguide.control_law import diode_positions_in_base, end_effector_poses
     from optiguide.estimation import ObjectMotionFilterConfig
     from optiguide.station import build_station
-    from optiguide.systems.control import ObjectMotionEstimator, TimeConsistentObjectPose
+    from optiguide.systems.control import TimeConsistentObjectPose
+    from optiguide.systems.object_motion import ObjectMotionEstimator
     from optiguide.systems.stereo_camera import StereoCameraSystem
 
     slot = Multiplexing(slot_duration=0.025)

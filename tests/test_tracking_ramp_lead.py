@@ -5,7 +5,7 @@ at constant speed lags it by about v^2 / (2 a); with the lead it runs on the tar
 import numpy as np
 
 from optiguide.powercube.ramp import ramp_step
-from optiguide.systems.control import ramp_lead
+from optiguide.systems.feedforward import ramp_lead
 
 PERIOD = 0.01  # the IK's period: a new target every 10 ms
 TICK = 0.001  # the module's ramp tick

@@ -1,0 +1,214 @@
+"""The feed-forward controller's object-motion estimate (``visual.controller:
+feedforward``, issue 14; beyond the seed): the object's pose and twist in B as one
+``object_motion`` vector, from the camera's diodes by the filter of
+:mod:`optiguide.estimation` (:class:`ObjectMotionEstimator`), or, as a diagnostic, read
+from the slide (:class:`ObjectMotionOracle`, ``visual.feedforward.object_motion:
+oracle``). :mod:`optiguide.systems.feedforward` turns it into the correction.
+
+Periods: the estimator at the camera's frame period (100 ms time-multiplexed, 1 ms
+colour), one A/D sample's fraction after the camera's evaluation, as the per-diode
+fit of :class:`optiguide.systems.control.TimeConsistentObjectPose`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from optiguide import kinematics_kernels as _kernels
+from optiguide.control_law import diode_positions_in_base
+from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
+                                  update_simultaneous_packed)
+from optiguide.kinematics import NUM_JOINTS, DHParameters
+
+# The object_motion port: the estimate's time (1), p_BO (3), R_BO row-major (9), v (3),
+# omega (3), all in B.
+OBJECT_MOTION_SIZE = 19
+
+
+def object_motion_vector(state: ObjectMotionState) -> np.ndarray:
+    """The ``object_motion`` port's vector of an estimate."""
+    return np.concatenate([[state.time], state.p, state.R.ravel(), state.v, state.w])
+
+
+def object_motion_from_vector(vector) -> ObjectMotionState:
+    """The estimate of an ``object_motion`` port (its covariance left empty)."""
+    x = np.asarray(vector, dtype=float)
+    return ObjectMotionState(float(x[0]), x[1:4], x[4:13].reshape(3, 3), x[13:16], x[16:19], np.zeros((12, 12)))
+
+
+class ObjectMotionEstimator(LeafSystem):
+    """The object's pose and twist from the camera's diodes, one diode at a time
+    (:mod:`optiguide.estimation`): once per camera cycle, after the camera has evaluated
+    it (``offset``, before the joint record's next latch, as the per-diode fit), each
+    diode the camera saw updates the filter at its slot's mean time, with p_BL from the
+    controller's FK of the recorded joints over that slot's settled samples. Background
+    compensation needs the cycle's pause slot, so the four updates are run when the
+    cycle ends; each at its own instant. A diode not seen is skipped; an innovation
+    outside the gate is rejected (both counted); two cycles in a row rejected entirely
+    make the filter re-acquire (:func:`~optiguide.estimation.update_cycle`). Cycles
+    that end before ``start_time`` (TG1's arrival at the set pose) are not used: the
+    estimate is held at ``X_BO_initial``, at rest.
+
+    With the colour camera (``camera_config.multiplexing.colour``) a frame is one
+    A/D sample: the estimator runs every sample period (1 ms, as the camera), at the
+    same offset after the camera's evaluation and before the record's next latch; the
+    four diodes of the sample, all seen at its instant, are one update at that instant
+    (:func:`~optiguide.estimation.update_simultaneous`), with p_BL from the controller's
+    FK of the joints recorded at that same sample (the record's newest). The counts are
+    then per sample (a dark sample counts as one without an accepted diode).
+
+    Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
+    Input  position_measured_record (N * 7): the station's 1 ms joint record
+    Output object_motion (19): the estimate (its time, X_BO, v, omega)
+    Output cycle_counts (3): cycles with an accepted diode, cycles without one, 0 (the
+           accumulator's layout: applied, invalid, before loop-on)
+    Output last_cycle (7): NaN (6) and the cycle's valid flag (the accumulator's layout)
+    Output diode_counts (3): diodes accepted, gated out, not seen
+    """
+
+    def __init__(self, params: DHParameters, camera_config, filter_config: ObjectMotionFilterConfig,
+                 X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float, start_time: float = 0.0):
+        super().__init__()
+        self._params = params
+        self._X_BO_initial = np.array(X_BO_initial, dtype=float)
+        self._start_time = float(start_time)
+        self._camera = camera_config
+        self._filter = filter_config
+        self._covariances = np.asarray(covariances_O, dtype=float)
+        self._points = self.DeclareVectorInputPort("diode_points", 12)
+        self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
+        self._slot_times = self.DeclareVectorInputPort("slot_times", 5)
+        self._record = self.DeclareVectorInputPort("position_measured_record",
+                                                   camera_config.multiplexing.record_samples * NUM_JOINTS)
+        initial = ObjectMotionState.initial(X_BO_initial, 0.0, filter_config)
+        # The held initial estimate, packed (its time set when it is stored).
+        self._initial_packed = initial.pack()
+        self._state = self.DeclareDiscreteState(initial.pack())
+        # Colour: the FK kernel's input (the newest joints, slide 0) and output, and X_BE.
+        self._fk_sample, self._fk_pose, self._X_BE = np.zeros(8), np.empty(12), np.zeros((4, 4))
+        self._X_BE[3, 3] = 1.0
+        self._eye3, self._zero3 = np.eye(3), np.zeros(3)
+        self._counts = self.DeclareDiscreteState(3)
+        self._diode_counts = self.DeclareDiscreteState(3)
+        self._gated_cycles = self.DeclareDiscreteState(1)  # cycles in a row fully gated out
+        self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.frame_period, offset, self._update)
+        state = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion,
+                                     prerequisites_of_calc=state)
+        self.DeclareStateOutputPort("cycle_counts", self._counts)
+        self.DeclareStateOutputPort("last_cycle", self._last_cycle)
+        self.DeclareStateOutputPort("diode_counts", self._diode_counts)
+
+    def _update(self, context, discrete_state):
+        camera = self._camera
+        schedule = camera.multiplexing
+        cycle = int(round(self._cycle.Eval(context)[0]))
+        newest = int(np.floor(context.get_time() / schedule.sample_period + 1e-9))
+        last_cycle = discrete_state.get_mutable_value(self._last_cycle)
+        if cycle < 0 or newest != schedule.frame_end_sample(cycle):
+            last_cycle[6] = 0.0
+            return  # not the frame that just ended (none yet, or a partial first one)
+        frame_time = newest * schedule.sample_period if schedule.colour else (cycle + 1) * schedule.cycle_duration
+        if frame_time <= self._start_time + 1e-9:
+            # Before the EE has reached the set pose: the estimate stays the initial one
+            # (its time moved to the cycle's end), no diode is used. Far from the set
+            # pose the diodes are seen off the cameras' axes, with a noise (and a bias)
+            # the filter's covariances, computed at the set pose, do not describe:
+            # fed those, the filter's orientation ran off by 15-28 deg during TG1's
+            # approach (run d_fl_start, issue 14).
+            # (ObjectMotionState.initial(self._X_BO_initial, frame_time, self._filter), packed.)
+            state = discrete_state.get_mutable_value(self._state)
+            state[:] = self._initial_packed
+            state[0] = frame_time
+            last_cycle[6] = 0.0
+            return
+        if schedule.colour:
+            self._update_colour(context, discrete_state, last_cycle)
+            return
+        Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[:-1]
+        p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
+        p_OL = self._points.Eval(context).reshape(4, 3)
+        times = self._slot_times.Eval(context)[:4]
+        estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
+        gated = discrete_state.get_mutable_value(self._gated_cycles)
+        estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
+                                                        self._filter, int(gated[0]))
+        gated[0] = gated_in_a_row
+        discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
+        discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
+        cycle_counts = discrete_state.get_mutable_value(self._counts)
+        cycle_counts[0 if counts.accepted > 0 else 1] += 1
+        last_cycle[6] = float(counts.accepted > 0)
+
+    def _update_colour(self, context, discrete_state, last_cycle):
+        """The colour camera's sample (every millisecond): what :meth:`_update` does with
+        ``update_cycle(..., simultaneous=True)``, on the packed state in place and with
+        the FK kernel on preallocated arrays, the same numbers with fewer Python calls
+        (tests/test_colour_camera.py compares the two)."""
+        camera = self._camera
+        # The EE at the sample's instant: the record's newest joints (control_law.
+        # end_effector_poses, by the controller's kinematics).
+        sample, pose, X_BE = self._fk_sample, self._fk_pose, self._X_BE
+        sample[:7] = self._record.Eval(context)[-7:]
+        _kernels.end_effector_on_slide_samples_into(sample, *self._params.kernel_arrays, self._eye3, self._zero3,
+                                                    pose)
+        X_BE[:3, :3] = pose[:9].reshape(3, 3)
+        X_BE[:3, 3] = pose[9:]
+        p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
+        p_OL = self._points.Eval(context).reshape(4, 3)
+        times = self._slot_times.Eval(context)[:4]
+        t = float(times[0])  # all four diodes at the sample's instant
+        stored = discrete_state.get_mutable_value(self._state)
+        gated = discrete_state.get_mutable_value(self._gated_cycles)
+        x = stored.copy()
+        accepted, rejected, invalid = update_simultaneous_packed(x, t, p_OL, p_BL, self._covariances, self._filter)
+        if accepted == 0 and rejected > 0:
+            # Every seen diode gated out: update_cycle decides on re-acquisition (rare).
+            estimate, counts, gated_in_a_row = update_cycle(
+                ObjectMotionState.unpack(stored), times, p_OL, p_BL, self._covariances, self._filter,
+                int(gated[0]), simultaneous=True)
+            x = estimate.pack()
+            accepted, rejected, invalid = counts.accepted, counts.gated, counts.invalid
+            gated[0] = gated_in_a_row
+        else:
+            gated[0] = 0
+        stored[:] = x
+        discrete_state.get_mutable_value(self._diode_counts)[:] += (accepted, rejected, invalid)
+        discrete_state.get_mutable_value(self._counts)[0 if accepted > 0 else 1] += 1
+        last_cycle[6] = float(accepted > 0)
+
+    def _calc_motion(self, context, output: BasicVector):
+        output.SetFromVector(object_motion_vector(
+            ObjectMotionState.unpack(context.get_discrete_state(self._state).get_value())))
+
+
+class ObjectMotionOracle(LeafSystem):
+    """A diagnostic in place of the object-motion estimator (``visual.feedforward.
+    object_motion: oracle``): the true object motion, read from the slide with no delay
+    and no noise, as the estimator's ``object_motion`` vector stamped with the time it
+    is read. The slide translates O along its own x axis (cell.CellGeometry.X_BO), so
+    v = R_BO e_x * ds/dt and omega = 0. With it, what is left of the tracking error is
+    TG2's, the IK's and the modules' for an exact estimate of pose and velocity (the
+    target is still predicted at constant velocity: no acceleration is given).
+
+    Input  object_pose (RigidTransform): X_BO, the true object pose
+    Input  slide_velocity (1): ds/dt [m/s]
+    Output object_motion (19): time, p_BO, R_BO (row-major), v, omega, all in B
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._pose = self.DeclareAbstractInputPort("object_pose", AbstractValue.Make(RigidTransform()))
+        self._velocity = self.DeclareVectorInputPort("slide_velocity", 1)
+        self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion)
+
+    def _calc_motion(self, context, output: BasicVector):
+        X_BO = self._pose.Eval(context)
+        R = X_BO.rotation().matrix()
+        speed = float(self._velocity.Eval(context)[0])
+        output.SetFromVector(np.concatenate([[context.get_time()], X_BO.translation(), R.ravel(),
+                                             R[:, 0] * speed, np.zeros(3)]))
