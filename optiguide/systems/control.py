@@ -22,6 +22,7 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import Adder, TrajectorySource, ZeroOrderHold
 from pydrake.trajectories import PiecewisePolynomial
 
+from optiguide.camera.multiplexing import NUM_DIODES
 from optiguide.control_law import (
     deadband,
     diode_positions_in_base,
@@ -97,34 +98,38 @@ class TrajectoryGenerator2(LeafSystem):
         self._move_duration = move_duration
         self._period = period
         self._target = self.DeclareVectorInputPort("correction_target", 6)
-        # The running segment: its start value (6), its target (6), its start time (1).
-        self._segment = self.DeclareDiscreteState(13)
+        # The running segment: its start value, its target, its start time.
+        self._segment_start = self.DeclareDiscreteState(6)
+        self._segment_target = self.DeclareDiscreteState(6)
+        self._segment_start_time = self.DeclareDiscreteState(1)
         self._correction = self.DeclareDiscreteState(6)  # P_kor
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("correction", self._correction)
 
     def _update(self, context, discrete_state):
-        # discrete_state holds the current values on entry (Drake copies them in).
-        segment = discrete_state.get_mutable_value(self._segment)
-        start, target = segment[:6], segment[6:12]
+        # discrete_state holds the current values on entry (Drake copies them in). A
+        # group is fetched only where it is used: each fetch costs about 1 us a tick.
+        target = discrete_state.get_mutable_value(self._segment_target)
+        start_time = discrete_state.get_mutable_value(self._segment_start_time)
         t = context.get_time()
         new_target = self._target.Eval(context)
         if not np.array_equal(new_target, target):
             # The new target came within the last tick: this tick is the segment's first
             # step, so C(n) is reached one camera cycle after it appeared (SPEC §8 step 7).
-            start[:] = discrete_state.get_value(self._correction)
+            correction = discrete_state.get_mutable_value(self._correction)
+            start = discrete_state.get_mutable_value(self._segment_start)
+            start[:] = correction
             target[:] = new_target
-            segment[12] = t - self._period
-            moved = True
+            start_time[0] = t - self._period
+        elif (t - self._period - start_time[0]) / self._move_duration < 1.0:
+            # Still moving.
+            correction = discrete_state.get_mutable_value(self._correction)
+            start = discrete_state.get_value(self._segment_start)
         else:
-            # Still moving, unless the last tick reached the target already (then P_kor,
-            # in discrete_state, holds).
-            moved = (t - self._period - segment[12]) / self._move_duration < 1.0
-        if moved:
-            # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
-            s = min(max((t - segment[12]) / self._move_duration, 0.0), 1.0)
-            discrete_state.get_mutable_value(self._correction)[:] = (
-                start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s)))
+            return  # the last tick reached the target already: P_kor (in discrete_state) holds
+        # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
+        s = min(max((t - start_time[0]) / self._move_duration, 0.0), 1.0)
+        correction[:] = start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
 
 
 def pose_sum() -> Diagram:
@@ -183,7 +188,7 @@ class ForwardKinematicsSystem(LeafSystem):
     def __init__(self, params: DHParameters, q_start, period: float):
         super().__init__()
         self._params = params
-        self._q = self.DeclareVectorInputPort("position_measured", 7)
+        self._q = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._pose = self.DeclareDiscreteState(end_effector_pose_vector(q_start, params))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("pose", self._pose)
@@ -347,24 +352,29 @@ class TimeConsistentObjectPose(LeafSystem):
         super().__init__()
         self._params = params
         self._camera = camera_config  # StereoCameraParameters: the diodes and (multiplexing) their timing
-        self._points = self.DeclareVectorInputPort("diode_points", 12)
+        self._points = self.DeclareVectorInputPort("diode_points", NUM_DIODES * 3)
         self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
         self._record = self.DeclareVectorInputPort("position_measured_record",
                                                    camera_config.multiplexing.record_samples * NUM_JOINTS)
         self._pose = self.DeclareVectorInputPort("pose", 6)
-        # X_BO,meas: rotation row-major (9), translation (3); valid flag; the cycle fitted.
-        initial = np.r_[np.eye(3).ravel(), np.zeros(3), 0.0, -1.0]
-        self._state = self.DeclareDiscreteState(initial)
+        # X_BO,meas (its rotation row-major), whether the last cycle gave a fit, the cycle
+        # fitted last (-1: none yet).
+        self._R_BO = self.DeclareDiscreteState(np.eye(3).ravel())
+        self._p_BO = self.DeclareDiscreteState(3)
+        self._fit_valid = self.DeclareDiscreteState(1)
+        self._fitted_cycle = self.DeclareDiscreteState(np.array([-1.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.cycle_duration, offset, self._update)
-        state = {self.discrete_state_ticket(self._state)}
+        X_BO = {self.discrete_state_ticket(self._R_BO), self.discrete_state_ticket(self._p_BO)}
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_OE,
-            prerequisites_of_calc={self.discrete_state_ticket(self._state), self._pose.ticket()})
-        self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid, prerequisites_of_calc=state)
-        self.DeclareVectorOutputPort("object_pose_measured", 6, self._calc_measured, prerequisites_of_calc=state)
+            prerequisites_of_calc=X_BO | {self._pose.ticket()})
+        self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid,
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._fit_valid)})
+        self.DeclareVectorOutputPort("object_pose_measured", 6, self._calc_measured,
+                                     prerequisites_of_calc=X_BO | {self.discrete_state_ticket(self._fitted_cycle)})
 
     def _update(self, context, discrete_state):
-        state = discrete_state.get_mutable_value(self._state)
+        valid = discrete_state.get_mutable_value(self._fit_valid)
         cycle = int(round(self._cycle.Eval(context)[0]))
         # The record's newest sample must be this cycle's end instant, else the camera's
         # result is not the cycle that just ended (none yet, or a skipped one).
@@ -372,24 +382,23 @@ class TimeConsistentObjectPose(LeafSystem):
         schedule = camera.multiplexing
         newest = int(np.floor(context.get_time() / schedule.sample_period + 1e-9))
         if cycle < 0 or newest != (cycle + 1) * schedule.samples_per_cycle:
-            state[12] = 0.0
+            valid[0] = 0.0
             return
         Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[:-1]
         p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
-        X_BO = object_pose_from_diodes(self._points.Eval(context).reshape(4, 3), p_BL)
+        X_BO = object_pose_from_diodes(self._points.Eval(context).reshape(NUM_DIODES, 3), p_BL)
         if X_BO is None:
-            state[12] = 0.0
+            valid[0] = 0.0
             return
-        state[:9] = X_BO[:3, :3].ravel()
-        state[9:12] = X_BO[:3, 3]
-        state[12] = 1.0
-        state[13] = cycle
+        discrete_state.get_mutable_value(self._R_BO)[:] = X_BO[:3, :3].ravel()
+        discrete_state.get_mutable_value(self._p_BO)[:] = X_BO[:3, 3]
+        valid[0] = 1.0
+        discrete_state.get_mutable_value(self._fitted_cycle)[0] = cycle
 
     def _X_BO(self, context) -> np.ndarray:
-        values = context.get_discrete_state(self._state).get_value()
         X = np.eye(4)
-        X[:3, :3] = values[:9].reshape(3, 3)
-        X[:3, 3] = values[9:12]
+        X[:3, :3] = context.get_discrete_state(self._R_BO).get_value().reshape(3, 3)
+        X[:3, 3] = context.get_discrete_state(self._p_BO).get_value()
         return X
 
     def _calc_X_OE(self, context, output):
@@ -397,11 +406,10 @@ class TimeConsistentObjectPose(LeafSystem):
             self._X_BO(context), self._pose.Eval(context))))
 
     def _calc_valid(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[12])
+        output.SetAtIndex(0, context.get_discrete_state(self._fit_valid).get_value()[0])
 
     def _calc_measured(self, context, output: BasicVector):
-        values = context.get_discrete_state(self._state).get_value()
-        if values[13] < 0:
+        if context.get_discrete_state(self._fitted_cycle).get_value()[0] < 0:
             output.SetFromVector(np.full(6, np.nan))
         else:
             output.SetFromVector(pose_vector(self._X_BO(context)))

@@ -18,7 +18,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from optiguide.estimation import ObjectMotionState
-from optiguide.kinematics import pose_difference, pose_vector
+from optiguide.kinematics import NUM_JOINTS, pose_difference, pose_vector
 from optiguide.systems.object_motion import OBJECT_MOTION_SIZE, object_motion_from_vector
 from optiguide.trajectory import OnlineLimits, online_step
 
@@ -77,9 +77,10 @@ class FeedforwardTarget(LeafSystem):
         self._lead_time = float(lead_time)
         self._motion = self.DeclareVectorInputPort("object_motion", OBJECT_MOTION_SIZE)
         self._enabled = self.DeclareVectorInputPort("visual_loop_enabled", 1)
-        # [the correction while the loop was last on (6), whether it has been on (1)],
-        # latched every control period.
-        self._held = self.DeclareDiscreteState(7)
+        # The correction while the loop was last on, and whether it has been on; latched
+        # every control period.
+        self._held_correction = self.DeclareDiscreteState(6)
+        self._loop_was_on = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._latch)
         self.DeclareVectorOutputPort("correction_target", 6, lambda c, o: o.SetFromVector(self._target(c)[0]))
         self.DeclareVectorOutputPort("correction_rate", 6, lambda c, o: o.SetFromVector(self._target(c)[1]))
@@ -88,12 +89,14 @@ class FeedforwardTarget(LeafSystem):
     def _latch(self, context, state):
         if self._enabled.Eval(context)[0] >= 0.5:
             target, _ = self._target(context)
-            state.get_mutable_vector(self._held).SetFromVector(np.r_[target, 1.0])
+            state.get_mutable_vector(self._held_correction).SetFromVector(target)
+            state.get_mutable_value(self._loop_was_on)[0] = 1.0
 
     def _target(self, context):
         if self._enabled.Eval(context)[0] < 0.5:
-            held = context.get_discrete_state(self._held).get_value()
-            return (held[:6].copy() if held[6] > 0.5 else np.zeros(6)), np.zeros(6)
+            if context.get_discrete_state(self._loop_was_on).get_value()[0] > 0.5:
+                return context.get_discrete_state(self._held_correction).get_value().copy(), np.zeros(6)
+            return np.zeros(6), np.zeros(6)
         return feedforward_target(object_motion_from_vector(self._motion.Eval(context)), context.get_time(),
                                   self._lead_time, self._X_OE_desired, self._P_hold,
                                   max_extrapolation=self._max_extrapolation)
@@ -123,8 +126,9 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         self._period = period
         self._target = self.DeclareVectorInputPort("correction_target", 6)
         self._rate = self.DeclareVectorInputPort("correction_rate", 6)
-        self._correction = self.DeclareDiscreteState(6)
-        self._motion = self.DeclareDiscreteState(12)  # velocity, acceleration
+        self._correction = self.DeclareDiscreteState(6)  # P_kor
+        self._velocity = self.DeclareDiscreteState(6)
+        self._acceleration = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("correction", self._correction)
 
@@ -139,12 +143,12 @@ class OnlineTrajectoryGenerator2(LeafSystem):
 
     def _update(self, context, discrete_state):
         p = discrete_state.get_mutable_value(self._correction)
-        motion = discrete_state.get_mutable_value(self._motion)
-        p_next, v_next, a_next = online_step(p, motion[:6], motion[6:], self._target.Eval(context),
-                                             self._rate.Eval(context), self._step_limits(p, motion[:6]),
+        v = discrete_state.get_mutable_value(self._velocity)
+        a = discrete_state.get_mutable_value(self._acceleration)
+        p_next, v_next, a_next = online_step(p, v, a, self._target.Eval(context),
+                                             self._rate.Eval(context), self._step_limits(p, v),
                                              self._period, target_max_acceleration=self._target_max_acceleration)
-        p[:] = p_next
-        motion[:6], motion[6:] = v_next, a_next
+        p[:], v[:], a[:] = p_next, v_next, a_next
 
 
 def ramp_lead(q, q_previous, period: float, max_acceleration, joint_limits) -> np.ndarray:
@@ -175,11 +179,11 @@ class RampLead(LeafSystem):
         self._period = period
         self._max_acceleration = np.asarray(max_acceleration, dtype=float)
         self._joint_limits = np.asarray(joint_limits, dtype=float)
-        self._q = self.DeclareVectorInputPort("position_commanded", 7)
+        self._q = self.DeclareVectorInputPort("position_commanded", NUM_JOINTS)
         # The IK's output of the control period before its latest.
         self._history = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareVectorOutputPort("position_commanded_with_lead", 7, self._calc)
+        self.DeclareVectorOutputPort("position_commanded_with_lead", NUM_JOINTS, self._calc)
 
     def set_initial_position(self, context, q) -> None:
         context.SetDiscreteState(self._history, np.asarray(q, dtype=float))

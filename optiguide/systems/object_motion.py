@@ -5,9 +5,11 @@ feedforward``, issue 14; beyond the seed): the object's pose and twist in B as o
 from the slide (:class:`ObjectMotionOracle`, ``visual.feedforward.object_motion:
 oracle``). :mod:`optiguide.systems.feedforward` turns it into the correction.
 
-Periods: the estimator at the camera's frame period (100 ms time-multiplexed, 1 ms
-colour), one A/D sample's fraction after the camera's evaluation, as the per-diode
-fit of :class:`optiguide.systems.control.TimeConsistentObjectPose`.
+Periods: the estimator at the camera's frame period (its 100 ms cycle, or the colour
+camera's 1 ms sample), offset to run after the camera's evaluation and before the joint
+record's next latch, as the per-diode fit
+(:class:`optiguide.systems.control.TimeConsistentObjectPose`). The oracle has no period:
+it is read when evaluated.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from optiguide import kinematics_kernels as _kernels
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
 from optiguide.control_law import diode_positions_in_base
 from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
                                   update_simultaneous_packed)
@@ -78,9 +81,9 @@ class ObjectMotionEstimator(LeafSystem):
         self._camera = camera_config
         self._filter = filter_config
         self._covariances = np.asarray(covariances_O, dtype=float)
-        self._points = self.DeclareVectorInputPort("diode_points", 12)
+        self._points = self.DeclareVectorInputPort("diode_points", NUM_DIODES * 3)
         self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
-        self._slot_times = self.DeclareVectorInputPort("slot_times", 5)
+        self._slot_times = self.DeclareVectorInputPort("slot_times", NUM_SLOTS)
         self._record = self.DeclareVectorInputPort("position_measured_record",
                                                    camera_config.multiplexing.record_samples * NUM_JOINTS)
         initial = ObjectMotionState.initial(X_BO_initial, 0.0, filter_config)
@@ -88,7 +91,7 @@ class ObjectMotionEstimator(LeafSystem):
         self._initial_packed = initial.pack()
         self._state = self.DeclareDiscreteState(initial.pack())
         # Colour: the FK kernel's input (the newest joints, slide 0) and output, and X_BE.
-        self._fk_sample, self._fk_pose, self._X_BE = np.zeros(8), np.empty(12), np.zeros((4, 4))
+        self._fk_sample, self._fk_pose, self._X_BE = np.zeros(NUM_JOINTS + 1), np.empty(12), np.zeros((4, 4))
         self._X_BE[3, 3] = 1.0
         self._eye3, self._zero3 = np.eye(3), np.zeros(3)
         self._counts = self.DeclareDiscreteState(3)
@@ -131,8 +134,8 @@ class ObjectMotionEstimator(LeafSystem):
             return
         Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[:-1]
         p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
-        p_OL = self._points.Eval(context).reshape(4, 3)
-        times = self._slot_times.Eval(context)[:4]
+        p_OL = self._points.Eval(context).reshape(NUM_DIODES, 3)
+        times = self._slot_times.Eval(context)[:NUM_DIODES]
         estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
         gated = discrete_state.get_mutable_value(self._gated_cycles)
         estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
@@ -153,14 +156,14 @@ class ObjectMotionEstimator(LeafSystem):
         # The EE at the sample's instant: the record's newest joints (control_law.
         # end_effector_poses, by the controller's kinematics).
         sample, pose, X_BE = self._fk_sample, self._fk_pose, self._X_BE
-        sample[:7] = self._record.Eval(context)[-7:]
+        sample[:NUM_JOINTS] = self._record.Eval(context)[-NUM_JOINTS:]
         _kernels.end_effector_on_slide_samples_into(sample, *self._params.kernel_arrays, self._eye3, self._zero3,
                                                     pose)
         X_BE[:3, :3] = pose[:9].reshape(3, 3)
         X_BE[:3, 3] = pose[9:]
         p_BL = camera.p_EL @ X_BE[:3, :3].T + X_BE[:3, 3]
-        p_OL = self._points.Eval(context).reshape(4, 3)
-        times = self._slot_times.Eval(context)[:4]
+        p_OL = self._points.Eval(context).reshape(NUM_DIODES, 3)
+        times = self._slot_times.Eval(context)[:NUM_DIODES]
         t = float(times[0])  # all four diodes at the sample's instant
         stored = discrete_state.get_mutable_value(self._state)
         gated = discrete_state.get_mutable_value(self._gated_cycles)
