@@ -116,7 +116,7 @@ class FeedforwardConfig:
     lead_time: float = 0.02
     # How far past its own time the estimate is extrapolated, in camera cycles: one
     # cycle and its evaluation are always within (the estimate is renewed every cycle
-    # the diodes are seen); beyond it the target holds (systems/control.py
+    # the diodes are seen); beyond it the target holds (systems/feedforward.py
     # feedforward_target).
     max_extrapolation_cycles: float = 2.0
     # The online TG2's limits per coordinate of the pose 6-vector: position [m/s, m/s^2,
@@ -166,11 +166,11 @@ class FeedforwardConfig:
     limits_along_path: bool = False
     moving_angular_velocity: float = 0.01
     # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
-    # control.py: RampLead), so that a streamed ramp runs at the commanded speed.
+    # feedforward.py: RampLead), so that a streamed ramp runs at the commanded speed.
     ramp_lead: bool = True
     # Where the object's motion comes from: "filter" (the object-motion estimator on the
     # camera's diodes) or "oracle", a diagnostic: the true pose and velocity of the
-    # object from the slide, with no delay and no noise (systems/control.py
+    # object from the slide, with no delay and no noise (systems/object_motion.py
     # ObjectMotionOracle). With it the errors left are TG2's, the IK's and the modules'
     # for an exact pose-and-velocity estimate, the target still predicted at constant
     # velocity (docs/tracking.md).

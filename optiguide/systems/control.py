@@ -33,7 +33,7 @@ from optiguide.control_law import (
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vector, pose_from_vector, pose_vector
-from optiguide.trajectory import PoseSegment
+from optiguide.trajectory import PoseSegment, rest_to_rest_quintic
 
 
 def trajectory_generator_1(P_start, P_goal, duration: float, settle_time: float, period: float) -> Diagram:
@@ -129,7 +129,7 @@ class TrajectoryGenerator2(LeafSystem):
             return  # the last tick reached the target already: P_kor (in discrete_state) holds
         # Rest-to-rest quintic (eq. 4.7 with zero boundary rates), in closed form.
         s = min(max((t - start_time[0]) / self._move_duration, 0.0), 1.0)
-        correction[:] = start + (target - start) * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
+        correction[:] = start + (target - start) * rest_to_rest_quintic(s)
 
 
 def pose_sum() -> Diagram:
