@@ -20,6 +20,16 @@ def _assert_within_limits(q, what):
     assert np.all(np.abs(q) <= LIMITS), f"{what}: q = {np.degrees(q)} deg is outside the limits"
 
 
+def _reached(result, target) -> bool:
+    """Whether the IK reports convergence; if it does, FK of its joints must be at the
+    target's position within 10 um."""
+    if not result.converged:
+        return False
+    reached = pose_vector(forward_kinematics(result.q))
+    assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
+    return True
+
+
 def test_round_trip_from_nearby_start():
     """IK -> FK: a target made by FK from q_true is reached from a start 3 deg away."""
     rng = np.random.default_rng(10)
@@ -32,10 +42,7 @@ def test_round_trip_from_nearby_start():
         target = pose_vector(forward_kinematics(q_true))
         result = ik.solve(target, q_start)
         _assert_within_limits(result.q, "round trip")
-        if result.converged:
-            converged += 1
-            reached = pose_vector(forward_kinematics(result.q))
-            assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
+        converged += _reached(result, target)
     # Random configurations include singular and near-limit ones; nearly all converge.
     assert converged >= 0.95 * trials, f"only {converged}/{trials} round trips converged"
 
@@ -455,10 +462,7 @@ def test_round_trip_with_the_new_options():
             q = result.q
             if result.converged and not result.step_limited:
                 break
-        if result.converged:
-            converged += 1
-            reached = pose_vector(forward_kinematics(result.q))
-            assert np.linalg.norm(reached[:3] - target[:3]) <= 1e-5
+        converged += _reached(result, target)
     assert converged >= 0.95 * trials, f"only {converged}/{trials} round trips converged"
 
 
