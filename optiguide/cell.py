@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.kinematics import rotation_from_euler
+from optiguide.kinematics import AMTEC_R7, forward_kinematics, rotation_from_euler
 
 # Table 6.2: camera poses in O, position [m] and (alpha, beta, gamma) [rad].
 CAMERA_POSES_TABLE_6_2 = (
@@ -121,3 +121,12 @@ def reference_cell(X_BE_home: np.ndarray, slide_direction, p_EL: np.ndarray | No
     X_OE = transform(R_OE, p_OE)
     X_BO = X_BE_home @ inverse(X_OE)
     return CellGeometry(X_OK=X_OK, p_EL=p_EL, X_OE_desired=X_OE, X_BO_at_origin=X_BO)
+
+
+def scenario_cell(scenario) -> CellGeometry:
+    """The cell of a scenario: :func:`reference_cell` around the true arm's pose at the
+    scenario's start configuration (the plant keeps Table 5.1's DH parameters, whatever
+    the controller believes), the slide along ``scenario.slide.direction``. The one
+    place that builds it from a scenario: the station, the control diagram, the loop
+    model and the speed limits all take it from here."""
+    return reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)

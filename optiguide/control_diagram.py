@@ -24,9 +24,9 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 from optiguide.camera.multiplexing import scenario_multiplexing
 from optiguide.camera.parameters import StereoCameraParameters, stereo_camera_parameters
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.cell import reference_cell
+from optiguide.cell import scenario_cell
 from optiguide.control_law import update_object_estimate
-from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_from_vector, pose_vector
+from optiguide.kinematics import forward_kinematics, pose_from_vector, pose_vector
 from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
 from optiguide.robot_blocks import RobotBlockError
 from optiguide.station import Station, build_station
@@ -354,7 +354,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     P_start = pose_vector(forward_kinematics(q_start, controller_params))
     # The cell is built around the true home pose (as the station builds it); it gives
     # X_OE,desired.
-    cell_geometry = reference_cell(forward_kinematics(q_start, AMTEC_R7), scenario.slide.direction)
+    cell_geometry = scenario_cell(scenario)
     from optiguide.slide import program_waypoints
 
     # The object rests at the program's first position (C for the seed's program).

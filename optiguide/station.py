@@ -42,7 +42,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from optiguide.camera.multiplexing import Multiplexing
-from optiguide.cell import CellGeometry, reference_cell
+from optiguide.cell import CellGeometry, scenario_cell
 from optiguide import kinematics_kernels as _kernels
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, forward_kinematics
 from optiguide.robot_blocks import RobotBlock, add_robot_block
@@ -104,7 +104,7 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     measuring what the record costs (scripts/benchmark_sim.py)."""
     builder = DiagramBuilder()
     # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     slide_trajectory = experiment_program(scenario.slide, slide_start_time)
     slide_program = builder.AddNamedSystem("slide_program", slide_program_source(slide_trajectory))
     robot = add_robot_block(builder, scenario.robot, cell, slide_program.get_output_port(), driver)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
+from optiguide.kinematics import pose_vector
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 
 
@@ -88,7 +88,7 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     cost's optimum). ``online=True``: the loop's own per-cycle IK (its iteration budget,
     its null-space rate limit) tracking the path 0.5 mm per control period, from the
     converged start: the redundancy resolved as the running loop resolves it."""
-    from optiguide.cell import reference_cell
+    from optiguide.cell import scenario_cell
     from optiguide.control_diagram import make_inverse_kinematics
 
     if joint_limit_cost is not None:
@@ -96,7 +96,7 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
             scenario.controller, inverse_kinematics=dataclasses.replace(
                 scenario.controller.inverse_kinematics, joint_limit_cost=joint_limit_cost)))
     percent = scenario.robot.velocity_percent if velocity_percent is None else velocity_percent
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
     positions = np.linspace(start, end, samples)
     q = scenario.q_start

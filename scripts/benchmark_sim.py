@@ -44,12 +44,11 @@ def bare_plant_simulator(scenario):
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
-    from optiguide.cell import reference_cell
-    from optiguide.kinematics import AMTEC_R7, forward_kinematics
+    from optiguide.cell import scenario_cell
     from optiguide.robot_blocks import add_cell_plant
 
     builder = DiagramBuilder()
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     plant, _, robot, slide = add_cell_plant(builder, cell.X_BO_at_origin)
     simulator = Simulator(builder.Build())
     plant_context = plant.GetMyContextFromRoot(simulator.get_mutable_context())

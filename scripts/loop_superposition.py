@@ -14,7 +14,6 @@ at 1 mm. Writes a JSON of the residuals and a figure per run.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 from pathlib import Path

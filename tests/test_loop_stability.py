@@ -19,7 +19,7 @@ from optiguide.analysis.loop_model import (
     measurement_sensitivities,
     robot_step_response,
 )
-from optiguide.cell import reference_cell
+from optiguide.cell import scenario_cell
 from optiguide.control_diagram import build_control_diagram, make_camera_config
 from optiguide.control_law import diode_positions_in_base, end_effector_poses, object_pose_from_diodes
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_vector
@@ -69,7 +69,7 @@ def test_the_deadband_describing_function_only_raises_the_boundary():
 
 def test_camera_fit_sensitivities_and_estimate_update_jacobian():
     scenario = load_scenario(STATIONARY)
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     X_BO = cell.X_BO(0.0)
     for estimator in ("linear", "svd"):
         import dataclasses
@@ -91,7 +91,7 @@ def test_the_per_diode_fit_is_blind_to_the_robots_own_motion():
     diodes in O and where FK put them while they were sampled is the true one, while the
     one-pose fit of the seed timing is off by the motion."""
     scenario = load_scenario(STATIONARY)
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     config = make_camera_config(scenario, cell)
     X_BO = cell.X_BO(0.0)
     W = config.multiplexing.samples_per_cycle

@@ -12,7 +12,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from optiguide.camera.multiplexing import Multiplexing, MultiplexingError, scenario_multiplexing
 from optiguide.errors import ConfigurationError
-from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, forward_kinematics
+from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.scenario import load_scenario
 
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
@@ -114,7 +114,7 @@ def test_a_25_ms_slot_set_in_one_place_reaches_the_cell_the_camera_and_the_contr
     of the seed's 20 ms timing (a record of 101 samples, a 100 ms period, a 20 ms glow)
     is still used."""
     from optiguide.camera.calibration.noise import settled_samples
-    from optiguide.cell import reference_cell
+    from optiguide.cell import scenario_cell
     from optiguide.control_diagram import make_camera_config
     from optiguide.control_law import diode_positions_in_base, end_effector_poses
     from optiguide.estimation import ObjectMotionFilterConfig
@@ -126,7 +126,7 @@ def test_a_25_ms_slot_set_in_one_place_reaches_the_cell_the_camera_and_the_contr
     slot = Multiplexing(slot_duration=0.025)
     assert (slot.samples_per_slot, slot.samples_per_cycle, slot.record_samples) == (25, 125, 126)
     scenario = load_scenario(STATIONARY)
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     camera_config = dataclasses.replace(make_camera_config(scenario, cell), multiplexing=slot)
 
     # The cell records what this camera reads: 126 instants, 1 ms apart.

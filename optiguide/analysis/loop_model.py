@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.cell import reference_cell
+from optiguide.cell import scenario_cell
 from optiguide.control_law import update_object_estimate
 from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_from_vector, pose_vector
 
@@ -257,7 +257,7 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     # The robot rests at the set pose with the object at C (where the loop starts).
     rest = dataclasses.replace(scenario, slide=dataclasses.replace(
         scenario.slide, position_b=scenario.slide.position_c, position_a=scenario.slide.position_c))
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     multiplexing = make_camera_config(scenario, cell).multiplexing
     cycle = multiplexing.cycle_duration  # TG2's move lasts one camera cycle
     P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
@@ -338,7 +338,7 @@ def loop_model(scenario, response=None) -> LoopModel:
     robot). ``response`` = (tau, H) reuses an identified robot response."""
     from optiguide.control_diagram import make_camera_config
 
-    cell = reference_cell(forward_kinematics(scenario.q_start, AMTEC_R7), scenario.slide.direction)
+    cell = scenario_cell(scenario)
     camera_config = make_camera_config(scenario, cell)
     X_BO = cell.X_BO(scenario.slide.position_c)
     L = estimate_update_jacobian(pose_vector(X_BO), cell.X_OE_desired, scenario.visual.estimate_update)
