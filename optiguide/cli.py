@@ -246,21 +246,23 @@ def _hil(arguments) -> int:
 
 
 def _console(arguments) -> int:
-    from optiguide.experiments.console_run import check_operator_host, run_console
-    from optiguide.robot_blocks import PowerCubeCan
+    from optiguide.experiments.console_run import SIMULATED, check_operator_host, run_console
+    from optiguide.robot_blocks import PowerCubeCan, SimulatedPowerCubes
     from optiguide.scenario import load_scenario
 
     # Before the scenario, any bus or Meshcat; run_console prints the warning.
     check_operator_host(arguments.host, arguments.interface, arguments.allow_remote_operator,
                         warn=lambda message: None)
+    on_can = arguments.interface != SIMULATED
     overrides = list(arguments.set)
     if arguments.channel is not None:
-        if arguments.interface is None:
+        if not on_can:
             raise _UsageError("console --channel goes with --interface (the modules over CAN)")
         overrides.append(f"robot.can.channel={arguments.channel}")
-    # With --interface the console runs on the modules: the robot block is the CAN one.
-    robot_block = PowerCubeCan if arguments.interface is not None else None
-    scenario = load_scenario(arguments.scenario, overrides, robot_block=robot_block)
+    # The console runs on the robot block --interface names: the modules over CAN, or
+    # the simulated cell (a scenario written for the bus keeps its Vel%/Acc% there).
+    scenario = load_scenario(arguments.scenario, overrides,
+                             robot_block=PowerCubeCan if on_can else SimulatedPowerCubes)
     return run_console(scenario, Path(arguments.out), duration=arguments.duration,
                        realtime_rate=arguments.realtime_rate, interface=arguments.interface,
                        host=arguments.host, allow_remote_operator=arguments.allow_remote_operator)

@@ -450,9 +450,11 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
         raise ScenarioError(f"override {override!r}: there is no robot.block any more; the robot block is the "
                             f"type of the scenario's robot ({names}): `robot: !PowerCubeCan {{...}}` in the file, "
                             f"and optiguide hil / optiguide console --interface run on the modules themselves")
-    # The robot is one of several types (a YAML tag): its keys are read with its own.
-    schema, target, parts = (type(scenario.robot), scenario.robot, parts[1:]) if parts[0] == "robot" and \
-        len(parts) > 1 else (Scenario, scenario, parts)
+    # The robot is one of several types (a YAML tag): its keys, and a mapping for the
+    # whole field, are read with its own type (untagged YAML would be the first type).
+    on_robot = parts[0] == "robot" and (len(parts) > 1 or isinstance(value, dict))
+    schema, target, parts = (type(scenario.robot), scenario.robot, parts[1:]) if on_robot \
+        else (Scenario, scenario, parts)
     nested: object = value
     for part in reversed(parts):
         nested = {part: nested}

@@ -1,6 +1,6 @@
-"""The simulated cell (SPEC §7.1, §9): the amtec r7 on a MultibodyPlant with the
-PowerCube modules' own motion control, the slide carrying the object and its cameras,
-and (optionally) Drake's Meshcat.
+"""The station (SPEC §7, §9): the robot block (the simulated cell, or the PowerCube
+modules over CAN), the slide carrying the object and its cameras, and (optionally)
+Drake's Meshcat.
 
 ``build_station`` returns a built Diagram named ``station`` with the robot port contract
 of SPEC §7 plus the cell's signals:
@@ -10,8 +10,10 @@ of SPEC §7 plus the cell's signals:
     output robot.position_measured    (7) [rad]
     output robot.velocity_estimated   (7) [rad/s]
     output robot.status               (9) module state words, fault, halted
-    output robot.end_effector_pose    RigidTransform X_BE (true, from the plant)
-    output slide.position             (1) [m] along the slide axis (measured)
+    output robot.end_effector_pose    RigidTransform X_BE (FK of the true DH parameters at
+           the measured joints: the plant's, or the modules' on the CAN block)
+    output slide.position             (1) [m] along the slide axis (measured; on the CAN
+           block the slide program, the real slide's PLC runs open loop)
     output slide.velocity             (1) [m/s] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
     output cell.object_to_end_effector_samples (N * 12) the true X_OE at the last N A/D

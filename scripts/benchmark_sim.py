@@ -12,7 +12,9 @@
 * ``rest``: the cell (with the record) with the robot holding its start pose (less work
   for the plant than a moving arm);
 * ``bare``: the cell's plant alone (:func:`optiguide.robot_blocks.add_cell_plant`, fixed PD
-  set points at the start pose, no other block): the floor under the cell's cost.
+  set points at the start pose, no other block; its actuation unconnected, so gravity is
+  not compensated and the arm sags ~0.7 mrad at joint 2 and holds): the floor under the
+  cell's cost.
 
 Issue 17's goals, as ratios of real-time factors: closed / rest >= 0.8 and rest / bare
 >= 0.6. closed / replay counts the moving arm's own plant cost as the cell's;

@@ -77,3 +77,24 @@ def test_a_third_block_needs_only_its_config_and_builder(monkeypatch):
     scenario = dataclasses.replace(load_scenario(STATIONARY), robot=LoggedPowerCubes(velocity_percent=30.0))
     station = build_station(scenario, 1.0, multiplexing=scenario_multiplexing(scenario))
     assert built == [scenario.robot] and _ports(station.diagram) == PORTS
+
+
+def test_a_whole_robot_override_merges_into_the_robots_own_type(tmp_path):
+    tagged = tmp_path / "tagged.yaml"
+    tagged.write_text(STATIONARY.read_text() + "\nrobot: !PowerCubeCan {velocity_percent: 40.0, can: {channel: can3}}\n")
+    robot = load_scenario(tagged, ["robot={velocity_percent: 50}"]).robot
+    assert isinstance(robot, PowerCubeCan) and robot.velocity_percent == 50.0 and robot.can.channel == "can3"
+
+
+def test_the_simulated_console_runs_whatever_block_the_file_names(tmp_path, capsys):
+    """`optiguide console` without --interface runs on the simulated cell (a file tagged
+    for the bus keeps its Vel%/Acc% there); --channel alone is a usage error."""
+    from optiguide.cli import main
+
+    tagged = tmp_path / "tagged.yaml"
+    tagged.write_text(STATIONARY.read_text() + "\nrobot: !PowerCubeCan {velocity_percent: 40.0}\n")
+    for scenario in ("stationary", str(tagged)):
+        assert main(["console", "--scenario", scenario, "--duration", "0.2", "--out", str(tmp_path / "out")]) == 0
+    assert main(["console", "--scenario", "stationary", "--channel", "can0", "--duration", "0.2",
+                 "--out", str(tmp_path / "out")]) == 2
+    assert "--channel goes with --interface" in capsys.readouterr().err

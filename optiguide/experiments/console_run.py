@@ -67,8 +67,8 @@ class Console:
                  before_start=None, host: str | None = None, wait_until=None):
         """``meshcat``: default a new one from :func:`optiguide.servers.make_meshcat` on
         ``host`` (default loopback; the policy for a CAN robot is
-        :func:`check_operator_host`'s, applied by :func:`run_console`). ``robot_driver``: the CAN robot block's driver (``scenario.robot.block`` must be
-        ``powercube_can``); ``before_start()`` is called between building the diagram and
+        :func:`check_operator_host`'s, applied by :func:`run_console`). ``robot_driver``: the CAN robot block's driver (``scenario.robot`` must be a
+        ``PowerCubeCan``); ``before_start()`` is called between building the diagram and
         its first step (the driver's start-up); ``hardware_step(t)``, for stepped runs,
         advances the emulated modules after each 1 ms step. ``wait_until(t)``, for the CAN
         robot in real time, paces each 1 ms step by the driver's clock (its time 0 is the
