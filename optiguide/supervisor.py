@@ -20,6 +20,7 @@ The operator's input arrives as one vector (:data:`OPERATOR_SIZE`), its layout b
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -58,7 +59,8 @@ def operator_input(halt=False, reset=False, init=False, vb_toggle=False, mode: s
 
 @dataclass
 class SupervisorState:
-    """What the supervisor remembers between cycles (kept in the Context as a vector)."""
+    """What the supervisor remembers between cycles (in the Context: one discrete-state
+    group per field, :class:`~optiguide.systems.console.Supervisor`)."""
 
     mode: int = VB
     halted: bool = False
@@ -71,18 +73,10 @@ class SupervisorState:
     # The last command (Online warm-starts its IK from it) [rad].
     q_command: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
 
-    SIZE = 3 + 4 * NUM_JOINTS + 6
-
-    def to_vector(self) -> np.ndarray:
-        return np.concatenate([[self.mode, float(self.halted), float(self.visual_on)], self.q_hold,
-                               self.q_reference, self.P_reference, self.q_command])
-
-    @classmethod
-    def from_vector(cls, v) -> "SupervisorState":
-        v = np.asarray(v, dtype=float)
-        n = NUM_JOINTS
-        return cls(int(round(v[0])), v[1] > 0.5, v[2] > 0.5, v[3:3 + n].copy(), v[3 + n:3 + 2 * n].copy(),
-                   v[3 + 2 * n:9 + 2 * n].copy(), v[9 + 2 * n:9 + 3 * n].copy())
+    def copy(self) -> "SupervisorState":
+        """A copy whose arrays are its own."""
+        return dataclasses.replace(self, **{f.name: getattr(self, f.name).copy() for f in dataclasses.fields(self)
+                                            if isinstance(getattr(self, f.name), np.ndarray)})
 
     @classmethod
     def at_start(cls, q_start, params: DHParameters = AMTEC_R7, mode: int = VB) -> "SupervisorState":
@@ -121,7 +115,7 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     the RESET, or they are halted indeed.)"""
     u = np.asarray(operator, dtype=float)
     q_measured = np.asarray(q_measured, dtype=float)
-    s = SupervisorState.from_vector(state.to_vector())  # a copy
+    s = state.copy()
     message = ""
     if robot_halted and not s.halted:
         s.halted, s.q_hold = True, q_measured.copy()

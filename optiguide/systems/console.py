@@ -4,6 +4,8 @@ sliders, and the diode screens of the seed's Fig. A.5 drawn beside the cameras."
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Meshcat, Rgba, Sphere
@@ -58,7 +60,9 @@ class Supervisor(LeafSystem):
         self._approach = self.DeclareVectorInputPort("approach_done", 1)
         self._robot_status = self.DeclareVectorInputPort("robot_status", status_size(NUM_JOINTS))
         initial = SupervisorState.at_start(self._q_start, ik.params)
-        self._state = self.DeclareDiscreteState(initial.to_vector())
+        # One discrete-state group per field of SupervisorState, by name.
+        self._fields = dataclasses.fields(SupervisorState)
+        self._groups = {f.name: self.DeclareDiscreteState(_as_group(getattr(initial, f.name))) for f in self._fields}
         self._command = self.DeclareDiscreteState(self._q_start.copy())
         # halt, visual loop enabled, Vel%, Acc%, mode
         self._flags = self.DeclareDiscreteState(
@@ -78,21 +82,32 @@ class Supervisor(LeafSystem):
 
     def set_initial_position(self, context, q) -> None:
         state = SupervisorState.at_start(q, self._ik.params)
-        context.SetDiscreteState(self._state, state.to_vector())
+        for name, index in self._groups.items():
+            context.SetDiscreteState(index, _as_group(getattr(state, name)))
         context.SetDiscreteState(self._command, np.asarray(q, dtype=float))
+
+    def _read_state(self, context) -> SupervisorState:
+        values = {}
+        for f in self._fields:
+            group = context.get_discrete_state(self._groups[f.name]).get_value()
+            # The field's annotation says what its group holds (a string: postponed).
+            values[f.name] = int(round(group[0])) if f.type == "int" else bool(group[0] > 0.5) \
+                if f.type == "bool" else group.copy()
+        return SupervisorState(**values)
 
     def _flag(self, context, index: int) -> float:
         return context.get_discrete_state(self._flags).get_value()[index]
 
     def _update(self, context, discrete_state):
-        state = SupervisorState.from_vector(context.get_discrete_state(self._state).get_value())
+        state = self._read_state(context)
         operator = self._operator.Eval(context) if self._operator.HasValue(context) else operator_input()
         robot_halted = (self._robot_status.HasValue(context)
                         and self._robot_status.Eval(context)[status_halted_index(NUM_JOINTS)] > 0.5)
         state, output = supervise(state, operator, self._measured.Eval(context), self._visual.Eval(context),
                                   self._q_start, self._ik, robot_halted)
         approach = self._approach.Eval(context)[0] > 0.5 if self._approach.HasValue(context) else True
-        discrete_state.set_value(self._state, state.to_vector())
+        for name, index in self._groups.items():
+            discrete_state.set_value(index, _as_group(getattr(state, name)))
         discrete_state.set_value(self._command, output.position_commanded)
         discrete_state.set_value(self._flags, np.array([
             float(output.halt), float(output.visual_loop_enabled and approach), *output.ramp_percent, state.mode]))
@@ -214,3 +229,9 @@ class DiodeScreens(LeafSystem):
                 p_S = np.array([u, v, -0.002]) * np.array([self._scale, self._scale, 1.0]) if visible else np.zeros(3)
                 self._meshcat.SetTransform(f"{base}/{name}", RigidTransform(X_BS[:3, :3] @ p_S + X_BS[:3, 3]), t)
                 self._meshcat.SetProperty(f"{base}/{name}", "visible", visible, t)
+
+
+def _as_group(value) -> np.ndarray:
+    """A SupervisorState field as its discrete-state group: a float vector (an int or a
+    bool as one entry)."""
+    return np.atleast_1d(np.asarray(value, dtype=float)).copy()
