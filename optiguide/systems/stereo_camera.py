@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from optiguide.camera.colour_camera import background_estimate, colour_points_into
 from optiguide.camera.cycle_processing import pose_from_points, process_cycle, seen_enough
@@ -18,15 +18,14 @@ from optiguide.camera.parameters import NUM_CAMERAS, StereoCameraParameters
 # One pose sample on a vector port: the rotation row-major (9), then the translation (3).
 POSE_SAMPLE_SIZE = 12
 
-# Discrete state: the last finished cycle: X_OE (12: rotation row-major, then
-# translation), valid flag, the five slot time stamps, raw slot means (2 x 5 x 3),
-# corrected diode points (2 x 4 x 2), the diodes triangulated in O (4 x 3, NaN where not
-# seen by both cameras), the cycle's index (-1 before the first), cycles, invalid cycles.
+# The last finished cycle, one discrete-state group each (the outputs of the same
+# names are these groups): X_OE (12: rotation row-major, then translation), the valid
+# flag, the five slot time stamps, the raw slot means (2 x 5 x 3) and the corrected
+# diode points (2 x 4 x 2), the diodes triangulated in O (4 x 3, NaN where not seen by
+# both cameras), the cycle's index (-1 before the first), cycles and invalid cycles.
 _SIGNALS = NUM_CAMERAS * NUM_SLOTS * 3 + NUM_CAMERAS * NUM_DIODES * 2
 _POINTS = NUM_DIODES * 3
-_POINTS_AT = 13 + NUM_SLOTS + _SIGNALS
-_CYCLE_AT = _POINTS_AT + _POINTS
-_RESULT_SIZE = _CYCLE_AT + 1 + 2
+_RAW = NUM_CAMERAS * NUM_SLOTS * 3
 # Colour: one sample's values of all cameras and channels (2 x 4 x 3).
 _CHANNEL_VALUES = NUM_CAMERAS * NUM_DIODES * 3
 
@@ -128,17 +127,16 @@ class StereoCameraSystem(LeafSystem):
         self._seed = int(seed)
         self._samples = self.DeclareVectorInputPort(
             "object_to_end_effector_samples", self._record_length * POSE_SAMPLE_SIZE)
-        initial = np.zeros(_RESULT_SIZE)
-        initial[[0, 4, 8]] = 1.0  # identity rotation until the first valid cycle
-        initial[_POINTS_AT:_CYCLE_AT] = np.nan
-        initial[_CYCLE_AT] = -1.0
-        self._result = self.DeclareDiscreteState(initial)
+        self._pose = self.DeclareDiscreteState(np.r_[np.eye(3).ravel(), np.zeros(3)])  # identity until valid
+        self._valid = self.DeclareDiscreteState(1)
+        self._slot_times = self.DeclareDiscreteState(NUM_SLOTS)
+        self._signals = self.DeclareDiscreteState(_SIGNALS)
+        self._points = self.DeclareDiscreteState(np.full(_POINTS, np.nan))
+        self._cycle = self.DeclareDiscreteState(np.array([-1.0]))
+        self._counts = self.DeclareDiscreteState(2)
         # The index of the first A/D sample of this run, set when the simulation starts.
         self._first_sample = self.DeclareDiscreteState(1)
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
-        # The outputs depend on the last cycle's result only (not on time or the input):
-        # told so, Drake does not invalidate them at every step.
-        result = {self.discrete_state_ticket(self._result)}
         schedule = config.multiplexing
         if schedule.colour:
             # The background estimate: the last K dark samples' values (K x 2 x 4 x 3),
@@ -163,17 +161,19 @@ class StereoCameraSystem(LeafSystem):
             pose_prerequisites = {self.discrete_state_ticket(self._valid_points)}
         else:
             self.DeclarePeriodicDiscreteUpdateEvent(schedule.cycle_duration, self.evaluation_delay, self._update)
-            pose_prerequisites = result
+            pose_prerequisites = {self.discrete_state_ticket(self._pose)}
+        # The pose depends on its state only (not on time or the input): told so, Drake
+        # does not invalidate it at every step. The others are their state groups.
         self.DeclareAbstractOutputPort(
             "object_to_end_effector", lambda: AbstractValue.Make(RigidTransform()),
             self._calc_pose, prerequisites_of_calc=pose_prerequisites,
         )
-        self.DeclareVectorOutputPort("pose_valid", 1, self._calc_valid, prerequisites_of_calc=result)
-        self.DeclareVectorOutputPort("slot_times", NUM_SLOTS, self._calc_slot_times, prerequisites_of_calc=result)
-        self.DeclareVectorOutputPort("diode_signals", _SIGNALS, self._calc_signals, prerequisites_of_calc=result)
-        self.DeclareVectorOutputPort("diode_points", _POINTS, self._calc_points, prerequisites_of_calc=result)
-        self.DeclareVectorOutputPort("cycle_index", 1, self._calc_cycle, prerequisites_of_calc=result)
-        self.DeclareVectorOutputPort("cycle_counts", 2, self._calc_counts, prerequisites_of_calc=result)
+        self.DeclareStateOutputPort("pose_valid", self._valid)
+        self.DeclareStateOutputPort("slot_times", self._slot_times)
+        self.DeclareStateOutputPort("diode_signals", self._signals)
+        self.DeclareStateOutputPort("diode_points", self._points)
+        self.DeclareStateOutputPort("cycle_index", self._cycle)
+        self.DeclareStateOutputPort("cycle_counts", self._counts)
 
     @property
     def config(self) -> StereoCameraParameters:
@@ -203,7 +203,6 @@ class StereoCameraSystem(LeafSystem):
         cycle = cycle_end - 1
         first_index = cycle * per_cycle
         # (discrete_state holds the current values on entry: Drake copies them in.)
-        result = discrete_state.get_mutable_value(self._result)
         # Samples from before the start were never taken.
         skip = max(0, int(discrete_state.get_value(self._first_sample)[0]) - first_index)
         if skip >= per_cycle:
@@ -212,26 +211,29 @@ class StereoCameraSystem(LeafSystem):
         X_OE = pose_samples_from_vector(self._samples.Eval(context))[-per_cycle - 1:-1]
         accumulate_samples(first_index + skip, X_OE[skip:], self._noise(cycle)[skip:], config, sums,
                            counts, time_sums)
-        cycles, invalid = result[-2], result[-1]
-        result[_CYCLE_AT] = cycle
+        cycle_counts = discrete_state.get_mutable_value(self._counts)
+        discrete_state.get_mutable_value(self._cycle)[0] = cycle
+        valid = discrete_state.get_mutable_value(self._valid)
+        points = discrete_state.get_mutable_value(self._points)
         if np.any(counts == 0):
             # A partial cycle (the simulation started mid-cycle): nothing to estimate.
-            result[12] = 0.0
-            result[_POINTS_AT:_CYCLE_AT] = np.nan
-            result[-2:] = (cycles + 1, invalid + 1)
+            valid[0] = 0.0
+            points[:] = np.nan
+            cycle_counts += (1.0, 1.0)
             return
         means = sums / counts[None, :, None]
         estimate = process_cycle(means, config)
         if estimate.valid:
-            result[:9] = estimate.X_OE[:3, :3].ravel()
-            result[9:12] = estimate.X_OE[:3, 3]
-        result[12] = 1.0 if estimate.valid else 0.0
-        result[13:13 + NUM_SLOTS] = time_sums / counts
-        signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
-        signals[:NUM_CAMERAS * NUM_SLOTS * 3] = means.ravel()
-        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = estimate.corrected.ravel()
-        result[_POINTS_AT:_CYCLE_AT] = estimate.p_OL.ravel()
-        result[-2:] = (cycles + 1, invalid + (0 if estimate.valid else 1))
+            pose = discrete_state.get_mutable_value(self._pose)
+            pose[:9] = estimate.X_OE[:3, :3].ravel()
+            pose[9:] = estimate.X_OE[:3, 3]
+        valid[0] = 1.0 if estimate.valid else 0.0
+        discrete_state.get_mutable_value(self._slot_times)[:] = time_sums / counts
+        signals = discrete_state.get_mutable_value(self._signals)
+        signals[:_RAW] = means.ravel()
+        signals[_RAW:] = estimate.corrected.ravel()
+        points[:] = estimate.p_OL.ravel()
+        cycle_counts += (1.0, 0.0 if estimate.valid else 1.0)
 
     def _colour_noise(self, sample_index: int) -> np.ndarray:
         """Standard-normal draws (2, 4, 3) of one colour sample: the cycle's draws from a
@@ -288,27 +290,23 @@ class StereoCameraSystem(LeafSystem):
         else:
             valid = seen_enough(colour_points_into(values, background, config, corrected, self._diode_valid, p_OL),
                                 config)
-        result = discrete_state.get_mutable_value(self._result)
-        cycles, invalid = result[-2], result[-1]
-        result[12] = 1.0 if valid else 0.0
-        result[13:13 + NUM_DIODES] = m * schedule.sample_period
-        result[13 + NUM_DIODES] = background_time
-        signals = result[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS]
+        discrete_state.get_mutable_value(self._valid)[0] = 1.0 if valid else 0.0
+        slot_times = discrete_state.get_mutable_value(self._slot_times)
+        slot_times[:NUM_DIODES] = m * schedule.sample_period
+        slot_times[NUM_DIODES] = background_time
+        signals = discrete_state.get_mutable_value(self._signals)
         # Per camera: the four channels' (X, Y, S), then the background's averaged over
         # the channels (NaN before the first).
-        raw = signals[:NUM_CAMERAS * NUM_SLOTS * 3].reshape(NUM_CAMERAS, NUM_SLOTS, 3)
+        raw = signals[:_RAW].reshape(NUM_CAMERAS, NUM_SLOTS, 3)
         raw[:, :NUM_DIODES] = values
         raw[:, NUM_DIODES] = ring[channel_mean_at:channel_mean_at + NUM_CAMERAS * 3].reshape(NUM_CAMERAS, 3) \
             if background is not None else np.nan
-        signals[NUM_CAMERAS * NUM_SLOTS * 3:] = corrected.ravel()
-        result[_POINTS_AT:_CYCLE_AT] = p_OL.ravel()
-        result[_CYCLE_AT] = m
-        result[-2:] = (cycles + 1, invalid + (0 if valid else 1))
+        signals[_RAW:] = corrected.ravel()
+        discrete_state.get_mutable_value(self._points)[:] = p_OL.ravel()
+        discrete_state.get_mutable_value(self._cycle)[0] = m
+        discrete_state.get_mutable_value(self._counts)[:] += (1.0, 0.0 if valid else 1.0)
         if valid:
             discrete_state.get_mutable_value(self._valid_points)[:] = p_OL.ravel()
-
-    def _result_values(self, context) -> np.ndarray:
-        return context.get_discrete_state(self._result).get_value()
 
     def _calc_pose(self, context, output):
         if self._config.multiplexing.colour:
@@ -316,26 +314,8 @@ class StereoCameraSystem(LeafSystem):
             X = pose_from_points(points, self._config) if np.isfinite(points).any() else None
             output.set_value(RigidTransform() if X is None else RigidTransform(X))
             return
-        r = self._result_values(context)
+        r = context.get_discrete_state(self._pose).get_value()
         X = np.eye(4)
         X[:3, :3] = r[:9].reshape(3, 3)
         X[:3, 3] = r[9:12]
         output.set_value(RigidTransform(X))
-
-    def _calc_valid(self, context, output: BasicVector):
-        output.SetAtIndex(0, self._result_values(context)[12])
-
-    def _calc_slot_times(self, context, output: BasicVector):
-        output.SetFromVector(self._result_values(context)[13:13 + NUM_SLOTS])
-
-    def _calc_signals(self, context, output: BasicVector):
-        output.SetFromVector(self._result_values(context)[13 + NUM_SLOTS:13 + NUM_SLOTS + _SIGNALS])
-
-    def _calc_points(self, context, output: BasicVector):
-        output.SetFromVector(self._result_values(context)[_POINTS_AT:_CYCLE_AT])
-
-    def _calc_cycle(self, context, output: BasicVector):
-        output.SetAtIndex(0, self._result_values(context)[_CYCLE_AT])
-
-    def _calc_counts(self, context, output: BasicVector):
-        output.SetFromVector(self._result_values(context)[-2:])
