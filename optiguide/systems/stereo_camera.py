@@ -139,14 +139,18 @@ class StereoCameraSystem(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         schedule = config.multiplexing
         if schedule.colour:
-            # The background estimate: the last K dark samples' values (K x 2 x 4 x 3),
-            # their times (K), the estimate from them (2 x 4 x 3, background_estimate; then
-            # their mean time), the estimate's mean over the channels per camera (2 x 3:
-            # the diode_signals output's fifth slot), how many are held and where the next
-            # goes.
+            # The background estimate, one group each: the last K dark samples' values
+            # (K x 2 x 4 x 3) and their times (K), the estimate from them (2 x 4 x 3,
+            # background_estimate) and their mean time, the estimate's mean over the
+            # channels per camera (2 x 3: the diode_signals output's fifth slot), and how
+            # many are held and where the next goes.
             K = config.background_samples
-            self._background = self.DeclareDiscreteState(
-                np.zeros((K + 1) * (_CHANNEL_VALUES + 1) + NUM_CAMERAS * 3 + 2))
+            self._dark_values = self.DeclareDiscreteState(K * _CHANNEL_VALUES)
+            self._dark_times = self.DeclareDiscreteState(K)
+            self._background = self.DeclareDiscreteState(_CHANNEL_VALUES)
+            self._background_time = self.DeclareDiscreteState(1)
+            self._background_channel_mean = self.DeclareDiscreteState(NUM_CAMERAS * 3)
+            self._dark_ring = self.DeclareDiscreteState(2)
             # The diodes of the last valid sample (the pose output is fitted to them).
             self._valid_points = self.DeclareDiscreteState(np.full(_POINTS, np.nan))
             self._noise_memo = (None, None)
@@ -261,23 +265,25 @@ class StereoCameraSystem(LeafSystem):
         X_OE[:3, 3] = newest[9:]
         values = colour_sample(m, X_OE, config, self._colour_noise(m))
         K = config.background_samples
-        ring = discrete_state.get_mutable_value(self._background)
-        count, slot = int(ring[-2]), int(ring[-1])
-        times_at, means_at = K * _CHANNEL_VALUES, K * (_CHANNEL_VALUES + 1)
-        channel_mean_at = means_at + _CHANNEL_VALUES + 1
+        ring = discrete_state.get_mutable_value(self._dark_ring)
+        count, slot = int(ring[0]), int(ring[1])
+        estimate = discrete_state.get_mutable_value(self._background)
+        estimate_time = discrete_state.get_mutable_value(self._background_time)
+        channel_mean = discrete_state.get_mutable_value(self._background_channel_mean)
         if schedule.measures_background(m):
-            ring[slot * _CHANNEL_VALUES:(slot + 1) * _CHANNEL_VALUES] = values.ravel()
-            ring[times_at + slot] = m * schedule.sample_period
+            dark_values = discrete_state.get_mutable_value(self._dark_values)
+            dark_times = discrete_state.get_mutable_value(self._dark_times)
+            dark_values[slot * _CHANNEL_VALUES:(slot + 1) * _CHANNEL_VALUES] = values.ravel()
+            dark_times[slot] = m * schedule.sample_period
             count, slot = min(count + 1, K), (slot + 1) % K
-            ring[-2:] = (count, slot)
-            held = ring[:times_at].reshape(K, NUM_CAMERAS, NUM_DIODES, 3)[:count]
-            ring[means_at:means_at + _CHANNEL_VALUES] = background_estimate(held).ravel()
-            ring[means_at + _CHANNEL_VALUES] = ring[times_at:times_at + count].mean()
-            ring[channel_mean_at:channel_mean_at + NUM_CAMERAS * 3] = ring[means_at:means_at + _CHANNEL_VALUES] \
-                .reshape(NUM_CAMERAS, NUM_DIODES, 3).mean(axis=1).ravel()
+            ring[:] = (count, slot)
+            held = dark_values.reshape(K, NUM_CAMERAS, NUM_DIODES, 3)[:count]
+            estimate[:] = background_estimate(held).ravel()
+            estimate_time[0] = dark_times[:count].mean()
+            channel_mean[:] = estimate.reshape(NUM_CAMERAS, NUM_DIODES, 3).mean(axis=1).ravel()
         if count > 0:
-            background = ring[means_at:means_at + _CHANNEL_VALUES].reshape(NUM_CAMERAS, NUM_DIODES, 3)
-            background_time = ring[means_at + _CHANNEL_VALUES]
+            background = estimate.reshape(NUM_CAMERAS, NUM_DIODES, 3)
+            background_time = estimate_time[0]
         else:
             background, background_time = None, np.nan
         # process_colour_sample(values, background, config, dark=schedule.is_dark(m),
@@ -299,8 +305,7 @@ class StereoCameraSystem(LeafSystem):
         # the channels (NaN before the first).
         raw = signals[:_RAW].reshape(NUM_CAMERAS, NUM_SLOTS, 3)
         raw[:, :NUM_DIODES] = values
-        raw[:, NUM_DIODES] = ring[channel_mean_at:channel_mean_at + NUM_CAMERAS * 3].reshape(NUM_CAMERAS, 3) \
-            if background is not None else np.nan
+        raw[:, NUM_DIODES] = channel_mean.reshape(NUM_CAMERAS, 3) if background is not None else np.nan
         signals[_RAW:] = corrected.ravel()
         discrete_state.get_mutable_value(self._points)[:] = p_OL.ravel()
         discrete_state.get_mutable_value(self._cycle)[0] = m
