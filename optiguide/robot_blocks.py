@@ -168,8 +168,6 @@ JOINT_DAMPING = (600.0, 600.0, 250.0, 250.0, 60.0, 60.0, 20.0)
 # Slide drive PD [N/m, N s/m].
 SLIDE_STIFFNESS = 2.0e5
 SLIDE_DAMPING = 4.0e3
-# The modules' tick [s].
-MODULE_TICK = 0.001
 
 
 def add_cell_models(plant: MultibodyPlant) -> tuple:
@@ -235,7 +233,8 @@ def add_simulated_powercubes(builder: DiagramBuilder, config: SimulatedPowerCube
     # The PowerCube modules' ramp, feeding the joint PD set points.
     powercube = builder.AddNamedSystem(
         "powercube_modules",
-        PowerCubeRampModel(MAX_VELOCITY, MAX_ACCELERATION, AMTEC_R7.joint_limit, period=MODULE_TICK,
+        # The ramp ticks with the plant's step (the real modules' cycle is finer, 0.25 ms).
+        PowerCubeRampModel(MAX_VELOCITY, MAX_ACCELERATION, AMTEC_R7.joint_limit, period=PLANT_CONFIG.time_step,
                            velocity_percent=config.velocity_percent,
                            acceleration_percent=config.acceleration_percent),
     )
@@ -288,8 +287,7 @@ def add_powercube_can(builder: DiagramBuilder, config: PowerCubeCan, cell, slide
     if driver is None:
         raise RobotBlockError("robot: !PowerCubeCan needs a PowerCube driver on an open bus "
                               "(optiguide hil and optiguide console --interface make one)")
-    interface = builder.AddNamedSystem("powercube_can", PowerCubeCanInterface(driver, period=MODULE_TICK))
-    drawing: dict = {}
+    interface = builder.AddNamedSystem("powercube_can", PowerCubeCanInterface(driver))
 
     def initialize(context, q, slide_position: float) -> None:
         if not driver.started:
@@ -305,9 +303,8 @@ def add_powercube_can(builder: DiagramBuilder, config: PowerCubeCan, cell, slide
         interface.set_initial_position(interface.GetMyMutableContextFromRoot(context), measured)
 
     def draw(builder, meshcat, publish_period):
-        visualizer, drawing["plant"] = _add_measured_robot_drawing(
+        visualizer, block.visual_plant = _add_measured_robot_drawing(
             builder, cell, meshcat, interface.GetOutputPort("position_measured"), slide_program, publish_period)
-        block.visual_plant = drawing["plant"]
         return visualizer
 
     block = RobotBlock(

@@ -45,7 +45,7 @@ from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from optiguide.camera.multiplexing import Multiplexing
 from optiguide.cell import CellGeometry, scenario_cell
-from optiguide import kinematics_kernels as _kernels
+from optiguide import kinematics_kernels
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS, forward_kinematics
 from optiguide.robot_blocks import RobotBlock, add_robot_block
 from optiguide.scenario import Scenario
@@ -251,7 +251,7 @@ def _object_to_end_effector_samples(cell: CellGeometry, samples: np.ndarray) -> 
     """Flat (n * 8) joint and slide positions -> flat (n * 12) X_OE of the true arm, in
     the camera's pose-sample layout; one compiled call."""
     out = np.empty(len(samples) // (NUM_JOINTS + 1) * POSE_SAMPLE_SIZE)
-    _kernels.end_effector_on_slide_samples_into(
+    kinematics_kernels.end_effector_on_slide_samples_into(
         np.array(samples, dtype=float), *AMTEC_R7.kernel_arrays, cell.R_BO, cell.p_BO_at_origin, out)
     return out
 

@@ -70,17 +70,24 @@ def ramp_step_into(q, v, target, v_max, a_max, dt):
 
 
 @njit(cache=True, nogil=True)
-def ramp_tick_into(state, command, joint_limit, v_max, a_max, dt):
-    """One module tick on ``state`` = [q, v] (2n, in place): the command clamped to
-    +-``joint_limit`` as the modules' FMINPOS/FMAXPOS do, then :func:`ramp_step_into`.
-    One compiled call per tick for the station's ramp block."""
-    n = command.shape[0]
-    target = np.empty(n)
-    for i in range(n):
-        t = command[i]  # a NaN stays NaN, as with np.minimum / np.maximum
+def clamp_to_limits_into(command, joint_limit, out):
+    """``out`` = ``command`` clamped to +-``joint_limit``, as the modules' FMINPOS/FMAXPOS
+    do (a NaN stays NaN, as with np.minimum / np.maximum); returns ``out``."""
+    for i in range(command.shape[0]):
+        t = command[i]
         if t > joint_limit[i]:
             t = joint_limit[i]
         elif t < -joint_limit[i]:
             t = -joint_limit[i]
-        target[i] = t
+        out[i] = t
+    return out
+
+
+@njit(cache=True, nogil=True)
+def ramp_tick_into(state, command, joint_limit, v_max, a_max, dt):
+    """One module tick on ``state`` = [q, v] (2n, in place): the command clamped
+    (:func:`clamp_to_limits_into`), then :func:`ramp_step_into`. One compiled call per
+    tick for the station's ramp block."""
+    n = command.shape[0]
+    target = clamp_to_limits_into(command, joint_limit, np.empty(n))
     ramp_step_into(state[:n], state[n:], target, v_max, a_max, dt)

@@ -19,7 +19,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from optiguide import kinematics_kernels as _kernels
+from optiguide import kinematics_kernels
 from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
 from optiguide.control_law import diode_positions_in_base
 from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
@@ -157,7 +157,7 @@ class ObjectMotionEstimator(LeafSystem):
         # end_effector_poses, by the controller's kinematics).
         sample, pose, X_BE = self._fk_sample, self._fk_pose, self._X_BE
         sample[:NUM_JOINTS] = self._record.Eval(context)[-NUM_JOINTS:]
-        _kernels.end_effector_on_slide_samples_into(sample, *self._params.kernel_arrays, self._eye3, self._zero3,
+        kinematics_kernels.end_effector_on_slide_samples_into(sample, *self._params.kernel_arrays, self._eye3, self._zero3,
                                                     pose)
         X_BE[:3, :3] = pose[:9].reshape(3, 3)
         X_BE[:3, 3] = pose[9:]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from optiguide.powercube.ramp import ramp_tick_into
+from optiguide.powercube.ramp import clamp_to_limits_into, ramp_tick_into
 from optiguide.powercube.ramp_limits import check_ramp_percent
 from optiguide.powercube.state import (
     module_state_word,
@@ -61,8 +61,7 @@ class PowerCubeRampModel(LeafSystem):
         context.SetDiscreteState(self._state_index, np.concatenate([q, np.zeros(self._n)]))
 
     def _target(self, context) -> np.ndarray:
-        target = np.minimum(self._command.Eval(context), self._limit)
-        return np.maximum(target, -self._limit, out=target)
+        return clamp_to_limits_into(self._command.Eval(context), self._limit, np.empty(self._n))
 
     def _update(self, context, discrete_state):
         # This runs every millisecond: few calls across the Python/C++ boundary, one
