@@ -379,7 +379,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         raise ValueError("Meshcat drawing over CAN is the console's (optiguide console --interface ...)")
     try:
         station = build_station(scenario, slide_start_time=enable_time, meshcat=meshcat,
-                                publish_period=publish_period, multiplexing=multiplexing, driver=robot_driver)
+                                publish_period=publish_period, multiplexing=multiplexing, driver=robot_driver,
+                                cell=cell_geometry)
     except RobotBlockError as error:
         raise ScenarioError(str(error)) from None
     station_system = builder.AddNamedSystem("station", station.diagram)

@@ -94,7 +94,7 @@ class Station:
 
 def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat | None = None,
                   publish_period: float = 0.01, camera_record: bool = True, *,
-                  multiplexing: Multiplexing, driver=None) -> Station:
+                  multiplexing: Multiplexing, driver=None, cell: CellGeometry | None = None) -> Station:
     """Builds the station of ``scenario``: its robot block (``scenario.robot``, with
     ``driver``, a :class:`~optiguide.powercube.robot_driver.RobotDriver` opened on a bus,
     for ``robot: !PowerCubeCan``), the slide program from ``slide_start_time``, and the
@@ -103,10 +103,10 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
     the camera config's own (``camera_config.multiplexing``), or for a station without
     a camera :func:`~optiguide.camera.multiplexing.scenario_multiplexing`.
     ``camera_record=False`` leaves out the camera's record (and its output ports): for
-    measuring what the record costs (scripts/benchmark_sim.py)."""
+    measuring what the record costs (scripts/benchmark_sim.py). ``cell``: the scenario's
+    (:func:`~optiguide.cell.scenario_cell`), when the caller has built it already."""
     builder = DiagramBuilder()
-    # The cell is built around the true arm's home pose (the plant keeps Table 5.1).
-    cell = scenario_cell(scenario)
+    cell = scenario_cell(scenario) if cell is None else cell
     slide_trajectory = experiment_program(scenario.slide, slide_start_time)
     slide_program = builder.AddNamedSystem("slide_program", slide_program_source(slide_trajectory))
     robot = add_robot_block(builder, scenario.robot, cell, slide_program.get_output_port(), driver)
