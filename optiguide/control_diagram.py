@@ -286,18 +286,21 @@ def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_accelera
 
 
 def _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
-                         P_BO_estimate_initial, P_goal, q_start, start_time: float):
+                         P_BO_estimate_initial, P_goal, q_start, start_time: float, slide_start_time: float):
     """The feed-forward controller (``visual.controller: feedforward``, issue 14): the
     object-motion estimator (per camera cycle, diode by diode), the predicted target and
     its rate, the online TG2 (control period) and the modules' ramp lead."""
     from optiguide.estimation import ObjectMotionFilterConfig
     from optiguide.powercube.limits import MAX_ACCELERATION
+    from optiguide.slide import experiment_program
     from optiguide.trajectory import OnlineLimits
 
     period = scenario.controller.period
     ff = scenario.visual.feedforward
     filter_config = ObjectMotionFilterConfig(acceleration_noise=ff.acceleration_noise,
-                                             angular_acceleration_noise=ff.angular_acceleration_noise)
+                                             angular_acceleration_noise=ff.angular_acceleration_noise,
+                                             motion_model=ff.motion_model, jerk_noise=ff.jerk_noise)
+    acceleration_feedforward = ff.motion_model == "constant_acceleration"
     max_velocity, max_acceleration, path_limits = ff.max_velocity, ff.max_acceleration, None
     if ff.limits_from_arm:
         max_velocity, max_acceleration, path_limits = arm_limited_tg2_limits(scenario, max_velocity,
@@ -308,7 +311,8 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
                           np.repeat([ff.moving_velocity, ff.moving_angular_velocity], 3))
     systems = {
         "trajectory_generator_2": OnlineTrajectoryGenerator2(
-            limits, period, path_limits, np.repeat([ff.object_max_acceleration, ff.object_max_angular_acceleration], 3)),
+            limits, period, path_limits, np.repeat([ff.object_max_acceleration, ff.object_max_angular_acceleration], 3),
+            acceleration_feedforward=acceleration_feedforward),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
@@ -323,7 +327,9 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
     if ff.object_motion == "oracle":
         # A diagnostic: the target follows the slide's true motion; the estimator still
         # runs on the camera (its counts are the run's), unread.
-        systems["object_motion_oracle"] = ObjectMotionOracle()
+        # With the constant-acceleration model, the program's acceleration as well.
+        systems["object_motion_oracle"] = ObjectMotionOracle(
+            experiment_program(scenario.slide, slide_start_time) if acceleration_feedforward else None)
     if ff.ramp_lead:
         acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
         systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array)
@@ -394,7 +400,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     if scenario.visual.controller == "feedforward":
         controller_systems = _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
                                                   P_BO_estimate_initial, P_goal, q_start,
-                                                  start_time=tg1_duration)
+                                                  start_time=tg1_duration, slide_start_time=enable_time)
     else:
         controller_systems = _seed_systems(scenario, camera, camera_config, controller_params, cell_geometry,
                                            P_BO_estimate_initial)
@@ -439,6 +445,9 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         connect(estimator.GetOutputPort("object_motion"), s["correction"].GetInputPort("object_motion"))
         connect(s["correction"].GetOutputPort("correction_rate"),
                 s["trajectory_generator_2"].GetInputPort("correction_rate"))
+        if scenario.visual.feedforward.motion_model == "constant_acceleration":
+            connect(s["correction"].GetOutputPort("correction_acceleration"),
+                    s["trajectory_generator_2"].GetInputPort("correction_acceleration"))
     else:
         _connect_seed_controller(builder, scenario, camera, station_system, s)
     if not console:

@@ -29,10 +29,21 @@ Mahalanobis distance (chi-square, 3 degrees of freedom); a diode not seen (NaN) 
 skipped. At constant velocity the model is exact, so the estimate is free of bias; at
 constant acceleration a the position lags by about a / (q-dependent bandwidth)^2 (tests
 in ``tests/test_tracking_estimator.py``).
+
+``motion_model: constant_acceleration`` adds the object's linear acceleration a (in B)
+to the state, with white *jerk* noise of spectral density q_j in place of the white
+acceleration (the rotation keeps its constant-angular-velocity model: the slide does
+not turn the object). The error state is then (dp, dtheta, dv, domega, da) (15), and
+the estimate is free of bias at constant acceleration too, which is what lets the
+feed-forward controller feed the acceleration forward (a type-3 follower, issue 14).
+Both models run the same equations; the constant-velocity one is the 12-dimensional
+case (no acceleration state: a = 0 always, and its numbers are those of the filter
+before the option existed).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -42,9 +53,21 @@ from numba import njit
 # Mahalanobis gate of one 3-vector innovation: chi-square with 3 dof at 1 - 1e-4.
 CHI2_3DOF_GATE = 21.11
 
+# The filter's motion models, and the size of the error state of each.
+MOTION_MODELS = ("constant_velocity", "constant_acceleration")
+ERROR_STATE_SIZES = {"constant_velocity": 12, "constant_acceleration": 15}
 # The packed filter state: time (1), p_BO (3), R_BO row-major (9), v (3), omega (3),
-# covariance of the error state (12 x 12).
-STATE_SIZE = 1 + 3 + 9 + 3 + 3 + 144
+# a (3, zero in the constant-velocity model), then the covariance of the error state
+# (n x n, n of ERROR_STATE_SIZES).
+PACKED_HEAD = 1 + 3 + 9 + 3 + 3 + 3
+
+
+def state_size(motion_model: str = "constant_velocity") -> int:
+    """The length of a packed filter state of ``motion_model``."""
+    return PACKED_HEAD + ERROR_STATE_SIZES[motion_model] ** 2
+
+
+STATE_SIZE = state_size("constant_velocity")
 
 
 @dataclass(frozen=True)
@@ -69,13 +92,35 @@ class ObjectMotionFilterConfig:
     initial_angular_velocity_sigma: float = 0.1
     # Innovations with a squared Mahalanobis distance above this are rejected.
     gate: float = CHI2_3DOF_GATE
+    # "constant_velocity" (white acceleration noise, the default) or
+    # "constant_acceleration" (the linear acceleration estimated, white jerk noise).
+    motion_model: str = "constant_velocity"
+    # constant_acceleration only: the spectral density of the white jerk [m^2/s^5]
+    # (replaces acceleration_noise for the translation) and the initial standard
+    # deviation of the acceleration [m/s^2].
+    jerk_noise: float = 0.01
+    initial_acceleration_sigma: float = 1.0
 
     def __post_init__(self):
         for name in ("acceleration_noise", "angular_acceleration_noise", "initial_position_sigma",
-                     "initial_angle_sigma", "initial_velocity_sigma", "initial_angular_velocity_sigma", "gate"):
+                     "initial_angle_sigma", "initial_velocity_sigma", "initial_angular_velocity_sigma", "gate",
+                     "jerk_noise", "initial_acceleration_sigma"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"object-motion filter: {name} must be finite and > 0, got {value}")
+        if self.motion_model not in MOTION_MODELS:
+            raise ValueError(f"object-motion filter: motion_model must be one of {MOTION_MODELS}, "
+                             f"got {self.motion_model!r}")
+
+    @property
+    def error_state_size(self) -> int:
+        return ERROR_STATE_SIZES[self.motion_model]
+
+    @property
+    def translation_noise(self) -> float:
+        """The process noise density of the translation's highest derivative: white
+        acceleration [m^2/s^3] (constant velocity) or white jerk [m^2/s^5]."""
+        return self.jerk_noise if self.motion_model == "constant_acceleration" else self.acceleration_noise
 
 
 def skew(w) -> np.ndarray:
@@ -95,8 +140,10 @@ def so3_exp(w) -> np.ndarray:
 
 @dataclass
 class ObjectMotionState:
-    """The filter's estimate at ``time``: X_BO = (R, p), twist (v, omega) in B, and the
-    error-state covariance (12 x 12, order dp, dtheta, dv, domega)."""
+    """The filter's estimate at ``time``: X_BO = (R, p), twist (v, omega) and linear
+    acceleration a in B, and the error-state covariance P (order dp, dtheta, dv, domega,
+    and da in the constant-acceleration model: 12 x 12 or 15 x 15; its size is the
+    model's). In the constant-velocity model a is zero."""
 
     time: float
     p: np.ndarray
@@ -104,54 +151,86 @@ class ObjectMotionState:
     v: np.ndarray
     w: np.ndarray
     P: np.ndarray
+    a: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
 
     @staticmethod
     def initial(X_BO: np.ndarray, time: float, config: ObjectMotionFilterConfig,
-                velocity=(0.0, 0.0, 0.0)) -> "ObjectMotionState":
+                velocity=(0.0, 0.0, 0.0), acceleration=(0.0, 0.0, 0.0)) -> "ObjectMotionState":
         sigmas = np.repeat([config.initial_position_sigma, config.initial_angle_sigma,
                             config.initial_velocity_sigma, config.initial_angular_velocity_sigma], 3)
+        a = np.zeros(3)
+        if config.motion_model == "constant_acceleration":
+            sigmas = np.concatenate([sigmas, np.repeat(config.initial_acceleration_sigma, 3)])
+            a = np.asarray(acceleration, dtype=float).copy()
         X_BO = np.asarray(X_BO, dtype=float)
         return ObjectMotionState(float(time), X_BO[:3, 3].copy(), X_BO[:3, :3].copy(),
-                                 np.asarray(velocity, dtype=float).copy(), np.zeros(3), np.diag(sigmas**2))
+                                 np.asarray(velocity, dtype=float).copy(), np.zeros(3), np.diag(sigmas**2), a)
 
     def pack(self) -> np.ndarray:
-        return np.concatenate([[self.time], self.p, self.R.ravel(), self.v, self.w, self.P.ravel()])
+        return np.concatenate([[self.time], self.p, self.R.ravel(), self.v, self.w, self.a, self.P.ravel()])
 
     @staticmethod
     def unpack(vector) -> "ObjectMotionState":
         x = np.asarray(vector, dtype=float)
-        if x.shape != (STATE_SIZE,):
-            raise ValueError(f"a packed object-motion state has {STATE_SIZE} entries, got {x.shape}")
+        sizes = {state_size(model): n for model, n in ERROR_STATE_SIZES.items()}
+        if x.ndim != 1 or x.shape[0] not in sizes:
+            raise ValueError(f"a packed object-motion state has {' or '.join(map(str, sizes))} entries, "
+                             f"got {x.shape}")
+        n = sizes[x.shape[0]]
         return ObjectMotionState(float(x[0]), x[1:4].copy(), x[4:13].reshape(3, 3).copy(), x[13:16].copy(),
-                                 x[16:19].copy(), x[19:].reshape(12, 12).copy())
+                                 x[16:19].copy(), x[PACKED_HEAD:].reshape(n, n).copy(), x[19:22].copy())
 
     def pose_at(self, t: float) -> np.ndarray:
-        """X_BO extrapolated to time t with the constant twist (4 x 4)."""
+        """X_BO extrapolated to time t with the constant twist and acceleration (4 x 4)."""
         dt = float(t) - self.time
         X = np.eye(4)
         X[:3, :3] = so3_exp(self.w * dt) @ self.R
-        X[:3, 3] = self.p + self.v * dt
+        X[:3, 3] = self.p + self.v * dt + 0.5 * self.a * dt * dt
         return X
 
 
+def _check_model(state: ObjectMotionState, config: ObjectMotionFilterConfig) -> int:
+    n = config.error_state_size
+    if state.P.shape != (n, n):
+        raise ValueError(f"the estimate's covariance is {state.P.shape}, the {config.motion_model} model's "
+                         f"{(n, n)}")
+    return n
+
+
 def predict(state: ObjectMotionState, t: float, config: ObjectMotionFilterConfig) -> ObjectMotionState:
-    """The estimate propagated to time t (t >= state.time) by the constant-velocity model."""
+    """The estimate propagated to time t (t >= state.time) by the model: constant
+    velocity, or constant acceleration (for the translation; the rotation at constant
+    angular velocity in both)."""
     dt = float(t) - state.time
     if dt < -1e-12:
         raise ValueError(f"the filter cannot predict backwards ({state.time} -> {t})")
     dt = max(dt, 0.0)
-    F = np.eye(12)
+    n = _check_model(state, config)
+    F = np.eye(n)
     F[0:3, 6:9] = np.eye(3) * dt
     F[3:6, 9:12] = np.eye(3) * dt
-    Q = np.zeros((12, 12))
+    Q = np.zeros((n, n))
     for position, rate, q in ((slice(0, 3), slice(6, 9), config.acceleration_noise),
                               (slice(3, 6), slice(9, 12), config.angular_acceleration_noise)):
         Q[position, position] = np.eye(3) * q * dt**3 / 3.0
         Q[position, rate] = Q[rate, position] = np.eye(3) * q * dt**2 / 2.0
         Q[rate, rate] = np.eye(3) * q * dt
+    p, v = state.p + state.v * dt, state.v.copy()
+    if n == 15:
+        # White jerk of density q_j on (p, v, a): the integrated-random-acceleration
+        # model's covariance, in place of the white acceleration's.
+        F[0:3, 12:15] = np.eye(3) * dt**2 / 2.0
+        F[6:9, 12:15] = np.eye(3) * dt
+        q = config.jerk_noise
+        blocks = {(0, 0): dt**5 / 20.0, (0, 6): dt**4 / 8.0, (0, 12): dt**3 / 6.0,
+                  (6, 6): dt**3 / 3.0, (6, 12): dt**2 / 2.0, (12, 12): dt}
+        for (row, column), factor in blocks.items():
+            Q[row:row + 3, column:column + 3] = Q[column:column + 3, row:row + 3] = np.eye(3) * q * factor
+        p = p + 0.5 * state.a * dt * dt
+        v = v + state.a * dt
     P = F @ state.P @ F.T + Q
-    return ObjectMotionState(float(t), state.p + state.v * dt, so3_exp(state.w * dt) @ state.R,
-                             state.v.copy(), state.w.copy(), 0.5 * (P + P.T))
+    return ObjectMotionState(float(t), p, so3_exp(state.w * dt) @ state.R,
+                             v, state.w.copy(), 0.5 * (P + P.T), state.a.copy())
 
 
 def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: ObjectMotionFilterConfig
@@ -161,9 +240,10 @@ def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: Obj
     Returns (state, accepted, squared Mahalanobis distance); a gated innovation leaves
     the state unchanged."""
     p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
+    n = _check_model(state, config)
     lever = state.R @ p_OL  # the diode relative to O's origin, in B
     residual = p_BL - (lever + state.p)
-    H = np.zeros((3, 12))
+    H = np.zeros((3, n))
     H[:, 0:3] = np.eye(3)
     H[:, 3:6] = -skew(lever)  # d(Exp(dtheta) R p)/d dtheta = -[R p]x
     noise = state.R @ np.asarray(covariance_O, dtype=float) @ state.R.T
@@ -175,10 +255,11 @@ def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: Obj
     K = state.P @ H.T @ S_inverse
     dx = K @ residual
     # Joseph form: the covariance stays symmetric positive definite.
-    A = np.eye(12) - K @ H
+    A = np.eye(n) - K @ H
     P = A @ state.P @ A.T + K @ noise @ K.T
+    a = state.a + dx[12:15] if n == 15 else state.a.copy()
     return ObjectMotionState(state.time, state.p + dx[0:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9],
-                             state.w + dx[9:12], 0.5 * (P + P.T)), True, distance2
+                             state.w + dx[9:12], 0.5 * (P + P.T), a), True, distance2
 
 
 @dataclass(frozen=True)
@@ -234,8 +315,8 @@ def update_simultaneous(state: ObjectMotionState, t: float, p_OL, p_BL, covarian
 
 def update_simultaneous_packed(x: np.ndarray, t: float, p_OL, p_BL, covariances_O,
                                config: ObjectMotionFilterConfig) -> tuple[int, int, int]:
-    """:func:`update_simultaneous` in place on a packed state ``x`` (STATE_SIZE,
-    contiguous float64, as :meth:`ObjectMotionState.pack`; the compiled kernel works on
+    """:func:`update_simultaneous` in place on a packed state ``x`` (:func:`state_size`
+    of the config's model, contiguous float64, as :meth:`ObjectMotionState.pack`; the compiled kernel works on
     views of it: no unpacking, no copies, the same numbers). Returns the counts
     (accepted, gated, invalid); ``x`` is left as it was when the sample is not used:
     too old, or no diode in it usable (a dark sample, the diodes out of view). As
@@ -250,9 +331,12 @@ def update_simultaneous_packed(x: np.ndarray, t: float, p_OL, p_BL, covariances_
         return 0, 0, len(p_OL)
     if not np.any(np.isfinite(p_OL).all(axis=1) & np.isfinite(p_BL).all(axis=1)):
         return 0, 0, len(p_OL)
+    if x.shape != (state_size(config.motion_model),):
+        raise ValueError(f"a packed {config.motion_model} state has {state_size(config.motion_model)} entries, "
+                         f"got {x.shape}")
     counts = np.zeros(3, dtype=np.int64)
     _simultaneous_update(max(float(t) - time, 0.0), config.acceleration_noise,
-                         config.angular_acceleration_noise, config.gate, p_OL, p_BL,
+                         config.angular_acceleration_noise, config.jerk_noise, config.gate, p_OL, p_BL,
                          np.ascontiguousarray(covariances_O, dtype=float), x, counts)
     x[0] = float(t)
     return int(counts[0]), int(counts[1]), int(counts[2])
@@ -270,12 +354,14 @@ def _so3_exp(w0, w1, w2):
 
 
 @njit(cache=True, nogil=True)
-def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, x, counts):
-    """In place on the packed state x (its p, R, v, w, P; not its time): predict by dt
-    (as :func:`predict`), gate each usable diode (no NaN in p_OL, p_BL), one stacked
-    update with the accepted ones; counts <- (accepted, gated, not usable)."""
-    p, R, v, w = x[1:4], x[4:13].reshape((3, 3)), x[13:16], x[16:19]
-    P = x[19:].reshape((12, 12))
+def _simultaneous_update(dt, q, q_w, q_j, gate, p_OL, p_BL, covariances_O, x, counts):
+    """In place on the packed state x (its p, R, v, w, a, P; not its time): predict by
+    dt (as :func:`predict`; the model is the covariance's size, 12 or 15), gate each
+    usable diode (no NaN in p_OL, p_BL), one stacked update with the accepted ones;
+    counts <- (accepted, gated, not usable)."""
+    p, R, v, w, acc = x[1:4], x[4:13].reshape((3, 3)), x[13:16], x[16:19], x[19:22]
+    ns = int(round(math.sqrt(x.shape[0] - 22)))
+    P = x[22:].reshape((ns, ns))
     n = p_OL.shape[0]
     usable = np.empty(n, dtype=np.bool_)
     for j in range(n):
@@ -284,28 +370,40 @@ def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, x, counts)
             if not (math.isfinite(p_OL[j, r]) and math.isfinite(p_BL[j, r])):
                 usable[j] = False
     # Predict.
-    F = np.eye(12)
+    F = np.eye(ns)
     for r in range(3):
         F[r, 6 + r] = dt
         F[3 + r, 9 + r] = dt
-    Q = np.zeros((12, 12))
+    Q = np.zeros((ns, ns))
     for base, rate, density in ((0, 6, q), (3, 9, q_w)):
         for r in range(3):
             Q[base + r, base + r] = density * dt**3 / 3.0
             Q[base + r, rate + r] = density * dt**2 / 2.0
             Q[rate + r, base + r] = density * dt**2 / 2.0
             Q[rate + r, rate + r] = density * dt
+    if ns == 15:
+        for r in range(3):
+            F[r, 12 + r] = dt**2 / 2.0
+            F[6 + r, 12 + r] = dt
+            for (row, column, factor) in ((0, 0, dt**5 / 20.0), (0, 6, dt**4 / 8.0), (0, 12, dt**3 / 6.0),
+                                          (6, 6, dt**3 / 3.0), (6, 12, dt**2 / 2.0), (12, 12, dt)):
+                Q[row + r, column + r] = q_j * factor
+                Q[column + r, row + r] = q_j * factor
     P_prior = F @ P @ F.T + Q
     P_prior = 0.5 * (P_prior + P_prior.T)
     for r in range(3):
         p[r] += v[r] * dt
+    if ns == 15:
+        for r in range(3):
+            p[r] += 0.5 * acc[r] * dt * dt
+            v[r] += acc[r] * dt
     R_prior = _so3_exp(w[0] * dt, w[1] * dt, w[2] * dt) @ R
     # Gate each diode against the prediction.
     counts[:] = 0
     for j in range(n):
         if not usable[j]:
             counts[2] += 1
-    H_all = np.zeros((n, 3, 12))
+    H_all = np.zeros((n, 3, ns))
     residual_all = np.zeros((n, 3))
     noise_all = np.zeros((n, 3, 3))
     accepted = np.zeros(n, dtype=np.bool_)
@@ -334,7 +432,7 @@ def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, x, counts)
         P[:, :] = P_prior
         R[:, :] = R_prior
         return
-    H = np.zeros((3 * m, 12))
+    H = np.zeros((3 * m, ns))
     N = np.zeros((3 * m, 3 * m))
     residual = np.zeros(3 * m)
     row = 0
@@ -348,13 +446,15 @@ def _simultaneous_update(dt, q, q_w, gate, p_OL, p_BL, covariances_O, x, counts)
     S = H @ PHt + N
     K = np.linalg.solve(S, PHt.T).T  # S is symmetric
     dx = K @ residual
-    A = np.eye(12) - K @ H
+    A = np.eye(ns) - K @ H
     P_post = A @ P_prior @ A.T + K @ N @ K.T
     P[:, :] = 0.5 * (P_post + P_post.T)
     for r in range(3):
         p[r] += dx[r]
         v[r] += dx[6 + r]
         w[r] += dx[9 + r]
+        if ns == 15:
+            acc[r] += dx[12 + r]
     R[:, :] = _so3_exp(dx[3], dx[4], dx[5]) @ R_prior
 
 
@@ -397,7 +497,8 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     if counts.accepted == 0 and counts.gated > 0:
         gated_cycles += 1
         if gated_cycles >= REACQUIRE_AFTER_GATED_CYCLES:
-            reset = ObjectMotionState.initial(state.pose_at(state.time), state.time, config, velocity=state.v)
+            reset = ObjectMotionState.initial(state.pose_at(state.time), state.time, config, velocity=state.v,
+                                              acceleration=state.a)
             updated, counts = update(reset)
             gated_cycles = 0
     else:

@@ -33,6 +33,8 @@ VISUAL_CONTROLLERS = ("seed", "feedforward")
 CAMERA_MULTIPLEXINGS = MULTIPLEXING_MODES
 # The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
 OBJECT_MOTION_SOURCES = ("filter", "oracle")
+# The object-motion filter's models (optiguide/estimation.py MOTION_MODELS).
+MOTION_MODELS = ("constant_velocity", "constant_acceleration")
 
 
 class ScenarioError(ConfigurationError):
@@ -111,6 +113,12 @@ class FeedforwardConfig:
     # slide's acceleration and noise).
     acceleration_noise: float = 0.003
     angular_acceleration_noise: float = 0.0001
+    # The filter's model of the object's translation: "constant_velocity" (white
+    # acceleration, acceleration_noise) or "constant_acceleration" (its acceleration
+    # estimated, white jerk of density jerk_noise [m^2/s^5], and fed forward to TG2: a
+    # type-3 follower; optiguide/estimation.py, docs/tracking.md).
+    motion_model: str = "constant_velocity"
+    jerk_noise: float = 0.01
     # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
     # period later, the modules and the joint PD follow within a few ms.
     lead_time: float = 0.02
@@ -343,7 +351,10 @@ class Scenario:
         _require(visual.controller in VISUAL_CONTROLLERS, "visual.controller",
                  f"must be one of {VISUAL_CONTROLLERS}, got {visual.controller!r}")
         ff = visual.feedforward
-        for key in ("acceleration_noise", "angular_acceleration_noise", "max_velocity", "max_acceleration",
+        _require(ff.motion_model in MOTION_MODELS, "visual.feedforward.motion_model",
+                 f"must be one of {MOTION_MODELS}, got {ff.motion_model!r}")
+        for key in ("acceleration_noise", "angular_acceleration_noise", "jerk_noise", "max_velocity",
+                    "max_acceleration",
                     "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk",
                     "moving_velocity", "moving_angular_velocity", "max_extrapolation_cycles"):
             value = getattr(ff, key)

@@ -48,6 +48,19 @@ class SlideMove:
     def t_end(self) -> float:
         return self.t_begin + self.duration
 
+    def acceleration_at(self, t: float) -> float:
+        """The programmed acceleration [m/s^2] at absolute time t (0 outside the move;
+        at a corner of the profile, the value of the phase that starts there)."""
+        tau = t - self.t_begin
+        if self.distance == 0.0 or tau < 0.0 or tau >= self.duration:
+            return 0.0
+        direction = 1.0 if self.end >= self.start else -1.0
+        if tau < self.ramp_time:
+            return direction * self.acceleration
+        if tau < self.duration - self.ramp_time:
+            return 0.0
+        return -direction * self.acceleration
+
     def state(self, t: float) -> tuple[float, float]:
         """(position [m], velocity [m/s]) at absolute time t, clamped to the move."""
         tau = min(max(t - self.t_begin, 0.0), self.duration)
@@ -107,6 +120,13 @@ class SlideTrajectory:
 
     def position(self, t: float) -> float:
         return self.state(t)[0]
+
+    def acceleration(self, t: float) -> float:
+        """The programmed acceleration [m/s^2] at time t (:meth:`SlideMove.acceleration_at`)."""
+        for move in self.moves:
+            if t < move.t_end:
+                return move.acceleration_at(t)
+        return 0.0
 
     def knots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(times, positions, velocities) at every corner of the profile (ramp starts

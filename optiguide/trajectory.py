@@ -240,7 +240,7 @@ def braking_speed(distance, max_acceleration, max_jerk):
 
 
 def online_step(position, velocity, acceleration, target, target_velocity, limits: OnlineLimits, dt: float,
-                time_constant: float | None = None, target_max_acceleration=None):
+                time_constant: float | None = None, target_max_acceleration=None, target_acceleration=None):
     """One step of the online TG2: (position, velocity, acceleration) after ``dt`` of
     following ``target``, which moves at ``target_velocity`` (per coordinate).
 
@@ -266,6 +266,13 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     ``target_max_acceleration`` (per coordinate; default none): the largest acceleration
     the target may have; the braking curves (closing speed and brake decision) then use
     A - a_target (at least A / 10), what is left to stop with in the target's frame.
+
+    ``target_acceleration`` (per coordinate; default none, i.e. the target taken at
+    constant velocity): the target's acceleration fed forward as well. The closing
+    acceleration is then relative to it, and the follower's acceleration is the target's
+    plus what closes the velocity gap. At constant target acceleration (within A) the
+    fixed point is on the target with its velocity and acceleration: no lag (type 3;
+    without it the follower lags an accelerating target).
     """
     p, v, a = (np.asarray(x, dtype=float) for x in (position, velocity, acceleration))
     target, target_velocity = np.asarray(target, dtype=float), np.asarray(target_velocity, dtype=float)
@@ -275,10 +282,15 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
         A_relative = np.maximum(A - np.asarray(target_max_acceleration, dtype=float), 0.1 * A)
     else:
         A_relative = A
+    if target_acceleration is None:
+        a_target, a_relative = None, a
+    else:
+        a_target = np.asarray(target_acceleration, dtype=float)
+        a_relative = a - a_target
     error = target - p
     direction = np.where(error >= 0.0, 1.0, -1.0)
     closing_speed = direction * (v - target_velocity)
-    closing_acceleration = direction * a
+    closing_acceleration = direction * a_relative
     # Unwind the acceleration to zero at the jerk limit: where and how fast that leaves us.
     t_unwind = np.abs(closing_acceleration) / J
     sign_a = np.sign(closing_acceleration)
@@ -295,10 +307,22 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     v_desired = np.clip(target_velocity + direction * closing, -V, V)
     # No reversal: while the target moves one way, the generator does not move the other.
     moving = np.abs(target_velocity) > limits.moving_velocity
+    direction_of_motion = np.sign(target_velocity)
     v_desired = np.where(moving & (target_velocity > 0.0), np.maximum(v_desired, 0.0), v_desired)
     v_desired = np.where(moving & (target_velocity < 0.0), np.minimum(v_desired, 0.0), v_desired)
-    dv = v_desired - (v + a * np.abs(a) / (2.0 * J))  # against the velocity after unwinding
+    # Against the velocity after unwinding (the acceleration relative to the target's).
+    dv = v_desired - (v + a_relative * np.abs(a_relative) / (2.0 * J))
     a_desired = np.sign(dv) * np.minimum(np.sqrt(2.0 * J * np.abs(dv)), np.abs(dv) / (0.5 * tau))
+    if a_target is not None:
+        a_desired = a_target + a_desired
+        # No reversal with a target acceleration fed forward either (an estimate's is
+        # noisy): no more deceleration than a jerk-limited unwinding, decided again one
+        # step later (one jerk step J dt on), can stop from before the velocity changes
+        # sign.
+        speed_ahead = direction_of_motion * (v + a * dt)
+        floor = np.maximum(np.sqrt(2.0 * J * np.maximum(speed_ahead, 0.0)) - J * dt, 0.0)
+        a_desired = np.where(moving & (target_velocity > 0.0), np.maximum(a_desired, -floor), a_desired)
+        a_desired = np.where(moving & (target_velocity < 0.0), np.minimum(a_desired, floor), a_desired)
     a_desired = np.where(brake, -direction * A, np.clip(a_desired, -A, A))
     jerk = np.clip((a_desired - a) / dt, -J, J)
     p_next = p + v * dt + a * dt**2 / 2.0 + jerk * dt**3 / 6.0

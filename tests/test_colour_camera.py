@@ -243,11 +243,12 @@ def _stacked_update_reference(state, t, p_OL, p_BL, covariances_O, config):
     from optiguide.estimation import predict, skew, so3_exp
 
     state = predict(state, t, config)
+    n = config.error_state_size
     rows = [j for j in range(len(p_OL)) if np.all(np.isfinite(p_OL[j])) and np.all(np.isfinite(p_BL[j]))]
     H, blocks, r = [], [], []
     for j in rows:
         lever = state.R @ p_OL[j]
-        H_j = np.zeros((3, 12))
+        H_j = np.zeros((3, n))
         H_j[:, 0:3] = np.eye(3)
         H_j[:, 3:6] = -skew(lever)
         N_j = state.R @ covariances_O[j] @ state.R.T
@@ -262,28 +263,33 @@ def _stacked_update_reference(state, t, p_OL, p_BL, covariances_O, config):
         N[3 * k:3 * k + 3, 3 * k:3 * k + 3] = block
     K = state.P @ H.T @ np.linalg.inv(H @ state.P @ H.T + N)
     dx = K @ r
-    A = np.eye(12) - K @ H
+    A = np.eye(n) - K @ H
     P = A @ state.P @ A.T + K @ N @ K.T
+    a = state.a + dx[12:15] if n == 15 else state.a
     return ObjectMotionState(t, state.p + dx[:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9], state.w + dx[9:12],
-                             0.5 * (P + P.T)), len(blocks)
+                             0.5 * (P + P.T), a), len(blocks)
 
 
-def test_the_compiled_simultaneous_update_is_the_stacked_kalman_update():
+@pytest.mark.parametrize("motion_model", ["constant_velocity", "constant_acceleration"])
+def test_the_compiled_simultaneous_update_is_the_stacked_kalman_update(motion_model):
     """update_simultaneous (compiled) against the stacked update written out in numpy
     from predict and update_diode's measurement model: the same state to 1e-12, on random
-    states and diodes; a diode far off is gated alone, a NaN diode skipped."""
+    states and diodes; a diode far off is gated alone, a NaN diode skipped; for both
+    motion models (the constant-acceleration one with a random acceleration)."""
     from optiguide.estimation import so3_exp, update_simultaneous
 
     rng = np.random.default_rng(8)
-    config = ObjectMotionFilterConfig()
+    config = ObjectMotionFilterConfig(motion_model=motion_model, jerk_noise=3.0)
+    n = config.error_state_size
     p_OL_true = np.array([[-0.01, 0.0, 0.155], [0.01, -0.017, 0.12], [0.01, 0.017, 0.12], [-0.03, 0.0, 0.12]])
     for trial in range(20):
         R = so3_exp(rng.normal(size=3))
         X = np.eye(4)
         X[:3, :3], X[:3, 3] = R, rng.normal(size=3) * 0.3
-        state = ObjectMotionState.initial(X, 0.5, config, velocity=rng.normal(size=3) * 0.1)
+        state = ObjectMotionState.initial(X, 0.5, config, velocity=rng.normal(size=3) * 0.1,
+                                          acceleration=rng.normal(size=3) * 0.5)
         state.w = rng.normal(size=3) * 0.05
-        A = rng.normal(size=(12, 12)) * 1e-3
+        A = rng.normal(size=(n, n)) * 1e-3
         state.P = state.P + A @ A.T
         covariances = np.array([np.diag(rng.uniform(0.2e-3, 1e-3, 3) ** 2) for _ in range(4)])
         p_OL = p_OL_true + rng.normal(size=(4, 3)) * 0.5e-3
@@ -298,8 +304,9 @@ def test_the_compiled_simultaneous_update_is_the_stacked_kalman_update():
         assert counts.accepted == accepted
         assert counts.gated == (1 if trial % 4 == 1 else 0) and counts.invalid == (1 if trial % 4 == 2 else 0)
         assert fast.time == slow.time
-        for name in ("p", "R", "v", "w"):
+        for name in ("p", "R", "v", "w", "a"):
             np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), atol=1e-12, err_msg=name)
+        assert (n == 15) == bool(np.any(fast.a)), "the acceleration is the constant-acceleration model's alone"
         np.testing.assert_allclose(fast.P, slow.P, atol=1e-12 * np.abs(slow.P).max())
 
 

@@ -109,3 +109,70 @@ def test_the_oracle_is_chosen_in_the_scenario_and_checked():
                                     logging=False)
     assert "object_motion_oracle" in control.systems
     assert "object_motion_oracle" not in build_control_diagram(load_scenario(path), logging=False).systems
+
+
+def test_the_acceleration_fed_forward_is_the_set_poses_second_derivative():
+    """feedforward_acceleration: with the constant-acceleration estimate of a translating
+    object, the object's acceleration (the set pose translates with O); zero past the
+    horizon; with a turning object, the second difference of the correction itself."""
+    from optiguide.systems.feedforward import feedforward_acceleration
+
+    ca = ObjectMotionFilterConfig(motion_model="constant_acceleration")
+    acceleration = np.array([0.0, -0.6, 0.1])
+    motion = ObjectMotionState.initial(np.eye(4), 1.0, ca, velocity=V, acceleration=acceleration)
+    np.testing.assert_allclose(feedforward_acceleration(motion, 1.05, 0.02, X_OE)[:3], acceleration, atol=1e-6)
+    np.testing.assert_allclose(feedforward_acceleration(motion, 1.05, 0.02, X_OE)[3:], 0.0, atol=1e-9)
+    np.testing.assert_array_equal(feedforward_acceleration(motion, 1.3, 0.02, X_OE, max_extrapolation=0.2),
+                                  np.zeros(6))
+    # The rate includes the acceleration's share over the lead.
+    _, rate = feedforward_target(motion, 1.05, 0.02, X_OE, pose_vector(X_OE))
+    np.testing.assert_allclose(rate[:3], V + acceleration * 0.07, atol=1e-9)
+    # Turning at constant angular velocity: the second difference of the correction.
+    turning = ObjectMotionState.initial(np.eye(4), 1.0, ca)
+    turning.w[:] = (0.0, 0.0, 0.3)
+    P_hold = pose_vector(X_OE)
+    h = 1e-3
+    second = (feedforward_target(turning, 1.1 + h, 0.0, X_OE, P_hold)[0]
+              - 2 * feedforward_target(turning, 1.1, 0.0, X_OE, P_hold)[0]
+              + feedforward_target(turning, 1.1 - h, 0.0, X_OE, P_hold)[0]) / h**2
+    np.testing.assert_allclose(feedforward_acceleration(turning, 1.1, 0.0, X_OE), second, atol=1e-4)
+
+
+def test_the_oracle_reports_the_programs_acceleration_for_the_constant_acceleration_model():
+    from pydrake.math import RigidTransform
+
+    from optiguide.slide import SlideTrajectory
+    from optiguide.systems.object_motion import ObjectMotionOracle, object_motion_from_vector
+
+    program = SlideTrajectory([0.0, 0.2], [0.1], ["B->A"], acceleration=0.5, dwell=1.0, start_time=1.0)
+    X_BO = np.eye(4)
+    X_BO[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # O's x along base y
+    for oracle, expected in ((ObjectMotionOracle(program), 0.5), (ObjectMotionOracle(), 0.0)):
+        context = oracle.CreateDefaultContext()
+        oracle.GetInputPort("object_pose").FixValue(context, RigidTransform(X_BO))
+        oracle.GetInputPort("slide_velocity").FixValue(context, [0.05])
+        context.SetTime(1.1)  # in the move's first ramp
+        motion = object_motion_from_vector(oracle.GetOutputPort("object_motion").Eval(context))
+        np.testing.assert_allclose(motion.a, [0.0, expected, 0.0], atol=1e-12)
+
+
+def test_the_motion_model_is_chosen_in_the_scenario_and_checked():
+    import pytest
+
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.estimation import MOTION_MODELS
+    from optiguide.resources import resolve_scenario
+    from optiguide.scenario import MOTION_MODELS as SCENARIO_MOTION_MODELS, ScenarioError, load_scenario
+
+    assert SCENARIO_MOTION_MODELS == MOTION_MODELS
+    path = resolve_scenario("diagrams/fast_short.yaml")
+    with pytest.raises(ScenarioError, match="visual.feedforward.motion_model"):
+        load_scenario(path, ["visual.feedforward.motion_model=constant_jerk"])
+    with pytest.raises(ScenarioError, match="visual.feedforward.jerk_noise"):
+        load_scenario(path, ["visual.feedforward.jerk_noise=0"])
+    control = build_control_diagram(load_scenario(path, ["visual.feedforward.motion_model=constant_acceleration"]),
+                                    logging=False)
+    tg2 = control.systems["trajectory_generator_2"]
+    assert tg2.HasInputPort("correction_acceleration")
+    assert not build_control_diagram(load_scenario(path), logging=False).systems[
+        "trajectory_generator_2"].HasInputPort("correction_acceleration")

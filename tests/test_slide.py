@@ -59,3 +59,15 @@ def test_short_move_never_reaches_cruise():
 def test_bad_programs_are_refused(overrides, message):
     with pytest.raises(ValueError, match=message):
         _program(**overrides)
+
+
+def test_the_programs_acceleration_is_the_derivative_of_its_velocity():
+    program = SlideTrajectory([-0.1, 0.1, 0.0], [0.1, 0.05], ["C->A", "A->B"], acceleration=0.4, dwell=0.5,
+                              start_time=0.3)
+    times = np.arange(0.0, program.end_time + 0.5, 0.001)
+    velocity = np.array([program.state(t)[1] for t in times])
+    acceleration = np.array([program.acceleration(t) for t in times])
+    numeric = np.gradient(velocity, times)
+    smooth = np.abs(np.gradient(acceleration)) < 1e-12  # away from the profile's corners
+    np.testing.assert_allclose(acceleration[smooth], numeric[smooth], atol=1e-9)
+    assert set(np.round(np.unique(acceleration), 9)) == {-0.4, 0.0, 0.4}

@@ -162,3 +162,62 @@ def test_a_confidently_wrong_estimate_is_reacquired_not_locked_out():
     for n in range(REACQUIRE_AFTER_GATED_CYCLES, 20):
         state, counts, gated_in_a_row = update_cycle(state, *measurements(n), config, gated_in_a_row)
     assert np.linalg.norm(centroid_error(state, P0)) < 1e-3
+
+
+CA = ObjectMotionFilterConfig(motion_model="constant_acceleration", jerk_noise=1.0)
+
+
+def test_the_constant_acceleration_model_is_bias_free_where_the_constant_velocity_one_lags():
+    """At constant acceleration the constant-acceleration model is exact: its position,
+    velocity and acceleration errors average to zero, while the constant-velocity
+    model's lag is a bias of the same sign all along (the reason for the model: issue
+    14's type-3 follower)."""
+    acceleration = np.array([0.0, 0.5, 0.0])
+
+    def position(t):
+        return P0 + 0.5 * acceleration * t * t
+
+    rows = synthetic_cycles(position, duration=6.0)
+    results = {}
+    for name, config in (("cv", ObjectMotionFilterConfig()), ("ca", CA)):
+        settled = [h for h in run_filter(rows, config) if h[0] > 2.0]
+        errors = np.array([centroid_error(h[1], position(h[0])) for h in settled])
+        velocity = np.array([h[1].v - acceleration * h[0] for h in settled])
+        results[name] = errors, velocity, settled
+    cv_errors, cv_velocity, _ = results["cv"]
+    ca_errors, ca_velocity, settled = results["ca"]
+    # Along the motion (base y), after 2 s, one noise seed; measured over seeds 0-2: the
+    # constant-velocity model lags by 0.09-0.11 mm and 10.1-11.1 mm/s, the constant-
+    # acceleration one by at most 0.012 mm and 0.7 mm/s, its acceleration 0.484-0.503.
+    assert cv_errors[:, 1].mean() < -0.05e-3 and cv_velocity[:, 1].mean() < -5e-3, \
+        "the constant-velocity model does not lag: no bias to remove"
+    standard_error = ca_errors.std(axis=0) / np.sqrt(len(ca_errors) / 10.0)  # ~10-cycle correlation
+    assert abs(ca_errors[:, 1].mean()) < max(3 * standard_error[1], 1e-6), \
+        f"position bias {ca_errors[:, 1].mean() * 1e3:.3f} mm at constant acceleration"
+    assert abs(ca_errors[:, 1].mean()) < 0.03e-3
+    assert abs(ca_velocity[:, 1].mean()) < 1e-3, f"velocity bias {ca_velocity[:, 1].mean() * 1e3:.2f} mm/s"
+    accelerations = np.array([h[1].a for h in settled])
+    np.testing.assert_allclose(accelerations.mean(axis=0), acceleration, atol=0.03)
+
+
+def test_the_constant_acceleration_model_predicts_with_its_acceleration():
+    state = ObjectMotionState.initial(np.eye(4), 1.0, CA, velocity=(0.1, 0.0, 0.0), acceleration=(0.0, 0.4, 0.0))
+    assert state.P.shape == (15, 15)
+    later = predict(state, 1.5, CA)
+    np.testing.assert_allclose(later.p, [0.05, 0.5 * 0.4 * 0.25, 0.0])
+    np.testing.assert_allclose(later.v, [0.1, 0.2, 0.0])
+    np.testing.assert_allclose(later.a, state.a)
+    np.testing.assert_allclose(state.pose_at(1.5)[:3, 3], later.p)
+    # The jerk noise opens the acceleration's variance by q_j dt.
+    np.testing.assert_allclose(np.diag(later.P)[12:15] - np.diag(state.P)[12:15], CA.jerk_noise * 0.5)
+    # A state of one model is refused by the other, with the reason.
+    import pytest
+    with pytest.raises(ValueError, match="constant_velocity"):
+        predict(state, 1.5, ObjectMotionFilterConfig())
+    with pytest.raises(ValueError, match="motion_model"):
+        ObjectMotionFilterConfig(motion_model="constant_jerk")
+    # Packing keeps the model: the sizes differ.
+    again = ObjectMotionState.unpack(state.pack())
+    assert again.P.shape == (15, 15) and np.array_equal(again.a, state.a)
+    cv = ObjectMotionState.initial(np.eye(4), 1.0, ObjectMotionFilterConfig())
+    assert ObjectMotionState.unpack(cv.pack()).P.shape == (12, 12) and not np.any(cv.a)

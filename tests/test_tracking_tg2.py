@@ -10,13 +10,14 @@ DT = 0.01
 LIMITS = OnlineLimits(np.array([0.4]), np.array([1.0]), np.array([10.0]))
 
 
-def run(target, target_velocity, steps, p0=0.0, v0=0.0):
+def run(target, target_velocity, steps, p0=0.0, v0=0.0, target_acceleration=None):
     p, v, a = np.array([p0]), np.array([v0]), np.array([0.0])
     history = []
     for k in range(steps):
         t = k * DT
+        fed = None if target_acceleration is None else np.atleast_1d(target_acceleration(t))
         p_next, v_next, a_next = online_step(p, v, a, np.atleast_1d(target(t)), np.atleast_1d(target_velocity(t)),
-                                             LIMITS, DT)
+                                             LIMITS, DT, target_acceleration=fed)
         history.append((t, p[0], v[0], a[0], (a_next - a)[0] / DT))
         p, v, a = p_next, v_next, a_next
     return np.array(history)
@@ -56,6 +57,54 @@ def test_follows_a_constant_velocity_target_without_lag_within_the_limits():
     assert np.max(np.abs(a)) <= LIMITS.max_acceleration[0] * (1 + 1e-9)
     assert np.max(np.abs(jerk)) <= LIMITS.max_jerk[0] * (1 + 1e-6)
     assert np.min(v) >= -1e-12, "reversed while the target moved one way"
+
+
+def test_a_constant_acceleration_fed_forward_is_followed_without_lag():
+    """Type 3: with the target's acceleration fed forward the follower lands on a target
+    accelerating at 0.3 m/s^2 (within A = 1) and stays on it; with its position and
+    velocity alone it lags (type 2), which is what the constant-acceleration estimate
+    is for. Starting 5 mm behind, at rest."""
+    acceleration = 0.3
+
+    def target(t):
+        return 0.005 + 0.5 * acceleration * t * t
+
+    late = slice(int(1.0 / DT), int(1.3 / DT))  # settled (0.94 mm past at 0.3 s, within 1 um
+    # from 0.9 s), before the 0.4 m/s limit binds (1.33 s)
+    fed = run(target, lambda t: acceleration * t, 130, target_acceleration=lambda t: acceleration)
+    not_fed = run(target, lambda t: acceleration * t, 130)
+    lag_fed = np.abs(np.array([target(t) for t in fed[late, 0]]) - fed[late, 1]).max()
+    lag_not_fed = np.abs(np.array([target(t) for t in not_fed[late, 0]]) - not_fed[late, 1]).max()
+    assert lag_fed < 1e-6, f"lag {lag_fed * 1e3:.4f} mm with the acceleration fed forward"
+    assert lag_not_fed > 0.1e-3, f"lag {lag_not_fed * 1e3:.4f} mm without it: nothing to remove"
+    np.testing.assert_allclose(fed[late, 3], acceleration, atol=1e-3)
+    assert np.max(np.abs(fed[:, 4])) <= LIMITS.max_jerk[0] * (1 + 1e-6)
+    assert np.min(fed[:, 2]) >= -1e-12, "reversed while the target moved one way"
+
+
+def test_never_reverses_with_a_noisy_acceleration_fed_forward():
+    """The target's acceleration, fed forward with noise (the estimate's), does not make
+    the follower reverse while the target moves one way: a target creeping at 5 mm/s
+    speeds up at 0.2 m/s^2, cruises, brakes back to the creep, with an acceleration
+    noise of 0.5 m/s^2 RMS (2.5 times the target's), the follower starting on it."""
+    rng = np.random.default_rng(4)
+    noise = rng.normal(0.0, 0.5, 1000)
+    creep = 0.005
+
+    def phase(t):  # accelerates for 1 s, cruises 1 s, brakes 1 s, creeps
+        return 0.2 if t < 1.0 else (0.0 if t < 2.0 else (-0.2 if t < 3.0 else 0.0))
+
+    def velocity(t):
+        return creep + 0.2 * min(t, 1.0) - 0.2 * min(max(t - 2.0, 0.0), 1.0)
+
+    def position(t):
+        u = min(max(t - 2.0, 0.0), 1.0)
+        return creep * t + 0.1 * min(t, 1.0) ** 2 + 0.2 * min(max(t - 1.0, 0.0), 1.0) + 0.2 * u - 0.1 * u * u
+
+    history = run(position, velocity, 500, v0=creep,
+                  target_acceleration=lambda t: phase(t) + noise[int(round(t / DT))])
+    assert np.min(history[:, 2]) >= -1e-12, "TG2 reversed while the target moved one way"
+    assert abs(history[-1, 1] - position(history[-1, 0])) < 2e-3, "did not follow the target"
 
 
 def test_never_reverses_while_a_noisy_target_moves_one_way():

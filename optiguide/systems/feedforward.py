@@ -53,6 +53,26 @@ def feedforward_target(motion: ObjectMotionState, t: float, lead_time: float, X_
     return correction, rate
 
 
+def feedforward_acceleration(motion: ObjectMotionState, t: float, lead_time: float, X_OE_desired: np.ndarray,
+                             step: float = 0.005, max_extrapolation: float = np.inf) -> np.ndarray:
+    """The second derivative of :func:`feedforward_target`'s correction at time t (the
+    set pose's acceleration ``lead_time`` ahead, by a central second difference over
+    +-``step``); zero where the prediction is held (past ``max_extrapolation``). With the
+    constant-acceleration estimate a translating object gives its acceleration a; with
+    the constant-velocity one, zero (up to the Euler angles' own curvature)."""
+    horizon = motion.time + max_extrapolation
+    ahead = t + lead_time
+    if ahead + step > horizon:
+        return np.zeros(6)
+
+    def set_pose(time):
+        return pose_vector(motion.pose_at(time) @ X_OE_desired)
+
+    middle = set_pose(ahead)
+    return (pose_difference(set_pose(ahead + step), middle) - pose_difference(middle, set_pose(ahead - step))) \
+        / (step * step)
+
+
 class FeedforwardTarget(LeafSystem):
     """The feed-forward controller's target for TG2 (issue 14): the predicted set pose
     relative to TG1's held goal, and its rate (:func:`feedforward_target`); zero while
@@ -60,10 +80,12 @@ class FeedforwardTarget(LeafSystem):
     off later (the console's VB off), the last correction is held, at rest, as the
     seed's accumulator holds its own (not driven back to zero, TG1's goal).
 
-    Input  object_motion (19): the object-motion estimate
+    Input  object_motion (22): the object-motion estimate
     Input  visual_loop_enabled (1)
     Output correction_target (6): C(t), computed at the time it is read
     Output correction_rate (6): dC/dt (the object's velocity fed forward)
+    Output correction_acceleration (6): d^2C/dt^2 (:func:`feedforward_acceleration`;
+           zero while the loop is off: the held correction is at rest)
     Output object_pose_estimate (6): X_BO predicted to now, as a 6-vector (the log's
            "visually determined object")
     """
@@ -84,6 +106,7 @@ class FeedforwardTarget(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._latch)
         self.DeclareVectorOutputPort("correction_target", 6, lambda c, o: o.SetFromVector(self._target(c)[0]))
         self.DeclareVectorOutputPort("correction_rate", 6, lambda c, o: o.SetFromVector(self._target(c)[1]))
+        self.DeclareVectorOutputPort("correction_acceleration", 6, self._calc_acceleration)
         self.DeclareVectorOutputPort("object_pose_estimate", 6, self._calc_estimate)
 
     def _latch(self, context, state):
@@ -101,6 +124,14 @@ class FeedforwardTarget(LeafSystem):
                                   self._lead_time, self._X_OE_desired, self._P_hold,
                                   max_extrapolation=self._max_extrapolation)
 
+    def _calc_acceleration(self, context, output: BasicVector):
+        if self._enabled.Eval(context)[0] < 0.5:
+            output.SetFromVector(np.zeros(6))
+            return
+        output.SetFromVector(feedforward_acceleration(
+            object_motion_from_vector(self._motion.Eval(context)), context.get_time(), self._lead_time,
+            self._X_OE_desired, max_extrapolation=self._max_extrapolation))
+
     def _calc_estimate(self, context, output: BasicVector):
         motion = object_motion_from_vector(self._motion.Eval(context))
         output.SetFromVector(pose_vector(motion.pose_at(context.get_time())))
@@ -112,15 +143,21 @@ class OnlineTrajectoryGenerator2(LeafSystem):
     rate fed forward, within velocity, acceleration and jerk limits per coordinate;
     with ``path_limits`` (:class:`~optiguide.tracking_limits.PathLimits`) the
     translational velocity and acceleration limits are those the arm allows where the
-    output puts the set pose along the slide (at most the constant ones).
+    output puts the set pose along the slide (at most the constant ones). With
+    ``acceleration_feedforward`` the target's acceleration is fed forward too (the
+    constant-acceleration estimate's; ``online_step``'s ``target_acceleration``).
 
     Input  correction_target (6), correction_rate (6)
+    Input  correction_acceleration (6): only with ``acceleration_feedforward``
     Output correction (6): P_kor
     """
 
-    def __init__(self, limits: OnlineLimits, period: float, path_limits=None, target_max_acceleration=None):
+    def __init__(self, limits: OnlineLimits, period: float, path_limits=None, target_max_acceleration=None,
+                 acceleration_feedforward: bool = False):
         super().__init__()
         self._target_max_acceleration = target_max_acceleration
+        self._acceleration_in = (self.DeclareVectorInputPort("correction_acceleration", 6)
+                                 if acceleration_feedforward else None)
         self._limits = limits
         self._path_limits = path_limits
         self._period = period
@@ -145,9 +182,11 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         p = discrete_state.get_mutable_value(self._correction)
         v = discrete_state.get_mutable_value(self._velocity)
         a = discrete_state.get_mutable_value(self._acceleration)
+        target_acceleration = None if self._acceleration_in is None else self._acceleration_in.Eval(context)
         p_next, v_next, a_next = online_step(p, v, a, self._target.Eval(context),
                                              self._rate.Eval(context), self._step_limits(p, v),
-                                             self._period, target_max_acceleration=self._target_max_acceleration)
+                                             self._period, target_max_acceleration=self._target_max_acceleration,
+                                             target_acceleration=target_acceleration)
         p[:], v[:], a[:] = p_next, v_next, a_next
 
 

@@ -27,19 +27,20 @@ from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, u
 from optiguide.kinematics import NUM_JOINTS, DHParameters
 
 # The object_motion port: the estimate's time (1), p_BO (3), R_BO row-major (9), v (3),
-# omega (3), all in B.
-OBJECT_MOTION_SIZE = 19
+# omega (3), a (3; zero in the constant-velocity model), all in B.
+OBJECT_MOTION_SIZE = 22
 
 
 def object_motion_vector(state: ObjectMotionState) -> np.ndarray:
     """The ``object_motion`` port's vector of an estimate."""
-    return np.concatenate([[state.time], state.p, state.R.ravel(), state.v, state.w])
+    return np.concatenate([[state.time], state.p, state.R.ravel(), state.v, state.w, state.a])
 
 
 def object_motion_from_vector(vector) -> ObjectMotionState:
     """The estimate of an ``object_motion`` port (its covariance left empty)."""
     x = np.asarray(vector, dtype=float)
-    return ObjectMotionState(float(x[0]), x[1:4], x[4:13].reshape(3, 3), x[13:16], x[16:19], np.zeros((12, 12)))
+    return ObjectMotionState(float(x[0]), x[1:4], x[4:13].reshape(3, 3), x[13:16], x[16:19], np.zeros((0, 0)),
+                             x[19:22])
 
 
 class ObjectMotionEstimator(LeafSystem):
@@ -65,7 +66,7 @@ class ObjectMotionEstimator(LeafSystem):
 
     Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
     Input  position_measured_record (N * 7): the station's 1 ms joint record
-    Output object_motion (19): the estimate (its time, X_BO, v, omega)
+    Output object_motion (22): the estimate (its time, X_BO, v, omega, a)
     Output cycle_counts (3): cycles with an accepted diode, cycles without one, 0 (the
            accumulator's layout: applied, invalid, before loop-on)
     Output last_cycle (7): NaN (6) and the cycle's valid flag (the accumulator's layout)
@@ -195,16 +196,21 @@ class ObjectMotionOracle(LeafSystem):
     and no noise, as the estimator's ``object_motion`` vector stamped with the time it
     is read. The slide translates O along its own x axis (cell.CellGeometry.X_BO), so
     v = R_BO e_x * ds/dt and omega = 0. With it, what is left of the tracking error is
-    TG2's, the IK's and the modules' for an exact estimate of pose and velocity (the
-    target is still predicted at constant velocity: no acceleration is given).
+    TG2's, the IK's and the modules' for an exact estimate of pose and velocity.
+
+    ``slide_program`` (:class:`~optiguide.slide.SlideTrajectory`, the station's): also
+    the acceleration, a = R_BO e_x * d^2s/dt^2 of the program (the constant-
+    acceleration model's oracle); without it a = 0 (the constant-velocity model's: the
+    target then predicted at constant velocity).
 
     Input  object_pose (RigidTransform): X_BO, the true object pose
     Input  slide_velocity (1): ds/dt [m/s]
-    Output object_motion (19): time, p_BO, R_BO (row-major), v, omega, all in B
+    Output object_motion (22): time, p_BO, R_BO (row-major), v, omega, a, all in B
     """
 
-    def __init__(self):
+    def __init__(self, slide_program=None):
         super().__init__()
+        self._program = slide_program
         self._pose = self.DeclareAbstractInputPort("object_pose", AbstractValue.Make(RigidTransform()))
         self._velocity = self.DeclareVectorInputPort("slide_velocity", 1)
         self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion)
@@ -213,5 +219,6 @@ class ObjectMotionOracle(LeafSystem):
         X_BO = self._pose.Eval(context)
         R = X_BO.rotation().matrix()
         speed = float(self._velocity.Eval(context)[0])
+        acceleration = 0.0 if self._program is None else self._program.acceleration(context.get_time())
         output.SetFromVector(np.concatenate([[context.get_time()], X_BO.translation(), R.ravel(),
-                                             R[:, 0] * speed, np.zeros(3)]))
+                                             R[:, 0] * speed, np.zeros(3), R[:, 0] * acceleration]))
