@@ -98,7 +98,7 @@ class ObjectMotionFilterConfig:
     # constant_acceleration only: the spectral density of the white jerk [m^2/s^5]
     # (replaces acceleration_noise for the translation) and the initial standard
     # deviation of the acceleration [m/s^2].
-    jerk_noise: float = 0.01
+    jerk_noise: float = 0.3
     initial_acceleration_sigma: float = 1.0
 
     def __post_init__(self):

@@ -117,8 +117,16 @@ class FeedforwardConfig:
     # acceleration, acceleration_noise) or "constant_acceleration" (its acceleration
     # estimated, white jerk of density jerk_noise [m^2/s^5], and fed forward to TG2: a
     # type-3 follower; optiguide/estimation.py, docs/tracking.md).
+    # **Decision** (2026-12-16): jerk_noise 0.3, from colour-camera runs of fast_short
+    # and fast_long (default noise; camera seeds 0-2 on fast_short), q_j in 0.1 ... 300:
+    # constant-speed max on fast_short 9.3 / 12.9 / 10.5 mm (constant velocity: 14.7 /
+    # 16.7 / 14.5), fast_long 13.5 (14.2), last-second RMS at rest 0.29-0.35 mm; 1.0
+    # gave 8.1 / 13.3 / 8.0 and fast_long 14.5 at 0.31-0.57 mm at rest, 30 and more
+    # were worse everywhere. With the 100 ms camera the model does not help at any q_j
+    # tried (0.003-300: fast_long unstable, fast_short 53-314 mm): its acceleration
+    # estimate is a camera cycle or more late and noisy.
     motion_model: str = "constant_velocity"
-    jerk_noise: float = 0.01
+    jerk_noise: float = 0.3
     # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
     # period later, the modules and the joint PD follow within a few ms.
     lead_time: float = 0.02

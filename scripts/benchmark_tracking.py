@@ -15,11 +15,13 @@ Controllers: ``seed`` (deadband, P gain, accumulating correction: SPEC §8; with
 path scenario's ``visual.timing``, per_diode), ``feedforward`` (issue 14: object-motion
 estimator, predicted target, online TG2; the 100 ms time-multiplexed camera) and
 ``feedforward_colour`` (the same with ``camera.multiplexing: colour``; reported as not
-available when the scenario refuses it). Writes ``results/benchmark_tracking.json`` and
-a Markdown table beside it.
+available when the scenario refuses it) and ``feedforward_colour_ca`` (the colour
+camera with the constant-acceleration model of the object, its acceleration fed
+forward: ``visual.feedforward.motion_model: constant_acceleration``). Writes
+``results/benchmark_tracking.json`` and a Markdown table beside it.
 
     .venv/bin/python scripts/benchmark_tracking.py [--out results/benchmark_tracking.json]
-        [--controllers seed feedforward feedforward_colour] [--paths fast_long fast_short]
+        [--controllers seed feedforward feedforward_colour feedforward_colour_ca] [--paths fast_long fast_short]
         [--iterations 4] [--speeds 0.1 0.2 0.4] [--workers 1]
 """
 
@@ -35,7 +37,15 @@ from pathlib import Path
 import optiguide  # noqa: F401  (thread settings before numpy)
 from optiguide.benchmarking import machine_info, write_json
 
-CONTROLLERS = ("seed", "feedforward", "feedforward_colour")
+# Each controller: (visual.controller, camera.multiplexing or None for the scenario's,
+# visual.feedforward.motion_model or None for the scenario's).
+CONTROLLER_SETTINGS = {
+    "seed": ("seed", None, None),
+    "feedforward": ("feedforward", None, None),
+    "feedforward_colour": ("feedforward", "colour", None),
+    "feedforward_colour_ca": ("feedforward", "colour", "constant_acceleration"),
+}
+CONTROLLERS = tuple(CONTROLLER_SETTINGS)
 PATHS = ("fast_long", "fast_short")
 
 
@@ -45,10 +55,14 @@ def _scenario(path: str, controller: str, speed: float):
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(resolve_scenario(path))
-    visual = dataclasses.replace(scenario.visual, controller="seed" if controller == "seed" else "feedforward")
+    visual_controller, multiplexing, motion_model = CONTROLLER_SETTINGS[controller]
+    visual = dataclasses.replace(scenario.visual, controller=visual_controller)
+    if motion_model is not None:
+        visual = dataclasses.replace(visual, feedforward=dataclasses.replace(visual.feedforward,
+                                                                             motion_model=motion_model))
     camera = scenario.camera
-    if controller == "feedforward_colour":
-        camera = dataclasses.replace(camera, multiplexing="colour")
+    if multiplexing is not None:
+        camera = dataclasses.replace(camera, multiplexing=multiplexing)
     slide = dataclasses.replace(scenario.slide, speeds=[speed] * len(scenario.slide.speeds))
     return dataclasses.replace(scenario, visual=visual, camera=camera, slide=slide).validate()
 

@@ -40,10 +40,15 @@ SCENARIOS = (
     ("fast_short", "diagrams/fast_short.yaml", []),
     ("experiment1, Vel/Acc 100 %", "diagrams/experiment1.yaml", FULL_SPEED),
 )
+CONSTANT_ACCELERATION = ["visual.feedforward.motion_model=constant_acceleration"]
 SOURCES = {
     "estimator, 100 ms camera": [],
     "estimator, colour camera": ["camera.multiplexing=colour"],
     "oracle": ["visual.feedforward.object_motion=oracle"],
+    # The constant-acceleration model, its acceleration fed forward to TG2 (type 3); the
+    # oracle then also gives the slide program's acceleration.
+    "estimator, colour camera, constant acceleration": ["camera.multiplexing=colour"] + CONSTANT_ACCELERATION,
+    "oracle, constant acceleration": ["visual.feedforward.object_motion=oracle"] + CONSTANT_ACCELERATION,
 }
 
 
@@ -61,7 +66,7 @@ def _run(label: str, path: str, overrides: list[str], source: str) -> dict:
     summary, signals = run_closed_loop_with_signals(scenario, progress=False, twin=False)
     errors = summary["tracking_error"]
     split = None
-    if source == "oracle":
+    if source.startswith("oracle"):
         # Along the slide, relative to the object, against the same at loop-on (the set
         # pose): the EE (measured joints) and the IK's output (commanded joints).
         direction = np.asarray(scenario.slide.direction, dtype=float)

@@ -47,3 +47,21 @@ def test_fast_short_feedforward_with_the_colour_camera_meets_the_acceleration_bo
     assert summary["stable"] is True, summary["stability"]["reason"]
     assert summary["tracking_error"]["accelerating"]["max_position_mm"] <= 25.0
     assert summary["tracking_error"]["final_second"]["rms_position_mm"] <= 0.5
+
+
+def test_fast_short_with_the_objects_acceleration_fed_forward_lags_less_at_constant_speed():
+    """The constant-acceleration model's purpose, with the estimate out of the way (the
+    oracle: the slide's true pose and velocity, and with that model its programmed
+    acceleration): fed the acceleration, TG2 no longer lags the slide's ramps, and the
+    error on the constant-speed stretches falls (measured 9.65 -> 3.34 mm; default
+    noise, camera seed 0, noise-free twin not run)."""
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+
+    maxima = {}
+    for model in ("constant_velocity", "constant_acceleration"):
+        scenario = load_scenario(resolve_scenario("fast_short"), [
+            "visual.feedforward.object_motion=oracle", f"visual.feedforward.motion_model={model}"])
+        summary, _ = run_closed_loop_with_signals(scenario, progress=False, twin=False)
+        assert summary["stable"] is True, summary["stability"]["reason"]
+        maxima[model] = summary["tracking_error"]["constant_speed"]["max_position_mm"]
+    assert maxima["constant_acceleration"] < 0.5 * maxima["constant_velocity"], maxima
