@@ -296,3 +296,17 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
     assert len(frames) == report["counters"]["frames_sent"] + report["counters"]["frames_received"]
     assert sum(frame.data[:1] == b"\x02" and frame.arbitration_id & ~0x1F == 0x0E0 for frame in frames) >= 7, \
         "the HALTs are in the frame log"
+
+
+def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed():
+    """A completed run whose driver had HALTed the modules for a reason other than the
+    run's own shutdown (a fault the driver process saw after the diagram's last step)
+    is reported halted; the run's own shutdown, or no halt, leaves it completed; any
+    other outcome is kept."""
+    from optiguide.experiments.hil_run import SHUTDOWN_REASON, final_outcome
+
+    assert final_outcome("completed", SHUTDOWN_REASON) == ("completed", False)
+    assert final_outcome("completed", "") == ("completed", False)
+    assert final_outcome("completed", "module 3: ERROR (tow)") == ("halted", True)
+    assert final_outcome("halted", "module 3: ERROR (tow)") == ("halted", False)
+    assert final_outcome("interrupted", "operator") == ("interrupted", False)

@@ -107,7 +107,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             else:
                 driver, emulator, clock = stepped_can_side(scenario, faults, log_frames, stack,
                                                            emulator_watchdog_timeout)
-            stack.callback(driver.shutdown)  # HALT, whatever ends the run, from here on
+            stack.callback(driver.shutdown, SHUTDOWN_REASON)  # HALT, whatever ends the run, from here on
             control = build_control_diagram(scenario, robot_driver=driver)
             if realtime:
                 # No cyclic garbage collection during the run: a full collection holds
@@ -145,11 +145,15 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             if previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, previous_sigterm)
     # The ExitStack has halted the modules and closed log, emulator, driver and bus.
+    if driver is not None:
+        outcome, late = final_outcome(outcome, driver.halt_reason)
     report["outcome"] = outcome
     if driver is not None:
         report.update(driver.report())
         if outcome == "halted":
-            report["message"] = f"HALT: {driver.halt_reason}"
+            report["message"] = f"HALT: {driver.halt_reason}" + (
+                " (reported after the diagram's last step: the driver process halted the modules before the "
+                "run's own shutdown)" if late else "")
     if emulator is not None:
         report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
                               "process": "this"}
@@ -232,6 +236,21 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     from optiguide.cell import camera_poses_in_object
 
     triangulate(np.zeros((4, 2)), np.zeros((4, 2)), TABLE_6_1, camera_poses_in_object())
+
+
+# The reason the run's own shutdown HALTs the modules with (driver.shutdown's default).
+SHUTDOWN_REASON = "shutdown"
+
+
+def final_outcome(outcome: str, halt_reason: str) -> tuple[str, bool]:
+    """The run's outcome once the modules are halted: a run that completed, but whose
+    driver had halted the modules for another reason than the run's own shutdown (a
+    fault the driver process saw between the diagram's last step and the shutdown, which
+    the diagram could no longer see), ends "halted", not "completed". Returns (outcome,
+    whether it was such a late HALT)."""
+    if outcome == "completed" and halt_reason and halt_reason != SHUTDOWN_REASON:
+        return "halted", True
+    return outcome, False
 
 
 def _raise_terminated(signum, frame):
