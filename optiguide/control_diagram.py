@@ -233,7 +233,7 @@ def _connect_seed_controller(builder, scenario, camera, station_system, s) -> No
         consistent = s["time_consistent_pose"]
         connect(camera.GetOutputPort("diode_points"), consistent.GetInputPort("diode_points"))
         connect(camera.GetOutputPort("cycle_index"), consistent.GetInputPort("cycle_index"))
-        connect(station_system.GetOutputPort("robot.position_measured_record"),
+        connect(station_system.GetOutputPort("record.position_measured"),
                 consistent.GetInputPort("position_measured_record"))
         connect(s["forward_kinematics"].GetOutputPort("pose"), consistent.GetInputPort("pose"))
         measurement, valid = consistent.GetOutputPort("object_to_end_effector"), consistent.GetOutputPort("pose_valid")
@@ -393,7 +393,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
 
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
         camera_config, scenario.camera.seed, record_length=multiplexing.record_samples))
-    builder.Connect(station_system.GetOutputPort("cell.object_to_end_effector_samples"),
+    builder.Connect(station_system.GetOutputPort("record.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 
     ik = make_inverse_kinematics(scenario)
@@ -435,7 +435,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         estimator = s["object_motion_estimator"]
         for port in ("diode_points", "cycle_index", "slot_times"):
             connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
-        connect(station_system.GetOutputPort("robot.position_measured_record"),
+        connect(station_system.GetOutputPort("record.position_measured"),
                 estimator.GetInputPort("position_measured_record"))
         if "object_motion_oracle" in s:
             oracle = s["object_motion_oracle"]

@@ -16,10 +16,14 @@ of SPEC §7 plus the cell's signals:
            block the slide program, the real slide's PLC runs open loop)
     output slide.velocity             (1) [m/s] along the slide axis (measured)
     output slide.object_pose          RigidTransform X_BO (measured)
-    output cell.object_to_end_effector_samples (N * 12) the true X_OE at the last N A/D
+    output record.object_to_end_effector_samples (N * 12) the true X_OE at the last N A/D
            instants (the camera's sample period apart, 1 ms: a camera cycle and one more,
            N = ``multiplexing.record_samples``, 101), the camera's input
-    output robot.position_measured_record (N * 7) the joints at the same instants
+    output record.position_measured (N * 7) the joints at the same instants
+
+(``record.``: the station's 1 ms sample record, which exists for the camera and the
+controllers that read the arm at the camera's A/D instants; it is neither the robot's
+contract nor the slide's.)
 
 With Meshcat, it also has the optional input ``visualization.end_effector_target``
 (RigidTransform), drawn as a triad.
@@ -143,8 +147,8 @@ def build_station(scenario: Scenario, slide_start_time: float, meshcat: Meshcat 
 def _add_camera_samples(builder, position_port, slide_port, poses, multiplexing: Multiplexing) -> None:
     """Records joint and slide positions at every A/D sample of ``multiplexing`` (1 ms;
     compiled), its ``record_samples`` latest, and exports the poses of E in O at those
-    instants, ``cell.object_to_end_effector_samples``, and the joints,
-    ``robot.position_measured_record``."""
+    instants, ``record.object_to_end_effector_samples``, and the joints,
+    ``record.position_measured``."""
     length = multiplexing.record_samples
     positions = builder.AddNamedSystem("cell_positions", Multiplexer([NUM_JOINTS, 1]))
     builder.Connect(position_port, positions.get_input_port(0))
@@ -154,10 +158,10 @@ def _add_camera_samples(builder, position_port, slide_port, poses, multiplexing:
     builder.Connect(positions.get_output_port(), record.GetInputPort("signal"))
     builder.Connect(record.GetOutputPort("record"), poses.GetInputPort("recent_positions"))
     builder.ExportOutput(poses.GetOutputPort("object_to_end_effector_samples"),
-                         "cell.object_to_end_effector_samples")
+                         "record.object_to_end_effector_samples")
     joints = builder.AddNamedSystem("joint_record", _JointRecord(length))
     builder.Connect(record.GetOutputPort("record"), joints.GetInputPort("recent_positions"))
-    builder.ExportOutput(joints.GetOutputPort("position_measured_record"), "robot.position_measured_record")
+    builder.ExportOutput(joints.GetOutputPort("position_measured_record"), "record.position_measured")
 
 
 class _JointRecord(LeafSystem):

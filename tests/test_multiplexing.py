@@ -131,14 +131,14 @@ def test_a_25_ms_slot_set_in_one_place_reaches_the_cell_the_camera_and_the_contr
 
     # The cell records what this camera reads: 126 instants, 1 ms apart.
     station = build_station(scenario, slide_start_time=100.0, multiplexing=camera_config.multiplexing)
-    assert station.diagram.GetOutputPort("cell.object_to_end_effector_samples").size() == 126 * 12
-    assert station.diagram.GetOutputPort("robot.position_measured_record").size() == 126 * NUM_JOINTS
+    assert station.diagram.GetOutputPort("record.object_to_end_effector_samples").size() == 126 * 12
+    assert station.diagram.GetOutputPort("record.position_measured").size() == 126 * NUM_JOINTS
     hold = station.diagram.GetSubsystemByName("camera_sample_record").GetSubsystemByName("hold")
     assert hold.period() == slot.sample_period
     slower = build_station(scenario, slide_start_time=100.0, camera_record=True,
                            multiplexing=Multiplexing(sample_period=0.002, slot_duration=0.024))
     assert slower.diagram.GetSubsystemByName("camera_sample_record").GetSubsystemByName("hold").period() == 0.002
-    assert slower.diagram.GetOutputPort("robot.position_measured_record").size() == 61 * NUM_JOINTS
+    assert slower.diagram.GetOutputPort("record.position_measured").size() == 61 * NUM_JOINTS
 
     # The controllers that read the joint record take the same length and period.
     per_diode = TimeConsistentObjectPose(AMTEC_R7, camera_config, offset=0.00075)
@@ -161,7 +161,7 @@ def test_a_25_ms_slot_set_in_one_place_reaches_the_cell_the_camera_and_the_contr
     cell_system = builder.AddNamedSystem("station", station.diagram)
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
         camera_config, seed=0, record_length=camera_config.multiplexing.record_samples))
-    builder.Connect(cell_system.GetOutputPort("cell.object_to_end_effector_samples"),
+    builder.Connect(cell_system.GetOutputPort("record.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
     builder.ExportInput(cell_system.GetInputPort("robot.position_commanded"), "position_commanded")
     diagram = builder.Build()

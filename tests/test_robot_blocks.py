@@ -17,8 +17,8 @@ STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
 
 PORTS = {"robot.position_commanded", "robot.halt", "robot.ramp_percent", "robot.position_measured",
          "robot.velocity_estimated", "robot.status", "robot.end_effector_pose", "slide.position",
-         "slide.velocity", "slide.object_pose", "cell.object_to_end_effector_samples",
-         "robot.position_measured_record"}
+         "slide.velocity", "slide.object_pose", "record.object_to_end_effector_samples",
+         "record.position_measured"}
 
 
 def _ports(diagram) -> set:

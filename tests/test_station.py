@@ -324,7 +324,7 @@ def test_the_camera_record_latches_the_arm_at_its_own_instant_not_a_step_later(s
     diagram.GetInputPort("robot.position_commanded").FixValue(context, scenario.q_start + np.radians(10.0))
     simulator.Initialize()
     position = diagram.GetOutputPort("robot.position_measured")
-    record = diagram.GetOutputPort("robot.position_measured_record")
+    record = diagram.GetOutputPort("record.position_measured")
     for k in (200, 201, 202):  # the arm moving at about 0.2 mrad per step
         simulator.AdvanceTo(k * 0.001)
         q_at_tick = position.Eval(context).copy()

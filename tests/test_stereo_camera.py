@@ -202,7 +202,7 @@ def test_cycle_batches_equal_sampling_the_moving_cell_every_millisecond():
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
         camera_config, seed=3, record_length=camera_config.multiplexing.record_samples))
     probe = builder.AddNamedSystem("probe", _PoseProbe())
-    builder.Connect(cell.GetOutputPort("cell.object_to_end_effector_samples"),
+    builder.Connect(cell.GetOutputPort("record.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
     builder.Connect(cell.GetOutputPort("robot.end_effector_pose"), probe.GetInputPort("end_effector_pose"))
     builder.Connect(cell.GetOutputPort("slide.object_pose"), probe.GetInputPort("object_pose"))
