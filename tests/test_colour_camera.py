@@ -376,6 +376,9 @@ def test_a_feedforward_closed_loop_run_with_the_colour_camera(tmp_path):
                  "--set", "duration=1.5", "--out", str(tmp_path), "--no-replay", "--quiet"])
     assert code == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
+    from optiguide.experiments.run_summary import schema_errors
+
+    assert schema_errors(summary) == [], "the colour run's summary.json against run_summary.RunSummary"
     assert summary["camera_multiplexing"] == "colour"
     assert summary["camera_cycles"] == 1500
     loop_on = summary["visual_loop_on_at_s"]

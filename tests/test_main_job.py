@@ -40,6 +40,13 @@ def summary(tmp_path_factory):
     return json.loads((out / "summary.json").read_text())
 
 
+def test_the_main_jobs_summary_matches_its_schema(summary):
+    from optiguide.experiments.run_summary import schema_errors
+
+    assert schema_errors(summary) == []
+    assert {"files", "camera_pose_noise_per_cycle", "noise_free_twin_wall_time_s"} <= summary.keys()
+
+
 def test_experiment_1_is_stable_and_its_twin_too(summary):
     stability = summary["stability"]
     assert stability["stable"], stability["reason"]

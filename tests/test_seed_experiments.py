@@ -85,6 +85,13 @@ def test_a_short_experiments_run_end_to_end(tmp_path, capsys):
     for name in ("stationary", "stationary_no_deadband"):
         for timing in ("seed", "per_diode"):  # the first seed's run keeps its files
             assert (tmp_path / name / timing / "summary.json").is_file(), (name, timing)
+            from optiguide.experiments.run_summary import schema_errors
+
+            summary = json.loads((tmp_path / name / timing / "summary.json").read_text())
+            assert schema_errors(summary) == [], (name, timing)
+            assert summary["camera_seed"] == 0
+            # The verdict on file is the report's: the run's own combined with its twin's.
+            assert "noise_free_twin" in summary["stability"], (name, timing)
     text = (tmp_path / "report.md").read_text()
     assert "stationary_no_deadband" in text and "Agreement with the seed" in text
     assert text.strip() in capsys.readouterr().out

@@ -30,6 +30,13 @@ def feedforward():
     return _run("feedforward")
 
 
+def test_the_summaries_match_their_schema(seed_controller, feedforward):
+    from optiguide.experiments.run_summary import schema_errors
+
+    assert schema_errors(seed_controller) == []
+    assert schema_errors(feedforward) == []
+
+
 def test_fast_short_seed_controller_is_judged_unstable(seed_controller):
     assert seed_controller["stable"] is False
     assert "diverged" in seed_controller["stability"]["reason"]

@@ -30,6 +30,7 @@ from optiguide.analysis.camera_noise import camera_pose_noise
 from optiguide.analysis.verdict import RULE as STABILITY_RULE
 from optiguide.analysis.verdict import judge_stability
 from optiguide.control_diagram import LOGGED_SIGNALS, build_control_diagram
+from optiguide.experiments.run_summary import ErrorStats, RunSummary, Stability
 from optiguide.kinematics import pose_difference, pose_vector
 from optiguide.scenario import Scenario
 from optiguide.station import object_to_end_effector
@@ -47,7 +48,7 @@ def start_simulator(control) -> Simulator:
     return simulator
 
 
-def run_closed_loop_with_signals(scenario: Scenario, **options) -> tuple[dict, dict]:
+def run_closed_loop_with_signals(scenario: Scenario, **options) -> tuple[RunSummary, dict]:
     """:func:`run_closed_loop` (the same ``options``), returning (summary, signals): the
     per-control-period signals it would write to signals.npz, without a round trip
     through files."""
@@ -56,9 +57,10 @@ def run_closed_loop_with_signals(scenario: Scenario, **options) -> tuple[dict, d
 
 def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
                     progress: bool = True, end_time: float | None = None, control=None,
-                    advance=None, should_stop=None, twin="auto") -> dict:
+                    advance=None, should_stop=None, twin="auto") -> RunSummary:
     """Simulates the scenario; writes summary.json, signals.npz, plots (and replay.html
-    with ``meshcat``) into ``out_dir`` when given; returns the summary.
+    with ``meshcat``) into ``out_dir`` when given; returns the summary (its keys and
+    types: :class:`~optiguide.experiments.run_summary.RunSummary`).
 
     The stability verdict (docs/loop_stability.md §5) judges the run's own data and,
     for a run with camera noise, its *noise-free twin*: the same scenario with the
@@ -79,7 +81,7 @@ def run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=Non
 
 def _run_closed_loop(scenario: Scenario, out_dir: Path | None = None, meshcat=None,
                      progress: bool = True, end_time: float | None = None, control=None,
-                     advance=None, should_stop=None, twin="auto") -> tuple[dict, dict]:
+                     advance=None, should_stop=None, twin="auto") -> tuple[RunSummary, dict]:
     simulated_here = control is None and advance is None
     if control is None:
         control = build_control_diagram(scenario, meshcat=meshcat)
@@ -224,7 +226,7 @@ def _logged_signals(control, context, period: float) -> dict:
     }
 
 
-def _stats(errors: np.ndarray) -> dict:
+def _stats(errors: np.ndarray) -> ErrorStats:
     position = np.linalg.norm(errors[:, :3], axis=1)
     angle = np.abs(errors[:, 3:]).max(axis=1)
     return {
@@ -237,7 +239,7 @@ def _stats(errors: np.ndarray) -> dict:
     }
 
 
-def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> dict:
+def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> RunSummary:
     times, errors = signals["time"], signals["error"]
     on = times >= control.enable_time
     final = times >= times[-1] - 1.0
@@ -315,7 +317,7 @@ def _camera_is_noisy(control) -> bool:
     return disturbances.noise_xy > 0.0 or disturbances.noise_sum > 0.0
 
 
-def combine_with_twin(own: dict, twin: dict) -> dict:
+def combine_with_twin(own: Stability, twin: Stability) -> Stability:
     """The verdict of a noisy run and of its noise-free twin: unstable when either is
     (divergence or an undamped pole in the run itself, or an oscillation of the twin
     that outlasts the object's motion); the run's own numbers are kept, both reasons
@@ -332,7 +334,7 @@ def combine_with_twin(own: dict, twin: dict) -> dict:
     return {**own, "stable": stable, "verdict": verdict, "reason": reason, "own": own, "noise_free_twin": twin}
 
 
-def _stability(signals, control) -> dict:
+def _stability(signals, control) -> Stability:
     """The verdict of the run's dynamics with the numbers that decided it ("not judged",
     and not stable, when the run is too short to tell)."""
     times = signals["time"]

@@ -13,6 +13,7 @@ import multiprocessing
 from pathlib import Path
 
 from optiguide.errors import ConfigurationError
+from optiguide.experiments.run_summary import RunSummary
 from optiguide.resources import scenarios_directory
 from optiguide.scenario import load_scenario
 
@@ -51,7 +52,7 @@ def _scenario(name: str, timing: str, seed: int, overrides=()):
 TWIN = "noise-free twin"
 
 
-def _run_one(name: str, timing: str, seed, out_dir: str | None, overrides=()) -> dict:
+def _run_one(name: str, timing: str, seed, out_dir: str | None, overrides=()) -> RunSummary:
     """One run (a top-level function: process pools pickle it), judged without its twin
     (``seed`` = TWIN runs the twin itself). The first seed of each scenario and timing
     writes its files (plots, signals) into ``out_dir``."""
@@ -125,6 +126,11 @@ def run_seed_experiments(out_dir: Path, names=None, progress: bool = True, *, ti
                 if summary["camera_noisy"]:
                     summary["stability"] = combine_with_twin(summary["stability"], twin)
                     summary["stable"] = bool(summary["stability"]["stable"])
+            # The first seed's files were written before its twin was known: its
+            # summary.json gets the verdict the report gives it (and its camera seed).
+            first = out_dir / name / timing / "summary.json"
+            if first.is_file():
+                first.write_text(json.dumps(summaries[name][timing][0], indent=2) + "\n")
     results = {name: {timing: combine_runs([summaries[name][timing][s] for s in range(seeds)])
                       for timing in timings} for name in names}
     (out_dir / "report.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -132,7 +138,7 @@ def run_seed_experiments(out_dir: Path, names=None, progress: bool = True, *, ti
     return results
 
 
-def combine_runs(summaries: list[dict]) -> dict:
+def combine_runs(summaries: list[RunSummary]) -> dict:
     """One scenario and timing over its seeds: the combined verdict (stable / unstable /
     marginal), each seed's verdict and deciding numbers, and the first seed's errors."""
     from optiguide.analysis.verdict import combine_seed_verdicts
@@ -169,7 +175,7 @@ class _VerdictView:
         self.diverged = bool(stability.get("diverged", False))
 
 
-def _verdict_view(summary: dict) -> _VerdictView:
+def _verdict_view(summary: RunSummary) -> _VerdictView:
     return _VerdictView(summary["stability"])
 
 
