@@ -315,15 +315,19 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     a_desired = np.sign(dv) * np.minimum(np.sqrt(2.0 * J * np.abs(dv)), np.abs(dv) / (0.5 * tau))
     if a_target is not None:
         a_desired = a_target + a_desired
+    a_desired = np.where(brake, -direction * A, np.clip(a_desired, -A, A))
+    if a_target is not None:
         # No reversal with a target acceleration fed forward either (an estimate's is
-        # noisy): no more deceleration than a jerk-limited unwinding, decided again one
-        # step later (one jerk step J dt on), can stop from before the velocity changes
-        # sign.
+        # noisy, and through the relative closing acceleration it also moves the brake
+        # decision): no more deceleration, braking included, than a jerk-limited
+        # unwinding, decided again one step later (one jerk step J dt on), can stop from
+        # before the velocity changes sign. (Found in review: applied before the brake,
+        # the floor let a noisy target acceleration brake the follower backwards in 12 of
+        # 200 runs at 2 m/s^2 of noise.)
         speed_ahead = direction_of_motion * (v + a * dt)
         floor = np.maximum(np.sqrt(2.0 * J * np.maximum(speed_ahead, 0.0)) - J * dt, 0.0)
         a_desired = np.where(moving & (target_velocity > 0.0), np.maximum(a_desired, -floor), a_desired)
         a_desired = np.where(moving & (target_velocity < 0.0), np.minimum(a_desired, floor), a_desired)
-    a_desired = np.where(brake, -direction * A, np.clip(a_desired, -A, A))
     jerk = np.clip((a_desired - a) / dt, -J, J)
     p_next = p + v * dt + a * dt**2 / 2.0 + jerk * dt**3 / 6.0
     v_next = v + a * dt + jerk * dt**2 / 2.0

@@ -174,5 +174,12 @@ def test_the_motion_model_is_chosen_in_the_scenario_and_checked():
                                     logging=False)
     tg2 = control.systems["trajectory_generator_2"]
     assert tg2.HasInputPort("correction_acceleration")
+    # The estimator runs the constant-acceleration filter (its packed state is that
+    # model's), not the default one with a = 0.
+    from optiguide.estimation import state_size
+
+    estimator = control.systems["object_motion_estimator"]
+    assert estimator._filter.motion_model == "constant_acceleration"
+    assert estimator.CreateDefaultContext().get_discrete_state(0).size() == state_size("constant_acceleration")
     assert not build_control_diagram(load_scenario(path), logging=False).systems[
         "trajectory_generator_2"].HasInputPort("correction_acceleration")

@@ -307,6 +307,8 @@ def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed()
 
     assert final_outcome("completed", SHUTDOWN_REASON) == ("completed", False)
     assert final_outcome("completed", "") == ("completed", False)
+    assert final_outcome("completed", SHUTDOWN_REASON + "; HALT could not be sent to module(s) [3]") == (
+        "completed", False)
     assert final_outcome("completed", "module 3: ERROR (tow)") == ("halted", True)
     assert final_outcome("halted", "module 3: ERROR (tow)") == ("halted", False)
     assert final_outcome("interrupted", "operator") == ("interrupted", False)

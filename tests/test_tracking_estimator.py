@@ -221,3 +221,23 @@ def test_the_constant_acceleration_model_predicts_with_its_acceleration():
     assert again.P.shape == (15, 15) and np.array_equal(again.a, state.a)
     cv = ObjectMotionState.initial(np.eye(4), 1.0, ObjectMotionFilterConfig())
     assert ObjectMotionState.unpack(cv.pack()).P.shape == (12, 12) and not np.any(cv.a)
+
+
+def test_the_constant_acceleration_process_noise_is_the_integrated_white_jerk():
+    """predict's Q for the constant-acceleration model against the integral that defines
+    it, Q(dt) = int_0^dt F(s) G q_j G^T F(s)^T ds with F(s) = [[1, s, s^2/2], [0, 1, s],
+    [0, 0, 1]] and G = (0, 0, 1) per axis, by Simpson's rule on 2001 points (exact to
+    rounding for this polynomial integrand), on the (p, v, a) blocks of one axis."""
+    dt = 0.037
+    state = ObjectMotionState.initial(np.eye(4), 0.0, CA)
+    state.P[:] = 0.0
+    Q = predict(state, dt, CA).P
+    s = np.linspace(0.0, dt, 2001)
+    column = np.stack([s**2 / 2.0, s, np.ones_like(s)])  # F(s) G
+    integrand = CA.jerk_noise * column[:, None, :] * column[None, :, :]
+    weights = np.ones_like(s)
+    weights[1:-1:2], weights[2:-1:2] = 4.0, 2.0
+    exact = (integrand * weights).sum(axis=-1) * (s[1] - s[0]) / 3.0
+    for axis in range(3):
+        indices = [axis, 6 + axis, 12 + axis]
+        np.testing.assert_allclose(Q[np.ix_(indices, indices)], exact, rtol=1e-9, atol=1e-22)

@@ -255,3 +255,29 @@ def test_catching_a_moving_target_no_faster_than_ruckig_and_within_1_6x(offset, 
     arrived = t[len(on) - np.argmin(on[::-1])]  # from here on it stays on the target
     assert arrived >= T - DT, f"faster than Ruckig's time-optimal catch: {arrived:.3f} < {T:.3f} s"
     assert arrived <= 1.6 * T, f"caught it in {arrived:.3f} s, Ruckig's time-optimal {T:.3f} s"
+
+
+def test_a_noisy_acceleration_cannot_brake_the_follower_backwards():
+    """Through the relative closing acceleration a noisy target acceleration also moves
+    the brake decision; the no-reversal floor holds for the brake too (found in review:
+    with the floor before the brake, 12 of 200 such runs reversed, by up to 15 mm/s).
+    400 runs of a target at 21-300 mm/s, the follower starting up to 50 mm off it at
+    0-0.5 m/s and -0.5...0.9 m/s^2 (a state from which it can stop without reversing),
+    fed an acceleration of white noise, 2 m/s^2 RMS; the arm's limits of fast_short."""
+    limits = OnlineLimits(np.array([0.6]), np.array([0.91]), np.array([50.0]), np.array([0.02]))
+    rng = np.random.default_rng(0)
+    worst, runs = 0.0, 0
+    for trial in range(400):
+        speed, offset = rng.uniform(0.021, 0.3), rng.uniform(-0.05, 0.05)
+        v0, a0 = rng.uniform(0.0, 0.5), rng.uniform(-0.5, 0.9)
+        noise = rng.normal(0.0, 2.0, 150)
+        if a0 < 0.0 and a0 * a0 / (2.0 * 50.0) > v0:
+            continue  # would reverse before any decision
+        runs += 1
+        p, v, a = np.array([offset]), np.array([v0]), np.array([a0])
+        for k in range(150):
+            p, v, a = online_step(p, v, a, np.array([speed * k * DT]), np.array([speed]), limits, DT,
+                                  target_max_acceleration=np.array([1.0]), target_acceleration=noise[k:k + 1])
+            worst = min(worst, float(v[0]))
+    assert runs > 350
+    assert worst >= -1e-12, f"reversed: {worst * 1e3:.2f} mm/s"

@@ -248,7 +248,9 @@ def final_outcome(outcome: str, halt_reason: str) -> tuple[str, bool]:
     fault the driver process saw between the diagram's last step and the shutdown, which
     the diagram could no longer see), ends "halted", not "completed". Returns (outcome,
     whether it was such a late HALT)."""
-    if outcome == "completed" and halt_reason and halt_reason != SHUTDOWN_REASON:
+    # (A HALT the shutdown could not send to every module appends "; HALT could not be
+    # sent ..." to its reason: still the run's own shutdown.)
+    if outcome == "completed" and halt_reason and halt_reason.split(";", 1)[0] != SHUTDOWN_REASON:
         return "halted", True
     return outcome, False
 
