@@ -360,8 +360,8 @@ def _simultaneous_update(dt, q, q_w, q_j, gate, p_OL, p_BL, covariances_O, x, co
     usable diode (no NaN in p_OL, p_BL), one stacked update with the accepted ones;
     counts <- (accepted, gated, not usable)."""
     p, R, v, w, acc = x[1:4], x[4:13].reshape((3, 3)), x[13:16], x[16:19], x[19:22]
-    ns = int(round(math.sqrt(x.shape[0] - 22)))
-    P = x[22:].reshape((ns, ns))
+    ns = int(round(math.sqrt(x.shape[0] - PACKED_HEAD)))
+    P = x[PACKED_HEAD:].reshape((ns, ns))
     n = p_OL.shape[0]
     usable = np.empty(n, dtype=np.bool_)
     for j in range(n):
