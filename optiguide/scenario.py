@@ -17,6 +17,7 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from optiguide.camera.multiplexing import MULTIPLEXING_MODES
+from optiguide.camera.parameters import LIGHT_MODELS
 from optiguide.errors import ConfigurationError
 from optiguide.control_law import ESTIMATE_UPDATES
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
@@ -226,7 +227,9 @@ class VisualConfig:
 
 @dataclass
 class CameraConfig:
-    # Disturbances of SPEC §5.3: "default" (the seed's stationary band) or "none".
+    # The camera's light model (camera/parameters.py LIGHT_MODELS): "default" (SPEC
+    # §5.3's disturbances, the seed's stationary band), "none" (no disturbances; the A/D
+    # still quantises) or "ideal" (no disturbances, no quantisation).
     disturbances: str = "default"
     # Seed of the camera noise (the same seed gives the same run).
     seed: int = 0
@@ -390,8 +393,8 @@ class Scenario:
                  "for a pose per sample")
         _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",
                  f"must be one of {ESTIMATE_UPDATES}, got {visual.estimate_update!r}")
-        _require(self.camera.disturbances in ("default", "none"), "camera.disturbances",
-                 f"must be 'default' or 'none', got {self.camera.disturbances!r}")
+        _require(self.camera.disturbances in LIGHT_MODELS, "camera.disturbances",
+                 f"must be one of {LIGHT_MODELS}, got {self.camera.disturbances!r}")
         _require(math.isfinite(self.camera.noise_scale) and self.camera.noise_scale >= 0.0,
                  "camera.noise_scale", f"must be finite and >= 0, got {self.camera.noise_scale}")
         _require(self.camera.estimator in ("linear", "svd"), "camera.estimator",

@@ -124,11 +124,12 @@ def test_one_light_model_vocabulary_and_one_factory(light_model, disturbances, a
     cell = reference_cell(forward_kinematics(Q_REF), [0.0, 1.0, 0.0])
     parameters = stereo_camera_parameters(cell, light_model)
     assert (parameters.disturbances, parameters.psd.adc_bits) == (disturbances, adc_bits)
-    if light_model != "ideal":  # the scenario has no ideal camera (its A/D always quantises)
-        scenario = load_scenario("stationary", [f"camera.disturbances={light_model}", "camera.estimator=svd"])
-        from_scenario = make_camera_config(scenario, cell)
-        assert (from_scenario.disturbances, from_scenario.psd, from_scenario.estimator) == (
-            parameters.disturbances, parameters.psd, "svd")
+    scenario = load_scenario("stationary", [f"camera.disturbances={light_model}", "camera.estimator=svd"])
+    from_scenario = make_camera_config(scenario, cell)
+    assert (from_scenario.disturbances, from_scenario.psd, from_scenario.estimator) == (
+        parameters.disturbances, parameters.psd, "svd")
+    with pytest.raises(ValueError, match="camera.disturbances"):
+        load_scenario("stationary", ["camera.disturbances=off"])
     loud = stereo_camera_parameters(cell, "default", noise_scale=2.0)
     assert (loud.disturbances.noise_xy, loud.disturbances.noise_sum) == (0.09, 0.06)
     with pytest.raises(ValueError, match="light model must be one of"):
