@@ -312,3 +312,25 @@ def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed()
     assert final_outcome("completed", "module 3: ERROR (tow)") == ("halted", True)
     assert final_outcome("halted", "module 3: ERROR (tow)") == ("halted", False)
     assert final_outcome("interrupted", "operator") == ("interrupted", False)
+
+
+def test_a_driver_held_up_past_its_ticks_skips_them_instead_of_running_them_back_to_back():
+    """driver_process.next_tick: on time (or late by less than a tick) the due tick
+    runs; held up past the next tick, the driver jumps to the latest due tick and counts
+    the ones skipped (run back to back, they would only repeat the latest targets and
+    burst their frames onto the bus)."""
+    from optiguide.powercube.driver_process import next_tick
+
+    tick = 0.001
+    assert next_tick(7, 0.0069, tick) == (7, 0)  # early: wait for it
+    assert next_tick(7, 0.0070, tick) == (7, 0)
+    assert next_tick(7, 0.00799, tick) == (7, 0)  # late by less than a tick: run it late
+    assert next_tick(7, 0.0080, tick) == (8, 1)  # tick 8 is due: tick 7 skipped
+    assert next_tick(7, 0.01234, tick) == (12, 5)
+    # Over a stall, each wall-clock tick runs once: the indices never repeat or go back.
+    k, seen = 0, []
+    for now in [0.0, 0.001, 0.0021, 0.0074, 0.0075, 0.008, 0.0095]:
+        k, _ = next_tick(k, now, tick)
+        seen.append(k)
+        k += 1
+    assert seen == [0, 1, 2, 7, 8, 9, 10] and seen == sorted(set(seen))

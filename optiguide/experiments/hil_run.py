@@ -324,7 +324,9 @@ def print_report(report: dict) -> None:
         print(f"  ticks {c['ticks']}, frames sent {c['frames_sent']}, received {c['frames_received']}, "
               f"replies missed {c['replies_missed']}, ignored {c['ignored_frames']}, malformed "
               f"{c['malformed_frames']}, unexpected replies {c['unexpected_replies']}, "
-              f"missed deadlines {c['missed_deadlines']}")
+              f"missed deadlines {c['missed_deadlines']}"
+              + (f", ticks skipped (the driver held up past them) {c['skipped_ticks']}"
+                 if c.get("skipped_ticks") else ""))
     timing = report.get("timing")
     if timing and "tick_period_ms" in timing:  # none before the first ticks (an early Ctrl-C)
         period, jitter, late = timing["tick_period_ms"], timing["tick_jitter_ms"], timing["tick_lateness_ms"]

@@ -254,6 +254,20 @@ def _pin_to(cores) -> str:
     return f"pinned to CPU {cores[-1]}, the diagram's process to CPUs {list(cores[:-1])}"
 
 
+def next_tick(k: int, now: float, tick: float) -> tuple[int, int]:
+    """The tick to run next, tick ``k`` being due, at wall-clock time ``now``: k itself,
+    or, when ``now`` is already at or past tick k + 1 (the process was held up for more
+    than a tick), the latest tick that is due, the ones in between skipped. Returns (the
+    tick's index, how many were skipped). **Decision** (2026-12-16): skipped, not run
+    back to back: a tick sends the diagram's *latest* targets, so the missed ones would
+    only repeat them, and their frames, put on the bus at once, would hold up the
+    replies of the ticks after them (the bus carries one tick's schedule per tick)."""
+    due = math.floor(now / tick + 1e-9)
+    if due > k:
+        return due, due - k
+    return k, 0
+
+
 def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
     """Ticks every ``config.tick`` of the wall clock until a command other than ``halt``
     arrives (a ``halt`` is carried out at once and the ticks go on); returns it."""
@@ -269,6 +283,8 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
                 driver.finish()
             else:
                 return command, argument
+        k, skipped = next_tick(k, clock.now(), tick)
+        driver.counters.skipped_ticks += skipped
         t = k * tick
         clock.wait_until(t)
         latest = _read(memory, layout.targets_sequence, layout.command)
