@@ -116,12 +116,6 @@ class ObjectMotionFilterConfig:
     def error_state_size(self) -> int:
         return ERROR_STATE_SIZES[self.motion_model]
 
-    @property
-    def translation_noise(self) -> float:
-        """The process noise density of the translation's highest derivative: white
-        acceleration [m^2/s^3] (constant velocity) or white jerk [m^2/s^5]."""
-        return self.jerk_noise if self.motion_model == "constant_acceleration" else self.acceleration_noise
-
 
 def skew(w) -> np.ndarray:
     """[w]x, the cross-product matrix."""
