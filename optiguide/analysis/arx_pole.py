@@ -69,6 +69,7 @@ GROWTH_CONTRADICTED_RATIO = 0.5
 # share and is admitted; one the noise keeps up reads ~1. (Added 2026-12-16, after
 # docs/loop_stability.md §4-§8 and the benchmark had been run; §5 says what it changed.)
 # The verdict passes its RHO_UNSTABLE as component_pole's ``undamped_from``.
+
 # Up to two windows (20 cycles): a 1 s window then holds at least half a period, whose
 # curvature survives the window's linear detrend; a slower mode is mostly removed by it,
 # so its amplitude cannot be read per window and its root is admitted unchecked.
@@ -185,7 +186,7 @@ def growth_contradicted(sequence, coefficients, cycles_per_window, undamped_from
     with ``undamped_from`` (the verdict's RHO_UNSTABLE), for one inside the circle at or
     above it, its slow decay: below GROWTH_CONTRADICTED_RATIO of what a mode decaying by
     |z| per cycle keeps from the median window to the last, |z|^(cycles_per_window *
-    windows / 2) (UNDAMPED_CONTRADICTED)."""
+    windows / 2)."""
     radius, period = dominant_root(coefficients)
     if not period < MODE_CHECK_MAX_PERIOD_CYCLES or not (radius > 1.0 or radius >= undamped_from):
         return False
