@@ -597,3 +597,33 @@ def test_set_parameter_echoes_without_the_value_are_read_back_at_start_up(rig_fa
     rig.run(Q_REF, 0.1, start=rig.clock.now() + TICK)
     assert rig.driver.ramp.acknowledged == (40.0, 40.0) and not rig.driver.halted
     np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * 0.4, rtol=1e-6)
+
+
+@pytest.mark.parametrize("strict", [True, False])
+def test_ticks_skipped_after_a_stall_count_as_the_late_tick_they_are(rig_factory, strict):
+    """The driver process skips the ticks it was held up past (driver_process.next_tick);
+    the stall must still show: the first skipped tick's lateness enters the timing and,
+    strict, HALTs (found in review: the tick run after the skip is late by less than a
+    tick, so a 2.3 or 20 ms stall passed unseen)."""
+    from optiguide.powercube.driver_process import next_tick
+
+    config = CanConfig(strict_deadlines=strict)
+    rig = _real_time_rig(rig_factory, config=config)
+    start = config.deadline_warm_up
+    _tick_on_time(rig, 0.0, start)  # on time through the warm-up
+    clock, k = rig.driver.clock, round(start / TICK)
+    clock.time = k * TICK + 0.0203  # held up 20.3 ms past the tick due
+    rig.emulator.advance_to(clock.time)
+    k_next, skipped = next_tick(k, clock.time, TICK)
+    assert skipped == 20 and k_next == k + 20
+    rig.driver.skip_ticks(k * TICK, skipped)
+    rig.driver.tick(k_next * TICK, Q_REF)
+    assert rig.driver.counters.skipped_ticks == 20
+    assert max(rig.driver.timing.lateness) == pytest.approx(0.0203, abs=1e-9)
+    if strict:
+        assert rig.driver.halted and "was skipped, the driver held up" in rig.driver.halt_reason
+        assert rig.driver.counters.missed_deadlines == 1
+        _assert_every_module_halted_and_acknowledged(rig)
+    else:
+        assert not rig.driver.halted, rig.driver.halt_reason
+        assert rig.driver.counters.missed_deadlines == 0

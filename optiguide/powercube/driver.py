@@ -192,6 +192,31 @@ class PowerCubeBusDriver:
         HALTs them)."""
         self._command_final = True
 
+    def _check_deadline(self, t: float, lateness: float, what: str = "ran") -> None:
+        """Real time: the tick due at ``t`` is ``lateness`` late (recorded); strict, after
+        the warm-up, beyond the margin: HALT."""
+        config = self.config
+        self.timing.lateness.append(lateness)
+        if self.halted or lateness <= config.deadline_margin or not config.strict_deadlines:
+            return  # on time, halted already, or (not strict) measured only: no hazard
+        if t < config.deadline_warm_up:
+            self.counters.late_during_warm_up += 1
+            return
+        self.counters.missed_deadlines += 1
+        self.halt_all(f"the control loop missed its deadline (strict): tick at t = {t:.3f} s {what} "
+                      f"{lateness * 1e3:.2f} ms late (margin {config.deadline_margin * 1e3:g} ms, "
+                      f"robot.can.deadline_margin)")
+
+    def skip_ticks(self, t_due: float, count: int) -> None:
+        """Real time (the driver process): the ``count`` ticks from the one due at
+        ``t_due`` on are skipped, the process having been held up past them (they would
+        only repeat the latest targets; driver_process.next_tick). Counted, and judged as
+        the late tick the first of them is: its lateness, now, enters the timing and, with
+        strict deadlines, HALTs as a late tick does (the tick run after the skip is late
+        by less than a tick and would not show the stall)."""
+        self.counters.skipped_ticks += count
+        self._check_deadline(t_due, self.clock.now() - t_due, what="was skipped, the driver held up")
+
     def reset(self) -> None:
         """RESET every module after a HALT; targets flow again when all have answered."""
         self._resetting = set(self.config.module_ids)
@@ -212,17 +237,7 @@ class PowerCubeBusDriver:
         else:
             now = self.clock.now()
             timing.wall_times.append(now)
-            lateness = now - t
-            timing.lateness.append(lateness)
-            if self.halted or lateness <= config.deadline_margin or not config.strict_deadlines:
-                pass  # on time, halted already, or (not strict) measured only: no hazard
-            elif t < config.deadline_warm_up:
-                self.counters.late_during_warm_up += 1
-            else:
-                self.counters.missed_deadlines += 1
-                self.halt_all(f"the control loop missed its deadline (strict): tick at t = {t:.3f} s ran "
-                              f"{lateness * 1e3:.2f} ms late (margin {config.deadline_margin * 1e3:g} ms, "
-                              f"robot.can.deadline_margin)")
+            self._check_deadline(t, now - t)
         self.counters.ticks += 1
         if timing.begin_tick(t, self.counters):
             # The run starts with the modules at rest on the targets of the start-up.

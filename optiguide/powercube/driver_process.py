@@ -283,8 +283,10 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
                 driver.finish()
             else:
                 return command, argument
+        due = k * tick
         k, skipped = next_tick(k, clock.now(), tick)
-        driver.counters.skipped_ticks += skipped
+        if skipped:
+            driver.skip_ticks(due, skipped)
         t = k * tick
         clock.wait_until(t)
         latest = _read(memory, layout.targets_sequence, layout.command)
