@@ -301,17 +301,21 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
 def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed():
     """A completed run whose driver had HALTed the modules for a reason other than the
     run's own shutdown (a fault the driver process saw after the diagram's last step)
-    is reported halted; the run's own shutdown, or no halt, leaves it completed; any
-    other outcome is kept."""
+    is reported halted; one whose driver process ended without its report, an error;
+    the run's own shutdown, or no halt, leaves it completed (a shutdown whose HALT could
+    not be sent to every module says so); any other outcome is kept."""
     from optiguide.experiments.hil_run import SHUTDOWN_REASON, final_outcome
 
-    assert final_outcome("completed", SHUTDOWN_REASON) == ("completed", False)
-    assert final_outcome("completed", "") == ("completed", False)
-    assert final_outcome("completed", SHUTDOWN_REASON + "; HALT could not be sent to module(s) [3]") == (
-        "completed", False)
-    assert final_outcome("completed", "module 3: ERROR (tow)") == ("halted", True)
-    assert final_outcome("halted", "module 3: ERROR (tow)") == ("halted", False)
-    assert final_outcome("interrupted", "operator") == ("interrupted", False)
+    assert final_outcome("completed", SHUTDOWN_REASON) == ("completed", None)
+    assert final_outcome("completed", "") == ("completed", None)
+    outcome, message = final_outcome("completed", SHUTDOWN_REASON + "; HALT could not be sent to module(s) [3]")
+    assert outcome == "completed" and "HALT could not be sent to module(s) [3]" in message
+    outcome, message = final_outcome("completed", "module 3: ERROR (tow)")
+    assert outcome == "halted" and message.startswith("HALT: module 3: ERROR (tow)")
+    outcome, message = final_outcome("completed", "", confirmed=False)
+    assert outcome == "error" and "not confirmed" in message
+    assert final_outcome("halted", "module 3: ERROR (tow)") == ("halted", None)
+    assert final_outcome("interrupted", "operator", confirmed=False) == ("interrupted", None)
 
 
 def test_a_driver_held_up_past_its_ticks_skips_them_instead_of_running_them_back_to_back():

@@ -145,15 +145,18 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             if previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, previous_sigterm)
     # The ExitStack has halted the modules and closed log, emulator, driver and bus.
+    late_message = None
     if driver is not None:
-        outcome, late = final_outcome(outcome, driver.halt_reason)
+        driver_report = driver.report()
+        outcome, late_message = final_outcome(outcome, driver.halt_reason,
+                                              confirmed=driver_report.get("halted") is not None)
     report["outcome"] = outcome
     if driver is not None:
-        report.update(driver.report())
-        if outcome == "halted":
-            report["message"] = f"HALT: {driver.halt_reason}" + (
-                " (reported after the diagram's last step: the driver process halted the modules before the "
-                "run's own shutdown)" if late else "")
+        report.update(driver_report)
+        if late_message is not None:
+            report["message"] = late_message
+        elif outcome == "halted":
+            report["message"] = f"HALT: {driver.halt_reason}"
     if emulator is not None:
         report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
                               "process": "this"}
@@ -242,17 +245,32 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
 SHUTDOWN_REASON = "shutdown"
 
 
-def final_outcome(outcome: str, halt_reason: str) -> tuple[str, bool]:
-    """The run's outcome once the modules are halted: a run that completed, but whose
-    driver had halted the modules for another reason than the run's own shutdown (a
-    fault the driver process saw between the diagram's last step and the shutdown, which
-    the diagram could no longer see), ends "halted", not "completed". Returns (outcome,
-    whether it was such a late HALT)."""
-    # (A HALT the shutdown could not send to every module appends "; HALT could not be
-    # sent ..." to its reason: still the run's own shutdown.)
-    if outcome == "completed" and halt_reason and halt_reason.split(";", 1)[0] != SHUTDOWN_REASON:
-        return "halted", True
-    return outcome, False
+def final_outcome(outcome: str, halt_reason: str, confirmed: bool = True) -> tuple[str, str | None]:
+    """The run's outcome once the modules are halted, and a message when what happened
+    after the diagram's last step changes the story. For a run that completed:
+
+    * the driver halted the modules for another reason than the run's own shutdown (a
+      fault the driver process saw after the diagram's last step, which the diagram
+      could no longer see): "halted";
+    * the driver's HALT is not confirmed (``confirmed`` False: the driver process ended
+      without its report, e.g. it died after the last step): "error" (the modules'
+      watchdog halts them, but nobody saw it);
+    * the run's own shutdown could not send its HALT to every module (its reason then
+      goes on "; HALT could not be sent ..."): still "completed", with that said.
+
+    Any other outcome is kept."""
+    if outcome != "completed":
+        return outcome, None
+    if not confirmed:
+        return "error", ("the driver process ended without its report after the diagram's last step: the "
+                         "modules' HALT is not confirmed (their watchdog halts them)")
+    head, _, rest = halt_reason.partition(";")
+    if halt_reason and head != SHUTDOWN_REASON:
+        return "halted", (f"HALT: {halt_reason} (reported after the diagram's last step: the driver halted the "
+                          f"modules before the run's own shutdown)")
+    if rest:
+        return "completed", f"the run's shutdown: {rest.strip()}"
+    return "completed", None
 
 
 def _raise_terminated(signum, frame):
