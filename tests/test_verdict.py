@@ -478,48 +478,14 @@ def test_a_slow_growing_oscillation_is_not_hidden_by_the_growth_check():
     assert not verdict.stable, verdict.reason
 
 
-# Per camera cycle after the settling window: x [mm] and the slide's velocity [0.1 mm/s]
-# of fast_short at 200 mm/s with the colour camera and the constant-acceleration model,
-# noise-free (issue 14's benchmark; recorded 2026-12-16): the stops overshoot once, the
-# rests come to 0.001-0.006 mm, nothing alternates.
-_STOPS_X_MM = [
-    -0.4395, 1.2001, 2.1273, 2.2998, 2.2488, 2.2148, 2.1787, 3.058, 6.5302, 8.5481, 5.8231,
-    3.2509, 1.4929, 0.4954, 0.0107, -0.0284, -0.0035, -0.0001, -0.0014, -0.0059, -0.0018,
-    -0.0012, -0.0001, -0.0017, -0.0016, -0.0031, -0.0011, -0.0021, -0.0018, -0.0015, 2.8375,
-    5.7714, 6.5871, 2.1986, 0.1816, -1.2513, -2.0329, -2.1303, -2.0523, -2.0206, -2.0058,
-    -2.9435, -6.6044, -9.2351, -7.3516, -3.2748, -1.488, -0.495, -0.0114, 0.0268, 0.0008,
-    -0.0026, -0.0011, -0.0011, -0.0078, -0.0028, -0.0003, -0.0009, -0.001, -0.0018, -0.0013,
-    -0.0009, -0.0014, -0.0021]
-_STOPS_V_TENTH_MM_S = [
-    2000, 2000, 2000, 2000, 2000, 2000, 2000, 1609, 808, 21, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-    0, 0, 0, 0, 0, 0, 0, 0, 0, -13, -792, -1592, -2001, -2000, -2000, -2000, -2000, -2000,
-    -2000, -2000, -2000, -1609, -808, -21, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-    0, 0, 0, 0]
-
-
-def test_an_undamped_root_the_record_contradicts_is_not_admitted():
-    """The fit read a root of 0.989, period 2 cycles ("unstable"), on a record whose
-    period-2 content dies out at the rests: what the verdict admits as undamped must
-    keep, in its last window, at least half of what a decay of |z| per cycle keeps
-    (arx_pole.growth_contradicted with ``undamped_from``). Without the check: the 0.989."""
-    from optiguide.analysis import arx_pole, verdict
-
-    x = np.array(_STOPS_X_MM)
-    v = np.array(_STOPS_V_TENTH_MM_S) * 1e-4
-    unchecked = arx_pole.component_pole(x, v, 10)
-    assert unchecked[1] >= verdict.RHO_UNSTABLE and unchecked[2] == 2.0, unchecked
-    status, radius, period, _, _ = arx_pole.component_pole(x, v, 10, undamped_from=verdict.RHO_UNSTABLE)
-    assert status == "fitted" and radius < verdict.RHO_UNSTABLE, (status, radius, period)
-
-
 @pytest.mark.parametrize("period", [2.0, 6.0, 12.0])
 def test_a_mode_that_decays_slowly_is_still_read_as_undamped(period):
-    """A mode decaying at 0.98 per cycle (excited once, with 0.5 % noise) keeps what its
-    decay says it keeps: the check admits it and the verdict calls it undamped."""
+    """A mode decaying at 0.98 per cycle (excited once, with 0.5 % noise): the growth
+    check (roots outside the circle only) leaves it alone and the fit reads it undamped."""
     from optiguide.analysis import arx_pole, verdict
 
     rng = np.random.default_rng(int(period))
     n = np.arange(90)
     x = 2.0 * 0.98**n * np.cos(2 * math.pi * n / period + 0.4) + rng.normal(0.0, 0.01, len(n))
-    status, radius, _, _, _ = arx_pole.component_pole(x, None, 10, undamped_from=verdict.RHO_UNSTABLE)
+    status, radius, _, _, _ = arx_pole.component_pole(x, None, 10)
     assert status == "fitted" and radius >= verdict.RHO_UNSTABLE, (status, radius)

@@ -58,18 +58,6 @@ SPEED_VARIATION_FLOOR_M_PER_S = 1e-6
 # demodulation cannot isolate) always is. (Added 2026-12-16, after the comparisons of
 # docs/loop_stability.md §4 and §7; §5 says what it changed.)
 GROWTH_CONTRADICTED_RATIO = 0.5
-# The same check for an oscillatory root *inside* the circle that the verdict would call
-# undamped (|z| >= RHO_UNSTABLE: decaying by less than 3 % per cycle): not admitted when
-# the mode's last-window amplitude is below GROWTH_CONTRADICTED_RATIO of what such a
-# decay keeps from the median window to the last. Measured: fast_short with the colour
-# camera and the constant-acceleration model at 200 mm/s, noise-free (issue 14's
-# benchmark): AR with the velocity input gave 0.989, period 2 cycles, in x, on an error
-# whose stops overshoot once (up to 9.2 mm) and which comes to rest at 0.001-0.006 mm,
-# with no alternation anywhere; read "unstable". A mode that does decay at |z| keeps its
-# share and is admitted; one the noise keeps up reads ~1. (Added 2026-12-16, after
-# docs/loop_stability.md §4-§8 and the benchmark had been run; §5 says what it changed.)
-# The verdict passes its RHO_UNSTABLE as component_pole's ``undamped_from``.
-
 # Up to two windows (20 cycles): a 1 s window then holds at least half a period, whose
 # curvature survives the window's linear detrend; a slower mode is mostly removed by it,
 # so its amplitude cannot be read per window and its root is admitted unchecked.
@@ -179,33 +167,23 @@ def mode_amplitude_ratio(sequence, angle, cycles_per_window):
     return float(amplitudes[-1] / earlier)
 
 
-def growth_contradicted(sequence, coefficients, cycles_per_window, undamped_from: float = math.inf) -> bool:
-    """Whether the record contradicts what a candidate's dominant root claims: for an
-    oscillatory root outside the unit circle its growth (the mode's last-window
-    amplitude below GROWTH_CONTRADICTED_RATIO of its median over the earlier windows);
-    with ``undamped_from`` (the verdict's RHO_UNSTABLE), for one inside the circle at or
-    above it, its slow decay: below GROWTH_CONTRADICTED_RATIO of what a mode decaying by
-    |z| per cycle keeps from the median window to the last, |z|^(cycles_per_window *
-    windows / 2)."""
+def growth_contradicted(sequence, coefficients, cycles_per_window) -> bool:
+    """Whether the record contradicts the growth a candidate's dominant root claims
+    (GROWTH_CONTRADICTED_RATIO; only oscillatory roots outside the unit circle)."""
     radius, period = dominant_root(coefficients)
-    if not period < MODE_CHECK_MAX_PERIOD_CYCLES or not (radius > 1.0 or radius >= undamped_from):
+    if radius <= 1.0 or not period < MODE_CHECK_MAX_PERIOD_CYCLES:
         return False
     ratio = mode_amplitude_ratio(sequence, 2.0 * math.pi / period, cycles_per_window)
-    if radius > 1.0:
-        return bool(ratio < GROWTH_CONTRADICTED_RATIO)
-    windows = len(sequence) // cycles_per_window
-    kept = radius ** (cycles_per_window * windows / 2.0)
-    return bool(ratio < GROWTH_CONTRADICTED_RATIO * kept)
+    return bool(ratio < GROWTH_CONTRADICTED_RATIO)
 
 
-def component_pole(sequence, speed, cycles_per_window: int | None = None, undamped_from: float = math.inf):
+def component_pole(sequence, speed, cycles_per_window: int | None = None):
     """(status, radius, period, ar_order, input_order) for one component.
 
     Candidates na = 1..ARX_AR_ORDER (times nb in (ARX_INPUT_ORDER, 1) when the speed
     varies) are fitted on common rows; collinear ones are skipped (a clean sinusoid only
     supports na = 2), and so, with ``cycles_per_window`` given, are those whose growing
-    oscillatory root the record contradicts, or (``undamped_from``) whose undamped one
-    (:func:`growth_contradicted`); the one with
+    oscillatory root the record contradicts (:func:`growth_contradicted`); the one with
     the least BIC is kept ("growth contradicted" when every candidate was, and the
     envelope check decides). Why BIC: an over-fitted AR(4) of a noise-driven AR(2) loop
     adds spurious roots that scatter the dominant radius by +-0.1 over seeds; BIC picks
@@ -236,7 +214,7 @@ def component_pole(sequence, speed, cycles_per_window: int | None = None, undamp
                 continue
             coefficients, residual_sum, parameters = candidate
             if cycles_per_window is not None and growth_contradicted(sequence, coefficients,
-                                                                      cycles_per_window, undamped_from):
+                                                                      cycles_per_window):
                 contradicted = True
                 continue
             bic = rows * math.log(max(residual_sum, residual_floor) / rows) + parameters * math.log(rows)
