@@ -494,8 +494,15 @@ def test_a_late_tick_inside_the_warm_up_is_only_counted(rig_factory, strict):
     ticks_in_warm_up = round(config.deadline_warm_up / TICK)
     assert rig.driver.counters.late_during_warm_up == (ticks_in_warm_up if strict else 0)
     _tick_on_time(rig, config.deadline_warm_up, 0.05, lateness=late)
-    if strict:  # a PREEMPT_RT control PC: a late tick after the warm-up HALTs
-        assert rig.driver.halted and "missed its deadline (strict)" in rig.driver.halt_reason
+    # A PREEMPT_RT control PC (strict): a late tick after the warm-up HALTs.
+    _assert_halted_for_the_deadline_only_if_strict(rig, strict, "missed its deadline (strict)")
+
+
+def _assert_halted_for_the_deadline_only_if_strict(rig, strict, reason):
+    """Strict: HALTed for one missed deadline, with ``reason`` in its reason, every module
+    acknowledging; not strict: running on, no deadline counted as missed."""
+    if strict:
+        assert rig.driver.halted and reason in rig.driver.halt_reason, rig.driver.halt_reason
         assert rig.driver.counters.missed_deadlines == 1
         _assert_every_module_halted_and_acknowledged(rig)
     else:
@@ -620,10 +627,4 @@ def test_ticks_skipped_after_a_stall_count_as_the_late_tick_they_are(rig_factory
     rig.driver.tick(k_next * TICK, Q_REF)
     assert rig.driver.counters.skipped_ticks == 20
     assert max(rig.driver.timing.lateness) == pytest.approx(0.0203, abs=1e-9)
-    if strict:
-        assert rig.driver.halted and "was skipped, the driver held up" in rig.driver.halt_reason
-        assert rig.driver.counters.missed_deadlines == 1
-        _assert_every_module_halted_and_acknowledged(rig)
-    else:
-        assert not rig.driver.halted, rig.driver.halt_reason
-        assert rig.driver.counters.missed_deadlines == 0
+    _assert_halted_for_the_deadline_only_if_strict(rig, strict, "was skipped, the driver held up")
