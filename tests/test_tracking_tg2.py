@@ -281,3 +281,23 @@ def test_a_noisy_acceleration_cannot_brake_the_follower_backwards():
             worst = min(worst, float(v[0]))
     assert runs > 350
     assert worst >= -1e-12, f"reversed: {worst * 1e3:.2f} mm/s"
+
+
+@pytest.mark.parametrize("start", [-0.005, -0.02])
+def test_catching_an_accelerating_target_brakes_on_the_relative_acceleration(start):
+    """Behind a target accelerating at 0.5 m/s^2 (A = 1, V = 0.6 m/s: neither binds in
+    the 1 s), fed its acceleration, the follower closes in and stays within 0.1 mm from
+    0.7 s on. The brake decision must use the closing acceleration relative to the
+    target's: on the follower's own acceleration (the rule mutated: measured) it keeps
+    braking short of the target and is not within 0.1 mm after 1 s."""
+    limits = OnlineLimits(np.array([0.6]), np.array([1.0]), np.array([10.0]), np.array([0.02]))
+    acceleration = 0.5
+    p, v, a = np.array([start]), np.array([0.0]), np.array([0.0])
+    lags = []
+    for k in range(100):
+        t = k * DT
+        p, v, a = online_step(p, v, a, np.array([0.5 * acceleration * t * t]), np.array([acceleration * t]),
+                              limits, DT, target_acceleration=np.array([acceleration]))
+        lags.append(abs(0.5 * acceleration * ((k + 1) * DT) ** 2 - p[0]))
+    late = np.array(lags)[int(0.7 / DT):]
+    assert late.max() < 0.1e-3, f"lag {late.max() * 1e3:.3f} mm after 0.7 s"
