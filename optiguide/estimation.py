@@ -54,8 +54,8 @@ from numba import njit
 CHI2_3DOF_GATE = 21.11
 
 # The filter's motion models, and the size of the error state of each.
-MOTION_MODELS = ("constant_velocity", "constant_acceleration")
 ERROR_STATE_SIZES = {"constant_velocity": 12, "constant_acceleration": 15}
+MOTION_MODELS = tuple(ERROR_STATE_SIZES)
 # The packed filter state: time (1), p_BO (3), R_BO row-major (9), v (3), omega (3),
 # a (3, zero in the constant-velocity model), then the covariance of the error state
 # (n x n, n of ERROR_STATE_SIZES).
@@ -65,9 +65,6 @@ PACKED_HEAD = 1 + 3 + 9 + 3 + 3 + 3
 def state_size(motion_model: str = "constant_velocity") -> int:
     """The length of a packed filter state of ``motion_model``."""
     return PACKED_HEAD + ERROR_STATE_SIZES[motion_model] ** 2
-
-
-STATE_SIZE = state_size("constant_velocity")
 
 
 @dataclass(frozen=True)

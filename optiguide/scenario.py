@@ -20,6 +20,7 @@ from optiguide.camera.multiplexing import MULTIPLEXING_MODES
 from optiguide.camera.parameters import LIGHT_MODELS
 from optiguide.errors import ConfigurationError
 from optiguide.control_law import ESTIMATE_UPDATES
+from optiguide.estimation import MOTION_MODELS
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.model_files import SLIDE_TRAVEL
@@ -34,8 +35,6 @@ VISUAL_CONTROLLERS = ("seed", "feedforward")
 CAMERA_MULTIPLEXINGS = MULTIPLEXING_MODES
 # The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
 OBJECT_MOTION_SOURCES = ("filter", "oracle")
-# The object-motion filter's models (optiguide/estimation.py MOTION_MODELS).
-MOTION_MODELS = ("constant_velocity", "constant_acceleration")
 
 
 class ScenarioError(ConfigurationError):

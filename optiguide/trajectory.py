@@ -307,7 +307,6 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
     v_desired = np.clip(target_velocity + direction * closing, -V, V)
     # No reversal: while the target moves one way, the generator does not move the other.
     moving = np.abs(target_velocity) > limits.moving_velocity
-    direction_of_motion = np.sign(target_velocity)
     v_desired = np.where(moving & (target_velocity > 0.0), np.maximum(v_desired, 0.0), v_desired)
     v_desired = np.where(moving & (target_velocity < 0.0), np.minimum(v_desired, 0.0), v_desired)
     # Against the velocity after unwinding (the acceleration relative to the target's).
@@ -324,7 +323,7 @@ def online_step(position, velocity, acceleration, target, target_velocity, limit
         # before the velocity changes sign. (Found in review: applied before the brake,
         # the floor let a noisy target acceleration brake the follower backwards in 12 of
         # 200 runs at 2 m/s^2 of noise.)
-        speed_ahead = direction_of_motion * (v + a * dt)
+        speed_ahead = np.sign(target_velocity) * (v + a * dt)
         floor = np.maximum(np.sqrt(2.0 * J * np.maximum(speed_ahead, 0.0)) - J * dt, 0.0)
         a_desired = np.where(moving & (target_velocity > 0.0), np.maximum(a_desired, -floor), a_desired)
         a_desired = np.where(moving & (target_velocity < 0.0), np.minimum(a_desired, floor), a_desired)

@@ -25,6 +25,7 @@ from optiguide.control_diagram import build_control_diagram
 from optiguide.errors import ConfigurationError
 from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 from optiguide.experiments.hil_run import step_ticks
+from optiguide.powercube.robot_driver import SHUTDOWN_REASON
 from optiguide.scenario import Scenario
 
 SIMULATED = "simulated"  # the console's --interface for the simulated cell; anything else is CAN
@@ -210,7 +211,7 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
     report = driver.report()
     for halt in report.get("earlier_halts_released", []):
         print(f"  HALT at {halt['time_s']:.3f} s, released at {halt['released_s']:.3f} s: {halt['reason']}")
-    if report.get("halt_reason") and report.get("halt_reason") != "shutdown":
+    if report.get("halt_reason") and report.get("halt_reason") != SHUTDOWN_REASON:
         print(f"  HALT at {report['halt_time_s']:.3f} s: {report['halt_reason']}")
     timing = report.get("timing", {})
     if "stale_command_ms" in timing:

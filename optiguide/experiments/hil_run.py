@@ -43,7 +43,7 @@ from optiguide.powercube.driver import PowerCubeBusDriver
 from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import BUS_TICK, MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
-from optiguide.powercube.robot_driver import StartupRefused
+from optiguide.powercube.robot_driver import SHUTDOWN_REASON, StartupRefused
 from optiguide.scenario import Scenario
 from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 
@@ -239,10 +239,6 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     from optiguide.cell import camera_poses_in_object
 
     triangulate(np.zeros((4, 2)), np.zeros((4, 2)), TABLE_6_1, camera_poses_in_object())
-
-
-# The reason the run's own shutdown HALTs the modules with (driver.shutdown's default).
-SHUTDOWN_REASON = "shutdown"
 
 
 def final_outcome(outcome: str, halt_reason: str, confirmed: bool = True) -> tuple[str, str | None]:

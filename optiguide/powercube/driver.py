@@ -71,7 +71,7 @@ from optiguide.powercube.protocol import (
 )
 from optiguide.powercube.ramp_limits import RampLimitChanges
 from optiguide.powercube.requests_in_flight import Request, RequestsInFlight
-from optiguide.powercube.robot_driver import RobotDriver, StartupRefused, TickResult
+from optiguide.powercube.robot_driver import SHUTDOWN_REASON, RobotDriver, StartupRefused, TickResult
 from optiguide.powercube.scheduler import BusSchedule
 from optiguide.powercube.startup import StartUp
 from optiguide.powercube.state import (
@@ -474,7 +474,7 @@ class PowerCubeBusDriver:
                     if module_id not in self.halt_acknowledged:
                         self._send(encode(Halt(), module_id))
 
-    def shutdown(self, reason: str = "shutdown") -> None:
+    def shutdown(self, reason: str = SHUTDOWN_REASON) -> None:
         """HALTs every module (if not yet) and waits briefly for their acknowledgements."""
         self.halt_all(reason)
         self._wait_for_halt_acks(self.config.shutdown_timeout)

@@ -40,7 +40,7 @@ from optiguide.powercube.driver_report import percentiles
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.ramp import ramp_step_into
 from optiguide.powercube.ramp_limits import check_ramp_percent
-from optiguide.powercube.robot_driver import StartupRefused, TickResult
+from optiguide.powercube.robot_driver import SHUTDOWN_REASON, StartupRefused, TickResult
 from optiguide.powercube.state import status_size
 
 
@@ -446,7 +446,7 @@ class DriverProcess:
         if self._report is None and self._process.is_alive():
             self._conn.send(("finish", None))
 
-    def shutdown(self, reason: str = "shutdown") -> None:
+    def shutdown(self, reason: str = SHUTDOWN_REASON) -> None:
         """HALT every module and collect the driver's report; ends the process."""
         if self._report is not None or not self._process.is_alive():
             self._restore_affinity()

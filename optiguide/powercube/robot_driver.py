@@ -40,6 +40,11 @@ class TickResult:
     status: np.ndarray  # (n + 2): state words, fault, halted (optiguide.powercube.state)
 
 
+# The reason a run's own end HALTs the modules with (``shutdown``'s default): what tells
+# a run's own HALT from one for a fault (experiments.hil_run.final_outcome).
+SHUTDOWN_REASON = "shutdown"
+
+
 @runtime_checkable
 class RobotDriver(Protocol):
     """A driver of the modules of ``config`` (see the module docstring). Every member
@@ -91,7 +96,7 @@ class RobotDriver(Protocol):
     def finish(self) -> None:
         """The diagram has run to its end: its last targets are final (no longer age)."""
 
-    def shutdown(self, reason: str = "shutdown") -> None:
+    def shutdown(self, reason: str = SHUTDOWN_REASON) -> None:
         """HALTs every module (if not yet) and waits briefly for the acknowledgements."""
 
     def report(self) -> dict:

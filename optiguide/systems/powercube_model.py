@@ -84,10 +84,10 @@ class PowerCubeRampModel(LeafSystem):
         state = context.get_discrete_state(self._state_index).get_value()
         q, v = state[: self._n], state[self._n:]
         target = self._target(context)
+        halted = self._halted(context)
         status = np.zeros(status_size(self._n))
         for i in range(self._n):
-            status[i] = module_state_word(moving=v[i] != 0.0, ramp_end=q[i] == target[i],
-                                          halted=self._halted(context))
+            status[i] = module_state_word(moving=v[i] != 0.0, ramp_end=q[i] == target[i], halted=halted)
         status[status_fault_index(self._n)] = 0.0
-        status[status_halted_index(self._n)] = float(self._halted(context))
+        status[status_halted_index(self._n)] = float(halted)
         output.SetFromVector(status)
