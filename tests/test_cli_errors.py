@@ -40,6 +40,8 @@ CASES = [
     ("hil --scenario experiment1 --duration -1 --out {out}", "--duration: must be a finite number > 0"),
     ("hil --scenario experiment1 --bitrate fast --out {out}", "invalid int value"),
     ("hil --scenario experiment1 --set robot.can.bit_rate=250000 --out {out}", "robot.can: not even one"),
+    ("hil --scenario experiment1 --set robot.can.position_alignment=latest --out {out}",
+     "robot.can.position_alignment' must be one of extrapolate, last_reply"),
     ("console --scenario nope --out {out}", "neither a file nor a packaged scenario"),
     ("console --scenario stationary --interface virtual --host 0.0.0.0 --out {out}", "--allow-remote-operator"),
     ("console --scenario stationary --duration 0 --out {out}", "--duration: must be a finite number > 0"),

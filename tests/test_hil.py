@@ -2,6 +2,7 @@
 python-can's virtual bus against the module emulator, stepped (deterministic)."""
 
 import contextlib
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -81,15 +82,109 @@ def test_the_interface_ticks_every_millisecond(stepped_driver):
     assert status[7] == 0.0 and status[8] == 0.0, "no fault, not halted"
 
 
+def _interface_against_the_emulator(stepped_driver, alignment: str, duration: float = 1.5):
+    """The CAN robot block alone, commanded 20 deg away on every joint: per 1 ms step,
+    (time, its position_measured, the emulated modules' true positions and velocities)
+    at the instant the diagram reads the block."""
+    from optiguide.systems.powercube_can import PowerCubeCanInterface
+
+    scenario, driver, emulator, clock = stepped_driver
+    driver.config.position_alignment = alignment
+    interface = PowerCubeCanInterface(driver)
+    driver.start()
+    clock.wait_until(0.0)
+    context = interface.CreateDefaultContext()
+    interface.set_initial_position(context, driver.position)
+    interface.GetInputPort("position_commanded").FixValue(context, scenario.q_start + np.radians(20.0))
+    simulator = Simulator(interface, context)
+    rows = []
+    for k in range(1, int(round(duration / 0.001))):
+        simulator.AdvanceTo(k * 0.001)
+        emulator.advance_to(k * 0.001)
+        rows.append((k * 0.001, interface.GetOutputPort("position_measured").Eval(context).copy(),
+                     emulator.positions(), emulator.v.copy()))
+    return [np.array([row[i] for row in rows]) for i in range(4)]
+
+
+@pytest.mark.parametrize("alignment", ["extrapolate", "last_reply"])
+def test_the_can_block_reads_the_modules_at_the_instant_the_diagram_reads_it(stepped_driver, alignment):
+    """The round robin serves each module every 4 ms at 1 Mbit/s, so its last reply is
+    2-5 ms old when read (measured: 3.29 ms on average); extrapolated by the velocity
+    between replies (the default) the lag is gone: measured, within -0.39...+0.04 ms
+    over the ramp's accelerations, 0.00-0.04 ms on average."""
+    time, measured, true, velocity = _interface_against_the_emulator(stepped_driver, alignment)
+    moving = (time > 0.5) & (np.abs(velocity) > 0.05).all(axis=1)
+    assert moving.sum() > 200, "the modules ramp for a while"
+    lag = (true - measured)[moving] / velocity[moving]  # [s], per module
+    if alignment == "extrapolate":
+        assert np.abs(lag.mean(axis=0)).max() < 1e-4 and np.abs(lag).max() < 0.6e-3, lag.mean(axis=0)
+    else:
+        assert (lag.mean(axis=0) > 2e-3).all() and lag.max() > 4e-3, lag.mean(axis=0)
+
+
+def test_a_tick_result_holds_a_module_without_a_sample_time_and_clips_the_horizon():
+    from optiguide.powercube.robot_driver import TickResult
+
+    result = TickResult(np.array([1.0, 2.0, 3.0]), np.array([0.5, 0.5, 0.5]), np.zeros(5),
+                        np.array([0.010, np.nan, 0.011]))
+    np.testing.assert_allclose(result.position_at(0.013, max_horizon=0.010), [1.0015, 2.0, 3.001])
+    np.testing.assert_allclose(result.position_at(1.0, max_horizon=0.010), [1.005, 2.0, 1.0e-2 * 0.5 + 3.0])
+    np.testing.assert_allclose(result.position_at(0.0, max_horizon=0.010), [1.0, 2.0, 3.0])
+
+
+def test_the_driver_process_passes_the_sample_times_through_its_shared_memory():
+    from optiguide.powercube.driver_process import _Layout, _read, _write
+    from optiguide.powercube.state import status_size
+
+    n = 7
+    layout = _Layout(n)
+    memory = np.zeros(layout.size)
+    position, velocity, sample_time = np.arange(n) * 0.1, np.arange(n) * -0.2, np.arange(n) * 0.001 + 5.0
+    status = np.arange(status_size(n)) + 100.0
+    _write(memory, layout.measurement_sequence, layout.measurement,
+           np.concatenate([position, velocity, sample_time, status, [0.0]]))
+    result = layout.tick_result(_read(memory, layout.measurement_sequence, layout.measurement))
+    for name, expected in (("position", position), ("velocity", velocity), ("sample_time", sample_time),
+                           ("status", status)):
+        np.testing.assert_array_equal(getattr(result, name), expected, err_msg=name)
+
+
+def test_stepped_hil_matches_the_simulated_plant_without_camera_noise(tmp_path):
+    """Without camera noise and with the per-diode timing (a loop with margin, so the two
+    runs do not drift apart as a loop on its margin would), the HIL run's error and
+    joints follow the simulated plant's at every logged sample: measured, within
+    0.261 mm and 0.048 deg (with ``robot.can.position_alignment: last_reply``, whose
+    record sees the arm 2-5 ms late: 0.737 mm and 0.120 deg)."""
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+
+    scenario = load_scenario(EXPERIMENT_1)
+    scenario = dataclasses.replace(
+        scenario, camera=dataclasses.replace(scenario.camera, disturbances="none"),
+        visual=dataclasses.replace(scenario.visual, timing="per_diode")).validate()
+    _, plant = run_closed_loop_with_signals(scenario, progress=False)
+    report = run_hil(scenario, tmp_path, realtime=False, progress=False)
+    assert report["outcome"] == "completed", report.get("message")
+    hil = np.load(tmp_path / "signals.npz")
+    n = min(len(hil["time"]), len(plant["time"]))
+    assert n > 0.95 * len(plant["time"])
+    np.testing.assert_allclose(hil["time"][:n], plant["time"][:n], atol=1e-9)
+    error_difference = np.abs(hil["error"][:n, :3] - plant["error"][:n, :3]).max()
+    joint_difference = np.degrees(np.abs(hil["joints"][:n] - plant["joints"][:n]).max())
+    assert error_difference < 0.4 and joint_difference < 0.08, (error_difference, joint_difference)
+
+
 def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path):
     """Over the virtual bus with the emulator, Exp. 1 tracks like the simulated-plant
     run (same noise seed): positions within 10 %, angles within 15 % (RMS) and 25 %
     (max). The angle errors are the camera noise's jitter of a loop near its margin, and
     their peak is one sample: measured on camera seeds 0, 1, 2 (HIL against plant), the
-    max angle differed by +14.2, -17.6 and -0.4 %, the RMS angle by +8.6, -4.0 and
-    -1.2 %, the positions by at most 6.0 % (max) and 3.5 % (RMS), no sign consistent.
-    (Until the plant's camera sampled q(t_k), 2026-12-16, all four were held to 10 %;
-    seed 0 then gave +5.3 % in the max angle.)"""
+    max angle differed by +15.7, +12.8 and -0.6 %, the RMS angle by +10.0, +16.3 and
+    +0.6 %, the positions by at most 4.3 % (max) and 8.5 % (RMS). So seed 1 would fail
+    the RMS angle's 15 %: on a loop at its margin the noise decides such aggregates, and
+    the test without noise below is the sharp one. (Before the CAN block extrapolated
+    the modules' replies to the reading instant, 2026-12-16: +14.2, -17.6, -0.4 % and
+    +8.6, -4.0, -1.2 %, positions within 6.0 / 3.5 %; until the plant's camera sampled
+    q(t_k), all four were held to 10 %.)"""
     scenario = load_scenario(EXPERIMENT_1)
     simulated = run_closed_loop(scenario, progress=False)
     report = run_hil(scenario, tmp_path, realtime=False, progress=False)

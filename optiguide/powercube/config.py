@@ -19,6 +19,7 @@ from optiguide.powercube.limits import BUS_TICK, CONTROL_PERIOD, STALE_COMMAND_L
 from optiguide.powercube.scheduler import BusSchedule
 
 BIT_RATES = (125000, 250000, 500000, 1000000)
+POSITION_ALIGNMENTS = ("extrapolate", "last_reply")
 
 
 class CanConfigError(ConfigurationError):
@@ -69,6 +70,19 @@ class CanConfig:
     shutdown_timeout: float = 0.1
     # The period of the WATCHDOG broadcast that tells the modules the host is alive [s].
     watchdog_period: float = CONTROL_PERIOD
+    # What the robot block's position_measured holds: "extrapolate" (default), each
+    # module's last reply moved on by its velocity between replies to the instant the
+    # diagram reads it, as the simulated plant's positions are; "last_reply", the
+    # replies as they came, 2-5 ms old at 1 Mbit/s (TickResult.position_at says why).
+    position_alignment: str = "extrapolate"
+
+    @property
+    def position_horizon(self) -> float:
+        """The longest extrapolation of a module's last reply [s]: one round of the bus
+        schedule, the reply's timeout and the tick to the reading instant (a reply
+        older than that would have HALTed the modules)."""
+        schedule = BusSchedule(len(self.module_ids), self.bit_rate, self.tick, self.load_ceiling)
+        return (schedule.ticks_per_round + 1) * self.tick + self.reply_timeout
 
     @property
     def tick(self) -> float:
@@ -94,6 +108,8 @@ class CanConfig:
                  f"must be >= 0, got {self.deadline_warm_up}")
         _require(self.reply_timeout >= self.tick, "reply_timeout",
                  f"must be at least one {self.tick * 1e3:g} ms tick, got {self.reply_timeout}")
+        _require(self.position_alignment in POSITION_ALIGNMENTS, "position_alignment",
+                 f"must be one of {', '.join(POSITION_ALIGNMENTS)}, got {self.position_alignment!r}")
         _require(math.isfinite(self.stale_command_limit), "stale_command_limit",
                  f"must be finite, got {self.stale_command_limit}")
         if on_the_bus:
@@ -116,4 +132,4 @@ def _require(condition: bool, key: str, message: str) -> None:
         raise CanConfigError(f"scenario key 'robot.can.{key}' {message}")
 
 
-__all__ = ["BIT_RATES", "CanConfig", "CanConfigError"]
+__all__ = ["BIT_RATES", "POSITION_ALIGNMENTS", "CanConfig", "CanConfigError"]

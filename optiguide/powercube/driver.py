@@ -285,7 +285,7 @@ class PowerCubeBusDriver:
                 self._last_watchdog = t
         self._tick_index += 1
         timing.end_tick(self.counters)
-        return TickResult(self.position.copy(), self.velocity.copy(), self.status())
+        return TickResult(self.position.copy(), self.velocity.copy(), self.status(), self._sample_time.copy())
 
     def _send_targets(self, t: float, targets: np.ndarray, command_time: float) -> None:
         for k in self.schedule.modules_in_tick(self._tick_index):

@@ -46,8 +46,8 @@ from optiguide.powercube.state import status_size
 
 class _Layout:
     """Offsets into the shared array of doubles: the diagram's targets with their
-    sequence, then the driver's measurement (position, velocity, status, halted) with
-    its sequence."""
+    sequence, then the driver's measurement (position, velocity, sample time, status,
+    halted) with its sequence."""
 
     def __init__(self, n: int):
         self.n = n
@@ -64,10 +64,16 @@ class _Layout:
         self.measurement_sequence = start
         self.position = slice(start + 1, start + 1 + n)
         self.velocity = slice(start + 1 + n, start + 1 + 2 * n)
-        self.status = slice(start + 1 + 2 * n, start + 1 + 2 * n + status_size(n))
-        self.halted = start + 1 + 2 * n + status_size(n)
+        self.sample_time = slice(start + 1 + 2 * n, start + 1 + 3 * n)
+        self.status = slice(start + 1 + 3 * n, start + 1 + 3 * n + status_size(n))
+        self.halted = start + 1 + 3 * n + status_size(n)
         self.measurement = slice(start + 1, self.halted + 1)
         self.size = self.halted + 1
+
+    def tick_result(self, measurement: np.ndarray) -> TickResult:
+        """The :class:`TickResult` in a copy of the ``measurement`` region."""
+        at = lambda region: measurement[region.start - self.measurement.start: region.stop - self.measurement.start]
+        return TickResult(at(self.position), at(self.velocity), at(self.status), at(self.sample_time))
 
 
 # The seqlock relies on stores becoming visible in program order (x86-64's TSO; on
@@ -301,7 +307,8 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
             driver.counters.stale_targets += 1  # the diagram was descheduled mid-write: last targets
         result = driver.tick(t, targets, command_time)
         _write(memory, layout.measurement_sequence, layout.measurement,
-               np.concatenate([result.position, result.velocity, result.status, [float(driver.halted)]]))
+               np.concatenate([result.position, result.velocity, result.sample_time, result.status,
+                                [float(driver.halted)]]))
         k += 1
 
 
@@ -390,6 +397,7 @@ class DriverProcess:
         _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, [-1.0, 0.0, -1.0, -1.0]))
         measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
         measurement[: self.n] = self.position
+        layout.tick_result(measurement).sample_time[:] = np.nan  # no motion reply yet
         _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
         self.started = True
         self._conn.send(("run", None))
@@ -400,7 +408,7 @@ class DriverProcess:
         return bool(self._memory[self._layout.halted]) or self._report is not None and self._report["halted"]
 
     def status(self) -> np.ndarray:
-        return self._measurement()[2 * self.n: 3 * self.n + 2]
+        return self._layout.tick_result(self._measurement()).status
 
     def _measurement(self) -> np.ndarray:
         layout = self._layout
@@ -431,7 +439,7 @@ class DriverProcess:
             self._conn.send(("halt", f"the control diagram fell {lateness * 1e3:.2f} ms behind real time at "
                                      f"t = {t:.3f} s (strict: margin {self.config.diagram_deadline_margin * 1e3:g} "
                                      f"ms, robot.can.diagram_deadline_margin)"))
-        layout, n = self._layout, self.n
+        layout = self._layout
         halt = -1.0 if operator_halt is None else float(operator_halt)
         ramp = (-1.0, -1.0) if ramp_percent is None else tuple(float(x) for x in ramp_percent)
         _write(self._memory, layout.targets_sequence, layout.command,
@@ -439,7 +447,7 @@ class DriverProcess:
         values = self._measurement()
         if self._halt_requested and values[-1] < 0.5:
             self._halt_requested = False  # released (an operator's Reset): the guard is armed again
-        return TickResult(values[:n], values[n: 2 * n], values[2 * n: 3 * n + 2])
+        return layout.tick_result(values)
 
     def finish(self) -> None:
         """The diagram has run to its end (:meth:`PowerCubeBusDriver.finish`)."""

@@ -38,6 +38,26 @@ class TickResult:
     position: np.ndarray  # [rad], the modules' last replies
     velocity: np.ndarray  # [rad/s], from successive replies of each module
     status: np.ndarray  # (n + 2): state words, fault, halted (optiguide.powercube.state)
+    # [s, the run's clock] when each position was sampled: the send time of the request
+    # its reply answers (NaN: no motion reply since the start or the last release).
+    sample_time: np.ndarray
+
+    def position_at(self, t: float, max_horizon: float) -> np.ndarray:
+        """The modules' positions at time ``t`` [rad]: each module's last reply moved on
+        by its velocity between replies over ``t - sample_time``, clipped to
+        [0, ``max_horizon``] (a module without a sample time is held).
+
+        **Decision (measured 2026-12-16, ``tests/test_hil.py``):** the round robin
+        serves a module every few ticks (at 1 Mbit/s two of seven per 1 ms tick), so a
+        module's last reply is 2-5 ms old when the diagram reads it (3.3 ms on average
+        on the emulator's ramp): the camera's 1 ms record and the FK would see the arm
+        that late, where the simulated plant's record holds q(t_k). Extrapolated, the
+        error is the ramp's acceleration over the horizon, at most 0.5 a h^2, and the
+        velocity's own lag (a backward difference over one round) times a; the residual
+        is the request's ~0.1-0.3 ms on the bus before the module reads its position
+        (not modelled)."""
+        horizon = np.clip(t - self.sample_time, 0.0, max_horizon)
+        return self.position + self.velocity * np.where(np.isfinite(horizon), horizon, 0.0)
 
 
 # The reason a run's own end HALTs the modules with (``shutdown``'s default): what tells

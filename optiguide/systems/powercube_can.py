@@ -15,7 +15,9 @@ class PowerCubeCanInterface(LeafSystem):
     :class:`~optiguide.powercube.robot_driver.RobotDriver` (in this process or its own).
 
     Input  position_commanded (n) [rad]: the latest targets.
-    Output position_measured (n) [rad]: the positions of the modules' last replies.
+    Output position_measured (n) [rad]: the modules' positions at the instant the diagram
+           reads them (the next tick), from their last replies
+           (``robot.can.position_alignment``, :meth:`TickResult.position_at`).
     Output velocity_estimated (n) [rad/s]: from successive replies of each module.
     Output status (n + 2): module state words (ACT_STATE bits, as floats), fault, halted.
     Input  halt (1), optional: the operator's Halt (rising: HALT all modules; falling,
@@ -33,6 +35,10 @@ class PowerCubeCanInterface(LeafSystem):
     def __init__(self, driver: RobotDriver, period: float = BUS_TICK):
         super().__init__()
         self._driver = driver
+        self._period = float(period)
+        config = driver.config
+        self._extrapolate = config.position_alignment == "extrapolate"
+        self._horizon = config.position_horizon
         n = driver.n
         self._n = n
         self._command = self.DeclareVectorInputPort("position_commanded", n)
@@ -59,7 +65,10 @@ class PowerCubeCanInterface(LeafSystem):
     def _update(self, context, discrete_state):
         halt = self._halt.Eval(context)[0] > 0.5 if self._halt.HasValue(context) else None
         ramp = self._ramp_percent.Eval(context) if self._ramp_percent.HasValue(context) else None
-        result = self._driver.exchange(context.get_time(), self._command.Eval(context), halt, ramp)
-        discrete_state.set_value(self._position, result.position)
+        t = context.get_time()
+        result = self._driver.exchange(t, self._command.Eval(context), halt, ramp)
+        # Read from the next tick on (the state this update makes): aligned to then.
+        position = result.position_at(t + self._period, self._horizon) if self._extrapolate else result.position
+        discrete_state.set_value(self._position, position)
         discrete_state.set_value(self._velocity, result.velocity)
         discrete_state.set_value(self._status, result.status)
