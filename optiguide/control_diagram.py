@@ -26,6 +26,7 @@ from optiguide.camera.parameters import StereoCameraParameters, stereo_camera_pa
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.cell import scenario_cell
 from optiguide.control_law import update_object_estimate
+from optiguide.estimation_imm import ImmConfig
 from optiguide.kinematics import forward_kinematics, pose_from_vector, pose_vector
 from optiguide.scenario import Scenario, ScenarioError, UnreachablePoseError
 from optiguide.robot_blocks import RobotBlockError
@@ -318,7 +319,9 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
             diode_noise_covariances(scenario, cell_geometry),
             offset=0.5 * (camera.evaluation_delay + camera_config.multiplexing.sample_period),
-            start_time=start_time),
+            start_time=start_time,
+            imm=ImmConfig(ff.rest_acceleration_noise, ff.imm_switch_probability, ff.rest_angular_acceleration_noise)
+            if ff.noise_adaptation == "imm" else None),
         "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time,
                                         scenario.controller.period,
                                         max_extrapolation=ff.max_extrapolation_cycles

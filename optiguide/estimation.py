@@ -225,11 +225,14 @@ def predict(state: ObjectMotionState, t: float, config: ObjectMotionFilterConfig
 
 
 def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: ObjectMotionFilterConfig
-                 ) -> tuple[ObjectMotionState, bool, float]:
+                 ) -> tuple[ObjectMotionState, bool, float, float]:
     """One diode's measurement at ``state.time`` (predict first): p_OL (3) seen in O with
     noise covariance ``covariance_O`` (3 x 3, in O), p_BL (3) where FK put it in B.
-    Returns (state, accepted, squared Mahalanobis distance); a gated innovation leaves
-    the state unchanged."""
+    Returns (state, accepted, squared Mahalanobis distance d^2, log-likelihood); a
+    gated innovation leaves the state unchanged. The log-likelihood is that of the
+    innovation, log N(residual; 0, S), with d^2 capped at the gate: an outlier counts
+    as a gated diode, not as evidence of any size (the model probabilities of
+    :mod:`optiguide.estimation_imm`)."""
     p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
     n = _check_model(state, config)
     lever = state.R @ p_OL  # the diode relative to O's origin, in B
@@ -241,8 +244,9 @@ def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: Obj
     S = H @ state.P @ H.T + noise
     S_inverse = np.linalg.inv(S)
     distance2 = float(residual @ S_inverse @ residual)
+    log_likelihood = -0.5 * (min(distance2, config.gate) + math.log(np.linalg.det(S)) + 3.0 * math.log(2.0 * math.pi))
     if not distance2 <= config.gate:
-        return state, False, distance2
+        return state, False, distance2, log_likelihood
     K = state.P @ H.T @ S_inverse
     dx = K @ residual
     # Joseph form: the covariance stays symmetric positive definite.
@@ -250,16 +254,19 @@ def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: Obj
     P = A @ state.P @ A.T + K @ noise @ K.T
     a = state.a + dx[12:15] if n == 15 else state.a.copy()
     return ObjectMotionState(state.time, state.p + dx[0:3], so3_exp(dx[3:6]) @ state.R, state.v + dx[6:9],
-                             state.w + dx[9:12], 0.5 * (P + P.T), a), True, distance2
+                             state.w + dx[9:12], 0.5 * (P + P.T), a), True, distance2, log_likelihood
 
 
 @dataclass(frozen=True)
 class UpdateCounts:
-    """What a batch of diode measurements did: accepted, rejected by the gate, not seen."""
+    """What a batch of diode measurements did: accepted, rejected by the gate, not seen;
+    and the sum of the seen diodes' innovation log-likelihoods (:func:`update_diode`;
+    computed by the sequential updates, 0 where not)."""
 
     accepted: int
     gated: int
     invalid: int
+    log_likelihood: float = 0.0
 
 
 def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances_O,
@@ -271,16 +278,18 @@ def update_measurements(state: ObjectMotionState, times, p_OL, p_BL, covariances
     times = np.asarray(times, dtype=float)
     p_OL, p_BL = np.asarray(p_OL, dtype=float), np.asarray(p_BL, dtype=float)
     accepted = gated = invalid = 0
+    log_likelihood = 0.0
     for k in np.argsort(times, kind="stable"):
         if not (np.isfinite(times[k]) and np.all(np.isfinite(p_OL[k])) and np.all(np.isfinite(p_BL[k]))) \
                 or times[k] < state.time - 1e-12:
             invalid += 1
             continue
         state = predict(state, times[k], config)
-        state, ok, _ = update_diode(state, p_OL[k], p_BL[k], covariances_O[k], config)
+        state, ok, _, diode_log_likelihood = update_diode(state, p_OL[k], p_BL[k], covariances_O[k], config)
         accepted += ok
         gated += not ok
-    return state, UpdateCounts(accepted, gated, invalid)
+        log_likelihood += diode_log_likelihood
+    return state, UpdateCounts(accepted, gated, invalid, log_likelihood)
 
 
 def update_simultaneous(state: ObjectMotionState, t: float, p_OL, p_BL, covariances_O,

@@ -32,6 +32,7 @@ from optiguide.reference import Q_REF
 
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
+NOISE_ADAPTATIONS = ("none", "imm")
 CAMERA_MULTIPLEXINGS = MULTIPLEXING_MODES
 # The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
 OBJECT_MOTION_SOURCES = ("filter", "oracle")
@@ -127,6 +128,16 @@ class FeedforwardConfig:
     # estimate is a camera cycle or more late and noisy.
     motion_model: str = "constant_velocity"
     jerk_noise: float = 0.3
+    # "none" (one filter) or "imm": two constant-velocity filters, the one above
+    # ("manoeuvre") and one with rest_acceleration_noise ("steady"), mixed each camera
+    # cycle by their evidence (optiguide/estimation_imm.py; the time-multiplexed camera
+    # and the constant-velocity model only; the steady one's angular density is
+    # rest_angular_acceleration_noise). imm_switch_probability: the chance per camera
+    # cycle that the object switches between the two.
+    noise_adaptation: str = "none"
+    rest_acceleration_noise: float = 3e-5
+    rest_angular_acceleration_noise: float = 1e-6
+    imm_switch_probability: float = 0.05
     # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
     # period later, the modules and the joint PD follow within a few ms.
     lead_time: float = 0.02
@@ -363,7 +374,20 @@ class Scenario:
         ff = visual.feedforward
         _require(ff.motion_model in MOTION_MODELS, "visual.feedforward.motion_model",
                  f"must be one of {MOTION_MODELS}, got {ff.motion_model!r}")
-        for key in ("acceleration_noise", "angular_acceleration_noise", "jerk_noise", "max_velocity",
+        _require(ff.noise_adaptation in NOISE_ADAPTATIONS, "visual.feedforward.noise_adaptation",
+                 f"must be one of {NOISE_ADAPTATIONS}, got {ff.noise_adaptation!r}")
+        if ff.noise_adaptation == "imm":
+            _require(ff.motion_model == "constant_velocity", "visual.feedforward.noise_adaptation",
+                     f"'imm' mixes two constant-velocity models; visual.feedforward.motion_model is "
+                     f"{ff.motion_model!r}")
+            _require(self.camera.multiplexing == "time", "visual.feedforward.noise_adaptation",
+                     "'imm' runs once per camera cycle; the colour camera's per-sample updates are not covered "
+                     "(camera.multiplexing must be 'time')")
+            _require(math.isfinite(ff.imm_switch_probability) and 0.0 < ff.imm_switch_probability < 0.5,
+                     "visual.feedforward.imm_switch_probability",
+                     f"must lie in (0, 0.5), got {ff.imm_switch_probability}")
+        for key in ("acceleration_noise", "angular_acceleration_noise", "jerk_noise", "rest_acceleration_noise",
+                    "rest_angular_acceleration_noise", "max_velocity",
                     "max_acceleration",
                     "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk",
                     "moving_velocity", "moving_angular_velocity", "max_extrapolation_cycles"):

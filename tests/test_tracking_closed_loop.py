@@ -72,3 +72,36 @@ def test_fast_short_with_the_objects_acceleration_fed_forward_lags_less_at_const
         assert summary["stable"] is True, summary["stability"]["reason"]
         maxima[model] = summary["tracking_error"]["constant_speed"]["max_position_mm"]
     assert maxima["constant_acceleration"] < 0.5 * maxima["constant_velocity"], maxima
+
+
+def test_at_rest_the_two_model_estimator_meets_the_rest_bound_with_the_100_ms_camera():
+    """Issue 14's at-rest bound (last-second RMS <= 0.5 mm / 0.3 deg) with the 100 ms
+    camera: the single filter's q, sized for the slide's accelerations, lets the
+    camera's noise through (measured, camera seeds 0-4: 0.79-1.19 mm, 0.15-0.33 deg);
+    the two-model estimator (``noise_adaptation: imm``) holds the object still at rest
+    (0.37-0.48 mm, 0.08-0.18 deg). Seed 0, noise-free twin not run."""
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+
+    results = {}
+    for adaptation in ("none", "imm"):
+        scenario = load_scenario(resolve_scenario("stationary_no_deadband"), [
+            "visual.controller=feedforward", "visual.timing=per_diode", "robot.velocity_percent=100",
+            "robot.acceleration_percent=100", f"visual.feedforward.noise_adaptation={adaptation}"])
+        summary, _ = run_closed_loop_with_signals(scenario, progress=False, twin=False)
+        assert summary["stable"] is True, summary["stability"]["reason"]
+        results[adaptation] = summary["tracking_error"]["final_second"]
+    assert results["imm"]["rms_position_mm"] <= 0.5 and results["imm"]["rms_angle_deg"] <= 0.3, results
+    assert results["imm"]["rms_position_mm"] < 0.6 * results["none"]["rms_position_mm"], results
+
+
+def test_the_two_model_estimator_is_refused_where_it_does_not_apply():
+    from optiguide.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="colour camera's per-sample updates are not covered"):
+        load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=imm",
+                                                       "camera.multiplexing=colour"])
+    with pytest.raises(ScenarioError, match="mixes two constant-velocity models"):
+        load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=imm",
+                                                       "visual.feedforward.motion_model=constant_acceleration"])
+    with pytest.raises(ScenarioError, match="noise_adaptation' must be one of"):
+        load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=adaptive"])

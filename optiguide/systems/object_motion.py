@@ -24,6 +24,7 @@ from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
 from optiguide.control_law import diode_positions_in_base
 from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
                                   update_simultaneous_packed)
+from optiguide.estimation_imm import NUM_MODELS, ImmConfig, ImmState, imm_cycle, model_configs
 from optiguide.kinematics import NUM_JOINTS, DHParameters
 
 # The object_motion port: the estimate's time (1), p_BO (3), R_BO row-major (9), v (3),
@@ -64,6 +65,11 @@ class ObjectMotionEstimator(LeafSystem):
     FK of the joints recorded at that same sample (the record's newest). The counts are
     then per sample (a dark sample counts as one without an accepted diode).
 
+    ``imm`` (an :class:`~optiguide.estimation_imm.ImmConfig`; time-multiplexed camera,
+    constant-velocity model): two filters, steady and manoeuvre, mixed by their evidence
+    each cycle (:mod:`optiguide.estimation_imm`); the output is their mixture, the
+    counts the more probable model's.
+
     Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
     Input  position_measured_record (N * 7): the station's 1 ms joint record
     Output object_motion (22): the estimate (its time, X_BO, v, omega, a)
@@ -74,8 +80,12 @@ class ObjectMotionEstimator(LeafSystem):
     """
 
     def __init__(self, params: DHParameters, camera_config, filter_config: ObjectMotionFilterConfig,
-                 X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float, start_time: float = 0.0):
+                 X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float, start_time: float = 0.0,
+                 imm: ImmConfig | None = None):
         super().__init__()
+        if imm is not None and camera_config.multiplexing.colour:
+            raise ValueError("the IMM estimator runs per camera cycle; the colour camera's per-sample updates "
+                             "are not covered")
         self._params = params
         self._X_BO_initial = np.array(X_BO_initial, dtype=float)
         self._start_time = float(start_time)
@@ -91,6 +101,12 @@ class ObjectMotionEstimator(LeafSystem):
         # The held initial estimate, packed (its time set when it is stored).
         self._initial_packed = initial.pack()
         self._state = self.DeclareDiscreteState(initial.pack())
+        self._imm = imm
+        if imm is not None:
+            self._model_configs = model_configs(filter_config, imm)
+            self._initial_imm = ImmState.initial(initial)
+            self._imm_state = self.DeclareDiscreteState(self._initial_imm.pack())
+            self._imm_gated = self.DeclareDiscreteState(NUM_MODELS)
         # Colour: the FK kernel's input (the newest joints, slide 0) and output, and X_BE.
         self._fk_sample, self._fk_pose, self._X_BE = np.zeros(NUM_JOINTS + 1), np.empty(12), np.zeros((4, 4))
         self._X_BE[3, 3] = 1.0
@@ -128,6 +144,10 @@ class ObjectMotionEstimator(LeafSystem):
             state = discrete_state.get_mutable_value(self._state)
             state[:] = self._initial_packed
             state[0] = frame_time
+            if self._imm is not None:
+                held = ObjectMotionState.unpack(state)
+                discrete_state.get_mutable_value(self._imm_state)[:] = ImmState(
+                    [held, ObjectMotionState.unpack(state)], self._initial_imm.probabilities).pack()
             last_cycle[6] = 0.0
             return
         if schedule.colour:
@@ -137,11 +157,19 @@ class ObjectMotionEstimator(LeafSystem):
         p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
         p_OL = self._points.Eval(context).reshape(NUM_DIODES, 3)
         times = self._slot_times.Eval(context)[:NUM_DIODES]
-        estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
-        gated = discrete_state.get_mutable_value(self._gated_cycles)
-        estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
-                                                        self._filter, int(gated[0]))
-        gated[0] = gated_in_a_row
+        if self._imm is not None:
+            gated = discrete_state.get_mutable_value(self._imm_gated)
+            imm_state, counts, gated[:] = imm_cycle(
+                ImmState.unpack(discrete_state.get_value(self._imm_state)), gated, times, p_OL, p_BL,
+                self._covariances, self._model_configs, self._imm)
+            discrete_state.get_mutable_value(self._imm_state)[:] = imm_state.pack()
+            estimate = imm_state.combined()
+        else:
+            estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
+            gated = discrete_state.get_mutable_value(self._gated_cycles)
+            estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
+                                                            self._filter, int(gated[0]))
+            gated[0] = gated_in_a_row
         discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
         discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
         cycle_counts = discrete_state.get_mutable_value(self._counts)

@@ -1,0 +1,163 @@
+"""Two motion models for the object-motion filter, mixed by their evidence: an
+interacting multiple model (IMM) estimator (Blom & Bar-Shalom 1988; Bar-Shalom, Li &
+Kirubarajan, *Estimation with Applications to Tracking and Navigation*, 2001, §11.6) over
+the error-state filter of :mod:`optiguide.estimation`. Pure numpy.
+
+Why (issue 14, docs/tracking.md "At rest, the estimator's noise"): one white-acceleration
+density cannot serve both the slide's accelerations, which need q ~ 0.003 m^2/s^3 for a
+small lag, and the rests and constant-speed stretches, where the constant-velocity
+model is exact and a small q averages the camera's noise over seconds. Measured with the
+100 ms camera at rest (``stationary_no_deadband``, feed-forward, per_diode, Vel/Acc
+100 %, camera seed 0), last-second RMS: q = 0.003 0.944 mm, 3e-4 0.507 mm, 3e-5
+0.466 mm (the issue's bound is 0.5 mm).
+
+The two models are the constant-velocity filter with the scenario's q (model 1,
+"manoeuvre") and with ``rest_acceleration_noise`` (model 0, "steady"); both see the
+same measurements. Once per camera cycle:
+
+1. *Mixing.* With the Markov switch matrix Pi (``switch_probability`` per cycle either
+   way), c_j = sum_i Pi_ij mu_i and mu_{i|j} = Pi_ij mu_i / c_j; each model starts the
+   cycle from the mixture of both estimates with the weights mu_{.|j}, moment-matched
+   on SE(3): the differences d_i = x_i (-) x_j in model j's error coordinates (dp,
+   dtheta with R_i = Exp(dtheta) R_j, dv, domega), their weighted mean d, the estimate
+   x_j (+) d and the covariance sum_i mu_{i|j} (P_i + (d_i - d)(d_i - d)^T) (the
+   tangent spaces taken as one: the two estimates differ by far less than a radian).
+2. *Filtering.* Each model runs the cycle's sequential single-diode updates
+   (:func:`optiguide.estimation.update_cycle`, its gate and re-acquisition per model)
+   and sums the innovations' log-likelihoods.
+3. *Model probabilities.* mu_j proportional to c_j times the cycle's likelihood of model j.
+4. *Output.* The moment-matched mixture of the two estimates with weights mu.
+
+The constant-acceleration model and the colour camera's per-sample updates are not
+covered (the scenario refuses them with ``noise_adaptation: imm``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, UpdateCounts, so3_exp, state_size,
+                                  update_cycle)
+from optiguide.kinematics import rotation_vector
+
+NUM_MODELS = 2
+
+
+@dataclass(frozen=True)
+class ImmConfig:
+    """The steady model's white-acceleration density [m^2/s^3] (the manoeuvre model's
+    is the filter's ``acceleration_noise``) and the probability per camera cycle that
+    the object switches from one model to the other."""
+
+    rest_acceleration_noise: float = 3e-5
+    switch_probability: float = 0.05
+    # The steady model's angular white-acceleration density [rad^2/s^3] (the manoeuvre
+    # model's is the filter's angular_acceleration_noise).
+    rest_angular_acceleration_noise: float = 1e-6
+
+    def __post_init__(self):
+        for name in ("rest_acceleration_noise", "rest_angular_acceleration_noise"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"IMM: {name} must be finite and > 0, got {value}")
+        if not (math.isfinite(self.switch_probability) and 0.0 < self.switch_probability < 0.5):
+            raise ValueError(f"IMM: switch_probability must lie in (0, 0.5), got {self.switch_probability}")
+
+    def switch_matrix(self) -> np.ndarray:
+        """Pi_ij: the probability of model j in a cycle after model i in the one before."""
+        p = self.switch_probability
+        return np.array([[1.0 - p, p], [p, 1.0 - p]])
+
+
+def model_configs(config: ObjectMotionFilterConfig, imm: ImmConfig) -> tuple[ObjectMotionFilterConfig, ...]:
+    """The two models' filter configurations: (steady, manoeuvre)."""
+    if config.motion_model != "constant_velocity":
+        raise ValueError(f"IMM: the models are constant-velocity ones, got motion_model {config.motion_model!r}")
+    steady = dataclasses.replace(config, acceleration_noise=imm.rest_acceleration_noise,
+                                 angular_acceleration_noise=imm.rest_angular_acceleration_noise)
+    return steady, config
+
+
+def difference(a: ObjectMotionState, b: ObjectMotionState) -> np.ndarray:
+    """a (-) b in b's error coordinates (dp, dtheta, dv, domega): a = b (+) the result."""
+    return np.concatenate([a.p - b.p, rotation_vector(a.R @ b.R.T), a.v - b.v, a.w - b.w])
+
+
+def mixture(states, weights, reference: ObjectMotionState) -> ObjectMotionState:
+    """The moment-matched mixture of ``states`` (all at one time) with ``weights``
+    (summing to 1), in ``reference``'s error coordinates."""
+    weights = np.asarray(weights, dtype=float)
+    for state in states:
+        if abs(state.time - reference.time) > 1e-9:
+            raise ValueError(f"IMM: the models' estimates are at different times ({state.time}, {reference.time})")
+    deltas = np.array([difference(state, reference) for state in states])
+    mean = weights @ deltas
+    P = np.zeros_like(reference.P)
+    for weight, state, delta in zip(weights, states, deltas):
+        spread = delta - mean
+        P += weight * (state.P + np.outer(spread, spread))
+    return ObjectMotionState(reference.time, reference.p + mean[0:3], so3_exp(mean[3:6]) @ reference.R,
+                             reference.v + mean[6:9], reference.w + mean[9:12], 0.5 * (P + P.T), reference.a.copy())
+
+
+@dataclass
+class ImmState:
+    """The two models' estimates (steady, manoeuvre) and their probabilities."""
+
+    models: list
+    probabilities: np.ndarray
+
+    @staticmethod
+    def initial(state: ObjectMotionState, probabilities=(0.5, 0.5)) -> "ImmState":
+        return ImmState([dataclasses.replace(state, P=state.P.copy()) for _ in range(NUM_MODELS)],
+                        np.asarray(probabilities, dtype=float).copy())
+
+    def combined(self) -> ObjectMotionState:
+        """The output estimate: the mixture with weights mu, in the more probable model's
+        coordinates."""
+        return mixture(self.models, self.probabilities, self.models[int(np.argmax(self.probabilities))])
+
+    def pack(self) -> np.ndarray:
+        return np.concatenate([*(model.pack() for model in self.models), self.probabilities])
+
+    @staticmethod
+    def unpack(vector) -> "ImmState":
+        x = np.asarray(vector, dtype=float)
+        size = state_size("constant_velocity")
+        if x.shape != (NUM_MODELS * size + NUM_MODELS,):
+            raise ValueError(f"a packed IMM state has {NUM_MODELS * size + NUM_MODELS} entries, got {x.shape}")
+        return ImmState([ObjectMotionState.unpack(x[i * size:(i + 1) * size]) for i in range(NUM_MODELS)],
+                        x[NUM_MODELS * size:].copy())
+
+
+def packed_size() -> int:
+    return NUM_MODELS * state_size("constant_velocity") + NUM_MODELS
+
+
+def imm_cycle(imm_state: ImmState, gated_cycles, times, p_OL, p_BL, covariances_O,
+              configs, imm: ImmConfig) -> tuple[ImmState, UpdateCounts, list]:
+    """One camera cycle (the module docstring's steps 1-3). ``gated_cycles``: each
+    model's count of fully gated cycles in a row (update_cycle's re-acquisition).
+    Returns (the new state, the more probable model's counts, the new gated counts)."""
+    Pi = imm.switch_matrix()
+    mu = imm_state.probabilities
+    predicted = Pi.T @ mu  # c_j
+    results = []
+    for j in range(NUM_MODELS):
+        weights = Pi[:, j] * mu / predicted[j]
+        start = mixture(imm_state.models, weights, imm_state.models[j])
+        results.append(update_cycle(start, times, p_OL, p_BL, covariances_O, configs[j], int(gated_cycles[j])))
+    log_mu = np.log(predicted) + np.array([counts.log_likelihood for _, counts, _ in results])
+    log_mu -= log_mu.max()
+    probabilities = np.exp(log_mu)
+    probabilities /= probabilities.sum()
+    new_state = ImmState([state for state, _, _ in results], probabilities)
+    return new_state, results[int(np.argmax(probabilities))][1], [gated for _, _, gated in results]
+
+
+__all__ = ["ImmConfig", "ImmState", "NUM_MODELS", "difference", "imm_cycle", "mixture", "model_configs",
+           "packed_size"]
