@@ -17,11 +17,14 @@ estimator, predicted target, online TG2; the 100 ms time-multiplexed camera) and
 ``feedforward_colour`` (the same with ``camera.multiplexing: colour``; reported as not
 available when the scenario refuses it) and ``feedforward_colour_ca`` (the colour
 camera with the constant-acceleration model of the object, its acceleration fed
-forward: ``visual.feedforward.motion_model: constant_acceleration``). Writes
+forward: ``visual.feedforward.motion_model: constant_acceleration``) and
+``feedforward_imm`` (the 100 ms camera with the two-model estimator,
+``visual.feedforward.noise_adaptation: imm``). Writes
 ``results/benchmark_tracking.json`` and a Markdown table beside it.
 
     .venv/bin/python scripts/benchmark_tracking.py [--out results/benchmark_tracking.json]
-        [--controllers seed feedforward feedforward_colour feedforward_colour_ca] [--paths fast_long fast_short]
+        [--controllers seed feedforward feedforward_colour feedforward_colour_ca feedforward_imm]
+        [--paths fast_long fast_short]
         [--iterations 4] [--speeds 0.1 0.2 0.4] [--workers 1]
 """
 
@@ -38,12 +41,14 @@ import optiguide  # noqa: F401  (thread settings before numpy)
 from optiguide.benchmarking import machine_info, write_json
 
 # Each controller: (visual.controller, camera.multiplexing or None for the scenario's,
-# visual.feedforward.motion_model or None for the scenario's).
+# visual.feedforward.motion_model or None for the scenario's, visual.feedforward.
+# noise_adaptation or None for the scenario's).
 CONTROLLER_SETTINGS = {
-    "seed": ("seed", None, None),
-    "feedforward": ("feedforward", None, None),
-    "feedforward_colour": ("feedforward", "colour", None),
-    "feedforward_colour_ca": ("feedforward", "colour", "constant_acceleration"),
+    "seed": ("seed", None, None, None),
+    "feedforward": ("feedforward", None, None, None),
+    "feedforward_colour": ("feedforward", "colour", None, None),
+    "feedforward_colour_ca": ("feedforward", "colour", "constant_acceleration", None),
+    "feedforward_imm": ("feedforward", None, None, "imm"),
 }
 CONTROLLERS = tuple(CONTROLLER_SETTINGS)
 PATHS = ("fast_long", "fast_short")
@@ -55,11 +60,14 @@ def _scenario(path: str, controller: str, speed: float):
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(resolve_scenario(path))
-    visual_controller, multiplexing, motion_model = CONTROLLER_SETTINGS[controller]
+    visual_controller, multiplexing, motion_model, noise_adaptation = CONTROLLER_SETTINGS[controller]
     visual = dataclasses.replace(scenario.visual, controller=visual_controller)
     if motion_model is not None:
         visual = dataclasses.replace(visual, feedforward=dataclasses.replace(visual.feedforward,
                                                                              motion_model=motion_model))
+    if noise_adaptation is not None:
+        visual = dataclasses.replace(visual, feedforward=dataclasses.replace(visual.feedforward,
+                                                                             noise_adaptation=noise_adaptation))
     camera = scenario.camera
     if multiplexing is not None:
         camera = dataclasses.replace(camera, multiplexing=multiplexing)
