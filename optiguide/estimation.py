@@ -244,7 +244,10 @@ def update_diode(state: ObjectMotionState, p_OL, p_BL, covariance_O, config: Obj
     S = H @ state.P @ H.T + noise
     S_inverse = np.linalg.inv(S)
     distance2 = float(residual @ S_inverse @ residual)
-    log_likelihood = -0.5 * (min(distance2, config.gate) + math.log(np.linalg.det(S)) + 3.0 * math.log(2.0 * math.pi))
+    sign, log_determinant = np.linalg.slogdet(S)
+    # (An S that is not positive definite, or NaN, gives -inf: no evidence for the model.)
+    log_likelihood = (-0.5 * (min(distance2, config.gate) + log_determinant + 3.0 * math.log(2.0 * math.pi))
+                      if sign > 0 and math.isfinite(log_determinant) and math.isfinite(distance2) else -math.inf)
     if not distance2 <= config.gate:
         return state, False, distance2, log_likelihood
     K = state.P @ H.T @ S_inverse

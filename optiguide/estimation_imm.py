@@ -138,26 +138,50 @@ def packed_size() -> int:
     return NUM_MODELS * state_size("constant_velocity") + NUM_MODELS
 
 
+def mixing_weights(probabilities, switch_matrix) -> tuple[np.ndarray, np.ndarray]:
+    """(c, W): the models' predicted probabilities c_j = sum_i Pi_ij mu_i and the mixing
+    weights W[i, j] = mu_{i|j} = Pi_ij mu_i / c_j (each column sums to 1)."""
+    mu, Pi = np.asarray(probabilities, dtype=float), np.asarray(switch_matrix, dtype=float)
+    predicted = Pi.T @ mu
+    return predicted, Pi * mu[:, None] / predicted[None, :]
+
+
+def model_probabilities(predicted, log_likelihoods) -> np.ndarray:
+    """mu_j proportional to c_j exp(l_j), computed in logs. A model whose likelihood is
+    not finite (an innovation covariance that is not positive definite) gets none; if
+    neither has one the prediction c stands."""
+    log_likelihoods = np.asarray(log_likelihoods, dtype=float)
+    log_likelihoods = np.where(np.isfinite(log_likelihoods), log_likelihoods, -np.inf)
+    if not np.isfinite(log_likelihoods).any():
+        return np.asarray(predicted, dtype=float) / np.sum(predicted)
+    log_mu = np.log(predicted) + log_likelihoods
+    log_mu -= log_mu.max()
+    probabilities = np.exp(log_mu)
+    return probabilities / probabilities.sum()
+
+
 def imm_cycle(imm_state: ImmState, gated_cycles, times, p_OL, p_BL, covariances_O,
               configs, imm: ImmConfig) -> tuple[ImmState, UpdateCounts, list]:
     """One camera cycle (the module docstring's steps 1-3). ``gated_cycles``: each
     model's count of fully gated cycles in a row (update_cycle's re-acquisition).
-    Returns (the new state, the more probable model's counts, the new gated counts)."""
-    Pi = imm.switch_matrix()
-    mu = imm_state.probabilities
-    predicted = Pi.T @ mu  # c_j
+    Returns (the new state, the more probable model's counts, the new gated counts).
+
+    The evidence: both models see the same diodes, so a diode not seen (or a cycle
+    without any) counts for neither and c carries over. A diode outside a model's gate
+    counts with d^2 capped at the gate (:func:`~optiguide.estimation.update_diode`):
+    when both gate it, the log det S term still favours the model with the smaller
+    innovation covariance (the steady one, by ~1.4 per diode on the synthetic data of
+    the tests; found in review). A model that gates every diode of a cycle re-runs it
+    from the initial spread (update_cycle's re-acquisition) and is scored by that run."""
+    predicted, weights = mixing_weights(imm_state.probabilities, imm.switch_matrix())
     results = []
     for j in range(NUM_MODELS):
-        weights = Pi[:, j] * mu / predicted[j]
-        start = mixture(imm_state.models, weights, imm_state.models[j])
+        start = mixture(imm_state.models, weights[:, j], imm_state.models[j])
         results.append(update_cycle(start, times, p_OL, p_BL, covariances_O, configs[j], int(gated_cycles[j])))
-    log_mu = np.log(predicted) + np.array([counts.log_likelihood for _, counts, _ in results])
-    log_mu -= log_mu.max()
-    probabilities = np.exp(log_mu)
-    probabilities /= probabilities.sum()
+    probabilities = model_probabilities(predicted, [counts.log_likelihood for _, counts, _ in results])
     new_state = ImmState([state for state, _, _ in results], probabilities)
     return new_state, results[int(np.argmax(probabilities))][1], [gated for _, _, gated in results]
 
 
-__all__ = ["ImmConfig", "ImmState", "NUM_MODELS", "difference", "imm_cycle", "mixture", "model_configs",
-           "packed_size"]
+__all__ = ["ImmConfig", "ImmState", "NUM_MODELS", "difference", "imm_cycle", "mixing_weights", "mixture",
+           "model_configs", "model_probabilities", "packed_size"]

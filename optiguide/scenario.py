@@ -377,6 +377,8 @@ class Scenario:
         _require(ff.noise_adaptation in NOISE_ADAPTATIONS, "visual.feedforward.noise_adaptation",
                  f"must be one of {NOISE_ADAPTATIONS}, got {ff.noise_adaptation!r}")
         if ff.noise_adaptation == "imm":
+            _require(visual.controller == "feedforward", "visual.feedforward.noise_adaptation",
+                     f"'imm' is the feed-forward controller's estimator; visual.controller is {visual.controller!r}")
             _require(ff.motion_model == "constant_velocity", "visual.feedforward.noise_adaptation",
                      f"'imm' mixes two constant-velocity models; visual.feedforward.motion_model is "
                      f"{ff.motion_model!r}")

@@ -120,3 +120,58 @@ def test_the_imm_state_packs_and_refuses_other_models():
         model_configs(dataclasses.replace(CONFIG, motion_model="constant_acceleration"), IMM)
     with pytest.raises(ValueError, match="switch_probability"):
         ImmConfig(switch_probability=0.5)
+
+
+def test_the_mixing_weights_and_the_models_starts_are_the_imm_equations(monkeypatch):
+    """Step 1 by hand, with an asymmetric switch matrix (the scenario's is symmetric, so
+    Pi and its transpose would look alike): c_j = sum_i Pi_ij mu_i, mu_{i|j} =
+    Pi_ij mu_i / c_j, and each model starts its cycle from the mixture with those
+    weights (found in review: with no mixing, or mu in place of mu_{.|j}, every other
+    test passed)."""
+    import optiguide.estimation_imm as imm_module
+    from optiguide.estimation_imm import mixing_weights
+
+    Pi = np.array([[0.9, 0.1], [0.3, 0.7]])
+    mu = np.array([0.8, 0.2])
+    predicted, weights = mixing_weights(mu, Pi)
+    np.testing.assert_allclose(predicted, [0.9 * 0.8 + 0.3 * 0.2, 0.1 * 0.8 + 0.7 * 0.2])  # 0.78, 0.22
+    np.testing.assert_allclose(weights, [[0.72 / 0.78, 0.08 / 0.22], [0.06 / 0.78, 0.14 / 0.22]])
+
+    class Asymmetric(ImmConfig):
+        def switch_matrix(self):
+            return Pi
+
+    rng = np.random.default_rng(5)
+    a, b = _random_state(rng), _random_state(rng)
+    b = dataclasses.replace(a, p=a.p + [2e-3, -1e-3, 0.5e-3], R=so3_exp([1e-3, 0, -2e-3]) @ a.R,
+                            v=a.v + [0.01, 0, 0], P=b.P)
+    starts = []
+
+    def capture(state, *args):
+        starts.append(state)
+        return state, imm_module.UpdateCounts(4, 0, 0, -10.0 * len(starts)), 0
+
+    monkeypatch.setattr(imm_module, "update_cycle", capture)
+    new, _, _ = imm_cycle(ImmState([a, b], mu), [0, 0], [a.time] * 4, np.zeros((4, 3)), np.zeros((4, 3)),
+                          np.repeat(np.eye(3)[None], 4, 0), model_configs(CONFIG, IMM), Asymmetric())
+    for j, reference in enumerate((a, b)):
+        expected = mixture([a, b], weights[:, j], reference)
+        np.testing.assert_allclose(difference(starts[j], expected), 0.0, atol=1e-12)
+        np.testing.assert_allclose(starts[j].P, expected.P, atol=1e-15)
+    # Step 3: mu_j proportional to c_j exp(l_j), the likelihoods -10 and -20.
+    expected_mu = predicted * np.exp([-10.0, -20.0])
+    np.testing.assert_allclose(new.probabilities, expected_mu / expected_mu.sum())
+
+
+def test_the_output_is_the_probability_weighted_mixture_and_probabilities_survive_bad_likelihoods():
+    from optiguide.estimation_imm import model_probabilities
+
+    rng = np.random.default_rng(8)
+    a = _random_state(rng)
+    b = dataclasses.replace(a, p=a.p + [1e-3, 0, 0], v=a.v + [0, 0.02, 0], P=a.P.copy())
+    combined = ImmState([a, b], np.array([0.3, 0.7])).combined()
+    np.testing.assert_allclose(combined.p, a.p + [0.7e-3, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(combined.v, a.v + [0, 0.014, 0], atol=1e-12)
+    np.testing.assert_allclose(model_probabilities([0.6, 0.4], [-np.inf, np.nan]), [0.6, 0.4])
+    np.testing.assert_allclose(model_probabilities([0.6, 0.4], [-np.inf, -3.0]), [0.0, 1.0])
+    np.testing.assert_allclose(model_probabilities([0.5, 0.5], [-1e4, -1e4 - np.log(3.0)]), [0.75, 0.25])

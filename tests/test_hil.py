@@ -132,8 +132,42 @@ def test_a_tick_result_holds_a_module_without_a_sample_time_and_clips_the_horizo
     np.testing.assert_allclose(result.position_at(0.0, max_horizon=0.010), [1.0, 2.0, 3.0])
 
 
+def test_a_halted_can_block_holds_the_last_replies_instead_of_extrapolating(stepped_driver):
+    """After a bus failure the driver no longer renews velocity and sample times; halted,
+    the block reports the replies as they came (found in review: extrapolated, the
+    output ran 0.14-0.21 deg ahead of the last reply for the rest of the run)."""
+    from optiguide.powercube.robot_driver import TickResult
+    from optiguide.systems.powercube_can import PowerCubeCanInterface
+
+    _, driver, _, _ = stepped_driver
+    n = driver.n
+    status = np.zeros(n + 2)
+    status[-1] = 1.0  # halted
+    position = np.full(n, 0.3)
+
+    class Halted:
+        config, n = driver.config, driver.n
+
+        def exchange(self, t, q, halt, ramp):
+            return TickResult(position.copy(), np.full(n, 0.5), status.copy(), np.full(n, t - 0.004))
+
+        def status(self):
+            return status.copy()
+
+    interface = PowerCubeCanInterface(Halted())
+    context = interface.CreateDefaultContext()
+    interface.GetInputPort("position_commanded").FixValue(context, position)
+    simulator = Simulator(interface, context)
+    simulator.AdvanceTo(0.0105)
+    np.testing.assert_array_equal(interface.GetOutputPort("position_measured").Eval(context), position)
+    status[-1] = 0.0  # not halted: extrapolated by 0.5 rad/s over 4 + 1 ms
+    simulator.AdvanceTo(0.0125)
+    np.testing.assert_allclose(interface.GetOutputPort("position_measured").Eval(context), position + 0.5 * 0.005)
+
+
 def test_the_driver_process_passes_the_sample_times_through_its_shared_memory():
     from optiguide.powercube.driver_process import _Layout, _read, _write
+    from optiguide.powercube.robot_driver import TickResult
     from optiguide.powercube.state import status_size
 
     n = 7
@@ -142,7 +176,8 @@ def test_the_driver_process_passes_the_sample_times_through_its_shared_memory():
     position, velocity, sample_time = np.arange(n) * 0.1, np.arange(n) * -0.2, np.arange(n) * 0.001 + 5.0
     status = np.arange(status_size(n)) + 100.0
     _write(memory, layout.measurement_sequence, layout.measurement,
-           np.concatenate([position, velocity, sample_time, status, [0.0]]))
+           layout.measurement_values(TickResult(position, velocity, status, sample_time), True))
+    assert memory[layout.halted] == 1.0
     result = layout.tick_result(_read(memory, layout.measurement_sequence, layout.measurement))
     for name, expected in (("position", position), ("velocity", velocity), ("sample_time", sample_time),
                            ("status", status)):

@@ -5,6 +5,7 @@ colour camera the feed-forward controller stays within its error bounds."""
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from optiguide.experiments.closed_loop import run_closed_loop
@@ -103,5 +104,36 @@ def test_the_two_model_estimator_is_refused_where_it_does_not_apply():
     with pytest.raises(ScenarioError, match="mixes two constant-velocity models"):
         load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=imm",
                                                        "visual.feedforward.motion_model=constant_acceleration"])
+    with pytest.raises(ScenarioError, match="'imm' is the feed-forward controller's estimator"):
+        load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=imm",
+                                                       "visual.controller=seed"])
     with pytest.raises(ScenarioError, match="noise_adaptation' must be one of"):
         load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=adaptive"])
+
+
+def test_the_two_model_estimator_holds_both_models_at_the_initial_estimate_until_the_set_pose():
+    """Before TG1 reaches the set pose the estimator holds its initial estimate (the
+    diodes are seen off the cameras' axes then); with the IMM both models are held,
+    stamped with the latest cycle, and the cycles after it start from them."""
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.estimation_imm import ImmState
+    from optiguide.experiments.closed_loop import start_simulator
+
+    scenario = load_scenario(resolve_scenario("experiment1"), [
+        "visual.controller=feedforward", "visual.feedforward.noise_adaptation=imm"])
+    control = build_control_diagram(scenario)
+    simulator = start_simulator(control)
+    estimator = control.systems["object_motion_estimator"]
+    state = lambda: ImmState.unpack(estimator.GetMyContextFromRoot(simulator.get_context()).get_discrete_state(
+        estimator._imm_state).get_value())
+    held_until = control.tg1_duration
+    simulator.AdvanceTo(held_until - 0.05)
+    held = state()
+    for model in held.models:
+        assert held_until - 0.2 < model.time <= held_until, model.time
+        np.testing.assert_array_equal(model.P, held.models[0].P)
+    np.testing.assert_allclose(held.models[0].p, held.models[1].p)
+    simulator.AdvanceTo(held_until + 0.35)
+    running = state()
+    assert running.models[0].time > held_until and running.models[0].time == running.models[1].time
+    assert not np.allclose(running.models[0].P, running.models[1].P), "the models have parted"

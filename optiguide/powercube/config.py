@@ -78,11 +78,14 @@ class CanConfig:
 
     @property
     def position_horizon(self) -> float:
-        """The longest extrapolation of a module's last reply [s]: one round of the bus
-        schedule, the reply's timeout and the tick to the reading instant (a reply
-        older than that would have HALTed the modules)."""
+        """The longest extrapolation of a module's last reply [s]: the oldest a reply can
+        be in normal running, one round of the bus schedule, twice the reply timeout (a
+        reply that comes late, within its timeout, makes the module miss its next slot)
+        and the tick to the reading instant (found in review: with one round and one
+        timeout, replies 4.5 ms late aged past it on 38 % of ticks). Older replies are
+        held there: a host held up longer is not extrapolated across."""
         schedule = BusSchedule(len(self.module_ids), self.bit_rate, self.tick, self.load_ceiling)
-        return (schedule.ticks_per_round + 1) * self.tick + self.reply_timeout
+        return (schedule.ticks_per_round + 1) * self.tick + 2.0 * self.reply_timeout
 
     @property
     def tick(self) -> float:

@@ -70,6 +70,12 @@ class _Layout:
         self.measurement = slice(start + 1, self.halted + 1)
         self.size = self.halted + 1
 
+    @staticmethod
+    def measurement_values(result: TickResult, halted: bool) -> np.ndarray:
+        """The ``measurement`` region's values of a tick's result."""
+        return np.concatenate([result.position, result.velocity, result.sample_time, result.status,
+                               [float(halted)]])
+
     def tick_result(self, measurement: np.ndarray) -> TickResult:
         """The :class:`TickResult` in a copy of the ``measurement`` region."""
         at = lambda region: measurement[region.start - self.measurement.start: region.stop - self.measurement.start]
@@ -307,8 +313,7 @@ def _tick_loop(conn, driver: PowerCubeBusDriver, memory, layout: _Layout):
             driver.counters.stale_targets += 1  # the diagram was descheduled mid-write: last targets
         result = driver.tick(t, targets, command_time)
         _write(memory, layout.measurement_sequence, layout.measurement,
-               np.concatenate([result.position, result.velocity, result.sample_time, result.status,
-                                [float(driver.halted)]]))
+               layout.measurement_values(result, driver.halted))
         k += 1
 
 

@@ -67,8 +67,12 @@ class PowerCubeCanInterface(LeafSystem):
         ramp = self._ramp_percent.Eval(context) if self._ramp_percent.HasValue(context) else None
         t = context.get_time()
         result = self._driver.exchange(t, self._command.Eval(context), halt, ramp)
-        # Read from the next tick on (the state this update makes): aligned to then.
-        position = result.position_at(t + self._period, self._horizon) if self._extrapolate else result.position
+        # Read from the next tick on (the state this update makes): aligned to then. Not
+        # while halted: the modules stand, and after a bus failure the driver's velocity
+        # and sample times are no longer renewed (found in review).
+        halted = result.status[-1] > 0.5
+        position = (result.position_at(t + self._period, self._horizon) if self._extrapolate and not halted
+                    else result.position)
         discrete_state.set_value(self._position, position)
         discrete_state.set_value(self._velocity, result.velocity)
         discrete_state.set_value(self._status, result.status)
