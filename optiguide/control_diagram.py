@@ -320,7 +320,9 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             diode_noise_covariances(scenario, cell_geometry),
             offset=0.5 * (camera.evaluation_delay + camera_config.multiplexing.sample_period),
             start_time=start_time,
-            imm=ImmConfig(ff.rest_acceleration_noise, ff.imm_switch_probability, ff.rest_angular_acceleration_noise)
+            imm=ImmConfig(rest_acceleration_noise=ff.rest_acceleration_noise,
+                          rest_angular_acceleration_noise=ff.rest_angular_acceleration_noise,
+                          switch_probability=ff.imm_switch_probability)
             if ff.noise_adaptation == "imm" else None),
         "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time,
                                         scenario.controller.period,

@@ -77,7 +77,8 @@ class _Layout:
                                [float(halted)]])
 
     def tick_result(self, measurement: np.ndarray) -> TickResult:
-        """The :class:`TickResult` in a copy of the ``measurement`` region."""
+        """The :class:`TickResult` of a ``measurement`` region's values (views into them:
+        pass a copy, as ``_read`` returns)."""
         at = lambda region: measurement[region.start - self.measurement.start: region.stop - self.measurement.start]
         return TickResult(at(self.position), at(self.velocity), at(self.status), at(self.sample_time))
 

@@ -144,10 +144,9 @@ class ObjectMotionEstimator(LeafSystem):
             state = discrete_state.get_mutable_value(self._state)
             state[:] = self._initial_packed
             state[0] = frame_time
-            if self._imm is not None:
-                held = ObjectMotionState.unpack(state)
-                discrete_state.get_mutable_value(self._imm_state)[:] = ImmState(
-                    [held, ObjectMotionState.unpack(state)], self._initial_imm.probabilities).pack()
+            if self._imm is not None:  # both models held there
+                discrete_state.get_mutable_value(self._imm_state)[:] = ImmState.initial(
+                    ObjectMotionState.unpack(state), self._initial_imm.probabilities).pack()
             last_cycle[6] = 0.0
             return
         if schedule.colour:
