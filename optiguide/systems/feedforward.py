@@ -15,7 +15,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from optiguide.estimation import ObjectMotionState
 from optiguide.kinematics import NUM_JOINTS, pose_difference, pose_vector
@@ -104,6 +105,14 @@ class FeedforwardTarget(LeafSystem):
         self._held_correction = self.DeclareDiscreteState(6)
         self._loop_was_on = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._latch)
+        # The target and its rate, computed once per context (TG2 reads both ports and
+        # the latch the target, each at the same instant; computed per port it ran three
+        # times per control period, ~60 us each). It depends on time, the two inputs and
+        # the held state: all_sources covers them.
+        self._target_and_rate = self.DeclareCacheEntry(
+            "feed-forward target and rate (12)",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(12)),
+                          calc=lambda context, value: value.set_value(np.concatenate(self._calc_target(context)))))
         self.DeclareVectorOutputPort("correction_target", 6, lambda c, o: o.SetFromVector(self._target(c)[0]))
         self.DeclareVectorOutputPort("correction_rate", 6, lambda c, o: o.SetFromVector(self._target(c)[1]))
         self.DeclareVectorOutputPort("correction_acceleration", 6, self._calc_acceleration)
@@ -116,6 +125,11 @@ class FeedforwardTarget(LeafSystem):
             state.get_mutable_value(self._loop_was_on)[0] = 1.0
 
     def _target(self, context):
+        """(C, dC/dt) at the context's time, from the cache entry."""
+        value = self._target_and_rate.Eval(context)
+        return value[:6], value[6:]
+
+    def _calc_target(self, context):
         if self._enabled.Eval(context)[0] < 0.5:
             if context.get_discrete_state(self._loop_was_on).get_value()[0] > 0.5:
                 return context.get_discrete_state(self._held_correction).get_value().copy(), np.zeros(6)
