@@ -51,7 +51,13 @@ NUM_MODELS = 2
 class ImmConfig:
     """The steady model's white-acceleration density [m^2/s^3] (the manoeuvre model's
     is the filter's ``acceleration_noise``) and the probability per camera cycle that
-    the object switches from one model to the other."""
+    the object switches from one model to the other.
+
+    **Decision** (2026-12-16, the runs of docs/tracking.md): 3e-5 from the single
+    filter's q at rest (above); the steady model's angular density 1e-6 (at first the
+    manoeuvre model's 1e-4: camera seed 1 then held 0.517 mm / 0.327 deg at rest, with
+    1e-6 0.479 mm / 0.182 deg); switch probability 0.05 (0.1 changed Exp. 1's
+    constant-speed max by 0.1 mm)."""
 
     rest_acceleration_noise: float = 3e-5
     switch_probability: float = 0.05

@@ -216,7 +216,7 @@ def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path):
     max angle differed by +15.7, +12.8 and -0.6 %, the RMS angle by +10.0, +16.3 and
     +0.6 %, the positions by at most 4.3 % (max) and 8.5 % (RMS). So seed 1 would fail
     the RMS angle's 15 %: on a loop at its margin the noise decides such aggregates, and
-    the test without noise below is the sharp one. (Before the CAN block extrapolated
+    the test without noise above is the sharp one. (Before the CAN block extrapolated
     the modules' replies to the reading instant, 2026-12-16: +14.2, -17.6, -0.4 % and
     +8.6, -4.0, -1.2 %, positions within 6.0 / 3.5 %; until the plant's camera sampled
     q(t_k), all four were held to 10 %.)"""
