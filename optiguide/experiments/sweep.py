@@ -294,7 +294,8 @@ def _check_same_sweep(out_dir: Path, scenario: Scenario, source: str, overrides)
         if previous.get("scenario_fingerprint") != fingerprint:
             raise SweepError(
                 f"{out_dir} holds a sweep of another scenario ({previous.get('scenario_source')}, "
-                f"overrides {previous.get('overrides')}); use a new --out directory")
+                f"overrides {previous.get('overrides')}), or of this one as an earlier OptiGuide read it "
+                f"(a scenario field added or changed since); use a new --out directory")
         return
     path.write_text(json.dumps({
         "scenario": scenario.name, "scenario_source": source, "overrides": list(overrides),
