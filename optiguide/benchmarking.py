@@ -123,6 +123,62 @@ def advance_in_turns(simulators: Mapping[str, object], duration: float, turn: fl
     return TurnTimes(turns * turn, wall, cpu)
 
 
+class CallbackTimes:
+    """Wall time spent in the Python callbacks (updates, output calculations) of the
+    LeafSystem classes defined in ``modules``, per ``Class.method``: a context manager
+    that wraps those methods *before* a diagram is built (a system registers its bound
+    methods when constructed) and restores them on exit. A callback that evaluates
+    another's output counts that one's time too (the correction's update holds the
+    P-controller's, the deadband's and the pose difference's)."""
+
+    def __init__(self, modules):
+        self._modules = tuple(modules)
+        self.calls: dict[str, list] = {}
+        self._saved: list = []
+
+    def __enter__(self):
+        import inspect
+
+        from pydrake.systems.framework import LeafSystem
+
+        for module in self._modules:
+            for _, cls in inspect.getmembers(module, inspect.isclass):
+                if not (issubclass(cls, LeafSystem) and cls.__module__ == module.__name__):
+                    continue
+                for name, method in list(vars(cls).items()):
+                    if name.startswith("_") and not name.startswith("__") and inspect.isfunction(method):
+                        self._saved.append((cls, name, method))
+                        setattr(cls, name, self._timed(f"{cls.__name__}.{name}", method))
+        return self
+
+    def _timed(self, key, method):
+        entry = self.calls.setdefault(key, [0, 0.0])
+
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                entry[0] += 1
+                entry[1] += time.perf_counter() - start
+        return timed
+
+    def __exit__(self, *exc):
+        for cls, name, method in self._saved:
+            setattr(cls, name, method)
+        self._saved.clear()
+
+    def reset(self) -> None:
+        for entry in self.calls.values():
+            entry[0], entry[1] = 0, 0.0
+
+    def per_step(self, steps: int) -> dict:
+        """{callback: {calls, us_per_call, us_per_step}}, the dearest first."""
+        rows = {key: {"calls": n, "us_per_call": 1e6 * total / n, "us_per_step": 1e6 * total / steps}
+                for key, (n, total) in self.calls.items() if n}
+        return dict(sorted(rows.items(), key=lambda item: -item[1]["us_per_step"]))
+
+
 def closed_loop_simulator(scenario):
     """(simulator, control): the scenario's closed-loop diagram built (no Meshcat, no
     noise-free twin) and its simulator initialised at the scenario's start."""

@@ -25,6 +25,11 @@ timed on its own. This VM's speed drifts by +-15 % from one 10 s run to the next
 of 0.1 s expose all of them to the same drift, so their ratios are stable where ratios
 of separate runs are not. Each repeat builds all of them afresh.
 
+Then one more closed-loop run, untimed as a whole, with every Python callback of the
+controller's and the cell's LeafSystems timed from the loop's switch-on
+(``optiguide.benchmarking.CallbackTimes``): ``closed_loop_python_callbacks``, per 1 ms
+step, where the closed loop's Python time goes.
+
 Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
@@ -113,6 +118,7 @@ def main() -> None:
               f"(replay within {deviation:.2g} deg of the closed loop)")
         del simulators, closed, control, replay, bare_replay
 
+    callbacks = _callback_costs(scenario, slide_start, duration)
     steps = simulated / 0.001
     result = {
         "what": "real-time factors of the closed-loop diagram and of the simulated cell alone "
@@ -131,6 +137,7 @@ def main() -> None:
         "goals": {"closed_loop_over_cell_at_rest": 0.8, "cell_at_rest_over_bare_plant": 0.6},
         "microseconds_per_1ms_step_median": {
             name: 1e6 * simulated / median_of(repeats, f"{name}_real_time_factor") / steps for name in NAMES},
+        "closed_loop_python_callbacks": callbacks,
         "machine": machine_info(),
     }
     out = write_json(arguments.out, result)
@@ -144,6 +151,35 @@ def main() -> None:
           f"({us['rest']:.0f} us), plant alone {factor['bare']:.2f} ({us['bare']:.0f} us); closed/rest "
           f"{result['closed_loop_over_cell_at_rest']:.3f} (goal 0.8), rest/bare "
           f"{result['cell_at_rest_over_bare_plant']:.3f} (goal 0.6); wrote {out}")
+    print("the closed loop's Python callbacks, us per 1 ms step (nested ones counted in their callers too): "
+          + ", ".join(f"{key} {row['us_per_step']:.2f}" for key, row in list(callbacks["callbacks"].items())[:8]))
+
+
+def _callback_costs(scenario, loop_on: float, duration: float) -> dict:
+    """One more closed-loop run, untimed as a whole, with the Python callbacks of the
+    controller's and the cell's LeafSystems timed (CallbackTimes) from the loop's
+    switch-on to ``duration``: where the closed loop's Python time goes, per 1 ms step.
+    The wrappers add ~0.3 us per call."""
+    import optiguide.station
+    import optiguide.systems.control
+    import optiguide.systems.feedforward
+    import optiguide.systems.object_motion
+    import optiguide.systems.powercube_model
+    import optiguide.systems.stereo_camera
+    from optiguide.benchmarking import CallbackTimes
+
+    modules = (optiguide.systems.control, optiguide.systems.stereo_camera, optiguide.systems.powercube_model,
+               optiguide.station, optiguide.systems.feedforward, optiguide.systems.object_motion)
+    with CallbackTimes(modules) as times:
+        simulator, _ = closed_loop_simulator(scenario)
+        simulator.AdvanceTo(loop_on)
+        times.reset()
+        simulator.AdvanceTo(duration)
+    rows = times.per_step(round((duration - loop_on) / 0.001))
+    return {"from_s": loop_on, "to_s": duration,
+            "note": "nested: a callback that evaluates another block's output counts its time too",
+            "callbacks": {key: {k: round(v, 2) if isinstance(v, float) else v for k, v in row.items()}
+                          for key, row in rows.items()}}
 
 
 def _replay_deviation(times, joints, signals) -> float:
