@@ -132,7 +132,7 @@ class CallbackTimes:
     P-controller's, the deadband's and the pose difference's)."""
 
     def __init__(self, modules):
-        self._modules = tuple(modules)
+        self._modules = tuple(dict.fromkeys(modules))  # each once
         self.calls: dict[str, list] = {}
         self._saved: list = []
 
@@ -141,14 +141,18 @@ class CallbackTimes:
 
         from pydrake.systems.framework import LeafSystem
 
-        for module in self._modules:
-            for _, cls in inspect.getmembers(module, inspect.isclass):
-                if not (issubclass(cls, LeafSystem) and cls.__module__ == module.__name__):
-                    continue
-                for name, method in list(vars(cls).items()):
-                    if name.startswith("_") and not name.startswith("__") and inspect.isfunction(method):
-                        self._saved.append((cls, name, method))
-                        setattr(cls, name, self._timed(f"{cls.__name__}.{name}", method))
+        try:
+            for module in self._modules:
+                for _, cls in inspect.getmembers(module, inspect.isclass):
+                    if not (issubclass(cls, LeafSystem) and cls.__module__ == module.__name__):
+                        continue
+                    for name, method in list(vars(cls).items()):
+                        if name.startswith("_") and not name.startswith("__") and inspect.isfunction(method):
+                            self._saved.append((cls, name, method))
+                            setattr(cls, name, self._timed(f"{cls.__name__}.{name}", method))
+        except BaseException:
+            self.__exit__()
+            raise
         return self
 
     def _timed(self, key, method):
@@ -164,7 +168,8 @@ class CallbackTimes:
         return timed
 
     def __exit__(self, *exc):
-        for cls, name, method in self._saved:
+        # Last wrapped, first restored: a method wrapped twice ends as it began.
+        for cls, name, method in reversed(self._saved):
             setattr(cls, name, method)
         self._saved.clear()
 

@@ -8,7 +8,8 @@ import pytest
 
 from optiguide.estimation import ObjectMotionFilterConfig, ObjectMotionState, so3_exp, update_cycle
 from optiguide.estimation_imm import ImmConfig, ImmState, difference, imm_cycle, mixture, model_configs
-from tests.test_tracking_estimator import COVARIANCE_O, P0, R0, centroid_error, synthetic_cycles
+# (tests/ is on sys.path: pytest's rootdir-less test modules are imported by their names.)
+from test_tracking_estimator import COVARIANCE_O, P0, R0, centroid_error, synthetic_cycles
 
 CONFIG = ObjectMotionFilterConfig()
 IMM = ImmConfig()

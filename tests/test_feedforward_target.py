@@ -183,3 +183,35 @@ def test_the_motion_model_is_chosen_in_the_scenario_and_checked():
     assert estimator.CreateDefaultContext().get_discrete_state(0).size() == state_size("constant_acceleration")
     assert not build_control_diagram(load_scenario(path), logging=False).systems[
         "trajectory_generator_2"].HasInputPort("correction_acceleration")
+
+
+def test_the_systems_target_and_rate_follow_their_inputs_and_cannot_be_changed_by_a_reader():
+    """FeedforwardTarget computes (C, dC/dt) once per context (a cache entry): a new
+    estimate at the same time gives the new target on both ports, the loop switched off
+    gives zero before it was ever on, and the cached value is read-only."""
+    import pytest
+
+    from optiguide.systems.feedforward import FeedforwardTarget
+    from optiguide.systems.object_motion import object_motion_vector
+
+    P_hold = pose_vector(X_OE)
+    system = FeedforwardTarget(X_OE, P_hold, lead_time=0.02)
+    context = system.CreateDefaultContext()
+    context.SetTime(1.05)
+    enabled = system.GetInputPort("visual_loop_enabled")
+    motion = system.GetInputPort("object_motion")
+    enabled.FixValue(context, [1.0])
+    motion.FixValue(context, object_motion_vector(_motion()))
+    expected, expected_rate = feedforward_target(_motion(), 1.05, 0.02, X_OE, P_hold)
+    np.testing.assert_array_equal(system.GetOutputPort("correction_target").Eval(context), expected)
+    np.testing.assert_array_equal(system.GetOutputPort("correction_rate").Eval(context), expected_rate)
+    moved = _motion()
+    moved.p = moved.p + [0.01, 0.0, 0.0]
+    motion.FixValue(context, object_motion_vector(moved))
+    np.testing.assert_array_equal(system.GetOutputPort("correction_target").Eval(context),
+                                  feedforward_target(moved, 1.05, 0.02, X_OE, P_hold)[0])
+    target, _ = system._target(context)
+    with pytest.raises(ValueError, match="read-only"):
+        target += 1.0
+    enabled.FixValue(context, [0.0])
+    np.testing.assert_array_equal(system.GetOutputPort("correction_target").Eval(context), np.zeros(6))

@@ -111,8 +111,7 @@ class FeedforwardTarget(LeafSystem):
         # the held state: all_sources covers them.
         self._target_and_rate = self.DeclareCacheEntry(
             "feed-forward target and rate (12)",
-            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(12)),
-                          calc=lambda context, value: value.set_value(np.concatenate(self._calc_target(context)))))
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(12)), calc=self._store_target))
         self.DeclareVectorOutputPort("correction_target", 6, lambda c, o: o.SetFromVector(self._target(c)[0]))
         self.DeclareVectorOutputPort("correction_rate", 6, lambda c, o: o.SetFromVector(self._target(c)[1]))
         self.DeclareVectorOutputPort("correction_acceleration", 6, self._calc_acceleration)
@@ -124,8 +123,13 @@ class FeedforwardTarget(LeafSystem):
             state.get_mutable_vector(self._held_correction).SetFromVector(target)
             state.get_mutable_value(self._loop_was_on)[0] = 1.0
 
+    def _store_target(self, context, value) -> None:
+        target_and_rate = np.concatenate(self._calc_target(context))
+        target_and_rate.flags.writeable = False  # its readers get views: none may change it
+        value.set_value(target_and_rate)
+
     def _target(self, context):
-        """(C, dC/dt) at the context's time, from the cache entry."""
+        """(C, dC/dt) at the context's time, from the cache entry (read-only views)."""
         value = self._target_and_rate.Eval(context)
         return value[:6], value[6:]
 
