@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -40,15 +39,14 @@ from pathlib import Path
 import optiguide  # noqa: F401  (thread settings before numpy)
 from optiguide.benchmarking import machine_info, write_json
 
-# Each controller: (visual.controller, camera.multiplexing or None for the scenario's,
-# visual.feedforward.motion_model or None for the scenario's, visual.feedforward.
-# noise_adaptation or None for the scenario's).
+# Each controller: the scenario overrides that make it (load_scenario's FIELD=VALUE).
 CONTROLLER_SETTINGS = {
-    "seed": ("seed", None, None, None),
-    "feedforward": ("feedforward", None, None, None),
-    "feedforward_colour": ("feedforward", "colour", None, None),
-    "feedforward_colour_ca": ("feedforward", "colour", "constant_acceleration", None),
-    "feedforward_imm": ("feedforward", None, None, "imm"),
+    "seed": ["visual.controller=seed"],
+    "feedforward": ["visual.controller=feedforward"],
+    "feedforward_colour": ["visual.controller=feedforward", "camera.multiplexing=colour"],
+    "feedforward_colour_ca": ["visual.controller=feedforward", "camera.multiplexing=colour",
+                              "visual.feedforward.motion_model=constant_acceleration"],
+    "feedforward_imm": ["visual.controller=feedforward", "visual.feedforward.noise_adaptation=imm"],
 }
 CONTROLLERS = tuple(CONTROLLER_SETTINGS)
 PATHS = ("fast_long", "fast_short")
@@ -59,20 +57,9 @@ def _scenario(path: str, controller: str, speed: float):
     from optiguide.resources import resolve_scenario
     from optiguide.scenario import load_scenario
 
-    scenario = load_scenario(resolve_scenario(path))
-    visual_controller, multiplexing, motion_model, noise_adaptation = CONTROLLER_SETTINGS[controller]
-    visual = dataclasses.replace(scenario.visual, controller=visual_controller)
-    if motion_model is not None:
-        visual = dataclasses.replace(visual, feedforward=dataclasses.replace(visual.feedforward,
-                                                                             motion_model=motion_model))
-    if noise_adaptation is not None:
-        visual = dataclasses.replace(visual, feedforward=dataclasses.replace(visual.feedforward,
-                                                                             noise_adaptation=noise_adaptation))
-    camera = scenario.camera
-    if multiplexing is not None:
-        camera = dataclasses.replace(camera, multiplexing=multiplexing)
-    slide = dataclasses.replace(scenario.slide, speeds=[speed] * len(scenario.slide.speeds))
-    return dataclasses.replace(scenario, visual=visual, camera=camera, slide=slide).validate()
+    moves = len(load_scenario(resolve_scenario(path)).slide.speeds)
+    return load_scenario(resolve_scenario(path),
+                         [*CONTROLLER_SETTINGS[controller], f"slide.speeds={[float(speed)] * moves}"])
 
 
 def _run(path: str, controller: str, speed: float) -> dict:
