@@ -7,7 +7,7 @@ from pydrake.systems.framework import LeafSystem
 
 from optiguide.powercube.limits import BUS_TICK
 from optiguide.powercube.robot_driver import RobotDriver
-from optiguide.powercube.state import status_size
+from optiguide.powercube.state import status_halted_index, status_size
 
 
 class PowerCubeCanInterface(LeafSystem):
@@ -70,7 +70,7 @@ class PowerCubeCanInterface(LeafSystem):
         # Read from the next tick on (the state this update makes): aligned to then. Not
         # while halted: the modules stand, and after a bus failure the driver's velocity
         # and sample times are no longer renewed (found in review).
-        halted = result.status[-1] > 0.5
+        halted = result.status[status_halted_index(self._n)] > 0.5
         position = (result.position_at(t + self._period, self._horizon) if self._extrapolate and not halted
                     else result.position)
         discrete_state.set_value(self._position, position)
