@@ -401,10 +401,11 @@ class DriverProcess:
         layout = self._layout
         # The start-up's targets: where the modules are, as of the run's time 0.
         _write(self._memory, layout.targets_sequence, layout.command, np.append(self.position, [-1.0, 0.0, -1.0, -1.0]))
-        measurement = np.zeros(layout.measurement.stop - layout.measurement.start)
-        measurement[: self.n] = self.position
-        layout.tick_result(measurement).sample_time[:] = np.nan  # no motion reply yet
-        _write(self._memory, layout.measurement_sequence, layout.measurement, measurement)
+        # The start-up's measurement: at rest, no motion reply yet (no sample times).
+        n = self.n
+        start = TickResult(self.position, np.zeros(n), np.zeros(status_size(n)), np.full(n, np.nan))
+        _write(self._memory, layout.measurement_sequence, layout.measurement,
+               layout.measurement_values(start, halted=False))
         self.started = True
         self._conn.send(("run", None))
         return self.position.copy()
