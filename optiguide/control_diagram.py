@@ -116,6 +116,14 @@ def make_camera_config(scenario: Scenario, cell) -> StereoCameraParameters:
                                     multiplexing=scenario_multiplexing(scenario))
 
 
+def per_slot_updates(scenario: Scenario) -> bool:
+    """Whether the feed-forward controller's filter takes each diode when its slot ends
+    (``visual.feedforward.updates: slot`` on the time-multiplexed camera): the camera
+    then also evaluates every slot (``StereoCameraSystem(slot_results=True)``)."""
+    return (scenario.visual.controller == "feedforward" and scenario.visual.feedforward.updates == "slot"
+            and scenario.camera.multiplexing == "time")
+
+
 def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = None,
                             per_cycle_limits: bool = True) -> LevenbergMarquardtIK:
     """The controller's IK as the scenario configures it (``max_iterations`` overrides
@@ -323,7 +331,8 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             imm=ImmConfig(rest_acceleration_noise=ff.rest_acceleration_noise,
                           rest_angular_acceleration_noise=ff.rest_angular_acceleration_noise,
                           switch_probability=ff.imm_switch_probability)
-            if ff.noise_adaptation == "imm" else None),
+            if ff.noise_adaptation == "imm" else None,
+            updates="slot" if per_slot_updates(scenario) else "cycle"),
         "correction": FeedforwardTarget(cell_geometry.X_OE_desired, P_goal, ff.lead_time,
                                         scenario.controller.period,
                                         max_extrapolation=ff.max_extrapolation_cycles
@@ -396,8 +405,9 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         raise ScenarioError(str(error)) from None
     station_system = builder.AddNamedSystem("station", station.diagram)
 
+    slot_updates = per_slot_updates(scenario)
     camera = builder.AddNamedSystem("stereo_camera", StereoCameraSystem(
-        camera_config, scenario.camera.seed, record_length=multiplexing.record_samples))
+        camera_config, scenario.camera.seed, record_length=multiplexing.record_samples, slot_results=slot_updates))
     builder.Connect(station_system.GetOutputPort("record.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 
@@ -438,7 +448,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     connect(station_system.GetOutputPort("robot.position_measured"), s["forward_kinematics"].GetInputPort("position_measured"))
     if scenario.visual.controller == "feedforward":
         estimator = s["object_motion_estimator"]
-        for port in ("diode_points", "cycle_index", "slot_times"):
+        for port in ("slot_point", "slot_time", "slot_index") if slot_updates else ("diode_points", "cycle_index",
+                                                                                  "slot_times"):
             connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
         connect(station_system.GetOutputPort("record.position_measured"),
                 estimator.GetInputPort("position_measured_record"))

@@ -119,10 +119,16 @@ def diode_positions_in_base(Q_cycle: np.ndarray, p_EL: np.ndarray, params: DHPar
     p_BL = np.empty((num_diodes, 3))
     for i in range(num_diodes):
         samples = multiplexing.settled_slot_samples(i)
-        settled = Q_cycle[samples.start:samples.stop]
-        X_BE = end_effector_poses(settled, params)
-        p_BL[i] = np.mean(X_BE[:, :3, :3] @ p_EL[i] + X_BE[:, :3, 3], axis=0)
+        p_BL[i] = diode_position_in_base(Q_cycle[samples.start:samples.stop], p_EL[i], params)
     return p_BL
+
+
+def diode_position_in_base(Q_settled: np.ndarray, p_EL_i: np.ndarray, params: DHParameters) -> np.ndarray:
+    """One diode's p_BL (3,) [m]: the mean of X_BE(q) p_EL,i over the measured joints
+    ``Q_settled`` (n, 7) of its slot's settled samples (the slot's share of
+    :func:`diode_positions_in_base`; the per-slot updates of issue 14 use it alone)."""
+    X_BE = end_effector_poses(Q_settled, params)
+    return np.mean(X_BE[:, :3, :3] @ np.asarray(p_EL_i, dtype=float) + X_BE[:, :3, 3], axis=0)
 
 
 def object_pose_from_diodes(p_OL: np.ndarray, p_BL: np.ndarray) -> np.ndarray | None:

@@ -474,7 +474,8 @@ REACQUIRE_AFTER_GATED_CYCLES = 1
 
 
 def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, config: ObjectMotionFilterConfig,
-                 gated_cycles: int, simultaneous: bool = False) -> tuple[ObjectMotionState, UpdateCounts, int]:
+                 gated_cycles: int, simultaneous: bool = False,
+                 reacquire_after: int = REACQUIRE_AFTER_GATED_CYCLES) -> tuple[ObjectMotionState, UpdateCounts, int]:
     """:func:`update_measurements` for one camera cycle, with re-acquisition: a gate
     only protects an estimate that is right. When ``REACQUIRE_AFTER_GATED_CYCLES``
     cycles in a row had every seen diode rejected (the estimate, not the measurements,
@@ -489,7 +490,12 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     entirely. With the estimate right the gate passes each diode with 1 - 1e-4, so a
     sample with all four diodes seen is rejected entirely with a chance of 1e-16, but
     one with a single diode seen with 1e-4 (a reset about every 10 s at 1 kHz while only
-    one diode is in view; found in review, not changed)."""
+    one diode is in view; found in review, not changed).
+
+    ``reacquire_after``: how many frames in a row must be rejected entirely. A frame of
+    one diode slot (``visual.feedforward.updates: slot``) passes ``NUM_DIODES``, so that
+    a reset still takes a cycle's worth of rejected diodes (one alone is rejected with
+    1e-4 when the estimate is right)."""
     def update(start):
         if simultaneous:
             return update_simultaneous(start, float(np.asarray(times, dtype=float)[0]), p_OL, p_BL,
@@ -499,7 +505,7 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     updated, counts = update(state)
     if counts.accepted == 0 and counts.gated > 0:
         gated_cycles += 1
-        if gated_cycles >= REACQUIRE_AFTER_GATED_CYCLES:
+        if gated_cycles >= reacquire_after:
             reset = ObjectMotionState.initial(state.pose_at(state.time), state.time, config, velocity=state.v,
                                               acceleration=state.a)
             updated, counts = update(reset)

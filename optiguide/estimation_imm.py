@@ -28,8 +28,10 @@ same measurements. Once per camera cycle:
 3. *Model probabilities.* mu_j proportional to c_j times the cycle's likelihood of model j.
 4. *Output.* The moment-matched mixture of the two estimates with weights mu.
 
-The constant-acceleration model and the colour camera's per-sample updates are not
-covered (the scenario refuses them with ``noise_adaptation: imm``).
+With the per-slot updates (``visual.feedforward.updates: slot``) the steps run once per
+diode slot, on that diode alone, with the switch probability of a quarter cycle. The
+constant-acceleration model and the colour camera's per-sample updates are not covered
+(the scenario refuses them with ``noise_adaptation: imm``).
 """
 
 from __future__ import annotations
@@ -40,8 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, UpdateCounts, so3_exp, state_size,
-                                  update_cycle)
+from optiguide.estimation import (REACQUIRE_AFTER_GATED_CYCLES, ObjectMotionFilterConfig, ObjectMotionState,
+                                  UpdateCounts, so3_exp, state_size, update_cycle)
 from optiguide.kinematics import rotation_vector
 
 NUM_MODELS = 2
@@ -73,9 +75,13 @@ class ImmConfig:
         if not (math.isfinite(self.switch_probability) and 0.0 < self.switch_probability < 0.5):
             raise ValueError(f"IMM: switch_probability must lie in (0, 0.5), got {self.switch_probability}")
 
-    def switch_matrix(self) -> np.ndarray:
-        """Pi_ij: the probability of model j in a cycle after model i in the one before."""
-        p = self.switch_probability
+    def switch_matrix(self, frames_per_cycle: int = 1) -> np.ndarray:
+        """Pi_ij: the probability of model j in a frame after model i in the one before.
+        A frame is a camera cycle, or (``frames_per_cycle`` n > 1, the per-slot updates:
+        one frame per diode slot) the n-th root of the cycle's matrix, so that n frames
+        switch as one cycle does: the symmetric chain's n-step switch probability is
+        (1 - (1 - 2 p_f)^n) / 2, hence p_f = (1 - (1 - 2 p)^(1 / n)) / 2."""
+        p = 0.5 * (1.0 - (1.0 - 2.0 * self.switch_probability) ** (1.0 / frames_per_cycle))
         return np.array([[1.0 - p, p], [p, 1.0 - p]])
 
 
@@ -167,10 +173,15 @@ def model_probabilities(predicted, log_likelihoods) -> np.ndarray:
 
 
 def imm_cycle(imm_state: ImmState, gated_cycles, times, p_OL, p_BL, covariances_O,
-              configs, imm: ImmConfig) -> tuple[ImmState, UpdateCounts, list]:
+              configs, imm: ImmConfig, frames_per_cycle: int = 1) -> tuple[ImmState, UpdateCounts, list]:
     """One camera cycle (the module docstring's steps 1-3). ``gated_cycles``: each
     model's count of fully gated cycles in a row (update_cycle's re-acquisition).
     Returns (the new state, the more probable model's counts, the new gated counts).
+
+    ``frames_per_cycle``: the measurements are one of that many frames of a cycle (the
+    per-slot updates: a diode slot each, ``NUM_DIODES``); the switch probability is
+    then the frame's (:meth:`ImmConfig.switch_matrix`) and a model re-acquires after
+    that many frames in a row gated out entirely (a cycle's worth).
 
     The evidence: both models see the same diodes, so a diode not seen (or a cycle
     without any) counts for neither and c carries over. A diode outside a model's gate
@@ -179,11 +190,12 @@ def imm_cycle(imm_state: ImmState, gated_cycles, times, p_OL, p_BL, covariances_
     innovation covariance (the steady one, by ~1.4 per diode on the synthetic data of
     the tests; found in review). A model that gates every diode of a cycle re-runs it
     from the initial spread (update_cycle's re-acquisition) and is scored by that run."""
-    predicted, weights = mixing_weights(imm_state.probabilities, imm.switch_matrix())
+    predicted, weights = mixing_weights(imm_state.probabilities, imm.switch_matrix(frames_per_cycle))
     results = []
     for j in range(NUM_MODELS):
         start = mixture(imm_state.models, weights[:, j], imm_state.models[j])
-        results.append(update_cycle(start, times, p_OL, p_BL, covariances_O, configs[j], int(gated_cycles[j])))
+        results.append(update_cycle(start, times, p_OL, p_BL, covariances_O, configs[j], int(gated_cycles[j]),
+                                    reacquire_after=frames_per_cycle * REACQUIRE_AFTER_GATED_CYCLES))
     probabilities = model_probabilities(predicted, [counts.log_likelihood for _, counts, _ in results])
     new_state = ImmState([state for state, _, _ in results], probabilities)
     return new_state, results[int(np.argmax(probabilities))][1], [gated for _, _, gated in results]

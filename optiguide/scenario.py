@@ -33,6 +33,9 @@ from optiguide.reference import Q_REF
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
 NOISE_ADAPTATIONS = ("none", "imm")
+# When the time-multiplexed camera's diodes reach the feed-forward controller's filter
+# (FeedforwardConfig.updates; systems/object_motion.py UPDATE_TIMINGS).
+FEEDFORWARD_UPDATES = ("cycle", "slot")
 CAMERA_MULTIPLEXINGS = MULTIPLEXING_MODES
 # The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
 OBJECT_MOTION_SOURCES = ("filter", "oracle")
@@ -135,6 +138,18 @@ class FeedforwardConfig:
     # rest_angular_acceleration_noise). imm_switch_probability: the chance per camera
     # cycle that the object switches between the two.
     noise_adaptation: str = "none"
+    # When the time-multiplexed camera's diodes update the filter: "slot" (each as soon
+    # as its 20 ms slot ends, compensated against the previous cycle's pause; issue 14
+    # item 1's per-slot updates) or "cycle" (all four when the cycle ends, after its
+    # pause slot: diode i then waits 20 (4 - i) ms more). Ignored with the colour camera
+    # (no slots: a frame per A/D sample). **Decision** (2026-12-16): "slot". Measured
+    # (default noise, camera seeds 0 / 1 / 2, no twin; constant-speed max mm, cycle ->
+    # slot): fast_short 53.4 / 56.4 / 54.5 -> 28.4 / 31.2 / 27.9, fast_long 34.2 /
+    # 46.6 / 36.4 -> 17.6 / 26.8 / 19.5, Exp. 1 at Vel/Acc 100 % 13.9 / 14.9 / 14.4 ->
+    # 7.6 / 8.1 / 7.8; at rest (stationary_no_deadband, feed-forward, 100 %) last-second
+    # RMS 0.94 / 1.19 / 0.79 -> 0.51 / 0.49 / 0.46 mm; all judged stable
+    # (docs/tracking.md).
+    updates: str = "slot"
     rest_acceleration_noise: float = 3e-5
     rest_angular_acceleration_noise: float = 1e-6
     imm_switch_probability: float = 0.05
@@ -376,6 +391,8 @@ class Scenario:
                  f"must be one of {MOTION_MODELS}, got {ff.motion_model!r}")
         _require(ff.noise_adaptation in NOISE_ADAPTATIONS, "visual.feedforward.noise_adaptation",
                  f"must be one of {NOISE_ADAPTATIONS}, got {ff.noise_adaptation!r}")
+        _require(ff.updates in FEEDFORWARD_UPDATES, "visual.feedforward.updates",
+                 f"must be one of {FEEDFORWARD_UPDATES}, got {ff.updates!r}")
         if ff.noise_adaptation == "imm":
             _require(visual.controller == "feedforward", "visual.feedforward.noise_adaptation",
                      f"'imm' is the feed-forward controller's estimator; visual.controller is {visual.controller!r}")

@@ -139,7 +139,7 @@ def test_the_mixing_weights_and_the_models_starts_are_the_imm_equations(monkeypa
     np.testing.assert_allclose(weights, [[0.72 / 0.78, 0.08 / 0.22], [0.06 / 0.78, 0.14 / 0.22]])
 
     class Asymmetric(ImmConfig):
-        def switch_matrix(self):
+        def switch_matrix(self, frames_per_cycle=1):
             return Pi
 
     rng = np.random.default_rng(5)
@@ -148,7 +148,7 @@ def test_the_mixing_weights_and_the_models_starts_are_the_imm_equations(monkeypa
                             v=a.v + [0.01, 0, 0], P=b.P)
     starts = []
 
-    def capture(state, *args):
+    def capture(state, *args, **kwargs):
         starts.append(state)
         return state, imm_module.UpdateCounts(4, 0, 0, -10.0 * len(starts)), 0
 
@@ -176,3 +176,30 @@ def test_the_output_is_the_probability_weighted_mixture_and_probabilities_surviv
     np.testing.assert_allclose(model_probabilities([0.6, 0.4], [-np.inf, np.nan]), [0.6, 0.4])
     np.testing.assert_allclose(model_probabilities([0.6, 0.4], [-np.inf, -3.0]), [0.0, 1.0])
     np.testing.assert_allclose(model_probabilities([0.5, 0.5], [-1e4, -1e4 - np.log(3.0)]), [0.75, 0.25])
+
+
+def test_per_slot_frames_switch_as_one_cycle_does(monkeypatch):
+    """With the per-slot updates a frame is a diode slot, four per cycle: the frame's
+    switch matrix is the cycle's fourth root (four frames switch as one cycle), and a
+    model re-acquires after four single-diode frames gated out in a row (a cycle's
+    worth), not after one."""
+    import optiguide.estimation_imm as imm_module
+
+    for p in (0.01, 0.05, 0.3):
+        config = ImmConfig(switch_probability=p)
+        np.testing.assert_allclose(np.linalg.matrix_power(config.switch_matrix(4), 4), config.switch_matrix(),
+                                   atol=1e-15)
+    seen = []
+
+    def capture(state, *args, reacquire_after=None, **kwargs):
+        seen.append(reacquire_after)
+        return state, imm_module.UpdateCounts(1, 0, 0, -1.0), 0
+
+    rng = np.random.default_rng(2)
+    a = _random_state(rng)
+    monkeypatch.setattr(imm_module, "update_cycle", capture)
+    imm_cycle(ImmState([a, a], np.array([0.5, 0.5])), [0, 0], [a.time], np.zeros((1, 3)), np.zeros((1, 3)),
+              np.eye(3)[None], model_configs(CONFIG, IMM), IMM, frames_per_cycle=4)
+    imm_cycle(ImmState([a, a], np.array([0.5, 0.5])), [0, 0], [a.time] * 4, np.zeros((4, 3)), np.zeros((4, 3)),
+              np.repeat(np.eye(3)[None], 4, 0), model_configs(CONFIG, IMM), IMM)
+    assert seen == [4, 4, 1, 1], "per model: a cycle's worth of frames"

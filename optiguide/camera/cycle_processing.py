@@ -42,20 +42,45 @@ class CycleResult:
     reason: str = ""
 
 
-def process_cycle(slot_means: np.ndarray, config: StereoCameraParameters) -> CycleResult:
-    """Background compensation (eq. 6.15), stereo triangulation (eq. 6.63-6.65) and the
-    pose from the diodes (eq. 6.73 or the SVD fit) for one cycle's slot means (2, 5, 3)."""
-    # Both cameras' four diode slots at once against their pause slot.
-    lit, pause = slot_means[:, :NUM_DIODES], slot_means[:, PAUSE_SLOT, None]
+def compensate_and_triangulate(lit: np.ndarray, pause: np.ndarray, config: StereoCameraParameters
+                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Background compensation (eq. 6.15) of lit slot means ``lit`` (2, n, 3: per camera
+    and slot, (X, Y, S) [V]) against the pause slot's ``pause`` (2, 1, 3), and stereo
+    triangulation (eq. 6.63-6.65) of each diode both cameras see. Returns the corrected
+    chip points (2, n, 2) [m] (nan where not seen), the seen flags (2, n) and p_OL (n, 3)
+    [m] (nan rows where not seen by both)."""
     x_i, y_i = volts_to_chip(lit[..., 0], lit[..., 1], config.psd)
     x_0, y_0 = volts_to_chip(pause[..., 0], pause[..., 1], config.psd)
     x, y, diode_valid = background_compensation(x_i, y_i, lit[..., 2], x_0, y_0, pause[..., 2],
                                                 config.minimum_signal)
     corrected = np.stack([x, y], axis=-1)
     seen = diode_valid.all(axis=0)
-    p_OL = np.full((NUM_DIODES, 3), np.nan)
+    p_OL = np.full((lit.shape[1], 3), np.nan)
     if seen.any():
         p_OL[seen], _ = triangulate(corrected[0, seen], corrected[1, seen], config.intrinsics, config.X_OK)
+    return corrected, diode_valid, p_OL
+
+
+def process_slot(slot_means: np.ndarray, pause_means: np.ndarray, config: StereoCameraParameters) -> np.ndarray:
+    """One diode slot as soon as it ends (``visual.feedforward.updates: slot``, issue 14):
+    its means (2, 3) compensated against a pause slot's (2, 3), the one of the *previous*
+    cycle (this cycle's pause comes last), and triangulated. Returns p_OL (3,) [m], nan
+    when the diode is not seen by both cameras. With a background that does not change
+    between the two pauses (the default light model's) the same numbers as
+    :func:`process_cycle` gives that diode against its own cycle's pause, up to the two
+    pauses' noise."""
+    _, _, p_OL = compensate_and_triangulate(np.asarray(slot_means, dtype=float)[:, None],
+                                            np.asarray(pause_means, dtype=float)[:, None], config)
+    return p_OL[0]
+
+
+def process_cycle(slot_means: np.ndarray, config: StereoCameraParameters) -> CycleResult:
+    """Background compensation (eq. 6.15), stereo triangulation (eq. 6.63-6.65) and the
+    pose from the diodes (eq. 6.73 or the SVD fit) for one cycle's slot means (2, 5, 3)."""
+    # Both cameras' four diode slots at once against their pause slot.
+    corrected, diode_valid, p_OL = compensate_and_triangulate(slot_means[:, :NUM_DIODES],
+                                                              slot_means[:, PAUSE_SLOT, None], config)
+    seen = diode_valid.all(axis=0)
     needed = NUM_DIODES if config.estimator == "linear" else 3
     if seen.sum() < needed:
         missing = [i + 1 for i in range(NUM_DIODES) if not seen[i]]

@@ -20,8 +20,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from optiguide import kinematics_kernels
-from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
-from optiguide.control_law import diode_positions_in_base
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT
+from optiguide.control_law import diode_position_in_base, diode_positions_in_base
 from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
                                   update_simultaneous_packed)
 from optiguide.estimation_imm import NUM_MODELS, ImmConfig, ImmState, imm_cycle, model_configs
@@ -30,6 +30,9 @@ from optiguide.kinematics import NUM_JOINTS, DHParameters
 # The object_motion port: the estimate's time (1), p_BO (3), R_BO row-major (9), v (3),
 # omega (3), a (3; zero in the constant-velocity model), all in B.
 OBJECT_MOTION_SIZE = 22
+# visual.feedforward.updates: when the time-multiplexed camera's diodes reach the
+# filter: all four when their cycle ends, or each when its slot ends.
+UPDATE_TIMINGS = ("cycle", "slot")
 
 
 def object_motion_vector(state: ObjectMotionState) -> np.ndarray:
@@ -70,6 +73,19 @@ class ObjectMotionEstimator(LeafSystem):
     each cycle (:mod:`optiguide.estimation_imm`); the output is their mixture, the
     counts the more probable model's.
 
+    ``updates="slot"`` (time multiplexing; ``visual.feedforward.updates``):
+    each diode updates the filter as soon as its slot ends (the camera's
+    ``slot_results``, compensated against the previous cycle's pause), every slot
+    period at the same offset after the camera's slot evaluation, with p_BL from FK of
+    the joints recorded over that slot's settled samples: the diode of slot i reaches
+    the filter 20 (4 - i) ms earlier than at the cycle's end. Two kinds of frame: a
+    diode slot (one diode, counted in diode_counts) and the pause slot, at which the
+    cycle's counts and last_cycle are written (a cycle counts as accepted when any of
+    its diodes was). Re-acquisition takes NUM_DIODES slots in a row rejected
+    (``update_cycle``'s ``reacquire_after``); with ``imm`` the models are mixed at every
+    diode slot (``imm_cycle``'s ``frames_per_cycle``). Inputs slot_point (3), slot_time
+    (1) and slot_index (1) of the camera in place of the three cycle inputs.
+
     Input  diode_points (12), cycle_index (1), slot_times (5) of the camera
     Input  position_measured_record (N * 7): the station's 1 ms joint record
     Output object_motion (22): the estimate (its time, X_BO, v, omega, a)
@@ -81,20 +97,30 @@ class ObjectMotionEstimator(LeafSystem):
 
     def __init__(self, params: DHParameters, camera_config, filter_config: ObjectMotionFilterConfig,
                  X_BO_initial: np.ndarray, covariances_O: np.ndarray, offset: float, start_time: float = 0.0,
-                 imm: ImmConfig | None = None):
+                 imm: ImmConfig | None = None, updates: str = "cycle"):
         super().__init__()
         if imm is not None and camera_config.multiplexing.colour:
             raise ValueError("the IMM estimator runs per camera cycle; the colour camera's per-sample updates "
                              "are not covered")
+        if updates not in UPDATE_TIMINGS:
+            raise ValueError(f"updates must be one of {UPDATE_TIMINGS}, got {updates!r}")
+        if updates == "slot" and camera_config.multiplexing.colour:
+            raise ValueError("updates='slot' is for the time-multiplexed camera (the colour camera has no slots)")
+        self._per_slot = updates == "slot"
         self._params = params
         self._X_BO_initial = np.array(X_BO_initial, dtype=float)
         self._start_time = float(start_time)
         self._camera = camera_config
         self._filter = filter_config
         self._covariances = np.asarray(covariances_O, dtype=float)
-        self._points = self.DeclareVectorInputPort("diode_points", NUM_DIODES * 3)
-        self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
-        self._slot_times = self.DeclareVectorInputPort("slot_times", NUM_SLOTS)
+        if self._per_slot:
+            self._slot_point = self.DeclareVectorInputPort("slot_point", 3)
+            self._slot_time = self.DeclareVectorInputPort("slot_time", 1)
+            self._slot_index = self.DeclareVectorInputPort("slot_index", 1)
+        else:
+            self._points = self.DeclareVectorInputPort("diode_points", NUM_DIODES * 3)
+            self._cycle = self.DeclareVectorInputPort("cycle_index", 1)
+            self._slot_times = self.DeclareVectorInputPort("slot_times", NUM_SLOTS)
         self._record = self.DeclareVectorInputPort("position_measured_record",
                                                    camera_config.multiplexing.record_samples * NUM_JOINTS)
         initial = ObjectMotionState.initial(X_BO_initial, 0.0, filter_config)
@@ -115,7 +141,12 @@ class ObjectMotionEstimator(LeafSystem):
         self._diode_counts = self.DeclareDiscreteState(3)
         self._gated_cycles = self.DeclareDiscreteState(1)  # cycles in a row fully gated out
         self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
-        self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.frame_period, offset, self._update)
+        if self._per_slot:
+            self._cycle_accepted = self.DeclareDiscreteState(1)  # diodes accepted in the current cycle
+            self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.slot_duration, offset,
+                                                   self._update_slot)
+        else:
+            self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.frame_period, offset, self._update)
         state = {self.discrete_state_ticket(self._state)}
         self.DeclareVectorOutputPort("object_motion", OBJECT_MOTION_SIZE, self._calc_motion,
                                      prerequisites_of_calc=state)
@@ -174,6 +205,59 @@ class ObjectMotionEstimator(LeafSystem):
         cycle_counts = discrete_state.get_mutable_value(self._counts)
         cycle_counts[0 if counts.accepted > 0 else 1] += 1
         last_cycle[6] = float(counts.accepted > 0)
+
+    def _update_slot(self, context, discrete_state):
+        """``updates="slot"``: the slot that has just ended (see the class's docstring)."""
+        camera = self._camera
+        schedule = camera.multiplexing
+        slot_number = int(round(self._slot_index.Eval(context)[0]))
+        newest = int(np.floor(context.get_time() / schedule.sample_period + 1e-9))
+        if slot_number < 0 or newest != (slot_number + 1) * schedule.samples_per_slot:
+            return  # not the slot that just ended (none yet)
+        slot = slot_number % NUM_SLOTS
+        last_cycle = discrete_state.get_mutable_value(self._last_cycle)
+        cycle_accepted = discrete_state.get_mutable_value(self._cycle_accepted)
+        if (slot_number + 1) * schedule.slot_duration <= self._start_time + 1e-9:
+            # Before the EE has reached the set pose: held, as _update holds it.
+            state = discrete_state.get_mutable_value(self._state)
+            state[:] = self._initial_packed
+            state[0] = (slot_number + 1) * schedule.slot_duration
+            if self._imm is not None:  # both models held there
+                discrete_state.get_mutable_value(self._imm_state)[:] = ImmState.initial(
+                    ObjectMotionState.unpack(state), self._initial_imm.probabilities).pack()
+            last_cycle[6] = 0.0
+            cycle_accepted[0] = 0.0
+            return
+        if slot == PAUSE_SLOT:  # the cycle's end: its counts
+            discrete_state.get_mutable_value(self._counts)[0 if cycle_accepted[0] > 0 else 1] += 1
+            last_cycle[6] = float(cycle_accepted[0] > 0)
+            cycle_accepted[0] = 0.0
+            return
+        # One diode: the frame's rows (1).
+        times = self._slot_time.Eval(context)[:1]
+        p_OL = self._slot_point.Eval(context).reshape(1, 3)
+        p_BL = np.full((1, 3), np.nan)
+        if np.all(np.isfinite(p_OL)):
+            # The slot's samples: the record's newest is the next slot's first.
+            Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[-schedule.samples_per_slot - 1:-1]
+            p_BL[0] = diode_position_in_base(Q[schedule.first_settled_sample:], camera.p_EL[slot], self._params)
+        covariance = self._covariances[slot:slot + 1]
+        if self._imm is not None:
+            gated = discrete_state.get_mutable_value(self._imm_gated)
+            imm_state, counts, gated[:] = imm_cycle(
+                ImmState.unpack(discrete_state.get_value(self._imm_state)), gated, times, p_OL, p_BL, covariance,
+                self._model_configs, self._imm, frames_per_cycle=NUM_DIODES)
+            discrete_state.get_mutable_value(self._imm_state)[:] = imm_state.pack()
+            estimate = imm_state.combined()
+        else:
+            estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
+            gated = discrete_state.get_mutable_value(self._gated_cycles)
+            estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, covariance, self._filter,
+                                                            int(gated[0]), reacquire_after=NUM_DIODES)
+            gated[0] = gated_in_a_row
+        discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
+        discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
+        cycle_accepted[0] += counts.accepted
 
     def _update_colour(self, context, discrete_state, last_cycle):
         """The colour camera's sample (every millisecond): what :meth:`_update` does with

@@ -10,9 +10,9 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from optiguide.camera.colour_camera import background_estimate, colour_points_into
-from optiguide.camera.cycle_processing import pose_from_points, process_cycle, seen_enough
+from optiguide.camera.cycle_processing import pose_from_points, process_cycle, process_slot, seen_enough
 from optiguide.camera.light_model import accumulate_samples, colour_sample
-from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS
+from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT
 from optiguide.camera.parameters import NUM_CAMERAS, StereoCameraParameters
 
 # One pose sample on a vector port: the rotation row-major (9), then the translation (3).
@@ -115,11 +115,29 @@ class StereoCameraSystem(LeafSystem):
     diode_points (12)       the sample's p_OL, all four diodes at the sample's instant
     cycle_index (1)         the sample's index m (its instant m * sample_period)
     cycle_counts (2)        samples evaluated, samples without a pose (dark ones too)
+
+    ``slot_results`` (time multiplexing; ``visual.feedforward.updates: slot``, issue 14):
+    each slot is also evaluated as soon as it ends, ``evaluation_delay`` after its last
+    sample (the cycle's outputs above stay as they are: the pause slot's end is the
+    cycle's). A diode slot is compensated against the last pause slot, the previous
+    cycle's (:func:`~optiguide.camera.cycle_processing.process_slot`); its samples and
+    their noise are those the cycle's evaluation uses. Three more outputs:
+    slot_point (3)          the diode of the last slot triangulated in O [m]; NaN when
+                            not seen by both cameras, before the first pause, and for
+                            the pause slot itself
+    slot_time (1)           the mean time of that slot's settled samples [s]
+    slot_index (1)          the slot's index s = 5 c + i (cycle c, slot i; 4: the
+                            pause), -1 before the first
     """
 
-    def __init__(self, config: StereoCameraParameters, seed: int = 0, record_length: int | None = None):
+    def __init__(self, config: StereoCameraParameters, seed: int = 0, record_length: int | None = None,
+                 slot_results: bool = False):
         super().__init__()
         self._config = config
+        if slot_results and config.multiplexing.colour:
+            raise ValueError("slot_results: the colour camera has no diode slots (it delivers every A/D sample)")
+        self._slot_results = bool(slot_results)
+        self._noise_memo = (None, None)
         self._record_length = shortest_record(config) if record_length is None else int(record_length)
         if self._record_length < shortest_record(config):
             raise ValueError(f"the sample record must hold a cycle and one more sample "
@@ -153,7 +171,6 @@ class StereoCameraSystem(LeafSystem):
             self._dark_ring = self.DeclareDiscreteState(2)
             # The diodes of the last valid sample (the pose output is fitted to them).
             self._valid_points = self.DeclareDiscreteState(np.full(_POINTS, np.nan))
-            self._noise_memo = (None, None)
             # Scratch arrays of the update: the sample's pose (its last row stays
             # 0 0 0 1) and process_colour_sample's outputs.
             self._X_OE = np.eye(4)
@@ -163,6 +180,16 @@ class StereoCameraSystem(LeafSystem):
             self.DeclarePeriodicDiscreteUpdateEvent(schedule.frame_period, self.evaluation_delay,
                                                    self._update_colour)
             pose_prerequisites = {self.discrete_state_ticket(self._valid_points)}
+        elif slot_results:
+            # The last slot's diode, its time and index, and the last pause slot's means
+            # (2 x 3; NaN before the first). One event per slot; at the pause slot's end
+            # it also evaluates the cycle (_update), as the cycle's own event would.
+            self._slot_point = self.DeclareDiscreteState(np.full(3, np.nan))
+            self._slot_time = self.DeclareDiscreteState(np.full(1, np.nan))
+            self._slot_index = self.DeclareDiscreteState(np.array([-1.0]))
+            self._pause_means = self.DeclareDiscreteState(np.full(NUM_CAMERAS * 3, np.nan))
+            self.DeclarePeriodicDiscreteUpdateEvent(schedule.slot_duration, self.evaluation_delay, self._update_slot)
+            pose_prerequisites = {self.discrete_state_ticket(self._pose)}
         else:
             self.DeclarePeriodicDiscreteUpdateEvent(schedule.cycle_duration, self.evaluation_delay, self._update)
             pose_prerequisites = {self.discrete_state_ticket(self._pose)}
@@ -178,6 +205,10 @@ class StereoCameraSystem(LeafSystem):
         self.DeclareStateOutputPort("diode_points", self._points)
         self.DeclareStateOutputPort("cycle_index", self._cycle)
         self.DeclareStateOutputPort("cycle_counts", self._counts)
+        if self._slot_results:
+            self.DeclareStateOutputPort("slot_point", self._slot_point)
+            self.DeclareStateOutputPort("slot_time", self._slot_time)
+            self.DeclareStateOutputPort("slot_index", self._slot_index)
 
     @property
     def config(self) -> StereoCameraParameters:
@@ -191,8 +222,12 @@ class StereoCameraSystem(LeafSystem):
     def _noise(self, cycle: int) -> np.ndarray:
         """Standard-normal draws (samples per cycle, 2, 3) for one cycle's samples, from a
         generator keyed by (seed, cycle)."""
-        generator = np.random.default_rng([self._seed, cycle])
-        return generator.standard_normal((self._config.multiplexing.samples_per_cycle, NUM_CAMERAS, 3))
+        memo_cycle, draws = self._noise_memo
+        if memo_cycle != cycle:  # per slot, the cycle's draws are asked for five times
+            generator = np.random.default_rng([self._seed, cycle])
+            draws = generator.standard_normal((self._config.multiplexing.samples_per_cycle, NUM_CAMERAS, 3))
+            self._noise_memo = (cycle, draws)
+        return draws
 
     def _start(self, context, discrete_state):
         first = int(np.ceil(context.get_time() / self._config.multiplexing.sample_period - 1e-9))
@@ -238,6 +273,46 @@ class StereoCameraSystem(LeafSystem):
         signals[_RAW:] = estimate.corrected.ravel()
         points[:] = estimate.p_OL.ravel()
         cycle_counts += (1.0, 0.0 if estimate.valid else 1.0)
+
+    def _slot_means(self, context, discrete_state, slot_number: int):
+        """The (X, Y, S) means (2, 3) [V] of slot ``slot_number``'s settled samples and
+        their mean time [s], read when the slot has just ended (the record's newest
+        sample is the next slot's first); None if the run took none of them."""
+        config = self._config
+        schedule = config.multiplexing
+        per_slot = schedule.samples_per_slot
+        cycle, slot = divmod(slot_number, NUM_SLOTS)
+        first_index = cycle * schedule.samples_per_cycle + slot * per_slot
+        skip = max(0, int(discrete_state.get_value(self._first_sample)[0]) - first_index)
+        if skip >= per_slot:
+            return None
+        record = self._samples.Eval(context)
+        X_OE = pose_samples_from_vector(record[-(per_slot + 1) * POSE_SAMPLE_SIZE:-POSE_SAMPLE_SIZE])
+        noise = self._noise(cycle)[slot * per_slot:(slot + 1) * per_slot]
+        sums, counts, time_sums = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
+        accumulate_samples(first_index + skip, X_OE[skip:], noise[skip:], config, sums, counts, time_sums)
+        if counts[slot] == 0:
+            return None
+        return sums[:, slot] / counts[slot], time_sums[slot] / counts[slot]
+
+    def _update_slot(self, context, discrete_state):
+        schedule = self._config.multiplexing
+        slot_number = int(round((context.get_time() - self.evaluation_delay) / schedule.slot_duration)) - 1
+        if slot_number < 0:
+            return  # no slot has ended yet
+        slot = slot_number % NUM_SLOTS
+        result = self._slot_means(context, discrete_state, slot_number)
+        point = discrete_state.get_mutable_value(self._slot_point)
+        point[:] = np.nan
+        discrete_state.get_mutable_value(self._slot_index)[0] = slot_number
+        discrete_state.get_mutable_value(self._slot_time)[0] = np.nan if result is None else result[1]
+        pause = discrete_state.get_mutable_value(self._pause_means)
+        if slot == PAUSE_SLOT:
+            if result is not None:
+                pause[:] = result[0].ravel()
+            self._update(context, discrete_state)
+        elif result is not None and np.all(np.isfinite(pause)):
+            point[:] = process_slot(result[0], pause.reshape(NUM_CAMERAS, 3), self._config)
 
     def _colour_noise(self, sample_index: int) -> np.ndarray:
         """Standard-normal draws (2, 4, 3) of one colour sample: the cycle's draws from a

@@ -1,0 +1,202 @@
+"""Per-slot updates of the feed-forward controller's filter (issue 14 item 1,
+``visual.feedforward.updates: slot``): the time-multiplexed camera evaluates each diode
+slot as soon as it ends, against the previous cycle's pause, and the filter takes that
+diode then, instead of all four when the cycle ends."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from optiguide.camera.cycle_processing import process_cycle
+from optiguide.camera.light_model import sample
+from optiguide.camera.multiplexing import Multiplexing
+from optiguide.estimation import ObjectMotionFilterConfig, diode_point_covariances
+from optiguide.experiments.camera_stationary import reference_camera
+from optiguide.kinematics import AMTEC_R7
+from optiguide.reference import Q_REF
+from optiguide.systems.object_motion import ObjectMotionEstimator
+from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
+
+SEED = 3
+RECORD = Multiplexing().record_samples
+
+
+def _slot_means(X_OE, config, cycle, slot):
+    """A slot's settled means (2, 3) and mean time, sample by sample with the camera's
+    own draws (keyed by (seed, cycle)), not through the batch kernel."""
+    draws = np.random.default_rng([SEED, cycle]).standard_normal((100, 2, 3))
+    values, times = [], []
+    for within in range(4, 20):
+        m = 20 * slot + within
+        index = 100 * cycle + m
+        values.append(sample(index * 0.001, index, X_OE, config, draws[m]))
+        times.append(index * 0.001)
+    return np.mean(values, axis=0), np.mean(times)
+
+
+def _still_camera(slot_results):
+    config, X_BE, X_BO = reference_camera()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    camera = StereoCameraSystem(config, SEED, record_length=RECORD, slot_results=slot_results)
+    simulator = Simulator(camera)
+    context = simulator.get_mutable_context()
+    camera.GetInputPort("object_to_end_effector_samples").FixValue(context,
+                                                                   still_pose_samples(X_OE, config, RECORD))
+    return camera, simulator, context, config, X_OE
+
+
+def test_a_slot_is_its_own_samples_compensated_against_the_previous_cycles_pause():
+    camera, simulator, context, config, X_OE = _still_camera(slot_results=True)
+    timing = camera.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (timing.period_sec(), timing.offset_sec()) == (0.02, 0.0005), "every slot, 0.5 ms after its end"
+    seen = []
+    for s in range(15):  # cycles 0, 1, 2
+        simulator.AdvanceTo((s + 1) * 0.02 + 0.0008)
+        point = camera.GetOutputPort("slot_point").Eval(context).copy()
+        index = camera.GetOutputPort("slot_index").Eval(context)[0]
+        time = camera.GetOutputPort("slot_time").Eval(context)[0]
+        assert index == s
+        cycle, slot = divmod(s, 5)
+        means, mean_time = _slot_means(X_OE, config, cycle, slot)
+        assert time == pytest.approx(mean_time, abs=1e-12)
+        if slot == 4 or cycle == 0:
+            assert np.all(np.isnan(point)), "the pause slot has no diode; before the first pause, no background"
+            continue
+        # The established cycle processing, given this slot and the previous cycle's pause.
+        slot_means = np.full((2, 5, 3), np.nan)
+        slot_means[:, slot] = means
+        slot_means[:, 4] = _slot_means(X_OE, config, cycle - 1, 4)[0]
+        for other in set(range(4)) - {slot}:
+            slot_means[:, other] = means  # placeholders: only the slot's own row is compared
+        expected = process_cycle(slot_means, config).p_OL[slot]
+        np.testing.assert_allclose(point, expected, rtol=0, atol=1e-12)
+        seen.append(point)
+    assert len(seen) == 8
+    # And the cycle's own pose (its pause, its diodes) is evaluated as without slots.
+    assert list(camera.GetOutputPort("cycle_counts").Eval(context)) == [3.0, 0.0]
+
+
+def test_slot_results_leave_the_cycles_outputs_bit_for_bit():
+    outputs = {}
+    for slot_results in (False, True):
+        camera, simulator, context, _, _ = _still_camera(slot_results)
+        simulator.AdvanceTo(0.4008)
+        outputs[slot_results] = {name: np.array(camera.GetOutputPort(name).Eval(context), copy=True)
+                                 for name in ("pose_valid", "slot_times", "diode_signals", "diode_points",
+                                              "cycle_index", "cycle_counts")}
+        outputs[slot_results]["pose"] = camera.GetOutputPort("object_to_end_effector").Eval(
+            context).GetAsMatrix4()
+    for name, value in outputs[False].items():
+        np.testing.assert_array_equal(outputs[True][name], value, err_msg=name)
+
+
+def test_slot_results_are_refused_for_the_colour_camera():
+    config, _, _ = reference_camera()
+    colour = dataclasses.replace(config, multiplexing=Multiplexing(mode="colour"))
+    with pytest.raises(ValueError, match="colour camera has no diode slots"):
+        StereoCameraSystem(colour, slot_results=True)
+    with pytest.raises(ValueError, match="updates='slot' is for the time-multiplexed camera"):
+        ObjectMotionEstimator(AMTEC_R7, colour, ObjectMotionFilterConfig(), np.eye(4), np.tile(np.eye(3), (4, 1, 1)),
+                              offset=0.00075, updates="slot")
+
+
+def test_each_diode_reaches_the_filter_when_its_slot_ends():
+    """Camera and estimator at rest: from the second cycle on, the estimate's time is
+    the newest diode slot's mean time 0.75 ms after that slot ends (not the cycle's
+    last slot's at its end); every diode is taken once, the pause counts the cycle; the
+    estimate converges on the true X_BO."""
+    config, X_BE, X_BO = reference_camera()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    builder = DiagramBuilder()
+    camera = builder.AddNamedSystem("camera", StereoCameraSystem(config, SEED, record_length=RECORD,
+                                                                 slot_results=True))
+    X_BO_off = X_BO.copy()
+    X_BO_off[:3, 3] += [0.002, -0.002, 0.001]
+    estimator = builder.AddNamedSystem("estimator", ObjectMotionEstimator(
+        AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO_off, diode_point_covariances(config, X_OE),
+        offset=0.00075, start_time=0.2, updates="slot"))
+    for port in ("slot_point", "slot_time", "slot_index"):
+        builder.Connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
+    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"), "samples")
+    builder.ExportInput(estimator.GetInputPort("position_measured_record"), "joints")
+    diagram = builder.Build()
+    timing = estimator.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (timing.period_sec(), timing.offset_sec()) == (0.02, 0.00075)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.GetInputPort("samples").FixValue(context, still_pose_samples(X_OE, config, RECORD))
+    diagram.GetInputPort("joints").FixValue(context, np.tile(Q_REF, RECORD))
+    estimator_context = estimator.GetMyContextFromRoot(context)
+    motion = lambda: estimator.GetOutputPort("object_motion").Eval(estimator_context)  # noqa: E731
+    simulator.AdvanceTo(0.2 + 0.00085)
+    assert motion()[0] == pytest.approx(0.2), "held at the initial estimate until start_time"
+    np.testing.assert_allclose(motion()[1:4], X_BO_off[:3, 3], atol=1e-15)
+    for slot in range(4):  # the cycle (0.2, 0.3] s
+        simulator.AdvanceTo(0.2 + 0.02 * (slot + 1) + 0.00085)
+        assert motion()[0] == pytest.approx(0.2 + 0.02 * slot + (0.004 + 0.019) / 2, abs=1e-12), slot
+    simulator.AdvanceTo(1.0 + 0.00085)
+    with_update, without = estimator.GetOutputPort("cycle_counts").Eval(estimator_context)[:2]
+    accepted, gated, not_seen = estimator.GetOutputPort("diode_counts").Eval(estimator_context)
+    assert (with_update, without) == (8, 0), "cycles 2..9 counted at their pauses"
+    assert (accepted, gated, not_seen) == (32, 0, 0), "one diode per slot, four per cycle"
+    # At the diodes' centroid, from 2 mm / 3.5 mm off: within the camera's static
+    # reflection bias (~0.25 mm in z, the same with cycle updates: -0.50 there against
+    # -0.47 mm here at 1 s for this seed) and the noise of 32 diodes.
+    centroid_O = (config.p_EL @ X_OE[:3, :3].T + X_OE[:3, 3]).mean(axis=0)
+    R, p = motion()[4:13].reshape(3, 3), motion()[1:4]
+    np.testing.assert_allclose(R @ centroid_O + p, X_BO[:3, :3] @ centroid_O + X_BO[:3, 3], atol=0.6e-3)
+
+
+def test_the_feedforward_controller_takes_each_diode_when_its_slot_ends_by_default():
+    """The scenario's default (``visual.feedforward.updates: slot``) wires the camera's
+    slot outputs to a filter that runs every slot; ``cycle`` wires the cycle's; the
+    colour camera, without slots, runs its per-sample updates either way; the seed's
+    controller has no filter and its camera no slot outputs."""
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.resources import resolve_scenario
+    from optiguide.scenario import load_scenario
+
+    def periods(overrides):
+        control = build_control_diagram(load_scenario(resolve_scenario("fast_short"), overrides), logging=False)
+        camera = control.diagram.GetSubsystemByName("stereo_camera")
+        has_slots = camera.HasOutputPort("slot_point")
+        estimator = control.systems.get("object_motion_estimator")
+        if estimator is None:
+            return has_slots, None
+        return has_slots, estimator.GetUniquePeriodicDiscreteUpdateAttribute().period_sec()
+
+    assert load_scenario(resolve_scenario("fast_short")).visual.feedforward.updates == "slot"
+    assert periods([]) == (True, 0.02)
+    assert periods(["visual.feedforward.updates=cycle"]) == (False, 0.1)
+    assert periods(["visual.feedforward.noise_adaptation=imm"]) == (True, 0.02)
+    assert periods(["camera.multiplexing=colour"]) == (False, 0.001)
+    assert periods(["visual.controller=seed"]) == (False, None)
+
+
+def test_an_unknown_update_timing_is_refused_with_the_key():
+    from optiguide.resources import resolve_scenario
+    from optiguide.scenario import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match="visual.feedforward.updates' must be one of"):
+        load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.updates=diode"])
+
+
+def test_on_fast_short_per_slot_updates_lag_less_at_constant_speed_than_per_cycle():
+    """What the per-slot updates are for: the diode of slot i reaches the filter 20 (4 - i)
+    ms sooner, so the estimate, and the target predicted from it, lag the object less.
+    Measured (default noise, camera seed 0, no twin): constant-speed max 53.4 mm with
+    cycle updates, 28.4 mm with slot updates (seeds 1, 2: 56.4 / 54.5 -> 31.2 / 27.9)."""
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+    from optiguide.resources import resolve_scenario
+    from optiguide.scenario import load_scenario
+
+    maxima = {}
+    for updates in ("cycle", "slot"):
+        scenario = load_scenario(resolve_scenario("fast_short"), [f"visual.feedforward.updates={updates}"])
+        summary, _ = run_closed_loop_with_signals(scenario, progress=False, twin=False)
+        assert summary["stable"] is True, summary["stability"]["reason"]
+        maxima[updates] = summary["tracking_error"]["constant_speed"]["max_position_mm"]
+    assert maxima["slot"] < 0.7 * maxima["cycle"], maxima
