@@ -297,7 +297,8 @@ def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_accelera
 def _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
                          P_BO_estimate_initial, P_goal, q_start, start_time: float, slide_start_time: float):
     """The feed-forward controller (``visual.controller: feedforward``, issue 14): the
-    object-motion estimator (per camera cycle, diode by diode), the predicted target and
+    object-motion estimator (diode by diode, each when its slot ends or all when their
+    cycle does: ``visual.feedforward.updates``), the predicted target and
     its rate, the online TG2 (control period) and the modules' ramp lead."""
     from optiguide.estimation import ObjectMotionFilterConfig
     from optiguide.powercube.limits import MAX_ACCELERATION

@@ -495,7 +495,10 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     ``reacquire_after``: how many frames in a row must be rejected entirely. A frame of
     one diode slot (``visual.feedforward.updates: slot``) passes ``NUM_DIODES``, so that
     a reset still takes a cycle's worth of rejected diodes (one alone is rejected with
-    1e-4 when the estimate is right)."""
+    1e-4 when the estimate is right). Then a frame without a seen diode neither counts
+    nor breaks the run: with a diode out of view, four rejected ones in a row across
+    the gap reset (found in review: breaking the run there, a 30 mm step with one diode
+    hidden took 0.33 s to re-acquire and 19 diodes gated, against 0.11 s per cycle)."""
     def update(start):
         if simultaneous:
             return update_simultaneous(start, float(np.asarray(times, dtype=float)[0]), p_OL, p_BL,
@@ -510,8 +513,10 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
                                               acceleration=state.a)
             updated, counts = update(reset)
             gated_cycles = 0
-    else:
+    elif counts.accepted > 0 or reacquire_after == 1:
         gated_cycles = 0
+    # (else: a frame of several per cycle in which no diode was seen leaves the count as
+    # it is: with a diode out of view the others' rejections still add up to a reset.)
     return updated, counts, gated_cycles
 
 

@@ -13,17 +13,20 @@ the scenario's Vel/Acc, 100 %) and each controller, in one run of this script:
 
 Controllers: ``seed`` (deadband, P gain, accumulating correction: SPEC §8; with the
 path scenario's ``visual.timing``, per_diode), ``feedforward`` (issue 14: object-motion
-estimator, predicted target, online TG2; the 100 ms time-multiplexed camera) and
+estimator, predicted target, online TG2; the 100 ms time-multiplexed camera, each
+diode taken when its slot ends), ``feedforward_cycle`` (the same with the diodes taken
+when their cycle ends, ``visual.feedforward.updates: cycle``) and
 ``feedforward_colour`` (the same with ``camera.multiplexing: colour``; reported as not
 available when the scenario refuses it) and ``feedforward_colour_ca`` (the colour
 camera with the constant-acceleration model of the object, its acceleration fed
 forward: ``visual.feedforward.motion_model: constant_acceleration``) and
-``feedforward_imm`` (the 100 ms camera with the two-model estimator,
+``feedforward_imm`` (the 100 ms camera, per slot, with the two-model estimator,
 ``visual.feedforward.noise_adaptation: imm``). Writes
 ``results/benchmark_tracking.json`` and a Markdown table beside it.
 
     .venv/bin/python scripts/benchmark_tracking.py [--out results/benchmark_tracking.json]
-        [--controllers seed feedforward feedforward_colour feedforward_colour_ca feedforward_imm]
+        [--controllers seed feedforward feedforward_cycle feedforward_colour feedforward_colour_ca
+                       feedforward_imm]
         [--paths fast_long fast_short]
         [--iterations 4] [--speeds 0.1 0.2 0.4] [--workers 1]
 """
@@ -43,6 +46,7 @@ from optiguide.benchmarking import machine_info, write_json
 CONTROLLER_SETTINGS = {
     "seed": ["visual.controller=seed"],
     "feedforward": ["visual.controller=feedforward"],
+    "feedforward_cycle": ["visual.controller=feedforward", "visual.feedforward.updates=cycle"],
     "feedforward_colour": ["visual.controller=feedforward", "camera.multiplexing=colour"],
     "feedforward_colour_ca": ["visual.controller=feedforward", "camera.multiplexing=colour",
                               "visual.feedforward.motion_model=constant_acceleration"],

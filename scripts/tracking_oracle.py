@@ -43,6 +43,7 @@ SCENARIOS = (
 CONSTANT_ACCELERATION = ["visual.feedforward.motion_model=constant_acceleration"]
 SOURCES = {
     "estimator, 100 ms camera": [],
+    "estimator, 100 ms camera, per-cycle updates": ["visual.feedforward.updates=cycle"],
     "estimator, colour camera": ["camera.multiplexing=colour"],
     "oracle": ["visual.feedforward.object_motion=oracle"],
     # The constant-acceleration model, its acceleration fed forward to TG2 (type 3); the

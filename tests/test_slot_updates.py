@@ -200,3 +200,166 @@ def test_on_fast_short_per_slot_updates_lag_less_at_constant_speed_than_per_cycl
         assert summary["stable"] is True, summary["stability"]["reason"]
         maxima[updates] = summary["tracking_error"]["constant_speed"]["max_position_mm"]
     assert maxima["slot"] < 0.7 * maxima["cycle"], maxima
+
+
+def _moving_X_OE(X_OE, m, speed=0.05):
+    """The EE at A/D sample m, translating along O's x at ``speed`` [m/s]."""
+    X = X_OE.copy()
+    X[0, 3] += speed * m * 0.001
+    return X
+
+
+def test_a_slot_of_a_moving_arm_is_read_from_its_own_samples():
+    """The record moves with time (the EE at 50 mm/s): each slot's diode is triangulated
+    from the poses of that slot's own samples, compensated against the pause of the
+    cycle before, taken at its own samples; a record read one sample off is 0.05 mm
+    off here (found in review: a still record cannot tell)."""
+    camera, simulator, context, config, X_OE = _still_camera(slot_results=True)
+    port = camera.GetInputPort("object_to_end_effector_samples")
+    from optiguide.systems.stereo_camera import pose_samples_vector
+
+    def means(cycle, slot):
+        draws = np.random.default_rng([SEED, cycle]).standard_normal((100, 2, 3))
+        values = [sample(index * 0.001, index, _moving_X_OE(X_OE, index), config, draws[index - 100 * cycle])
+                  for index in range(100 * cycle + 20 * slot + 4, 100 * cycle + 20 * slot + 20)]
+        return np.mean(values, axis=0)
+
+    compared = 0
+    for s in range(15):
+        newest = 20 * (s + 1)
+        port.FixValue(context, pose_samples_vector(np.array(
+            [_moving_X_OE(X_OE, m) for m in range(newest - RECORD + 1, newest + 1)])))
+        simulator.AdvanceTo((s + 1) * 0.02 + 0.0008)
+        cycle, slot = divmod(s, 5)
+        if slot == 4 or cycle == 0:
+            continue
+        slot_means = np.repeat(means(cycle, slot)[:, None], 5, axis=1)
+        slot_means[:, 4] = means(cycle - 1, 4)
+        expected = process_cycle(slot_means, config).p_OL[slot]
+        np.testing.assert_allclose(camera.GetOutputPort("slot_point").Eval(context), expected, rtol=0, atol=1e-12)
+        compared += 1
+    assert compared == 8
+
+
+def _standalone_estimator(monkeypatch=None, imm=None):
+    """The per-slot estimator alone, its inputs set by hand before each slot's update."""
+    config, X_BE, X_BO = reference_camera()
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    covariances = diode_point_covariances(config, X_OE)
+    estimator = ObjectMotionEstimator(AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO, covariances,
+                                      offset=0.00075, updates="slot", imm=imm)
+    simulator = Simulator(estimator)
+    context = simulator.get_mutable_context()
+    true_points = config.p_EL @ X_OE[:3, :3].T + X_OE[:3, 3]
+
+    def feed(s, point, joints=None, index=None):
+        """Slot s's diode ``point`` (3, NaN: not seen), then the update after it; the
+        camera's slot index ``index`` (default s)."""
+        estimator.GetInputPort("slot_point").FixValue(context, np.asarray(point, dtype=float))
+        estimator.GetInputPort("slot_time").FixValue(context, [0.02 * s + 0.0115])
+        estimator.GetInputPort("slot_index").FixValue(context, [float(s if index is None else index)])
+        estimator.GetInputPort("position_measured_record").FixValue(
+            context, np.tile(Q_REF, RECORD) if joints is None else joints)
+        simulator.AdvanceTo(0.02 * (s + 1) + 0.00085)
+
+    return estimator, context, feed, config, covariances, true_points, X_BO
+
+
+def test_the_estimator_places_each_slots_diode_with_that_slots_settled_joints(monkeypatch):
+    """Joints that encode their sample index: the slot's diode is placed in B with FK of
+    exactly that slot's settled samples and its own p_EL, updated with its own
+    covariance, re-acquiring after a cycle's worth (four) of rejected frames."""
+    import optiguide.systems.object_motion as module
+
+    placed, updates = [], []
+    original_place, original_update = module.diode_position_in_base, module.update_cycle
+    monkeypatch.setattr(module, "diode_position_in_base",
+                        lambda Q, p_EL_i, params: placed.append((Q.copy(), p_EL_i.copy()))
+                        or original_place(Q, p_EL_i, params))
+
+    def update(*args, **kwargs):
+        updates.append((args[4].copy(), kwargs.get("reacquire_after")))
+        return original_update(*args, **kwargs)
+
+    monkeypatch.setattr(module, "update_cycle", update)
+    estimator, context, feed, config, covariances, true_points, _ = _standalone_estimator()
+    feed(4, [np.nan] * 3)  # the first pause
+    s = 7  # cycle 1, slot 2: samples 140 .. 159, the record's newest 160
+    newest = 20 * (s + 1)
+    indices = np.arange(newest - RECORD + 1, newest + 1)
+    joints = (Q_REF[None, :] + 1e-5 * indices[:, None]).ravel()
+    feed(s, true_points[2], joints)
+    (Q, p_EL_i), = placed
+    np.testing.assert_array_equal(Q, Q_REF[None, :] + 1e-5 * np.arange(144, 160)[:, None])
+    np.testing.assert_array_equal(p_EL_i, config.p_EL[2])
+    (covariance, reacquire_after), = updates
+    np.testing.assert_array_equal(covariance, covariances[2:3])
+    assert reacquire_after == 4
+
+
+def test_a_stale_slot_is_not_taken_and_each_cycle_is_counted_at_its_pause():
+    estimator, context, feed, config, _, true_points, _ = _standalone_estimator()
+    state = lambda: estimator.GetOutputPort("object_motion").Eval(context).copy()  # noqa: E731
+    counts = lambda: tuple(estimator.GetOutputPort("cycle_counts").Eval(context)[:2])  # noqa: E731
+    for s in range(5):
+        feed(s, true_points[s] if s < 4 else [np.nan] * 3)
+    assert counts() == (0, 0), "the first cycle has no pause to compensate against: not counted"
+    assert tuple(estimator.GetOutputPort("diode_counts").Eval(context)) == (0, 0, 0)
+    for s in range(5, 10):  # cycle 1: every diode seen
+        feed(s, true_points[s - 5] if s < 9 else [np.nan] * 3)
+    assert counts() == (1, 0)
+    for s in range(10, 15):  # cycle 2: none seen
+        feed(s, [np.nan] * 3)
+    assert counts() == (1, 1), "the accepted diodes of cycle 1 do not carry over"
+    assert estimator.GetOutputPort("last_cycle").Eval(context)[6] == 0.0
+    before = state()
+    # At slot 15's end the camera's index still names slot 14 (a stale value): not taken.
+    feed(15, true_points[0], index=14)
+    np.testing.assert_array_equal(state(), before)
+    feed(16, true_points[1])
+    assert state()[0] == pytest.approx(0.02 * 16 + 0.0115), "the next slot is"
+
+
+def test_with_a_diode_out_of_view_the_filter_still_reacquires_after_a_step():
+    """Diode 4 hidden; the object steps 30 mm along B's x (the diodes seen 30 mm off in
+    O): the three seen diodes are gated out until four in a row have been, then the
+    filter re-acquires (found in review: a frame without a seen diode broke the run, and
+    a 30 mm step took 0.33 s and 19 gated diodes)."""
+    estimator, context, feed, config, _, true_points, X_BO = _standalone_estimator()
+    rng = np.random.default_rng(4)
+    shifted = true_points - (X_BO[:3, :3].T @ [0.03, 0.0, 0.0])  # the object 30 mm further along B's x
+    for s in range(40):
+        cycle, slot = divmod(s, 5)
+        if slot == 4 or slot == 3:
+            feed(s, [np.nan] * 3)
+            continue
+        points = true_points if cycle < 5 else shifted
+        feed(s, points[slot] + rng.normal(scale=0.1e-3, size=3))
+    accepted, gated, not_seen = estimator.GetOutputPort("diode_counts").Eval(context)
+    # Cycle 5's three seen diodes rejected, the hidden one skipped, cycle 6's first
+    # rejected as the fourth: reset, and that diode re-applied (accepted) from the reset.
+    assert gated == 3, "re-acquired after four diodes rejected in a row, across the hidden one"
+    position = estimator.GetOutputPort("object_motion").Eval(context)[1:4]
+    np.testing.assert_allclose(position, X_BO[:3, 3] + [0.03, 0.0, 0.0], atol=1e-3)
+
+
+def test_with_the_imm_each_slot_is_a_quarter_cycles_frame(monkeypatch):
+    """The two-model estimator per slot: imm_cycle gets the slot's one diode as a frame
+    of four per cycle (its switch matrix the cycle's fourth root), and the output is the
+    models' mixture at that diode's time."""
+    import optiguide.systems.object_motion as module
+    from optiguide.estimation_imm import ImmConfig
+
+    frames = []
+    original = module.imm_cycle
+
+    def imm_cycle(*args, **kwargs):
+        frames.append((len(args[2]), kwargs.get("frames_per_cycle")))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(module, "imm_cycle", imm_cycle)
+    estimator, context, feed, config, _, true_points, _ = _standalone_estimator(imm=ImmConfig())
+    for s in range(10):
+        feed(s, true_points[s % 5] if s % 5 < 4 else [np.nan] * 3)
+    assert frames == [(1, 4)] * 4, "cycle 1's four diodes, one per call, after the first pause"
+    assert estimator.GetOutputPort("object_motion").Eval(context)[0] == pytest.approx(0.02 * 8 + 0.0115)

@@ -5,9 +5,10 @@ feedforward``, issue 14; beyond the seed): the object's pose and twist in B as o
 from the slide (:class:`ObjectMotionOracle`, ``visual.feedforward.object_motion:
 oracle``). :mod:`optiguide.systems.feedforward` turns it into the correction.
 
-Periods: the estimator at the camera's frame period (its 100 ms cycle, or the colour
-camera's 1 ms sample), offset to run after the camera's evaluation and before the joint
-record's next latch, as the per-diode fit
+Periods: the estimator at the camera's diode slot (20 ms, ``visual.feedforward.updates:
+slot``), its cycle (100 ms, ``cycle``) or the colour camera's 1 ms sample, offset to run
+after the camera's evaluation and before the joint record's next latch, as the per-diode
+fit
 (:class:`optiguide.systems.control.TimeConsistentObjectPose`). The oracle has no period:
 it is read when evaluated.
 """
@@ -143,6 +144,7 @@ class ObjectMotionEstimator(LeafSystem):
         self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
         if self._per_slot:
             self._cycle_accepted = self.DeclareDiscreteState(1)  # diodes accepted in the current cycle
+            self._camera_has_pause = self.DeclareDiscreteState(1)  # 1 once a pause slot has ended
             self.DeclarePeriodicDiscreteUpdateEvent(camera_config.multiplexing.slot_duration, offset,
                                                    self._update_slot)
         else:
@@ -217,6 +219,13 @@ class ObjectMotionEstimator(LeafSystem):
         slot = slot_number % NUM_SLOTS
         last_cycle = discrete_state.get_mutable_value(self._last_cycle)
         cycle_accepted = discrete_state.get_mutable_value(self._cycle_accepted)
+        # The camera compensates a diode slot against the last pause: before the run's
+        # first pause it has none, and the cycle counts for nothing (found in review: it
+        # was counted as a cycle without a diode seen).
+        background = discrete_state.get_mutable_value(self._camera_has_pause)
+        first_pause = slot == PAUSE_SLOT and background[0] == 0.0
+        if slot == PAUSE_SLOT:
+            background[0] = 1.0
         if (slot_number + 1) * schedule.slot_duration <= self._start_time + 1e-9:
             # Before the EE has reached the set pose: held, as _update holds it.
             state = discrete_state.get_mutable_value(self._state)
@@ -229,10 +238,13 @@ class ObjectMotionEstimator(LeafSystem):
             cycle_accepted[0] = 0.0
             return
         if slot == PAUSE_SLOT:  # the cycle's end: its counts
-            discrete_state.get_mutable_value(self._counts)[0 if cycle_accepted[0] > 0 else 1] += 1
+            if not first_pause:
+                discrete_state.get_mutable_value(self._counts)[0 if cycle_accepted[0] > 0 else 1] += 1
             last_cycle[6] = float(cycle_accepted[0] > 0)
             cycle_accepted[0] = 0.0
             return
+        if background[0] == 0.0:
+            return  # no pause yet to compensate this diode against
         # One diode: the frame's rows (1).
         times = self._slot_time.Eval(context)[:1]
         p_OL = self._slot_point.Eval(context).reshape(1, 3)
