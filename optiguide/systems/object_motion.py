@@ -34,6 +34,15 @@ OBJECT_MOTION_SIZE = 22
 # visual.feedforward.updates: when the time-multiplexed camera's diodes reach the
 # filter: all four when their cycle ends, or each when its slot ends.
 UPDATE_TIMINGS = ("cycle", "slot")
+# Per-slot updates: re-acquire after this many single-diode frames in a row gated out
+# entirely (update_cycle's reacquire_after; per cycle it is one cycle). **Decision**: a
+# cycle's worth, NUM_DIODES (one diode alone is gated with 1e-4 when the estimate is
+# right). Measured (default noise, no twin): on fast_short camera seed 0 the filter
+# gates three diodes in a row while the slide brakes at 0.8 m/s^2 before A and coasts,
+# and the EE overshoots the stop (loop-on max 84.2 mm; with the gate off 36.9 mm); 1
+# gives 53.6 mm, 2 53.0 mm; on fast_short seeds 1-4, fast_long 0-2, Exp. 1 0-1 and at
+# rest 0-2, 1, 2 and 4 give the same numbers to the digit.
+REACQUIRE_AFTER_GATED_SLOTS = NUM_DIODES
 
 
 def object_motion_vector(state: ObjectMotionState) -> np.ndarray:
@@ -50,14 +59,15 @@ def object_motion_from_vector(vector) -> ObjectMotionState:
 
 class ObjectMotionEstimator(LeafSystem):
     """The object's pose and twist from the camera's diodes, one diode at a time
-    (:mod:`optiguide.estimation`): once per camera cycle, after the camera has evaluated
-    it (``offset``, before the joint record's next latch, as the per-diode fit), each
+    (:mod:`optiguide.estimation`). ``updates="cycle"``: once per camera cycle, after the
+    camera has evaluated it (``offset``, before the joint record's next latch, as the
+    per-diode fit), each
     diode the camera saw updates the filter at its slot's mean time, with p_BL from the
     controller's FK of the recorded joints over that slot's settled samples. Background
     compensation needs the cycle's pause slot, so the four updates are run when the
     cycle ends; each at its own instant. A diode not seen is skipped; an innovation
-    outside the gate is rejected (both counted); two cycles in a row rejected entirely
-    make the filter re-acquire (:func:`~optiguide.estimation.update_cycle`). Cycles
+    outside the gate is rejected (both counted); a cycle rejected entirely makes the
+    filter re-acquire (:func:`~optiguide.estimation.update_cycle`). Cycles
     that end before ``start_time`` (TG1's arrival at the set pose) are not used: the
     estimate is held at ``X_BO_initial``, at rest.
 
@@ -265,7 +275,7 @@ class ObjectMotionEstimator(LeafSystem):
             estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
             gated = discrete_state.get_mutable_value(self._gated_cycles)
             estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, covariance, self._filter,
-                                                            int(gated[0]), reacquire_after=NUM_DIODES)
+                                                            int(gated[0]), reacquire_after=REACQUIRE_AFTER_GATED_SLOTS)
             gated[0] = gated_in_a_row
         discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
         discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
