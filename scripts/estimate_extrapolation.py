@@ -21,44 +21,18 @@ from optiguide.benchmarking import machine_info, write_json
 
 
 def _run(updates: str, seed: int, duration: float, lead_time: float) -> dict:
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
+    from optiguide.experiments.camera_stationary import estimator_at_rest, reference_camera
+    from optiguide.systems.object_motion import object_motion_from_vector
 
-    from optiguide.camera.multiplexing import Multiplexing
-    from optiguide.estimation import ObjectMotionFilterConfig, diode_point_covariances
-    from optiguide.experiments.camera_stationary import reference_camera
-    from optiguide.kinematics import AMTEC_R7
-    from optiguide.reference import Q_REF
-    from optiguide.systems.object_motion import ObjectMotionEstimator, object_motion_from_vector
-    from optiguide.systems.stereo_camera import StereoCameraSystem, still_pose_samples
-
-    record = Multiplexing().record_samples
     config, X_BE, X_BO = reference_camera()
     X_OE = np.linalg.inv(X_BO) @ X_BE
-    builder = DiagramBuilder()
-    camera = builder.AddNamedSystem("camera", StereoCameraSystem(config, seed, record_length=record,
-                                                                 slot_results=updates == "slot"))
-    estimator = builder.AddNamedSystem("estimator", ObjectMotionEstimator(
-        AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO, diode_point_covariances(config, X_OE),
-        offset=0.00075, start_time=0.2, updates=updates))
-    ports = ("slot_point", "slot_time", "slot_index") if updates == "slot" else ("diode_points", "cycle_index",
-                                                                                 "slot_times")
-    for port in ports:
-        builder.Connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
-    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"), "samples")
-    builder.ExportInput(estimator.GetInputPort("position_measured_record"), "joints")
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    diagram.GetInputPort("samples").FixValue(context, still_pose_samples(X_OE, config, record))
-    diagram.GetInputPort("joints").FixValue(context, np.tile(Q_REF, record))
-    estimator_context = estimator.GetMyContextFromRoot(context)
+    rest = estimator_at_rest(config, X_BE, X_BO, seed=seed, updates=updates, start_time=0.2)
     centroid = (config.p_EL @ X_OE[:3, :3].T + X_OE[:3, 3]).mean(axis=0)
     own, extrapolated = [], []
     for k in range(200, int(round(duration / 0.01))):
         t = k * 0.01
-        simulator.AdvanceTo(t)
-        motion = object_motion_from_vector(estimator.GetOutputPort("object_motion").Eval(estimator_context))
+        rest.simulator.AdvanceTo(t)
+        motion = object_motion_from_vector(rest.object_motion())
         at_own_time = motion.R @ centroid + motion.p
         own.append(at_own_time)
         extrapolated.append(at_own_time + motion.v * (t + lead_time - motion.time))

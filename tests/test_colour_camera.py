@@ -8,7 +8,6 @@ import json
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from optiguide.camera.colour_camera import background_estimate, predicted_sample_covariances, process_colour_sample
 from optiguide.camera.light_model import colour_sample
@@ -316,28 +315,18 @@ def test_the_estimator_runs_every_sample_on_the_colour_camera():
     latch), every lit sample's four diodes accepted as one update, dark samples counted
     without one, none used before ``start_time``; the estimate converges on the true
     X_BO."""
+    from optiguide.experiments.camera_stationary import estimator_at_rest
+
     config, X_BE, X_BO = colour_config()
     X_OE = np.linalg.inv(X_BO) @ X_BE
-    builder = DiagramBuilder()
-    camera = builder.AddNamedSystem("camera", StereoCameraSystem(config, 2, record_length=RECORD))
     X_BO_off = X_BO.copy()
     X_BO_off[:3, 3] += [0.002, -0.002, 0.001]
-    estimator = builder.AddNamedSystem("estimator", ObjectMotionEstimator(
-        AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO_off, diode_point_covariances(config, X_OE),
-        offset=0.00075, start_time=0.2))
-    for port in ("diode_points", "cycle_index", "slot_times"):
-        builder.Connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
-    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"), "samples")
-    builder.ExportInput(estimator.GetInputPort("position_measured_record"), "joints")
-    diagram = builder.Build()
+    rest = estimator_at_rest(config, X_BE, X_BO, seed=2, X_BO_initial=X_BO_off, start_time=0.2)
+    estimator = rest.estimator
     timing = estimator.GetUniquePeriodicDiscreteUpdateAttribute()
     assert (timing.period_sec(), timing.offset_sec()) == (0.001, 0.00075)
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    diagram.GetInputPort("samples").FixValue(context, still_pose_samples(X_OE, config, RECORD))
-    diagram.GetInputPort("joints").FixValue(context, np.tile(Q_REF, RECORD))
-    simulator.AdvanceTo(1.0)
-    estimator_context = estimator.GetMyContextFromRoot(context)
+    rest.simulator.AdvanceTo(1.0)
+    estimator_context = estimator.GetMyContextFromRoot(rest.simulator.get_context())
     with_update, without = estimator.GetOutputPort("cycle_counts").Eval(estimator_context)[:2]
     accepted, gated, not_seen = estimator.GetOutputPort("diode_counts").Eval(estimator_context)
     # Samples 201..999 after start_time (0.2 s), 47 of them dark (201-205, 300-305, ...).

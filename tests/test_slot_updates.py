@@ -8,7 +8,6 @@ import dataclasses
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from optiguide.camera.cycle_processing import process_cycle
 from optiguide.camera.light_model import sample
@@ -108,29 +107,18 @@ def test_each_diode_reaches_the_filter_when_its_slot_ends():
     the newest diode slot's mean time 0.75 ms after that slot ends (not the cycle's
     last slot's at its end); every diode is taken once, the pause counts the cycle; the
     estimate converges on the true X_BO."""
+    from optiguide.experiments.camera_stationary import estimator_at_rest
+
     config, X_BE, X_BO = reference_camera()
     X_OE = np.linalg.inv(X_BO) @ X_BE
-    builder = DiagramBuilder()
-    camera = builder.AddNamedSystem("camera", StereoCameraSystem(config, SEED, record_length=RECORD,
-                                                                 slot_results=True))
     X_BO_off = X_BO.copy()
     X_BO_off[:3, 3] += [0.002, -0.002, 0.001]
-    estimator = builder.AddNamedSystem("estimator", ObjectMotionEstimator(
-        AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO_off, diode_point_covariances(config, X_OE),
-        offset=0.00075, start_time=0.2, updates="slot"))
-    for port in ("slot_point", "slot_time", "slot_index"):
-        builder.Connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
-    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"), "samples")
-    builder.ExportInput(estimator.GetInputPort("position_measured_record"), "joints")
-    diagram = builder.Build()
+    rest = estimator_at_rest(config, X_BE, X_BO, seed=SEED, X_BO_initial=X_BO_off, updates="slot", start_time=0.2)
+    estimator, simulator, motion = rest.estimator, rest.simulator, rest.object_motion
+    assert rest.camera.HasOutputPort("slot_point")
     timing = estimator.GetUniquePeriodicDiscreteUpdateAttribute()
     assert (timing.period_sec(), timing.offset_sec()) == (0.02, 0.00075)
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    diagram.GetInputPort("samples").FixValue(context, still_pose_samples(X_OE, config, RECORD))
-    diagram.GetInputPort("joints").FixValue(context, np.tile(Q_REF, RECORD))
-    estimator_context = estimator.GetMyContextFromRoot(context)
-    motion = lambda: estimator.GetOutputPort("object_motion").Eval(estimator_context)  # noqa: E731
+    estimator_context = estimator.GetMyContextFromRoot(simulator.get_context())
     simulator.AdvanceTo(0.2 + 0.00085)
     assert motion()[0] == pytest.approx(0.2), "held at the initial estimate until start_time"
     np.testing.assert_allclose(motion()[1:4], X_BO_off[:3, 3], atol=1e-15)

@@ -66,3 +66,54 @@ def run_stationary(duration: float, config: StereoCameraParameters, X_BE: np.nda
         valid.append(camera.GetOutputPort("pose_valid").Eval(camera_context)[0] == 1.0)
     return StationaryRun(np.array(times), np.array(errors), np.array(valid),
                          time.perf_counter() - wall_start)
+
+
+@dataclass
+class EstimatorAtRest:
+    """The camera and the feed-forward controller's object-motion estimator wired alone,
+    object and EE still (:func:`estimator_at_rest`)."""
+
+    simulator: Simulator
+    camera: StereoCameraSystem
+    estimator: object  # an optiguide.systems.object_motion.ObjectMotionEstimator
+
+    def object_motion(self) -> np.ndarray:
+        """The estimator's ``object_motion`` vector now."""
+        context = self.estimator.GetMyContextFromRoot(self.simulator.get_context())
+        return self.estimator.GetOutputPort("object_motion").Eval(context)
+
+
+def estimator_at_rest(config: StereoCameraParameters, X_BE: np.ndarray, X_BO: np.ndarray, seed: int = 0,
+                      X_BO_initial: np.ndarray | None = None, updates: str = "cycle", start_time: float = 0.0,
+                      joints: np.ndarray = Q_REF) -> EstimatorAtRest:
+    """The camera (``seed``) and an ObjectMotionEstimator (default filter, the camera's
+    diode covariances at the set pose, offset 0.75 ms) with the EE at X_BE (the FK of
+    ``joints``, the record's every sample) and the object at X_BO; the estimate starts at
+    ``X_BO_initial`` (default X_BO). ``updates``: "cycle" or "slot" (the camera's slot
+    outputs wired instead of its cycle's; the colour camera's per-sample updates either
+    way). Used by the tests and scripts/estimate_extrapolation.py."""
+    from optiguide.estimation import ObjectMotionFilterConfig, diode_point_covariances
+    from optiguide.kinematics import AMTEC_R7
+    from optiguide.systems.object_motion import ObjectMotionEstimator
+
+    record = config.multiplexing.record_samples
+    per_slot = updates == "slot" and not config.multiplexing.colour
+    X_OE = np.linalg.inv(X_BO) @ X_BE
+    builder = DiagramBuilder()
+    camera = builder.AddNamedSystem("camera", StereoCameraSystem(config, seed, record_length=record,
+                                                                 slot_results=per_slot))
+    estimator = builder.AddNamedSystem("estimator", ObjectMotionEstimator(
+        AMTEC_R7, config, ObjectMotionFilterConfig(), X_BO if X_BO_initial is None else X_BO_initial,
+        diode_point_covariances(config, X_OE), offset=0.00075, start_time=start_time,
+        updates="slot" if per_slot else "cycle"))
+    ports = ("slot_point", "slot_time", "slot_index") if per_slot else ("diode_points", "cycle_index", "slot_times")
+    for port in ports:
+        builder.Connect(camera.GetOutputPort(port), estimator.GetInputPort(port))
+    builder.ExportInput(camera.GetInputPort("object_to_end_effector_samples"), "samples")
+    builder.ExportInput(estimator.GetInputPort("position_measured_record"), "joints")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.GetInputPort("samples").FixValue(context, still_pose_samples(X_OE, config, record))
+    diagram.GetInputPort("joints").FixValue(context, np.tile(np.asarray(joints, dtype=float), record))
+    return EstimatorAtRest(simulator, camera, estimator)
