@@ -50,8 +50,19 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-# Mahalanobis gate of one 3-vector innovation: chi-square with 3 dof at 1 - 1e-4.
-CHI2_3DOF_GATE = 21.11
+# Mahalanobis gate of one 3-vector innovation: chi-square with 3 dof at 1 - 1e-8.
+# **Decision** (2026-12-16): 1 - 1e-8 (40.13), was 1 - 1e-4 (21.11). The gate is for
+# gross outliers; at 21.11 it also rejected good diodes whenever the constant-velocity
+# prediction lagged a manoeuvre: on fast_short (default noise, camera seed 0, per-slot
+# updates) three diodes in a row while the slide braked at 0.8 m/s^2 before A, the
+# filter coasted and the EE overshot the stop (acceleration / loop-on max 56.5 / 84.2
+# mm; with the gate off 30.8 / 36.9). At 40.13 (and at 60, 100, 300): 30.8 / 36.9 mm;
+# fast_short seeds 1-4, fast_long 0-4, Exp. 1 at 100 % seeds 0-1 and the rest
+# scenario seeds 0-2 the same to the digit; per cycle fast_short seed 0 80.3 -> 53.8
+# mm loop-on; the colour camera's fast_short 23.01 -> 23.05 mm, with constant
+# acceleration 25.52 -> 25.50 mm (scratch runs, not kept). A diode 6.3 sigma off is
+# still rejected.
+CHI2_3DOF_GATE = 40.13
 
 # The filter's motion models, and the size of the error state of each.
 ERROR_STATE_SIZES = {"constant_velocity": 12, "constant_acceleration": 15}
@@ -469,7 +480,8 @@ def _simultaneous_update(dt, q, q_w, q_j, gate, p_OL, p_BL, covariances_O, x, co
 # the cycle at 1.8 s, in which all four diodes were rejected while the slide braked at
 # 0.8 m/s^2, ran 20-30 mm past the object at 400 mm/s, and the EE diverged (273 mm);
 # with 1 (or the gate off) the same run is stable, loop-on max 97 mm (run
-# /tmp/s6/gate.py, the gate at chi^2 21.1 with REACQUIRE 1 vs 2, and 1e9 with 2).
+# /tmp/s6/gate.py, the gate at chi^2 21.1 with REACQUIRE 1 vs 2, and 1e9 with 2; the
+# gate is 40.13 since, CHI2_3DOF_GATE).
 REACQUIRE_AFTER_GATED_CYCLES = 1
 
 
@@ -487,15 +499,15 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     ``simultaneous``: the frame is one colour sample, its diodes all seen at
     ``times[0]`` (:func:`update_simultaneous`); a "cycle" is then one sample, and
     re-acquisition follows ``REACQUIRE_AFTER_GATED_CYCLES`` samples in a row rejected
-    entirely. With the estimate right the gate passes each diode with 1 - 1e-4, so a
-    sample with all four diodes seen is rejected entirely with a chance of 1e-16, but
-    one with a single diode seen with 1e-4 (a reset about every 10 s at 1 kHz while only
-    one diode is in view; found in review, not changed).
+    entirely. With the estimate right the gate passes each diode with 1 - 1e-8, so a
+    sample with all four diodes seen is rejected entirely with a chance of 1e-32, but
+    one with a single diode seen with 1e-8 (a reset about every 1e5 s at 1 kHz while
+    only one diode is in view; found in review with the former 1e-4, then every 10 s).
 
     ``reacquire_after``: how many frames in a row must be rejected entirely. A frame of
     one diode slot (``visual.feedforward.updates: slot``) passes ``NUM_DIODES``, so that
     a reset still takes a cycle's worth of rejected diodes (one alone is rejected with
-    1e-4 when the estimate is right). Then a frame without a seen diode neither counts
+    1e-8 when the estimate is right). Then a frame without a seen diode neither counts
     nor breaks the run: with a diode out of view, four rejected ones in a row across
     the gap reset (found in review: breaking the run there, a 30 mm step with one diode
     hidden took 0.33 s to re-acquire and 19 diodes gated, against 0.11 s per cycle)."""

@@ -36,12 +36,13 @@ OBJECT_MOTION_SIZE = 22
 UPDATE_TIMINGS = ("cycle", "slot")
 # Per-slot updates: re-acquire after this many single-diode frames in a row gated out
 # entirely (update_cycle's reacquire_after; per cycle it is one cycle). **Decision**: a
-# cycle's worth, NUM_DIODES (one diode alone is gated with 1e-4 when the estimate is
-# right). Measured (default noise, no twin): on fast_short camera seed 0 the filter
-# gates three diodes in a row while the slide brakes at 0.8 m/s^2 before A and coasts,
-# and the EE overshoots the stop (loop-on max 84.2 mm; with the gate off 36.9 mm); 1
-# gives 53.6 mm, 2 53.0 mm; on fast_short seeds 1-4, fast_long 0-2, Exp. 1 0-1 and at
-# rest 0-2, 1, 2 and 4 give the same numbers to the digit.
+# cycle's worth, NUM_DIODES (one diode alone is gated with 1e-8 when the estimate is
+# right). Measured with the former gate (chi^2 21.11; default noise, no twin): on
+# fast_short camera seed 0 the filter gated three diodes in a row while the slide
+# braked at 0.8 m/s^2 before A and coasted, and the EE overshot the stop (loop-on max
+# 84.2 mm; with the gate off 36.9 mm); 1 gave 53.6 mm, 2 53.0 mm; on fast_short seeds
+# 1-4, fast_long 0-2, Exp. 1 0-1 and at rest 0-2, 1, 2 and 4 the same numbers to the
+# digit. The gate at 40.13 (CHI2_3DOF_GATE) removed the cause: 36.9 mm.
 REACQUIRE_AFTER_GATED_SLOTS = NUM_DIODES
 
 
