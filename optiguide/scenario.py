@@ -133,8 +133,8 @@ class FeedforwardConfig:
     jerk_noise: float = 0.3
     # "none" (one filter) or "imm": two constant-velocity filters, the one above
     # ("manoeuvre") and one with rest_acceleration_noise ("steady"), mixed each camera
-    # cycle (per-slot updates: each diode slot, at the cycle's switch probability over
-    # four) by their evidence (optiguide/estimation_imm.py; the time-multiplexed camera
+    # cycle (per-slot updates: each diode slot, with the fourth root of the cycle's
+    # switch matrix) by their evidence (optiguide/estimation_imm.py; the time-multiplexed camera
     # and the constant-velocity model only; the steady one's angular density is
     # rest_angular_acceleration_noise). imm_switch_probability: the chance per camera
     # cycle that the object switches between the two.

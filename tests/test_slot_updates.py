@@ -300,12 +300,16 @@ def test_a_stale_slot_is_not_taken_and_each_cycle_is_counted_at_its_pause():
         feed(s, [np.nan] * 3)
     assert counts() == (1, 1), "the accepted diodes of cycle 1 do not carry over"
     assert estimator.GetOutputPort("last_cycle").Eval(context)[6] == 0.0
-    before = state()
-    # At slot 15's end the camera's index still names slot 14 (a stale value): not taken.
-    feed(15, true_points[0], index=14)
-    np.testing.assert_array_equal(state(), before)
+    feed(15, true_points[0])
+    # At slot 17's end the camera's index still names slot 16, a diode slot (a stale
+    # value): not taken (found in review: a stale pause index could not tell).
     feed(16, true_points[1])
-    assert state()[0] == pytest.approx(0.02 * 16 + 0.0115), "the next slot is"
+    before, counts_before = state(), counts()
+    feed(17, true_points[2], index=16)
+    np.testing.assert_array_equal(state(), before)
+    assert counts() == counts_before
+    feed(18, true_points[3])
+    assert state()[0] == pytest.approx(0.02 * 18 + 0.0115), "the next slot is"
 
 
 def test_with_a_diode_out_of_view_the_filter_still_reacquires_after_a_step():
@@ -351,3 +355,21 @@ def test_with_the_imm_each_slot_is_a_quarter_cycles_frame(monkeypatch):
         feed(s, true_points[s % 5] if s % 5 < 4 else [np.nan] * 3)
     assert frames == [(1, 4)] * 4, "cycle 1's four diodes, one per call, after the first pause"
     assert estimator.GetOutputPort("object_motion").Eval(context)[0] == pytest.approx(0.02 * 8 + 0.0115)
+
+
+def test_a_run_started_on_a_cycle_boundary_counts_no_cycle_without_a_background():
+    """Started at t0 = 0.1 s (the camera takes no sample of cycle 0's pause): the cycle
+    after it has no background either and counts for nothing, as the run's first cycle
+    does (found in review: the pause slot's end alone had set the flag)."""
+    from optiguide.experiments.camera_stationary import estimator_at_rest
+
+    config, X_BE, X_BO = reference_camera()
+    for t0, expected in ((0.05, (4, 0)), (0.1, (3, 0)), (0.1003, (3, 0))):
+        rest = estimator_at_rest(config, X_BE, X_BO, seed=SEED, updates="slot")
+        rest.simulator.get_mutable_context().SetTime(t0)
+        rest.simulator.Initialize()
+        rest.simulator.AdvanceTo(t0 + 0.5)
+        context = rest.estimator.GetMyContextFromRoot(rest.simulator.get_context())
+        counts = tuple(rest.estimator.GetOutputPort("cycle_counts").Eval(context)[:2])
+        assert counts == expected, (t0, counts)
+        assert rest.estimator.GetOutputPort("diode_counts").Eval(context)[2] == 0, t0

@@ -94,8 +94,10 @@ def estimator_at_rest(config: StereoCameraParameters, X_BE: np.ndarray, X_BO: np
     way). Used by the tests and scripts/estimate_extrapolation.py."""
     from optiguide.estimation import ObjectMotionFilterConfig, diode_point_covariances
     from optiguide.kinematics import AMTEC_R7
-    from optiguide.systems.object_motion import ObjectMotionEstimator
+    from optiguide.systems.object_motion import UPDATE_TIMINGS, ObjectMotionEstimator
 
+    if updates not in UPDATE_TIMINGS:
+        raise ValueError(f"updates must be one of {UPDATE_TIMINGS}, got {updates!r}")
     record = config.multiplexing.record_samples
     per_slot = updates == "slot" and not config.multiplexing.colour
     X_OE = np.linalg.inv(X_BO) @ X_BE

@@ -235,8 +235,8 @@ class ObjectMotionEstimator(LeafSystem):
         # was counted as a cycle without a diode seen).
         background = discrete_state.get_mutable_value(self._camera_has_pause)
         first_pause = slot == PAUSE_SLOT and background[0] == 0.0
-        if slot == PAUSE_SLOT:
-            background[0] = 1.0
+        if slot == PAUSE_SLOT and np.isfinite(self._slot_time.Eval(context)[0]):
+            background[0] = 1.0  # (a pause the run took no sample of leaves the camera none: NaN time)
         if (slot_number + 1) * schedule.slot_duration <= self._start_time + 1e-9:
             # Before the EE has reached the set pose: held, as _update holds it.
             state = discrete_state.get_mutable_value(self._state)
