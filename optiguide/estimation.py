@@ -509,8 +509,9 @@ def update_cycle(state: ObjectMotionState, times, p_OL, p_BL, covariances_O, con
     a reset still takes a cycle's worth of rejected diodes (one alone is rejected with
     1e-8 when the estimate is right). Then a frame without a seen diode neither counts
     nor breaks the run: with a diode out of view, four rejected ones in a row across
-    the gap reset (found in review: breaking the run there, a 30 mm step with one diode
-    hidden took 0.33 s to re-acquire and 19 diodes gated, against 0.11 s per cycle)."""
+    the gap reset (found in review: breaking the run there, a 30 mm step with diode 4
+    hidden, the setup of tests/test_slot_updates.py, gated 20 diodes and took 0.74 s to
+    within 1 mm, against 3 diodes and 0.12 s)."""
     def update(start):
         if simultaneous:
             return update_simultaneous(start, float(np.asarray(times, dtype=float)[0]), p_OL, p_BL,
