@@ -199,16 +199,25 @@ def _sweep(arguments) -> int:
     ok = [row for row in rows if row["status"] == "ok"]
     print(f"sweep: {len(rows)} runs ({summary['ran']} run now, {summary['skipped']} recorded before): "
           f"{sum(row['stable'] for row in ok)} stable, {sum(not row['stable'] for row in ok)} unstable, "
-          f"{len(rows) - len(ok)} failed; {summary['wall_time_s']:.1f} s")
+          f"{sum(row['status'] == 'not judged' for row in rows)} not judged, "
+          f"{sum(row['status'] == 'failed' for row in rows)} failed; {summary['wall_time_s']:.1f} s")
     print(f"  wrote results.csv, {', '.join(maps)} and {report.name} to {out}")
     return 1 if summary["lost"] else 0
 
 
 def _check_grid(scenario, gains, positions, angles) -> None:
-    """Every grid value is one the scenario accepts (k > 0, deadbands >= 0), before any run."""
+    """Every grid value is one the scenario accepts (k > 0, deadbands >= 0), before any run;
+    and the scenario's controller uses them."""
     import dataclasses
 
     from optiguide.scenario import ScenarioError
+
+    if scenario.visual.controller != "seed":
+        # (found in review: a feed-forward sweep ran the same run at every grid point)
+        raise ScenarioError(f"the sweep varies the seed controller's gain and deadband; this scenario's "
+                            f"visual.controller is {scenario.visual.controller!r}, which has neither: "
+                            f"add --set visual.controller=seed, or compare feed-forward settings with "
+                            f"scripts/benchmark_tracking.py")
 
     for option, field, values in (("--gain", "gain", gains), ("--deadband-position", "deadband_position", positions),
                                   ("--deadband-angle", "deadband_angle", angles)):

@@ -401,8 +401,8 @@ class Scenario:
                      f"'imm' mixes two constant-velocity models; visual.feedforward.motion_model is "
                      f"{ff.motion_model!r}")
             _require(self.camera.multiplexing == "time", "visual.feedforward.noise_adaptation",
-                     "'imm' runs once per camera cycle; the colour camera's per-sample updates are not covered "
-                     "(camera.multiplexing must be 'time')")
+                     "'imm' mixes its models per camera cycle or diode slot; the colour camera's per-sample "
+                     "updates are not covered (camera.multiplexing must be 'time')")
             _require(math.isfinite(ff.imm_switch_probability) and 0.0 < ff.imm_switch_probability < 0.5,
                      "visual.feedforward.imm_switch_probability",
                      f"must lie in (0, 0.5), got {ff.imm_switch_probability}")
@@ -442,6 +442,8 @@ class Scenario:
                  "camera.noise_scale", f"must be finite and >= 0, got {self.camera.noise_scale}")
         _require(self.camera.estimator in ("linear", "svd"), "camera.estimator",
                  f"must be 'linear' or 'svd', got {self.camera.estimator!r}")
+        _require(isinstance(self.camera.seed, int) and self.camera.seed >= 0, "camera.seed",
+                 f"must be an integer >= 0 (it keys the noise generator), got {self.camera.seed!r}")
         ik = controller.inverse_kinematics
         _require(
             ik.max_iterations >= 1,
@@ -489,6 +491,14 @@ def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] =
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except (RuntimeError, ValueError) as error:
         raise ScenarioError(f"{path}: {error}") from error
+    except yaml.YAMLError as error:
+        raise ScenarioError(f"{path}: not valid YAML: {error}") from None
+    except (AssertionError, TypeError) as error:
+        # pydrake's reader asserts on a scalar where a section (a mapping) belongs, and
+        # fails on a scalar where a list does (found in review: a traceback).
+        raise ScenarioError(f"{path}: a section or a list has a value of the wrong shape (a section such as "
+                            f"'visual:' must hold a mapping of its keys, a list field a [...] list): "
+                            f"{type(error).__name__} {error}") from None
     if robot_block is not None:
         try:
             scenario = dataclasses.replace(scenario, robot=as_robot_block(scenario.robot, robot_block))
@@ -497,6 +507,35 @@ def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] =
     for override in overrides:
         scenario = apply_override(scenario, override)
     return scenario.validate()
+
+
+def _field_shape(parts: list[str]) -> str | None:
+    """What the field at the dotted path ``parts`` of a Scenario holds: "mapping" (a
+    section: a dataclass, or the robot's union of them), "list", or None (a scalar, or a
+    path this cannot follow; the reader then judges it)."""
+    import typing
+
+    schema: object = Scenario
+    for depth, part in enumerate(parts):
+        if not (dataclasses.is_dataclass(schema) and isinstance(schema, type)):
+            return None
+        hints = typing.get_type_hints(schema)
+        if part not in hints:
+            return None
+        field_type = hints[part]
+        if typing.get_origin(field_type) is typing.Union or str(field_type).startswith("typing.Union"):
+            members = [t for t in typing.get_args(field_type) if t is not type(None)]
+            if members and all(dataclasses.is_dataclass(t) for t in members):
+                return "mapping" if depth == len(parts) - 1 else None
+            return None
+        if depth == len(parts) - 1:
+            if dataclasses.is_dataclass(field_type):
+                return "mapping"
+            if typing.get_origin(field_type) is list:
+                return "list"
+            return None
+        schema = field_type
+    return None
 
 
 def apply_override(scenario: Scenario, override: str) -> Scenario:
@@ -517,6 +556,12 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
                             f"and optiguide hil / optiguide console --interface run on the modules themselves")
     # The robot is one of several types (a YAML tag): its keys, and a mapping for the
     # whole field, are read with its own type (untagged YAML would be the first type).
+    shape = _field_shape(parts)
+    if shape == "mapping" and not isinstance(value, dict):
+        raise ScenarioError(f"override {override!r}: {key} is a section: its VALUE must be a mapping of its keys, "
+                            f"e.g. {key}={{...}}, or set one key: {key}.<key>=VALUE")
+    if shape == "list" and not isinstance(value, list):
+        raise ScenarioError(f"override {override!r}: {key} is a list: its VALUE must be a [...] list")
     on_robot = parts[0] == "robot" and (len(parts) > 1 or isinstance(value, dict))
     schema, target, parts = (type(scenario.robot), scenario.robot, parts[1:]) if on_robot \
         else (Scenario, scenario, parts)
@@ -525,7 +570,8 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
         nested = {part: nested}
     try:
         result = yaml_load_typed(schema=schema, data=yaml.safe_dump(nested), defaults=target)
-    except (RuntimeError, ValueError) as error:
+    except (RuntimeError, ValueError, AssertionError, TypeError) as error:
         which = f" (the scenario's robot is a {schema.__name__})" if schema is not Scenario else ""
-        raise ScenarioError(f"override {override!r}: {error}{which}") from error
+        raise ScenarioError(f"override {override!r}: {type(error).__name__ if not str(error) else error}"
+                            f"{which}") from error
     return result if schema is Scenario else dataclasses.replace(scenario, robot=result)

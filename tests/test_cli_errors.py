@@ -16,6 +16,13 @@ CASES = [
     ("simulate --scenario experiment1 --set visual.gain=[ --out {out}", "not valid YAML"),
     ("simulate --scenario experiment1 --set visual.gain=-1 --out {out}", "must be > 0"),
     ("simulate --scenario experiment1 --set novalue --out {out}", "FIELD=VALUE"),
+    # A scalar where a section or a list belongs (found in review: tracebacks, and
+    # robot=1 silently ran the modules at 1 %).
+    ("simulate --scenario fast_short --set visual=1 --out {out}", "visual is a section"),
+    ("simulate --scenario fast_short --set visual.feedforward=3 --out {out}", "visual.feedforward is a section"),
+    ("simulate --scenario fast_short --set robot=1 --out {out}", "robot is a section"),
+    ("simulate --scenario fast_short --set slide.speeds=0.1 --out {out}", "slide.speeds is a list"),
+    ("simulate --scenario fast_short --set camera.seed=-3 --out {out}", "camera.seed' must be an integer >= 0"),
     ("simulate --scenario experiment1 --out /proc/optiguide/r", "cannot write there"),
     ("simulate --scenario experiment1 --out {out} --bogus", "unrecognized arguments"),
     ("preview --scenario nope --out {out}", "neither a file nor a packaged scenario"),
@@ -34,6 +41,8 @@ CASES = [
     ("sweep --scenario experiment1 --gain 0.5:1:0 --out {out}", "N must be >= 1"),
     ("sweep --scenario experiment1 --deadband-position=-1mm --out {out}", "--deadband-position value"),
     ("sweep --scenario experiment1 --seeds 0 --out {out}", "--seeds: must be >= 1"),
+    ("sweep --scenario fast_short --gain 0.5:1.5:2 --out {out}", "has neither: add --set visual.controller=seed"),
+    ("sweep --scenario experiment1 --deadband-position 0:2deg:2 --out {out}", "takes mm, m"),
     ("sweep --scenario experiment1 --workers 0 --out {out}", "--workers: must be >= 1"),
     ("hil --scenario nope --out {out}", "neither a file nor a packaged scenario"),
     ("hil --scenario experiment1 --fault bogus --out {out}", "unknown fault 'bogus'"),
@@ -67,3 +76,13 @@ def test_bad_input_gives_one_line_and_exit_code_2(command, fragment, tmp_path, c
     assert "Traceback" not in captured.err and fragment in lines[0], lines[0]
     assert lines[0].startswith("optiguide"), lines[0]
     assert elapsed < 20.0, f"refused only after {elapsed:.1f} s: something ran first"
+
+
+@pytest.mark.parametrize("text, fragment", [("name: [unclosed\n", "not valid YAML"),
+                                            ("visual: 1\n", "wrong shape")])
+def test_a_scenario_file_of_the_wrong_shape_gives_one_line(text, fragment, tmp_path, capsys):
+    scenario = tmp_path / "broken.yaml"
+    scenario.write_text(text)
+    assert main(["simulate", "--scenario", str(scenario), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err, err

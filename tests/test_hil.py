@@ -243,6 +243,8 @@ def test_an_injected_fault_halts_names_the_module_and_writes_the_logs(tmp_path, 
     assert code == 3, printed.out + printed.err
     assert "HALT: module 4 reports NOT_OK" in printed.out
     assert "Traceback" not in printed.out + printed.err
+    # The verdict is printed, here that the loop never came on (found in review: silent).
+    assert "visual loop: not judged: the run ended at" in printed.out, printed.out
     report = json.loads((out / "hil_report.json").read_text())
     assert report["outcome"] == "halted" and report["emulator"]["all_modules_halted"]
     assert report["halt_acknowledged_by"] == list(range(1, 8))
@@ -375,9 +377,12 @@ def test_real_time_fault_halts_from_the_driver_process(tmp_path):
     assert report["halt_acknowledged_by"] == [1, 2, 3, 4, 5, 7], "all but the silent module 6"
 
 
-def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_path):
+@pytest.mark.parametrize("started_ignoring_sigint", [False, True])
+def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_path, started_ignoring_sigint):
     """A real Ctrl-C (SIGINT) to ``optiguide hil`` in real time: exit 130, every module
-    HALTed and acknowledged, the report and the frame log written."""
+    HALTed and acknowledged, the report and the frame log written; also when the command
+    was started with SIGINT ignored, as a script's background job is (found in review:
+    the run then went on to its end)."""
     import signal
     import subprocess
     import sys
@@ -396,8 +401,9 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
     environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY), os.environ.get("PYTHONPATH", "")])}
     # A session of its own: the SIGINT goes to its process group, as a terminal's Ctrl-C
     # reaches the command and the driver process it started.
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if started_ignoring_sigint else None
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=environment, start_new_session=True)
+                               env=environment, start_new_session=True, preexec_fn=ignore)
     try:
         lines = []
         for line in process.stdout:  # until the run is under way (or the process ends)

@@ -43,9 +43,27 @@ def test_parse_range_values_units_and_errors():
     assert parse_range("0.3:0.9:1", "gain") == [0.3], "N = 1 gives START"
     for bad, message in (("1:2", "START:STOP:N"), ("a:2:3", "not a number"),
                          ("1:2:0", "N must be >= 1"), ("1:2:x", "not an integer"),
-                         ("1:1e999:2", "not finite"), ("1 furlong", "not a number")):
+                         ("1:1e999:2", "not finite"), ("1 furlong", "not a number"), ("1deg", "pure number")):
         with pytest.raises(SweepError, match=message):
             parse_range(bad, "gain")
+    with pytest.raises(SweepError, match="takes mm, m"):
+        parse_range("0:2deg:2", "deadband-position")
+    with pytest.raises(SweepError, match="takes deg, rad"):
+        parse_range("0:2mm:2", "deadband-angle")
+
+
+def test_a_run_too_short_to_judge_is_counted_as_not_judged(tmp_path, capsys):
+    """A sweep of runs that end before the loop comes on: neither stable nor unstable
+    (found in review: they were counted unstable, and drawn so on the map)."""
+    common = ["--scenario", str(STATIONARY), "--set", "duration=0.5", "--gain", "1", "--seeds", "1"]
+    assert main(["sweep", *common, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "0 stable, 0 unstable, 1 not judged, 0 failed" in out, out
+    row, = _rows(tmp_path / "results.csv")
+    assert row["status"] == "not judged" and "not judged" in row["stability_reason"]
+    report = (tmp_path / "report.md").read_text()
+    assert "1 runs: 0 stable, 0 unstable, 1 not judged, 0 failed" in report
+    assert "Runs not judged" in report
 
 
 def test_grid_keys_are_canonical_and_unique():

@@ -97,11 +97,15 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                     "bit_rate": can_config.bit_rate, "realtime": realtime,
                     "faults": [fault.describe() for fault in faults]}
     outcome, summary, emulator, driver = "error", None, None, None
-    previous_sigterm = None
+    previous_sigterm = previous_sigint = None
     with contextlib.ExitStack() as stack:
         try:
             if threading.current_thread() is threading.main_thread():
                 previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
+                # Ctrl-C raises KeyboardInterrupt even when the run was started with
+                # SIGINT ignored (a background job of a script: found in review, the run
+                # then went on): the operator's stop must always reach the modules.
+                previous_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
             if realtime:
                 driver, emulator = real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout)
             else:
@@ -144,6 +148,8 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         finally:
             if previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, previous_sigterm)
+            if previous_sigint is not None:
+                signal.signal(signal.SIGINT, previous_sigint)
     # The ExitStack has halted the modules and closed log, emulator, driver and bus.
     late_message = None
     if driver is not None:
@@ -166,6 +172,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         report["closed_loop"] = {key: summary[key] for key in (
             "stable", "tracking_error", "camera_cycles", "invalid_camera_cycles", "simulated_time_s",
             "wall_time_s", "real_time_factor", "stopped_early_at_s")}
+        report["closed_loop"]["verdict"] = (summary.get("stability") or {}).get("reason", "")
     (out_dir / "hil_report.json").write_text(json.dumps(report, indent=2, default=_json) + "\n")
     return report
 
@@ -359,6 +366,8 @@ def print_report(report: dict) -> None:
               + (f"; module states {report['module_state_after_halt']}" if report.get("module_state_after_halt") else ""))
     loop = report.get("closed_loop")
     if loop:
+        if loop.get("verdict"):  # (found in review: a run too short for the loop to come on said nothing)
+            print(f"  visual loop: {loop['verdict']}")
         error = loop["tracking_error"]["loop_on"]
         if error:
             print(f"  tracking error (loop on): max {error['max_position_mm']:.2f} mm, RMS "

@@ -96,8 +96,11 @@ def run_sweep_point(scenario: Scenario, point: SweepPoint, twin="auto") -> dict:
     else:
         on = summary["tracking_error"]["loop_on"] or {}
         final = summary["tracking_error"]["final_second"]
+        # A run too short to judge (it ended before the loop came on) is neither stable
+        # nor unstable (found in review: it was counted unstable).
+        judged = (summary["stability"] or {}).get("verdict") != "not judged"
         record.update(
-            status="ok", stable=summary["stable"],
+            status="ok" if judged else "not judged", stable=summary["stable"],
             max_position_mm=on.get("max_position_mm", ""), rms_position_mm=on.get("rms_position_mm", ""),
             max_angle_deg=on.get("max_angle_deg", ""), rms_angle_deg=on.get("rms_angle_deg", ""),
             final_rms_position_mm=final["rms_position_mm"], final_rms_angle_deg=final["rms_angle_deg"],
@@ -256,7 +259,7 @@ def run_sweep(scenario: Scenario, points: list[SweepPoint], out_dir: Path, *, wo
                         submit_runs([(point, twin) for point in payload])
                         continue
                     results.append(outcome)
-                    failed += outcome["status"] != "ok"
+                    failed += outcome["status"] == "failed"
                     tick()
         except KeyboardInterrupt:
             for future in pending:

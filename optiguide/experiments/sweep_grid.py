@@ -27,11 +27,19 @@ def parse_range(text: str, name: str) -> list[float]:
     parts = text.split(":")
     if len(parts) not in (1, 3):
         raise SweepError(f"--{name} {text!r}: expected START:STOP:N or a single VALUE")
+    # Which units the option takes (found in review: a position deadband given in deg
+    # ran with a 35 mm deadband): lengths for a position, angles for an angle, none for
+    # the gain.
+    allowed = {"deadband-position": ("mm", "m"), "deadband-angle": ("deg", "rad")}.get(name, ())
 
     def number(part: str) -> float:
         match = re.fullmatch(r"\s*([-+0-9.eE]+)\s*(mm|m|deg|rad)?\s*", part)
         if match is None:
             raise SweepError(f"--{name} {text!r}: {part!r} is not a number (units: mm, m, deg, rad)")
+        if match.group(2) and match.group(2) not in allowed:
+            units = ", ".join(allowed) if allowed else "none: it is a pure number"
+            raise SweepError(f"--{name} {text!r}: {part!r} has the unit {match.group(2)!r}; --{name} takes "
+                             f"{units}")
         try:
             value = float(match.group(1)) * _UNITS[match.group(2) or ""]
         except ValueError:

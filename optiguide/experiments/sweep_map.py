@@ -136,7 +136,7 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                 cell = [row for row in rows if row["gain"] == gain
                         and row["deadband_position_m"] == position and row["deadband_angle_rad"] == angle]
                 ok = [row for row in cell if row["status"] == "ok"]
-                failed[i, j] = len(cell) - len(ok)
+                failed[i, j] = sum(row["status"] == "failed" for row in cell)
                 for name in panels:
                     if ok:
                         panels[name][i, j] = np.mean([float(row[name]) for row in ok])
@@ -268,7 +268,9 @@ def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str]
     lines = [
         f"# Stability sweep: {title}", "",
         f"{len(rows)} runs: {sum(row['stable'] for row in ok)} stable, "
-        f"{sum(not row['stable'] for row in ok)} unstable, {len(rows) - len(ok)} failed. "
+        f"{sum(not row['stable'] for row in ok)} unstable, "
+        f"{sum(row['status'] == 'not judged' for row in rows)} not judged, "
+        f"{sum(row['status'] == 'failed' for row in rows)} failed. "
         f"This invocation ran {summary['ran']} (skipped {summary['skipped']} already recorded) in "
         f"{summary['wall_time_s']:.1f} s.", "",
         "Stable: the verdict of `optiguide.analysis.verdict` (docs/loop_stability.md): the",
@@ -324,9 +326,14 @@ def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str]
         else:
             lines.append(
                 f"| {row['gain']:.3g} | {row['deadband_position_m'] * 1e3:.3g} | "
-                f"{math.degrees(row['deadband_angle_rad']):.3g} | {row['seed']} | **failed** | "
+                f"{math.degrees(row['deadband_angle_rad']):.3g} | {row['seed']} | **{row['status']}** | "
                 f"| | | | | | |")
-    failures = [row for row in rows if row["status"] != "ok"]
+    unjudged = [row for row in rows if row["status"] == "not judged"]
+    if unjudged:
+        lines += ["", "Runs not judged (too short: lengthen the scenario's duration):", ""]
+        lines += [f"- k={row['gain']:.3g}, {row['deadband_position_m'] * 1e3:.3g} mm, seed {row['seed']}: "
+                  f"{row.get('stability_reason', '')}" for row in unjudged]
+    failures = [row for row in rows if row["status"] == "failed"]
     if failures:
         lines += ["", "Failed runs:", ""]
         lines += [f"- k={row['gain']:.3g}, {row['deadband_position_m'] * 1e3:.3g} mm, seed {row['seed']}: "
