@@ -43,7 +43,9 @@ def _simulate(arguments) -> int:
           f"corrections applied {summary['corrections_applied']}, IK max iterations "
           f"{summary['ik_max_iterations']}, not converged {summary['ik_not_converged_cycles']}")
     print(f"  {'tracking error':14s} {'max mm':>9s} {'rms mm':>9s} {'max deg':>9s} {'rms deg':>9s}")
-    rows = {"loop on": error["loop_on"], **error["per_segment"], "last second": error["final_second"]}
+    rows = {"loop on": error["loop_on"], **error["per_segment"], "constant speed": error.get("constant_speed"),
+            "accelerating": error.get("accelerating"), "at rest": error.get("at_rest"),
+            "last second": error["final_second"]}
     for label, stats in rows.items():
         if stats is None:
             continue
@@ -51,7 +53,10 @@ def _simulate(arguments) -> int:
               f"{stats['max_angle_deg']:9.3f} {stats['rms_angle_deg']:9.3f}")
     print(f"  wrote {', '.join(summary['files'])} to {arguments.out}")
     if arguments.meshcat and meshcat is not None:
-        input(f"Meshcat is live at {meshcat.web_url()} (the replay is loaded); press Enter to quit. ")
+        try:
+            input(f"Meshcat is live at {meshcat.web_url()} (the replay is loaded); press Enter to quit. ")
+        except EOFError:  # no terminal on stdin (found in review: a traceback after the run)
+            print("\nstandard input is closed: Meshcat stops (the replay.html of --out keeps the run)")
     return 0
 
 
@@ -245,6 +250,11 @@ def _hil(arguments) -> int:
         overrides.append("robot.can.strict_deadlines=true")
     scenario = load_scenario(arguments.scenario, overrides, robot_block=PowerCubeCan)
     faults = [Fault.parse(text) for text in arguments.fault]
+    modules = scenario.robot.can.module_ids
+    for fault in faults:  # before the start-up (found in review: refused only after it, exit 1)
+        if fault.module is not None and fault.module not in modules:
+            raise _UsageError(f"--fault {fault.describe()}: no module {fault.module} on this bus "
+                              f"(robot.can.module_ids: {list(modules)})")
     report = run_hil(scenario, Path(arguments.out), realtime=not arguments.stepped, faults=faults,
                      log_frames=arguments.log_frames, progress=not arguments.quiet,
                      end_time=arguments.duration, announce=not arguments.stepped)

@@ -46,6 +46,7 @@ CASES = [
     ("sweep --scenario experiment1 --workers 0 --out {out}", "--workers: must be >= 1"),
     ("hil --scenario nope --out {out}", "neither a file nor a packaged scenario"),
     ("hil --scenario experiment1 --fault bogus --out {out}", "unknown fault 'bogus'"),
+    ("hil --scenario experiment1 --stepped --fault error:9@3 --out {out}", "no module 9 on this bus"),
     ("hil --scenario experiment1 --duration -1 --out {out}", "--duration: must be a finite number > 0"),
     ("hil --scenario experiment1 --bitrate fast --out {out}", "invalid int value"),
     ("hil --scenario experiment1 --set robot.can.bit_rate=250000 --out {out}", "robot.can: not even one"),

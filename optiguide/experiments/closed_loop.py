@@ -256,7 +256,7 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
     # loop has no lag at constant speed, and the accelerations show what remains.
     phases = signals["motion_phase"]
     by_phase = {phase: _stats(errors[on & (phases == phase)]) if np.any(on & (phases == phase)) else None
-                for phase in ("constant_speed", "accelerating")}
+                for phase in ("constant_speed", "accelerating", "rest")}
     return {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -268,7 +268,9 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
         "visual_controller": scenario.visual.controller,
         "camera_multiplexing": scenario.camera.multiplexing,
         "tracking_error": {"loop_on": overall, "final_second": final_stats, "per_segment": per_segment,
-                           "constant_speed": by_phase["constant_speed"], "accelerating": by_phase["accelerating"]},
+                           "constant_speed": by_phase["constant_speed"], "accelerating": by_phase["accelerating"],
+                           # (found in review: an overshoot after a stop was in no printed row)
+                           "at_rest": by_phase["rest"]},
         "camera_cycles": int(camera_counts[0]),
         "invalid_camera_cycles": int(camera_counts[1]),
         "corrections_applied": int(counts[0]),

@@ -36,13 +36,15 @@ class ErrorStats(TypedDict):
 
 class TrackingError(TypedDict):
     """The EE pose error after the loop is on, in its last second, per slide move, and
-    during the slide's constant-speed stretches / accelerations (None: none in the run)."""
+    after the loop is on during the slide's constant-speed stretches / accelerations /
+    rests (None: none in the run)."""
 
     loop_on: ErrorStats | None
     final_second: ErrorStats
     per_segment: dict[str, ErrorStats]
     constant_speed: ErrorStats | None
     accelerating: ErrorStats | None
+    at_rest: ErrorStats | None
 
 
 class ComponentFit(TypedDict):
