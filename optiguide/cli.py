@@ -338,7 +338,9 @@ class _UsageError(ConfigurationError):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="optiguide", description=__doc__)
+    parser = _Parser(prog="optiguide", description="OptiGuide: the optically guided robot control of the seed as "
+                                                   "one Drake diagram; simulate, sweep, hil, console and more "
+                                                   "(README.md)")
     commands = parser.add_subparsers(dest="command", required=True)
     simulate = commands.add_parser(
         "simulate", help="run a scenario headless and write plots, signals and a summary"
@@ -361,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     preview.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     preview.add_argument("--out", required=True, help="output directory")
-    preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)")
     preview.add_argument("--quiet", action="store_true", help="no progress bar")
     preview.add_argument("--host", default=None, metavar="ADDRESS",
                          help=_HOST_HELP)
@@ -371,15 +373,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     experiments.add_argument("--out", required=True, help="output directory")
     experiments.add_argument("--only", action="append", default=[], metavar="NAME",
-                             help="run only this scenario (repeatable)")
+                             help="run only this scenario (repeatable): one of diagrams/*.yaml's seed "
+                                  "experiments, e.g. experiment1 (an unknown name lists them all)")
     experiments.add_argument("--timings", nargs="+", default=["seed", "per_diode"],
-                             help="visual.timing values to run each scenario with (default: both)")
+                             help="visual.timing values to run each scenario with: seed, per_diode "
+                                  "(default: both)")
     experiments.add_argument("--seeds", type=_count, default=5,
                              help="camera noise seeds per scenario and timing (default 5)")
     experiments.add_argument("--workers", type=_count, default=2, help="local worker processes (default 2)")
     experiments.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                              help="override a field of every scenario (repeatable)")
-    experiments.add_argument("--quiet", action="store_true")
+    experiments.add_argument("--quiet", action="store_true", help="no progress bar")
     experiments.set_defaults(handler=_experiments)
     calibrate = commands.add_parser(
         "calibrate", help="camera calibration IKP (intrinsics) and OKP (extrinsics), seed §6.3"
@@ -390,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="the camera's light model: default (SPEC §5.3), none (no disturbances, "
                                 "16-bit A/D), ideal (no disturbances, no A/D); off and quantised are "
                                 "the old spellings of ideal and none")
-    calibrate.add_argument("--seed", type=int, default=0)
+    calibrate.add_argument("--seed", type=int, default=0, help="the first camera noise seed (default 0)")
     calibrate.add_argument("--repeats", type=_count, default=5, help="runs with seeds seed..seed+N-1")
     calibrate.add_argument("--fit-k2", action="store_true",
                            help="fit k2 (default: held at 0; the report gives its standard error)")
@@ -401,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--settling-time", type=_positive, default=None,
                            help="calibration camera's settling time [s] (default 0.010)")
     calibrate.add_argument("--no-plan", action="store_true", help="skip the expected standard errors")
-    calibrate.add_argument("--quiet", action="store_true")
+    calibrate.add_argument("--quiet", action="store_true", help="no progress output")
     calibrate.set_defaults(handler=_calibrate)
     sweep = commands.add_parser(
         "sweep", help="stability sweep over gain and deadband: parallel, resumable, with maps"
@@ -409,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     sweep.add_argument("--out", required=True,
                        help="output directory; re-running into it skips the runs already recorded")
-    sweep.add_argument("--gain", metavar="START:STOP:N", help="gains k (default: the scenario's)")
+    sweep.add_argument("--gain", metavar="START:STOP:N",
+                       help="gains k, or one VALUE (default: the scenario's)")
     sweep.add_argument("--deadband-position", metavar="START:STOP:N",
                        help="deadband on positions, m or with a unit: 0:2mm:5 (default: the scenario's)")
     sweep.add_argument("--deadband-angle", metavar="START:STOP:N",
@@ -445,7 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--log-frames", default=None, metavar="FILE",
                      help="write every frame in a python-can log format chosen by the extension "
                           "(.asc, .blf, .csv, .log, .trc), readable by can.LogReader")
-    hil.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    hil.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                     help="override a scenario field, e.g. --set robot.can.stale_command_limit=0.05 (repeatable)")
     hil.add_argument("--quiet", action="store_true", help="no progress bar")
     hil.set_defaults(handler=_hil)
     console = commands.add_parser(
@@ -458,7 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
                               "virtual (the module emulator), socketcan, pcan, ...")
     console.add_argument("--channel", default=None, help="CAN channel (with --interface)")
     console.add_argument("--duration", type=_positive, default=None, help="simulated time [s] (default: until Ctrl-C)")
-    console.add_argument("--realtime-rate", type=float, default=1.0)
+    console.add_argument("--realtime-rate", type=_positive, default=1.0,
+                         help="simulated seconds per wall-clock second (default 1: real time; the simulated cell only)")
     console.add_argument("--host", default=None, metavar="ADDRESS",
                          help="address to serve the console's Meshcat page on (default: localhost, this "
                               "machine only; reach it from elsewhere through an SSH tunnel, README). "
@@ -467,11 +474,11 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--allow-remote-operator", action="store_true",
                          help="with a CAN --interface, allow a non-loopback --host: anyone who can reach "
                               "the page can halt, reset and jog the arm")
-    console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)")
     console.set_defaults(handler=_console)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
     render.add_argument("--scenario", default="experiment1", help=SCENARIO_HELP)
-    render.add_argument("--out", default="diagrams")
+    render.add_argument("--out", default="diagrams", help="output directory (default: diagrams)")
     render.set_defaults(handler=_render_diagrams)
     return parser
 
