@@ -39,7 +39,8 @@ def _simulate(arguments) -> int:
     # The colour camera's frames are its 1 ms A/D samples (dark ones and TG1's approach
     # among the invalid), the time-multiplexed camera's its 100 ms cycles.
     frames = "camera samples" if summary.get("camera_multiplexing") == "colour" else "camera cycles"
-    print(f"  {frames} {summary['camera_cycles']} (invalid {summary['invalid_camera_cycles']}), "
+    without = "without a pose, the dark intervals included" if frames == "camera samples" else "invalid"
+    print(f"  {frames} {summary['camera_cycles']} ({without} {summary['invalid_camera_cycles']}), "
           f"corrections applied {summary['corrections_applied']}, IK max iterations "
           f"{summary['ik_max_iterations']}, not converged {summary['ik_not_converged_cycles']}")
     print(f"  {'tracking error':14s} {'max mm':>9s} {'rms mm':>9s} {'max deg':>9s} {'rms deg':>9s}")

@@ -408,7 +408,7 @@ def judge_stability(time, error, loop_on_time, object_velocity=None, *,
         decided_by = "sustained oscillation"
         stable = False
         reason = (f"unstable: self-sustained oscillation without excitation in {fit.component} at rest, "
-                  f"amplitude decays by {ratio:.3f} per cycle (>= {RHO_UNSTABLE:g}), last window "
+                  f"amplitude ratio {ratio:.3f} per cycle (>= {RHO_UNSTABLE:g}: not decaying), last window "
                   f"{last:.3g} {fit.unit} RMS; dominant pole |z| = {fit.pole_radius:.3f}")
     elif envelope_unstable:
         growing = max(envelope_unstable, key=lambda fit: fit.growth_rate_per_s)
