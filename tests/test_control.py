@@ -126,11 +126,14 @@ def test_accumulator_skips_invalid_cycles_and_counts_them():
     accumulator.GetInputPort("delta_pose").FixValue(context, [0.0012, 0, 0, 0, 0, 0])
     valid = accumulator.GetInputPort("pose_valid")
     valid.FixValue(context, [1.0])
-    simulator.AdvanceTo(0.25)  # updates at 0.001, 0.101, 0.201
+    simulator.AdvanceTo(0.05)
+    np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [0, 0, 0],
+                                  "the event at 0.001 s: no camera cycle has ended, none counted")
+    simulator.AdvanceTo(0.35)  # updates at 0.101, 0.201, 0.301
     np.testing.assert_array_equal(accumulator.GetOutputPort("last_cycle").Eval(context),
                                   [0.0012, 0, 0, 0, 0, 0, 1.0], "the Delta P_o a valid cycle used")
     valid.FixValue(context, [0.0])
-    simulator.AdvanceTo(0.35)  # 0.301: invalid
+    simulator.AdvanceTo(0.45)  # 0.401: invalid
     last_cycle = accumulator.GetOutputPort("last_cycle").Eval(context)
     assert np.isnan(last_cycle[:6]).all() and last_cycle[6] == 0.0, "an invalid cycle used no Delta P_o"
     correction = accumulator.GetOutputPort("correction_target").Eval(context)

@@ -297,6 +297,7 @@ class CorrectionAccumulator(LeafSystem):
         self._estimate = self.DeclareDiscreteState(np.asarray(P_BO_initial, dtype=float))
         self._counts = self.DeclareDiscreteState(3)
         self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
+        self._period = float(period)
         self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._update)
         self.DeclareStateOutputPort("correction_target", self._correction)
         self.DeclareStateOutputPort("object_pose_estimate", self._estimate)
@@ -305,6 +306,11 @@ class CorrectionAccumulator(LeafSystem):
 
     def _update(self, context, discrete_state):
         # (discrete_state holds the current values on entry: Drake copies them in.)
+        if context.get_time() < self._period - 1e-9:
+            # The event at the offset, before the first camera cycle has ended: no cycle
+            # to count (found in review: the run's cycle rows had one more than the
+            # camera's cycles).
+            return
         counts = discrete_state.get_mutable_value(self._counts)
         last_cycle = discrete_state.get_mutable_value(self._last_cycle)
         valid = self._valid.Eval(context)[0] >= 0.5
