@@ -490,13 +490,21 @@ def main(argv: list[str] | None = None) -> int:
     code 2 for a :class:`~optiguide.errors.ConfigurationError` (bad input, argparse's
     code), 1 for a hardware or protocol failure."""
     arguments = build_parser().parse_args(argv)
+    out = getattr(arguments, "out", None)
+    created = bool(out) and not Path(out).exists()
     try:
-        if getattr(arguments, "out", None):
-            _writable_directory(arguments.out)
+        if out:
+            _writable_directory(out)
         return arguments.handler(arguments)
     except OptiGuideError as error:
         # One line: a multi-line message (e.g. YAML's caret) is folded.
         print(f"optiguide: error: {' '.join(str(error).split())}", file=sys.stderr)
+        if created and isinstance(error, ConfigurationError):
+            # Refused input leaves no empty --out behind (found in review).
+            try:
+                Path(out).rmdir()  # only if still empty
+            except OSError:
+                pass
         return 2 if isinstance(error, ConfigurationError) else 1
 
 

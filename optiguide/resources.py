@@ -58,6 +58,9 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
     path = Path(name_or_path)
     if path.is_file():
         return path
+    if path.is_dir():
+        raise FileNotFoundError(f"scenario {str(name_or_path)!r} is a directory: give one of its .yaml files "
+                                f"(e.g. diagrams/experiment1.yaml)")
     if len(path.parts) == 1:
         packaged = scenarios_directory() / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
         if packaged.is_file():

@@ -87,3 +87,17 @@ def test_a_scenario_file_of_the_wrong_shape_gives_one_line(text, fragment, tmp_p
     assert main(["simulate", "--scenario", str(scenario), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert fragment in err and "Traceback" not in err, err
+
+
+def test_refused_input_leaves_no_empty_output_directory(tmp_path):
+    """(found in review: calibrate, experiments and preview left an empty --out)"""
+    for argv in (["calibrate", "--noise", "bogus"], ["experiments", "--only", "bogus"],
+                 ["preview", "--scenario", "bogus"]):
+        out = tmp_path / argv[0]
+        assert main([*argv, "--out", str(out)]) == 2
+        assert not out.exists(), argv
+
+
+def test_a_directory_given_as_the_scenario_is_named_as_one(tmp_path, capsys):
+    assert main(["simulate", "--scenario", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    assert "is a directory: give one of its .yaml files" in capsys.readouterr().err
