@@ -491,7 +491,13 @@ def main(argv: list[str] | None = None) -> int:
     code), 1 for a hardware or protocol failure."""
     arguments = build_parser().parse_args(argv)
     out = getattr(arguments, "out", None)
-    created = bool(out) and not Path(out).exists()
+    # The outermost folder of --out this command creates (None: it exists).
+    created = None
+    if out:
+        for folder in [*reversed(Path(out).parents), Path(out)]:
+            if not folder.exists():
+                created = folder
+                break
     try:
         if out:
             _writable_directory(out)
@@ -499,10 +505,16 @@ def main(argv: list[str] | None = None) -> int:
     except OptiGuideError as error:
         # One line: a multi-line message (e.g. YAML's caret) is folded.
         print(f"optiguide: error: {' '.join(str(error).split())}", file=sys.stderr)
-        if created and isinstance(error, ConfigurationError):
-            # Refused input leaves no empty --out behind (found in review).
+        if created is not None and isinstance(error, ConfigurationError):
+            # Refused input leaves no empty --out behind, nor the folders made for it
+            # (found in review).
+            folder = Path(out)
             try:
-                Path(out).rmdir()  # only if still empty
+                while True:
+                    folder.rmdir()  # only if empty
+                    if folder == created:
+                        break
+                    folder = folder.parent
             except OSError:
                 pass
         return 2 if isinstance(error, ConfigurationError) else 1

@@ -488,6 +488,7 @@ def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] =
     except FileNotFoundError as error:
         raise ScenarioError(str(error)) from None
     try:
+        _check_file_shapes(path)
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except (RuntimeError, ValueError) as error:
         raise ScenarioError(f"{path}: {error}") from error
@@ -507,6 +508,42 @@ def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] =
     for override in overrides:
         scenario = apply_override(scenario, override)
     return scenario.validate()
+
+
+def _check_file_shapes(path: Path) -> None:
+    """Refuses a scenario file with a scalar or list where a section belongs, or a scalar
+    where a list does (found in review: pydrake's reader took ``robot: 1`` for the first
+    field of the first robot type, the modules at 1 %). Tags (``!PowerCubeCan``) are
+    read as the node beneath them; the reader then checks the rest."""
+
+    class _Loader(yaml.SafeLoader):
+        pass
+
+    def untagged(loader, suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            return loader.construct_mapping(node, deep=True)
+        if isinstance(node, yaml.SequenceNode):
+            return loader.construct_sequence(node, deep=True)
+        return loader.construct_scalar(node)
+
+    _Loader.add_multi_constructor("!", untagged)
+    with open(path, encoding="utf-8") as handle:
+        raw = yaml.load(handle, Loader=_Loader)  # noqa: S506 -- a SafeLoader with tags read as plain nodes
+
+    def walk(mapping, parts):
+        for key, value in mapping.items():
+            here = [*parts, str(key)]
+            shape = _field_shape(here)
+            name = ".".join(here)
+            if shape == "mapping" and not isinstance(value, dict):
+                raise ValueError(f"{name} is a section: it must hold a mapping of its keys, got {value!r}")
+            if shape == "list" and not isinstance(value, list):
+                raise ValueError(f"{name} is a list: it must be a [...] list, got {value!r}")
+            if shape == "mapping":
+                walk(value, here)
+
+    if isinstance(raw, dict):
+        walk(raw, [])
 
 
 def _field_shape(parts: list[str]) -> str | None:

@@ -80,7 +80,10 @@ def test_bad_input_gives_one_line_and_exit_code_2(command, fragment, tmp_path, c
 
 
 @pytest.mark.parametrize("text, fragment", [("name: [unclosed\n", "not valid YAML"),
-                                            ("visual: 1\n", "wrong shape")])
+                                            ("visual: 1\n", "visual is a section"),
+                                            ("robot: 1\n", "robot is a section"),
+                                            ("robot: !PowerCubeCan 1\n", "robot is a section"),
+                                            ("slide: {speeds: 0.1}\n", "slide.speeds is a list")])
 def test_a_scenario_file_of_the_wrong_shape_gives_one_line(text, fragment, tmp_path, capsys):
     scenario = tmp_path / "broken.yaml"
     scenario.write_text(text)
@@ -96,6 +99,13 @@ def test_refused_input_leaves_no_empty_output_directory(tmp_path):
         out = tmp_path / argv[0]
         assert main([*argv, "--out", str(out)]) == 2
         assert not out.exists(), argv
+    nested = tmp_path / "nest" / "a" / "b"
+    assert main(["simulate", "--scenario", "experiment1", "--set", "robot=1", "--out", str(nested)]) == 2
+    assert not (tmp_path / "nest").exists(), "the folders made for it go too"
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    assert main(["simulate", "--scenario", "experiment1", "--set", "robot=1", "--out", str(kept)]) == 2
+    assert kept.is_dir(), "a folder that was there stays"
 
 
 def test_a_directory_given_as_the_scenario_is_named_as_one(tmp_path, capsys):

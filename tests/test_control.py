@@ -307,3 +307,21 @@ def test_the_estimate_update_moves_the_set_pose_by_the_correction_step():
     assert lever > 0.5e-3, f"the old rule moves the set pose's position by the lever, {lever * 1e3:.2f} mm"
     with pytest.raises(ValueError, match="estimate update"):
         update_object_estimate(P_BO, u, X_OE_desired, "sideways")
+
+
+def test_the_accumulator_counts_no_cycle_before_the_first_one_ends_in_a_run_started_late():
+    """Started at t0 = 5 s: its event at 5.001 s precedes the run's first camera cycle
+    (it ends at 5.1 s) and is not counted or applied (found in review: the guard was on
+    the absolute time)."""
+    accumulator = CorrectionAccumulator(np.zeros(6), period=0.1, offset=0.001, X_OE_desired=np.eye(4))
+    simulator = Simulator(accumulator)
+    context = simulator.get_mutable_context()
+    context.SetTime(5.0)
+    for name, value in (("correction_step", [0.001, 0, 0, 0, 0, 0]), ("visual_loop_enabled", [1.0]),
+                        ("delta_pose", np.zeros(6)), ("pose_valid", [1.0])):
+        accumulator.GetInputPort(name).FixValue(context, value)
+    simulator.Initialize()
+    simulator.AdvanceTo(5.05)
+    np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [0, 0, 0])
+    simulator.AdvanceTo(5.15)
+    np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [1, 0, 0])

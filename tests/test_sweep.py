@@ -231,3 +231,18 @@ def test_a_lost_twin_lets_its_seeds_simulate_their_own(tmp_path, monkeypatch):
     rows = _rows(tmp_path / "results.csv")
     assert len(rows) == 2 and all("noise-free twin" in row["stability_reason"] for row in rows)
     assert not (tmp_path / "twins.jsonl").exists()  # nothing kept: the next sweep retries it
+
+
+def test_a_not_judged_row_of_an_older_results_file_reads_as_not_judged(tmp_path):
+    """A results.csv written before the status existed holds a too-short run as ok and
+    not stable; resumed, it is read as not judged (found in review)."""
+    from optiguide.experiments.sweep import records_for
+
+    scenario = load_scenario(STATIONARY, SHORT)
+    point, = make_grid([1.0], [0.002], [scenario.visual.deadband_angle], [0])
+    row = {column: "" for column in COLUMNS}
+    row.update(key=point.key, gain="1.0", deadband_position_m="0.002",
+               deadband_angle_rad=str(scenario.visual.deadband_angle), seed="0", status="ok", stable="False",
+               stability_reason="not judged: the run ended at 0.50 s, before the loop came on at 1.01 s")
+    resumed, = records_for([point], {point.key: row})
+    assert resumed["status"] == "not judged" and resumed["stable"] is False

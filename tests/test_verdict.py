@@ -489,3 +489,21 @@ def test_a_mode_that_decays_slowly_is_still_read_as_undamped(period):
     x = 2.0 * 0.98**n * np.cos(2 * math.pi * n / period + 0.4) + rng.normal(0.0, 0.01, len(n))
     status, radius, _, _, _ = arx_pole.component_pole(x, None, 10)
     assert status == "fitted" and radius >= verdict.RHO_UNSTABLE, (status, radius)
+
+
+def test_a_run_whose_error_is_not_finite_is_unstable_not_unjudged():
+    """(found in review: the verdict's refusal of NaN data made a blown-up run "not
+    judged", and a sweep then filed it as too short)"""
+    from types import SimpleNamespace
+
+    from optiguide.experiments.closed_loop import _stability
+    from optiguide.experiments.camera_stationary import reference_camera
+
+    config, _, _ = reference_camera()
+    control = SimpleNamespace(enable_time=0.5, systems={"stereo_camera": SimpleNamespace(config=config)})
+    times = np.arange(1, 601) * 0.01
+    error = np.zeros((600, 6))
+    error[400:] = np.inf
+    verdict = _stability({"time": times, "error": error, "slide": np.zeros(600)}, control)
+    assert verdict["verdict"] == "unstable" and not verdict["stable"], verdict
+    assert "not finite" in verdict["reason"]

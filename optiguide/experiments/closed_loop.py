@@ -348,6 +348,11 @@ def _stability(signals, control) -> Stability:
     velocity = np.gradient(signals["slide"], times) if len(times) > 1 else np.zeros_like(times)
     camera = control.systems["stereo_camera"].config
     noise_free = not _camera_is_noisy(control)
+    if not np.all(np.isfinite(signals["error"])):
+        # A run whose error blew up to NaN or inf diverged (found in review: the
+        # verdict's refusal of non-finite data had made it "not judged").
+        return {"stable": False, "verdict": "unstable",
+                "reason": "unstable: diverged, the tracking error is not finite (NaN or inf)"}
     try:
         verdict = judge_stability(times, signals["error"], control.enable_time, velocity,
                                   cycle_period=camera.multiplexing.cycle_duration, noise_free=noise_free)

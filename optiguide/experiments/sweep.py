@@ -320,5 +320,7 @@ def records_for(points: list[SweepPoint], records: dict) -> list[dict]:
             row[column] = float(row[column]) if row[column] != "" else math.nan
         row["seed"] = int(row["seed"])
         row["stable"] = row["stable"] == "True"
+        if row["status"] == "ok" and str(row.get("stability_reason", "")).startswith("not judged"):
+            row["status"] = "not judged"  # a row written before the status existed
         rows.append(row)
     return rows

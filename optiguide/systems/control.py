@@ -298,15 +298,20 @@ class CorrectionAccumulator(LeafSystem):
         self._counts = self.DeclareDiscreteState(3)
         self._last_cycle = self.DeclareDiscreteState(np.r_[np.full(6, np.nan), 0.0])
         self._period = float(period)
+        self._start_time = self.DeclareDiscreteState(1)  # the run's start, set when it starts
+        self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._update)
         self.DeclareStateOutputPort("correction_target", self._correction)
         self.DeclareStateOutputPort("object_pose_estimate", self._estimate)
         self.DeclareStateOutputPort("cycle_counts", self._counts)
         self.DeclareStateOutputPort("last_cycle", self._last_cycle)
 
+    def _start(self, context, discrete_state):
+        discrete_state.get_mutable_value(self._start_time)[0] = context.get_time()
+
     def _update(self, context, discrete_state):
         # (discrete_state holds the current values on entry: Drake copies them in.)
-        if context.get_time() < self._period - 1e-9:
+        if context.get_time() - discrete_state.get_value(self._start_time)[0] < self._period - 1e-9:
             # The event at the offset, before the first camera cycle has ended: no cycle
             # to count (found in review: the run's cycle rows had one more than the
             # camera's cycles).
