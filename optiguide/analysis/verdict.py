@@ -139,7 +139,7 @@ RULE = (
     f"{SUSTAINED_FLOOR_MM:g} mm / {SUSTAINED_FLOOR_DEG:g} deg or more is self-sustained: "
     "unstable; (5) otherwise stable. "
     f"Runs with less than {MIN_ANALYSIS_S:g} s of loop-on data after settling get no "
-    "verdict unless they diverged."
+    "verdict unless they diverged; a run whose error is not finite (NaN or inf) diverged."
 )
 
 
