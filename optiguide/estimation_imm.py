@@ -29,7 +29,8 @@ same measurements. Once per camera cycle:
 4. *Output.* The moment-matched mixture of the two estimates with weights mu.
 
 With the per-slot updates (``visual.feedforward.updates: slot``) the steps run once per
-diode slot, on that diode alone, with the switch probability of a quarter cycle. The
+diode slot, on that diode alone, with the fourth root of the cycle's switch matrix
+(``ImmConfig.switch_matrix(4)``). The
 constant-acceleration model and the colour camera's per-sample updates are not covered
 (the scenario refuses them with ``noise_adaptation: imm``).
 """
