@@ -53,6 +53,8 @@ CASES = [
     ("hil --scenario experiment1 --set robot.can.position_alignment=latest --out {out}",
      "robot.can.position_alignment' must be one of extrapolate, last_reply"),
     ("console --scenario nope --out {out}", "neither a file nor a packaged scenario"),
+    ("console --scenario stationary --interface bogus --out {out}", "must be a python-can interface"),
+    ("hil --scenario experiment1 --interface bogus --out {out}", "must be a python-can interface"),
     ("console --scenario stationary --interface virtual --host 0.0.0.0 --out {out}", "--allow-remote-operator"),
     ("console --scenario stationary --duration 0 --out {out}", "--duration: must be a finite number > 0"),
     ("render-diagrams --scenario nope --out {out}", "neither a file nor a packaged scenario"),

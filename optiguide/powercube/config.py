@@ -97,6 +97,11 @@ class CanConfig:
         """Raises :class:`CanConfigError` naming the first out-of-range key; returns self.
         ``on_the_bus`` False (a scenario with the simulated robot block) leaves out the
         checks of the bus schedule, which only a run on the bus needs."""
+        import can
+
+        _require(self.interface in can.interfaces.VALID_INTERFACES, "interface",
+                 f"must be a python-can interface ({', '.join(sorted(can.interfaces.VALID_INTERFACES))}), "
+                 f"got {self.interface!r}")
         _require(self.bit_rate in BIT_RATES, "bit_rate",
                  f"must be 125000, 250000, 500000 or 1000000, got {self.bit_rate}")
         _require(len(self.module_ids) == NUM_JOINTS and len(set(self.module_ids)) == NUM_JOINTS
