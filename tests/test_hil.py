@@ -474,3 +474,12 @@ def test_a_driver_held_up_past_its_ticks_skips_them_instead_of_running_them_back
         seen.append(k)
         k += 1
     assert seen == [0, 1, 2, 7, 8, 9, 10] and seen == sorted(set(seen))
+
+
+def test_a_bus_that_cannot_be_opened_is_not_reported_as_halting_modules(tmp_path, capsys):
+    """(found in review: 'all modules halted' although no bus had opened)"""
+    code = main(["hil", "--scenario", str(EXPERIMENT_1), "--out", str(tmp_path / "hil"), "--quiet",
+                 "--interface", "socketcan", "--channel", "optiguide_no_such_channel", "--duration", "1"])
+    printed = capsys.readouterr()
+    assert code == 1, printed.out + printed.err
+    assert "no bus opened, no module started" in printed.out and "all modules halted" not in printed.out

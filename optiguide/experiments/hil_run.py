@@ -142,8 +142,10 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
 
             outcome = "error"
             last = traceback.extract_tb(error.__traceback__)[-1]
+            # (found in review: a bus that never opened was reported as halting modules)
+            after = "all modules halted" if driver is not None else "no bus opened, no module started"
             report["message"] = (f"{type(error).__name__}: {error} (at {Path(last.filename).name}:"
-                                 f"{last.lineno}); all modules halted")
+                                 f"{last.lineno}); {after}")
             report["traceback"] = traceback.format_exc()
         finally:
             if previous_sigterm is not None:
