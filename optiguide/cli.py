@@ -42,7 +42,8 @@ def _simulate(arguments) -> int:
     without = "without a pose, the dark intervals included" if frames == "camera samples" else "invalid"
     print(f"  {frames} {summary['camera_cycles']} ({without} {summary['invalid_camera_cycles']}), "
           f"corrections applied {summary['corrections_applied']}, IK max iterations "
-          f"{summary['ik_max_iterations']}, not converged {summary['ik_not_converged_cycles']}")
+          f"{summary['ik_max_iterations']}, not converged {summary['ik_not_converged_cycles']} "
+          f"({summary.get('ik_step_limited_cycles', 0)} of them with the step cut to the modules' Vel%)")
     print(f"  {'tracking error':14s} {'max mm':>9s} {'rms mm':>9s} {'max deg':>9s} {'rms deg':>9s}")
     rows = {"loop on": error["loop_on"], **error["per_segment"], "constant speed": error.get("constant_speed"),
             "accelerating": error.get("accelerating"), "at rest": error.get("at_rest"),

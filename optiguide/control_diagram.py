@@ -177,7 +177,7 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
 
 # The closed-loop run's logged signals and their sizes, every control period (see
 # _add_logger).
-LOGGED_SIGNALS = (("joints", 7), ("slide", 1), ("ik_status", 3), ("position_commanded", 7),
+LOGGED_SIGNALS = (("joints", 7), ("slide", 1), ("ik_status", 4), ("position_commanded", 7),
                   ("correction", 6), ("object_pose_estimate", 6), ("correction_cycle_counts", 3),
                   ("last_cycle", 7))
 

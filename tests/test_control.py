@@ -99,8 +99,8 @@ def test_inverse_and_forward_kinematics_blocks_update_every_10_ms():
     ik.GetInputPort("pose_commanded").FixValue(context, P_target)
     simulator.AdvanceTo(0.0005)  # the tick at 0
     q = ik.GetOutputPort("position_commanded").Eval(context).copy()
-    iterations, residual, converged = ik.GetOutputPort("ik_status").Eval(context)
-    assert converged == 1.0 and 1 <= iterations <= 10
+    iterations, residual, converged, step_limited = ik.GetOutputPort("ik_status").Eval(context)
+    assert converged == 1.0 and 1 <= iterations <= 10 and step_limited == 0.0
     error = pose_difference(pose_vector(forward_kinematics(q, params)), P_target)
     assert np.linalg.norm(error[:3]) <= solver.position_tolerance, "IK -> FK round trip (position)"
     assert np.abs(error[3:]).max() <= solver.orientation_tolerance, "IK -> FK round trip (angles)"
@@ -325,3 +325,20 @@ def test_the_accumulator_counts_no_cycle_before_the_first_one_ends_in_a_run_star
     np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [0, 0, 0])
     simulator.AdvanceTo(5.15)
     np.testing.assert_array_equal(accumulator.GetOutputPort("cycle_counts").Eval(context), [1, 0, 0])
+
+
+def test_the_ik_block_reports_a_step_cut_to_what_the_modules_can_execute():
+    """ik_status[3]: the step was cut to the per-period joint limit (the modules' Vel%),
+    and the IK then says not converged (the run summary counts these apart)."""
+    params = AMTEC_R7
+    q_target = np.asarray(Q_REF) + np.radians([5.0, -3.0, 3.0, 5.0, -5.0, 3.0, 8.0])
+    solver = LevenbergMarquardtIK(params, max_iterations=10, max_joint_step=np.radians(0.1))
+    ik = InverseKinematicsSystem(solver, Q_REF, period=0.01)
+    simulator = Simulator(ik)
+    context = simulator.get_mutable_context()
+    ik.GetInputPort("pose_commanded").FixValue(context, pose_vector(forward_kinematics(q_target, params)))
+    simulator.AdvanceTo(0.0005)
+    _, _, converged, step_limited = ik.GetOutputPort("ik_status").Eval(context)
+    assert step_limited == 1.0 and converged == 0.0
+    q = ik.GetOutputPort("position_commanded").Eval(context)
+    assert np.abs(q - Q_REF).max() <= np.radians(0.1) + 1e-12

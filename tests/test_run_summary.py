@@ -25,7 +25,8 @@ SUMMARY = {
                        "per_segment": {"C->B": copy.deepcopy(STATS)}, "constant_speed": None,
                        "accelerating": copy.deepcopy(STATS), "at_rest": copy.deepcopy(STATS)},
     "camera_cycles": 3, "invalid_camera_cycles": 0, "corrections_applied": 2, "corrections_skipped_invalid": 0,
-    "ik_max_iterations": 3, "ik_max_residual": 1e-6, "ik_not_converged_cycles": 0, "tg1_duration_s": 1.0,
+    "ik_max_iterations": 3, "ik_max_residual": 1e-6, "ik_not_converged_cycles": 0, "ik_step_limited_cycles": 0,
+    "tg1_duration_s": 1.0,
     "visual_loop_on_at_s": 2.0, "simulated_time_s": 4, "wall_time_s": 0.5, "real_time_factor": 8.0,
     "stopped_early_at_s": None, "camera_noisy": True, "files": ["summary.json"],
 }

@@ -217,6 +217,7 @@ def _logged_signals(control, context, period: float) -> dict:
         "ik_iterations": status[:, 0],
         "ik_residual": status[:, 1],
         "ik_converged": status[:, 2],
+        "ik_step_limited": status[:, 3],
         "correction": logged["correction"],
         # The control period in which each camera cycle reached the correction, the
         # Delta P_o it used (NaN: not used) and the camera's valid flag.
@@ -278,6 +279,9 @@ def _summarise(scenario, signals, counts, camera_counts, control, wall_time) -> 
         "ik_max_iterations": int(signals["ik_iterations"].max()),
         "ik_max_residual": float(signals["ik_residual"].max()),
         "ik_not_converged_cycles": int((signals["ik_converged"] < 0.5).sum()),
+        # Of those, the periods whose step was cut to the modules' Vel% (the IK then
+        # reports not converged: the modules could not follow faster).
+        "ik_step_limited_cycles": int(((signals["ik_converged"] < 0.5) & (signals["ik_step_limited"] > 0.5)).sum()),
         "tg1_duration_s": control.tg1_duration,
         "visual_loop_on_at_s": control.enable_time,
         "simulated_time_s": float(times[-1]),

@@ -113,6 +113,7 @@ class _RunSummaryRequired(TypedDict):
     ik_max_iterations: int
     ik_max_residual: float
     ik_not_converged_cycles: int
+    ik_step_limited_cycles: int
     tg1_duration_s: float
     visual_loop_on_at_s: float
     simulated_time_s: float

@@ -155,7 +155,9 @@ class InverseKinematicsSystem(LeafSystem):
 
     Input  pose_commanded (6): P*_soll
     Output position_commanded (7): theta_soll [rad]
-    Output ik_status (3): iterations, residual (mm or deg), converged (0/1) of the last call
+    Output ik_status (4): iterations, residual (mm or deg), converged (0/1) of the last
+           call, and whether its step was cut to what the modules can execute in a
+           period (0/1; ``IKResult.step_limited``: then it reports not converged)
     """
 
     def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float):
@@ -163,7 +165,7 @@ class InverseKinematicsSystem(LeafSystem):
         self._ik = ik
         self._target = self.DeclareVectorInputPort("pose_commanded", 6)
         self._q = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
-        self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0]))
+        self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0, 0.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("position_commanded", self._q)
         self.DeclareStateOutputPort("ik_status", self._status)
@@ -177,6 +179,7 @@ class InverseKinematicsSystem(LeafSystem):
         q[:] = result.q
         status = discrete_state.get_mutable_value(self._status)
         status[0], status[1], status[2] = result.iterations, result.residual, float(result.converged)
+        status[3] = float(result.step_limited)
 
 
 class ForwardKinematicsSystem(LeafSystem):
