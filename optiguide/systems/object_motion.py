@@ -23,8 +23,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from optiguide import kinematics_kernels
 from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT
 from optiguide.control_law import diode_position_in_base, diode_positions_in_base
-from optiguide.estimation import (ObjectMotionFilterConfig, ObjectMotionState, update_cycle,
-                                  update_simultaneous_packed)
+from optiguide.estimation import (REACQUIRE_AFTER_GATED_CYCLES, ObjectMotionFilterConfig, ObjectMotionState,
+                                  update_cycle, update_simultaneous_packed)
 from optiguide.estimation_imm import NUM_MODELS, ImmConfig, ImmState, imm_cycle, model_configs
 from optiguide.kinematics import NUM_JOINTS, DHParameters
 
@@ -184,13 +184,7 @@ class ObjectMotionEstimator(LeafSystem):
             # the filter's covariances, computed at the set pose, do not describe:
             # fed those, the filter's orientation ran off by 15-28 deg during TG1's
             # approach (run d_fl_start, issue 14).
-            # (ObjectMotionState.initial(self._X_BO_initial, frame_time, self._filter), packed.)
-            state = discrete_state.get_mutable_value(self._state)
-            state[:] = self._initial_packed
-            state[0] = frame_time
-            if self._imm is not None:  # both models held there
-                discrete_state.get_mutable_value(self._imm_state)[:] = ImmState.initial(
-                    ObjectMotionState.unpack(state), self._initial_imm.probabilities).pack()
+            self._hold_initial(discrete_state, frame_time)
             last_cycle[6] = 0.0
             return
         if schedule.colour:
@@ -200,21 +194,7 @@ class ObjectMotionEstimator(LeafSystem):
         p_BL = diode_positions_in_base(Q, camera.p_EL, self._params, schedule)
         p_OL = self._points.Eval(context).reshape(NUM_DIODES, 3)
         times = self._slot_times.Eval(context)[:NUM_DIODES]
-        if self._imm is not None:
-            gated = discrete_state.get_mutable_value(self._imm_gated)
-            imm_state, counts, gated[:] = imm_cycle(
-                ImmState.unpack(discrete_state.get_value(self._imm_state)), gated, times, p_OL, p_BL,
-                self._covariances, self._model_configs, self._imm)
-            discrete_state.get_mutable_value(self._imm_state)[:] = imm_state.pack()
-            estimate = imm_state.combined()
-        else:
-            estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
-            gated = discrete_state.get_mutable_value(self._gated_cycles)
-            estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, self._covariances,
-                                                            self._filter, int(gated[0]))
-            gated[0] = gated_in_a_row
-        discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
-        discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
+        counts = self._filter_frame(discrete_state, times, p_OL, p_BL, self._covariances, frames_per_cycle=1)
         cycle_counts = discrete_state.get_mutable_value(self._counts)
         cycle_counts[0 if counts.accepted > 0 else 1] += 1
         last_cycle[6] = float(counts.accepted > 0)
@@ -239,12 +219,7 @@ class ObjectMotionEstimator(LeafSystem):
             background[0] = 1.0  # (a pause the run took no sample of leaves the camera none: NaN time)
         if (slot_number + 1) * schedule.slot_duration <= self._start_time + 1e-9:
             # Before the EE has reached the set pose: held, as _update holds it.
-            state = discrete_state.get_mutable_value(self._state)
-            state[:] = self._initial_packed
-            state[0] = (slot_number + 1) * schedule.slot_duration
-            if self._imm is not None:  # both models held there
-                discrete_state.get_mutable_value(self._imm_state)[:] = ImmState.initial(
-                    ObjectMotionState.unpack(state), self._initial_imm.probabilities).pack()
+            self._hold_initial(discrete_state, (slot_number + 1) * schedule.slot_duration)
             last_cycle[6] = 0.0
             cycle_accepted[0] = 0.0
             return
@@ -264,23 +239,41 @@ class ObjectMotionEstimator(LeafSystem):
             # The slot's samples: the record's newest is the next slot's first.
             Q = self._record.Eval(context).reshape(-1, NUM_JOINTS)[-schedule.samples_per_slot - 1:-1]
             p_BL[0] = diode_position_in_base(Q[schedule.first_settled_sample:], camera.p_EL[slot], self._params)
-        covariance = self._covariances[slot:slot + 1]
+        counts = self._filter_frame(discrete_state, times, p_OL, p_BL, self._covariances[slot:slot + 1],
+                                    frames_per_cycle=NUM_DIODES)
+        cycle_accepted[0] += counts.accepted
+
+    def _hold_initial(self, discrete_state, time: float) -> None:
+        """The estimate held at the initial one (both models with the IMM), stamped
+        ``time``: ObjectMotionState.initial(X_BO_initial, time, filter), packed."""
+        state = discrete_state.get_mutable_value(self._state)
+        state[:] = self._initial_packed
+        state[0] = time
+        if self._imm is not None:
+            discrete_state.get_mutable_value(self._imm_state)[:] = ImmState.initial(
+                ObjectMotionState.unpack(state), self._initial_imm.probabilities).pack()
+
+    def _filter_frame(self, discrete_state, times, p_OL, p_BL, covariances, frames_per_cycle: int):
+        """One frame of diodes through the filter (the IMM's two, or the one): a cycle's
+        four (``frames_per_cycle`` 1) or a slot's one (NUM_DIODES frames per cycle, with
+        their re-acquisition rule); stores the estimate, adds the diode counts and
+        returns them."""
         if self._imm is not None:
             gated = discrete_state.get_mutable_value(self._imm_gated)
             imm_state, counts, gated[:] = imm_cycle(
-                ImmState.unpack(discrete_state.get_value(self._imm_state)), gated, times, p_OL, p_BL, covariance,
-                self._model_configs, self._imm, frames_per_cycle=NUM_DIODES)
+                ImmState.unpack(discrete_state.get_value(self._imm_state)), gated, times, p_OL, p_BL, covariances,
+                self._model_configs, self._imm, frames_per_cycle=frames_per_cycle)
             discrete_state.get_mutable_value(self._imm_state)[:] = imm_state.pack()
             estimate = imm_state.combined()
         else:
             estimate = ObjectMotionState.unpack(discrete_state.get_value(self._state))
             gated = discrete_state.get_mutable_value(self._gated_cycles)
-            estimate, counts, gated_in_a_row = update_cycle(estimate, times, p_OL, p_BL, covariance, self._filter,
-                                                            int(gated[0]), reacquire_after=REACQUIRE_AFTER_GATED_SLOTS)
-            gated[0] = gated_in_a_row
+            reacquire_after = REACQUIRE_AFTER_GATED_CYCLES if frames_per_cycle == 1 else REACQUIRE_AFTER_GATED_SLOTS
+            estimate, counts, gated[0] = update_cycle(estimate, times, p_OL, p_BL, covariances, self._filter,
+                                                      int(gated[0]), reacquire_after=reacquire_after)
         discrete_state.get_mutable_value(self._state)[:] = estimate.pack()
         discrete_state.get_mutable_value(self._diode_counts)[:] += (counts.accepted, counts.gated, counts.invalid)
-        cycle_accepted[0] += counts.accepted
+        return counts
 
     def _update_colour(self, context, discrete_state, last_cycle):
         """The colour camera's sample (every millisecond): what :meth:`_update` does with
