@@ -533,17 +533,26 @@ def _check_file_shapes(path: Path) -> None:
     def walk(mapping, parts):
         for key, value in mapping.items():
             here = [*parts, str(key)]
-            shape = _field_shape(here)
-            name = ".".join(here)
-            if shape == "mapping" and not isinstance(value, dict):
-                raise ValueError(f"{name} is a section: it must hold a mapping of its keys, got {value!r}")
-            if shape == "list" and not isinstance(value, list):
-                raise ValueError(f"{name} is a list: it must be a [...] list, got {value!r}")
-            if shape == "mapping":
+            problem = _shape_mismatch(here, value)
+            if problem:
+                raise ValueError(f"{problem}, got {value!r}")
+            if isinstance(value, dict):
                 walk(value, here)
 
     if isinstance(raw, dict):
         walk(raw, [])
+
+
+def _shape_mismatch(parts: list[str], value) -> str | None:
+    """What is wrong with ``value`` for the field at the dotted path ``parts`` (a scalar
+    or list where a section belongs, a scalar where a list does), or None."""
+    shape = _field_shape(parts)
+    name = ".".join(parts)
+    if shape == "mapping" and not isinstance(value, dict):
+        return f"{name} is a section: it must hold a mapping of its keys"
+    if shape == "list" and not isinstance(value, list):
+        return f"{name} is a list: it must be a [...] list"
+    return None
 
 
 def _field_shape(parts: list[str]) -> str | None:
@@ -560,7 +569,7 @@ def _field_shape(parts: list[str]) -> str | None:
         if part not in hints:
             return None
         field_type = hints[part]
-        if typing.get_origin(field_type) is typing.Union or str(field_type).startswith("typing.Union"):
+        if typing.get_origin(field_type) is typing.Union:
             members = [t for t in typing.get_args(field_type) if t is not type(None)]
             if members and all(dataclasses.is_dataclass(t) for t in members):
                 return "mapping" if depth == len(parts) - 1 else None
@@ -593,12 +602,10 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
                             f"and optiguide hil / optiguide console --interface run on the modules themselves")
     # The robot is one of several types (a YAML tag): its keys, and a mapping for the
     # whole field, are read with its own type (untagged YAML would be the first type).
-    shape = _field_shape(parts)
-    if shape == "mapping" and not isinstance(value, dict):
-        raise ScenarioError(f"override {override!r}: {key} is a section: its VALUE must be a mapping of its keys, "
-                            f"e.g. {key}={{...}}, or set one key: {key}.<key>=VALUE")
-    if shape == "list" and not isinstance(value, list):
-        raise ScenarioError(f"override {override!r}: {key} is a list: its VALUE must be a [...] list")
+    problem = _shape_mismatch(parts, value)
+    if problem:
+        hint = f" (e.g. {key}={{...}}, or one key: {key}.<key>=VALUE)" if "section" in problem else ""
+        raise ScenarioError(f"override {override!r}: {problem}{hint}")
     on_robot = parts[0] == "robot" and (len(parts) > 1 or isinstance(value, dict))
     schema, target, parts = (type(scenario.robot), scenario.robot, parts[1:]) if on_robot \
         else (Scenario, scenario, parts)
