@@ -9,6 +9,7 @@ from pathlib import Path
 from optiguide.errors import ConfigurationError, OptiGuideError
 from optiguide.servers import is_loopback, make_meshcat
 
+_SET_HELP = "override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)"
 _HOST_HELP = ("address to serve Meshcat on (default: localhost, this machine only; 0.0.0.0: every "
               "interface, reachable from the network without authentication)")
 
@@ -198,16 +199,13 @@ def _sweep(arguments) -> int:
     except KeyboardInterrupt:
         return 130
     rows = records_for(points, summary["records"])
-    from optiguide.experiments.sweep_map import analytic_boundary
+    from optiguide.experiments.sweep_map import analytic_boundary, verdict_counts
 
     boundary = analytic_boundary(scenario, positions, angles)
     maps = write_maps(rows, out, boundary)
     report = write_report(rows, out, summary, maps, f"{scenario.name} ({arguments.scenario})", boundary)
-    ok = [row for row in rows if row["status"] == "ok"]
     print(f"sweep: {len(rows)} runs ({summary['ran']} run now, {summary['skipped']} recorded before): "
-          f"{sum(row['stable'] for row in ok)} stable, {sum(not row['stable'] for row in ok)} unstable, "
-          f"{sum(row['status'] == 'not judged' for row in rows)} not judged, "
-          f"{sum(row['status'] == 'failed' for row in rows)} failed; {summary['wall_time_s']:.1f} s")
+          f"{verdict_counts(rows)}; {summary['wall_time_s']:.1f} s")
     print(f"  wrote results.csv, {', '.join(maps)} and {report.name} to {out}")
     return 1 if summary["lost"] else 0
 
@@ -350,8 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     simulate.add_argument("--out", required=True, help="output directory")
     simulate.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE",
-        help="override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)",
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help=_SET_HELP,
     )
     simulate.add_argument("--quiet", action="store_true", help="no progress bar")
     simulate.add_argument("--no-replay", action="store_true", help="no Meshcat, no replay.html")
@@ -365,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     preview.add_argument("--scenario", required=True, help=SCENARIO_HELP)
     preview.add_argument("--out", required=True, help="output directory")
-    preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)")
+    preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help=_SET_HELP)
     preview.add_argument("--quiet", action="store_true", help="no progress bar")
     preview.add_argument("--host", default=None, metavar="ADDRESS",
                          help=_HOST_HELP)
@@ -476,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--allow-remote-operator", action="store_true",
                          help="with a CAN --interface, allow a non-loopback --host: anyone who can reach "
                               "the page can halt, reset and jog the arm")
-    console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a scenario field, e.g. --set slide.dwell=1.0 (repeatable)")
+    console.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help=_SET_HELP)
     console.set_defaults(handler=_console)
     render = commands.add_parser("render-diagrams", help="Graphviz pictures of the built diagrams")
     render.add_argument("--scenario", default="experiment1", help=SCENARIO_HELP)

@@ -261,16 +261,20 @@ def edges_against_line(rows: list[dict], boundary: dict) -> list[dict]:
     return result
 
 
+def verdict_counts(rows: list[dict]) -> str:
+    """"a stable, b unstable, c not judged, d failed" of a sweep's records."""
+    ok = [row for row in rows if row["status"] == "ok"]
+    return (f"{sum(row['stable'] for row in ok)} stable, {sum(not row['stable'] for row in ok)} unstable, "
+            f"{sum(row['status'] == 'not judged' for row in rows)} not judged, "
+            f"{sum(row['status'] == 'failed' for row in rows)} failed")
+
+
 def write_report(rows: list[dict], out_dir: Path, summary: dict, maps: list[str], title: str,
                  boundary: dict | None = None) -> Path:
     """``report.md``: the grid's verdicts, the failed runs with their messages, the maps."""
-    ok = [row for row in rows if row["status"] == "ok"]
     lines = [
         f"# Stability sweep: {title}", "",
-        f"{len(rows)} runs: {sum(row['stable'] for row in ok)} stable, "
-        f"{sum(not row['stable'] for row in ok)} unstable, "
-        f"{sum(row['status'] == 'not judged' for row in rows)} not judged, "
-        f"{sum(row['status'] == 'failed' for row in rows)} failed. "
+        f"{len(rows)} runs: {verdict_counts(rows)}. "
         f"This invocation ran {summary['ran']} (skipped {summary['skipped']} already recorded) in "
         f"{summary['wall_time_s']:.1f} s.", "",
         "Stable: the verdict of `optiguide.analysis.verdict` (docs/loop_stability.md): the",
