@@ -105,59 +105,10 @@ def _experiments(arguments) -> int:
     return 0 if results else 1
 
 
-def normalised_graphviz(text: str) -> str:
-    """Drake's Graphviz text with its system ids (``_132``, ``cluster132...``, ``s109``,
-    ``clusters109in``: numbers that depend on how many systems the process built before)
-    renumbered from 1 in order of first appearance, and each run of edge lines sorted (Drake lists the
-    connections in an order that depends on the systems' addresses), so the same diagram
-    always gives the same file and a committed ``diagrams/*.dot`` can be checked for
-    staleness."""
-    import re
-
-    numbers: dict[str, int] = {}
-
-    def renumber(match):
-        number = numbers.setdefault(match.group(2), len(numbers) + 1)
-        return f"{match.group(1)}{number}"
-
-    def natural(line: str):
-        return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", line)]
-
-    lines = re.sub(r"(?<![A-Za-z0-9])(_|clusters|cluster|s)(\d+)", renumber, text).split("\n")
-    result, edges = [], []
-    for line in lines + [None]:
-        if line is not None and " -> " in line:
-            edges.append(line)
-            continue
-        result.extend(sorted(edges, key=natural))
-        edges = []
-        if line is not None:
-            result.append(line)
-    return "\n".join(result)
-
-
 def _render_diagrams(arguments) -> int:
-    import shutil
-    import subprocess
+    from optiguide.diagram_files import render_diagrams
 
-    from optiguide.control_diagram import build_control_diagram
-    from optiguide.scenario import load_scenario
-
-    scenario = load_scenario(arguments.scenario)
-    control = build_control_diagram(scenario)
-    out = Path(arguments.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, diagram, depth in (("control_diagram", control.diagram, 1),
-                                 ("station", control.station.diagram, 1)):
-        dot = out / f"{name}.dot"
-        dot.write_text(normalised_graphviz(diagram.GetGraphvizString(max_depth=depth)))
-        written = [dot.name]
-        if shutil.which("dot"):
-            subprocess.run(["dot", "-Tpng", str(dot), "-o", str(out / f"{name}.png")], check=True)
-            written.append(f"{name}.png")
-        else:
-            print("optiguide: Graphviz 'dot' not found (apt-get install graphviz): wrote .dot only")
-        print(f"wrote {', '.join(written)} to {out}")
+    render_diagrams(arguments.scenario, Path(arguments.out))
     return 0
 
 

@@ -16,260 +16,19 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-from optiguide.camera.multiplexing import MULTIPLEXING_MODES
-from optiguide.camera.parameters import LIGHT_MODELS
-from optiguide.errors import ConfigurationError
-from optiguide.control_law import ESTIMATE_UPDATES
-from optiguide.estimation import MOTION_MODELS
-from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
-from optiguide.model_files import SLIDE_TRAVEL
 # robot: the robot block, chosen by the config's type (a YAML tag); each block's config
 # is defined with its builder.
 from optiguide.robot_blocks import ROBOT_BLOCK_TYPES, RobotBlockConfig, RobotBlockError, SimulatedPowerCubes, as_robot_block
 from optiguide.reference import Q_REF
-
-
-VISUAL_TIMINGS = ("seed", "per_diode")
-VISUAL_CONTROLLERS = ("seed", "feedforward")
-NOISE_ADAPTATIONS = ("none", "imm")
-# When the time-multiplexed camera's diodes reach the feed-forward controller's filter
-# (FeedforwardConfig.updates; systems/object_motion.py UPDATE_TIMINGS).
-FEEDFORWARD_UPDATES = ("cycle", "slot")
-CAMERA_MULTIPLEXINGS = MULTIPLEXING_MODES
-# The feed-forward controller's source of the object's motion (FeedforwardConfig.object_motion).
-OBJECT_MOTION_SOURCES = ("filter", "oracle")
-
-
-class ScenarioError(ConfigurationError):
-    """A scenario file or override is malformed or out of range."""
+# The sections, each validating its own keys (ScenarioError is theirs too).
+from optiguide.scenario_sections import (CameraConfig, ControllerConfig, ScenarioError, SlideConfig, VisualConfig,
+                                         require)
 
 
 class UnreachablePoseError(ScenarioError):
     """A pose the scenario asks the EE to take lies outside the controller's reach
     (raised when the control diagram is built)."""
-
-
-@dataclass
-class SlideConfig:
-    # Positions C, B, A along the slide axis relative to the slide origin [m] (SPEC §9).
-    position_c: float = -0.270
-    position_b: float = 0.0
-    position_a: float = 0.230
-    # Cruise speeds of the moves C->B, B->A, A->B [m/s] (Table 7.2).
-    speed_c_to_b: float = 0.050
-    speed_b_to_a: float = 0.075
-    speed_a_to_b: float = 0.100
-    # The program: positions C, B, A joined by "->" (SPEC §9: C->B->A->B at the three
-    # speeds above); another program (e.g. "C->A->C", issue 14) takes its speeds from
-    # ``speeds``, one per move [m/s].
-    program: str = "C->B->A->B"
-    speeds: list[float] = field(default_factory=list)
-    # Rest after each move [s] (an assumption: Fig. 7.5 shows dwells, not their length).
-    dwell: float = 3.0
-    # The slide's own acceleration limit [m/s^2] (an assumption: the seed gives none).
-    acceleration: float = 0.5
-    # Unit direction of the slide axis in the robot base frame B (horizontal). Base y,
-    # not x as SPEC §9 says: see diagrams/experiment1.yaml (reach of the arm).
-    direction: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
-
-
-@dataclass
-class InverseKinematicsConfig:
-    # Linear solves per 10 ms cycle (seed: 10).
-    max_iterations: int = 10
-    # "euler" (the seed's wrapped 6-vector) or "rotation_vector".
-    orientation_error: str = "euler"
-    # Include the joint-limit cost of Table 5.3 (eq. 5.71).
-    joint_limit_cost: bool = True
-    # How fast the joint-limit cost may move the arm along its null space [rad/s per
-    # joint], beyond what the pose needs (.inf: unbounded, the seed's solver). Unbounded,
-    # any new target lets it walk ~15 deg in ~1 s at the ramps' limit and the seven
-    # ramps push the EE ~7 mm off (issue 13); at 0.01 rad/s (1e-4 rad per 10 ms) a
-    # ramp model of the modules kept the EE at its noise floor, and the closed loop's
-    # loop-on transient fell from ~7 mm to 0.02 mm (docs/loop_stability.md §6).
-    null_space_rate_limit: float = 0.01
-    # Keep the IK's joint steps per control period within what the modules' ramps can
-    # execute (Vel% x v_max x period per joint, the step scaled as a whole so that its
-    # direction is kept).
-    limit_joint_steps: bool = True
-
-
-@dataclass
-class ControllerConfig:
-    # DH offsets d_1..d_7 the controller believes [m] (Table 5.1); the plant keeps the
-    # true values. The seed's robustness runs use d5 = 0.303 and 0.300.
-    d: list[float] = field(default_factory=lambda: list(AMTEC_R7.d))
-    # The controller's cycle (TG1, TG2, IK, FK) [s] (SPEC §1).
-    period: float = 0.01
-    # TG1's Cartesian limits for the approach move [m/s, m/s^2] and [rad/s, rad/s^2].
-    approach_max_velocity: float = 0.05
-    approach_max_acceleration: float = 0.1
-    approach_max_angular_velocity: float = 0.2
-    approach_max_angular_acceleration: float = 0.4
-    inverse_kinematics: InverseKinematicsConfig = field(default_factory=InverseKinematicsConfig)
-
-
-@dataclass
-class FeedforwardConfig:
-    # The object-motion filter's process noise: white acceleration [m^2/s^3] and angular
-    # acceleration [rad^2/s^3] (optiguide/estimation.py: the trade between lag at the
-    # slide's acceleration and noise).
-    acceleration_noise: float = 0.003
-    angular_acceleration_noise: float = 0.0001
-    # The filter's model of the object's translation: "constant_velocity" (white
-    # acceleration, acceleration_noise) or "constant_acceleration" (its acceleration
-    # estimated, white jerk of density jerk_noise [m^2/s^5], and fed forward to TG2: a
-    # type-3 follower; optiguide/estimation.py, docs/tracking.md).
-    # **Decision** (2026-12-16): jerk_noise 0.3, from colour-camera runs of fast_short
-    # and fast_long (default noise; camera seeds 0-2 on fast_short), q_j in 0.1 ... 300:
-    # constant-speed max on fast_short 9.3 / 12.9 / 10.5 mm (constant velocity: 14.7 /
-    # 16.7 / 14.5), fast_long 13.5 (14.2), last-second RMS at rest 0.29-0.35 mm; 1.0
-    # gave 8.1 / 13.3 / 8.0 and fast_long 14.5 at 0.31-0.57 mm at rest, 30 and more
-    # were worse everywhere. With the 100 ms camera the model does not help at any q_j
-    # tried (0.003-300: fast_long unstable, fast_short 53-314 mm): its acceleration
-    # estimate is a camera cycle or more late and noisy.
-    motion_model: str = "constant_velocity"
-    jerk_noise: float = 0.3
-    # "none" (one filter) or "imm": two constant-velocity filters, the one above
-    # ("manoeuvre") and one with rest_acceleration_noise ("steady"), mixed each camera
-    # cycle (per-slot updates: each diode slot, with the fourth root of the cycle's
-    # switch matrix) by their evidence (optiguide/estimation_imm.py; the time-multiplexed camera
-    # and the constant-velocity model only; the steady one's angular density is
-    # rest_angular_acceleration_noise). imm_switch_probability: the chance per camera
-    # cycle that the object switches between the two.
-    noise_adaptation: str = "none"
-    # When the time-multiplexed camera's diodes update the filter: "slot" (each as soon
-    # as its 20 ms slot ends, compensated against the previous cycle's pause; issue 14
-    # item 1's per-slot updates) or "cycle" (all four when the cycle ends, after its
-    # pause slot: diode i then waits 20 (4 - i) ms more). Ignored with the colour camera
-    # (no slots: a frame per A/D sample). **Decision** (2026-12-16): "slot". Measured
-    # (default noise, camera seeds 0 / 1 / 2, no twin; constant-speed max mm, cycle ->
-    # slot): fast_short 53.4 / 56.4 / 54.5 -> 28.4 / 31.2 / 27.9, fast_long 34.2 /
-    # 46.6 / 36.4 -> 17.6 / 26.8 / 19.5, Exp. 1 at Vel/Acc 100 % 13.9 / 14.9 / 14.4 ->
-    # 7.6 / 8.1 / 7.8; at rest (stationary_no_deadband, feed-forward, 100 %) last-second
-    # RMS 0.94 / 1.19 / 0.79 -> 0.51 / 0.49 / 0.46 mm; all judged stable
-    # (docs/tracking.md).
-    updates: str = "slot"
-    rest_acceleration_noise: float = 3e-5
-    rest_angular_acceleration_noise: float = 1e-6
-    imm_switch_probability: float = 0.05
-    # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
-    # period later, the modules and the joint PD follow within a few ms.
-    lead_time: float = 0.02
-    # How far past its own time the estimate is extrapolated, in camera cycles: one
-    # cycle and its evaluation are always within (the estimate is renewed every cycle
-    # the diodes are seen); beyond it the target holds (systems/feedforward.py
-    # feedforward_target).
-    max_extrapolation_cycles: float = 2.0
-    # The online TG2's limits per coordinate of the pose 6-vector: position [m/s, m/s^2,
-    # m/s^3] and angles [rad/s, rad/s^2, rad/s^3].
-    # **Decision** (2026-12-16): acceleration 2.0 and jerk 50, so that with
-    # limits_from_arm the arm decides (0.54 m/s^2 at C on fast_long, 0.92 at B on
-    # fast_short; the modules' ramps have no jerk limit of their own). With the former
-    # 0.6 m/s^2 and 5 m/s^3, fast_long (default noise) lagged 39.5 mm on C->A and
-    # held 35.4 mm RMS in its last second; with 2.0 and 50: 34.1 mm and 9.2 mm.
-    max_velocity: float = 0.6
-    max_acceleration: float = 2.0
-    max_jerk: float = 50.0
-    # The largest acceleration the object may have [m/s^2, rad/s^2]: TG2 closes in on
-    # the target no faster than it could still stop relative to it if the object braked
-    # that hard (trajectory.online_step: the braking curves of A - a_object, at least
-    # A / 10). **Decision** (2026-12-16): 1.0 m/s^2. What it does on these scenarios:
-    # TG2's A is the arm's (0.54 m/s^2 on fast_long, 0.91 on fast_short), below 1.0, so
-    # the floor applies: the braking curves of A / 10 (any value above ~0.83 gives the
-    # same runs; found in review). Measured: fast_short, default noise, camera seeds
-    # 0-3: stable 4 of 4, loop-on max 81 / 56 / 54 / 57 mm; with 0: 2 of 4, 97 / 106 /
-    # 98 / 108 mm (the verdict's divergence bound is 100 mm). Its cost: the brake
-    # decision at 0.09 A and the brake at A make TG2 switch between braking and
-    # following (29 sign changes of its acceleration against 8 on a 50 mm catch-up, and
-    # 1.90 against 1.15 s to within 1 mm). Why it helps fast_short is not established:
-    # a synthetic target braking behind a one-cycle-late rate overshoots *more* with it.
-    object_max_acceleration: float = 1.0
-    object_max_angular_acceleration: float = 0.0
-    max_angular_velocity: float = 0.5
-    max_angular_acceleration: float = 2.0
-    max_angular_jerk: float = 20.0
-    # The target's speed above which TG2 takes it for moving one way and does not move
-    # the other way [m/s, rad/s]. **Decision**: about 3.5 sigma of the estimate's
-    # velocity noise at rest (run d_fl, fast_long with default noise, A's dwell: std
-    # 3-6 mm/s, max 11 mm/s; 0.1-0.2 deg/s, max 0.44 deg/s). With the former 1e-9 a
-    # rate of -1 um/s held TG2 39 mm past the target at C for 0.4 s (run d_fl_nf).
-    moving_velocity: float = 0.02
-    # Cap TG2's translational velocity and acceleration at what the arm allows along the
-    # slide's program (control_diagram.arm_limited_tg2_limits).
-    limits_from_arm: bool = True
-    # With limits_from_arm: the limits where TG2's output puts the set pose along the
-    # slide (tracking_limits.PathLimits), not their minimum over the program.
-    # **Decision**: off. On, Exp. 1 at Vel/Acc 100 % (default noise) gains: constant-
-    # speed max 13.8 -> 11.4 mm (A->B starts at A, where the arm allows 1.34 m/s^2, not
-    # C's 0.54); fast_long 34.15 -> 33.99 mm; but fast_short (faster towards A, a larger
-    # overshoot at the stop there) went unstable with camera seed 0 (loop-on max 124
-    # against 81 mm, object_max_acceleration 1.0).
-    limits_along_path: bool = False
-    moving_angular_velocity: float = 0.01
-    # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
-    # feedforward.py: RampLead), so that a streamed ramp runs at the commanded speed.
-    ramp_lead: bool = True
-    # Where the object's motion comes from: "filter" (the object-motion estimator on the
-    # camera's diodes) or "oracle", a diagnostic: the true pose and velocity of the
-    # object from the slide, with no delay and no noise (systems/object_motion.py
-    # ObjectMotionOracle). With it the errors left are TG2's, the IK's and the modules'
-    # for an exact pose-and-velocity estimate, the target still predicted at constant
-    # velocity (docs/tracking.md).
-    object_motion: str = "filter"
-
-
-@dataclass
-class VisualConfig:
-    # P-controller gain k (seed ch. 7: 1, and 1.2 for the wider range).
-    gain: float = 1.0
-    # Deadband ("Schranke") on the position components [m] and the angles [rad]
-    # (seed: 1 mm / 1.5 deg for Exp. 1; 2 mm / 2 deg at rest; 0.5 mm; 0).
-    deadband_position: float = 0.001
-    deadband_angle: float = 0.026179938779914945
-    # When Delta P_o is measured (SPEC §8 step 2): "seed" (X_OE of the cycle's four
-    # diodes against P_e = FK at the correction tick, the seed's architecture) or
-    # "per_diode" (each diode against the EE pose at the instants it was sampled; the
-    # robot's own motion within a cycle drops out). docs/loop_stability.md.
-    timing: str = "seed"
-    # How a correction step moves the object estimate (SPEC §8 step 6): "set_pose" (its
-    # set pose X_BO,est X_OE,desired moves by u, as the robot's target does) or
-    # "object_vector" (u added to the estimate's 6-vector; the rule before 2026-12-16).
-    estimate_update: str = "set_pose"
-    # The controller's first object estimate is off the true object by this, in the set
-    # pose's coordinates (x, y, z [m], alpha, beta, gamma [rad]): TG1 places the EE
-    # there and the loop starts from that error (the stability analysis starts its runs
-    # with 2 mm / 1 deg; docs/loop_stability.md). Zero: the object's pose is known.
-    initial_offset: list[float] = field(default_factory=lambda: [0.0] * 6)
-    # The visual controller: "seed" (deadband, P gain, accumulating correction, TG2's
-    # quintic per camera cycle; SPEC §8) or "feedforward" (issue 14: the object's pose
-    # and velocity estimated diode by diode, the predicted set pose and its rate to an
-    # online jerk-limited TG2; the gain, deadband, estimate_update and timing are not
-    # used: it always compares each diode with the EE at the instants it was sampled).
-    controller: str = "seed"
-    feedforward: FeedforwardConfig = field(default_factory=FeedforwardConfig)
-
-
-@dataclass
-class CameraConfig:
-    # The camera's light model (camera/parameters.py LIGHT_MODELS): "default" (SPEC
-    # §5.3's disturbances, the seed's stationary band), "none" (no disturbances; the A/D
-    # still quantises) or "ideal" (no disturbances, no quantisation).
-    disturbances: str = "default"
-    # Seed of the camera noise (the same seed gives the same run).
-    seed: int = 0
-    # Pose from the diodes: "linear" (eq. 6.73) or "svd".
-    estimator: str = "linear"
-    # Scale of the default disturbances' Gaussian A/D noise (X, Y and S); 1 is the
-    # SPEC §5.3 band. For studies of what more (or less) noise does to the loop.
-    noise_scale: float = 1.0
-    # Diode multiplexing: "time" (the seed's: one diode per 20 ms slot, then a pause; a
-    # pose per 100 ms) or "colour" (issue 14 item 5: four wavelengths on
-    # wavelength-separating PSDs, all diodes at every 1 ms A/D sample, a 6 ms dark
-    # interval every 100 ms for the background; optiguide/camera/colour_camera.py).
-    # Colour needs visual.controller: feedforward.
-    multiplexing: str = "time"
 
 
 @dataclass
@@ -298,178 +57,52 @@ class Scenario:
         return np.radians(self.q_start_deg)
 
     def validate(self) -> "Scenario":
-        """Raises ScenarioError naming the first out-of-range key; returns self."""
-        _require(len(self.q_start_deg) == NUM_JOINTS, "q_start_deg", "must have 7 entries")
+        """Raises ScenarioError naming the first out-of-range key; returns self. Each
+        section checks its own keys; here what the sections need of each other."""
+        require(len(self.q_start_deg) == NUM_JOINTS, "q_start_deg", "must have 7 entries")
         limits_deg = np.degrees(AMTEC_R7.joint_limits_array)
         for i, (value, limit) in enumerate(zip(self.q_start_deg, limits_deg)):
-            _require(
-                math.isfinite(value) and abs(value) <= limit,
-                f"q_start_deg[{i}]",
-                f"must lie within the joint limit +-{limit:g} deg, got {value}",
-            )
-        _require(
-            math.isfinite(self.settle_time) and self.settle_time >= 0.0,
-            "settle_time", f"must be finite and >= 0, got {self.settle_time}",
-        )
-        _require(
-            math.isfinite(self.duration) and self.duration >= 0.0,
-            "duration", f"must be finite and >= 0, got {self.duration}",
-        )
-        slide = self.slide
-        for key in ("speed_c_to_b", "speed_b_to_a", "speed_a_to_b", "acceleration"):
-            value = getattr(slide, key)
-            _require(value > 0.0 and math.isfinite(value), f"slide.{key}", f"must be > 0, got {value}")
-        from optiguide.slide import program_waypoints
-
-        try:
-            _, _, program_speeds = program_waypoints(slide)
-        except ValueError as error:
-            raise ScenarioError(f"scenario key 'slide.program' / 'slide.speeds': {error}") from None
-        _require(all(math.isfinite(v) and v > 0.0 for v in program_speeds), "slide.speeds",
-                 f"must all be > 0, got {program_speeds}")
-        _require(
-            math.isfinite(slide.dwell) and slide.dwell >= 0.0, "slide.dwell",
-            f"must be finite and >= 0, got {slide.dwell}",
-        )
-        for key in ("position_c", "position_b", "position_a"):
-            value = getattr(slide, key)
-            _require(
-                math.isfinite(value) and SLIDE_TRAVEL[0] <= value <= SLIDE_TRAVEL[1],
-                f"slide.{key}", f"must lie within the rail's travel {SLIDE_TRAVEL} m, got {value}",
-            )
-        _require(len(slide.direction) == 3, "slide.direction", "must have 3 entries")
-        norm = float(np.linalg.norm(slide.direction))
-        _require(
-            abs(norm - 1.0) < 1e-6, "slide.direction", f"must be a unit vector, |.| = {norm}"
-        )
-        _require(
-            abs(slide.direction[2]) < 1e-9, "slide.direction",
-            "must be horizontal (the slide drive carries no gravity load)",
-        )
+            require(math.isfinite(value) and abs(value) <= limit, f"q_start_deg[{i}]",
+                    f"must lie within the joint limit +-{limit:g} deg, got {value}")
+        require(math.isfinite(self.settle_time) and self.settle_time >= 0.0, "settle_time",
+                f"must be finite and >= 0, got {self.settle_time}")
+        require(math.isfinite(self.duration) and self.duration >= 0.0, "duration",
+                f"must be finite and >= 0, got {self.duration}")
+        self.slide.validate()
         try:
             self.robot.validate()
         except RobotBlockError as error:
             raise ScenarioError(str(error)) from None
-        controller = self.controller
-        _require(len(controller.d) == NUM_JOINTS, "controller.d", "must have 7 entries")
-        _require(
-            all(math.isfinite(v) for v in controller.d), "controller.d",
-            f"must be finite, got {controller.d}",
-        )
-        _require(
-            math.isfinite(controller.period) and controller.period > 0.0, "controller.period",
-            f"must be finite and > 0, got {controller.period}",
-        )
-        for key in (
-            "approach_max_velocity",
-            "approach_max_acceleration",
-            "approach_max_angular_velocity",
-            "approach_max_angular_acceleration",
-        ):
-            value = getattr(controller, key)
-            _require(
-                math.isfinite(value) and value > 0.0, f"controller.{key}",
-                f"must be finite and > 0, got {value}",
-            )
-        visual = self.visual
-        _require(math.isfinite(visual.gain) and visual.gain > 0.0, "visual.gain",
-                 f"must be > 0, got {visual.gain}")
-        for key in ("deadband_position", "deadband_angle"):
-            value = getattr(visual, key)
-            _require(math.isfinite(value) and value >= 0.0, f"visual.{key}",
-                     f"must be finite and >= 0, got {value}")
-        _require(len(visual.initial_offset) == 6 and all(math.isfinite(v) for v in visual.initial_offset)
-                 and np.linalg.norm(visual.initial_offset[:3]) <= 0.05
-                 and np.max(np.abs(visual.initial_offset[3:])) <= math.radians(10.0),
-                 "visual.initial_offset", "must be 6 finite values within 50 mm and 10 deg, got "
-                 f"{visual.initial_offset}")
-        _require(visual.timing in VISUAL_TIMINGS, "visual.timing",
-                 f"must be one of {VISUAL_TIMINGS}, got {visual.timing!r}")
-        _require(visual.controller in VISUAL_CONTROLLERS, "visual.controller",
-                 f"must be one of {VISUAL_CONTROLLERS}, got {visual.controller!r}")
-        ff = visual.feedforward
-        _require(ff.motion_model in MOTION_MODELS, "visual.feedforward.motion_model",
-                 f"must be one of {MOTION_MODELS}, got {ff.motion_model!r}")
-        _require(ff.noise_adaptation in NOISE_ADAPTATIONS, "visual.feedforward.noise_adaptation",
-                 f"must be one of {NOISE_ADAPTATIONS}, got {ff.noise_adaptation!r}")
-        _require(ff.updates in FEEDFORWARD_UPDATES, "visual.feedforward.updates",
-                 f"must be one of {FEEDFORWARD_UPDATES}, got {ff.updates!r}")
+        self.controller.validate()
+        self.visual.validate()
+        self.camera.validate()
+        visual, ff = self.visual, self.visual.feedforward
         if ff.noise_adaptation == "imm":
-            _require(visual.controller == "feedforward", "visual.feedforward.noise_adaptation",
-                     f"'imm' is the feed-forward controller's estimator; visual.controller is {visual.controller!r}")
-            _require(ff.motion_model == "constant_velocity", "visual.feedforward.noise_adaptation",
-                     f"'imm' mixes two constant-velocity models; visual.feedforward.motion_model is "
-                     f"{ff.motion_model!r}")
-            _require(self.camera.multiplexing == "time", "visual.feedforward.noise_adaptation",
-                     "'imm' mixes its models per camera cycle or diode slot; the colour camera's per-sample "
-                     "updates are not covered (camera.multiplexing must be 'time')")
-            _require(math.isfinite(ff.imm_switch_probability) and 0.0 < ff.imm_switch_probability < 0.5,
-                     "visual.feedforward.imm_switch_probability",
-                     f"must lie in (0, 0.5), got {ff.imm_switch_probability}")
-        for key in ("acceleration_noise", "angular_acceleration_noise", "jerk_noise", "rest_acceleration_noise",
-                    "rest_angular_acceleration_noise", "max_velocity",
-                    "max_acceleration",
-                    "max_jerk", "max_angular_velocity", "max_angular_acceleration", "max_angular_jerk",
-                    "moving_velocity", "moving_angular_velocity", "max_extrapolation_cycles"):
-            value = getattr(ff, key)
-            _require(math.isfinite(value) and value > 0.0, f"visual.feedforward.{key}",
-                     f"must be finite and > 0, got {value}")
-        _require(math.isfinite(ff.lead_time) and 0.0 <= ff.lead_time <= 0.5, "visual.feedforward.lead_time",
-                 f"must lie in [0, 0.5] s, got {ff.lead_time}")
-        _require(ff.object_motion in OBJECT_MOTION_SOURCES, "visual.feedforward.object_motion",
-                 f"must be one of {OBJECT_MOTION_SOURCES}, got {ff.object_motion!r}")
-        _require(ff.object_motion == "filter" or visual.controller == "feedforward",
-                 "visual.feedforward.object_motion",
-                 f"{ff.object_motion!r} is the feed-forward controller's; visual.controller is "
-                 f"{visual.controller!r}")
-        _require(self.camera.multiplexing in CAMERA_MULTIPLEXINGS, "camera.multiplexing",
-                 f"must be one of {CAMERA_MULTIPLEXINGS}, got {self.camera.multiplexing!r}")
+            require(visual.controller == "feedforward", "visual.feedforward.noise_adaptation",
+                    f"'imm' is the feed-forward controller's estimator; visual.controller is {visual.controller!r}")
+            require(ff.motion_model == "constant_velocity", "visual.feedforward.noise_adaptation",
+                    f"'imm' mixes two constant-velocity models; visual.feedforward.motion_model is "
+                    f"{ff.motion_model!r}")
+            require(self.camera.multiplexing == "time", "visual.feedforward.noise_adaptation",
+                    "'imm' mixes its models per camera cycle or diode slot; the colour camera's per-sample "
+                    "updates are not covered (camera.multiplexing must be 'time')")
+        require(ff.object_motion == "filter" or visual.controller == "feedforward", "visual.feedforward.object_motion",
+                f"{ff.object_motion!r} is the feed-forward controller's; visual.controller is {visual.controller!r}")
         # **Decision** (issue 14 item 5): the colour camera's pose per 1 ms sample is for
         # the feed-forward controller's estimator. The seed's controller compares one pose
         # per 100 ms camera cycle with the previous estimate and moves its quintic TG2 over
         # that cycle, its gain and deadband sized for a cycle's noise; fed a noisier pose
         # every millisecond (or the last sample of each cycle) it would be a different,
         # untuned loop under the seed's name. Refused, not run.
-        _require(not (self.camera.multiplexing == "colour" and visual.controller == "seed"), "camera.multiplexing",
-                 "'colour' (a pose per 1 ms A/D sample) needs visual.controller 'feedforward': the seed's "
-                 "controller runs its deadband and P accumulator once per 100 ms camera cycle and has no use "
-                 "for a pose per sample")
-        _require(visual.estimate_update in ESTIMATE_UPDATES, "visual.estimate_update",
-                 f"must be one of {ESTIMATE_UPDATES}, got {visual.estimate_update!r}")
-        _require(self.camera.disturbances in LIGHT_MODELS, "camera.disturbances",
-                 f"must be one of {LIGHT_MODELS}, got {self.camera.disturbances!r}")
-        _require(math.isfinite(self.camera.noise_scale) and self.camera.noise_scale >= 0.0,
-                 "camera.noise_scale", f"must be finite and >= 0, got {self.camera.noise_scale}")
-        _require(self.camera.estimator in ("linear", "svd"), "camera.estimator",
-                 f"must be 'linear' or 'svd', got {self.camera.estimator!r}")
-        _require(isinstance(self.camera.seed, int) and self.camera.seed >= 0, "camera.seed",
-                 f"must be an integer >= 0 (it keys the noise generator), got {self.camera.seed!r}")
-        ik = controller.inverse_kinematics
-        _require(
-            ik.max_iterations >= 1,
-            "controller.inverse_kinematics.max_iterations",
-            f"must be >= 1, got {ik.max_iterations}",
-        )
-        _require(
-            ik.null_space_rate_limit >= 0.0 and not math.isnan(ik.null_space_rate_limit),
-            "controller.inverse_kinematics.null_space_rate_limit",
-            f"must be >= 0 (.inf: unbounded), got {ik.null_space_rate_limit}",
-        )
-        _require(
-            ik.orientation_error in ORIENTATION_ERRORS,
-            "controller.inverse_kinematics.orientation_error",
-            f"must be one of {ORIENTATION_ERRORS}, got {ik.orientation_error!r}",
-        )
+        require(not (self.camera.multiplexing == "colour" and visual.controller == "seed"), "camera.multiplexing",
+                "'colour' (a pose per 1 ms A/D sample) needs visual.controller 'feedforward': the seed's "
+                "controller runs its deadband and P accumulator once per 100 ms camera cycle and has no use "
+                "for a pose per sample")
         return self
 
     def controller_parameters(self):
         """The DH parameters the controller computes with (true a, alpha, limits)."""
         return dataclasses.replace(AMTEC_R7, d=tuple(self.controller.d))
-
-
-def _require(condition: bool, key: str, message: str) -> None:
-    if not condition:
-        raise ScenarioError(f"scenario key '{key}' {message}")
 
 
 def load_scenario(filename: str | Path, overrides: list[str] | tuple[str, ...] = (),

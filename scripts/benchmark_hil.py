@@ -31,9 +31,9 @@ import sys
 from pathlib import Path
 
 from optiguide.benchmarking import machine_info, write_json
+from optiguide.powercube.realtime import RT_RUNTIME
 
 REPOSITORY = Path(__file__).resolve().parents[1]
-RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
 
 
 def bare_loop(duration: float, fifo: bool) -> dict:

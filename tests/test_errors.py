@@ -19,7 +19,9 @@ NOT_FAILURES = {
 }
 # The branch of each class that existed before the root, as the issue assigned them.
 EXPECTED_BRANCH = {
-    "optiguide.scenario.ScenarioError": ConfigurationError,
+    # Defined with the sections, each of which raises it; importable from
+    # optiguide.scenario as before.
+    "optiguide.scenario_sections.ScenarioError": ConfigurationError,
     "optiguide.scenario.UnreachablePoseError": ConfigurationError,
     "optiguide.experiments.sweep_grid.SweepError": ConfigurationError,
     "optiguide.experiments.seed_experiments.ExperimentsError": ConfigurationError,

@@ -162,7 +162,8 @@ def test_the_motion_model_is_chosen_in_the_scenario_and_checked():
     from optiguide.control_diagram import build_control_diagram
     from optiguide.estimation import MOTION_MODELS
     from optiguide.resources import resolve_scenario
-    from optiguide.scenario import MOTION_MODELS as SCENARIO_MOTION_MODELS, ScenarioError, load_scenario
+    from optiguide.scenario import ScenarioError, load_scenario
+    from optiguide.scenario_sections import MOTION_MODELS as SCENARIO_MOTION_MODELS
 
     assert SCENARIO_MOTION_MODELS == MOTION_MODELS
     path = resolve_scenario("diagrams/fast_short.yaml")

@@ -455,11 +455,11 @@ def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed()
 
 
 def test_a_driver_held_up_past_its_ticks_skips_them_instead_of_running_them_back_to_back():
-    """driver_process.next_tick: on time (or late by less than a tick) the due tick
+    """realtime.next_tick: on time (or late by less than a tick) the due tick
     runs; held up past the next tick, the driver jumps to the latest due tick and counts
     the ones skipped (run back to back, they would only repeat the latest targets and
     burst their frames onto the bus)."""
-    from optiguide.powercube.driver_process import next_tick
+    from optiguide.powercube.realtime import next_tick
 
     tick = 0.001
     assert next_tick(7, 0.0069, tick) == (7, 0)  # early: wait for it

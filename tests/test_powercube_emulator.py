@@ -608,11 +608,11 @@ def test_set_parameter_echoes_without_the_value_are_read_back_at_start_up(rig_fa
 
 @pytest.mark.parametrize("strict", [True, False])
 def test_ticks_skipped_after_a_stall_count_as_the_late_tick_they_are(rig_factory, strict):
-    """The driver process skips the ticks it was held up past (driver_process.next_tick);
+    """The driver process skips the ticks it was held up past (realtime.next_tick);
     the stall must still show: the first skipped tick's lateness enters the timing and,
     strict, HALTs (found in review: the tick run after the skip is late by less than a
     tick, so a 2.3 or 20 ms stall passed unseen)."""
-    from optiguide.powercube.driver_process import next_tick
+    from optiguide.powercube.realtime import next_tick
 
     config = CanConfig(strict_deadlines=strict)
     rig = _real_time_rig(rig_factory, config=config)

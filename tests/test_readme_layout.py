@@ -34,3 +34,14 @@ def test_the_layout_table_names_nothing_that_is_gone():
     gone = [name for name in re.findall(r"`((?:optiguide|scripts|tests)/[^`]*)`", table)
             if not (REPOSITORY / name.rstrip("/")).exists()]
     assert not gone, f"README.md's layout table names paths that do not exist: {gone}"
+
+
+# Issue 17: "no module in optiguide/ over 500 lines" (a room doing one job reads in one
+# sitting; past that, split it by job, as estimation_kernels.py or scenario_sections.py).
+MAX_MODULE_LINES = 500
+
+
+def test_no_module_of_the_package_is_over_500_lines():
+    long = {path.relative_to(REPOSITORY).as_posix(): n for path in sorted((REPOSITORY / "optiguide").rglob("*.py"))
+            if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not long, f"modules over {MAX_MODULE_LINES} lines (split them by job): {long}"

@@ -4,7 +4,8 @@ after changing a block's ports or the wiring)."""
 
 from pathlib import Path
 
-from optiguide.cli import main, normalised_graphviz
+from optiguide.cli import main
+from optiguide.diagram_files import normalised_graphviz
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 

@@ -4,7 +4,7 @@ cameras' optics and poses, the diodes, the PSD chain, the disturbances of the li
 :class:`StereoCameraParameters`, that checks itself. Pure numpy.
 
 Not to be confused with the scenario's ``camera:`` section
-(:class:`optiguide.scenario.CameraConfig`): that says *which* camera a run uses (light
+(:class:`optiguide.scenario_sections.CameraConfig`): that says *which* camera a run uses (light
 model, noise seed, estimator, multiplexing mode); this is the model's every number,
 made from it by ``control_diagram.make_camera_config(scenario, cell)``, which like the
 calibration and the stationary-camera experiment builds it with

@@ -74,7 +74,7 @@ class SpinClock(WallClock):
     wakes up to several ms late (measured idle: >0.5 ms in 0.5-1 % of 1 ms sleeps, max 7 ms;
     spinning: max 0.09 ms). It costs the waiting thread's core. With ``sleep_margin`` it
     sleeps until that long before ``t`` and spins only the rest (on a machine shared with
-    other work; see driver_process.SLEEP_MARGIN). While it spins it calls ``hardware(now)``
+    other work; see realtime.SLEEP_MARGIN). While it spins it calls ``hardware(now)``
     (an emulator polled beside the driver)."""
 
     def __init__(self, start: float = 0.0, hardware=None, sleep_margin: float | None = None):

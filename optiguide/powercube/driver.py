@@ -51,36 +51,15 @@ from optiguide.powercube.bus_link import BusLink
 from optiguide.powercube.clocks import Clock, SteppedClock
 from optiguide.powercube.config import CanConfig
 from optiguide.powercube.driver_report import Counters, TickTiming, bus_load_computed, driver_report
-from optiguide.powercube.protocol import (
-    Command,
-    CommandReply,
-    Frame,
-    GetParameter,
-    Halt,
-    Motion,
-    MotionReply,
-    Parameter,
-    ParameterReply,
-    Reset,
-    SetMotion,
-    SetParameter,
-    ShortState,
-    Watchdog,
-    encode,
-    state_flags,
-)
+from optiguide.powercube.protocol import (Command, CommandReply, Frame, GetParameter, Halt, Motion, MotionReply,
+                                         Parameter, ParameterReply, Reset, SetMotion, SetParameter, ShortState,
+                                         Watchdog, encode, state_flags)
 from optiguide.powercube.ramp_limits import RampLimitChanges
 from optiguide.powercube.requests_in_flight import Request, RequestsInFlight
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON, RobotDriver, StartupRefused, TickResult
 from optiguide.powercube.scheduler import BusSchedule
 from optiguide.powercube.startup import StartUp
-from optiguide.powercube.state import (
-    ModuleState,
-    flag_names,
-    status_fault_index,
-    status_halted_index,
-    status_size,
-)
+from optiguide.powercube.state import ModuleState, flag_names, status_fault_index, status_halted_index, status_size
 
 
 class PowerCubeBusDriver:
@@ -210,7 +189,7 @@ class PowerCubeBusDriver:
     def skip_ticks(self, t_due: float, count: int) -> None:
         """Real time (the driver process): the ``count`` ticks from the one due at
         ``t_due`` on are skipped, the process having been held up past them (they would
-        only repeat the latest targets; driver_process.next_tick). Counted, and judged as
+        only repeat the latest targets; realtime.next_tick). Counted, and judged as
         the late tick the first of them is: its lateness, now, enters the timing and, with
         strict deadlines, HALTs as a late tick does (the tick run after the skip is late
         by less than a tick and would not show the stall)."""

@@ -41,7 +41,7 @@ class Counters:
     # Real time: ticks that used the previous targets because the diagram was mid-write.
     stale_targets: int = 0
     # Real time: ticks not run because the driver's process was held up past them
-    # (driver_process.next_tick: skipped, not run back to back).
+    # (realtime.next_tick: skipped, not run back to back).
     skipped_ticks: int = 0
     # HALTs for a stale command (or, strict_deadlines, a late tick): the deadlines missed.
     missed_deadlines: int = 0

@@ -69,7 +69,7 @@ class RequestsInFlight:
         """The requests unanswered for ``reply_timeout`` of the host's time awake at
         ``now`` (``held_up``: the host's held-up time so far), no longer in flight."""
         # Timed on the clock, not by tick numbers: after the host itself was held up, the
-        # ticks it missed are skipped (driver_process.next_tick) or, stepped, run close
+        # ticks it missed are skipped (realtime.next_tick) or, stepped, run close
         # together, and a request sent late must get its full time to be answered.
         overdue = [(k, request) for k, request in self._in_flight.items()
                    if now - request.sent_at - (held_up - request.held_up_at_send) >= reply_timeout - 1e-9]
