@@ -360,8 +360,8 @@ def update_simultaneous_packed(x: np.ndarray, t: float, p_OL, p_BL, covariances_
 # the measurements. With 2, on fast_short (default noise) the filter coasted through
 # the cycle at 1.8 s, in which all four diodes were rejected while the slide braked at
 # 0.8 m/s^2, ran 20-30 mm past the object at 400 mm/s, and the EE diverged (273 mm);
-# with 1 (or the gate off) the same run is stable, loop-on max 97 mm (run
-# /tmp/s6/gate.py, the gate at chi^2 21.1 with REACQUIRE 1 vs 2, and 1e9 with 2; the
+# with 1 (or the gate off) the same run is stable, loop-on max 97 mm (a scratch
+# run, not kept: the gate at chi^2 21.1 with REACQUIRE 1 vs 2, and 1e9 with 2; the
 # gate is 40.13 since, CHI2_3DOF_GATE).
 REACQUIRE_AFTER_GATED_CYCLES = 1
 

@@ -217,6 +217,27 @@ def _field_shape(parts: list[str]) -> str | None:
     return None
 
 
+def _leaf_inside(parts: list[str]) -> str | None:
+    """A problem when a non-final part of the dotted path ``parts`` names a list or a
+    value of a Scenario (``slide.speeds.x``: a list has no keys), else None."""
+    import typing
+
+    schema: object = Scenario
+    for depth, part in enumerate(parts[:-1]):
+        if not (dataclasses.is_dataclass(schema) and isinstance(schema, type)):
+            return None
+        field_type = typing.get_type_hints(schema).get(part)
+        if field_type is None or typing.get_origin(field_type) is typing.Union:
+            return None
+        if not dataclasses.is_dataclass(field_type):
+            name = ".".join(parts[:depth + 1])
+            kind = "a list" if typing.get_origin(field_type) is list else "a value, not a section"
+            return (f"{name} is {kind}: it has no key {parts[depth + 1]!r} (set it whole, e.g. "
+                    f"{name}={'[...]' if kind == 'a list' else 'VALUE'})")
+        schema = field_type
+    return None
+
+
 def apply_override(scenario: Scenario, override: str) -> Scenario:
     """``scenario`` with one ``dotted.field=VALUE`` override applied."""
     key, separator, text = override.partition("=")
@@ -235,6 +256,9 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
                             f"and optiguide hil / optiguide console --interface run on the modules themselves")
     # The robot is one of several types (a YAML tag): its keys, and a mapping for the
     # whole field, are read with its own type (untagged YAML would be the first type).
+    problem = _leaf_inside(parts)
+    if problem:
+        raise ScenarioError(f"override {override!r}: {problem}")
     problem = _shape_mismatch(parts, value)
     if problem:
         hint = f" (e.g. {key}={{...}}, or one key: {key}.<key>=VALUE)" if "section" in problem else ""
@@ -248,7 +272,15 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
     try:
         result = yaml_load_typed(schema=schema, data=yaml.safe_dump(nested), defaults=target)
     except (RuntimeError, ValueError, AssertionError, TypeError) as error:
-        which = f" (the scenario's robot is a {schema.__name__})" if schema is not Scenario else ""
+        which = ""
+        if schema is not Scenario:
+            which = f" (the scenario's robot is a {schema.__name__}, with the keys {[f.name for f in dataclasses.fields(schema)]}"
+            owners = [t.__name__ for t in ROBOT_BLOCK_TYPES
+                      if parts and parts[0] in {f.name for f in dataclasses.fields(t)} and t is not schema]
+            if owners:
+                which += (f"; robot.{parts[0]} belongs to {' / '.join(owners)}: `robot: !{owners[0]} {{...}}` in the "
+                          f"scenario file, or optiguide hil / optiguide console --interface")
+            which += ")"
         raise ScenarioError(f"override {override!r}: {type(error).__name__ if not str(error) else error}"
                             f"{which}") from error
     return result if schema is Scenario else dataclasses.replace(scenario, robot=result)

@@ -36,6 +36,11 @@ def test_overrides_change_only_the_named_field():
         ("q_start_deg=[0, 0, 0, 200, 0, 0, 0]", r"q_start_deg\[3\]"),
         ("controller.inverse_kinematics.orientation_error=quaternion", "orientation_error"),
         ("nonsense", "FIELD=VALUE"),
+        # A key below a list or a value (was: "could not convert string to float: 'x'").
+        ("slide.speeds.x=1", r"slide.speeds is a list: it has no key 'x' \(set it whole"),
+        ("slide.dwell.x=1", "slide.dwell is a value, not a section"),
+        # A key of the other robot block: which block has it.
+        ("robot.can.channel=can0", "robot.can belongs to PowerCubeCan"),
     ],
 )
 def test_bad_overrides_name_the_key(override, message):
