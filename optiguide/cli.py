@@ -68,9 +68,10 @@ def _preview(arguments) -> int:
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(arguments.scenario, arguments.set)
-    _network_note("Meshcat", arguments.host)
+    if not arguments.no_replay:
+        _network_note("Meshcat", arguments.host)
     summary = run_kinematic_preview(scenario, Path(arguments.out), progress=not arguments.quiet,
-                                    host=arguments.host)
+                                    host=arguments.host, replay=not arguments.no_replay)
     errors = summary["errors"]
     print(f"\n{summary['scenario']}: {summary['mode']}")
     print(f"  simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "
@@ -315,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("--out", required=True, help="output directory")
     preview.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help=_SET_HELP)
     preview.add_argument("--quiet", action="store_true", help="no progress bar")
+    preview.add_argument("--no-replay", action="store_true", help="no Meshcat, no replay.html (the cell still runs)")
     preview.add_argument("--host", default=None, metavar="ADDRESS",
                          help=_HOST_HELP)
     preview.set_defaults(handler=_preview)

@@ -113,3 +113,20 @@ def test_the_colour_camera_is_refused_to_the_seed_controller():
         load_scenario("experiment1", ["camera.multiplexing=colour"])
     with pytest.raises(ScenarioError, match="camera.multiplexing"):
         load_scenario("experiment1", ["camera.multiplexing=rainbow"])
+
+
+def test_preview_no_replay_starts_no_meshcat(tmp_path, monkeypatch):
+    """``preview --no-replay``: the simulated cell still runs, but no Meshcat server is
+    made and no replay.html written (as ``simulate --no-replay``)."""
+    import optiguide.servers as servers
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("preview --no-replay started a Meshcat")
+
+    monkeypatch.setattr(servers, "make_meshcat", refuse)
+    out = tmp_path / "run"
+    assert main(["preview", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet", "--no-replay",
+                 "--set", "duration=2.0"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert "replay.html" not in summary["files"] and not (out / "replay.html").exists()
+    assert (out / "plant_signals.npz").exists() and "plant" in summary, "the cell still runs"

@@ -34,7 +34,7 @@ from optiguide.trajectory import PoseSegment, pose_move_duration
 
 
 def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = True,
-                          plant: bool = True, host: str | None = None) -> dict:
+                          plant: bool = True, host: str | None = None, replay: bool = True) -> dict:
     """Runs the preview, writes ``summary.json``, ``signals.npz`` and ``preview.png`` into
     ``out_dir`` and returns the summary. With ``plant``, the IK's joint commands also
     drive the simulated cell (MultibodyPlant and PowerCube ramps, the slide running its
@@ -179,17 +179,19 @@ def run_kinematic_preview(scenario: Scenario, out_dir: Path, progress: bool = Tr
     if plant:
         plant_ee, summary["plant"] = _run_plant(scenario, times, joints, targets, segment,
                                                 tg1_duration + scenario.settle_time, out_dir,
-                                                progress, host=host)
-        summary["files"] += ["replay.html", "plant_signals.npz"]
+                                                progress, host=host, replay=replay)
+        summary["files"] += ["replay.html", "plant_signals.npz"] if replay else ["plant_signals.npz"]
     _plot(out_dir / "preview.png", scenario, times, targets, reached, joints, iterations,
           residual, converged, direction, plant_ee)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_dir, progress, host=None):
+def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_dir, progress, host=None,
+               replay=True):
     """The IK's joint commands (held for each control period) into the simulated cell;
-    returns the true EE positions (N x 3) and a summary of its tracking errors."""
+    returns the true EE positions (N x 3) and a summary of its tracking errors. ``replay``:
+    drawn in a Meshcat of its own and saved as replay.html (else no server at all)."""
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -201,8 +203,8 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     from optiguide.servers import make_meshcat
     from optiguide.station import build_station, save_replay
 
-    meshcat = make_meshcat(host)
-    if progress:
+    meshcat = make_meshcat(host) if replay else None
+    if progress and meshcat is not None:
         print(f"Meshcat (live while the simulated cell runs): {meshcat.web_url()}")
     station = build_station(scenario, slide_start_time=slide_start_time, meshcat=meshcat,
                             multiplexing=scenario_multiplexing(scenario))
@@ -220,8 +222,9 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     context = simulator.get_mutable_context()
     station_context = cell.GetMyMutableContextFromRoot(context)
     station.initialize(context, scenario.q_start)
-    target_port = cell.GetInputPort("visualization.end_effector_target")
-    station.visualizer.StartRecording()
+    target_port = cell.GetInputPort("visualization.end_effector_target") if replay else None
+    if replay:
+        station.visualizer.StartRecording()
     ee_port = cell.GetOutputPort("robot.end_effector_pose")
     position_error = np.empty(len(times))
     orientation_error = np.empty(len(times))
@@ -229,7 +232,8 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     bar = _progress_bar(len(times), progress, f"plant {scenario.name}")
     wall_start = time.perf_counter()
     for k, t in enumerate(times):
-        target_port.FixValue(station_context, RigidTransform(pose_from_vector(targets[k])))
+        if target_port is not None:
+            target_port.FixValue(station_context, RigidTransform(pose_from_vector(targets[k])))
         simulator.AdvanceTo(t + 0.5 * period)
         X_BE = ee_port.Eval(station_context).GetAsMatrix4()
         ee[k] = X_BE[:3, 3]
@@ -240,7 +244,8 @@ def _run_plant(scenario, times, joints, targets, segment, slide_start_time, out_
     wall_time = time.perf_counter() - wall_start
     if bar is not None:
         bar.close()
-    save_replay(station, out_dir / "replay.html")
+    if replay:
+        save_replay(station, out_dir / "replay.html")
     np.savez_compressed(out_dir / "plant_signals.npz", time=times + 0.5 * period,
                         end_effector_position=ee, position_error=position_error,
                         orientation_error=orientation_error)
