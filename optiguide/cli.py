@@ -102,7 +102,13 @@ def _experiments(arguments) -> int:
                                        overrides=tuple(arguments.set))
     except KeyboardInterrupt:
         return 130
-    print((Path(arguments.out) / "report.md").read_text())
+    from optiguide.experiments.seed_experiments import PER_SEED_HEADING
+
+    path = Path(arguments.out) / "report.md"
+    text = path.read_text()
+    print(text.split(PER_SEED_HEADING)[0].rstrip())
+    if PER_SEED_HEADING in text:
+        print(f"\nWhat decided each verdict, per scenario, timing and camera seed: {path}")
     return 0 if results else 1
 
 

@@ -76,7 +76,7 @@ def test_bad_options_are_refused_before_any_run(tmp_path):
 
 def test_a_short_experiments_run_end_to_end(tmp_path, capsys):
     """``optiguide experiments`` as a user runs it: two scenarios, both timings, two
-    seeds, shortened: exit 0, files and report written, the report printed."""
+    seeds, shortened: exit 0, files and report written, its table printed."""
     from optiguide.cli import main
 
     code = main(["experiments", "--only", "stationary", "--only", "stationary_no_deadband", "--seeds", "2",
@@ -94,6 +94,14 @@ def test_a_short_experiments_run_end_to_end(tmp_path, capsys):
             assert "noise_free_twin" in summary["stability"], (name, timing)
     text = (tmp_path / "report.md").read_text()
     assert "stationary_no_deadband" in text and "Agreement with the seed" in text
-    assert text.strip() in capsys.readouterr().out
+    # Printed: the table and the agreement, then where the per-seed reasons are (the
+    # whole report is ~170 lines for 11 scenarios).
+    from optiguide.experiments.seed_experiments import PER_SEED_HEADING
+
+    printed = capsys.readouterr().out
+    table = text.split(PER_SEED_HEADING)[0].strip()
+    assert PER_SEED_HEADING in text and table in printed
+    assert "camera seed 1:" in text and "camera seed 1:" not in printed
+    assert str(tmp_path / "report.md") in printed
     results = json.loads((tmp_path / "report.json").read_text())
     assert all(results[name][timing]["runs"] == 2 for name in results for timing in ("seed", "per_diode"))

@@ -193,6 +193,10 @@ def _radius_text(result: dict) -> str:
     return f"{low:.3f}" if abs(high - low) < 5e-4 else f"{low:.3f}-{high:.3f}"
 
 
+# The heading of report.md's per-seed reasons (the command line prints the report up to it).
+PER_SEED_HEADING = "What decided each verdict (per seed):"
+
+
 def report(results: dict) -> str:
     """report.md: per scenario and timing the combined verdict beside the seed's, the
     deciding numbers of every seed's verdict, and the errors of the first seed."""
@@ -236,7 +240,7 @@ def report(results: dict) -> str:
     for timing in timings:
         counted = sum(1 for by_timing in results.values() if timing in by_timing)
         lines.append(f"Agreement with the seed, `{timing}` timing: {agreement[timing]} of {counted} scenarios.")
-    lines += ["", "What decided each verdict (per seed):", ""]
+    lines += ["", PER_SEED_HEADING, ""]
     for name, by_timing in results.items():
         for timing in timings:
             result = by_timing.get(timing)
