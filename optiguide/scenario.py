@@ -217,12 +217,12 @@ def _field_shape(parts: list[str]) -> str | None:
     return None
 
 
-def _leaf_inside(parts: list[str]) -> str | None:
+def _leaf_inside(parts: list[str], schema: type, prefix: str = "") -> str | None:
     """A problem when a non-final part of the dotted path ``parts`` names a list or a
-    value of a Scenario (``slide.speeds.x``: a list has no keys), else None."""
+    value of ``schema`` (``slide.speeds.x``: a list has no keys), else None; ``prefix``
+    is the path to ``schema`` (``robot.`` for the robot block's own type)."""
     import typing
 
-    schema: object = Scenario
     for depth, part in enumerate(parts[:-1]):
         if not (dataclasses.is_dataclass(schema) and isinstance(schema, type)):
             return None
@@ -230,7 +230,7 @@ def _leaf_inside(parts: list[str]) -> str | None:
         if field_type is None or typing.get_origin(field_type) is typing.Union:
             return None
         if not dataclasses.is_dataclass(field_type):
-            name = ".".join(parts[:depth + 1])
+            name = prefix + ".".join(parts[:depth + 1])
             kind = "a list" if typing.get_origin(field_type) is list else "a value, not a section"
             return (f"{name} is {kind}: it has no key {parts[depth + 1]!r} (set it whole, e.g. "
                     f"{name}={'[...]' if kind == 'a list' else 'VALUE'})")
@@ -256,7 +256,8 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
                             f"and optiguide hil / optiguide console --interface run on the modules themselves")
     # The robot is one of several types (a YAML tag): its keys, and a mapping for the
     # whole field, are read with its own type (untagged YAML would be the first type).
-    problem = _leaf_inside(parts)
+    problem = (_leaf_inside(parts[1:], type(scenario.robot), "robot.") if parts[0] == "robot"
+               else _leaf_inside(parts, Scenario))
     if problem:
         raise ScenarioError(f"override {override!r}: {problem}")
     problem = _shape_mismatch(parts, value)
@@ -274,9 +275,11 @@ def apply_override(scenario: Scenario, override: str) -> Scenario:
     except (RuntimeError, ValueError, AssertionError, TypeError) as error:
         which = ""
         if schema is not Scenario:
-            which = f" (the scenario's robot is a {schema.__name__}, with the keys {[f.name for f in dataclasses.fields(schema)]}"
+            which = (f" (the scenario's robot is a {schema.__name__}, with the keys "
+                     f"{[f.name for f in dataclasses.fields(schema)]}")
+            own = {f.name for f in dataclasses.fields(schema)}
             owners = [t.__name__ for t in ROBOT_BLOCK_TYPES
-                      if parts and parts[0] in {f.name for f in dataclasses.fields(t)} and t is not schema]
+                      if parts and parts[0] not in own and parts[0] in {f.name for f in dataclasses.fields(t)}]
             if owners:
                 which += (f"; robot.{parts[0]} belongs to {' / '.join(owners)}: `robot: !{owners[0]} {{...}}` in the "
                           f"scenario file, or optiguide hil / optiguide console --interface")

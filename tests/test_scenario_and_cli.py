@@ -48,6 +48,22 @@ def test_bad_overrides_name_the_key(override, message):
         load_scenario(EXPERIMENT_1, [override])
 
 
+def test_robot_block_override_messages():
+    """A bad value of a key both robot blocks have names no other block (found in
+    review: 'robot.velocity_percent belongs to PowerCubeCan'); a key below a list of the
+    robot block is named as such, as elsewhere."""
+    from optiguide.robot_blocks import PowerCubeCan
+
+    with pytest.raises(ScenarioError) as refused:
+        load_scenario(EXPERIMENT_1, ["robot.velocity_percent=abc"])
+    assert "belongs to" not in str(refused.value)
+    with pytest.raises(ScenarioError) as refused:
+        load_scenario(EXPERIMENT_1, ["robot.acceleration_percent=fast"], robot_block=PowerCubeCan)
+    assert "belongs to" not in str(refused.value)
+    with pytest.raises(ScenarioError, match=r"robot.can.module_ids is a list: it has no key 'x'"):
+        load_scenario(EXPERIMENT_1, ["robot.can.module_ids.x=1"], robot_block=PowerCubeCan)
+
+
 def test_unknown_key_in_file_is_an_error(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(EXPERIMENT_1.read_text() + "\nspeed_of_light: 3.0e8\n")

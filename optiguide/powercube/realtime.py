@@ -71,7 +71,8 @@ def pin_driver(config: CanConfig) -> bool:
 
 def pin_to(cores) -> str:
     """This (the driver's) process on the last of ``cores``; the diagram's process keeps
-    the others (:class:`DriverProcess` moves itself off that core): the spinning ticks
+    the others (:class:`~optiguide.powercube.driver_process.DriverProcess` moves itself off that
+    core): the spinning ticks
     then never share a core with the diagram. Linux only; elsewhere unpinned."""
     if cores is None:
         return "not pinned (not strict, no isolated CPU)"
