@@ -185,9 +185,24 @@ class FeedforwardConfig:
     rest_acceleration_noise: float = 3e-5
     rest_angular_acceleration_noise: float = 1e-6
     imm_switch_probability: float = 0.05
-    # How far ahead the target is predicted [s]: TG2's output reaches the IK one control
-    # period later, the modules and the joint PD follow within a few ms.
-    lead_time: float = 0.02
+    # How far ahead the target is predicted [s]: the delay from the predicted target to
+    # the EE (TG2's output reaches the IK one control period later; the modules' ramps
+    # are pushed ahead by ramp_lead). **Decision** (2026-12-17): 0.01, the delay as
+    # measured: with 0.02 (the value before, "one period and a few ms") the EE *led* the
+    # object at every constant speed of Exp. 1 at Vel/Acc 100 % by 10 ms of its motion
+    # (+0.46, +0.73, -1.04 mm at 50, 75, -100 mm/s, mean over each stretch's second
+    # half, camera seed 0); with 0.01: -0.03, -0.01, -0.04 mm. Maxima, camera seeds 0-2
+    # (constant speed / accelerations mm, 0.02 -> 0.01): fast_short 27.9-31.2 /
+    # 27.3-30.8 -> 28.5-31.8 / 28.0-31.3; fast_long 17.6-26.8 / 19.6-26.1 -> 17.9-25.9 /
+    # 18.6-25.3; Exp. 1 7.6-8.1 / 7.6-8.6 -> 7.7-8.1 / 6.6-7.6; at rest 0.46-0.51 ->
+    # 0.44-0.50 mm last-second RMS; colour (seeds 0-1) fast_short 14.6-16.7 / 19.7-21.8 ->
+    # 15.7-17.5 / 17.3-18.4, fast_long 13.1-14.2 / 13.1-14.2 -> 13.4-14.3 / 13.4-14.3;
+    # all stable. The constant-speed maxima (at the start of each stretch, where TG2 is
+    # still at its acceleration limit) move by -0.9...+1.1 mm; the accelerations' (the
+    # stops) fall on fast_long, Exp. 1 and with colour, and on fast_short by -2.4, +0.7,
+    # +0.7 mm; 0.03 and 0.04 raised Exp. 1's accelerations to 8.2-10.6 mm with the limits
+    # along the path (docs/tracking.md).
+    lead_time: float = 0.01
     # How far past its own time the estimate is extrapolated, in camera cycles: one
     # cycle and its evaluation are always within (the estimate is renewed every cycle
     # the diodes are seen); beyond it the target holds (systems/feedforward.py
