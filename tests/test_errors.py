@@ -15,7 +15,7 @@ from optiguide.experiments import hil_run
 BRANCHES = (ConfigurationError, HardwareError, ProtocolError)
 # Exceptions that are not failures, with the reason they stay outside the root.
 NOT_FAILURES = {
-    "optiguide.experiments.hil_run._Terminated": "SIGTERM as an exception, so the run halts the modules",
+    "optiguide.stop_signals.Terminated": "SIGTERM / SIGHUP as an exception, so the run halts the modules",
 }
 # The branch of each class that existed before the root, as the issue assigned them.
 EXPECTED_BRANCH = {

@@ -377,12 +377,16 @@ def test_real_time_fault_halts_from_the_driver_process(tmp_path):
     assert report["halt_acknowledged_by"] == [1, 2, 3, 4, 5, 7], "all but the silent module 6"
 
 
-@pytest.mark.parametrize("started_ignoring_sigint", [False, True])
-def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_path, started_ignoring_sigint):
+@pytest.mark.parametrize("stop, started_ignoring_sigint", [("SIGINT", False), ("SIGINT", True), ("SIGTERM", False),
+                                                            ("SIGHUP", False)])
+def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_path, stop,
+                                                                                   started_ignoring_sigint):
     """A real Ctrl-C (SIGINT) to ``optiguide hil`` in real time: exit 130, every module
     HALTed and acknowledged, the report and the frame log written; also when the command
     was started with SIGINT ignored, as a script's background job is (found in review:
-    the run then went on to its end)."""
+    the run then went on to its end). The same for SIGTERM and SIGHUP sent to the whole
+    process group (``timeout``, ``systemctl stop``, a closed ssh session; found in review:
+    they killed the driver process first, and no HALT was sent)."""
     import signal
     import subprocess
     import sys
@@ -412,7 +416,7 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
                 break
         assert process.poll() is None, "".join(lines)
         time.sleep(STARTUP_WINDOW + 0.5)  # the ticks start STARTUP_WINDOW after the start-up: mid-run
-        os.killpg(process.pid, signal.SIGINT)
+        os.killpg(process.pid, getattr(signal, stop))
         # The command waits for the driver's report, then for its process to end, each
         # bounded by the driver process's timeouts; as long again for its own exit.
         code = process.wait(timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
@@ -425,6 +429,9 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
     assert "Traceback" not in printed, printed
     report = json.loads((out / "hil_report.json").read_text())
     assert report["outcome"] == "interrupted", report.get("message")
+    assert report["message"].endswith("all modules halted"), report["message"]
+    if stop != "SIGINT":
+        assert f"terminated ({stop})" in report["message"]
     assert report["counters"]["ticks"] > 0, "interrupted while running"
     assert report["halt_acknowledged_by"] == list(range(1, 8)), "HALTed by the host, not by the watchdog"
     assert report["emulator"]["all_modules_halted"]
@@ -432,6 +439,50 @@ def test_sigint_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_p
     assert len(frames) == report["counters"]["frames_sent"] + report["counters"]["frames_received"]
     assert sum(frame.data[:1] == b"\x02" and frame.arbitration_id & ~0x1F == 0x0E0 for frame in frames) >= 7, \
         "the HALTs are in the frame log"
+
+
+def test_a_driver_process_that_dies_mid_run_is_not_reported_as_halting_the_modules(tmp_path):
+    """The driver process killed (SIGKILL) in a real-time run: the run ends in error and
+    its report says the HALT is not confirmed (found in review: it said "all modules
+    halted", when the host had sent no HALT; the modules' watchdog stops them)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from optiguide.experiments.hil_run import STARTUP_WINDOW
+    from optiguide.powercube import driver_process
+
+    out = tmp_path / "hil"
+    command = [sys.executable, "-m", "optiguide", "hil", "--scenario", str(EXPERIMENT_1), "--out", str(out),
+               "--quiet", "--duration", "60", "--set", "robot.can.stale_command_limit=1.0"]
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY), os.environ.get("PYTHONPATH", "")])}
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=environment, start_new_session=True)
+    try:
+        lines = []
+        for line in process.stdout:
+            lines.append(line)
+            if line.startswith("hil: modules started"):
+                break
+        assert process.poll() is None, "".join(lines)
+        time.sleep(STARTUP_WINDOW + 0.5)
+        children = Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split()
+        drivers = [int(child) for child in children
+                   if b"resource_tracker" not in Path(f"/proc/{child}/cmdline").read_bytes()]
+        assert len(drivers) == 1, (children, "".join(lines))
+        os.kill(drivers[0], signal.SIGKILL)
+        code = process.wait(timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
+        printed = "".join(lines) + process.stdout.read()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert code == 1, printed
+    report = json.loads((out / "hil_report.json").read_text())
+    assert report["outcome"] == "error" and report["halted"] is None, report
+    assert "all modules halted" not in report["message"], report["message"]
+    assert "not confirmed" in report["message"] and "died" in report["message"], report["message"]
 
 
 def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed():

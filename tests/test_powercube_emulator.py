@@ -89,17 +89,22 @@ def test_startup_reads_positions_and_sets_the_ramp_limits(rig_factory):
     ("missing", "module 7 did not answer"),
     ("not_homed", "is not homed"),
     ("error", "module 3 reports ERROR"),
+    ("moving", "module 5 is moving"),
 ])
 def test_startup_refuses_unfit_modules(rig_factory, case, message):
     rig = rig_factory(module_ids=range(1, 7) if case == "missing" else range(1, 8),
                       homed=case != "not_homed")
     if case == "error":
         rig.emulator.modules[2].error = True
+    if case == "moving":  # on its way back to Q_REF at 1 rad/s (found in review: it passed)
+        rig.emulator.q[4], rig.emulator.target[4], rig.emulator.v[4] = Q_REF[4] - 0.3, Q_REF[4], 1.0
     # ("missing": the driver expects seven modules, the bus carries six.)
     with pytest.raises(StartupRefused, match=message):
         rig.driver.start()
     assert rig.driver.halted, "what answered is halted"
     assert not rig.driver.started
+    if case == "moving":
+        assert rig.emulator.modules[4].halted, "the moving module is halted"
 
 
 def test_a_halted_module_without_error_is_reset_at_startup(rig_factory):

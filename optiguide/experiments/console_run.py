@@ -27,6 +27,7 @@ from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 from optiguide.experiments.hil_run import step_ticks
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON
 from optiguide.scenario import Scenario
+from optiguide.stop_signals import Terminated, install_stop_signals, restore_signals
 
 SIMULATED = "simulated"  # the console's --interface for the simulated cell; anything else is CAN
 
@@ -221,14 +222,23 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
 
 
 def _run(console: Console, duration: float | None) -> int:
+    """Advances the console until ``duration`` or a stop: Ctrl-C (even when the process
+    was started with SIGINT ignored), SIGTERM or SIGHUP (:mod:`optiguide.stop_signals`;
+    found in review: a background console ignored Ctrl-C and went on moving). With CAN
+    the caller's shutdown then HALTs the modules."""
     print(f"OptiGuide console: open {console.meshcat.web_url()} (Ctrl-C ends)")
     print("  buttons: Halt, Reset, Init, VB on/off, Mode: Hand/Online/IKP/OKP/VB; sliders: Vel%, Acc%, jogs")
     start = time.perf_counter()
+    previous_signals = install_stop_signals()
     try:
         while duration is None or console.context.get_time() < duration - 1e-9:
             console.advance(0.1)
     except KeyboardInterrupt:
         print("\nconsole: Ctrl-C")
+    except Terminated as error:
+        print(f"\nconsole: {error.signal_name}")
+    finally:
+        restore_signals(previous_signals)
     print(f"console: {console.context.get_time():.1f} s simulated in {time.perf_counter() - start:.1f} s, "
           f"mode {console.mode}, {'halted' if console.halted else 'running'}")
     return 0

@@ -27,8 +27,6 @@ import gc
 import itertools
 import json
 import os
-import signal
-import threading
 import time
 from pathlib import Path
 
@@ -44,6 +42,7 @@ from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import BUS_TICK, MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON, StartupRefused
+from optiguide.stop_signals import Terminated, install_stop_signals, restore_signals
 from optiguide.scenario import Scenario
 from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 
@@ -63,10 +62,6 @@ def _with_can_block(scenario: Scenario) -> Scenario:
     """The scenario with the modules over CAN as its robot block (already it, or the
     simulated block's Vel%/Acc% on a default bus)."""
     return dataclasses.replace(scenario, robot=as_robot_block(scenario.robot, PowerCubeCan))
-
-
-class _Terminated(Exception):
-    """SIGTERM, turned into an exception so that the modules are halted."""
 
 
 def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=(),
@@ -97,15 +92,14 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                     "bit_rate": can_config.bit_rate, "realtime": realtime,
                     "faults": [fault.describe() for fault in faults]}
     outcome, summary, emulator, driver = "error", None, None, None
-    previous_sigterm = previous_sigint = None
+    previous_signals = None
+    # What the modules' state is, said once the driver's own report is in (found in
+    # review: a driver process that died was reported as having halted them).
+    halted_note = None
     with contextlib.ExitStack() as stack:
         try:
-            if threading.current_thread() is threading.main_thread():
-                previous_sigterm = signal.signal(signal.SIGTERM, _raise_terminated)
-                # Ctrl-C raises KeyboardInterrupt even when the run was started with
-                # SIGINT ignored (a background job of a script: found in review, the run
-                # then went on): the operator's stop must always reach the modules.
-                previous_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
+            # Ctrl-C, SIGTERM and SIGHUP unwind the run through the driver's shutdown.
+            previous_signals = install_stop_signals()
             if realtime:
                 driver, emulator = real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout)
             else:
@@ -133,31 +127,33 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
             report["message"] = f"start-up refused: {error}"
         except KeyboardInterrupt:
             outcome = "interrupted"
-            report["message"] = "interrupted (Ctrl-C): all modules halted"
-        except _Terminated:
+            report["message"], halted_note = "interrupted (Ctrl-C)", True
+        except Terminated as error:
             outcome = "interrupted"
-            report["message"] = "terminated (SIGTERM): all modules halted"
+            report["message"], halted_note = f"terminated ({error.signal_name})", True
         except Exception as error:  # noqa: BLE001 -- halt, log and report whatever went wrong
             import traceback
 
             outcome = "error"
             last = traceback.extract_tb(error.__traceback__)[-1]
             # (found in review: a bus that never opened was reported as halting modules)
-            after = "all modules halted" if driver is not None else "no bus opened, no module started"
-            report["message"] = (f"{type(error).__name__}: {error} (at {Path(last.filename).name}:"
-                                 f"{last.lineno}); {after}")
+            report["message"] = f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})"
+            if driver is None:
+                report["message"] += "; no bus opened, no module started"
+            else:
+                halted_note = True
             report["traceback"] = traceback.format_exc()
         finally:
-            if previous_sigterm is not None:
-                signal.signal(signal.SIGTERM, previous_sigterm)
-            if previous_sigint is not None:
-                signal.signal(signal.SIGINT, previous_sigint)
+            restore_signals(previous_signals)
     # The ExitStack has halted the modules and closed log, emulator, driver and bus.
     late_message = None
     if driver is not None:
         driver_report = driver.report()
-        outcome, late_message = final_outcome(outcome, driver.halt_reason,
-                                              confirmed=driver_report.get("halted") is not None)
+        confirmed = driver_report.get("halted") is not None
+        outcome, late_message = final_outcome(outcome, driver.halt_reason, confirmed=confirmed)
+        if halted_note:
+            report["message"] += ("; all modules halted" if confirmed else
+                                  f"; {driver.halt_reason or 'HALT not confirmed'}")
     report["outcome"] = outcome
     if driver is not None:
         report.update(driver_report)
@@ -276,10 +272,6 @@ def final_outcome(outcome: str, halt_reason: str, confirmed: bool = True) -> tup
     if rest:
         return "completed", f"the run's shutdown: {rest.strip()}"
     return "completed", None
-
-
-def _raise_terminated(signum, frame):
-    raise _Terminated()
 
 
 def _json(value):

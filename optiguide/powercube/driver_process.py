@@ -26,7 +26,6 @@ import gc
 import math
 import multiprocessing
 import os
-import signal
 import time
 
 import can
@@ -43,6 +42,7 @@ from optiguide.powercube.ramp_limits import check_ramp_percent
 from optiguide.powercube.realtime import SLEEP_MARGIN, next_tick, pin_driver, pin_to, real_time_priority
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON, StartupRefused, TickResult
 from optiguide.powercube.state import status_size
+from optiguide.stop_signals import ignore_in_driver_process
 
 
 class _Layout:
@@ -108,9 +108,11 @@ def _read(memory, sequence: int, region: slice, attempts: int = 100):
 def _serve(conn, shared, bus_arguments: dict, config: CanConfig, ramp_percent, emulator_arguments, faults,
            log_frames, bus_echoes_own_frames: bool, cores) -> None:
     """The driver process: set up, then serve commands until ``shutdown``. Ctrl-C in the
-    terminal reaches this process too: it is ignored here (the parent asks for the
-    shutdown, with its HALT), and whatever else ends the loop HALTs every module first."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    terminal, SIGTERM and SIGHUP sent to the process group reach this process too: they
+    are ignored here (the parent asks for the shutdown, with its HALT; a parent that dies
+    closes the pipe, which ends the loop), and whatever else ends the loop HALTs every
+    module first."""
+    ignore_in_driver_process()
     layout = _Layout(len(config.module_ids))
     memory = np.frombuffer(shared, dtype=float)
     closers = []
@@ -295,9 +297,16 @@ class DriverProcess:
             problem = f"did not {what} within {timeout:g} s"
         except (EOFError, OSError):
             problem = f"died before it could {what} (exit code {self._process.exitcode})"
-        self._process.terminate()
+        self._end_process()
         self._restore_affinity()
         raise HardwareError(f"the driver process {problem}")
+
+    def _end_process(self) -> None:
+        """Ends a driver process that does not answer: SIGKILL, as it ignores SIGTERM
+        (the modules' watchdog halts them once its WATCHDOG broadcasts stop)."""
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(timeout=JOIN_TIMEOUT)
 
     def start(self) -> np.ndarray:
         """Start-up now, then the ticks from the run's time 0, ``startup_window`` from now
@@ -392,8 +401,7 @@ class DriverProcess:
                     break
         finally:
             self._process.join(timeout=JOIN_TIMEOUT)
-            if self._process.is_alive():
-                self._process.terminate()
+            self._end_process()
             self._restore_affinity()
         self.halt_reason = self._report.get("halt_reason", "")
 

@@ -47,7 +47,8 @@ class StartUp:
         """Scans the modules, checks them, sets the ramp limits and returns the measured
         positions [rad] (also in ``driver.position``, their state words in
         ``driver.state_words``). Raises StartupRefused (after halting what answered) if any
-        module is missing, not homed, in error, or reports a position beyond its limits."""
+        module is missing, not homed, in error, moving, or reports a position beyond its
+        limits."""
         driver, config = self._driver, self._driver.config
         states = self._ask_all(lambda k: GetParameter(Parameter.ACT_STATE), "state (ACT_STATE)")
         halted = []
@@ -61,6 +62,12 @@ class StartUp:
             if not flags & ModuleState.HOME_OK:
                 self._refuse(f"module {module_id} is not homed (state {flag_names(flags)}): "
                              f"run Init (HOME) first")
+            if flags & ModuleState.MOTION:
+                # Found in review: a module still moving (a host that died without its
+                # HALT, another host) passed, and got its ramp limits mid-motion.
+                self._refuse(f"module {module_id} is moving (state {flag_names(flags)}): a run starts with "
+                             f"every module at rest (another host on the bus, or a run that ended without "
+                             f"its HALT?)")
             if flags & ModuleState.HALTED:
                 halted.append(k)
         if halted:

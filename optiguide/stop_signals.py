@@ -1,0 +1,57 @@
+"""How the operator's and the system's stop requests reach a run that can move the real
+modules (``optiguide hil``, ``optiguide console``): while a run is under way, Ctrl-C
+raises KeyboardInterrupt even when the process was started with SIGINT ignored (a
+background job of a script), and SIGTERM and SIGHUP (``timeout``, ``systemctl stop``,
+``docker stop``, a closed terminal or ssh session) raise :class:`Terminated`; either
+way the run unwinds through its shutdown, which HALTs every module and writes the
+report. The driver process ignores all three (its parent asks for the shutdown; a
+parent that dies closes the pipe, and the driver process HALTs on that), so a signal
+sent to the whole process group ends the run the same way as one sent to the parent
+(found in review: SIGTERM to the group killed the driver process first, and no HALT
+was sent).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+# The signals that stop a run, and those the driver process ignores.
+TERMINATING_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+DRIVER_IGNORED_SIGNALS = (signal.SIGINT, *TERMINATING_SIGNALS)
+
+
+class Terminated(Exception):
+    """SIGTERM or SIGHUP, turned into an exception so that the modules are halted (not
+    a failure: the root exception hierarchy leaves it out)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signal_name = signal.Signals(signum).name
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def install_stop_signals() -> dict | None:
+    """Installs the run's handlers (main thread only; elsewhere Python cannot) and
+    returns the previous ones for :func:`restore_signals` (None off the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
+    for signum in TERMINATING_SIGNALS:
+        previous[signum] = signal.signal(signum, _raise_terminated)
+    return previous
+
+
+def restore_signals(previous: dict | None) -> None:
+    """Puts back what :func:`install_stop_signals` replaced."""
+    for signum, handler in (previous or {}).items():
+        signal.signal(signum, handler)
+
+
+def ignore_in_driver_process() -> None:
+    """The driver process's signal dispositions: Ctrl-C, SIGTERM and SIGHUP ignored."""
+    for signum in DRIVER_IGNORED_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
