@@ -581,6 +581,39 @@ def test_ramp_limits_change_only_at_rest_and_one_change_at_a_time(rig_factory):
     assert not rig.driver.halted, rig.driver.halt_reason
 
 
+def test_a_ramp_limit_waits_for_a_move_just_commanded(rig_factory):
+    """A move commanded in the tick of a Vel%/Acc% change: the reply to the FRAMP_EXT that
+    starts it has no MOTION yet, and the limit must still wait until the module is at its
+    target (found in review: FRAMP_ACC reached module 5 4-7 ms into its ramp, at
+    0.016 rad/s, and it overshot its target by 0.065 deg)."""
+    rig = rig_factory()
+    rig.driver.start()
+    rig.run(Q_REF, 0.05)  # at rest
+    arrivals = []
+    set_parameter = rig.emulator._set_parameter
+
+    def spy(k, parameter, value):
+        if k == 4:
+            arrivals.append((parameter.name, float(rig.emulator.v[k]), float(rig.emulator.q[k] - rig.emulator.target[k])))
+        return set_parameter(k, parameter, value)
+
+    rig.emulator._set_parameter = spy
+    target = Q_REF.copy()
+    target[4] += 0.0005  # a small jog of module 5 ...
+    rig.driver.request_ramp_percent(25.0, 2.0)  # ... as the operator lowers Acc% 25 -> 2
+    peak = -np.inf
+    for k in range(3000):
+        t = rig.clock.now() + TICK if k == 0 else t + TICK
+        rig.driver.tick(t, target)
+        rig.emulator.advance_to(t + TICK)
+        peak = max(peak, rig.emulator.positions()[4])
+    assert "FRAMP_ACC" in [name for name, _, _ in arrivals], arrivals
+    assert all(v == 0.0 and abs(gap) < 1e-6 for _, v, gap in arrivals), f"reached a moving module: {arrivals}"
+    assert peak - target[4] < 1e-6, f"overshoot {np.degrees(peak - target[4]):.4f} deg"
+    np.testing.assert_allclose(rig.emulator._a_ramp[4], MAX_ACCELERATION[4] * 0.02, rtol=1e-6)
+    assert not rig.driver.halted, rig.driver.halt_reason
+
+
 class _ShortSetParameterEchoes:
     """The host's side of the bus, where every SET_PARAM echo arrives as just [0x08,
     parameter id] (all that libm5api reads of it)."""

@@ -92,6 +92,8 @@ class PowerCubeBusDriver:
         self._startup = StartUp(self, self.ramp.requested)
         self.timing = TickTiming(config.tick)
         self.position = np.zeros(n)
+        # The last FRAMP_EXT target sent to each module [rad] (NaN: none since start-up).
+        self._target_sent = np.full(n, np.nan)
         self.velocity = np.zeros(n)
         self._sample_time = np.full(n, np.nan)
         self.state_words = np.zeros(n, dtype=np.int64)
@@ -270,8 +272,7 @@ class PowerCubeBusDriver:
         for k in self.schedule.modules_in_tick(self._tick_index):
             if k in self.requests:
                 continue  # still waiting for this module's last reply
-            at_rest = not int(self.state_words[k]) & int(ModuleState.MOTION)
-            ramp_limit = self.ramp.take(k, at_rest)
+            ramp_limit = self.ramp.take(k, self._at_rest(k))
             if ramp_limit is not None:
                 parameter, value = ramp_limit
                 sent_at = self.clock.now()
@@ -290,8 +291,23 @@ class PowerCubeBusDriver:
             sent_at = self.clock.now()
             if self._send(encode(SetMotion(Motion.FRAMP_EXT, target), self.config.module_ids[k]), sent_at):
                 self.requests.sent(k, Request(sent_at, target, command_time, self.timing.held_up))
+                self._target_sent[k] = target
             if self.halted:
                 return
+
+    # Within this of its last target sent a module has no move left [rad] (the M5 floats
+    # are float32: 2.4e-7 rad at pi).
+    AT_TARGET = 1e-6
+
+    def _at_rest(self, k: int) -> bool:
+        """Module ``k`` stands still and has no move to make: no MOTION in its last reply,
+        and that reply's position at the last target sent to it. (Found in review: the
+        reply to the FRAMP_EXT that starts a move has no MOTION yet, and a ramp limit sent
+        in the next slot reached a moving module, which then overshot.)"""
+        if int(self.state_words[k]) & int(ModuleState.MOTION):
+            return False
+        target = self._target_sent[k]
+        return math.isnan(target) or abs(target - self.position[k]) <= self.AT_TARGET
 
     # -- the bus --------------------------------------------------------------------------
 

@@ -4,7 +4,9 @@ driver sends in the modules' slots of the bus schedule in place of their FRAMP_E
 bus load stays as computed).
 
 Safety: a module gets its new limits only while it is at rest (no MOTION in its last
-reply): a lower acceleration limit given in the middle of a ramp re-plans the braking and
+reply, and that reply's position at the last target sent to it: the reply to the FRAMP_EXT
+that starts a move has no MOTION yet; ``PowerCubeBusDriver._at_rest``): a lower
+acceleration limit given in the middle of a ramp re-plans the braking and
 the joint overshoots its target (21 deg past it with Acc% set to 2 % 50 ms before a stop
 from 0.2 rad/s). One change is carried out at a time, with a FRAMP_EXT between a
 module's two SET_PARAMs, so dragging a slider cannot starve the targets (it had HALTed a
