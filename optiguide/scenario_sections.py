@@ -252,7 +252,8 @@ class FeedforwardConfig:
     # C's 0.54); fast_long 34.15 -> 33.99 mm; but fast_short (faster towards A, a larger
     # overshoot at the stop there) went unstable with camera seed 0 (loop-on max 124
     # against 81 mm, object_max_acceleration 1.0). Re-measured with per-slot updates
-    # (2026-12-17, camera seeds 0-2, constant-speed / acceleration max mm, off -> on):
+    # (2026-12-17, lead_time 0.02, camera seeds 0-2, constant-speed / acceleration max mm,
+    # off -> on):
     # Exp. 1 at 100 % 7.6-8.1 / 7.6-8.6 -> 5.6-6.3 / 7.0-8.4 (still above the issue's
     # 5 mm); fast_long 17.6-26.8 / 19.6-26.1 -> 17.1-27.2 / 19.6-26.3; fast_short
     # 27.9-31.2 / 27.3-30.8 -> 26.4-30.1 / 33.9-36.6 (all stable): the stop at A
