@@ -22,8 +22,8 @@ from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.robot_blocks import ROBOT_BLOCK_TYPES, RobotBlockConfig, RobotBlockError, SimulatedPowerCubes, as_robot_block
 from optiguide.reference import Q_REF
 # The sections, each validating its own keys (ScenarioError is theirs too).
-from optiguide.scenario_sections import (CameraConfig, ControllerConfig, ScenarioError, SlideConfig, VisualConfig,
-                                         require)
+from optiguide.scenario_sections import (CameraConfig, ControllerConfig, FeedforwardConfig, ScenarioError, SlideConfig,
+                                         VisualConfig, require)
 
 
 class UnreachablePoseError(ScenarioError):
@@ -88,6 +88,14 @@ class Scenario:
                     "updates are not covered (camera.multiplexing must be 'time')")
         require(ff.object_motion == "filter" or visual.controller == "feedforward", "visual.feedforward.object_motion",
                 f"{ff.object_motion!r} is the feed-forward controller's; visual.controller is {visual.controller!r}")
+        if visual.controller == "seed":
+            # Found in review (left open in session 11): with the seed's controller the
+            # feed-forward section is not read, and a key set there did nothing, silently.
+            changed = [f.name for f in dataclasses.fields(FeedforwardConfig)
+                       if getattr(ff, f.name) != getattr(FeedforwardConfig(), f.name)]
+            require(not changed, "visual.feedforward",
+                    f"is the feed-forward controller's; visual.controller is 'seed', which does not read it "
+                    f"(set {changed}): set visual.controller=feedforward, or leave the section at its defaults")
         # **Decision** (issue 14 item 5): the colour camera's pose per 1 ms sample is for
         # the feed-forward controller's estimator. The seed's controller compares one pose
         # per 100 ms camera cycle with the previous estimate and moves its quintic TG2 over

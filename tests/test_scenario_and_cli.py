@@ -41,6 +41,9 @@ def test_overrides_change_only_the_named_field():
         ("slide.dwell.x=1", "slide.dwell is a value, not a section"),
         # A key of the other robot block: which block has it.
         ("robot.can.channel=can0", "robot.can belongs to PowerCubeCan"),
+        # The seed's controller does not read the feed-forward section (a key set there
+        # did nothing, silently).
+        ("visual.feedforward.updates=cycle", r"visual.feedforward' is the feed-forward controller's.*\['updates'\]"),
     ],
 )
 def test_bad_overrides_name_the_key(override, message):
