@@ -1,20 +1,14 @@
 """scripts/benchmark_tracking.py: the speed bisection and the table, on made-up verdicts
 (the runs themselves are the benchmark's, not the suite's)."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "benchmark_tracking.py"
+from script_module import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("benchmark_tracking", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmark_tracking")
 
 
 class _Done:

@@ -404,37 +404,14 @@ def test_a_stop_signal_ends_the_console_over_can_through_its_shutdown(tmp_path, 
     with SIGINT ignored (a background job of a script; found in review: it ignored the
     Ctrl-C and went on moving), and SIGTERM to its process group ends it the same way
     (the run's shutdown, which HALTs the modules), exit 0, no traceback."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
     from optiguide.powercube import driver_process
+    from stopped_run import REPOSITORY, run_and_stop, signal_group
 
-    repository = Path(__file__).resolve().parents[1]
-    command = [sys.executable, "-m", "optiguide", "console", "--scenario", str(repository / "diagrams" / "experiment1.yaml"),
-               "--interface", "virtual", "--duration", "120", "--out", str(tmp_path),
-               "--set", "robot.can.stale_command_limit=1.0"]
-    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repository), os.environ.get("PYTHONPATH", "")])}
-    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if started_ignoring_sigint else None
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=environment, start_new_session=True, preexec_fn=ignore)
-    try:
-        lines = []
-        for line in process.stdout:
-            lines.append(line)
-            if line.startswith("OptiGuide console: open"):
-                break
-        assert process.poll() is None, "".join(lines)
-        time.sleep(1.0)
-        os.killpg(process.pid, getattr(signal, stop))
-        code = process.wait(timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
-        printed = "".join(lines) + process.stdout.read()
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+    code, printed = run_and_stop(
+        ["console", "--scenario", str(REPOSITORY / "diagrams" / "experiment1.yaml"), "--interface", "virtual",
+         "--duration", "120", "--out", str(tmp_path), "--set", "robot.can.stale_command_limit=1.0"],
+        "OptiGuide console: open", signal_group(stop), settle=1.0, ignore_sigint=started_ignoring_sigint,
+        timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
     assert code == 0, printed
     assert "Traceback" not in printed, printed
     assert f"console: {'Ctrl-C' if stop == 'SIGINT' else stop}" in printed, printed

@@ -387,44 +387,22 @@ def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_modul
     the run then went on to its end). The same for SIGTERM and SIGHUP sent to the whole
     process group (``timeout``, ``systemctl stop``, a closed ssh session; found in review:
     they killed the driver process first, and no HALT was sent)."""
-    import signal
-    import subprocess
-    import sys
-
-    import time
-
     from optiguide.experiments.hil_run import STARTUP_WINDOW
     from optiguide.powercube import driver_process
+    from stopped_run import run_and_stop, signal_group
 
     out, log = tmp_path / "hil", tmp_path / "frames.asc"
-    command = [sys.executable, "-m", "optiguide", "hil", "--scenario", str(EXPERIMENT_1), "--out", str(out),
-               "--quiet", "--duration", "60", "--log-frames", str(log),
-               # A busy machine must not HALT the run before the Ctrl-C does (the
-               # stale-command HALT has tests of its own): a 1 s horizon.
-               "--set", "robot.can.stale_command_limit=1.0"]
-    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY), os.environ.get("PYTHONPATH", "")])}
-    # A session of its own: the SIGINT goes to its process group, as a terminal's Ctrl-C
-    # reaches the command and the driver process it started.
-    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if started_ignoring_sigint else None
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=environment, start_new_session=True, preexec_fn=ignore)
-    try:
-        lines = []
-        for line in process.stdout:  # until the run is under way (or the process ends)
-            lines.append(line)
-            if line.startswith("hil: modules started"):
-                break
-        assert process.poll() is None, "".join(lines)
-        time.sleep(STARTUP_WINDOW + 0.5)  # the ticks start STARTUP_WINDOW after the start-up: mid-run
-        os.killpg(process.pid, getattr(signal, stop))
-        # The command waits for the driver's report, then for its process to end, each
-        # bounded by the driver process's timeouts; as long again for its own exit.
-        code = process.wait(timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
-        printed = "".join(lines) + process.stdout.read()
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+    # A busy machine must not HALT the run before the signal does (the stale-command
+    # HALT has tests of its own): a 1 s horizon. The ticks start STARTUP_WINDOW after the
+    # start-up: the signal comes mid-run. The command waits for the driver's report, then
+    # for its process to end, each bounded by the driver process's timeouts; as long
+    # again for its own exit.
+    code, printed = run_and_stop(
+        ["hil", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet", "--duration", "60",
+         "--log-frames", str(log), "--set", "robot.can.stale_command_limit=1.0"],
+        "hil: modules started", signal_group(stop), settle=STARTUP_WINDOW + 0.5,
+        ignore_sigint=started_ignoring_sigint,
+        timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
     assert code == 130, printed
     assert "Traceback" not in printed, printed
     report = json.loads((out / "hil_report.json").read_text())
@@ -445,39 +423,16 @@ def test_a_driver_process_that_dies_mid_run_is_not_reported_as_halting_the_modul
     """The driver process killed (SIGKILL) in a real-time run: the run ends in error and
     its report says the HALT is not confirmed (found in review: it said "all modules
     halted", when the host had sent no HALT; the modules' watchdog stops them)."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
     from optiguide.experiments.hil_run import STARTUP_WINDOW
     from optiguide.powercube import driver_process
+    from stopped_run import kill_driver_process, run_and_stop
 
     out = tmp_path / "hil"
-    command = [sys.executable, "-m", "optiguide", "hil", "--scenario", str(EXPERIMENT_1), "--out", str(out),
-               "--quiet", "--duration", "60", "--set", "robot.can.stale_command_limit=1.0"]
-    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY), os.environ.get("PYTHONPATH", "")])}
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=environment, start_new_session=True)
-    try:
-        lines = []
-        for line in process.stdout:
-            lines.append(line)
-            if line.startswith("hil: modules started"):
-                break
-        assert process.poll() is None, "".join(lines)
-        time.sleep(STARTUP_WINDOW + 0.5)
-        children = Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split()
-        drivers = [int(child) for child in children
-                   if b"resource_tracker" not in Path(f"/proc/{child}/cmdline").read_bytes()]
-        assert len(drivers) == 1, (children, "".join(lines))
-        os.kill(drivers[0], signal.SIGKILL)
-        code = process.wait(timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
-        printed = "".join(lines) + process.stdout.read()
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+    code, printed = run_and_stop(
+        ["hil", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet", "--duration", "60",
+         "--set", "robot.can.stale_command_limit=1.0"],
+        "hil: modules started", kill_driver_process, settle=STARTUP_WINDOW + 0.5,
+        timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
     assert code == 1, printed
     report = json.loads((out / "hil_report.json").read_text())
     assert report["outcome"] == "error" and report["halted"] is None, report

@@ -2,21 +2,15 @@
 EE error against the run's logged signals, the estimate against the slide), so that the
 stage-by-stage diagnosis in docs/tracking.md reads the same run the summary does."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "trace_feedforward.py"
+from script_module import load_script
 
 
 @pytest.fixture(scope="module")
 def tracer():
-    spec = importlib.util.spec_from_file_location("trace_feedforward", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("trace_feedforward")
 
 
 def test_the_trace_is_the_closed_loop_run(tracer):
