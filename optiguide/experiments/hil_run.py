@@ -153,7 +153,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         outcome, late_message = final_outcome(outcome, driver.halt_reason, confirmed=confirmed)
         if halted_note:
             report["message"] += ("; all modules halted" if confirmed else
-                                  f"; {driver.halt_reason or 'HALT not confirmed'}")
+                                  f"; {driver_report.get('halt_reason') or 'HALT not confirmed'}")
     report["outcome"] = outcome
     if driver is not None:
         report.update(driver_report)
