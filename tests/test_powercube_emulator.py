@@ -614,6 +614,41 @@ def test_a_ramp_limit_waits_for_a_move_just_commanded(rig_factory):
     assert not rig.driver.halted, rig.driver.halt_reason
 
 
+def test_a_ramp_limit_change_at_rest_under_a_jittering_target_is_not_starved(rig_factory):
+    """The arm at rest under the visual loop: every 10 ms the targets move by noise, and a
+    module is at its target only now and then. A Vel%/Acc% change must still come
+    through within a few ticks, each SET_PARAM to a module at rest at its target (the
+    driver holds a waiting module's last target; found in review: the change waited
+    15-118 s, or never came)."""
+    rig = rig_factory()
+    rig.driver.start()
+    rng = np.random.default_rng(7)
+    jitter = {k: Q_REF + rng.normal(0.0, 2e-4, size=7) for k in range(400)}
+
+    def targets(t):  # a new noisy target every 10 ms
+        return jitter[int(round(t / 0.01)) % 400]
+
+    rig.run(targets, 0.2)
+    arrivals = []
+    set_parameter = rig.emulator._set_parameter
+
+    def spy(k, parameter, value):
+        arrivals.append((k, float(rig.emulator.v[k]), float(rig.emulator.q[k] - rig.emulator.target[k])))
+        return set_parameter(k, parameter, value)
+
+    rig.emulator._set_parameter = spy
+    rig.driver.request_ramp_percent(50.0, 50.0)
+    start = rig.clock.now() + TICK
+    for k in range(200):
+        rig.run(targets, TICK, start=start + k * TICK)
+        if rig.driver.ramp.acknowledged == (50.0, 50.0):
+            break
+    assert rig.driver.ramp.acknowledged == (50.0, 50.0), f"not acknowledged within 0.2 s: {len(arrivals)} SET_PARAMs"
+    assert len(arrivals) == 14 and all(v == 0.0 and abs(gap) < 1e-6 for _, v, gap in arrivals), arrivals
+    np.testing.assert_allclose(rig.emulator._v_ramp, np.array(MAX_VELOCITY) * 0.5, rtol=1e-6)
+    assert not rig.driver.halted, rig.driver.halt_reason
+
+
 class _ShortSetParameterEchoes:
     """The host's side of the bus, where every SET_PARAM echo arrives as just [0x08,
     parameter id] (all that libm5api reads of it)."""

@@ -51,10 +51,11 @@ from optiguide.powercube.bus_link import BusLink
 from optiguide.powercube.clocks import Clock, SteppedClock
 from optiguide.powercube.config import CanConfig
 from optiguide.powercube.driver_report import Counters, TickTiming, bus_load_computed, driver_report
+from optiguide.powercube.limits import MAX_ACCELERATION
 from optiguide.powercube.protocol import (Command, CommandReply, Frame, GetParameter, Halt, Motion, MotionReply,
                                          Parameter, ParameterReply, Reset, SetMotion, SetParameter, ShortState,
                                          Watchdog, encode, state_flags)
-from optiguide.powercube.ramp_limits import RampLimitChanges
+from optiguide.powercube.ramp_limits import RampLimitChanges, at_rest, may_hold
 from optiguide.powercube.requests_in_flight import Request, RequestsInFlight
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON, RobotDriver, StartupRefused, TickResult
 from optiguide.powercube.scheduler import BusSchedule
@@ -92,8 +93,10 @@ class PowerCubeBusDriver:
         self._startup = StartUp(self, self.ramp.requested)
         self.timing = TickTiming(config.tick)
         self.position = np.zeros(n)
-        # The last FRAMP_EXT target sent to each module [rad] (NaN: none since start-up).
+        # The last FRAMP_EXT target sent to each module [rad] (NaN: none since start-up),
+        # and the modules held at it while their ramp limits wait (ramp_limits.py).
         self._target_sent = np.full(n, np.nan)
+        self._holding: set[int] = set()
         self.velocity = np.zeros(n)
         self._sample_time = np.full(n, np.nan)
         self.state_words = np.zeros(n, dtype=np.int64)
@@ -272,7 +275,8 @@ class PowerCubeBusDriver:
         for k in self.schedule.modules_in_tick(self._tick_index):
             if k in self.requests:
                 continue  # still waiting for this module's last reply
-            ramp_limit = self.ramp.take(k, self._at_rest(k))
+            waiting = self.ramp.waiting(k)
+            ramp_limit = self.ramp.take(k, at_rest(int(self.state_words[k]), self._target_sent[k], self.position[k]))
             if ramp_limit is not None:
                 parameter, value = ramp_limit
                 sent_at = self.clock.now()
@@ -282,6 +286,12 @@ class PowerCubeBusDriver:
                     return
                 continue
             target = float(targets[k])
+            if waiting and (k in self._holding or may_hold(self._target_sent[k], self.position[k], self.velocity[k],
+                                                            MAX_ACCELERATION[k] * self.ramp.acknowledged[1] / 100.0)):
+                self._holding.add(k)  # held until its ramp limits are in (ramp_limits.py)
+                target = float(self._target_sent[k])
+            elif not waiting:
+                self._holding.discard(k)
             if not (math.isfinite(target) and abs(target) <= self.limit[k] + 1e-9):
                 self.counters.refused_targets += 1
                 self.fault = True
@@ -294,20 +304,6 @@ class PowerCubeBusDriver:
                 self._target_sent[k] = target
             if self.halted:
                 return
-
-    # Within this of its last target sent a module has no move left [rad] (the M5 floats
-    # are float32: 2.4e-7 rad at pi).
-    AT_TARGET = 1e-6
-
-    def _at_rest(self, k: int) -> bool:
-        """Module ``k`` stands still and has no move to make: no MOTION in its last reply,
-        and that reply's position at the last target sent to it. (Found in review: the
-        reply to the FRAMP_EXT that starts a move has no MOTION yet, and a ramp limit sent
-        in the next slot reached a moving module, which then overshot.)"""
-        if int(self.state_words[k]) & int(ModuleState.MOTION):
-            return False
-        target = self._target_sent[k]
-        return math.isnan(target) or abs(target - self.position[k]) <= self.AT_TARGET
 
     # -- the bus --------------------------------------------------------------------------
 

@@ -4,14 +4,19 @@ driver sends in the modules' slots of the bus schedule in place of their FRAMP_E
 bus load stays as computed).
 
 Safety: a module gets its new limits only while it is at rest (no MOTION in its last
-reply, and that reply's position at the last target sent to it: the reply to the FRAMP_EXT
-that starts a move has no MOTION yet; ``PowerCubeBusDriver._at_rest``): a lower
-acceleration limit given in the middle of a ramp re-plans the braking and
-the joint overshoots its target (21 deg past it with Acc% set to 2 % 50 ms before a stop
-from 0.2 rad/s). One change is carried out at a time, with a FRAMP_EXT between a
-module's two SET_PARAMs, so dragging a slider cannot starve the targets (it had HALTed a
-500 kbit/s bus for a stale command); the latest value asked for meanwhile follows when
-the change in progress is acknowledged.
+reply, and that reply's position at the last target sent to it: the reply to the
+FRAMP_EXT that starts a move has no MOTION yet; :func:`at_rest`): a lower acceleration
+limit given in the middle of a ramp re-plans the braking and the joint overshoots its
+target (21 deg past it with Acc% set to 2 % 50 ms before a stop from 0.2 rad/s). One
+change is carried out at a time, with a FRAMP_EXT between a module's two SET_PARAMs, so
+dragging a slider cannot starve the targets (it had HALTed a 500 kbit/s bus for a stale
+command); the latest value asked for meanwhile follows when the change in progress is
+acknowledged. While a module waits for its SET_PARAMs and can stop at its last target
+without overshoot (:func:`may_hold`), the driver holds that target (starts it on no new
+move), so that it comes to rest: at rest under the visual loop the targets move by noise
+every 10 ms and a module was at its target only now and then (found in review: a Vel%
+change waited 15-118 s, or was never acknowledged; held, 0.1-0.3 s). A module in a move
+it could not stop at its last target is not held: its change waits until it stops.
 """
 
 from __future__ import annotations
@@ -22,6 +27,11 @@ import numpy as np
 
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.protocol import Parameter
+from optiguide.powercube.state import ModuleState
+
+# Within this of its last target sent a module has no move left [rad] (M5 floats are
+# float32: 2.4e-7 rad at pi).
+AT_TARGET = 1e-6
 
 
 def ramp_values(velocity_percent: float, acceleration_percent: float) -> tuple[np.ndarray, np.ndarray]:
@@ -37,6 +47,26 @@ def check_ramp_percent(velocity_percent: float, acceleration_percent: float) -> 
         if not (math.isfinite(value) and 0.0 < value <= 100.0):
             raise ValueError(f"Vel%/Acc% must lie in (0, 100], got {requested}")
     return requested
+
+
+def at_rest(state_word: int, target_sent: float, position: float) -> bool:
+    """A module stands still and has no move to make: no MOTION in its last reply, and
+    that reply's position at the last target sent to it (NaN: none sent). The reply to
+    the FRAMP_EXT that starts a move has no MOTION yet (found in review: a ramp limit
+    then reached a moving module, which overshot)."""
+    if state_word & int(ModuleState.MOTION):
+        return False
+    return math.isnan(target_sent) or abs(target_sent - position) <= AT_TARGET
+
+
+def may_hold(target_sent: float, position: float, velocity: float, acceleration: float) -> bool:
+    """A module given no new target stops at ``target_sent`` without overshoot: its
+    braking distance v^2 / 2a at its acceleration limit ``acceleration`` is within the
+    distance left towards that target (``velocity`` from its last two replies)."""
+    if not math.isfinite(target_sent):
+        return False
+    v = float(velocity)
+    return v == 0.0 or v * v / (2.0 * acceleration) <= math.copysign(1.0, v) * (target_sent - position) + AT_TARGET
 
 
 class RampLimitChanges:
@@ -67,6 +97,10 @@ class RampLimitChanges:
     def queued(self) -> bool:
         """SET_PARAMs still to send."""
         return bool(self._to_send)
+
+    def waiting(self, k: int) -> bool:
+        """SET_PARAMs still to send to module ``k``."""
+        return bool(self._to_send.get(k))
 
     def take(self, k: int, at_rest: bool) -> tuple[Parameter, float] | None:
         """What module ``k``'s slot carries: a SET_PARAM (parameter, value), or None for
@@ -100,4 +134,4 @@ class RampLimitChanges:
                              (Parameter.FRAMP_ACC, float(acceleration[k]))] for k in range(self.n)}
 
 
-__all__ = ["RampLimitChanges", "check_ramp_percent", "ramp_values"]
+__all__ = ["AT_TARGET", "RampLimitChanges", "at_rest", "check_ramp_percent", "may_hold", "ramp_values"]
