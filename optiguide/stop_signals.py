@@ -13,6 +13,7 @@ was sent).
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 
@@ -21,9 +22,10 @@ TERMINATING_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 DRIVER_IGNORED_SIGNALS = (signal.SIGINT, *TERMINATING_SIGNALS)
 
 
-class Terminated(Exception):
-    """SIGTERM or SIGHUP, turned into an exception so that the modules are halted (not
-    a failure: the root exception hierarchy leaves it out)."""
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP, turned into an exception so that the modules are halted. Not a
+    failure (the root exception hierarchy leaves it out), and, as KeyboardInterrupt, not
+    an Exception: no ``except Exception`` on the way may swallow it."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
@@ -36,7 +38,8 @@ def _raise_terminated(signum, frame):
 
 def install_stop_signals() -> dict | None:
     """Installs the run's handlers (main thread only; elsewhere Python cannot) and
-    returns the previous ones for :func:`restore_signals` (None off the main thread)."""
+    returns the handlers they replaced (None off the main thread); :func:`scope` puts
+    those back."""
     if threading.current_thread() is not threading.main_thread():
         return None
     previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
@@ -45,10 +48,30 @@ def install_stop_signals() -> dict | None:
     return previous
 
 
-def restore_signals(previous: dict | None) -> None:
-    """Puts back what :func:`install_stop_signals` replaced."""
-    for signum, handler in (previous or {}).items():
-        signal.signal(signum, handler)
+def ignore_stop_signals(installed: dict | None) -> None:
+    """Once the run is shutting down: Ctrl-C, SIGTERM and SIGHUP ignored (where
+    :func:`install_stop_signals` installed its handlers, ``installed`` not None), so that a
+    second one cannot cut the HALT, the driver's report or the run's report short (found
+    in review: a second Ctrl-C 20 ms after the first left a traceback and no report).
+    :func:`scope` puts the handlers from before back."""
+    if installed is not None:
+        for signum in installed:
+            signal.signal(signum, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def scope():
+    """Within: a run may install its handlers and ignore the signals while it shuts down;
+    on leaving, the handlers from before are back (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {signum: signal.getsignal(signum) for signum in DRIVER_IGNORED_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
 
 
 def ignore_in_driver_process() -> None:

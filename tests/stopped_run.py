@@ -41,10 +41,17 @@ def run_and_stop(arguments: list[str], ready: str, stop, *, settle: float, ignor
             process.wait()
 
 
-def signal_group(name: str):
+def signal_group(name: str, twice: bool = False):
     """A ``stop`` for :func:`run_and_stop`: the signal ``name`` to the process group, as a
-    terminal's Ctrl-C, ``timeout`` or a closed session reach the command and its children."""
-    return lambda process: os.killpg(process.pid, getattr(signal, name))
+    terminal's Ctrl-C, ``timeout`` or a closed session reach the command and its children;
+    ``twice``: again 20 ms later, during the shutdown."""
+    def stop(process):
+        os.killpg(process.pid, getattr(signal, name))
+        if twice:
+            time.sleep(0.02)
+            os.killpg(process.pid, getattr(signal, name))
+
+    return stop
 
 
 def kill_driver_process(process) -> None:

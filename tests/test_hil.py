@@ -378,7 +378,8 @@ def test_real_time_fault_halts_from_the_driver_process(tmp_path):
 
 
 @pytest.mark.parametrize("stop, started_ignoring_sigint", [("SIGINT", False), ("SIGINT", True), ("SIGTERM", False),
-                                                            ("SIGHUP", False)])
+                                                            ("SIGHUP", False), ("SIGINT twice", False),
+                                                            ("SIGTERM twice", False)])
 def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_module(tmp_path, stop,
                                                                                    started_ignoring_sigint):
     """A real Ctrl-C (SIGINT) to ``optiguide hil`` in real time: exit 130, every module
@@ -386,7 +387,9 @@ def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_modul
     was started with SIGINT ignored, as a script's background job is (found in review:
     the run then went on to its end). The same for SIGTERM and SIGHUP sent to the whole
     process group (``timeout``, ``systemctl stop``, a closed ssh session; found in review:
-    they killed the driver process first, and no HALT was sent)."""
+    they killed the driver process first, and no HALT was sent). A second signal 20 ms
+    after the first, during the shutdown, changes nothing (found in review: a traceback,
+    no report)."""
     from optiguide.experiments.hil_run import STARTUP_WINDOW
     from optiguide.powercube import driver_process
     from stopped_run import run_and_stop, signal_group
@@ -400,7 +403,7 @@ def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_modul
     code, printed = run_and_stop(
         ["hil", "--scenario", str(EXPERIMENT_1), "--out", str(out), "--quiet", "--duration", "60",
          "--log-frames", str(log), "--set", "robot.can.stale_command_limit=1.0"],
-        "hil: modules started", signal_group(stop), settle=STARTUP_WINDOW + 0.5,
+        "hil: modules started", signal_group(stop.split()[0], twice="twice" in stop), settle=STARTUP_WINDOW + 0.5,
         ignore_sigint=started_ignoring_sigint,
         timeout=2.0 * (driver_process.SHUTDOWN_TIMEOUT + driver_process.JOIN_TIMEOUT))
     assert code == 130, printed
@@ -408,8 +411,8 @@ def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_modul
     report = json.loads((out / "hil_report.json").read_text())
     assert report["outcome"] == "interrupted", report.get("message")
     assert report["message"].endswith("all modules halted"), report["message"]
-    if stop != "SIGINT":
-        assert f"terminated ({stop})" in report["message"]
+    if not stop.startswith("SIGINT"):
+        assert f"terminated ({stop.split()[0]})" in report["message"]
     assert report["counters"]["ticks"] > 0, "interrupted while running"
     assert report["halt_acknowledged_by"] == list(range(1, 8)), "HALTed by the host, not by the watchdog"
     assert report["emulator"]["all_modules_halted"]
@@ -438,6 +441,27 @@ def test_a_driver_process_that_dies_mid_run_is_not_reported_as_halting_the_modul
     assert report["outcome"] == "error" and report["halted"] is None, report
     assert "all modules halted" not in report["message"], report["message"]
     assert "not confirmed" in report["message"] and "died" in report["message"], report["message"]
+
+
+def test_a_halt_that_no_module_acknowledged_is_not_reported_as_halting_them(tmp_path, monkeypatch):
+    """Ctrl-C after the bus failed (no HALT can go out): the report names the modules that
+    acknowledged the HALT, none, and does not say "all modules halted" (found in review:
+    it did, as the driver's report had arrived)."""
+    from optiguide.experiments import hil_run
+    from optiguide.powercube.emulator import Fault
+
+    run_closed_loop_on = hil_run.run_closed_loop_on
+
+    def interrupted(control, scenario, out_dir, clock, emulator, realtime, progress, end_time, driver):
+        run_closed_loop_on(control, scenario, out_dir, clock, emulator, realtime, progress, 1.0, driver)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(hil_run, "run_closed_loop_on", interrupted)
+    report = hil_run.run_hil(load_scenario(EXPERIMENT_1), tmp_path, realtime=False, progress=False,
+                             faults=(Fault("send_raises", at=0.99),))
+    assert report["outcome"] == "interrupted" and report["halt_acknowledged_by"] == []
+    assert "all modules halted" not in report["message"], report["message"]
+    assert "HALT acknowledged by modules [] only" in report["message"], report["message"]
 
 
 def test_a_halt_reported_after_the_last_step_ends_the_run_halted_not_completed():

@@ -42,7 +42,8 @@ from optiguide.powercube.driver_process import DriverProcess
 from optiguide.powercube.emulator import FaultyBus, PowerCubeEmulator
 from optiguide.powercube.limits import BUS_TICK, MAX_ACCELERATION, MAX_VELOCITY, WATCHDOG_TIMEOUT
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON, StartupRefused
-from optiguide.stop_signals import Terminated, install_stop_signals, restore_signals
+from optiguide.stop_signals import Terminated, ignore_stop_signals, install_stop_signals
+from optiguide.stop_signals import scope as stop_signals_scope
 from optiguide.scenario import Scenario
 from optiguide.robot_blocks import PowerCubeCan, as_robot_block
 
@@ -77,6 +78,18 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     :data:`~optiguide.powercube.limits.WATCHDOG_TIMEOUT`; tests of the plumbing widen it
     with ``robot.can.stale_command_limit``, so that a machine busy with other work does
     not end them)."""
+    # Ctrl-C, SIGTERM and SIGHUP unwind the run through the driver's shutdown, and are
+    # ignored while it shuts down; afterwards the handlers from before are back.
+    with stop_signals_scope():
+        return _run_hil(scenario, out_dir, realtime=realtime, faults=faults, log_frames=log_frames,
+                        progress=progress, end_time=end_time, announce=announce,
+                        emulator_watchdog_timeout=emulator_watchdog_timeout, _warm=_warm)
+
+
+def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_frames, progress: bool,
+             end_time: float | None, announce: bool, emulator_watchdog_timeout: float | None,
+             _warm: bool) -> dict:
+    """:func:`run_hil`, inside its signal scope."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
@@ -144,7 +157,7 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
                 halted_note = True
             report["traceback"] = traceback.format_exc()
         finally:
-            restore_signals(previous_signals)
+            ignore_stop_signals(previous_signals)
     # The ExitStack has halted the modules and closed log, emulator, driver and bus.
     late_message = None
     if driver is not None:
@@ -152,8 +165,16 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
         confirmed = driver_report.get("halted") is not None
         outcome, late_message = final_outcome(outcome, driver.halt_reason, confirmed=confirmed)
         if halted_note:
-            report["message"] += ("; all modules halted" if confirmed else
-                                  f"; {driver_report.get('halt_reason') or 'HALT not confirmed'}")
+            # "All modules halted" only with every module's acknowledgement (found in
+            # review: said after a bus failure that let no HALT out).
+            acknowledged = sorted(driver_report.get("halt_acknowledged_by") or [])
+            if confirmed and acknowledged == sorted(can_config.module_ids):
+                report["message"] += "; all modules halted"
+            elif confirmed:
+                report["message"] += (f"; HALT acknowledged by modules {acknowledged} only: "
+                                      f"{driver_report.get('halt_reason') or driver.halt_reason}")
+            else:
+                report["message"] += f"; {driver_report.get('halt_reason') or 'HALT not confirmed'}"
     report["outcome"] = outcome
     if driver is not None:
         report.update(driver_report)
