@@ -649,6 +649,31 @@ def test_a_ramp_limit_change_at_rest_under_a_jittering_target_is_not_starved(rig
     assert not rig.driver.halted, rig.driver.halt_reason
 
 
+def test_a_ramp_limit_change_cut_by_a_halt_completes_after_the_reset_without_old_targets(rig_factory):
+    """A Vel%/Acc% change under way when the operator HALTs: after his Reset it completes,
+    and no module is held at a target from before the HALT (the driver forgets its last
+    targets with the HALT: a held one would be sent after the Reset in place of the
+    diagram's; it lies within a slot's motion of where the module stopped, so the end
+    positions alone would not show it)."""
+    rig = rig_factory()
+    rig.driver.start()
+    rng = np.random.default_rng(3)
+    jitter = {k: Q_REF + rng.normal(0.0, 2e-4, size=7) for k in range(400)}
+    rig.run(lambda t: jitter[int(round(t / 0.01)) % 400], 0.2)
+    rig.driver.request_ramp_percent(50.0, 50.0)
+    rig.run(lambda t: jitter[int(round(t / 0.01)) % 400], 0.006, start=rig.clock.now() + TICK)
+    rig.driver.halt_all("operator: Halt")
+    assert np.isnan(rig.driver._target_sent).all(), "no target from before the HALT is kept to hold"
+    rig.run(rig.driver.position.copy(), 0.05, start=rig.clock.now() + TICK)
+    stopped = rig.emulator.positions().copy()
+    rig.driver.reset()
+    rig.run(stopped, 0.5, start=rig.clock.now() + TICK)
+    assert not rig.driver.halted, rig.driver.halt_reason
+    assert rig.driver.ramp.acknowledged == (50.0, 50.0)
+    np.testing.assert_allclose(rig.emulator.positions(), stopped, atol=1e-6,
+                               err_msg="the modules stay where they stopped: no old target was sent")
+
+
 class _ShortSetParameterEchoes:
     """The host's side of the bus, where every SET_PARAM echo arrives as just [0x08,
     parameter id] (all that libm5api reads of it)."""

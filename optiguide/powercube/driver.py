@@ -425,6 +425,9 @@ class PowerCubeBusDriver:
         self.halted = True
         self.halt_reason = reason
         self.halt_time = self.clock.now()
+        # No target from before the HALT is held after the Reset (ramp_limits.may_hold).
+        self._target_sent[:] = np.nan
+        self._holding.clear()
         for k, request in self.requests.abandon():  # a ramp limit in flight goes out again after a Reset
             if request.parameter is not None:
                 self.ramp.send_again(k, request.parameter, request.target)
