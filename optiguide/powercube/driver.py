@@ -51,11 +51,10 @@ from optiguide.powercube.bus_link import BusLink
 from optiguide.powercube.clocks import Clock, SteppedClock
 from optiguide.powercube.config import CanConfig
 from optiguide.powercube.driver_report import Counters, TickTiming, bus_load_computed, driver_report
-from optiguide.powercube.limits import MAX_ACCELERATION
 from optiguide.powercube.protocol import (Command, CommandReply, Frame, GetParameter, Halt, Motion, MotionReply,
                                          Parameter, ParameterReply, Reset, SetMotion, SetParameter, ShortState,
                                          Watchdog, encode, state_flags)
-from optiguide.powercube.ramp_limits import RampLimitChanges, at_rest, may_hold
+from optiguide.powercube.ramp_limits import RampLimitChanges, at_rest
 from optiguide.powercube.requests_in_flight import Request, RequestsInFlight
 from optiguide.powercube.robot_driver import SHUTDOWN_REASON, RobotDriver, StartupRefused, TickResult
 from optiguide.powercube.scheduler import BusSchedule
@@ -93,10 +92,9 @@ class PowerCubeBusDriver:
         self._startup = StartUp(self, self.ramp.requested)
         self.timing = TickTiming(config.tick)
         self.position = np.zeros(n)
-        # The last FRAMP_EXT target sent to each module [rad] (NaN: none since start-up),
-        # and the modules held at it while their ramp limits wait (ramp_limits.py).
+        # The last FRAMP_EXT target sent to each module [rad] (NaN: none since start-up or
+        # the last HALT; ramp_limits.at_rest).
         self._target_sent = np.full(n, np.nan)
-        self._holding: set[int] = set()
         self.velocity = np.zeros(n)
         self._sample_time = np.full(n, np.nan)
         self.state_words = np.zeros(n, dtype=np.int64)
@@ -275,7 +273,6 @@ class PowerCubeBusDriver:
         for k in self.schedule.modules_in_tick(self._tick_index):
             if k in self.requests:
                 continue  # still waiting for this module's last reply
-            waiting = self.ramp.waiting(k)
             ramp_limit = self.ramp.take(k, at_rest(int(self.state_words[k]), self._target_sent[k], self.position[k]))
             if ramp_limit is not None:
                 parameter, value = ramp_limit
@@ -286,12 +283,6 @@ class PowerCubeBusDriver:
                     return
                 continue
             target = float(targets[k])
-            if waiting and (k in self._holding or may_hold(self._target_sent[k], self.position[k], self.velocity[k],
-                                                            MAX_ACCELERATION[k] * self.ramp.acknowledged[1] / 100.0)):
-                self._holding.add(k)  # held until its ramp limits are in (ramp_limits.py)
-                target = float(self._target_sent[k])
-            elif not waiting:
-                self._holding.discard(k)
             if not (math.isfinite(target) and abs(target) <= self.limit[k] + 1e-9):
                 self.counters.refused_targets += 1
                 self.fault = True
@@ -425,9 +416,9 @@ class PowerCubeBusDriver:
         self.halted = True
         self.halt_reason = reason
         self.halt_time = self.clock.now()
-        # No target from before the HALT is held after the Reset (ramp_limits.may_hold).
+        # The modules are stopped wherever the HALT caught them: no target from before it
+        # counts after the Reset (ramp_limits.at_rest).
         self._target_sent[:] = np.nan
-        self._holding.clear()
         for k, request in self.requests.abandon():  # a ramp limit in flight goes out again after a Reset
             if request.parameter is not None:
                 self.ramp.send_again(k, request.parameter, request.target)

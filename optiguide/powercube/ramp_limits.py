@@ -11,12 +11,20 @@ target (21 deg past it with Acc% set to 2 % 50 ms before a stop from 0.2 rad/s).
 change is carried out at a time, with a FRAMP_EXT between a module's two SET_PARAMs, so
 dragging a slider cannot starve the targets (it had HALTed a 500 kbit/s bus for a stale
 command); the latest value asked for meanwhile follows when the change in progress is
-acknowledged. While a module waits for its SET_PARAMs and can stop at its last target
-without overshoot (:func:`may_hold`), the driver holds that target (starts it on no new
-move), so that it comes to rest: at rest under the visual loop the targets move by noise
-every 10 ms and a module was at its target only now and then (found in review: a Vel%
-change waited 15-118 s, or was never acknowledged; held, 0.1-0.3 s). A module in a move
-it could not stop at its last target is not held: its change waits until it stops.
+acknowledged.
+
+At rest under the visual loop without a deadband the targets move by the camera's noise
+every 10 ms and a module is at its target only now and then: a change then waits
+(the review's console runs, object at rest, Vel% 25 -> 50: with the seed's deadband
+0.05 s; the feed-forward controller 4.2 s; the seed's controller without a deadband not
+within 15 s, one or two modules still at 25 %). **Decision**
+(2026-12-17): it waits. Holding a waiting module at its last target until it came to
+rest brought the change in after 0.1-0.3 s, but a review showed what it costs: the
+operator's new targets ignored while the hold lasts (a jog taken back ran on 33 deg),
+a hold that never ends where a module settles off its target by an encoder count, and
+the tool off its path while the joints are held at different times (2-5 mm at
+100 mm/s). Reverted; a hold limited to the visual loop's noise band and in time, and
+the pending change shown to the operator, are left open.
 """
 
 from __future__ import annotations
@@ -29,9 +37,12 @@ from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
 from optiguide.powercube.protocol import Parameter
 from optiguide.powercube.state import ModuleState
 
-# Within this of its last target sent a module has no move left [rad] (M5 floats are
-# float32: 2.4e-7 rad at pi).
-AT_TARGET = 1e-6
+# Within this of its last target sent a module has no move left [rad]: above float32's
+# 2.4e-7 rad at pi and an encoder count (7.8e-6 rad assumed in review; the real modules'
+# resolution is not known here). A module that reports no MOTION this close to its
+# target can overshoot by at most a_old d / 2 a_new when its acceleration is lowered
+# (1e-3 rad = 0.06 deg from 100 % to 1 %).
+AT_TARGET = 2e-5
 
 
 def ramp_values(velocity_percent: float, acceleration_percent: float) -> tuple[np.ndarray, np.ndarray]:
@@ -57,16 +68,6 @@ def at_rest(state_word: int, target_sent: float, position: float) -> bool:
     if state_word & int(ModuleState.MOTION):
         return False
     return math.isnan(target_sent) or abs(target_sent - position) <= AT_TARGET
-
-
-def may_hold(target_sent: float, position: float, velocity: float, acceleration: float) -> bool:
-    """A module given no new target stops at ``target_sent`` without overshoot: its
-    braking distance v^2 / 2a at its acceleration limit ``acceleration`` is within the
-    distance left towards that target (``velocity`` from its last two replies)."""
-    if not math.isfinite(target_sent):
-        return False
-    v = float(velocity)
-    return v == 0.0 or v * v / (2.0 * acceleration) <= math.copysign(1.0, v) * (target_sent - position) + AT_TARGET
 
 
 class RampLimitChanges:
@@ -97,10 +98,6 @@ class RampLimitChanges:
     def queued(self) -> bool:
         """SET_PARAMs still to send."""
         return bool(self._to_send)
-
-    def waiting(self, k: int) -> bool:
-        """SET_PARAMs still to send to module ``k``."""
-        return bool(self._to_send.get(k))
 
     def take(self, k: int, at_rest: bool) -> tuple[Parameter, float] | None:
         """What module ``k``'s slot carries: a SET_PARAM (parameter, value), or None for
@@ -134,4 +131,4 @@ class RampLimitChanges:
                              (Parameter.FRAMP_ACC, float(acceleration[k]))] for k in range(self.n)}
 
 
-__all__ = ["AT_TARGET", "RampLimitChanges", "at_rest", "check_ramp_percent", "may_hold", "ramp_values"]
+__all__ = ["AT_TARGET", "RampLimitChanges", "at_rest", "check_ramp_percent", "ramp_values"]
