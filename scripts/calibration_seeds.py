@@ -271,7 +271,7 @@ def markdown(summary: dict, rows: list[dict], bias: dict, ideal: list[dict], com
     table_20 = summary["seeds_0_19"]
     if table_20 is not None:
         n = table_20["runs"]
-        lines += [f"## Seeds 0..19 (the issue's table)", "",
+        lines += ["## Seeds 0..19 (the issue's table)", "",
                   "| Camera | max abs. rel. error % f / c_x / c_y / t_x / t_y / t_z | within 1.2 % (of "
                   f"{n}) | k1 mean error ± s.e. of the mean % | k1 spread (std) % | k1 mean σ (fit) % "
                   f"| k1 σ planned % | k1 within {K1_WITHIN_SIGMAS:g}σ |",

@@ -602,8 +602,9 @@ def test_a_ramp_limit_waits_for_a_move_just_commanded(rig_factory):
     target[4] += 0.0005  # a small jog of module 5 ...
     rig.driver.request_ramp_percent(25.0, 2.0)  # ... as the operator lowers Acc% 25 -> 2
     peak = -np.inf
+    start = rig.clock.now() + TICK
     for k in range(3000):
-        t = rig.clock.now() + TICK if k == 0 else t + TICK
+        t = start + k * TICK
         rig.driver.tick(t, target)
         rig.emulator.advance_to(t + TICK)
         peak = max(peak, rig.emulator.positions()[4])

@@ -3,7 +3,6 @@ velocity and acceleration, against the truth that generated it."""
 
 import numpy as np
 
-from optiguide.camera.pose_estimation import pose_svd
 from optiguide.estimation import (
     ObjectMotionFilterConfig,
     ObjectMotionState,

@@ -181,7 +181,7 @@ def render_calibration_report(s: dict) -> str:
                          + " | " + " | ".join(f"{v:.3f}" for v in r["rms_mm"]) + " |")
     lines.append(f"| seed | - | {SEED_RECONSTRUCTION_MM[0]} | {SEED_RECONSTRUCTION_MM[1]} | "
                  f"{SEED_RECONSTRUCTION_MM[2]} | | | |")
-    lines.append(f"| verdict (recovered, calibration protocol) | | "
+    lines.append("| verdict (recovered, calibration protocol) | | "
                  + " | ".join(_verdict_cell(v) for v in rec["pass"]) + " | | | |")
     lines += ["", "## Verdict", ""]
     lines += _verdict(s)
