@@ -17,9 +17,10 @@ import contextlib
 import signal
 import threading
 
-# The signals that stop a run, and those the driver process ignores.
+# The signals that stop a run (the driver process ignores them all): Ctrl-C, and those
+# raised as Terminated.
 TERMINATING_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
-DRIVER_IGNORED_SIGNALS = (signal.SIGINT, *TERMINATING_SIGNALS)
+STOP_SIGNALS = (signal.SIGINT, *TERMINATING_SIGNALS)
 
 
 class Terminated(BaseException):
@@ -28,34 +29,35 @@ class Terminated(BaseException):
     an Exception: no ``except Exception`` on the way may swallow it."""
 
     def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
         self.signal_name = signal.Signals(signum).name
+        super().__init__(self.signal_name)
 
 
 def _raise_terminated(signum, frame):
     raise Terminated(signum)
 
 
-def install_stop_signals() -> dict | None:
-    """Installs the run's handlers (main thread only; elsewhere Python cannot) and
-    returns the handlers they replaced (None off the main thread); :func:`scope` puts
-    those back."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
-    for signum in TERMINATING_SIGNALS:
-        previous[signum] = signal.signal(signum, _raise_terminated)
-    return previous
+def _main_thread() -> bool:
+    """Python sets signal handlers in the main thread only; elsewhere these do nothing."""
+    return threading.current_thread() is threading.main_thread()
 
 
-def ignore_stop_signals(installed: dict | None) -> None:
-    """Once the run is shutting down: Ctrl-C, SIGTERM and SIGHUP ignored (where
-    :func:`install_stop_signals` installed its handlers, ``installed`` not None), so that a
+def install_stop_signals() -> None:
+    """Installs the run's handlers (inside :func:`scope`, which puts those from before
+    back)."""
+    if _main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for signum in TERMINATING_SIGNALS:
+            signal.signal(signum, _raise_terminated)
+
+
+def ignore_stop_signals() -> None:
+    """Once the run is shutting down: Ctrl-C, SIGTERM and SIGHUP ignored, so that a
     second one cannot cut the HALT, the driver's report or the run's report short (found
     in review: a second Ctrl-C 20 ms after the first left a traceback and no report).
     :func:`scope` puts the handlers from before back."""
-    if installed is not None:
-        for signum in installed:
+    if _main_thread():
+        for signum in STOP_SIGNALS:
             signal.signal(signum, signal.SIG_IGN)
 
 
@@ -63,10 +65,10 @@ def ignore_stop_signals(installed: dict | None) -> None:
 def scope():
     """Within: a run may install its handlers and ignore the signals while it shuts down;
     on leaving, the handlers from before are back (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
+    if not _main_thread():
         yield
         return
-    saved = {signum: signal.getsignal(signum) for signum in DRIVER_IGNORED_SIGNALS}
+    saved = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
     try:
         yield
     finally:
@@ -76,5 +78,5 @@ def scope():
 
 def ignore_in_driver_process() -> None:
     """The driver process's signal dispositions: Ctrl-C, SIGTERM and SIGHUP ignored."""
-    for signum in DRIVER_IGNORED_SIGNALS:
+    for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)

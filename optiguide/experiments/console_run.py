@@ -181,23 +181,23 @@ def run_console(scenario: Scenario, out_dir: Path, duration: float | None = None
     # during the start-up killed it before its handlers were in), through the shutdown,
     # during which they are ignored; afterwards the handlers from before are back.
     with stop_signals_scope():
-        installed = install_stop_signals()
+        install_stop_signals()
         try:
-            return _run_console(scenario, out_dir, duration, realtime_rate, interface, host, installed)
+            return _run_console(scenario, out_dir, duration, realtime_rate, interface, host)
         except (KeyboardInterrupt, Terminated) as error:  # before the console was running
             print(f"\nconsole: {getattr(error, 'signal_name', 'Ctrl-C')} during the start-up")
             return 130
 
 
-def _run_console(scenario: Scenario, out_dir: Path, duration, realtime_rate: float, interface: str, host: str,
-                 installed) -> int:
+def _run_console(scenario: Scenario, out_dir: Path, duration, realtime_rate: float, interface: str,
+                 host: str) -> int:
     """:func:`run_console`, its host checked and its stop signals installed."""
     if interface == SIMULATED:
         if not is_loopback(host):
             print(f"optiguide console: note: the console listens on {host}: reachable from the network, "
                   f"without authentication", file=sys.stderr)
         console = Console(scenario, out_dir, realtime_rate=realtime_rate, host=host)
-        return _run(console, duration, installed)
+        return _run(console, duration)
     from optiguide.experiments.hil_run import real_time_can_side, warm_up
     from optiguide.powercube.driver import StartupRefused
 
@@ -222,7 +222,7 @@ def _run_console(scenario: Scenario, out_dir: Path, duration, realtime_rate: flo
         except StartupRefused as error:
             print(f"optiguide: start-up refused: {error}")
             return 4
-        code = _run(console, duration, installed)
+        code = _run(console, duration)
     # The driver's own account (its process has ended with the shutdown's HALT): why the
     # modules halted, each time, and the timing.
     report = driver.report()
@@ -237,12 +237,12 @@ def _run_console(scenario: Scenario, out_dir: Path, duration, realtime_rate: flo
     return code
 
 
-def _run(console: Console, duration: float | None, installed) -> int:
+def _run(console: Console, duration: float | None) -> int:
     """Advances the console until ``duration`` or a stop: Ctrl-C (even when the process
     was started with SIGINT ignored), SIGTERM or SIGHUP (:mod:`optiguide.stop_signals`;
     found in review: a background console ignored Ctrl-C and went on moving). With CAN
     the caller's shutdown then HALTs the modules; until it is done, further stops are
-    ignored (``installed``: the handlers :func:`run_console` installed)."""
+    ignored."""
     print(f"OptiGuide console: open {console.meshcat.web_url()} (Ctrl-C ends)")
     print("  buttons: Halt, Reset, Init, VB on/off, Mode: Hand/Online/IKP/OKP/VB; sliders: Vel%, Acc%, jogs")
     start = time.perf_counter()
@@ -254,7 +254,7 @@ def _run(console: Console, duration: float | None, installed) -> int:
     except Terminated as error:
         print(f"\nconsole: {error.signal_name}")
     finally:
-        ignore_stop_signals(installed)
+        ignore_stop_signals()
     print(f"console: {console.context.get_time():.1f} s simulated in {time.perf_counter() - start:.1f} s, "
           f"mode {console.mode}, {'halted' if console.halted else 'running'}")
     return 0

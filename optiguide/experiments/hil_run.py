@@ -105,14 +105,10 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
                     "bit_rate": can_config.bit_rate, "realtime": realtime,
                     "faults": [fault.describe() for fault in faults]}
     outcome, summary, emulator, driver = "error", None, None, None
-    previous_signals = None
-    # What the modules' state is, said once the driver's own report is in (found in
-    # review: a driver process that died was reported as having halted them).
-    halted_note = None
     with contextlib.ExitStack() as stack:
         try:
             # Ctrl-C, SIGTERM and SIGHUP unwind the run through the driver's shutdown.
-            previous_signals = install_stop_signals()
+            install_stop_signals()
             if realtime:
                 driver, emulator = real_time_can_side(scenario, faults, log_frames, stack, emulator_watchdog_timeout)
             else:
@@ -140,10 +136,10 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
             report["message"] = f"start-up refused: {error}"
         except KeyboardInterrupt:
             outcome = "interrupted"
-            report["message"], halted_note = "interrupted (Ctrl-C)", True
+            report["message"] = "interrupted (Ctrl-C)"
         except Terminated as error:
             outcome = "interrupted"
-            report["message"], halted_note = f"terminated ({error.signal_name})", True
+            report["message"] = f"terminated ({error.signal_name})"
         except Exception as error:  # noqa: BLE001 -- halt, log and report whatever went wrong
             import traceback
 
@@ -153,20 +149,21 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
             report["message"] = f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})"
             if driver is None:
                 report["message"] += "; no bus opened, no module started"
-            else:
-                halted_note = True
             report["traceback"] = traceback.format_exc()
         finally:
-            ignore_stop_signals(previous_signals)
+            ignore_stop_signals()
     # The ExitStack has halted the modules and closed log, emulator, driver and bus.
     late_message = None
     if driver is not None:
         driver_report = driver.report()
         confirmed = driver_report.get("halted") is not None
+        # A run cut short says what became of the modules, once the driver's own report
+        # is in (found in review: a driver process that died was reported as having
+        # halted them), and "all modules halted" only with every module's
+        # acknowledgement (said after a bus failure that let no HALT out).
+        cut_short = outcome in ("interrupted", "error")
         outcome, late_message = final_outcome(outcome, driver.halt_reason, confirmed=confirmed)
-        if halted_note:
-            # "All modules halted" only with every module's acknowledgement (found in
-            # review: said after a bus failure that let no HALT out).
+        if cut_short:
             acknowledged = sorted(driver_report.get("halt_acknowledged_by") or [])
             if confirmed and acknowledged == sorted(can_config.module_ids):
                 report["message"] += "; all modules halted"
