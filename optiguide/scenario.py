@@ -91,8 +91,9 @@ class Scenario:
         if visual.controller == "seed":
             # Found in review (left open in session 11): with the seed's controller the
             # feed-forward section is not read, and a key set there did nothing, silently.
+            defaults = FeedforwardConfig()
             changed = [f.name for f in dataclasses.fields(FeedforwardConfig)
-                       if getattr(ff, f.name) != getattr(FeedforwardConfig(), f.name)]
+                       if getattr(ff, f.name) != getattr(defaults, f.name)]
             require(not changed, "visual.feedforward",
                     f"is the feed-forward controller's; visual.controller is 'seed', which does not read it "
                     f"(set {changed}): set visual.controller=feedforward, or leave the section at its defaults")
@@ -196,13 +197,13 @@ def _shape_mismatch(parts: list[str], value) -> str | None:
     return None
 
 
-def _field_shape(parts: list[str]) -> str | None:
-    """What the field at the dotted path ``parts`` of a Scenario holds: "mapping" (a
-    section: a dataclass, or the robot's union of them), "list", or None (a scalar, or a
-    path this cannot follow; the reader then judges it)."""
+def _field_shape(parts: list[str], schema: type | None = None) -> str | None:
+    """What the field at the dotted path ``parts`` of ``schema`` (default: Scenario)
+    holds: "mapping" (a section: a dataclass, or the robot's union of them), "list",
+    "value" (a scalar), or None (a path this cannot follow; the reader then judges it)."""
     import typing
 
-    schema: object = Scenario
+    schema = Scenario if schema is None else schema
     for depth, part in enumerate(parts):
         if not (dataclasses.is_dataclass(schema) and isinstance(schema, type)):
             return None
@@ -218,9 +219,7 @@ def _field_shape(parts: list[str]) -> str | None:
         if depth == len(parts) - 1:
             if dataclasses.is_dataclass(field_type):
                 return "mapping"
-            if typing.get_origin(field_type) is list:
-                return "list"
-            return None
+            return "list" if typing.get_origin(field_type) is list else "value"
         schema = field_type
     return None
 
@@ -229,20 +228,15 @@ def _leaf_inside(parts: list[str], schema: type, prefix: str = "") -> str | None
     """A problem when a non-final part of the dotted path ``parts`` names a list or a
     value of ``schema`` (``slide.speeds.x``: a list has no keys), else None; ``prefix``
     is the path to ``schema`` (``robot.`` for the robot block's own type)."""
-    import typing
-
-    for depth, part in enumerate(parts[:-1]):
-        if not (dataclasses.is_dataclass(schema) and isinstance(schema, type)):
-            return None
-        field_type = typing.get_type_hints(schema).get(part)
-        if field_type is None or typing.get_origin(field_type) is typing.Union:
-            return None
-        if not dataclasses.is_dataclass(field_type):
+    for depth in range(len(parts) - 1):
+        shape = _field_shape(parts[:depth + 1], schema)
+        if shape in ("list", "value"):
             name = prefix + ".".join(parts[:depth + 1])
-            kind = "a list" if typing.get_origin(field_type) is list else "a value, not a section"
+            kind = "a list" if shape == "list" else "a value, not a section"
             return (f"{name} is {kind}: it has no key {parts[depth + 1]!r} (set it whole, e.g. "
-                    f"{name}={'[...]' if kind == 'a list' else 'VALUE'})")
-        schema = field_type
+                    f"{name}={'[...]' if shape == 'list' else 'VALUE'})")
+        if shape is None:
+            return None
     return None
 
 

@@ -31,6 +31,7 @@ def trace(scenario, start: float, end: float) -> list[dict]:
     """The rows of the table, one per control period in [start, end]."""
     from optiguide.control_diagram import build_control_diagram
     from optiguide.experiments.closed_loop import start_simulator
+    from optiguide.kinematics import pose_difference, pose_vector
 
     if scenario.visual.controller != "feedforward":
         raise SystemExit("trace_feedforward: the scenario's visual.controller must be 'feedforward' "
@@ -61,9 +62,9 @@ def trace(scenario, start: float, end: float) -> list[dict]:
         X_BE = ee_port.Eval(station_context).GetAsMatrix4()
         X_BO = object_port.Eval(station_context).GetAsMatrix4()
         s, v = (float(port.Eval(station_context)[0]) for port in slide_ports)
-        # The true EE relative to the true object against the set pose, in O (as the
-        # summary's tracking error): the position part of pose_difference.
-        error = (np.linalg.inv(X_BO) @ X_BE)[:3, 3] - cell.X_OE_desired[:3, 3]
+        # The true EE relative to the true object against the set pose (the summary's
+        # tracking error), its position part.
+        error = pose_difference(pose_vector(np.linalg.inv(X_BO) @ X_BE), pose_vector(cell.X_OE_desired))[:3]
         here = {"slide": s, "estimate": float(direction @ motion[1:4]), "target": float(direction @ set_pose[:3]),
                 "tg2": float(direction @ tg2_out[:3])}
         if origin is None:
