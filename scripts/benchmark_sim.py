@@ -9,6 +9,11 @@
   record as the station builds it;
 * ``replay_without_record``: the same without that record, which exists only to feed
   the camera: the cell as it would be without a camera;
+* ``stand_ins``: ``replay`` with do-nothing stand-ins of the seed controller's Python
+  LeafSystems beside it (:mod:`optiguide.experiments.controller_floor`: each block's
+  ports, period and offset, an update that copies its input into its state): what the
+  closed loop's block structure costs in Python LeafSystems before any block computes
+  anything, the floor under ``closed``;
 * ``rest``: the cell (with the record) with the robot holding its start pose (less work
   for the plant than a moving arm);
 * ``bare``: the cell's plant alone (:func:`optiguide.robot_blocks.add_cell_plant`, fixed PD
@@ -18,7 +23,8 @@
 
 Issue 17's goals, as ratios of real-time factors: closed / rest >= 0.8 and rest / bare
 >= 0.6. closed / replay counts the moving arm's own plant cost as the cell's;
-closed / replay_without_record also charges the record to the camera.
+closed / replay_without_record also charges the record to the camera; stand_ins / rest is
+the best closed / rest any Python implementation of the seed's blocks can reach.
 
 The simulators advance in turns, ``--chunk`` simulated seconds at a time, each turn
 timed on its own. This VM's speed drifts by +-15 % from one 10 s run to the next; turns
@@ -66,7 +72,7 @@ def bare_plant_simulator(scenario):
     return simulator
 
 
-NAMES = ("closed", "replay", "replay_without_record", "rest", "bare")
+NAMES = ("closed", "stand_ins", "replay", "replay_without_record", "rest", "bare")
 
 
 def main() -> None:
@@ -82,6 +88,7 @@ def main() -> None:
             or not arguments.chunk > 0:
         raise SystemExit("benchmark_sim: --duration must be > 0, --repeats >= 1, --chunk > 0")
     from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+    from optiguide.experiments.controller_floor import block_timings
 
     scenario = load_scenario(arguments.scenario)
     period = scenario.controller.period
@@ -93,11 +100,13 @@ def main() -> None:
     repeats = []
     for repeat in range(arguments.repeats):
         closed, control = closed_loop_simulator(scenario)
+        stand_ins, _, _ = replay_simulator(scenario, signals["time"], signals["position_commanded"], slide_start,
+                                       period, stand_in_timings=block_timings(control.systems))
         replay, _, replay_joints = replay_simulator(scenario, signals["time"], signals["position_commanded"],
                                                     slide_start, period)
         bare_replay, _, _ = replay_simulator(scenario, signals["time"], signals["position_commanded"],
                                              slide_start, period, camera_record=False)
-        simulators = dict(zip(NAMES, (closed, replay, bare_replay, rest_simulator(scenario, slide_start)[0],
+        simulators = dict(zip(NAMES, (closed, stand_ins, replay, bare_replay, rest_simulator(scenario, slide_start)[0],
                                        bare_plant_simulator(scenario))))
         times = advance_in_turns(simulators, duration, arguments.chunk)
         simulated, factors = times.simulated_s, times.real_time_factors()
@@ -107,16 +116,18 @@ def main() -> None:
                         "closed_over_replay": factors["closed"] / factors["replay"],
                         "closed_over_replay_without_record": factors["closed"] / factors["replay_without_record"],
                         "closed_over_rest": factors["closed"] / factors["rest"],
+                        "stand_ins_over_rest": factors["stand_ins"] / factors["rest"],
                         "rest_over_bare": factors["rest"] / factors["bare"],
                         "replay_max_joint_deviation_deg": deviation})
         r = repeats[-1]
         print(f"repeat {repeat + 1}: real-time factors closed loop {factors['closed']:.2f}, cell replaying "
               f"its motion {factors['replay']:.2f} (without the camera's record "
               f"{factors['replay_without_record']:.2f}), cell at rest {factors['rest']:.2f}, plant alone "
-              f"{factors['bare']:.2f}; closed/rest {r['closed_over_rest']:.3f}, rest/bare {r['rest_over_bare']:.3f}; closed/replay "
+              f"{factors['bare']:.2f}; stand-in controller {factors['stand_ins']:.2f}; closed/rest "
+              f"{r['closed_over_rest']:.3f}, stand-ins/rest {r['stand_ins_over_rest']:.3f}, rest/bare {r['rest_over_bare']:.3f}; closed/replay "
               f"{r['closed_over_replay']:.3f}, without the record {r['closed_over_replay_without_record']:.3f} "
               f"(replay within {deviation:.2g} deg of the closed loop)")
-        del simulators, closed, control, replay, bare_replay
+        del simulators, closed, control, stand_ins, replay, bare_replay
 
     callbacks = _callback_costs(scenario, slide_start, duration)
     steps = simulated / 0.001
@@ -133,6 +144,7 @@ def main() -> None:
         "closed_loop_over_cell_replaying": median_of(repeats, "closed_over_replay"),
         "closed_loop_over_cell_replaying_without_record": median_of(repeats, "closed_over_replay_without_record"),
         "closed_loop_over_cell_at_rest": median_of(repeats, "closed_over_rest"),
+        "stand_in_controller_over_cell_at_rest": median_of(repeats, "stand_ins_over_rest"),
         "cell_at_rest_over_bare_plant": median_of(repeats, "rest_over_bare"),
         "goals": {"closed_loop_over_cell_at_rest": 0.8, "cell_at_rest_over_bare_plant": 0.6},
         "microseconds_per_1ms_step_median": {
@@ -149,7 +161,9 @@ def main() -> None:
           f"{factor['replay_without_record']:.2f} ({us['replay_without_record']:.0f} us), closed/that "
           f"{result['closed_loop_over_cell_replaying_without_record']:.3f}; cell at rest {factor['rest']:.2f} "
           f"({us['rest']:.0f} us), plant alone {factor['bare']:.2f} ({us['bare']:.0f} us); closed/rest "
-          f"{result['closed_loop_over_cell_at_rest']:.3f} (goal 0.8), rest/bare "
+          f"{result['closed_loop_over_cell_at_rest']:.3f} (goal 0.8; the stand-in controller "
+          f"{factor['stand_ins']:.2f}, {us['stand_ins']:.0f} us: stand-ins/rest "
+          f"{result['stand_in_controller_over_cell_at_rest']:.3f}), rest/bare "
           f"{result['cell_at_rest_over_bare_plant']:.3f} (goal 0.6); wrote {out}")
     print("the closed loop's Python callbacks, us per 1 ms step (nested ones counted in their callers too): "
           + ", ".join(f"{key} {row['us_per_step']:.2f}" for key, row in list(callbacks["callbacks"].items())[:8]))

@@ -82,7 +82,8 @@ def run_station(scenario: Scenario, duration: float, slide_start_time: float = 0
 
 
 def replay_simulator(scenario: Scenario, logged_times, position_commanded, slide_start_time: float,
-                     control_period: float, log_period: float = 0.01, camera_record: bool = True):
+                     control_period: float, log_period: float = 0.01, camera_record: bool = True,
+                     stand_in_timings: dict | None = None):
     """The station alone, its robot commanded by a closed-loop run's recorded IK output:
     with that run's ``slide_start_time`` the cell makes the same motions, without a
     controller block (the cost of the cell itself).
@@ -93,7 +94,10 @@ def replay_simulator(scenario: Scenario, logged_times, position_commanded, slide
     the old value). A compiled TrajectorySource holds each command from half a robot
     tick after the IK's tick, so that it changes between two robot ticks, never on one;
     ``scenario.q_start`` before the first. The joints are logged every ``log_period``;
-    ``camera_record`` as in :func:`~optiguide.station.build_station`.
+    ``camera_record`` as in :func:`~optiguide.station.build_station`. With
+    ``stand_in_timings`` (:func:`~optiguide.experiments.controller_floor.block_timings`)
+    the seed controller's do-nothing stand-ins run beside the cell (the closed loop's
+    floor; they command nothing).
 
     Returns (simulator, initialised at rest at q_start; station; the joints' sink)."""
     times = np.asarray(logged_times, dtype=float)
@@ -110,6 +114,10 @@ def replay_simulator(scenario: Scenario, logged_times, position_commanded, slide
     source = builder.AddNamedSystem(
         "recorded_commands", TrajectorySource(PiecewisePolynomial.ZeroOrderHold(breaks, samples.T)))
     builder.Connect(source.get_output_port(), cell.GetInputPort("robot.position_commanded"))
+    if stand_in_timings is not None:
+        from optiguide.experiments.controller_floor import add_stand_in_controller
+
+        add_stand_in_controller(builder, cell, stand_in_timings)
     joints = LogVectorOutput(cell.GetOutputPort("robot.position_measured"), builder, log_period)
     diagram = builder.Build()
     simulator = Simulator(diagram)
