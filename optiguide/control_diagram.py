@@ -71,38 +71,9 @@ class ControlDiagram:
         self.station.initialize(context, self.q_start)
         ik = self.systems["inverse_kinematics"]
         ik.set_initial_position(ik.GetMyMutableContextFromRoot(context), self.q_start)
-        initialize_trajectory_generator_1(self.systems["trajectory_generator_1"], context, self.P_start)
-
-
-def _add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
-                 station, position_commanded) -> None:
-    from optiguide.systems.console import DiodeScreens, MeshcatOperatorPanel, Supervisor
-
-    # The Online mode's IK: the scenario's (orientation error, joint-limit cost), solved
-    # to convergence (20 solves, no per-cycle step limits: the supervisor keeps a jog
-    # only when its solve converges, and the modules' ramps then execute it).
-    supervisor = builder.AddNamedSystem("supervisor", Supervisor(
-        make_inverse_kinematics(scenario, max_iterations=20, per_cycle_limits=False), q_start,
-        velocity_percent=scenario.robot.velocity_percent, acceleration_percent=scenario.robot.acceleration_percent))
-    panel = builder.AddNamedSystem("operator_panel", MeshcatOperatorPanel(
-        meshcat, scenario.robot.velocity_percent, scenario.robot.acceleration_percent))
-    screens = builder.AddNamedSystem("diode_screens", DiodeScreens(
-        meshcat, station.cell, camera_config.psd, camera_config.multiplexing.cycle_duration,
-        offset=camera_config.multiplexing.sample_period))
-    connect = builder.Connect
-    connect(panel.GetOutputPort("operator"), supervisor.GetInputPort("operator"))
-    connect(position_commanded, supervisor.GetInputPort("visual_position_commanded"))
-    connect(station_system.GetOutputPort("robot.position_measured"), supervisor.GetInputPort("position_measured"))
-    connect(s["trajectory_generator_1"].GetOutputPort("visual_loop_enabled"), supervisor.GetInputPort("approach_done"))
-    connect(supervisor.GetOutputPort("visual_loop_enabled"), s["correction"].GetInputPort("visual_loop_enabled"))
-    connect(supervisor.GetOutputPort("position_commanded"), station_system.GetInputPort("robot.position_commanded"))
-    connect(supervisor.GetOutputPort("halt"), station_system.GetInputPort("robot.halt"))
-    connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
-    # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
-    connect(supervisor.GetOutputPort("ramp_percent"), station_system.GetInputPort("robot.ramp_percent"))
-    connect(station_system.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
-    connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
-    s["supervisor"], s["operator_panel"] = supervisor, panel
+        tg1 = self.systems["trajectory_generator_1"]
+        if isinstance(tg1, Diagram):  # the compiled TG1 (the console's starts at P_start)
+            initialize_trajectory_generator_1(tg1, context, self.P_start)
 
 
 def make_camera_config(scenario: Scenario, cell) -> StereoCameraParameters:
@@ -148,7 +119,8 @@ def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = Non
     )
 
 
-def _approach_duration(scenario: Scenario, P_start, P_goal) -> float:
+def approach_duration(scenario: Scenario, P_start, P_goal) -> float:
+    """TG1's move time from P_start to P_goal (the scenario's approach limits)."""
     controller = scenario.controller
     return pose_move_duration(
         P_start, P_goal, controller.approach_max_velocity, controller.approach_max_acceleration,
@@ -388,7 +360,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         cell_geometry.X_OE_desired, "set_pose")
     P_goal = pose_vector(pose_from_vector(P_BO_estimate_initial) @ cell_geometry.X_OE_desired)
     check_reachable(scenario, cell_geometry)
-    tg1_duration = _approach_duration(scenario, P_start, P_goal)
+    tg1_duration = approach_duration(scenario, P_start, P_goal)
     enable_time = tg1_duration + scenario.settle_time
 
     # The camera, with the run's diode schedule; the station records the cell for it at
@@ -420,9 +392,11 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     else:
         controller_systems = _seed_systems(scenario, camera, camera_config, controller_params, cell_geometry,
                                            P_BO_estimate_initial)
+    if console:
+        from optiguide import console_diagram  # (it builds on this module)
     systems = {
-        "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration,
-                                                       scenario.settle_time, period),
+        "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration, scenario.settle_time, period)
+        if not console else console_diagram.console_trajectory_generator_1(scenario, P_start, P_goal, tg1_duration),
         "trajectory_generator_2": controller_systems.pop("trajectory_generator_2"),
         "pose_sum": pose_sum(),
         "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
@@ -473,7 +447,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     else:
         if meshcat is None:
             raise ValueError("the console needs Meshcat")
-        _add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
+        console_diagram.add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
                      station, position_commanded)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))

@@ -9,7 +9,11 @@ The supervisor decides, every 10 ms, what the robot is commanded:
 - **Online**: Cartesian jogs through the IK; the sliders are offsets (x, y, z [mm],
   alpha, beta, gamma [deg]) from the EE pose at the moment Online was entered.
 - **VB**: visual tracking, the control diagram's own IK command; VB on/off switches the
-  visual correction (the loop also waits for TG1 as in every run).
+  visual correction (the loop also waits for TG1 as in every run). Whenever VB's
+  command reaches the robot again (entering VB, a Reset in VB) it starts from where the
+  arm is: the diagram's IK follows the measured joints while its command is not passed
+  on, and TG1 makes its approach again from the arm's pose
+  (:class:`~optiguide.systems.console.ConsoleTrajectoryGenerator1`).
 - **IKP**, **OKP**: the calibration runs; the robot is held where it is meanwhile (the
   console runs them beside the real-time loop and shows their results).
 - **Init**: back to the start configuration (the PowerCube's homing position here), in
@@ -91,6 +95,8 @@ class SupervisorOutput:
     visual_loop_enabled: bool
     ramp_percent: tuple[float, float]
     message: str = ""
+    # VB's command is what the robot is sent (mode VB, not halted).
+    visual_command_passed: bool = False
 
 
 def hand_command(q_reference, offsets_deg, params: DHParameters = AMTEC_R7) -> np.ndarray:
@@ -157,8 +163,9 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     s.q_command = np.array(command, dtype=float)
     velocity = float(np.clip(u[VELOCITY_PERCENT], 1.0, 100.0))
     acceleration = float(np.clip(u[ACCELERATION_PERCENT], 1.0, 100.0))
-    return s, SupervisorOutput(s.q_command.copy(), s.halted, s.visual_on and s.mode == VB and not s.halted,
-                               (velocity, acceleration), message)
+    passed = s.mode == VB and not s.halted
+    return s, SupervisorOutput(s.q_command.copy(), s.halted, s.visual_on and passed, (velocity, acceleration),
+                               message, visual_command_passed=passed)
 
 
 def _enter(s: SupervisorState, mode: int, q_measured, params: DHParameters) -> None:

@@ -417,3 +417,110 @@ def test_a_stop_signal_ends_the_console_over_can_through_its_shutdown(tmp_path, 
     assert f"console: {'Ctrl-C' if stop == 'SIGINT' else stop}" in printed, printed
     simulated = float(printed.split("console: ")[-1].split(" s simulated")[0])
     assert simulated < 60.0, "ended by the signal, not by --duration"
+
+
+def test_a_reset_after_a_halt_in_vb_makes_the_approach_again_from_where_the_arm_stopped(tmp_path):
+    """Halted 0.5 s into TG1's approach of Exp. 1 and released 7 s later: VB's command
+    starts from the arm, not from wherever the IK had followed TG1 meanwhile (before:
+    1.0 deg and 4.8 mm within 0.2 s of the Reset, 39 deg after 3 s, joints at 28 deg/s).
+    TG1 makes its approach again, a quintic from the halted pose, straight to its goal;
+    the visual loop waits for its end. (VB off: the EE follows TG1 alone.)"""
+    console = Console(load_scenario(REPOSITORY / "diagrams" / "experiment1.yaml", ["duration=0"]), tmp_path,
+                      realtime_rate=0.0, say=lambda m: None)
+    tg1 = console.control.systems["trajectory_generator_1"]
+    tg1_context = tg1.GetMyContextFromRoot(console.context)
+
+    def tg1_output(name):
+        return np.array(tg1.GetOutputPort(name).Eval(tg1_context))
+
+    _click(console.meshcat, "VB on/off")  # off
+    console.advance(0.5)
+    _click(console.meshcat, "Halt")
+    console.advance(7.0)
+    q_halt = np.array(console.port("robot.position_measured"))
+    p_halt = _end_effector(console)[:3]
+    _click(console.meshcat, "Reset")
+    positions = []
+    while tg1_output("visual_loop_enabled")[0] < 0.5:
+        console.advance(0.01)
+        positions.append(_end_effector(console)[:3])
+        assert len(positions) < 3000, "the new approach ends"
+    positions = np.array(positions)
+    goal = tg1_output("pose_desired")
+    moved_early = 1e3 * np.linalg.norm(positions[19] - p_halt)
+    assert moved_early < 0.1, f"the EE moved {moved_early:.3f} mm within 0.2 s of the Reset"
+    line = (goal[:3] - p_halt) / np.linalg.norm(goal[:3] - p_halt)
+    off_line = np.linalg.norm((positions - p_halt) - np.outer((positions - p_halt) @ line, line), axis=1)
+    assert 1e3 * np.linalg.norm(goal[:3] - p_halt) > 50.0, "a long way left to go"
+    # As on the run's first approach, from q_start (270 mm): 2.16 mm off its line at most.
+    assert 1e3 * off_line.max() < 3.0, f"the EE left the straight line by {1e3 * off_line.max():.2f} mm"
+    np.testing.assert_allclose(positions[-1], goal[:3], atol=5e-4, err_msg="the approach ends at TG1's goal")
+    assert np.degrees(np.abs(q_halt - console.port("robot.position_measured"))).max() > 5.0
+
+
+def test_the_consoles_tg1_without_a_restart_is_the_compiled_tg1_sample_for_sample():
+    """The console's TG1 (it can start its approach again) gives, while VB's command is
+    passed all along, the compiled TG1's samples: the same approach, the same switch-on."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from optiguide.systems.console import ConsoleTrajectoryGenerator1
+    from optiguide.systems.control import initialize_trajectory_generator_1, trajectory_generator_1
+
+    P_start = np.array([0.4, -0.27, 0.3, math.radians(179.0), 0.1, -0.2])
+    P_goal = np.array([0.5, -0.2, 0.25, math.radians(-179.5), -0.05, 0.1])
+    builder = DiagramBuilder()
+    compiled = builder.AddSystem(trajectory_generator_1(P_start, P_goal, 1.23, 0.5, 0.01))
+    console = builder.AddSystem(ConsoleTrajectoryGenerator1(P_start, P_goal, 1.23, 0.5, 0.01,
+                                                            duration=lambda start, goal: 99.0))
+    for port, value in (("visual_command_passed", [1.0]), ("end_effector_pose", np.zeros(6)),
+                        ("correction", np.zeros(6))):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), console.GetInputPort(port))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    initialize_trajectory_generator_1(compiled, context, P_start)
+    simulator.Initialize()
+    for t in np.arange(0.0, 2.0, 0.01) + 0.005:
+        simulator.AdvanceTo(t)
+        for name, atol in (("pose_desired", 1e-12), ("visual_loop_enabled", 0.0)):
+            expected = compiled.GetOutputPort(name).Eval(compiled.GetMyContextFromRoot(context))
+            got = console.GetOutputPort(name).Eval(console.GetMyContextFromRoot(context))
+            np.testing.assert_allclose(got, expected, rtol=0, atol=atol, err_msg=f"{name} at {t:.3f} s")
+    assert console.GetOutputPort("visual_loop_enabled").Eval(console.GetMyContextFromRoot(context))[0] == 1.0
+
+
+def test_the_consoles_tg1_follows_the_arm_while_vb_is_not_passed_and_then_approaches_from_there():
+    from pydrake.systems.analysis import Simulator
+
+    from optiguide.systems.console import ConsoleTrajectoryGenerator1
+    from optiguide.trajectory import PoseSegment
+
+    P_start, P_goal = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.2])
+    durations = []
+    tg1 = ConsoleTrajectoryGenerator1(P_start, P_goal, 1.0, 0.5, 0.01,
+                                      duration=lambda start, goal: durations.append((start, goal)) or 2.0)
+    context = tg1.CreateDefaultContext()
+    arm, correction = np.array([0.03, 0.01, -0.02, 0.1, 0.0, 0.05]), np.array([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
+    tg1.GetInputPort("end_effector_pose").FixValue(context, arm)
+    tg1.GetInputPort("correction").FixValue(context, correction)
+    passed = tg1.GetInputPort("visual_command_passed").FixValue(context, [0.0])
+    simulator = Simulator(tg1, context)
+    simulator.AdvanceTo(0.305)
+    np.testing.assert_array_equal(tg1.GetOutputPort("pose_desired").Eval(context), arm - correction,
+                                  err_msg="not passed: the pose sum asks for the arm's pose")
+    assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 0.0
+    passed.GetMutableData().set_value(np.array([1.0]))
+    simulator.AdvanceTo(0.315)  # the tick at 0.31 s sees it passed: a new approach from the arm
+    np.testing.assert_array_equal(durations[0][0], arm - correction)
+    np.testing.assert_array_equal(durations[0][1], P_goal)
+    segment = PoseSegment(arm - correction, P_goal, 2.0)
+    for t in (1.0, 2.0):
+        simulator.AdvanceTo(0.31 + t + 0.005)
+        np.testing.assert_allclose(tg1.GetOutputPort("pose_desired").Eval(context), segment.position(t), atol=1e-12)
+    assert len(durations) == 1, "one approach per restart"
+    simulator.AdvanceTo(0.31 + 2.5 - 0.01 + 0.005)
+    assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 0.0
+    simulator.AdvanceTo(0.31 + 2.5 + 0.005)
+    assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 1.0, "after the approach and the settling"

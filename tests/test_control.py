@@ -32,6 +32,29 @@ EXPERIMENT_1 = Path(__file__).resolve().parents[1] / "diagrams" / "experiment1.y
 STILL = ["slide.position_c=0.0", "slide.position_a=0.0"]
 
 
+def test_the_ik_follows_the_measured_joints_while_its_command_is_not_passed_and_then_solves_from_there():
+    """The console's supervisor tells the IK when its command is not what the robot is
+    sent (halted, another mode): it then follows the arm, so that it resumes from it."""
+    solver = LevenbergMarquardtIK(max_iterations=10)
+    ik = InverseKinematicsSystem(solver, Q_REF, period=0.01)
+    simulator = Simulator(ik)
+    context = simulator.get_mutable_context()
+    q_arm = np.asarray(Q_REF) + np.radians([10.0, -5.0, 5.0, 10.0, -10.0, 5.0, 20.0])
+    P_target = pose_vector(forward_kinematics(np.asarray(Q_REF) + np.radians(1.0)))
+    ik.GetInputPort("pose_commanded").FixValue(context, P_target)
+    ik.GetInputPort("position_measured").FixValue(context, q_arm)
+    passed = ik.GetInputPort("command_passed").FixValue(context, [0.0])
+    simulator.AdvanceTo(0.0205)
+    np.testing.assert_array_equal(ik.GetOutputPort("position_commanded").Eval(context), q_arm)
+    np.testing.assert_array_equal(ik.GetOutputPort("ik_status").Eval(context), [0.0, 0.0, 1.0, 0.0])
+    passed.GetMutableData().set_value(np.array([1.0]))
+    simulator.AdvanceTo(0.0305)
+    q = ik.GetOutputPort("position_commanded").Eval(context)
+    expected = solver.solve(P_target, q_arm).q  # warm-started from the arm
+    np.testing.assert_array_equal(q, expected)
+    assert ik.GetOutputPort("ik_status").Eval(context)[2] == 1.0
+
+
 def test_deadband_zeroes_small_components_only():
     delta = np.array([0.0009, -0.0011, 0.0, np.radians(1.4), np.radians(-1.6), 0.0])
     filtered = deadband(delta, 0.001, np.radians(1.5))

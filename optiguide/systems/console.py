@@ -1,6 +1,7 @@
 """The operator console's LeafSystems (SPEC §10, seed appendix A): the supervisor that
-holds mode and commands, the Meshcat panel that reads the operator's buttons and
-sliders, and the diode screens of the seed's Fig. A.5 drawn beside the cameras."""
+holds mode and commands, the TG1 that starts its approach again from the arm, the Meshcat
+panel that reads the operator's buttons and sliders, and the diode screens of the seed's
+Fig. A.5 drawn beside the cameras."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from optiguide.supervisor import (
     RESET,
     VB_TOGGLE,
     VELOCITY_PERCENT,
+    VB,
     SupervisorState,
     operator_input,
     supervise,
@@ -33,6 +35,7 @@ from optiguide.supervisor import (
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import NUM_JOINTS
 from optiguide.powercube.state import status_halted_index, status_size
+from optiguide.trajectory import PoseSegment, QuinticSegment
 
 CONSOLE_PERIOD = 0.01
 
@@ -47,6 +50,9 @@ class Supervisor(LeafSystem):
     Input  robot_status (9): the robot block's status (its halted flag latches a Halt)
     Output position_commanded (7) [rad]; halt (1); visual_loop_enabled (1);
            ramp_percent (2): Vel%, Acc%; mode (1): index into console.MODES
+    Output visual_command_passed (1): 1 while VB's command is what the robot is sent
+           (mode VB, not halted): the diagram's IK and TG1 start again from the arm
+           when it rises
     """
 
     def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float = CONSOLE_PERIOD,
@@ -64,9 +70,9 @@ class Supervisor(LeafSystem):
         self._fields = dataclasses.fields(SupervisorState)
         self._groups = {f.name: self.DeclareDiscreteState(_as_group(getattr(initial, f.name))) for f in self._fields}
         self._command = self.DeclareDiscreteState(self._q_start.copy())
-        # halt, visual loop enabled, Vel%, Acc%, mode
+        # halt, visual loop enabled, Vel%, Acc%, mode, VB's command passed
         self._flags = self.DeclareDiscreteState(
-            np.array([0.0, 0.0, velocity_percent, acceleration_percent, initial.mode]))
+            np.array([0.0, 0.0, velocity_percent, acceleration_percent, initial.mode, float(initial.mode == VB)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("position_commanded", self._command)
         self.DeclareVectorOutputPort("halt", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 0)),
@@ -77,6 +83,8 @@ class Supervisor(LeafSystem):
             "ramp_percent", 2, lambda c, o: o.SetFromVector(c.get_discrete_state(self._flags).get_value()[2:4]),
             prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
         self.DeclareVectorOutputPort("mode", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 4)),
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
+        self.DeclareVectorOutputPort("visual_command_passed", 1, lambda c, o: o.SetAtIndex(0, self._flag(c, 5)),
                                      prerequisites_of_calc={self.discrete_state_ticket(self._flags)})
         self.messages: list[tuple[float, str]] = []  # for the terminal; not state
 
@@ -110,9 +118,72 @@ class Supervisor(LeafSystem):
             discrete_state.set_value(index, _as_group(getattr(state, name)))
         discrete_state.set_value(self._command, output.position_commanded)
         discrete_state.set_value(self._flags, np.array([
-            float(output.halt), float(output.visual_loop_enabled and approach), *output.ramp_percent, state.mode]))
+            float(output.halt), float(output.visual_loop_enabled and approach), *output.ramp_percent, state.mode,
+            float(output.visual_command_passed)]))
         if output.message:
             self.messages.append((context.get_time(), output.message))
+
+
+class ConsoleTrajectoryGenerator1(LeafSystem):
+    """TG1 of the console (seed ch. 4): the quintic approach of
+    :func:`~optiguide.systems.control.trajectory_generator_1`, made again from the arm's
+    pose whenever VB's command reaches the robot again (entering VB, a Reset in VB). The
+    compiled TG1 cannot start over; without that, a Reset after a halt sent the modules,
+    at their Vel%, to wherever the IK had followed TG1 meanwhile (43 deg at joint 1 after
+    a 7 s halt during the approach).
+
+    While VB's command is not passed on it follows the arm: its sample is the EE pose
+    less TG2's correction, so that the pose sum asks the IK for the pose the arm has.
+    In the tick it sees the command passed again it starts a new approach from that
+    sample to the goal, as long as ``duration(start, goal)`` says (the scenario's
+    approach limits), and the visual loop waits for it and ``settle_time`` as at the
+    start of a run. From the start it is the build-time approach, sample for sample.
+
+    Input  visual_command_passed (1): the supervisor's
+    Input  end_effector_pose (6): the controller's FK of the measured joints
+    Input  correction (6): TG2's P_kor
+    Output pose_desired (6): P_soll, updated every ``period`` (angles along the
+           segment's unwrapped path, as the compiled TG1's)
+    Output visual_loop_enabled (1): 1 from the approach's end + ``settle_time`` on
+    """
+
+    def __init__(self, P_start, P_goal, approach_duration: float, settle_time: float, period: float, duration):
+        super().__init__()
+        self._goal = np.array(P_goal, dtype=float)
+        self._settle_time = float(settle_time)
+        self._duration = duration
+        self._passed = self.DeclareVectorInputPort("visual_command_passed", 1)
+        self._pose = self.DeclareVectorInputPort("end_effector_pose", 6)
+        self._correction = self.DeclareVectorInputPort("correction", 6)
+        P_start = np.array(P_start, dtype=float)
+        # The approach: its start pose, start time and duration; whether VB's command
+        # was passed at the last tick; the samples.
+        self._approach = self.DeclareDiscreteState(np.r_[P_start, 0.0, float(approach_duration)])
+        self._was_passed = self.DeclareDiscreteState(np.ones(1))
+        self._sample = self.DeclareDiscreteState(P_start)
+        self._enabled = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("pose_desired", self._sample)
+        self.DeclareStateOutputPort("visual_loop_enabled", self._enabled)
+
+    def _update(self, context, discrete_state):
+        t = context.get_time()
+        approach = discrete_state.get_mutable_value(self._approach)
+        sample = discrete_state.get_mutable_value(self._sample)
+        was_passed = discrete_state.get_mutable_value(self._was_passed)
+        enabled = discrete_state.get_mutable_value(self._enabled)
+        if self._passed.Eval(context)[0] < 0.5:
+            sample[:] = self._pose.Eval(context) - self._correction.Eval(context)
+            was_passed[0] = enabled[0] = 0.0
+            return
+        if was_passed[0] < 0.5:  # passed again: a new approach from the arm
+            approach[:] = np.r_[sample, t, self._duration(sample.copy(), self._goal)]
+            was_passed[0] = 1.0
+        start, start_time, duration = approach[:6].copy(), approach[6], approach[7]
+        segment = PoseSegment(start, self._goal, duration)
+        sample[:] = QuinticSegment.position(segment, t - start_time)  # unwrapped, as the compiled TG1's
+        # 1e-9: a tick at the switch-on time counts as on, as in the compiled TG1.
+        enabled[0] = float(t >= start_time + duration + self._settle_time - 1e-9)
 
 
 class MeshcatOperatorPanel(LeafSystem):

@@ -154,16 +154,23 @@ class InverseKinematicsSystem(LeafSystem):
     """The LM inverse kinematics (seed §5.2.3), warm-started from its last solution.
 
     Input  pose_commanded (6): P*_soll
+    Input  command_passed (1), optional (the console's supervisor): 0 while its output
+           is not what the robot is sent (halted, another mode); it then follows
+           ``position_measured`` instead of solving, so that it resumes from the arm
+    Input  position_measured (7) [rad], optional: read while ``command_passed`` is 0
     Output position_commanded (7): theta_soll [rad]
     Output ik_status (4): iterations, residual (mm or deg), converged (0/1) of the last
            call, and whether its step was cut to what the modules can execute in a
-           period (0/1; ``IKResult.step_limited``: then it reports not converged)
+           period (0/1; ``IKResult.step_limited``: then it reports not converged);
+           0, 0, 1, 0 while it follows the arm
     """
 
     def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float):
         super().__init__()
         self._ik = ik
         self._target = self.DeclareVectorInputPort("pose_commanded", 6)
+        self._passed = self.DeclareVectorInputPort("command_passed", 1)
+        self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._q = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
         self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0, 0.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
@@ -175,9 +182,13 @@ class InverseKinematicsSystem(LeafSystem):
 
     def _update(self, context, discrete_state):
         q = discrete_state.get_mutable_value(self._q)  # holds the previous solution
+        status = discrete_state.get_mutable_value(self._status)
+        if self._passed.HasValue(context) and self._passed.Eval(context)[0] < 0.5:
+            q[:] = self._measured.Eval(context)
+            status[:] = 0.0, 0.0, 1.0, 0.0
+            return
         result = self._ik.solve(self._target.Eval(context), q)
         q[:] = result.q
-        status = discrete_state.get_mutable_value(self._status)
         status[0], status[1], status[2] = result.iterations, result.residual, float(result.converged)
         status[3] = float(result.step_limited)
 
