@@ -53,6 +53,11 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
     # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
     connect(supervisor.GetOutputPort("ramp_percent"), station_system.GetInputPort("robot.ramp_percent"))
+    # ... and the controller's limits follow them: the IK's joint steps, the feed-forward
+    # TG2's motion limits and the ramp lead.
+    for name in ("inverse_kinematics", "trajectory_generator_2", "ramp_lead"):
+        if name in s and s[name].HasInputPort("ramp_percent"):
+            connect(supervisor.GetOutputPort("ramp_percent"), s[name].GetInputPort("ramp_percent"))
     connect(station_system.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel

@@ -240,6 +240,12 @@ def diode_noise_covariances(scenario: Scenario, cell) -> np.ndarray:
     return diode_point_covariances(make_camera_config(noisy, cell), cell.X_OE_desired)
 
 
+def _limits_percent(scenario: Scenario) -> tuple[float, float]:
+    """The modules' Vel%, Acc% the controller's limits are made for (the console's
+    sliders scale them from there)."""
+    return scenario.robot.velocity_percent, scenario.robot.acceleration_percent
+
+
 def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_acceleration: float):
     """The online TG2's translational limits from what the arm allows along the slide's
     program (issue 14), as (max_velocity, max_acceleration, path_limits): with
@@ -294,7 +300,7 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
     systems = {
         "trajectory_generator_2": OnlineTrajectoryGenerator2(
             limits, period, path_limits, np.repeat([ff.object_max_acceleration, ff.object_max_angular_acceleration], 3),
-            acceleration_feedforward=acceleration_feedforward),
+            acceleration_feedforward=acceleration_feedforward, limits_percent=_limits_percent(scenario)),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
@@ -319,7 +325,8 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             experiment_program(scenario.slide, slide_start_time) if acceleration_feedforward else None)
     if ff.ramp_lead:
         acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
-        systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array)
+        systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array,
+                                        limits_percent=_limits_percent(scenario))
     return systems
 
 
@@ -394,12 +401,13 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                                            P_BO_estimate_initial)
     if console:
         from optiguide import console_diagram  # (it builds on this module)
+    limits_percent = _limits_percent(scenario)
     systems = {
         "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration, scenario.settle_time, period)
         if not console else console_diagram.console_trajectory_generator_1(scenario, P_start, P_goal, tg1_duration),
         "trajectory_generator_2": controller_systems.pop("trajectory_generator_2"),
         "pose_sum": pose_sum(),
-        "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
+        "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period, limits_percent=limits_percent),
         "forward_kinematics": ForwardKinematicsSystem(controller_params, q_start, period),
         **controller_systems,
     }

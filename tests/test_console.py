@@ -524,3 +524,58 @@ def test_the_consoles_tg1_follows_the_arm_while_vb_is_not_passed_and_then_approa
     assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 0.0
     simulator.AdvanceTo(0.31 + 2.5 + 0.005)
     assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 1.0, "after the approach and the settling"
+
+
+def test_the_vel_and_acc_sliders_scale_the_controllers_limits(tmp_path):
+    """The modules run at the sliders' Vel%/Acc%, and so must what the controller asks
+    of them: the IK's per-cycle joint steps (Vel% v_max T), the feed-forward TG2's
+    motion limits and the ramp lead's braking acceleration, made for the scenario's
+    25 %, scale with the sliders (before, they kept the scenario's)."""
+    import dataclasses
+
+    from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+    from optiguide.trajectory import OnlineLimits
+
+    console = _console(tmp_path, ["visual.controller=feedforward"], settle=0.1)
+    _slide(console.meshcat, "Vel%", 5.0)
+    _slide(console.meshcat, "Acc%", 10.0)
+    console.advance(0.05)
+    systems = console.control.systems
+    ik, tg2, lead = (systems[name] for name in ("inverse_kinematics", "trajectory_generator_2", "ramp_lead"))
+    for system in (ik, tg2, lead):
+        np.testing.assert_array_equal(
+            system.GetInputPort("ramp_percent").Eval(system.GetMyContextFromRoot(console.context)), [5.0, 10.0],
+            err_msg=f"{system.get_name()} reads the sliders")
+
+    # Each block alone, the sliders at 5 % / 10 % against limits made for 25 % / 25 %.
+    solver = LevenbergMarquardtIK(max_iterations=10, max_joint_step=np.asarray(MAX_VELOCITY) * 0.25 * 0.01)
+    from optiguide.systems.control import InverseKinematicsSystem
+    from optiguide.systems.feedforward import OnlineTrajectoryGenerator2, RampLead
+
+    block = InverseKinematicsSystem(solver, Q_REF, 0.01, limits_percent=(25.0, 25.0))
+    context = block.CreateDefaultContext()
+    block.GetInputPort("pose_commanded").FixValue(context, pose_vector(forward_kinematics(np.asarray(Q_REF) + 0.3)))
+    block.GetInputPort("ramp_percent").FixValue(context, [5.0, 10.0])
+    state = block.EvalUniquePeriodicDiscreteUpdate(context)
+    step = np.abs(state.get_value(0) - Q_REF)
+    np.testing.assert_allclose(np.max(step / (np.asarray(MAX_VELOCITY) * 0.05 * 0.01)), 1.0, rtol=1e-9,
+                               err_msg="the IK's step, scaled as a whole: Vel% 5 x v_max x T at the binding joint")
+    limits = OnlineLimits(np.full(6, 0.2), np.full(6, 0.4), np.full(6, 40.0), np.full(6, 0.001))
+    block = OnlineTrajectoryGenerator2(limits, 0.01, limits_percent=(25.0, 25.0))
+    context = block.CreateDefaultContext()
+    block.GetInputPort("correction_target").FixValue(context, np.full(6, 1.0))
+    block.GetInputPort("correction_rate").FixValue(context, np.zeros(6))
+    block.GetInputPort("ramp_percent").FixValue(context, [5.0, 10.0])
+    scaled = block._step_limits(context, np.zeros(6), np.zeros(6))
+    np.testing.assert_allclose(scaled.max_velocity, 0.2 * 5 / 25)
+    np.testing.assert_allclose(scaled.max_acceleration, 0.4 * 10 / 25)
+    assert dataclasses.replace(scaled, max_velocity=limits.max_velocity,
+                               max_acceleration=limits.max_acceleration) == limits, "jerk and the rest unchanged"
+    block = RampLead(Q_REF, 0.01, np.asarray(MAX_ACCELERATION) * 0.25, AMTEC_R7.joint_limits_array,
+                     limits_percent=(25.0, 25.0))
+    context = block.CreateDefaultContext()
+    block.GetInputPort("position_commanded").FixValue(context, np.asarray(Q_REF) + 0.001)
+    block.GetInputPort("ramp_percent").FixValue(context, [5.0, 10.0])
+    lead = block.GetOutputPort("position_commanded_with_lead").Eval(context) - (np.asarray(Q_REF) + 0.001)
+    np.testing.assert_allclose(lead, 0.1 ** 2 / (2 * np.asarray(MAX_ACCELERATION) * 0.10), rtol=1e-12,
+                               err_msg="the braking distance at the Acc% slider's acceleration")
