@@ -14,11 +14,12 @@ def console_trajectory_generator_1(scenario: Scenario, P_start, P_goal, tg1_dura
     """The console's TG1: the build-time approach (``tg1_duration``), and each approach
     made again after it within the scenario's approach limits."""
     return ConsoleTrajectoryGenerator1(P_start, P_goal, tg1_duration, scenario.settle_time, scenario.controller.period,
-                                       duration=lambda start, goal: approach_duration(scenario, start, goal))
+                                       duration=lambda start, goal: approach_duration(scenario, start, goal),
+                                       params=scenario.controller_parameters())
 
 
-def add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
-                station, position_commanded) -> None:
+def add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, q_start, station,
+                position_commanded) -> None:
     """Adds the console's blocks to ``builder`` and wires them between the controller's
     blocks ``s`` (by name; the supervisor and the panel are added to it) and the
     station: the supervisor sends the robot ``position_commanded`` (VB's) or its own."""
@@ -43,11 +44,17 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     # follows the arm while it does not, and TG1 makes its approach again.
     passed = supervisor.GetOutputPort("visual_command_passed")
     tg1, ik = s["trajectory_generator_1"], s["inverse_kinematics"]
+    measured = station_system.GetOutputPort("robot.position_measured")
     connect(passed, tg1.GetInputPort("visual_command_passed"))
-    connect(s["forward_kinematics"].GetOutputPort("pose"), tg1.GetInputPort("end_effector_pose"))
+    connect(measured, tg1.GetInputPort("position_measured"))
     connect(s["trajectory_generator_2"].GetOutputPort("correction"), tg1.GetInputPort("correction"))
     connect(passed, ik.GetInputPort("command_passed"))
-    connect(station_system.GetOutputPort("robot.position_measured"), ik.GetInputPort("position_measured"))
+    connect(measured, ik.GetInputPort("position_measured"))
+    # The feed-forward controller's online TG2 parks on its target meanwhile (TG1 takes
+    # up the difference), and the ramp lead adds no lead from the arm's own motion.
+    for name in ("trajectory_generator_2", "ramp_lead"):
+        if name in s and s[name].HasInputPort("command_passed"):
+            connect(passed, s[name].GetInputPort("command_passed"))
     connect(supervisor.GetOutputPort("position_commanded"), station_system.GetInputPort("robot.position_commanded"))
     connect(supervisor.GetOutputPort("halt"), station_system.GetInputPort("robot.halt"))
     connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))

@@ -455,8 +455,8 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     else:
         if meshcat is None:
             raise ValueError("the console needs Meshcat")
-        console_diagram.add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, controller_params, q_start,
-                     station, position_commanded)
+        console_diagram.add_console(builder, scenario, meshcat, station_system, camera, camera_config, s, q_start,
+                                    station, position_commanded)
     connect(s["correction"].GetOutputPort("correction_target"),
             s["trajectory_generator_2"].GetInputPort("correction_target"))
     if meshcat is not None:  # the EE target, drawn as a triad (either robot block)

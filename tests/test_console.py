@@ -473,8 +473,8 @@ def test_the_consoles_tg1_without_a_restart_is_the_compiled_tg1_sample_for_sampl
     builder = DiagramBuilder()
     compiled = builder.AddSystem(trajectory_generator_1(P_start, P_goal, 1.23, 0.5, 0.01))
     console = builder.AddSystem(ConsoleTrajectoryGenerator1(P_start, P_goal, 1.23, 0.5, 0.01,
-                                                            duration=lambda start, goal: 99.0))
-    for port, value in (("visual_command_passed", [1.0]), ("end_effector_pose", np.zeros(6)),
+                                                            duration=lambda start, goal: 99.0, params=AMTEC_R7))
+    for port, value in (("visual_command_passed", [1.0]), ("position_measured", Q_REF),
                         ("correction", np.zeros(6))):
         builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), console.GetInputPort(port))
     diagram = builder.Build()
@@ -500,30 +500,33 @@ def test_the_consoles_tg1_follows_the_arm_while_vb_is_not_passed_and_then_approa
     P_start, P_goal = np.zeros(6), np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.2])
     durations = []
     tg1 = ConsoleTrajectoryGenerator1(P_start, P_goal, 1.0, 0.5, 0.01,
-                                      duration=lambda start, goal: durations.append((start, goal)) or 2.0)
+                                      duration=lambda start, goal: durations.append((start, goal)) or 2.0,
+                                      params=AMTEC_R7)
     context = tg1.CreateDefaultContext()
-    arm, correction = np.array([0.03, 0.01, -0.02, 0.1, 0.0, 0.05]), np.array([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
-    tg1.GetInputPort("end_effector_pose").FixValue(context, arm)
+    q_arm = np.asarray(Q_REF) + 0.1
+    arm, correction = pose_vector(forward_kinematics(q_arm)), np.array([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
+    tg1.GetInputPort("position_measured").FixValue(context, q_arm)
     tg1.GetInputPort("correction").FixValue(context, correction)
     passed = tg1.GetInputPort("visual_command_passed").FixValue(context, [0.0])
     simulator = Simulator(tg1, context)
     simulator.AdvanceTo(0.305)
-    np.testing.assert_array_equal(tg1.GetOutputPort("pose_desired").Eval(context), arm - correction,
-                                  err_msg="not passed: the pose sum asks for the arm's pose")
+    np.testing.assert_allclose(tg1.GetOutputPort("pose_desired").Eval(context), arm - correction, rtol=0,
+                               atol=1e-15, err_msg="not passed: the pose sum asks for the arm's pose")
     assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 0.0
     passed.GetMutableData().set_value(np.array([1.0]))
     simulator.AdvanceTo(0.315)  # the tick at 0.31 s sees it passed: a new approach from the arm
-    np.testing.assert_array_equal(durations[0][0], arm - correction)
+    start = durations[0][0]
+    np.testing.assert_allclose(start, arm - correction, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(durations[0][1], P_goal)
-    segment = PoseSegment(arm - correction, P_goal, 2.0)
-    for t in (1.0, 2.0):
+    segment = PoseSegment(start, P_goal, 2.0)
+    for t in (1.0, 1.9):
         simulator.AdvanceTo(0.31 + t + 0.005)
         np.testing.assert_allclose(tg1.GetOutputPort("pose_desired").Eval(context), segment.position(t), atol=1e-12)
+        assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 0.0, "the loop waits for the approach"
     assert len(durations) == 1, "one approach per restart"
-    simulator.AdvanceTo(0.31 + 2.5 - 0.01 + 0.005)
-    assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 0.0
-    simulator.AdvanceTo(0.31 + 2.5 + 0.005)
-    assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 1.0, "after the approach and the settling"
+    simulator.AdvanceTo(0.31 + 2.0 + 0.005)
+    assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 1.0, \
+        "on at the new approach's end (no settle_time wait after a restart)"
 
 
 def test_the_vel_and_acc_sliders_scale_the_controllers_limits(tmp_path):
@@ -579,3 +582,63 @@ def test_the_vel_and_acc_sliders_scale_the_controllers_limits(tmp_path):
     lead = block.GetOutputPort("position_commanded_with_lead").Eval(context) - (np.asarray(Q_REF) + 0.001)
     np.testing.assert_allclose(lead, 0.1 ** 2 / (2 * np.asarray(MAX_ACCELERATION) * 0.10), rtol=1e-12,
                                err_msg="the braking distance at the Acc% slider's acceleration")
+
+
+def _port(console, system: str, port: str) -> np.ndarray:
+    block = console.control.systems[system]
+    return np.array(block.GetOutputPort(port).Eval(block.GetMyContextFromRoot(console.context)))
+
+
+@pytest.mark.parametrize("controller, halt", [("seed", 1.0), ("feedforward", 0.05)])
+def test_a_reset_while_the_loop_tracks_starts_from_rest_and_the_loop_gets_the_object_back(tmp_path, controller,
+                                                                                          halt):
+    """Exp. 1, halted 2 s into tracking (the object moving on), released ``halt`` s later.
+    No step in the command at the Reset, with either controller (the feed-forward TG2
+    parks on its target meanwhile and the ramp lead leads nothing the arm did itself:
+    before, a 0.86 deg command step, and the EE at 47 mm/s before the loop was back),
+    and the loop corrects again (before the restart skipped its settle wait, the seed
+    controller lost the object after a 1 s halt: every camera cycle invalid)."""
+    console = Console(load_scenario(REPOSITORY / "diagrams" / "experiment1.yaml",
+                                    ["duration=0", f"visual.controller={controller}"]), tmp_path,
+                      realtime_rate=0.0, say=lambda m: None)
+    counts = "object_motion_estimator" if controller == "feedforward" else "correction"
+    console.advance(console.control.enable_time + 2.0)
+    _click(console.meshcat, "Halt")
+    console.advance(halt)
+    q_halt = np.array(console.port("robot.position_measured"))
+    applied = _port(console, counts, "cycle_counts")[0]
+    _click(console.meshcat, "Reset")
+    commands, speeds = [], []
+    for _ in range(50):
+        console.advance(0.01)
+        commands.append(_port(console, "supervisor", "position_commanded"))
+        speeds.append(np.linalg.norm(np.asarray(console.port("robot.velocity_estimated"))))
+    step = np.degrees(np.abs(np.array(commands[:5]) - q_halt)).max()
+    assert step < 0.05, f"the command stepped {step:.3f} deg from the halted arm at the Reset"
+    assert max(speeds[:20]) < np.radians(2.0), f"the joints reached {np.degrees(max(speeds[:20])):.2f} deg/s in 0.2 s"
+    console.advance(2.5)
+    assert _port(console, counts, "cycle_counts")[0] >= applied + 10, "the loop corrects again"
+
+
+def test_entering_vb_while_a_jog_still_moves_sends_no_lead_from_the_arms_own_motion(tmp_path):
+    """Feed-forward controller: a Hand jog of q1 still cruising (Vel% 50, Acc% 100) when
+    "Mode: VB" is clicked. VB's first commands are the arm's own joints (the IK copied
+    them), not pushed ahead by the ramp lead's braking distance of the arm's own speed
+    (before: 3.2 deg ahead of the arm here), and without the one-tick step forward
+    of TG1 reading an older FK sample than the IK (before: q(t-1), q(t), q(t-1))."""
+    console = _console(tmp_path, ["visual.controller=feedforward"])
+    _click(console.meshcat, "Mode: Hand")
+    console.advance(0.05)
+    _slide(console.meshcat, "Vel%", 50.0)
+    _slide(console.meshcat, "Acc%", 100.0)
+    _slide(console.meshcat, "Hand q1 [deg]", 30.0)
+    console.advance(0.5)
+    assert abs(np.degrees(console.port("robot.velocity_estimated")[0])) > 20.0, "q1 still cruising"
+    _click(console.meshcat, "Mode: VB")
+    ahead = []
+    for _ in range(12):
+        console.advance(0.005)
+        if _port(console, "supervisor", "visual_command_passed")[0] > 0.5:  # (before: Hand's jog target)
+            ahead.append(np.degrees(_port(console, "supervisor", "position_commanded")[0]
+                                    - console.port("robot.position_measured")[0]))
+    assert len(ahead) >= 8 and max(ahead) < 0.5, f"VB's command ran {max(ahead):.2f} deg ahead of the arm"

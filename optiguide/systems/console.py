@@ -33,7 +33,7 @@ from optiguide.supervisor import (
     supervise,
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import NUM_JOINTS
+from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vector
 from optiguide.powercube.state import status_halted_index, status_size
 from optiguide.trajectory import PoseSegment, QuinticSegment
 
@@ -129,36 +129,42 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
     :func:`~optiguide.systems.control.trajectory_generator_1`, made again from the arm's
     pose whenever VB's command reaches the robot again (entering VB, a Reset in VB). The
     compiled TG1 cannot start over; without that, a Reset after a halt sent the modules,
-    at their Vel%, to wherever the IK had followed TG1 meanwhile (43 deg at joint 1 after
-    a 7 s halt during the approach).
+    at their Vel%, to wherever the IK had followed TG1 meanwhile (Exp. 1, a 7 s halt
+    during the approach: 4.8 mm within 0.2 s of the Reset, 39 deg at joint 1 after 3 s).
 
     While VB's command is not passed on it follows the arm: its sample is the EE pose
-    less TG2's correction, so that the pose sum asks the IK for the pose the arm has.
-    In the tick it sees the command passed again it starts a new approach from that
-    sample to the goal, as long as ``duration(start, goal)`` says (the scenario's
-    approach limits), and the visual loop waits for it and ``settle_time`` as at the
-    start of a run. From the start it is the build-time approach, sample for sample.
+    (the controller's FK of the measured joints the IK copies meanwhile, read in the
+    same tick) less TG2's correction, so that the pose sum asks the IK for the pose the
+    arm has. In the tick it sees the command passed again it starts a new approach from
+    that sample to the goal, as long as ``duration(start, goal)`` says (the scenario's
+    approach limits). The visual loop waits for the end of that approach (not for
+    ``settle_time`` more, as after the first: the object may be moving, and after a
+    short halt the approach is short). From the start it is the build-time approach,
+    sample for sample.
 
     Input  visual_command_passed (1): the supervisor's
-    Input  end_effector_pose (6): the controller's FK of the measured joints
+    Input  position_measured (7) [rad]
     Input  correction (6): TG2's P_kor
     Output pose_desired (6): P_soll, updated every ``period`` (angles along the
            segment's unwrapped path, as the compiled TG1's)
-    Output visual_loop_enabled (1): 1 from the approach's end + ``settle_time`` on
+    Output visual_loop_enabled (1): 1 from the first approach's end + ``settle_time``
+           on, and from a later approach's end; 0 while VB's command is not passed
     """
 
-    def __init__(self, P_start, P_goal, approach_duration: float, settle_time: float, period: float, duration):
+    def __init__(self, P_start, P_goal, approach_duration: float, settle_time: float, period: float, duration,
+                 params: DHParameters):
         super().__init__()
         self._goal = np.array(P_goal, dtype=float)
         self._settle_time = float(settle_time)
         self._duration = duration
+        self._params = params
         self._passed = self.DeclareVectorInputPort("visual_command_passed", 1)
-        self._pose = self.DeclareVectorInputPort("end_effector_pose", 6)
+        self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._correction = self.DeclareVectorInputPort("correction", 6)
         P_start = np.array(P_start, dtype=float)
-        # The approach: its start pose, start time and duration; whether VB's command
-        # was passed at the last tick; the samples.
-        self._approach = self.DeclareDiscreteState(np.r_[P_start, 0.0, float(approach_duration)])
+        # The approach: its start pose, start time, duration and the wait after it;
+        # whether VB's command was passed at the last tick; the samples.
+        self._approach = self.DeclareDiscreteState(np.r_[P_start, 0.0, float(approach_duration), settle_time])
         self._was_passed = self.DeclareDiscreteState(np.ones(1))
         self._sample = self.DeclareDiscreteState(P_start)
         self._enabled = self.DeclareDiscreteState(1)
@@ -173,17 +179,18 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
         was_passed = discrete_state.get_mutable_value(self._was_passed)
         enabled = discrete_state.get_mutable_value(self._enabled)
         if self._passed.Eval(context)[0] < 0.5:
-            sample[:] = self._pose.Eval(context) - self._correction.Eval(context)
+            pose = end_effector_pose_vector(self._measured.Eval(context), self._params)
+            sample[:] = pose - self._correction.Eval(context)
             was_passed[0] = enabled[0] = 0.0
             return
         if was_passed[0] < 0.5:  # passed again: a new approach from the arm
-            approach[:] = np.r_[sample, t, self._duration(sample.copy(), self._goal)]
+            approach[:] = np.r_[sample, t, self._duration(sample.copy(), self._goal), 0.0]
             was_passed[0] = 1.0
-        start, start_time, duration = approach[:6].copy(), approach[6], approach[7]
+        start, start_time, duration, wait = approach[:6].copy(), approach[6], approach[7], approach[8]
         segment = PoseSegment(start, self._goal, duration)
         sample[:] = QuinticSegment.position(segment, t - start_time)  # unwrapped, as the compiled TG1's
         # 1e-9: a tick at the switch-on time counts as on, as in the compiled TG1.
-        enabled[0] = float(t >= start_time + duration + self._settle_time - 1e-9)
+        enabled[0] = float(t >= start_time + duration + wait - 1e-9)
 
 
 class MeshcatOperatorPanel(LeafSystem):

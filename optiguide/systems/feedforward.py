@@ -171,6 +171,10 @@ class OnlineTrajectoryGenerator2(LeafSystem):
     Input  ramp_percent (2), optional (the console's Vel%, Acc% sliders): the velocity
            and acceleration limits, made for the modules at ``limits_percent``, scale
            with them (``ramp_limits.limit_scales``)
+    Input  command_passed (1), optional (the console's supervisor): while 0 the output
+           rests on the target (velocity and acceleration zero; the console's TG1 takes
+           up the difference), so that it starts from rest when VB's command is passed
+           again
     Output correction (6): P_kor
     """
 
@@ -179,6 +183,7 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         super().__init__()
         self._limits_percent = tuple(limits_percent)
         self._ramp_percent = self.DeclareVectorInputPort("ramp_percent", 2)
+        self._passed = self.DeclareVectorInputPort("command_passed", 1)
         self._target_max_acceleration = target_max_acceleration
         self._acceleration_in = (self.DeclareVectorInputPort("correction_acceleration", 6)
                                  if acceleration_feedforward else None)
@@ -212,6 +217,9 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         p = discrete_state.get_mutable_value(self._correction)
         v = discrete_state.get_mutable_value(self._velocity)
         a = discrete_state.get_mutable_value(self._acceleration)
+        if self._passed.HasValue(context) and self._passed.Eval(context)[0] < 0.5:
+            p[:], v[:], a[:] = self._target.Eval(context), 0.0, 0.0
+            return
         target_acceleration = None if self._acceleration_in is None else self._acceleration_in.Eval(context)
         p_next, v_next, a_next = online_step(p, v, a, self._target.Eval(context),
                                              self._rate.Eval(context), self._step_limits(context, p, v),
@@ -242,6 +250,9 @@ class RampLead(LeafSystem):
     Input  position_commanded (7): the IK's theta_soll
     Input  ramp_percent (2), optional (the console's Vel%, Acc% sliders): the modules'
            acceleration, given for ``limits_percent``, scales with the Acc% slider
+    Input  command_passed (1), optional (the console's supervisor): no lead unless it
+           is 1 now and was at the last latch (meanwhile the IK copies the measured
+           joints, and their motion is the arm's own, not a command to lead)
     Output position_commanded (7): the target sent to the modules
     """
 
@@ -253,8 +264,11 @@ class RampLead(LeafSystem):
         self._max_acceleration = np.asarray(max_acceleration, dtype=float)
         self._joint_limits = np.asarray(joint_limits, dtype=float)
         self._q = self.DeclareVectorInputPort("position_commanded", NUM_JOINTS)
-        # The IK's output of the control period before its latest.
+        self._passed = self.DeclareVectorInputPort("command_passed", 1)
+        # The IK's output of the control period before its latest, and whether the
+        # command was passed then.
         self._history = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
+        self._passed_before = self.DeclareDiscreteState(np.ones(1))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort("position_commanded_with_lead", NUM_JOINTS, self._calc)
 
@@ -265,8 +279,14 @@ class RampLead(LeafSystem):
         # Runs at the IK's tick and reads its output before the IK's update: that is the
         # solution of the last tick, which becomes "the one before" the new solution.
         discrete_state.get_mutable_value(self._history)[:] = self._q.Eval(context)
+        if self._passed.HasValue(context):
+            discrete_state.get_mutable_value(self._passed_before)[0] = self._passed.Eval(context)[0]
 
     def _calc(self, context, output: BasicVector):
+        if self._passed.HasValue(context) and min(self._passed.Eval(context)[0], context.get_discrete_state(
+                self._passed_before).get_value()[0]) < 0.5:
+            output.SetFromVector(self._q.Eval(context))
+            return
         q_previous = context.get_discrete_state(self._history).get_value()
         acceleration = self._max_acceleration
         if self._ramp_percent.HasValue(context):
