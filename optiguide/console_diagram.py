@@ -47,11 +47,12 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     measured = station_system.GetOutputPort("robot.position_measured")
     connect(passed, tg1.GetInputPort("visual_command_passed"))
     connect(measured, tg1.GetInputPort("position_measured"))
-    connect(s["trajectory_generator_2"].GetOutputPort("correction"), tg1.GetInputPort("correction"))
+    connect(s["correction"].GetOutputPort("correction_target"), tg1.GetInputPort("correction"))
     connect(passed, ik.GetInputPort("command_passed"))
     connect(measured, ik.GetInputPort("position_measured"))
-    # The feed-forward controller's online TG2 parks on its target meanwhile (TG1 takes
-    # up the difference), and the ramp lead adds no lead from the arm's own motion.
+    # TG2 rests on its target C meanwhile, where TG1's sample takes it off (so the pose
+    # sum is the arm's pose whatever TG2 read in the same tick), and the feed-forward
+    # controller's ramp lead adds no lead from the arm's own motion.
     for name in ("trajectory_generator_2", "ramp_lead"):
         if name in s and s[name].HasInputPort("command_passed"):
             connect(passed, s[name].GetInputPort("command_passed"))
@@ -60,11 +61,20 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
     # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
     connect(supervisor.GetOutputPort("ramp_percent"), station_system.GetInputPort("robot.ramp_percent"))
-    # ... and the controller's limits follow them: the IK's joint steps, the feed-forward
-    # TG2's motion limits and the ramp lead.
-    for name in ("inverse_kinematics", "trajectory_generator_2", "ramp_lead"):
-        if name in s and s[name].HasInputPort("ramp_percent"):
-            connect(supervisor.GetOutputPort("ramp_percent"), s[name].GetInputPort("ramp_percent"))
+    # ... and, where the modules take a new value at once (the simulated ones), the
+    # controller's limits follow them: the IK's joint steps, the feed-forward TG2's motion
+    # limits and the ramp lead. **Decision:** not over CAN. There a module takes it only
+    # at rest, which under the visual loop can take seconds or never come (ramp_limits),
+    # and a controller planning for the slider's value while the modules keep the old
+    # one is worse than one that keeps the scenario's: found in review, Exp. 1
+    # (feed-forward, 50 mm/s) with Acc% 25 -> 5 put the EE 35 mm ahead of the object,
+    # against 1 mm unscaled (the ramp lead, v^2 / 2a, grew fivefold for modules still
+    # braking at 25 %). Following the values in force in each module needs the driver
+    # to report them (not built).
+    if station.powercube is not None:
+        for name in ("inverse_kinematics", "trajectory_generator_2", "ramp_lead"):
+            if name in s and s[name].HasInputPort("ramp_percent"):
+                connect(supervisor.GetOutputPort("ramp_percent"), s[name].GetInputPort("ramp_percent"))
     connect(station_system.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel

@@ -121,6 +121,7 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     the RESET, or they are halted indeed.)"""
     u = np.asarray(operator, dtype=float)
     q_measured = np.asarray(q_measured, dtype=float)
+    was_passed = state.mode == VB and not state.halted
     s = state.copy()
     message = ""
     if robot_halted and not s.halted:
@@ -157,7 +158,10 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
         if not result.converged:
             message = message or "Online: jog target out of reach; holding"
     elif s.mode == VB:
-        command = np.asarray(q_visual, dtype=float)
+        # In the cycle VB's command is passed again, the IK's output may still be what it
+        # solved before it last saw the command not passed (a Reset in the cycle after
+        # the Halt: a 1.8 deg step for 10 ms, found in review): the arm's own joints.
+        command = np.asarray(q_visual if was_passed else q_measured, dtype=float)
     else:  # IKP, OKP: held while the calibration runs beside the loop
         command = s.q_hold
     s.q_command = np.array(command, dtype=float)

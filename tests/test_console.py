@@ -46,6 +46,23 @@ def test_halt_latches_in_every_mode_until_reset():
         assert not out.halt and state.mode == mode
 
 
+def test_vb_s_command_passed_again_starts_at_the_measured_joints():
+    """In the cycle VB's command reaches the robot again the supervisor sends the arm's
+    own joints: the IK's output may still be what it solved before it saw the halt
+    (a Reset in the cycle after the Halt)."""
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    state = SupervisorState.at_start(Q_REF, mode=VB)
+    q_arm, q_visual = np.asarray(Q_REF) + 0.01, np.asarray(Q_REF) + 0.05
+    state, out = supervise(state, operator_input(), q_arm, q_visual, Q_REF, ik)
+    assert out.visual_command_passed and np.array_equal(out.position_commanded, q_visual), "VB: the IK's"
+    state, out = supervise(state, operator_input(halt=True), q_arm, q_visual, Q_REF, ik)
+    assert not out.visual_command_passed and np.array_equal(out.position_commanded, q_arm)
+    state, out = supervise(state, operator_input(reset=True), q_arm, q_visual, Q_REF, ik)
+    assert out.visual_command_passed and np.array_equal(out.position_commanded, q_arm), "passed again: the arm's"
+    state, out = supervise(state, operator_input(), q_arm, q_visual, Q_REF, ik)
+    assert np.array_equal(out.position_commanded, q_visual), "from the next cycle on: the IK's"
+
+
 def test_hand_jog_is_clamped_inside_the_joint_limits():
     limit = AMTEC_R7.joint_limits_array
     q = hand_command(Q_REF, [400.0, -400.0, 400.0, -400.0, 400.0, -400.0, 400.0])
@@ -272,6 +289,9 @@ def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path)
     every module, Reset RESETs them and the jogs move them again."""
     with _can_console(tmp_path) as (console, driver, emulator):
         console.advance(0.5)
+        ik = console.control.systems["inverse_kinematics"]
+        assert not ik.GetInputPort("ramp_percent").HasValue(ik.GetMyContextFromRoot(console.context)), \
+            "over CAN the controller keeps the scenario's limits (a module takes the sliders' only at rest)"
         meshcat = console.meshcat
         _click(meshcat, "Mode: Hand")
         console.advance(0.05)
@@ -589,7 +609,8 @@ def _port(console, system: str, port: str) -> np.ndarray:
     return np.array(block.GetOutputPort(port).Eval(block.GetMyContextFromRoot(console.context)))
 
 
-@pytest.mark.parametrize("controller, halt", [("seed", 1.0), ("feedforward", 0.05)])
+@pytest.mark.parametrize("controller, halt", [("seed", 1.0), ("feedforward", 0.05), ("seed", 0.02),
+                                              ("feedforward", 0.02)])
 def test_a_reset_while_the_loop_tracks_starts_from_rest_and_the_loop_gets_the_object_back(tmp_path, controller,
                                                                                           halt):
     """Exp. 1, halted 2 s into tracking (the object moving on), released ``halt`` s later.

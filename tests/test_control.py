@@ -55,6 +55,29 @@ def test_the_ik_follows_the_measured_joints_while_its_command_is_not_passed_and_
     assert ik.GetOutputPort("ik_status").Eval(context)[2] == 1.0
 
 
+def test_tg2_rests_on_its_target_while_its_command_is_not_passed():
+    """The console's supervisor: while VB's command is not passed on, TG2 is at rest on
+    C(n) (the console's TG1 takes the difference off), and moves again, from there, to
+    the next target when it is."""
+    tg2 = TrajectoryGenerator2(0.1, 0.01)
+    simulator = Simulator(tg2)
+    context = simulator.get_mutable_context()
+    target = tg2.GetInputPort("correction_target").FixValue(context, np.full(6, 0.002))
+    passed = tg2.GetInputPort("command_passed").FixValue(context, [1.0])
+    simulator.AdvanceTo(0.0305)
+    moving = tg2.GetOutputPort("correction").Eval(context).copy()
+    assert 0.0 < moving[0] < 0.002, "mid-segment"
+    passed.GetMutableData().set_value(np.array([0.0]))
+    simulator.AdvanceTo(0.0405)
+    np.testing.assert_array_equal(tg2.GetOutputPort("correction").Eval(context), np.full(6, 0.002))
+    passed.GetMutableData().set_value(np.array([1.0]))
+    simulator.AdvanceTo(0.0805)
+    np.testing.assert_array_equal(tg2.GetOutputPort("correction").Eval(context), np.full(6, 0.002), "at rest")
+    target.GetMutableData().set_value(np.full(6, 0.003))
+    simulator.AdvanceTo(0.0905)
+    assert 0.002 < tg2.GetOutputPort("correction").Eval(context)[0] < 0.003, "from there to the next target"
+
+
 def test_deadband_zeroes_small_components_only():
     delta = np.array([0.0009, -0.0011, 0.0, np.radians(1.4), np.radians(-1.6), 0.0])
     filtered = deadband(delta, 0.001, np.radians(1.5))
@@ -200,7 +223,7 @@ def test_trajectory_generator_2_moves_smoothly_to_each_new_target():
     assert tg2.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.01
     simulator = Simulator(tg2)
     context = simulator.get_mutable_context()
-    target = tg2.get_input_port()
+    target = tg2.GetInputPort("correction_target")
     target.FixValue(context, np.zeros(6))
     simulator.AdvanceTo(0.101)
     target.FixValue(context, [0.01, 0, 0, 0, 0, 0])  # C(n) appears at t_n + 1 ms

@@ -312,9 +312,9 @@ def test_trajectory_generator_2_moves_by_rest_to_rest_quintic_bit_for_bit():
     context = simulator.get_mutable_context()
     start = np.zeros(6)
     target = np.array([0.01, -0.003, 0.7e-3, 0.02, -0.011, 3.1])
-    tg2.get_input_port().FixValue(context, start)
+    tg2.GetInputPort("correction_target").FixValue(context, start)
     simulator.AdvanceTo(0.101)
-    tg2.get_input_port().FixValue(context, target)
+    tg2.GetInputPort("correction_target").FixValue(context, target)
     for k in range(11, 23):
         simulator.AdvanceTo(k * period + 0.005)
         # The segment starts one tick before the tick that sees the new target (k = 11).

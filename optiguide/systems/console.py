@@ -134,8 +134,8 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
 
     While VB's command is not passed on it follows the arm: its sample is the EE pose
     (the controller's FK of the measured joints the IK copies meanwhile, read in the
-    same tick) less TG2's correction, so that the pose sum asks the IK for the pose the
-    arm has. In the tick it sees the command passed again it starts a new approach from
+    same tick) less the correction C that TG2 rests on meanwhile, so that the pose sum
+    asks the IK for the pose the arm has. In the tick it sees the command passed again it starts a new approach from
     that sample to the goal, as long as ``duration(start, goal)`` says (the scenario's
     approach limits). The visual loop waits for the end of that approach (not for
     ``settle_time`` more, as after the first: the object may be moving, and after a
@@ -144,7 +144,8 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
 
     Input  visual_command_passed (1): the supervisor's
     Input  position_measured (7) [rad]
-    Input  correction (6): TG2's P_kor
+    Input  correction (6): C, TG2's target (where TG2 rests while VB's command is not
+           passed)
     Output pose_desired (6): P_soll, updated every ``period`` (angles along the
            segment's unwrapped path, as the compiled TG1's)
     Output visual_loop_enabled (1): 1 from the first approach's end + ``settle_time``

@@ -91,6 +91,9 @@ class TrajectoryGenerator2(LeafSystem):
     signal becomes a smooth 10 ms one.
 
     Input  correction_target (6): C(n)
+    Input  command_passed (1), optional (the console's supervisor): while 0 the output
+           rests on C(n) (the console's TG1 takes up the difference), so that it starts
+           from rest when VB's command is passed again
     Output correction (6): P_kor
     """
 
@@ -99,6 +102,7 @@ class TrajectoryGenerator2(LeafSystem):
         self._move_duration = move_duration
         self._period = period
         self._target = self.DeclareVectorInputPort("correction_target", 6)
+        self._passed = self.DeclareVectorInputPort("command_passed", 1)
         # The running segment: its start value, its target, its start time.
         self._segment_start = self.DeclareDiscreteState(6)
         self._segment_target = self.DeclareDiscreteState(6)
@@ -114,6 +118,13 @@ class TrajectoryGenerator2(LeafSystem):
         start_time = discrete_state.get_mutable_value(self._segment_start_time)
         t = context.get_time()
         new_target = self._target.Eval(context)
+        if self._passed.HasValue(context) and self._passed.Eval(context)[0] < 0.5:
+            # At rest on C(n): a segment that ended before this tick.
+            for group in (self._segment_start, self._correction):
+                discrete_state.get_mutable_value(group)[:] = new_target
+            target[:] = new_target
+            start_time[0] = t - self._period - self._move_duration
+            return
         if not np.array_equal(new_target, target):
             # The new target came within the last tick: this tick is the segment's first
             # step, so C(n) is reached one camera cycle after it appeared (SPEC §8 step 7).

@@ -170,7 +170,8 @@ class OnlineTrajectoryGenerator2(LeafSystem):
     Input  correction_acceleration (6): only with ``acceleration_feedforward``
     Input  ramp_percent (2), optional (the console's Vel%, Acc% sliders): the velocity
            and acceleration limits, made for the modules at ``limits_percent``, scale
-           with them (``ramp_limits.limit_scales``)
+           down with them (``ramp_limits.limit_scales``), never up: they are the arm's
+           limits capped at TG2's own, which do not grow with the modules
     Input  command_passed (1), optional (the console's supervisor): while 0 the output
            rests on the target (velocity and acceleration zero; the console's TG1 takes
            up the difference), so that it starts from rest when VB's command is passed
@@ -209,8 +210,8 @@ class OnlineTrajectoryGenerator2(LeafSystem):
             A[:3] = np.minimum(A[:3], acceleration)
         if scaled:
             velocity_scale, acceleration_scale = limit_scales(self._ramp_percent.Eval(context), self._limits_percent)
-            V *= velocity_scale
-            A *= acceleration_scale
+            V *= min(velocity_scale, 1.0)
+            A *= min(acceleration_scale, 1.0)
         return dataclasses.replace(self._limits, max_velocity=V, max_acceleration=A)
 
     def _update(self, context, discrete_state):
@@ -253,7 +254,7 @@ class RampLead(LeafSystem):
     Input  command_passed (1), optional (the console's supervisor): no lead unless it
            is 1 now and was at the last latch (meanwhile the IK copies the measured
            joints, and their motion is the arm's own, not a command to lead)
-    Output position_commanded (7): the target sent to the modules
+    Output position_commanded_with_lead (7): the target sent to the modules
     """
 
     def __init__(self, q_start, period: float, max_acceleration, joint_limits, limits_percent=(100.0, 100.0)):
