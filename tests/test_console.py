@@ -663,3 +663,27 @@ def test_entering_vb_while_a_jog_still_moves_sends_no_lead_from_the_arms_own_mot
             ahead.append(np.degrees(_port(console, "supervisor", "position_commanded")[0]
                                     - console.port("robot.position_measured")[0]))
     assert len(ahead) >= 8 and max(ahead) < 0.5, f"VB's command ran {max(ahead):.2f} deg ahead of the arm"
+
+
+def test_the_console_says_when_the_cameras_lose_the_diodes_in_vb_and_when_they_see_them_again(tmp_path):
+    """A Hand jog of 25 deg takes the diodes out of the cameras' view; back in VB the
+    console tells the operator at once that the loop holds (nothing said in Hand mode),
+    and once TG1's new approach has brought the EE back, that they see them again."""
+    said = []
+    console = Console(load_scenario(STATIONARY, ["duration=0"]), tmp_path, realtime_rate=0.0, say=said.append)
+    console.advance(1.5)
+    _click(console.meshcat, "Mode: Hand")
+    console.advance(0.05)
+    _slide(console.meshcat, "Hand q1 [deg]", 25.0)
+    for _ in range(40):
+        console.advance(0.1)  # as optiguide console does
+    lost = [m for m in said if "have not seen the four diodes" in m]
+    assert not lost, "not in Hand mode"
+    _click(console.meshcat, "Mode: VB")
+    console.advance(0.1)
+    lost = [m for m in said if "have not seen the four diodes" in m]
+    assert len(lost) == 1, said[-3:]
+    for _ in range(80):
+        console.advance(0.1)
+    assert any("see the diodes again" in m for m in said), said[-3:]
+    assert len([m for m in said if "have not seen the four diodes" in m]) == 1, "said once"

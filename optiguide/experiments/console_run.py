@@ -15,9 +15,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
+from optiguide.camera.multiplexing import scenario_multiplexing
 from optiguide.servers import LOOPBACK_HOST, is_loopback, make_meshcat
 
 from optiguide.supervisor import IKP, MODES, OKP
@@ -61,6 +63,10 @@ def check_operator_host(host: str | None, interface: str = SIMULATED,
     return host
 
 
+# How long the cameras may go without a valid cycle in VB mode before the console says so [s].
+LOST_VIEW_TIME = 1.0
+
+
 class Console:
     """The console's diagram and simulator, advanced by :meth:`advance`; tests drive it
     through the Meshcat API (``meshcat._InjectWebsocketMessage``) without a browser."""
@@ -100,6 +106,11 @@ class Console:
         self.calibration_error: str | None = None
         self._calibration_shown = False
         self._station = self.control.diagram.GetSubsystemByName("station")
+        # The camera's cycle counts at the last look, the invalid cycles since its last
+        # valid one, and whether the operator has been told that it lost the diodes.
+        self._camera = self.control.systems["stereo_camera"]
+        self._cycle_period = scenario_multiplexing(scenario).frame_period  # a pose per cycle (colour: per sample)
+        self._counts_seen, self._invalid_run, self._view_lost = np.zeros(2), 0, False
 
     def port(self, name: str):
         """The station output ``name`` now (e.g. ``robot.position_measured``)."""
@@ -126,6 +137,7 @@ class Console:
         for t, message in self.supervisor.messages[self._messages_shown:]:
             self.say(f"[{t:7.2f} s] {message}")
         self._messages_shown = len(self.supervisor.messages)
+        self._watch_the_diodes()
         calibrating = MODES.index(self.mode) in (IKP, OKP)
         if calibrating and self._calibration is None:
             self._start_calibration()
@@ -146,6 +158,32 @@ class Console:
             self._calibration_shown = True
         if not calibrating and self._calibration_shown:
             self._calibration, self._calibration_shown = None, False  # the next entry runs again
+
+    def _watch_the_diodes(self) -> None:
+        """Tells the operator when, in VB mode, the cameras have had no valid cycle (all
+        four diodes seen) for :data:`LOST_VIEW_TIME`: the visual loop then holds its last
+        correction and the arm stands (found in review: after a halt while tracking the
+        object had moved out of view, and nothing said so); and when they see them again."""
+        camera_context = self._camera.GetMyContextFromRoot(self.context)
+        counts = np.array(self._camera.GetOutputPort("cycle_counts").Eval(camera_context))
+        finished, invalid = counts - self._counts_seen
+        self._counts_seen = counts
+        if finished == 0:
+            return
+        t = self.context.get_time()
+        if self._camera.GetOutputPort("pose_valid").Eval(camera_context)[0] > 0.5:  # the newest cycle
+            self._invalid_run = 0
+            if self._view_lost:
+                self.say(f"[{t:7.2f} s] the cameras see the diodes again")
+                self._view_lost = False
+            return
+        # All cycles since the last look invalid: the run goes on; else it began since.
+        self._invalid_run = self._invalid_run + int(finished) if invalid == finished else 1
+        lost_for = self._invalid_run * self._cycle_period
+        if not self._view_lost and lost_for >= LOST_VIEW_TIME - 1e-9 and self.mode == "vb" and not self.halted:
+            self.say(f"[{t:7.2f} s] the cameras have not seen the four diodes for {lost_for:.1f} s: the visual "
+                     "loop holds its last correction (Hand or Online to bring the EE back into view)")
+            self._view_lost = True
 
     def _start_calibration(self) -> None:
         from optiguide.experiments.calibration_run import run_calibration
