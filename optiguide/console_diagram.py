@@ -47,7 +47,7 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     measured = station_system.GetOutputPort("robot.position_measured")
     connect(passed, tg1.GetInputPort("visual_command_passed"))
     connect(measured, tg1.GetInputPort("position_measured"))
-    connect(s["correction"].GetOutputPort("correction_target"), tg1.GetInputPort("correction"))
+    connect(s["correction"].GetOutputPort("correction_target"), tg1.GetInputPort("correction_target"))
     connect(passed, ik.GetInputPort("command_passed"))
     connect(measured, ik.GetInputPort("position_measured"))
     # TG2 rests on its target C meanwhile, where TG1's sample takes it off (so the pose
@@ -61,20 +61,18 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
     # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
     connect(supervisor.GetOutputPort("ramp_percent"), station_system.GetInputPort("robot.ramp_percent"))
-    # ... and, where the modules take a new value at once (the simulated ones), the
-    # controller's limits follow them: the IK's joint steps, the feed-forward TG2's motion
-    # limits and the ramp lead. **Decision:** not over CAN. There a module takes it only
-    # at rest, which under the visual loop can take seconds or never come (ramp_limits),
-    # and a controller planning for the slider's value while the modules keep the old
-    # one is worse than one that keeps the scenario's: found in review, Exp. 1
-    # (feed-forward, 50 mm/s) with Acc% 25 -> 5 put the EE 35 mm ahead of the object,
-    # against 1 mm unscaled (the ramp lead, v^2 / 2a, grew fivefold for modules still
-    # braking at 25 %). Following the values in force in each module needs the driver
-    # to report them (not built).
+    # ... and, where the modules take a new value at once (the simulated ones), the IK's
+    # per-cycle joint-step bound follows the Vel% slider. **Decision:** nothing else of
+    # the controller's, and nothing over CAN (found in review): over CAN a module takes
+    # a new value only at rest, which under the visual loop can take seconds or never
+    # come (ramp_limits), and limits following the slider meanwhile did harm: Exp. 1,
+    # feed-forward, 50 mm/s, Acc% 25 -> 5 put the EE 35 mm ahead of the object (1 mm
+    # with the scenario's); and in simulation the feed-forward TG2's limits and the ramp
+    # lead's acceleration scaled with the sliders did the same (Acc% 25 -> 5: a 6 deg
+    # command step and 35 mm ahead; 0.2 deg and 0.1 mm unscaled). Following the values
+    # in force in each module needs the driver to report them (not built).
     if station.powercube is not None:
-        for name in ("inverse_kinematics", "trajectory_generator_2", "ramp_lead"):
-            if name in s and s[name].HasInputPort("ramp_percent"):
-                connect(supervisor.GetOutputPort("ramp_percent"), s[name].GetInputPort("ramp_percent"))
+        connect(supervisor.GetOutputPort("ramp_percent"), s["inverse_kinematics"].GetInputPort("ramp_percent"))
     connect(station_system.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel

@@ -300,7 +300,7 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
     systems = {
         "trajectory_generator_2": OnlineTrajectoryGenerator2(
             limits, period, path_limits, np.repeat([ff.object_max_acceleration, ff.object_max_angular_acceleration], 3),
-            acceleration_feedforward=acceleration_feedforward, limits_percent=_limits_percent(scenario)),
+            acceleration_feedforward=acceleration_feedforward),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),
@@ -325,8 +325,7 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
             experiment_program(scenario.slide, slide_start_time) if acceleration_feedforward else None)
     if ff.ramp_lead:
         acceleration = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
-        systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array,
-                                        limits_percent=_limits_percent(scenario))
+        systems["ramp_lead"] = RampLead(q_start, period, acceleration, controller_params.joint_limits_array)
     return systems
 
 

@@ -130,7 +130,7 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     if u[HALT] > 0.5 and not s.halted:
         s.halted, s.q_hold = True, q_measured.copy()
         message = "HALT: all modules stopped; Reset releases them"
-    elif u[RESET] > 0.5 and s.halted:
+    elif u[RESET] > 0.5 and state.halted:  # (not a halt latched in this very cycle)
         s.halted = False
         s.q_hold = q_measured.copy()
         _enter(s, s.mode, q_measured, ik.params)  # jogs continue from where the robot is
@@ -168,8 +168,11 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     velocity = float(np.clip(u[VELOCITY_PERCENT], 1.0, 100.0))
     acceleration = float(np.clip(u[ACCELERATION_PERCENT], 1.0, 100.0))
     passed = s.mode == VB and not s.halted
-    return s, SupervisorOutput(s.q_command.copy(), s.halted, s.visual_on and passed, (velocity, acceleration),
-                               message, visual_command_passed=passed)
+    # The visual loop from the cycle after VB's command is passed again on: in this one
+    # TG1 has not yet seen it not passed, and its "approach done" is still the old one
+    # (found in review: a correction of 4.5 mm applied in the first tick after a Reset).
+    return s, SupervisorOutput(s.q_command.copy(), s.halted, s.visual_on and passed and was_passed,
+                               (velocity, acceleration), message, visual_command_passed=passed)
 
 
 def _enter(s: SupervisorState, mode: int, q_measured, params: DHParameters) -> None:

@@ -495,7 +495,7 @@ def test_the_consoles_tg1_without_a_restart_is_the_compiled_tg1_sample_for_sampl
     console = builder.AddSystem(ConsoleTrajectoryGenerator1(P_start, P_goal, 1.23, 0.5, 0.01,
                                                             duration=lambda start, goal: 99.0, params=AMTEC_R7))
     for port, value in (("visual_command_passed", [1.0]), ("position_measured", Q_REF),
-                        ("correction", np.zeros(6))):
+                        ("correction_target", np.zeros(6))):
         builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), console.GetInputPort(port))
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -526,7 +526,7 @@ def test_the_consoles_tg1_follows_the_arm_while_vb_is_not_passed_and_then_approa
     q_arm = np.asarray(Q_REF) + 0.1
     arm, correction = pose_vector(forward_kinematics(q_arm)), np.array([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
     tg1.GetInputPort("position_measured").FixValue(context, q_arm)
-    tg1.GetInputPort("correction").FixValue(context, correction)
+    tg1.GetInputPort("correction_target").FixValue(context, correction)
     passed = tg1.GetInputPort("visual_command_passed").FixValue(context, [0.0])
     simulator = Simulator(tg1, context)
     simulator.AdvanceTo(0.305)
@@ -549,32 +549,27 @@ def test_the_consoles_tg1_follows_the_arm_while_vb_is_not_passed_and_then_approa
         "on at the new approach's end (no settle_time wait after a restart)"
 
 
-def test_the_vel_and_acc_sliders_scale_the_controllers_limits(tmp_path):
-    """The modules run at the sliders' Vel%/Acc%, and so must what the controller asks
-    of them: the IK's per-cycle joint steps (Vel% v_max T), the feed-forward TG2's
-    motion limits and the ramp lead's braking acceleration, made for the scenario's
-    25 %, scale with the sliders (before, they kept the scenario's)."""
-    import dataclasses
-
-    from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
-    from optiguide.trajectory import OnlineLimits
+def test_the_vel_slider_scales_the_iks_joint_steps_with_the_simulated_modules(tmp_path):
+    """The simulated modules take a new Vel% at once, and the IK's per-cycle joint-step
+    bound (Vel% v_max T, made for the scenario's 25 %) follows the slider (before, it
+    kept the scenario's). Nothing else of the controller's does: the feed-forward TG2's
+    limits and the ramp lead scaled with the sliders did harm in review (a 6 deg command
+    step and the EE 35 mm ahead of the object with Acc% 25 -> 5)."""
+    from optiguide.powercube.limits import MAX_VELOCITY
+    from optiguide.systems.control import InverseKinematicsSystem
 
     console = _console(tmp_path, ["visual.controller=feedforward"], settle=0.1)
     _slide(console.meshcat, "Vel%", 5.0)
     _slide(console.meshcat, "Acc%", 10.0)
     console.advance(0.05)
-    systems = console.control.systems
-    ik, tg2, lead = (systems[name] for name in ("inverse_kinematics", "trajectory_generator_2", "ramp_lead"))
-    for system in (ik, tg2, lead):
-        np.testing.assert_array_equal(
-            system.GetInputPort("ramp_percent").Eval(system.GetMyContextFromRoot(console.context)), [5.0, 10.0],
-            err_msg=f"{system.get_name()} reads the sliders")
+    ik = console.control.systems["inverse_kinematics"]
+    np.testing.assert_array_equal(ik.GetInputPort("ramp_percent").Eval(ik.GetMyContextFromRoot(console.context)),
+                                  [5.0, 10.0], err_msg="the IK reads the sliders")
+    for name in ("trajectory_generator_2", "ramp_lead"):
+        assert not console.control.systems[name].HasInputPort("ramp_percent"), f"{name} keeps the scenario's"
 
-    # Each block alone, the sliders at 5 % / 10 % against limits made for 25 % / 25 %.
+    # The IK alone, the slider at 5 % against a bound made for 25 %.
     solver = LevenbergMarquardtIK(max_iterations=10, max_joint_step=np.asarray(MAX_VELOCITY) * 0.25 * 0.01)
-    from optiguide.systems.control import InverseKinematicsSystem
-    from optiguide.systems.feedforward import OnlineTrajectoryGenerator2, RampLead
-
     block = InverseKinematicsSystem(solver, Q_REF, 0.01, limits_percent=(25.0, 25.0))
     context = block.CreateDefaultContext()
     block.GetInputPort("pose_commanded").FixValue(context, pose_vector(forward_kinematics(np.asarray(Q_REF) + 0.3)))
@@ -583,25 +578,6 @@ def test_the_vel_and_acc_sliders_scale_the_controllers_limits(tmp_path):
     step = np.abs(state.get_value(0) - Q_REF)
     np.testing.assert_allclose(np.max(step / (np.asarray(MAX_VELOCITY) * 0.05 * 0.01)), 1.0, rtol=1e-9,
                                err_msg="the IK's step, scaled as a whole: Vel% 5 x v_max x T at the binding joint")
-    limits = OnlineLimits(np.full(6, 0.2), np.full(6, 0.4), np.full(6, 40.0), np.full(6, 0.001))
-    block = OnlineTrajectoryGenerator2(limits, 0.01, limits_percent=(25.0, 25.0))
-    context = block.CreateDefaultContext()
-    block.GetInputPort("correction_target").FixValue(context, np.full(6, 1.0))
-    block.GetInputPort("correction_rate").FixValue(context, np.zeros(6))
-    block.GetInputPort("ramp_percent").FixValue(context, [5.0, 10.0])
-    scaled = block._step_limits(context, np.zeros(6), np.zeros(6))
-    np.testing.assert_allclose(scaled.max_velocity, 0.2 * 5 / 25)
-    np.testing.assert_allclose(scaled.max_acceleration, 0.4 * 10 / 25)
-    assert dataclasses.replace(scaled, max_velocity=limits.max_velocity,
-                               max_acceleration=limits.max_acceleration) == limits, "jerk and the rest unchanged"
-    block = RampLead(Q_REF, 0.01, np.asarray(MAX_ACCELERATION) * 0.25, AMTEC_R7.joint_limits_array,
-                     limits_percent=(25.0, 25.0))
-    context = block.CreateDefaultContext()
-    block.GetInputPort("position_commanded").FixValue(context, np.asarray(Q_REF) + 0.001)
-    block.GetInputPort("ramp_percent").FixValue(context, [5.0, 10.0])
-    lead = block.GetOutputPort("position_commanded_with_lead").Eval(context) - (np.asarray(Q_REF) + 0.001)
-    np.testing.assert_allclose(lead, 0.1 ** 2 / (2 * np.asarray(MAX_ACCELERATION) * 0.10), rtol=1e-12,
-                               err_msg="the braking distance at the Acc% slider's acceleration")
 
 
 def _port(console, system: str, port: str) -> np.ndarray:
@@ -609,33 +585,42 @@ def _port(console, system: str, port: str) -> np.ndarray:
     return np.array(block.GetOutputPort(port).Eval(block.GetMyContextFromRoot(console.context)))
 
 
-@pytest.mark.parametrize("controller, halt", [("seed", 1.0), ("feedforward", 0.05), ("seed", 0.02),
-                                              ("feedforward", 0.02)])
+@pytest.mark.parametrize("controller, halt, phase", [("seed", 1.0, 0.0), ("feedforward", 0.05, 0.0),
+                                                     ("seed", 0.02, 0.0), ("feedforward", 0.02, 0.0),
+                                                     ("seed", 0.01, 0.05), ("feedforward", 0.01, 0.05)])
 def test_a_reset_while_the_loop_tracks_starts_from_rest_and_the_loop_gets_the_object_back(tmp_path, controller,
-                                                                                          halt):
+                                                                                          halt, phase):
     """Exp. 1, halted 2 s into tracking (the object moving on), released ``halt`` s later.
     No step in the command at the Reset, with either controller (the feed-forward TG2
     parks on its target meanwhile and the ramp lead leads nothing the arm did itself:
     before, a 0.86 deg command step, and the EE at 47 mm/s before the loop was back),
     and the loop corrects again (before the restart skipped its settle wait, the seed
-    controller lost the object after a 1 s halt: every camera cycle invalid)."""
+    controller lost the object after a 1 s halt: every camera cycle invalid). A Reset in
+    the cycle right after the Halt, at the phase where the accumulator updates in the
+    next tick, applied no correction in that tick (before: 4.5 mm, the joints at 7 deg/s)."""
     console = Console(load_scenario(REPOSITORY / "diagrams" / "experiment1.yaml",
                                     ["duration=0", f"visual.controller={controller}"]), tmp_path,
                       realtime_rate=0.0, say=lambda m: None)
     counts = "object_motion_estimator" if controller == "feedforward" else "correction"
-    console.advance(console.control.enable_time + 2.0)
+    console.advance(console.control.enable_time + 2.0 + phase)
     _click(console.meshcat, "Halt")
     console.advance(halt)
     q_halt = np.array(console.port("robot.position_measured"))
     applied = _port(console, counts, "cycle_counts")[0]
     _click(console.meshcat, "Reset")
-    commands, speeds = [], []
+    commands, arm, speeds = [], [], []
     for _ in range(50):
         console.advance(0.01)
         commands.append(_port(console, "supervisor", "position_commanded"))
+        arm.append(np.array(console.port("robot.position_measured")))
         speeds.append(np.linalg.norm(np.asarray(console.port("robot.velocity_estimated"))))
-    step = np.degrees(np.abs(np.array(commands[:5]) - q_halt)).max()
-    assert step < 0.05, f"the command stepped {step:.3f} deg from the halted arm at the Reset"
+    if controller == "seed":
+        # (the feed-forward estimator counts its own updates, which go on meanwhile)
+        assert _port(console, counts, "cycle_counts")[0] == applied, "no correction during the new approach's start"
+    # From the arm as it is (after a halt of 10 ms it still settles by a few 0.01 deg).
+    step = np.degrees(np.abs(np.array(commands[:5]) - np.array(arm[:5]))).max()
+    assert step < 0.05, f"the command stepped {step:.3f} deg from the arm at the Reset"
+    assert np.degrees(np.abs(np.array(arm[:5]) - q_halt)).max() < 0.2
     assert max(speeds[:20]) < np.radians(2.0), f"the joints reached {np.degrees(max(speeds[:20])):.2f} deg/s in 0.2 s"
     console.advance(2.5)
     assert _port(console, counts, "cycle_counts")[0] >= applied + 10, "the loop corrects again"

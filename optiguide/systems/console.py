@@ -51,8 +51,8 @@ class Supervisor(LeafSystem):
     Output position_commanded (7) [rad]; halt (1); visual_loop_enabled (1);
            ramp_percent (2): Vel%, Acc%; mode (1): index into console.MODES
     Output visual_command_passed (1): 1 while VB's command is what the robot is sent
-           (mode VB, not halted): the diagram's IK and TG1 start again from the arm
-           when it rises
+           (mode VB, not halted; in its first cycle the arm's own joints are): the
+           diagram's IK and TG1 start again from the arm when it rises
     """
 
     def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float = CONSOLE_PERIOD,
@@ -144,8 +144,8 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
 
     Input  visual_command_passed (1): the supervisor's
     Input  position_measured (7) [rad]
-    Input  correction (6): C, TG2's target (where TG2 rests while VB's command is not
-           passed)
+    Input  correction_target (6): C, TG2's target (where TG2 rests while VB's command
+           is not passed)
     Output pose_desired (6): P_soll, updated every ``period`` (angles along the
            segment's unwrapped path, as the compiled TG1's)
     Output visual_loop_enabled (1): 1 from the first approach's end + ``settle_time``
@@ -161,7 +161,7 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
         self._params = params
         self._passed = self.DeclareVectorInputPort("visual_command_passed", 1)
         self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
-        self._correction = self.DeclareVectorInputPort("correction", 6)
+        self._correction = self.DeclareVectorInputPort("correction_target", 6)
         P_start = np.array(P_start, dtype=float)
         # The approach: its start pose, start time, duration and the wait after it;
         # whether VB's command was passed at the last tick; the samples.

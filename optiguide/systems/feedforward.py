@@ -20,7 +20,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from optiguide.estimation import ObjectMotionState
 from optiguide.kinematics import NUM_JOINTS, pose_difference, pose_vector
-from optiguide.powercube.ramp_limits import limit_scales
 from optiguide.systems.object_motion import OBJECT_MOTION_SIZE, object_motion_from_vector
 from optiguide.trajectory import OnlineLimits, online_step
 
@@ -168,10 +167,6 @@ class OnlineTrajectoryGenerator2(LeafSystem):
 
     Input  correction_target (6), correction_rate (6)
     Input  correction_acceleration (6): only with ``acceleration_feedforward``
-    Input  ramp_percent (2), optional (the console's Vel%, Acc% sliders): the velocity
-           and acceleration limits, made for the modules at ``limits_percent``, scale
-           down with them (``ramp_limits.limit_scales``), never up: they are the arm's
-           limits capped at TG2's own, which do not grow with the modules
     Input  command_passed (1), optional (the console's supervisor): while 0 the output
            rests on the target (velocity and acceleration zero; the console's TG1 takes
            up the difference), so that it starts from rest when VB's command is passed
@@ -180,10 +175,8 @@ class OnlineTrajectoryGenerator2(LeafSystem):
     """
 
     def __init__(self, limits: OnlineLimits, period: float, path_limits=None, target_max_acceleration=None,
-                 acceleration_feedforward: bool = False, limits_percent=(100.0, 100.0)):
+                 acceleration_feedforward: bool = False):
         super().__init__()
-        self._limits_percent = tuple(limits_percent)
-        self._ramp_percent = self.DeclareVectorInputPort("ramp_percent", 2)
         self._passed = self.DeclareVectorInputPort("command_passed", 1)
         self._target_max_acceleration = target_max_acceleration
         self._acceleration_in = (self.DeclareVectorInputPort("correction_acceleration", 6)
@@ -199,19 +192,13 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("correction", self._correction)
 
-    def _step_limits(self, context, p, v) -> OnlineLimits:
-        scaled = self._ramp_percent.HasValue(context)
-        if self._path_limits is None and not scaled:
+    def _step_limits(self, p, v) -> OnlineLimits:
+        if self._path_limits is None:
             return self._limits
+        speed, acceleration = self._path_limits.at(p[:3], v[:3])
         V, A = self._limits.max_velocity.copy(), self._limits.max_acceleration.copy()
-        if self._path_limits is not None:
-            speed, acceleration = self._path_limits.at(p[:3], v[:3])
-            V[:3] = np.minimum(V[:3], speed)
-            A[:3] = np.minimum(A[:3], acceleration)
-        if scaled:
-            velocity_scale, acceleration_scale = limit_scales(self._ramp_percent.Eval(context), self._limits_percent)
-            V *= min(velocity_scale, 1.0)
-            A *= min(acceleration_scale, 1.0)
+        V[:3] = np.minimum(V[:3], speed)
+        A[:3] = np.minimum(A[:3], acceleration)
         return dataclasses.replace(self._limits, max_velocity=V, max_acceleration=A)
 
     def _update(self, context, discrete_state):
@@ -223,7 +210,7 @@ class OnlineTrajectoryGenerator2(LeafSystem):
             return
         target_acceleration = None if self._acceleration_in is None else self._acceleration_in.Eval(context)
         p_next, v_next, a_next = online_step(p, v, a, self._target.Eval(context),
-                                             self._rate.Eval(context), self._step_limits(context, p, v),
+                                             self._rate.Eval(context), self._step_limits(p, v),
                                              self._period, target_max_acceleration=self._target_max_acceleration,
                                              target_acceleration=target_acceleration)
         p[:], v[:], a[:] = p_next, v_next, a_next
@@ -249,18 +236,14 @@ class RampLead(LeafSystem):
     latched every control period).
 
     Input  position_commanded (7): the IK's theta_soll
-    Input  ramp_percent (2), optional (the console's Vel%, Acc% sliders): the modules'
-           acceleration, given for ``limits_percent``, scales with the Acc% slider
     Input  command_passed (1), optional (the console's supervisor): no lead unless it
            is 1 now and was at the last latch (meanwhile the IK copies the measured
            joints, and their motion is the arm's own, not a command to lead)
     Output position_commanded_with_lead (7): the target sent to the modules
     """
 
-    def __init__(self, q_start, period: float, max_acceleration, joint_limits, limits_percent=(100.0, 100.0)):
+    def __init__(self, q_start, period: float, max_acceleration, joint_limits):
         super().__init__()
-        self._limits_percent = tuple(limits_percent)
-        self._ramp_percent = self.DeclareVectorInputPort("ramp_percent", 2)
         self._period = period
         self._max_acceleration = np.asarray(max_acceleration, dtype=float)
         self._joint_limits = np.asarray(joint_limits, dtype=float)
@@ -289,7 +272,5 @@ class RampLead(LeafSystem):
             output.SetFromVector(self._q.Eval(context))
             return
         q_previous = context.get_discrete_state(self._history).get_value()
-        acceleration = self._max_acceleration
-        if self._ramp_percent.HasValue(context):
-            acceleration = acceleration * limit_scales(self._ramp_percent.Eval(context), self._limits_percent)[1]
-        output.SetFromVector(ramp_lead(self._q.Eval(context), q_previous, self._period, acceleration, self._joint_limits))
+        output.SetFromVector(ramp_lead(self._q.Eval(context), q_previous, self._period, self._max_acceleration,
+                                       self._joint_limits))
