@@ -63,6 +63,17 @@ def test_vb_s_command_passed_again_starts_at_the_measured_joints():
     assert np.array_equal(out.position_commanded, q_visual), "from the next cycle on: the IK's"
 
 
+def test_a_reset_in_the_cycle_a_fault_is_first_seen_does_not_release_it():
+    """The robot halted itself (a fault over CAN) and the operator's Reset arrive in the
+    same cycle: the halt is latched and stays (the Reset was for an earlier state)."""
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    state = SupervisorState.at_start(Q_REF, mode=VB)
+    state, out = supervise(state, operator_input(reset=True), Q_REF, Q_REF, Q_REF, ik, robot_halted=True)
+    assert out.halt and not out.visual_command_passed and "halted itself" in out.message
+    state, out = supervise(state, operator_input(reset=True), Q_REF, Q_REF, Q_REF, ik, robot_halted=True)
+    assert not out.halt, "the next Reset releases it"
+
+
 def test_hand_jog_is_clamped_inside_the_joint_limits():
     limit = AMTEC_R7.joint_limits_array
     q = hand_command(Q_REF, [400.0, -400.0, 400.0, -400.0, 400.0, -400.0, 400.0])
