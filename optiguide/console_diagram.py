@@ -61,18 +61,16 @@ def add_console(builder, scenario, meshcat, station_system, camera, camera_confi
     connect(station_system.GetOutputPort("robot.status"), supervisor.GetInputPort("robot_status"))
     # The simulated modules' ramps, or SET_PARAM on the CAN modules during the run.
     connect(supervisor.GetOutputPort("ramp_percent"), station_system.GetInputPort("robot.ramp_percent"))
-    # ... and, where the modules take a new value at once (the simulated ones), the IK's
-    # per-cycle joint-step bound follows the Vel% slider. **Decision:** nothing else of
-    # the controller's, and nothing over CAN (found in review): over CAN a module takes
-    # a new value only at rest, which under the visual loop can take seconds or never
-    # come (ramp_limits), and limits following the slider meanwhile did harm: Exp. 1,
-    # feed-forward, 50 mm/s, Acc% 25 -> 5 put the EE 35 mm ahead of the object (1 mm
-    # with the scenario's); and in simulation the feed-forward TG2's limits and the ramp
-    # lead's acceleration scaled with the sliders did the same (Acc% 25 -> 5: a 6 deg
-    # command step and 35 mm ahead; 0.2 deg and 0.1 mm unscaled). Following the values
-    # in force in each module needs the driver to report them (not built).
-    if station.powercube is not None:
-        connect(supervisor.GetOutputPort("ramp_percent"), s["inverse_kinematics"].GetInputPort("ramp_percent"))
+    # **Decision:** what the controller asks of the modules (the IK's per-cycle joint-step
+    # bound, the feed-forward TG2's limits, the ramp lead's acceleration) keeps the
+    # scenario's Vel%/Acc%; it does not follow the sliders. Tried and reverted (three
+    # reviews, 2026-12-17): over CAN a module takes a new value only at rest, which under
+    # the visual loop can take seconds or never come (ramp_limits), and limits following
+    # the slider meanwhile put the EE 35 mm ahead of the object (Exp. 1, feed-forward,
+    # 50 mm/s, Acc% 25 -> 5; 1 mm unscaled); with the simulated modules the TG2 and the
+    # lead scaled made a 6 deg command step, and the IK's bound alone a 1.3 deg step
+    # and 151 mm of error against 112 mm unscaled (Vel/Acc 25 -> 5/5). Following the
+    # values in force in each module needs the driver to report them (not built).
     connect(station_system.GetOutputPort("slide.object_pose"), screens.GetInputPort("object_pose"))
     connect(camera.GetOutputPort("diode_signals"), screens.GetInputPort("diode_signals"))
     s["supervisor"], s["operator_panel"] = supervisor, panel

@@ -240,12 +240,6 @@ def diode_noise_covariances(scenario: Scenario, cell) -> np.ndarray:
     return diode_point_covariances(make_camera_config(noisy, cell), cell.X_OE_desired)
 
 
-def _limits_percent(scenario: Scenario) -> tuple[float, float]:
-    """The modules' Vel%, Acc% the controller's limits are made for (the console's
-    sliders scale them from there)."""
-    return scenario.robot.velocity_percent, scenario.robot.acceleration_percent
-
-
 def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_acceleration: float):
     """The online TG2's translational limits from what the arm allows along the slide's
     program (issue 14), as (max_velocity, max_acceleration, path_limits): with
@@ -400,13 +394,12 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
                                            P_BO_estimate_initial)
     if console:
         from optiguide import console_diagram  # (it builds on this module)
-    limits_percent = _limits_percent(scenario)
     systems = {
         "trajectory_generator_1": trajectory_generator_1(P_start, P_goal, tg1_duration, scenario.settle_time, period)
         if not console else console_diagram.console_trajectory_generator_1(scenario, P_start, P_goal, tg1_duration),
         "trajectory_generator_2": controller_systems.pop("trajectory_generator_2"),
         "pose_sum": pose_sum(),
-        "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period, limits_percent=limits_percent),
+        "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
         "forward_kinematics": ForwardKinematicsSystem(controller_params, q_start, period),
         **controller_systems,
     }

@@ -300,9 +300,6 @@ def test_console_with_the_can_robot_block_halts_and_resets_the_modules(tmp_path)
     every module, Reset RESETs them and the jogs move them again."""
     with _can_console(tmp_path) as (console, driver, emulator):
         console.advance(0.5)
-        ik = console.control.systems["inverse_kinematics"]
-        assert not ik.GetInputPort("ramp_percent").HasValue(ik.GetMyContextFromRoot(console.context)), \
-            "over CAN the controller keeps the scenario's limits (a module takes the sliders' only at rest)"
         meshcat = console.meshcat
         _click(meshcat, "Mode: Hand")
         console.advance(0.05)
@@ -558,37 +555,6 @@ def test_the_consoles_tg1_follows_the_arm_while_vb_is_not_passed_and_then_approa
     simulator.AdvanceTo(0.31 + 2.0 + 0.005)
     assert tg1.GetOutputPort("visual_loop_enabled").Eval(context)[0] == 1.0, \
         "on at the new approach's end (no settle_time wait after a restart)"
-
-
-def test_the_vel_slider_scales_the_iks_joint_steps_with_the_simulated_modules(tmp_path):
-    """The simulated modules take a new Vel% at once, and the IK's per-cycle joint-step
-    bound (Vel% v_max T, made for the scenario's 25 %) follows the slider (before, it
-    kept the scenario's). Nothing else of the controller's does: the feed-forward TG2's
-    limits and the ramp lead scaled with the sliders did harm in review (a 6 deg command
-    step and the EE 35 mm ahead of the object with Acc% 25 -> 5)."""
-    from optiguide.powercube.limits import MAX_VELOCITY
-    from optiguide.systems.control import InverseKinematicsSystem
-
-    console = _console(tmp_path, ["visual.controller=feedforward"], settle=0.1)
-    _slide(console.meshcat, "Vel%", 5.0)
-    _slide(console.meshcat, "Acc%", 10.0)
-    console.advance(0.05)
-    ik = console.control.systems["inverse_kinematics"]
-    np.testing.assert_array_equal(ik.GetInputPort("ramp_percent").Eval(ik.GetMyContextFromRoot(console.context)),
-                                  [5.0, 10.0], err_msg="the IK reads the sliders")
-    for name in ("trajectory_generator_2", "ramp_lead"):
-        assert not console.control.systems[name].HasInputPort("ramp_percent"), f"{name} keeps the scenario's"
-
-    # The IK alone, the slider at 5 % against a bound made for 25 %.
-    solver = LevenbergMarquardtIK(max_iterations=10, max_joint_step=np.asarray(MAX_VELOCITY) * 0.25 * 0.01)
-    block = InverseKinematicsSystem(solver, Q_REF, 0.01, limits_percent=(25.0, 25.0))
-    context = block.CreateDefaultContext()
-    block.GetInputPort("pose_commanded").FixValue(context, pose_vector(forward_kinematics(np.asarray(Q_REF) + 0.3)))
-    block.GetInputPort("ramp_percent").FixValue(context, [5.0, 10.0])
-    state = block.EvalUniquePeriodicDiscreteUpdate(context)
-    step = np.abs(state.get_value(0) - Q_REF)
-    np.testing.assert_allclose(np.max(step / (np.asarray(MAX_VELOCITY) * 0.05 * 0.01)), 1.0, rtol=1e-9,
-                               err_msg="the IK's step, scaled as a whole: Vel% 5 x v_max x T at the binding joint")
 
 
 def _port(console, system: str, port: str) -> np.ndarray:

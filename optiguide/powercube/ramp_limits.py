@@ -60,15 +60,6 @@ def check_ramp_percent(velocity_percent: float, acceleration_percent: float) -> 
     return requested
 
 
-def limit_scales(ramp_percent, limits_percent) -> tuple[float, float]:
-    """(velocity, acceleration) factors of limits made for the modules at
-    ``limits_percent`` (Vel%, Acc%) when the operator's sliders say ``ramp_percent``
-    (clipped to 1-100 %, as the simulated modules and the supervisor clip it): the
-    controller's per-cycle joint steps and motion limits follow the sliders."""
-    velocity, acceleration = np.clip(np.asarray(ramp_percent, dtype=float), 1.0, 100.0)
-    return float(velocity / limits_percent[0]), float(acceleration / limits_percent[1])
-
-
 def at_rest(state_word: int, target_sent: float, position: float) -> bool:
     """A module stands still and has no move to make: no MOTION in its last reply, and
     that reply's position at the last target sent to it (NaN: none sent). The reply to

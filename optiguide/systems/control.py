@@ -33,7 +33,6 @@ from optiguide.control_law import (
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vector, pose_from_vector, pose_vector
-from optiguide.powercube.ramp_limits import limit_scales
 from optiguide.trajectory import PoseSegment, rest_to_rest_quintic
 
 
@@ -170,9 +169,6 @@ class InverseKinematicsSystem(LeafSystem):
            is not what the robot is sent (halted, another mode); it then follows
            ``position_measured`` instead of solving, so that it resumes from the arm
     Input  position_measured (7) [rad], optional: read while ``command_passed`` is 0
-    Input  ramp_percent (2), optional (the console's Vel%, Acc% sliders): the per-cycle
-           joint-step bound, made for the modules at ``limits_percent``, scales with
-           the Vel% slider (``ramp_limits.limit_scales``)
     Output position_commanded (7): theta_soll [rad]
     Output ik_status (4): iterations, residual (mm or deg), converged (0/1) of the last
            call, and whether its step was cut to what the modules can execute in a
@@ -180,14 +176,12 @@ class InverseKinematicsSystem(LeafSystem):
            0, 0, 1, 0 while it follows the arm
     """
 
-    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float, limits_percent=(100.0, 100.0)):
+    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float):
         super().__init__()
         self._ik = ik
-        self._limits_percent = tuple(limits_percent)
         self._target = self.DeclareVectorInputPort("pose_commanded", 6)
         self._passed = self.DeclareVectorInputPort("command_passed", 1)
         self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
-        self._ramp_percent = self.DeclareVectorInputPort("ramp_percent", 2)
         self._q = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
         self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0, 0.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
@@ -204,11 +198,7 @@ class InverseKinematicsSystem(LeafSystem):
             q[:] = self._measured.Eval(context)
             status[:] = 0.0, 0.0, 1.0, 0.0
             return
-        max_joint_step = None
-        if self._ik.max_joint_step is not None and self._ramp_percent.HasValue(context):
-            velocity_scale, _ = limit_scales(self._ramp_percent.Eval(context), self._limits_percent)
-            max_joint_step = self._ik.max_joint_step * velocity_scale
-        result = self._ik.solve(self._target.Eval(context), q, max_joint_step=max_joint_step)
+        result = self._ik.solve(self._target.Eval(context), q)
         q[:] = result.q
         status[0], status[1], status[2] = result.iterations, result.residual, float(result.converged)
         status[3] = float(result.step_limited)
