@@ -13,7 +13,8 @@ The supervisor decides, every 10 ms, what the robot is commanded:
   command reaches the robot again (entering VB, a Reset in VB) it starts from where the
   arm is: the diagram's IK follows the measured joints while its command is not passed
   on, and TG1 makes its approach again from the arm's pose
-  (:class:`~optiguide.systems.console.ConsoleTrajectoryGenerator1`).
+  (:class:`~optiguide.systems.console.ConsoleTrajectoryGenerator1`); in that first
+  cycle the robot is sent the arm's own joints, and the visual loop is on from the next.
 - **IKP**, **OKP**: the calibration runs; the robot is held where it is meanwhile (the
   console runs them beside the real-time loop and shows their results).
 - **Init**: back to the start configuration (the PowerCube's homing position here), in
@@ -95,7 +96,8 @@ class SupervisorOutput:
     visual_loop_enabled: bool
     ramp_percent: tuple[float, float]
     message: str = ""
-    # VB's command is what the robot is sent (mode VB, not halted).
+    # VB's command is what the robot is sent (mode VB, not halted; in the first such
+    # cycle the command is the arm's own joints, and the visual loop waits a cycle).
     visual_command_passed: bool = False
 
 

@@ -135,12 +135,12 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
     While VB's command is not passed on it follows the arm: its sample is the EE pose
     (the controller's FK of the measured joints the IK copies meanwhile, read in the
     same tick) less the correction C that TG2 rests on meanwhile, so that the pose sum
-    asks the IK for the pose the arm has. In the tick it sees the command passed again it starts a new approach from
-    that sample to the goal, as long as ``duration(start, goal)`` says (the scenario's
-    approach limits). The visual loop waits for the end of that approach (not for
-    ``settle_time`` more, as after the first: the object may be moving, and after a
-    short halt the approach is short). From the start it is the build-time approach,
-    sample for sample.
+    asks the IK for the pose the arm has. In the tick it sees the command passed again
+    it starts a new approach from that sample to the goal, as long as
+    ``duration(start, goal)`` says (the scenario's approach limits). The visual loop
+    waits for the end of that approach (not for ``settle_time`` more, as after the
+    first: the object may be moving, and after a short halt the approach is short).
+    From the start it is the build-time approach, sample for sample.
 
     Input  visual_command_passed (1): the supervisor's
     Input  position_measured (7) [rad]
