@@ -165,7 +165,10 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
         P_start = np.array(P_start, dtype=float)
         # The approach: its start pose, start time, duration and the wait after it;
         # whether VB's command was passed at the last tick; the samples.
-        self._approach = self.DeclareDiscreteState(np.r_[P_start, 0.0, float(approach_duration), settle_time])
+        self._start = self.DeclareDiscreteState(P_start)
+        self._start_time = self.DeclareDiscreteState(np.zeros(1))
+        self._approach_duration = self.DeclareDiscreteState(np.array([float(approach_duration)]))
+        self._wait = self.DeclareDiscreteState(np.array([float(settle_time)]))
         self._was_passed = self.DeclareDiscreteState(np.ones(1))
         self._sample = self.DeclareDiscreteState(P_start)
         self._enabled = self.DeclareDiscreteState(1)
@@ -175,7 +178,10 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
 
     def _update(self, context, discrete_state):
         t = context.get_time()
-        approach = discrete_state.get_mutable_value(self._approach)
+        start = discrete_state.get_mutable_value(self._start)
+        start_time = discrete_state.get_mutable_value(self._start_time)
+        duration = discrete_state.get_mutable_value(self._approach_duration)
+        wait = discrete_state.get_mutable_value(self._wait)
         sample = discrete_state.get_mutable_value(self._sample)
         was_passed = discrete_state.get_mutable_value(self._was_passed)
         enabled = discrete_state.get_mutable_value(self._enabled)
@@ -185,13 +191,13 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
             was_passed[0] = enabled[0] = 0.0
             return
         if was_passed[0] < 0.5:  # passed again: a new approach from the arm
-            approach[:] = np.r_[sample, t, self._duration(sample.copy(), self._goal), 0.0]
+            start[:], start_time[0], wait[0] = sample, t, 0.0
+            duration[0] = self._duration(sample.copy(), self._goal)
             was_passed[0] = 1.0
-        start, start_time, duration, wait = approach[:6].copy(), approach[6], approach[7], approach[8]
-        segment = PoseSegment(start, self._goal, duration)
-        sample[:] = QuinticSegment.position(segment, t - start_time)  # unwrapped, as the compiled TG1's
+        segment = PoseSegment(start.copy(), self._goal, duration[0])
+        sample[:] = QuinticSegment.position(segment, t - start_time[0])  # unwrapped, as the compiled TG1's
         # 1e-9: a tick at the switch-on time counts as on, as in the compiled TG1.
-        enabled[0] = float(t >= start_time + duration + wait - 1e-9)
+        enabled[0] = float(t >= start_time[0] + duration[0] + wait[0] - 1e-9)
 
 
 class MeshcatOperatorPanel(LeafSystem):

@@ -36,6 +36,13 @@ from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vec
 from optiguide.trajectory import PoseSegment, rest_to_rest_quintic
 
 
+def command_not_passed(port, context) -> bool:
+    """Whether a block's optional ``command_passed`` input (the console's supervisor)
+    says that VB's command is not what the robot is sent; unconnected (every run but the
+    console's), it is."""
+    return port.HasValue(context) and port.Eval(context)[0] < 0.5
+
+
 def trajectory_generator_1(P_start, P_goal, duration: float, settle_time: float, period: float) -> Diagram:
     """TG1 (seed ch. 4): the quintic move of the EE from its start pose to the goal
     X_BO* X_OE,desired (eq. 4.7-4.9, :class:`~optiguide.trajectory.PoseSegment`), then
@@ -117,7 +124,7 @@ class TrajectoryGenerator2(LeafSystem):
         start_time = discrete_state.get_mutable_value(self._segment_start_time)
         t = context.get_time()
         new_target = self._target.Eval(context)
-        if self._passed.HasValue(context) and self._passed.Eval(context)[0] < 0.5:
+        if command_not_passed(self._passed, context):
             # At rest on C(n): a segment that ended before this tick.
             for group in (self._segment_start, self._correction):
                 discrete_state.get_mutable_value(group)[:] = new_target
@@ -194,7 +201,7 @@ class InverseKinematicsSystem(LeafSystem):
     def _update(self, context, discrete_state):
         q = discrete_state.get_mutable_value(self._q)  # holds the previous solution
         status = discrete_state.get_mutable_value(self._status)
-        if self._passed.HasValue(context) and self._passed.Eval(context)[0] < 0.5:
+        if command_not_passed(self._passed, context):
             q[:] = self._measured.Eval(context)
             status[:] = 0.0, 0.0, 1.0, 0.0
             return

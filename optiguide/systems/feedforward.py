@@ -20,6 +20,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from optiguide.estimation import ObjectMotionState
 from optiguide.kinematics import NUM_JOINTS, pose_difference, pose_vector
+from optiguide.systems.control import command_not_passed
 from optiguide.systems.object_motion import OBJECT_MOTION_SIZE, object_motion_from_vector
 from optiguide.trajectory import OnlineLimits, online_step
 
@@ -205,7 +206,7 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         p = discrete_state.get_mutable_value(self._correction)
         v = discrete_state.get_mutable_value(self._velocity)
         a = discrete_state.get_mutable_value(self._acceleration)
-        if self._passed.HasValue(context) and self._passed.Eval(context)[0] < 0.5:
+        if command_not_passed(self._passed, context):
             p[:], v[:], a[:] = self._target.Eval(context), 0.0, 0.0
             return
         target_acceleration = None if self._acceleration_in is None else self._acceleration_in.Eval(context)
@@ -267,8 +268,8 @@ class RampLead(LeafSystem):
             discrete_state.get_mutable_value(self._passed_before)[0] = self._passed.Eval(context)[0]
 
     def _calc(self, context, output: BasicVector):
-        if self._passed.HasValue(context) and min(self._passed.Eval(context)[0], context.get_discrete_state(
-                self._passed_before).get_value()[0]) < 0.5:
+        if command_not_passed(self._passed, context) or \
+                context.get_discrete_state(self._passed_before).get_value()[0] < 0.5:
             output.SetFromVector(self._q.Eval(context))
             return
         q_previous = context.get_discrete_state(self._history).get_value()
