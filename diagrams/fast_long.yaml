@@ -3,17 +3,19 @@
 # outlook, ch. 7.3), tracked by the feed-forward controller with the 100 ms camera.
 #
 # The limit (optiguide/tracking_limits.py; scripts/benchmark_tracking.py reports it):
-# the set pose along the slide through the loop's own per-cycle IK (joint-limit cost,
-# null-space rate limit), at Vel 100 %, gives a slide speed limit of 255 mm/s at C
-# (joint 1 binds; 258 mm/s on the way back), 432-460 mm/s at B, 576-587 mm/s at A
-# (joint 4); solved to convergence at each point: 259 mm/s at C (236 mm/s without
-# the joint-limit cost). 90 % of 255 mm/s: 0.229 m/s.
+# the set pose along the slide, through the loop's own per-cycle IK (joint-limit cost,
+# null-space rate limit) or solved to convergence at each point, at Vel 100 %, gives a
+# slide speed limit of 243 mm/s at C (joint 4, the elbow, binds; 228 mm/s without the
+# joint-limit cost, joint 1), 446 mm/s at B, 567 mm/s at A. 90 % of 243 mm/s:
+# 0.219 m/s. (Until 2026-12-17 the limit was read from finite differences of the
+# postures, one-sided at C: 255 mm/s, hence 0.229 m/s, 94 % of the limit.) The arm's
+# acceleration limit at C is 0.49 m/s^2, below the slide's 0.5 m/s^2 (the issue's).
 name: fast_long
-description: "Issue 14: C->A->C over -270...230 mm at 229 mm/s (90 % of the arm's limit), Vel/Acc 100 %, feed-forward controller"
+description: "Issue 14: C->A->C over -270...230 mm at 219 mm/s (90 % of the arm's limit), Vel/Acc 100 %, feed-forward controller"
 settle_time: 1.0
 slide:
   program: "C->A->C"
-  speeds: [0.229, 0.229]
+  speeds: [0.219, 0.219]
   position_c: -0.270
   position_b: 0.0
   position_a: 0.230

@@ -1,10 +1,24 @@
-# Issue 14: the object B -> A -> B over 0...230 mm at 400 mm/s (the arm allows about
-# 432-460 mm/s at B and 576-587 mm/s at A, optiguide/tracking_limits.py), the modules at
-# full speed, tracked by the feed-forward controller with the 100 ms camera. At 0.5 m/s^2
-# the slide would never reach 400 mm/s on 230 mm (it needs 2 x 160 mm of ramps); the arm
-# at 100 % Acc allows 0.92 m/s^2 along y at B (1.0-1.65 towards A; tracking_limits.py):
-# here the slide accelerates at 0.8 m/s^2, below that, 2 x 100 mm of ramps and 30 mm at
-# constant speed each way (it was 1.0 m/s^2, more than the arm can follow at B).
+# Issue 14: the object B -> A -> B over 0...230 mm at 400 mm/s (the arm allows 443 mm/s
+# at B and 567 mm/s at A with the seed's redundancy resolution, 567 mm/s at A with the
+# one below; optiguide/tracking_limits.py), the modules at full speed, tracked by the
+# feed-forward controller with the 100 ms camera. At 0.5 m/s^2 the slide would never
+# reach 400 mm/s on 230 mm (it needs 2 x 160 mm of ramps); the arm at 100 % Acc allows
+# 0.89 m/s^2 along y at B (1.0-1.57 towards A): here the slide accelerates at 0.8 m/s^2,
+# below that, 2 x 100 mm of ramps and 30 mm at constant speed each way (it was
+# 1.0 m/s^2, more than the arm can follow at B).
+#
+# The IK spends the arm's redundancy on speed (optiguide/redundancy.py): the arm's
+# acceleration limit along the slide rises from 0.89 to 1.16 m/s^2 at B and its minimum
+# over B...A from 0.89 to 1.13, so TG2 (capped at that minimum) has 41 % more
+# acceleration than the slide instead of 11 %. **Decision**, measured 2026-12-17 (camera
+# seeds 0-4, judged with the noise-free twin, max EE error in mm at constant speed /
+# during accelerations), least squares -> minimum peak rate: 100 ms camera 27.4-31.8 /
+# 27.1-31.3 -> 20.2-20.8 / 19.9-23.0; colour camera 15.7-17.5 / 17.2-18.4 (seeds 0-2)
+# -> 11.2-11.5 / 11.2-11.3; all stable. With visual.feedforward.limits_along_path as
+# well: 15.0-16.4 / 18.4-24.3 (100 ms camera, stable), but with the colour camera
+# 7.1-7.4 / 10.2-10.7 and seeds 2 and 4 judged unstable (a period-2 root of 0.98 in x,
+# the run's own; their twins stable): left off. On fast_long and Exp. 1 the resolution
+# gains nothing (the elbow binds at C in every posture), so they keep the seed's.
 name: fast_short
 description: "Issue 14: B->A->B over 0...230 mm at 400 mm/s, Vel/Acc 100 %, feed-forward controller"
 settle_time: 1.0
@@ -20,6 +34,8 @@ slide:
 controller:
   approach_max_velocity: 0.1
   approach_max_acceleration: 0.2
+  inverse_kinematics:
+    redundancy: minimum_peak_rate
 robot:
   velocity_percent: 100.0
   acceleration_percent: 100.0

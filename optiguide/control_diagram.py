@@ -100,7 +100,8 @@ def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = Non
     """The controller's IK as the scenario configures it (``max_iterations`` overrides
     the per-cycle budget, e.g. for an off-line solve). ``per_cycle_limits``: the limits
     of one control period's step (the ramps' Vel% x v_max x period per joint, the
-    null-space rate x period) as configured; off for an off-line solve."""
+    null-space rate x period, the redundancy resolution) as configured; off for an
+    off-line solve (which resolves the redundancy as the seed's solver does)."""
     from optiguide.powercube.limits import MAX_VELOCITY
 
     ik_config = scenario.controller.inverse_kinematics
@@ -111,11 +112,19 @@ def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = Non
             max_joint_step = np.asarray(MAX_VELOCITY) * scenario.robot.velocity_percent / 100.0 * period
         if np.isfinite(ik_config.null_space_rate_limit):
             null_space_step_limit = ik_config.null_space_rate_limit * period
+    # The redundancy resolution is one of a control period's step (how the modules are
+    # loaded per period); an off-line solve, one large step to convergence, keeps the
+    # seed's. Weighted by the velocity limits; a_max / v_max is the same for every
+    # module, so the same step also spends the acceleration limits evenly
+    # (optiguide/redundancy.py).
+    redundancy = ik_config.redundancy if per_cycle_limits else "least_squares"
+    weights = 1.0 / np.asarray(MAX_VELOCITY) if redundancy == "minimum_peak_rate" else None
     return LevenbergMarquardtIK(
         scenario.controller_parameters(),
         max_iterations=ik_config.max_iterations if max_iterations is None else max_iterations,
         orientation_error=ik_config.orientation_error, joint_limit_cost=ik_config.joint_limit_cost,
         max_joint_step=max_joint_step, null_space_step_limit=null_space_step_limit,
+        redundancy=redundancy, peak_rate_weights=weights,
     )
 
 

@@ -76,6 +76,12 @@ them off every result is bit-identical to the solver without them):
   is within the stop tolerances no call iterates); :meth:`settle_null_space` goes
   there before the loop starts (from Q_REF: q3 -14.9 deg, q5 -13.1 deg, E_u from
   0.0075 to 0.0026, about 1400 calls, 0.03 s of CPU).
+
+``redundancy="minimum_peak_rate"`` (issue 14; default ``"least_squares"``, the seed's, as
+above): a call runs the LM iteration without ``max_joint_step``, adds the null-space motion
+of least peak rate (:mod:`optiguide.redundancy`), corrects the pose with at most
+``PEAK_RATE_CORRECTION_ITERATIONS`` pose-only steps (counted in ``iterations``), and only
+then scales the whole step to ``max_joint_step``: the bound acts on the step taken.
 """
 
 from __future__ import annotations
@@ -103,15 +109,21 @@ from optiguide.kinematics import (
     AMTEC_R7,
     NUM_JOINTS,
     DHParameters,
+    geometric_jacobian,
     validate_joint_vector,
     validate_pose_vector,
 )
+from optiguide.redundancy import minimum_peak_rate_step, scale_to_step_limits, validate_redundancy
 
 ORIENTATION_ERRORS = ("euler", "rotation_vector")
 
 # null_space_step_limit [rad per call] measured for the 10 ms cycle at 25 % Vel/Acc
 # (module docstring): 1e-4 rad per 10 ms = 0.57 deg/s on any joint.
 SUGGESTED_NULL_SPACE_STEP_LIMIT = 1e-4
+
+# Pose-only steps after the minimum-peak-rate motion, null to first order: its second-order
+# pose error (tens of um at 4 mm per 10 ms, 400 mm/s) needs one or two.
+PEAK_RATE_CORRECTION_ITERATIONS = 2
 
 
 @dataclass(slots=True)
@@ -142,6 +154,8 @@ class IKResult:
     # Sum over the accepted steps of max_i |h_u,i| [rad], the joint-limit cost's share of
     # the step (see the module docstring); 0.0 unless null_space_step_limit is set.
     null_space_motion: float = 0.0
+    # redundancy="minimum_peak_rate": the null-space motion added, along J's unit null vector [rad].
+    redundancy_step: float = 0.0
 
 
 @dataclass(slots=True)
@@ -176,6 +190,8 @@ class LevenbergMarquardtIK:
             longer halves per step, or the budget is spent.
         max_joint_step [rad], null_space_step_limit [rad]: the defaults of the
             :meth:`solve` arguments of the same names (None = unlimited, as before).
+        redundancy: "least_squares" (the seed's) or "minimum_peak_rate" (module docstring),
+            which needs ``peak_rate_weights`` (7 positive: 1 / v_max of each joint).
     """
 
     def __init__(
@@ -197,6 +213,8 @@ class LevenbergMarquardtIK:
         stop_orientation_tolerance: float = 1e-6,
         max_joint_step=None,
         null_space_step_limit: float | None = None,
+        redundancy: str = "least_squares",
+        peak_rate_weights=None,
     ):
         self.params = AMTEC_R7 if params is None else params
         if not isinstance(self.params, DHParameters):
@@ -230,6 +248,8 @@ class LevenbergMarquardtIK:
             raise ValueError("stop tolerances must not be looser than the convergence tolerances")
         if not (math.isfinite(lambda_factor) and lambda_factor > 1.0):
             raise ValueError(f"lambda_factor must be > 1, got {lambda_factor}")
+        self._peak_rate_weights = validate_redundancy(redundancy, peak_rate_weights)
+        self.redundancy = redundancy
 
         self.max_iterations = int(max_iterations)
         self.orientation_error = orientation_error
@@ -268,6 +288,11 @@ class LevenbergMarquardtIK:
             orientation_tolerance=float(orientation_tolerance),
         )
         self._settings_record = self._settings.as_record()
+        if redundancy == "minimum_peak_rate":
+            self._correction_record = self._settings._replace(
+                max_iterations=PEAK_RATE_CORRECTION_ITERATIONS).as_record()
+            # No iteration: the kernel only evaluates its (clamped) start.
+            self._evaluation_record = self._settings._replace(max_iterations=0).as_record()
 
     @property
     def settings(self) -> LMSettings:
@@ -347,7 +372,31 @@ class LevenbergMarquardtIK:
             except (TypeError, ValueError):
                 self._make_step_limits(max_joint_step, null_space_step_limit)
                 raise
+        if self.redundancy == "minimum_peak_rate":
+            return self._run_minimum_peak_rate(P_target, q_start, step_limits)
         return self._run(P_target, q_start, self._settings_record, step_limits)
+
+    def _run_minimum_peak_rate(self, P_target, q_start, step_limits) -> IKResult:
+        """:meth:`solve` with ``redundancy="minimum_peak_rate"`` (module docstring)."""
+        q_first = np.clip(q_start, -self._q_max, self._q_max)
+        unscaled = step_limits.copy()
+        unscaled[:NUM_JOINTS] = math.inf
+        first = self._run(P_target, q_start, self._settings_record, unscaled)
+        step, coefficient = minimum_peak_rate_step(
+            first.q - q_first, geometric_jacobian(first.q, self.params), self._peak_rate_weights,
+            first.q, self._q_max)
+        pose_only = unscaled.copy()
+        pose_only[STEP_LIMIT_NULL_SPACE] = 0.0  # E_u moves nothing now
+        result = self._run(P_target, np.clip(q_first + step, -self._q_max, self._q_max),
+                           self._correction_record, pose_only)
+        iterations = first.iterations + result.iterations
+        q, step_scale = scale_to_step_limits(q_first, result.q, step_limits[:NUM_JOINTS])
+        if step_scale < 1.0:
+            result = self._run(P_target, q, self._evaluation_record, unscaled)
+        result.iterations, result.step_limited, result.step_scale = iterations, step_scale < 1.0, step_scale
+        result.null_space_limited, result.null_space_motion = first.null_space_limited, first.null_space_motion
+        result.redundancy_step = coefficient
+        return result
 
     def _run(self, P_target, q_start, settings, step_limits) -> IKResult:
         """The kernel on validated, fresh arrays, and its result."""

@@ -16,6 +16,7 @@ from optiguide.estimation import MOTION_MODELS
 from optiguide.inverse_kinematics import ORIENTATION_ERRORS
 from optiguide.kinematics import AMTEC_R7, NUM_JOINTS
 from optiguide.model_files import SLIDE_TRAVEL
+from optiguide.redundancy import REDUNDANCY_RESOLUTIONS
 
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
@@ -105,9 +106,17 @@ class InverseKinematicsConfig:
     # execute (Vel% x v_max x period per joint, the step scaled as a whole so that its
     # direction is kept).
     limit_joint_steps: bool = True
+    # How the IK spends the arm's seventh degree of freedom on the task's motion:
+    # "least_squares" (the seed's LM step) or "minimum_peak_rate" (the step whose
+    # busiest joint is least busy relative to its velocity limit, kept off the joint
+    # limits; optiguide/redundancy.py; issue 14: it raises the arm's acceleration limit
+    # along the slide at B from 0.89 to 1.16 m/s^2; diagrams/fast_short.yaml uses it).
+    redundancy: str = "least_squares"
 
     def validate(self) -> None:
         key = "controller.inverse_kinematics"
+        require(self.redundancy in REDUNDANCY_RESOLUTIONS, f"{key}.redundancy",
+                f"must be one of {REDUNDANCY_RESOLUTIONS}, got {self.redundancy!r}")
         require(self.max_iterations >= 1, f"{key}.max_iterations", f"must be >= 1, got {self.max_iterations}")
         require(self.null_space_rate_limit >= 0.0 and not math.isnan(self.null_space_rate_limit),
                 f"{key}.null_space_rate_limit", f"must be >= 0 (.inf: unbounded), got {self.null_space_rate_limit}")

@@ -1,9 +1,10 @@
 """How fast the arm itself can follow the object along its slide (issue 14): the EE at
 the set pose relative to the object, the object moving along the slide axis.
 
-With the project's IK (converged, warm-started along the path, so the redundancy is
-resolved as the controller resolves it, the joint-limit cost of eq. 5.71 included or
-not), the joints along the path q(s) give dq/ds; at Vel% the modules allow
+With the project's IK (converged, warm-started along the path, or the loop's own
+per-cycle IK walking it, the joint-limit cost of eq. 5.71 included or not), the postures
+along the path q(s) and the IK's resolution of a small step there
+(:func:`optiguide.redundancy.joint_rates`) give dq/ds; at Vel% the modules allow
 |dq_i/dt| <= Vel% v_max,i, so the slide speed is limited to
 min_i Vel% v_max,i / |dq_i/ds| at each point, and along the path by its minimum. Pure
 numpy on top of the IK.
@@ -16,8 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optiguide.kinematics import pose_vector
+from optiguide.kinematics import geometric_jacobian, pose_vector
 from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.redundancy import joint_rates
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,8 @@ class SpeedLimit:
     # The slide acceleration the modules' Acc% a_max allow at each position [m/s^2]:
     # min_i Acc% a_max,i / |dq_i/ds| (the path's curvature term q''(s) v^2 left out).
     acceleration_limits: np.ndarray | None = None
+    # The postures the limits were read at [rad], one row per position.
+    joints: np.ndarray | None = None
 
     @property
     def minimum(self) -> float:
@@ -79,7 +83,7 @@ class PathLimits:
 
 def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
                           joint_limit_cost: bool | None = None, velocity_percent: float | None = None,
-                          online: bool = False) -> SpeedLimit:
+                          online: bool | None = None) -> SpeedLimit:
     """The slide speed limit along start..end [m] (slide positions) for ``scenario``'s
     set pose, IK and Vel% (``velocity_percent`` overrides it; ``joint_limit_cost``
     overrides the IK's setting).
@@ -87,16 +91,28 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     ``online=False``: each point solved to convergence (the redundancy at the joint-limit
     cost's optimum). ``online=True``: the loop's own per-cycle IK (its iteration budget,
     its null-space rate limit) tracking the path 0.5 mm per control period, from the
-    converged start: the redundancy resolved as the running loop resolves it."""
+    converged start: the redundancy resolved as the running loop resolves it. None (the
+    default): ``online`` exactly when the scenario's IK resolves the redundancy for the
+    least peak rate (``controller.inverse_kinematics.redundancy: minimum_peak_rate``),
+    whose postures depend on the path travelled, so that solving each point on its own
+    says nothing about them (``online=False`` is refused there)."""
     from optiguide.cell import scenario_cell
     from optiguide.control_diagram import make_inverse_kinematics
 
+    peak_rate = scenario.controller.inverse_kinematics.redundancy == "minimum_peak_rate"
+    if online is None:
+        online = peak_rate
+    elif peak_rate and not online:
+        raise ValueError("kinematic_speed_limit: with redundancy 'minimum_peak_rate' the postures depend on "
+                         "the path travelled; use online=True (or the default)")
     if joint_limit_cost is not None:
         scenario = dataclasses.replace(scenario, controller=dataclasses.replace(
             scenario.controller, inverse_kinematics=dataclasses.replace(
                 scenario.controller.inverse_kinematics, joint_limit_cost=joint_limit_cost)))
     percent = scenario.robot.velocity_percent if velocity_percent is None else velocity_percent
     cell = scenario_cell(scenario)
+    # Off-line solves (per_cycle_limits=False) resolve the redundancy as the seed's solver
+    # does, whatever the scenario says: the start posture is the joint-limit cost's optimum.
     ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
     positions = np.linspace(start, end, samples)
     q = scenario.q_start
@@ -127,7 +143,18 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
             q = result.q
             joints.append(q)
         joints = np.array(joints)
-    dq_ds = np.gradient(joints, positions, axis=0)
+    # dq/ds at each posture as the IK resolves a small step along the slide (the EE
+    # translates with O along O's x axis), not finite differences of the postures: those
+    # (one-sided at the path's ends, 21-51 samples) put the limit at C 4-12 % too high
+    # (271 mm/s and 0.54 m/s^2 against 243 and 0.49 with 21 samples), and for converged
+    # postures they include the off-line solver's walk along the null space, which the
+    # loop's rate-limited IK does not make.
+    twist = np.concatenate((cell.X_BO(0.0)[:3, 0], np.zeros(3)))
+    ik_config = scenario.controller.inverse_kinematics
+    weights = 1.0 / np.asarray(MAX_VELOCITY)
+    q_max = ik.params.joint_limits_array
+    dq_ds = np.array([joint_rates(geometric_jacobian(q, ik.params), twist, ik_config.redundancy, weights, q, q_max)
+                      for q in joints])
     v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
     with np.errstate(divide="ignore"):
         per_joint = v_max[None, :] / np.abs(dq_ds)
@@ -135,4 +162,4 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     with np.errstate(divide="ignore"):
         per_joint_acceleration = a_max[None, :] / np.abs(dq_ds)
     return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1,
-                      per_joint_acceleration.min(axis=1))
+                      per_joint_acceleration.min(axis=1), joints)

@@ -94,8 +94,8 @@ def _run(label: str, path: str, overrides: list[str], source: str) -> dict:
             "wall_time_s": round(time.perf_counter() - start, 1)}
 
 
-def tg2_alone(acceleration: float = 0.5, cruise: float = 0.229,
-              tg2_accelerations=(0.54, 0.6, 1.0, 2.0), jerk: float = 50.0, dt: float = 0.01,
+def tg2_alone(acceleration: float = 0.5, cruise: float = 0.219,
+              tg2_accelerations=(0.49, 0.6, 1.0, 2.0), jerk: float = 50.0, dt: float = 0.01,
               object_max_accelerations=(1.0, None)) -> list[dict]:
     """TG2 (one coordinate) following a target that accelerates from rest at
     ``acceleration`` to ``cruise`` [m/s], given its exact position and velocity every
@@ -170,7 +170,7 @@ def main() -> int:
             print(f"{row['scenario']}, oracle, at {split['time_s']} s: EE lag along the slide "
                   f"{split['ee_lag_along_slide_mm']} mm, IK output {split['ik_output_lag_along_slide_mm']} mm, "
                   f"modules {split['modules_share_mm']} mm")
-    print("\nTG2 alone (target at 0.5 m/s^2 to 229 mm/s, exact position and velocity):")
+    print("\nTG2 alone (target at 0.5 m/s^2 to 219 mm/s, fast_long's, exact position and velocity):")
     for row in alone:
         print(f"  object_max_acceleration {row['object_max_acceleration']}, "
               f"A = {row['tg2_max_acceleration']:.2f} m/s^2: max lag {row['max_lag_mm']} mm, "
