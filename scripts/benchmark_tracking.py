@@ -2,8 +2,9 @@
 slide programs of diagrams/fast_long.yaml and diagrams/fast_short.yaml, the modules at
 the scenario's Vel/Acc, 100 %) and each controller, in one run of this script:
 
-* the arm's kinematic limit along the path (optiguide.tracking_limits, the slowest
-  point; a slide faster than that cannot be followed by any controller);
+* the arm's kinematic limit along the path with each controller's IK
+  (optiguide.tracking_limits, the slowest point; a slide faster than that cannot be
+  followed by that controller; the IK's resolution of the redundancy moves it);
 * the highest slide speed judged stable, bisected between ``--low`` and the kinematic
   limit with the stability verdict of docs/loop_stability.md §5 (the run's own data and
   its noise-free twin);
@@ -12,7 +13,7 @@ the scenario's Vel/Acc, 100 %) and each controller, in one run of this script:
   slide's accelerations (summary ``tracking_error.constant_speed`` / ``.accelerating``).
 
 Controllers: ``seed`` (deadband, P gain, accumulating correction: SPEC §8; with the
-path scenario's ``visual.timing``, per_diode), ``feedforward`` (issue 14: object-motion
+path scenario's ``visual.timing``, per_diode, and the seed's IK), ``feedforward`` (issue 14: object-motion
 estimator, predicted target, online TG2; the 100 ms time-multiplexed camera, each
 diode taken when its slot ends), ``feedforward_cycle`` (the same with the diodes taken
 when their cycle ends, ``visual.feedforward.updates: cycle``) and
@@ -44,7 +45,9 @@ from optiguide.benchmarking import machine_info, write_json
 
 # Each controller: the scenario overrides that make it (load_scenario's FIELD=VALUE).
 CONTROLLER_SETTINGS = {
-    "seed": ["visual.controller=seed"],
+    # The seed's controller with the seed's IK, whatever the path scenario's resolution of
+    # the redundancy (fast_short's feed-forward controller spends it on speed).
+    "seed": ["visual.controller=seed", "controller.inverse_kinematics.redundancy=least_squares"],
     "feedforward": ["visual.controller=feedforward"],
     "feedforward_cycle": ["visual.controller=feedforward", "visual.feedforward.updates=cycle"],
     "feedforward_colour": ["visual.controller=feedforward", "camera.multiplexing=colour"],
@@ -92,17 +95,20 @@ def _run(path: str, controller: str, speed: float) -> dict:
             "wall_time_s": round(time.perf_counter() - start, 1)}
 
 
-def _kinematic_limit(path: str) -> dict:
+def _kinematic_limit(path: str, controller: str | None = None) -> dict:
+    """The arm's limit along the path, with ``controller``'s IK (its resolution of the
+    redundancy sets how fast the joints let the EE move; None: the path scenario's)."""
     from optiguide.resources import resolve_scenario
     from optiguide.scenario import load_scenario
     from optiguide.slide import program_waypoints
     from optiguide.tracking_limits import kinematic_speed_limit
 
-    scenario = load_scenario(resolve_scenario(path))
+    scenario = load_scenario(resolve_scenario(path), [] if controller is None else CONTROLLER_SETTINGS[controller])
     waypoints = program_waypoints(scenario.slide)[1]
     limit = kinematic_speed_limit(scenario, min(waypoints), max(waypoints), samples=21)
     return {"speed_mm_s": round(limit.minimum * 1e3, 1), "at_slide_mm": round(limit.minimum_at * 1e3, 1),
             "velocity_percent": scenario.robot.velocity_percent,
+            "redundancy": scenario.controller.inverse_kinematics.redundancy,
             "acceleration_limit_min_m_s2": round(float(min(limit.acceleration_limits)), 3),
             "slide_acceleration_m_s2": scenario.slide.acceleration}
 
@@ -144,8 +150,9 @@ def _markdown(report: dict) -> str:
     for path, entry in report["paths"].items():
         for controller, result in entry["controllers"].items():
             bisection = result["bisection"]
+            limit = result.get("kinematic_limit", entry["kinematic_limit"])["speed_mm_s"]
             if not bisection["available"]:
-                lines.append(f"| {path} | {entry['kinematic_limit']['speed_mm_s']} | {controller} | "
+                lines.append(f"| {path} | {limit} | {controller} | "
                              f"not available: {bisection['reason']} |" + " |" * len(report["speeds_mm_s"]))
                 continue
             best = bisection["highest_stable_mm_s"]
@@ -164,7 +171,7 @@ def _markdown(report: dict) -> str:
                 else:
                     cells.append(f"{'stable' if run['stable'] else 'unstable'}, "
                                  f"{run['constant_speed_max_mm']} / {run['accelerating_max_mm']}")
-            lines.append(f"| {path} | {entry['kinematic_limit']['speed_mm_s']} | {controller} | {best} | "
+            lines.append(f"| {path} | {limit} | {controller} | {best} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -207,11 +214,11 @@ def main() -> None:
 
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
         for path in args.paths:
-            limit = _kinematic_limit(path)
-            entry = {"kinematic_limit": limit, "controllers": {}}
+            entry = {"kinematic_limit": _kinematic_limit(path), "controllers": {}}
             report["paths"][path] = entry
-            high = limit["speed_mm_s"] / 1e3
             for controller in args.controllers:
+                limit = _kinematic_limit(path, controller)
+                high = limit["speed_mm_s"] / 1e3
                 bisection = _bisect(pool, path, controller, args.low, high, args.iterations, log)
                 at_speeds = {}
                 if bisection["available"]:
@@ -220,7 +227,8 @@ def main() -> None:
                     for v, future in futures.items():
                         at_speeds[f"{v * 1e3:.0f}"] = future.result()
                         log(at_speeds[f"{v * 1e3:.0f}"])
-                entry["controllers"][controller] = {"bisection": bisection, "at_speeds": at_speeds}
+                entry["controllers"][controller] = {"kinematic_limit": limit, "bisection": bisection,
+                                                    "at_speeds": at_speeds}
                 write_json(out, report)  # nothing lost if stopped
     report["wall_time_s"] = round(time.perf_counter() - started, 1)
     write_json(out, report)

@@ -24,8 +24,13 @@ import optiguide  # noqa: F401  (thread settings before numpy work)
 def _run(scenario, controller: str, multiplexing: str) -> tuple[dict, dict]:
     from optiguide.experiments.closed_loop import run_closed_loop_with_signals
 
+    controller_config = scenario.controller
+    if controller == "seed":  # the seed's controller with the seed's IK (fast_short's spends the redundancy)
+        controller_config = dataclasses.replace(controller_config, inverse_kinematics=dataclasses.replace(
+            controller_config.inverse_kinematics, redundancy="least_squares"))
     scenario = dataclasses.replace(scenario, visual=dataclasses.replace(scenario.visual, controller=controller),
-                                   camera=dataclasses.replace(scenario.camera, multiplexing=multiplexing)).validate()
+                                   camera=dataclasses.replace(scenario.camera, multiplexing=multiplexing),
+                                   controller=controller_config).validate()
     return run_closed_loop_with_signals(scenario, progress=False)
 
 

@@ -14,7 +14,10 @@ from optiguide.scenario import load_scenario
 
 
 def _run(controller: str, multiplexing: str = "time") -> dict:
-    scenario = load_scenario(resolve_scenario("fast_short"))
+    # The seed's controller with the seed's IK (fast_short's feed-forward controller
+    # spends the redundancy on speed: controller.inverse_kinematics.redundancy).
+    overrides = ["controller.inverse_kinematics.redundancy=least_squares"] if controller == "seed" else []
+    scenario = load_scenario(resolve_scenario("fast_short"), overrides)
     scenario = dataclasses.replace(
         scenario, visual=dataclasses.replace(scenario.visual, controller=controller),
         camera=dataclasses.replace(scenario.camera, multiplexing=multiplexing)).validate()
