@@ -598,7 +598,12 @@ def test_a_reset_while_the_loop_tracks_starts_from_rest_and_the_loop_gets_the_ob
     step = np.degrees(np.abs(np.array(commands[:5]) - np.array(arm[:5]))).max()
     assert step < 0.05, f"the command stepped {step:.3f} deg from the arm at the Reset"
     assert np.degrees(np.abs(np.array(arm[:5]) - q_halt)).max() < 0.2
-    assert max(speeds[:20]) < np.radians(2.0), f"the joints reached {np.degrees(max(speeds[:20])):.2f} deg/s in 0.2 s"
+    # The feed-forward TG2 then catches up with its target (the object moved on during the
+    # halt) within its arm-capped acceleration: 1.94 deg/s at most with the cap read from
+    # finite differences (0.54 m/s^2 at C, at 100 %), 2.16 with the arm's true 0.49 (the
+    # IK's rate, since 2026-12-17), 1.88 uncapped (limits_from_arm=false). The faults
+    # this guards against reached 7 deg/s, and a 0.86 deg step in the command.
+    assert max(speeds[:20]) < np.radians(2.5), f"the joints reached {np.degrees(max(speeds[:20])):.2f} deg/s in 0.2 s"
     console.advance(2.5)
     assert _port(console, counts, "cycle_counts")[0] >= applied + 10, "the loop corrects again"
 
