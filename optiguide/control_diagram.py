@@ -256,11 +256,13 @@ def arm_limited_tg2_limits(scenario: Scenario, max_velocity: float, max_accelera
     pose (:class:`~optiguide.tracking_limits.PathLimits`; the constant ones unchanged),
     else the constant ones capped at the lowest slide speed and acceleration the
     modules' Vel%/Acc% allow between the program's extreme positions (path_limits None).
-    Both from :func:`optiguide.tracking_limits.kinematic_speed_limit` (21 points solved
-    to convergence). A TG2 asking for more than the arm allows (its own 0.6 m/s,
-    0.6 m/s^2 at C, where the arm allows 271 mm/s and 0.54 m/s^2) commands joint
-    motions the modules cannot follow: they fell 40-120 mm behind the IK's joints at C
-    after the stop (runs d_fl2_nf, d_fl2)."""
+    Both from :func:`optiguide.tracking_limits.kinematic_speed_limit` (21 points, the
+    IK's rate at each posture; the postures solved to convergence, or walked by the
+    loop's IK with ``redundancy: minimum_peak_rate``). A TG2 asking for more than the arm
+    allows (its own 0.6 m/s, 0.6 m/s^2 at C, where the arm allows 243 mm/s and
+    0.49 m/s^2; 271 mm/s and 0.54 m/s^2 as read then, from finite differences) commands
+    joint motions the modules cannot follow: they fell 40-120 mm behind the IK's joints
+    at C after the stop (runs d_fl2_nf, d_fl2)."""
     from optiguide.slide import program_waypoints
     from optiguide.tracking_limits import PathLimits, kinematic_speed_limit
 

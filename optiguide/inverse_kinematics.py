@@ -77,11 +77,10 @@ them off every result is bit-identical to the solver without them):
   there before the loop starts (from Q_REF: q3 -14.9 deg, q5 -13.1 deg, E_u from
   0.0075 to 0.0026, about 1400 calls, 0.03 s of CPU).
 
-``redundancy="minimum_peak_rate"`` (issue 14; default ``"least_squares"``, the seed's, as
-above): a call runs the LM iteration without ``max_joint_step``, adds the null-space motion
-of least peak rate (:mod:`optiguide.redundancy`), corrects the pose with at most
-``PEAK_RATE_CORRECTION_ITERATIONS`` pose-only steps (counted in ``iterations``), and only
-then scales the whole step to ``max_joint_step``: the bound acts on the step taken.
+``redundancy="minimum_peak_rate"`` (issue 14; default: the seed's, above): LM without
+``max_joint_step``, plus the null-space motion of least peak rate (:mod:`optiguide.redundancy`),
+<= ``PEAK_RATE_CORRECTION_ITERATIONS`` pose-only steps left of the budget (the LM result
+kept if it converged and they did not), then the whole step scaled to ``max_joint_step``.
 """
 
 from __future__ import annotations
@@ -154,7 +153,7 @@ class IKResult:
     # Sum over the accepted steps of max_i |h_u,i| [rad], the joint-limit cost's share of
     # the step (see the module docstring); 0.0 unless null_space_step_limit is set.
     null_space_motion: float = 0.0
-    # redundancy="minimum_peak_rate": the null-space motion added, along J's unit null vector [rad].
+    # redundancy="minimum_peak_rate": the null motion added (after scaling), along J's unit null vector [rad].
     redundancy_step: float = 0.0
 
 
@@ -289,10 +288,8 @@ class LevenbergMarquardtIK:
         )
         self._settings_record = self._settings.as_record()
         if redundancy == "minimum_peak_rate":
-            self._correction_record = self._settings._replace(
-                max_iterations=PEAK_RATE_CORRECTION_ITERATIONS).as_record()
-            # No iteration: the kernel only evaluates its (clamped) start.
-            self._evaluation_record = self._settings._replace(max_iterations=0).as_record()
+            self._correction_records = [self._settings._replace(max_iterations=budget).as_record()
+                                        for budget in range(PEAK_RATE_CORRECTION_ITERATIONS + 1)]
 
     @property
     def settings(self) -> LMSettings:
@@ -387,15 +384,18 @@ class LevenbergMarquardtIK:
             first.q, self._q_max)
         pose_only = unscaled.copy()
         pose_only[STEP_LIMIT_NULL_SPACE] = 0.0  # E_u moves nothing now
+        budget = min(PEAK_RATE_CORRECTION_ITERATIONS, self.max_iterations - first.iterations)  # 0: evaluated
         result = self._run(P_target, np.clip(q_first + step, -self._q_max, self._q_max),
-                           self._correction_record, pose_only)
+                           self._correction_records[budget], pose_only)
         iterations = first.iterations + result.iterations
+        if first.converged and not result.converged:  # a large step's second-order error: keep LM's
+            result, coefficient = first, 0.0
         q, step_scale = scale_to_step_limits(q_first, result.q, step_limits[:NUM_JOINTS])
         if step_scale < 1.0:
-            result = self._run(P_target, q, self._evaluation_record, unscaled)
+            result = self._run(P_target, q, self._correction_records[0], unscaled)
         result.iterations, result.step_limited, result.step_scale = iterations, step_scale < 1.0, step_scale
         result.null_space_limited, result.null_space_motion = first.null_space_limited, first.null_space_motion
-        result.redundancy_step = coefficient
+        result.redundancy_step = coefficient * step_scale
         return result
 
     def _run(self, P_target, q_start, settings, step_limits) -> IKResult:

@@ -33,9 +33,20 @@ closed-loop run the return to C put q6 on its stop and the EE 63 mm off its targ
 the null-space share is tapered: it may not move a joint towards its limit once
 |q_i| > 0.8 q_max,i, and only a falling fraction of it from 0.8 to 0.9 q_max,i
 (**decision**: where the seed's joint-limit cost 0.1 (q_i / q_max,i)^20 of Table 5.3
-starts to rise steeply, 1.2e-3 at 0.8, 1.2e-2 at 0.9). Over fast_long's path and back
-the arm then stays within 0.90 of its limits and returns to its start posture within
-0.35 deg.
+starts to rise steeply, 1.2e-3 at 0.8, 1.2e-2 at 0.9). The taper bounds only the
+null-space share: the task's own least-squares motion, and the joint-limit cost's walk
+in the IK, go on as before. Integrated alone over fast_long's path and back, the
+resolution took no joint beyond 0.90 of its limit but q6, which starts there at 0.96
+(the converged posture at C, with either resolution), and returned within 0.35 deg;
+the loop's IK from that posture comes back within 3.5 deg (least squares: 2.4 deg), and
+over repeated trips the posture settles away from the limits (tests/test_redundancy.py).
+
+The step's own null-space component (the joint-limit cost's share in the IK, at most
+1e-4 rad per call at the default rate limit) is kept, not re-optimised, so the result is
+the least peak rate for the step's range-space part plus that share; with an unbounded
+rate (``null_space_rate_limit: .inf``) the sum can peak above the step it was given.
+At a singular Jacobian (rank 5) the null direction is one of two and may switch between
+nearby postures; the fast_* paths do not come near one.
 
 Pure numpy; the IK applies it to each call's step (``LevenbergMarquardtIK(redundancy=
 "minimum_peak_rate")``), and ``optiguide.tracking_limits`` reads the limits it gives.
@@ -169,7 +180,7 @@ def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None) -> 
         raise ValueError(f"redundancy must be one of {REDUNDANCY_RESOLUTIONS}, got {redundancy!r}")
     forward = minimum_peak_rate_step(rates, J, weights, q, q_max)[0]
     backward = -minimum_peak_rate_step(-rates, J, weights, q, q_max)[0]
-    return np.where(np.abs(backward) > np.abs(forward), np.sign(forward) * np.abs(backward), forward)
+    return np.where(np.abs(backward) > np.abs(forward), np.copysign(np.abs(backward), forward), forward)
 
 
 __all__ = [

@@ -252,3 +252,37 @@ def test_the_peak_rate_resolution_raises_fast_short_s_limits():
     # Its postures depend on the path travelled: a point-by-point solve is refused.
     with pytest.raises(ValueError, match="online=True"):
         kinematic_speed_limit(scenario, 0.0, 0.23, samples=21, online=False)
+
+
+def test_every_call_keeps_the_contract_of_the_seed_s_solver():
+    """Random calls (targets up to ~0.5 rad of joint motion away, starts up to 10 % outside
+    the joint box, budgets of 1, 3 and 10): iterations within the budget, q in the box and
+    within max_joint_step of the clamped start, the errors those of the returned q, and a
+    target the seed's solver reaches is reached too (before the fallback to the LM result,
+    27 of 400 such calls missed by up to 63 mm)."""
+    rng = np.random.default_rng(11)
+    limit = np.asarray(MAX_VELOCITY) * 0.01 * 3.0
+    for budget in (1, 3, 10):
+        seed_solver = LevenbergMarquardtIK(max_iterations=budget, null_space_step_limit=1e-4)
+        peak = LevenbergMarquardtIK(max_iterations=budget, null_space_step_limit=1e-4,
+                                    redundancy="minimum_peak_rate", peak_rate_weights=WEIGHTS)
+        for trial in range(60):
+            q_target = rng.uniform(-0.8, 0.8, size=7) * Q_MAX
+            target = pose_vector(forward_kinematics(q_target))
+            q_start = q_target + rng.normal(scale=0.2, size=7)
+            if trial % 3 == 0:
+                outside = rng.integers(7)
+                q_start[outside] = rng.choice((-1.1, 1.1)) * Q_MAX[outside]
+            q_clamped = np.clip(q_start, -Q_MAX, Q_MAX)
+            for step_limit in (None, limit):
+                result = peak.solve(target, q_start, max_joint_step=step_limit)
+                assert result.iterations <= budget, (budget, result.iterations)
+                assert np.all(np.abs(result.q) <= Q_MAX)
+                if step_limit is not None:
+                    assert np.all(np.abs(result.q - q_clamped) <= step_limit), trial
+                    if result.step_limited:  # scaled from the clamped start: the binding joint at its bound
+                        assert np.max(np.abs(result.q - q_clamped) / step_limit) == pytest.approx(1.0), trial
+                assert result.position_error == pytest.approx(
+                    np.linalg.norm(forward_kinematics(result.q)[:3, 3] - target[:3]), rel=1e-9, abs=1e-15)
+                if step_limit is None and budget == 10 and seed_solver.solve(target, q_start).converged:
+                    assert result.converged, (trial, result.position_error, result.orientation_error)
