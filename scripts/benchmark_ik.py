@@ -43,7 +43,10 @@ c. Robotics Toolbox ``ets.ik_LM`` (compiled C++), on the ETS of the ``DHRobot`` 
    ``tests/test_kinematics.py`` checks against our forward kinematics, fkine and ETS
    alike): ``ilimit=10, slimit=1, tol=TOL, joint_limits=True``;
 d. Robotics Toolbox ``robot.ikine_LM`` (Python) with the same arguments (plus
-   ``seed``; with slimit=1 no random restart is used).
+   ``seed``; with slimit=1 no random restart is used);
+e. ``LevenbergMarquardtIK(redundancy="minimum_peak_rate")`` (issue 14: the step of least
+   peak joint rate, weights 1 / v_max; ``optiguide/redundancy.py``): a's solver plus a
+   Jacobian, an SVD, the exact minimax and up to two pose-only steps per call.
 
 Both Toolbox solvers get the 4x4 ndarray target (no SE3 construction inside the
 timing). Their success test is ``E = 1/2 e^T e < tol`` with e = (position error [m],
@@ -104,6 +107,7 @@ from optiguide.kinematics import (
     pose_from_vector,
     pose_vector,
 )
+from optiguide.powercube.limits import MAX_VELOCITY
 from optiguide.reference import Q_REF
 from optiguide.trajectory import QuinticSegment
 
@@ -123,18 +127,20 @@ MAX_ITERATIONS = 10
 RTB_TOL = 0.5 * (1e-5) ** 2  # E = 1/2 |e|^2 < tol  <=>  |e| < 1e-5
 RTB_SLIMIT = 1
 
-SOLVER_ORDER = ("ours_euler", "ours_rotation_vector", "rtb_ik_LM", "rtb_ikine_LM")
+SOLVER_ORDER = ("ours_euler", "ours_rotation_vector", "rtb_ik_LM", "rtb_ikine_LM", "ours_minimum_peak_rate")
 SOLVER_LABELS = {
     "ours_euler": "ours LM (Euler, defaults)",
     "ours_rotation_vector": "ours LM (rotation_vector)",
     "rtb_ik_LM": "rtb ets.ik_LM (C++)",
     "rtb_ikine_LM": "rtb robot.ikine_LM (Python)",
+    "ours_minimum_peak_rate": "ours LM (minimum_peak_rate)",
 }
 ITERATION_CONVENTIONS = {
     "ours_euler": "linear solves (accepted + rejected trial steps); 0 if already converged",
     "ours_rotation_vector": "linear solves (accepted + rejected trial steps); 0 if already converged",
     "rtb_ik_LM": "error evaluations: steps + 1 on success, ilimit + 1 on failure",
     "rtb_ikine_LM": "steps taken",
+    "ours_minimum_peak_rate": "linear solves, the pose-only correction's included (at most max_iterations)",
 }
 
 
@@ -258,7 +264,8 @@ def make_solvers(robot, ets, seed: int):
     """name -> call(P_vector, T_4x4, q_prev) -> (q, iterations, reported_success)."""
     ours_euler = LevenbergMarquardtIK()
     ours_rotvec = LevenbergMarquardtIK(orientation_error="rotation_vector")
-    for ik in (ours_euler, ours_rotvec):
+    ours_peak = LevenbergMarquardtIK(redundancy="minimum_peak_rate", peak_rate_weights=1.0 / np.asarray(MAX_VELOCITY))
+    for ik in (ours_euler, ours_rotvec, ours_peak):
         # The success test below is the benchmark's own, the same for every solver (our
         # solver's own `converged` allows 2e-4 rad; the benchmark asks 1e-4 rad of all).
         if (
@@ -293,6 +300,7 @@ def make_solvers(robot, ets, seed: int):
         "ours_rotation_vector": call_ours(ours_rotvec),
         "rtb_ik_LM": call_ik_LM,
         "rtb_ikine_LM": call_ikine_LM,
+        "ours_minimum_peak_rate": call_ours(ours_peak),
     }
 
 
