@@ -77,10 +77,9 @@ them off every result is bit-identical to the solver without them):
   there before the loop starts (from Q_REF: q3 -14.9 deg, q5 -13.1 deg, E_u from
   0.0075 to 0.0026, about 1400 calls, 0.03 s of CPU).
 
-``redundancy="minimum_peak_rate"`` (issue 14; default: the seed's, above): LM without
-``max_joint_step``, plus the null-space motion of least peak rate (:mod:`optiguide.redundancy`),
-<= ``PEAK_RATE_CORRECTION_ITERATIONS`` pose-only steps left of the budget (the LM result
-kept if it converged and they did not), then the whole step scaled to ``max_joint_step``.
+``redundancy="minimum_peak_rate"`` (issue 14): LM without ``max_joint_step``, plus the null motion of
+least peak rate (:mod:`optiguide.redundancy`), pose-only steps left of the budget (LM's result kept
+if it converged and they did not), then the whole step scaled to ``max_joint_step``.
 """
 
 from __future__ import annotations
@@ -112,17 +111,14 @@ from optiguide.kinematics import (
     validate_joint_vector,
     validate_pose_vector,
 )
-from optiguide.redundancy import minimum_peak_rate_step, scale_to_step_limits, validate_redundancy
+from optiguide.redundancy import (PEAK_RATE_CORRECTION_ITERATIONS, minimum_peak_rate_step,
+                                  scale_to_step_limits, validate_redundancy)
 
 ORIENTATION_ERRORS = ("euler", "rotation_vector")
 
 # null_space_step_limit [rad per call] measured for the 10 ms cycle at 25 % Vel/Acc
 # (module docstring): 1e-4 rad per 10 ms = 0.57 deg/s on any joint.
 SUGGESTED_NULL_SPACE_STEP_LIMIT = 1e-4
-
-# Pose-only steps after the minimum-peak-rate motion, null to first order: its second-order
-# pose error (tens of um at 4 mm per 10 ms, 400 mm/s) needs one or two.
-PEAK_RATE_CORRECTION_ITERATIONS = 2
 
 
 @dataclass(slots=True)
@@ -292,6 +288,11 @@ class LevenbergMarquardtIK:
                                         for budget in range(PEAK_RATE_CORRECTION_ITERATIONS + 1)]
 
     @property
+    def peak_rate_weights(self) -> np.ndarray | None:
+        """The weights of ``redundancy="minimum_peak_rate"`` (a copy), None otherwise."""
+        return None if self._peak_rate_weights is None else self._peak_rate_weights.copy()
+
+    @property
     def settings(self) -> LMSettings:
         """The fixed settings the kernel iterates with, by name."""
         return self._settings
@@ -382,8 +383,7 @@ class LevenbergMarquardtIK:
         step, coefficient = minimum_peak_rate_step(
             first.q - q_first, geometric_jacobian(first.q, self.params), self._peak_rate_weights,
             first.q, self._q_max)
-        pose_only = unscaled.copy()
-        pose_only[STEP_LIMIT_NULL_SPACE] = 0.0  # E_u moves nothing now
+        pose_only = np.where(np.arange(NUM_STEP_LIMITS) == STEP_LIMIT_NULL_SPACE, 0.0, unscaled)  # E_u: nothing
         budget = min(PEAK_RATE_CORRECTION_ITERATIONS, self.max_iterations - first.iterations)  # 0: evaluated
         result = self._run(P_target, np.clip(q_first + step, -self._q_max, self._q_max),
                            self._correction_records[budget], pose_only)

@@ -21,11 +21,12 @@ along the slide of ``diagrams/fast_short.yaml`` (the set pose moving along base 
 arm's acceleration limit at B rises from 0.89 to 1.16 m/s^2 (1.38 without the taper
 below) and its minimum over B...A from 0.89 to 1.13 m/s^2 (at A, where the two
 resolutions agree), its speed limit's minimum from 443 to 567 mm/s
-(``optiguide.tracking_limits``). At C (fast_long's start) it does not rise at all: joint 4, the elbow, binds
-there (with joint 1 close behind), and the elbow's angle is set by the distance from the
-shoulder to the wrist, the same in every posture of the self-motion (n_4 = 0); the
-function then has a flat bottom, and a tie is broken towards lambda = 0, the
-least-squares step, which keeps the resolution continuous along the path.
+(``optiguide.tracking_limits``). At C (fast_long's start) it does not rise at all:
+joint 4, the elbow, binds there (with joint 1 close behind), and the elbow's angle is
+set by the distance from the shoulder to the wrist, the same in every posture of the
+self-motion (n_4 = 0); the function then has a flat bottom, and a tie is broken towards
+lambda = 0, the least-squares step, which keeps the resolution continuous along the
+path.
 
 Spent without regard to the joint limits, the null-space motion integrates along a path:
 on fast_long's -270...230 mm it drives q3 from -127 deg past its 160 deg stop, and in a
@@ -61,6 +62,10 @@ REDUNDANCY_RESOLUTIONS = ("least_squares", "minimum_peak_rate")
 # The taper of the null-space share towards a joint limit, as fractions of q_max (above).
 TAPER_START = 0.8
 TAPER_END = 0.9
+
+# Pose-only LM steps the IK takes after the minimum-peak-rate motion, null to first order:
+# its second-order pose error (tens of um at 4 mm per 10 ms, 400 mm/s) needs one or two.
+PEAK_RATE_CORRECTION_ITERATIONS = 2
 
 _PAIRS = np.triu_indices(7, 1)
 
@@ -184,6 +189,7 @@ def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None) -> 
 
 
 __all__ = [
+    "PEAK_RATE_CORRECTION_ITERATIONS",
     "REDUNDANCY_RESOLUTIONS",
     "TAPER_END",
     "TAPER_START",

@@ -149,12 +149,11 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     # (271 mm/s and 0.54 m/s^2 against 243 and 0.49 with 21 samples), and for converged
     # postures they include the off-line solver's walk along the null space, which the
     # loop's rate-limited IK does not make.
+    # (``ik``: the walking IK when online, else the off-line one, the seed's resolution.)
     twist = np.concatenate((cell.X_BO(0.0)[:3, 0], np.zeros(3)))
-    ik_config = scenario.controller.inverse_kinematics
-    weights = 1.0 / np.asarray(MAX_VELOCITY)
     q_max = ik.params.joint_limits_array
-    dq_ds = np.array([joint_rates(geometric_jacobian(q, ik.params), twist, ik_config.redundancy, weights, q, q_max)
-                      for q in joints])
+    dq_ds = np.array([joint_rates(geometric_jacobian(q, ik.params), twist, ik.redundancy, ik.peak_rate_weights,
+                                  q, q_max) for q in joints])
     v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
     with np.errstate(divide="ignore"):
         per_joint = v_max[None, :] / np.abs(dq_ds)
