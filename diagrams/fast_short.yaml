@@ -14,7 +14,7 @@
 # with the noise-free twin, all stable; max EE error in mm at constant speed / during
 # accelerations), least squares -> minimum peak rate, camera seeds 0-4: 100 ms camera
 # 27.4-31.8 / 27.1-31.3 -> 22.3-22.9 / 21.8-22.6; colour camera (least squares: seeds
-# 0-2, 15.7-17.5 / 17.2-18.4) -> 12.8-13.1 / 12.7-12.9; colour camera with the
+# 0-2, 15.7-17.5 / 17.2-18.4) -> 12.8-13.1 / 12.6-12.9; colour camera with the
 # object's acceleration fed forward (least squares: seeds 0-1, 12.1-15.3 / 15.5-18.1)
 # -> 1.26-2.05 / 6.4-7.9. With visual.feedforward.limits_along_path as well: 100 ms
 # camera 15.9-17.0 / 20.3-26.5 (seeds 0 and 3 above 25 mm at the stops); colour camera
