@@ -98,3 +98,49 @@ def test_the_simulated_console_runs_whatever_block_the_file_names(tmp_path, caps
     assert main(["console", "--scenario", "stationary", "--channel", "can0", "--duration", "0.2",
                  "--out", str(tmp_path / "out")]) == 2
     assert "--channel goes with --interface" in capsys.readouterr().err
+
+
+def test_the_simulated_modules_take_new_ramp_limits_only_at_rest_as_over_can():
+    """Vel%/Acc% lowered to 1 % in the middle of a move: the simulated module, like the
+    CAN rule (powercube/ramp_limits.py), finishes the move with the limits it started it
+    with, exactly as a run without the change, and takes the new ones once at rest
+    (before: it took them at once, braked at 1 % of its acceleration and coasted past
+    the target at many times its new velocity limit). A module at rest takes a change
+    at once, also with a new target in the same tick."""
+    import numpy as np
+    from pydrake.systems.analysis import Simulator
+
+    from optiguide.systems.powercube_model import PowerCubeRampModel
+
+    def run(lowered: bool):
+        model = PowerCubeRampModel(np.ones(2), np.full(2, 2.0), np.full(2, 3.0))
+        context = model.CreateDefaultContext()
+        model.set_initial_position(context, np.zeros(2))
+        model.GetInputPort("position_commanded").FixValue(context, np.array([1.0, 0.0]))
+        percent = model.GetInputPort("ramp_percent").FixValue(context, np.array([100.0, 100.0]))
+        simulator = Simulator(model, context)
+        simulator.AdvanceTo(0.6)  # cruising at 1 rad/s
+        if lowered:
+            percent.GetMutableData().set_value(np.array([1.0, 1.0]))
+        trace = []
+        for t in np.arange(0.61, 2.0, 0.01):
+            simulator.AdvanceTo(t)
+            trace.append(context.get_discrete_state(0).get_value().copy())
+        return model, context, simulator, np.array(trace)
+
+    # 1 rad at 1 rad/s and 2 rad/s^2: 0.5 s up, 0.5 s cruise, 0.5 s down, at rest by 1.5 s.
+    _, _, _, kept = run(lowered=False)
+    model, context, simulator, lowered = run(lowered=True)
+    np.testing.assert_array_equal(lowered, kept, err_msg="the move ends as it was planned")
+    assert lowered[-1, 0] == 1.0 and lowered[-1, 2] == 0.0
+    # At rest it takes 1 %: the next move cruises at 0.01 rad/s (joint 2, at rest all along, too).
+    model.GetInputPort("position_commanded").FixValue(context, np.array([0.0, 0.5]))
+    simulator.AdvanceTo(simulator.get_context().get_time() + 2.0)
+    np.testing.assert_allclose(np.abs(context.get_discrete_state(0).get_value()[2:]), 0.01, rtol=1e-9)
+    # A change and a new target in the same tick: the new move gets the new limits (over
+    # CAN the SET_PARAM goes out before the FRAMP_EXT).
+    model, context, simulator, _ = run(lowered=False)  # at rest at 1 rad by 2 s
+    model.GetInputPort("ramp_percent").FixValue(context, np.array([50.0, 100.0]))
+    model.GetInputPort("position_commanded").FixValue(context, np.array([0.0, 0.0]))
+    simulator.AdvanceTo(simulator.get_context().get_time() + 0.5)
+    assert context.get_discrete_state(0).get_value()[2] == pytest.approx(-0.5, rel=1e-9)

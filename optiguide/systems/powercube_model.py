@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from optiguide.powercube.ramp import clamp_to_limits_into, ramp_tick_into
-from optiguide.powercube.ramp_limits import check_ramp_percent
+from optiguide.powercube.ramp_limits import AT_TARGET, check_ramp_percent
 from optiguide.powercube.state import (
     module_state_word,
     status_fault_index,
@@ -30,7 +30,14 @@ class PowerCubeRampModel(LeafSystem):
     Input  halt (1), optional: 1 = the modules' HALT: the ramp stops at once (velocity
            zero, the position held) and ignores the targets while it is 1.
     Input  ramp_percent (2), optional: Vel% and Acc% now (the operator's sliders);
-           unconnected, the constructor's percentages hold.
+           unconnected, the constructor's percentages hold. As over CAN
+           (:mod:`optiguide.powercube.ramp_limits`), a module takes new limits only
+           while it is at rest (no velocity, at its target to ``AT_TARGET``): a lower
+           acceleration given mid-ramp would re-plan the braking and overshoot. Each
+           module's limits in force are state (v_max, a_max, and the target of its last
+           tick: at rest means at *that* target, so a change and a new target in the
+           same tick give the new move the new limits, as the driver's SET_PARAM goes
+           before its FRAMP_EXT).
     """
 
     def __init__(self, max_velocity, max_acceleration, joint_limit, period=0.001,
@@ -51,6 +58,7 @@ class PowerCubeRampModel(LeafSystem):
         self._v_full = np.asarray(max_velocity, dtype=float)
         self._a_full = np.asarray(max_acceleration, dtype=float)
         self._state_index = self.DeclareDiscreteState(2 * n)
+        self._limits_index = self.DeclareDiscreteState(np.concatenate([self._v_max, self._a_max, np.full(n, np.nan)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("desired_state", self._state_index)
         self.DeclareVectorOutputPort("status", status_size(n), self._calc_status)
@@ -70,12 +78,19 @@ class PowerCubeRampModel(LeafSystem):
         if self._halted(context):
             state[self._n:] = 0.0
             return
-        v_max, a_max = self._v_max, self._a_max
-        if self._percent.HasValue(context):
-            velocity_percent, acceleration_percent = np.clip(self._percent.Eval(context), 1.0, 100.0)
-            v_max = self._v_full * (velocity_percent / 100.0)
-            a_max = self._a_full * (acceleration_percent / 100.0)
-        ramp_tick_into(state, self._command.Eval(context), self._limit, v_max, a_max, self._period)
+        command = self._command.Eval(context)
+        if not self._percent.HasValue(context):  # the batch runs: the constructor's limits
+            ramp_tick_into(state, command, self._limit, self._v_max, self._a_max, self._period)
+            return
+        limits = discrete_state.get_mutable_value(self._limits_index)
+        velocity_percent, acceleration_percent = np.clip(self._percent.Eval(context), 1.0, 100.0)
+        n = self._n
+        last_target = limits[2 * n:]  # NaN: none yet
+        at_rest = (state[n:] == 0.0) & ~(np.abs(state[:n] - last_target) > AT_TARGET)
+        limits[:n] = np.where(at_rest, self._v_full * (velocity_percent / 100.0), limits[:n])
+        limits[n:2 * n] = np.where(at_rest, self._a_full * (acceleration_percent / 100.0), limits[n:2 * n])
+        limits[2 * n:] = self._target(context)
+        ramp_tick_into(state, command, self._limit, limits[:n].copy(), limits[n:2 * n].copy(), self._period)
 
     def _halted(self, context) -> bool:
         return self._halt.HasValue(context) and self._halt.Eval(context)[0] > 0.5
