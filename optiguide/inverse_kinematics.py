@@ -111,7 +111,7 @@ from optiguide.kinematics import (
     validate_joint_vector,
     validate_pose_vector,
 )
-from optiguide.redundancy import (PEAK_RATE_CORRECTION_ITERATIONS, minimum_peak_rate_step,
+from optiguide.redundancy import (PEAK_RATE_CORRECTION_ITERATIONS, compiled_minimum_peak_rate_step,
                                   scale_to_step_limits, validate_redundancy)
 
 ORIENTATION_ERRORS = ("euler", "rotation_vector")
@@ -380,9 +380,8 @@ class LevenbergMarquardtIK:
         unscaled = step_limits.copy()
         unscaled[:NUM_JOINTS] = math.inf
         first = self._run(P_target, q_start, self._settings_record, unscaled)
-        step, coefficient = minimum_peak_rate_step(
-            first.q - q_first, geometric_jacobian(first.q, self.params), self._peak_rate_weights,
-            first.q, self._q_max)
+        step, coefficient = compiled_minimum_peak_rate_step(
+            first.q - q_first, geometric_jacobian(first.q, self.params), self._peak_rate_weights, first.q, self._q_max)
         pose_only = np.where(np.arange(NUM_STEP_LIMITS) == STEP_LIMIT_NULL_SPACE, 0.0, unscaled)  # E_u: nothing
         budget = min(PEAK_RATE_CORRECTION_ITERATIONS, self.max_iterations - first.iterations)  # 0: evaluated
         result = self._run(P_target, np.clip(q_first + step, -self._q_max, self._q_max),

@@ -49,7 +49,8 @@ rate (``null_space_rate_limit: .inf``) the sum can peak above the step it was gi
 At a singular Jacobian (rank 5) the null direction is one of two and may switch between
 nearby postures; the fast_* paths do not come near one.
 
-Pure numpy; the IK applies it to each call's step (``LevenbergMarquardtIK(redundancy=
+Pure numpy (the reference); the IK applies it to each call's step through the compiled
+kernel of :mod:`optiguide.redundancy_kernels` (``LevenbergMarquardtIK(redundancy=
 "minimum_peak_rate")``), and ``optiguide.tracking_limits`` reads the limits it gives.
 """
 
@@ -57,11 +58,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from optiguide.redundancy_kernels import minimum_peak_rate_step_into
+
 REDUNDANCY_RESOLUTIONS = ("least_squares", "minimum_peak_rate")
 
 # The taper of the null-space share towards a joint limit, as fractions of q_max (above).
 TAPER_START = 0.8
 TAPER_END = 0.9
+# Null-space shares below this fraction of the largest move no joint (rounding).
+TAPER_IGNORED = 1e-9
 
 # Pose-only LM steps the IK takes after the minimum-peak-rate motion, null to first order:
 # its second-order pose error (tens of um at 4 mm per 10 ms, 400 mm/s) needs one or two.
@@ -108,9 +113,11 @@ def minimum_peak_rate_coefficient(step, direction, weights) -> float:
 def joint_limit_taper(q, q_max, null_step) -> float:
     """The factor (0..1) by which ``null_step`` is shortened so that it moves no joint
     towards its limit beyond |q_i| = TAPER_START q_max,i (falling linearly to 0 at
-    TAPER_END); joints it moves away from their limits do not count."""
+    TAPER_END); joints it moves away from their limits do not count, nor joints it does
+    not move (|share| below 1e-9 of its largest: the elbow's n_4 is 0 but for rounding,
+    whose sign must not decide)."""
     q, q_max, null_step = (np.asarray(x, dtype=float) for x in (q, q_max, null_step))
-    towards = np.sign(q) * null_step > 0.0
+    towards = np.sign(q) * null_step > TAPER_IGNORED * np.max(np.abs(null_step))
     if not np.any(towards):
         return 1.0
     ratio = np.abs(q[towards]) / q_max[towards]
@@ -133,6 +140,15 @@ def minimum_peak_rate_step(step, J, weights, q, q_max) -> tuple[np.ndarray, floa
     coefficient = minimum_peak_rate_coefficient(range_part, direction, weights)
     coefficient *= joint_limit_taper(q, q_max, coefficient * direction)
     return step + coefficient * direction, coefficient
+
+
+def compiled_minimum_peak_rate_step(step, J, weights, q, q_max) -> tuple[np.ndarray, float]:
+    """:func:`minimum_peak_rate_step` by the compiled kernel the IK runs every call
+    (:mod:`optiguide.redundancy_kernels`; the same result, to rounding, at a fraction of
+    the cost). Its arguments must be fresh, writable float64 arrays."""
+    out = np.empty(len(step))
+    coefficient = minimum_peak_rate_step_into(step, J, weights, q, q_max, TAPER_START, TAPER_END, TAPER_IGNORED, out)
+    return out, coefficient
 
 
 def validate_redundancy(redundancy: str, peak_rate_weights) -> np.ndarray | None:
@@ -192,7 +208,9 @@ __all__ = [
     "PEAK_RATE_CORRECTION_ITERATIONS",
     "REDUNDANCY_RESOLUTIONS",
     "TAPER_END",
+    "TAPER_IGNORED",
     "TAPER_START",
+    "compiled_minimum_peak_rate_step",
     "joint_limit_taper",
     "joint_rates",
     "minimum_peak_rate_coefficient",

@@ -10,6 +10,7 @@ from optiguide.kinematics import AMTEC_R7, forward_kinematics, geometric_jacobia
 from optiguide.powercube.limits import MAX_VELOCITY
 from optiguide.redundancy import (
     TAPER_END,
+    TAPER_IGNORED,
     TAPER_START,
     joint_limit_taper,
     joint_rates,
@@ -286,3 +287,31 @@ def test_every_call_keeps_the_contract_of_the_seed_s_solver():
                     np.linalg.norm(forward_kinematics(result.q)[:3, 3] - target[:3]), rel=1e-9, abs=1e-15)
                 if step_limit is None and budget == 10 and seed_solver.solve(target, q_start).converged:
                     assert result.converged, (trial, result.position_error, result.orientation_error)
+
+
+def test_the_compiled_resolution_is_the_numpy_one():
+    """optiguide/redundancy_kernels.py (what the IK runs) against the numpy reference:
+    the same step to 1e-12 on random postures, steps and joints near their limits, and
+    the cofactor null direction the SVD's up to its sign."""
+    from optiguide.redundancy_kernels import minimum_peak_rate_step_into, null_direction_into
+
+    rng = np.random.default_rng(17)
+    for trial in range(300):
+        q = rng.uniform(-0.95, 0.95, size=7) * Q_MAX
+        J = geometric_jacobian(q)
+        n = np.empty(7)
+        assert null_direction_into(J.copy(), n)
+        reference = null_space_direction(J)
+        np.testing.assert_allclose(n * np.sign(n @ reference), reference, atol=1e-10)
+        step = np.linalg.pinv(J) @ rng.normal(size=6) * 1e-3 + rng.normal() * 1e-4 * reference
+        if trial % 4 == 0:
+            step[rng.integers(7)] = 0.0
+        expected, expected_coefficient = minimum_peak_rate_step(step, J, WEIGHTS, q, Q_MAX)
+        out = np.empty(7)
+        coefficient = minimum_peak_rate_step_into(step, J, WEIGHTS, q, Q_MAX, TAPER_START, TAPER_END, TAPER_IGNORED, out)
+        np.testing.assert_allclose(out, expected, rtol=1e-10, atol=1e-12, err_msg=str(trial))
+        assert abs(coefficient) == pytest.approx(abs(expected_coefficient), rel=1e-9, abs=1e-15)
+    out = np.empty(7)
+    assert minimum_peak_rate_step_into(np.ones(7), np.zeros((6, 7)), WEIGHTS, np.zeros(7), Q_MAX,
+                                       TAPER_START, TAPER_END, TAPER_IGNORED, out) == 0.0, "singular: unchanged"
+    np.testing.assert_array_equal(out, np.ones(7))
