@@ -138,9 +138,18 @@ def test_the_simulated_modules_take_new_ramp_limits_only_at_rest_as_over_can():
     simulator.AdvanceTo(simulator.get_context().get_time() + 2.0)
     np.testing.assert_allclose(np.abs(context.get_discrete_state(0).get_value()[2:]), 0.01, rtol=1e-9)
     # A change and a new target in the same tick: the new move gets the new limits (over
-    # CAN the SET_PARAM goes out before the FRAMP_EXT).
+    # CAN its velocity; the acceleration follows the move: the model's docstring).
     model, context, simulator, _ = run(lowered=False)  # at rest at 1 rad by 2 s
     model.GetInputPort("ramp_percent").FixValue(context, np.array([50.0, 100.0]))
     model.GetInputPort("position_commanded").FixValue(context, np.array([0.0, 0.0]))
     simulator.AdvanceTo(simulator.get_context().get_time() + 0.5)
     assert context.get_discrete_state(0).get_value()[2] == pytest.approx(-0.5, rel=1e-9)
+    # Halted mid-move (no velocity, off its target) is not at rest: released, the module
+    # ends the move with the limits it started it with.
+    halt = model.GetInputPort("halt").FixValue(context, np.array([1.0]))
+    model.GetInputPort("ramp_percent").FixValue(context, np.array([1.0, 1.0]))
+    simulator.AdvanceTo(simulator.get_context().get_time() + 0.1)
+    assert context.get_discrete_state(0).get_value()[2] == 0.0
+    halt.GetMutableData().set_value(np.array([0.0]))
+    simulator.AdvanceTo(simulator.get_context().get_time() + 0.5)
+    assert context.get_discrete_state(0).get_value()[2] == pytest.approx(-0.5, rel=1e-9), "the 50 % it moved at"

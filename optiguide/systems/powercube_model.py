@@ -36,8 +36,12 @@ class PowerCubeRampModel(LeafSystem):
            acceleration given mid-ramp would re-plan the braking and overshoot. Each
            module's limits in force are state (v_max, a_max, and the target of its last
            tick: at rest means at *that* target, so a change and a new target in the
-           same tick give the new move the new limits, as the driver's SET_PARAM goes
-           before its FRAMP_EXT).
+           same tick give the new move the new limits). Over CAN the two values go out
+           one slot at a time with a FRAMP_EXT between (a new move then starts with the
+           new velocity and the old acceleration), two modules per tick, one change at a
+           time: under the visual loop's target jitter the CAN modules can wait seconds
+           where these take a change within one tick of rest (a review's runs, 25 -> 50 %,
+           jitter 3e-4 rad: here all after 0.7 s, over CAN none acknowledged after 4 s).
     """
 
     def __init__(self, max_velocity, max_acceleration, joint_limit, period=0.001,
@@ -64,9 +68,11 @@ class PowerCubeRampModel(LeafSystem):
         self.DeclareVectorOutputPort("status", status_size(n), self._calc_status)
 
     def set_initial_position(self, context, q) -> None:
-        """Puts the ramp at rest at q (the modules' position at power-up)."""
+        """Puts the ramp at rest at q (the modules' position at power-up, no target sent
+        yet: the first tick takes the sliders' values, as the driver's start-up does)."""
         q = np.asarray(q, dtype=float)
         context.SetDiscreteState(self._state_index, np.concatenate([q, np.zeros(self._n)]))
+        context.SetDiscreteState(self._limits_index, np.concatenate([self._v_max, self._a_max, np.full(self._n, np.nan)]))
 
     def _target(self, context) -> np.ndarray:
         return clamp_to_limits_into(self._command.Eval(context), self._limit, np.empty(self._n))
