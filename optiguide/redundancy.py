@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from optiguide.kinematics import NUM_JOINTS
 from optiguide.redundancy_kernels import minimum_peak_rate_step_into
 
 REDUNDANCY_RESOLUTIONS = ("least_squares", "minimum_peak_rate")
@@ -72,7 +73,7 @@ TAPER_IGNORED = 1e-9
 # its second-order pose error (tens of um at 4 mm per 10 ms, 400 mm/s) needs one or two.
 PEAK_RATE_CORRECTION_ITERATIONS = 2
 
-_PAIRS = np.triu_indices(7, 1)
+_PAIRS = np.triu_indices(NUM_JOINTS, 1)
 
 
 def null_space_direction(J) -> np.ndarray:
@@ -163,8 +164,8 @@ def validate_redundancy(redundancy: str, peak_rate_weights) -> np.ndarray | None
     if peak_rate_weights is None:
         raise ValueError("redundancy='minimum_peak_rate' needs peak_rate_weights (1 / v_max per joint)")
     weights = np.array(peak_rate_weights, dtype=float)
-    if weights.shape != (7,) or not np.all(np.isfinite(weights)) or np.any(weights <= 0.0):
-        raise ValueError(f"peak_rate_weights must be 7 positive finite numbers, got {peak_rate_weights}")
+    if weights.shape != (NUM_JOINTS,) or not np.all(np.isfinite(weights)) or np.any(weights <= 0.0):
+        raise ValueError(f"peak_rate_weights must be {NUM_JOINTS} positive finite numbers, got {peak_rate_weights}")
     return weights
 
 
@@ -199,8 +200,10 @@ def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None) -> 
         return rates
     if redundancy != "minimum_peak_rate":
         raise ValueError(f"redundancy must be one of {REDUNDANCY_RESOLUTIONS}, got {redundancy!r}")
-    forward = minimum_peak_rate_step(rates, J, weights, q, q_max)[0]
-    backward = -minimum_peak_rate_step(-rates, J, weights, q, q_max)[0]
+    # The step the IK takes (its compiled kernel), for either direction of motion.
+    J, weights, q, q_max = (np.array(x, dtype=float) for x in (J, weights, q, q_max))
+    forward = compiled_minimum_peak_rate_step(rates, J, weights, q, q_max)[0]
+    backward = -compiled_minimum_peak_rate_step(-rates, J, weights, q, q_max)[0]
     return np.where(np.abs(backward) > np.abs(forward), np.copysign(np.abs(backward), forward), forward)
 
 

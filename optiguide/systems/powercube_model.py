@@ -62,7 +62,9 @@ class PowerCubeRampModel(LeafSystem):
         self._v_full = np.asarray(max_velocity, dtype=float)
         self._a_full = np.asarray(max_acceleration, dtype=float)
         self._state_index = self.DeclareDiscreteState(2 * n)
-        self._limits_index = self.DeclareDiscreteState(np.concatenate([self._v_max, self._a_max, np.full(n, np.nan)]))
+        # In force per module: v_max, a_max, and the target of the last tick (NaN: none yet).
+        self._initial_limits = np.concatenate([self._v_max, self._a_max, np.full(n, np.nan)])
+        self._limits_index = self.DeclareDiscreteState(self._initial_limits)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("desired_state", self._state_index)
         self.DeclareVectorOutputPort("status", status_size(n), self._calc_status)
@@ -72,7 +74,7 @@ class PowerCubeRampModel(LeafSystem):
         yet: the first tick takes the sliders' values, as the driver's start-up does)."""
         q = np.asarray(q, dtype=float)
         context.SetDiscreteState(self._state_index, np.concatenate([q, np.zeros(self._n)]))
-        context.SetDiscreteState(self._limits_index, np.concatenate([self._v_max, self._a_max, np.full(self._n, np.nan)]))
+        context.SetDiscreteState(self._limits_index, self._initial_limits)
 
     def _target(self, context) -> np.ndarray:
         return clamp_to_limits_into(self._command.Eval(context), self._limit, np.empty(self._n))
@@ -95,7 +97,7 @@ class PowerCubeRampModel(LeafSystem):
         at_rest = (state[n:] == 0.0) & ~(np.abs(state[:n] - last_target) > AT_TARGET)
         limits[:n] = np.where(at_rest, self._v_full * (velocity_percent / 100.0), limits[:n])
         limits[n:2 * n] = np.where(at_rest, self._a_full * (acceleration_percent / 100.0), limits[n:2 * n])
-        limits[2 * n:] = self._target(context)
+        clamp_to_limits_into(command, self._limit, last_target)  # this tick's target, for the next
         ramp_tick_into(state, command, self._limit, limits[:n].copy(), limits[n:2 * n].copy(), self._period)
 
     def _halted(self, context) -> bool:
