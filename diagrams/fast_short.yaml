@@ -9,18 +9,18 @@
 #
 # The IK spends the arm's redundancy on speed (optiguide/redundancy.py): the arm's
 # acceleration limit along the slide rises from 0.89 to 1.16 m/s^2 at B and its minimum
-# over B...A from 0.89 to 1.13, so TG2 (capped at that minimum) has 41 % more
+# over B...A from 0.89 to 1.13, so TG2 (capped at the arm's limit) has 41 % more
 # acceleration than the slide instead of 11 %. **Decision**, measured 2026-12-17 (judged
 # with the noise-free twin, all stable; max EE error in mm at constant speed / during
 # accelerations), least squares -> minimum peak rate, camera seeds 0-4: 100 ms camera
 # 27.4-31.8 / 27.1-31.3 -> 22.3-22.9 / 21.8-22.6; colour camera (least squares: seeds
 # 0-2, 15.7-17.5 / 17.2-18.4) -> 12.8-13.1 / 12.6-12.9; colour camera with the
 # object's acceleration fed forward (least squares: seeds 0-1, 12.1-15.3 / 15.5-18.1)
-# -> 1.26-2.05 / 6.4-7.9. With visual.feedforward.limits_along_path as well: 100 ms
-# camera 15.9-17.0 / 20.3-26.5 (seeds 0 and 3 above 25 mm at the stops); colour camera
-# (with the limits as read before, from finite differences) 7.1-7.4 / 10.2-10.7, seeds
-# 2 and 4 judged unstable (the run's own period-2 root of 0.98 in x; their twins
-# stable): left off. On fast_long and Exp. 1 the resolution gains nothing (the elbow
+# -> 1.26-2.05 / 6.4-7.9 (with TG2 closing in at a tenth of the arm's acceleration,
+# visual.feedforward.object_max_acceleration 1.0, and its limits at their minimum over
+# the path; since 2026-12-17 it closes at the arm's acceleration and takes the limits
+# where the set pose is: 100 ms camera 9.8-11.6 / 16.2-21.2, scenario_sections.py).
+# On fast_long and Exp. 1 the resolution gains nothing (the elbow
 # binds at C in every posture), so they keep the seed's.
 name: fast_short
 description: "Issue 14: B->A->B over 0...230 mm at 400 mm/s, Vel/Acc 100 %, feed-forward controller"

@@ -230,17 +230,19 @@ class FeedforwardConfig:
     # The largest acceleration the object may have [m/s^2, rad/s^2]: TG2 closes in on
     # the target no faster than it could still stop relative to it if the object braked
     # that hard (trajectory.online_step: the braking curves of A - a_object, at least
-    # A / 10). **Decision** (2026-12-16): 1.0 m/s^2. What it does on these scenarios:
-    # TG2's A is the arm's (0.54 m/s^2 on fast_long, 0.91 on fast_short), below 1.0, so
-    # the floor applies: the braking curves of A / 10 (any value above ~0.83 gives the
-    # same runs; found in review). Measured: fast_short, default noise, camera seeds
-    # 0-3: stable 4 of 4, loop-on max 81 / 56 / 54 / 57 mm; with 0: 2 of 4, 97 / 106 /
-    # 98 / 108 mm (the verdict's divergence bound is 100 mm). Its cost: the brake
-    # decision at 0.09 A and the brake at A make TG2 switch between braking and
-    # following (29 sign changes of its acceleration against 8 on a 50 mm catch-up, and
-    # 1.90 against 1.15 s to within 1 mm). Why it helps fast_short is not established:
-    # a synthetic target braking behind a one-cycle-late rate overshoots *more* with it.
-    object_max_acceleration: float = 1.0
+    # A / 10); 0: the braking curves of A. **Decision** (2026-12-17): 0 (it was 1.0, which
+    # with the arm's A below 1.0 on every path meant the floor, A / 10: a catch-up at a
+    # tenth of the arm's acceleration). The 1.0 of 2026-12-16 kept fast_short stable (4
+    # of 4 seeds against 2 of 4 with 0), with per-cycle updates and the arm's limits from
+    # finite differences; re-measured with today's loop (per-slot updates, the limits from
+    # the IK's rate, fast_short's redundancy), judged with the noise-free twin, camera
+    # seeds 0-4, constant-speed / acceleration max mm, 1.0 -> 0: fast_short 22.3-22.9 /
+    # 21.8-22.6 -> 10.2-12.0 / 19.0-21.4, all stable; fast_long 20.7-24.8 / 19.2-22.9 ->
+    # 20.1-24.8 / 19.2-22.9; Exp. 1 at Vel/Acc 100 % 8.1-9.4 / 6.9-7.9 -> 7.6-9.4 /
+    # 6.8-7.9; at rest the same to the digit (nothing to catch up). Colour camera (seeds
+    # 0-1): fast_short 12.8-13.1 -> 5.9-6.0, with the object's acceleration fed forward
+    # 1.26-2.05 / 6.4-7.9 -> 1.12-1.25 / 5.4-5.7; fast_long and Exp. 1 within 0.1 mm.
+    object_max_acceleration: float = 0.0
     object_max_angular_acceleration: float = 0.0
     max_angular_velocity: float = 0.5
     max_angular_acceleration: float = 2.0
@@ -256,18 +258,15 @@ class FeedforwardConfig:
     limits_from_arm: bool = True
     # With limits_from_arm: the limits where TG2's output puts the set pose along the
     # slide (tracking_limits.PathLimits), not their minimum over the program.
-    # **Decision**: off. On, Exp. 1 at Vel/Acc 100 % (default noise) gains: constant-
-    # speed max 13.8 -> 11.4 mm (A->B starts at A, where the arm allows 1.34 m/s^2, not
-    # C's 0.54); fast_long 34.15 -> 33.99 mm; but fast_short (faster towards A, a larger
-    # overshoot at the stop there) went unstable with camera seed 0 (loop-on max 124
-    # against 81 mm, object_max_acceleration 1.0). Re-measured with per-slot updates
-    # (2026-12-17, lead_time 0.02, camera seeds 0-2, constant-speed / acceleration max mm,
-    # off -> on):
-    # Exp. 1 at 100 % 7.6-8.1 / 7.6-8.6 -> 5.6-6.3 / 7.0-8.4 (still above the issue's
-    # 5 mm); fast_long 17.6-26.8 / 19.6-26.1 -> 17.1-27.2 / 19.6-26.3; fast_short
-    # 27.9-31.2 / 27.3-30.8 -> 26.4-30.1 / 33.9-36.6 (all stable): the stop at A
-    # overshoots more, so it stays off.
-    limits_along_path: bool = False
+    # **Decision** (2026-12-17): on (it was off: with object_max_acceleration 1.0 the
+    # stop at A overshot more, fast_short seed 0 went unstable in 2026-12-16's loop and
+    # two seeds passed 25 mm at the stops in 2026-12-17's). With object_max_acceleration
+    # 0, judged with the noise-free twin, camera seeds 0-4, constant-speed / acceleration
+    # max mm, off -> on: fast_short 10.2-12.0 / 19.0-21.4 -> 9.8-11.6 / 16.2-21.2;
+    # Exp. 1 at Vel/Acc 100 % 7.6-9.4 / 6.8-7.9 -> 5.6-6.8 / 5.5-7.4 (its moves B->A and
+    # A->B start where the arm allows 1.16 and 1.34 m/s^2, not C's 0.49); fast_long
+    # 20.1-24.8 / 19.2-22.9 -> 18.0-24.2 / 19.2-23.3; all stable.
+    limits_along_path: bool = True
     moving_angular_velocity: float = 0.01
     # Push the IK's joints ahead by the modules' FRAMP braking distance (systems/
     # feedforward.py: RampLead), so that a streamed ramp runs at the commanded speed.
@@ -300,6 +299,9 @@ class FeedforwardConfig:
             require(math.isfinite(value) and value > 0.0, f"{key}.{name}", f"must be finite and > 0, got {value}")
         require(math.isfinite(self.lead_time) and 0.0 <= self.lead_time <= 0.5, f"{key}.lead_time",
                 f"must lie in [0, 0.5] s, got {self.lead_time}")
+        for name in ("object_max_acceleration", "object_max_angular_acceleration"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value >= 0.0, f"{key}.{name}", f"must be finite and >= 0, got {value}")
         require(self.object_motion in OBJECT_MOTION_SOURCES, f"{key}.object_motion",
                 f"must be one of {OBJECT_MOTION_SOURCES}, got {self.object_motion!r}")
 

@@ -51,6 +51,11 @@ def test_fast_short_feedforward_controller_is_judged_stable_and_lags_less(seed_c
     assert feedforward["stability"]["noise_free_twin"]["stable"] is True
     ours, seeds = feedforward["tracking_error"], seed_controller["tracking_error"]
     assert ours["accelerating"]["max_position_mm"] < 0.8 * seeds["accelerating"]["max_position_mm"]
+    # TG2 closing in at the arm's acceleration, its limits where the set pose is
+    # (visual.feedforward.object_max_acceleration 0, limits_along_path; camera seed 0
+    # 9.77 mm, seeds 0-4 9.8-11.6); closing at a tenth of it with the limits' minimum
+    # over the path, as before 2026-12-17: 22.3 mm.
+    assert ours["constant_speed"]["max_position_mm"] <= 14.0, ours["constant_speed"]
 
 
 def test_fast_short_feedforward_with_the_colour_camera_meets_the_acceleration_bound():
@@ -115,6 +120,16 @@ def test_the_two_model_estimator_is_refused_where_it_does_not_apply():
                                                        "visual.controller=seed"])
     with pytest.raises(ScenarioError, match="noise_adaptation' must be one of"):
         load_scenario(resolve_scenario("fast_short"), ["visual.feedforward.noise_adaptation=adaptive"])
+
+
+@pytest.mark.parametrize("override", ["visual.feedforward.object_max_acceleration=-0.5",
+                                      "visual.feedforward.object_max_angular_acceleration=inf"])
+def test_a_negative_or_infinite_object_acceleration_is_refused(override):
+    """Negative, it would give TG2 more than the arm's acceleration to close in with."""
+    from optiguide.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="must be finite and >= 0"):
+        load_scenario(resolve_scenario("fast_short"), [override])
 
 
 def test_the_two_model_estimator_holds_both_models_at_the_initial_estimate_until_the_set_pose():
