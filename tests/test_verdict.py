@@ -396,6 +396,62 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
             assert verdict.pole_period_cycles == 2.0 and verdict.pole_radius > 1.0, verdict.reason
 
 
+# Per camera cycle after the settling window: the x error [mm] and the slide's velocity
+# [0.1 mm/s] of Exp. 1 with the feed-forward controller, the colour camera, Vel/Acc 100 %
+# and TG2's limits along the path, noise-free (recorded 2026-12-17; the noise-free twin
+# of the runs in docs/tracking.md): the moves' starts and stops leave 1.9-3.4 mm for a
+# few cycles, the error is 0.05-0.09 mm or 0.001 mm in between; no oscillation.
+_COLOUR_EXP1_X_MM = [
+    0.0644, 0.0501, 0.0548, 0.0566, 0.056, 0.0565, 0.056, 0.0559, 0.0548, 0.0544, 0.0541, 0.0541,
+    0.0536, 0.0533, 0.0536, 0.0533, 0.0535, 0.0536, 0.0533, 0.0538, 0.0531, 0.0529, 0.0524, 0.0521,
+    0.0519, 0.052, 0.0516, 0.0512, 0.0513, 0.0516, 0.0515, 0.051, 0.0509, 0.0513, 0.0513, 0.0515,
+    0.0515, 0.0514, 0.0521, 0.0517, 0.0511, 0.0521, 0.0523, 0.0526, 0.0527, 0.0528, 0.0528, 0.0529,
+    0.0531, 0.0559, 1.8588, 1.2735, -0.0443, -0.0816, -0.0039, 0.0037, -0.0007, -0.0012, -0.0011, -0.0011,
+    -0.0013, -0.0014, -0.0007, -0.0012, -0.0009, -0.0011, -0.0008, -0.001, -0.0009, -0.001, -0.0011, -0.0009,
+    -0.0011, -0.0008, -0.0011, -0.0007, -0.0009, -0.0008, -0.0007, -0.0008, -0.0006, -2.0638, -2.9126, -0.3296,
+    0.2597, 0.124, 0.0696, 0.0759, 0.0782, 0.0776, 0.0768, 0.0766, 0.0767, 0.0768, 0.076, 0.0758,
+    0.0754, 0.0755, 0.0751, 0.0746, 0.0729, 0.0727, 0.0721, 0.0713, 0.071, 0.0696, 0.0689, 0.0673,
+    0.0665, 0.0661, 0.0647, 0.398, 2.765, 1.78, -0.0237, -0.1316, -0.0068, 0.0045, -0.0005, -0.0015,
+    -0.0013, -0.0013, -0.0013, -0.0013, -0.0012, -0.0012, -0.0012, -0.0014, -0.0013, -0.0014, -0.0012, -0.0013,
+    -0.0011, -0.0012, -0.0011, -0.0013, -0.0012, -0.0011, -0.0012, -0.001, -0.0011, -0.001, -0.001, 1.5948,
+    3.3549, 2.0818, -0.1937, -0.2274, -0.0924, -0.0813, -0.0858, -0.0898, -0.0882, -0.0854, -0.0839, -0.0805,
+    -0.0788, -0.0779, -0.077, -0.0764, -0.0752, -0.0745, -0.0742, -0.075, -0.0769, -0.0773, -1.7271, -3.3702,
+    -1.823, 0.081, 0.1376, 0.0026, -0.0055, -0.0017, -0.0017, -0.0008, -0.0007, -0.0006, -0.0005, -0.0002,
+    0.0004, -0.0005, 0.0005, -0.0008, -0.0002, -0.0005, -0.0004, 0.0001, -0.0001, -0.0004, 0.0011, -0.0002,
+    -0.0004, -0.0002, -0.002, -0.0001, 0.0004, 0.0008,
+]
+_COLOUR_EXP1_V_TENTH_MM_S = [500] * 49 + [479] + [31] + [0] * 29 + [1] + [520] + [751] + [750] * 28 + [565] + [63] + [0] * 30 + [-437] + [-937] + [-1000] * 21 + [-563] + [-63] + [0] * 30
+
+
+def test_a_root_outside_the_circle_is_not_taken_from_a_mode_seen_only_at_starts_and_stops():
+    """Least squares put a root at -1.21 (period 2) into the record above; its period-2
+    content is 0.02-0.14 mm in the windows of the moves' starts and stops, where the
+    slide's velocity changes, and 1e-4 mm wherever it had stood still for a window, below
+    the oscillation floor: a growing mode of the loop would show there. With the floor the
+    fit is not admitted and the next-best one decides: stable. The same record with an
+    alternating mode growing 2 % or 5 % per cycle from 0.01 mm added is still read as
+    unstable (it passes the floor where the velocity stands still)."""
+    from optiguide.analysis.arx_pole import component_pole
+
+    x = np.array(_COLOUR_EXP1_X_MM)
+    v = np.array(_COLOUR_EXP1_V_TENTH_MM_S) * 1e-4
+    assert len(x) == len(v)
+    status, radius, period, _, _ = component_pole(x, v, 10)
+    assert status == "fitted" and radius > 1.2 and period == 2.0      # without the floor
+    status, radius, _, _, _ = component_pole(x, v, 10, 0.02)
+    assert status == "fitted" and radius < 0.8, (status, radius)
+    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
+    start = LOOP_ON_S + 0.5
+    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+    assert verdict.stable, verdict.reason
+    n = np.arange(len(x))
+    for growth in (1.02, 1.05):
+        growing = x + 0.01 * growth**n * (-1.0) ** n
+        verdict = judge_stability(time, _error_in(0, growing[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+        assert not verdict.stable, (growth, verdict.reason)
+
+
 # Per camera cycle after the settling window: beta [deg] and the slide's velocity
 # [0.1 mm/s] of fast_long with the seed's controller at 148 mm/s, noise-free (recorded
 # 2026-12-16): beta lags +-5 deg while the object moves and is held at -1.38 deg at A

@@ -141,17 +141,17 @@ def dominant_root(ar_coefficients):
     return float(abs(dominant)), period
 
 
-def mode_amplitude_ratio(sequence, angle, cycles_per_window):
-    """The amplitude of the mode at ``angle`` [rad per cycle] in the last window of
-    ``cycles_per_window`` against its median over the earlier windows (back to back,
-    aligned to the end). Per window, a least-squares fit of a + b n + c cos(angle n) +
-    d sin(angle n), amplitude hypot(c, d): unlike demodulating a detrended window, it
-    does not depend on the mode's phase in the window (found in review: demodulation
-    read a sustained mode of period 2.05 cycles at as little as 0.07 of itself, and a
-    growing one of period 18 as decaying). NaN when there are fewer than two windows."""
+def mode_amplitudes(sequence, angle, cycles_per_window) -> np.ndarray:
+    """The amplitude of the mode at ``angle`` [rad per cycle] per window of
+    ``cycles_per_window`` (back to back, aligned to the end of the sequence). Per window,
+    a least-squares fit of a + b n + c cos(angle n) + d sin(angle n), amplitude
+    hypot(c, d): unlike demodulating a detrended window, it does not depend on the mode's
+    phase in the window (found in review: demodulation read a sustained mode of period
+    2.05 cycles at as little as 0.07 of itself, and a growing one of period 18 as
+    decaying)."""
     count = len(sequence) // cycles_per_window
-    if count < 2:
-        return math.nan
+    if count < 1:
+        return np.empty(0)
     windows = np.asarray(sequence[len(sequence) - count * cycles_per_window:], dtype=float)
     windows = windows.reshape(count, cycles_per_window)
     steps = np.arange(cycles_per_window, dtype=float)
@@ -160,30 +160,75 @@ def mode_amplitude_ratio(sequence, angle, cycles_per_window):
     # lstsq: at angle = pi the sine column is zero, and the minimum-norm solution gives
     # it no weight.
     coefficients, *_ = np.linalg.lstsq(basis, windows.T, rcond=None)
-    amplitudes = np.hypot(coefficients[2], coefficients[3])
+    return np.hypot(coefficients[2], coefficients[3])
+
+
+def mode_amplitude_ratio(sequence, angle, cycles_per_window):
+    """The mode's amplitude (:func:`mode_amplitudes`) in the last window against its
+    median over the earlier windows. NaN when there are fewer than two windows."""
+    amplitudes = mode_amplitudes(sequence, angle, cycles_per_window)
+    if len(amplitudes) < 2:
+        return math.nan
     earlier = float(np.median(amplitudes[:-1]))
     if earlier <= 0.0:
         return math.inf if amplitudes[-1] > 0.0 else 1.0
     return float(amplitudes[-1] / earlier)
 
 
-def growth_contradicted(sequence, coefficients, cycles_per_window) -> bool:
-    """Whether the record contradicts the growth a candidate's dominant root claims
-    (GROWTH_CONTRADICTED_RATIO; only oscillatory roots outside the unit circle)."""
+def free_mode_peak(sequence, speed, angle, cycles_per_window):
+    """The mode's largest amplitude (:func:`mode_amplitudes`) over the windows in which
+    only the loop drives the error: the object's velocity stands still (within
+    SPEED_VARIATION_FLOOR_M_PER_S) over the window and the one before it, which holds
+    the transient of a start or a stop (with a window of its own only, a stop's
+    overshoot still ringing in the window after the velocity settled counted as free:
+    Exp. 1's, 0.14 mm). Every window when ``speed`` is None. NaN without such a window."""
+    amplitudes = mode_amplitudes(sequence, angle, cycles_per_window)
+    count = len(amplitudes)
+    if speed is None:
+        free = np.ones(count, dtype=bool)
+    else:
+        free = np.zeros(count, dtype=bool)
+        if count > 1:
+            windows = np.asarray(speed[len(speed) - count * cycles_per_window:], dtype=float)
+            # Window k with window k - 1 before it: one still velocity over both.
+            pairs = np.lib.stride_tricks.sliding_window_view(windows, 2 * cycles_per_window)[::cycles_per_window]
+            free[1:] = np.ptp(pairs, axis=1) <= SPEED_VARIATION_FLOOR_M_PER_S
+    return float(amplitudes[free].max()) if free.any() else math.nan
+
+
+def growth_contradicted(sequence, coefficients, cycles_per_window, speed=None, oscillation_floor=None) -> bool:
+    """Whether the record contradicts the growth a candidate's dominant root claims (only
+    oscillatory roots outside the unit circle): the mode's amplitude in the last window
+    below GROWTH_CONTRADICTED_RATIO of its median before; or, with ``oscillation_floor``
+    (the component's per-cycle first-difference RMS floor, verdict._OSCILLATION_FLOORS),
+    the mode below that floor in every window in which only the loop drives the error
+    (:func:`free_mode_peak`; a sinusoid of amplitude A at angle theta has a
+    first-difference RMS of sqrt(2) A sin(theta / 2)): a growing mode of the loop,
+    excited by every start and stop, would show where nothing else drives the error, as
+    the rest of the record does not (found on issue 14's Exp. 1 with the colour camera,
+    noise-free: a fitted root at -1.21, the mode at 1e-4 mm wherever the object's
+    velocity had stood still for a window and 0.02-0.14 mm only in the windows of the
+    moves' starts and stops and just after them)."""
     radius, period = dominant_root(coefficients)
     if radius <= 1.0 or not period < MODE_CHECK_MAX_PERIOD_CYCLES:
         return False
-    ratio = mode_amplitude_ratio(sequence, 2.0 * math.pi / period, cycles_per_window)
-    return bool(ratio < GROWTH_CONTRADICTED_RATIO)
+    angle = 2.0 * math.pi / period
+    if mode_amplitude_ratio(sequence, angle, cycles_per_window) < GROWTH_CONTRADICTED_RATIO:
+        return True
+    if oscillation_floor is None:
+        return False
+    floor_amplitude = oscillation_floor / (math.sqrt(2.0) * math.sin(angle / 2.0))
+    return bool(free_mode_peak(sequence, speed, angle, cycles_per_window) < floor_amplitude)
 
 
-def component_pole(sequence, speed, cycles_per_window: int | None = None):
+def component_pole(sequence, speed, cycles_per_window: int | None = None, oscillation_floor=None):
     """(status, radius, period, ar_order, input_order) for one component.
 
     Candidates na = 1..ARX_AR_ORDER (times nb in (ARX_INPUT_ORDER, 1) when the speed
     varies) are fitted on common rows; collinear ones are skipped (a clean sinusoid only
     supports na = 2), and so, with ``cycles_per_window`` given, are those whose growing
-    oscillatory root the record contradicts (:func:`growth_contradicted`); the one with
+    oscillatory root the record contradicts (:func:`growth_contradicted`, with the
+    component's ``oscillation_floor`` when given); the one with
     the least BIC is kept ("growth contradicted" when every candidate was, and the
     envelope check decides). Why BIC: an over-fitted AR(4) of a noise-driven AR(2) loop
     adds spurious roots that scatter the dominant radius by +-0.1 over seeds; BIC picks
@@ -213,8 +258,8 @@ def component_pole(sequence, speed, cycles_per_window: int | None = None):
             if candidate is None:
                 continue
             coefficients, residual_sum, parameters = candidate
-            if cycles_per_window is not None and growth_contradicted(sequence, coefficients,
-                                                                      cycles_per_window):
+            if cycles_per_window is not None and growth_contradicted(
+                    sequence, coefficients, cycles_per_window, speed if use_speed else None, oscillation_floor):
                 contradicted = True
                 continue
             bic = rows * math.log(max(residual_sum, residual_floor) / rows) + parameters * math.log(rows)

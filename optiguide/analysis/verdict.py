@@ -343,7 +343,7 @@ def judge_stability(time, error, loop_on_time, object_velocity=None, *,
             ratio, growth = envelope(amplitudes, cycles_per_window * cycle_period)
             if counted:
                 status, radius, period, ar_order, input_order = component_pole(
-                    sequence, velocity_cycles, cycles_per_window)
+                    sequence, velocity_cycles, cycles_per_window, _OSCILLATION_FLOORS[index])
             else:
                 status, radius, period, ar_order, input_order = "below floor", math.nan, math.nan, 0, 0
             amplitude = float(np.sqrt(np.mean(amplitudes**2))) if amplitudes.size else math.nan
