@@ -12,9 +12,9 @@ control period late) and the modules' share (FK of the measured joints minus tha
 A second part runs the online TG2 alone (``trajectory.online_step``, no IK, no
 modules) against a target that accelerates at the slide's acceleration to its cruise
 speed, given the target's exact position and velocity, for TG2's acceleration limit at
-the arm's value and above it, with the loop's ``object_max_acceleration`` (1.0 m/s^2:
-the braking curves of A - 1.0, at least A / 10) and without it: TG2's own lag behind
-an accelerating target.
+the arm's value and above it, with the loop's ``object_max_acceleration`` (0 since
+2026-12-17: the braking curves of A) and with its value before (1.0 m/s^2: of A - 1.0,
+at least A / 10): TG2's own lag behind an accelerating target.
 
     .venv/bin/python scripts/tracking_oracle.py [--out results/tracking_oracle.json] [--workers 2]
 
@@ -96,7 +96,7 @@ def _run(label: str, path: str, overrides: list[str], source: str) -> dict:
 
 def tg2_alone(acceleration: float = 0.5, cruise: float = 0.219,
               tg2_accelerations=(0.49, 0.6, 1.0, 2.0), jerk: float = 50.0, dt: float = 0.01,
-              object_max_accelerations=(1.0, None)) -> list[dict]:
+              object_max_accelerations=(0.0, 1.0)) -> list[dict]:
     """TG2 (one coordinate) following a target that accelerates from rest at
     ``acceleration`` to ``cruise`` [m/s], given its exact position and velocity every
     step: the max lag [mm] and the lag 0.15 s and 0.5 s after the target's ramp ends."""
