@@ -425,12 +425,13 @@ _COLOUR_EXP1_V_TENTH_MM_S = [500] * 49 + [479] + [31] + [0] * 29 + [1] + [520] +
 
 def test_a_root_outside_the_circle_is_not_taken_from_a_mode_seen_only_at_starts_and_stops():
     """Least squares put a root at -1.21 (period 2) into the record above; its period-2
-    content is 0.02-0.14 mm in the windows of the moves' starts and stops, where the
+    content is up to 0.14 mm in the windows of the moves' starts and stops, where the
     slide's velocity changes, and 1e-4 mm wherever it had stood still for a window, below
     the oscillation floor: a growing mode of the loop would show there. With the floor the
     fit is not admitted and the next-best one decides: stable. The same record with an
-    alternating mode growing 2 % or 5 % per cycle from 0.01 mm added is still read as
-    unstable (it passes the floor where the velocity stands still)."""
+    alternating mode growing 1 % or 2 % per cycle from 0.01 mm added is still read as
+    unstable by its pole (it passes the floor where the velocity stands still; 5 % would
+    diverge), and so is a sustained one just above the floor."""
     from optiguide.analysis.arx_pole import component_pole
 
     x = np.array(_COLOUR_EXP1_X_MM)
@@ -446,10 +447,43 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_mode_seen_only_at_starts_
     verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
     assert verdict.stable, verdict.reason
     n = np.arange(len(x))
-    for growth in (1.02, 1.05):
+    for growth in (1.01, 1.02):
         growing = x + 0.01 * growth**n * (-1.0) ** n
         verdict = judge_stability(time, _error_in(0, growing[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
-        assert not verdict.stable, (growth, verdict.reason)
+        assert not verdict.stable and verdict.pole_radius > 1.0, (growth, verdict.reason)
+    # A sustained alternation just above the floor (0.02 mm of per-cycle change is an
+    # amplitude of 0.01 mm at period 2) is not hidden; one below it is not a mode.
+    sustained = x + 0.012 * (-1.0) ** n
+    verdict = judge_stability(time, _error_in(0, sustained[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+    assert not verdict.stable and verdict.pole_radius > 1.0, verdict.reason
+    assert component_pole(x + 0.008 * (-1.0) ** n, v, 10, 0.02)[1] < 0.8
+
+
+def test_a_growing_mode_is_not_hidden_by_a_quiet_rest_before_the_first_move():
+    """Found in review: before the object first moves a noise-free loop is quiet whether
+    it is stable or not, so those windows do not count against a growing mode. An
+    alternation growing 4 % per cycle, excited by each start and stop of a program with
+    a 3 s initial rest, 1.2 s rests and a 1.2 s final rest."""
+    from optiguide.analysis.arx_pole import free_mode_peak
+
+    v = [0.0] * 30
+    sign = 1.0
+    while len(v) < 188:
+        v += [0.2 * sign] + [0.4 * sign] * 5 + [0.2 * sign] + [0.0] * 12
+        sign = -sign
+    v = np.array(v[:188] + [0.0] * 12)
+    lag, mode = np.zeros(len(v)), np.zeros(len(v))
+    for k in range(2, len(v)):
+        lag[k] = 0.5 * lag[k - 1] + 0.5 * v[k - 1]
+        mode[k] = -1.04 * mode[k - 1] + 0.2 * (v[k - 1] - v[k - 2])
+    # Before the first start the loop settles from an earlier offset (not held still).
+    x = lag + mode + np.where(np.arange(len(v)) < 30, 0.001 * 0.9 ** np.arange(len(v)), 0.0)
+    assert np.isnan(free_mode_peak(x, v, math.pi, 10))   # no window counts as free
+    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
+    start = LOOP_ON_S + 0.5
+    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
+    assert not verdict.stable and verdict.pole_radius > 1.0, verdict.reason
 
 
 # Per camera cycle after the settling window: beta [deg] and the slide's velocity

@@ -177,22 +177,35 @@ def mode_amplitude_ratio(sequence, angle, cycles_per_window):
 
 def free_mode_peak(sequence, speed, angle, cycles_per_window):
     """The mode's largest amplitude (:func:`mode_amplitudes`) over the windows in which
-    only the loop drives the error: the object's velocity stands still (within
-    SPEED_VARIATION_FLOOR_M_PER_S) over the window and the one before it, which holds
-    the transient of a start or a stop (with a window of its own only, a stop's
-    overshoot still ringing in the window after the velocity settled counted as free:
-    Exp. 1's, 0.14 mm). Every window when ``speed`` is None. NaN without such a window."""
+    only the loop drives the error, and has been driven before:
+
+    * after the object's velocity first changed (the first start): before it a
+      noise-free loop is quiet whether it is stable or not (found in review: a record
+      with a 3 s initial rest hid an alternation growing 4 % per cycle);
+    * the object's velocity still (within SPEED_VARIATION_FLOOR_M_PER_S) over the
+      window and the one before it, which holds the transient of a start or a stop
+      (with the window's own velocity only, a stop's overshoot still ringing after the
+      velocity had settled counted as free: Exp. 1's, 0.14 mm).
+
+    With ``speed`` None every window counts. NaN without such a window."""
     amplitudes = mode_amplitudes(sequence, angle, cycles_per_window)
     count = len(amplitudes)
-    if speed is None:
-        free = np.ones(count, dtype=bool)
-    else:
-        free = np.zeros(count, dtype=bool)
-        if count > 1:
-            windows = np.asarray(speed[len(speed) - count * cycles_per_window:], dtype=float)
-            # Window k with window k - 1 before it: one still velocity over both.
-            pairs = np.lib.stride_tricks.sliding_window_view(windows, 2 * cycles_per_window)[::cycles_per_window]
-            free[1:] = np.ptp(pairs, axis=1) <= SPEED_VARIATION_FLOOR_M_PER_S
+    if count == 0:
+        return math.nan
+    free = np.ones(count, dtype=bool)
+    if speed is not None:
+        speed = np.asarray(speed, dtype=float)
+        moved = np.flatnonzero(np.abs(np.diff(speed)) > SPEED_VARIATION_FLOOR_M_PER_S)
+        if count < 2 or moved.size == 0:
+            return math.nan
+        offset = len(speed) - count * cycles_per_window
+        windows = speed[offset:]
+        # Window k with window k - 1 before it: one still velocity over both.
+        pairs = np.lib.stride_tricks.sliding_window_view(windows, 2 * cycles_per_window)[::cycles_per_window]
+        still = np.zeros(count, dtype=bool)
+        still[1:] = np.ptp(pairs, axis=1) <= SPEED_VARIATION_FLOOR_M_PER_S
+        starts = offset + cycles_per_window * np.arange(count)
+        free &= still & (starts > moved[0])
     return float(amplitudes[free].max()) if free.any() else math.nan
 
 
@@ -202,8 +215,11 @@ def growth_contradicted(sequence, coefficients, cycles_per_window, speed=None, o
     below GROWTH_CONTRADICTED_RATIO of its median before; or, with ``oscillation_floor``
     (the component's per-cycle first-difference RMS floor, verdict._OSCILLATION_FLOORS),
     the mode below that floor in every window in which only the loop drives the error
-    (:func:`free_mode_peak`; a sinusoid of amplitude A at angle theta has a
-    first-difference RMS of sqrt(2) A sin(theta / 2)): a growing mode of the loop,
+    (:func:`free_mode_peak`; the mode's amplitude A at angle theta has a first-difference
+    RMS of 2 A sin(theta / 2) at theta = pi, where cos(pi n) = (-1)^n, and sqrt(2) A
+    sin(theta / 2) elsewhere: the threshold floor / (2 sin(theta / 2)) is exact at a
+    period of 2 cycles and the stricter one elsewhere; found in review, the first
+    version had sqrt(2) and let a sustained 0.012 mm alternation pass): a growing mode of the loop,
     excited by every start and stop, would show where nothing else drives the error, as
     the rest of the record does not (found on issue 14's Exp. 1 with the colour camera,
     noise-free: a fitted root at -1.21, the mode at 1e-4 mm wherever the object's
@@ -217,7 +233,7 @@ def growth_contradicted(sequence, coefficients, cycles_per_window, speed=None, o
         return True
     if oscillation_floor is None:
         return False
-    floor_amplitude = oscillation_floor / (math.sqrt(2.0) * math.sin(angle / 2.0))
+    floor_amplitude = oscillation_floor / (2.0 * math.sin(angle / 2.0))
     return bool(free_mode_peak(sequence, speed, angle, cycles_per_window) < floor_amplitude)
 
 
