@@ -242,6 +242,9 @@ class FeedforwardConfig:
     # 6.8-7.9; at rest the same to the digit (nothing to catch up). Colour camera (seeds
     # 0-1): fast_short 12.8-13.1 -> 5.9-6.0, with the object's acceleration fed forward
     # 1.26-2.05 / 6.4-7.9 -> 1.12-1.25 / 5.4-5.7; fast_long and Exp. 1 within 0.1 mm.
+    # With per-cycle updates (updates: cycle) set 1.0: with the estimate a cycle late,
+    # fast_short at 431 mm/s passes the stop at A by 129 mm with 0 (diverged), 63.5 mm
+    # with 1.0 (docs/tracking.md, "Measured").
     object_max_acceleration: float = 0.0
     object_max_angular_acceleration: float = 0.0
     max_angular_velocity: float = 0.5

@@ -223,7 +223,7 @@ def growth_contradicted(sequence, coefficients, cycles_per_window, speed=None, o
     excited by every start and stop, would show where nothing else drives the error, as
     the rest of the record does not (found on issue 14's Exp. 1 with the colour camera,
     noise-free: a fitted root at -1.21, the mode at 1e-4 mm wherever the object's
-    velocity had stood still for a window and 0.02-0.14 mm only in the windows of the
+    velocity had stood still for a window and up to 0.14 mm only in the windows of the
     moves' starts and stops and just after them)."""
     radius, period = dominant_root(coefficients)
     if radius <= 1.0 or not period < MODE_CHECK_MAX_PERIOD_CYCLES:

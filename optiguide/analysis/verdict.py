@@ -124,7 +124,7 @@ RULE = (
     f"angle per {ENVELOPE_WINDOW_S:g} s window) is, in the last window, less than "
     f"{GROWTH_CONTRADICTED_RATIO:g} of its median over the earlier ones, or below the "
     "component's floor in every window after the first start in which the object's "
-    "velocity has stood still for two windows and the error is not held), and the loop is "
+    "velocity has stood still for two windows), and the loop is "
     "unstable if the worst counted component has "
     f"rho >= {RHO_UNSTABLE:g} (an oscillation decaying by less than "
     f"{100 * (1 - RHO_UNSTABLE):.0f} % per cycle counts as undamped); components below "
