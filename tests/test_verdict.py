@@ -30,6 +30,15 @@ def _error_in(component_index: int, values: np.ndarray) -> np.ndarray:
     return error
 
 
+def _per_cycle_record(count: int):
+    """(time, cycle): the control periods of a record of ``count`` per-cycle samples that
+    starts after the settling window, and the sample each period holds."""
+    time = _time(LOOP_ON_S + 0.5 + 0.1 * (count - 1))
+    start = LOOP_ON_S + 0.5
+    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, count - 1)
+    return time, cycle
+
+
 def _held_per_cycle(time: np.ndarray, per_cycle: np.ndarray) -> np.ndarray:
     """Per-cycle values (cycle k at LOOP_ON_S + k * 0.1 s) held for the 10 ms samples of
     that cycle - the robot follows one correction per camera cycle; before loop-on the
@@ -377,9 +386,7 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_decaying_record():
     assert len(x) == len(v)
     status, radius, period, _, _ = component_pole(x, v)
     assert status == "fitted" and radius > 1.2 and period == 2.0      # the artefact
-    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
-    start = LOOP_ON_S + 0.5
-    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    time, cycle = _per_cycle_record(len(x))
     verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
     assert verdict.stable, verdict.reason
     assert verdict.pole_radius < 0.8, verdict.reason
@@ -441,9 +448,7 @@ def test_a_root_outside_the_circle_is_not_taken_from_a_mode_seen_only_at_starts_
     assert status == "fitted" and radius > 1.2 and period == 2.0      # without the floor
     status, radius, _, _, _ = component_pole(x, v, 10, 0.02)
     assert status == "fitted" and radius < 0.8, (status, radius)
-    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
-    start = LOOP_ON_S + 0.5
-    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    time, cycle = _per_cycle_record(len(x))
     verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
     assert verdict.stable, verdict.reason
     n = np.arange(len(x))
@@ -479,9 +484,7 @@ def test_a_growing_mode_is_not_hidden_by_a_quiet_rest_before_the_first_move():
     # Before the first start the loop settles from an earlier offset (not held still).
     x = lag + mode + np.where(np.arange(len(v)) < 30, 0.001 * 0.9 ** np.arange(len(v)), 0.0)
     assert np.isnan(free_mode_peak(x, v, math.pi, 10))   # no window counts as free
-    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
-    start = LOOP_ON_S + 0.5
-    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    time, cycle = _per_cycle_record(len(x))
     verdict = judge_stability(time, _error_in(0, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
     assert not verdict.stable and verdict.pole_radius > 1.0, verdict.reason
 
@@ -525,9 +528,7 @@ def test_an_error_held_inside_its_deadband_is_not_read_as_a_mode(monkeypatch):
     with monkeypatch.context() as patched:  # every row fitted: the root the rule removes
         patched.setattr(arx_pole, "HELD_TOLERANCE", -1.0)
         assert arx_pole.component_pole(x, v, 10)[1] >= verdict.RHO_UNSTABLE
-    time = _time(LOOP_ON_S + 0.5 + 0.1 * (len(x) - 1))
-    start = LOOP_ON_S + 0.5
-    cycle = np.clip(np.floor((time - start) / CAMERA_CYCLE_S + 1e-9).astype(int), 0, len(x) - 1)
+    time, cycle = _per_cycle_record(len(x))
     judged = judge_stability(time, _error_in(4, x[cycle]), LOOP_ON_S, v[cycle], noise_free=True)
     assert judged.stable, judged.reason
     # A loop that keeps moving (the same record, with a small oscillation where it was
