@@ -98,7 +98,7 @@ class PowerCubeRampModel(LeafSystem):
         limits[:n] = np.where(at_rest, self._v_full * (velocity_percent / 100.0), limits[:n])
         limits[n:2 * n] = np.where(at_rest, self._a_full * (acceleration_percent / 100.0), limits[n:2 * n])
         clamp_to_limits_into(command, self._limit, last_target)  # this tick's target, for the next
-        ramp_tick_into(state, command, self._limit, limits[:n].copy(), limits[n:2 * n].copy(), self._period)
+        ramp_tick_into(state, command, self._limit, limits[:n], limits[n:2 * n], self._period)
 
     def _halted(self, context) -> bool:
         return self._halt.HasValue(context) and self._halt.Eval(context)[0] > 0.5
