@@ -4,7 +4,7 @@ docs/loop_stability.md).
 
     .venv/bin/python scripts/loop_stability.py [--out results/loop_stability.json]
         [--velocity-percent 25 50 100] [--timings seed per_diode] [--workers 2]
-        [--offset-scale 1.0]
+        [--offset-scale 1.0] [--set FIELD=VALUE ...]
 
 Each simulated k_crit is bisected (to 3 %) between a stable and an unstable gain with
 runs of the object at rest, noise off, deadband 0, the loop started from a 2 mm / 1 deg
@@ -27,13 +27,14 @@ from pathlib import Path
 import optiguide  # noqa: F401  (thread settings before numpy)
 
 
-def _one(name: str, timing: str, percent: float, tolerance: float, duration: float, offset_scale: float) -> dict:
+def _one(name: str, timing: str, percent: float, tolerance: float, duration: float, offset_scale: float,
+         overrides: tuple[str, ...] = ()) -> dict:
     import dataclasses
 
     from optiguide.analysis.gain_search import model_critical_gain, simulated_critical_gain
     from optiguide.scenario import load_scenario
 
-    scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / f"{name}.yaml")
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / f"{name}.yaml", list(overrides))
     scenario = dataclasses.replace(
         scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=percent, acceleration_percent=percent),
         visual=dataclasses.replace(scenario.visual, timing=timing))
@@ -55,7 +56,8 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
             else:
                 high *= 1.3
     result = {
-        "scenario": name, "timing": timing, "velocity_percent": percent, "offset_scale": offset_scale,
+        "scenario": name, "overrides": list(overrides), "timing": timing, "velocity_percent": percent,
+        "offset_scale": offset_scale,
         "model_critical_gain": k_model, "model_period_cycles": model["period_cycles"],
         "model_pole_at_margin": model["pole_at_margin"], "model_deciding_amplitude_m": model["amplitude_m"],
         "model_per_amplitude": model["per_amplitude"],
@@ -85,9 +87,12 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--offset-scale", type=float, default=1.0,
                         help="start offset as a multiple of 2 mm / 1 deg (default 1)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a field of the scenario (repeatable), e.g. "
+                             "controller.inverse_kinematics.null_space_rate_limit=0")
     arguments = parser.parse_args()
     jobs = [(arguments.scenario, timing, percent, arguments.tolerance, arguments.duration,
-             arguments.offset_scale)
+             arguments.offset_scale, tuple(arguments.overrides))
             for timing in arguments.timings for percent in arguments.velocity_percent]
     results = []
     with concurrent.futures.ProcessPoolExecutor(arguments.workers, mp_context=multiprocessing.get_context("spawn")) \

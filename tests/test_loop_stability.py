@@ -192,3 +192,27 @@ def test_a_noisy_run_is_unstable_when_its_noise_free_twin_sustains_an_oscillatio
     assert not combine_with_twin(diverged, resting)["stable"]
     twin = noise_free_twin(load_scenario(STATIONARY))
     assert twin.camera.disturbances == "none" and twin.visual == load_scenario(STATIONARY).visual
+
+
+def test_the_ik_s_null_space_walk_keeps_the_seed_timing_loop_oscillating_at_rest():
+    """docs/loop_stability.md §6, the null-space walk: the seed's scenario at rest without
+    a deadband, camera noise off, k = 1, Vel/Acc 25 %. With the joint-limit cost's
+    null-space motion at its default bound the joints walk from q_ref (several degrees in
+    10 s) and the verdict reads an undamped oscillation; with the bound at 0 (no motion
+    beyond what the pose needs) the same loop holds its posture and comes to rest."""
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+
+    runs = {}
+    for rate in (None, 0.0):
+        overrides = ["camera.disturbances=none", "duration=10"]
+        if rate is not None:
+            overrides.append(f"controller.inverse_kinematics.null_space_rate_limit={rate}")
+        summary, signals = run_closed_loop_with_signals(load_scenario(STATIONARY, overrides), progress=False,
+                                                        twin=False)
+        joints = np.degrees(signals["joints"])
+        runs[rate] = (summary["stability"], np.max(np.abs(joints[-1] - joints[0])))
+    (walking, walk), (holding, held) = runs[None], runs[0.0]
+    assert walk > 3.0, f"the default walk moved the joints by only {walk:.2f} deg"
+    assert not walking["stable"] and walking["pole_radius"] >= RHO_UNSTABLE, walking["reason"]
+    assert held < 0.05, f"with the bound at 0 the joints still moved {held:.3f} deg"
+    assert holding["stable"] and "at rest" in holding["reason"], holding["reason"]
