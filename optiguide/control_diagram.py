@@ -128,6 +128,16 @@ def make_inverse_kinematics(scenario: Scenario, max_iterations: int | None = Non
     )
 
 
+def make_inverse_kinematics_system(scenario: Scenario, q_start) -> InverseKinematicsSystem:
+    """The IK block as the scenario configures it: :func:`make_inverse_kinematics`, its
+    null-space budget spent per call or scaled with the target's motion
+    (``controller.inverse_kinematics.null_space_budget``)."""
+    config = scenario.controller.inverse_kinematics
+    full_budget_step = config.null_space_full_budget_step if config.null_space_budget == "with_target_motion" else None
+    return InverseKinematicsSystem(make_inverse_kinematics(scenario), q_start, scenario.controller.period,
+                                   null_space_full_budget_step=full_budget_step)
+
+
 def approach_duration(scenario: Scenario, P_start, P_goal) -> float:
     """TG1's move time from P_start to P_goal (the scenario's approach limits)."""
     controller = scenario.controller
@@ -395,7 +405,6 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.Connect(station_system.GetOutputPort("record.object_to_end_effector_samples"),
                     camera.GetInputPort("object_to_end_effector_samples"))
 
-    ik = make_inverse_kinematics(scenario)
     if scenario.visual.controller == "feedforward":
         controller_systems = _feedforward_systems(scenario, camera, camera_config, controller_params, cell_geometry,
                                                   P_BO_estimate_initial, P_goal, q_start,
@@ -410,7 +419,7 @@ def build_control_diagram(scenario: Scenario, meshcat: Meshcat | None = None,
         if not console else console_diagram.console_trajectory_generator_1(scenario, P_start, P_goal, tg1_duration),
         "trajectory_generator_2": controller_systems.pop("trajectory_generator_2"),
         "pose_sum": pose_sum(),
-        "inverse_kinematics": InverseKinematicsSystem(ik, q_start, period),
+        "inverse_kinematics": make_inverse_kinematics_system(scenario, q_start),
         "forward_kinematics": ForwardKinematicsSystem(controller_params, q_start, period),
         **controller_systems,
     }

@@ -56,6 +56,8 @@ kernel of :mod:`optiguide.redundancy_kernels` (``LevenbergMarquardtIK(redundancy
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from optiguide.kinematics import NUM_JOINTS
@@ -207,6 +209,31 @@ def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None) -> 
     return np.where(np.abs(backward) > np.abs(forward), np.copysign(np.abs(backward), forward), forward)
 
 
+def null_space_budget_with_target_step(step_limit: float, target_step, full_budget_step: float) -> float:
+    """The null-space budget of one call, scaled with how far the target moved since the
+    previous call (docs/loop_stability.md §6.1): ``step_limit`` [rad per call] times
+    min(1, d / ``full_budget_step``), d the largest component of ``target_step`` (x, y,
+    z [m], alpha, beta, gamma [rad], angles wrapped) in mm and deg, the seed's units of
+    the IK's residual (1 mm counts as 1 deg). ``full_budget_step`` [mm or deg per call]
+    > 0. A target that did not move gets 0 (also with ``step_limit`` inf).
+
+    Why: spent in full by every call that iterates, a fixed budget is a burst of the
+    same size with every correction, however small; in the visual loop that is a relay,
+    and the loop at rest limit-cycles with an amplitude that follows the budget. Scaled
+    with the target's motion, the bursts shrink as the loop settles (and vanish at rest),
+    while a moving target gets the whole budget."""
+    step = np.asarray(target_step, dtype=float)
+    if step.shape != (6,) or not np.all(np.isfinite(step)):
+        raise ValueError(f"target_step must be 6 finite values, got {target_step!r}")
+    if not (math.isfinite(full_budget_step) and full_budget_step > 0.0):
+        raise ValueError(f"full_budget_step must be positive and finite, got {full_budget_step}")
+    if not (step_limit >= 0.0):
+        raise ValueError(f"step_limit must be >= 0 (inf = unlimited), got {step_limit}")
+    moved = max(float(np.max(np.abs(step[:3]))) * 1e3, math.degrees(float(np.max(np.abs(step[3:])))))
+    fraction = min(1.0, moved / full_budget_step)
+    return 0.0 if fraction == 0.0 else step_limit * fraction
+
+
 __all__ = [
     "PEAK_RATE_CORRECTION_ITERATIONS",
     "REDUNDANCY_RESOLUTIONS",
@@ -218,6 +245,7 @@ __all__ = [
     "joint_rates",
     "minimum_peak_rate_coefficient",
     "minimum_peak_rate_step",
+    "null_space_budget_with_target_step",
     "null_space_direction",
     "peak_rate",
     "scale_to_step_limits",

@@ -21,6 +21,7 @@ from optiguide.redundancy import REDUNDANCY_RESOLUTIONS
 VISUAL_TIMINGS = ("seed", "per_diode")
 VISUAL_CONTROLLERS = ("seed", "feedforward")
 NOISE_ADAPTATIONS = ("none", "imm")
+NULL_SPACE_BUDGETS = ("per_call", "with_target_motion")
 # When the time-multiplexed camera's diodes reach the feed-forward controller's filter
 # (FeedforwardConfig.updates; systems/object_motion.py UPDATE_TIMINGS).
 FEEDFORWARD_UPDATES = ("cycle", "slot")
@@ -102,6 +103,15 @@ class InverseKinematicsConfig:
     # ramp model of the modules kept the EE at its noise floor, and the closed loop's
     # loop-on transient fell from ~7 mm to 0.02 mm (docs/loop_stability.md §6).
     null_space_rate_limit: float = 0.01
+    # How a call spends that budget: "per_call" (every call that iterates spends it in
+    # full) or "with_target_motion" (scaled with how far the IK's target moved since the
+    # previous call, in full from null_space_full_budget_step mm or deg per call; at rest
+    # nothing). Per call, the budget is a burst of fixed size with every correction, which
+    # keeps the seed-timing loop at rest in a limit cycle whose size follows the budget
+    # (docs/loop_stability.md §6.1). "per_call" stays the default until the measured
+    # numbers are re-based (ibid.).
+    null_space_budget: str = "per_call"
+    null_space_full_budget_step: float = 0.1
     # Keep the IK's joint steps per control period within what the modules' ramps can
     # execute (Vel% x v_max x period per joint, the step scaled as a whole so that its
     # direction is kept).
@@ -120,6 +130,10 @@ class InverseKinematicsConfig:
         require(self.max_iterations >= 1, f"{key}.max_iterations", f"must be >= 1, got {self.max_iterations}")
         require(self.null_space_rate_limit >= 0.0 and not math.isnan(self.null_space_rate_limit),
                 f"{key}.null_space_rate_limit", f"must be >= 0 (.inf: unbounded), got {self.null_space_rate_limit}")
+        require(self.null_space_budget in NULL_SPACE_BUDGETS, f"{key}.null_space_budget",
+                f"must be one of {NULL_SPACE_BUDGETS}, got {self.null_space_budget!r}")
+        require(math.isfinite(self.null_space_full_budget_step) and self.null_space_full_budget_step > 0.0,
+                f"{key}.null_space_full_budget_step", f"must be finite and > 0, got {self.null_space_full_budget_step}")
         require(self.orientation_error in ORIENTATION_ERRORS, f"{key}.orientation_error",
                 f"must be one of {ORIENTATION_ERRORS}, got {self.orientation_error!r}")
 

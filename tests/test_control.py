@@ -1,5 +1,6 @@
 """The controller blocks (SPEC §8) alone, and the closed loop on the simulated cell."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -388,3 +389,57 @@ def test_the_ik_block_reports_a_step_cut_to_what_the_modules_can_execute():
     assert step_limited == 1.0 and converged == 0.0
     q = ik.GetOutputPort("position_commanded").Eval(context)
     assert np.abs(q - Q_REF).max() <= np.radians(0.1) + 1e-12
+
+
+def test_the_null_space_budget_scales_with_the_targets_step():
+    """null_space_budget_with_target_step: nothing for a target at rest (also unbounded),
+    in proportion below the full-budget step (mm or deg, the larger, angles wrapped), the
+    whole budget from it on; bad input refused."""
+    from optiguide.redundancy import null_space_budget_with_target_step as budget
+
+    assert budget(1e-4, np.zeros(6), 0.1) == 0.0
+    assert budget(math.inf, np.zeros(6), 0.1) == 0.0
+    assert budget(1e-4, [0.02e-3, 0, 0, 0, 0, 0], 0.1) == pytest.approx(0.2e-4)
+    assert budget(1e-4, [0, -0.05e-3, 0, 0, math.radians(0.08), 0], 0.1) == pytest.approx(0.8e-4)
+    assert budget(1e-4, [0, 0, 3e-3, 0, 0, 0], 0.1) == pytest.approx(1e-4)
+    assert budget(math.inf, [0, 0, 3e-3, 0, 0, 0], 0.1) == math.inf
+    for bad in ([0.0] * 5, [math.nan] + [0.0] * 5):
+        with pytest.raises(ValueError, match="target_step"):
+            budget(1e-4, bad, 0.1)
+    with pytest.raises(ValueError, match="full_budget_step"):
+        budget(1e-4, np.zeros(6), 0.0)
+    with pytest.raises(ValueError, match="step_limit"):
+        budget(-1.0, np.zeros(6), 0.1)
+
+
+def test_the_ik_block_spends_the_null_space_budget_with_the_targets_motion():
+    """With null_space_full_budget_step the IK block passes the scaled budget: the first
+    call, a target step of a tenth of the full-budget step, is the solver's with a tenth
+    of the budget; then, under 1 um of target jitter (a hundredth of the full step), the
+    arm walks along its null space a hundredth as fast as with the per-call budget."""
+    from optiguide.redundancy import null_space_budget_with_target_step
+
+    solver = LevenbergMarquardtIK(max_iterations=10, null_space_step_limit=1e-4)
+    P_start = pose_vector(forward_kinematics(Q_REF))
+    P_target = P_start + np.r_[0.01e-3, 0.0, 0.0, 0.0, 0.0, 0.0]  # 0.01 mm: a tenth of 0.1
+    runs = {}
+    for full_step in (None, 0.1):
+        ik = InverseKinematicsSystem(solver, Q_REF, period=0.01, null_space_full_budget_step=full_step)
+        simulator = Simulator(ik)
+        context = simulator.get_mutable_context()
+        target = ik.GetInputPort("pose_commanded").FixValue(context, P_target)
+        simulator.AdvanceTo(0.0005)  # the first call only
+        first = ik.GetOutputPort("position_commanded").Eval(context).copy()
+        for k in range(1, 21):
+            target.GetMutableData().set_value(P_target + np.r_[(-1) ** k * 1e-6, 0.0, 0.0, 0.0, 0.0, 0.0])
+            simulator.AdvanceTo(0.0005 + 0.01 * k)
+        runs[full_step] = first, np.abs(ik.GetOutputPort("position_commanded").Eval(context) - first).max()
+    expected = solver.solve(P_target, Q_REF, null_space_step_limit=null_space_budget_with_target_step(
+        1e-4, P_target - P_start, 0.1)).q
+    np.testing.assert_array_equal(runs[0.1][0], expected)
+    per_call = solver.solve(P_target, Q_REF)
+    np.testing.assert_array_equal(runs[None][0], per_call.q)
+    assert per_call.null_space_motion > 0.0 and not np.array_equal(expected, per_call.q)
+    walked, scaled = runs[None][1], runs[0.1][1]
+    assert walked > 1e-3, f"the per-call budget should walk under jitter (moved {walked:.2e} rad)"
+    assert scaled < 0.05 * walked, (scaled, walked)

@@ -246,9 +246,9 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-    from optiguide.control_diagram import make_camera_config, make_inverse_kinematics
+    from optiguide.control_diagram import make_camera_config, make_inverse_kinematics, make_inverse_kinematics_system
     from optiguide.station import build_station
-    from optiguide.systems.control import InverseKinematicsSystem, TrajectoryGenerator2, pose_sum
+    from optiguide.systems.control import TrajectoryGenerator2, pose_sum
 
     if amplitudes is None:
         amplitudes = np.r_[np.full(3, DEFAULT_STEP_POSITION), np.full(3, DEFAULT_STEP_ANGLE)]
@@ -275,7 +275,7 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
         tg2 = builder.AddSystem(TrajectoryGenerator2(cycle, period))
         total = builder.AddSystem(pose_sum())
         set_pose = builder.AddSystem(ConstantVectorSource(P_set))
-        ik_system = builder.AddSystem(InverseKinematicsSystem(make_inverse_kinematics(scenario), q_rest, period))
+        ik_system = builder.AddSystem(make_inverse_kinematics_system(scenario, q_rest))
         builder.Connect(target.get_output_port(), tg2.GetInputPort("correction_target"))
         builder.Connect(set_pose.get_output_port(), total.GetInputPort("pose_desired"))
         builder.Connect(tg2.GetOutputPort("correction"), total.GetInputPort("correction"))

@@ -14,6 +14,8 @@ reads that cycle's pose. Pose 6-vectors are (x, y, z [m], alpha, beta, gamma [ra
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -32,7 +34,9 @@ from optiguide.control_law import (
     visual_pose_error,
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vector, pose_from_vector, pose_vector
+from optiguide.redundancy import null_space_budget_with_target_step
+from optiguide.kinematics import (NUM_JOINTS, DHParameters, end_effector_pose_vector, pose_difference, pose_from_vector,
+                                  pose_vector)
 from optiguide.trajectory import PoseSegment, rest_to_rest_quintic
 
 
@@ -183,20 +187,29 @@ class InverseKinematicsSystem(LeafSystem):
            0, 0, 1, 0 while it follows the arm
     """
 
-    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float):
+    def __init__(self, ik: LevenbergMarquardtIK, q_start, period: float, null_space_full_budget_step=None):
+        """``null_space_full_budget_step`` [mm or deg per call]: None spends the IK's
+        null-space budget in every call that iterates (its ``null_space_step_limit``);
+        a number scales it with the target's motion since the previous call
+        (:func:`~optiguide.redundancy.null_space_budget_with_target_step`)."""
         super().__init__()
         self._ik = ik
+        self._full_budget_step = None if null_space_full_budget_step is None else float(null_space_full_budget_step)
+        self._budget = math.inf if ik.null_space_step_limit is None else ik.null_space_step_limit
         self._target = self.DeclareVectorInputPort("pose_commanded", 6)
         self._passed = self.DeclareVectorInputPort("command_passed", 1)
         self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._q = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
         self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0, 0.0]))
+        # The previous call's target (the pose the arm starts at before the first).
+        self._last_target = self.DeclareDiscreteState(end_effector_pose_vector(q_start, ik.params))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("position_commanded", self._q)
         self.DeclareStateOutputPort("ik_status", self._status)
 
     def set_initial_position(self, context, q) -> None:
         context.SetDiscreteState(self._q, np.asarray(q, dtype=float))
+        context.SetDiscreteState(self._last_target, end_effector_pose_vector(q, self._ik.params))
 
     def _update(self, context, discrete_state):
         q = discrete_state.get_mutable_value(self._q)  # holds the previous solution
@@ -204,8 +217,18 @@ class InverseKinematicsSystem(LeafSystem):
         if command_not_passed(self._passed, context):
             q[:] = self._measured.Eval(context)
             status[:] = 0.0, 0.0, 1.0, 0.0
+            # (Where the IK resumes from, the arm's pose, is not a move of the target.)
+            discrete_state.get_mutable_value(self._last_target)[:] = end_effector_pose_vector(q, self._ik.params)
             return
-        result = self._ik.solve(self._target.Eval(context), q)
+        target = self._target.Eval(context)
+        last_target = discrete_state.get_mutable_value(self._last_target)
+        if self._full_budget_step is None:
+            result = self._ik.solve(target, q)
+        else:
+            budget = null_space_budget_with_target_step(self._budget, pose_difference(target, last_target),
+                                                        self._full_budget_step)
+            result = self._ik.solve(target, q, null_space_step_limit=budget)
+        last_target[:] = target
         q[:] = result.q
         status[0], status[1], status[2] = result.iterations, result.residual, float(result.converged)
         status[3] = float(result.step_limited)
