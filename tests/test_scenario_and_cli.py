@@ -35,6 +35,9 @@ def test_overrides_change_only_the_named_field():
         ("slide.direction=[1, 1, 0]", "unit vector"),
         ("q_start_deg=[0, 0, 0, 200, 0, 0, 0]", r"q_start_deg\[3\]"),
         ("controller.inverse_kinematics.orientation_error=quaternion", "orientation_error"),
+        ("controller.inverse_kinematics.null_space_budget=sometimes", "null_space_budget"),
+        ("controller.inverse_kinematics.null_space_full_budget_step=0", "null_space_full_budget_step"),
+        ("controller.inverse_kinematics.null_space_full_budget_step=.inf", "null_space_full_budget_step"),
         ("nonsense", "FIELD=VALUE"),
         # A key below a list or a value (was: "could not convert string to float: 'x'").
         ("slide.speeds.x=1", r"slide.speeds is a list: it has no key 'x' \(set it whole"),

@@ -34,9 +34,9 @@ from optiguide.control_law import (
     visual_pose_error,
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
-from optiguide.redundancy import null_space_budget_with_target_step
 from optiguide.kinematics import (NUM_JOINTS, DHParameters, end_effector_pose_vector, pose_difference, pose_from_vector,
                                   pose_vector)
+from optiguide.redundancy import null_space_budget_with_target_step
 from optiguide.trajectory import PoseSegment, rest_to_rest_quintic
 
 
