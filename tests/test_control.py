@@ -415,8 +415,9 @@ def test_the_null_space_budget_scales_with_the_targets_step():
 def test_the_ik_block_spends_the_null_space_budget_with_the_targets_motion():
     """With null_space_full_budget_step the IK block passes the scaled budget: the first
     call, a target step of a tenth of the full-budget step, is the solver's with a tenth
-    of the budget; then, under 1 um of target jitter (a hundredth of the full step), the
-    arm walks along its null space a hundredth as fast as with the per-call budget."""
+    of the budget; then, under +-1 um of target jitter (steps of at most 2 um, a fiftieth
+    of the full step), the arm walks along its null space at most a fiftieth as fast as
+    with the per-call budget (measured: 2.0e-3 against 4.0e-5 rad over 20 calls)."""
     from optiguide.redundancy import null_space_budget_with_target_step
 
     solver = LevenbergMarquardtIK(max_iterations=10, null_space_step_limit=1e-4)

@@ -195,7 +195,7 @@ def test_a_noisy_run_is_unstable_when_its_noise_free_twin_sustains_an_oscillatio
 
 
 def test_the_ik_s_null_space_walk_keeps_the_seed_timing_loop_oscillating_at_rest():
-    """docs/loop_stability.md §6, the null-space walk: the seed's scenario at rest without
+    """docs/loop_stability.md §6.1, the null-space walk: the seed's scenario at rest without
     a deadband, camera noise off, k = 1, Vel/Acc 25 %. With the joint-limit cost's
     null-space motion at its default bound the joints walk from q_ref (several degrees in
     10 s) and the verdict reads an undamped oscillation; with the bound at 0 (no motion
