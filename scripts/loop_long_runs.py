@@ -6,8 +6,9 @@ Runs the comparison of ``optiguide.analysis.gain_search`` (object at rest, camer
 off, deadband 0, started from the 2 mm / 1 deg offset times ``--offset-scale``) at each
 gain for ``--duration`` seconds and reports, per run: the verdict on the whole record and
 on its first 8 and 16 s (the durations the comparisons used), the EE position error's RMS
-in 2 s windows, when the error last exceeded 0.1 mm (the oscillation's end), and how far
-the joints moved (the IK's null-space walk). Writes a JSON and a figure of |error| over
+in 2 s windows, when the position error last exceeded 0.1 mm (the large oscillation's
+end; the angles are not looked at), and how far the joints moved from the first sample to
+the last (the IK's null-space walk, plus where an oscillation left them). Writes a JSON and a figure of |error| over
 time, one curve per gain.
 
     .venv/bin/python scripts/loop_long_runs.py --velocity-percent 50 --gain 0.8 0.84 0.88 \\
@@ -35,13 +36,19 @@ REST_MM = 0.1
 PREFIXES_S = (8.0, 16.0)
 
 
-def _judge_prefix(times, errors, enable_time, end):
+def _judge_prefix(times, errors, enable_time, end, cycle_period) -> str:
+    """The verdict on the record up to ``end``, as closed_loop judges a run of that length
+    (its camera noise-free, gain_search.comparison_scenario; its object at rest)."""
     from optiguide.analysis.verdict import judge_stability
 
     keep = times <= end
-    # The comparison's camera is noise-free (gain_search.comparison_scenario), its object
-    # at rest: the same call closed_loop makes for the whole record.
-    return judge_stability(times[keep], errors[keep], enable_time, np.zeros(int(keep.sum())), noise_free=True)
+    if not np.all(np.isfinite(errors[keep])):
+        return "unstable"  # diverged (closed_loop's rule)
+    try:
+        return judge_stability(times[keep], errors[keep], enable_time, np.zeros(int(keep.sum())),
+                               cycle_period=cycle_period, noise_free=True).verdict
+    except ValueError:  # too short a record to judge
+        return "not judged"
 
 
 def _one(percent: float, timing: str, offset_scale: float, gain: float, duration: float,
@@ -54,12 +61,16 @@ def _one(percent: float, timing: str, offset_scale: float, gain: float, duration
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / "stationary_no_deadband.yaml",
                              list(overrides))
+    from optiguide.cell import scenario_cell
+    from optiguide.control_diagram import make_camera_config
+
     scenario = dataclasses.replace(
         scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=percent, acceleration_percent=percent),
         visual=dataclasses.replace(scenario.visual, timing=timing))
+    configured = comparison_scenario(scenario, gain, duration=duration, offset_scale=offset_scale)
+    cycle_period = make_camera_config(configured, scenario_cell(configured)).multiplexing.cycle_duration
     start = time.perf_counter()
-    summary, signals = run_closed_loop_with_signals(
-        comparison_scenario(scenario, gain, duration=duration, offset_scale=offset_scale), progress=False, twin=False)
+    summary, signals = run_closed_loop_with_signals(configured, progress=False, twin=False)
     times, errors = signals["time"], signals["error"]
     position = np.linalg.norm(errors[:, :3], axis=1)
     enable = summary["visual_loop_on_at_s"]
@@ -68,7 +79,7 @@ def _one(percent: float, timing: str, offset_scale: float, gain: float, duration
                for a in edges if np.any((times >= a) & (times < a + WINDOW_S))]
     above = np.nonzero((times >= enable) & (position > REST_MM))[0]
     joints = np.degrees(signals["joints"])
-    prefixes = {f"{end:g}": _judge_prefix(times, errors, enable, end).verdict
+    prefixes = {f"{end:g}": _judge_prefix(times, errors, enable, end, cycle_period)
                 for end in PREFIXES_S if end < times[-1]}
     return {
         "velocity_percent": percent, "timing": timing, "offset_scale": offset_scale, "gain": gain,
@@ -77,6 +88,8 @@ def _one(percent: float, timing: str, offset_scale: float, gain: float, duration
         "verdict_of_first_s": prefixes,
         "window_s": WINDOW_S, "window_rms_position_mm": windows,
         "last_above_rest_s": float(times[above[-1]]) if above.size else None,
+        # How far the joints moved from the first sample to the last (the walk, plus
+        # wherever an oscillation left them at the end).
         "joint_walk_deg": float(np.max(np.abs(joints[-1] - joints[0]))),
         "time_s": times[::10].tolist(), "position_error_mm": position[::10].tolist(),
         "wall_time_s": time.perf_counter() - start,
@@ -99,10 +112,13 @@ def main() -> int:
     jobs = [(arguments.velocity_percent, arguments.timing, arguments.offset_scale, gain, arguments.duration,
              tuple(arguments.overrides)) for gain in arguments.gain]
     results = []
+    out = Path(arguments.out)
     with concurrent.futures.ProcessPoolExecutor(arguments.workers, mp_context=multiprocessing.get_context("spawn")) \
             as executor:
         for result in executor.map(_one, *zip(*jobs)):
             results.append(result)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(results, indent=1) + "\n")  # each run as it arrives
             end = result["last_above_rest_s"]
             print(f"k {result['gain']:.3f}: {result['verdict']:8s} over {result['duration_s']:g} s "
                   f"(first 8 s: {result['verdict_of_first_s'].get('8', '-')}, first 16 s: "
@@ -110,10 +126,6 @@ def main() -> int:
                   f"{'never' if end is None else f'{end:.1f} s'}; joints moved {result['joint_walk_deg']:.2f} deg; "
                   f"RMS per {WINDOW_S:g} s [mm]: " + " ".join(f"{v:.3f}" for v in result["window_rms_position_mm"]),
                   flush=True)
-    out = Path(arguments.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=1) + "\n")
-
     import matplotlib
 
     matplotlib.use("Agg")

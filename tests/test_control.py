@@ -416,7 +416,7 @@ def test_the_ik_block_spends_the_null_space_budget_with_the_targets_motion():
     """With null_space_full_budget_step the IK block passes the scaled budget: the first
     call, a target step of a tenth of the full-budget step, is the solver's with a tenth
     of the budget; then, under +-1 um of target jitter (steps of at most 2 um, a fiftieth
-    of the full step), the arm walks along its null space at most a fiftieth as fast as
+    of the full step), the arm walks along its null space about a fiftieth as fast as
     with the per-call budget (measured: 2.0e-3 against 4.0e-5 rad over 20 calls)."""
     from optiguide.redundancy import null_space_budget_with_target_step
 
@@ -443,4 +443,34 @@ def test_the_ik_block_spends_the_null_space_budget_with_the_targets_motion():
     assert per_call.null_space_motion > 0.0 and not np.array_equal(expected, per_call.q)
     walked, scaled = runs[None][1], runs[0.1][1]
     assert walked > 1e-3, f"the per-call budget should walk under jitter (moved {walked:.2e} rad)"
-    assert scaled < 0.05 * walked, (scaled, walked)
+    assert scaled < 0.03 * walked, (scaled, walked)
+
+
+def test_the_ik_block_measures_the_targets_step_with_its_angles_wrapped():
+    """The reference pose has alpha near 179.4 deg: a target whose alpha is given 2 pi
+    further on (the same pose) is no step at all, and a 0.01 mm step beside it gets the
+    same scaled budget as without the 2 pi."""
+    solver = LevenbergMarquardtIK(max_iterations=10, null_space_step_limit=1e-4)
+    P_target = pose_vector(forward_kinematics(Q_REF)) + np.r_[0.01e-3, 0.0, 0.0, 0.0, 0.0, 0.0]
+    first = []
+    for turn in (0.0, 2.0 * math.pi):
+        ik = InverseKinematicsSystem(solver, Q_REF, period=0.01, null_space_full_budget_step=0.1)
+        simulator = Simulator(ik)
+        context = simulator.get_mutable_context()
+        ik.GetInputPort("pose_commanded").FixValue(context, P_target + np.r_[0.0, 0.0, 0.0, turn, 0.0, 0.0])
+        simulator.AdvanceTo(0.0005)
+        first.append(ik.GetOutputPort("position_commanded").Eval(context).copy())
+    np.testing.assert_allclose(first[1], first[0], atol=1e-12)
+
+
+def test_the_scenario_option_reaches_the_ik_block():
+    """controller.inverse_kinematics.null_space_budget: per_call gives the block no scaling
+    (the solver's budget in every call), with_target_motion the configured full step."""
+    from optiguide.control_diagram import make_inverse_kinematics_system
+
+    for option, expected in (("per_call", None), ("with_target_motion", 0.1)):
+        scenario = load_scenario(EXPERIMENT_1, [f"controller.inverse_kinematics.null_space_budget={option}"])
+        assert make_inverse_kinematics_system(scenario, Q_REF)._full_budget_step == expected, option
+    scenario = load_scenario(EXPERIMENT_1, ["controller.inverse_kinematics.null_space_budget=with_target_motion",
+                                            "controller.inverse_kinematics.null_space_full_budget_step=0.4"])
+    assert make_inverse_kinematics_system(scenario, Q_REF)._full_budget_step == 0.4

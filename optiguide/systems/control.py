@@ -217,8 +217,10 @@ class InverseKinematicsSystem(LeafSystem):
         if command_not_passed(self._passed, context):
             q[:] = self._measured.Eval(context)
             status[:] = 0.0, 0.0, 1.0, 0.0
-            # (Where the IK resumes from, the arm's pose, is not a move of the target.)
-            discrete_state.get_mutable_value(self._last_target)[:] = end_effector_pose_vector(q, self._ik.params)
+            if self._full_budget_step is not None:
+                # On resuming, the step from the arm's pose to the target counts as the
+                # target's motion (the IK does move the arm there).
+                discrete_state.get_mutable_value(self._last_target)[:] = end_effector_pose_vector(q, self._ik.params)
             return
         target = self._target.Eval(context)
         last_target = discrete_state.get_mutable_value(self._last_target)
