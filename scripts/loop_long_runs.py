@@ -8,8 +8,8 @@ gain for ``--duration`` seconds and reports, per run: the verdict on the whole r
 on its first 8 and 16 s (the durations the comparisons used), the EE position error's RMS
 in 2 s windows, when the position error last exceeded 0.1 mm (the large oscillation's
 end; the angles are not looked at), and how far the joints moved from the first sample to
-the last (the IK's null-space walk, plus where an oscillation left them). Writes a JSON and a figure of |error| over
-time, one curve per gain.
+the last (the IK's null-space walk, plus where an oscillation left them). Writes a JSON
+and a figure of |error| over time, one curve per gain.
 
     .venv/bin/python scripts/loop_long_runs.py --velocity-percent 50 --gain 0.8 0.84 0.88 \\
         [--duration 60] [--timing seed] [--offset-scale 1] [--set FIELD=VALUE ...] \\
@@ -36,34 +36,18 @@ REST_MM = 0.1
 PREFIXES_S = (8.0, 16.0)
 
 
-def _judge_prefix(times, errors, enable_time, end, cycle_period) -> str:
-    """The verdict on the record up to ``end``, as closed_loop judges a run of that length
-    (its camera noise-free, gain_search.comparison_scenario; its object at rest)."""
-    from optiguide.analysis.verdict import judge_stability
-
-    keep = times <= end
-    if not np.all(np.isfinite(errors[keep])):
-        return "unstable"  # diverged (closed_loop's rule)
-    try:
-        return judge_stability(times[keep], errors[keep], enable_time, np.zeros(int(keep.sum())),
-                               cycle_period=cycle_period, noise_free=True).verdict
-    except ValueError:  # too short a record to judge
-        return "not judged"
-
-
 def _one(percent: float, timing: str, offset_scale: float, gain: float, duration: float,
          overrides: tuple[str, ...]) -> dict:
     import dataclasses
 
     from optiguide.analysis.gain_search import comparison_scenario
-    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+    from optiguide.cell import scenario_cell
+    from optiguide.control_diagram import make_camera_config
+    from optiguide.experiments.closed_loop import judge_record, run_closed_loop_with_signals
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / "stationary_no_deadband.yaml",
                              list(overrides))
-    from optiguide.cell import scenario_cell
-    from optiguide.control_diagram import make_camera_config
-
     scenario = dataclasses.replace(
         scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=percent, acceleration_percent=percent),
         visual=dataclasses.replace(scenario.visual, timing=timing))
@@ -79,8 +63,12 @@ def _one(percent: float, timing: str, offset_scale: float, gain: float, duration
                for a in edges if np.any((times >= a) & (times < a + WINDOW_S))]
     above = np.nonzero((times >= enable) & (position > REST_MM))[0]
     joints = np.degrees(signals["joints"])
-    prefixes = {f"{end:g}": _judge_prefix(times, errors, enable, end, cycle_period)
-                for end in PREFIXES_S if end < times[-1]}
+    # Each first part judged as a run of that length would be (the comparison's camera is
+    # noise-free, its object at rest).
+    velocity = np.gradient(signals["slide"], times)
+    prefixes = {f"{end:g}": judge_record(times[keep], errors[keep], enable, velocity[keep], cycle_period,
+                                         noise_free=True)["verdict"]
+                for end in PREFIXES_S if end < times[-1] for keep in [times <= end]}
     return {
         "velocity_percent": percent, "timing": timing, "offset_scale": offset_scale, "gain": gain,
         "duration_s": duration, "overrides": list(overrides),

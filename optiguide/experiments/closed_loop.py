@@ -344,22 +344,31 @@ def _stability(signals, control) -> Stability:
     """The verdict of the run's dynamics with the numbers that decided it ("not judged",
     and not stable, when the run is too short to tell)."""
     times = signals["time"]
-    if times[-1] <= control.enable_time:
-        return {"stable": False, "verdict": "not judged",
-                "reason": f"not judged: the run ended at {times[-1]:.2f} s, before the loop came on "
-                          f"at {control.enable_time:.2f} s"}
     # Signed: the lag changes sign with the motion (judge_stability says why).
     velocity = np.gradient(signals["slide"], times) if len(times) > 1 else np.zeros_like(times)
     camera = control.systems["stereo_camera"].config
-    noise_free = not _camera_is_noisy(control)
-    if not np.all(np.isfinite(signals["error"])):
+    return judge_record(times, signals["error"], control.enable_time, velocity,
+                        camera.multiplexing.cycle_duration, noise_free=not _camera_is_noisy(control))
+
+
+def judge_record(times, errors, enable_time: float, velocity, cycle_period: float, noise_free: bool) -> Stability:
+    """A run's record (time, tracking error in mm and deg, the object's signed velocity
+    along the slide) judged as a closed-loop run is: not judged when it ends before the
+    loop came on or is too short, unstable when the error is not finite, else
+    :func:`~optiguide.analysis.verdict.judge_stability`. Also for a record's first part
+    (``scripts/loop_long_runs.py``)."""
+    if times[-1] <= enable_time:
+        return {"stable": False, "verdict": "not judged",
+                "reason": f"not judged: the run ended at {times[-1]:.2f} s, before the loop came on "
+                          f"at {enable_time:.2f} s"}
+    if not np.all(np.isfinite(errors)):
         # A run whose error blew up to NaN or inf diverged (found in review: the
         # verdict's refusal of non-finite data had made it "not judged").
         return {"stable": False, "verdict": "unstable",
                 "reason": "unstable: diverged, the tracking error is not finite (NaN or inf)"}
     try:
-        verdict = judge_stability(times, signals["error"], control.enable_time, velocity,
-                                  cycle_period=camera.multiplexing.cycle_duration, noise_free=noise_free)
+        verdict = judge_stability(times, errors, enable_time, velocity, cycle_period=cycle_period,
+                                  noise_free=noise_free)
     except ValueError as error:  # too short a run to judge
         return {"stable": False, "verdict": "not judged", "reason": f"not judged: {error}"}
     return verdict.to_dict()
