@@ -201,7 +201,8 @@ class InverseKinematicsSystem(LeafSystem):
         self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._q = self.DeclareDiscreteState(np.asarray(q_start, dtype=float))
         self._status = self.DeclareDiscreteState(np.array([0.0, 0.0, 1.0, 0.0]))
-        # The previous call's target (the pose the arm starts at before the first).
+        # The previous call's target (the pose the arm starts at before the first); read
+        # and kept only when the budget is scaled.
         self._last_target = self.DeclareDiscreteState(end_effector_pose_vector(q_start, ik.params))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("position_commanded", self._q)
@@ -223,14 +224,14 @@ class InverseKinematicsSystem(LeafSystem):
                 discrete_state.get_mutable_value(self._last_target)[:] = end_effector_pose_vector(q, self._ik.params)
             return
         target = self._target.Eval(context)
-        last_target = discrete_state.get_mutable_value(self._last_target)
         if self._full_budget_step is None:
             result = self._ik.solve(target, q)
         else:
+            last_target = discrete_state.get_mutable_value(self._last_target)
             budget = null_space_budget_with_target_step(self._budget, pose_difference(target, last_target),
                                                         self._full_budget_step)
             result = self._ik.solve(target, q, null_space_step_limit=budget)
-        last_target[:] = target
+            last_target[:] = target
         q[:] = result.q
         status[0], status[1], status[2] = result.iterations, result.residual, float(result.converged)
         status[3] = float(result.step_limited)
