@@ -108,9 +108,9 @@ class InverseKinematicsConfig:
     # previous call, in full from null_space_full_budget_step mm or deg per call; at rest
     # nothing). Per call, the budget is a burst of fixed size with every correction, which
     # keeps the seed-timing loop at rest in a limit cycle whose size follows the budget
-    # (docs/loop_stability.md §6.1). "per_call" stays the default until the measured
-    # numbers are re-based (ibid.).
-    null_space_budget: str = "per_call"
+    # (docs/loop_stability.md §6.1); "with_target_motion" is the default since
+    # 2026-12-17 (ibid., "Decision"), "per_call" the behaviour before it.
+    null_space_budget: str = "with_target_motion"
     null_space_full_budget_step: float = 0.1
     # Keep the IK's joint steps per control period within what the modules' ramps can
     # execute (Vel% x v_max x period per joint, the step scaled as a whole so that its

@@ -10,8 +10,10 @@ Each simulated k_crit is bisected (to 3 %) between a stable and an unstable gain
 runs of the object at rest, noise off, deadband 0, the loop started from a 2 mm / 1 deg
 offset (optiguide.analysis.gain_search; ``--offset-scale 0.1``: from 0.2 mm / 0.1 deg,
 where the robot's response stays near the small-signal one), judged by the stability
-verdict. The model's k_crit is given where its dominant pole reaches |z| = 1 and where it
-reaches the verdict's 0.97 ("judged"), the value a judged sweep should find.
+verdict. The model's boundary for a start is the smallest of its k_crit (|z| = 1) over
+the identification amplitudes from the verdict's floor (0.028 mm) to the start's size per
+axis (docs/loop_stability.md §4.1); the small-signal k_crit (0.1 mm steps) is given
+beside it, at |z| = 1 and where the dominant pole reaches the verdict's 0.97 ("judged").
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
          overrides: tuple[str, ...] = ()) -> dict:
     import dataclasses
 
-    from optiguide.analysis.gain_search import model_critical_gain, simulated_critical_gain
+    from optiguide.analysis.gain_search import START_OFFSET, model_critical_gain, simulated_critical_gain
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "diagrams" / f"{name}.yaml", list(overrides))
@@ -39,7 +41,9 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
         scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=percent, acceleration_percent=percent),
         visual=dataclasses.replace(scenario.visual, timing=timing))
     start = time.perf_counter()
-    model = model_critical_gain(scenario)
+    # The model's boundary for a run from this start: the smallest k_crit between the
+    # verdict's floor and the start's size (docs/loop_stability.md §4.1).
+    model = model_critical_gain(scenario, start_amplitude=offset_scale * START_OFFSET[0])
     k_model = model["critical_gain"]
     lines = []
     low, high = 0.7 * model["small_signal_judged_critical_gain"], 1.3 * k_model
@@ -60,6 +64,7 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
         "offset_scale": offset_scale,
         "model_critical_gain": k_model, "model_period_cycles": model["period_cycles"],
         "model_pole_at_margin": model["pole_at_margin"], "model_deciding_amplitude_m": model["amplitude_m"],
+        "start_amplitude_m": offset_scale * START_OFFSET[0],
         "model_per_amplitude": model["per_amplitude"],
         "simulated": None if found is None else {k: v for k, v in found.items() if k != "runs"},
         "runs": [] if found is None else found["runs"],
@@ -107,7 +112,7 @@ def main() -> int:
                               for a in result["model_per_amplitude"]) + "), "
                   + (f"simulated {simulated['critical_gain']:.3f} in [{simulated['stable_gain']:.3f}, "
                      f"{simulated['unstable_gain']:.3f}], {100 * result['relative_difference']:+.1f} % against the "
-                     f"smallest, {100 * result['relative_difference_small_signal']:+.1f} % against the small "
+                     f"model's boundary for this start, {100 * result['relative_difference_small_signal']:+.1f} % against the small "
                      f"signal ({result['model_small_signal_critical_gain']:.3f}), "
                      f"{100 * result['relative_difference_judged']:+.1f} % against the small signal at |z| = 0.97 "
                      f"({result['model_small_signal_judged_critical_gain']:.3f})"

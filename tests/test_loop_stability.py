@@ -162,18 +162,21 @@ def test_seed_timing_k_crit_coarse_comparison():
 
 def test_seed_timing_at_half_speed_from_a_small_offset():
     """Vel/Acc 50 % (the case where the 2 mm start makes the loop nonlinear, §4): from a
-    0.2 mm / 0.1 deg start the simulated boundary is where the model's dominant pole
-    reaches the verdict's 0.97 (within 7 %, docs/loop_stability.md): stable at 0.88 of
-    it, unstable at 1.12."""
+    0.2 mm / 0.1 deg start the simulated boundary is the model's for that start, its
+    smallest k_crit between the verdict's floor and the start's size (§4.1; within 6 %,
+    docs/loop_stability.md): stable at 0.88 of it, unstable at 1.12."""
+    from optiguide.analysis.gain_search import AMPLITUDES, FLOOR_AMPLITUDE, START_OFFSET, model_critical_gain
+
     scenario = load_scenario(STATIONARY, ["robot.velocity_percent=50", "robot.acceleration_percent=50"])
-    configured = comparison_scenario(scenario, 1.0)
-    steps = np.r_[np.full(3, 1e-4), np.full(3, math.radians(0.05))]
-    k_judged = loop_model(configured, robot_step_response(configured, amplitudes=steps)).critical_gain(
-        radius=RHO_UNSTABLE)
-    assert 0.8 < k_judged < 1.0, k_judged
-    near = judge_gain(scenario, 0.88 * k_judged, duration=12.0, offset_scale=0.1)
+    start = 0.1 * START_OFFSET[0]
+    amplitudes = [a for a in AMPLITUDES if a <= start]
+    assert amplitudes[0] == FLOOR_AMPLITUDE and len(amplitudes) == 2, amplitudes
+    model = model_critical_gain(scenario, amplitudes=amplitudes, start_amplitude=start)
+    k_model = model["critical_gain"]
+    assert 0.85 < k_model < 1.15, k_model
+    near = judge_gain(scenario, 0.88 * k_model, duration=12.0, offset_scale=0.1)
     assert near["stable"], near["reason"]
-    above = judge_gain(scenario, 1.12 * k_judged, duration=12.0, offset_scale=0.1)
+    above = judge_gain(scenario, 1.12 * k_model, duration=12.0, offset_scale=0.1)
     assert not above["stable"], above["reason"]
 
 
@@ -197,22 +200,34 @@ def test_a_noisy_run_is_unstable_when_its_noise_free_twin_sustains_an_oscillatio
 def test_the_ik_s_null_space_walk_keeps_the_seed_timing_loop_oscillating_at_rest():
     """docs/loop_stability.md §6.1, the null-space walk: the seed's scenario at rest without
     a deadband, camera noise off, k = 1, Vel/Acc 25 %. With the joint-limit cost's
-    null-space motion at its default bound the joints walk from q_ref (several degrees in
-    10 s) and the verdict reads an undamped oscillation; with the bound at 0 (no motion
-    beyond what the pose needs) the same loop holds its posture and comes to rest."""
+    null-space budget spent in every call that iterates (``per_call``, the default until
+    2026-12-17) the joints walk from q_ref (several degrees in 10 s) and the verdict
+    reads an undamped oscillation; with the budget scaled with the target's motion (the
+    default) the same loop holds its posture and comes to rest."""
     from optiguide.experiments.closed_loop import run_closed_loop_with_signals
 
     runs = {}
-    for rate in (None, 0.0):
+    for budget in ("per_call", None):
         overrides = ["camera.disturbances=none", "duration=10"]
-        if rate is not None:
-            overrides.append(f"controller.inverse_kinematics.null_space_rate_limit={rate}")
+        if budget is not None:
+            overrides.append(f"controller.inverse_kinematics.null_space_budget={budget}")
         summary, signals = run_closed_loop_with_signals(load_scenario(STATIONARY, overrides), progress=False,
                                                         twin=False)
         joints = np.degrees(signals["joints"])
-        runs[rate] = (summary["stability"], np.max(np.abs(joints[-1] - joints[0])))
-    (walking, walk), (holding, held) = runs[None], runs[0.0]
-    assert walk > 3.0, f"the default walk moved the joints by only {walk:.2f} deg"
+        runs[budget] = (summary["stability"], np.max(np.abs(joints[-1] - joints[0])))
+    (walking, walk), (holding, held) = runs["per_call"], runs[None]
+    assert walk > 3.0, f"the per-call walk moved the joints by only {walk:.2f} deg"
     assert not walking["stable"] and walking["pole_radius"] >= RHO_UNSTABLE, walking["reason"]
-    assert held < 0.05, f"with the bound at 0 the joints still moved {held:.3f} deg"
+    assert held < 0.1, f"with the scaled budget the joints still moved {held:.3f} deg"
     assert holding["stable"] and "at rest" in holding["reason"], holding["reason"]
+
+
+def test_the_model_boundary_refuses_a_start_below_the_verdicts_floor():
+    """A run started below FLOOR_AMPLITUDE is never judged, so it has no boundary (refused
+    before any step response is identified); nor has a start below every amplitude."""
+    from optiguide.analysis.gain_search import FLOOR_AMPLITUDE, model_critical_gain
+
+    with pytest.raises(ValueError, match="below the verdict's floor"):
+        model_critical_gain(load_scenario(STATIONARY), start_amplitude=0.5 * FLOOR_AMPLITUDE)
+    with pytest.raises(ValueError, match="no identification amplitude"):
+        model_critical_gain(load_scenario(STATIONARY), amplitudes=(1e-3,), start_amplitude=1e-4)

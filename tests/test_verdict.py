@@ -598,3 +598,25 @@ def test_a_run_whose_error_is_not_finite_is_unstable_not_unjudged():
     verdict = _stability({"time": times, "error": error, "slide": np.zeros(600)}, control)
     assert verdict["verdict"] == "unstable" and not verdict["stable"], verdict
     assert "not finite" in verdict["reason"]
+
+
+@pytest.mark.parametrize("component", [0, 4])
+def test_the_floor_amplitude_is_the_smallest_period_6_limit_cycle_the_verdict_counts(component):
+    """gain_search.FLOOR_AMPLITUDE (the model's step size where docs/loop_stability.md
+    §4.1 puts the boundary of a judged noise-free run): a constant period-6 oscillation
+    per camera cycle 10 % above it (x in mm; beta at the model's 0.5 deg per mm) is
+    judged unstable by its pole, 10 % below it the verdict does not count it."""
+    from optiguide.analysis.gain_search import FLOOR_AMPLITUDE, FLOOR_PERIOD_CYCLES
+
+    assert FLOOR_PERIOD_CYCLES == 6.0
+    time = _time(20.0)
+    unit = 1e3 if component < 3 else 0.5e3  # mm, or deg at 0.5 deg per mm, per m of step
+    cycles = np.arange(_cycle_count(time))
+    for scale, unstable in ((1.1, True), (0.9, False)):
+        per_cycle = scale * FLOOR_AMPLITUDE * unit * np.sin(2 * math.pi * cycles / 6.0 + 0.3)
+        verdict = judge_stability(time, _error_in(component, _held_per_cycle(time, per_cycle)), LOOP_ON_S)
+        assert verdict.stable is not unstable, (scale, verdict.reason)
+        if unstable:
+            assert verdict.decided_by == "dominant pole" and verdict.pole_radius >= RHO_UNSTABLE, verdict.reason
+        else:
+            assert "no component oscillates above the floor" in verdict.reason, verdict.reason

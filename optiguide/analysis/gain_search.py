@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from optiguide.analysis.verdict import RHO_UNSTABLE
+from optiguide.analysis.verdict import OSCILLATION_FLOOR_MM, RHO_UNSTABLE
 from optiguide.scenario import Scenario
 
 START_OFFSET = tuple([2.0e-3 / math.sqrt(3.0)] * 3 + [math.radians(1.0) / math.sqrt(3.0)] * 3)
@@ -76,28 +76,47 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
             "runs": runs}
 
 
+# The smallest oscillation the verdict counts, as a step size of the model [m per
+# translation axis]. The verdict counts a component whose per-cycle first difference has
+# an RMS of at least its floor (verdict.OSCILLATION_FLOOR_MM / _DEG); a sinusoid of
+# amplitude a and a period of P camera cycles has a first-difference RMS of
+# sqrt(2) a sin(pi / P). At the seed timing's margin period, P = 6 (z^2 - z + k, §2 of
+# docs/loop_stability.md), that is 0.707 a, so the floor is reached at a = 0.028 mm; the
+# angle floor (0.01 deg) gives the same step at the model's 0.5 deg per mm.
+FLOOR_PERIOD_CYCLES = 6.0
+FLOOR_AMPLITUDE = OSCILLATION_FLOOR_MM * 1e-3 / (math.sqrt(2.0) * math.sin(math.pi / FLOOR_PERIOD_CYCLES))
+
 # The step sizes the robot's response is identified at [m per translation axis; the
-# angles in proportion, 0.5 deg per mm]: from 30 um (the IK's 10 um convergence
-# tolerance already distorts that one by ~30 %; 0.1 mm, DEFAULT_STEP_POSITION, is the
-# small-signal step) up to the start offset's per-axis size (2 mm / sqrt(3)). The ramps' limits make the response depend on
-# the size, so the loop is linearised at each; a run from the offset passes through
-# them all on its way to rest.
-AMPLITUDES = (3e-5, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
+# angles in proportion, 0.5 deg per mm]: from the verdict's floor (FLOOR_AMPLITUDE; the
+# IK's 10 um convergence tolerance already distorts it by ~30 %; 0.1 mm,
+# DEFAULT_STEP_POSITION, is the small-signal step) up to the start offset's per-axis size
+# (2 mm / sqrt(3)). The ramps' limits make the response depend on the size, so the loop
+# is linearised at each; a run from the offset passes through them all on its way to
+# rest (the describing-function reading of docs/loop_stability.md §4.1).
+AMPLITUDES = (FLOOR_AMPLITUDE, 1e-4, 3e-4, 1e-3, START_OFFSET[0])
 
 
 def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: float | None = None,
-                        keep_models: bool = False) -> dict:
+                        keep_models: bool = False, start_amplitude: float | None = None) -> dict:
     """The linear model's k_crit for ``scenario`` (the object resting at ``rest_at``,
     default C) at each identification amplitude (``per_amplitude``; the small-signal one
     is at DEFAULT_STEP_POSITION, also returned as ``small_signal_critical_gain``), and the
-    smallest of them (a run from the offset passes through every size on its way to
-    rest), with its amplitude, the oscillation period at the margin and the model's
-    ``cycle_period`` [s]. ``judged_critical_gain``: the gain at which the model's
-    dominant pole reaches the verdict's RHO_UNSTABLE (0.97), where a k sweep judged by
-    the verdict should find its boundary. ``keep_models``: each ``per_amplitude`` entry
+    smallest of those between the verdict's floor (FLOOR_AMPLITUDE) and
+    ``start_amplitude`` [m per axis; None: every amplitude], with its amplitude, the
+    oscillation period at the margin and the model's ``cycle_period`` [s]. That minimum is
+    the boundary a noise-free run started at ``start_amplitude`` and judged by the
+    verdict should find (docs/loop_stability.md §4.1: on its way to rest the run passes
+    through every size down to the floor, and at the first size where k exceeds the
+    model's k_crit it is caught in a limit cycle the verdict counts).
+    ``judged_critical_gain``: the gain at which the model's dominant pole reaches the
+    verdict's RHO_UNSTABLE (0.97) instead. ``keep_models``: each ``per_amplitude`` entry
     also holds its :class:`~optiguide.analysis.loop_model.LoopModel` under ``"model"``
     (not JSON-serialisable)."""
     from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, loop_model, robot_step_response
+
+    if start_amplitude is not None and not (start_amplitude >= FLOOR_AMPLITUDE * (1.0 - 1e-9)):
+        raise ValueError(f"start_amplitude {start_amplitude!r} m is below the verdict's floor "
+                         f"({FLOOR_AMPLITUDE:.3g} m): a run started there is never judged")
 
     configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
     per_amplitude = []
@@ -119,7 +138,14 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
             per_amplitude[-1]["model"] = model
         if configured.visual.timing == "per_diode":
             break  # independent of the amplitude
-    deciding = min(per_amplitude, key=lambda item: item["critical_gain"])
+    within = per_amplitude if configured.visual.timing == "per_diode" else [
+        item for item in per_amplitude
+        if (start_amplitude is None or item["amplitude_m"] <= start_amplitude * (1.0 + 1e-9))
+        and item["amplitude_m"] >= FLOOR_AMPLITUDE * (1.0 - 1e-9)]
+    if not within:
+        raise ValueError(f"no identification amplitude between the floor ({FLOOR_AMPLITUDE:.3g} m) and the "
+                         f"start ({start_amplitude!r} m) among {list(amplitudes)}")
+    deciding = min(within, key=lambda item: item["critical_gain"])
     # per_diode has one entry (its k_crit does not depend on the step).
     small = next((item for item in per_amplitude if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
                  per_amplitude[0])
