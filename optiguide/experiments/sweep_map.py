@@ -191,7 +191,7 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
                     if shaded and any(high > low for _p, low, high in shaded):
                         bx, blow, bhigh = zip(*shaded)
                         axis.fill_between([x * 1e3 for x in bx], blow, bhigh, facecolor="black", alpha=0.2,
-                                          linewidth=0, label="the same over the step sizes 0.03-1.15 mm")
+                                          linewidth=0, label="the same over the step sizes 0.028-1.15 mm")
                         for edge in (blow, bhigh):
                             axis.plot([x * 1e3 for x in bx], edge, color="black", linewidth=0.8, linestyle=":")
                     axis.set_ylim(y_edges[0], y_edges[-1])
