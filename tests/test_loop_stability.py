@@ -144,9 +144,9 @@ def test_per_diode_k_crit_coarse_comparison():
 
 
 def test_seed_timing_k_crit_coarse_comparison():
-    """The seed timing's model k_crit (robot at 100 %, linearised at 0.1 mm steps, where
-    the simulated k_crit lies within 2 %, docs/loop_stability.md): simulated stable at
-    0.88 k_crit (near the boundary), unstable at 1.12 k_crit."""
+    """The seed timing's model k_crit (robot at 100 %, linearised at 0.1 mm steps; the
+    simulated k_crit from 2 mm lies 4.8 % below it, docs/loop_stability.md §4): simulated
+    stable at 0.88 k_crit (near the boundary), unstable at 1.12 k_crit."""
     scenario = load_scenario(STATIONARY, ["robot.velocity_percent=100", "robot.acceleration_percent=100"])
     configured = comparison_scenario(scenario, 1.0)
     steps = np.r_[np.full(3, 1e-4), np.full(3, math.radians(0.05))]
