@@ -96,6 +96,12 @@ def main() -> int:
                         help="override a field of the scenario (repeatable), e.g. "
                              "controller.inverse_kinematics.null_space_rate_limit=0")
     arguments = parser.parse_args()
+    from optiguide.analysis.gain_search import FLOOR_AMPLITUDE, START_OFFSET
+
+    if not arguments.offset_scale * START_OFFSET[0] >= FLOOR_AMPLITUDE:
+        parser.error(f"--offset-scale {arguments.offset_scale:g} starts below the verdict's floor "
+                     f"({FLOOR_AMPLITUDE * 1e3:.3f} mm per axis, --offset-scale "
+                     f"{FLOOR_AMPLITUDE / START_OFFSET[0]:.4f}): such a run is never judged")
     jobs = [(arguments.scenario, timing, percent, arguments.tolerance, arguments.duration,
              arguments.offset_scale, tuple(arguments.overrides))
             for timing in arguments.timings for percent in arguments.velocity_percent]

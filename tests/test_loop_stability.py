@@ -173,6 +173,8 @@ def test_seed_timing_at_half_speed_from_a_small_offset():
     assert amplitudes[0] == FLOOR_AMPLITUDE and len(amplitudes) == 2, amplitudes
     model = model_critical_gain(scenario, amplitudes=amplitudes, start_amplitude=start)
     k_model = model["critical_gain"]
+    # Decided at the floor (the small-signal 0.1 mm value, 1.127, lies 16 % higher).
+    assert model["amplitude_m"] == FLOOR_AMPLITUDE, model["amplitude_m"]
     assert 0.85 < k_model < 1.15, k_model
     near = judge_gain(scenario, 0.88 * k_model, duration=12.0, offset_scale=0.1)
     assert near["stable"], near["reason"]
@@ -223,8 +225,9 @@ def test_the_ik_s_null_space_walk_keeps_the_seed_timing_loop_oscillating_at_rest
 
 
 def test_the_model_boundary_refuses_a_start_below_the_verdicts_floor():
-    """A run started below FLOOR_AMPLITUDE is never judged, so it has no boundary (refused
-    before any step response is identified); nor has a start below every amplitude."""
+    """A run started below FLOOR_AMPLITUDE is never judged, so it has no boundary; nor has a
+    start below every identification amplitude. Both are refused before any step
+    response is identified."""
     from optiguide.analysis.gain_search import FLOOR_AMPLITUDE, model_critical_gain
 
     with pytest.raises(ValueError, match="below the verdict's floor"):

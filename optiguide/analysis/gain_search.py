@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from optiguide.analysis.verdict import OSCILLATION_FLOOR_MM, RHO_UNSTABLE
+from optiguide.analysis.verdict import OSCILLATION_FLOOR_DEG, OSCILLATION_FLOOR_MM, RHO_UNSTABLE
 from optiguide.scenario import Scenario
 
 START_OFFSET = tuple([2.0e-3 / math.sqrt(3.0)] * 3 + [math.radians(1.0) / math.sqrt(3.0)] * 3)
@@ -76,15 +76,20 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
             "runs": runs}
 
 
+# The identification's angle steps, in proportion to its position steps [deg per mm].
+ANGLE_STEP_DEG_PER_MM = 0.5
+
 # The smallest oscillation the verdict counts, as a step size of the model [m per
 # translation axis]. The verdict counts a component whose per-cycle first difference has
 # an RMS of at least its floor (verdict.OSCILLATION_FLOOR_MM / _DEG); a sinusoid of
 # amplitude a and a period of P camera cycles has a first-difference RMS of
 # sqrt(2) a sin(pi / P). At the seed timing's margin period, P = 6 (z^2 - z + k, §2 of
-# docs/loop_stability.md), that is 0.707 a, so the floor is reached at a = 0.028 mm; the
-# angle floor (0.01 deg) gives the same step at the model's 0.5 deg per mm.
+# docs/loop_stability.md), that is 0.707 a, so the floor is reached at a = 0.028 mm (the
+# smaller of the position floor's and the angle floor's at ANGLE_STEP_DEG_PER_MM; both
+# give 0.028 mm today).
 FLOOR_PERIOD_CYCLES = 6.0
-FLOOR_AMPLITUDE = OSCILLATION_FLOOR_MM * 1e-3 / (math.sqrt(2.0) * math.sin(math.pi / FLOOR_PERIOD_CYCLES))
+FLOOR_AMPLITUDE = (min(OSCILLATION_FLOOR_MM, OSCILLATION_FLOOR_DEG / ANGLE_STEP_DEG_PER_MM) * 1e-3
+                   / (math.sqrt(2.0) * math.sin(math.pi / FLOOR_PERIOD_CYCLES)))
 
 # The step sizes the robot's response is identified at [m per translation axis; the
 # angles in proportion, 0.5 deg per mm]: from the verdict's floor (FLOOR_AMPLITUDE; the
@@ -118,13 +123,20 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
         raise ValueError(f"start_amplitude {start_amplitude!r} m is below the verdict's floor "
                          f"({FLOOR_AMPLITUDE:.3g} m): a run started there is never judged")
 
+    def within_start(amplitude: float) -> bool:
+        return ((start_amplitude is None or amplitude <= start_amplitude * (1.0 + 1e-9))
+                and amplitude >= FLOOR_AMPLITUDE * (1.0 - 1e-9))
+
     configured = comparison_scenario(scenario, 1.0, rest_at=rest_at)
+    if configured.visual.timing != "per_diode" and not any(within_start(a) for a in amplitudes):
+        raise ValueError(f"no identification amplitude between the floor ({FLOOR_AMPLITUDE:.3g} m) and the "
+                         f"start ({start_amplitude!r} m) among {list(amplitudes)}")
     per_amplitude = []
     for amplitude in amplitudes:
         if configured.visual.timing == "per_diode":
             response = None  # the per-diode loop does not see the robot's response
         else:
-            steps = np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(0.5) / 1e-3)]
+            steps = np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(ANGLE_STEP_DEG_PER_MM) / 1e-3)]
             response = robot_step_response(configured, amplitudes=steps)
         model = loop_model(configured, response if response is not None else (None, None))
         k_crit = model.critical_gain()
@@ -139,12 +151,7 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
         if configured.visual.timing == "per_diode":
             break  # independent of the amplitude
     within = per_amplitude if configured.visual.timing == "per_diode" else [
-        item for item in per_amplitude
-        if (start_amplitude is None or item["amplitude_m"] <= start_amplitude * (1.0 + 1e-9))
-        and item["amplitude_m"] >= FLOOR_AMPLITUDE * (1.0 - 1e-9)]
-    if not within:
-        raise ValueError(f"no identification amplitude between the floor ({FLOOR_AMPLITUDE:.3g} m) and the "
-                         f"start ({start_amplitude!r} m) among {list(amplitudes)}")
+        item for item in per_amplitude if within_start(item["amplitude_m"])]
     deciding = min(within, key=lambda item: item["critical_gain"])
     # per_diode has one entry (its k_crit does not depend on the step).
     small = next((item for item in per_amplitude if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
