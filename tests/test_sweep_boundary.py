@@ -82,18 +82,21 @@ def test_the_sweep_line_uses_both_channels_describing_functions():
 def test_exp1_line_is_the_translation_only_loop_at_the_sweeps_angle_deadband():
     # docs/loop_stability.md §8.2: with the 1.5 deg angle deadband (the camera's 1.5 deg
     # band: N = 0) the angle channel is open and the line is the translation-only loop's
-    # 1.076; without any deadband it is the six-component model's 0.813. The former rule
-    # (min of k_crit / N per channel alone) gave 0.813 for both.
+    # 1.036; without any deadband it is the six-component model's 1.140 (with the IK's
+    # null-space budget scaled with the target's motion, the default since 2026-12-17;
+    # with the per-call budget 1.076 and 0.813). The former rule (min of k_crit / N per
+    # channel alone) gave the six-component value for both.
     from optiguide.experiments.sweep_map import analytic_boundary
     from optiguide.scenario import load_scenario
 
     scenario = load_scenario("experiment1")
     angle = math.radians(1.5)
     boundary = analytic_boundary(scenario, [0.0, 0.0025], [0.0, angle])
-    assert boundary["k_crit"] == pytest.approx(0.813, abs=0.03)
+    assert boundary["k_crit"] == pytest.approx(1.140, abs=0.03)
     line_open, line_closed = dict(boundary["boundary"][angle]), dict(boundary["boundary"][0.0])
     assert line_closed[0.0] == pytest.approx(boundary["k_crit"], abs=1e-3)
-    assert line_open[0.0] == pytest.approx(1.076, abs=0.03)
+    assert line_open[0.0] == pytest.approx(1.036, abs=0.03)
+    assert abs(line_open[0.0] - line_closed[0.0]) > 0.05  # the angle channel's state moves the line
     # The position deadband at 2.5 mm barely moves it (N = 0.993 at 10 mm).
     assert line_open[0.0025] == pytest.approx(line_open[0.0] / 0.9932, abs=2e-3)
     low, high = dict((p, (lo, hi)) for p, lo, hi in boundary["band"][angle])[0.0]
