@@ -163,8 +163,9 @@ def test_seed_timing_k_crit_coarse_comparison():
 def test_seed_timing_at_half_speed_from_a_small_offset():
     """Vel/Acc 50 % (the case where the 2 mm start makes the loop nonlinear, §4): from a
     0.2 mm / 0.1 deg start the simulated boundary is the model's for that start, its
-    smallest k_crit between the verdict's floor and the start's size (§4.1; within 6 %,
-    docs/loop_stability.md): stable at 0.88 of it, unstable at 1.12."""
+    smallest k_crit between the verdict's floor and the start's size (§4.1; the simulated
+    one lies 4.7 % below it, docs/loop_stability.md §4): stable at 0.88 of it, unstable
+    at 1.12."""
     from optiguide.analysis.gain_search import AMPLITUDES, FLOOR_AMPLITUDE, START_OFFSET, model_critical_gain
 
     scenario = load_scenario(STATIONARY, ["robot.velocity_percent=50", "robot.acceleration_percent=50"])
