@@ -133,7 +133,11 @@ class LoopModel:
         :meth:`transition_matrix` (all components open: inf)."""
         if channel_gain is not None and not np.any(np.asarray(channel_gain, dtype=float) > 0.0):
             return math.inf
-        gains = np.linspace(0.0, k_max, 501)[1:]
+        # A scan in steps of k_max / 100 (0.05), then the bisection: on the models of
+        # docs/loop_stability.md (5 step sizes x 3 speeds x channel gains, both radii, and
+        # per_diode) the same crossings to 7e-5 as a 500-step scan, at a fifth of the
+        # eigenvalue calls (the sweep map's line had spent ~6 s in them).
+        gains = np.linspace(0.0, k_max, 101)[1:]
         radii = np.array([self.spectral_radius(k, channel_gain) for k in gains])
         # As k -> 0 the integrator's pole tends to 1, so a radius below 1 is also passed
         # at tiny gains: the boundary is the first crossing after the best-damped gain.
