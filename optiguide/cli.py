@@ -157,6 +157,10 @@ def _sweep(arguments) -> int:
     except KeyboardInterrupt:
         return 130
     rows = records_for(points, summary["records"])
+    if not rows:
+        # Every run was lost (the message above says how): no map or report to draw.
+        print(f"sweep: no run of the grid is recorded in {out}; nothing to map", file=sys.stderr)
+        return 1
     from optiguide.experiments.sweep_map import analytic_boundary, verdict_counts
 
     boundary = analytic_boundary(scenario, positions, angles)

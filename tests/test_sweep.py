@@ -246,3 +246,33 @@ def test_a_not_judged_row_of_an_older_results_file_reads_as_not_judged(tmp_path)
                stability_reason="not judged: the run ended at 0.50 s, before the loop came on at 1.01 s")
     resumed, = records_for([point], {point.key: row})
     assert resumed["status"] == "not judged" and resumed["stable"] is False
+
+
+def test_a_sweep_whose_every_run_is_lost_says_so_and_draws_nothing(tmp_path, monkeypatch, capsys):
+    """The executor loses every job (its workers died): the command reports it and exits 1
+    instead of failing while drawing an empty map (found in session 17: an IndexError in
+    write_maps after the loss message)."""
+    import concurrent.futures
+    import contextlib
+
+    from optiguide.experiments import sweep
+    from optiguide.experiments.sweep_map import write_maps
+
+    @contextlib.contextmanager
+    def threads(workers, scheduler=None, host="127.0.0.1"):
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as executor:
+            yield executor
+
+    def lost(*args, **kwargs):
+        raise RuntimeError("worker died")
+
+    monkeypatch.setattr(sweep, "open_executor", threads)
+    monkeypatch.setattr(sweep, "run_sweep_twin", lost)
+    monkeypatch.setattr(sweep, "run_sweep_point", lost)
+    code = main(["sweep", "--scenario", str(STATIONARY), "--set", SHORT[0], "--gain", "1", "--seeds", "1",
+                 "--quiet", "--out", str(tmp_path)])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "no run of the grid is recorded" in err, err
+    assert not list(tmp_path.glob("stability_map_*.png")) and not (tmp_path / "report.md").exists()
+    assert write_maps([], tmp_path) == []

@@ -120,6 +120,8 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm, Normalize
 
+    if not rows:
+        return []  # nothing recorded: no map
     out_dir = Path(out_dir)
     gains = sorted({row["gain"] for row in rows})
     positions = sorted({row["deadband_position_m"] for row in rows})
