@@ -41,8 +41,7 @@ def _one(percent: float, timing: str, offset_scale: float, gain: float, duration
     import dataclasses
 
     from optiguide.analysis.gain_search import comparison_scenario
-    from optiguide.cell import scenario_cell
-    from optiguide.control_diagram import make_camera_config
+    from optiguide.camera.multiplexing import scenario_multiplexing
     from optiguide.experiments.closed_loop import judge_record, run_closed_loop_with_signals
     from optiguide.scenario import load_scenario
 
@@ -52,7 +51,7 @@ def _one(percent: float, timing: str, offset_scale: float, gain: float, duration
         scenario, robot=dataclasses.replace(scenario.robot, velocity_percent=percent, acceleration_percent=percent),
         visual=dataclasses.replace(scenario.visual, timing=timing))
     configured = comparison_scenario(scenario, gain, duration=duration, offset_scale=offset_scale)
-    cycle_period = make_camera_config(configured, scenario_cell(configured)).multiplexing.cycle_duration
+    cycle_period = scenario_multiplexing(configured).cycle_duration
     start = time.perf_counter()
     summary, signals = run_closed_loop_with_signals(configured, progress=False, twin=False)
     times, errors = signals["time"], signals["error"]

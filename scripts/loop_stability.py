@@ -43,7 +43,8 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
     start = time.perf_counter()
     # The model's boundary for a run from this start: the smallest k_crit between the
     # verdict's floor and the start's size (docs/loop_stability.md §4.1).
-    model = model_critical_gain(scenario, start_amplitude=offset_scale * START_OFFSET[0])
+    start_amplitude = offset_scale * START_OFFSET[0]
+    model = model_critical_gain(scenario, start_amplitude=start_amplitude)
     k_model = model["critical_gain"]
     lines = []
     low, high = 0.7 * model["small_signal_judged_critical_gain"], 1.3 * k_model
@@ -64,7 +65,7 @@ def _one(name: str, timing: str, percent: float, tolerance: float, duration: flo
         "offset_scale": offset_scale,
         "model_critical_gain": k_model, "model_period_cycles": model["period_cycles"],
         "model_pole_at_margin": model["pole_at_margin"], "model_deciding_amplitude_m": model["amplitude_m"],
-        "start_amplitude_m": offset_scale * START_OFFSET[0],
+        "start_amplitude_m": start_amplitude,
         "model_per_amplitude": model["per_amplitude"],
         "simulated": None if found is None else {k: v for k, v in found.items() if k != "runs"},
         "runs": [] if found is None else found["runs"],

@@ -113,6 +113,8 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
     fraction of seeds that ran stable, the max and the RMS position error and the max
     angle error (means over seeds); failed runs hatched; the seed's settings marked;
     ``boundary`` (:func:`analytic_boundary`) drawn as the line k_crit(deadband)."""
+    if not rows:
+        return []  # nothing recorded: no map
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,8 +122,6 @@ def write_maps(rows: list[dict], out_dir: Path, boundary: dict | None = None) ->
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm, Normalize
 
-    if not rows:
-        return []  # nothing recorded: no map
     out_dir = Path(out_dir)
     gains = sorted({row["gain"] for row in rows})
     positions = sorted({row["deadband_position_m"] for row in rows})
