@@ -34,3 +34,18 @@ def no_can_bus_left_open():
         bus.shutdown()
     assert not leaked, f"python-can buses left open by this test: {names}"
     assert not virtual.channels, f"virtual CAN channels still in use: {list(virtual.channels)}"
+
+
+@pytest.fixture(scope="session")
+def experiment1_main_job(tmp_path_factory):
+    """The README's main job, run once per test session as the README runs it
+    (``optiguide simulate --scenario experiment1 --out DIR``): (DIR, its summary). Its
+    tests (tests/test_main_job.py) and the HIL run that must track like it
+    (tests/test_hil.py) share the one run: it is deterministic (camera seed 0)."""
+    import json
+
+    from optiguide.cli import main
+
+    out = tmp_path_factory.mktemp("experiment1")
+    assert main(["simulate", "--scenario", "experiment1", "--out", str(out), "--quiet"]) == 0
+    return out, json.loads((out / "summary.json").read_text())

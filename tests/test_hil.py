@@ -14,7 +14,6 @@ from pydrake.systems.analysis import Simulator
 
 from optiguide.cli import main
 from optiguide.control_diagram import build_control_diagram
-from optiguide.experiments.closed_loop import run_closed_loop
 from optiguide.experiments.hil_run import run_hil, start_ramp_percent, stepped_can_side
 from optiguide.powercube import driver as driver_module
 from optiguide.powercube.clocks import WallClock
@@ -208,7 +207,7 @@ def test_stepped_hil_matches_the_simulated_plant_without_camera_noise(tmp_path):
     assert error_difference < 0.4 and joint_difference < 0.08, (error_difference, joint_difference)
 
 
-def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path):
+def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path, experiment1_main_job):
     """Over the virtual bus with the emulator, Exp. 1 tracks like the simulated-plant
     run (same noise seed): positions within 10 %, angles within 15 % (RMS) and 25 %
     (max). The angle errors are the camera noise's jitter of a loop near its margin, and
@@ -221,7 +220,7 @@ def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path):
     +8.6, -4.0, -1.2 %, positions within 6.0 / 3.5 %; until the plant's camera sampled
     q(t_k), all four were held to 10 %.)"""
     scenario = load_scenario(EXPERIMENT_1)
-    simulated = run_closed_loop(scenario, progress=False)
+    _, simulated = experiment1_main_job  # the README's main job: the same scenario on the plant
     report = run_hil(scenario, tmp_path, realtime=False, progress=False)
     assert report["outcome"] == "completed", report.get("message")
     hil = report["closed_loop"]["tracking_error"]["loop_on"]

@@ -16,11 +16,7 @@ error growing with the slide's speed, in the RMS of the moves (A->B at 100 mm/s:
 29.6 mm over the five seeds; C->B at 50 mm/s: 16.6 to 20.1 mm).
 """
 
-import json
-
 import pytest
-
-from optiguide.cli import main
 
 # Measured on commit 3e31271: segment -> (max position error [mm], max angle error [deg]).
 MEASURED = {
@@ -32,12 +28,11 @@ LOW, HIGH = 0.75, 1.25
 
 
 @pytest.fixture(scope="module")
-def summary(tmp_path_factory):
-    out = tmp_path_factory.mktemp("experiment1")
-    assert main(["simulate", "--scenario", "experiment1", "--out", str(out), "--quiet"]) == 0
+def summary(experiment1_main_job):
+    out, summary = experiment1_main_job
     for name in ("summary.json", "signals.npz", "tracking.png", "replay.html"):
         assert (out / name).is_file(), name
-    return json.loads((out / "summary.json").read_text())
+    return summary
 
 
 def test_the_main_jobs_summary_matches_its_schema(summary):

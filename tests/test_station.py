@@ -57,33 +57,35 @@ def _trapezoid_time(distance, v_max, a_max):
 
 
 def test_ramp_respects_limits_is_time_optimal_and_lands_on_the_target():
+    """50 random moves of 3 modules each; ramp_step works per module, so the 150 modules
+    tick together (one call per tick instead of one per move and tick)."""
     rng = np.random.default_rng(21)
     dt = 1e-3
-    for trial in range(50):
-        q, v = rng.uniform(-1, 1, 3), np.zeros(3)
-        v_max, a_max = rng.uniform(0.2, 2.0, 3), rng.uniform(0.5, 5.0, 3)
-        start, target = q.copy(), rng.uniform(-1, 1, 3)
-        positions, velocities = [q], [v]
-        for _ in range(12000):
-            q, v = ramp_step(q, v, target, v_max, a_max, dt)
-            positions.append(q)
-            velocities.append(v)
-        positions, velocities = np.array(positions), np.array(velocities)
-        assert np.all(np.abs(velocities) <= v_max * (1 + 1e-12)), "velocity limit"
-        acceleration = np.abs(np.diff(velocities, axis=0)) / dt
-        assert np.all(acceleration <= a_max * (1 + 1e-9)), "acceleration limit"
-        np.testing.assert_array_equal(q, target, err_msg="lands exactly on the target")
-        np.testing.assert_array_equal(v, 0.0)
-        direction = np.sign(target - start)
-        assert np.all((positions - target) * direction <= 1e-12), "never overshoots"
-        for i in range(3):
-            first = np.argmax(positions[:, i] == target[i]) * dt
-            optimal = _trapezoid_time(abs(target[i] - start[i]), v_max[i], a_max[i])
-            # Whole ticks, and q += v dt after the speed update: within a few ticks.
-            assert optimal - dt <= first <= optimal + 3 * dt, (
-                f"trial {trial} joint {i}: arrives after {first:.3f} s, the trapezoid takes "
-                f"{optimal:.3f} s"
-            )
+    trials = [(rng.uniform(-1, 1, 3), rng.uniform(0.2, 2.0, 3), rng.uniform(0.5, 5.0, 3), rng.uniform(-1, 1, 3))
+              for _ in range(50)]
+    start, v_max, a_max, target = (np.concatenate(column) for column in zip(*trials))
+    q, v = start.copy(), np.zeros_like(start)
+    positions, velocities = [q], [v]
+    for _ in range(12000):
+        q, v = ramp_step(q, v, target, v_max, a_max, dt)
+        positions.append(q)
+        velocities.append(v)
+    positions, velocities = np.array(positions), np.array(velocities)
+    assert np.all(np.abs(velocities) <= v_max * (1 + 1e-12)), "velocity limit"
+    acceleration = np.abs(np.diff(velocities, axis=0)) / dt
+    assert np.all(acceleration <= a_max * (1 + 1e-9)), "acceleration limit"
+    np.testing.assert_array_equal(q, target, err_msg="lands exactly on the target")
+    np.testing.assert_array_equal(v, 0.0)
+    direction = np.sign(target - start)
+    assert np.all((positions - target) * direction <= 1e-12), "never overshoots"
+    for i in range(len(start)):
+        first = np.argmax(positions[:, i] == target[i]) * dt
+        optimal = _trapezoid_time(abs(target[i] - start[i]), v_max[i], a_max[i])
+        # Whole ticks, and q += v dt after the speed update: within a few ticks.
+        assert optimal - dt <= first <= optimal + 3 * dt, (
+            f"trial {i // 3} joint {i % 3}: arrives after {first:.3f} s, the trapezoid takes "
+            f"{optimal:.3f} s"
+        )
     # Re-planning mid-motion: a new target while moving is reached within the limits.
     q, v = np.zeros(1), np.zeros(1)
     for _ in range(300):

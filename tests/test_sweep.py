@@ -26,6 +26,31 @@ STATIONARY = REPOSITORY / "diagrams" / "stationary.yaml"
 SHORT = ["duration=4.0"]
 
 
+_MODEL_CRITICAL_GAINS: dict = {}
+
+
+@pytest.fixture(autouse=True)
+def one_analytic_line_per_scenario(monkeypatch):
+    """The sweeps of this file draw the map's analytic line (docs/loop_stability.md §8),
+    whose linear model takes 35 short simulations; tests/test_sweep_boundary.py tests
+    the line itself. Here every in-process sweep of the same comparison scenario takes
+    the model once computed (it depends only on the scenario the comparison normalises:
+    object at rest, noise off, deadband 0, gain 1), so the file's sweeps test the sweep."""
+    from optiguide.analysis import gain_search
+
+    compute = gain_search.model_critical_gain
+
+    def remembered(scenario, amplitudes=gain_search.AMPLITUDES, rest_at=None, keep_models=False,
+                   start_amplitude=None):
+        key = (repr(gain_search.comparison_scenario(scenario, 1.0, rest_at=rest_at)), tuple(amplitudes),
+               keep_models, start_amplitude)
+        if key not in _MODEL_CRITICAL_GAINS:
+            _MODEL_CRITICAL_GAINS[key] = compute(scenario, amplitudes, rest_at, keep_models, start_amplitude)
+        return _MODEL_CRITICAL_GAINS[key]
+
+    monkeypatch.setattr(gain_search, "model_critical_gain", remembered)
+
+
 def _rows(path: Path) -> list[dict]:
     with open(path, newline="") as handle:
         return list(csv.DictReader(handle))

@@ -264,21 +264,25 @@ def test_a_noisy_acceleration_cannot_brake_the_follower_backwards():
     400 runs of a target at 21-300 mm/s, the follower starting up to 50 mm off it at
     0-0.5 m/s and -0.5...0.9 m/s^2 (a state from which it can stop without reversing),
     fed an acceleration of white noise, 2 m/s^2 RMS; the arm's limits of fast_short."""
-    limits = OnlineLimits(np.array([0.6]), np.array([0.91]), np.array([50.0]), np.array([0.02]))
     rng = np.random.default_rng(0)
-    worst, runs = 0.0, 0
+    trials = []
     for trial in range(400):
         speed, offset = rng.uniform(0.021, 0.3), rng.uniform(-0.05, 0.05)
         v0, a0 = rng.uniform(0.0, 0.5), rng.uniform(-0.5, 0.9)
         noise = rng.normal(0.0, 2.0, 150)
         if a0 < 0.0 and a0 * a0 / (2.0 * 50.0) > v0:
             continue  # would reverse before any decision
-        runs += 1
-        p, v, a = np.array([offset]), np.array([v0]), np.array([a0])
-        for k in range(150):
-            p, v, a = online_step(p, v, a, np.array([speed * k * DT]), np.array([speed]), limits, DT,
-                                  target_max_acceleration=np.array([1.0]), target_acceleration=noise[k:k + 1])
-            worst = min(worst, float(v[0]))
+        trials.append((speed, offset, v0, a0, noise))
+    # online_step works per coordinate: the runs are the coordinates of one call per step.
+    speed, p, v, a, noise = (np.array(column, dtype=float) for column in zip(*trials))
+    runs = len(speed)
+    limits = OnlineLimits(np.full(runs, 0.6), np.full(runs, 0.91), np.full(runs, 50.0), np.full(runs, 0.02))
+    worst = np.zeros(runs)
+    for k in range(150):
+        p, v, a = online_step(p, v, a, speed * k * DT, speed, limits, DT,
+                              target_max_acceleration=np.ones(runs), target_acceleration=noise[:, k])
+        worst = np.minimum(worst, v)
+    worst = float(worst.min())
     assert runs > 350
     assert worst >= -1e-12, f"reversed: {worst * 1e3:.2f} mm/s"
 

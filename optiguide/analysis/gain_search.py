@@ -117,7 +117,7 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     verdict's RHO_UNSTABLE (0.97) instead. ``keep_models``: each ``per_amplitude`` entry
     also holds its :class:`~optiguide.analysis.loop_model.LoopModel` under ``"model"``
     (not JSON-serialisable)."""
-    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, loop_model, robot_step_response
+    from optiguide.analysis.loop_model import DEFAULT_STEP_POSITION, loop_model, robot_step_responses
 
     if start_amplitude is not None and not (start_amplitude >= FLOOR_AMPLITUDE * (1.0 - 1e-9)):
         raise ValueError(f"start_amplitude {start_amplitude!r} m is below the verdict's floor "
@@ -131,14 +131,15 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     if configured.visual.timing != "per_diode" and not any(within_start(a) for a in amplitudes):
         raise ValueError(f"no identification amplitude between the floor ({FLOOR_AMPLITUDE:.3g} m) and the "
                          f"start ({start_amplitude!r} m) among {list(amplitudes)}")
+    if configured.visual.timing == "per_diode":
+        responses = [(None, None)]  # the per-diode loop does not see the robot's response
+    else:
+        responses = robot_step_responses(configured, [
+            np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(ANGLE_STEP_DEG_PER_MM) / 1e-3)]
+            for amplitude in amplitudes])
     per_amplitude = []
-    for amplitude in amplitudes:
-        if configured.visual.timing == "per_diode":
-            response = None  # the per-diode loop does not see the robot's response
-        else:
-            steps = np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(ANGLE_STEP_DEG_PER_MM) / 1e-3)]
-            response = robot_step_response(configured, amplitudes=steps)
-        model = loop_model(configured, response if response is not None else (None, None))
+    for amplitude, response in zip(amplitudes, responses):
+        model = loop_model(configured, response)
         k_crit = model.critical_gain()
         k_judged = model.critical_gain(radius=RHO_UNSTABLE)
         period = model.period_cycles(k_crit) if math.isfinite(k_crit) else math.inf

@@ -236,6 +236,14 @@ def estimate_update_jacobian(P_BO: np.ndarray, X_OE_desired: np.ndarray, rule: s
 
 
 def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DURATION):
+    """(tau, H) of :func:`robot_step_responses` for one set of step sizes ``amplitudes``
+    (6,) [m, rad] (default: DEFAULT_STEP_POSITION / DEFAULT_STEP_ANGLE)."""
+    if amplitudes is None:
+        amplitudes = np.r_[np.full(3, DEFAULT_STEP_POSITION), np.full(3, DEFAULT_STEP_ANGLE)]
+    return robot_step_responses(scenario, [amplitudes], duration)[0]
+
+
+def robot_step_responses(scenario, amplitude_sets, duration: float = RESPONSE_DURATION) -> list:
     """H: the EE's response to a unit correction step, identified on the diagram's own
     robot chain (TG2 -> pose sum -> IK -> the station's ramps and joints), the object at
     rest and the EE at the set pose of the object at C.
@@ -245,6 +253,10 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     the 1 ms A/D instants, H (n, 6, 6) with column j the EE pose change (true arm,
     6-vector) per unit step along j, minus the run without a step (the IK's own
     null-space drift is not a response to the correction).
+
+    One (tau, H) per entry of ``amplitude_sets`` (each (6,): the step along each
+    component [m, rad]); the run without a step does not depend on the step and is made
+    once for all of them.
     """
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -254,9 +266,10 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     from optiguide.station import build_station
     from optiguide.systems.control import TrajectoryGenerator2, pose_sum
 
-    if amplitudes is None:
-        amplitudes = np.r_[np.full(3, DEFAULT_STEP_POSITION), np.full(3, DEFAULT_STEP_ANGLE)]
-    amplitudes = np.asarray(amplitudes, dtype=float)
+    amplitude_sets = [np.asarray(amplitudes, dtype=float) for amplitudes in amplitude_sets]
+    for amplitudes in amplitude_sets:
+        if amplitudes.shape != (6,) or not np.all(np.isfinite(amplitudes)) or np.any(amplitudes == 0.0):
+            raise ValueError(f"a step's sizes must be 6 finite, non-zero values, not {amplitudes!r}")
     period = scenario.controller.period
     # The robot rests at the set pose with the object at C (where the loop starts).
     rest = dataclasses.replace(scenario, slide=dataclasses.replace(
@@ -300,13 +313,16 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     # TG2's first tick (t = 0 here) starts the quintic at t - period: the correction's
     # cycle end lies at t_c = -period; the sample at time t is at tau = t + period.
     tau = times + period
-    H = np.zeros((len(times), 6, 6))
-    for j in range(6):
-        step = np.zeros(6)
-        step[j] = amplitudes[j]
-        moved, _ = run(step)
-        H[:, :, j] = np.array([pose_difference(a, b) for a, b in zip(moved, baseline)]) / amplitudes[j]
-    return tau, H
+    responses = []
+    for amplitudes in amplitude_sets:
+        H = np.zeros((len(times), 6, 6))
+        for j in range(6):
+            step = np.zeros(6)
+            step[j] = amplitudes[j]
+            moved, _ = run(step)
+            H[:, :, j] = np.array([pose_difference(a, b) for a, b in zip(moved, baseline)]) / amplitudes[j]
+        responses.append((tau, H))
+    return responses
 
 
 def response_at(tau: np.ndarray, H: np.ndarray, t: float) -> np.ndarray:
