@@ -235,3 +235,15 @@ def test_the_model_boundary_refuses_a_start_below_the_verdicts_floor():
         model_critical_gain(load_scenario(STATIONARY), start_amplitude=0.5 * FLOOR_AMPLITUDE)
     with pytest.raises(ValueError, match="no identification amplitude"):
         model_critical_gain(load_scenario(STATIONARY), amplitudes=(1e-3,), start_amplitude=1e-4)
+
+
+def test_a_step_response_refuses_a_step_it_cannot_divide_by():
+    """Each step size divides the response (H per unit step): a zero, a non-finite value or
+    a wrong length is refused before any simulation, naming the bad set."""
+    from optiguide.analysis.loop_model import robot_step_responses
+
+    scenario = comparison_scenario(load_scenario(STATIONARY), 1.0)
+    good = np.r_[np.full(3, 1e-4), np.full(3, 1e-3)]
+    for bad in (np.r_[0.0, good[1:]], np.r_[np.nan, good[1:]], good[:5]):
+        with pytest.raises(ValueError, match="6 finite, non-zero values"):
+            robot_step_responses(scenario, [good, bad])
