@@ -38,10 +38,11 @@ def no_can_bus_left_open():
 
 @pytest.fixture(scope="session")
 def experiment1_main_job(tmp_path_factory):
-    """The README's main job, run once per test session as the README runs it
-    (``optiguide simulate --scenario experiment1 --out DIR``): (DIR, its summary). Its
-    tests (tests/test_main_job.py) and the HIL run that must track like it
-    (tests/test_hil.py) share the one run: it is deterministic (camera seed 0)."""
+    """The README's main job, run as the README runs it (``optiguide simulate --scenario
+    experiment1 --out DIR``): (DIR, its summary). Its tests (tests/test_main_job.py) and
+    the HIL run that must track like it (tests/test_hil.py) share it: it is
+    deterministic (camera seed 0). Once per test process: with two xdist workers the two
+    files may land on different workers, and then each runs it once."""
     import json
 
     from optiguide.cli import main

@@ -32,7 +32,7 @@ _MODEL_CRITICAL_GAINS: dict = {}
 @pytest.fixture(autouse=True)
 def one_analytic_line_per_scenario(monkeypatch):
     """The sweeps of this file draw the map's analytic line (docs/loop_stability.md §8),
-    whose linear model takes 35 short simulations; tests/test_sweep_boundary.py tests
+    whose linear model takes 31 short simulations; tests/test_sweep_boundary.py tests
     the line itself. Here every in-process sweep of the same comparison scenario takes
     the model once computed (it depends only on the scenario the comparison normalises:
     object at rest, noise off, deadband 0, gain 1), so the file's sweeps test the sweep."""

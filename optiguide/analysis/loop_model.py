@@ -249,14 +249,12 @@ def robot_step_responses(scenario, amplitude_sets, duration: float = RESPONSE_DU
     rest and the EE at the set pose of the object at C.
 
     The step C = a e_j enters TG2 as the correction would at a cycle end t_c (TG2's first
-    tick after it starts the quintic at t_c). Returns (tau, H): tau (n,) [s] after t_c at
-    the 1 ms A/D instants, H (n, 6, 6) with column j the EE pose change (true arm,
-    6-vector) per unit step along j, minus the run without a step (the IK's own
-    null-space drift is not a response to the correction).
-
-    One (tau, H) per entry of ``amplitude_sets`` (each (6,): the step along each
-    component [m, rad]); the run without a step does not depend on the step and is made
-    once for all of them.
+    tick after it starts the quintic at t_c). Returns a list of (tau, H), one per entry
+    of ``amplitude_sets`` (each (6,): the step along each component [m, rad]): tau (n,)
+    [s] after t_c at the 1 ms A/D instants, H (n, 6, 6) with column j the EE pose change
+    (true arm, 6-vector) per unit step along j, minus the run without a step (the IK's
+    own null-space drift is not a response to the correction). That run does not depend
+    on the step and is made once for all the entries.
     """
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
