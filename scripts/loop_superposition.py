@@ -32,7 +32,7 @@ def main() -> int:
     import matplotlib.pyplot as plt
 
     from optiguide.analysis.gain_search import comparison_scenario
-    from optiguide.analysis.loop_model import robot_step_response, superposed_response
+    from optiguide.analysis.loop_model import robot_step_responses, superposed_response
     from optiguide.experiments.closed_loop import run_closed_loop_with_signals
     from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_vector
     from optiguide.scenario import load_scenario
@@ -51,10 +51,10 @@ def main() -> int:
         base = load_scenario(arguments.scenario, [f"robot.velocity_percent={percent}",
                                                   f"robot.acceleration_percent={percent}"])
         configured = comparison_scenario(base, 1.0)
-        responses = {}
-        for step in (1e-4, 1e-3):
-            steps = np.r_[np.full(3, step), np.full(3, step * math.radians(0.5) / 1e-3)]
-            responses[step] = robot_step_response(configured, amplitudes=steps, duration=1.5)
+        sizes = (1e-4, 1e-3)
+        responses = dict(zip(sizes, robot_step_responses(
+            configured, [np.r_[np.full(3, step), np.full(3, step * math.radians(0.5) / 1e-3)] for step in sizes],
+            duration=1.5)))
         for scale in arguments.offset_scales:
             scenario = comparison_scenario(base, arguments.gain, 16.0, offset_scale=scale)
             summary, signals = run_closed_loop_with_signals(scenario, progress=False, twin=False)
