@@ -2,6 +2,10 @@
 test (SPEC §7.2: the CAN interface and the emulator own their buses' lifetimes)."""
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
+import contextlib
+import fcntl
+import pathlib
+import tempfile
 import weakref
 
 import can
@@ -50,3 +54,38 @@ def experiment1_main_job(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiment1")
     assert main(["simulate", "--scenario", "experiment1", "--out", str(out), "--quiet"]) == 0
     return out, json.loads((out / "summary.json").read_text())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """With two xdist workers, a test marked ``realtime`` (the bus on the wall clock: 1 ms
+    ticks, 5 ms reply timeouts) runs while no other test does, as it did in one process;
+    every other test runs beside any other but a real-time one. Around the whole protocol
+    (setup, call, teardown), so the session and module fixtures a test sets up are inside
+    it too. Measured without it, beside a busy process: a real-time HIL run halted itself
+    at 0.48 s in one of three runs of the suite (2026-12-17).
+
+    Two file locks in a folder of the run's own: a real-time test takes the
+    turnstile, then the lock exclusively; any other test passes the turnstile (so it
+    waits while a real-time test is waiting or running) and takes the lock shared."""
+    workerinput = getattr(item.config, "workerinput", None)  # set by xdist in its workers
+    if workerinput is None:
+        yield
+        return
+    # One folder per run of the suite, shared by its workers (xdist's run id).
+    root = pathlib.Path(tempfile.gettempdir()) / f"optiguide-pytest-{workerinput['testrunuid']}"
+    root.mkdir(exist_ok=True)
+    exclusive = item.get_closest_marker("realtime") is not None
+    with contextlib.ExitStack() as stack:
+        turnstile = stack.enter_context(open(root / "optiguide_realtime.turnstile", "a"))
+        lock = stack.enter_context(open(root / "optiguide_realtime.lock", "a"))
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        if not exclusive:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+            if exclusive:
+                fcntl.flock(turnstile, fcntl.LOCK_UN)

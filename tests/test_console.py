@@ -426,6 +426,7 @@ def test_a_module_that_sets_another_ramp_limit_halts_every_module(tmp_path):
         assert driver.halt_acknowledged == set(range(1, 8)) and emulator.all_halted()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("stop, started_ignoring_sigint", [("SIGINT", True), ("SIGTERM", False)])
 def test_a_stop_signal_ends_the_console_over_can_through_its_shutdown(tmp_path, stop, started_ignoring_sigint):
     """``optiguide console --interface virtual``: Ctrl-C ends it even when it was started

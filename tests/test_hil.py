@@ -333,6 +333,7 @@ def _timing_of(report) -> str:
         for key in keys if key in timing) + f"; module states {report.get('module_state_after_halt')}"
 
 
+@pytest.mark.realtime
 def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
     """A short real-time run: the driver and the emulator in their own process, the diagram
     here; late ticks are measured, nothing HALTs short of the horizon."""
@@ -355,6 +356,7 @@ def test_real_time_run_with_the_driver_in_its_own_process(tmp_path):
     assert report["closed_loop"]["simulated_time_s"] == pytest.approx(1.0)
 
 
+@pytest.mark.realtime
 def test_real_time_fault_halts_from_the_driver_process(tmp_path):
     scenario = load_scenario(EXPERIMENT_1, PLUMBING, robot_block=PowerCubeCan)
     config = scenario.robot.can
@@ -376,6 +378,7 @@ def test_real_time_fault_halts_from_the_driver_process(tmp_path):
     assert report["halt_acknowledged_by"] == [1, 2, 3, 4, 5, 7], "all but the silent module 6"
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("stop, started_ignoring_sigint", [("SIGINT", False), ("SIGINT", True), ("SIGTERM", False),
                                                             ("SIGHUP", False), ("SIGINT twice", False),
                                                             ("SIGTERM twice", False)])
@@ -421,6 +424,7 @@ def test_a_stop_signal_to_a_real_time_hil_run_halts_and_acknowledges_every_modul
         "the HALTs are in the frame log"
 
 
+@pytest.mark.realtime
 def test_a_driver_process_that_dies_mid_run_is_not_reported_as_halting_the_modules(tmp_path):
     """The driver process killed (SIGKILL) in a real-time run: the run ends in error and
     its report says the HALT is not confirmed (found in review: it said "all modules

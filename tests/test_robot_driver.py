@@ -80,6 +80,7 @@ def test_a_stepped_driver_on_the_virtual_bus_is_a_robot_driver():
         assert result.status.shape == driver.status().shape == (driver.n + 2,)
 
 
+@pytest.mark.realtime
 def test_the_driver_process_on_the_virtual_bus_is_a_robot_driver():
     """The real-time run's own set-up: the driver and the emulator in their process."""
     scenario = load_scenario(EXPERIMENT_1, robot_block=PowerCubeCan)

@@ -178,7 +178,9 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
         if late_message is not None:
             report["message"] = late_message
         elif outcome == "halted":
-            report["message"] = f"HALT: {driver.halt_reason}"
+            # (found under load: a driver process that halted the modules and then died
+            # left its reason in the report it never sent; "HALT: " said nothing)
+            report["message"] = f"HALT: {driver.halt_reason or driver_report.get('halt_reason')}"
     if emulator is not None:
         report["emulator"] = {"counters": emulator.counters, "all_modules_halted": emulator.all_halted(),
                               "process": "this"}
