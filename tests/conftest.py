@@ -5,6 +5,7 @@ import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.
 import contextlib
 import fcntl
 import pathlib
+import shutil
 import tempfile
 import weakref
 
@@ -56,6 +57,24 @@ def experiment1_main_job(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+def pytest_configure(config):
+    """The controller of an xdist run makes the folder of the real-time lock (below)."""
+    if getattr(config, "workerinput", None) is None and getattr(config.option, "numprocesses", None):
+        config.optiguide_lock_dir = tempfile.mkdtemp(prefix="optiguide-pytest-")
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """(xdist) Hands the lock's folder to each worker."""
+    node.workerinput["optiguide_lock_dir"] = node.config.optiguide_lock_dir
+
+
+def pytest_unconfigure(config):
+    folder = getattr(config, "optiguide_lock_dir", None)
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """With two xdist workers, a test marked ``realtime`` (the bus on the wall clock: 1 ms
@@ -65,20 +84,19 @@ def pytest_runtest_protocol(item, nextitem):
     it too. Measured without it, beside a busy process: a real-time HIL run halted itself
     at 0.48 s in one of three runs of the suite (2026-12-17).
 
-    Two file locks in a folder of the run's own: a real-time test takes the
-    turnstile, then the lock exclusively; any other test passes the turnstile (so it
-    waits while a real-time test is waiting or running) and takes the lock shared."""
+    Two file locks in the run's own folder (made and removed by the controller): a
+    real-time test takes the turnstile, then the lock exclusively; any other test passes
+    the turnstile (so it waits while a real-time test is waiting or running) and takes
+    the lock shared."""
     workerinput = getattr(item.config, "workerinput", None)  # set by xdist in its workers
     if workerinput is None:
         yield
         return
-    # One folder per run of the suite, shared by its workers (xdist's run id).
-    root = pathlib.Path(tempfile.gettempdir()) / f"optiguide-pytest-{workerinput['testrunuid']}"
-    root.mkdir(exist_ok=True)
+    root = pathlib.Path(workerinput["optiguide_lock_dir"])
     exclusive = item.get_closest_marker("realtime") is not None
     with contextlib.ExitStack() as stack:
-        turnstile = stack.enter_context(open(root / "optiguide_realtime.turnstile", "a"))
-        lock = stack.enter_context(open(root / "optiguide_realtime.lock", "a"))
+        turnstile = stack.enter_context(open(root / "realtime.turnstile", "a"))
+        lock = stack.enter_context(open(root / "realtime.lock", "a"))
         fcntl.flock(turnstile, fcntl.LOCK_EX)
         if not exclusive:
             fcntl.flock(turnstile, fcntl.LOCK_UN)
