@@ -31,7 +31,7 @@ def main() -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from optiguide.analysis.gain_search import comparison_scenario
+    from optiguide.analysis.gain_search import comparison_scenario, identification_steps
     from optiguide.analysis.loop_model import robot_step_responses, superposed_response
     from optiguide.experiments.closed_loop import run_closed_loop_with_signals
     from optiguide.kinematics import AMTEC_R7, forward_kinematics, pose_difference, pose_vector
@@ -53,8 +53,7 @@ def main() -> int:
         configured = comparison_scenario(base, 1.0)
         sizes = (1e-4, 1e-3)
         responses = dict(zip(sizes, robot_step_responses(
-            configured, [np.r_[np.full(3, step), np.full(3, step * math.radians(0.5) / 1e-3)] for step in sizes],
-            duration=1.5)))
+            configured, [identification_steps(step) for step in sizes], duration=1.5)))
         for scale in arguments.offset_scales:
             scenario = comparison_scenario(base, arguments.gain, 16.0, offset_scale=scale)
             summary, signals = run_closed_loop_with_signals(scenario, progress=False, twin=False)

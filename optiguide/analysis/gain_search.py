@@ -79,6 +79,13 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
 # The identification's angle steps, in proportion to its position steps [deg per mm].
 ANGLE_STEP_DEG_PER_MM = 0.5
 
+
+def identification_steps(amplitude: float) -> np.ndarray:
+    """The step sizes (6,) the robot's response is identified at for a translation step of
+    ``amplitude`` [m per axis]: that on x, y, z, and angles in proportion
+    (ANGLE_STEP_DEG_PER_MM) [rad]."""
+    return np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(ANGLE_STEP_DEG_PER_MM) / 1e-3)]
+
 # The smallest oscillation the verdict counts, as a step size of the model [m per
 # translation axis]. The verdict counts a component whose per-cycle first difference has
 # an RMS of at least its floor (verdict.OSCILLATION_FLOOR_MM / _DEG); a sinusoid of
@@ -134,9 +141,7 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     if configured.visual.timing == "per_diode":
         responses = [(None, None)]  # the per-diode loop does not see the robot's response
     else:
-        responses = robot_step_responses(configured, [
-            np.r_[np.full(3, amplitude), np.full(3, amplitude * math.radians(ANGLE_STEP_DEG_PER_MM) / 1e-3)]
-            for amplitude in amplitudes])
+        responses = robot_step_responses(configured, [identification_steps(amplitude) for amplitude in amplitudes])
     per_amplitude = []
     for amplitude, response in zip(amplitudes, responses):
         model = loop_model(configured, response)
