@@ -100,6 +100,43 @@ def test_the_simulated_console_runs_whatever_block_the_file_names(tmp_path, caps
     assert "--channel goes with --interface" in capsys.readouterr().err
 
 
+def test_the_compiled_ramp_tick_at_percent_is_the_rule_written_in_numpy():
+    """The console's ramp block ticks through one compiled call
+    (``ramp_tick_at_percent_into``); against the rule in numpy (the block's code before
+    it, 100 us per tick in the console): 2000 random ticks of 7 modules, moving or at
+    rest, on or off their last target (NaN: none yet), the command partly beyond the
+    joint limits, the percentages 1-100."""
+    import numpy as np
+
+    from optiguide.powercube.ramp import clamp_to_limits_into, ramp_tick_at_percent_into, ramp_tick_into
+    from optiguide.powercube.ramp_limits import AT_TARGET
+
+    rng = np.random.default_rng(0)
+    n, dt = 7, 0.001
+    joint_limit, v_full, a_full = np.full(n, 2.5), rng.uniform(1.0, 2.0, n), rng.uniform(2.0, 4.0, n)
+    taken = 0
+    for _ in range(2000):
+        q = rng.uniform(-2.0, 2.0, n)
+        v = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-1.0, 1.0, n))
+        last = np.where(rng.random(n) < 0.5, q + rng.choice([0.0, 0.5 * AT_TARGET, 3 * AT_TARGET], n),
+                        rng.uniform(-2.0, 2.0, n))
+        last[rng.random(n) < 0.1] = np.nan
+        state, limits = np.concatenate([q, v]), np.concatenate([rng.uniform(0.1, 2.0, 2 * n), last])
+        command = rng.uniform(-3.0, 3.0, n)
+        vp, ap = rng.uniform(1.0, 100.0, 2)
+        expected_state, expected_limits = state.copy(), limits.copy()
+        at_rest = (expected_state[n:] == 0.0) & ~(np.abs(expected_state[:n] - expected_limits[2 * n:]) > AT_TARGET)
+        taken += at_rest.sum()
+        expected_limits[:n] = np.where(at_rest, v_full * (vp / 100.0), expected_limits[:n])
+        expected_limits[n:2 * n] = np.where(at_rest, a_full * (ap / 100.0), expected_limits[n:2 * n])
+        clamp_to_limits_into(command, joint_limit, expected_limits[2 * n:])
+        ramp_tick_into(expected_state, command, joint_limit, expected_limits[:n], expected_limits[n:2 * n], dt)
+        ramp_tick_at_percent_into(state, limits, command, joint_limit, v_full, a_full, vp, ap, AT_TARGET, dt)
+        np.testing.assert_array_equal(state, expected_state)
+        np.testing.assert_array_equal(limits, expected_limits)
+    assert 0.2 < taken / (2000 * n) < 0.5, "both branches (at rest, not) are exercised"
+
+
 def test_the_simulated_modules_take_new_ramp_limits_only_at_rest_as_over_can():
     """Vel%/Acc% lowered to 1 % in the middle of a move: the simulated module, like the
     CAN rule (powercube/ramp_limits.py), finishes the move with the limits it started it

@@ -91,3 +91,21 @@ def ramp_tick_into(state, command, joint_limit, v_max, a_max, dt):
     n = command.shape[0]
     target = clamp_to_limits_into(command, joint_limit, np.empty(n))
     ramp_step_into(state[:n], state[n:], target, v_max, a_max, dt)
+
+
+@njit(cache=True, nogil=True)
+def ramp_tick_at_percent_into(state, limits, command, joint_limit, v_full, a_full, velocity_percent,
+                              acceleration_percent, at_target, dt):
+    """:func:`ramp_tick_into` with the limits each module holds, in place: ``limits`` =
+    [v_max, a_max, last target] (3n). A module at rest (no velocity, at its last target
+    to ``at_target``; a NaN target counts as reached) first takes ``v_full`` and
+    ``a_full`` at ``velocity_percent`` and ``acceleration_percent``; the clamped command
+    becomes the next last target. One compiled call per tick for the console's ramp
+    block (the percentages already clipped by the caller)."""
+    n = command.shape[0]
+    for i in range(n):
+        if state[n + i] == 0.0 and not abs(state[i] - limits[2 * n + i]) > at_target:
+            limits[i] = v_full[i] * (velocity_percent / 100.0)
+            limits[n + i] = a_full[i] * (acceleration_percent / 100.0)
+    clamp_to_limits_into(command, joint_limit, limits[2 * n:])
+    ramp_tick_into(state, command, joint_limit, limits[:n], limits[n:2 * n], dt)

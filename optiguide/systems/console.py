@@ -172,6 +172,7 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
         self._was_passed = self.DeclareDiscreteState(np.ones(1))
         self._sample = self.DeclareDiscreteState(P_start)
         self._enabled = self.DeclareDiscreteState(1)
+        self._segment = None  # a memo of the approach's segment: (key, segment); not state
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("pose_desired", self._sample)
         self.DeclareStateOutputPort("visual_loop_enabled", self._enabled)
@@ -194,8 +195,12 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
             start[:], start_time[0], wait[0] = sample, t, 0.0
             duration[0] = self._duration(sample.copy(), self._goal)
             was_passed[0] = 1.0
-        segment = PoseSegment(start.copy(), self._goal, duration[0])
-        sample[:] = QuinticSegment.position(segment, t - start_time[0])  # unwrapped, as the compiled TG1's
+        # The segment is a function of (start, duration), both state: made once per
+        # approach, not every tick (it was a third of the console's Python time per tick).
+        key = (start.tobytes(), float(duration[0]))
+        if self._segment is None or self._segment[0] != key:
+            self._segment = (key, PoseSegment(start.copy(), self._goal, duration[0]))
+        sample[:] = QuinticSegment.position(self._segment[1], t - start_time[0])  # unwrapped, as the compiled TG1's
         # 1e-9: a tick at the switch-on time counts as on, as in the compiled TG1.
         enabled[0] = float(t >= start_time[0] + duration[0] + wait[0] - 1e-9)
 

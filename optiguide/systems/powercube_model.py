@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from optiguide.powercube.ramp import clamp_to_limits_into, ramp_tick_into
+from optiguide.powercube.ramp import clamp_to_limits_into, ramp_tick_at_percent_into, ramp_tick_into
 from optiguide.powercube.ramp_limits import AT_TARGET, check_ramp_percent
 from optiguide.powercube.state import (
     module_state_word,
@@ -91,14 +91,10 @@ class PowerCubeRampModel(LeafSystem):
             ramp_tick_into(state, command, self._limit, self._v_max, self._a_max, self._period)
             return
         limits = discrete_state.get_mutable_value(self._limits_index)
-        velocity_percent, acceleration_percent = np.clip(self._percent.Eval(context), 1.0, 100.0)
-        n = self._n
-        last_target = limits[2 * n:]  # NaN: none yet
-        at_rest = (state[n:] == 0.0) & ~(np.abs(state[:n] - last_target) > AT_TARGET)
-        limits[:n] = np.where(at_rest, self._v_full * (velocity_percent / 100.0), limits[:n])
-        limits[n:2 * n] = np.where(at_rest, self._a_full * (acceleration_percent / 100.0), limits[n:2 * n])
-        clamp_to_limits_into(command, self._limit, last_target)  # this tick's target, for the next
-        ramp_tick_into(state, command, self._limit, limits[:n], limits[n:2 * n], self._period)
+        velocity_percent, acceleration_percent = self._percent.Eval(context)
+        ramp_tick_at_percent_into(state, limits, command, self._limit, self._v_full, self._a_full,
+                                  min(max(float(velocity_percent), 1.0), 100.0),
+                                  min(max(float(acceleration_percent), 1.0), 100.0), AT_TARGET, self._period)
 
     def _halted(self, context) -> bool:
         return self._halt.HasValue(context) and self._halt.Eval(context)[0] > 0.5

@@ -1,0 +1,120 @@
+#!/usr/bin/env python
+"""Real-time factors of the operator console's simulation, measured in one run:
+
+* ``closed``: the closed-loop diagram without Meshcat (as ``optiguide simulate``);
+* ``closed_meshcat``: the same diagram drawing into a Meshcat (loopback, no browser);
+* ``console``: ``optiguide console``'s diagram (:class:`~optiguide.experiments.console_run.Console`:
+  the closed loop, its Meshcat drawing, the supervisor, the panel, the diode screens and
+  the console's TG1), as fast as it goes (``realtime_rate`` 0), no button pressed: the
+  scenario's approach, then the visual loop on the slide's program.
+
+The console runs paced at real time; its real-time factor unpaced is its margin: below 1
+it cannot keep up with the wall clock (the arm on the screen lags the buttons). The
+simulators advance in turns (``--chunk`` simulated seconds each, ``advance_in_turns``),
+so that their ratios are measured under the same drift of the machine's speed.
+
+Then one more console run with the Python callbacks of its LeafSystems timed
+(``CallbackTimes``): where the console's Python time goes, per 1 ms step.
+
+Writes JSON (default results/benchmark_console.json) and prints a summary."""
+
+import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
+import argparse
+import tempfile
+from pathlib import Path
+
+from optiguide.benchmarking import advance_in_turns, closed_loop_simulator, machine_info, median_of, write_json
+from optiguide.scenario import load_scenario
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+NAMES = ("closed", "closed_meshcat", "console")
+
+
+def console(scenario, out_dir):
+    from optiguide.experiments.console_run import Console
+
+    return Console(scenario, out_dir, realtime_rate=0.0, say=lambda message: None)
+
+
+def closed_with_meshcat(scenario):
+    from optiguide.control_diagram import build_control_diagram
+    from optiguide.experiments.closed_loop import start_simulator
+    from optiguide.servers import make_meshcat
+
+    return start_simulator(build_control_diagram(scenario, meshcat=make_meshcat(None), logging=False))
+
+
+def callback_costs(scenario, out_dir, duration: float) -> dict:
+    """One more console run with its LeafSystems' Python callbacks timed, per 1 ms step."""
+    import optiguide.station
+    import optiguide.systems.console
+    import optiguide.systems.control
+    import optiguide.systems.powercube_model
+    import optiguide.systems.stereo_camera
+    import optiguide.systems.visualization
+    from optiguide.benchmarking import CallbackTimes
+
+    modules = (optiguide.systems.control, optiguide.systems.stereo_camera, optiguide.systems.powercube_model,
+               optiguide.station, optiguide.systems.console, optiguide.systems.visualization)
+    with CallbackTimes(modules) as times:
+        running = console(scenario, out_dir)
+        running.simulator.AdvanceTo(duration)
+    rows = times.per_step(round(duration / 0.001))
+    return {key: {k: round(v, 2) if isinstance(v, float) else v for k, v in row.items()} for key, row in rows.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated time [s] (default: the scenario's whole program)")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats; all are reported")
+    parser.add_argument("--chunk", type=float, default=0.1, help="simulated seconds per turn")
+    parser.add_argument("--out", default="results/benchmark_console.json")
+    arguments = parser.parse_args()
+    if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
+            or not arguments.chunk > 0:
+        raise SystemExit("benchmark_console: --duration must be > 0, --repeats >= 1, --chunk > 0")
+    scenario = load_scenario(arguments.scenario)
+    with tempfile.TemporaryDirectory() as out_dir:
+        first = console(scenario, out_dir)  # untimed: compiles or loads the numba kernels
+        program_end = first.control.station.slide_trajectory.end_time
+        duration = arguments.duration or (scenario.duration if scenario.duration > 0.0 else program_end)
+        first.simulator.AdvanceTo(min(duration, 1.0))
+        del first
+        repeats = []
+        for repeat in range(arguments.repeats):
+            simulators = {"closed": closed_loop_simulator(scenario)[0], "closed_meshcat": closed_with_meshcat(scenario),
+                          "console": console(scenario, out_dir).simulator}
+            factors = advance_in_turns(simulators, duration, arguments.chunk).real_time_factors()
+            repeats.append({**{f"{name}_real_time_factor": f for name, f in factors.items()},
+                            "console_over_closed": factors["console"] / factors["closed"],
+                            "closed_meshcat_over_closed": factors["closed_meshcat"] / factors["closed"]})
+            print(f"repeat {repeat + 1}: real-time factors closed loop {factors['closed']:.2f}, with Meshcat "
+                  f"{factors['closed_meshcat']:.2f}, console {factors['console']:.2f}; console/closed "
+                  f"{repeats[-1]['console_over_closed']:.3f}", flush=True)
+            del simulators
+        callbacks = callback_costs(scenario, out_dir, duration)
+    result = {
+        "what": "real-time factors of the operator console's simulation (unpaced) against the closed loop "
+                "without and with Meshcat, advancing in turns",
+        "scenario": scenario.name,
+        "simulated_time_s": duration,
+        "turn_s": arguments.chunk,
+        "repeats": repeats,
+        "median_real_time_factors": {name: median_of(repeats, f"{name}_real_time_factor") for name in NAMES},
+        "console_over_closed": median_of(repeats, "console_over_closed"),
+        "closed_meshcat_over_closed": median_of(repeats, "closed_meshcat_over_closed"),
+        "console_python_callbacks_us_per_step": callbacks,
+        "machine": machine_info(),
+    }
+    out = write_json(arguments.out, result)
+    factor = result["median_real_time_factors"]
+    print(f"medians: closed loop {factor['closed']:.2f}, with Meshcat {factor['closed_meshcat']:.2f}, console "
+          f"{factor['console']:.2f} (console/closed {result['console_over_closed']:.3f}); wrote {out}")
+    print("the console's Python callbacks, us per 1 ms step (nested ones counted in their callers too): "
+          + ", ".join(f"{key} {row['us_per_step']:.2f}" for key, row in list(callbacks.items())[:10]))
+
+
+if __name__ == "__main__":
+    main()
