@@ -315,7 +315,7 @@ def _feedforward_systems(scenario, camera, camera_config, controller_params, cel
     systems = {
         "trajectory_generator_2": OnlineTrajectoryGenerator2(
             limits, period, path_limits, np.repeat([ff.object_max_acceleration, ff.object_max_angular_acceleration], 3),
-            acceleration_feedforward=acceleration_feedforward),
+            acceleration_feedforward=acceleration_feedforward, time_constant=ff.closing_time_constant),
         # As the per-diode fit: between the camera's result and the record's next latch.
         "object_motion_estimator": ObjectMotionEstimator(
             controller_params, camera_config, filter_config, pose_from_vector(P_BO_estimate_initial),

@@ -241,6 +241,15 @@ class FeedforwardConfig:
     max_velocity: float = 0.6
     max_acceleration: float = 2.0
     max_jerk: float = 50.0
+    # TG2's closing time constant [s] (trajectory.online_step's time_constant): near the
+    # target it closes the distance at distance / tau, the velocity gap in tau / 2.
+    # **Decision** (2026-12-17): 0.08, online_step's 8 control periods from the start
+    # (bit-identical runs). Exp. 1 with the feed-forward controller at Vel/Acc 100 %,
+    # camera seeds 0-1, no twin, constant-speed max / last-second RMS mm, tau 0.03 /
+    # 0.04 / 0.06 / 0.08: 7.47-7.97 / 1.19-1.56, 5.30-5.90 / 0.94-1.08, 5.51-6.18 /
+    # 0.56-0.66, 5.81-6.40 / 0.49-0.55: a faster TG2 gains at most 0.5 mm at the moves'
+    # starts and passes the camera's noise on (docs/tracking.md).
+    closing_time_constant: float = 0.08
     # The largest acceleration the object may have [m/s^2, rad/s^2]: TG2 closes in on
     # the target no faster than it could still stop relative to it if the object braked
     # that hard (trajectory.online_step: the braking curves of A - a_object, at least
@@ -316,6 +325,8 @@ class FeedforwardConfig:
             require(math.isfinite(value) and value > 0.0, f"{key}.{name}", f"must be finite and > 0, got {value}")
         require(math.isfinite(self.lead_time) and 0.0 <= self.lead_time <= 0.5, f"{key}.lead_time",
                 f"must lie in [0, 0.5] s, got {self.lead_time}")
+        require(math.isfinite(self.closing_time_constant) and 0.0 < self.closing_time_constant <= 1.0,
+                f"{key}.closing_time_constant", f"must lie in (0, 1] s, got {self.closing_time_constant}")
         for name in ("object_max_acceleration", "object_max_angular_acceleration"):
             value = getattr(self, name)
             require(math.isfinite(value) and value >= 0.0, f"{key}.{name}", f"must be finite and >= 0, got {value}")

@@ -132,6 +132,29 @@ def test_a_negative_or_infinite_object_acceleration_is_refused(override):
         load_scenario(resolve_scenario("fast_short"), [override])
 
 
+@pytest.mark.parametrize("value, match", [("0", "must lie in \\(0, 1\\] s"), ("nan", "must lie in \\(0, 1\\] s"),
+                                          ("0.015", "at least two control periods")])
+def test_a_closing_time_constant_tg2_cannot_execute_is_refused(value, match):
+    """TG2 closes the velocity gap in half its closing time constant, at least one
+    control period; a value below two periods, zero or NaN is refused by name."""
+    from optiguide.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(resolve_scenario("fast_short"), [f"visual.feedforward.closing_time_constant={value}"])
+
+
+def test_the_closing_time_constant_reaches_tg2():
+    """The scenario's value is the one online_step runs with (the default, 0.08 s, is
+    the 8 control periods it had built in)."""
+    from optiguide.control_diagram import build_control_diagram
+
+    for value in (0.08, 0.05):
+        control = build_control_diagram(load_scenario(resolve_scenario("fast_short"),
+                                                      [f"visual.feedforward.closing_time_constant={value}"]),
+                                        logging=False)
+        assert control.systems["trajectory_generator_2"]._time_constant == value
+
+
 def test_the_two_model_estimator_holds_both_models_at_the_initial_estimate_until_the_set_pose():
     """Before TG1 reaches the set pose the estimator holds its initial estimate (the
     diodes are seen off the cameras' axes then); with the IMM both models are held,

@@ -176,8 +176,9 @@ class OnlineTrajectoryGenerator2(LeafSystem):
     """
 
     def __init__(self, limits: OnlineLimits, period: float, path_limits=None, target_max_acceleration=None,
-                 acceleration_feedforward: bool = False):
+                 acceleration_feedforward: bool = False, time_constant: float | None = None):
         super().__init__()
+        self._time_constant = time_constant
         self._passed = self.DeclareVectorInputPort("command_passed", 1)
         self._target_max_acceleration = target_max_acceleration
         self._acceleration_in = (self.DeclareVectorInputPort("correction_acceleration", 6)
@@ -213,7 +214,8 @@ class OnlineTrajectoryGenerator2(LeafSystem):
         p_next, v_next, a_next = online_step(p, v, a, self._target.Eval(context),
                                              self._rate.Eval(context), self._step_limits(p, v),
                                              self._period, target_max_acceleration=self._target_max_acceleration,
-                                             target_acceleration=target_acceleration)
+                                             target_acceleration=target_acceleration,
+                                             time_constant=self._time_constant)
         p[:], v[:], a[:] = p_next, v_next, a_next
 
 
