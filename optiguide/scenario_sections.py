@@ -290,7 +290,7 @@ class FeedforwardConfig:
     # 0, judged with the noise-free twin, camera seeds 0-4, constant-speed / acceleration
     # max mm, off -> on: fast_short 10.2-12.0 / 19.0-21.4 -> 9.8-11.6 / 16.2-21.2;
     # Exp. 1 at Vel/Acc 100 % 7.6-9.4 / 6.8-7.9 -> 5.6-6.8 / 5.5-7.4 (its moves B->A and
-    # A->B start where the arm allows 1.16 and 1.34 m/s^2, not C's 0.49); fast_long
+    # A->B start where the arm allows 0.90 and 1.13 m/s^2, not C's 0.49); fast_long
     # 20.1-24.8 / 19.2-22.9 -> 18.0-24.2 / 19.2-23.3; all stable.
     limits_along_path: bool = True
     moving_angular_velocity: float = 0.01

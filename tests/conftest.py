@@ -107,3 +107,46 @@ def pytest_runtest_protocol(item, nextitem):
             fcntl.flock(lock, fcntl.LOCK_UN)
             if exclusive:
                 fcntl.flock(turnstile, fcntl.LOCK_UN)
+
+
+# What each test file takes [s], summed over its tests' setup, call and teardown
+# (``--durations=0``, one idle run on two workers, 2026-12-17), for the scheduler below. A
+# file not listed weighs 0.1 s per test; a stale number only spoils the balance.
+FILE_SECONDS = {
+    "tests/test_hil.py": 153, "tests/test_console.py": 145, "tests/test_sweep.py": 112,
+    "tests/test_tracking_closed_loop.py": 77, "tests/test_loop_stability.py": 51, "tests/test_main_job.py": 31,
+    "tests/test_calibration.py": 25, "tests/test_packaging.py": 24, "tests/test_scenario_and_cli.py": 22,
+    "tests/test_control.py": 21, "tests/test_seed_experiments.py": 20, "tests/test_sweep_boundary.py": 20,
+    "tests/test_station.py": 17, "tests/test_colour_camera.py": 11, "tests/test_trajectory.py": 10,
+    "tests/test_slot_updates.py": 9, "tests/test_powercube_emulator.py": 9,
+}
+# Files run on the worker of another, for a session fixture both use (each worker sets
+# up its own): the README's main job (``experiment1_main_job``, 31 s).
+SAME_WORKER = {"tests/test_main_job.py": "tests/test_hil.py"}
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """(xdist, ``--dist loadfile``) Each file on one worker, as loadfile does, handed out
+    longest first (loadfile's own order is by number of tests: a long file of a few
+    tests started last kept one worker busy while the other had nothing left), with
+    the files of :data:`SAME_WORKER` together."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class LongestFileFirst(LoadFileScheduling):
+        def _split_scope(self, nodeid):
+            scope = super()._split_scope(nodeid)
+            return SAME_WORKER.get(scope, scope)
+
+        def _assign_work_unit(self, node):
+            # The base class hands out the queue's first file: put the longest there.
+            def seconds(scope):
+                files = {nodeid.split("::", 1)[0] for nodeid in self.workqueue[scope]}
+                return sum(FILE_SECONDS.get(name, 0.0) for name in files) + 0.1 * len(self.workqueue[scope])
+
+            self.workqueue.move_to_end(max(self.workqueue, key=seconds), last=False)
+            super()._assign_work_unit(node)
+
+    return LongestFileFirst(config, log)

@@ -196,7 +196,7 @@ class ConsoleTrajectoryGenerator1(LeafSystem):
             duration[0] = self._duration(sample.copy(), self._goal)
             was_passed[0] = 1.0
         # The segment is a function of (start, duration), both state: made once per
-        # approach, not every tick (it was a third of the console's Python time per tick).
+        # approach, not every tick (34 us per 1 ms step, scripts/benchmark_console.py).
         key = (start.tobytes(), float(duration[0]))
         if self._segment is None or self._segment[0] != key:
             self._segment = (key, PoseSegment(start.copy(), self._goal, duration[0]))
