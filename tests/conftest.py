@@ -4,6 +4,7 @@ test (SPEC §7.2: the CAN interface and the emulator own their buses' lifetimes)
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
 import contextlib
 import fcntl
+import os
 import pathlib
 import shutil
 import tempfile
@@ -57,10 +58,31 @@ def experiment1_main_job(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+LOCK_DIR_PREFIX = "optiguide-pytest-"
+
+
 def pytest_configure(config):
-    """The controller of an xdist run makes the folder of the real-time lock (below)."""
+    """The controller of an xdist run makes the folder of the real-time lock (below),
+    with its process id in it, and removes the folders of earlier runs whose controller
+    is gone (a run killed before its ``pytest_unconfigure``)."""
     if getattr(config, "workerinput", None) is None and getattr(config.option, "numprocesses", None):
-        config.optiguide_lock_dir = tempfile.mkdtemp(prefix="optiguide-pytest-")
+        _remove_orphaned_lock_dirs()
+        config.optiguide_lock_dir = tempfile.mkdtemp(prefix=LOCK_DIR_PREFIX)
+        (pathlib.Path(config.optiguide_lock_dir) / "controller.pid").write_text(str(os.getpid()))
+
+
+def _remove_orphaned_lock_dirs() -> None:
+    for folder in pathlib.Path(tempfile.gettempdir()).glob(LOCK_DIR_PREFIX + "*"):
+        try:
+            pid = int((folder / "controller.pid").read_text())
+        except (OSError, ValueError):
+            continue  # not one of ours, or still being made: left alone
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except PermissionError:
+            pass  # another user's run, alive
 
 
 @pytest.hookimpl(optionalhook=True)
