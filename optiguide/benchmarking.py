@@ -223,3 +223,24 @@ def rtb_amtec_r7():
         ],
         name="amtec_r7",
     )
+
+
+def turn_benchmark_arguments(description: str, name: str, default_scenario, default_out: str):
+    """The command line of a benchmark advancing simulators in turns
+    (:func:`advance_in_turns`; ``scripts/benchmark_sim.py``, ``scripts/benchmark_console.py``):
+    --scenario, --duration (default: the scenario's whole program), --repeats, --chunk,
+    --out; parsed and checked (``name`` in the error)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--scenario", default=str(default_scenario))
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated time [s] (default: the scenario's whole program)")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats; all are reported")
+    parser.add_argument("--chunk", type=float, default=0.1, help="simulated seconds per turn")
+    parser.add_argument("--out", default=default_out)
+    arguments = parser.parse_args()
+    if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
+            or not arguments.chunk > 0:
+        raise SystemExit(f"{name}: --duration must be > 0, --repeats >= 1, --chunk > 0")
+    return arguments

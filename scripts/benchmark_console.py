@@ -19,11 +19,11 @@ Then one more console run with the Python callbacks of its LeafSystems timed
 Writes JSON (default results/benchmark_console.json) and prints a summary."""
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
-import argparse
 import tempfile
 from pathlib import Path
 
-from optiguide.benchmarking import advance_in_turns, closed_loop_simulator, machine_info, median_of, write_json
+from optiguide.benchmarking import (advance_in_turns, closed_loop_simulator, machine_info, median_of,
+                                    turn_benchmark_arguments, write_json)
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -64,17 +64,8 @@ def callback_costs(scenario, out_dir, duration: float) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated time [s] (default: the scenario's whole program)")
-    parser.add_argument("--repeats", type=int, default=3, help="repeats; all are reported")
-    parser.add_argument("--chunk", type=float, default=0.1, help="simulated seconds per turn")
-    parser.add_argument("--out", default="results/benchmark_console.json")
-    arguments = parser.parse_args()
-    if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
-            or not arguments.chunk > 0:
-        raise SystemExit("benchmark_console: --duration must be > 0, --repeats >= 1, --chunk > 0")
+    arguments = turn_benchmark_arguments(__doc__, "benchmark_console", REPOSITORY / "diagrams" / "experiment1.yaml",
+                                         "results/benchmark_console.json")
     scenario = load_scenario(arguments.scenario)
     with tempfile.TemporaryDirectory() as out_dir:
         first = console(scenario, out_dir)  # untimed: compiles or loads the numba kernels

@@ -39,12 +39,12 @@ step, where the closed loop's Python time goes.
 Writes JSON (default results/benchmark_sim.json) and prints a summary."""
 
 import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.py)
-import argparse
 from pathlib import Path
 
 import numpy as np
 
-from optiguide.benchmarking import advance_in_turns, closed_loop_simulator, machine_info, median_of, write_json
+from optiguide.benchmarking import (advance_in_turns, closed_loop_simulator, machine_info, median_of,
+                                    turn_benchmark_arguments, write_json)
 from optiguide.experiments.station_run import replay_simulator, rest_simulator, run_station
 from optiguide.scenario import load_scenario
 
@@ -76,17 +76,8 @@ NAMES = ("closed", "stand_ins", "replay", "replay_without_record", "rest", "bare
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scenario", default=str(REPOSITORY / "diagrams" / "experiment1.yaml"))
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated time [s] (default: the scenario's whole program)")
-    parser.add_argument("--repeats", type=int, default=3, help="repeats; all are reported")
-    parser.add_argument("--chunk", type=float, default=0.1, help="simulated seconds per turn")
-    parser.add_argument("--out", default="results/benchmark_sim.json")
-    arguments = parser.parse_args()
-    if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
-            or not arguments.chunk > 0:
-        raise SystemExit("benchmark_sim: --duration must be > 0, --repeats >= 1, --chunk > 0")
+    arguments = turn_benchmark_arguments(__doc__, "benchmark_sim", REPOSITORY / "diagrams" / "experiment1.yaml",
+                                         "results/benchmark_sim.json")
     from optiguide.experiments.closed_loop import run_closed_loop_with_signals
     from optiguide.experiments.controller_floor import block_timings
 
