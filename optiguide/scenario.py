@@ -86,7 +86,8 @@ class Scenario:
             require(self.camera.multiplexing == "time", "visual.feedforward.noise_adaptation",
                     "'imm' mixes its models per camera cycle or diode slot; the colour camera's per-sample "
                     "updates are not covered (camera.multiplexing must be 'time')")
-        require(ff.closing_time_constant >= 2.0 * self.controller.period, "visual.feedforward.closing_time_constant",
+        require(visual.controller != "feedforward" or ff.closing_time_constant >= 2.0 * self.controller.period,
+                "visual.feedforward.closing_time_constant",
                 f"must be at least two control periods ({2.0 * self.controller.period:g} s): TG2 closes the "
                 f"velocity gap in half of it, one period at least; got {ff.closing_time_constant}")
         require(ff.object_motion == "filter" or visual.controller == "feedforward", "visual.feedforward.object_motion",

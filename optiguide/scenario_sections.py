@@ -243,8 +243,9 @@ class FeedforwardConfig:
     max_jerk: float = 50.0
     # TG2's closing time constant [s] (trajectory.online_step's time_constant): near the
     # target it closes the distance at distance / tau, the velocity gap in tau / 2.
-    # **Decision** (2026-12-17): 0.08, online_step's 8 control periods from the start
-    # (bit-identical runs). Exp. 1 with the feed-forward controller at Vel/Acc 100 %,
+    # **Decision** (2026-12-17): 0.08, online_step's 8 control periods at the seed's
+    # 10 ms period (bit-identical runs; with another controller.period it was 8 periods
+    # before this field, and is 0.08 s now). Exp. 1 with the feed-forward controller at Vel/Acc 100 %,
     # camera seeds 0-1, no twin, constant-speed max / last-second RMS mm, tau 0.03 /
     # 0.04 / 0.06 / 0.08: 7.47-7.97 / 1.19-1.56, 5.30-5.90 / 0.94-1.08, 5.51-6.18 /
     # 0.56-0.66, 5.81-6.40 / 0.49-0.55: a faster TG2 gains at most 0.5 mm at the moves'
@@ -290,7 +291,7 @@ class FeedforwardConfig:
     # 0, judged with the noise-free twin, camera seeds 0-4, constant-speed / acceleration
     # max mm, off -> on: fast_short 10.2-12.0 / 19.0-21.4 -> 9.8-11.6 / 16.2-21.2;
     # Exp. 1 at Vel/Acc 100 % 7.6-9.4 / 6.8-7.9 -> 5.6-6.8 / 5.5-7.4 (its moves B->A and
-    # A->B start where the arm allows 0.90 and 1.13 m/s^2, not C's 0.49); fast_long
+    # A->B start where the arm allows 0.89 and 1.13 m/s^2, not C's 0.49); fast_long
     # 20.1-24.8 / 19.2-22.9 -> 18.0-24.2 / 19.2-23.3; all stable.
     limits_along_path: bool = True
     moving_angular_velocity: float = 0.01

@@ -1,8 +1,10 @@
 #!/usr/bin/env python
 """Real-time factors of the operator console's simulation, measured in one run:
 
-* ``closed``: the closed-loop diagram without Meshcat (as ``optiguide simulate``);
-* ``closed_meshcat``: the same diagram drawing into a Meshcat (loopback, no browser);
+* ``closed``: the closed-loop diagram without Meshcat and without the signal logger (as
+  the console builds it);
+* ``closed_meshcat``: the same diagram drawing into a Meshcat (loopback, no browser; one
+  server for all its repeats);
 * ``console``: ``optiguide console``'s diagram (:class:`~optiguide.experiments.console_run.Console`:
   the closed loop, its Meshcat drawing, the supervisor, the panel, the diode screens and
   the console's TG1), as fast as it goes (``realtime_rate`` 0), no button pressed: the
@@ -22,8 +24,7 @@ import optiguide  # noqa: F401  (first: one BLAS thread, see optiguide/__init__.
 import tempfile
 from pathlib import Path
 
-from optiguide.benchmarking import (advance_in_turns, closed_loop_simulator, machine_info, median_of,
-                                    turn_benchmark_arguments, write_json)
+from optiguide.benchmarking import advance_in_turns, machine_info, median_of, turn_benchmark_arguments, write_json
 from optiguide.scenario import load_scenario
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -31,17 +32,20 @@ NAMES = ("closed", "closed_meshcat", "console")
 
 
 def console(scenario, out_dir):
+    """The console's diagram with a Meshcat of its own (its panel's buttons and sliders
+    are one set per server), as ``optiguide console`` makes it."""
     from optiguide.experiments.console_run import Console
 
     return Console(scenario, out_dir, realtime_rate=0.0, say=lambda message: None)
 
 
-def closed_with_meshcat(scenario):
+def closed(scenario, meshcat=None):
+    """The closed-loop diagram as the console builds it (no signal logger), drawing into
+    ``meshcat`` or not at all."""
     from optiguide.control_diagram import build_control_diagram
     from optiguide.experiments.closed_loop import start_simulator
-    from optiguide.servers import make_meshcat
 
-    return start_simulator(build_control_diagram(scenario, meshcat=make_meshcat(None), logging=False))
+    return start_simulator(build_control_diagram(scenario, meshcat=meshcat, logging=False))
 
 
 def callback_costs(scenario, out_dir, duration: float) -> dict:
@@ -66,7 +70,10 @@ def callback_costs(scenario, out_dir, duration: float) -> dict:
 def main() -> None:
     arguments = turn_benchmark_arguments(__doc__, "benchmark_console", REPOSITORY / "diagrams" / "experiment1.yaml",
                                          "results/benchmark_console.json")
+    from optiguide.servers import make_meshcat
+
     scenario = load_scenario(arguments.scenario)
+    meshcat = make_meshcat(None)  # closed_meshcat's, on loopback, no browser
     with tempfile.TemporaryDirectory() as out_dir:
         first = console(scenario, out_dir)  # untimed: compiles or loads the numba kernels
         program_end = first.control.station.slide_trajectory.end_time
@@ -75,9 +82,10 @@ def main() -> None:
         del first
         repeats = []
         for repeat in range(arguments.repeats):
-            simulators = {"closed": closed_loop_simulator(scenario)[0], "closed_meshcat": closed_with_meshcat(scenario),
+            simulators = {"closed": closed(scenario), "closed_meshcat": closed(scenario, meshcat),
                           "console": console(scenario, out_dir).simulator}
-            factors = advance_in_turns(simulators, duration, arguments.chunk).real_time_factors()
+            times = advance_in_turns(simulators, duration, arguments.chunk)
+            simulated, factors = times.simulated_s, times.real_time_factors()
             repeats.append({**{f"{name}_real_time_factor": f for name, f in factors.items()},
                             "console_over_closed": factors["console"] / factors["closed"],
                             "closed_meshcat_over_closed": factors["closed_meshcat"] / factors["closed"]})
@@ -85,12 +93,12 @@ def main() -> None:
                   f"{factors['closed_meshcat']:.2f}, console {factors['console']:.2f}; console/closed "
                   f"{repeats[-1]['console_over_closed']:.3f}", flush=True)
             del simulators
-        callbacks = callback_costs(scenario, out_dir, duration)
+        callbacks = callback_costs(scenario, out_dir, simulated)
     result = {
         "what": "real-time factors of the operator console's simulation (unpaced) against the closed loop "
                 "without and with Meshcat, advancing in turns",
         "scenario": scenario.name,
-        "simulated_time_s": duration,
+        "simulated_time_s": simulated,
         "turn_s": arguments.chunk,
         "repeats": repeats,
         "median_real_time_factors": {name: median_of(repeats, f"{name}_real_time_factor") for name in NAMES},

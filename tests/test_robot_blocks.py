@@ -116,10 +116,13 @@ def test_the_compiled_ramp_tick_at_percent_is_the_rule_written_in_numpy():
     joint_limit, v_full, a_full = np.full(n, 2.5), rng.uniform(1.0, 2.0, n), rng.uniform(2.0, 4.0, n)
     taken = 0
     for _ in range(2000):
-        q = rng.uniform(-2.0, 2.0, n)
-        v = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-1.0, 1.0, n))
-        last = np.where(rng.random(n) < 0.5, q + rng.choice([0.0, 0.5 * AT_TARGET, 3 * AT_TARGET], n),
-                        rng.uniform(-2.0, 2.0, n))
+        # Some modules at q = 0, where q + AT_TARGET - q is AT_TARGET exactly: the
+        # threshold itself is drawn (a review's mutants, > as >= and 1.5 AT_TARGET,
+        # passed before).
+        q = np.where(rng.random(n) < 0.3, 0.0, rng.uniform(-2.0, 2.0, n))
+        v = rng.choice([0.0, 0.0, 1e-12, -1e-12, 0.3, -0.7], n)
+        offset = rng.choice([0.0, 0.5, 1.0, 1.0 + 1e-9, 1.2, 3.0], n) * AT_TARGET
+        last = np.where(rng.random(n) < 0.7, q + offset, rng.uniform(-2.0, 2.0, n))
         last[rng.random(n) < 0.1] = np.nan
         state, limits = np.concatenate([q, v]), np.concatenate([rng.uniform(0.1, 2.0, 2 * n), last])
         command = rng.uniform(-3.0, 3.0, n)
@@ -134,7 +137,25 @@ def test_the_compiled_ramp_tick_at_percent_is_the_rule_written_in_numpy():
         ramp_tick_at_percent_into(state, limits, command, joint_limit, v_full, a_full, vp, ap, AT_TARGET, dt)
         np.testing.assert_array_equal(state, expected_state)
         np.testing.assert_array_equal(limits, expected_limits)
-    assert 0.2 < taken / (2000 * n) < 0.5, "both branches (at rest, not) are exercised"
+    assert 0.05 < taken / (2000 * n) < 0.5, "both branches (at rest, not) are exercised"
+
+
+def test_the_simulated_modules_clip_the_operators_percentages_to_1_100():
+    """The block clips Vel%/Acc% to [1, 100] before its kernel (as the sliders' range):
+    150 % runs at 100 %, 0 % at 1 %, from rest (a module at rest takes them at once)."""
+    import numpy as np
+    from pydrake.systems.analysis import Simulator
+
+    from optiguide.systems.powercube_model import PowerCubeRampModel
+
+    for percent, speed in ((150.0, 1.0), (0.0, 0.01)):
+        model = PowerCubeRampModel(np.ones(1), np.full(1, 2.0), np.full(1, 3.0))
+        context = model.CreateDefaultContext()
+        model.set_initial_position(context, np.zeros(1))
+        model.GetInputPort("position_commanded").FixValue(context, np.array([2.0]))
+        model.GetInputPort("ramp_percent").FixValue(context, np.array([percent, 100.0]))
+        Simulator(model, context).AdvanceTo(0.9)
+        assert context.get_discrete_state(0).get_value()[1] == pytest.approx(speed, rel=1e-12), percent
 
 
 def test_the_simulated_modules_take_new_ramp_limits_only_at_rest_as_over_can():

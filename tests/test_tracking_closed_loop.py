@@ -144,15 +144,34 @@ def test_a_closing_time_constant_tg2_cannot_execute_is_refused(value, match):
 
 
 def test_the_closing_time_constant_reaches_tg2():
-    """The scenario's value is the one online_step runs with (the default, 0.08 s, is
-    the 8 control periods it had built in)."""
+    """The scenario's value is the one TG2 closes with: from rest 0.1 mm behind its target
+    (the linear regime, no limit binding) one control period moves it by a_desired dt^2
+    / 6 with a_desired = 2 e / tau^2, so tau = 0.05 s moves it (0.08 / 0.05)^2 = 2.56
+    times as far as the default 0.08 s (online_step's 8 control periods before the
+    field), and the default moves it as online_step does without a time constant."""
     from optiguide.control_diagram import build_control_diagram
+    from optiguide.trajectory import online_step
 
-    for value in (0.08, 0.05):
-        control = build_control_diagram(load_scenario(resolve_scenario("fast_short"),
-                                                      [f"visual.feedforward.closing_time_constant={value}"]),
-                                        logging=False)
-        assert control.systems["trajectory_generator_2"]._time_constant == value
+    def first_step(overrides):
+        control = build_control_diagram(load_scenario(resolve_scenario("fast_short"), overrides), logging=False)
+        tg2 = control.systems["trajectory_generator_2"]
+        context = tg2.CreateDefaultContext()
+        target = np.zeros(6)
+        target[1] = 1e-4
+        tg2.GetInputPort("correction_target").FixValue(context, target)
+        tg2.GetInputPort("correction_rate").FixValue(context, np.zeros(6))
+        tg2.GetInputPort("command_passed").FixValue(context, np.ones(1))
+        updated = tg2.EvalUniquePeriodicDiscreteUpdate(context)
+        return np.array(updated.get_vector(0).get_value())[1]
+
+    default, faster = first_step([]), first_step(["visual.feedforward.closing_time_constant=0.05"])
+    assert default > 0.0
+    assert faster / default == pytest.approx((0.08 / 0.05) ** 2, rel=1e-9)
+    # online_step's own default (8 dt) on the same state, the limits far from binding:
+    from optiguide.trajectory import OnlineLimits
+    limits = OnlineLimits(np.full(1, 0.6), np.full(1, 0.9), np.full(1, 50.0), np.full(1, 0.02))
+    p_next, _, _ = online_step(np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 1e-4), np.zeros(1), limits, 0.01)
+    assert default == pytest.approx(float(p_next[0]), rel=1e-12)
 
 
 def test_the_two_model_estimator_holds_both_models_at_the_initial_estimate_until_the_set_pose():
