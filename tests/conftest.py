@@ -150,9 +150,9 @@ SAME_WORKER = {"tests/test_main_job.py": "tests/test_hil.py"}
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_make_scheduler(config, log):
     """(xdist, ``--dist loadfile``) Each file on one worker, as loadfile does, handed out
-    longest first (loadfile's own order is by number of tests: a long file of a few
-    tests started last kept one worker busy while the other had nothing left), with
-    the files of :data:`SAME_WORKER` together."""
+    longest first (loadfile's own order is by number of tests, so a long file of few
+    tests can start last and keep one worker busy while the other has nothing left),
+    with the files of :data:`SAME_WORKER` together."""
     if config.getvalue("dist") != "loadfile":
         return None
     from xdist.scheduler import LoadFileScheduling
