@@ -158,6 +158,32 @@ def test_the_simulated_modules_clip_the_operators_percentages_to_1_100():
         assert context.get_discrete_state(0).get_value()[1] == pytest.approx(speed, rel=1e-12), percent
 
 
+def test_the_simulated_modules_status_words_are_module_state_word_per_module():
+    """The ramp block's status port (computed for all modules at once) against
+    ``module_state_word`` module by module: moving or not, at its target or not, halted
+    or not (every combination among 7 modules)."""
+    import numpy as np
+
+    from optiguide.powercube.state import module_state_word
+    from optiguide.systems.powercube_model import PowerCubeRampModel
+
+    model = PowerCubeRampModel(np.ones(7), np.full(7, 2.0), np.full(7, 3.0))
+    context = model.CreateDefaultContext()
+    q = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 3.5, -3.5])  # the last two beyond the limit: clamped targets
+    v = np.array([0.0, 0.0, 0.5, -0.5, 0.0, 0.0, 1e-300])
+    target = np.array([0.0, 0.2, 0.2, 0.0, 0.4, 4.0, -3.0])
+    context.SetDiscreteState(0, np.concatenate([q, v]))
+    model.GetInputPort("position_commanded").FixValue(context, target)
+    clamped = np.clip(target, -3.0, 3.0)
+    for halted in (0.0, 1.0):
+        model.GetInputPort("halt").FixValue(context, np.array([halted]))
+        status = model.GetOutputPort("status").Eval(context)
+        expected = [module_state_word(moving=v[i] != 0.0, ramp_end=q[i] == clamped[i], halted=bool(halted))
+                    for i in range(7)]
+        np.testing.assert_array_equal(status[:7], expected)
+        assert list(status[7:]) == [0.0, halted]
+
+
 def test_the_simulated_modules_take_new_ramp_limits_only_at_rest_as_over_can():
     """Vel%/Acc% lowered to 1 % in the middle of a move: the simulated module, like the
     CAN rule (powercube/ramp_limits.py), finishes the move with the limits it started it
