@@ -243,4 +243,7 @@ def turn_benchmark_arguments(description: str, name: str, default_scenario, defa
     if (arguments.duration is not None and arguments.duration <= 0) or arguments.repeats < 1 \
             or not arguments.chunk > 0:
         raise SystemExit(f"{name}: --duration must be > 0, --repeats >= 1, --chunk > 0")
+    if arguments.duration is not None and arguments.duration < arguments.chunk:
+        raise SystemExit(f"{name}: --duration must be at least one --chunk ({arguments.chunk:g} s): "
+                         "the simulators advance in whole turns")
     return arguments
