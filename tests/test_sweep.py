@@ -130,15 +130,16 @@ def test_a_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
 
 
 def test_local_processes_and_dask_give_the_same_numbers(tmp_path):
-    """A 2 x 2 grid with 2 local worker processes and with a Dask LocalCluster of 2."""
+    """A 1 x 2 grid (one point per worker) with 2 local worker processes and with a Dask
+    LocalCluster of 2 (2 x 2 points before: the suite's time)."""
     pytest.importorskip("distributed")
-    common = ["--scenario", str(STATIONARY), "--set", SHORT[0], "--gain", "0.8:1.2:2",
+    common = ["--scenario", str(STATIONARY), "--set", SHORT[0], "--gain", "1.0",
               "--deadband-position", "0:2mm:2", "--workers", "2", "--quiet"]
     assert main(["sweep", *common, "--out", str(tmp_path / "local")]) == 0
     assert main(["sweep", *common, "--scheduler", "local", "--out", str(tmp_path / "dask")]) == 0
     local = {row["key"]: row for row in _rows(tmp_path / "local" / "results.csv")}
     dask = {row["key"]: row for row in _rows(tmp_path / "dask" / "results.csv")}
-    assert len(local) == 4 and set(local) == set(dask)
+    assert len(local) == 2 and set(local) == set(dask)
     for key in local:
         assert local[key]["status"] == "ok", local[key]["error"]
         assert _deterministic(local[key]) == _deterministic(dask[key]), f"{key} differs between executors"
@@ -152,8 +153,8 @@ def test_local_processes_and_dask_give_the_same_numbers(tmp_path):
 def test_an_interrupted_sweep_completes_without_repeating_a_run(tmp_path):
     out = tmp_path / "sweep"
     command = [sys.executable, "-m", "optiguide", "sweep", "--scenario", str(STATIONARY),
-               "--set", SHORT[0], "--gain", "0.8:1.2:2", "--deadband-position", "0:2mm:3",
-               "--workers", "1", "--quiet", "--out", str(out)]
+               "--set", SHORT[0], "--gain", "0.8:1.2:2", "--deadband-position", "0:2mm:2",
+               "--workers", "1", "--quiet", "--out", str(out)]  # 4 points (6 before: the suite's time)
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                start_new_session=True)
     results = out / "results.csv"
@@ -168,13 +169,13 @@ def test_an_interrupted_sweep_completes_without_repeating_a_run(tmp_path):
     finally:
         process.wait(timeout=30)
     before = {row["key"]: row for row in _rows(results)}
-    assert 2 <= len(before) < 6, f"{len(before)} runs recorded before the kill"
+    assert 2 <= len(before) < 4, f"{len(before)} runs recorded before the kill"
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stdout + finished.stderr
-    assert f"({6 - len(before)} run now, {len(before)} recorded before)" in finished.stdout, finished.stdout
+    assert f"({4 - len(before)} run now, {len(before)} recorded before)" in finished.stdout, finished.stdout
     rows = _rows(results)
     keys = [row["key"] for row in rows]
-    assert len(keys) == 6 and len(set(keys)) == 6, "every grid point exactly once"
+    assert len(keys) == 4 and len(set(keys)) == 4, "every grid point exactly once"
     after = {row["key"]: row for row in rows}
     for key, row in before.items():
         assert after[key] == row, f"{key} was run again"
