@@ -27,18 +27,20 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 
 
 def models(scenario_path: str, percents) -> dict:
-    """{label: LoopModel}: the seed timing at each Vel/Acc %, and per_diode."""
+    """{label: LoopModel}: the seed timing at each Vel/Acc %, and per_diode; each scenario
+    configured as the k_crit comparison configures it (``comparison_scenario``: object at
+    rest at C, noise off, deadband 0), as ``model_critical_gain`` does."""
+    from optiguide.analysis.gain_search import comparison_scenario
     from optiguide.analysis.loop_model import loop_model
     from optiguide.scenario import load_scenario
 
-    base = ["camera.disturbances=none"]  # the model has no deadband and no noise; the scenario has neither
     result = {}
     for percent in percents:
-        scenario = load_scenario(scenario_path, base + [f"robot.velocity_percent={percent}",
-                                                        f"robot.acceleration_percent={percent}"])
-        result[f"seed timing, Vel/Acc {percent:g} %"] = loop_model(scenario)
+        scenario = load_scenario(scenario_path, [f"robot.velocity_percent={percent}",
+                                                 f"robot.acceleration_percent={percent}"])
+        result[f"seed timing, Vel/Acc {percent:g} %"] = loop_model(comparison_scenario(scenario, 1.0))
         print(f"identified the robot's response at {percent:g} %", flush=True)
-    result["per_diode"] = loop_model(load_scenario(scenario_path, base + ["visual.timing=per_diode"]))
+    result["per_diode"] = loop_model(comparison_scenario(load_scenario(scenario_path, ["visual.timing=per_diode"]), 1.0))
     return result
 
 
