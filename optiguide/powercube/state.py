@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from enum import IntFlag
 
+import numpy as np
+
 
 class ModuleState(IntFlag):
     """Bits of the full 32-bit module state (libm5api's STATEID_MOD_*)."""
@@ -47,6 +49,14 @@ def module_state_word(moving: bool, ramp_end: bool, homed: bool = True, error: b
     if halted:
         word |= ModuleState.HALTED
     return float(int(word))
+
+
+def module_state_words(moving, ramp_end, halted: bool = False):
+    """:func:`module_state_word` (homed, no error) for many modules at once: ``moving``
+    and ``ramp_end`` boolean arrays; the words as floats (the bits are distinct, so
+    their sum is their OR)."""
+    return (float(ModuleState.HOME_OK) + np.where(moving, float(ModuleState.MOTION), 0.0)
+            + np.where(ramp_end, float(ModuleState.RAMP_END), 0.0) + (float(ModuleState.HALTED) if halted else 0.0))
 
 
 # The ``status`` output of a robot block with n modules: n state words, then the

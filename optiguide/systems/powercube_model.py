@@ -8,15 +8,11 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from optiguide.powercube.ramp import clamp_to_limits_into, ramp_tick_at_percent_into, ramp_tick_into
 from optiguide.powercube.ramp_limits import AT_TARGET, check_ramp_percent
 from optiguide.powercube.state import (
-    ModuleState,
+    module_state_words,
     status_fault_index,
     status_halted_index,
     status_size,
 )
-
-
-_HOME_OK, _MOTION, _RAMP_END, _HALTED = (float(int(flag)) for flag in (
-    ModuleState.HOME_OK, ModuleState.MOTION, ModuleState.RAMP_END, ModuleState.HALTED))
 
 
 class PowerCubeRampModel(LeafSystem):
@@ -109,10 +105,8 @@ class PowerCubeRampModel(LeafSystem):
         target = self._target(context)
         halted = self._halted(context)
         status = np.zeros(status_size(self._n))
-        # module_state_word for every module at once (its bits are distinct: a sum is
-        # their OR); the console reads this port every control period.
-        status[:self._n] = (_HOME_OK + np.where(v != 0.0, _MOTION, 0.0) + np.where(q == target, _RAMP_END, 0.0)
-                            + (_HALTED if halted else 0.0))
+        # All modules at once: the console reads this port every control period.
+        status[:self._n] = module_state_words(v != 0.0, q == target, halted)
         status[status_fault_index(self._n)] = 0.0
         status[status_halted_index(self._n)] = float(halted)
         output.SetFromVector(status)
