@@ -207,6 +207,22 @@ def test_stepped_hil_matches_the_simulated_plant_without_camera_noise(tmp_path):
     assert error_difference < 0.4 and joint_difference < 0.08, (error_difference, joint_difference)
 
 
+def test_the_warm_up_run_writes_its_report_only(tmp_path, monkeypatch):
+    """The warm-up before a real-time run steps the same diagram, and writes no signals
+    and no plot (the plot took ~2 s of the start-up; found 2026-12-17); a real-time run
+    makes exactly one such run before its own."""
+    from optiguide.experiments import hil_run
+
+    report = run_hil(load_scenario(EXPERIMENT_1), tmp_path, realtime=False, progress=False, end_time=0.2,
+                     _warm_up_run=True)
+    assert report["outcome"] == "completed", report.get("message")
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["hil_report.json"]
+    warm_ups = []
+    monkeypatch.setattr(hil_run, "run_hil", lambda *args, **kwargs: warm_ups.append(kwargs))
+    hil_run.warm_up(load_scenario(EXPERIMENT_1, robot_block=PowerCubeCan))
+    assert [kwargs["_warm_up_run"] for kwargs in warm_ups] == [True]
+
+
 def test_stepped_hil_tracks_experiment_1_like_the_simulated_plant(tmp_path, experiment1_main_job):
     """Over the virtual bus with the emulator, Exp. 1 tracks like the simulated-plant
     run (same noise seed): positions within 10 %, angles within 15 % (RMS) and 25 %

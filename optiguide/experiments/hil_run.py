@@ -68,7 +68,7 @@ def _with_can_block(scenario: Scenario) -> Scenario:
 def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=(),
             log_frames: str | Path | None = None, progress: bool = True,
             end_time: float | None = None, announce: bool = False, emulator_watchdog_timeout: float | None = None,
-            _warm: bool = True) -> dict:
+            _warm_up_run: bool = False) -> dict:
     """Runs the scenario against the modules of ``scenario.robot.can`` (the emulator on
     the ``virtual`` interface). Returns the report (also written
     to ``out_dir/hil_report.json``); never raises for a fault of the modules or the bus:
@@ -83,13 +83,14 @@ def run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool = True, faults=
     with stop_signals_scope():
         return _run_hil(scenario, out_dir, realtime=realtime, faults=faults, log_frames=log_frames,
                         progress=progress, end_time=end_time, announce=announce,
-                        emulator_watchdog_timeout=emulator_watchdog_timeout, _warm=_warm)
+                        emulator_watchdog_timeout=emulator_watchdog_timeout, _warm_up_run=_warm_up_run)
 
 
 def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_frames, progress: bool,
              end_time: float | None, announce: bool, emulator_watchdog_timeout: float | None,
-             _warm: bool) -> dict:
-    """:func:`run_hil`, inside its signal scope."""
+             _warm_up_run: bool) -> dict:
+    """:func:`run_hil`, inside its signal scope. ``_warm_up_run``: the run is
+    :func:`warm_up`'s own (no warm-up before it, and no signals or plot written)."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
@@ -99,7 +100,7 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
         raise ConfigurationError("faults other than send_raises need the emulator (--interface virtual)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if realtime and _warm:
+    if realtime and not _warm_up_run:
         warm_up(scenario)
     report: dict = {"scenario": scenario.name, "interface": can_config.interface,
                     "bit_rate": can_config.bit_rate, "realtime": realtime,
@@ -128,8 +129,8 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
             else:
                 driver.start()
                 clock.wait_until(0.0)  # the emulator idles to the start of the run
-            summary = run_closed_loop_on(control, scenario, out_dir, driver.clock, emulator, realtime,
-                                         progress, end_time, driver)
+            summary = run_closed_loop_on(control, scenario, None if _warm_up_run else out_dir, driver.clock,
+                                         emulator, realtime, progress, end_time, driver)
             outcome = "halted" if driver.halted else "completed"
         except StartupRefused as error:
             outcome = "refused"
@@ -250,13 +251,15 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     """A stepped run of the same diagram against a private emulator for ``duration``:
     the first call of each compiled kernel (IK, FK, camera) loads it from numba's cache
     and the first frames through python-can set up its objects, costs (~5 ms each) that
-    the first real-time ticks could not afford."""
+    the first real-time ticks could not afford. It writes no signals and no plot (those
+    come after the real-time run's ticks, and the plot alone took ~2 s of a 4 s start-up:
+    "hil: modules started" 6.9 -> 4.2 s after launch, 2026-12-17)."""
     import tempfile
 
     can_config = dataclasses.replace(scenario.robot.can, interface="virtual", channel="optiguide-warm-up")
     quiet = dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, can=can_config))
     with tempfile.TemporaryDirectory() as directory:
-        run_hil(quiet, Path(directory), realtime=False, progress=False, end_time=duration, _warm=False)
+        run_hil(quiet, Path(directory), realtime=False, progress=False, end_time=duration, _warm_up_run=True)
     # The triangulation runs only once a diode is seen by both cameras, seconds into a
     # run (~5 ms for its first call): load it now.
     from optiguide.camera.optics import TABLE_6_1
