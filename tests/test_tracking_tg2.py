@@ -278,12 +278,16 @@ def test_a_noisy_acceleration_cannot_brake_the_follower_backwards():
     runs = len(speed)
     limits = OnlineLimits(np.full(runs, 0.6), np.full(runs, 0.91), np.full(runs, 50.0), np.full(runs, 0.02))
     worst = np.zeros(runs)
+    braked = np.zeros(runs, dtype=bool)
     for k in range(150):
         p, v, a = online_step(p, v, a, speed * k * DT, speed, limits, DT,
                               target_max_acceleration=np.ones(runs), target_acceleration=noise[:, k])
         worst = np.minimum(worst, v)
+        braked |= (a < 0.0) & (v > 0.0)
     worst = float(worst.min())
-    assert runs > 350
+    # The premise (the guard here was "runs > 350", which no draw could fail): the runs
+    # brake while still moving forward, where a reversal could happen (measured: all 400).
+    assert braked.mean() > 0.5, f"only {braked.mean():.0%} of the runs braked"
     assert worst >= -1e-12, f"reversed: {worst * 1e3:.2f} mm/s"
 
 
