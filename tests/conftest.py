@@ -97,6 +97,33 @@ def pytest_unconfigure(config):
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def _is_realtime(item) -> bool:
+    return item is not None and item.get_closest_marker("realtime") is not None
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Within each file its real-time tests first, in their order, then the others: with
+    two workers the real-time tests of a file then run as one block (below), which waits
+    once for the other worker's test in progress, not once per test (measured
+    2026-12-17: 52 s of such waits before test_hil.py's 9 real-time tests)."""
+    files: dict = {}
+    for item in items:
+        files.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
+    items[:] = [item for group in files.values()
+                for item in sorted(group, key=lambda member: not _is_realtime(member))]
+
+
+# The turnstile and lock a worker holds across consecutive real-time tests (None between).
+_exclusive_locks: contextlib.ExitStack | None = None
+
+
+def _release_exclusive() -> None:
+    global _exclusive_locks
+    if _exclusive_locks is not None:
+        _exclusive_locks.close()
+        _exclusive_locks = None
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """With two xdist workers, a test marked ``realtime`` (the bus on the wall clock: 1 ms
@@ -107,28 +134,47 @@ def pytest_runtest_protocol(item, nextitem):
     at 0.48 s in one of three runs of the suite (2026-12-17).
 
     Two file locks in the run's own folder (made and removed by the controller): a
-    real-time test takes the turnstile, then the lock exclusively; any other test passes
-    the turnstile (so it waits while a real-time test is waiting or running) and takes
-    the lock shared."""
+    real-time test takes the turnstile, then the lock exclusively, and keeps both while
+    the test after it on its worker is a real-time one too; any other test passes the
+    turnstile (so it waits while a real-time test is waiting or running) and takes the
+    lock shared."""
+    global _exclusive_locks
     workerinput = getattr(item.config, "workerinput", None)  # set by xdist in its workers
     if workerinput is None:
         yield
         return
     root = pathlib.Path(workerinput["optiguide_lock_dir"])
-    exclusive = item.get_closest_marker("realtime") is not None
-    with contextlib.ExitStack() as stack:
+    if not _is_realtime(item):
+        _release_exclusive()
+        with contextlib.ExitStack() as stack:
+            turnstile = stack.enter_context(open(root / "realtime.turnstile", "a"))
+            lock = stack.enter_context(open(root / "realtime.lock", "a"))
+            fcntl.flock(turnstile, fcntl.LOCK_EX)
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+            fcntl.flock(lock, fcntl.LOCK_SH)
+            try:
+                yield
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+        return
+    if _exclusive_locks is None:
+        stack = contextlib.ExitStack()
         turnstile = stack.enter_context(open(root / "realtime.turnstile", "a"))
         lock = stack.enter_context(open(root / "realtime.lock", "a"))
         fcntl.flock(turnstile, fcntl.LOCK_EX)
-        if not exclusive:
-            fcntl.flock(turnstile, fcntl.LOCK_UN)
-        fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-            if exclusive:
-                fcntl.flock(turnstile, fcntl.LOCK_UN)
+        stack.callback(fcntl.flock, turnstile, fcntl.LOCK_UN)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        stack.callback(fcntl.flock, lock, fcntl.LOCK_UN)
+        _exclusive_locks = stack
+    try:
+        yield
+    finally:
+        if not _is_realtime(nextitem):
+            _release_exclusive()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _release_exclusive()
 
 
 # What each test file takes [s], summed over its tests' setup, call and teardown
