@@ -208,9 +208,9 @@ def test_stepped_hil_matches_the_simulated_plant_without_camera_noise(tmp_path):
 
 
 def test_the_warm_up_run_writes_its_report_only(tmp_path, monkeypatch):
-    """The warm-up before a real-time run steps the same diagram, and writes no signals
-    and no plot (the plot took ~2 s of the start-up; found 2026-12-17); a real-time run
-    makes exactly one such run before its own."""
+    """The warm-up before a real-time run steps the same diagram, and writes no signals,
+    summary or plot (they took ~2.7 s of a 6.9 s start-up; found 2026-12-17); warm_up's
+    one stepped run is such a run."""
     from optiguide.experiments import hil_run
 
     report = run_hil(load_scenario(EXPERIMENT_1), tmp_path, realtime=False, progress=False, end_time=0.2,

@@ -278,16 +278,21 @@ def test_a_noisy_acceleration_cannot_brake_the_follower_backwards():
     runs = len(speed)
     limits = OnlineLimits(np.full(runs, 0.6), np.full(runs, 0.91), np.full(runs, 50.0), np.full(runs, 0.02))
     worst = np.zeros(runs)
-    braked = np.zeros(runs, dtype=bool)
+    # The same runs fed no acceleration beside them: the premise that the noise moves the
+    # followers at all (the guard here was "runs > 350", which no draw
+    # could fail; found in review).
+    clean = (p.copy(), v.copy(), a.copy())
+    moved_apart = np.zeros(runs)
     for k in range(150):
         p, v, a = online_step(p, v, a, speed * k * DT, speed, limits, DT,
                               target_max_acceleration=np.ones(runs), target_acceleration=noise[:, k])
+        clean = online_step(*clean, speed * k * DT, speed, limits, DT,
+                            target_max_acceleration=np.ones(runs), target_acceleration=np.zeros(runs))
         worst = np.minimum(worst, v)
-        braked |= (a < 0.0) & (v > 0.0)
+        moved_apart = np.maximum(moved_apart, np.abs(v - clean[1]))
     worst = float(worst.min())
-    # The premise (the guard here was "runs > 350", which no draw could fail): the runs
-    # brake while still moving forward, where a reversal could happen (measured: all 400).
-    assert braked.mean() > 0.5, f"only {braked.mean():.0%} of the runs braked"
+    # Measured: every run by 29 mm/s or more (median 56); 0 with the noise left out.
+    assert moved_apart.min() > 0.01, f"the noise moved a follower by {moved_apart.min() * 1e3:.1f} mm/s only"
     assert worst >= -1e-12, f"reversed: {worst * 1e3:.2f} mm/s"
 
 

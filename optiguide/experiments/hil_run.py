@@ -251,9 +251,9 @@ def warm_up(scenario: Scenario, duration: float = 0.2) -> None:
     """A stepped run of the same diagram against a private emulator for ``duration``:
     the first call of each compiled kernel (IK, FK, camera) loads it from numba's cache
     and the first frames through python-can set up its objects, costs (~5 ms each) that
-    the first real-time ticks could not afford. It writes no signals and no plot (those
-    come after the real-time run's ticks, and the plot alone took ~2 s of a 4 s start-up:
-    "hil: modules started" 6.9 -> 4.2 s after launch, 2026-12-17)."""
+    the first real-time ticks could not afford. It writes no signals, summary or plot
+    (the real-time run writes its own after its ticks; without them in the warm-up
+    "hil: modules started" came 4.2 s after launch instead of 6.9 s, 2026-12-17)."""
     import tempfile
 
     can_config = dataclasses.replace(scenario.robot.can, interface="virtual", channel="optiguide-warm-up")
