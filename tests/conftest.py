@@ -158,14 +158,14 @@ def pytest_runtest_protocol(item, nextitem):
                 fcntl.flock(lock, fcntl.LOCK_UN)
         return
     if _exclusive_locks is None:
-        stack = contextlib.ExitStack()
-        turnstile = stack.enter_context(open(root / "realtime.turnstile", "a"))
-        lock = stack.enter_context(open(root / "realtime.lock", "a"))
-        fcntl.flock(turnstile, fcntl.LOCK_EX)
-        stack.callback(fcntl.flock, turnstile, fcntl.LOCK_UN)
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        stack.callback(fcntl.flock, lock, fcntl.LOCK_UN)
-        _exclusive_locks = stack
+        with contextlib.ExitStack() as stack:  # closed again if taking the locks is interrupted
+            turnstile = stack.enter_context(open(root / "realtime.turnstile", "a"))
+            lock = stack.enter_context(open(root / "realtime.lock", "a"))
+            fcntl.flock(turnstile, fcntl.LOCK_EX)
+            stack.callback(fcntl.flock, turnstile, fcntl.LOCK_UN)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            stack.callback(fcntl.flock, lock, fcntl.LOCK_UN)
+            _exclusive_locks = stack.pop_all()
     try:
         yield
     finally:
