@@ -279,8 +279,8 @@ def test_a_noisy_acceleration_cannot_brake_the_follower_backwards():
     limits = OnlineLimits(np.full(runs, 0.6), np.full(runs, 0.91), np.full(runs, 50.0), np.full(runs, 0.02))
     worst = np.zeros(runs)
     # The same runs fed no acceleration beside them: the premise that the noise moves the
-    # followers at all (the guard here was "runs > 350", which no draw
-    # could fail; found in review).
+    # followers at all (the guard here was "runs > 350", which no draw could fail; found
+    # in review).
     clean = (p.copy(), v.copy(), a.copy())
     moved_apart = np.zeros(runs)
     for k in range(150):

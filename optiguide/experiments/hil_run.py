@@ -90,7 +90,7 @@ def _run_hil(scenario: Scenario, out_dir: Path, *, realtime: bool, faults, log_f
              end_time: float | None, announce: bool, emulator_watchdog_timeout: float | None,
              _warm_up_run: bool) -> dict:
     """:func:`run_hil`, inside its signal scope. ``_warm_up_run``: the run is
-    :func:`warm_up`'s own (no warm-up before it, and no signals or plot written)."""
+    :func:`warm_up`'s own (no warm-up before it, and no signals, summary or plot written)."""
     scenario = _with_can_block(scenario).validate()
     can_config = scenario.robot.can
     faults = tuple(faults)
