@@ -107,5 +107,5 @@ def ramp_tick_at_percent_into(state, limits, command, joint_limit, v_full, a_ful
         if state[n + i] == 0.0 and not abs(state[i] - limits[2 * n + i]) > at_target:
             limits[i] = v_full[i] * (velocity_percent / 100.0)
             limits[n + i] = a_full[i] * (acceleration_percent / 100.0)
-    clamp_to_limits_into(command, joint_limit, limits[2 * n:])
-    ramp_tick_into(state, command, joint_limit, limits[:n], limits[n:2 * n], dt)
+    target = clamp_to_limits_into(command, joint_limit, limits[2 * n:])  # also the next last target
+    ramp_step_into(state[:n], state[n:], target, limits[:n], limits[n:2 * n], dt)
