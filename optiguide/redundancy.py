@@ -188,14 +188,17 @@ def scale_to_step_limits(q_start, q, limits) -> tuple[np.ndarray, float]:
     return scaled, scale
 
 
-def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None) -> np.ndarray:
+def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None, both_directions: bool = True
+                ) -> np.ndarray:
     """dq/ds: the joint motion per unit of an EE motion ``twist`` (6-vector, J's rows) as
     the IK resolves a small step of it: ``"least_squares"`` the minimum-norm step J^+ twist
     (what the LM step tends to for a small step, whatever its row weights), or
     ``"minimum_peak_rate"`` that step resolved by :func:`minimum_peak_rate_step` at q
     (``weights``, ``q``, ``q_max`` needed). Near a joint limit the taper makes the latter
     depend on the motion's sign; the larger |dq_i/ds| of +twist and -twist is returned
-    per joint (with its sign for +twist), so that a limit read from it holds both ways."""
+    per joint (with its sign for +twist), so that a limit read from it holds both ways;
+    ``both_directions=False``: the step for +twist alone (a motion of the arm, which that
+    per-joint mixture of two steps is not)."""
     J = np.asarray(J, dtype=float)
     rates = np.linalg.pinv(J) @ np.asarray(twist, dtype=float)
     if redundancy == "least_squares":
@@ -205,6 +208,8 @@ def joint_rates(J, twist, redundancy: str, weights=None, q=None, q_max=None) -> 
     # The step the IK takes (its compiled kernel), for either direction of motion.
     J, weights, q, q_max = (np.array(x, dtype=float) for x in (J, weights, q, q_max))
     forward = compiled_minimum_peak_rate_step(rates, J, weights, q, q_max)[0]
+    if not both_directions:
+        return forward
     backward = -compiled_minimum_peak_rate_step(-rates, J, weights, q, q_max)[0]
     return np.where(np.abs(backward) > np.abs(forward), np.copysign(np.abs(backward), forward), forward)
 

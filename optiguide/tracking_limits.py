@@ -34,6 +34,13 @@ class SpeedLimit:
     acceleration_limits: np.ndarray | None = None
     # The postures the limits were read at [rad], one row per position.
     joints: np.ndarray | None = None
+    # dq/ds [rad/m] at each posture (the IK's resolution of a small step along the
+    # slide) and d^2q/ds^2 [rad/m^2], its derivative along the path the IK's steps
+    # follow: what :func:`acceleration_interval` needs for the curvature term.
+    joint_rates: np.ndarray | None = None
+    joint_curvatures: np.ndarray | None = None
+    # The modules' Acc% a_max the acceleration limits were read with [rad/s^2], (7,).
+    max_joint_acceleration: np.ndarray | None = None
 
     @property
     def minimum(self) -> float:
@@ -152,8 +159,21 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     # (``ik``: the walking IK when online, else the off-line one, the seed's resolution.)
     twist = np.concatenate((cell.X_BO(0.0)[:3, 0], np.zeros(3)))
     q_max = ik.params.joint_limits_array
-    dq_ds = np.array([joint_rates(geometric_jacobian(q, ik.params), twist, ik.redundancy, ik.peak_rate_weights,
-                                  q, q_max) for q in joints])
+    def rates(q, both_directions=True):
+        return joint_rates(geometric_jacobian(q, ik.params), twist, ik.redundancy, ik.peak_rate_weights, q, q_max,
+                           both_directions=both_directions)
+
+    dq_ds = np.array([rates(q) for q in joints])
+    # d^2q/ds^2 along the path the IK's steps take: the rate field differentiated along
+    # the arm's motion for +s (the rate depends on q alone: the slide is straight and the
+    # set orientation fixed), central differences over +-0.1 mm of slide. (Along the
+    # per-joint mixture of the +s and -s steps that dq_ds is for the minimum peak rate,
+    # the EE would leave the path: joint 4's curvature came out up to 13 % off the
+    # elbow's closed form on fast_short.) Where the minimum-peak-rate resolution switches
+    # its binding joint the field has a kink, and this is the mean of its two sides.
+    h = 1e-4
+    motion = [rates(q, both_directions=False) for q in joints]
+    d2q_ds2 = np.array([(rates(q + h * m) - rates(q - h * m)) / (2.0 * h) for q, m in zip(joints, motion)])
     v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
     with np.errstate(divide="ignore"):
         per_joint = v_max[None, :] / np.abs(dq_ds)
@@ -161,4 +181,37 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     with np.errstate(divide="ignore"):
         per_joint_acceleration = a_max[None, :] / np.abs(dq_ds)
     return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1,
-                      per_joint_acceleration.min(axis=1), joints)
+                      per_joint_acceleration.min(axis=1), joints, dq_ds, d2q_ds2, a_max)
+
+
+def acceleration_interval(limits: SpeedLimit, position, speed) -> tuple[float, float]:
+    """The slide accelerations [m/s^2] the modules allow at slide ``position`` [m] moving
+    at ``speed`` [m/s] (signed, along the slide), the EE at the set pose relative to the
+    object and the redundancy resolved as ``limits`` was read: (lowest, highest).
+
+    Along the path q(s), q'' = q'(s) s'' + q''(s) s'^2, and each module allows
+    |q_i''| <= a_max,i: s'' lies in the intersection over the joints of
+    [(-a_max,i - q_i'' s'^2) / q_i', (a_max,i - q_i'' s'^2) / q_i'] (swapped where
+    q_i' < 0). At rest it is +-:attr:`SpeedLimit.acceleration_limits`; moving, the
+    curvature term q_i'' s'^2 (the joints' centripetal share, which the table leaves
+    out) shifts it, the same way for either direction of motion: on fast_long's path at
+    C, towards A, 0.49 m/s^2 at rest but 0.56 / 0.77 m/s^2 at 0.1 / 0.2 m/s, while the
+    braking there falls to 0.36 m/s^2 and to none (the interval's lower end above 0)
+    (docs/tracking.md, "What the arm allows while it moves"). The interval is empty
+    (lowest > highest) where no acceleration keeps every joint within its limit. A
+    joint with q_i' = 0 bounds only the speed (|q_i''| s'^2 <= a_max,i) and is left out.
+    Interpolated linearly between the table's positions (clamped at its ends)."""
+    if limits.joint_rates is None or limits.joint_curvatures is None or limits.max_joint_acceleration is None:
+        raise ValueError("acceleration_interval needs a SpeedLimit with joint_rates, joint_curvatures and "
+                         "max_joint_acceleration (kinematic_speed_limit fills them)")
+    order = np.argsort(limits.positions)
+    s = float(position)
+    rate = np.array([np.interp(s, limits.positions[order], limits.joint_rates[order, i])
+                     for i in range(limits.joint_rates.shape[1])])
+    curvature = np.array([np.interp(s, limits.positions[order], limits.joint_curvatures[order, i])
+                          for i in range(limits.joint_curvatures.shape[1])])
+    moving = np.abs(rate) > 1e-9
+    centripetal = curvature[moving] * float(speed) ** 2
+    a_max = np.asarray(limits.max_joint_acceleration, dtype=float)[moving]
+    ends = np.stack(((-a_max - centripetal) / rate[moving], (a_max - centripetal) / rate[moving]))
+    return float(ends.min(axis=0).max()), float(ends.max(axis=0).min())
