@@ -238,9 +238,21 @@ class FeedforwardConfig:
     # fast_short; the modules' ramps have no jerk limit of their own). With the former
     # 0.6 m/s^2 and 5 m/s^3, fast_long (default noise) lagged 39.5 mm on C->A and
     # held 35.4 mm RMS in its last second; with 2.0 and 50: 34.1 mm and 9.2 mm.
+    # **Decision** (2026-12-18): jerk 200 (was 50; never tried above it). From rest a
+    # follower ramping its acceleration to A at J gives up A^2 / 2J of speed against a
+    # step (13 mm/s at fast_short's 1.13 m/s^2 and J = 50), which it only regains when
+    # it is faster than the object. Camera seeds 0-4, no twin, all stable,
+    # constant-speed max mm (/tmp/s20/track.py batches of run_closed_loop_with_signals),
+    # 50 -> 200: fast_short 9.78-11.63 -> 9.06-10.84 (each seed 0.7-0.9 lower; 1000:
+    # 8.97-10.75), with the colour camera 5.91-6.03 -> 5.57-5.70; Exp. 1 at Vel/Acc
+    # 100 % 5.58-6.78 -> 5.61-6.79, with colour 3.36-3.58 -> 3.13-3.60; fast_long
+    # 17.98-24.62 -> 17.89-24.78, with colour 13.51-17.84 -> 13.37-17.80; at rest
+    # (stationary_no_deadband, feed-forward, 100 %) last-second RMS 0.380-0.502 ->
+    # 0.385-0.507 mm, 0.138-0.303 deg both. The modules' FRAMP ramps have no jerk limit,
+    # so the arm's own jerk is not TG2's either way.
     max_velocity: float = 0.6
     max_acceleration: float = 2.0
-    max_jerk: float = 50.0
+    max_jerk: float = 200.0
     # TG2's closing time constant [s] (trajectory.online_step's time_constant): near the
     # target it closes the distance at distance / tau, the velocity gap in tau / 2.
     # **Decision** (2026-12-17): 0.08, online_step's 8 control periods at the seed's
