@@ -92,6 +92,8 @@ def main() -> int:
                 "latest_start_ms": {f"{lag * 1e3:g} mm": {"arm": round(bound.latest_start(lag) * 1e3, 1),
                                                           "elbow": round(bound.latest_start(lag, "elbow") * 1e3, 1)}
                                     for lag in issue_bounds},
+                # A latest start or equivalent delay equal to this is "at least this".
+                "longest_delay_searched_ms": round(bound.longest_delay_searched * 1e3, 1),
                 "_bound": bound,
             })
             print(f"{label}, {bound.label}: bounds done ({time.perf_counter() - started:.0f} s)", flush=True)
@@ -102,7 +104,6 @@ def main() -> int:
             print(f"[{k}/{len(futures)}] {runs[-1]['scenario']}, {runs[-1]['controller']}: "
                   f"{runs[-1]['constant_speed_max_mm']}", flush=True)
         pool.shutdown()
-    max_delay = float(DELAYS[-1])
     for entry in scenarios:
         for move in entry["moves"]:
             bound = move.pop("_bound")
@@ -115,7 +116,7 @@ def main() -> int:
                         "constant_speed_max_mm": measured,
                         # At the search's end: "at least"; at 0: within what the arm allows at once.
                         "equivalent_start_delay_ms": round(delay * 1e3, 1),
-                        "equivalent_delay_at_search_end": bool(delay >= max_delay - 1e-9)}
+                        "equivalent_delay_at_search_end": bool(delay >= bound.longest_delay_searched - 1e-9)}
     result = {"machine": machine_info(), "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_time_s": round(time.perf_counter() - started, 1), "scenarios": scenarios}
     arguments.out.parent.mkdir(parents=True, exist_ok=True)
@@ -123,11 +124,11 @@ def main() -> int:
     figure = arguments.out.with_suffix(".png")
     _plot(figure, scenarios)
     print(f"wrote {arguments.out} and {figure} ({result['wall_time_s']} s)\n")
-    _print_table(scenarios, max_delay)
+    _print_table(scenarios)
     return 0
 
 
-def _print_table(scenarios, max_delay: float) -> None:
+def _print_table(scenarios) -> None:
     controllers = list(CONTROLLERS)
     print("| scenario, move | speed | latest start for the issue's bounds, arm / elbow [ms] | "
           + " | ".join(f"{c}: max mm (equivalent delay ms)" for c in controllers) + " |")
@@ -145,7 +146,9 @@ def _print_table(scenarios, max_delay: float) -> None:
                     cells.append(f"{run['constant_speed_max_mm']} ({at_end}{run['equivalent_start_delay_ms']:g})")
             print(f"| {entry['scenario']}, {move['move']} | {move['speed_mm_s']:g} mm/s | {latest} | "
                   + " | ".join(cells) + " |")
-    print(f"\n(latest start at {max_delay * 1e3:g} ms: at least that, the end of the search)")
+    print("\n(a latest start equal to the move's longest delay searched, "
+          + ", ".join(f"{m['move']} {m['longest_delay_searched_ms']:g} ms" for e in scenarios for m in e["moves"])
+          + ": at least that)")
 
 
 def _plot(path: Path, scenarios) -> None:

@@ -319,8 +319,15 @@ class MoveBound:
     arm_start: FastestStart
     elbow_start: FastestStart
 
+    @property
+    def longest_delay_searched(self) -> float:
+        """The longest delay [s] :meth:`latest_start` looks at: a result equal to it means
+        "at least that"."""
+        return float(self.arm_start.time[-1] - self.speed / self.acceleration - self.cruise_duration)
+
     def latest_start(self, lag: float, which: str = "arm") -> float:
-        """The longest start delay [s] that keeps the constant-speed lag within ``lag``."""
+        """The longest start delay [s] that keeps the constant-speed lag within ``lag``
+        (at most :attr:`longest_delay_searched`)."""
         start = {"arm": self.arm_start, "elbow": self.elbow_start}[which]
         return latest_start(start, self.acceleration, self.speed, lag, self.cruise_duration)
 
