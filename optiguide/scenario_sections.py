@@ -243,7 +243,7 @@ class FeedforwardConfig:
     # step (13 mm/s at fast_short's 1.13 m/s^2 and J = 50), which it only regains when
     # it is faster than the object. Camera seeds 0-4, no twin, all stable,
     # constant-speed max mm (/tmp/s20/track.py batches of run_closed_loop_with_signals),
-    # 50 -> 200: fast_short 9.78-11.63 -> 9.06-10.84 (each seed 0.7-0.9 lower; 1000:
+    # 50 -> 200: fast_short 9.78-11.63 -> 9.06-10.84 (each seed 0.6-0.9 lower; 1000:
     # 8.97-10.75), with the colour camera 5.91-6.03 -> 5.57-5.70; Exp. 1 at Vel/Acc
     # 100 % 5.58-6.78 -> 5.61-6.79, with colour 3.36-3.58 -> 3.13-3.60; fast_long
     # 17.98-24.62 -> 17.89-24.78, with colour 13.51-17.84 -> 13.37-17.80; at rest
