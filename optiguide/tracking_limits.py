@@ -34,12 +34,17 @@ class SpeedLimit:
     acceleration_limits: np.ndarray | None = None
     # The postures the limits were read at [rad], one row per position.
     joints: np.ndarray | None = None
-    # dq/ds [rad/m] at each posture (the IK's resolution of a small step along the
-    # slide) and d^2q/ds^2 [rad/m^2], its derivative along the path the IK's steps
-    # follow: what :func:`acceleration_interval` needs for the curvature term.
-    joint_rates: np.ndarray | None = None
-    joint_curvatures: np.ndarray | None = None
-    # The modules' Acc% a_max the acceleration limits were read with [rad/s^2], (7,).
+    # The arm's motion along the slide at each posture, for each direction of motion
+    # (index 0: towards +s, 1: towards -s; the same for least squares, not for the
+    # minimum peak rate), shape (n, 2, 7): dq/ds [rad/m], the IK's step for a small
+    # slide motion that way per metre of s, and d^2q/ds^2 [rad/m^2], its derivative along
+    # the path those steps follow. What :func:`acceleration_interval` needs for the
+    # curvature term. (The limits above are from the larger |dq_i/ds| of the two, so that
+    # they hold both ways; that mixture is no motion of the arm.)
+    motion_rates: np.ndarray | None = None
+    motion_curvatures: np.ndarray | None = None
+    # The modules' Vel% v_max and Acc% a_max the limits were read with [rad/s, rad/s^2], (7,).
+    max_joint_velocity: np.ndarray | None = None
     max_joint_acceleration: np.ndarray | None = None
 
     @property
@@ -159,21 +164,29 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     # (``ik``: the walking IK when online, else the off-line one, the seed's resolution.)
     twist = np.concatenate((cell.X_BO(0.0)[:3, 0], np.zeros(3)))
     q_max = ik.params.joint_limits_array
-    def rates(q, both_directions=True):
-        return joint_rates(geometric_jacobian(q, ik.params), twist, ik.redundancy, ik.peak_rate_weights, q, q_max,
+    def rates(q, motion=twist, both_directions=True):
+        return joint_rates(geometric_jacobian(q, ik.params), motion, ik.redundancy, ik.peak_rate_weights, q, q_max,
                            both_directions=both_directions)
 
     dq_ds = np.array([rates(q) for q in joints])
-    # d^2q/ds^2 along the path the IK's steps take: the rate field differentiated along
-    # the arm's motion for +s (the rate depends on q alone: the slide is straight and the
-    # set orientation fixed), central differences over +-0.1 mm of slide. (Along the
-    # per-joint mixture of the +s and -s steps that dq_ds is for the minimum peak rate,
-    # the EE would leave the path: joint 4's curvature came out up to 13 % off the
-    # elbow's closed form on fast_short.) Where the minimum-peak-rate resolution switches
-    # its binding joint the field has a kink, and this is the mean of its two sides.
+    # Each direction's motion and its d^2q/ds^2 along the path the IK's steps take: the
+    # step field (it depends on q alone: the slide is straight and the set orientation
+    # fixed) differentiated along itself, central differences over +-0.1 mm of slide.
+    # Towards -s the step for -twist is dq/dw with w = -s: dq/ds = -step, and
+    # d^2q/ds^2 = d^2q/dw^2. (Differentiated along the per-joint mixture dq_ds, which is
+    # no motion of the arm, joint 4's curvature came out up to 13 % off the elbow's
+    # closed form on fast_short; its rates missed the twist by up to 0.27.) Where the
+    # minimum-peak-rate resolution switches its binding joint the field has a kink, and
+    # this is the mean of its two sides there.
     h = 1e-4
-    motion = [rates(q, both_directions=False) for q in joints]
-    d2q_ds2 = np.array([(rates(q + h * m) - rates(q - h * m)) / (2.0 * h) for q, m in zip(joints, motion)])
+    motion_rates, motion_curvatures = np.empty((len(joints), 2, 7)), np.empty((len(joints), 2, 7))
+    for k, q in enumerate(joints):
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            def step(x, sign=sign):
+                return rates(x, sign * twist, both_directions=False)
+            m = step(q)
+            motion_rates[k, side] = sign * m
+            motion_curvatures[k, side] = (step(q + h * m) - step(q - h * m)) / (2.0 * h)
     v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
     with np.errstate(divide="ignore"):
         per_joint = v_max[None, :] / np.abs(dq_ds)
@@ -181,35 +194,60 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     with np.errstate(divide="ignore"):
         per_joint_acceleration = a_max[None, :] / np.abs(dq_ds)
     return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1,
-                      per_joint_acceleration.min(axis=1), joints, dq_ds, d2q_ds2, a_max)
+                      per_joint_acceleration.min(axis=1), joints, motion_rates, motion_curvatures, v_max, a_max)
 
 
-def acceleration_interval(limits: SpeedLimit, position, speed) -> tuple[float, float]:
+def _motion_at(limits: SpeedLimit, position, direction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(dq/ds, d^2q/ds^2) of the motion towards ``direction`` (+1 / -1) at slide
+    ``position``, interpolated linearly between the table's positions (clamped at its
+    ends)."""
+    if limits.motion_rates is None or limits.motion_curvatures is None or limits.max_joint_acceleration is None:
+        raise ValueError("the arm's motion along the slide needs a SpeedLimit with motion_rates, motion_curvatures "
+                         "and the joint limits (kinematic_speed_limit fills them)")
+    side = 0 if direction >= 0.0 else 1
+    order = np.argsort(limits.positions)
+    x = limits.positions[order]
+    s = float(position)
+    rate = np.array([np.interp(s, x, limits.motion_rates[order, side, i]) for i in range(limits.motion_rates.shape[2])])
+    curvature = np.array([np.interp(s, x, limits.motion_curvatures[order, side, i])
+                          for i in range(limits.motion_curvatures.shape[2])])
+    return rate, curvature
+
+
+def speed_limit_moving(limits: SpeedLimit, position, direction: float) -> float:
+    """The slide speed [m/s] the modules' Vel% allow at ``position`` moving towards
+    ``direction`` (+1 / -1), with that direction's resolution of the redundancy:
+    min_i v_max,i / |dq_i/ds| (the table's ``speed_limits`` hold for both directions)."""
+    rate, _ = _motion_at(limits, position, direction)
+    if limits.max_joint_velocity is None:
+        raise ValueError("speed_limit_moving needs the SpeedLimit's max_joint_velocity")
+    moving = np.abs(rate) > 1e-9
+    return float(np.min(np.asarray(limits.max_joint_velocity, dtype=float)[moving] / np.abs(rate[moving])))
+
+
+def acceleration_interval(limits: SpeedLimit, position, speed, direction: float | None = None
+                          ) -> tuple[float, float]:
     """The slide accelerations [m/s^2] the modules allow at slide ``position`` [m] moving
     at ``speed`` [m/s] (signed, along the slide), the EE at the set pose relative to the
-    object and the redundancy resolved as ``limits`` was read: (lowest, highest).
+    object and the redundancy resolved, for the direction of motion, as ``limits`` was
+    read: (lowest, highest). ``direction`` (+1 / -1): whose resolution; default the sign
+    of ``speed``, +1 at rest.
 
     Along the path q(s), q'' = q'(s) s'' + q''(s) s'^2, and each module allows
     |q_i''| <= a_max,i: s'' lies in the intersection over the joints of
     [(-a_max,i - q_i'' s'^2) / q_i', (a_max,i - q_i'' s'^2) / q_i'] (swapped where
-    q_i' < 0). At rest it is +-:attr:`SpeedLimit.acceleration_limits`; moving, the
-    curvature term q_i'' s'^2 (the joints' centripetal share, which the table leaves
-    out) shifts it, the same way for either direction of motion: on fast_long's path at
+    q_i' < 0). At rest it is +-(min_i a_max,i / |q_i'|) (for least squares the table's
+    ``acceleration_limits``); moving, the curvature term q_i'' s'^2 (the joints'
+    centripetal share, which the table leaves out) shifts it: on fast_long's path at
     C, towards A, 0.49 m/s^2 at rest but 0.56 / 0.77 m/s^2 at 0.1 / 0.2 m/s, while the
     braking there falls to 0.36 m/s^2 and to none (the interval's lower end above 0)
-    (docs/tracking.md, "What the arm allows while it moves"). The interval is empty
-    (lowest > highest) where no acceleration keeps every joint within its limit. A
-    joint with q_i' = 0 bounds only the speed (|q_i''| s'^2 <= a_max,i) and is left out.
-    Interpolated linearly between the table's positions (clamped at its ends)."""
-    if limits.joint_rates is None or limits.joint_curvatures is None or limits.max_joint_acceleration is None:
-        raise ValueError("acceleration_interval needs a SpeedLimit with joint_rates, joint_curvatures and "
-                         "max_joint_acceleration (kinematic_speed_limit fills them)")
-    order = np.argsort(limits.positions)
-    s = float(position)
-    rate = np.array([np.interp(s, limits.positions[order], limits.joint_rates[order, i])
-                     for i in range(limits.joint_rates.shape[1])])
-    curvature = np.array([np.interp(s, limits.positions[order], limits.joint_curvatures[order, i])
-                          for i in range(limits.joint_curvatures.shape[1])])
+    (docs/tracking.md, "What the arm allows a follower that starts late"). The interval
+    is empty (lowest > highest) where no acceleration keeps every joint within its
+    limit. A joint with q_i' = 0 bounds only the speed (|q_i''| s'^2 <= a_max,i) and is
+    left out."""
+    if direction is None:
+        direction = 1.0 if float(speed) >= 0.0 else -1.0
+    rate, curvature = _motion_at(limits, position, direction)
     moving = np.abs(rate) > 1e-9
     centripetal = curvature[moving] * float(speed) ** 2
     a_max = np.asarray(limits.max_joint_acceleration, dtype=float)[moving]

@@ -22,6 +22,7 @@ import optiguide  # noqa: F401  (thread settings before numpy)
 import argparse
 import concurrent.futures
 import json
+import math
 import time
 from pathlib import Path
 
@@ -82,7 +83,8 @@ def main() -> int:
     for label, path, overrides, issue_bounds in SCENARIOS:
         scenario = load_scenario(resolve_scenario(path), overrides)
         moves = []
-        for bound in move_bounds(scenario, DELAYS):
+        # 101 postures along the path: with 51 the latest starts moved by up to 0.7 ms.
+        for bound in move_bounds(scenario, DELAYS, samples=101):
             moves.append({
                 "move": bound.label, "speed_mm_s": round(bound.speed * 1e3, 1),
                 "acceleration_m_s2": bound.acceleration, "cruise_s": round(bound.cruise_duration, 3),
@@ -112,11 +114,14 @@ def main() -> int:
                 if run["scenario"] == entry["scenario"] and move["move"] in run["constant_speed_max_mm"]:
                     measured = run["constant_speed_max_mm"][move["move"]]
                     delay = bound.equivalent_delay(measured * 1e-3)
+                    beats = math.isnan(delay)  # below the bound of an immediate start: the bound is wrong
                     move["runs"][run["controller"]] = {
                         "constant_speed_max_mm": measured,
-                        # At the search's end: "at least"; at 0: within what the arm allows at once.
-                        "equivalent_start_delay_ms": round(delay * 1e3, 1),
-                        "equivalent_delay_at_search_end": bool(delay >= bound.longest_delay_searched - 1e-9)}
+                        "equivalent_start_delay_ms": None if beats else round(delay * 1e3, 1),
+                        "beats_the_bound": beats,
+                        # At the search's end: "at least".
+                        "equivalent_delay_at_search_end": (not beats
+                                                           and delay >= bound.longest_delay_searched - 1e-9)}
     result = {"machine": machine_info(), "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_time_s": round(time.perf_counter() - started, 1), "scenarios": scenarios}
     arguments.out.parent.mkdir(parents=True, exist_ok=True)
@@ -141,6 +146,8 @@ def _print_table(scenarios) -> None:
                 run = move["runs"].get(controller)
                 if run is None:
                     cells.append("-")
+                elif run["beats_the_bound"]:
+                    cells.append(f"{run['constant_speed_max_mm']} (below the bound: the bound is wrong here)")
                 else:
                     at_end = ">= " if run["equivalent_delay_at_search_end"] else ""
                     cells.append(f"{run['constant_speed_max_mm']} ({at_end}{run['equivalent_start_delay_ms']:g})")
@@ -167,6 +174,8 @@ def _plot(path: Path, scenarios) -> None:
             ax.plot(move["delay_ms"], move["lag_bound_elbow_mm"], color=colour, linestyle="--", linewidth=1,
                     label=f"{move['move']}: elbow alone")
             for controller, run in move["runs"].items():
+                if run["beats_the_bound"]:
+                    continue
                 ax.plot(run["equivalent_start_delay_ms"], run["constant_speed_max_mm"], markers[controller],
                         color=colour, markerfacecolor="none")
         for bound in entry["issue_bounds_mm"]:

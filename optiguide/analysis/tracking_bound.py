@@ -63,12 +63,19 @@ ELBOW = 3  # joint 4, zero-based
 
 
 def _check_spherical(params: DHParameters) -> None:
-    d, a = np.asarray(params.d), np.asarray(params.a)
-    if np.any(a != 0.0) or np.any(d[[1, 3, 5]] != 0.0):
+    d, a, alpha = np.asarray(params.d), np.asarray(params.a), np.asarray(params.alpha)
+    if np.any(a != 0.0) or np.any(d[[1, 3, 5]] != 0.0) or not np.allclose(np.abs(alpha[:6]), np.pi / 2):
         raise ValueError("tracking_bound: the elbow bound needs a spherical shoulder and wrist "
-                         f"(all a_i = 0, d2 = d4 = d6 = 0); got a = {params.a}, d = {params.d}")
+                         f"(all a_i = 0, d2 = d4 = d6 = 0, |alpha_1..6| = 90 deg); got a = {params.a}, "
+                         f"d = {params.d}, alpha = {params.alpha}")
     if params.theta_offset[ELBOW] != 0.0:
         raise ValueError("tracking_bound: the elbow bound takes theta_4 = +-q4 (no offset)")
+
+
+def _wrist_centre(X_BE: np.ndarray, params: DHParameters) -> np.ndarray:
+    """The wrist centre W: d7 behind the EE along the EE's z axis [m, base frame]."""
+    X_BE = np.asarray(X_BE, dtype=float)
+    return X_BE[:3, 3] - params.d[6] * X_BE[:3, 2]
 
 
 def elbow_angle(X_BE: np.ndarray, params: DHParameters = AMTEC_R7, sign: float = 1.0) -> float:
@@ -76,10 +83,8 @@ def elbow_angle(X_BE: np.ndarray, params: DHParameters = AMTEC_R7, sign: float =
     elbow angle the shoulder-to-wrist distance fixes. ``sign``: the posture family's
     sign of q4 (the arm cannot pass q4 = 0, the stretched elbow, while tracking)."""
     _check_spherical(params)
-    X_BE = np.asarray(X_BE, dtype=float)
-    d1, d3, d5, d7 = params.d[0], params.d[2], params.d[4], params.d[6]
-    W = X_BE[:3, 3] - d7 * X_BE[:3, 2]
-    r2 = float(np.sum((W - np.array([0.0, 0.0, d1])) ** 2))
+    d1, d3, d5 = params.d[0], params.d[2], params.d[4]
+    r2 = float(np.sum((_wrist_centre(X_BE, params) - np.array([0.0, 0.0, d1])) ** 2))
     c = (r2 - d3**2 - d5**2) / (2.0 * d3 * d5)
     if not -1.0 <= c <= 1.0:
         raise ValueError(f"tracking_bound: the wrist centre is out of the arm's reach (cos q4 = {c:.4f})")
@@ -100,6 +105,8 @@ class ElbowAlongSlide:
         _check_spherical(self.params)
         object.__setattr__(self, "wrist_at_zero", np.asarray(self.wrist_at_zero, dtype=float))
         object.__setattr__(self, "direction", np.asarray(self.direction, dtype=float))
+        if self.direction.shape != (3,) or not np.isclose(np.linalg.norm(self.direction), 1.0):
+            raise ValueError(f"tracking_bound: direction must be a unit 3-vector, got {self.direction}")
         if self.sign not in (1.0, -1.0):
             raise ValueError(f"tracking_bound: sign must be +1 or -1, got {self.sign}")
 
@@ -141,9 +148,7 @@ def elbow_along_slide(scenario) -> ElbowAlongSlide:
     from optiguide.cell import scenario_cell
 
     cell = scenario_cell(scenario)
-    X_BE = cell.X_BO(0.0) @ cell.X_OE_desired
-    d7 = AMTEC_R7.d[6]
-    wrist = X_BE[:3, 3] - d7 * X_BE[:3, 2]
+    wrist = _wrist_centre(cell.X_BO(0.0) @ cell.X_OE_desired, AMTEC_R7)
     direction = cell.X_BO(0.0)[:3, 0]
     sign = float(np.sign(scenario.q_start[ELBOW]))
     if sign == 0.0:
@@ -162,18 +167,19 @@ def elbow_capability(elbow: ElbowAlongSlide, velocity_percent: float, accelerati
 
 def arm_capability(limits, direction: float):
     """(acceleration_limit, speed_limit) of :func:`fastest_start` from every joint, the
-    redundancy resolved as ``limits`` (a :class:`~optiguide.tracking_limits.SpeedLimit`
-    from ``kinematic_speed_limit``) was read: the bound of that resolution only."""
-    from optiguide.tracking_limits import acceleration_interval
+    redundancy resolved for that direction of motion as ``limits`` (a
+    :class:`~optiguide.tracking_limits.SpeedLimit` from ``kinematic_speed_limit``) was
+    read, at its postures: the bound of that resolution and those postures only."""
+    from optiguide.tracking_limits import acceleration_interval, speed_limit_moving
 
-    order = np.argsort(limits.positions)
-    positions, speeds = limits.positions[order], limits.speed_limits[order]
+    if direction not in (1.0, -1.0, 1, -1):
+        raise ValueError(f"arm_capability: direction must be +1 or -1, got {direction}")
 
     def acceleration_limit(s, u):
-        lowest, highest = acceleration_interval(limits, s, direction * u)
+        lowest, highest = acceleration_interval(limits, s, direction * u, direction)
         return highest if direction > 0 else -lowest
 
-    return acceleration_limit, lambda s: float(np.interp(s, positions, speeds))
+    return acceleration_limit, lambda s: speed_limit_moving(limits, s, direction)
 
 
 @dataclass(frozen=True)
@@ -224,13 +230,20 @@ def fastest_start(acceleration_limit, speed_limit, start: float, direction: floa
 @dataclass(frozen=True)
 class LagBound:
     """The object's lead over the fastest start, the arm leaving rest ``delay`` after
-    the object: its peak over the object's constant-speed stretch and over its ramp [m],
-    and when [s after the object's start]."""
+    the object: its peak over the object's constant-speed stretch [m], and when [s after
+    the object's start]."""
 
     delay: float
     constant_speed_peak: float
     constant_speed_peak_time: float
-    ramp_peak: float
+
+
+def _search_end(start: "FastestStart", object_acceleration: float, object_speed: float,
+                cruise_duration: float | None) -> float:
+    """The longest delay [s] :func:`lag_bound` can judge with ``start``: it must last
+    until the end of the constant-speed stretch."""
+    return float(start.time[-1] - object_speed / object_acceleration
+                 - (0.0 if cruise_duration is None else cruise_duration))
 
 
 def lag_bound(start: FastestStart, object_acceleration: float, object_speed: float, delay: float,
@@ -253,26 +266,25 @@ def lag_bound(start: FastestStart, object_acceleration: float, object_speed: flo
     lead = along - start.distance_at(t - delay)
     cruising = t >= ramp
     k = int(np.argmax(np.where(cruising, lead, -np.inf)))
-    return LagBound(float(delay), float(max(lead[k], 0.0)), float(t[k]),
-                    float(max(lead[~cruising].max(), 0.0)))
+    return LagBound(float(delay), float(max(lead[k], 0.0)), float(t[k]))
 
 
 def latest_start(start: FastestStart, object_acceleration: float, object_speed: float, lag: float,
                  cruise_duration: float | None = None, resolution: float = 1e-4) -> float:
     """The longest delay [s] after which a follower can still leave rest and keep its
     lag during the constant-speed stretch within ``lag`` [m] (the bound of
-    :func:`lag_bound`, bisected to ``resolution``); 0 if not even an immediate start
-    can."""
+    :func:`lag_bound`, bisected to ``resolution``; the bound never falls as the delay
+    grows). At most the longest delay ``start`` can judge (:func:`_search_end`): a
+    result equal to it means "at least that". NaN if not even an immediate start keeps
+    within ``lag``."""
     def peak(d):
         return lag_bound(start, object_acceleration, object_speed, d, cruise_duration).constant_speed_peak
 
-    ramp = object_speed / object_acceleration
-    low = 0.0
-    high = start.time[-1] - ramp - (0.0 if cruise_duration is None else cruise_duration)
+    low, high = 0.0, _search_end(start, object_acceleration, object_speed, cruise_duration)
     if high <= 0.0:
         raise ValueError("latest_start: the fastest start is too short for the object's ramp and cruise")
     if peak(low) > lag:
-        return 0.0
+        return float("nan")
     if peak(high) <= lag:
         return float(high)
     while high - low > resolution:
@@ -285,7 +297,9 @@ def lag_peak_constant_limits(object_acceleration: float, object_speed: float, ar
                              delay: float) -> float:
     """The closed form of :func:`lag_bound`'s constant-speed peak when the arm's
     acceleration limit is constant, at most the object's, and its speed limit above
-    the object's speed: v d + v^2 / 2 (1 / A - 1 / a) [m]."""
+    the object's speed: v d + v^2 / 2 (1 / A - 1 / a) [m]. The peak is when the arm
+    reaches v, d + v / A after the object's start: the form holds while that lies within
+    the object's constant-speed stretch."""
     a, v, A = object_acceleration, object_speed, arm_acceleration
     if not 0.0 < A <= a:
         raise ValueError("lag_peak_constant_limits: the closed form needs 0 < A <= a")
@@ -323,7 +337,7 @@ class MoveBound:
     def longest_delay_searched(self) -> float:
         """The longest delay [s] :meth:`latest_start` looks at: a result equal to it means
         "at least that"."""
-        return float(self.arm_start.time[-1] - self.speed / self.acceleration - self.cruise_duration)
+        return _search_end(self.arm_start, self.acceleration, self.speed, self.cruise_duration)
 
     def latest_start(self, lag: float, which: str = "arm") -> float:
         """The longest start delay [s] that keeps the constant-speed lag within ``lag``
@@ -333,7 +347,8 @@ class MoveBound:
 
     def equivalent_delay(self, lag: float, which: str = "arm") -> float:
         """The start delay [s] at which a time-optimal follower's constant-speed lag would
-        be ``lag`` [m]: a measured lag read as a delay (the inverse of the bound)."""
+        be ``lag`` [m]: a measured lag read as a delay (the inverse of the bound). NaN for
+        a lag below the bound of an immediate start: a measurement that beats the bound."""
         return self.latest_start(lag, which)
 
 
