@@ -205,8 +205,10 @@ def fastest_start(acceleration_limit, speed_limit, start: float, direction: floa
     speed u >= 0, ``speed_limit(s)`` the largest speed (:func:`elbow_capability`,
     :func:`arm_capability`). At the speed limit the motion stays on it (it may only
     fall); where no acceleration is left (a limit <= 0 while moving) the speed is held,
-    and past ``end`` (the move's end: the limits need not exist beyond it) the speed is
-    held too; both can only overstate the arm. Trapezoidal steps of ``dt``."""
+    which can only overstate the arm. Past ``end`` (the move's end: the limits need not
+    exist beyond it) the speed is held too; the object, which stops at ``end``, is never
+    there while it cruises, so that cannot lower the bound. Trapezoidal steps of
+    ``dt``."""
     if direction not in (1.0, -1.0, 1, -1):
         raise ValueError(f"fastest_start: direction must be +1 or -1, got {direction}")
     if not (duration > 0.0 and dt > 0.0):
