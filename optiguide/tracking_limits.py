@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from optiguide.kinematics import geometric_jacobian, pose_vector
-from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+from optiguide.powercube.ramp_limits import ramp_values
 from optiguide.redundancy import joint_rates
 
 
@@ -95,7 +95,7 @@ class PathLimits:
 
 def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
                           joint_limit_cost: bool | None = None, velocity_percent: float | None = None,
-                          online: bool | None = None) -> SpeedLimit:
+                          online: bool | None = None, motion: bool = False) -> SpeedLimit:
     """The slide speed limit along start..end [m] (slide positions) for ``scenario``'s
     set pose, IK and Vel% (``velocity_percent`` overrides it; ``joint_limit_cost``
     overrides the IK's setting).
@@ -107,7 +107,10 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     default): ``online`` exactly when the scenario's IK resolves the redundancy for the
     least peak rate (``controller.inverse_kinematics.redundancy: minimum_peak_rate``),
     whose postures depend on the path travelled, so that solving each point on its own
-    says nothing about them (``online=False`` is refused there)."""
+    says nothing about them (``online=False`` is refused there). ``motion``: also each
+    direction's motion and its curvature (``motion_rates``, ``motion_curvatures``, for
+    :func:`acceleration_interval`; the analysis's, not the loop's: the diagram does not
+    ask for them)."""
     from optiguide.cell import scenario_cell
     from optiguide.control_diagram import make_inverse_kinematics
 
@@ -179,18 +182,19 @@ def kinematic_speed_limit(scenario, start: float, end: float, samples: int = 51,
     # minimum-peak-rate resolution switches its binding joint the field has a kink, and
     # this is the mean of its two sides there.
     h = 1e-4
-    motion_rates, motion_curvatures = np.empty((len(joints), 2, 7)), np.empty((len(joints), 2, 7))
-    for k, q in enumerate(joints):
-        for side, sign in ((0, 1.0), (1, -1.0)):
-            def step(x, sign=sign):
-                return rates(x, sign * twist, both_directions=False)
-            m = step(q)
-            motion_rates[k, side] = sign * m
-            motion_curvatures[k, side] = (step(q + h * m) - step(q - h * m)) / (2.0 * h)
-    v_max = np.asarray(MAX_VELOCITY) * percent / 100.0
+    motion_rates = motion_curvatures = None
+    if motion:
+        motion_rates, motion_curvatures = np.empty((len(joints), 2, 7)), np.empty((len(joints), 2, 7))
+        for k, q in enumerate(joints):
+            for side, sign in ((0, 1.0), (1, -1.0)):
+                def step(x, sign=sign):
+                    return rates(x, sign * twist, both_directions=False)
+                m = step(q)
+                motion_rates[k, side] = sign * m
+                motion_curvatures[k, side] = (step(q + h * m) - step(q - h * m)) / (2.0 * h)
+    v_max, a_max = ramp_values(percent, scenario.robot.acceleration_percent)
     with np.errstate(divide="ignore"):
         per_joint = v_max[None, :] / np.abs(dq_ds)
-    a_max = np.asarray(MAX_ACCELERATION) * scenario.robot.acceleration_percent / 100.0
     with np.errstate(divide="ignore"):
         per_joint_acceleration = a_max[None, :] / np.abs(dq_ds)
     return SpeedLimit(positions, per_joint.min(axis=1), per_joint.argmin(axis=1) + 1,
@@ -203,7 +207,7 @@ def _motion_at(limits: SpeedLimit, position, direction: float) -> tuple[np.ndarr
     ends)."""
     if limits.motion_rates is None or limits.motion_curvatures is None or limits.max_joint_acceleration is None:
         raise ValueError("the arm's motion along the slide needs a SpeedLimit with motion_rates, motion_curvatures "
-                         "and the joint limits (kinematic_speed_limit fills them)")
+                         "and the joint limits (kinematic_speed_limit(..., motion=True) fills them)")
     side = 0 if direction >= 0.0 else 1
     order = np.argsort(limits.positions)
     x = limits.positions[order]

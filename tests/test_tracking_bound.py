@@ -17,7 +17,7 @@ from optiguide.tracking_limits import acceleration_interval, kinematic_speed_lim
 @pytest.fixture(scope="module")
 def fast_long():
     scenario = load_scenario(resolve_scenario("fast_long"))
-    return scenario, kinematic_speed_limit(scenario, -0.270, 0.230, samples=21)
+    return scenario, kinematic_speed_limit(scenario, -0.270, 0.230, samples=21, motion=True)
 
 
 def test_the_elbow_angle_is_the_one_fk_puts_there():
@@ -44,7 +44,7 @@ def test_joint_4_s_rate_and_curvature_from_the_ik_are_the_elbow_s_closed_form(na
     must give the closed form's f' and f'' for joint 4: an independent check of the
     curvature term that the acceleration interval adds."""
     scenario = load_scenario(resolve_scenario(name))
-    limits = kinematic_speed_limit(scenario, -0.200 if name == "fast_long" else 0.0, 0.230, samples=11)
+    limits = kinematic_speed_limit(scenario, -0.200 if name == "fast_long" else 0.0, 0.230, samples=11, motion=True)
     elbow = tb.elbow_along_slide(scenario)
     f, df, ddf = elbow.derivatives(limits.positions)
     np.testing.assert_allclose(limits.joints[:, 3], f, atol=2e-4, err_msg="q4 of the IK's postures")
@@ -65,7 +65,7 @@ def test_each_direction_s_rates_are_a_motion_of_the_arm_along_the_slide(name):
 
     scenario = load_scenario(resolve_scenario(name))
     params = make_inverse_kinematics(scenario).params
-    limits = kinematic_speed_limit(scenario, 0.0, 0.230, samples=11)
+    limits = kinematic_speed_limit(scenario, 0.0, 0.230, samples=11, motion=True)
     cell = scenario_cell(scenario)
     twist = np.concatenate((cell.X_BO(0.0)[:3, 0], np.zeros(3)))
     for k, q in enumerate(limits.joints):
@@ -179,7 +179,7 @@ def test_the_limits_towards_either_direction_are_the_ones_a_scan_finds(direction
     from optiguide.tracking_limits import _motion_at
 
     scenario = load_scenario(resolve_scenario("fast_short"))
-    limits = kinematic_speed_limit(scenario, 0.0, 0.230, samples=11)
+    limits = kinematic_speed_limit(scenario, 0.0, 0.230, samples=11, motion=True)
     elbow = tb.elbow_along_slide(scenario)
     _, A4 = tb.joint_limits(100.0, 100.0)
     arm, _ = tb.arm_capability(limits, direction)

@@ -72,6 +72,12 @@ def _check_spherical(params: DHParameters) -> None:
         raise ValueError("tracking_bound: the elbow bound takes theta_4 = +-q4 (no offset)")
 
 
+def _elbow_cosine(shoulder_to_wrist_squared, params: DHParameters):
+    """cos q4 from |W - S|^2 = d3^2 + d5^2 + 2 d3 d5 cos q4."""
+    d3, d5 = params.d[2], params.d[4]
+    return (shoulder_to_wrist_squared - d3**2 - d5**2) / (2.0 * d3 * d5)
+
+
 def _wrist_centre(X_BE: np.ndarray, params: DHParameters) -> np.ndarray:
     """The wrist centre W: d7 behind the EE along the EE's z axis [m, base frame]."""
     X_BE = np.asarray(X_BE, dtype=float)
@@ -83,9 +89,8 @@ def elbow_angle(X_BE: np.ndarray, params: DHParameters = AMTEC_R7, sign: float =
     elbow angle the shoulder-to-wrist distance fixes. ``sign``: the posture family's
     sign of q4 (the arm cannot pass q4 = 0, the stretched elbow, while tracking)."""
     _check_spherical(params)
-    d1, d3, d5 = params.d[0], params.d[2], params.d[4]
-    r2 = float(np.sum((_wrist_centre(X_BE, params) - np.array([0.0, 0.0, d1])) ** 2))
-    c = (r2 - d3**2 - d5**2) / (2.0 * d3 * d5)
+    shoulder = np.array([0.0, 0.0, params.d[0]])
+    c = float(_elbow_cosine(np.sum((_wrist_centre(X_BE, params) - shoulder) ** 2), params))
     if not -1.0 <= c <= 1.0:
         raise ValueError(f"tracking_bound: the wrist centre is out of the arm's reach (cos q4 = {c:.4f})")
     return float(np.sign(sign) * np.arccos(c))
@@ -113,13 +118,12 @@ class ElbowAlongSlide:
     def derivatives(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(f, f', f'') at slide positions ``s`` [m]: rad, rad/m, rad/m^2."""
         p = self.params
-        d1, d3, d5 = p.d[0], p.d[2], p.d[4]
         s = np.asarray(s, dtype=float)
-        relative = self.wrist_at_zero[None, :] - np.array([0.0, 0.0, d1])[None, :] + s.reshape(-1, 1) * self.direction
+        relative = self.wrist_at_zero[None, :] - np.array([0.0, 0.0, p.d[0]])[None, :] + s.reshape(-1, 1) * self.direction
         r2 = np.sum(relative**2, axis=1)
         dr2 = 2.0 * relative @ self.direction
-        scale = 2.0 * d3 * d5
-        c = (r2 - d3**2 - d5**2) / scale
+        scale = 2.0 * p.d[2] * p.d[4]
+        c = _elbow_cosine(r2, p)
         dc, ddc = dr2 / scale, 2.0 / scale  # |direction| = 1: d^2 r^2 / ds^2 = 2
         root = np.sqrt(1.0 - c**2)
         sign = self.sign
@@ -309,10 +313,11 @@ def lag_peak_constant_limits(object_acceleration: float, object_speed: float, ar
 
 
 def joint_limits(velocity_percent: float, acceleration_percent: float) -> tuple[float, float]:
-    """Joint 4's module limits at Vel% / Acc% (optiguide.powercube.limits) [rad/s, rad/s^2]."""
-    from optiguide.powercube.limits import MAX_ACCELERATION, MAX_VELOCITY
+    """Joint 4's module limits at Vel% / Acc% (``ramp_values``) [rad/s, rad/s^2]."""
+    from optiguide.powercube.ramp_limits import ramp_values
 
-    return (MAX_VELOCITY[ELBOW] * velocity_percent / 100.0, MAX_ACCELERATION[ELBOW] * acceleration_percent / 100.0)
+    velocity, acceleration = ramp_values(velocity_percent, acceleration_percent)
+    return float(velocity[ELBOW]), float(acceleration[ELBOW])
 
 
 @dataclass(frozen=True)
@@ -362,7 +367,7 @@ def move_bounds(scenario, delays, samples: int = 51, horizon: float | None = Non
 
     program = experiment_program(scenario.slide, 0.0)
     ends = [p for move in program.moves for p in (move.start, move.end)]
-    limits = kinematic_speed_limit(scenario, min(ends), max(ends), samples=samples)
+    limits = kinematic_speed_limit(scenario, min(ends), max(ends), samples=samples, motion=True)
     elbow = elbow_along_slide(scenario)
     delays = np.asarray(delays, dtype=float)
     bounds = []
