@@ -243,54 +243,41 @@ def robot_step_response(scenario, amplitudes=None, duration: float = RESPONSE_DU
     return robot_step_responses(scenario, [amplitudes], duration)[0]
 
 
-def robot_step_responses(scenario, amplitude_sets, duration: float = RESPONSE_DURATION) -> list:
-    """H: the EE's response to a unit correction step, identified on the diagram's own
-    robot chain (TG2 -> pose sum -> IK -> the station's ramps and joints), the object at
-    rest and the EE at the set pose of the object at C.
+@dataclass(frozen=True)
+class RobotChain:
+    """The diagram's own robot chain (TG2 -> pose sum -> IK -> the station's ramps and
+    joints), the object at rest at C and the EE at its set pose there: what the robot's
+    responses are identified on (:func:`robot_step_responses`, and the sinusoidal drive of
+    :mod:`optiguide.analysis.describing_function`)."""
 
-    The step C = a e_j enters TG2 as the correction would at a cycle end t_c (TG2's first
-    tick after it starts the quintic at t_c). Returns a list of (tau, H), one per entry
-    of ``amplitude_sets`` (each (6,): the step along each component [m, rad]): tau (n,)
-    [s] after t_c at the 1 ms A/D instants, H (n, 6, 6) with column j the EE pose change
-    (true arm, 6-vector) per unit step along j, minus the run without a step (the IK's
-    own null-space drift is not a response to the correction). That run does not depend
-    on the step and is made once for all the entries.
-    """
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+    scenario: object
+    rest: object  # the scenario with the slide held at C
+    multiplexing: object
+    P_set: np.ndarray
+    q_rest: np.ndarray
 
-    from optiguide.control_diagram import make_camera_config, make_inverse_kinematics, make_inverse_kinematics_system
-    from optiguide.station import build_station
-    from optiguide.systems.control import TrajectoryGenerator2, pose_sum
+    def run(self, target, duration: float):
+        """Drives TG2's ``correction_target`` from the system ``target`` (one vector output
+        port of 6) for ``duration`` [s] from t = 0. Returns the EE's true pose (n, 6) at
+        the station's 1 ms instants and those instants (n,)."""
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.framework import DiagramBuilder
+        from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-    amplitude_sets = [np.asarray(amplitudes, dtype=float) for amplitudes in amplitude_sets]
-    for amplitudes in amplitude_sets:
-        if amplitudes.shape != (6,) or not np.all(np.isfinite(amplitudes)) or np.any(amplitudes == 0.0):
-            raise ValueError(f"a step's sizes must be 6 finite, non-zero values, not {amplitudes!r}")
-    period = scenario.controller.period
-    # The robot rests at the set pose with the object at C (where the loop starts).
-    rest = dataclasses.replace(scenario, slide=dataclasses.replace(
-        scenario.slide, position_b=scenario.slide.position_c, position_a=scenario.slide.position_c))
-    cell = scenario_cell(scenario)
-    multiplexing = make_camera_config(scenario, cell).multiplexing
-    cycle = multiplexing.cycle_duration  # TG2's move lasts one camera cycle
-    P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
-    ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
-    start = ik.solve(P_set, scenario.q_start)
-    if not start.converged:
-        raise ValueError("the set pose at C is unreachable: no robot response to identify")
-    q_rest = start.q
+        from optiguide.control_diagram import make_inverse_kinematics_system
+        from optiguide.station import build_station
+        from optiguide.systems.control import TrajectoryGenerator2, pose_sum
 
-    def run(step: np.ndarray) -> np.ndarray:
+        scenario = self.scenario
         builder = DiagramBuilder()
-        station = build_station(rest, slide_start_time=1e9, multiplexing=multiplexing)
+        station = build_station(self.rest, slide_start_time=1e9, multiplexing=self.multiplexing)
         cell_system = builder.AddSystem(station.diagram)
-        target = builder.AddSystem(ConstantVectorSource(step))
-        tg2 = builder.AddSystem(TrajectoryGenerator2(cycle, period))
+        target = builder.AddSystem(target)
+        # TG2's move lasts one camera cycle.
+        tg2 = builder.AddSystem(TrajectoryGenerator2(self.multiplexing.cycle_duration, scenario.controller.period))
         total = builder.AddSystem(pose_sum())
-        set_pose = builder.AddSystem(ConstantVectorSource(P_set))
-        ik_system = builder.AddSystem(make_inverse_kinematics_system(scenario, q_rest))
+        set_pose = builder.AddSystem(ConstantVectorSource(self.P_set))
+        ik_system = builder.AddSystem(make_inverse_kinematics_system(scenario, self.q_rest))
         builder.Connect(target.get_output_port(), tg2.GetInputPort("correction_target"))
         builder.Connect(set_pose.get_output_port(), total.GetInputPort("pose_desired"))
         builder.Connect(tg2.GetOutputPort("correction"), total.GetInputPort("correction"))
@@ -301,11 +288,55 @@ def robot_step_responses(scenario, amplitude_sets, duration: float = RESPONSE_DU
         diagram = builder.Build()
         simulator = Simulator(diagram)
         context = simulator.get_mutable_context()
-        station.initialize(context, q_rest)
-        ik_system.set_initial_position(ik_system.GetMyMutableContextFromRoot(context), q_rest)
+        station.initialize(context, self.q_rest)
+        ik_system.set_initial_position(ik_system.GetMyMutableContextFromRoot(context), self.q_rest)
         simulator.AdvanceTo(duration)
         log = logger.FindLog(context)
         return np.array([pose_vector(forward_kinematics(q, AMTEC_R7)) for q in log.data().T]), log.sample_times()
+
+
+def robot_chain(scenario) -> RobotChain:
+    """The :class:`RobotChain` of ``scenario``: its set pose at C and the joints the IK
+    reaches it with (raises ValueError when it is unreachable)."""
+    from optiguide.control_diagram import make_camera_config, make_inverse_kinematics
+
+    # The robot rests at the set pose with the object at C (where the loop starts).
+    rest = dataclasses.replace(scenario, slide=dataclasses.replace(
+        scenario.slide, position_b=scenario.slide.position_c, position_a=scenario.slide.position_c))
+    cell = scenario_cell(scenario)
+    multiplexing = make_camera_config(scenario, cell).multiplexing
+    P_set = pose_vector(cell.X_BO(scenario.slide.position_c) @ cell.X_OE_desired)
+    ik = make_inverse_kinematics(scenario, max_iterations=500, per_cycle_limits=False)
+    start = ik.solve(P_set, scenario.q_start)
+    if not start.converged:
+        raise ValueError("the set pose at C is unreachable: no robot response to identify")
+    return RobotChain(scenario, rest, multiplexing, P_set, start.q)
+
+
+def robot_step_responses(scenario, amplitude_sets, duration: float = RESPONSE_DURATION) -> list:
+    """H: the EE's response to a unit correction step, identified on the diagram's own
+    robot chain (:class:`RobotChain`), the object at rest and the EE at the set pose of
+    the object at C.
+
+    The step C = a e_j enters TG2 as the correction would at a cycle end t_c (TG2's first
+    tick after it starts the quintic at t_c). Returns a list of (tau, H), one per entry
+    of ``amplitude_sets`` (each (6,): the step along each component [m, rad]): tau (n,)
+    [s] after t_c at the 1 ms A/D instants, H (n, 6, 6) with column j the EE pose change
+    (true arm, 6-vector) per unit step along j, minus the run without a step (the IK's
+    own null-space drift is not a response to the correction). That run does not depend
+    on the step and is made once for all the entries.
+    """
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    amplitude_sets = [np.asarray(amplitudes, dtype=float) for amplitudes in amplitude_sets]
+    for amplitudes in amplitude_sets:
+        if amplitudes.shape != (6,) or not np.all(np.isfinite(amplitudes)) or np.any(amplitudes == 0.0):
+            raise ValueError(f"a step's sizes must be 6 finite, non-zero values, not {amplitudes!r}")
+    period = scenario.controller.period
+    chain = robot_chain(scenario)
+
+    def run(step: np.ndarray):
+        return chain.run(ConstantVectorSource(step), duration)
 
     baseline, times = run(np.zeros(6))
     # TG2's first tick (t = 0 here) starts the quintic at t - period: the correction's
@@ -332,21 +363,28 @@ def response_at(tau: np.ndarray, H: np.ndarray, t: float) -> np.ndarray:
     return H[min(index, len(H) - 1)]
 
 
+def seen_by_camera(value_at, G, multiplexing, cycle_start: float) -> np.ndarray:
+    """sum_i G_i mean_{s in slot i} value_at(cycle_start + t_s): what the seed timing's
+    pose fit sees of a quantity (the EE's pose, or its response H) that ``value_at`` gives
+    at each instant, diode i at its slot's settled sample instants t_s."""
+    dt = multiplexing.sample_period
+    seen = 0.0
+    for i in range(len(G)):
+        mean = np.mean([value_at(cycle_start + s * dt) for s in multiplexing.settled_slot_samples(i)], axis=0)
+        seen = seen + G[i] @ mean
+    return seen
+
+
 def cycle_coefficients(tau, H, G, camera_config, cycles: int | None = None) -> np.ndarray:
     """B_m (M, 6, 6) of the seed timing: B_m = H(mT) - sum_i G_i mean_{s in slot i}
     H((m-1)T + t_s), t_s the settled sample instants of diode i's slot."""
     schedule = camera_config.multiplexing
     T = schedule.cycle_duration
-    dt = schedule.sample_period
     if cycles is None:
         cycles = int(math.ceil((tau[-1] + 1e-9) / T))
     B = np.zeros((cycles, 6, 6))
     for m in range(1, cycles + 1):
-        seen = np.zeros((6, 6))
-        for i in range(len(G)):
-            mean = np.mean([response_at(tau, H, (m - 1) * T + s * dt) for s in schedule.settled_slot_samples(i)],
-                           axis=0)
-            seen += G[i] @ mean
+        seen = seen_by_camera(lambda t: response_at(tau, H, t), G, schedule, (m - 1) * T)
         B[m - 1] = response_at(tau, H, m * T) - seen
     return B
 
