@@ -56,29 +56,17 @@ def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, see
     samples (as the camera forms it), so that the background estimate's share of the
     noise is in it."""
     X_OE = np.asarray(X_OE, dtype=float)
-    schedule = config.multiplexing
-    per_cycle = schedule.samples_per_cycle
-    dark = [i for i in range(per_cycle) if schedule.measures_background(i)]
-    lit = schedule.dark_samples  # the first lit sample of a cycle
+    per_cycle = config.multiplexing.samples_per_cycle
+    lit = config.multiplexing.dark_samples  # the first lit sample of a cycle
 
     def background(cycle: int, rng) -> np.ndarray:
-        # The settled dark samples of the cycles up to and including ``cycle`` (the lit
-        # sample comes after its own cycle's dark interval), newest last, as the camera's
-        # window holds them.
-        draws = []
-        cycles_back = -(-config.background_samples // len(dark))
-        for k in range(config.background_samples):
-            index = (cycle - cycles_back + 1 + k // len(dark)) * per_cycle + dark[k % len(dark)]
-            noise = np.zeros((NUM_CAMERAS, NUM_DIODES, 3)) if rng is None else rng.standard_normal(
-                (NUM_CAMERAS, NUM_DIODES, 3))
-            draws.append(colour_sample(index, X_OE, config, noise))
-        return background_estimate(np.array(draws))
+        return colour_background(config, X_OE, cycle, rng)
 
     def estimate(index: int, noise, reference_background) -> np.ndarray | None:
         result = process_colour_sample(colour_sample(index, X_OE, config, noise), reference_background, config)
         return None if not result.valid else pose_vector(result.X_OE)
 
-    first = -(-config.background_samples // len(dark))  # the first cycle with a full window behind it
+    first = first_full_background_cycle(config)
     reference = estimate(first * per_cycle + lit, np.zeros((NUM_CAMERAS, NUM_DIODES, 3)), background(first, None))
     if reference is None:
         raise ValueError("the camera does not see the diodes at this pose: no noise level")
@@ -91,3 +79,29 @@ def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, see
     errors = np.array(errors)
     scale = np.r_[np.full(3, 1e3), np.full(3, 180.0 / np.pi)]
     return errors.std(axis=0) * scale
+
+
+def first_full_background_cycle(config) -> int:
+    """The first cycle of the colour camera with a full background window behind it."""
+    schedule = config.multiplexing
+    dark = sum(1 for i in range(schedule.samples_per_cycle) if schedule.measures_background(i))
+    return -(-config.background_samples // dark)
+
+
+def colour_background(config, X_OE: np.ndarray, cycle: int, rng) -> np.ndarray:
+    """The colour camera's background estimate for the lit samples of ``cycle``, the EE
+    still at X_OE: the settled dark samples of the cycles up to and including ``cycle``
+    (a lit sample comes after its own cycle's dark interval), newest last, as the
+    camera's window holds them; each with its own noise draw from ``rng`` (None:
+    noise-free)."""
+    schedule = config.multiplexing
+    per_cycle = schedule.samples_per_cycle
+    dark = [i for i in range(per_cycle) if schedule.measures_background(i)]
+    draws = []
+    cycles_back = -(-config.background_samples // len(dark))
+    for k in range(config.background_samples):
+        index = (cycle - cycles_back + 1 + k // len(dark)) * per_cycle + dark[k % len(dark)]
+        noise = np.zeros((NUM_CAMERAS, NUM_DIODES, 3)) if rng is None else rng.standard_normal(
+            (NUM_CAMERAS, NUM_DIODES, 3))
+        draws.append(colour_sample(index, X_OE, config, noise))
+    return background_estimate(np.array(draws))
