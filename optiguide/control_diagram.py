@@ -169,13 +169,14 @@ def check_reachable(scenario: Scenario, cell_geometry, max_iterations: int = 500
 # The closed-loop run's logged signals and their sizes, every control period (see
 # _add_logger).
 LOGGED_SIGNALS = (("joints", 7), ("slide", 1), ("ik_status", 4), ("position_commanded", 7),
-                  ("correction", 6), ("object_pose_estimate", 6), ("correction_cycle_counts", 3),
-                  ("last_cycle", 7))
+                  ("correction", 6), ("trajectory_generator_2", 6), ("object_pose_estimate", 6),
+                  ("correction_cycle_counts", 3), ("last_cycle", 7))
 
 
 def _add_logger(builder, station_system, systems, control_period: float):
     """The compiled log sink of the closed-loop run: every control period the cell's
-    joints and slide, the IK's status and output, the correction C, the estimate
+    joints and slide, the IK's status and output, the correction target C (seed) or the
+    predicted target (feed-forward), TG2's output P_kor, the estimate
     X_BO,est, the correction's cycle counts and its view of the last camera cycle
     (a sink publishes at t what a discrete update at t would read), one
     multiplexed vector (a sink's publish costs more than copying a longer vector).
@@ -187,6 +188,7 @@ def _add_logger(builder, station_system, systems, control_period: float):
         "ik_status": s["inverse_kinematics"].GetOutputPort("ik_status"),
         "position_commanded": s["inverse_kinematics"].GetOutputPort("position_commanded"),
         "correction": s["correction"].GetOutputPort("correction_target"),
+        "trajectory_generator_2": s["trajectory_generator_2"].GetOutputPort("correction"),
         "object_pose_estimate": s["correction"].GetOutputPort("object_pose_estimate"),
         # The correction's cycles, or (feed-forward) the estimator's.
         "correction_cycle_counts": s.get("object_motion_estimator", s["correction"]).GetOutputPort("cycle_counts"),

@@ -99,7 +99,8 @@ def main() -> int:
 
     out = Path(arguments.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(arguments.scenario, tuple(arguments.set), p, a) for p in arguments.velocity_percent for a in sorted(arguments.amplitudes_mm)]
+    jobs = [(arguments.scenario, tuple(arguments.set), p, a)
+            for p in arguments.velocity_percent for a in sorted(arguments.amplitudes_mm)]
     print(f"{len(jobs)} drives (speed x amplitude), {arguments.workers} workers", flush=True)
     results = []
     started = time.perf_counter()
@@ -107,9 +108,10 @@ def main() -> int:
             as executor:
         for i, result in enumerate(executor.map(_one, *zip(*jobs)), 1):
             results.append(result)
-            print(f"[{i}/{len(jobs)}, {time.perf_counter() - started:.0f} s] Vel/Acc {result['velocity_percent']:g} %, "
-                  f"A {result['amplitude_mm']:.4g} mm: balance k {result['balance_gain']:.3f} "
-                  f"(period {result['balance_period_cycles']:.2f}), step model {result['step_model_critical_gain']:.3f}; "
+            print(f"[{i}/{len(jobs)}, {time.perf_counter() - started:.0f} s] "
+                  f"Vel/Acc {result['velocity_percent']:g} %, A {result['amplitude_mm']:.4g} mm: "
+                  f"balance k {result['balance_gain']:.3f} (period {result['balance_period_cycles']:.2f}), "
+                  f"step model {result['step_model_critical_gain']:.3f}; "
                   f"all six at once: {result['co_excitation_change_at_period_6']:.0%} off their sum",
                   flush=True)
     boundaries = []
@@ -129,7 +131,8 @@ def main() -> int:
                   f"(at {balance['amplitude_mm']:.3g} mm), step model {step['step_model_critical_gain']:.3f} "
                   f"(at {step['amplitude_mm']:.3g} mm)")
     (out / "describing_function.json").write_text(json.dumps(
-        {"scenario": arguments.scenario, "overrides": arguments.set, "periods_cycles": PERIODS, "drives": results, "boundaries": boundaries}, indent=2) + "\n")
+        {"scenario": arguments.scenario, "overrides": arguments.set, "periods_cycles": PERIODS, "drives": results,
+         "boundaries": boundaries}, indent=2) + "\n")
     _figure(results, arguments.velocity_percent, out / "describing_function.png")
     print(f"wrote {out / 'describing_function.json'} and describing_function.png")
     return 0

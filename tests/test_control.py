@@ -474,3 +474,30 @@ def test_the_scenario_option_reaches_the_ik_block():
     scenario = load_scenario(EXPERIMENT_1, ["controller.inverse_kinematics.null_space_budget=with_target_motion",
                                             "controller.inverse_kinematics.null_space_full_budget_step=0.4"])
     assert make_inverse_kinematics_system(scenario, Q_REF)._full_budget_step == 0.4
+
+
+def test_the_run_logs_tgs_output_one_camera_cycle_behind_its_target():
+    # signals["correction"] is the correction target C(n); signals["correction_tg2"] is
+    # TG2's P_kor, the quintic that reaches C(n) one camera cycle after it appears
+    # (SPEC §8 step 7). Noise off, started 2 mm off, k = 0.5, a small deadband: the loop corrects
+    # for a few cycles, then C holds and TG2 arrives on it.
+    import dataclasses
+
+    from optiguide.analysis.gain_search import START_OFFSET
+    from optiguide.experiments.closed_loop import run_closed_loop_with_signals
+
+    scenario = load_scenario("stationary_no_deadband", ["duration=5", "camera.disturbances=none", "visual.gain=0.5"])
+    scenario = dataclasses.replace(scenario, visual=dataclasses.replace(
+        scenario.visual, initial_offset=list(START_OFFSET), deadband_position=5e-4,
+        deadband_angle=math.radians(0.3))).validate()
+    _, signals = run_closed_loop_with_signals(scenario, progress=False, twin=False)
+    target, tg2, times = signals["correction"], signals["correction_tg2"], signals["time"]
+    jumps = np.flatnonzero(np.any(np.diff(target, axis=0) != 0.0, axis=1)) + 1
+    assert 2 <= len(jumps) and times[jumps[-1]] < times[-1] - 0.5, "the loop must correct, then hold"
+    last = jumps[-1]
+    assert not np.allclose(tg2[last], target[last], atol=1e-7), "TG2 must not be on a new target at once"
+    later = int(np.searchsorted(times, times[last] + 0.1 - 1e-9))
+    np.testing.assert_allclose(tg2[later:], np.broadcast_to(target[last], tg2[later:].shape), atol=1e-12,
+                               err_msg="TG2 must reach C(n) one camera cycle after it appeared and stay")
+    np.testing.assert_array_less(1e-7, np.abs(tg2[last:later] - target[last]).max(axis=1),
+                                 err_msg="and not before")

@@ -218,7 +218,10 @@ def _logged_signals(control, context, period: float) -> dict:
         "ik_residual": status[:, 1],
         "ik_converged": status[:, 2],
         "ik_step_limited": status[:, 3],
+        # The correction target (seed: C(n); feed-forward: FeedforwardTarget's predicted
+        # target) and what TG2 makes of it, P_kor, both as pose offsets from P_soll.
         "correction": logged["correction"],
+        "correction_tg2": logged["trajectory_generator_2"],
         # The control period in which each camera cycle reached the correction, the
         # Delta P_o it used (NaN: not used) and the camera's valid flag.
         "cycle_time": times[keep][new_cycle],
