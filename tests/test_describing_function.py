@@ -66,6 +66,15 @@ def test_the_balance_of_a_coupled_model_is_its_critical_gain():
     assert k_coarse == pytest.approx(k_crit, rel=0.03)
 
 
+def test_the_balance_finds_a_period_2_solution_at_the_grids_end():
+    # B = 0, L = I: the per-diode loop, z = 1 - k on every axis: k = 2 at z = -1 (period
+    # 2), where nothing changes sign; the grid ends at pi exactly.
+    omegas = np.linspace(0.5, math.pi, 601)
+    solutions = harmonic_balance(omegas, np.zeros((len(omegas), 6, 6), complex), np.eye(6))
+    assert solutions, "the period-2 solution must be found"
+    assert solutions[0][0] == pytest.approx(2.0) and solutions[0][1] == pytest.approx(2.0)
+
+
 def test_the_balance_refuses_a_grid_that_is_not_ascending():
     with pytest.raises(ValueError, match="ascending"):
         harmonic_balance(np.array([1.0, 0.5]), np.zeros((2, 1, 1), complex), np.eye(1))
@@ -108,16 +117,29 @@ def test_the_cameras_view_per_cycle_is_the_step_models_cycle_coefficients():
 
 def test_a_small_drive_gives_the_step_models_response_on_the_circle():
     # At 0.1 mm (the small-signal step) the chain is near linear: its describing function
-    # at period 6 must be the step model's B(e^{j pi/3}) (the prototype: within 3 %).
+    # at periods 6 and 2 must be the step model's B(e^{j pi/3}) and B(-1) (measured: 3.8
+    # and 7.8 % off; a drive without its phase does not move the chain at period 2).
     scenario = comparison_scenario(load_scenario("stationary_no_deadband"), 1.0)
     model = loop_model(scenario, robot_step_response(scenario))
     cell = scenario_cell(scenario)
     G = measurement_sensitivities(make_camera_config(scenario, cell), cell.X_BO(scenario.slide.position_c),
                                   cell.X_OE_desired)
-    B, _ = sine_describing_function(robot_chain(scenario), G, identification_steps(1e-4), [6.0])
-    expected = _on_circle(model, [math.pi / 3.0])[0]
-    assert np.linalg.norm(B[0] - expected) / np.linalg.norm(expected) < 0.1, (
-        "the describing function at a small amplitude must be the linear model's response")
+    B, _ = sine_describing_function(robot_chain(scenario), G, identification_steps(1e-4), [6.0, 2.0])
+    for response, omega in zip(B, (math.pi / 3.0, math.pi)):
+        expected = _on_circle(model, [omega])[0]
+        assert np.linalg.norm(response - expected) / np.linalg.norm(expected) < 0.1, (
+            f"the describing function at a small amplitude must be the linear model's response (omega {omega:.3f})")
+
+
+def test_the_drive_refuses_a_control_period_it_cannot_time_its_corrections_in():
+    import dataclasses
+
+    scenario = comparison_scenario(load_scenario("stationary_no_deadband"), 1.0)
+    chain = robot_chain(scenario)
+    fast = dataclasses.replace(chain, scenario=dataclasses.replace(
+        scenario, controller=dataclasses.replace(scenario.controller, period=0.001)))
+    with pytest.raises(ValueError, match="control period"):
+        sine_describing_function(fast, np.zeros((4, 6, 6)), np.ones(6), [6.0])
 
 
 def test_the_drive_refuses_what_it_cannot_divide_by_or_sample():

@@ -93,6 +93,27 @@ def test_a_noise_free_start_is_found_when_its_evidence_passes_the_threshold():
         assert earliest - 1e-9 <= t0 + delay <= latest + 1e-9, (t0, delay, earliest, latest)
 
 
+def test_alarms_before_the_start_do_not_count_and_each_start_has_its_own_noise():
+    schedule = slot_schedule(Multiplexing())
+    quiet = detection_delays(np.zeros((14, 4)), schedule, SIGMA_TIME, 0.5, 3.0, starts=40, seed=5)
+    # A false alarm in every stretch's rest (a spike in each of the lead cycles) is not a
+    # detection of the start: the delays stay those of the quiet camera.
+    spiky = np.zeros((14, 4))
+    spiky[:, 0] = 0.01  # 10 mm on diode 1 of every cycle: an alarm wherever it is seen
+    with_rest_alarms = detection_delays(spiky * (np.arange(14) < 4)[:, None], schedule, SIGMA_TIME, 0.5, 3.0,
+                                        starts=40, seed=5)
+    assert np.all(with_rest_alarms > 0.0), "an alarm before the start must not count as its detection"
+    # One spike late in the record: only the stretches drawn over it (after their start)
+    # see it, and find the start sooner there; none later.
+    late = np.zeros((14, 4))
+    late[10, 2] = 0.005
+    spiked = detection_delays(late, schedule, SIGMA_TIME, 0.5, 3.0, starts=40, seed=5)
+    assert np.all(spiked <= quiet + 1e-12), "a spike along the slide's motion cannot delay the detection"
+    assert np.any(spiked < quiet - 1e-3), "the starts must be drawn over different stretches of the noise"
+    # A threshold nothing passes: undetected, NaN.
+    assert np.all(np.isnan(detection_delays(np.zeros((14, 4)), schedule, SIGMA_TIME, 0.5, np.inf, starts=3)))
+
+
 def test_the_threshold_is_the_rest_statistics_quantile():
     statistic = np.linspace(0.0, 1.0, 100001)
     assert threshold_for(10.0, statistic, 10.0) == pytest.approx(0.99, abs=1e-6)
@@ -142,5 +163,6 @@ def test_the_colour_noise_is_the_cameras_and_its_combination_weighs_each_diode()
     variances = noise.reshape(-1, 4).var(axis=0)
     np.testing.assert_allclose(weights, (1 / variances) / np.sum(1 / variances), rtol=1e-12)
     assert combined.shape == (20, 94) and combined.std() < np.sqrt(variances.max())
+    np.testing.assert_allclose(combined, noise @ weights, rtol=1e-12)
     quiet = colour_noise(*_camera("colour", ["camera.disturbances=none"]), 2, seed=3)
     np.testing.assert_allclose(quiet, 0.0, atol=1e-12)

@@ -27,12 +27,9 @@ def camera_pose_noise(config, X_OE: np.ndarray, cycles: int = NOISE_CYCLES, seed
         return colour_pose_noise(config, X_OE, samples=cycles, seed=seed)
     X_OE = np.asarray(X_OE, dtype=float)
     per_cycle = config.multiplexing.samples_per_cycle
-    poses = np.repeat(X_OE[None], per_cycle, axis=0)
 
     def estimate(cycle: int, noise: np.ndarray):
-        sums, counts, times = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
-        accumulate_samples(cycle * per_cycle, poses, noise, config, sums, counts, times)
-        result = process_cycle(sums / counts[None, :, None], config)
+        result = process_cycle(cycle_slot_means(config, X_OE, cycle, noise), config)
         return None if not result.valid else pose_vector(result.X_OE)
 
     reference = estimate(1, np.zeros((per_cycle, NUM_CAMERAS, 3)))
@@ -47,6 +44,16 @@ def camera_pose_noise(config, X_OE: np.ndarray, cycles: int = NOISE_CYCLES, seed
     errors = np.array(errors)
     scale = np.r_[np.full(3, 1e3), np.full(3, 180.0 / np.pi)]
     return errors.std(axis=0) * scale
+
+
+def cycle_slot_means(config, X_OE: np.ndarray, cycle: int, noise: np.ndarray) -> np.ndarray:
+    """The time-multiplexed camera's slot means (2, 5, 3) of cycle ``cycle``, the EE still
+    at X_OE, with the standard-normal draws ``noise`` (samples per cycle, 2, 3)."""
+    per_cycle = config.multiplexing.samples_per_cycle
+    poses = np.repeat(np.asarray(X_OE, dtype=float)[None], per_cycle, axis=0)
+    sums, counts, times = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
+    accumulate_samples(cycle * per_cycle, poses, noise, config, sums, counts, times)
+    return sums / counts[None, :, None]
 
 
 def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, seed: int = 12345) -> np.ndarray:

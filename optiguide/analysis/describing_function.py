@@ -5,8 +5,8 @@ The linear model (:mod:`optiguide.analysis.loop_model`) takes the robot's respon
 loop's corrections as the sum of its step responses, identified one axis and one step
 size at a time. Its large-amplitude boundary (§3: k_crit about 0.78 at 1 mm and
 Vel/Acc 25 %) comes from steps, while the loop oscillates. Here the chain is driven the
-way an oscillating loop drives it: the correction target C(n) = A sin(omega n) along one
-component, renewed at each cycle end's correction tick (t_n + 1 ms, as the correction
+way an oscillating loop drives it: the correction target C(n) = A sin(omega n + pi/4)
+along one component, renewed at each cycle end's correction tick (t_n + 1 ms, as the correction
 block does; TG2 then starts its quintic at t_n). After the transient, the first harmonic
 of the measurement's robot part m(n) (what the seed timing's Delta P_o sees of the
 robot's own motion, docs/loop_stability.md §2) over that of the correction step
@@ -35,8 +35,12 @@ from optiguide.kinematics import pose_difference
 WARM_UP_PERIODS = 2
 FITTED_PERIODS = 3
 # The correction block's tick after a cycle end [s] (docs/loop_stability.md §1): C(n)
-# changes there and TG2's next tick starts the quintic at t_n.
+# changes there and TG2's next tick starts the quintic at t_n (so it must come before
+# that tick: the chain refuses a control period not above it).
 CORRECTION_DELAY = 0.001
+# The drive's phase [rad]: C(n) = A sin(omega n + DRIVE_PHASE). Not 0: at period 2,
+# sin(pi n) = 0 and the chain would not move.
+DRIVE_PHASE = math.pi / 4.0
 
 
 def first_harmonic(x: np.ndarray, omega: float, n: np.ndarray) -> complex:
@@ -73,9 +77,9 @@ def camera_measurement_per_cycle(E: np.ndarray, sample_period: float, G: np.ndar
 
 
 def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.ndarray, periods,
-                             baseline=None, co_excited: bool = False) -> tuple[np.ndarray, tuple]:
+                             baseline=None, co_excited: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """B (len(periods), 6, 6) complex: column j the first harmonic of m(n) per that of u_j(n)
-    with C(n) = amplitudes[j] sin(2 pi n / P) along component j alone, for each period P
+    with C(n) = amplitudes[j] sin(2 pi n / P + DRIVE_PHASE) along component j alone, for each period P
     [camera cycles] of ``periods``. ``co_excited``: all six components driven at once, in
     phase (then only the diagonal is a response per component, and it holds the others'
     share; the rest of B is NaN). ``baseline``: a run without a drive, at least as long
@@ -92,6 +96,11 @@ def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.nd
     multiplexing = chain.multiplexing
     T = multiplexing.cycle_duration
     dt = multiplexing.sample_period
+    control_period = chain.scenario.controller.period
+    if not control_period > CORRECTION_DELAY or abs(T / control_period - round(T / control_period)) > 1e-9:
+        raise ValueError(f"the drive renews C {CORRECTION_DELAY} s after each cycle end, before TG2's next tick: "
+                         f"the control period ({control_period} s) must exceed that and divide the camera cycle "
+                         f"({T} s)")
 
     def cycles_for(P: float) -> int:
         return int(math.ceil(P * (WARM_UP_PERIODS + FITTED_PERIODS))) + 1
@@ -115,7 +124,7 @@ def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.nd
         for j in drives:
             C = np.zeros((cycles, 6))
             shape = amplitudes if j is None else amplitudes * (np.arange(6) == j)
-            C[1:] = shape[None, :] * np.sin(omega * n[1:])[:, None]
+            C[1:] = shape[None, :] * np.sin(omega * n[1:] + DRIVE_PHASE)[:, None]
             poses = run(C)
             moved = np.array([pose_difference(a, b) for a, b in zip(poses, baseline)])
             m = camera_measurement_per_cycle(moved, dt, G, multiplexing, cycles)
@@ -149,14 +158,21 @@ def harmonic_balance(omegas, B: np.ndarray, L: np.ndarray) -> list[tuple[float, 
 
     Rewritten, 1/k is an eigenvalue mu of B(e^{j omega}) - L / (e^{j omega} - 1); a
     solution is a real, positive mu: each eigenvalue is followed over the grid (matched
-    to its nearest one at the previous omega) and its imaginary part's sign changes are
-    interpolated linearly."""
+    to its nearest one at the previous omega; no continuity check, so the grid must be
+    fine enough that tracks do not swap) and its imaginary part's sign changes are
+    interpolated linearly. At omega = pi (period 2) a real B gives a real matrix, and
+    its real eigenvalues are solutions there."""
     omegas = np.asarray(omegas, dtype=float)
     if omegas.ndim != 1 or len(omegas) < 2 or np.any(np.diff(omegas) <= 0.0):
         raise ValueError("omegas must be an ascending grid of at least two frequencies")
     tracks = []
     for omega, response in zip(omegas, B):
-        mu = np.linalg.eigvals(response - L / (np.exp(1j * omega) - 1.0))
+        if omega == math.pi and np.all(np.imag(response) == 0.0):
+            # z = -1 exactly: a real matrix, whose real eigenvalues are real (a period-2
+            # solution needs no sign change).
+            mu = np.linalg.eigvals(np.real(response) + 0.5 * L).astype(complex)
+        else:
+            mu = np.linalg.eigvals(response - L / (np.exp(1j * omega) - 1.0))
         if tracks:
             free = list(range(len(mu)))
             order = []

@@ -259,7 +259,7 @@ class RobotChain:
     def run(self, target, duration: float):
         """Drives TG2's ``correction_target`` from the system ``target`` (one vector output
         port of 6) for ``duration`` [s] from t = 0. Returns the EE's true pose (n, 6) at
-        the station's 1 ms instants and those instants (n,)."""
+        the camera's A/D instants (every 1 ms) and those instants (n,)."""
         from pydrake.systems.analysis import Simulator
         from pydrake.systems.framework import DiagramBuilder
         from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
@@ -284,7 +284,9 @@ class RobotChain:
         builder.Connect(total.GetOutputPort("pose_commanded"), ik_system.GetInputPort("pose_commanded"))
         builder.Connect(ik_system.GetOutputPort("position_commanded"),
                         cell_system.GetInputPort("robot.position_commanded"))
-        logger = LogVectorOutput(cell_system.GetOutputPort("robot.position_measured"), builder, 0.001)
+        # At the camera's A/D instants (what the camera's slots average over).
+        logger = LogVectorOutput(cell_system.GetOutputPort("robot.position_measured"), builder,
+                                 self.multiplexing.sample_period)
         diagram = builder.Build()
         simulator = Simulator(diagram)
         context = simulator.get_mutable_context()

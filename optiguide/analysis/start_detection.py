@@ -1,5 +1,5 @@
-"""How soon the camera's data can show that the slide has started (issue 14;
-docs/tracking.md "What the camera tells a follower, and when").
+"""How soon the camera's data show that the slide has started, to a detector that knows
+everything but the start time (issue 14; docs/tracking.md "What the camera tells a follower, and when").
 
 :mod:`optiguide.analysis.tracking_bound` bounds the lag of a follower whose modules
 leave rest a delay d after the slide, from the arm's limits alone. This module measures
@@ -32,10 +32,15 @@ measurement n's result appears) - t0 is how long after the start this detector k
 of it. The loop's modules move one IK period after that at the earliest (the IK follows
 its target one control period late, docs/loop_stability.md §1).
 
-Not a theorem: the Gaussian model ignores the noise's correlation between a cycle's
-slots (lag 1: 0.2, through the shared pause) and between a colour cycle's samples (the
-shared background). The threshold is calibrated on the camera's own noise, so the
-false-alarm rate holds; the detection power is the model's.
+Not a theorem, and not a bound on every follower: this detector takes only the
+component along the slide, and its Gaussian model ignores the noise's correlation
+between a cycle's slots (lag 1: 0.2, through the shared pause) and between a colour
+cycle's samples (the shared background). Its threshold is calibrated on the noise
+generated here, so its false-alarm rates hold for that noise. One difference from the
+camera: :func:`colour_noise` draws each cycle's background window afresh, where the
+camera's window (16 dark samples, two per cycle) spans eight cycles, so consecutive
+cycles' backgrounds share most of their samples; the background is about 2.5 % of the
+noise's variance.
 """
 
 from __future__ import annotations
@@ -46,9 +51,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from optiguide.analysis.camera_noise import colour_background, cycle_slot_means, first_full_background_cycle
+from optiguide.camera.colour_camera import process_colour_sample
 from optiguide.camera.cycle_processing import process_slot
-from optiguide.camera.light_model import accumulate_samples
-from optiguide.camera.multiplexing import NUM_DIODES, NUM_SLOTS, PAUSE_SLOT
+from optiguide.camera.light_model import colour_sample
+from optiguide.camera.multiplexing import NUM_DIODES, PAUSE_SLOT
 from optiguide.camera.parameters import NUM_CAMERAS
 
 # How far back the detector looks for the start [s]: longer than any delay it reaches
@@ -104,12 +111,9 @@ def slot_noise(config, X_OE: np.ndarray, direction_O: np.ndarray, cycles: int, s
     if cycles < 1:
         raise ValueError(f"cycles must be at least 1, not {cycles}")
     per_cycle = config.multiplexing.samples_per_cycle
-    poses = np.repeat(X_OE[None], per_cycle, axis=0)
 
     def means(cycle: int, noise: np.ndarray) -> np.ndarray:
-        sums, counts, times = np.zeros((NUM_CAMERAS, NUM_SLOTS, 3)), np.zeros(NUM_SLOTS), np.zeros(NUM_SLOTS)
-        accumulate_samples(cycle * per_cycle, poses, noise, config, sums, counts, times)
-        return sums / counts[None, :, None]
+        return cycle_slot_means(config, X_OE, cycle, noise)
 
     clean = means(1, np.zeros((per_cycle, NUM_CAMERAS, 3)))
     reference = np.array([process_slot(clean[:, i], clean[:, PAUSE_SLOT], config) for i in range(NUM_DIODES)])
@@ -130,11 +134,9 @@ def colour_noise(config, X_OE: np.ndarray, direction_O: np.ndarray, cycles: int,
     """The colour camera's noise (cycles, lit samples, 4) [m] on each diode's stereo point
     along the unit vector ``direction_O`` (in O), the EE still at X_OE: every lit sample
     of each cycle against that cycle's background estimate (its dark samples' noise
-    shared by the cycle's lit samples, as in the camera), minus the noise-free point."""
-    from optiguide.analysis.camera_noise import colour_background, first_full_background_cycle
-    from optiguide.camera.colour_camera import process_colour_sample
-    from optiguide.camera.light_model import colour_sample
-
+    shared by the cycle's lit samples, as in the camera; the window drawn afresh for each
+    cycle, where the camera's overlaps the previous cycles': the module docstring),
+    minus the noise-free point."""
     X_OE = np.asarray(X_OE, dtype=float)
     direction_O = _unit(direction_O)
     if cycles < 1:
@@ -210,6 +212,10 @@ def likelihood_ratio(y: np.ndarray, schedule: MeasurementSchedule, sigma, accele
     if not search_window >= START_GRID:
         raise ValueError(f"search_window must be at least {START_GRID} s, not {search_window!r}")
     samples, results = measurement_times(schedule, len(y) // per_cycle)
+    lattice = (results - results[0]) / START_GRID
+    if np.any(np.abs(lattice - np.round(lattice)) > 1e-6):
+        raise ValueError(f"the measurements' results must lie on the start grid ({START_GRID} s) from the first: "
+                         "the compiled statistic keeps its candidates on that lattice")
     weights = np.tile(1.0 / sigma[schedule.channel] ** 2, len(y) // per_cycle)
     grid = START_GRID * np.arange(1, int(round(search_window / START_GRID)) + 1)
     out = np.empty(len(y))
@@ -220,8 +226,8 @@ def likelihood_ratio(y: np.ndarray, schedule: MeasurementSchedule, sigma, accele
 @njit(cache=True, nogil=True)
 def _statistic_into(y, weights, samples, results, grid, acceleration, out):
     """The loop of :func:`likelihood_ratio`, compiled and recursive: the candidate starts
-    lie on one lattice, t0_i = results[0] - i' G (G the grid's step; every result lies on
-    that lattice's half-sample offsets, so r_n - grid_j is on it for every n). Each
+    lie on one lattice, t0_i = results[0] + i G (G the grid's step; every result lies on
+    it, checked by the caller, so r_n - grid_j is on it for every n). Each
     candidate keeps its running sum of (y s - s^2 / 2) w over the measurements since it
     (a candidate after measurement n-1's result has nothing before it: those samples
     precede it); measurement n adds its term to the candidates within the window before
