@@ -116,16 +116,19 @@ def test_the_cameras_view_per_cycle_is_the_step_models_cycle_coefficients():
 
 
 def test_a_small_drive_gives_the_step_models_response_on_the_circle():
-    # At 0.1 mm (the small-signal step) the chain is near linear: its describing function
-    # at periods 6 and 2 must be the step model's B(e^{j pi/3}) and B(-1) (measured: 3.8
-    # and 7.8 % off; a drive without its phase does not move the chain at period 2).
+    # With per-cycle steps of 0.1 mm (the small-signal step: an amplitude of 0.1 mm at
+    # period 6, 0.05 mm at period 2, where C alternates) the chain is near linear: its
+    # describing function must be the step model's B(e^{j pi/3}) and B(-1) (measured: 3.4
+    # and 2.2 % off; a sine drive, sin(pi n) = 0, does not move the chain at period 2).
     scenario = comparison_scenario(load_scenario("stationary_no_deadband"), 1.0)
     model = loop_model(scenario, robot_step_response(scenario))
     cell = scenario_cell(scenario)
     G = measurement_sensitivities(make_camera_config(scenario, cell), cell.X_BO(scenario.slide.position_c),
                                   cell.X_OE_desired)
-    B, _ = sine_describing_function(robot_chain(scenario), G, identification_steps(1e-4), [6.0, 2.0])
-    for response, omega in zip(B, (math.pi / 3.0, math.pi)):
+    chain = robot_chain(scenario)
+    B6, baseline = sine_describing_function(chain, G, identification_steps(1e-4), [6.0])
+    B2, _ = sine_describing_function(chain, G, identification_steps(5e-5), [2.0], baseline=baseline)
+    for response, omega in zip((B6[0], B2[0]), (math.pi / 3.0, math.pi)):
         expected = _on_circle(model, [omega])[0]
         assert np.linalg.norm(response - expected) / np.linalg.norm(expected) < 0.1, (
             f"the describing function at a small amplitude must be the linear model's response (omega {omega:.3f})")

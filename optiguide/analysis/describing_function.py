@@ -5,8 +5,8 @@ The linear model (:mod:`optiguide.analysis.loop_model`) takes the robot's respon
 loop's corrections as the sum of its step responses, identified one axis and one step
 size at a time. Its large-amplitude boundary (§3: k_crit about 0.78 at 1 mm and
 Vel/Acc 25 %) comes from steps, while the loop oscillates. Here the chain is driven the
-way an oscillating loop drives it: the correction target C(n) = A sin(omega n + pi/4)
-along one component, renewed at each cycle end's correction tick (t_n + 1 ms, as the correction
+way an oscillating loop drives it: the correction target C(n) = A cos(omega n) along
+one component, renewed at each cycle end's correction tick (t_n + 1 ms, as the correction
 block does; TG2 then starts its quintic at t_n). After the transient, the first harmonic
 of the measurement's robot part m(n) (what the seed timing's Delta P_o sees of the
 robot's own motion, docs/loop_stability.md §2) over that of the correction step
@@ -38,9 +38,10 @@ FITTED_PERIODS = 3
 # changes there and TG2's next tick starts the quintic at t_n (so it must come before
 # that tick: the chain refuses a control period not above it).
 CORRECTION_DELAY = 0.001
-# The drive's phase [rad]: C(n) = A sin(omega n + DRIVE_PHASE). Not 0: at period 2,
-# sin(pi n) = 0 and the chain would not move.
-DRIVE_PHASE = math.pi / 4.0
+# The drive's phase [rad]: C(n) = A sin(omega n + DRIVE_PHASE) = A cos(omega n), of
+# amplitude A at every period; at period 2 (omega = pi) it alternates +-A (a sine would
+# be sin(pi n) = 0 there and leave the chain still).
+DRIVE_PHASE = math.pi / 2.0
 
 
 def first_harmonic(x: np.ndarray, omega: float, n: np.ndarray) -> complex:
