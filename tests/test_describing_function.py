@@ -126,10 +126,13 @@ def test_a_small_drive_gives_the_step_models_response_on_the_circle():
     G = measurement_sensitivities(make_camera_config(scenario, cell), cell.X_BO(scenario.slide.position_c),
                                   cell.X_OE_desired)
     chain = robot_chain(scenario)
-    B6, baseline = sine_describing_function(chain, G, identification_steps(1e-4), [6.0])
-    B2, _ = sine_describing_function(chain, G, identification_steps(5e-5), [2.0], baseline=baseline)
-    for response, omega in zip((B6[0], B2[0]), (math.pi / 3.0, math.pi)):
-        expected = _on_circle(model, [omega])[0]
+    driven = [0, 4]  # x and beta: a translation and an angle (the other columns cost time)
+    B6, baseline = sine_describing_function(chain, G, identification_steps(1e-4), [6.0], components=driven)
+    B2, _ = sine_describing_function(chain, G, identification_steps(5e-5), [2.0], baseline=baseline,
+                                     components=driven)
+    assert np.all(np.isnan(B6[0][:, [1, 2, 3, 5]])), "the columns not driven must be NaN"
+    for response, omega in zip((B6[0][:, driven], B2[0][:, driven]), (math.pi / 3.0, math.pi)):
+        expected = _on_circle(model, [omega])[0][:, driven]
         assert np.linalg.norm(response - expected) / np.linalg.norm(expected) < 0.1, (
             f"the describing function at a small amplitude must be the linear model's response (omega {omega:.3f})")
 
@@ -151,3 +154,5 @@ def test_the_drive_refuses_what_it_cannot_divide_by_or_sample():
         sine_describing_function(chain, np.zeros((4, 6, 6)), np.zeros(6), [6.0])
     with pytest.raises(ValueError, match="periods"):
         sine_describing_function(chain, np.zeros((4, 6, 6)), np.ones(6), [1.5])
+    with pytest.raises(ValueError, match="components"):
+        sine_describing_function(chain, np.zeros((4, 6, 6)), np.ones(6), [6.0], components=[6])

@@ -78,13 +78,15 @@ def camera_measurement_per_cycle(E: np.ndarray, sample_period: float, G: np.ndar
 
 
 def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.ndarray, periods,
-                             baseline=None, co_excited: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                             baseline=None, co_excited: bool = False,
+                             components=range(6)) -> tuple[np.ndarray, np.ndarray]:
     """B (len(periods), 6, 6) complex: column j the first harmonic of m(n) per that of u_j(n)
     with C(n) = amplitudes[j] sin(2 pi n / P + DRIVE_PHASE) along component j alone, for each period P
     [camera cycles] of ``periods``. ``co_excited``: all six components driven at once, in
     phase (then only the diagonal is a response per component, and it holds the others'
-    share; the rest of B is NaN). ``baseline``: a run without a drive, at least as long
-    as the longest (the IK's own drift; made when None). Returns (B, baseline)."""
+    share; the rest of B is NaN). ``components``: the columns driven (the others NaN).
+    ``baseline``: a run without a drive, at least as long as the longest (the IK's own
+    drift; made when None). Returns (B, baseline)."""
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
@@ -92,6 +94,9 @@ def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.nd
     periods = [float(P) for P in periods]
     if amplitudes.shape != (6,) or not np.all(np.isfinite(amplitudes)) or np.any(amplitudes == 0.0):
         raise ValueError(f"the drive's amplitudes must be 6 finite, non-zero values, not {amplitudes!r}")
+    components = sorted(set(int(j) for j in components))
+    if not components or components[0] < 0 or components[-1] > 5:
+        raise ValueError(f"components must be pose components 0-5, not {components!r}")
     if not periods or any(not (math.isfinite(P) and P >= 2.0) for P in periods):
         raise ValueError(f"the drive's periods must be at least 2 camera cycles, not {periods!r}")
     multiplexing = chain.multiplexing
@@ -121,7 +126,7 @@ def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.nd
         cycles = cycles_for(P)
         n = np.arange(cycles)
         fitted = n[int(math.ceil(P * WARM_UP_PERIODS)):]
-        drives = [None] if co_excited else range(6)
+        drives = [None] if co_excited else components
         for j in drives:
             C = np.zeros((cycles, 6))
             shape = amplitudes if j is None else amplitudes * (np.arange(6) == j)
