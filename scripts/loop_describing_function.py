@@ -17,7 +17,7 @@ size) for the two starts of §4.
         [--amplitudes-mm 0.0283 0.1 0.1155 0.3 0.6 1 1.155 1.5 2] [--workers 2] [--set KEY=VALUE]
         [--out results/loop_describing_function]
 
-About 55-90 s per speed and amplitude on one core (27 of them by default: 17 min on two).
+About 55-90 s per speed and amplitude on one core (27 of them by default: 15 min on two).
 """
 
 from __future__ import annotations
