@@ -53,9 +53,8 @@ def _one(scenario_name: str, overrides: tuple, percent: float, amplitude_mm: flo
                                          f"robot.acceleration_percent={percent}"])
     scenario = comparison_scenario(base, 1.0)
     cell = scenario_cell(scenario)
-    G = measurement_sensitivities(make_camera_config(scenario, cell), cell.X_BO(scenario.slide.position_c),
-                                  cell.X_OE_desired)
     X_BO = cell.X_BO(scenario.slide.position_c)
+    G = measurement_sensitivities(make_camera_config(scenario, cell), X_BO, cell.X_OE_desired)
     L = estimate_update_jacobian(pose_vector(X_BO), cell.X_OE_desired, scenario.visual.estimate_update)
     chain = robot_chain(scenario)
     amplitudes = identification_steps(amplitude_mm * 1e-3)

@@ -66,21 +66,20 @@ def colour_pose_noise(config, X_OE: np.ndarray, samples: int = NOISE_CYCLES, see
     per_cycle = config.multiplexing.samples_per_cycle
     lit = config.multiplexing.dark_samples  # the first lit sample of a cycle
 
-    def background(cycle: int, rng) -> np.ndarray:
-        return colour_background(config, X_OE, cycle, rng)
-
     def estimate(index: int, noise, reference_background) -> np.ndarray | None:
         result = process_colour_sample(colour_sample(index, X_OE, config, noise), reference_background, config)
         return None if not result.valid else pose_vector(result.X_OE)
 
     first = first_full_background_cycle(config)
-    reference = estimate(first * per_cycle + lit, np.zeros((NUM_CAMERAS, NUM_DIODES, 3)), background(first, None))
+    reference = estimate(first * per_cycle + lit, np.zeros((NUM_CAMERAS, NUM_DIODES, 3)),
+                         colour_background(config, X_OE, first, None))
     if reference is None:
         raise ValueError("the camera does not see the diodes at this pose: no noise level")
     rng = np.random.default_rng(seed)
     errors = []
     for n in range(first, first + samples):
-        seen = estimate(n * per_cycle + lit, rng.standard_normal((NUM_CAMERAS, NUM_DIODES, 3)), background(n, rng))
+        seen = estimate(n * per_cycle + lit, rng.standard_normal((NUM_CAMERAS, NUM_DIODES, 3)),
+                        colour_background(config, X_OE, n, rng))
         if seen is not None:
             errors.append(pose_difference(seen, reference))
     errors = np.array(errors)
@@ -105,7 +104,7 @@ def colour_background(config, X_OE: np.ndarray, cycle: int, rng) -> np.ndarray:
     per_cycle = schedule.samples_per_cycle
     dark = [i for i in range(per_cycle) if schedule.measures_background(i)]
     draws = []
-    cycles_back = -(-config.background_samples // len(dark))
+    cycles_back = first_full_background_cycle(config)  # the cycles the window reaches back over
     for k in range(config.background_samples):
         index = (cycle - cycles_back + 1 + k // len(dark)) * per_cycle + dark[k % len(dark)]
         noise = np.zeros((NUM_CAMERAS, NUM_DIODES, 3)) if rng is None else rng.standard_normal(

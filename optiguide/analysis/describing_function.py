@@ -121,12 +121,12 @@ def sine_describing_function(chain: RobotChain, G: np.ndarray, amplitudes: np.nd
     if baseline is None or len(baseline) < int(round((longest + 0.5) * T / dt)):
         baseline = run(np.zeros((longest, 6)))
     B = np.full((len(periods), 6, 6), np.nan + 0j)
+    drives = [None] if co_excited else components
     for p, P in enumerate(periods):
         omega = 2.0 * math.pi / P
         cycles = cycles_for(P)
         n = np.arange(cycles)
         fitted = n[int(math.ceil(P * WARM_UP_PERIODS)):]
-        drives = [None] if co_excited else components
         for j in drives:
             C = np.zeros((cycles, 6))
             shape = amplitudes if j is None else amplitudes * (np.arange(6) == j)

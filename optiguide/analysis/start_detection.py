@@ -111,19 +111,15 @@ def slot_noise(config, X_OE: np.ndarray, direction_O: np.ndarray, cycles: int, s
     if cycles < 1:
         raise ValueError(f"cycles must be at least 1, not {cycles}")
     per_cycle = config.multiplexing.samples_per_cycle
-
-    def means(cycle: int, noise: np.ndarray) -> np.ndarray:
-        return cycle_slot_means(config, X_OE, cycle, noise)
-
-    clean = means(1, np.zeros((per_cycle, NUM_CAMERAS, 3)))
+    clean = cycle_slot_means(config, X_OE, 1, np.zeros((per_cycle, NUM_CAMERAS, 3)))
     reference = np.array([process_slot(clean[:, i], clean[:, PAUSE_SLOT], config) for i in range(NUM_DIODES)])
     if not np.all(np.isfinite(reference)):
         raise ValueError("the camera does not see every diode at this pose: no slot noise")
     rng = np.random.default_rng(seed)
-    previous_pause = means(0, rng.standard_normal((per_cycle, NUM_CAMERAS, 3)))[:, PAUSE_SLOT]
+    previous_pause = cycle_slot_means(config, X_OE, 0, rng.standard_normal((per_cycle, NUM_CAMERAS, 3)))[:, PAUSE_SLOT]
     out = np.empty((cycles, NUM_DIODES))
     for cycle in range(1, cycles + 1):
-        noisy = means(cycle, rng.standard_normal((per_cycle, NUM_CAMERAS, 3)))
+        noisy = cycle_slot_means(config, X_OE, cycle, rng.standard_normal((per_cycle, NUM_CAMERAS, 3)))
         for i in range(NUM_DIODES):
             out[cycle - 1, i] = (process_slot(noisy[:, i], previous_pause, config) - reference[i]) @ direction_O
         previous_pause = noisy[:, PAUSE_SLOT]
@@ -245,7 +241,7 @@ def _statistic_into(y, weights, samples, results, grid, acceleration, out):
         newest_index = newest
         best = -np.inf
         for i in range(newest - live + 1, newest + 1):
-            t0 = results[0] + (i + 1) * step - step  # results[0] + i step
+            t0 = results[0] + i * step
             mean = 0.0
             for m in range(n_samples):
                 elapsed = samples[n, m] - t0
