@@ -365,9 +365,10 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--scenario", default=None, help="scenario YAML (the cell); default: reference cell")
     calibrate.add_argument("--out", required=True, help="output directory")
     calibrate.add_argument("--noise", default="default",
-                           help="the camera's light model: default (SPEC §5.3), none (no disturbances, "
-                                "16-bit A/D), ideal (no disturbances, no A/D); off and quantised are "
-                                "the old spellings of ideal and none")
+                           help="the camera's light model: default (SPEC §5.3), noise_free (the same "
+                                "light without the A/D noise), none (no disturbances, 16-bit A/D), ideal "
+                                "(no disturbances, no A/D); off and quantised are the old spellings of "
+                                "ideal and none")
     calibrate.add_argument("--seed", type=_seed, default=0, help="the first camera noise seed (default 0)")
     calibrate.add_argument("--repeats", type=_count, default=5, help="runs with seeds seed..seed+N-1")
     calibrate.add_argument("--fit-k2", action="store_true",

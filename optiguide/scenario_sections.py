@@ -411,8 +411,10 @@ class VisualConfig:
 @dataclass
 class CameraConfig:
     # The camera's light model (camera/parameters.py LIGHT_MODELS): "default" (SPEC
-    # §5.3's disturbances, the seed's stationary band), "none" (no disturbances; the A/D
-    # still quantises) or "ideal" (no disturbances, no quantisation).
+    # §5.3's disturbances, the seed's stationary band), "noise_free" (the same light
+    # without the Gaussian A/D noise: the noise-free twin's camera), "none" (no
+    # disturbances; the A/D still quantises) or "ideal" (no disturbances, no
+    # quantisation).
     disturbances: str = "default"
     # Seed of the camera noise (the same seed gives the same run).
     seed: int = 0

@@ -3,6 +3,7 @@ pieces against closed forms, the per-diode timing's time-consistent object pose,
 scenario file building its diagram, and a coarse k_crit comparison of model and
 simulation for both timings."""
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -196,8 +197,43 @@ def test_a_noisy_run_is_unstable_when_its_noise_free_twin_sustains_an_oscillatio
     assert combine_with_twin(own, resting)["stable"]
     diverged = {"stable": False, "verdict": "unstable", "reason": "unstable: diverged"}
     assert not combine_with_twin(diverged, resting)["stable"]
-    twin = noise_free_twin(load_scenario(STATIONARY))
-    assert twin.camera.disturbances == "none" and twin.visual == load_scenario(STATIONARY).visual
+    # Either side judged unstable decides, also when the other is not judged (found in
+    # review: a diverged run with an unjudged twin read "not judged"); an unjudged twin
+    # leaves a stable run not judged, and is not called unstable in the reason.
+    unjudged = {"stable": False, "verdict": "not judged", "reason": "not judged: too short"}
+    assert combine_with_twin(diverged, unjudged)["verdict"] == "unstable"
+    assert combine_with_twin(unjudged, sustained)["verdict"] == "unstable"
+    open_twin = combine_with_twin(own, unjudged)
+    assert open_twin["verdict"] == "not judged" and not open_twin["stable"]
+    assert not open_twin["reason"].startswith("unstable"), open_twin["reason"]
+    assert combine_with_twin(own, resting)["verdict"] == "stable"
+
+
+def test_the_noise_free_twin_keeps_the_light_model_and_drops_only_the_noise():
+    """The twin is the same loop without its random excitation: the camera's background,
+    reflection, afterglow and A/D stay (until 2026-12-18 the twin had the light model
+    "none", which moves the camera's pose at rest by 0.34 mm / 0.10 deg: another loop),
+    and so does the feed-forward filter's noise model."""
+    from optiguide.cell import reference_cell
+    from optiguide.control_diagram import diode_noise_covariances, make_camera_config
+    from optiguide.experiments.closed_loop import camera_noise_on, noise_free_twin
+    from optiguide.kinematics import forward_kinematics
+    from optiguide.reference import Q_REF
+
+    scenario = load_scenario(STATIONARY, ["visual.controller=feedforward", "visual.timing=per_diode"])
+    twin = noise_free_twin(scenario)
+    assert twin.camera.disturbances == "noise_free" and twin.visual == scenario.visual
+    assert twin.camera.seed == scenario.camera.seed and not camera_noise_on(twin)
+    cell = reference_cell(forward_kinematics(Q_REF), [0.0, 1.0, 0.0])
+    noisy, quiet = make_camera_config(scenario, cell).disturbances, make_camera_config(twin, cell).disturbances
+    assert (quiet.noise_xy, quiet.noise_sum) == (0.0, 0.0) and noisy.noise_xy > 0.0
+    assert dataclasses.replace(quiet, noise_xy=noisy.noise_xy, noise_sum=noisy.noise_sum) == noisy
+    assert quiet.background_power > 0.0 and quiet.reflection_power > 0.0 and quiet.afterglow_power > 0.0
+    np.testing.assert_array_equal(diode_noise_covariances(twin, cell), diode_noise_covariances(scenario, cell))
+    # A scenario without noise is its own twin.
+    for light in ("noise_free", "none", "ideal"):
+        still = load_scenario(STATIONARY, [f"camera.disturbances={light}"])
+        assert noise_free_twin(still) == still
 
 
 def test_the_ik_s_null_space_walk_keeps_the_seed_timing_loop_oscillating_at_rest():

@@ -133,7 +133,9 @@ def test_coplanar_diodes_are_refused_at_configuration():
 
 
 @pytest.mark.parametrize("light_model, disturbances, adc_bits", [
-    ("default", Disturbances(), 16), ("none", Disturbances.none(), 16), ("ideal", Disturbances.none(), 0)])
+    ("default", Disturbances(), 16), ("none", Disturbances.none(), 16), ("ideal", Disturbances.none(), 0),
+    # The noise-free twin's camera: every disturbance of the default but its Gaussian noise.
+    ("noise_free", Disturbances(noise_xy=0.0, noise_sum=0.0), 16)])
 def test_one_light_model_vocabulary_and_one_factory(light_model, disturbances, adc_bits):
     """The scenario's camera.disturbances and the calibration's --noise name the same
     light models, built by one factory; the scenario's camera section selects them."""

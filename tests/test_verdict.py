@@ -148,6 +148,24 @@ def test_divergent_ramp_is_unstable_and_diverged():
     assert not judge_stability(time, _error_in(0, before), LOOP_ON_S).diverged
 
 
+@pytest.mark.parametrize("period_s", [0.05, 0.1])
+def test_a_record_sampled_at_the_longest_control_periods_is_judged(period_s):
+    """controller.period may be 50 or 100 ms (any divisor of the camera cycle), and the
+    record is written once per control period. One sample per cycle is what the
+    resampling takes (found in review: the bound was half a cycle, so these were never
+    judged, a diverging run included; 50 ms by rounding)."""
+    time = np.arange(int(round(12.0 / period_s)) + 1) * period_s
+    x = np.where(time > LOOP_ON_S, 12.0 * (time - LOOP_ON_S), 0.0)  # 132 mm at the end
+    diverging = judge_stability(time, _error_in(0, x), LOOP_ON_S)
+    assert diverging.diverged and diverging.decided_by == "divergence", diverging.reason
+    cycles = np.floor((time - LOOP_ON_S) / CAMERA_CYCLE_S + 1e-9)
+    ringing = np.where(time > LOOP_ON_S, 2.0 * 0.8 ** cycles * np.cos(np.pi / 3 * cycles), 0.0)
+    decaying = judge_stability(time, _error_in(0, ringing), LOOP_ON_S)
+    assert decaying.stable and decaying.decided_by != "divergence", decaying.reason
+    with pytest.raises(ValueError, match="too coarse"):
+        judge_stability(time[::3], _error_in(0, x[::3]), LOOP_ON_S)
+
+
 def test_divergence_is_judged_even_when_the_run_is_too_short_for_dynamics():
     time = _time(2.0)
     x = np.where(time > LOOP_ON_S, 200.0 * (time - LOOP_ON_S), 0.0)

@@ -259,8 +259,11 @@ def _validated_inputs(time, error, loop_on_time, object_velocity, cycle_period):
     if loop_on_time < time[0] - cycle_period or loop_on_time > time[-1]:
         raise ValueError(f"loop_on_time {loop_on_time:g} s lies outside the run "
                          f"[{time[0]:g}, {time[-1]:g}] s")
+    # One sample per camera cycle is what the resampling takes. (Found in review: the
+    # bound was half a cycle, so the valid control periods of 50 and 100 ms were never
+    # judged, a diverging run included; 50 ms by rounding, 0.05000000000000002 > 0.05.)
     sample_interval = float(np.median(np.diff(time)))
-    if sample_interval > cycle_period / 2:
+    if sample_interval > cycle_period * (1.0 + 1e-9):
         raise ValueError(f"the error is sampled every {sample_interval:g} s, too coarse to "
                          f"resample once per camera cycle of {cycle_period:g} s")
     return time, error, loop_on_time, object_velocity, cycle_period

@@ -11,9 +11,11 @@ calibration and the stationary-camera experiment builds it with
 :func:`stereo_camera_parameters`.
 
 One vocabulary for what the light model includes (:data:`LIGHT_MODELS`): "default" (SPEC
-§5.3's disturbances, a 16-bit A/D), "none" (no disturbances; the A/D still quantises:
-the scenario's ``camera.disturbances: none``) and "ideal" (no disturbances and no
-quantisation: the calibration's noise-free reference).
+§5.3's disturbances, a 16-bit A/D), "noise_free" (the same light, background,
+reflection and afterglow, without the Gaussian A/D noise: the camera of a run's
+noise-free twin), "none" (no disturbances; the A/D still quantises: the scenario's
+``camera.disturbances: none``) and "ideal" (no disturbances and no quantisation: the
+calibration's noise-free reference).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from optiguide.errors import ConfigurationError
 NUM_CAMERAS = 2
 ESTIMATORS = ("linear", "svd")
 # What the light model includes (see the module docstring).
-LIGHT_MODELS = ("default", "none", "ideal")
+LIGHT_MODELS = ("default", "noise_free", "none", "ideal")
 
 
 @dataclass(frozen=True)
@@ -174,6 +176,8 @@ def light_model_parts(light_model: str, noise_scale: float = 1.0) -> tuple[Distu
         default = Disturbances()
         return (dataclasses.replace(default, noise_xy=default.noise_xy * noise_scale,
                                     noise_sum=default.noise_sum * noise_scale), PsdConfig())
+    if light_model == "noise_free":
+        return dataclasses.replace(Disturbances(), noise_xy=0.0, noise_sum=0.0), PsdConfig()
     if light_model == "none":
         return Disturbances.none(), PsdConfig()
     if light_model == "ideal":

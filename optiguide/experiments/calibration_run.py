@@ -64,6 +64,8 @@ NOISE_OLD_SPELLINGS = {"off": "ideal", "quantised": "none"}
 NOISE_DESCRIPTIONS = {
     "default": "the default light model (SPEC §5.3: noise, background, reflection, afterglow, "
                "16-bit A/D)",
+    "noise_free": "the default light model without its Gaussian A/D noise (background, reflection, "
+                  "afterglow, 16-bit A/D)",
     "none": "an ideal camera but for the 16-bit A/D (0.3 µm steps on the chip)",
     "ideal": "an ideal camera (no disturbances, no A/D quantisation)",
 }

@@ -314,8 +314,15 @@ def motion_phases(program, times) -> np.ndarray:
 
 
 def noise_free_twin(scenario: Scenario) -> Scenario:
-    """``scenario`` with the camera noise off (everything else, the seed included, kept)."""
-    return dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, disturbances="none"))
+    """``scenario`` with the camera noise off: the Gaussian A/D noise, and nothing else.
+    The light model's deterministic parts (background, reflection, afterglow, the A/D's
+    quantisation) are part of the loop as the camera sees it, and stay; so does
+    everything else, the seed and the feed-forward filter's noise model included.
+    (Until 2026-12-18 the twin switched the whole light model off, "none": a review
+    found it moved the camera's pose by 0.34 mm / 0.10 deg at rest, a different loop.)"""
+    if scenario.camera.disturbances != "default":
+        return scenario  # "noise_free", "none", "ideal": already without noise
+    return dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, disturbances="noise_free"))
 
 
 def camera_noise_on(scenario: Scenario) -> bool:
@@ -337,11 +344,17 @@ def combine_with_twin(own: Stability, twin: Stability) -> Stability:
     that outlasts the object's motion); the run's own numbers are kept, both reasons
     shown."""
     stable = bool(own["stable"]) and bool(twin["stable"])
-    if own.get("verdict") == "not judged" or twin.get("verdict") == "not judged":
+    # Unstable when either side is judged unstable, even when the other is not judged
+    # (found in review: a diverged run with an unjudged twin read "not judged").
+    unstable = [side for side in (own, twin) if side.get("verdict", "stable" if side["stable"] else "unstable")
+                == "unstable"]
+    if unstable:
+        verdict = "unstable"
+    elif own.get("verdict") == "not judged" or twin.get("verdict") == "not judged":
         verdict = "not judged"
     else:
-        verdict = "stable" if stable else "unstable"
-    if not twin["stable"] and own["stable"]:
+        verdict = "stable"
+    if twin.get("verdict") == "unstable" and own["stable"]:
         reason = f"unstable (noise-free twin): {twin['reason']}; the run itself: {own['reason']}"
     else:
         reason = f"{own['reason']}; noise-free twin: {twin['reason']}"
