@@ -638,3 +638,45 @@ def test_the_floor_amplitude_is_the_smallest_period_6_limit_cycle_the_verdict_co
             assert verdict.decided_by == "dominant pole" and verdict.pole_radius >= RHO_UNSTABLE, verdict.reason
         else:
             assert "no component oscillates above the floor" in verdict.reason, verdict.reason
+
+
+def _moving_then_resting(time, stop_s):
+    """The object's signed velocity: 0.1 m/s until ``stop_s``, then at rest."""
+    return np.where(time < stop_s, 0.1, 0.0)
+
+
+@pytest.mark.parametrize("decay, unstable", [(0.985, True), (0.95, False)])
+def test_rule_4_judges_the_final_rest_only_by_its_decay_per_cycle(decay, unstable):
+    """Rule 4 (found untested by a review's mutations): a noise-free record whose object
+    moves until 8 s (an irregular 40 mm RMS oscillation meanwhile) and then rests, its
+    oscillation at rest decaying by ``decay`` per cycle from 1 mm. 0.985 per cycle decays
+    by less than the threshold's 0.97 and still ends above the floor: self-sustained. 0.95
+    comes to rest. A rule that read the rest from the first motion on, or ignored the rest
+    stretch, would take the moving part's large windows into the fit and read decay; a
+    threshold of 1.0 instead of 0.97 would pass 0.985."""
+    stop = 8.0
+    time = _time(16.0)
+    cycles = _cycle_count(time)
+    per_cycle = _logistic_chaos(cycles, 40.0)  # large enough to outweigh the rest in a fit
+    rest_cycle = np.arange(cycles) - int(round((stop - LOOP_ON_S) / CAMERA_CYCLE_S))
+    at_rest = rest_cycle >= 0
+    per_cycle[at_rest] = decay ** rest_cycle[at_rest] * np.cos(np.pi / 3 * rest_cycle[at_rest])
+    error = _error_in(0, _held_per_cycle(time, per_cycle))
+    verdict = judge_stability(time, error, LOOP_ON_S, _moving_then_resting(time, stop), noise_free=True)
+    if unstable:
+        assert not verdict.stable and verdict.decided_by == "sustained oscillation", verdict.reason
+    else:
+        assert verdict.decided_by != "sustained oscillation", verdict.reason
+
+
+def test_divergence_is_judged_on_the_position_norm():
+    """Rule 1 bounds |(x, y, z)|, not each component (a review's mutation passed every
+    test): 60 mm on each axis is 104 mm."""
+    time = _time(12.0)
+    ramp = np.clip(60.0 * (time - LOOP_ON_S) / 5.0, 0.0, 60.0)
+    error = np.zeros((len(time), 6))
+    error[:, :3] = ramp[:, None]
+    verdict = judge_stability(time, error, LOOP_ON_S)
+    assert verdict.diverged and "103.9 mm" in verdict.reason, verdict.reason
+    error[:, 1:3] = 0.0
+    assert not judge_stability(time, error, LOOP_ON_S).diverged
