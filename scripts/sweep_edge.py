@@ -133,7 +133,18 @@ def main(argv=None) -> int:
     angle = _values(args.deadband_angle, "deadband-angle")[0] if args.deadband_angle else None
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    runs = json.loads(out.read_text())["runs"] if out.exists() else []
+    # The file resumes only the same scenario with the same overrides and code (found in
+    # review: keyed by the grid point alone, a run with --set duration=39.34 reused the
+    # plain runs and simulated nothing).
+    from optiguide.resources import code_fingerprint
+
+    fingerprint = {"scenario_fingerprint": scenario.fingerprint(), "code_fingerprint": code_fingerprint()}
+    earlier = json.loads(out.read_text()) if out.exists() else {}
+    if earlier and {key: earlier.get(key) for key in fingerprint} != fingerprint:
+        print(f"{out} holds runs of another scenario, other overrides or other code "
+              f"({earlier.get('scenario')!r}, {earlier.get('overrides')!r}): use another --out", file=sys.stderr)
+        return 2
+    runs = earlier.get("runs", [])
     done = {(round(r["gain"], 9), round(r["deadband_position_mm"], 9), round(r["deadband_angle_deg"], 6)) for r in runs}
     for position in positions:
         for gain in gains:
@@ -149,7 +160,8 @@ def main(argv=None) -> int:
                   f" rest windows {worst}: {windows[worst]}; |dP_o| peak at rest {result['rest_delta_pose_peak']};"
                   f" passing cycles {result['rest_cycles_passing_deadband']}/{result['rest_cycles']}"
                   f" [{result['wall_time_s']:.0f} s]", flush=True)
-            out.write_text(json.dumps({"scenario": args.scenario, "overrides": args.set, "runs": runs}, indent=1) + "\n")
+            out.write_text(json.dumps({"scenario": args.scenario, "overrides": args.set, **fingerprint, "runs": runs},
+                                      indent=1) + "\n")
     return 0
 
 

@@ -283,3 +283,59 @@ def test_a_step_response_refuses_a_step_it_cannot_divide_by():
     for bad in (np.r_[0.0, good[1:]], np.r_[np.nan, good[1:]], good[:5]):
         with pytest.raises(ValueError, match="6 finite, non-zero values"):
             robot_step_responses(scenario, [good, bad])
+
+
+def test_the_seed_timings_cycle_coefficients_are_the_documented_formula():
+    """B_m = H(mT) - sum_i G_i mean_{s in slot i} H((m - 1) T + t_s), diode i's settled
+    samples at 20 i + 4 ... 20 i + 19 ms of the cycle (docs/loop_stability.md §1-§2),
+    written out here independently of the code, on a made-up response and made-up
+    sensitivities (a review found that the slot order reversed or the unsettled samples
+    included passed every test)."""
+    from optiguide.analysis.loop_model import cycle_coefficients
+
+    rng = np.random.default_rng(4)
+    tau = np.arange(0.0, 0.5, 0.001)
+    shape = rng.normal(size=(6, 6))
+    H = np.clip((tau - 0.023) / 0.12, 0.0, 1.0)[:, None, None] ** 2 * shape  # starts at 23 ms
+    G = rng.normal(size=(4, 6, 6))
+    camera = make_camera_config(load_scenario(STATIONARY), scenario_cell(load_scenario(STATIONARY)))
+
+    def H_at(t):
+        index = int(round(t / 0.001))
+        return H[min(index, len(H) - 1)] if index >= 0 else np.zeros((6, 6))
+
+    expected = np.zeros((5, 6, 6))
+    for m in range(1, 6):
+        seen = sum(G[i] @ np.mean([H_at((m - 1) * 0.1 + s * 0.001) for s in range(20 * i + 4, 20 * i + 20)], axis=0)
+                   for i in range(4))
+        expected[m - 1] = H_at(m * 0.1) - seen
+    np.testing.assert_allclose(cycle_coefficients(tau, H, G, camera, cycles=5), expected, atol=1e-12)
+
+
+def test_the_critical_gain_is_the_first_crossing_and_nan_where_no_gain_damps_the_loop():
+    """Found in review: the first crossing after the best-damped gain skipped an earlier
+    one where the radius dips twice, and a loop no gain damps to the radius gave 0.0 (a
+    boundary at k = 0 on the sweep map). A model whose radius over k is made up: near 1 at
+    small k (the integrator), inside 0.9 on 0.5 < k < 1.5, outside again, then deeper
+    inside on 2 < k < 3."""
+
+    class TwoDips(LoopModel):
+        def spectral_radius(self, gain, channel_gain=None):
+            if 0.5 < gain < 1.5:
+                return 0.8
+            if 2.0 < gain < 3.0:
+                return 0.5
+            return 0.95
+
+    model = TwoDips("seed", "set_pose", np.zeros((0, 6, 6)), np.eye(6), 0.1)
+    assert model.critical_gain(radius=0.9) == pytest.approx(1.5, abs=1e-3)
+    assert math.isnan(model.critical_gain(radius=0.4))
+
+
+def test_the_loop_model_is_the_seed_controllers_only():
+    from optiguide.analysis.loop_model import loop_model as build
+
+    for override in ("visual.controller=feedforward", "camera.multiplexing=colour"):
+        scenario = load_scenario(STATIONARY, ["visual.controller=feedforward", override])
+        with pytest.raises(ValueError, match="seed's controller"):
+            build(scenario)

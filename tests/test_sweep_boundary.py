@@ -33,6 +33,16 @@ def test_the_describing_function_is_the_first_harmonic_of_the_controllers_deadba
     assert deadband_describing_function(0.0, 1e-6) == 1.0
 
 
+def test_an_amplitude_a_rounding_unit_above_the_band_is_inside_it():
+    """The sweep line is evaluated at the camera's 1.5 deg against the angle deadband; a
+    deadband of 1.5 deg parsed one unit in the last place low ('0:4.5deg:4') gave N = 2e-8
+    and the line dropped to k = 0 (found in review). Within 1e-9 relative it is inside."""
+    amplitude = math.radians(1.5)
+    assert deadband_describing_function(np.nextafter(amplitude, 0.0), amplitude) == 0.0
+    assert deadband_describing_function(amplitude, amplitude) == 0.0
+    assert 0.0 < deadband_describing_function(amplitude * (1.0 - 1e-6), amplitude) < 0.01
+
+
 def _coupled_model(beta_position: float, beta_angle: float, cross: float) -> LoopModel:
     """B(z) = B_1 z^-1 with a translation block, an angle block and a coupling from the
     translation corrections into the angle rows (the seed timing's false rotation)."""
@@ -99,5 +109,7 @@ def test_exp1_line_is_the_translation_only_loop_at_the_sweeps_angle_deadband():
     assert abs(line_open[0.0] - line_closed[0.0]) > 0.05  # the angle channel's state moves the line
     # The position deadband at 2.5 mm barely moves it (N = 0.993 at 10 mm).
     assert line_open[0.0025] == pytest.approx(line_open[0.0] / 0.9932, abs=2e-3)
+    # The band over the step sizes (docs/loop_stability.md §8: 1.021-1.434). (Its former
+    # check, low <= line <= high, could not fail: the line's model is one of the band's.)
     low, high = dict((p, (lo, hi)) for p, lo, hi in boundary["band"][angle])[0.0]
-    assert low <= line_open[0.0] <= high
+    assert (low, high) == (pytest.approx(1.021, abs=0.03), pytest.approx(1.434, abs=0.05))

@@ -52,7 +52,10 @@ def simulated_critical_gain(scenario: Scenario, low: float, high: float, toleran
     """Bisects k between ``low`` (must judge stable) and ``high`` (must judge unstable)
     until the bracket is narrower than ``tolerance`` (relative). Returns the bracket,
     its midpoint and every run's verdict; raises ValueError when the ends are not a
-    bracket (then say which end failed)."""
+    bracket (then say which end failed). It assumes one switch from stable to unstable
+    along k: where the verdict alternates (docs/loop_stability.md §4, the runs from 2 mm;
+    `scripts/loop_gain_scan.py` scans a grid), the bracket it returns is a switch, not
+    necessarily the first one above ``low``."""
     runs = []
 
     def judged(gain):
@@ -112,7 +115,8 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
                         keep_models: bool = False, start_amplitude: float | None = None) -> dict:
     """The linear model's k_crit for ``scenario`` (the object resting at ``rest_at``,
     default C) at each identification amplitude (``per_amplitude``; the small-signal one
-    is at DEFAULT_STEP_POSITION, also returned as ``small_signal_critical_gain``), and the
+    is at DEFAULT_STEP_POSITION, also returned as ``small_signal_critical_gain``; NaN when
+    that step is not among ``amplitudes``), and the
     smallest of those between the verdict's floor (FLOOR_AMPLITUDE) and
     ``start_amplitude`` [m per axis; None: every amplitude], with its amplitude, the
     oscillation period at the margin and the model's ``cycle_period`` [s]. That minimum is
@@ -161,6 +165,9 @@ def model_critical_gain(scenario: Scenario, amplitudes=AMPLITUDES, rest_at: floa
     deciding = min(within, key=lambda item: item["critical_gain"])
     # per_diode has one entry (its k_crit does not depend on the step).
     small = next((item for item in per_amplitude if abs(item["amplitude_m"] - DEFAULT_STEP_POSITION) < 1e-12),
-                 per_amplitude[0])
+                 per_amplitude[0] if configured.visual.timing == "per_diode" else None)
+    # Not identified at the small-signal step: NaN (found in review: the first amplitude
+    # was reported as the small-signal one without a word).
+    small = small or {"critical_gain": math.nan, "judged_critical_gain": math.nan}
     return {**deciding, "per_amplitude": per_amplitude, "small_signal_critical_gain": small["critical_gain"],
             "small_signal_judged_critical_gain": small["judged_critical_gain"], "cycle_period": model.cycle_period}

@@ -28,7 +28,8 @@ in the 6-vector pose coordinates of SPEC §2 (the robot's target moves by u in t
 
 Characteristic equation: det[(1 - z^-1)(I - k B(z)) + k z^-1 L] = 0 with
 B(z) = sum_m B_m z^-m. The scalar case B(z) = beta z^-1, L = 1 gives
-z^2 - (1 - k + k beta) z + k beta = 0: k_crit = 1/beta (for beta > 1/3), oscillating at
+z^2 - (1 - k + k beta) z + k beta = 0: k_crit = 1/beta (for beta > 1/4; below it the
+root z = -1 comes first, at k = 2 / (1 - 2 beta)), oscillating at
 the margin with period 2 pi / arccos((1 - k + k beta) / 2). For ``per_diode`` and
 ``set_pose``: z = 1 - k, k_crit = 2, independent of the robot.
 
@@ -127,7 +128,7 @@ class LoopModel:
     def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4, radius: float = 1.0,
                       channel_gain=None) -> float:
         """The smallest k > 0 at which a pole reaches |z| = ``radius`` (inf if none up to
-        k_max): scanned, then bisected. radius = 1 is the margin; the stability verdict
+        k_max; NaN if no k up to k_max brings every pole inside it): scanned, then bisected. radius = 1 is the margin; the stability verdict
         calls a loop undamped from RHO_UNSTABLE = 0.97 on, so ``radius=0.97`` is where a
         k sweep judged by the verdict should find its boundary. ``channel_gain``: as in
         :meth:`transition_matrix` (all components open: inf)."""
@@ -140,11 +141,15 @@ class LoopModel:
         gains = np.linspace(0.0, k_max, 101)[1:]
         radii = np.array([self.spectral_radius(k, channel_gain) for k in gains])
         # As k -> 0 the integrator's pole tends to 1, so a radius below 1 is also passed
-        # at tiny gains: the boundary is the first crossing after the best-damped gain.
-        best = int(np.argmin(radii))
-        if radii[best] >= radius:
-            return 0.0
-        unstable = best + np.flatnonzero(radii[best:] >= radius)
+        # at tiny gains: the boundary is the first crossing after the radius first drops
+        # below it. (Found in review: "after the best-damped gain" skipped an earlier
+        # crossing where the radius dips twice; and a loop no gain damps to ``radius``
+        # returned 0.0, drawn as a boundary at k = 0.)
+        inside = np.flatnonzero(radii < radius)
+        if len(inside) == 0:
+            return math.nan
+        first = int(inside[0])
+        unstable = first + np.flatnonzero(radii[first:] >= radius)
         if len(unstable) == 0:
             return math.inf
         high = gains[unstable[0]]
@@ -174,7 +179,10 @@ def deadband_describing_function(deadband: float, amplitude: float) -> float:
     deadband, 0 for A <= s, rising steeply: 0.51 at A = 1.1 s, 0.85 at 1.5 s, 0.94 at 2 s."""
     if deadband <= 0.0:
         return 1.0
-    if amplitude <= deadband:
+    # Within a rounding unit of the band N has an infinite slope: an amplitude that equal
+    # to the band counts as inside it (found in review: a deadband of 1.5 deg parsed one
+    # unit in the last place below the 1.5 deg amplitude gave N = 2e-8 and a line at 0).
+    if amplitude <= deadband * (1.0 + 1e-9):
         return 0.0
     theta = math.asin(deadband / amplitude)
     return 1.0 - (2.0 / math.pi) * (theta - math.sin(theta) * math.cos(theta))
@@ -396,6 +404,10 @@ def loop_model(scenario, response=None) -> LoopModel:
     robot). ``response`` = (tau, H) reuses an identified robot response."""
     from optiguide.control_diagram import make_camera_config
 
+    if scenario.visual.controller != "seed" or scenario.camera.multiplexing != "time":
+        raise ValueError(f"the loop model is the seed's controller on the time-multiplexed camera; this "
+                         f"scenario has visual.controller {scenario.visual.controller!r}, camera.multiplexing "
+                         f"{scenario.camera.multiplexing!r}")
     cell = scenario_cell(scenario)
     camera_config = make_camera_config(scenario, cell)
     X_BO = cell.X_BO(scenario.slide.position_c)
