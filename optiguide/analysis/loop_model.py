@@ -128,7 +128,8 @@ class LoopModel:
     def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4, radius: float = 1.0,
                       channel_gain=None) -> float:
         """The smallest k > 0 at which a pole reaches |z| = ``radius`` (inf if none up to
-        k_max; NaN if no k up to k_max brings every pole inside it): scanned, then bisected. radius = 1 is the margin; the stability verdict
+        k_max; NaN if no k up to k_max brings every pole inside it): scanned, then
+        bisected. radius = 1 is the margin; the stability verdict
         calls a loop undamped from RHO_UNSTABLE = 0.97 on, so ``radius=0.97`` is where a
         k sweep judged by the verdict should find its boundary. ``channel_gain``: as in
         :meth:`transition_matrix` (all components open: inf)."""
@@ -179,8 +180,8 @@ def deadband_describing_function(deadband: float, amplitude: float) -> float:
     deadband, 0 for A <= s, rising steeply: 0.51 at A = 1.1 s, 0.85 at 1.5 s, 0.94 at 2 s."""
     if deadband <= 0.0:
         return 1.0
-    # Within a rounding unit of the band N has an infinite slope: an amplitude that equal
-    # to the band counts as inside it (found in review: a deadband of 1.5 deg parsed one
+    # At the band N has an infinite slope: an amplitude equal to the band to 1e-9 counts
+    # as inside it (found in review: a deadband of 1.5 deg parsed one
     # unit in the last place below the 1.5 deg amplitude gave N = 2e-8 and a line at 0).
     if amplitude <= deadband * (1.0 + 1e-9):
         return 0.0

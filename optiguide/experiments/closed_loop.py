@@ -344,17 +344,20 @@ def combine_with_twin(own: Stability, twin: Stability) -> Stability:
     that outlasts the object's motion); the run's own numbers are kept, both reasons
     shown."""
     stable = bool(own["stable"]) and bool(twin["stable"])
+
+    def verdict_of(side: Stability) -> str:
+        return side.get("verdict", "stable" if side["stable"] else "unstable")
+
     # Unstable when either side is judged unstable, even when the other is not judged
     # (found in review: a diverged run with an unjudged twin read "not judged").
-    unstable = [side for side in (own, twin) if side.get("verdict", "stable" if side["stable"] else "unstable")
-                == "unstable"]
-    if unstable:
+    verdicts = (verdict_of(own), verdict_of(twin))
+    if "unstable" in verdicts:
         verdict = "unstable"
-    elif own.get("verdict") == "not judged" or twin.get("verdict") == "not judged":
+    elif "not judged" in verdicts:
         verdict = "not judged"
     else:
         verdict = "stable"
-    if twin.get("verdict") == "unstable" and own["stable"]:
+    if verdicts[1] == "unstable" and own["stable"]:
         reason = f"unstable (noise-free twin): {twin['reason']}; the run itself: {own['reason']}"
     else:
         reason = f"{own['reason']}; noise-free twin: {twin['reason']}"
