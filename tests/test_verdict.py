@@ -289,6 +289,12 @@ def test_envelope_decides_when_the_run_is_too_short_for_an_arx_fit():
     steady = 0.5 * np.sin(2 * math.pi * time / 0.6)
     verdict = judge_stability(time, _error_in(0, steady), LOOP_ON_S)
     assert verdict.decided_by == "envelope" and verdict.stable, verdict.reason
+    # Growing, but by less than the rule's factor 2 over the windows: not judged
+    # unstable by the envelope (a review's mutation to 1.2 passed every test).
+    slow = 0.2 * np.exp(0.3 * since_on) * np.sin(2 * math.pi * since_on / 0.6)
+    verdict = judge_stability(time, _error_in(0, slow), LOOP_ON_S)
+    assert verdict.decided_by == "envelope" and 1.25 < verdict.envelope_ratio < 2.0, verdict.reason
+    assert verdict.growth_rate_per_s > 0 and verdict.stable, verdict.reason
 
 
 def test_combine_seed_verdicts_mixed_is_marginal():
