@@ -126,7 +126,10 @@ def main() -> None:
                       f"{'stable' if row['stable'] else 'unstable'} ({row['reason'][:100]})", flush=True)
     rows.sort(key=lambda r: (r["part"], r.get("scenario", ""), r["scale"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"timing": args.timing, "rows": rows}, indent=2) + "\n")
+    from optiguide.resources import code_fingerprint
+
+    args.out.write_text(json.dumps({"timing": args.timing, "code_fingerprint": code_fingerprint(), "rows": rows},
+                                   indent=2) + "\n")
     print(f"wrote {args.out}")
 
 

@@ -138,7 +138,11 @@ def main(argv=None) -> int:
     # plain runs and simulated nothing).
     from optiguide.resources import code_fingerprint
 
-    fingerprint = {"scenario_fingerprint": scenario.fingerprint(), "code_fingerprint": code_fingerprint()}
+    import hashlib
+
+    # The package's code and this script's own (found in review: a changed script resumed).
+    script = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
+    fingerprint = {"scenario_fingerprint": scenario.fingerprint(), "code_fingerprint": f"{code_fingerprint()}+{script}"}
     earlier = json.loads(out.read_text()) if out.exists() else {}
     if earlier and {key: earlier.get(key) for key in fingerprint} != fingerprint:
         print(f"{out} holds runs of another scenario, other overrides or other code "

@@ -202,7 +202,8 @@ def test_a_noisy_run_is_unstable_when_its_noise_free_twin_sustains_an_oscillatio
     # leaves a stable run not judged, and is not called unstable in the reason.
     unjudged = {"stable": False, "verdict": "not judged", "reason": "not judged: too short"}
     assert combine_with_twin(diverged, unjudged)["verdict"] == "unstable"
-    assert combine_with_twin(unjudged, sustained)["verdict"] == "unstable"
+    from_twin = combine_with_twin(unjudged, sustained)
+    assert from_twin["verdict"] == "unstable" and from_twin["reason"].startswith("unstable (noise-free twin)")
     open_twin = combine_with_twin(own, unjudged)
     assert open_twin["verdict"] == "not judged" and not open_twin["stable"]
     assert not open_twin["reason"].startswith("unstable"), open_twin["reason"]
@@ -312,10 +313,11 @@ def test_the_seed_timings_cycle_coefficients_are_the_documented_formula():
     np.testing.assert_allclose(cycle_coefficients(tau, H, G, camera, cycles=5), expected, atol=1e-12)
 
 
-def test_the_critical_gain_is_the_first_crossing_and_nan_where_no_gain_damps_the_loop():
+def test_the_critical_gain_is_the_first_crossing_and_zero_where_no_gain_damps_the_loop():
     """Found in review: the first crossing after the best-damped gain skipped an earlier
-    one where the radius dips twice, and a loop no gain damps to the radius gave 0.0 (a
-    boundary at k = 0 on the sweep map). A model whose radius over k is made up: near 1 at
+    one where the radius dips twice. A loop no gain damps to the radius has its boundary
+    at k = 0 (unstable at every gain; minima over models stay right, which NaN would not
+    keep). A model whose radius over k is made up: near 1 at
     small k (the integrator), inside 0.9 on 0.5 < k < 1.5, outside again, then deeper
     inside on 2 < k < 3."""
 
@@ -329,13 +331,18 @@ def test_the_critical_gain_is_the_first_crossing_and_nan_where_no_gain_damps_the
 
     model = TwoDips("seed", "set_pose", np.zeros((0, 6, 6)), np.eye(6), 0.1)
     assert model.critical_gain(radius=0.9) == pytest.approx(1.5, abs=1e-3)
-    assert math.isnan(model.critical_gain(radius=0.4))
+    assert model.critical_gain(radius=0.4) == 0.0
 
 
 def test_the_loop_model_is_the_seed_controllers_only():
     from optiguide.analysis.loop_model import loop_model as build
 
-    for override in ("visual.controller=feedforward", "camera.multiplexing=colour"):
-        scenario = load_scenario(STATIONARY, ["visual.controller=feedforward", override])
-        with pytest.raises(ValueError, match="seed's controller"):
-            build(scenario)
+    with pytest.raises(ValueError, match="seed's controller"):
+        build(load_scenario(STATIONARY, ["visual.controller=feedforward"]))
+    # The seed's controller on the colour camera is refused by the scenario's validation;
+    # built around it, the model refuses it too.
+    seed_on_colour = load_scenario(STATIONARY)
+    seed_on_colour = dataclasses.replace(seed_on_colour,
+                                         camera=dataclasses.replace(seed_on_colour.camera, multiplexing="colour"))
+    with pytest.raises(ValueError, match="time-multiplexed camera"):
+        build(seed_on_colour)

@@ -128,8 +128,8 @@ class LoopModel:
     def critical_gain(self, k_max: float = 5.0, tolerance: float = 1e-4, radius: float = 1.0,
                       channel_gain=None) -> float:
         """The smallest k > 0 at which a pole reaches |z| = ``radius`` (inf if none up to
-        k_max; NaN if no k up to k_max brings every pole inside it): scanned, then
-        bisected. radius = 1 is the margin; the stability verdict
+        k_max; 0.0 if no k up to k_max brings every pole inside it: the loop is unstable,
+        or undamped at that radius, at every gain): scanned, then bisected. radius = 1 is the margin; the stability verdict
         calls a loop undamped from RHO_UNSTABLE = 0.97 on, so ``radius=0.97`` is where a
         k sweep judged by the verdict should find its boundary. ``channel_gain``: as in
         :meth:`transition_matrix` (all components open: inf)."""
@@ -143,12 +143,11 @@ class LoopModel:
         radii = np.array([self.spectral_radius(k, channel_gain) for k in gains])
         # As k -> 0 the integrator's pole tends to 1, so a radius below 1 is also passed
         # at tiny gains: the boundary is the first crossing after the radius first drops
-        # below it. (Found in review: "after the best-damped gain" skipped an earlier
-        # crossing where the radius dips twice; and a loop no gain damps to ``radius``
-        # returned 0.0, drawn as a boundary at k = 0.)
+        # below it (found in review: "after the best-damped gain" skipped an earlier
+        # crossing where the radius dips twice).
         inside = np.flatnonzero(radii < radius)
         if len(inside) == 0:
-            return math.nan
+            return 0.0
         first = int(inside[0])
         unstable = first + np.flatnonzero(radii[first:] >= radius)
         if len(unstable) == 0:

@@ -357,7 +357,9 @@ def combine_with_twin(own: Stability, twin: Stability) -> Stability:
         verdict = "not judged"
     else:
         verdict = "stable"
-    if verdicts[1] == "unstable" and own["stable"]:
+    # The reason leads with the side that decided (found in review: an unjudged run with
+    # an unstable twin began "not judged", and the sweep's records re-read it so).
+    if verdicts[1] == "unstable" and verdicts[0] != "unstable":
         reason = f"unstable (noise-free twin): {twin['reason']}; the run itself: {own['reason']}"
     else:
         reason = f"{own['reason']}; noise-free twin: {twin['reason']}"
