@@ -17,8 +17,13 @@ The supervisor decides, every 10 ms, what the robot is commanded:
   cycle the robot is sent the arm's own joints, and the visual loop is on from the next.
 - **IKP**, **OKP**: the calibration runs; the robot is held where it is meanwhile (the
   console runs them beside the real-time loop and shows their results).
-- **Init**: back to the start configuration (the PowerCube's homing position here), in
-  Hand mode with zero offsets.
+- **Init**: back to the start configuration, in Hand mode with zero offsets (a move; the
+  modules' HOME command is not sent: a module that lost its homing is homed outside
+  OptiGuide).
+- **Reset** or a click on the current mode while not halted: the panel zeroes the jog
+  sliders, and the references are taken anew where the arm is, so it holds there.
+- Values the panel sends are checked: jogs clamped to the sliders' ranges, a jog that is
+  not a number holds the arm, a Vel%/Acc% that is not a number keeps the last one.
 
 The operator's input arrives as one vector (:data:`OPERATOR_SIZE`), its layout below.
 """
@@ -39,6 +44,11 @@ MODES = ("hand", "online", "ikp", "okp", "vb")
 HAND, ONLINE, IKP, OKP, VB = range(len(MODES))
 # How far inside a joint limit a Hand jog may go [rad].
 JOINT_LIMIT_MARGIN = math.radians(2.0)
+# The jog sliders' ranges: Hand offsets [deg]; Online offsets x, y, z [mm], alpha, beta,
+# gamma [deg]. The supervisor clamps to them whatever the panel sends (found in review: a
+# websocket client may set a Meshcat slider to any number, 400 deg or NaN).
+HAND_RANGE_DEG = 45.0
+ONLINE_RANGE = (100.0, 100.0, 100.0, 20.0, 20.0, 20.0)
 
 # Operator input vector: events of this cycle (1 = pressed), the requested mode (-1: none),
 # Vel% and Acc%, the seven Hand offsets [deg], the six Online offsets [mm, deg].
@@ -78,6 +88,8 @@ class SupervisorState:
     P_reference: np.ndarray = field(default_factory=lambda: np.zeros(6))
     # The last command (Online warm-starts its IK from it) [rad].
     q_command: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+    # The last Vel%, Acc% passed on (kept when the operator's value is not a number).
+    ramp_percent: np.ndarray = field(default_factory=lambda: np.array([25.0, 25.0]))
 
     def copy(self) -> "SupervisorState":
         """A copy whose arrays are its own."""
@@ -85,9 +97,11 @@ class SupervisorState:
                                             if isinstance(getattr(self, f.name), np.ndarray)})
 
     @classmethod
-    def at_start(cls, q_start, params: DHParameters = AMTEC_R7, mode: int = VB) -> "SupervisorState":
+    def at_start(cls, q_start, params: DHParameters = AMTEC_R7, mode: int = VB,
+                 ramp_percent=(25.0, 25.0)) -> "SupervisorState":
         q = np.asarray(q_start, dtype=float)
-        return cls(mode, False, True, q.copy(), q.copy(), pose_vector(forward_kinematics(q, params)), q.copy())
+        return cls(mode, False, True, q.copy(), q.copy(), pose_vector(forward_kinematics(q, params)), q.copy(),
+                   np.array(ramp_percent, dtype=float))
 
 
 @dataclass(frozen=True)
@@ -124,6 +138,10 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     the RESET, or they are halted indeed.)"""
     u = np.asarray(operator, dtype=float)
     q_measured = np.asarray(q_measured, dtype=float)
+    # Jogs that are not numbers hold the arm; finite ones are clamped to the sliders' ranges.
+    jogs_valid = bool(np.all(np.isfinite(u[HAND_OFFSETS])) and np.all(np.isfinite(u[ONLINE_OFFSETS])))
+    hand_offsets = np.clip(np.nan_to_num(u[HAND_OFFSETS]), -HAND_RANGE_DEG, HAND_RANGE_DEG)
+    online_offsets = np.clip(np.nan_to_num(u[ONLINE_OFFSETS]), -np.array(ONLINE_RANGE), ONLINE_RANGE)
     was_passed = state.mode == VB and not state.halted
     s = state.copy()
     message = ""
@@ -133,18 +151,27 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     if u[HALT] > 0.5 and not s.halted:
         s.halted, s.q_hold = True, q_measured.copy()
         message = "HALT: all modules stopped; Reset releases them"
-    elif u[RESET] > 0.5 and state.halted:  # (not a halt latched in this very cycle)
+    elif u[RESET] > 0.5 and state.halted and not u[HALT] > 0.5:
+        # (not a halt latched in this very cycle, nor a Halt pressed with it: found in
+        # review, Halt and Reset in one read released the modules)
         s.halted = False
         s.q_hold = q_measured.copy()
         _enter(s, s.mode, q_measured, ik.params)  # jogs continue from where the robot is
         message = "Reset: modules released"
+    elif u[RESET] > 0.5 and not s.halted:
+        # The panel zeroes the jog sliders on every Reset: re-referenced here, the arm holds
+        # where it is (found in review: a Reset while not halted sent it back by the whole
+        # jog, 30 deg at q1).
+        _enter(s, s.mode, q_measured, ik.params)
+        message = "Reset: not halted; jogs start from here"
     if not s.halted:
         if u[INIT] > 0.5:
             s.mode = HAND
             s.q_reference = np.asarray(q_start, dtype=float).copy()
             message = "Init: to the start configuration (Hand mode)"
-        requested = int(round(u[MODE_REQUEST]))
-        if 0 <= requested < len(MODES) and requested != s.mode:
+        requested = int(round(u[MODE_REQUEST])) if math.isfinite(u[MODE_REQUEST]) else -1
+        if 0 <= requested < len(MODES):
+            # The current mode asked again re-references too: the panel zeroed the jogs.
             _enter(s, requested, q_measured, ik.params)
             message = f"mode {MODES[requested]}"
         if u[VB_TOGGLE] > 0.5:
@@ -152,10 +179,13 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
             message = f"visual correction {'on' if s.visual_on else 'off'}"
     if s.halted:
         command = s.q_hold
+    elif s.mode in (HAND, ONLINE) and not jogs_valid:
+        command = s.q_command
+        message = message or "a jog slider is not a number; holding"
     elif s.mode == HAND:
-        command = hand_command(s.q_reference, u[HAND_OFFSETS], ik.params)
+        command = hand_command(s.q_reference, hand_offsets, ik.params)
     elif s.mode == ONLINE:
-        result = ik.solve(online_target(s.P_reference, u[ONLINE_OFFSETS]), s.q_command)
+        result = ik.solve(online_target(s.P_reference, online_offsets), s.q_command)
         # An unreachable jog target leaves the robot where it was commanded last.
         command = hand_command(result.q, np.zeros(NUM_JOINTS), ik.params) if result.converged else s.q_command
         if not result.converged:
@@ -170,8 +200,12 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
     s.q_command = np.array(command, dtype=float)
     # Within the modules' (0, 100] (check_ramp_percent), the scenario's value unchanged
     # (found in review: a clip at 1 % ran a scenario's 0.5 % at 1 %).
-    velocity = float(np.clip(u[VELOCITY_PERCENT], MIN_RAMP_PERCENT, 100.0))
-    acceleration = float(np.clip(u[ACCELERATION_PERCENT], MIN_RAMP_PERCENT, 100.0))
+    # A value that is not a number keeps the last one (found in review: NaN passed np.clip
+    # and reached the plant's ramps).
+    for index, slot in ((VELOCITY_PERCENT, 0), (ACCELERATION_PERCENT, 1)):
+        if math.isfinite(u[index]):
+            s.ramp_percent[slot] = float(np.clip(u[index], MIN_RAMP_PERCENT, 100.0))
+    velocity, acceleration = float(s.ramp_percent[0]), float(s.ramp_percent[1])
     passed = s.mode == VB and not s.halted
     # The visual loop from the cycle after VB's command is passed again on: in this one
     # TG1 has not yet seen it not passed, and its "approach done" is still the old one
@@ -188,5 +222,5 @@ def _enter(s: SupervisorState, mode: int, q_measured, params: DHParameters) -> N
     s.q_hold = q_measured.copy()
 
 
-__all__ = ["MODES", "OPERATOR_SIZE", "SupervisorOutput", "SupervisorState", "hand_command",
+__all__ = ["HAND_RANGE_DEG", "MODES", "ONLINE_RANGE", "OPERATOR_SIZE", "SupervisorOutput", "SupervisorState", "hand_command",
            "online_target", "operator_input", "supervise"]

@@ -75,6 +75,62 @@ def test_a_reset_in_the_cycle_a_fault_is_first_seen_does_not_release_it():
     assert not out.halt, "the next Reset releases it"
 
 
+def test_a_reset_or_the_same_mode_while_not_halted_holds_the_arm_where_it_is():
+    """The panel zeroes the jog sliders on every Reset and mode click; the supervisor
+    re-references then, so the arm holds where it is (found in review: a Reset while not
+    halted, or a click on the current mode, sent it back by the whole jog, 30 deg at q1)."""
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    for press in (dict(reset=True), dict(mode="hand")):
+        state = SupervisorState.at_start(Q_REF, mode=HAND)
+        state, out = supervise(state, operator_input(hand_offsets_deg=[30.0, 0, 0, 0, 0, 0, -10.0]),
+                               Q_REF, Q_REF, Q_REF, ik)
+        moved = np.array(out.position_commanded)
+        assert moved[0] - Q_REF[0] == pytest.approx(math.radians(30.0)), press
+        state, out = supervise(state, operator_input(**press), moved, moved, Q_REF, ik)  # the sliders now at 0
+        assert not out.halt and np.allclose(out.position_commanded, moved), press
+        state, out = supervise(state, operator_input(), moved, moved, Q_REF, ik)
+        assert np.allclose(out.position_commanded, moved), press
+
+
+def test_halt_and_reset_read_together_while_halted_stay_halted():
+    """Found in review: with the supervisor halted, a Halt and a Reset in the same 10 ms
+    read released the modules."""
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    state = SupervisorState.at_start(Q_REF, mode=HAND)
+    state, out = supervise(state, operator_input(halt=True), Q_REF, Q_REF, Q_REF, ik)
+    state, out = supervise(state, operator_input(halt=True, reset=True), Q_REF, Q_REF, Q_REF, ik)
+    assert out.halt
+    state, out = supervise(state, operator_input(reset=True), Q_REF, Q_REF, Q_REF, ik)
+    assert not out.halt
+
+
+def test_operator_values_out_of_range_or_not_numbers_do_not_reach_the_modules():
+    """A websocket client can set a Meshcat slider to any number (found in review: 400 deg
+    drove q1 53 deg past the slider's range; NaN as Vel% reached the plant's ramps, as an
+    Online offset it ended the console). Jogs are clamped to the sliders' ranges, a jog
+    that is not a number holds the arm, a ramp value that is not a number keeps the last."""
+    from optiguide.supervisor import HAND_RANGE_DEG, MODE_REQUEST
+
+    ik = LevenbergMarquardtIK(max_iterations=20)
+    state = SupervisorState.at_start(Q_REF, mode=HAND, ramp_percent=(30.0, 40.0))
+    state, out = supervise(state, operator_input(hand_offsets_deg=[400.0] + [0.0] * 6, velocity_percent=30.0,
+                                                 acceleration_percent=40.0), Q_REF, Q_REF, Q_REF, ik)
+    assert out.position_commanded[0] - Q_REF[0] == pytest.approx(math.radians(HAND_RANGE_DEG))
+    held = np.array(out.position_commanded)
+    for bad in (math.nan, math.inf):
+        u = operator_input(hand_offsets_deg=[bad] + [0.0] * 6, velocity_percent=bad, acceleration_percent=55.0)
+        state, out = supervise(state, u, held, held, Q_REF, ik)
+        assert np.array_equal(out.position_commanded, held) and "not a number" in out.message
+        assert out.ramp_percent == (30.0, 55.0), out.ramp_percent
+    u = operator_input(mode="online")
+    state, out = supervise(state, u, held, held, Q_REF, ik)
+    u = operator_input(online_offsets=[math.nan, 0, 0, 0, 0, 0])
+    u[MODE_REQUEST] = math.nan
+    state, out = supervise(state, u, held, held, Q_REF, ik)
+    assert state.mode == ONLINE and np.array_equal(out.position_commanded, held)
+    assert np.all(np.isfinite(out.position_commanded)) and all(math.isfinite(v) for v in out.ramp_percent)
+
+
 def test_hand_jog_is_clamped_inside_the_joint_limits():
     limit = AMTEC_R7.joint_limits_array
     q = hand_command(Q_REF, [400.0, -400.0, 400.0, -400.0, 400.0, -400.0, 400.0])

@@ -19,10 +19,12 @@ from optiguide.supervisor import (
     ACCELERATION_PERCENT,
     HALT,
     HAND_OFFSETS,
+    HAND_RANGE_DEG,
     INIT,
     MODE_REQUEST,
     MODES,
     ONLINE_OFFSETS,
+    ONLINE_RANGE,
     OPERATOR_SIZE,
     RESET,
     VB_TOGGLE,
@@ -34,6 +36,7 @@ from optiguide.supervisor import (
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vector
+from optiguide.powercube.ramp_limits import MIN_RAMP_PERCENT
 from optiguide.powercube.state import status_halted_index, status_size
 from optiguide.trajectory import PoseSegment, QuinticSegment
 
@@ -65,7 +68,8 @@ class Supervisor(LeafSystem):
         self._visual = self.DeclareVectorInputPort("visual_position_commanded", NUM_JOINTS)
         self._approach = self.DeclareVectorInputPort("approach_done", 1)
         self._robot_status = self.DeclareVectorInputPort("robot_status", status_size(NUM_JOINTS))
-        initial = SupervisorState.at_start(self._q_start, ik.params)
+        self._ramp_percent = (float(velocity_percent), float(acceleration_percent))
+        initial = SupervisorState.at_start(self._q_start, ik.params, ramp_percent=self._ramp_percent)
         # One discrete-state group per field of SupervisorState, by name.
         self._fields = dataclasses.fields(SupervisorState)
         self._groups = {f.name: self.DeclareDiscreteState(_as_group(getattr(initial, f.name))) for f in self._fields}
@@ -89,7 +93,7 @@ class Supervisor(LeafSystem):
         self.messages: list[tuple[float, str]] = []  # for the terminal; not state
 
     def set_initial_position(self, context, q) -> None:
-        state = SupervisorState.at_start(q, self._ik.params)
+        state = SupervisorState.at_start(q, self._ik.params, ramp_percent=self._ramp_percent)
         for name, index in self._groups.items():
             context.SetDiscreteState(index, _as_group(getattr(state, name)))
         context.SetDiscreteState(self._command, np.asarray(q, dtype=float))
@@ -220,8 +224,8 @@ class MeshcatOperatorPanel(LeafSystem):
     """
 
     BUTTONS = ("Halt", "Reset", "Init", "VB on/off")
-    HAND_RANGE_DEG = 45.0
-    ONLINE_RANGE = (100.0, 100.0, 100.0, 20.0, 20.0, 20.0)  # mm, mm, mm, deg, deg, deg
+    HAND_RANGE_DEG = HAND_RANGE_DEG
+    ONLINE_RANGE = ONLINE_RANGE  # mm, mm, mm, deg, deg, deg
 
     def __init__(self, meshcat: Meshcat, velocity_percent: float = 25.0, acceleration_percent: float = 25.0,
                  period: float = CONSOLE_PERIOD):
@@ -269,6 +273,15 @@ class MeshcatOperatorPanel(LeafSystem):
             u[index] = own if value == shown else value
         u[HAND_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._hand]
         u[ONLINE_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._online]
+        # Meshcat keeps whatever a websocket message sets (found in review: 400 deg, NaN):
+        # every slider within its own range, a value that is not a number the last one.
+        previous = context.get_discrete_state(self._operator).get_value()
+        sliders = np.r_[VELOCITY_PERCENT, ACCELERATION_PERCENT, np.arange(OPERATOR_SIZE)[HAND_OFFSETS],
+                        np.arange(OPERATOR_SIZE)[ONLINE_OFFSETS]]
+        low = np.r_[[MIN_RAMP_PERCENT] * 2, [-self.HAND_RANGE_DEG] * NUM_JOINTS, -np.asarray(self.ONLINE_RANGE)]
+        high = np.r_[[100.0] * 2, [self.HAND_RANGE_DEG] * NUM_JOINTS, self.ONLINE_RANGE]
+        values = np.where(np.isfinite(u[sliders]), u[sliders], previous[sliders])
+        u[sliders] = np.clip(values, low, high)
         discrete_state.set_value(self._clicks, clicks)
         discrete_state.set_value(self._operator, u)
 
