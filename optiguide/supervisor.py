@@ -170,8 +170,9 @@ def supervise(state: SupervisorState, operator, q_measured, q_visual, q_start,
             s.q_reference = np.asarray(q_start, dtype=float).copy()
             message = "Init: to the start configuration (Hand mode)"
         requested = int(round(u[MODE_REQUEST])) if math.isfinite(u[MODE_REQUEST]) else -1
-        if 0 <= requested < len(MODES):
-            # The current mode asked again re-references too: the panel zeroed the jogs.
+        # The current mode asked again re-references too (the panel zeroed the jogs), but
+        # not over an Init read with it: Init's start configuration stands.
+        if 0 <= requested < len(MODES) and not (requested == s.mode and u[INIT] > 0.5):
             _enter(s, requested, q_measured, ik.params)
             message = f"mode {MODES[requested]}"
         if u[VB_TOGGLE] > 0.5:

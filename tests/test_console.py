@@ -90,6 +90,9 @@ def test_a_reset_or_the_same_mode_while_not_halted_holds_the_arm_where_it_is():
         assert not out.halt and np.allclose(out.position_commanded, moved), press
         state, out = supervise(state, operator_input(), moved, moved, Q_REF, ik)
         assert np.allclose(out.position_commanded, moved), press
+    # Init and a click on Hand in the same read: Init's start configuration stands.
+    state, out = supervise(state, operator_input(init=True, mode="hand"), moved, moved, Q_REF, ik)
+    assert np.allclose(out.position_commanded, Q_REF)
 
 
 def test_halt_and_reset_read_together_while_halted_stay_halted():
