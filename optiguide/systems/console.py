@@ -36,7 +36,6 @@ from optiguide.supervisor import (
 )
 from optiguide.inverse_kinematics import LevenbergMarquardtIK
 from optiguide.kinematics import NUM_JOINTS, DHParameters, end_effector_pose_vector
-from optiguide.powercube.ramp_limits import MIN_RAMP_PERCENT
 from optiguide.powercube.state import status_halted_index, status_size
 from optiguide.trajectory import PoseSegment, QuinticSegment
 
@@ -273,15 +272,9 @@ class MeshcatOperatorPanel(LeafSystem):
             u[index] = own if value == shown else value
         u[HAND_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._hand]
         u[ONLINE_OFFSETS] = [self._meshcat.GetSliderValue(name) for name in self._online]
-        # Meshcat keeps whatever a websocket message sets (found in review: 400 deg, NaN):
-        # every slider within its own range, a value that is not a number the last one.
-        previous = context.get_discrete_state(self._operator).get_value()
-        sliders = np.r_[VELOCITY_PERCENT, ACCELERATION_PERCENT, np.arange(OPERATOR_SIZE)[HAND_OFFSETS],
-                        np.arange(OPERATOR_SIZE)[ONLINE_OFFSETS]]
-        low = np.r_[[MIN_RAMP_PERCENT] * 2, [-self.HAND_RANGE_DEG] * NUM_JOINTS, -np.asarray(self.ONLINE_RANGE)]
-        high = np.r_[[100.0] * 2, [self.HAND_RANGE_DEG] * NUM_JOINTS, self.ONLINE_RANGE]
-        values = np.where(np.isfinite(u[sliders]), u[sliders], previous[sliders])
-        u[sliders] = np.clip(values, low, high)
+        # Meshcat keeps whatever a websocket message sets (400 deg, NaN): passed on as it
+        # is, and checked where the command is made (supervisor.supervise: the sliders'
+        # ranges, a value that is not a number).
         discrete_state.set_value(self._clicks, clicks)
         discrete_state.set_value(self._operator, u)
 
